@@ -1,0 +1,1 @@
+"""TREP operator console: plant, controllers, replay and (later) the console server."""

@@ -1,0 +1,86 @@
+"""The `trep` command line (SPEC §8.1)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from server.errors import TrepError
+
+log = logging.getLogger("trep")
+
+
+def _progress_printer(label: str):
+    last = [-1]
+
+    def show(k: int, n: int) -> None:
+        pct = 100 * k // n
+        if pct != last[0] and (pct % 10 == 0 or k == n):
+            last[0] = pct
+            print(f"\r{label}: {pct:3d}%", end="\n" if k == n else "", file=sys.stderr,
+                  flush=True)
+
+    return show
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from server.inputfile import read_input_csv
+    from server.replay import make_config, run_replay, write_state_csv
+
+    cfg = make_config(args.preset, args.set or [])
+    inp = Path(args.input)
+    if inp.suffix.lower() == ".mcap":
+        raise TrepError("replaying an MCAP recording needs the recordings feature, which is "
+                        "not built yet; pass an operator-input CSV (SPEC §8.3)")
+    track = read_input_csv(inp)
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise TrepError(f"output folder {out.parent} does not exist")
+    t0 = time.perf_counter()
+    data = run_replay(track, cfg, None if args.quiet else _progress_printer("replay"))
+    t_sim = time.perf_counter() - t0
+    write_state_csv(out, data)
+    t_all = time.perf_counter() - t0
+    log.info("replayed %.1f s of input in %.2f s (%.0fx real time; %.2f s simulating), "
+             "%d rows -> %s", track.duration, t_all, track.duration / t_all, t_sim,
+             len(data), out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from server.control.modes import PRESETS
+
+    p = argparse.ArgumentParser(prog="trep", description="TREP operator console")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("replay", help="replay operator input headless on the sim plant",
+                       description="Feed an operator-input CSV (SPEC §8.3) through a preset on "
+                       "the sim plant, faster than real time; write one row per control tick "
+                       "(SPEC §8.2).")
+    r.add_argument("input", help="operator-input CSV: t, ax0..ax3, b0..b16")
+    r.add_argument("--preset", required=True, help=f"one of: {', '.join(PRESETS)}")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a setting, e.g. sc.b_mode=tracking (repeatable)")
+    r.add_argument("--out", required=True, help="output state-log CSV")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    r.set_defaults(func=cmd_replay)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except TrepError as exc:
+        print(f"trep: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Controllers: the analytic model and one small pure module per method (SPEC §4)."""

@@ -1,0 +1,36 @@
+"""Baseline: plain inverse Jacobian with per-joint speed clamping (SPEC §4.1).
+
+Shown to the operator so the value of SC is visible: near a singularity J⁻¹v
+blows up, the clamp saturates the joints one by one and the tip direction is lost;
+exactly at one, J has no inverse and the arm stalls.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.control.arm import ArmOutput
+from server.control.model import ArmKin, sgn
+
+SINGULAR_DET = 1e-12  # m²: below this J is treated as having no inverse
+
+
+class JInvConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    dq_clamp: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 3.0
+
+
+def jinv_step(cfg: JInvConfig, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
+    sigma = sgn(kin.det) or 1
+    if vx == 0.0 and vy == 0.0:
+        return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, False)
+    if abs(kin.det) < SINGULAR_DET:
+        return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, True)
+    a1, a2 = kin.adj_mul(vx, vy)
+    c = cfg.dq_clamp
+    dq1 = min(max(a1 / kin.det, -c), c)
+    dq2 = min(max(a2 / kin.det, -c), c)
+    return ArmOutput(dq1, dq2, kin.det, sigma, False, False, False)

@@ -1,0 +1,165 @@
+"""The controllers' own analytic model of one planar 2-link arm on the base (SPEC §2).
+
+Every function takes joint angles `q` with the two joints in the last axis, so the
+same code serves one posture (shape (2,)) in the loop and a whole log (shape
+(N, 2)) in analysis and tests.  Angles follow SPEC §2.1: q1 from +x, q2 relative to
+link 1, counter-clockwise positive.  Positions are relative to the shoulder (the
+base point).  The tests hold all of this against MuJoCo's model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+HOME = (np.pi / 2, 0.0)
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Link parameters of one arm (paper Table 1)."""
+
+    l1: float = 0.1
+    l2: float = 0.1
+    lg1: float = 0.05
+    lg2: float = 0.05
+    m1: float = 0.025  # link 1
+    m2: float = 0.285  # elbow drive, point mass at distance l1
+    m3: float = 0.025  # link 2
+    m4: float = 0.095  # tip payload, point mass at the tip
+    I1: float = 1.35e-2
+    I2: float = 3.07e-3
+
+    @property
+    def mass(self) -> float:
+        return self.m1 + self.m2 + self.m3 + self.m4
+
+    @cached_property
+    def c1(self) -> float:
+        """First moment of mass about the shoulder carried by link 1's angle."""
+        return self.m1 * self.lg1 + (self.m2 + self.m3 + self.m4) * self.l1
+
+    @cached_property
+    def c2(self) -> float:
+        """First moment of mass about the elbow carried by link 2's angle."""
+        return self.m3 * self.lg2 + self.m4 * self.l2
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The whole FSMS: two identical arms on a base translating along x (Table 2)."""
+
+    arm: ArmParams = field(default_factory=ArmParams)
+    H_b: float = 2.37  # composite translating mass, both arms included
+    K_b: float = 293.0
+    D_b: float = 2.12
+
+    @property
+    def omega_n(self) -> float:
+        return float(np.sqrt(self.K_b / self.H_b))
+
+    @property
+    def zeta(self) -> float:
+        return self.D_b / (2.0 * np.sqrt(self.K_b * self.H_b))
+
+
+def fk(p: ArmParams, q: ArrayLike) -> NDArray[np.float64]:
+    """Tip position relative to the shoulder, shape (..., 2)."""
+    q = np.asarray(q, dtype=float)
+    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+    return np.stack(
+        (p.l1 * np.cos(q1) + p.l2 * np.cos(q12), p.l1 * np.sin(q1) + p.l2 * np.sin(q12)), axis=-1
+    )
+
+
+def jacobian(p: ArmParams, q: ArrayLike) -> NDArray[np.float64]:
+    """Tip Jacobian d(fk)/dq, shape (..., 2, 2)."""
+    q = np.asarray(q, dtype=float)
+    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+    s1, c1, s12, c12 = np.sin(q1), np.cos(q1), np.sin(q12), np.cos(q12)
+    row_x = np.stack((-p.l1 * s1 - p.l2 * s12, -p.l2 * s12), axis=-1)
+    row_y = np.stack((p.l1 * c1 + p.l2 * c12, p.l2 * c12), axis=-1)
+    return np.stack((row_x, row_y), axis=-2)
+
+
+def det_j(p: ArmParams, q: ArrayLike) -> NDArray[np.float64] | float:
+    """det J = l1 l2 sin(q2): zero stretched (q2 = 0) and folded (q2 = ±π)."""
+    q = np.asarray(q, dtype=float)
+    return p.l1 * p.l2 * np.sin(q[..., 1])
+
+
+def adjugate(J: ArrayLike) -> NDArray[np.float64]:
+    """adj(J) of 2x2 matrices, shape (..., 2, 2); J @ adj(J) = det(J) I."""
+    J = np.asarray(J, dtype=float)
+    a, b, c, d = J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1]
+    return np.stack((np.stack((d, -b), axis=-1), np.stack((-c, a), axis=-1)), axis=-2)
+
+
+def h_bm(p: ArmParams, q: ArrayLike) -> NDArray[np.float64]:
+    """Inertia-coupling row H_bm = d(Σ m_i x_i)/dq of one arm, shape (..., 2).
+
+    Σ m_i x_i = c1 cos(q1) + c2 cos(q1 + q2) relative to the base, so the arm's
+    coupling momentum is L = H_bm · dq, and H_bm is the base/arm off-diagonal block
+    of the full mass matrix.
+    """
+    q = np.asarray(q, dtype=float)
+    s1, s12 = np.sin(q[..., 0]), np.sin(q[..., 0] + q[..., 1])
+    return np.stack((-p.c1 * s1 - p.c2 * s12, -p.c2 * s12), axis=-1)
+
+
+def mass_moment_x(p: ArmParams, q: ArrayLike) -> NDArray[np.float64] | float:
+    """Σ m_i x_i of one arm relative to the shoulder (its centre of mass times its mass)."""
+    q = np.asarray(q, dtype=float)
+    return p.c1 * np.cos(q[..., 0]) + p.c2 * np.cos(q[..., 0] + q[..., 1])
+
+
+def coupling_momentum(p: ArmParams, q: ArrayLike, dq: ArrayLike) -> NDArray[np.float64] | float:
+    """L = H_bm(q) · dq, the arm's share of the system's x-momentum."""
+    return np.sum(h_bm(p, q) * np.asarray(dq, dtype=float), axis=-1)
+
+
+class ArmKin(NamedTuple):
+    """Everything a controller needs about one posture, computed once per tick.
+
+    Scalar twin of the vectorised functions above: on 2x2 problems plain floats
+    are ~10x faster than numpy calls, and the 1 kHz loop and faster-than-real-time
+    replay run this every tick.  (Per-tick records are NamedTuples: a frozen
+    dataclass costs several times more to build.)  tests/control/test_model.py holds the two equal.
+    """
+
+    x: float
+    y: float
+    j11: float
+    j12: float
+    j21: float
+    j22: float
+    det: float
+    hbm1: float
+    hbm2: float
+
+    def adj_mul(self, ux: float, uy: float) -> tuple[float, float]:
+        """adj(J) @ u."""
+        return self.j22 * ux - self.j12 * uy, -self.j21 * ux + self.j11 * uy
+
+    def j_mul(self, d1: float, d2: float) -> tuple[float, float]:
+        """J @ dq."""
+        return self.j11 * d1 + self.j12 * d2, self.j21 * d1 + self.j22 * d2
+
+
+def arm_kin(p: ArmParams, q1: float, q2: float) -> ArmKin:
+    s1, c1 = math.sin(q1), math.cos(q1)
+    s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
+    l1, l2, k1, k2 = p.l1, p.l2, p.c1, p.c2
+    x = l1 * c1 + l2 * c12
+    y = l1 * s1 + l2 * s12
+    return ArmKin(x, y, -y, -l2 * s12, x, l2 * c12, l1 * l2 * math.sin(q2),
+                  -k1 * s1 - k2 * s12, -k2 * s12)
+
+
+def sgn(x: float) -> int:
+    return (x > 0.0) - (x < 0.0)

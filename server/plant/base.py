@@ -1,0 +1,63 @@
+"""The plant interface (SPEC §3), in the spirit of ros2_control's hardware interface.
+
+A backend is configured, activated, then read and written once per control tick,
+and deactivated.  Controllers never see a backend: the loop reads a `Reading`,
+hands its measured fields to the controllers and writes their joint-velocity
+command back.  Sim and hardware are equals behind this interface.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from typing import NamedTuple
+
+Joints = tuple[float, float, float, float]  # u1 u2 l1 l2
+
+
+class TrueState(NamedTuple):
+    """Ground truth, for the log only (a hardware backend has none)."""
+
+    x_b: float
+    dx_b: float
+    q: Joints
+    dq: Joints
+
+
+class Reading(NamedTuple):
+    """What the sensors report at one tick: all a controller may use."""
+
+    t: float  # plant time, s
+    q: Joints  # encoder angles, rad
+    dq: Joints  # joint velocities as the plant reports them, rad/s
+    defl: float  # strain-gauge base deflection, m
+    truth: TrueState | None = None
+
+
+class Plant(ABC):
+    """configure → activate → (read, write)* → deactivate."""
+
+    @property
+    @abstractmethod
+    def control_dt(self) -> float:
+        """The control period this backend was configured for, s."""
+
+    @abstractmethod
+    def configure(self) -> None:
+        """Check parameters and prepare; raises PlantError with what to fix."""
+
+    @abstractmethod
+    def activate(self) -> None:
+        """Start from the configured initial state; commands are zero."""
+
+    @abstractmethod
+    def read(self) -> Reading:
+        """The state at the start of the current tick."""
+
+    @abstractmethod
+    def write(self, dq_cmd: Sequence[float]) -> None:
+        """Send joint-velocity commands (4,) rad/s for this tick."""
+
+    @abstractmethod
+    def deactivate(self) -> None:
+        """Zero the commands and release the plant."""

@@ -1,0 +1,108 @@
+"""Headless replay (SPEC §8.1): operator input through a preset on the sim plant.
+
+Runs as fast as the machine allows (no sleeping) and writes one row per control
+tick with the §8.2 columns.  Output is written to a temporary file beside the
+target and renamed at the end, so a failed run leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import ConfigDict, Field
+
+from server.config import apply_overrides
+from server.control.gamepad import NEUTRAL, map_input
+from server.control.modes import preset
+from server.control.pipeline import ControlConfig, Controller
+from server.errors import TrepError
+from server.inputfile import InputTrack
+from server.plant.sim import SimConfig, SimPlant
+from server.signals import LOG_COLUMNS
+from server.telemetry import INT_COLUMNS, N_COLUMNS, state_row
+
+log = logging.getLogger(__name__)
+
+
+class ReplayConfig(ControlConfig):
+    """The controllers' settings plus the sim plant's: what `--set` can change."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sim: SimConfig = Field(default_factory=SimConfig)
+
+
+def make_config(preset_name: str, overrides: Iterable[str] = ()) -> ReplayConfig:
+    """The preset's arm modes on defaults, then the `--set` overrides on top."""
+    base = ReplayConfig(**preset(preset_name))
+    return apply_overrides(base, overrides)
+
+
+Progress = Callable[[int, int], None]
+
+
+def run_replay(
+    track: InputTrack, cfg: ReplayConfig, progress: Progress | None = None
+) -> NDArray[np.float64]:
+    """Simulate; returns the log, shape (ticks, len(LOG_COLUMNS))."""
+    plant = SimPlant(cfg.sim)
+    plant.configure()
+    plant.activate()
+    dt = plant.control_dt
+    ctrl = Controller(cfg, dt)
+    n = math.floor(track.duration / dt + 1e-9) + 1
+    out_log = np.empty((n, N_COLUMNS))
+    times = track.t.tolist()
+    axes = track.axes.tolist()
+    buttons = track.buttons.tolist()
+    icfg = cfg.input
+    nrows, row, cmd = len(times), -1, NEUTRAL
+    every = max(n // 100, 1)
+    for k in range(n):
+        t = k * dt
+        moved = False
+        while row + 1 < nrows and times[row + 1] <= t + 1e-9:
+            row += 1
+            moved = True
+        if moved:
+            cmd = map_input(icfg, axes[row], buttons[row])
+        r = plant.read()
+        out = ctrl.step(r.q, cmd)
+        plant.write(out.dq)
+        out_log[k] = state_row(t, r, out, cmd)
+        if progress is not None and k % every == 0:
+            progress(k, n)
+    plant.deactivate()
+    if progress is not None:
+        progress(n, n)
+    return out_log
+
+
+def write_state_csv(path: Path, data: NDArray[np.float64]) -> None:
+    """Atomically write a §8.2 state log: the target appears only when complete."""
+    import polars as pl  # fast, lossless float formatting; imported only when writing
+
+    cols = {}
+    for i, name in enumerate(LOG_COLUMNS):
+        col = data[:, i]
+        cols[name] = col.astype(np.int64) if name in INT_COLUMNS else col
+    frame = pl.DataFrame(cols)
+    path = path.resolve()
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    except OSError as exc:
+        raise TrepError(f"cannot write to {path.parent}: {exc.strerror}") from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            frame.write_csv(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,43 @@
+"""The one vocabulary of signal names (SPEC §8.2, §8.3), from controller to CSV.
+
+These names are a stable interface: other tools read them.  Append, never rename.
+"""
+
+ARMS = ("u", "l")
+JOINTS = ("u1", "u2", "l1", "l2")
+
+# SPEC §8.2, in this order; more columns may follow them.
+STATE_COLUMNS: tuple[str, ...] = (
+    "t",
+    "x_b",
+    "dx_b",
+    "defl_meas",
+    *(f"q_{j}" for j in JOINTS),
+    *(f"dq_{j}" for j in JOINTS),
+    *(f"dq_cmd_{j}" for j in JOINTS),
+    "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y",
+    "cmd_u_x", "cmd_u_y", "cmd_l_x", "cmd_l_y",
+    "det_j_u", "det_j_l",
+    "sigma_u", "sigma_l",
+    "latch_u", "latch_l",
+    "mismatch_u", "mismatch_l",
+    "deadman",
+    "estop",
+)
+
+# Our additions after the stable block:
+#  stall_*      1 while the arm is commanded but adj(J) u_r = 0 (SC stalled at a singularity)
+#  limit_scale  the single factor (0..1) the limit shaper applied to all four joints
+#  limit_flags  bit mask of the limits that acted this tick (LIMIT_* in control/limits.py)
+EXTRA_COLUMNS: tuple[str, ...] = ("stall_u", "stall_l", "limit_scale", "limit_flags")
+
+LOG_COLUMNS: tuple[str, ...] = STATE_COLUMNS + EXTRA_COLUMNS
+
+N_AXES = 4
+N_BUTTONS = 17
+# SPEC §8.3: operator-input CSV.
+INPUT_COLUMNS: tuple[str, ...] = (
+    "t",
+    *(f"ax{i}" for i in range(N_AXES)),
+    *(f"b{i}" for i in range(N_BUTTONS)),
+)
