@@ -94,15 +94,20 @@ class LimitShaper:
             return Shaped(self.prev, 0.0, LIMIT_ACCEL)
         flags = 0
         s = 1.0
-        # Position: a braking curve toward the nearer limit in the direction of motion.
-        ranges, two_a, dt = self._ranges, 2.0 * cfg.ddq_max, self._dt
+        # Position: a braking curve toward the nearer limit in the direction of motion,
+        # in discrete time: from speed v, slowing by a·dt a tick covers v²/2a + v·dt/2.
+        ranges, a, dt = self._ranges, cfg.ddq_max, self._dt
         for i in range(4):
             di = des[i]
             if di == 0.0:
                 continue
             lo, hi = ranges[i]
             dist = hi - q[i] if di > 0.0 else q[i] - lo
-            allowed = min(math.sqrt(two_a * dist), dist / dt) if dist > 0.0 else 0.0
+            if dist > 0.0:
+                allowed = min(a * (math.sqrt(0.25 * dt * dt + 2.0 * dist / a) - 0.5 * dt),
+                              dist / dt)
+            else:
+                allowed = 0.0
             if allowed < abs(di):
                 s = min(s, allowed / abs(di))
                 flags |= LIMIT_POSITION
@@ -137,7 +142,24 @@ class LimitShaper:
                 flags |= LIMIT_DIRECTION
                 x0, x1, x2, x3 = s * d0 - p0, s * d1 - p1, s * d2 - p2, s * d3 - p3
                 k = dv / max(abs(x0), abs(x1), abs(x2), abs(x3))
-                self.prev = (p0 + k * x0, p1 + k * x1, p2 + k * x2, p3 + k * x3)
-                return Shaped(self.prev, 0.0, flags)
-        self.prev = (s * d0, s * d1, s * d2, s * d3)
-        return Shaped(self.prev, s, flags)
+                out = (p0 + k * x0, p1 + k * x1, p2 + k * x2, p3 + k * x3)
+                return self._keep_inside(q, out, 0.0, flags)
+        return self._keep_inside(q, (s * d0, s * d1, s * d2, s * d3), s, flags)
+
+    def _keep_inside(self, q: tuple[float, ...], dq: tuple[float, float, float, float],
+                     scale: float, flags: int) -> Shaped:
+        """A position limit outranks the acceleration limit: never step past a stop."""
+        k = 1.0
+        for i in range(4):
+            lo, hi = self._ranges[i]
+            nxt = q[i] + dq[i] * self._dt
+            if nxt > hi and dq[i] > 0.0:
+                k = min(k, max(hi - q[i], 0.0) / (dq[i] * self._dt))
+            elif nxt < lo and dq[i] < 0.0:
+                k = min(k, max(q[i] - lo, 0.0) / (-dq[i] * self._dt))
+        if k < 1.0:
+            dq = (k * dq[0], k * dq[1], k * dq[2], k * dq[3])
+            scale *= k
+            flags |= LIMIT_POSITION
+        self.prev = dq
+        return Shaped(dq, scale, flags)

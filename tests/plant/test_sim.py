@@ -1,0 +1,85 @@
+"""The sim backend's lifecycle and its refusal of bad configuration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from server.errors import PlantError
+from server.plant.sim import DEFAULT_MODEL, SimConfig, SimPlant, load_model
+
+
+def test_lifecycle_runs_and_advances_one_control_period_per_write():
+    plant = SimPlant(SimConfig(control_dt=0.002))
+    plant.configure()
+    plant.activate()
+    for _ in range(10):
+        plant.write((0.1, 0.0, 0.0, 0.0))
+    assert plant.read().t == pytest.approx(0.02)
+    plant.deactivate()
+    assert list(plant.data.ctrl) == [0.0] * 4
+    with pytest.raises(PlantError, match="before activate"):
+        plant.write((0.0, 0.0, 0.0, 0.0))
+
+
+def test_control_step_must_be_a_whole_multiple_of_the_physics_step():
+    with pytest.raises(PlantError, match="whole multiple"):
+        SimPlant(SimConfig(control_dt=0.0015)).configure()
+
+
+def test_velocity_servo_lags_the_command_with_about_25hz_bandwidth():
+    plant = SimPlant(SimConfig(q0=(1.0, 1.0, 1.0, 1.0), sensor_noise=False))
+    plant.configure()
+    plant.activate()
+    vel = []
+    for _ in range(100):
+        plant.write((0.0, 0.5, 0.0, 0.0))
+        vel.append(plant.read().truth.dq[1])
+    assert vel[0] < 0.5 * 0.5  # not a perfect velocity source
+    # first-order response, τ = 1/(2π 25) = 6.4 ms: 63 % after ~6 ms
+    k63 = next(i for i, v in enumerate(vel) if v >= 0.5 * 0.632)
+    assert 3 <= k63 + 1 <= 10
+    assert vel[-1] == pytest.approx(0.5, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("control_dt", 0.0, "control_dt"),
+        ("control_dt", float("nan"), "control_dt"),
+        ("x_b0", 1.0, "x_b0"),
+        ("q0", (1.0, 2.0), "q0"),
+        ("model_path", Path("/nonexistent/trep.xml"), "does not exist"),
+        ("bogus", 1, "bogus"),
+    ],
+)
+def test_bad_sim_configuration_names_the_field(field, value, match):
+    with pytest.raises(ValidationError, match=match):
+        SimConfig(**{field: value})
+
+
+def test_bad_model_file_is_a_plant_error(tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body></mujoco>")
+    with pytest.raises(PlantError, match="cannot load model file"):
+        load_model(bad)
+
+
+def test_model_missing_a_sensor_numeric_is_named(tmp_path):
+    text = DEFAULT_MODEL.read_text().replace(
+        '<numeric name="strain_adc_bits" data="12"/>', ""
+    )
+    path = tmp_path / "trep.xml"
+    path.write_text(text)
+    with pytest.raises(PlantError, match="strain_adc_bits"):
+        SimPlant(SimConfig(model_path=path)).configure()
+
+
+def test_model_with_wrong_joints_is_refused(tmp_path):
+    text = DEFAULT_MODEL.read_text().replace('"q_l2"', '"elbow"')
+    path = tmp_path / "trep.xml"
+    path.write_text(text)
+    with pytest.raises(PlantError, match="model joints must be"):
+        SimPlant(SimConfig(model_path=path)).configure()
