@@ -25,6 +25,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check server tests
+	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest
 
 lint: $(STAMP)

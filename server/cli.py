@@ -20,8 +20,7 @@ def _progress_printer(label: str):
         pct = 100 * k // n
         if pct != last[0] and (pct % 10 == 0 or k == n):
             last[0] = pct
-            print(f"\r{label}: {pct:3d}%", end="\n" if k == n else "", file=sys.stderr,
-                  flush=True)
+            print(f"\r{label}: {pct:3d}%", end="\n" if k == n else "", file=sys.stderr, flush=True)
 
     return show
 
@@ -33,8 +32,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     cfg = make_config(args.preset, args.set or [])
     inp = Path(args.input)
     if inp.suffix.lower() == ".mcap":
-        raise TrepError("replaying an MCAP recording needs the recordings feature, which is "
-                        "not built yet; pass an operator-input CSV (SPEC §8.3)")
+        raise TrepError(
+            "replaying an MCAP recording needs the recordings feature, which is "
+            "not built yet; pass an operator-input CSV (SPEC §8.3)"
+        )
     track = read_input_csv(inp)
     out = Path(args.out)
     if not out.parent.is_dir():
@@ -44,9 +45,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     t_sim = time.perf_counter() - t0
     write_state_csv(out, data)
     t_all = time.perf_counter() - t0
-    log.info("replayed %.1f s of input in %.2f s (%.0fx real time; %.2f s simulating), "
-             "%d rows -> %s", track.duration, t_all, track.duration / t_all, t_sim,
-             len(data), out)
+    log.info(
+        "replayed %.1f s of input in %.2f s (%.0fx real time; %.2f s simulating), %d rows -> %s",
+        track.duration,
+        t_all,
+        track.duration / t_all,
+        t_sim,
+        len(data),
+        out,
+    )
     return 0
 
 
@@ -57,14 +64,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("replay", help="replay operator input headless on the sim plant",
-                       description="Feed an operator-input CSV (SPEC §8.3) through a preset on "
-                       "the sim plant, faster than real time; write one row per control tick "
-                       "(SPEC §8.2).")
+    r = sub.add_parser(
+        "replay",
+        help="replay operator input headless on the sim plant",
+        description="Feed an operator-input CSV (SPEC §8.3) through a preset on "
+        "the sim plant, faster than real time; write one row per control tick "
+        "(SPEC §8.2).",
+    )
     r.add_argument("input", help="operator-input CSV: t, ax0..ax3, b0..b16")
     r.add_argument("--preset", required=True, help=f"one of: {', '.join(PRESETS)}")
-    r.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a setting, e.g. sc.b_mode=tracking (repeatable)")
+    r.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a setting, e.g. sc.b_mode=tracking (repeatable)",
+    )
     r.add_argument("--out", required=True, help="output state-log CSV")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     r.set_defaults(func=cmd_replay)
@@ -73,8 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     try:
         return args.func(args)
     except TrepError as exc:

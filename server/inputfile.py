@@ -40,14 +40,17 @@ def read_input_csv(path: Path) -> InputTrack:
         try:
             header = [h.strip() for h in next(reader)]
         except StopIteration:
-            raise InputFileError(f"{path}: empty file; expected a header row "
-                                 f"{','.join(INPUT_COLUMNS)}") from None
+            raise InputFileError(
+                f"{path}: empty file; expected a header row {','.join(INPUT_COLUMNS)}"
+            ) from None
         except (csv.Error, UnicodeDecodeError) as exc:
             raise InputFileError(f"{path}: not a readable CSV file ({exc})") from None
         missing = [c for c in INPUT_COLUMNS if c not in header]
         if missing:
-            raise InputFileError(f"{path}: missing column(s) {', '.join(missing)}; "
-                                 f"SPEC §8.3 needs {','.join(INPUT_COLUMNS)}")
+            raise InputFileError(
+                f"{path}: missing column(s) {', '.join(missing)}; "
+                f"SPEC §8.3 needs {','.join(INPUT_COLUMNS)}"
+            )
         dupes = {c for c in header if header.count(c) > 1}
         if dupes:
             raise InputFileError(f"{path}: duplicate column(s) {', '.join(sorted(dupes))}")
@@ -62,16 +65,21 @@ def read_input_csv(path: Path) -> InputTrack:
                 if not fields or all(not f.strip() for f in fields):
                     continue  # blank line
                 if len(fields) != len(header):
-                    raise InputFileError(f"{path}: data row {n} has {len(fields)} fields, "
-                                         f"the header has {len(header)}")
-                values = [_value(path, n, c, fields[i]) for c, i in zip(INPUT_COLUMNS, idx,
-                                                                         strict=True)]
+                    raise InputFileError(
+                        f"{path}: data row {n} has {len(fields)} fields, "
+                        f"the header has {len(header)}"
+                    )
+                values = [
+                    _value(path, n, c, fields[i]) for c, i in zip(INPUT_COLUMNS, idx, strict=True)
+                ]
                 t = values[0]
                 if t < 0.0:
                     raise InputFileError(f"{path}: data row {n}, column 't': time {t} is negative")
                 if t < last_t:
-                    raise InputFileError(f"{path}: data row {n}, column 't': time goes backwards "
-                                         f"({t} after {last_t})")
+                    raise InputFileError(
+                        f"{path}: data row {n}, column 't': time goes backwards "
+                        f"({t} after {last_t})"
+                    )
                 last_t = t
                 rows.append(values)
         except (csv.Error, UnicodeDecodeError) as exc:
@@ -86,16 +94,19 @@ def _value(path: Path, n: int, col: str, text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise InputFileError(f"{path}: data row {n}, column '{col}': '{text}' is not a number"
-                             ) from None
+        raise InputFileError(
+            f"{path}: data row {n}, column '{col}': '{text}' is not a number"
+        ) from None
     if not math.isfinite(v):
         raise InputFileError(f"{path}: data row {n}, column '{col}': {text} is not finite")
     if col.startswith("ax") and not -1.0 <= v <= 1.0:
-        raise InputFileError(f"{path}: data row {n}, column '{col}': axis value {v} is outside "
-                             "[-1, 1]")
+        raise InputFileError(
+            f"{path}: data row {n}, column '{col}': axis value {v} is outside [-1, 1]"
+        )
     if col.startswith("b") and not 0.0 <= v <= 1.0:
-        raise InputFileError(f"{path}: data row {n}, column '{col}': button value {v} is outside "
-                             "[0, 1]")
+        raise InputFileError(
+            f"{path}: data row {n}, column '{col}': button value {v} is outside [0, 1]"
+        )
     return v
 
 

@@ -14,8 +14,19 @@ from server.signals import LOG_COLUMNS
 N_COLUMNS = len(LOG_COLUMNS)
 # Columns that hold whole numbers (flags, signs): written as integers in CSV.
 INT_COLUMNS = frozenset(
-    {"sigma_u", "sigma_l", "latch_u", "latch_l", "mismatch_u", "mismatch_l", "deadman", "estop",
-     "stall_u", "stall_l", "limit_flags"}
+    {
+        "sigma_u",
+        "sigma_l",
+        "latch_u",
+        "latch_l",
+        "mismatch_u",
+        "mismatch_l",
+        "deadman",
+        "estop",
+        "stall_u",
+        "stall_l",
+        "limit_flags",
+    }
 )
 
 

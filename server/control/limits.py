@@ -104,8 +104,9 @@ class LimitShaper:
             lo, hi = ranges[i]
             dist = hi - q[i] if di > 0.0 else q[i] - lo
             if dist > 0.0:
-                allowed = min(a * (math.sqrt(0.25 * dt * dt + 2.0 * dist / a) - 0.5 * dt),
-                              dist / dt)
+                allowed = min(
+                    a * (math.sqrt(0.25 * dt * dt + 2.0 * dist / a) - 0.5 * dt), dist / dt
+                )
             else:
                 allowed = 0.0
             if allowed < abs(di):
@@ -146,8 +147,9 @@ class LimitShaper:
                 return self._keep_inside(q, out, 0.0, flags)
         return self._keep_inside(q, (s * d0, s * d1, s * d2, s * d3), s, flags)
 
-    def _keep_inside(self, q: tuple[float, ...], dq: tuple[float, float, float, float],
-                     scale: float, flags: int) -> Shaped:
+    def _keep_inside(
+        self, q: tuple[float, ...], dq: tuple[float, float, float, float], scale: float, flags: int
+    ) -> Shaped:
         """A position limit outranks the acceleration limit: never step past a stop."""
         k = 1.0
         for i in range(4):

@@ -157,8 +157,9 @@ def arm_kin(p: ArmParams, q1: float, q2: float) -> ArmKin:
     l1, l2, k1, k2 = p.l1, p.l2, p.c1, p.c2
     x = l1 * c1 + l2 * c12
     y = l1 * s1 + l2 * s12
-    return ArmKin(x, y, -y, -l2 * s12, x, l2 * c12, l1 * l2 * math.sin(q2),
-                  -k1 * s1 - k2 * s12, -k2 * s12)
+    return ArmKin(
+        x, y, -y, -l2 * s12, x, l2 * c12, l1 * l2 * math.sin(q2), -k1 * s1 - k2 * s12, -k2 * s12
+    )
 
 
 def sgn(x: float) -> int:

@@ -33,6 +33,4 @@ def preset(name: str) -> dict[str, ArmMode]:
     try:
         return PRESETS[name]
     except KeyError:
-        raise ConfigError(
-            f"unknown preset '{name}'; known presets: {', '.join(PRESETS)}"
-        ) from None
+        raise ConfigError(f"unknown preset '{name}'; known presets: {', '.join(PRESETS)}") from None

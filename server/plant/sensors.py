@@ -22,7 +22,7 @@ def model_numeric(model: mujoco.MjModel, name: str) -> float:
         data = model.numeric(name).data
     except KeyError:
         raise PlantError(
-            f"model file lacks <numeric name=\"{name}\"> in its <custom> section"
+            f'model file lacks <numeric name="{name}"> in its <custom> section'
         ) from None
     if len(data) != 1 or not math.isfinite(float(data[0])):
         raise PlantError(f"model numeric '{name}' must be one finite number, got {list(data)}")

@@ -154,8 +154,10 @@ class SimPlant(Plant):
         mujoco.mj_step(self.model, self.data, self._nsub)
         # MuJoCo resets the state (time back to 0) when the accelerations blow up.
         if not self.data.time > t_before:
-            raise PlantError("simulation diverged and MuJoCo reset it; check the model file "
-                             "(timestep, gains) and the commands")
+            raise PlantError(
+                "simulation diverged and MuJoCo reset it; check the model file "
+                "(timestep, gains) and the commands"
+            )
 
     def deactivate(self) -> None:
         self.data.ctrl[:] = 0.0

@@ -58,8 +58,14 @@ def test_mapping_is_configurable():
 
 @pytest.mark.parametrize(
     "kw",
-    [{"deadzone": 1.5}, {"speed": -1.0}, {"speed": float("nan")}, {"deadman_button": 17},
-     {"upper_axes": (0, 4)}, {"deadman_button": 1}],
+    [
+        {"deadzone": 1.5},
+        {"speed": -1.0},
+        {"speed": float("nan")},
+        {"deadman_button": 17},
+        {"upper_axes": (0, 4)},
+        {"deadman_button": 1},
+    ],
 )
 def test_bad_input_configuration_is_refused(kw):
     with pytest.raises(ValidationError):

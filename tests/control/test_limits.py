@@ -64,7 +64,8 @@ def test_direction_jump_is_reported_and_stays_within_acceleration_limit():
     s = _settled((2.0, 0.0, 0.0, 0.0))
     out = s.shape(MID, (0.0, 2.0, 0.0, 0.0))
     assert out.flags & LIMIT_DIRECTION
-    assert max(abs(a - b) for a, b in zip(out.dq, (2.0, 0.0, 0.0, 0.0), strict=True)) <= 0.03 + 1e-12
+    step = max(abs(a - b) for a, b in zip(out.dq, (2.0, 0.0, 0.0, 0.0), strict=True))
+    assert step <= 0.03 + 1e-12
 
 
 def test_position_limit_slows_down_then_stops_all_joints():

@@ -82,8 +82,9 @@ def test_scalar_twin_equals_vectorised_model():
         assert k.det == pytest.approx(am.det_j(P, (q1, q2)), abs=1e-16)
         np.testing.assert_allclose((k.hbm1, k.hbm2), am.h_bm(P, (q1, q2)), atol=1e-15)
         u = RNG.normal(size=2)
-        np.testing.assert_allclose(k.adj_mul(*u), am.adjugate(am.jacobian(P, (q1, q2))) @ u,
-                                   atol=1e-15)
+        np.testing.assert_allclose(
+            k.adj_mul(*u), am.adjugate(am.jacobian(P, (q1, q2))) @ u, atol=1e-15
+        )
 
 
 def test_h_bm_is_derivative_of_mass_moment():

@@ -30,8 +30,13 @@ def test_tip_moves_exactly_along_sigma_sgn_det_u(mode):
         expected = out.sigma * np.sign(kin.det) * v / np.linalg.norm(v)
         assert np.allclose(tip / np.linalg.norm(tip), expected, atol=1e-9)
         assert np.linalg.norm(tip) == pytest.approx(
-            abs(kin.det) * (cfg.b0 * np.linalg.norm(v) if mode == "constant" else
-                            np.linalg.norm(tip) / abs(kin.det)))
+            abs(kin.det)
+            * (
+                cfg.b0 * np.linalg.norm(v)
+                if mode == "constant"
+                else np.linalg.norm(tip) / abs(kin.det)
+            )
+        )
 
 
 def test_constant_b_tip_speed_is_b0_nu_det():
@@ -55,7 +60,7 @@ def test_tracking_b_follows_command_speed_away_from_singularities_and_caps_near_
 
 def test_home_is_singular_and_sgn0_keeps_initial_sigma_so_the_arm_can_leave():
     kin = arm_kin(P, *HOME)
-    out, st = sc_step(SCConfig(), True, SCState(), kin, 0.0, -0.05)  # pull back along -y
+    out, _st = sc_step(SCConfig(), True, SCState(), kin, 0.0, -0.05)  # pull back along -y
     assert kin.det == 0.0 and out.sigma == 1
     assert abs(out.dq2) > 0.1  # self-motion out of the singularity
     assert not out.stalled and not out.mismatch
@@ -64,8 +69,11 @@ def test_home_is_singular_and_sgn0_keeps_initial_sigma_so_the_arm_can_leave():
 def test_command_in_range_of_singular_j_stalls_and_says_so():
     kin = arm_kin(P, *HOME)  # stretched along +y: J's range is the x direction
     out, _ = sc_step(SCConfig(), True, SCState(), kin, 0.05, 0.0)
-    assert out.stalled and out.dq1 == pytest.approx(0.0, abs=1e-12) and out.dq2 == pytest.approx(
-        0.0, abs=1e-12)
+    assert (
+        out.stalled
+        and out.dq1 == pytest.approx(0.0, abs=1e-12)
+        and out.dq2 == pytest.approx(0.0, abs=1e-12)
+    )
 
 
 def test_sign_is_latched_for_the_command_and_released_by_interruption():

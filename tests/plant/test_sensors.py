@@ -35,11 +35,12 @@ def test_strain_gauge_noise_is_filtered_white_noise_of_sigma_10um():
 
 
 def test_strain_gauge_has_100hz_first_order_lag():
-    g = StrainGauge(SensorParams(strain_noise_sigma=0.0, strain_adc_bits=24), 1e-4,
-                    np.random.default_rng(0))
+    g = StrainGauge(
+        SensorParams(strain_noise_sigma=0.0, strain_adc_bits=24), 1e-4, np.random.default_rng(0)
+    )
     g.reset(0.0)
     tau = 1 / (2 * math.pi * 100)
-    ys = [g.measure(0.001) for _ in range(int(round(tau / 1e-4)))]
+    ys = [g.measure(0.001) for _ in range(round(tau / 1e-4))]
     assert ys[-1] == pytest.approx(0.001 * (1 - math.exp(-1)), rel=0.01)  # 63 % after τ
 
 

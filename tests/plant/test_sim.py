@@ -68,9 +68,7 @@ def test_bad_model_file_is_a_plant_error(tmp_path):
 
 
 def test_model_missing_a_sensor_numeric_is_named(tmp_path):
-    text = DEFAULT_MODEL.read_text().replace(
-        '<numeric name="strain_adc_bits" data="12"/>', ""
-    )
+    text = DEFAULT_MODEL.read_text().replace('<numeric name="strain_adc_bits" data="12"/>', "")
     path = tmp_path / "trep.xml"
     path.write_text(text)
     with pytest.raises(PlantError, match="strain_adc_bits"):

@@ -1,0 +1,184 @@
+"""`trep replay` end to end (SPEC §8.1–§8.3), including every bad-input case."""
+
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from server.cli import main
+from server.demo import track_from_segments
+from server.inputfile import write_input_csv
+from server.signals import INPUT_COLUMNS, STATE_COLUMNS
+
+Z = (0.0, 0.0, 0.0, 0.0)
+SHORT = [(0.1, Z, False), (0.4, (0.0, 0.8, 0.0, 0.0), True), (0.2, Z, False)]
+
+
+@pytest.fixture
+def good_input(tmp_path: Path) -> Path:
+    path = tmp_path / "input.csv"
+    write_input_csv(path, track_from_segments(SHORT))
+    return path
+
+
+def _rows(path: Path) -> list[list[str]]:
+    with path.open(newline="") as fh:
+        return list(csv.reader(fh))
+
+
+def test_replay_writes_one_row_per_tick_with_every_column(good_input, tmp_path):
+    out = tmp_path / "out.csv"
+    assert main(["replay", str(good_input), "--preset", "sc", "--out", str(out), "-q"]) == 0
+    rows = _rows(out)
+    header = rows[0]
+    assert tuple(header[: len(STATE_COLUMNS)]) == STATE_COLUMNS
+    data = np.array(rows[1:], dtype=float)
+    duration = float(_rows(good_input)[-1][0])
+    assert len(data) == math.floor(duration / 0.001 + 1e-9) + 1
+    np.testing.assert_allclose(np.diff(data[:, 0]), 0.001, atol=1e-12)
+    # both arms start at home
+    np.testing.assert_allclose(data[0, 4:8], [math.pi / 2, 0.0, math.pi / 2, 0.0])
+    col = {n: i for i, n in enumerate(header)}
+    assert np.max(np.abs(data[:, col["dq_u2"]])) > 0.1  # the arm moved
+    assert set(np.unique(data[:, col["deadman"]])) == {0.0, 1.0}
+
+
+def test_replay_is_reproducible_with_the_same_seed(good_input, tmp_path):
+    a, b, c = tmp_path / "a.csv", tmp_path / "b.csv", tmp_path / "c.csv"
+    main(["replay", str(good_input), "--preset", "sc", "--out", str(a), "-q"])
+    main(["replay", str(good_input), "--preset", "sc", "--out", str(b), "-q"])
+    main(
+        ["replay", str(good_input), "--preset", "sc", "--out", str(c), "-q", "--set", "sim.seed=5"]
+    )
+    assert a.read_bytes() == b.read_bytes()
+    assert a.read_bytes() != c.read_bytes()  # the sensor noise differs
+
+
+def test_installed_console_script_runs(good_input, tmp_path):
+    trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
+    out = tmp_path / "out.csv"
+    proc = subprocess.run(
+        [trep, "replay", str(good_input), "--preset", "dls", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "100%" in proc.stderr  # progress shown
+    assert "real time" in proc.stderr
+    assert out.is_file()
+
+
+@pytest.mark.parametrize("preset", ["sc", "sc-nolatch", "dls", "jinv"])
+def test_every_issue2_preset_runs(preset, good_input, tmp_path):
+    out = tmp_path / "o.csv"
+    assert main(["replay", str(good_input), "--preset", preset, "--out", str(out), "-q"]) == 0
+
+
+def _write(path: Path, header: list[str], rows: list[list[str]]) -> Path:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return path
+
+
+def _row(t: float, **vals: str) -> list[str]:
+    r = {c: "0" for c in INPUT_COLUMNS}
+    r["t"] = str(t)
+    r.update(vals)
+    return [r[c] for c in INPUT_COLUMNS]
+
+
+BAD_INPUTS = {
+    "missing column": (
+        [c for c in INPUT_COLUMNS if c != "ax3"],
+        [_row(0.0)[:4] + _row(0.0)[5:]],
+        "ax3",
+    ),
+    "non-numeric": (
+        list(INPUT_COLUMNS),
+        [_row(0.0), _row(0.1, ax1="abc")],
+        r"row 2, column 'ax1': 'abc' is not a number",
+    ),
+    "nan": (list(INPUT_COLUMNS), [_row(0.0), _row(0.1, b4="nan")], r"row 2, column 'b4'.*finite"),
+    "infinite": (list(INPUT_COLUMNS), [_row(0.0, ax0="inf")], r"row 1, column 'ax0'"),
+    "time backwards": (
+        list(INPUT_COLUMNS),
+        [_row(0.0), _row(0.5), _row(0.2)],
+        r"row 3, column 't': time goes backwards",
+    ),
+    "negative time": (list(INPUT_COLUMNS), [_row(-1.0)], r"row 1, column 't'.*negative"),
+    "axis out of range": (list(INPUT_COLUMNS), [_row(0.0, ax2="1.5")], r"column 'ax2'.*\[-1, 1\]"),
+    "button out of range": (list(INPUT_COLUMNS), [_row(0.0, b16="2")], r"column 'b16'"),
+    "short row": (list(INPUT_COLUMNS), [_row(0.0)[:10]], r"row 1 has 10 fields"),
+    "no rows": (list(INPUT_COLUMNS), [], "no data rows"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUTS), ids=list(BAD_INPUTS))
+def test_bad_input_file_names_the_problem_and_writes_nothing(case, tmp_path, capsys):
+    header, rows, message = BAD_INPUTS[case]
+    inp = _write(tmp_path / "bad.csv", header, rows)
+    out = tmp_path / "out.csv"
+    assert main(["replay", str(inp), "--preset", "sc", "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert __import__("re").search(message, err), err
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["bad.csv"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--preset", "nope"], "unknown preset 'nope'; known presets: sc, sc-nolatch, dls, jinv"),
+        (["--preset", "sc", "--set", "sc.bogus=1"], "unknown --set key 'sc.bogus'; known keys:"),
+        (["--preset", "sc", "--set", "sc.b0=-3"], r"sc.b0: Input should be greater than 0"),
+        (["--preset", "sc", "--set", "sc.b_mode=fast"], r"sc.b_mode"),
+        (["--preset", "sc", "--set", "limits.dq_max=NaN"], r"limits.dq_max"),
+        (["--preset", "sc", "--set", "input.deadzone"], r"--set expects key=value"),
+        (["--preset", "sc", "--set", "sim.control_dt=0.0015"], r"whole multiple"),
+    ],
+)
+def test_bad_options_name_the_key_and_write_nothing(args, message, good_input, tmp_path, capsys):
+    out = tmp_path / "out.csv"
+    assert main(["replay", str(good_input), *args, "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert __import__("re").search(message, err), err
+    assert not out.exists()
+
+
+def test_missing_input_file_and_output_folder_are_clear(tmp_path, good_input, capsys):
+    assert (
+        main(
+            [
+                "replay",
+                str(tmp_path / "none.csv"),
+                "--preset",
+                "sc",
+                "--out",
+                str(tmp_path / "o.csv"),
+            ]
+        )
+        == 2
+    )
+    assert "cannot open input file" in capsys.readouterr().err
+    assert (
+        main(["replay", str(good_input), "--preset", "sc", "--out", str(tmp_path / "no" / "o.csv")])
+        == 2
+    )
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_not_a_csv_is_refused(tmp_path, capsys):
+    inp = tmp_path / "x.csv"
+    inp.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00binary")
+    assert main(["replay", str(inp), "--preset", "sc", "--out", str(tmp_path / "o.csv")]) == 2
+    assert "x.csv" in capsys.readouterr().err
