@@ -14,13 +14,20 @@ log = logging.getLogger("trep")
 
 
 def _progress_printer(label: str):
+    """Progress on stderr: one updating line on a terminal, a line per quarter elsewhere."""
+    tty = sys.stderr.isatty()
+    step = 5 if tty else 25
     last = [-1]
 
     def show(k: int, n: int) -> None:
         pct = 100 * k // n
-        if pct != last[0] and (pct % 10 == 0 or k == n):
-            last[0] = pct
+        if pct == last[0] or (pct % step and k != n):
+            return
+        last[0] = pct
+        if tty:
             print(f"\r{label}: {pct:3d}%", end="\n" if k == n else "", file=sys.stderr, flush=True)
+        else:
+            print(f"{label}: {pct:3d}%", file=sys.stderr, flush=True)
 
     return show
 

@@ -100,6 +100,9 @@ def write_state_csv(path: Path, data: NDArray[np.float64]) -> None:
     except OSError as exc:
         raise TrepError(f"cannot write to {path.parent}: {exc.strerror}") from None
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a log is an ordinary file
         with os.fdopen(fd, "wb") as fh:
             frame.write_csv(fh)
         os.replace(tmp, path)

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from server.control.model import HOME, ArmParams, PlantParams
 from server.errors import PlantError
 from server.plant.base import Plant, Reading, TrueState
-from server.plant.sensors import Encoders, SensorParams, StrainGauge
+from server.plant.sensors import SensorParams, StrainGauge
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
 JOINT_NAMES = ("x_b", "q_u1", "q_u2", "q_l1", "q_l2")
@@ -124,7 +124,7 @@ class SimPlant(Plant):
         d.qpos[1:5] = self.config.q0
         d.ctrl[:] = 0.0
         mujoco.mj_forward(m, d)
-        self._encoders = Encoders(self.sensors)
+        self._quantum = self.sensors.encoder_quantum
         rng = np.random.default_rng(self.config.seed)
         self._gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
         self._gauge.reset(self.config.x_b0)
@@ -134,15 +134,17 @@ class SimPlant(Plant):
         self._active = True
 
     def read(self) -> Reading:
-        x_b, *q = self._qpos.tolist()
-        dx_b, *dq = self._qvel.tolist()
-        q, dq = tuple(q), tuple(dq)
+        x_b, q1, q2, q3, q4 = self._qpos.tolist()
+        dx_b, v1, v2, v3, v4 = self._qvel.tolist()
+        k = self._quantum  # encoders: whole counts (Encoders.measure, unrolled)
+        q_meas = (round(q1 / k) * k, round(q2 / k) * k, round(q3 / k) * k, round(q4 / k) * k)
+        dq = (v1, v2, v3, v4)
         return Reading(
             self.data.time,
-            self._encoders.measure(q),
+            q_meas,
             dq,
             self._gauge.measure(x_b),
-            TrueState(x_b, dx_b, q, dq),
+            TrueState(x_b, dx_b, (q1, q2, q3, q4), dq),
         )
 
     def write(self, dq_cmd: Sequence[float]) -> None:
