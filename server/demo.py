@@ -37,7 +37,26 @@ SINGULARITY: list[Segment] = [
 ]
 
 
-def track_from_segments(segments: Sequence[Segment], rate: float = RATE_HZ) -> InputTrack:
+# The paper's manoeuvre (Fig. 4, "upper arm locus"): from home, a few strokes of
+# the stick drawing a loop, then the stick released with the deadman held while
+# the base settles (vibration suppression acts here), then let go.
+LOCUS: list[Segment] = [
+    (0.5, (0.0, 0.0, 0.0, 0.0), False),
+    (0.3, (0.0, 0.0, 0.0, 0.0), True),
+    (1.2, (0.0, 0.8, 0.0, 0.0), True),
+    (1.0, (0.7, 0.0, 0.0, 0.0), True),
+    (1.0, (0.0, -0.6, 0.0, 0.0), True),
+    (1.0, (-0.7, 0.3, 0.0, 0.0), True),
+    (0.8, (0.4, 0.4, 0.0, 0.0), True),
+    (8.0, (0.0, 0.0, 0.0, 0.0), True),  # free decay to 5 % takes ~6.7 s
+    (0.5, (0.0, 0.0, 0.0, 0.0), False),
+]
+LOCUS_RELEASE_S = 5.8  # the stick starts back to centre here (deadman still held)
+
+
+def track_from_segments(
+    segments: Sequence[Segment], rate: float = RATE_HZ, jitter: float = 0.0, seed: int = 0
+) -> InputTrack:
     ends = np.cumsum([s[0] for s in segments])
     t = np.arange(0.0, ends[-1] + 0.5 / rate, 1.0 / rate)
     t[-1] = min(t[-1], ends[-1])
@@ -51,6 +70,15 @@ def track_from_segments(segments: Sequence[Segment], rate: float = RATE_HZ) -> I
         axes[sel] = prev + w * (np.asarray(ax) - prev)
         buttons[sel, DEADMAN] = 1.0 if dm else 0.0
         prev, start = np.asarray(ax, dtype=float), end
+    if jitter > 0.0:
+        # A hand on a stick: slow wobble (~3 Hz) while the stick is off centre.
+        rng = np.random.default_rng(seed)
+        k = max(int(rate / 3), 1)
+        wobble = np.convolve(rng.standard_normal(len(t) + k), np.ones(k) / np.sqrt(k), "same")
+        moving = np.linalg.norm(axes[:, :2], axis=1) > 0.1
+        axes[:, 1] += jitter * wobble[: len(t)] * moving
+        axes[:, 0] += jitter * np.roll(wobble, k // 2)[: len(t)] * moving
+        axes = np.clip(axes, -1.0, 1.0)
     return InputTrack(t=np.round(t, 6), axes=np.round(axes, 6), buttons=buttons)
 
 
@@ -69,13 +97,16 @@ def long_track(minutes: float = 5.0, seed: int = 1) -> InputTrack:
     return track_from_segments(segs)
 
 
-SHIPPED = {"demo-input.csv": SINGULARITY}
+SHIPPED: dict[str, tuple[list[Segment], float]] = {
+    "demo-input.csv": (SINGULARITY, 0.0),
+    "paper-input.csv": (LOCUS, 0.05),
+}
 
 
 def main() -> None:
     here = Path(__file__).with_name("data")
-    for name, segs in SHIPPED.items():
-        write_input_csv(here / name, track_from_segments(segs))
+    for name, (segs, jitter) in SHIPPED.items():
+        write_input_csv(here / name, track_from_segments(segs, jitter=jitter))
         print(f"wrote {here / name}")
 
 

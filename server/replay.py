@@ -74,7 +74,7 @@ def run_replay(
         if moved:
             cmd = map_input(icfg, axes[row], buttons[row])
         r = plant.read()
-        out = ctrl.step(r.q, cmd)
+        out = ctrl.step(r.q, r.dq, r.defl, cmd)
         plant.write(out.dq)
         out_log[k] = state_row(t, r, out, cmd)
         if progress is not None and k % every == 0:

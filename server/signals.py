@@ -39,7 +39,14 @@ STATE_COLUMNS: tuple[str, ...] = (
 #  stall_*      1 while the arm is commanded but adj(J) u_r = 0 (SC stalled at a singularity)
 #  limit_scale  the single factor (0..1) the limit shaper applied to all four joints
 #  limit_flags  bit mask of the limits that acted this tick (LIMIT_* in control/limits.py)
-EXTRA_COLUMNS: tuple[str, ...] = ("stall_u", "stall_l", "limit_scale", "limit_flags")
+#  vs_u, vs_l   1 while that arm suppresses vibration
+#  rns_singular 1 while a reactionless or suppressing arm is at its algorithmic
+#               singularity (H_bm ≈ 0: it cannot produce x-momentum)
+#  xb_est, dxb_est  the controller's base-state observer (from the strain gauge)
+EXTRA_COLUMNS: tuple[str, ...] = (
+    "stall_u", "stall_l", "limit_scale", "limit_flags",
+    "vs_u", "vs_l", "rns_singular", "xb_est", "dxb_est",
+)  # fmt: skip
 
 LOG_COLUMNS: tuple[str, ...] = STATE_COLUMNS + EXTRA_COLUMNS
 

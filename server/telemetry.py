@@ -26,6 +26,9 @@ INT_COLUMNS = frozenset(
         "stall_u",
         "stall_l",
         "limit_flags",
+        "vs_u",
+        "vs_l",
+        "rns_singular",
     }
 )
 
@@ -52,4 +55,5 @@ def state_row(t: float, r: Reading, out: TickOutput, cmd: OperatorCommand) -> tu
         cmd.deadman, out.estop,
         u.stalled, lo.stalled,
         out.scale, out.flags,
+        out.vs_u, out.vs_l, out.rns_singular, out.xb_est, out.dxb_est,
     )  # fmt: skip

@@ -6,30 +6,13 @@ import json
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-import numpy as np
 import pytest
 
+from server.analysis import Log
 from server.demo import Segment, track_from_segments
 from server.replay import make_config, run_replay
-from server.signals import LOG_COLUMNS
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-
-
-class Log:
-    """A replay log with columns as attributes: log.q_u2, log.det_j_u, ..."""
-
-    def __init__(self, data: np.ndarray) -> None:
-        self.data = data
-
-    def __getattr__(self, name: str) -> np.ndarray:
-        try:
-            return self.data[:, LOG_COLUMNS.index(name)]
-        except ValueError:
-            raise AttributeError(name) from None
-
-    def __len__(self) -> int:
-        return len(self.data)
 
 
 def replay(segments: Sequence[Segment], preset: str = "sc", overrides: Iterable[str] = ()) -> Log:

@@ -1,4 +1,18 @@
-"""Per-arm roles, IK choices and the named presets of SPEC §4.4."""
+"""Per-arm roles, their legal combinations and the named presets (SPEC §4.4).
+
+Roles:
+- `teleop`: follows the operator's stick through its IK method (`ik`); optionally
+  projected onto its own reaction null space (`rns`, single-arm reactionless)
+  and with vibration suppression layered on (`vs`).
+- `hold`: zero joint velocity (the servos hold the posture).
+- `mirror` (lower arm only): mirrors the upper arm about the y-axis.
+- `compensate` (lower arm only): cancels the upper arm's coupling momentum.
+- `suppress`: damps the base vibration with this arm, all the time.
+
+`vs` on a teleop arm: `released` suppresses only while the stick is released
+(the paper's JEMRMS/SFA-like use, preset vs-upper); `always` suppresses through
+the range of H_bmᵀ all the time and leaves the null space to the operator.
+"""
 
 from __future__ import annotations
 
@@ -8,24 +22,91 @@ from pydantic import BaseModel, ConfigDict
 
 from server.errors import ConfigError
 
-Role = Literal["teleop", "hold"]
+Role = Literal["teleop", "hold", "mirror", "compensate", "suppress"]
 IK = Literal["sc", "dls", "jinv"]
+VSLayer = Literal["off", "released", "always"]
 
 
 class ArmMode(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     role: Role = "hold"
-    ik: IK = "sc"  # used when role is teleop
-    latch: bool = True  # SC sign latch
+    ik: IK = "sc"  # for teleop
+    latch: bool = True  # SC sign latch, for teleop with ik = sc
+    rns: bool = False  # teleop: project onto this arm's reaction null space
+    vs: VSLayer = "off"  # teleop: vibration suppression layered on
+
+    def suppresses(self) -> bool:
+        return self.role == "suppress" or (self.role == "teleop" and self.vs != "off")
 
 
-# Each preset names the modes of the two arms; everything else keeps its setting.
+def check_modes(upper: ArmMode, lower: ArmMode) -> None:
+    """Refuse combinations that cannot work, saying why."""
+    for name, m in (("upper", upper), ("lower", lower)):
+        if m.role != "teleop" and (m.rns or m.vs != "off"):
+            raise ConfigError(
+                f"{name} arm: 'rns' and 'vs' apply only to a teleop arm, not to role '{m.role}'"
+            )
+        if m.rns and m.vs == "always":
+            raise ConfigError(
+                f"{name} arm: 'rns' with vs 'always' leaves the operator nothing "
+                "(both use the null space); choose one"
+            )
+    if upper.role in ("mirror", "compensate"):
+        raise ConfigError(
+            f"upper arm cannot '{upper.role}': that role follows the upper arm, so "
+            "only the lower arm can take it"
+        )
+    if lower.role in ("mirror", "compensate") and upper.role not in ("teleop", "suppress"):
+        raise ConfigError(
+            f"lower arm '{lower.role}' needs a moving upper arm (teleop or "
+            f"suppress), not '{upper.role}'"
+        )
+    if upper.suppresses() and lower.suppresses():
+        raise ConfigError(
+            "only one arm may suppress vibration at a time (two would add their gains)"
+        )
+    if lower.role == "compensate" and upper.suppresses():
+        raise ConfigError(
+            "lower arm 'compensate' would cancel the upper arm's vibration "
+            "suppression; use lower 'hold' or make the lower arm the suppressor"
+        )
+    if lower.role == "mirror" and upper.suppresses():
+        raise ConfigError(
+            "lower arm 'mirror' would cancel the upper arm's vibration "
+            "suppression; use lower 'hold'"
+        )
+
+
+def _teleop(**kw) -> ArmMode:
+    return ArmMode(role="teleop", **kw)
+
+
+HOLD = ArmMode()
+
+# Each preset names the modes of the two arms; every other setting keeps its value.
 PRESETS: dict[str, dict[str, ArmMode]] = {
-    "sc": {"upper": ArmMode(role="teleop", ik="sc", latch=True), "lower": ArmMode()},
-    "sc-nolatch": {"upper": ArmMode(role="teleop", ik="sc", latch=False), "lower": ArmMode()},
-    "dls": {"upper": ArmMode(role="teleop", ik="dls"), "lower": ArmMode()},
-    "jinv": {"upper": ArmMode(role="teleop", ik="jinv"), "lower": ArmMode()},
+    "sc": {"upper": _teleop(), "lower": HOLD},
+    "sc-nolatch": {"upper": _teleop(latch=False), "lower": HOLD},
+    "dls": {"upper": _teleop(ik="dls"), "lower": HOLD},
+    "jinv": {"upper": _teleop(ik="jinv"), "lower": HOLD},
+    "reactionless-single": {"upper": _teleop(rns=True), "lower": HOLD},
+    "reactionless-dual": {"upper": _teleop(), "lower": ArmMode(role="compensate")},
+    "symmetric": {"upper": _teleop(), "lower": ArmMode(role="mirror")},
+    "vs-upper": {"upper": _teleop(vs="released"), "lower": HOLD},
+    "vs-lower": {"upper": _teleop(), "lower": ArmMode(role="suppress")},
+}
+
+PRESET_HELP = {
+    "sc": "upper arm SC with the sign latch; lower arm holds",
+    "sc-nolatch": "SC re-evaluating the sign every tick (chatters at singularities)",
+    "dls": "baseline: damped least squares with variable damping",
+    "jinv": "baseline: inverse Jacobian with joint-speed clamping",
+    "reactionless-single": "upper arm SC projected on its reaction null space",
+    "reactionless-dual": "upper arm SC; lower arm cancels its reaction",
+    "symmetric": "upper arm SC; lower arm mirrors it about the y-axis",
+    "vs-upper": "upper arm SC; suppresses vibration whenever the stick is released",
+    "vs-lower": "upper arm SC; lower arm suppresses vibration all the time",
 }
 
 

@@ -8,8 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from server.analysis import Log, direction_error_deg
 from server.control import model as am
-from tests.conftest import Log, replay, report
+from tests.conftest import replay, report
 
 P = am.ArmParams()
 Z = (0.0, 0.0, 0.0, 0.0)
@@ -38,17 +39,8 @@ def _tip_cmd(log: Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return tip, cmd, moving
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    c = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
 def _direction_error(log: Log, expect_sc_sign: bool) -> np.ndarray:
-    tip, cmd, moving = _tip_cmd(log)
-    if expect_sc_sign:  # SC promises σ·sgn(det J)·u_r, which is −u_r under a mismatch
-        s = log.sigma_u * np.where(log.det_j_u == 0, 1.0, np.sign(log.det_j_u))
-        cmd = cmd * s[:, None]
-    return _angle_deg(tip[moving], cmd[moving])
+    return direction_error_deg(log, sc_sign=expect_sc_sign)
 
 
 @pytest.fixture(scope="module")

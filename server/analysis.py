@@ -1,0 +1,105 @@
+"""Figures of merit measured from a state log (§8.2 columns), shared by the test
+suite and `trep experiments` so that both report the same numbers."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from server.control import model as am
+from server.signals import LOG_COLUMNS
+
+Array = NDArray[np.float64]
+
+
+class Log(Mapping[str, Array]):
+    """A state log by column name: log["q_u2"], or log.q_u2."""
+
+    def __init__(self, data: Array, columns: tuple[str, ...] = LOG_COLUMNS) -> None:
+        self.data = data
+        self._index = {c: i for i, c in enumerate(columns)}
+
+    def __getitem__(self, name: str) -> Array:
+        return self.data[:, self._index[name]]
+
+    def __getattr__(self, name: str) -> Array:
+        try:
+            return self.data[:, self.__dict__["_index"][name]]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __iter__(self):
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+def release_time(log: Log, after: float, arm: str = "u") -> float:
+    """First tick at or after `after` s where the arm's tip command is zero."""
+    t = log.t
+    idx = np.where((t >= after) & (np.hypot(log[f"cmd_{arm}_x"], log[f"cmd_{arm}_y"]) == 0))[0]
+    if len(idx) == 0:
+        raise ValueError(f"the {arm} command is never released after t = {after}")
+    return float(t[idx[0]])
+
+
+def settle_time(
+    log: Log, t0: float, t1: float | None = None, frac: float = 0.05, lookback: float = 0.6
+) -> tuple[float, float]:
+    """(amplitude, settle time) of the base after t0.
+
+    amplitude = peak |x_b| in [t0 − lookback, t0 + 0.3] (the vibration at release);
+    settle time = from t0 to the last tick in [t0, t1) where |x_b| exceeds frac of
+    it.  t1 (default: end of log) bounds the window, e.g. before the deadman drops.
+    """
+    t, x = log.t, np.abs(log.x_b)
+    t1 = float(t[-1]) + 1e-9 if t1 is None else t1
+    amp = float(np.max(x[(t >= t0 - lookback) & (t < t0 + 0.3)]))
+    win = (t >= t0) & (t < t1)
+    above = np.where(win & (x > frac * amp))[0]
+    return amp, (float(t[above[-1]]) - t0 if len(above) else 0.0)
+
+
+def peak_deflection(log: Log, t0: float = 0.0, t1: float = np.inf) -> float:
+    sel = (log.t >= t0) & (log.t < t1)
+    return float(np.max(np.abs(log.x_b[sel])))
+
+
+def joint_travel(log: Log, arm: str = "u") -> float:
+    """Total joint-angle travel of one arm, rad (did it really move?)."""
+    return float(np.sum(np.abs(np.diff(log[f"q_{arm}1"]))) +
+                 np.sum(np.abs(np.diff(log[f"q_{arm}2"]))))  # fmt: skip
+
+
+def mean_joint_speed(log: Log, t0: float, t1: float, arm: str) -> float:
+    sel = (log.t >= t0) & (log.t < t1)
+    return float(np.mean(np.abs(np.c_[log[f"dq_{arm}1"][sel], log[f"dq_{arm}2"][sel]])))
+
+
+def max_joint_speed(log: Log, commanded: bool = True) -> float:
+    pre = "dq_cmd_" if commanded else "dq_"
+    return float(np.max(np.abs(np.c_[tuple(log[f"{pre}{j}"] for j in ("u1", "u2", "l1", "l2"))])))
+
+
+def direction_error_deg(
+    log: Log, sc_sign: bool, arm: str = "u", params: am.ArmParams | None = None
+) -> Array:
+    """Angle between the commanded tip velocity J(q)·θ̇_cmd and what was asked, on
+    every tick where the operator commands and the arm moves.  With `sc_sign`, what
+    was asked is SC's promise σ·sgn(det J)·u_r (−u_r while a latched sign mismatches).
+    """
+    p = params or am.ArmParams()
+    q = np.c_[log[f"q_{arm}1"], log[f"q_{arm}2"]]
+    dq = np.c_[log[f"dq_cmd_{arm}1"], log[f"dq_cmd_{arm}2"]]
+    tip = np.einsum("nij,nj->ni", am.jacobian(p, q), dq)
+    cmd = np.c_[log[f"cmd_{arm}_x"], log[f"cmd_{arm}_y"]]
+    if sc_sign:
+        det = log[f"det_j_{arm}"]
+        cmd = cmd * (log[f"sigma_{arm}"] * np.where(det == 0, 1.0, np.sign(det)))[:, None]
+    moving = (np.linalg.norm(cmd, axis=1) > 0) & (np.linalg.norm(tip, axis=1) > 1e-12)
+    a, b = tip[moving], cmd[moving]
+    c = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))

@@ -1,0 +1,67 @@
+"""Vibration suppression with an arm (SPEC §4.3).
+
+Setting the arm's coupling momentum to H_bm θ̇ = H_b G_b x_b turns the base row
+into H_b ẍ_b + (D_b + H_b G_b) ẋ_b + K_b x_b = 0: G_b adds damping, and
+G_b ≈ 2 ω_n − D_b/H_b ≈ 21.8 1/s is critical.
+
+- `momentum` (default): θ̇ = H_bm⁺ H_b G_b x_b, with x_b the observer's estimate
+  from the strain gauge (server/control/observer.py: less noise than the raw
+  gauge, no lag).  The arm stops when the base is quiet.
+- `paper` (eq. 6): θ̈ = H_bm⁺ H_b G_b ẋ_b, integrated to a velocity command, from
+  the observer's ẋ_b.  Engaged on an already deflected base, it ends with the arm
+  drifting at θ̇ = −H_bm⁺ H_b G_b x_b(engage): offered to show exactly that.
+
+Both ramp the gain in over `ramp_s` when engaged: a step in L would be an
+impulse on the base.  The estimated deflection passes a soft deadband of about
+its noise, so that noise does not keep the arm jittering at rest.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, NamedTuple
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.control.reactionless import Pinv
+
+
+class VSConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    law: Literal["momentum", "paper"] = "momentum"
+    gain: Annotated[float, Field(ge=0.0, le=200.0, allow_inf_nan=False)] = 21.8  # G_b, 1/s
+    ramp_s: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 0.1
+    # About the noise left on the observer's x_b estimate (the raw gauge: σ 4.6 µm
+    # after its filter, 4.9 µm ADC steps): below it the arm would chase noise.
+    deadband: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] = 5e-6  # m
+
+
+class VSState(NamedTuple):
+    on_s: float = -1.0  # time since engaged; < 0 while disengaged
+    dq1: float = 0.0  # the paper law's integrated command
+    dq2: float = 0.0
+
+
+OFF = VSState()
+
+
+def soft_deadband(x: float, width: float) -> float:
+    if x > width:
+        return x - width
+    if x < -width:
+        return x + width
+    return 0.0
+
+
+def vs_step(
+    cfg: VSConfig, state: VSState, p: Pinv, H_b: float, x_meas: float, v_est: float, dt: float
+) -> tuple[float, float, VSState]:
+    """One engaged tick for the suppressing arm (`p`: its damped H_bm⁺)."""
+    on = state.on_s + dt if state.on_s >= 0.0 else 0.0
+    g = cfg.gain * (min(on / cfg.ramp_s, 1.0) if cfg.ramp_s > 0.0 else 1.0)
+    if cfg.law == "momentum":
+        L = H_b * g * soft_deadband(x_meas, cfg.deadband)
+        return p.p1 * L, p.p2 * L, VSState(on, 0.0, 0.0)
+    a = H_b * g * v_est * dt
+    d1, d2 = state.dq1 + p.p1 * a, state.dq2 + p.p2 * a
+    return d1, d2, VSState(on, d1, d2)
