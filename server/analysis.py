@@ -87,9 +87,18 @@ def max_joint_speed(log: Log, commanded: bool = True) -> float:
 def direction_error_deg(
     log: Log, sc_sign: bool, arm: str = "u", params: am.ArmParams | None = None
 ) -> Array:
-    """Angle between the commanded tip velocity J(q)·θ̇_cmd and what was asked, on
-    every tick where the operator commands and the arm moves.  With `sc_sign`, what
-    was asked is SC's promise σ·sgn(det J)·u_r (−u_r while a latched sign mismatches).
+    """The ticks of direction_error_series where the arm was commanded and moved."""
+    e = direction_error_series(log, sc_sign, arm, params)
+    return e[~np.isnan(e)]
+
+
+def direction_error_series(
+    log: Log, sc_sign: bool, arm: str = "u", params: am.ArmParams | None = None
+) -> Array:
+    """Per tick, the angle between the commanded tip velocity J(q)·θ̇_cmd and what
+    was asked (NaN where the operator does not command or the arm does not move).
+    With `sc_sign`, what was asked is SC's promise σ·sgn(det J)·u_r (−u_r while a
+    latched sign mismatches).
     """
     p = params or am.ArmParams()
     q = np.c_[log[f"q_{arm}1"], log[f"q_{arm}2"]]
@@ -102,4 +111,6 @@ def direction_error_deg(
     moving = (np.linalg.norm(cmd, axis=1) > 0) & (np.linalg.norm(tip, axis=1) > 1e-12)
     a, b = tip[moving], cmd[moving]
     c = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    out = np.full(len(tip), np.nan)
+    out[moving] = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    return out

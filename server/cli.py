@@ -64,8 +64,23 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiments(args: argparse.Namespace) -> int:
+    from server.experiments import run_experiments
+
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    report = run_experiments(out, lambda msg: print(msg, file=sys.stderr, flush=True))
+    log.info(
+        "experiments done in %.0f s: figures and report in %s (open %s)",
+        time.perf_counter() - t0,
+        out,
+        report,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from server.control.modes import PRESETS
+    from server.control.modes import PRESET_HELP
 
     p = argparse.ArgumentParser(prog="trep", description="TREP operator console")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -79,7 +94,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(SPEC §8.2).",
     )
     r.add_argument("input", help="operator-input CSV: t, ax0..ax3, b0..b16")
-    r.add_argument("--preset", required=True, help=f"one of: {', '.join(PRESETS)}")
+    r.add_argument(
+        "--preset",
+        required=True,
+        metavar="NAME",
+        help="; ".join(f"{k}: {v}" for k, v in PRESET_HELP.items()),
+    )
     r.add_argument(
         "--set",
         action="append",
@@ -89,6 +109,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output state-log CSV")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     r.set_defaults(func=cmd_replay)
+
+    e = sub.add_parser(
+        "experiments",
+        help="reproduce the paper's experiments headless",
+        description="Run the paper's experiments (single-arm reactionless, "
+        "dual-arm reactionless vs symmetric, SC through the singularity, SC vs "
+        "DLS vs inverse Jacobian, vibration suppression vs none) on the sim "
+        "plant; write PNG figures and a Markdown report.",
+    )
+    e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
+    e.set_defaults(func=cmd_experiments)
     return p
 
 

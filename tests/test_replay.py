@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from server.cli import main
+from server.control.modes import PRESETS
 from server.demo import track_from_segments
 from server.inputfile import write_input_csv
 from server.signals import INPUT_COLUMNS, STATE_COLUMNS
@@ -76,8 +77,8 @@ def test_installed_console_script_runs(good_input, tmp_path):
     assert out.is_file()
 
 
-@pytest.mark.parametrize("preset", ["sc", "sc-nolatch", "dls", "jinv"])
-def test_every_issue2_preset_runs(preset, good_input, tmp_path):
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_every_preset_runs(preset, good_input, tmp_path):
     out = tmp_path / "o.csv"
     assert main(["replay", str(good_input), "--preset", preset, "--out", str(out), "-q"]) == 0
 
@@ -138,13 +139,22 @@ def test_bad_input_file_names_the_problem_and_writes_nothing(case, tmp_path, cap
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--preset", "nope"], "unknown preset 'nope'; known presets: sc, sc-nolatch, dls, jinv"),
+        (
+            ["--preset", "nope"],
+            "unknown preset 'nope'; known presets: sc, sc-nolatch, dls, jinv, "
+            "reactionless-single, reactionless-dual, symmetric, vs-upper, vs-lower",
+        ),
         (["--preset", "sc", "--set", "sc.bogus=1"], "unknown --set key 'sc.bogus'; known keys:"),
         (["--preset", "sc", "--set", "sc.b0=-3"], r"sc.b0: Input should be greater than 0"),
         (["--preset", "sc", "--set", "sc.b_mode=fast"], r"sc.b_mode"),
         (["--preset", "sc", "--set", "limits.dq_max=NaN"], r"limits.dq_max"),
         (["--preset", "sc", "--set", "input.deadzone"], r"--set expects key=value"),
         (["--preset", "sc", "--set", "sim.control_dt=0.0015"], r"whole multiple"),
+        (
+            ["--preset", "sc", "--set", 'lower.role="compensate"', "--set", 'upper.role="hold"'],
+            "needs a moving upper arm",
+        ),
+        (["--preset", "vs-lower", "--set", 'vs.law="fast"'], r"vs.law"),
     ],
 )
 def test_bad_options_name_the_key_and_write_nothing(args, message, good_input, tmp_path, capsys):
