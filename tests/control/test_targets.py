@@ -142,3 +142,15 @@ def test_single_arm_reactionless_passes_the_stretched_singularity_smoothly():
         "peak_ratio_vs_sc": ratio,
     }
     assert ratio <= 0.05
+
+
+def test_suppression_composed_with_teleoperation_keeps_the_base_quiet_while_driving(logs):
+    """vs "always": suppression in the range of H_bmᵀ, the operator in its null space."""
+    track = read_input_csv(PAPER_INPUT)
+    log = Log(run_replay(track, make_config("sc", ['upper.vs="always"'])))
+    sc = logs["sc"]
+    ratio = peak_deflection(log, 0, LOCUS_RELEASE_S) / peak_deflection(sc, 0, LOCUS_RELEASE_S)
+    FIGURES["vs-always"] = {"peak_ratio_vs_sc": ratio, "upper_travel_rad": joint_travel(log)}
+    assert ratio <= 0.05
+    assert joint_travel(log, "u") > 2.0
+    assert log.vs_u[log.deadman == 1].all()
