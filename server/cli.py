@@ -64,6 +64,51 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from server.settings import Settings
+
+    given = {
+        k: v
+        for k, v in {
+            "host": args.host,
+            "port": args.port,
+            "plant": args.plant,
+            "io": args.io,
+            "token": args.token,
+            "recordings": args.recordings,
+            "viser_port": args.viser_port,
+            "preset": args.preset,
+        }.items()
+        if v is not None
+    }
+    try:
+        settings = Settings(**given)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
+        )
+        raise TrepError(f"bad configuration: {problems}") from None
+    import uvicorn
+
+    from server.app import create_app
+
+    print(
+        f"TREP console: open http://{settings.host}:{settings.port}/ in a browser (Ctrl-C to stop)",
+        file=sys.stderr,
+        flush=True,
+    )
+    uvicorn.run(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level="info",
+        ws_max_size=settings.max_message_bytes * 4,
+    )
+    return 0
+
+
 def cmd_experiments(args: argparse.Namespace) -> int:
     from server.experiments import run_experiments
 
@@ -109,6 +154,22 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output state-log CSV")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     r.set_defaults(func=cmd_replay)
+
+    s = sub.add_parser(
+        "serve",
+        help="run the operator console",
+        description="Run the console: control process, HTTP/websocket server "
+        "and 3D view.  Open http://HOST:PORT/ in a browser.",
+    )
+    s.add_argument("--host", help="listen address (default 127.0.0.1; others need a token)")
+    s.add_argument("--port", type=int, help="HTTP port (default 8000)")
+    s.add_argument("--plant", help="sim (default) or hardware")
+    s.add_argument("--io", help="HOST:PORT of the I/O box (hardware plant)")
+    s.add_argument("--token", help="operator token (or TREP_TOKEN)")
+    s.add_argument("--recordings", help="recordings folder (default ./recordings)")
+    s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")
+    s.add_argument("--preset", help="preset at start (default sc)")
+    s.set_defaults(func=cmd_serve)
 
     e = sub.add_parser(
         "experiments",

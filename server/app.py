@@ -1,0 +1,84 @@
+"""The FastAPI application: API, websocket, the console page and the 3D view."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.console import Console
+from server.routers import api, ws
+from server.settings import Settings
+
+log = logging.getLogger(__name__)
+
+WEB = Path(__file__).resolve().parent.parent / "web"
+
+
+def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        console = Console(settings)
+        app.state.console = console
+        console.control.start()
+        if not await asyncio.to_thread(console.control.wait_running):
+            console.control.close()
+            raise RuntimeError("the control process did not start; see the log above")
+        if scene:
+            from server.scene import Scene
+
+            console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
+        task = asyncio.create_task(console.broadcast())
+        if settings.max_lifetime_s > 0:
+            loop = asyncio.get_running_loop()
+            loop.call_later(settings.max_lifetime_s, os.kill, os.getpid(), signal.SIGTERM)
+        log.info(
+            "console ready at http://%s:%d/ (3D view on port %d)",
+            settings.host,
+            settings.port,
+            settings.viser_port,
+        )
+        try:
+            yield
+        finally:
+            task.cancel()
+            if console.scene is not None:
+                console.scene.close()
+            console.control.close()
+
+    app = FastAPI(
+        title="TREP operator console",
+        version="0.1.0",
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+    )
+    app.include_router(api.router)
+    app.include_router(ws.router)
+    app.mount("/static", StaticFiles(directory=WEB), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(WEB / "index.html")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> HTMLResponse:
+        # Swagger UI from our own copy: the console works offline (no CDN).
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="TREP console API",
+            swagger_js_url="/static/vendor/swagger-ui/swagger-ui-bundle.js",
+            swagger_css_url="/static/vendor/swagger-ui/swagger-ui.css",
+            swagger_favicon_url="/static/vendor/swagger-ui/favicon-32x32.png",
+        )
+
+    return app

@@ -1,0 +1,200 @@
+"""Latest-value exchange between the server and the control loop (SPEC §6).
+
+Shared-memory blocks, each guarded by a seqlock: the writer makes the counter odd,
+writes, makes it even; a reader copies and retries if the counter moved.  Neither
+side ever blocks on the other: the loop reads the newest operator input and
+modes and publishes its newest state; a slow reader simply sees a newer value
+(latest wins).  One writer per block.
+
+Blocks (float64 slots):
+- input   (server → loop): seq, receipt time, axes, buttons, pad connected
+- modes   (server → loop): version + JSON of the ControlConfig
+- control (server → loop): e-stop and reset request counters, server heartbeat
+- state   (loop → server): the §8.2 log row and loop status
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+
+from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
+
+# input block layout
+IN_SEQ, IN_T_RECV, IN_T_BROWSER, IN_CONNECTED = 0, 1, 2, 3
+IN_AXES = 4
+IN_BUTTONS = IN_AXES + N_AXES
+IN_SIZE = IN_BUTTONS + N_BUTTONS
+
+# control block layout
+CT_ESTOP, CT_RESET, CT_HEARTBEAT, CT_SHUTDOWN = 0, 1, 2, 3
+CT_SIZE = 4
+
+# loop status fields after the log row
+STATUS_FIELDS = (
+    "loop_tick",  # ticks since start
+    "loop_hz",  # measured over the last second
+    "overruns",  # ticks that started later than one period after their deadline
+    "tick_p99_us",  # controller + plant step, last second
+    "jitter_p99_us",  # start lateness vs the absolute deadline, last second
+    "input_seq",  # last operator-input sequence number applied
+    "input_age_ms",  # age of that input when applied (server receipt → use)
+    "stale",  # 1 while the input is older than the staleness limit
+    "modes_version",  # last mode set applied
+    "heartbeat_ns",  # monotonic time of the last tick
+    "pid",
+    "stopped_reason",  # STOP_* code (0 = running)
+)
+STOP_NONE, STOP_SIGNAL, STOP_SERVER_LOST, STOP_ERROR, STOP_REQUESTED = 0, 1, 2, 3, 4
+STOP_NAMES = {
+    STOP_NONE: "running",
+    STOP_SIGNAL: "signal",
+    STOP_SERVER_LOST: "server lost",
+    STOP_ERROR: "error",
+    STOP_REQUESTED: "stop requested",
+}
+ST_SIZE = len(LOG_COLUMNS) + len(STATUS_FIELDS)
+ST_STATUS = len(LOG_COLUMNS)
+
+MODES_BYTES = 16384
+
+
+class _Seqlock:
+    """A float64 array in shared memory with a seqlock counter in slot 0."""
+
+    def __init__(self, shm: shared_memory.SharedMemory, n: int) -> None:
+        self.shm = shm
+        self._a = np.ndarray((n + 1,), dtype=np.float64, buffer=shm.buf)
+
+    def write(self, values) -> None:
+        a = self._a
+        a[0] += 1.0  # odd: writing
+        a[1:] = values
+        a[0] += 1.0  # even: done
+
+    def write_at(self, index: int, value: float) -> None:
+        a = self._a
+        a[0] += 1.0
+        a[1 + index] = value
+        a[0] += 1.0
+
+    def read(self, tries: int = 100) -> np.ndarray | None:
+        a = self._a
+        for _ in range(tries):
+            s1 = a[0]
+            if s1 % 2.0:
+                continue
+            out = a[1:].copy()
+            if a[0] == s1:
+                return out
+        return None  # a writer kept it busy: the caller keeps its previous value
+
+    @property
+    def version(self) -> float:
+        return float(self._a[0])
+
+
+@dataclass
+class ExchangeNames:
+    """What a child process needs to attach to the blocks."""
+
+    input: str
+    control: str
+    state: str
+    modes: str
+
+
+class Exchange:
+    """All blocks; `create()` in the server, `attach(names)` in the loop."""
+
+    def __init__(self, shms: dict[str, shared_memory.SharedMemory], owner: bool) -> None:
+        self._shms = shms
+        self._owner = owner
+        self.input = _Seqlock(shms["input"], IN_SIZE)
+        self.control = _Seqlock(shms["control"], CT_SIZE)
+        self.state = _Seqlock(shms["state"], ST_SIZE)
+        self._modes = np.ndarray((MODES_BYTES + 16,), dtype=np.uint8, buffer=shms["modes"].buf)
+        self._modes_hdr = np.ndarray((2,), dtype=np.float64, buffer=shms["modes"].buf)
+
+    @classmethod
+    def create(cls) -> Exchange:
+        sizes = {"input": IN_SIZE, "control": CT_SIZE, "state": ST_SIZE}
+        shms = {
+            k: shared_memory.SharedMemory(create=True, size=8 * (n + 1)) for k, n in sizes.items()
+        }
+        shms["modes"] = shared_memory.SharedMemory(create=True, size=MODES_BYTES + 16)
+        for s in shms.values():
+            s.buf[:] = bytes(len(s.buf))
+        return cls(shms, owner=True)
+
+    @classmethod
+    def attach(cls, names: ExchangeNames) -> Exchange:
+        shms = {
+            k: shared_memory.SharedMemory(name=getattr(names, k))
+            for k in ("input", "control", "state", "modes")
+        }
+        # The loop is spawned by the server's multiprocessing context and shares its
+        # resource tracker, so attaching registers nothing new; only the creator unlinks.
+        return cls(shms, owner=False)
+
+    @property
+    def names(self) -> ExchangeNames:
+        return ExchangeNames(**{k: s.name for k, s in self._shms.items()})
+
+    # -- modes: a versioned JSON document -----------------------------------------------
+
+    def publish_modes(self, config: dict[str, Any]) -> int:
+        data = json.dumps(config).encode()
+        if len(data) > MODES_BYTES:
+            raise ValueError("mode document too large")
+        hdr = self._modes_hdr
+        version = int(hdr[1]) + 1
+        hdr[0] += 1.0
+        self._modes[16 : 16 + len(data)] = np.frombuffer(data, dtype=np.uint8)
+        self._modes[16 + len(data) : 16 + len(data) + 1] = 0
+        hdr[1] = version
+        hdr[0] += 1.0
+        return version
+
+    def modes_version(self) -> int:
+        return int(self._modes_hdr[1])
+
+    def read_modes(self) -> tuple[int, dict[str, Any]] | None:
+        hdr = self._modes_hdr
+        for _ in range(100):
+            s1 = hdr[0]
+            if s1 % 2.0:
+                continue
+            version = int(hdr[1])
+            raw = bytes(self._modes[16:])
+            if hdr[0] == s1:
+                if version == 0:
+                    return None
+                return version, json.loads(raw.split(b"\0", 1)[0])
+        return None
+
+    # -- server side helpers ------------------------------------------------------------
+
+    def beat(self) -> None:
+        self.control.write_at(CT_HEARTBEAT, float(time.monotonic_ns()))
+
+    def request(self, slot: int) -> None:
+        cur = self.control.read()
+        self.control.write_at(slot, (cur[slot] if cur is not None else 0.0) + 1.0)
+
+    def close(self) -> None:
+        for s in self._shms.values():
+            try:
+                s.close()
+            except BufferError:  # a numpy view still alive: the OS frees it at exit
+                pass
+            if self._owner:
+                try:
+                    s.unlink()
+                except FileNotFoundError:
+                    pass

@@ -1,0 +1,1 @@
+"""One router per concern: API (health, state, modes, safety) and the websocket."""

@@ -1,0 +1,123 @@
+"""HTTP API (SPEC §6): health, state, modes, e-stop, reset, control process."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, HTTPException, Request
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.console import Console
+from server.control.modes import PRESET_HELP
+from server.errors import ConfigError
+from server.signals import STATE_COLUMNS
+
+router = APIRouter(prefix="/api", tags=["console"])
+
+
+def get_console(request: Request) -> Console:
+    return request.app.state.console
+
+
+ConsoleDep = Annotated[Console, Depends(get_console)]
+
+
+class ModesUpdate(BaseModel):
+    """A preset and/or settings by dotted key, e.g. {"set": {"sc.b_mode": "tracking"}}."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    preset: str | None = None
+    set: Annotated[dict[str, Any], Field(max_length=64)] = {}
+
+
+@router.get("/health")
+def health(console: ConsoleDep) -> dict[str, Any]:
+    snap = console.control.snapshot()
+    status = snap["status"] if snap else {}
+    running = console.control.running()
+    return {
+        "status": "ok" if running else "degraded",
+        "control": {
+            "running": running,
+            "process_alive": console.control.process_alive(),
+            "pid": console.control.pid,
+            "starts": console.control.starts,
+            "loop_hz": status.get("loop_hz"),
+            "overruns": status.get("overruns"),
+            "tick_p99_us": status.get("tick_p99_us"),
+            "stopped": status.get("stopped"),
+        },
+        "plant": console.settings.plant,
+        "viser_port": console.settings.viser_port,
+        "clients": len(console.clients),
+    }
+
+
+@router.get("/state")
+def state(console: ConsoleDep) -> dict[str, Any]:
+    """Latest telemetry: the SPEC §8.2 names at the top level, loop status under 'status'."""
+    snap = console.telemetry()
+    if snap is None:
+        raise HTTPException(
+            503, "the control process has not produced a state yet; check /api/health"
+        )
+    return {**snap["state"], "status": snap["status"]}
+
+
+@router.get("/columns")
+def columns() -> list[str]:
+    return list(STATE_COLUMNS)
+
+
+@router.get("/presets")
+def presets() -> dict[str, str]:
+    return PRESET_HELP
+
+
+@router.get("/modes")
+def get_modes(console: ConsoleDep) -> dict[str, Any]:
+    return console.modes()
+
+
+@router.put("/modes")
+def put_modes(update: ModesUpdate, console: ConsoleDep) -> dict[str, Any]:
+    try:
+        return console.set_modes(update.preset, update.set)
+    except ConfigError as exc:
+        raise HTTPException(422, str(exc)) from None
+
+
+class ViewUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    magnification: Annotated[float, Field(ge=1.0, le=1000.0, allow_inf_nan=False)]
+
+
+@router.put("/view")
+def put_view(update: ViewUpdate, console: ConsoleDep) -> dict[str, float]:
+    """3D view settings (the view itself is view-only: its controls live in the console)."""
+    if console.scene is not None:
+        console.scene.magnification = update.magnification
+    return {"magnification": update.magnification}
+
+
+@router.post("/estop")
+def estop(console: ConsoleDep) -> dict[str, str]:
+    console.control.estop()
+    return {"status": "emergency stop requested; POST /api/reset to resume"}
+
+
+@router.post("/reset")
+def reset(console: ConsoleDep) -> dict[str, str]:
+    console.control.reset()
+    return {"status": "reset: e-stop cleared, plant back at home"}
+
+
+@router.post("/control/restart")
+def restart(console: ConsoleDep) -> dict[str, Any]:
+    console.control.restart()
+    ok = console.control.wait_running()
+    if not ok:
+        raise HTTPException(500, "the control process did not start; see the server log")
+    return {"status": "control process restarted", "pid": console.control.pid}

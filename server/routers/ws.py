@@ -1,0 +1,94 @@
+"""The operator websocket: pad input in; telemetry out at telemetry_hz (SPEC §5, §6)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from server.console import Client, Console
+from server.messages import ClientMsg, CommandMsg, InputMsg
+from server.signals import STATE_COLUMNS
+
+router = APIRouter()
+
+MAX_ERRORS = 20  # bad messages before the socket is closed
+MAX_RATE = 250  # messages per second a page may send (a 240 Hz display, with margin)
+
+
+async def _sender(c: Client) -> None:
+    while True:
+        await c.wake.wait()
+        c.wake.clear()
+        if c.latest is not None:
+            await c.ws.send_text(c.latest)
+
+
+@router.websocket("/ws")
+async def operator_socket(ws: WebSocket) -> None:
+    console: Console = ws.app.state.console
+    await ws.accept()
+    c = console.join(ws)
+    await ws.send_text(
+        json.dumps(
+            {
+                "type": "hello",
+                "you": c.id,
+                "columns": list(STATE_COLUMNS),
+                "viser_port": console.settings.viser_port,
+                "modes": console.modes(),
+                "staleness_ms": console.settings.staleness_ms,
+            }
+        )
+    )
+    sender = asyncio.create_task(_sender(c))
+    try:
+        while True:
+            text = await ws.receive_text()
+            if len(text) > console.settings.max_message_bytes:
+                await ws.close(code=1009, reason="message too large")
+                return
+            now = time.monotonic()
+            if now - c.window_start >= 1.0:
+                c.window_start, c.window_count = now, 0
+            c.window_count += 1
+            if c.window_count > MAX_RATE:
+                continue  # flood: dropped; the newest in-rate message still wins
+            try:
+                msg = ClientMsg.model_validate({"msg": json.loads(text)}).msg
+            except (ValueError, ValidationError) as exc:
+                c.errors += 1
+                await ws.send_text(json.dumps({"type": "error", "message": _short(exc)}))
+                if c.errors >= MAX_ERRORS:
+                    await ws.close(code=1008, reason="too many invalid messages")
+                    return
+                continue
+            if isinstance(msg, InputMsg):
+                if console.may_drive(c):
+                    console.control.send_input(
+                        msg.seq, msg.t, msg.axes, msg.buttons, msg.source != "none"
+                    )
+            elif isinstance(msg, CommandMsg):
+                if msg.type == "estop":
+                    console.control.estop()
+                else:
+                    console.control.reset()
+    except WebSocketDisconnect:
+        pass
+    finally:
+        sender.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await sender
+        console.leave(c)
+
+
+def _short(exc: Exception) -> str:
+    if isinstance(exc, ValidationError):
+        return "; ".join(
+            f"{'.'.join(str(p) for p in e['loc'][1:])}: {e['msg']}" for e in exc.errors()[:5]
+        )
+    return f"not JSON: {exc}"

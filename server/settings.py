@@ -1,0 +1,66 @@
+"""One validated settings object for `trep serve` (pydantic-settings; TREP_* env)."""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+Port = Annotated[int, Field(ge=1, le=65535)]
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TREP_", extra="forbid", frozen=True)
+
+    host: str = "127.0.0.1"
+    port: Port = 8000
+    plant: Literal["sim", "hardware"] = "sim"
+    io: str | None = None  # HOST:PORT of the I/O box, for the hardware plant
+    token: SecretStr | None = None  # env TREP_TOKEN
+    recordings: Path = Path("recordings")
+    viser_port: Port = 8081
+    viser_host: str = "127.0.0.1"
+    preset: str = "sc"
+    staleness_ms: Annotated[float, Field(ge=20.0, le=1000.0)] = 100.0
+    telemetry_hz: Annotated[float, Field(ge=10.0, le=200.0)] = 60.0
+    max_message_bytes: Annotated[int, Field(ge=256, le=1_000_000)] = 4096
+    # Stop by itself after this long (tests and demos; 0 = run until stopped).
+    max_lifetime_s: Annotated[float, Field(ge=0.0)] = 0.0
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, v: str) -> str:
+        from server.control.modes import PRESETS
+
+        if v not in PRESETS:
+            raise ValueError(f"unknown preset '{v}'; known presets: {', '.join(PRESETS)}")
+        return v
+
+    @model_validator(mode="after")
+    def _safe(self) -> Settings:
+        if not is_loopback(self.host) and self.token is None:
+            raise ValueError(
+                f"host {self.host} is not loopback: an operator token is required "
+                "(--token or TREP_TOKEN)"
+            )
+        if not is_loopback(self.viser_host) and self.token is None:
+            raise ValueError("viser_host must stay on loopback without a token")
+        if self.plant == "hardware":
+            if not self.io:
+                raise ValueError("plant 'hardware' needs --io HOST:PORT of the I/O box")
+            raise ValueError("the hardware plant backend is not built yet; use --plant sim")
+        if self.viser_port == self.port:
+            raise ValueError("viser_port must differ from port")
+        return self
