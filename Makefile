@@ -7,7 +7,11 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint install clean
+.PHONY: run test lint install clean chromium
+
+# Browser tests drive Debian's Chromium (Playwright's own browser download does not
+# work offline).  Root in CI; sudo elsewhere when available.
+SUDO := $(shell [ "$$(id -u)" = 0 ] || command -v sudo >/dev/null && [ "$$(id -u)" != 0 ] && echo sudo)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,13 +21,15 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The console comes with the console issue; until then `make run` runs the shipped
-# demo manoeuvre through the SC controller on the simulated plant and writes the log.
+# The console on the simulated plant: open http://127.0.0.1:8000/ (Ctrl-C stops it).
 run: $(STAMP)
-	$(VENV)/bin/trep replay server/data/demo-input.csv --preset sc --out recordings/demo-sc.csv
-	@echo "Wrote recordings/demo-sc.csv (one row per 1 ms control tick, SPEC §8.2 columns)."
+	$(VENV)/bin/trep serve
 
-test: $(STAMP)
+chromium:
+	@test -x /usr/bin/chromium || { $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium; }
+
+test: $(STAMP) chromium
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest

@@ -70,7 +70,7 @@ class Scene:
         # re-creating geometry 30 times a second is not.
         self.links = {
             (a, k): sc.add_box(
-                f"/arm_{a}/link{k}", color=tuple(FAR), dimensions=(1.0, 0.012, 0.012)
+                f"/arm_{a}/link{k}", color=tuple(FAR), dimensions=(1.0, 0.016, 0.016)
             )
             for a in LAYER
             for k in (1, 2)
@@ -83,8 +83,8 @@ class Scene:
 
         @self.server.on_client_connect
         def _camera(client: viser.ClientHandle) -> None:
-            client.camera.position = (0.25, -0.35, 0.45)
-            client.camera.look_at = (0.0, 0.08, 0.0)
+            client.camera.position = (0.16, -0.24, 0.34)
+            client.camera.look_at = (0.0, 0.07, 0.0)
 
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="trep-scene", daemon=True)

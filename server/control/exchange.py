@@ -49,6 +49,7 @@ STATUS_FIELDS = (
     "heartbeat_ns",  # monotonic time of the last tick
     "pid",
     "stopped_reason",  # STOP_* code (0 = running)
+    "armed",  # 0 after a start or an e-stop reset until the deadman is seen released
 )
 STOP_NONE, STOP_SIGNAL, STOP_SERVER_LOST, STOP_ERROR, STOP_REQUESTED = 0, 1, 2, 3, 4
 STOP_NAMES = {

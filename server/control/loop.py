@@ -148,10 +148,12 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     cmd = NEUTRAL
     t_recv = 0.0
     estop_seen = reset_seen = None
+    armed = connected = False
     overruns = 0
     tick = 0
     hz_t0, hz_n, hz = time.monotonic_ns(), 0, 0.0
     p99 = (0.0, 0.0)
+    stats.p99()  # numpy's first percentile call initialises lazily: not inside the loop
     # The per-tick garbage is tuples freed by reference counting; the cyclic
     # collector would only add multi-millisecond pauses.  Freeze what setup made.
     gc.collect()
@@ -184,6 +186,7 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
                     ctrl.reset()
                     plant.deactivate()
                     plant.activate()  # the sim goes back to its initial state
+                    armed = False
                 if ctl[CT_SHUTDOWN]:
                     stop["reason"] = STOP_REQUESTED
                 hb = ctl[CT_HEARTBEAT]
@@ -216,15 +219,24 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
             if inp is not None and inp[IN_SEQ] != last_input_seq:
                 last_input_seq = inp[IN_SEQ]
                 t_recv = inp[IN_T_RECV]
+                connected = bool(inp[IN_CONNECTED])
                 if inp[IN_CONNECTED]:
                     axes = inp[IN_AXES : IN_AXES + N_AXES].tolist()
                     buttons = inp[IN_BUTTONS : IN_BUTTONS + N_BUTTONS].tolist()
                     cmd = map_input(icfg, axes, buttons)
                 else:
                     cmd = NEUTRAL
+                if inp[IN_CONNECTED] and not cmd.deadman:
+                    armed = True  # an operator input with the deadman let go
                 status[S["input_age_ms"]] = (t_start - t_recv) / 1e6
             stale = t_start - t_recv > stale_ns
-            use = NEUTRAL._replace(estop=cmd.estop) if stale else cmd
+            if stale or not connected:
+                # The operator is gone (stale input, page closed, pad lost): zero at
+                # once (SPEC §5), unlike a deadman release, which ramps at the limit.
+                ctrl.shaper.stop()
+            # After a start or a reset the deadman must be let go once: a held stick
+            # never makes the arm lurch the moment the stop is lifted.
+            use = NEUTRAL._replace(estop=cmd.estop) if stale or not armed else cmd
 
             r = plant.read()
             out = ctrl.step(r.q, r.dq, r.defl, use)
@@ -245,6 +257,7 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
             status[S["tick_p99_us"]], status[S["jitter_p99_us"]] = p99
             status[S["input_seq"]], status[S["stale"]] = last_input_seq, stale
             status[S["modes_version"]], status[S["heartbeat_ns"]] = modes_version, t_end
+            status[S["armed"]] = armed
             row = state_row(r.t, r, out, use)
             ex.state.write((*row, *status))
 

@@ -9,10 +9,10 @@ window.trep = state; // for the browser tests and for curious operators
 
 // ---- plots -----------------------------------------------------------------------
 const plots = {
-  defl: new LivePlot($("plot-defl"), [{ label: "x_b", color: "#111" }, { label: "gauge", color: "#9ca3af" }]),
-  det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" }]),
+  defl: new LivePlot($("plot-defl"), [{ label: "x_b", color: "#111" }, { label: "gauge", color: "#9ca3af" }], { span: 0.2 }),
+  det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" }], { range: [-1.05, 1.05] }),
   dq: new LivePlot($("plot-dq"), [{ label: "u1", color: "#2563eb" }, { label: "u2", color: "#f59e0b" },
-                                   { label: "l1", color: "#16a34a" }, { label: "l2", color: "#dc2626" }]),
+                                   { label: "l1", color: "#16a34a" }, { label: "l2", color: "#dc2626" }], { span: 0.5 }),
   sigma: new LivePlot($("plot-sigma"), [{ label: "σ", color: "#111" }, { label: "latch", color: "#2563eb" },
                                         { label: "mismatch", color: "#dc2626" }], { range: [-1.2, 1.2] }),
 };
@@ -91,6 +91,11 @@ function onTelemetry(msg) {
   state.last = msg;
   state.driver = msg.driver;
   const st = msg.status || {};
+  if (st.modes_version !== undefined && st.modes_version !== state.modesVersion) {
+    // modes changed (here, on another page or through the API): show what is in force
+    state.modesVersion = st.modes_version;
+    fetch("/api/modes").then((r) => r.json()).then(showModes);
+  }
   const s = msg.state;
   const sentAt = state.sent.get(st.input_seq);
   if (sentAt !== undefined) {

@@ -4,13 +4,15 @@
 const HISTORY_S = 12;
 
 export class LivePlot {
-  constructor(el, series, { width = 400, height = 150, range = null } = {}) {
+  // span: the smallest symmetric y range shown (a flat signal stays readable)
+  constructor(el, series, { width = 400, height = 150, range = null, span = 1 } = {}) {
     this.n = 0;
     this.cap = 60 * HISTORY_S;
     this.data = [new Float64Array(this.cap), ...series.map(() => new Float64Array(this.cap))];
     const opts = {
       width, height, legend: { show: true, live: false },
-      scales: { x: { time: false }, y: range ? { range } : {} },
+      scales: { x: { time: false },
+                y: { range: range ?? ((u, lo, hi) => [Math.min(lo, -span), Math.max(hi, span)]) } },
       axes: [{ size: 28 }, { size: 44 }],
       series: [{ label: "t [s]" }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.3, points: { show: false } }))],
     };

@@ -1,0 +1,104 @@
+"""Browser tests: a real `trep serve` and Debian's headless Chromium via Playwright."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import Page, sync_playwright
+
+from tests.conftest import ARTIFACTS
+from tests.serve_util import ServerProcess
+
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+FAKE_PAD = (Path(__file__).with_name("fake_pad.js")).read_text()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = ServerProcess(tmp_path_factory.mktemp("serve") / "serve.log", lifetime_s=900)
+    srv.wait_healthy()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="session")
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium package")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        yield b
+        b.close()
+
+
+class Console:
+    """A console page with a fake pad, and its console messages."""
+
+    def __init__(self, page: Page, server: ServerProcess) -> None:
+        self.page, self.server = page, server
+        self.messages: list[tuple[str, str]] = []
+        page.on("console", lambda m: self.messages.append((m.type, m.text)))
+        page.on("pageerror", lambda e: self.messages.append(("pageerror", str(e))))
+
+    def open(self) -> Console:
+        self.page.goto(self.server.url + "/")
+        self.page.wait_for_selector("#conn.ok", timeout=20_000)
+        self.page.wait_for_function(
+            "window.trep && window.trep.last && window.trep.last.state", timeout=20_000
+        )
+        return self
+
+    def pad(self, axes=(0.0, 0.0, 0.0, 0.0), pressed=()) -> None:
+        self.page.evaluate("([a, p]) => window.__setPad(a, p)", [list(axes), list(pressed)])
+
+    def state(self) -> dict:
+        return self.server.get("/api/state")
+
+    def wait_state(self, pred, timeout: float = 3.0, poll: float = 0.01) -> tuple[dict, float]:
+        t0 = time.monotonic()
+        while True:
+            s = self.state()
+            if pred(s):
+                return s, time.monotonic() - t0
+            if time.monotonic() - t0 > timeout:
+                raise AssertionError(f"state condition not met in {timeout} s: {s}")
+            time.sleep(poll)
+
+    def errors(self) -> list[tuple[str, str]]:
+        return [m for m in self.messages if m[0] in ("error", "pageerror")]
+
+    def shot(self, name: str) -> None:
+        ARTIFACTS.mkdir(exist_ok=True)
+        self.page.screenshot(path=str(ARTIFACTS / f"browser-{name}.png"))
+
+
+@pytest.fixture
+def console(browser, server):
+    server.post("/api/reset")
+    server.get("/api/health")
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    c = Console(page, server)
+    yield c
+    ctx.close()
+    time.sleep(0.1)  # the page's socket closes; the next page can drive
+
+
+def moving(s: dict) -> bool:
+    return abs(s["dq_cmd_u1"]) + abs(s["dq_cmd_u2"]) > 0.1
+
+
+def stopped(s: dict) -> bool:
+    return all(s[f"dq_cmd_{j}"] == 0.0 for j in ("u1", "u2", "l1", "l2"))

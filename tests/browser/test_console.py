@@ -1,0 +1,134 @@
+"""The console in a real headless Chromium with a faked gamepad (SPEC §5, §6, §10)."""
+
+from __future__ import annotations
+
+import time
+
+from tests.browser.conftest import moving, stopped
+from tests.conftest import report
+
+PULL = (0.0, 0.8, 0.0, 0.0)  # left stick down: upper tip toward the base
+DEADMAN, ESTOP = 4, 1
+
+
+def _drive(c) -> dict:
+    c.pad((0, 0, 0, 0), [])  # deadman let go once (arms the loop after a reset)
+    time.sleep(0.15)
+    c.pad(PULL, [DEADMAN])
+    s, _ = c.wait_state(moving)
+    return s
+
+
+def test_page_loads_without_console_errors_and_shows_the_3d_view(console, server):
+    c = console.open()
+    frame = c.page.frame_locator("#view")
+    frame.locator("canvas").first.wait_for(timeout=30_000)
+    time.sleep(2.0)
+    assert c.page.locator("#loop-text").inner_text().startswith("1000 Hz")
+    assert "Fake pad" in c.page.locator("#pad-status").inner_text()
+    c.shot("loaded")
+    assert c.errors() == [], c.errors()
+    assert server.get("/api/health")["clients"] >= 1
+
+
+def test_deadman_and_stick_move_the_arm_and_releasing_the_deadman_stops_it(console):
+    c = console.open()
+    c.pad(PULL, [])  # stick pushed, no deadman: nothing moves
+    time.sleep(0.3)
+    assert stopped(c.state())
+    s0 = _drive(c)
+    time.sleep(0.5)
+    s1 = c.state()
+    assert s1["q_u2"] > s0["q_u2"] + 0.1 and s1["deadman"] == 1
+    assert c.page.locator("#deadman.on").count() == 1
+    c.shot("driving")
+    c.pad(PULL, [])  # deadman released, stick still pushed
+    _, dt = c.wait_state(stopped, timeout=1.0)
+    assert dt < 0.2
+    assert c.errors() == []
+
+
+def test_closing_the_page_while_driving_stops_the_arm_quickly(console):
+    c = console.open()
+    _drive(c)
+    t0 = time.monotonic()
+    c.page.close()
+    _, _ = c.wait_state(stopped, timeout=2.0, poll=0.002)
+    elapsed = time.monotonic() - t0
+    report("browser-close-stop", {"seconds_to_zero_command": elapsed})
+    assert elapsed <= 0.100 + 1 / 60
+
+
+def test_switching_a_preset_in_the_ui_changes_api_modes_and_refusals_are_shown(console, server):
+    c = console.open()
+    c.page.select_option("#preset", "vs-lower")
+    t0 = time.monotonic()
+    while server.get("/api/modes")["preset"] != "vs-lower":
+        assert time.monotonic() - t0 < 3.0, "preset not applied"
+        time.sleep(0.05)
+    assert server.get("/api/modes")["config"]["lower"]["role"] == "suppress"
+    c.page.wait_for_function(
+        "document.getElementById('preset-help').textContent.includes('suppresses vibration')"
+    )
+    # a combination that cannot work is refused, with the reason on screen
+    c.page.select_option('[data-key="upper.vs"]', "released")
+    c.page.wait_for_function("document.getElementById('modes-error').textContent.length > 0")
+    assert "only one arm may suppress" in c.page.locator("#modes-error").inner_text()
+    assert server.get("/api/modes")["config"]["upper"]["vs"] == "off"
+    c.shot("modes-refused")
+    c.page.select_option("#preset", "sc")
+    c.page.wait_for_function("document.getElementById('modes-error').textContent === ''")
+
+
+def test_estop_button_and_escape_stop_the_arm_until_reset(console):
+    c = console.open()
+    _drive(c)
+    c.page.click("#estop")
+    _, dt = c.wait_state(lambda s: s["estop"] == 1 and stopped(s), timeout=1.0)
+    assert dt < 0.1
+    time.sleep(0.3)  # still driving the stick: nothing moves
+    assert stopped(c.state()) and c.state()["estop"] == 1
+    c.page.wait_for_selector(".alert.bad:has-text('EMERGENCY STOP')")
+    c.shot("estop")
+    c.page.click("#reset")
+    c.wait_state(lambda s: s["estop"] == 0, timeout=1.0)
+    assert stopped(c.state())  # the held stick does not move it after the reset
+    _drive(c)
+    c.page.keyboard.press("Escape")
+    c.wait_state(lambda s: s["estop"] == 1 and stopped(s), timeout=1.0)
+    c.page.click("#reset")
+
+
+def test_pad_estop_button_stops_the_arm(console):
+    c = console.open()
+    _drive(c)
+    c.pad(PULL, [DEADMAN, ESTOP])
+    c.wait_state(lambda s: s["estop"] == 1 and stopped(s), timeout=1.0)
+
+
+def test_unplugged_pad_stops_the_arm_and_keyboard_fallback_drives(console):
+    c = console.open()
+    _drive(c)
+    c.page.evaluate("window.__unplug()")
+    c.wait_state(stopped, timeout=1.0)
+    c.page.wait_for_function(
+        "document.getElementById('pad-status').textContent.startsWith('No gamepad')"
+    )
+    c.page.locator("body").click(position={"x": 700, "y": 880})
+    c.page.keyboard.down("Space")
+    c.page.keyboard.down("s")
+    s, _ = c.wait_state(moving, timeout=2.0)
+    assert s["cmd_u_y"] < 0  # S (stick down) = tip toward the base
+    c.page.keyboard.up("Space")
+    c.wait_state(stopped, timeout=1.0)
+    c.page.keyboard.up("s")
+
+
+def test_hidden_tab_goes_stale_and_the_console_says_why(console):
+    c = console.open()
+    _drive(c)
+    # Stop the page's input loop as a hidden tab would (no more animation frames).
+    c.page.evaluate("window.requestAnimationFrame = () => 0")
+    _, dt = c.wait_state(lambda s: s["status"]["stale"] == 1 and stopped(s), timeout=1.0)
+    assert dt < 0.1 + 0.03  # the staleness limit; then the command is zeroed at once
+    c.page.wait_for_selector(".alert:has-text('no fresh input')")

@@ -1,0 +1,50 @@
+"""The shared-memory exchange: latest value wins, versions, attach by name."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from server.control.exchange import IN_SIZE, Exchange
+
+
+def test_seqlock_round_trip_and_attach_by_name():
+    ex = Exchange.create()
+    try:
+        other = Exchange.attach(ex.names)
+        v = np.arange(IN_SIZE, dtype=float)
+        ex.input.write(v)
+        np.testing.assert_array_equal(other.input.read(), v)
+        ex.input.write(v * 2)  # the newest value wins; nothing queues
+        np.testing.assert_array_equal(other.input.read(), v * 2)
+        assert other.input.version % 2 == 0
+        other.close()
+    finally:
+        ex.close()
+
+
+def test_a_read_during_a_write_is_retried_not_torn():
+    ex = Exchange.create()
+    try:
+        a = ex.input._a
+        a[0] = 3.0  # a writer is half way (odd counter)
+        assert ex.input.read(tries=10) is None  # the reader keeps its previous value
+        a[0] = 4.0
+        assert ex.input.read() is not None
+    finally:
+        ex.close()
+
+
+def test_modes_are_versioned_documents():
+    ex = Exchange.create()
+    try:
+        assert ex.read_modes() is None
+        v1 = ex.publish_modes({"upper": {"role": "teleop"}})
+        v2 = ex.publish_modes({"upper": {"role": "hold"}, "note": "x" * 100})
+        assert v2 == v1 + 1 == ex.modes_version()
+        version, doc = ex.read_modes()
+        assert version == v2 and doc["upper"]["role"] == "hold"
+        # a shorter document after a longer one is not polluted by the old bytes
+        ex.publish_modes({"a": 1})
+        assert ex.read_modes()[1] == {"a": 1}
+    finally:
+        ex.close()

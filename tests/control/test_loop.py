@@ -1,0 +1,122 @@
+"""The control process on its own (no HTTP): rate, staleness, e-stop, reset, modes,
+and what it does when the server goes away."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from server.control.loop import LoopParams
+from server.control.modes import preset
+from server.control.pipeline import ControlConfig
+from server.supervisor import ControlSupervisor
+
+DEADMAN = [0.0] * 17
+DEADMAN[4] = 1.0
+
+
+@pytest.fixture
+def loop():
+    sup = ControlSupervisor(LoopParams(), ControlConfig())
+    sup.start()
+    assert sup.wait_running(), "control process did not start"
+    yield sup
+    sup.close()
+
+
+def _drive(sup: ControlSupervisor, seconds: float, axes=(0.0, 0.8, 0.0, 0.0)) -> int:
+    seq = int(time.time() * 1000)
+    sup.send_input(seq, 0.0, [0.0] * 4, [0.0] * 17, True)  # deadman released: arms the loop
+    time.sleep(0.01)
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        seq += 1
+        sup.send_input(seq, 0.0, list(axes), DEADMAN, True)
+        time.sleep(1 / 60)
+    return seq
+
+
+def _state(sup):
+    snap = sup.snapshot()
+    return snap["state"], snap["status"]
+
+
+def test_loop_runs_at_1khz_and_times_every_tick(loop):
+    time.sleep(2.5)
+    _, st = _state(loop)
+    assert st["loop_hz"] == pytest.approx(1000.0, abs=5.0)
+    assert 0 < st["tick_p99_us"] < 1000.0
+    assert st["pid"] == loop.pid
+
+
+def test_operator_input_moves_the_arm_and_staleness_stops_it(loop):
+    _drive(loop, 0.8)
+    s, st = _state(loop)
+    assert s["deadman"] == 1 and st["stale"] == 0
+    assert abs(s["dq_cmd_u2"]) > 0.1
+    assert st["input_age_ms"] < 20.0
+    time.sleep(0.1 + 0.1 + 0.05)  # staleness limit + deceleration at 30 rad/s² + margin
+    s, st = _state(loop)
+    assert st["stale"] == 1
+    assert s["deadman"] == 0
+    assert [s[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
+
+
+def test_released_page_stops_at_once_not_after_staleness(loop):
+    _drive(loop, 0.5)
+    loop.release_input()
+    time.sleep(0.08)  # < staleness: the stop came from the release itself
+    s, st = _state(loop)
+    assert st["stale"] == 0 and s["deadman"] == 0
+    assert abs(s["dq_cmd_u2"]) < 1e-9
+
+
+def test_estop_within_one_tick_and_holds_until_reset(loop):
+    _drive(loop, 0.5)
+    loop.estop()
+    time.sleep(0.01)
+    s, _ = _state(loop)
+    assert s["estop"] == 1 and s["dq_cmd_u2"] == 0.0
+    _drive(loop, 0.3)  # pushing the stick does nothing while stopped
+    s, _ = _state(loop)
+    assert s["estop"] == 1 and s["dq_cmd_u2"] == 0.0
+    loop.reset()
+    time.sleep(0.05)  # the last input (deadman held, stick pushed) is still fresh
+    s, st = _state(loop)
+    assert s["estop"] == 0 and st["armed"] == 0
+    assert s["q_u2"] == pytest.approx(0.0, abs=1e-9)  # back at home, and not moving
+    assert s["dq_cmd_u2"] == 0.0
+    _drive(loop, 0.3)  # let go of the deadman once, then drive again
+    assert abs(_state(loop)[0]["dq_cmd_u2"]) > 0.05
+
+
+def test_a_held_deadman_at_start_does_not_move_the_arm_until_released(loop):
+    seq = 10**9
+    for _ in range(20):
+        seq += 1
+        loop.send_input(seq, 0.0, [0.0, 0.8, 0.0, 0.0], DEADMAN, True)
+        time.sleep(1 / 60)
+    s, st = _state(loop)
+    assert st["armed"] == 0 and s["dq_cmd_u2"] == 0.0
+
+
+def test_mode_change_is_applied_live(loop):
+    cfg = ControlConfig(**preset("vs-lower"))
+    version = loop.set_config(cfg)
+    time.sleep(0.05)
+    _, st = _state(loop)
+    assert st["modes_version"] == version
+
+
+def test_loop_stops_the_arms_and_exits_when_the_server_stops_beating(loop):
+    _drive(loop, 0.4)
+    loop._beating.clear()  # the server "dies": no more heartbeats
+    loop._beat_thread.join(1.0)
+    t0 = time.monotonic()
+    loop._proc.join(5.0)
+    assert not loop._proc.is_alive()
+    assert time.monotonic() - t0 < 2.0  # 1 s timeout + a tick
+    snap = loop.snapshot()
+    assert snap["status"]["stopped"] == "server lost"
+    assert [snap["state"][f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4

@@ -1,0 +1,76 @@
+"""Run a real `trep serve` (uvicorn + control process + 3D view) on free loopback
+ports for a test; it stops with the test, and by itself after max_lifetime_s."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServerProcess:
+    def __init__(self, log_path: Path, lifetime_s: float = 600.0, *args: str) -> None:
+        self.port, self.viser_port = free_port(), free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
+        env = dict(os.environ, TREP_MAX_LIFETIME_S=str(lifetime_s))
+        self.log_path = log_path
+        self.proc = subprocess.Popen(
+            [trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port), *args],
+            env=env,
+            stdout=log_path.open("w"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+
+    def get(self, path: str, timeout: float = 5.0):
+        with urllib.request.urlopen(self.url + path, timeout=timeout) as r:
+            return json.load(r)
+
+    def post(self, path: str, timeout: float = 20.0):
+        req = urllib.request.Request(self.url + path, method="POST")
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return json.load(r)
+
+    def wait_healthy(self, timeout: float = 60.0) -> dict:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"trep serve exited: {self.log()}")
+            try:
+                h = self.get("/api/health", timeout=1.0)
+                if h["status"] == "ok":
+                    return h
+            except OSError:
+                pass
+            time.sleep(0.2)
+        raise TimeoutError(f"trep serve not healthy after {timeout} s: {self.log()}")
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")[-4000:]
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        try:  # the control process is in the same session
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

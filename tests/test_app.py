@@ -1,0 +1,213 @@
+"""HTTP API and websocket (SPEC §6, §10) on the real app and control process,
+through FastAPI's TestClient (the 3D view is covered by the browser tests)."""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+from pydantic import ValidationError
+from starlette.websockets import WebSocketDisconnect
+
+from server.app import WEB, create_app
+from server.settings import Settings
+from server.signals import STATE_COLUMNS
+
+RELEASED = {"type": "input", "seq": 1, "t": 0.0, "axes": [0.0] * 4, "buttons": [0.0] * 17}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def client():
+    app = create_app(Settings(port=free_port(), viser_port=free_port()), scene=False)
+    with TestClient(app) as c:
+        yield c
+
+
+def _input(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman=False, **kw) -> dict:
+    b = [0.0] * 17
+    b[4] = 1.0 if deadman else 0.0
+    return {**RELEASED, "seq": seq, "axes": list(axes), "buttons": b, **kw}
+
+
+def _state(client) -> dict:
+    r = client.get("/api/state")
+    assert r.status_code == 200
+    return r.json()
+
+
+def test_health_and_state_speak_the_spec_vocabulary(client):
+    time.sleep(2.2)  # loop_hz is measured over whole seconds
+    h = client.get("/api/health").json()
+    assert h["status"] == "ok" and h["control"]["running"]
+    assert h["control"]["loop_hz"] == pytest.approx(1000, abs=10)
+    s = _state(client)
+    assert all(c in s for c in STATE_COLUMNS)
+    assert s["q_u1"] == pytest.approx(1.5707963, abs=1e-6)
+    assert client.get("/api/columns").json()[: len(STATE_COLUMNS)] == list(STATE_COLUMNS)
+
+
+def test_modes_get_put_and_refusals_name_the_problem(client):
+    assert client.get("/api/modes").json()["preset"] == "sc"
+    r = client.put("/api/modes", json={"preset": "reactionless-dual"})
+    assert r.status_code == 200 and r.json()["config"]["lower"]["role"] == "compensate"
+    r = client.put("/api/modes", json={"set": {"sc.b_mode": "tracking"}})
+    assert r.json()["config"]["sc"]["b_mode"] == "tracking" and r.json()["preset"] is None
+    r = client.put("/api/modes", json={"preset": "sc"})  # a preset keeps other settings
+    assert r.json()["config"]["sc"]["b_mode"] == "tracking"
+    for body, pattern in [
+        ({"preset": "warp"}, "unknown preset 'warp'"),
+        ({"set": {"sc.nope": 1}}, "unknown --set key 'sc.nope'"),
+        ({"set": {"upper.role": "mirror"}}, "only the lower arm"),
+        ({"set": {"vs.gain": -1}}, "vs.gain"),
+        ({"set": {"sim.seed": 3}}, "unknown --set key 'sim.seed'"),
+    ]:
+        r = client.put("/api/modes", json=body)
+        assert r.status_code == 422, body
+        assert re.search(pattern, r.json()["detail"]), r.json()
+    assert client.put("/api/modes", json={"set": "x"}).status_code == 422
+    assert client.put("/api/modes", json={"bogus": 1}).status_code == 422
+    assert client.get("/api/modes").json()["config"]["upper"]["role"] == "teleop"  # unchanged
+
+
+def test_estop_and_reset_over_http(client):
+    assert client.post("/api/estop").status_code == 200
+    time.sleep(0.02)
+    assert _state(client)["estop"] == 1
+    client.post("/api/reset")
+    time.sleep(0.02)
+    assert _state(client)["estop"] == 0
+
+
+def test_everything_the_page_loads_is_served_locally(client):
+    html = client.get("/").text
+    refs = re.findall(r'(?:src|href)="([^"]+)"', html)
+    assert refs and all(r.startswith(("/static/", "/docs", "data:", "about:")) for r in refs), refs
+    for r in refs:
+        if r.startswith("/static/"):
+            assert client.get(r).status_code == 200, r
+    for js in (WEB / "js").glob("*.js"):
+        assert "http://" not in js.read_text() and "https://" not in js.read_text(), js
+    docs = client.get("/docs").text
+    assert "cdn" not in docs.lower()
+    for r in re.findall(r'(?:src|href)="(/static/[^"]+)"', docs):
+        assert client.get(r).status_code == 200, r
+
+
+def test_websocket_drives_the_arm_and_echoes_the_applied_sequence(client):
+    with client.websocket_connect("/ws") as ws:
+        hello = json.loads(ws.receive_text())
+        assert hello["type"] == "hello" and hello["columns"][:3] == ["t", "x_b", "dx_b"]
+        ws.send_text(json.dumps(_input(1)))  # released first: arms the loop
+        for seq in range(2, 40):
+            ws.send_text(json.dumps(_input(seq, (0.0, 0.8, 0.0, 0.0), deadman=True)))
+            time.sleep(1 / 60)
+        tel = None
+        for _ in range(500):  # telemetry queued while we sent: read up to the newest
+            msg = json.loads(ws.receive_text())
+            if msg["type"] == "telemetry" and msg["status"]["input_seq"] >= 39:
+                tel = msg
+                break
+        assert tel is not None and tel["driver"] == tel["you"]
+        assert tel["status"]["input_seq"] > 30
+        assert abs(tel["state"]["dq_cmd_u2"]) > 0.05
+    # the page left: its input was released at once
+    time.sleep(0.1)
+    s = _state(client)
+    assert s["deadman"] == 0 and s["dq_cmd_u2"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("payload", "pattern"),
+    [
+        (
+            '{"type": "input", "seq": 1, "t": 0, "axes": [NaN, 0, 0, 0], "buttons": '
+            + json.dumps([0] * 17)
+            + "}",
+            "axes.0",
+        ),
+        (json.dumps(_input(1, (1.5, 0.0, 0.0, 0.0))), "axes.0.*less than or equal to 1"),
+        (json.dumps(_input(1, buttons_extra=1)), "buttons_extra"),
+        (json.dumps({**_input(1), "buttons": [0.0] * 3}), "buttons"),
+        (json.dumps({**_input(1), "seq": "one"}), "seq"),
+        (json.dumps({"type": "warp"}), "type|tag"),
+        ("not json", "not JSON"),
+    ],
+)
+def test_bad_websocket_messages_get_a_clear_error_and_move_nothing(client, payload, pattern):
+    with client.websocket_connect("/ws") as ws:
+        json.loads(ws.receive_text())
+        ws.send_text(payload)
+        while True:
+            msg = json.loads(ws.receive_text())
+            if msg["type"] == "error":
+                break
+        assert re.search(pattern, msg["message"]), msg
+    assert _state(client)["dq_cmd_u2"] == 0.0
+
+
+def test_oversized_and_repeatedly_bad_messages_close_the_socket(client):
+    with client.websocket_connect("/ws") as ws:
+        json.loads(ws.receive_text())
+        ws.send_text("x" * 10_000)
+        with pytest.raises(WebSocketDisconnect) as exc:
+            while True:
+                ws.receive_text()
+        assert exc.value.code == 1009
+    with client.websocket_connect("/ws") as ws:
+        json.loads(ws.receive_text())
+        for _ in range(25):
+            ws.send_text("{}")
+        with pytest.raises(WebSocketDisconnect) as exc:
+            while True:
+                ws.receive_text()
+        assert exc.value.code == 1008
+    assert client.get("/api/health").json()["status"] == "ok"  # the server is fine
+
+
+def test_a_second_page_watches_while_the_first_drives(client):
+    with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
+        ha, hb = json.loads(a.receive_text()), json.loads(b.receive_text())
+        a.send_text(json.dumps(_input(1)))
+        time.sleep(0.05)
+        for seq in range(2, 20):  # the watcher pushes its stick: nothing happens
+            b.send_text(json.dumps(_input(seq, (0.0, 0.8, 0.0, 0.0), deadman=True)))
+            a.send_text(json.dumps(_input(seq)))
+            time.sleep(1 / 60)
+        s = _state(client)
+        assert s["deadman"] == 0 and s["dq_cmd_u2"] == 0.0
+        msg = json.loads(b.receive_text())
+        while msg["type"] != "telemetry":
+            msg = json.loads(b.receive_text())
+        assert msg["driver"] == ha["you"] != hb["you"]
+
+
+@pytest.mark.parametrize(
+    ("kw", "pattern"),
+    [
+        ({"host": "0.0.0.0"}, "token is required"),
+        ({"port": 70000}, "port"),
+        ({"preset": "warp"}, "unknown preset"),
+        ({"plant": "hardware"}, "--io"),
+        ({"staleness_ms": 5}, "staleness_ms"),
+        ({"bogus": 1}, "bogus"),
+    ],
+)
+def test_bad_configuration_fails_at_start_naming_the_field(kw, pattern):
+    with pytest.raises(ValidationError, match=pattern):
+        Settings(**kw)
+
+
+def test_token_from_the_environment_allows_another_host(monkeypatch):
+    monkeypatch.setenv("TREP_TOKEN", "s3cret")
+    s = Settings(host="0.0.0.0")
+    assert s.token is not None and "s3cret" not in repr(s)

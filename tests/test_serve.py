@@ -1,0 +1,125 @@
+"""`trep serve` as a real process: the loop keeps its rate while the server is busy,
+a killed control process is detected and restarted, a killed server stops the arms."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from tests.conftest import report
+from tests.serve_util import ServerProcess
+
+
+@pytest.fixture
+def server(tmp_path):
+    srv = ServerProcess(tmp_path / "serve.log")
+    srv.wait_healthy()
+    yield srv
+    srv.stop()
+
+
+def test_loop_keeps_its_rate_while_the_server_is_busy(server):
+    time.sleep(2.2)
+    before = server.get("/api/state")["status"]
+    stop = threading.Event()
+    count = [0]
+
+    def hammer() -> None:
+        while not stop.is_set():
+            server.get("/api/state")
+            server.get("/api/modes")
+            count[0] += 2
+
+    threads = [threading.Thread(target=hammer) for _ in range(6)]
+    for t in threads:
+        t.start()
+    time.sleep(4.0)
+    during = server.get("/api/state")["status"]
+    stop.set()
+    for t in threads:
+        t.join()
+    ticks = during["loop_tick"] - before["loop_tick"]
+    overruns = during["overruns"] - before["overruns"]
+    report(
+        "loop-under-load",
+        {
+            "requests": count[0],
+            "loop_hz": during["loop_hz"],
+            "overrun_ratio": overruns / ticks,
+            "tick_p99_us": during["tick_p99_us"],
+        },
+    )
+    assert count[0] > 500  # the server really was busy
+    assert during["loop_hz"] == pytest.approx(1000.0, abs=5.0)
+    assert overruns / ticks <= 0.005
+
+
+def test_killed_control_process_is_detected_and_restarted(server):
+    pid = server.get("/api/health")["control"]["pid"]
+    os.kill(pid, signal.SIGKILL)
+    time.sleep(0.6)
+    h = server.get("/api/health")
+    assert h["status"] == "degraded" and not h["control"]["running"]
+    assert not h["control"]["process_alive"]
+    r = server.post("/api/control/restart")
+    assert r["pid"] != pid
+    h = server.get("/api/health")
+    assert h["status"] == "ok" and h["control"]["pid"] == r["pid"]
+
+
+def test_killed_server_stops_the_arms_and_the_loop_exits(tmp_path):
+    srv = ServerProcess(tmp_path / "serve.log")
+    try:
+        srv.wait_healthy()
+        pid = srv.get("/api/health")["control"]["pid"]
+        os.kill(srv.proc.pid, signal.SIGKILL)  # the server only: the loop is orphaned
+        t0 = time.monotonic()
+        srv.proc.wait(5)
+        line = "stopped (server lost): arms commanded to zero"
+        while line not in srv.log():
+            assert time.monotonic() - t0 < 2.0, "the loop did not stop its arms within 2 s"
+            time.sleep(0.02)
+        while not _gone(pid):
+            assert time.monotonic() - t0 < 10.0, "the control process did not exit"
+            time.sleep(0.05)
+    finally:
+        srv.stop()
+
+
+def _gone(pid: int) -> bool:
+    """Exited: no such process, or a zombie that init has not reaped yet."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def test_sigterm_shuts_both_down_cleanly(tmp_path):
+    srv = ServerProcess(tmp_path / "serve.log")
+    srv.wait_healthy()
+    pid = srv.get("/api/health")["control"]["pid"]
+    os.kill(srv.proc.pid, signal.SIGTERM)
+    # uvicorn shuts down, then re-raises the signal so a parent sees it: 0 or -15
+    assert srv.proc.wait(15) in (0, -signal.SIGTERM)
+    assert _gone(pid)
+    log = srv.log()
+    assert "stopped (stop requested): arms commanded to zero" in log
+    assert "Application shutdown complete" in log
+
+
+def test_non_loopback_host_without_token_is_refused_at_start():
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "serve", "--host", "0.0.0.0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "token is required" in proc.stderr and "--token or TREP_TOKEN" in proc.stderr
