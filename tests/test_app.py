@@ -211,3 +211,19 @@ def test_token_from_the_environment_allows_another_host(monkeypatch):
     monkeypatch.setenv("TREP_TOKEN", "s3cret")
     s = Settings(host="0.0.0.0")
     assert s.token is not None and "s3cret" not in repr(s)
+
+
+def test_telemetry_reaches_every_page_at_60_hz(client):
+    with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
+        for ws in (a, b):
+            json.loads(ws.receive_text())
+        t0 = time.monotonic()
+        counts = {"a": 0, "b": 0}
+        while time.monotonic() - t0 < 2.0:
+            for name, ws in (("a", a), ("b", b)):
+                msg = json.loads(ws.receive_text())
+                counts[name] += msg["type"] == "telemetry"
+        elapsed = time.monotonic() - t0
+        for name in counts:
+            assert counts[name] / elapsed >= 50.0, counts
+        assert set(msg["state"]) >= set(STATE_COLUMNS)
