@@ -25,8 +25,8 @@ from server.control.pipeline import ControlConfig, Controller
 from server.errors import TrepError
 from server.inputfile import InputTrack
 from server.plant.sim import SimConfig, SimPlant
-from server.signals import LOG_COLUMNS
-from server.telemetry import INT_COLUMNS, N_COLUMNS, state_row
+from server.signals import INT_COLUMNS, LOG_COLUMNS
+from server.telemetry import N_COLUMNS, state_row
 
 log = logging.getLogger(__name__)
 

@@ -50,6 +50,12 @@ EXTRA_COLUMNS: tuple[str, ...] = (
 
 LOG_COLUMNS: tuple[str, ...] = STATE_COLUMNS + EXTRA_COLUMNS
 
+# Columns that hold whole numbers (flags, signs): written as integers in CSV.
+INT_COLUMNS = frozenset({
+    "sigma_u", "sigma_l", "latch_u", "latch_l", "mismatch_u", "mismatch_l", "deadman", "estop",
+    "stall_u", "stall_l", "limit_flags", "vs_u", "vs_l", "rns_singular",
+})  # fmt: skip
+
 N_AXES = 4
 N_BUTTONS = 17
 # SPEC §8.3: operator-input CSV.

@@ -12,25 +12,6 @@ from server.plant.base import Reading
 from server.signals import LOG_COLUMNS
 
 N_COLUMNS = len(LOG_COLUMNS)
-# Columns that hold whole numbers (flags, signs): written as integers in CSV.
-INT_COLUMNS = frozenset(
-    {
-        "sigma_u",
-        "sigma_l",
-        "latch_u",
-        "latch_l",
-        "mismatch_u",
-        "mismatch_l",
-        "deadman",
-        "estop",
-        "stall_u",
-        "stall_l",
-        "limit_flags",
-        "vs_u",
-        "vs_l",
-        "rns_singular",
-    }
-)
 
 
 def state_row(t: float, r: Reading, out: TickOutput, cmd: OperatorCommand) -> tuple[float, ...]:

@@ -64,6 +64,15 @@ ST_STATUS = len(LOG_COLUMNS)
 
 MODES_BYTES = 16384
 
+# Recording ring (loop → recorder): every tick's log row plus the operator input the
+# loop applied, so a recording replays exactly.  16 s of ticks at 1 kHz.
+RING_FIELDS = (
+    "input_seq", "stale", "armed", "connected",
+    *(f"ax{i}" for i in range(N_AXES)), *(f"b{i}" for i in range(N_BUTTONS)),
+)  # fmt: skip
+RING_ROW = len(LOG_COLUMNS) + len(RING_FIELDS)
+RING_SLOTS = 16384
+
 
 class _Seqlock:
     """A float64 array in shared memory with a seqlock counter in slot 0."""
@@ -108,6 +117,7 @@ class ExchangeNames:
     control: str
     state: str
     modes: str
+    ring: str
 
 
 class Exchange:
@@ -120,6 +130,11 @@ class Exchange:
         self.control = _Seqlock(shms["control"], CT_SIZE)
         self.state = _Seqlock(shms["state"], ST_SIZE)
         self._modes = np.ndarray((MODES_BYTES + 16,), dtype=np.uint8, buffer=shms["modes"].buf)
+        # ring: [write count][slots × row]; one writer (the loop), readers copy behind it
+        self._ring_count = np.ndarray((1,), dtype=np.float64, buffer=shms["ring"].buf)
+        self._ring = np.ndarray(
+            (RING_SLOTS, RING_ROW), dtype=np.float64, buffer=shms["ring"].buf, offset=8
+        )
         self._modes_hdr = np.ndarray((2,), dtype=np.float64, buffer=shms["modes"].buf)
 
     @classmethod
@@ -129,6 +144,7 @@ class Exchange:
             k: shared_memory.SharedMemory(create=True, size=8 * (n + 1)) for k, n in sizes.items()
         }
         shms["modes"] = shared_memory.SharedMemory(create=True, size=MODES_BYTES + 16)
+        shms["ring"] = shared_memory.SharedMemory(create=True, size=8 * (1 + RING_SLOTS * RING_ROW))
         for s in shms.values():
             s.buf[:] = bytes(len(s.buf))
         return cls(shms, owner=True)
@@ -137,7 +153,7 @@ class Exchange:
     def attach(cls, names: ExchangeNames) -> Exchange:
         shms = {
             k: shared_memory.SharedMemory(name=getattr(names, k))
-            for k in ("input", "control", "state", "modes")
+            for k in ("input", "control", "state", "modes", "ring")
         }
         # The loop is spawned by the server's multiprocessing context and shares its
         # resource tracker, so attaching registers nothing new; only the creator unlinks.
@@ -178,6 +194,28 @@ class Exchange:
                     return None
                 return version, json.loads(raw.split(b"\0", 1)[0])
         return None
+
+    # -- recording ring -----------------------------------------------------------------
+
+    def ring_reset(self) -> None:
+        self._ring_count[0] = 0.0
+
+    def ring_push(self, k: int, row) -> None:
+        """Tick k's row (loop side): written first, then the count that publishes it."""
+        self._ring[k % RING_SLOTS] = row
+        self._ring_count[0] = k + 1
+
+    def ring_count(self) -> int:
+        return int(self._ring_count[0])
+
+    def ring_read(self, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) (reader side); the caller keeps stop - start <= RING_SLOTS."""
+        if stop - start <= 0:
+            return self._ring[0:0].copy()
+        i, j = start % RING_SLOTS, stop % RING_SLOTS
+        if i < j:
+            return self._ring[i:j].copy()
+        return np.concatenate((self._ring[i:], self._ring[:j]))
 
     # -- server side helpers ------------------------------------------------------------
 

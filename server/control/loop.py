@@ -149,6 +149,8 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     t_recv = 0.0
     estop_seen = reset_seen = None
     armed = connected = False
+    raw_axes, raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
+    ex.ring_reset()
     overruns = 0
     tick = 0
     hz_t0, hz_n, hz = time.monotonic_ns(), 0, 0.0
@@ -220,12 +222,9 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
                 last_input_seq = inp[IN_SEQ]
                 t_recv = inp[IN_T_RECV]
                 connected = bool(inp[IN_CONNECTED])
-                if inp[IN_CONNECTED]:
-                    axes = inp[IN_AXES : IN_AXES + N_AXES].tolist()
-                    buttons = inp[IN_BUTTONS : IN_BUTTONS + N_BUTTONS].tolist()
-                    cmd = map_input(icfg, axes, buttons)
-                else:
-                    cmd = NEUTRAL
+                raw_axes = inp[IN_AXES : IN_AXES + N_AXES].tolist()
+                raw_buttons = inp[IN_BUTTONS : IN_BUTTONS + N_BUTTONS].tolist()
+                cmd = map_input(icfg, raw_axes, raw_buttons) if inp[IN_CONNECTED] else NEUTRAL
                 if inp[IN_CONNECTED] and not cmd.deadman:
                     armed = True  # an operator input with the deadman let go
                 status[S["input_age_ms"]] = (t_start - t_recv) / 1e6
@@ -260,6 +259,18 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
             status[S["armed"]] = armed
             row = state_row(r.t, r, out, use)
             ex.state.write((*row, *status))
+            ex.ring_push(
+                tick - 1,
+                (
+                    *row,
+                    last_input_seq,
+                    stale,
+                    armed,
+                    connected,
+                    *raw_axes,
+                    *raw_buttons,
+                ),
+            )
 
             deadline += period
             # Late ticks are caught up (the rate stays exact); only when far behind

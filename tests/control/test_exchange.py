@@ -48,3 +48,25 @@ def test_modes_are_versioned_documents():
         assert ex.read_modes()[1] == {"a": 1}
     finally:
         ex.close()
+
+
+def test_the_recording_ring_hands_over_every_row_across_the_wrap():
+    from server.control.exchange import RING_ROW, RING_SLOTS
+
+    ex = Exchange.create()
+    try:
+        reader = Exchange.attach(ex.names)
+        rows = np.arange(3 * RING_SLOTS, dtype=float)[:, None] * np.ones(RING_ROW)
+        got, read = [], 0
+        for k in range(len(rows)):
+            ex.ring_push(k, rows[k])
+            if k % 5000 == 4999 or k == len(rows) - 1:  # the reader catches up now and then
+                n = reader.ring_count()
+                got.append(reader.ring_read(read, n))
+                read = n
+        np.testing.assert_array_equal(np.vstack(got), rows)
+        ex.ring_reset()
+        assert reader.ring_count() == 0
+        reader.close()
+    finally:
+        ex.close()
