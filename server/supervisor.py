@@ -8,6 +8,7 @@ import multiprocessing as mp
 import os
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -49,6 +50,10 @@ class ControlSupervisor:
         self._beat_thread: threading.Thread | None = None
         self._seq = 0.0
         self.starts = 0
+        # Called just before a control session starts / after it has stopped (the
+        # recorder opens and closes its recording there).
+        self.on_start: list[Callable[[], None]] = []
+        self.on_stop: list[Callable[[str], None]] = []
 
     # -- lifecycle --------------------------------------------------------------------
 
@@ -56,6 +61,9 @@ class ControlSupervisor:
         self.ex.control.write_at(CT_SHUTDOWN, 0.0)
         self.ex.publish_modes(self.config.model_dump(mode="json"))
         self.ex.beat()
+        self.ex.ring_reset()  # the new session's ticks start at 0
+        for hook in self.on_start:
+            hook()
         params = self.params.model_copy(
             update={"control": self.config.model_dump(mode="json"), "parent_pid": os.getpid()}
         )
@@ -82,7 +90,7 @@ class ControlSupervisor:
             time.sleep(0.02)
         return False
 
-    def stop(self, timeout: float = 3.0) -> None:
+    def stop(self, timeout: float = 3.0, reason: str = "stopped by the server") -> None:
         if self._proc is None:
             return
         self.ex.control.write_at(CT_SHUTDOWN, 1.0)
@@ -91,9 +99,11 @@ class ControlSupervisor:
             self._proc.terminate()
             self._proc.join(1.0)
         self._proc = None
+        for hook in self.on_stop:
+            hook(reason)
 
     def restart(self) -> None:
-        self.stop()
+        self.stop(reason="control process restarted")
         self.start()
 
     def close(self) -> None:
@@ -121,7 +131,7 @@ class ControlSupervisor:
         if st is None or not self.process_alive():
             return False
         hb = st[ST_STATUS + STATUS_FIELDS.index("heartbeat_ns")]
-        return time.monotonic_ns() - hb < ALIVE_WITHIN_NS and self.stopped_reason(st) == 0
+        return bool(time.monotonic_ns() - hb < ALIVE_WITHIN_NS) and self.stopped_reason(st) == 0
 
     @staticmethod
     def stopped_reason(st: np.ndarray) -> int:
