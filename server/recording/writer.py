@@ -1,0 +1,254 @@
+"""The recorder: a server thread that drains the loop's ring into the current recording.
+
+The loop never waits on it: it pushes every tick into a shared-memory ring (16 s
+deep) and moves on.  This thread copies what is new every DRAIN_S and appends it
+to `ticks.f64`; the operating system holds what was written, so a `kill -9` of the
+whole server loses at most the rows not yet drained (≤ DRAIN_S plus one write).
+If the thread falls a whole ring behind, the overwritten ticks are counted as lost
+and reported (health, meta, an event), never hidden.  A write error (full disk,
+unwritable folder) ends the writing of that recording and is reported; the
+control loop runs on regardless.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from server.control.exchange import RING_SLOTS, Exchange
+from server.recording.store import Meta, RecordingError, RecordingStore
+
+log = logging.getLogger(__name__)
+
+DRAIN_S = 0.1
+
+
+class Recorder:
+    """Lifecycle: start() the thread; begin() / end() one recording per control
+    session; event() from any thread; close() at shutdown."""
+
+    def __init__(
+        self,
+        store: RecordingStore,
+        ex: Exchange,
+        control_dt: float,
+        loop_alive: Callable[[], bool],
+    ) -> None:
+        self.store = store
+        self.ex = ex
+        self.control_dt = control_dt
+        self.loop_alive = loop_alive
+        self._lock = threading.Lock()
+        self._events: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        self._meta: Meta | None = None
+        self._ticks: BinaryIO | None = None
+        self._events_fh = None
+        self._read = 0  # ring rows consumed (written or lost) in this session
+        self._written = 0
+        self._lost = 0
+        self._lag = 0
+        self._max_lag = 0
+        self._t0_wall = 0.0
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- lifecycle --------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="trep-recorder", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self.end("server stopped")
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+
+    def begin(self, preset: str | None, config: dict[str, Any]) -> str | None:
+        """A new recording for the control session about to start (the ring is empty)."""
+        with self._lock:
+            self._end_locked("a new session began")
+            self._read = self._written = self._lost = self._lag = self._max_lag = 0
+            self.error = None
+            try:
+                self.store.ensure()
+                meta = self.store.create(preset, self.control_dt)
+                folder = self.store.folder(meta.id)
+                self._ticks = (folder / "ticks.f64").open("ab")
+                self._events_fh = (folder / "events.jsonl").open("a", encoding="utf-8")
+            except (OSError, RecordingError) as exc:
+                self._fail(f"cannot start a recording in {self.store.root}: {_why(exc)}")
+                return None
+            self._meta = meta
+            self._t0_wall = time.time()
+            log.info("recording %s started in %s", meta.id, folder)
+        self.event("start", preset=preset, config=config)
+        return meta.id
+
+    def end(self, reason: str) -> None:
+        with self._lock:
+            self._end_locked(reason)
+
+    def _end_locked(self, reason: str) -> None:
+        meta = self._meta
+        if meta is None:
+            return
+        self._drain_locked(final=True)
+        self._put_event({"type": "stop", "reason": reason})
+        self._write_events_locked()
+        for fh in (self._ticks, self._events_fh):
+            try:
+                if fh is not None:
+                    fh.close()
+            except OSError as exc:
+                self._fail(f"recording {meta.id}: {_why(exc)}")
+        meta.active = False
+        meta.lost_ticks = self._lost
+        try:
+            self.store.write_meta(meta)
+        except OSError as exc:
+            self._fail(f"recording {meta.id}: cannot finish meta.json: {_why(exc)}")
+        log.info(
+            "recording %s ended (%s): %d ticks, %d lost", meta.id, reason, self._written, self._lost
+        )
+        self._meta = self._ticks = self._events_fh = None
+
+    # -- events (any thread) ----------------------------------------------------------
+
+    def event(self, kind: str, **data: Any) -> None:
+        """Queue an event; stamped with the wall time and the loop's tick count now."""
+        self._events.put(
+            {"type": kind, "t_wall": time.time(), "tick": self.ex.ring_count(), **data}
+        )
+
+    def _put_event(self, ev: dict[str, Any]) -> None:
+        ev.setdefault("t_wall", time.time())
+        ev.setdefault("tick", self.ex.ring_count())
+        self._events.put(ev)
+
+    # -- status -----------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        meta = self._meta
+        return {
+            "recording": meta.id if meta else None,
+            "name": meta.name if meta else None,
+            "ticks": self._written,
+            "duration_s": round(self._written * self.control_dt, 3),
+            "lost_ticks": self._lost,
+            "lag_ms": round(self._lag * self.control_dt * 1e3, 1),
+            "max_lag_ms": round(self._max_lag * self.control_dt * 1e3, 1),
+            "error": self.error,
+            "folder": str(self.store.root),
+        }
+
+    # -- the thread -------------------------------------------------------------------
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += DRAIN_S
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+            with self._lock:
+                if self._meta is None:
+                    self._discard_events()
+                    continue
+                self._drain_locked(final=False)
+                self._write_events_locked()
+                if not self.loop_alive() and self.ex.ring_count() == self._read:
+                    self._end_locked("the control process stopped")
+
+    def _drain_locked(self, final: bool) -> None:
+        count = self.ex.ring_count()
+        if count < self._read:  # the loop restarted under us: nothing of ours is left
+            count = self._read
+        self._lag = count - self._read
+        self._max_lag = max(self._max_lag, self._lag)
+        if count == self._read:
+            return
+        start = max(self._read, count - RING_SLOTS + 1)
+        rows = self.ex.ring_read(start, count)
+        # Rows the loop may have overwritten while they were copied are not trusted.
+        after = self.ex.ring_count()
+        first_ok = max(start, after - RING_SLOTS + 1)
+        if first_ok > start:
+            rows = rows[first_ok - start :]
+        lost = first_ok - self._read
+        if lost:
+            self._lost += lost
+            log.error("recorder fell behind: %d ticks lost", lost)
+            self._put_event({"type": "fault", "what": "recorder_lost_ticks", "ticks": lost})
+        self._read = count
+        if self._ticks is None:  # writing failed earlier: count, do not write
+            self._lost += len(rows)
+            return
+        try:
+            self._ticks.write(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
+            self._ticks.flush()  # into the OS: survives a kill -9 of this process
+            self._written += len(rows)
+        except OSError as exc:
+            self._lost += len(rows)
+            self._fail(
+                f"recording {self._meta.id if self._meta else '?'}: cannot write "
+                f"ticks: {_why(exc)}; the control loop runs on, unrecorded"
+            )
+            self._close_quietly()
+
+    def _write_events_locked(self) -> None:
+        lines = []
+        while True:
+            try:
+                lines.append(
+                    json.dumps(self._events.get_nowait(), allow_nan=False, separators=(",", ":"))
+                )
+            except queue.Empty:
+                break
+            except ValueError:
+                continue  # not JSON-able (a NaN from somewhere): dropped, never raised here
+        if not lines or self._events_fh is None:
+            return
+        try:
+            self._events_fh.write("\n".join(lines) + "\n")
+            self._events_fh.flush()
+        except OSError as exc:
+            self._fail(
+                f"recording {self._meta.id if self._meta else '?'}: cannot write "
+                f"events: {_why(exc)}"
+            )
+            self._close_quietly()
+
+    def _discard_events(self) -> None:
+        while True:
+            try:
+                self._events.get_nowait()
+            except queue.Empty:
+                return
+
+    def _close_quietly(self) -> None:
+        for fh in (self._ticks, self._events_fh):
+            try:
+                if fh is not None:
+                    fh.close()
+            except OSError:
+                pass
+        self._ticks = self._events_fh = None
+
+    def _fail(self, message: str) -> None:
+        if self.error != message:
+            log.error("%s", message)
+        self.error = message
+
+
+def _why(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        where = f" ({exc.filename})" if exc.filename else ""
+        return f"{exc.strerror}{where}"
+    return str(exc)

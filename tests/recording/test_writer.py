@@ -1,0 +1,135 @@
+"""The recorder: every tick the loop pushes ends up in the file, in order; falling
+behind is counted, never hidden; a write error is reported and the rest goes on."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from server.control.exchange import RING_ROW, RING_SLOTS, Exchange
+from server.recording.export import iter_ticks, read_events
+from server.recording.store import RecordingStore
+from server.recording.writer import Recorder
+
+
+@pytest.fixture
+def ex():
+    e = Exchange.create()
+    yield e
+    e.close()
+
+
+def _rows(k0: int, n: int) -> np.ndarray:
+    return (k0 + np.arange(n, dtype=float))[:, None] * np.ones(RING_ROW) + np.arange(RING_ROW)
+
+
+def _push(ex: Exchange, k0: int, n: int) -> None:
+    for k, row in zip(range(k0, k0 + n), _rows(k0, n), strict=True):
+        ex.ring_push(k, row)
+
+
+def _all(store: RecordingStore, rec_id: str) -> np.ndarray:
+    parts = [r for _, r in iter_ticks(store.file(rec_id, "ticks.f64"))]
+    return np.vstack(parts) if parts else np.zeros((0, RING_ROW))
+
+
+def test_every_pushed_tick_is_written_in_order_while_the_thread_drains(tmp_path, ex):
+    store = RecordingStore(tmp_path)
+    rec = Recorder(store, ex, 0.001, loop_alive=lambda: True)
+    rec.start()
+    rec_id = rec.begin("sc", {"x": 1})
+    for k0 in range(0, 6000, 500):  # the loop pushes while the thread drains behind it
+        _push(ex, k0, 500)
+        time.sleep(0.02)
+    rec.event("estop", source="test")
+    time.sleep(0.3)
+    assert rec.status()["ticks"] == 6000  # drained without being told to
+    rec.close()
+    np.testing.assert_array_equal(_all(store, rec_id), _rows(0, 6000))
+    meta = store.meta(rec_id)
+    assert meta.active is False and meta.lost_ticks == 0
+    kinds = [e["type"] for e in read_events(store.file(rec_id, "events.jsonl"))]
+    assert kinds[0] == "start" and "estop" in kinds and kinds[-1] == "stop"
+
+
+def test_a_writer_a_whole_ring_behind_counts_the_lost_ticks(tmp_path, ex):
+    store = RecordingStore(tmp_path)
+    rec = Recorder(store, ex, 0.001, loop_alive=lambda: True)  # no thread: never drains
+    rec_id = rec.begin("sc", {})
+    n = RING_SLOTS + 1000
+    _push(ex, 0, n)
+    rec.end("test")
+    got = _all(store, rec_id)
+    lost = store.meta(rec_id).lost_ticks
+    assert lost >= 1000 and lost + len(got) == n
+    np.testing.assert_array_equal(got, _rows(n - len(got), len(got)))  # the newest kept
+    events = read_events(store.file(rec_id, "events.jsonl"))
+    assert any(e["type"] == "fault" and e["what"] == "recorder_lost_ticks" for e in events)
+
+
+class FullDiskStore(RecordingStore):
+    """Its recordings' tick files lead to /dev/full, which answers writes with ENOSPC."""
+
+    full = True
+
+    def create(self, preset, control_dt):
+        meta = super().create(preset, control_dt)
+        if self.full:
+            (self.root / meta.id / "ticks.f64").symlink_to("/dev/full")
+        return meta
+
+
+def test_a_full_disk_is_reported_and_stops_only_the_writing(tmp_path, ex):
+    store = FullDiskStore(tmp_path)
+    rec = Recorder(store, ex, 0.001, loop_alive=lambda: True)
+    rec.begin("sc", {})
+    _push(ex, 0, 100)
+    rec.end("test")
+    st = rec.status()
+    assert "No space left on device" in st["error"]
+    assert st["lost_ticks"] == 100
+    store.full = False  # space again: the next session records
+    rec2 = rec.begin("sc", {})
+    assert rec2 is not None and rec.status()["error"] is None
+    rec.end("test")
+
+
+def test_an_unwritable_folder_is_reported_not_raised(tmp_path, ex):
+    (tmp_path / "file").write_text("x")
+    rec = Recorder(RecordingStore(tmp_path / "file" / "rec"), ex, 0.001, lambda: True)
+    assert rec.begin("sc", {}) is None
+    assert "not writable" in rec.status()["error"]
+    _push(ex, 0, 10)
+    rec.end("test")  # nothing to end; no exception
+
+
+def test_the_recording_ends_by_itself_when_the_control_process_dies(tmp_path, ex):
+    store = RecordingStore(tmp_path)
+    alive = [True]
+    rec = Recorder(store, ex, 0.001, loop_alive=lambda: alive[0])
+    rec.start()
+    rec_id = rec.begin("sc", {})
+    _push(ex, 0, 300)
+    alive[0] = False
+    time.sleep(0.4)
+    assert rec.status()["recording"] is None
+    meta = store.meta(rec_id)
+    assert meta.active is False and store.ticks(rec_id) == 300
+    last = read_events(store.file(rec_id, "events.jsonl"))[-1]
+    assert last["type"] == "stop" and "control process" in last["reason"]
+    rec.close()
+
+
+def test_events_with_nan_are_dropped_not_fatal(tmp_path, ex):
+    store = RecordingStore(tmp_path)
+    rec = Recorder(store, ex, 0.001, lambda: True)
+    rec_id = rec.begin("sc", {})
+    rec.event("input", axes=[float("nan")])
+    rec.event("reset", source="test")
+    rec.end("test")
+    lines = store.file(rec_id, "events.jsonl").read_text().splitlines()
+    assert all(json.loads(line)["type"] != "input" for line in lines)
+    assert any(json.loads(line)["type"] == "reset" for line in lines)
