@@ -16,7 +16,7 @@ from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.console import Console
-from server.routers import api, ws
+from server.routers import api, recordings, ws
 from server.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -29,9 +29,11 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         console = Console(settings)
         app.state.console = console
+        console.recorder.start()
         console.control.start()
         if not await asyncio.to_thread(console.control.wait_running):
             console.control.close()
+            console.recorder.close()
             raise RuntimeError("the control process did not start; see the log above")
         if scene:
             from server.scene import Scene
@@ -51,9 +53,11 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
             yield
         finally:
             task.cancel()
+            await console.stop_replay()
             if console.scene is not None:
                 console.scene.close()
             console.control.close()
+            console.recorder.close()
 
     app = FastAPI(
         title="TREP operator console",
@@ -63,6 +67,7 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
         redoc_url=None,
     )
     app.include_router(api.router)
+    app.include_router(recordings.router)
     app.include_router(ws.router)
     app.mount("/static", StaticFiles(directory=WEB), name="static")
 

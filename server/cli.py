@@ -39,11 +39,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     cfg = make_config(args.preset, args.set or [])
     inp = Path(args.input)
     if inp.suffix.lower() == ".mcap":
-        raise TrepError(
-            "replaying an MCAP recording needs the recordings feature, which is "
-            "not built yet; pass an operator-input CSV (SPEC §8.3)"
-        )
-    track = read_input_csv(inp)
+        from server.recording.export import track_from_mcap
+
+        track, dt = track_from_mcap(inp)
+        if abs(dt - cfg.sim.control_dt) > 1e-9:
+            raise TrepError(
+                f"{inp} was recorded at a control step of {dt} s; replay it with "
+                f"--set sim.control_dt={dt}"
+            )
+    else:
+        track = read_input_csv(inp)
     out = Path(args.out)
     if not out.parent.is_dir():
         raise TrepError(f"output folder {out.parent} does not exist")
@@ -134,11 +139,12 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser(
         "replay",
         help="replay operator input headless on the sim plant",
-        description="Feed an operator-input CSV (SPEC §8.3) through a preset on "
+        description="Feed an operator-input CSV (SPEC §8.3), or the operator input of a "
+        "console recording (.mcap), through a preset on "
         "the sim plant, faster than real time; write one row per control tick "
         "(SPEC §8.2).",
     )
-    r.add_argument("input", help="operator-input CSV: t, ax0..ax3, b0..b16")
+    r.add_argument("input", help="operator-input CSV (t, ax0..ax3, b0..b16) or a recording .mcap")
     r.add_argument(
         "--preset",
         required=True,

@@ -18,7 +18,12 @@ from server.config import apply_overrides
 from server.control.loop import LoopParams
 from server.control.modes import PRESETS, preset
 from server.control.pipeline import ControlConfig
+from server.errors import ConfigError
 from server.plant.sim import SimConfig
+from server.recording.export import track_from_recording
+from server.recording.player import Player
+from server.recording.store import RecordingStore
+from server.recording.writer import Recorder
 from server.settings import Settings
 from server.supervisor import ControlSupervisor
 
@@ -59,6 +64,60 @@ class Console:
         self._ids = itertools.count(1)
         self.started = time.time()
         self.scene = None
+        self.player: Player | None = None
+        # Every control session is recorded: opened as the loop starts, closed as it stops.
+        self.store = RecordingStore(settings.recordings)
+        self.recorder = Recorder(
+            self.store, self.control.ex, params.sim.control_dt, self.control.process_alive
+        )
+        self.control.on_start.append(
+            lambda: self.recorder.begin(self.preset, self.config.model_dump(mode="json"))
+        )
+        self.control.on_stop.append(self.recorder.end)
+        try:
+            for rec_id in self.store.recover():
+                log.warning("recording %s was interrupted (crash); it is kept and listed", rec_id)
+        except OSError as exc:
+            log.error("cannot check the recordings folder %s: %s", self.store.root, exc)
+
+    # -- safety requests (recorded as events) -----------------------------------------
+
+    def estop(self, source: str) -> None:
+        self.control.estop()
+        self.recorder.event("estop", source=source)
+
+    def reset(self, source: str) -> None:
+        self.control.reset()
+        self.recorder.event("reset", source=source)
+
+    def record_input(self, c: Client, seq: int, t: float, axes, buttons, source: str) -> None:
+        self.recorder.event(
+            "input", client=c.id, seq=seq, t_browser_ms=t, axes=axes, buttons=buttons, source=source
+        )
+
+    # -- replay in the console --------------------------------------------------------
+
+    async def start_replay(self, rec_id: str, preset_name: str) -> dict[str, Any]:
+        if preset_name not in PRESETS:
+            known = ", ".join(PRESETS)
+            raise ConfigError(f"unknown preset '{preset_name}'; known presets: {known}")
+        track = track_from_recording(self.store, rec_id)  # RecordingError / InputFileError
+        await self.stop_replay()
+        self.set_modes(preset_name, {})
+        self.reset("replay")  # the recording started at home: so does its replay
+        self.driver = None
+        self.player = Player(self.control, track, rec_id, preset_name)
+        self.recorder.event("replay", recording=rec_id, preset=preset_name, action="start")
+        self.player.start()
+        return self.player.status()
+
+    async def stop_replay(self) -> None:
+        if self.player is not None and self.player.active:
+            await self.player.stop()
+            self.recorder.event("replay", recording=self.player.recording, action="stop")
+
+    def replay_status(self) -> dict[str, Any] | None:
+        return self.player.status() if self.player is not None else None
 
     # -- modes ------------------------------------------------------------------------
 
@@ -82,6 +141,7 @@ class Console:
         self.config = cfg
         self.preset = None if overrides else (preset_name or self.preset)
         self.control.set_config(cfg)
+        self.recorder.event("modes", preset=self.preset, config=cfg.model_dump(mode="json"))
         return self.modes()
 
     # -- pages ------------------------------------------------------------------------
@@ -99,7 +159,10 @@ class Console:
             log.info("driving page %d left: input released", c.id)
 
     def may_drive(self, c: Client) -> bool:
-        """One page drives at a time: the first to send live input, until it leaves."""
+        """One page drives at a time: the first to send live input, until it leaves.
+        Nobody drives while a recording is replayed."""
+        if self.player is not None and self.player.active:
+            return False
         if self.driver is None or self.driver not in self.clients:
             self.driver = c.id
         return self.driver == c.id
@@ -113,6 +176,8 @@ class Console:
         snap["type"] = "telemetry"
         snap["driver"] = self.driver
         snap["clients"] = len(self.clients)
+        snap["recording"] = self.recorder.status()
+        snap["replay"] = self.replay_status()
         snap["t_server"] = time.time()
         return snap
 
@@ -125,14 +190,22 @@ class Console:
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
             if not self.clients:
                 continue
-            msg = self.telemetry()
-            if msg is None:
-                msg = {
-                    "type": "telemetry",
-                    "state": None,
-                    "status": {"running": False, "process_alive": self.control.process_alive()},
-                }
-            for c in list(self.clients.values()):
-                msg["you"] = c.id
-                c.latest = json.dumps(msg)
-                c.wake.set()
+            try:
+                self._publish()
+            except Exception:  # one bad snapshot must not end the telemetry for good
+                log.exception("telemetry broadcast failed; continuing")
+
+    def _publish(self) -> None:
+        msg = self.telemetry()
+        if msg is None:
+            msg = {
+                "type": "telemetry",
+                "state": None,
+                "status": {"running": False, "process_alive": self.control.process_alive()},
+                "recording": self.recorder.status(),
+                "replay": self.replay_status(),
+            }
+        for c in list(self.clients.values()):
+            msg["you"] = c.id
+            c.latest = json.dumps(msg)
+            c.wake.set()

@@ -28,6 +28,11 @@ class ServerProcess:
         trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
         env = dict(os.environ, TREP_MAX_LIFETIME_S=str(lifetime_s))
         self.log_path = log_path
+        if "--recordings" not in args:  # never into the project's own folder
+            self.recordings = log_path.parent / "recordings"
+            args = (*args, "--recordings", str(self.recordings))
+        else:
+            self.recordings = Path(args[args.index("--recordings") + 1])
         self.proc = subprocess.Popen(
             [trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port), *args],
             env=env,
@@ -45,14 +50,15 @@ class ServerProcess:
         with urllib.request.urlopen(req, timeout=timeout) as r:
             return json.load(r)
 
-    def wait_healthy(self, timeout: float = 60.0) -> dict:
+    def wait_healthy(self, timeout: float = 60.0, require_ok: bool = True) -> dict:
+        """Until /api/health says ok (or, with require_ok=False, the loop runs)."""
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"trep serve exited: {self.log()}")
             try:
                 h = self.get("/api/health", timeout=1.0)
-                if h["status"] == "ok":
+                if h["status"] == "ok" or (not require_ok and h["control"]["running"]):
                     return h
             except OSError:
                 pass

@@ -27,8 +27,11 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def client():
-    app = create_app(Settings(port=free_port(), viser_port=free_port()), scene=False)
+def client(tmp_path_factory):
+    rec = tmp_path_factory.mktemp("recordings")
+    app = create_app(
+        Settings(port=free_port(), viser_port=free_port(), recordings=rec), scene=False
+    )
     with TestClient(app) as c:
         yield c
 
@@ -108,6 +111,7 @@ def test_websocket_drives_the_arm_and_echoes_the_applied_sequence(client):
         hello = json.loads(ws.receive_text())
         assert hello["type"] == "hello" and hello["columns"][:3] == ["t", "x_b", "dx_b"]
         ws.send_text(json.dumps(_input(1)))  # released first: arms the loop
+        time.sleep(0.05)  # (the loop reads the newest input once a tick: let it see this one)
         for seq in range(2, 40):
             ws.send_text(json.dumps(_input(seq, (0.0, 0.8, 0.0, 0.0), deadman=True)))
             time.sleep(1 / 60)
@@ -185,10 +189,13 @@ def test_a_second_page_watches_while_the_first_drives(client):
             time.sleep(1 / 60)
         s = _state(client)
         assert s["deadman"] == 0 and s["dq_cmd_u2"] == 0.0
-        msg = json.loads(b.receive_text())
-        while msg["type"] != "telemetry":
+        drivers = []  # telemetry queued on b's socket, oldest first, up to a's driving
+        while not drivers or drivers[-1] != ha["you"]:
             msg = json.loads(b.receive_text())
-        assert msg["driver"] == ha["you"] != hb["you"]
+            if msg["type"] == "telemetry":
+                drivers.append(msg["driver"])
+            assert len(drivers) < 500, "the first page never became the driver"
+        assert hb["you"] not in drivers
 
 
 @pytest.mark.parametrize(

@@ -4,22 +4,15 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.console import Console
 from server.control.modes import PRESET_HELP
 from server.errors import ConfigError
+from server.routers.deps import ConsoleDep
 from server.signals import STATE_COLUMNS
 
 router = APIRouter(prefix="/api", tags=["console"])
-
-
-def get_console(request: Request) -> Console:
-    return request.app.state.console
-
-
-ConsoleDep = Annotated[Console, Depends(get_console)]
 
 
 class ModesUpdate(BaseModel):
@@ -36,8 +29,9 @@ def health(console: ConsoleDep) -> dict[str, Any]:
     snap = console.control.snapshot()
     status = snap["status"] if snap else {}
     running = console.control.running()
+    rec = console.recorder.status()
     return {
-        "status": "ok" if running else "degraded",
+        "status": "ok" if running and not rec["error"] and not rec["lost_ticks"] else "degraded",
         "control": {
             "running": running,
             "process_alive": console.control.process_alive(),
@@ -48,6 +42,8 @@ def health(console: ConsoleDep) -> dict[str, Any]:
             "tick_p99_us": status.get("tick_p99_us"),
             "stopped": status.get("stopped"),
         },
+        "recording": console.recorder.status(),
+        "replay": console.replay_status(),
         "plant": console.settings.plant,
         "viser_port": console.settings.viser_port,
         "clients": len(console.clients),
@@ -104,13 +100,13 @@ def put_view(update: ViewUpdate, console: ConsoleDep) -> dict[str, float]:
 
 @router.post("/estop")
 def estop(console: ConsoleDep) -> dict[str, str]:
-    console.control.estop()
+    console.estop("api")
     return {"status": "emergency stop requested; POST /api/reset to resume"}
 
 
 @router.post("/reset")
 def reset(console: ConsoleDep) -> dict[str, str]:
-    console.control.reset()
+    console.reset("api")
     return {"status": "reset: e-stop cleared, plant back at home"}
 
 

@@ -72,11 +72,12 @@ async def operator_socket(ws: WebSocket) -> None:
                     console.control.send_input(
                         msg.seq, msg.t, msg.axes, msg.buttons, msg.source != "none"
                     )
+                    console.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)
             elif isinstance(msg, CommandMsg):
                 if msg.type == "estop":
-                    console.control.estop()
+                    console.estop(f"page {c.id}")
                 else:
-                    console.control.reset()
+                    console.reset(f"page {c.id}")
     except WebSocketDisconnect:
         pass
     finally:

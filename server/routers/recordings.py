@@ -1,0 +1,157 @@
+"""Recordings (SPEC §6, §7): list, rename, delete, download as MCAP or CSV, replay.
+
+Every id is checked against the recording-id pattern and resolved inside the
+recordings folder before any file is touched: `..`, encoded slashes, absolute
+paths and symlinks all end in a 4xx with the reason."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException
+from fastapi.responses import StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.console import Console
+from server.errors import ConfigError, InputFileError
+from server.recording.export import csv_chunks, mcap_chunks
+from server.recording.store import (
+    NAME_MAX,
+    RecordingBusyError,
+    RecordingError,
+    RecordingNotFoundError,
+)
+from server.routers.deps import ConsoleDep
+
+router = APIRouter(prefix="/api", tags=["recordings"])
+
+
+def _http(exc: RecordingError) -> HTTPException:
+    if isinstance(exc, RecordingNotFoundError):
+        return HTTPException(404, str(exc))
+    if isinstance(exc, RecordingBusyError):
+        return HTTPException(409, str(exc))
+    return HTTPException(400, str(exc))
+
+
+class Rename(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: Annotated[str, Field(min_length=1, max_length=NAME_MAX)]
+
+
+class ReplayStart(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    recording: Annotated[str, Field(max_length=64)]
+    preset: Annotated[str, Field(max_length=64)]
+
+
+@router.get("/recordings")
+def list_recordings(console: ConsoleDep) -> list[dict[str, Any]]:
+    """Newest first: id, name, started, duration_s, active, size (bytes), ticks..."""
+    try:
+        return console.store.list()
+    except OSError as exc:
+        raise HTTPException(
+            503, f"cannot read the recordings folder {console.store.root}: {exc.strerror}"
+        ) from None
+
+
+@router.get("/recordings/status")
+def recorder_status(console: ConsoleDep) -> dict[str, Any]:
+    """The recording being written now: ticks, lost ticks, writer lag, last error."""
+    return console.recorder.status()
+
+
+def _download(console: Console, rec_id: str, kind: str) -> StreamingResponse:
+    try:
+        meta = console.store.meta(rec_id)
+        console.store.file(rec_id, "ticks.f64")
+    except RecordingError as exc:
+        raise _http(exc) from None
+    make, media = (mcap_chunks, "application/octet-stream")
+    if kind == "csv":
+        make, media = csv_chunks, "text/csv"
+    filename = f"trep-{meta.id}.{kind}"
+    return StreamingResponse(
+        make(console.store, rec_id),
+        media_type=media,
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
+
+
+@router.get("/recordings/{rec_id}.mcap", response_class=StreamingResponse)
+def download_mcap(rec_id: str, console: ConsoleDep) -> StreamingResponse:
+    """The recording as MCAP: JSON-schema channels /state (every tick), /input, /modes,
+    /events; zstd chunks; opens and plots in Foxglove."""
+    return _download(console, rec_id, "mcap")
+
+
+@router.get("/recordings/{rec_id}.csv", response_class=StreamingResponse)
+def download_csv(rec_id: str, console: ConsoleDep) -> StreamingResponse:
+    """The recording as CSV: the SPEC §8.2 columns, one row per control tick."""
+    return _download(console, rec_id, "csv")
+
+
+@router.get("/recordings/{rec_id}")
+def get_recording(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
+    try:
+        return console.store.describe(console.store.meta(rec_id))
+    except RecordingError as exc:
+        raise _http(exc) from None
+
+
+@router.patch("/recordings/{rec_id}")
+def rename_recording(rec_id: str, body: Rename, console: ConsoleDep) -> dict[str, Any]:
+    try:
+        return console.store.rename(rec_id, body.name)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    except OSError as exc:
+        raise HTTPException(507, f"cannot rename: {exc.strerror}") from None
+
+
+@router.delete("/recordings/{rec_id}")
+def delete_recording(rec_id: str, console: ConsoleDep) -> dict[str, str]:
+    try:
+        console.store.delete(rec_id)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    except OSError as exc:
+        raise HTTPException(500, f"cannot delete: {exc.strerror}") from None
+    return {"status": f"recording {rec_id} deleted"}
+
+
+@router.get("/replay")
+def replay_status(console: ConsoleDep) -> dict[str, Any] | None:
+    return console.replay_status()
+
+
+@router.post("/replay")
+async def replay_start(body: ReplayStart, console: ConsoleDep) -> dict[str, Any]:
+    """Replay a recording's operator input through a preset on the live plant (from home).
+    Pages cannot drive until it ends or is stopped."""
+    try:
+        return await console.start_replay(body.recording, body.preset)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    except (ConfigError, InputFileError) as exc:
+        raise HTTPException(422, str(exc)) from None
+
+
+@router.post("/replay/{action}")
+async def replay_control(action: str, console: ConsoleDep) -> dict[str, Any] | None:
+    """pause, resume or stop the replay."""
+    if action not in ("pause", "resume", "stop"):
+        raise HTTPException(404, f"unknown replay action '{action}': pause, resume or stop")
+    player = console.player
+    if player is None or not player.active:
+        raise HTTPException(409, "no replay is running; start one with POST /api/replay")
+    if action == "pause":
+        player.pause()
+    elif action == "resume":
+        player.resume()
+    else:
+        await console.stop_replay()
+    return console.replay_status()

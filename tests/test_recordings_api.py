@@ -1,0 +1,225 @@
+"""Recordings through the HTTP API with the real control process: a driven session is
+recorded tick for tick, downloads as MCAP and CSV, replays to the same trajectory,
+and no id reaches outside the recordings folder."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+
+import numpy as np
+import polars as pl
+import pytest
+from fastapi.testclient import TestClient
+from mcap.reader import make_reader
+
+from server.app import create_app
+from server.cli import main
+from server.settings import Settings
+from server.signals import LOG_COLUMNS
+from tests.conftest import report
+from tests.serve_util import free_port
+
+DEADMAN = 4
+
+
+def _input(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman: bool = False) -> str:
+    b = [0.0] * 17
+    b[DEADMAN] = 1.0 if deadman else 0.0
+    return json.dumps(
+        {
+            "type": "input",
+            "seq": seq,
+            "t": seq * 10.0,
+            "axes": list(axes),
+            "buttons": b,
+            "source": "gamepad",
+        }
+    )
+
+
+def _drive(ws, seq: int, seconds: float, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> int:
+    """Pad frames at 100 Hz, like a page; returns the next sequence number."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        ws.send_text(_input(seq, axes, deadman))
+        seq += 1
+        time.sleep(0.01)
+    return seq
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    """A console whose first session is driven (released, a stick push, released) and
+    then ended by a restart of the control process."""
+    root = tmp_path_factory.mktemp("recordings")
+    app = create_app(
+        Settings(port=free_port(), viser_port=free_port(), recordings=root), scene=False
+    )
+    with TestClient(app) as client:
+        with client.websocket_connect("/ws") as ws:
+            json.loads(ws.receive_text())
+            seq = _drive(ws, 1, 0.3)  # released first: arms the loop
+            seq = _drive(ws, seq, 1.0, (0.0, -0.9, 0.0, 0.0), deadman=True)
+            seq = _drive(ws, seq, 0.8, (0.7, 0.4, 0.0, 0.0), deadman=True)
+            seq = _drive(ws, seq, 0.5)
+            sent = seq - 1
+        time.sleep(0.1)
+        first = client.get("/api/recordings").json()
+        assert len(first) == 1 and first[0]["active"]
+        assert client.post("/api/control/restart").status_code == 200
+        yield client, root, first[0]["id"], sent
+
+
+def test_a_driven_session_is_listed_with_the_spec_fields(session):
+    client, _root, rec_id, _sent = session
+    items = {r["id"]: r for r in client.get("/api/recordings").json()}
+    assert len(items) == 2  # the ended session and the one the restart began
+    rec = items[rec_id]
+    for key in ("id", "name", "started", "duration_s", "active", "size"):
+        assert key in rec
+    assert rec["active"] is False and rec["duration_s"] > 2.5 and rec["size"] > 1e6
+    assert [r for r in items.values() if r["active"]]  # recording again, at once
+
+
+def test_mcap_round_trip_schemas_channels_and_one_message_per_tick(session, tmp_path):
+    client, _root, rec_id, sent = session
+    ticks = client.get(f"/api/recordings/{rec_id}").json()["ticks"]
+    r = client.get(f"/api/recordings/{rec_id}.mcap")
+    assert r.status_code == 200
+    assert f"trep-{rec_id}.mcap" in r.headers["content-disposition"]
+    reader = make_reader(io.BytesIO(r.content))
+    summary = reader.get_summary()
+    by_topic = {c.topic: c for c in summary.channels.values()}
+    assert {"/state", "/input", "/modes", "/events"} <= set(by_topic)
+    for ch in by_topic.values():
+        assert summary.schemas[ch.schema_id].encoding == "jsonschema"
+    counts = summary.statistics.channel_message_counts
+    assert counts[by_topic["/state"].id] == ticks
+    assert counts[by_topic["/input"].id] == sent  # every frame as received, none dropped
+    inputs = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/input"])]
+    assert [i["seq"] for i in inputs] == list(range(1, sent + 1))
+    report(
+        "recording_round_trip",
+        {"ticks": ticks, "input_messages": sent, "mcap_bytes": len(r.content)},
+    )
+
+
+def test_csv_round_trip_has_every_tick_at_full_rate(session):
+    client, _root, rec_id, _sent = session
+    ticks = client.get(f"/api/recordings/{rec_id}").json()["ticks"]
+    r = client.get(f"/api/recordings/{rec_id}.csv")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    frame = pl.read_csv(io.BytesIO(r.content))
+    assert frame.columns == list(LOG_COLUMNS)
+    assert frame.height == ticks
+    assert np.allclose(np.diff(frame["t"].to_numpy()), 0.001)
+    assert frame["deadman"].max() == 1 and np.abs(frame["dq_u2"].to_numpy()).max() > 0.1
+
+
+def test_replaying_the_recording_through_its_preset_reproduces_the_trajectory(session, tmp_path):
+    client, _root, rec_id, _sent = session
+    recorded = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
+    path = tmp_path / "rec.mcap"
+    path.write_bytes(client.get(f"/api/recordings/{rec_id}.mcap").content)
+    out = tmp_path / "replayed.csv"
+    # SPEC §8.1: trep replay REC.mcap --preset NAME --out OUT.csv
+    assert main(["replay", str(path), "--preset", "sc", "--out", str(out), "-q"]) == 0
+    replayed = pl.read_csv(out).to_numpy()
+    assert len(replayed) == recorded.height
+    worst = {}
+    for c in ("x_b", "q_u1", "q_u2", "q_l1", "q_l2", "dq_cmd_u1", "dq_cmd_u2", "defl_meas"):
+        a = recorded[c].to_numpy()
+        b = replayed[:, LOG_COLUMNS.index(c)]
+        worst[c] = float(np.max(np.abs(a - b)))
+        assert worst[c] <= 1e-9, (c, worst[c])
+    assert np.ptp(recorded["q_u2"].to_numpy()) > 0.1  # the arm really moved
+    report("recording_replay_reproduction", worst)
+
+
+def test_replaying_a_bad_mcap_names_the_file_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "broken.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 64)
+    out = tmp_path / "o.csv"
+    assert main(["replay", str(bad), "--preset", "sc", "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "broken.mcap" in err and "not a TREP recording" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/api/recordings/..%2F..%2Fetc%2Fpasswd.csv",
+        "/api/recordings/%2e%2e.csv",
+        "/api/recordings/..%252F..%252Fetc.mcap",
+        "/api/recordings/%2Fetc%2Fpasswd.csv",
+        "/api/recordings/20261213-120000-abcd%00.csv",
+        "/api/recordings/nothere.mcap",
+        "/api/recordings/20991231-235959-0000.csv",
+        "/api/recordings/..",
+    ],
+)
+def test_download_ids_cannot_leave_the_recordings_folder(session, path):
+    client, _root, _id, _sent = session
+    r = client.get(path)
+    assert 400 <= r.status_code < 500, (path, r.status_code)
+    assert "root:" not in r.text
+
+
+def test_a_symlinked_recording_outside_the_folder_is_not_served(session, tmp_path):
+    client, root, _id, _sent = session
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "meta.json").write_text(json.dumps({"id": "x", "name": "x", "started": "x"}))
+    (outside / "ticks.f64").write_bytes(b"\0" * 8000)
+    (root / "20261213-120000-beef").symlink_to(outside)
+    r = client.get("/api/recordings/20261213-120000-beef.csv")
+    assert r.status_code == 404 and "no recording" in r.json()["detail"]
+    assert "20261213-120000-beef" not in [i["id"] for i in client.get("/api/recordings").json()]
+
+
+def test_rename_and_bad_names(session):
+    client, _root, rec_id, _sent = session
+    r = client.patch(f"/api/recordings/{rec_id}", json={"name": "vs-upper, run 2"})
+    assert r.status_code == 200 and r.json()["name"] == "vs-upper, run 2"
+    assert client.get(f"/api/recordings/{rec_id}").json()["name"] == "vs-upper, run 2"
+    assert client.patch(f"/api/recordings/{rec_id}", json={"name": ""}).status_code == 422
+    assert client.patch(f"/api/recordings/{rec_id}", json={"name": "a\nb"}).status_code == 400
+    assert client.patch(f"/api/recordings/{rec_id}", json={"title": "x"}).status_code == 422
+
+
+def test_deleting_the_active_recording_is_refused_with_a_message(session):
+    client, _root, _id, _sent = session
+    active = next(r for r in client.get("/api/recordings").json() if r["active"])
+    r = client.delete(f"/api/recordings/{active['id']}")
+    assert r.status_code == 409 and "being recorded" in r.json()["detail"]
+    assert active["id"] in [i["id"] for i in client.get("/api/recordings").json()]
+
+
+def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
+    client, _root, rec_id, _sent = session
+    bad = client.post("/api/replay", json={"recording": rec_id, "preset": "warp"})
+    assert bad.status_code == 422 and "known presets" in bad.json()["detail"]
+    missing = client.post("/api/replay", json={"recording": "20991231-235959-0000", "preset": "sc"})
+    assert missing.status_code == 404
+    st = client.post("/api/replay", json={"recording": rec_id, "preset": "sc"}).json()
+    assert st["state"] == "playing" and st["duration_s"] > 2.5
+    peak, t_end = 0.0, time.monotonic() + 1.2
+    with client.websocket_connect("/ws") as ws:  # a page cannot drive during a replay
+        json.loads(ws.receive_text())
+        while time.monotonic() < t_end:
+            ws.send_text(_input(10_000, (0.0, 0.0, 0.0, 0.0), deadman=False))
+            peak = max(peak, abs(client.get("/api/state").json()["dq_cmd_u2"]))
+            time.sleep(0.02)
+    assert peak > 0.05  # the recorded stick push, replayed
+    assert client.post("/api/replay/pause").json()["state"] == "paused"
+    pos = client.get("/api/replay").json()["position_s"]
+    time.sleep(0.3)
+    assert client.get("/api/replay").json()["position_s"] == pos
+    assert client.get("/api/state").json()["deadman"] == 0
+    assert client.post("/api/replay/resume").json()["state"] == "playing"
+    assert client.post("/api/replay/stop").json()["state"] == "stopped"
+    assert client.post("/api/replay/stop").status_code == 409
+    assert client.post("/api/replay/rewind").status_code == 404
