@@ -1,6 +1,7 @@
 // The console page: websocket, telemetry, plots, alerts, modes, safety (SPEC §5, §6).
 import { DEADMAN, ESTOP, drawStick, installKeyboard, readInput } from "./input.js";
 import { LivePlot } from "./plots.js";
+import { RecordingsPanel } from "./recordings.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { ws: null, seq: 0, sent: new Map(), rtt: null, me: null, hello: null,
@@ -111,8 +112,10 @@ function onTelemetry(msg) {
   $("restart").classList.toggle("hidden", running);
   $("plant").textContent = state.hello ? "sim" : "–";
   const driving = msg.driver === state.me;
-  $("role").textContent = driving ? "you drive" : (msg.driver ? "watching (another page drives)" : "nobody drives");
+  const replaying = msg.replay && (msg.replay.state === "playing" || msg.replay.state === "paused");
+  $("role").textContent = replaying ? "replay drives" : driving ? "you drive" : (msg.driver ? "watching (another page drives)" : "nobody drives");
   $("role").className = "chip " + (driving ? "driving" : "watching");
+  if (state.recordings) state.recordings.update(msg.recording, msg.replay);
   if (!s) { showAlerts([["bad", "control process is not running: press Restart"]]); return; }
   $("estop").classList.toggle("active", s.estop === 1);
   const t = s.t;
@@ -120,11 +123,13 @@ function onTelemetry(msg) {
   plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100]);
   plots.dq.push(t, [s.dq_u1, s.dq_u2, s.dq_l1, s.dq_l2]);
   plots.sigma.push(t, [s.sigma_u, s.latch_u, s.mismatch_u]);
-  showAlerts(alertsFor(s, st, running));
+  showAlerts(alertsFor(s, st, running, msg.recording, msg.replay));
 }
 
-function alertsFor(s, st, running) {
+function alertsFor(s, st, running, rec, replay) {
   const a = [];
+  if (rec && rec.error) a.push(["bad", `NOT RECORDING: ${rec.error}`]);
+  else if (rec && rec.lost_ticks) a.push(["warn", `recording lost ${rec.lost_ticks} ticks (the writer fell behind)`]);
   if (!running) a.push(["bad", st.process_alive ? "control loop stopped" : "control process down: press Restart"]);
   if (s.estop) a.push(["bad", "EMERGENCY STOP: press Reset to resume"]);
   if (st.stale && !s.estop) a.push(["warn", "stopped: no fresh input for 100 ms (tab hidden, socket dropped or pad unplugged)"]);
@@ -140,7 +145,8 @@ function alertsFor(s, st, running) {
     a.push(["warn", `limit: ${which} (command scaled ×${(s.limit_scale ?? 0).toFixed(2)})`]);
   }
   if (s.rns_singular) a.push(["warn", "reactionless/suppressing arm at its algorithmic singularity (H_bm ≈ 0)"]);
-  if (!s.deadman && !s.estop && !st.stale) a.push(["info", "deadman released: hold LB (or Space) to move"]);
+  if (replay && (replay.state === "playing" || replay.state === "paused")) a.push(["info", `replaying a recording (${replay.state}): the pad is ignored until it ends or is stopped`]);
+  else if (!s.deadman && !s.estop && !st.stale) a.push(["info", "deadman released: hold LB (or Space) to move"]);
   return a;
 }
 
@@ -201,5 +207,6 @@ $("mag").addEventListener("change", () => fetch("/api/view", {
   method: "PUT", headers: { "content-type": "application/json" }, body: JSON.stringify({ magnification: Number($("mag").value) }) }));
 
 await loadPresets();
+state.recordings = new RecordingsPanel(state.presets);
 connect();
 requestAnimationFrame(frame);

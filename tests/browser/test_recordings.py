@@ -1,0 +1,123 @@
+"""Recordings in the console, in a real headless Chromium with a faked pad: a driven
+session is recorded, downloads (MCAP and CSV) read back complete, renames, replays
+with pause and stop, and deletes; the live recording cannot be deleted."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+
+import polars as pl
+from mcap.reader import make_reader
+
+from tests.browser.conftest import moving
+from tests.conftest import report
+
+PULL = (0.0, 0.8, 0.0, 0.0)
+DEADMAN = 4
+
+
+def _rows(c):
+    return c.page.locator("#rec-list .rec-item")
+
+
+def _row(c, rec_id: str):
+    return c.page.locator(f'#rec-list .rec-item[data-id="{rec_id}"]')
+
+
+def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
+    console, server, tmp_path
+):
+    c = console.open()
+    c.pad((0, 0, 0, 0), [])
+    time.sleep(0.2)
+    c.pad(PULL, [DEADMAN])
+    c.wait_state(moving)
+    time.sleep(0.8)
+    c.pad((0, 0, 0, 0), [])
+    time.sleep(3.0)  # a quiet tail, so the replay below lasts long enough to pause
+
+    # the live recording is shown as such and cannot be deleted
+    live_id = server.get("/api/health")["recording"]["recording"]
+    _row(c, live_id).wait_for(timeout=5_000)
+    assert "live" in _row(c, live_id).get_attribute("class")
+    assert _row(c, live_id).locator('button[data-act="delete"]').is_disabled()
+    assert c.page.locator("#rec-live").inner_text().startswith("● REC")
+
+    # end the session: the recording is complete, and a new one begins
+    server.post("/api/control/restart")
+    item = f"document.querySelector('#rec-list .rec-item[data-id=\"{live_id}\"]')"
+    c.page.wait_for_function(f"!{item}.classList.contains('live')", timeout=10_000)
+    ticks = server.get(f"/api/recordings/{live_id}")["ticks"]
+    assert ticks > 1000
+
+    # downloads, through the links the operator clicks
+    row = _row(c, live_id)
+    with c.page.expect_download() as dl:
+        row.locator("a", has_text="MCAP").click()
+    mcap_path = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(mcap_path)
+    with c.page.expect_download() as dl:
+        row.locator("a", has_text="CSV").click()
+    csv_path = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(csv_path)
+    assert mcap_path.suffix == ".mcap" and csv_path.suffix == ".csv"
+    with mcap_path.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        assert {"/state", "/input", "/modes", "/events"} <= set(topics)
+        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+        counts = summary.statistics.channel_message_counts
+        assert counts[topics["/state"].id] == ticks
+        inputs = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/input"])]
+    assert inputs and inputs[-1]["source"] == "gamepad"
+    assert any(i["buttons"][DEADMAN] == 1.0 and i["axes"][1] == 0.8 for i in inputs)
+    seqs = [i["seq"] for i in inputs]
+    assert seqs == sorted(seqs)
+    frame = pl.read_csv(io.BytesIO(csv_path.read_bytes()))
+    assert frame.height == ticks and frame["deadman"].max() == 1
+    report(
+        "browser-recording",
+        {"ticks": ticks, "input_messages": len(inputs), "mcap_bytes": mcap_path.stat().st_size},
+    )
+
+    # rename in place
+    row.locator('button[data-act="rename"]').click()
+    box = row.locator("input.rename")
+    box.fill("pull test, run 1")
+    box.press("Enter")
+    c.page.wait_for_function(
+        f"document.querySelector('#rec-list .rec-item[data-id=\"{live_id}\"] .name')"
+        ".textContent.includes('pull test, run 1')",
+        timeout=5_000,
+    )
+    assert server.get(f"/api/recordings/{live_id}")["name"] == "pull test, run 1"
+
+    # replay through a preset: the arm moves as recorded; pause, then stop
+    c.page.select_option("#replay-preset", "sc")
+    row.locator('button[data-act="replay"]').click()
+    c.page.locator("#replay-bar").wait_for(state="visible", timeout=5_000)
+    assert "pull test, run 1" in c.page.locator("#replay-name").inner_text()
+    c.wait_state(moving, timeout=10.0)  # the recorded push, with the pad idle
+    c.page.click("#replay-pause")
+    progress = float(c.page.locator("#replay-progress").get_attribute("value") or 0)
+    assert 0 < progress < 1
+    c.shot("replay")
+    c.page.wait_for_function("document.querySelector('#replay-pause').textContent === 'Resume'")
+    assert server.get("/api/replay")["state"] == "paused"
+    c.page.click("#replay-stop")
+    c.page.locator("#replay-bar").wait_for(state="hidden", timeout=5_000)
+    assert server.get("/api/replay")["state"] == "stopped"
+
+    # delete takes a second click
+    delete = row.locator('button[data-act="delete"]')
+    delete.click()
+    assert delete.inner_text() == "delete?"
+    assert live_id in [r["id"] for r in server.get("/api/recordings")]
+    delete.click()
+    _row(c, live_id).wait_for(state="detached", timeout=5_000)
+    assert live_id not in [r["id"] for r in server.get("/api/recordings")]
+    assert _rows(c).count() >= 1  # the live one is still listed
+    assert c.errors() == [], c.errors()

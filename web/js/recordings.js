@@ -1,0 +1,158 @@
+// The recordings panel (SPEC §7): the list with rename / delete / download, the
+// recording being written now, and replay through a preset with pause/stop/progress.
+const $ = (id) => document.getElementById(id);
+
+const fmtSize = (n) => (n >= 1e9 ? `${(n / 1e9).toFixed(1)} GB` : n >= 1e6 ? `${(n / 1e6).toFixed(1)} MB` : `${Math.ceil(n / 1e3)} kB`);
+const fmtDur = (s) => {
+  const m = Math.floor(s / 60);
+  return m ? `${m}:${String(Math.floor(s % 60)).padStart(2, "0")}` : `${s.toFixed(1)} s`;
+};
+const fmtDate = (iso) => new Date(iso).toLocaleString([], { dateStyle: "short", timeStyle: "medium" });
+const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
+
+async function api(method, path, body) {
+  const r = await fetch(path, {
+    method, headers: body ? { "content-type": "application/json" } : {},
+    body: body ? JSON.stringify(body) : undefined,
+  });
+  const data = await r.json().catch(() => ({}));
+  if (!r.ok) throw new Error(typeof data.detail === "string" ? data.detail : `${r.status} ${r.statusText}`);
+  return data;
+}
+
+export class RecordingsPanel {
+  constructor(presets) {
+    this.items = [];
+    this.editing = null;
+    this.armed = null; // the id whose delete button waits for its second click
+    this.gen = 0;
+    $("replay-preset").innerHTML = Object.keys(presets).map((p) => `<option>${p}</option>`).join("");
+    $("rec-list").addEventListener("click", (ev) => this.onClick(ev));
+    $("rec-list").addEventListener("keydown", (ev) => this.onKey(ev));
+    $("replay-pause").addEventListener("click", () => {
+      const paused = $("replay-pause").dataset.state === "paused";
+      this.act(() => api("POST", `/api/replay/${paused ? "resume" : "pause"}`));
+    });
+    $("replay-stop").addEventListener("click", () => this.act(() => api("POST", "/api/replay/stop")));
+    this.refresh();
+    setInterval(() => this.refresh(), 2000);
+  }
+
+  async act(fn) {
+    try { await fn(); this.error(""); } catch (e) { this.error(e.message); }
+    this.refresh();
+  }
+
+  error(text) { $("rec-error").textContent = text; }
+
+  async refresh() {
+    const gen = ++this.gen; // only the newest answer is shown: an older one may arrive later
+    let items;
+    try { items = await api("GET", "/api/recordings"); } catch (e) { this.error(e.message); return; }
+    if (gen !== this.gen) return;
+    this.items = items;
+    this.render();
+  }
+
+  itemHtml(r) {
+    const armed = this.armed === r.id;
+    return `
+        <div class="name" title="${esc(r.id)}">${r.active ? '<span class="rec-dot" title="recording now"></span>' : ""}${esc(r.name)}${r.interrupted ? ' <span class="tag" title="the server stopped without closing it (crash); the data up to then is kept">interrupted</span>' : ""}</div>
+        <div class="rec-meta">
+          <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)}</span>
+          <span class="acts">
+            <button data-act="replay" title="replay its operator input through the chosen preset">▶ replay</button>
+            <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
+            <a href="/api/recordings/${esc(r.id)}.csv" download title="download as CSV (SPEC §8.2 columns)">CSV</a>
+            <button data-act="rename" title="rename">✎</button>
+            <button data-act="delete" class="${armed ? "danger" : ""}" title="${r.active ? "being recorded: it can be deleted after the session" : "delete (click twice)"}" ${r.active ? "disabled" : ""}>${armed ? "delete?" : "🗑"}</button>
+          </span>
+        </div>`;
+  }
+
+  // Keyed: only items whose content changed are rebuilt, and never the one being
+  // renamed, so a refresh never eats a click or the operator's typing.
+  render() {
+    const list = $("rec-list");
+    const old = new Map([...list.querySelectorAll(".rec-item")].map((el) => [el.dataset.id, el]));
+    const els = this.items.map((r) => {
+      let el = old.get(r.id);
+      if (!el) { el = document.createElement("div"); el.dataset.id = r.id; }
+      el.className = "rec-item" + (r.active ? " live" : "");
+      if (r.id !== this.editing) {
+        const html = this.itemHtml(r);
+        if (el.dataset.html !== html) { el.innerHTML = html; el.dataset.html = html; }
+      }
+      return el;
+    });
+    const same = els.length === list.children.length && els.every((el, i) => list.children[i] === el);
+    if (!same) list.replaceChildren(...els); // (moving nodes would blur a rename box)
+    if (!els.length) list.innerHTML = `<div class="small">No recordings yet.</div>`;
+  }
+
+  onClick(ev) {
+    const btn = ev.target.closest("button[data-act]");
+    if (!btn) return;
+    const id = btn.closest(".rec-item").dataset.id;
+    const act = btn.dataset.act;
+    if (act === "replay") {
+      this.act(() => api("POST", "/api/replay", { recording: id, preset: $("replay-preset").value }));
+    } else if (act === "rename") {
+      const cell = btn.closest(".rec-item").querySelector(".name");
+      const item = this.items.find((r) => r.id === id);
+      this.editing = id;
+      cell.innerHTML = `<input class="rename" maxlength="120" value="${esc(item ? item.name : "")}" aria-label="new name">`;
+      const input = cell.querySelector("input");
+      input.focus(); input.select();
+      delete cell.closest(".rec-item").dataset.html; // rebuilt when the edit ends
+      input.addEventListener("blur", () => { if (this.editing === id) { this.editing = null; this.render(); } });
+    } else if (act === "delete") {
+      if (this.armed === id) {
+        this.armed = null;
+        this.act(() => api("DELETE", `/api/recordings/${id}`));
+      } else { // a second click within 3 s deletes: no accidental loss of an experiment
+        this.armed = id;
+        this.render();
+        clearTimeout(this.armTimer);
+        this.armTimer = setTimeout(() => { this.armed = null; this.render(); }, 3000);
+      }
+    }
+  }
+
+  onKey(ev) {
+    if (!ev.target.classList.contains("rename") || ev.key !== "Enter") return;
+    const id = this.editing;
+    const name = ev.target.value;
+    this.editing = null;
+    this.act(async () => {
+      const rec = await api("PATCH", `/api/recordings/${id}`, { name });
+      this.items = this.items.map((r) => (r.id === id ? rec : r));
+      this.gen++; // a list fetched before the rename is out of date
+      this.render();
+    });
+  }
+
+  // From each telemetry message: the live recording and the replay.
+  update(rec, replay) {
+    if (rec) {
+      const parts = [];
+      if (rec.recording) parts.push(`● REC ${fmtDur(rec.duration_s)}`);
+      if (rec.lag_ms > 1000) parts.push(`writer ${rec.lag_ms.toFixed(0)} ms behind`);
+      if (rec.lost_ticks) parts.push(`${rec.lost_ticks} ticks lost`);
+      $("rec-live").textContent = parts.join(" · ");
+      $("rec-live").classList.toggle("bad", !!(rec.error || rec.lost_ticks));
+      $("rec-fault").textContent = rec.error ? `Recording fault: ${rec.error}` : "";
+    }
+    const on = !!(replay && (replay.state === "playing" || replay.state === "paused"));
+    $("replay-bar").classList.toggle("hidden", !on);
+    if (on) {
+      const item = this.items.find((r) => r.id === replay.recording);
+      $("replay-name").textContent = item ? item.name : replay.recording;
+      $("replay-through").textContent = replay.preset;
+      $("replay-progress").value = replay.progress;
+      $("replay-time").textContent = `${fmtDur(replay.position_s)} / ${fmtDur(replay.duration_s)}`;
+      $("replay-pause").textContent = replay.state === "paused" ? "Resume" : "Pause";
+      $("replay-pause").dataset.state = replay.state;
+    }
+  }
+}
