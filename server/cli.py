@@ -81,6 +81,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "port": args.port,
             "plant": args.plant,
             "io": args.io,
+            "calibration": args.calibration,
             "token": args.token,
             "recordings": args.recordings,
             "viser_port": args.viser_port,
@@ -111,6 +112,61 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log_level="info",
         ws_max_size=settings.max_message_bytes * 4,
     )
+    return 0
+
+
+def cmd_emulator(args: argparse.Namespace) -> int:
+    import gc
+    import signal
+    import threading
+
+    from pydantic import ValidationError
+
+    from server.plant.emulator import EmulatorConfig, IOBoxEmulator
+    from server.plant.sim import SimConfig
+
+    given = {
+        "listen": args.listen,
+        "loss": args.loss,
+        "delay_ms": args.delay_ms,
+        "dead_after_s": args.dead_after,
+        "seed": args.seed,
+        "sim": SimConfig(seed=args.seed),
+    }
+    if args.calibration:
+        given["calibration"] = Path(args.calibration)
+    try:
+        cfg = EmulatorConfig(**given)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
+        )
+        raise TrepError(f"bad emulator option: {problems}") from None
+    try:
+        box = IOBoxEmulator(cfg)
+    except ValueError as exc:
+        raise TrepError(f"--listen {args.listen}: {exc}") from None
+    except OSError as exc:
+        raise TrepError(f"cannot listen on {args.listen}: {exc.strerror}") from None
+    done = threading.Event()
+    # Like the control loop: the box's per-tick garbage is freed by reference counting;
+    # the cyclic collector would only add pauses of tens of ms (a silent box to the host).
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    box.start()
+    host, port = box.address
+    print(
+        f"TREP I/O-box emulator on udp {host}:{port} (Ctrl-C to stop); run: "
+        f"trep serve --plant hardware --io {host}:{port}",
+        file=sys.stderr,
+        flush=True,
+    )
+    done.wait()
+    box.stop()
+    log.info("emulator stopped: %d commands in, %d status out, %d bad", box.rx, box.tx, box.bad)
     return 0
 
 
@@ -171,11 +227,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, help="HTTP port (default 8000)")
     s.add_argument("--plant", help="sim (default) or hardware")
     s.add_argument("--io", help="HOST:PORT of the I/O box (hardware plant)")
+    s.add_argument("--calibration", help="testbed calibration TOML (hardware plant)")
     s.add_argument("--token", help="operator token (or TREP_TOKEN)")
     s.add_argument("--recordings", help="recordings folder (default ./recordings)")
     s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")
     s.add_argument("--preset", help="preset at start (default sc)")
     s.set_defaults(func=cmd_serve)
+
+    m = sub.add_parser(
+        "emulator",
+        help="play the testbed's I/O box (the sim behind the UDP protocol)",
+        description="Emulate the TREP I/O box: the MuJoCo plant behind the UDP protocol "
+        "(docs/hardware-protocol.md), with its watchdog; run `trep serve --plant hardware "
+        "--io HOST:PORT` against it.  Faults can be injected.",
+    )
+    m.add_argument("--listen", required=True, help="HOST:PORT to listen on, e.g. 127.0.0.1:5005")
+    m.add_argument("--calibration", help="calibration TOML (default: the shipped one)")
+    m.add_argument("--loss", type=float, default=0.0, help="packet loss probability, each way")
+    m.add_argument("--delay-ms", type=float, default=0.0, help="extra delay on status packets")
+    m.add_argument("--dead-after", type=float, help="go silent after this many seconds")
+    m.add_argument("--seed", type=int, default=0, help="seed of the loss and sensor noise")
+    m.set_defaults(func=cmd_emulator)
 
     e = sub.add_parser(
         "experiments",

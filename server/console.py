@@ -56,7 +56,11 @@ class Console:
         self.preset: str | None = settings.preset
         self.config = ControlConfig(**preset(settings.preset))
         params = LoopParams(
-            plant=settings.plant, sim=SimConfig(), staleness_ms=settings.staleness_ms
+            plant=settings.plant,
+            sim=SimConfig(),
+            io=settings.io,
+            calibration=settings.calibration,
+            staleness_ms=settings.staleness_ms,
         )
         self.control = ControlSupervisor(params, self.config)
         self.clients: dict[int, Client] = {}

@@ -9,6 +9,10 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from server.errors import PlantError
+from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
+from server.plant.hardware import parse_hostport
+
 Port = Annotated[int, Field(ge=1, le=65535)]
 
 
@@ -30,6 +34,7 @@ class Settings(BaseSettings):
     io: str | None = None  # HOST:PORT of the I/O box, for the hardware plant
     token: SecretStr | None = None  # env TREP_TOKEN
     recordings: Path = Path("recordings")
+    calibration: Path = DEFAULT_CALIBRATION  # the testbed's, for the hardware plant
     viser_port: Port = 8081
     viser_host: str = "127.0.0.1"
     preset: str = "sc"
@@ -60,7 +65,13 @@ class Settings(BaseSettings):
         if self.plant == "hardware":
             if not self.io:
                 raise ValueError("plant 'hardware' needs --io HOST:PORT of the I/O box")
-            raise ValueError("the hardware plant backend is not built yet; use --plant sim")
+            parse_hostport(self.io)
+            try:
+                load_calibration(self.calibration)
+            except PlantError as exc:
+                raise ValueError(str(exc)) from None
+        elif self.io:
+            raise ValueError("--io is for --plant hardware; the sim plant has no I/O box")
         if self.viser_port == self.port:
             raise ValueError("viser_port must differ from port")
         return self

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from server.plant.base import DIAG_FIELDS
 from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
 
 # input block layout
@@ -50,6 +51,7 @@ STATUS_FIELDS = (
     "pid",
     "stopped_reason",  # STOP_* code (0 = running)
     "armed",  # 0 after a start or an e-stop reset until the deadman is seen released
+    *DIAG_FIELDS,  # the plant backend's link and fault figures
 )
 STOP_NONE, STOP_SIGNAL, STOP_SERVER_LOST, STOP_ERROR, STOP_REQUESTED = 0, 1, 2, 3, 4
 STOP_NAMES = {
@@ -199,6 +201,11 @@ class Exchange:
 
     def ring_reset(self) -> None:
         self._ring_count[0] = 0.0
+
+    def ring_prefault(self) -> None:
+        """Touch every ring page from this process once, before the timed loop: page
+        faults then never land inside a tick."""
+        self._ring[:] = 0.0
 
     def ring_push(self, k: int, row) -> None:
         """Tick k's row (loop side): written first, then the count that publishes it."""

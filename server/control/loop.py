@@ -18,6 +18,7 @@ import logging
 import os
 import signal
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,8 +48,12 @@ from server.control.exchange import (
 )
 from server.control.gamepad import NEUTRAL, map_input
 from server.control.pipeline import ControlConfig, Controller
-from server.plant.base import Plant
+from server.errors import TrepError
+from server.plant.base import DIAG_FIELDS, Plant
+from server.plant.calibration import DEFAULT_CALIBRATION
+from server.plant.hardware import HardwareConfig, HardwarePlant
 from server.plant.sim import SimConfig, SimPlant
+from server.realtime import realtime_priority
 from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
 from server.telemetry import state_row
 
@@ -58,6 +63,7 @@ SPIN_NS = 60_000  # wake this early, then spin (SCHED_FIFO wakes within ~20 µs)
 CATCH_UP = 20  # periods of backlog the loop runs back to back before re-anchoring
 S = {name: i for i, name in enumerate(STATUS_FIELDS)}
 DQ_CMD = slice(LOG_COLUMNS.index("dq_cmd_u1"), LOG_COLUMNS.index("dq_cmd_l2") + 1)
+DIAG = slice(S[DIAG_FIELDS[0]], S[DIAG_FIELDS[-1]] + 1)
 
 
 class LoopParams(BaseModel):
@@ -65,6 +71,8 @@ class LoopParams(BaseModel):
 
     plant: str = "sim"
     sim: SimConfig = Field(default_factory=SimConfig)
+    io: str | None = None  # HOST:PORT of the I/O box (hardware plant)
+    calibration: Path = DEFAULT_CALIBRATION
     control: dict[str, Any] = Field(default_factory=dict)  # ControlConfig as JSON
     staleness_ms: float = 100.0
     server_timeout_s: float = 1.0
@@ -72,9 +80,15 @@ class LoopParams(BaseModel):
 
 
 def make_plant(params: LoopParams) -> Plant:
+    """The configured backend; the loop and the controllers never ask which it is."""
     if params.plant == "sim":
         return SimPlant(params.sim)
-    raise ValueError(f"plant '{params.plant}' is not available")
+    if params.plant == "hardware" and params.io:
+        cfg = HardwareConfig(
+            io=params.io, calibration=params.calibration, control_dt=params.sim.control_dt
+        )
+        return HardwarePlant(cfg)
+    raise ValueError(f"plant '{params.plant}' is not available (hardware needs io=HOST:PORT)")
 
 
 class _Stats:
@@ -95,26 +109,10 @@ class _Stats:
         return float(np.percentile(self.tick, 99)), float(np.percentile(self.late, 99))
 
 
-def _realtime_priority() -> str:
-    """Ask the OS to run this process first: a 1 kHz loop loses ticks to a browser
-    rendering on the same two cores otherwise.  SCHED_FIFO (root or CAP_SYS_NICE) is
-    bounded by the kernel's RT throttling; else a better nice value; else as is."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-        return "SCHED_FIFO priority 10"
-    except (PermissionError, OSError, AttributeError):
-        pass
-    try:
-        os.nice(-10)
-        return "nice -10"
-    except (PermissionError, OSError):
-        return "normal priority (no permission for real-time scheduling: expect more overruns)"
-
-
 def run_loop(names: ExchangeNames, params: LoopParams) -> int:
     """Process entry point.  Returns (exits with) 0 on a clean stop."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s control-loop: %(message)s")
-    log.info("scheduling: %s", _realtime_priority())
+    log.info("scheduling: %s", realtime_priority(10))
     stop = {"reason": STOP_NONE}
 
     def on_signal(signum, frame) -> None:
@@ -125,6 +123,9 @@ def run_loop(names: ExchangeNames, params: LoopParams) -> int:
     ex = Exchange.attach(names)
     try:
         return _loop(ex, params, stop)
+    except TrepError as exc:  # a plant that cannot start: say what to do, no traceback
+        log.error("cannot start the %s plant: %s", params.plant, exc)
+        return 1
     finally:
         ex.close()
 
@@ -132,7 +133,6 @@ def run_loop(names: ExchangeNames, params: LoopParams) -> int:
 def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     plant = make_plant(params)
     plant.configure()
-    plant.activate()
     dt = plant.control_dt
     period = round(dt * 1e9)
     cfg = ControlConfig.model_validate(params.control)
@@ -150,6 +150,7 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     estop_seen = reset_seen = None
     armed = connected = False
     raw_axes, raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
+    ex.ring_prefault()
     ex.ring_reset()
     overruns = 0
     tick = 0
@@ -161,6 +162,7 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     gc.collect()
     gc.freeze()
     gc.disable()
+    plant.activate()  # last: a hardware box's watchdog starts counting from here
     started = time.monotonic_ns()
     deadline = started + period
     log.info("running at %.0f Hz on the %s plant (pid %d)", 1.0 / dt, params.plant, os.getpid())
@@ -238,6 +240,12 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
             use = NEUTRAL._replace(estop=cmd.estop) if stale or not armed else cmd
 
             r = plant.read()
+            diag = plant.diagnostics()
+            if diag[0] and not ctrl.estop:
+                # A plant fault (I/O box silent, its watchdog, a driver fault) stops the
+                # arms within this tick, and like an e-stop holds until an operator reset.
+                ctrl.estop = True
+                log.error("plant fault %d: arms stopped; reset once the plant answers", diag[0])
             out = ctrl.step(r.q, r.dq, r.defl, use)
             plant.write(out.dq)
             t_end = time.monotonic_ns()
@@ -257,6 +265,7 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
             status[S["input_seq"]], status[S["stale"]] = last_input_seq, stale
             status[S["modes_version"]], status[S["heartbeat_ns"]] = modes_version, t_end
             status[S["armed"]] = armed
+            status[DIAG] = diag
             row = state_row(r.t, r, out, use)
             ex.state.write((*row, *status))
             ex.ring_push(
@@ -282,6 +291,7 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
         stop["reason"] = STOP_ERROR
     finally:
         plant.deactivate()  # zeroes the joint commands
+        plant.close()
         status[S["stopped_reason"]] = stop["reason"]
         status[S["heartbeat_ns"]] = time.monotonic_ns()
         final = ex.state.read()

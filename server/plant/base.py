@@ -34,6 +34,25 @@ class Reading(NamedTuple):
     truth: TrueState | None = None
 
 
+# Link and fault figures every backend reports (a sim has no link: all zero).
+DIAG_FIELDS = (
+    "plant_fault",  # FAULT_* code; 0 = none.  Cleared only by an operator reset
+    "io_lost",  # status packets that never came (sequence gaps)
+    "io_late",  # ticks with no fresh status (the last reading was held)
+    "io_dup",  # duplicated status packets
+    "io_ooo",  # status packets that came out of order (older than one already used)
+    "io_bad",  # malformed or foreign datagrams, ignored
+    "io_silent_ms",  # time since the last valid status
+)
+FAULT_NONE, FAULT_SILENT, FAULT_WATCHDOG, FAULT_BOX = 0, 1, 2, 3
+FAULT_NAMES = {
+    FAULT_SILENT: "I/O box silent",
+    FAULT_WATCHDOG: "I/O box watchdog tripped",
+    FAULT_BOX: "I/O box reports a fault",
+}
+NO_DIAGNOSTICS = (0.0,) * len(DIAG_FIELDS)
+
+
 class Plant(ABC):
     """configure → activate → (read, write)* → deactivate."""
 
@@ -61,3 +80,10 @@ class Plant(ABC):
     @abstractmethod
     def deactivate(self) -> None:
         """Zero the commands and release the plant."""
+
+    def diagnostics(self) -> tuple[float, ...]:
+        """DIAG_FIELDS, cheap enough to call every tick."""
+        return NO_DIAGNOSTICS
+
+    def close(self) -> None:  # noqa: B027 - optional: most backends hold nothing
+        """Release what configure() acquired (sockets...)."""

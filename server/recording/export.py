@@ -8,6 +8,7 @@ import io
 import json
 import logging
 import math
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -179,15 +180,11 @@ def _state_template() -> str:
 
 
 _TEMPLATE = _state_template()
+_NONFINITE = re.compile(r"(?<=[:,\[])-?(?:nan|inf)(?=[,}\]])")
 _BOOL = ("false", "true")
 
 
 def _state_json(row: list[float]) -> bytes:
-    if not all(math.isfinite(v) for v in row):  # JSON has no NaN: null, via json.dumps
-        d: dict[str, Any] = {
-            c: (v if math.isfinite(v) else None) for c, v in zip(LOG_COLUMNS, row, strict=False)
-        }
-        return json.dumps(d).encode()
     vals = (
         *row[:NL],
         row[I_SEQ],
@@ -197,7 +194,10 @@ def _state_json(row: list[float]) -> bytes:
         *row[I_AXES : I_AXES + N_AXES],
         *row[I_BUTTONS : I_BUTTONS + N_BUTTONS],
     )
-    return (_TEMPLATE % vals).encode()
+    text = _TEMPLATE % vals
+    if "nan" in text or "inf" in text:  # JSON has no NaN/∞ (a hardware plant has no truth)
+        text = _NONFINITE.sub("null", text)
+    return text.encode()
 
 
 def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:

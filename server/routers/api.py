@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.modes import PRESET_HELP
 from server.errors import ConfigError
+from server.plant.base import DIAG_FIELDS, FAULT_NAMES
 from server.routers.deps import ConsoleDep
 from server.signals import STATE_COLUMNS
 
@@ -31,7 +32,9 @@ def health(console: ConsoleDep) -> dict[str, Any]:
     running = console.control.running()
     rec = console.recorder.status()
     return {
-        "status": "ok" if running and not rec["error"] and not rec["lost_ticks"] else "degraded",
+        "status": "ok"
+        if running and not status.get("plant_fault") and not rec["error"] and not rec["lost_ticks"]
+        else "degraded",
         "control": {
             "running": running,
             "process_alive": console.control.process_alive(),
@@ -45,6 +48,8 @@ def health(console: ConsoleDep) -> dict[str, Any]:
         "recording": console.recorder.status(),
         "replay": console.replay_status(),
         "plant": console.settings.plant,
+        "plant_status": {k: status.get(k) for k in DIAG_FIELDS}
+        | {"fault": FAULT_NAMES.get(int(status.get("plant_fault") or 0))},
         "viser_port": console.settings.viser_port,
         "clients": len(console.clients),
     }

@@ -40,6 +40,7 @@ async def operator_socket(ws: WebSocket) -> None:
                 "you": c.id,
                 "columns": list(STATE_COLUMNS),
                 "viser_port": console.settings.viser_port,
+                "plant": console.settings.plant,
                 "modes": console.modes(),
                 "staleness_ms": console.settings.staleness_ms,
             }

@@ -145,3 +145,14 @@ def test_a_bad_mcap_is_a_clear_error(tmp_path, content):
     path.write_bytes(content)
     with pytest.raises(InputFileError, match=r"bad\.mcap"):
         track_from_mcap(path)
+
+
+def test_a_hardware_tick_without_truth_is_valid_json_with_nulls():
+    from server.recording.export import _state_json
+
+    row = [0.25] * RING_ROW
+    row[LOG_COLUMNS.index("dx_b")] = float("nan")  # a hardware plant has no true base speed
+    row[LOG_COLUMNS.index("xb_est")] = float("-inf")
+    msg = json.loads(_state_json(row))
+    assert msg["dx_b"] is None and msg["xb_est"] is None
+    assert msg["x_b"] == 0.25 and len(msg["input"]["axes"]) == N_AXES

@@ -1,0 +1,123 @@
+"""The testbed's calibration (counts and codes ↔ SI), validated; shared by the
+hardware backend and the I/O-box emulator.  A bad or missing value is named."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from server.control.model import HOME
+from server.errors import PlantError
+from server.plant.protocol import ADC_MAX, DAC_MAX
+
+DEFAULT_CALIBRATION = Path(__file__).with_name("calibration.toml")
+
+Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Count = Annotated[int, Field(ge=-(2**31), lt=2**31)]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Encoders(_Section):
+    counts_per_rad: tuple[Pos, Pos, Pos, Pos]
+    home_counts: tuple[Count, Count, Count, Count]
+
+
+class Strain(_Section):
+    volts_per_metre: Pos
+    zero_volts: Finite
+    adc_volts: Pos
+
+
+class Dac(_Section):
+    volts_per_rad_s: Pos
+    full_scale_volts: Pos
+    limit_volts: Pos
+
+    @model_validator(mode="after")
+    def _limit_within_scale(self) -> Dac:
+        if self.limit_volts > self.full_scale_volts:
+            raise ValueError("limit_volts must not exceed full_scale_volts")
+        return self
+
+
+class Link(_Section):
+    watchdog_ms: Annotated[int, Field(ge=5, le=1000)]
+    fault_after_ms: Annotated[int, Field(ge=2, le=1000)]
+    connect_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
+
+    @model_validator(mode="after")
+    def _fault_before_watchdog(self) -> Link:
+        if self.fault_after_ms >= self.watchdog_ms:
+            raise ValueError("fault_after_ms must be shorter than watchdog_ms")
+        return self
+
+
+class Calibration(_Section):
+    encoders: Encoders
+    strain: Strain
+    dac: Dac
+    link: Link
+
+    # -- conversions (both ends use the same ones) ------------------------------------
+
+    def counts(self, q: tuple[float, ...]) -> tuple[int, int, int, int]:
+        e = self.encoders
+        home = (*HOME, *HOME)
+        return tuple(  # type: ignore[return-value]
+            h + round((x - q0) * k)
+            for x, q0, k, h in zip(q, home, e.counts_per_rad, e.home_counts, strict=True)
+        )
+
+    def angles(self, counts: tuple[int, ...]) -> tuple[float, float, float, float]:
+        e = self.encoders
+        home = (*HOME, *HOME)
+        return tuple(  # type: ignore[return-value]
+            q0 + (c - h) / k
+            for c, q0, k, h in zip(counts, home, e.counts_per_rad, e.home_counts, strict=True)
+        )
+
+    def adc_code(self, defl: float) -> int:
+        s = self.strain
+        code = round((s.zero_volts + s.volts_per_metre * defl) / s.adc_volts * (ADC_MAX + 1))
+        return max(-(ADC_MAX + 1), min(ADC_MAX, code))
+
+    def deflection(self, code: int) -> float:
+        s = self.strain
+        return (code / (ADC_MAX + 1) * s.adc_volts - s.zero_volts) / s.volts_per_metre
+
+    def dac_code(self, dq: float) -> int:
+        d = self.dac
+        volts = max(-d.limit_volts, min(d.limit_volts, dq * d.volts_per_rad_s))
+        return round(volts / d.full_scale_volts * DAC_MAX)
+
+    def velocity(self, code: int) -> float:
+        d = self.dac
+        return code / DAC_MAX * d.full_scale_volts / d.volts_per_rad_s
+
+
+def load_calibration(path: Path = DEFAULT_CALIBRATION) -> Calibration:
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise PlantError(f"cannot read calibration file {path}: {exc.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise PlantError(f"calibration file {path} is not valid TOML: {exc}") from None
+    try:
+        cal = Calibration.model_validate(data)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'file'}: {e['msg']}" for e in exc.errors()
+        )
+        raise PlantError(f"calibration file {path}: {problems}") from None
+    for k in cal.encoders.counts_per_rad:
+        if not math.isfinite(k):  # pragma: no cover - pydantic refuses these already
+            raise PlantError(f"calibration file {path}: encoders.counts_per_rad must be finite")
+    return cal

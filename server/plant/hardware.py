@@ -1,0 +1,280 @@
+"""The hardware backend: the testbed's real-time I/O box over UDP (SPEC §3).
+
+Per control tick the backend drains its socket without blocking, keeps the newest
+status (encoder counters, strain-gauge code), and sends one command (D/A codes).
+Isolated losses are ridden through by holding the last reading.  No status for
+`link.fault_after_ms`, or the box reporting its watchdog or a fault, is a *fault*:
+the loop stops the arms and only an operator reset (deactivate → activate) clears
+it, and only once the box answers again.  Every late, lost, duplicated,
+out-of-order and malformed packet is counted (see `diagnostics`).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import socket
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.errors import PlantError
+from server.plant.base import FAULT_BOX, FAULT_SILENT, FAULT_WATCHDOG, Plant, Reading
+from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, load_calibration
+from server.plant.protocol import (
+    CMD_CLEAR_FAULT,
+    CMD_ENABLE,
+    ST_FAULT,
+    ST_WATCHDOG,
+    SUPPORTED,
+    VERSION,
+    Command,
+    Hello,
+    ProtocolError,
+    Status,
+    decode,
+    seq_newer,
+)
+
+log = logging.getLogger(__name__)
+
+CLEAR_FOR_S = 0.1  # after a reset, ask the box to clear its latched faults this long
+DQ_ALPHA = 0.5  # joint-speed estimate from counter differences: light smoothing
+
+
+def parse_hostport(text: str, *, any_port: bool = False) -> tuple[str, int]:
+    """'HOST:PORT' (IPv6 as [::1]:PORT) → (host, port), or ValueError saying what is wrong.
+    any_port allows port 0 (listen on a free one)."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"'{text}' is not HOST:PORT (e.g. 192.168.1.50:5005)")
+    host = host.strip("[]")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"'{text}': port '{port}' is not a number") from None
+    if not (0 if any_port else 1) <= p <= 65535:
+        raise ValueError(f"'{text}': port {p} is outside 1..65535")
+    return host, p
+
+
+class HardwareConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    io: str  # HOST:PORT of the I/O box
+    calibration: Path = DEFAULT_CALIBRATION
+    control_dt: Annotated[float, Field(gt=0.0, le=0.1, allow_inf_nan=False)] = 0.001
+
+
+class HardwarePlant(Plant):
+    def __init__(self, config: HardwareConfig, calibration: Calibration | None = None) -> None:
+        self.config = config
+        self.cal = calibration
+        self.sock: socket.socket | None = None
+        self.box: tuple[str, int] | None = None
+        self.version = 0
+        self.box_watchdog_ms = 0
+        self._reset_counters()
+        self._last: Status | None = None
+        self._reading: Reading | None = None
+
+    def _reset_counters(self) -> None:
+        self.lost = self.late = self.dup = self.ooo = self.bad = 0
+        self.fault = 0
+        self._clear_until = 0.0
+        self._seq = 0
+        self._t_last_rx = time.monotonic()
+
+    @property
+    def control_dt(self) -> float:
+        return self.config.control_dt
+
+    # -- lifecycle --------------------------------------------------------------------
+
+    def configure(self) -> None:
+        if self.cal is None:
+            self.cal = load_calibration(self.config.calibration)
+        try:
+            host, port = parse_hostport(self.config.io)
+            info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+        except (ValueError, OSError) as exc:
+            raise PlantError(f"--io {self.config.io}: {exc}") from None
+        family, _t, _p, _c, addr = info
+        self.box = (addr[0], addr[1])
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.bind(("::" if family == socket.AF_INET6 else "0.0.0.0", 0))
+        if ipaddress.ip_address(addr[0]).is_loopback:
+            sock.close()  # on loopback, listen on loopback only
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            sock.bind((addr[0], 0))
+        sock.setblocking(False)
+        self.sock = sock
+        self._handshake()
+
+    def _handshake(self) -> None:
+        """HELLO until the box answers with the version both speak (blocking: start-up only)."""
+        assert self.sock is not None and self.cal is not None and self.box is not None
+        hello = Hello(VERSION, min(SUPPORTED), max(SUPPORTED)).pack()
+        t_end = time.monotonic() + self.cal.link.connect_timeout_s
+        while time.monotonic() < t_end:
+            self.sock.sendto(hello, self.box)
+            t_try = time.monotonic() + 0.1
+            while time.monotonic() < t_try:
+                for pkt in self._recv_all():
+                    if isinstance(pkt, Hello):
+                        if pkt.version == 0:
+                            raise PlantError(
+                                f"the I/O box at {self.config.io} speaks protocol versions "
+                                f"{pkt.lowest}..{pkt.highest}, this console {SUPPORTED}: "
+                                "update one of them"
+                            )
+                        self.version, self.box_watchdog_ms = pkt.version, pkt.watchdog_ms
+                        log.info(
+                            "I/O box at %s: protocol v%d, watchdog %d ms",
+                            self.config.io,
+                            pkt.version,
+                            pkt.watchdog_ms,
+                        )
+                        return
+                time.sleep(0.005)
+        raise PlantError(
+            f"no I/O box answers at {self.config.io} within "
+            f"{self.cal.link.connect_timeout_s} s: check the address, the network and that "
+            "the box is powered (or start `trep emulator --listen HOST:PORT`)"
+        )
+
+    def activate(self) -> None:
+        """Zero command and clear the box's latched faults; the arm stays where it is."""
+        if self.sock is None:
+            self.configure()
+        self.fault = 0
+        self._t_last_rx = time.monotonic()
+        self._clear_until = time.monotonic() + CLEAR_FOR_S
+        self.write((0.0, 0.0, 0.0, 0.0))
+        if self._reading is None:  # the first reading must be a real one
+            t_end = time.monotonic() + self.cal.link.connect_timeout_s  # type: ignore[union-attr]
+            while self._reading is None and time.monotonic() < t_end:
+                self._poll()
+                if self._reading is None:
+                    time.sleep(0.001)
+                    self.write((0.0, 0.0, 0.0, 0.0))
+            if self._reading is None:
+                raise PlantError(f"the I/O box at {self.config.io} sends no status")
+
+    def read(self) -> Reading:
+        fresh = self._poll()
+        if not fresh:
+            self.late += 1
+            silent_ms = (time.monotonic() - self._t_last_rx) * 1e3
+            if silent_ms >= self.cal.link.fault_after_ms and not self.fault:  # type: ignore[union-attr]
+                self.fault = FAULT_SILENT
+                log.error(
+                    "I/O box silent for %.0f ms: fault; arms stopped until a reset", silent_ms
+                )
+        assert self._reading is not None
+        return self._reading
+
+    def write(self, dq_cmd: Sequence[float]) -> None:
+        assert self.sock is not None and self.cal is not None and self.box is not None
+        self._seq = (self._seq + 1) & 0xFFFFFFFF
+        flags = CMD_ENABLE if not self.fault else 0
+        if time.monotonic() < self._clear_until:
+            flags |= CMD_CLEAR_FAULT
+        dac = tuple(self.cal.dac_code(v) for v in dq_cmd) if not self.fault else (0, 0, 0, 0)
+        pkt = Command(self._seq, time.monotonic_ns() // 1000, dac, flags).pack()  # type: ignore[arg-type]
+        try:
+            self.sock.sendto(pkt, self.box)
+        except OSError:
+            pass  # a full or unreachable link: the box's watchdog and our silence timer act
+
+    def deactivate(self) -> None:
+        if self.sock is None:
+            return
+        for _ in range(3):  # disabled, zero: the box stops the drivers at once
+            self._seq = (self._seq + 1) & 0xFFFFFFFF
+            pkt = Command(self._seq, time.monotonic_ns() // 1000, (0, 0, 0, 0), 0).pack()
+            try:
+                self.sock.sendto(pkt, self.box)  # type: ignore[arg-type]
+            except OSError:
+                break
+
+    def close(self) -> None:
+        self.deactivate()
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    def diagnostics(self) -> tuple[float, ...]:
+        silent_ms = (time.monotonic() - self._t_last_rx) * 1e3
+        return (self.fault, self.lost, self.late, self.dup, self.ooo, self.bad, silent_ms)
+
+    # -- receiving --------------------------------------------------------------------
+
+    def _recv_all(self) -> list[Hello | Command | Status]:
+        out = []
+        assert self.sock is not None
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(256)
+            except BlockingIOError:
+                return out
+            except OSError:  # e.g. ICMP port unreachable surfaced on a later recv
+                return out
+            if (addr[0], addr[1]) != self.box:
+                self.bad += 1  # foreign sender
+                continue
+            try:
+                out.append(decode(data))
+            except ProtocolError:
+                self.bad += 1
+
+    def _poll(self) -> bool:
+        """Take in what arrived; True if a newer status came."""
+        fresh = False
+        for pkt in self._recv_all():
+            if not isinstance(pkt, Status):
+                if not isinstance(pkt, Hello):
+                    self.bad += 1
+                continue
+            last = self._last
+            if last is not None:
+                if pkt.seq == last.seq:
+                    self.dup += 1
+                    continue
+                if not seq_newer(pkt.seq, last.seq):
+                    self.ooo += 1
+                    continue
+                self.lost += ((pkt.seq - last.seq) & 0xFFFFFFFF) - 1
+            self._take(pkt)
+            fresh = True
+        return fresh
+
+    def _take(self, st: Status) -> None:
+        cal = self.cal
+        assert cal is not None
+        q = cal.angles(st.enc)
+        prev, last = self._reading, self._last
+        if prev is not None and last is not None and st.t_us > last.t_us:
+            dt = (st.t_us - last.t_us) / 1e6
+            dq = tuple(
+                DQ_ALPHA * (a - b) / dt + (1 - DQ_ALPHA) * v
+                for a, b, v in zip(q, prev.q, prev.dq, strict=True)
+            )
+        else:
+            dq = prev.dq if prev is not None else (0.0, 0.0, 0.0, 0.0)
+        self._last = st
+        self._t_last_rx = time.monotonic()
+        self._reading = Reading(st.t_us / 1e6, q, dq, cal.deflection(st.adc), None)  # type: ignore[arg-type]
+        if (
+            st.flags & (ST_WATCHDOG | ST_FAULT)
+            and not self.fault
+            and time.monotonic() >= self._clear_until
+        ):
+            self.fault = FAULT_WATCHDOG if st.flags & ST_WATCHDOG else FAULT_BOX
+            log.error(
+                "I/O box reports %s: arms stopped until a reset",
+                "its watchdog tripped" if st.flags & ST_WATCHDOG else "a fault",
+            )

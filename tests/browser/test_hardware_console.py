@@ -1,0 +1,52 @@
+"""The console on the hardware backend (against the emulator) in headless Chromium:
+it names the plant and its link figures, and shows a dead box as a fault."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+
+from tests.browser.conftest import FAKE_PAD, Console
+from tests.plant.test_hardware_e2e import Emulator
+from tests.serve_util import ServerProcess
+
+
+@pytest.fixture
+def hw_server(tmp_path):
+    emu = Emulator(tmp_path / "emulator.log")
+    srv = ServerProcess(
+        tmp_path / "serve.log", 180, "--plant", "hardware", "--io", f"127.0.0.1:{emu.port}"
+    )
+    try:
+        srv.wait_healthy()
+        yield emu, srv
+    finally:
+        srv.stop()
+        emu.stop()
+
+
+def test_the_console_shows_the_hardware_link_and_a_dead_box(browser, hw_server):
+    emu, srv = hw_server
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    c = Console(page, srv).open()
+    try:
+        page.wait_for_function(
+            "document.querySelector('#plant').textContent.startsWith('hardware · lost')"
+        )
+        os.killpg(emu.proc.pid, signal.SIGSTOP)
+        try:
+            alert = page.locator(".alert.bad", has_text="PLANT FAULT: I/O box silent")
+            alert.wait_for(timeout=5_000)
+            c.shot("hardware-fault")
+        finally:
+            os.killpg(emu.proc.pid, signal.SIGCONT)
+        assert "press Reset" in alert.inner_text()
+        page.click("#reset")
+        alert.wait_for(state="detached", timeout=5_000)
+        assert c.errors() == [], c.errors()
+    finally:
+        ctx.close()

@@ -1,0 +1,171 @@
+"""The hardware backend against the I/O-box emulator over real loopback sockets:
+it drives the arm, rides through losses, faults on a silent box and recovers only
+after a reset; malformed or foreign datagrams are counted and ignored."""
+
+from __future__ import annotations
+
+import gc
+import socket
+import threading
+import time
+
+import pytest
+
+from server.errors import PlantError
+from server.plant.base import DIAG_FIELDS, FAULT_NAMES, FAULT_SILENT
+from server.plant.calibration import load_calibration
+from server.plant.emulator import EmulatorConfig, IOBoxEmulator
+from server.plant.hardware import HardwareConfig, HardwarePlant, parse_hostport
+from server.plant.protocol import Hello
+
+D = {name: i for i, name in enumerate(DIAG_FIELDS)}
+
+
+@pytest.fixture
+def box(request):
+    loss = getattr(request, "param", 0.0)
+    b = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0", loss=loss, seed=3))
+    # As `trep emulator` does: no cyclic-GC pauses (tens of ms) in the box's beat.
+    gc.collect()
+    gc.disable()
+    b.start()
+    yield b
+    b.stop()
+    gc.enable()
+
+
+@pytest.fixture
+def plant(box):
+    host, port = box.address
+    p = HardwarePlant(HardwareConfig(io=f"{host}:{port}"))
+    p.configure()
+    p.activate()
+    yield p
+    p.close()
+
+
+def _run(plant: HardwarePlant, seconds: float, dq=(0.0, 0.0, 0.0, 0.0)) -> list:
+    """A 1 kHz host loop (sleeping to deadlines) for a while; returns the readings."""
+    out = []
+    t_next = time.monotonic()
+    t_end = t_next + seconds
+    while t_next < t_end:
+        out.append(plant.read())
+        plant.write(dq)
+        t_next += 0.001
+        time.sleep(max(0.0, t_next - time.monotonic()))
+    return out
+
+
+def test_handshake_and_a_command_moves_the_emulated_arm(plant, box):
+    assert plant.version == 1 and plant.box_watchdog_ms == 50
+    r0 = plant.read()
+    assert r0.q == pytest.approx((1.5707963, 0.0, 1.5707963, 0.0), abs=1e-4)
+    readings = _run(plant, 0.5, dq=(0.0, 0.5, 0.0, 0.0))
+    moved = readings[-1].q[1] - r0.q[1]
+    assert 0.15 < moved < 0.26  # 0.5 rad/s for 0.5 s, less the servo lag and latency
+    assert readings[-1].dq[1] == pytest.approx(0.5, abs=0.1)  # estimated from counts
+    assert abs(readings[-1].q[0] - r0.q[0]) < 1e-3  # the other joints hold
+    diag = plant.diagnostics()
+    assert diag[D["plant_fault"]] == 0 and diag[D["io_bad"]] == 0
+    assert box.rx > 400
+
+
+@pytest.mark.parametrize("box", [0.10], indirect=True)
+def test_ten_percent_loss_each_way_is_ridden_through(plant, box):
+    readings = _run(plant, 1.5, dq=(0.0, 0.4, 0.0, 0.0))
+    diag = plant.diagnostics()
+    assert diag[D["plant_fault"]] == 0, FAULT_NAMES.get(diag[D["plant_fault"]])
+    assert diag[D["io_lost"]] > 50  # really lost: counted from sequence gaps
+    assert box.dropped > 100
+    assert readings[-1].q[1] - readings[0].q[1] > 0.4
+
+
+def test_a_silent_box_is_a_fault_within_the_fault_time_and_needs_a_reset(plant, box):
+    _run(plant, 0.2, dq=(0.0, 0.5, 0.0, 0.0))
+    box.set_dead(True)
+    t0 = time.monotonic()
+    while not plant.diagnostics()[D["plant_fault"]]:
+        _run(plant, 0.001, dq=(0.0, 0.5, 0.0, 0.0))
+        assert time.monotonic() - t0 < 0.5
+    took = time.monotonic() - t0
+    assert plant.diagnostics()[D["plant_fault"]] == FAULT_SILENT
+    assert took < 0.05  # fault_after_ms = 20, well inside the box's 50 ms watchdog
+    box.set_dead(False)
+    _run(plant, 0.3, dq=(0.0, 0.5, 0.0, 0.0))
+    assert plant.diagnostics()[D["plant_fault"]] == FAULT_SILENT  # back, but still faulted
+    q_before = plant.read().q[1]
+    _run(plant, 0.2, dq=(0.0, 0.5, 0.0, 0.0))
+    assert abs(plant.read().q[1] - q_before) < 0.01  # faulted: zero sent, nothing moves
+    plant.activate()  # the operator's reset
+    _run(plant, 0.3, dq=(0.0, 0.5, 0.0, 0.0))
+    assert plant.diagnostics()[D["plant_fault"]] == 0
+    assert plant.read().q[1] - q_before > 0.05
+
+
+def test_malformed_and_foreign_datagrams_are_counted_and_ignored(plant, box):
+    port = plant.sock.getsockname()[1]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for junk in (b"", b"\x00" * 44, b"TRPS" + b"\xff" * 40, b"x" * 200):
+            s.sendto(junk, ("127.0.0.1", port))
+    time.sleep(0.01)
+    readings = _run(plant, 0.1)
+    assert plant.diagnostics()[D["io_bad"]] == 4
+    assert plant.diagnostics()[D["plant_fault"]] == 0
+    assert all(abs(r.q[1]) < 1e-3 for r in readings)
+    assert box.bad == 0
+
+
+def test_the_box_counts_junk_too(box):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(b"garbage", box.address)
+        s.sendto(b"TRPC" + b"\0" * 24, box.address)  # a command from a stranger
+    time.sleep(0.05)
+    assert box.bad == 2
+
+
+def _short_timeout():
+    cal = load_calibration()
+    return cal.model_copy(update={"link": cal.link.model_copy(update={"connect_timeout_s": 0.3})})
+
+
+def test_no_box_fails_at_start_saying_what_to_do():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        p = HardwarePlant(
+            HardwareConfig(io=f"127.0.0.1:{silent.getsockname()[1]}"), _short_timeout()
+        )
+        with pytest.raises(PlantError, match=r"no I/O box answers .*trep emulator"):
+            p.configure()
+        p.close()
+
+
+def test_a_box_without_a_common_version_fails_at_start_naming_both():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as old_box:
+        old_box.bind(("127.0.0.1", 0))
+        old_box.settimeout(2.0)
+
+        def answer():  # a box that speaks only version 7
+            _data, addr = old_box.recvfrom(64)
+            old_box.sendto(Hello(0, 7, 7, 50).pack(), addr)
+
+        t = threading.Thread(target=answer)
+        t.start()
+        p = HardwarePlant(
+            HardwareConfig(io=f"127.0.0.1:{old_box.getsockname()[1]}"), _short_timeout()
+        )
+        with pytest.raises(
+            PlantError, match=r"speaks protocol versions 7\.\.7, this console \(1,\)"
+        ):
+            p.configure()
+        t.join()
+        p.close()
+
+
+@pytest.mark.parametrize(
+    ("text", "pattern"),
+    [("localhost", "not HOST:PORT"), ("h:x", "not a number"), ("h:70000", "outside")],
+)
+def test_io_address_is_checked(text, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        parse_hostport(text)

@@ -1,0 +1,194 @@
+"""End to end over real loopback sockets: `trep serve --plant hardware` against
+`trep emulator`.  The arm moves as on the sim backend (within the quantisation and
+latency of the link), 10 % packet loss is ridden through, and a dead box is a
+reported fault with zero commands within the watchdog time, cleared only by a reset."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from websockets.sync.client import connect
+
+from server.cli import main
+from tests.conftest import report
+from tests.serve_util import ServerProcess
+
+PUSH = (0.0, -0.8, 0.0, 0.0)
+
+
+class Emulator:
+    def __init__(self, log_path: Path, *args: str) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
+        self.log_path = log_path
+        self.proc = subprocess.Popen(
+            [trep, "emulator", "--listen", f"127.0.0.1:{self.port}", *args],
+            stdout=log_path.open("w"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        t_end = time.monotonic() + 30
+        while "emulator on udp" not in log_path.read_text():
+            assert self.proc.poll() is None, log_path.read_text()
+            assert time.monotonic() < t_end, "the emulator did not start"
+            time.sleep(0.1)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(5)
+
+
+@pytest.fixture
+def rig(request, tmp_path):
+    emu = Emulator(tmp_path / "emulator.log", *getattr(request, "param", ()))
+    srv = ServerProcess(
+        tmp_path / "serve.log", 180, "--plant", "hardware", "--io", f"127.0.0.1:{emu.port}"
+    )
+    try:
+        srv.wait_healthy()
+        yield emu, srv
+    finally:
+        srv.stop()
+        emu.stop()
+
+
+def _frame(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> str:
+    b = [0.0] * 17
+    b[4] = 1.0 if deadman else 0.0
+    return json.dumps({"type": "input", "seq": seq, "t": 0.0, "axes": list(axes), "buttons": b})
+
+
+def _drive(ws, seq: int, seconds: float, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> int:
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        ws.send(_frame(seq, axes, deadman))
+        seq += 1
+        time.sleep(0.01)
+    return seq
+
+
+def _session(srv: ServerProcess, tmp_path: Path) -> tuple[pl.DataFrame, np.ndarray, dict]:
+    """Drive a session, end it, and replay its recording on the sim: (recorded, replayed)."""
+    with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
+        ws.recv()
+        seq = _drive(ws, 1, 0.3)
+        seq = _drive(ws, seq, 1.2, PUSH, deadman=True)
+        _drive(ws, seq, 0.5)
+    status = srv.get("/api/state")["status"]
+    rec_id = srv.get("/api/health")["recording"]["recording"]
+    srv.post("/api/control/restart")
+    mcap = tmp_path / "hw.mcap"
+    with urllib.request.urlopen(f"{srv.url}/api/recordings/{rec_id}.mcap", timeout=60) as r:
+        mcap.write_bytes(r.read())
+    with urllib.request.urlopen(f"{srv.url}/api/recordings/{rec_id}.csv", timeout=60) as r:
+        recorded = pl.read_csv(r.read())
+    out = tmp_path / "sim.csv"
+    assert main(["replay", str(mcap), "--preset", "sc", "--out", str(out), "-q"]) == 0
+    return recorded, pl.read_csv(out).to_numpy(), status
+
+
+def _worst(recorded: pl.DataFrame, replayed: np.ndarray, col: str, cols: list[str]) -> float:
+    return float(np.max(np.abs(recorded[col].to_numpy() - replayed[:, cols.index(col)])))
+
+
+def _lag(recorded: pl.DataFrame, replayed: np.ndarray, col: str, cols: list[str]):
+    """(ticks, worst error) of the time shift that best aligns the hardware run with the
+    sim: the link's latency shows as a lag of a few ticks."""
+    a, b = recorded[col].to_numpy(), replayed[:, cols.index(col)]
+    best = (0, np.inf)
+    for k in range(21):
+        err = float(np.max(np.abs(a[k:] - b[: len(b) - k])))
+        if err < best[1]:
+            best = (k, err)
+    return best
+
+
+def test_the_console_on_the_hardware_backend_moves_the_arm_like_the_sim(rig, tmp_path):
+    _emu, srv = rig
+    recorded, replayed, status = _session(srv, tmp_path)
+    cols = recorded.columns
+    travel = float(np.ptp(recorded["q_u2"].to_numpy()))
+    worst = {c: _worst(recorded, replayed, c, cols) for c in ("q_u1", "q_u2", "q_l1", "q_l2")}
+    lag, aligned = _lag(recorded, replayed, "q_u2", cols)
+    link = {k: status[k] for k in status if k.startswith("io_") or k == "plant_fault"}
+    report(
+        "hardware-vs-sim",
+        {"travel_q_u2": travel, **worst, "lag_ticks": lag, "q_u2_aligned": aligned, **link},
+    )
+    assert travel > 0.3  # the arm really moved
+    assert status["plant_fault"] == 0
+    assert max(worst["q_l1"], worst["q_l2"]) < 1e-4  # the held arm: within a count
+    # The hardware run lags the sim by the link's latency (the status one way, the
+    # command the other: a few ticks); shifted by that, they agree closely.
+    assert lag <= 6, (lag, aligned, worst)
+    assert aligned < 5e-3, (lag, aligned, worst)
+    assert worst["q_u2"] < 0.05, worst
+
+
+@pytest.mark.parametrize("rig", [("--loss", "0.1", "--seed", "5")], indirect=True)
+def test_ten_percent_packet_loss_is_ridden_through(rig, tmp_path):
+    _emu, srv = rig
+    recorded, replayed, status = _session(srv, tmp_path)
+    worst = _worst(recorded, replayed, "q_u2", recorded.columns)
+    report(
+        "hardware-loss-10pct",
+        {
+            "worst_q_u2": worst,
+            **{k: status[k] for k in status if k.startswith("io_") or k == "plant_fault"},
+        },
+    )
+    assert status["plant_fault"] == 0
+    assert status["io_lost"] > 100  # really lost, and counted
+    assert np.ptp(recorded["q_u2"].to_numpy()) > 0.3
+    assert worst < 0.02
+
+
+def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
+    emu, srv = rig
+    with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
+        ws.recv()
+        seq = _drive(ws, 1, 0.3)
+        seq = _drive(ws, seq, 0.5, PUSH, deadman=True)
+        assert abs(srv.get("/api/state")["dq_cmd_u2"]) > 0.1
+        os.killpg(emu.proc.pid, signal.SIGSTOP)  # the box goes silent
+        t0 = time.monotonic()
+        while True:
+            ws.send(_frame(seq, PUSH, deadman=True))
+            seq += 1
+            s = srv.get("/api/state")
+            if s["status"]["plant_fault"] and all(
+                s[f"dq_cmd_{j}"] == 0.0 for j in ("u1", "u2", "l1", "l2")
+            ):
+                break
+            assert time.monotonic() - t0 < 1.0, s["status"]
+        took = time.monotonic() - t0
+        health = srv.get("/api/health")
+        assert health["status"] == "degraded"
+        assert health["plant_status"]["fault"] == "I/O box silent"
+        os.killpg(emu.proc.pid, signal.SIGCONT)  # the box is back...
+        seq = _drive(ws, seq, 0.5, PUSH, deadman=True)
+        s = srv.get("/api/state")
+        assert s["status"]["plant_fault"] == 1 and s["dq_cmd_u2"] == 0.0  # ...still stopped
+        assert s["status"]["io_silent_ms"] < 20
+        srv.post("/api/reset")  # the operator's deliberate reset
+        seq = _drive(ws, seq, 0.2)  # deadman let go once after a reset
+        seq = _drive(ws, seq, 0.4, PUSH, deadman=True)
+        s = srv.get("/api/state")
+        assert s["status"]["plant_fault"] == 0 and abs(s["dq_cmd_u2"]) > 0.1
+    report("hardware-dead-box", {"seconds_to_zero_command": took})
+    assert took < 0.05  # the box's own watchdog is 50 ms; the host's fault time is 20 ms
