@@ -86,6 +86,7 @@ window.addEventListener("gamepadconnected", (e) => console.info("gamepad connect
 window.addEventListener("gamepaddisconnected", () => console.info("gamepad disconnected"));
 
 // ---- telemetry -------------------------------------------------------------------
+const PLANT_FAULTS = { 1: "I/O box silent", 2: "I/O box watchdog tripped", 3: "I/O box reports a fault" };
 const LIMITS = { 1: "speed", 2: "acceleration", 4: "position", 8: "direction" };
 
 function onTelemetry(msg) {
@@ -110,7 +111,11 @@ function onTelemetry(msg) {
     ? `${(st.loop_hz || 0).toFixed(0)} Hz · overruns ${st.overruns ?? 0} · tick p99 ${(st.tick_p99_us || 0).toFixed(0)} µs`
     : (st.process_alive ? `stopped (${st.stopped || "?"})` : "CONTROL PROCESS DOWN");
   $("restart").classList.toggle("hidden", running);
-  $("plant").textContent = state.hello ? "sim" : "–";
+  const hw = state.hello && state.hello.plant === "hardware";
+  $("plant").textContent = !state.hello ? "–" : hw
+    ? `hardware · lost ${st.io_lost ?? 0} · late ${st.io_late ?? 0} · bad ${st.io_bad ?? 0}`
+    : state.hello.plant;
+  $("plant").parentElement.classList.toggle("bad", !!st.plant_fault);
   const driving = msg.driver === state.me;
   const replaying = msg.replay && (msg.replay.state === "playing" || msg.replay.state === "paused");
   $("role").textContent = replaying ? "replay drives" : driving ? "you drive" : (msg.driver ? "watching (another page drives)" : "nobody drives");
@@ -131,7 +136,8 @@ function alertsFor(s, st, running, rec, replay) {
   if (rec && rec.error) a.push(["bad", `NOT RECORDING: ${rec.error}`]);
   else if (rec && rec.lost_ticks) a.push(["warn", `recording lost ${rec.lost_ticks} ticks (the writer fell behind)`]);
   if (!running) a.push(["bad", st.process_alive ? "control loop stopped" : "control process down: press Restart"]);
-  if (s.estop) a.push(["bad", "EMERGENCY STOP: press Reset to resume"]);
+  if (st.plant_fault) a.push(["bad", `PLANT FAULT: ${PLANT_FAULTS[st.plant_fault] ?? "fault " + st.plant_fault} (silent ${Math.round(st.io_silent_ms ?? 0)} ms): arms stopped; press Reset once it answers`]);
+  else if (s.estop) a.push(["bad", "EMERGENCY STOP: press Reset to resume"]);
   if (st.stale && !s.estop) a.push(["warn", "stopped: no fresh input for 100 ms (tab hidden, socket dropped or pad unplugged)"]);
   for (const arm of ["u", "l"]) {
     const name = arm === "u" ? "upper" : "lower";
