@@ -32,6 +32,13 @@ def _progress_printer(label: str):
     return show
 
 
+def _problems(exc) -> str:
+    """A pydantic ValidationError as 'field: what is wrong; ...'."""
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
+    )
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from server.inputfile import read_input_csv
     from server.replay import make_config, run_replay, write_state_csv
@@ -92,10 +99,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         settings = Settings(**given)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
-        )
-        raise TrepError(f"bad configuration: {problems}") from None
+        raise TrepError(f"bad configuration: {_problems(exc)}") from None
     import uvicorn
 
     from server.app import create_app
@@ -138,10 +142,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     try:
         cfg = EmulatorConfig(**given)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
-        )
-        raise TrepError(f"bad emulator option: {problems}") from None
+        raise TrepError(f"bad emulator option: {_problems(exc)}") from None
     try:
         box = IOBoxEmulator(cfg)
     except ValueError as exc:

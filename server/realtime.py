@@ -20,3 +20,20 @@ def realtime_priority(priority: int) -> str:
         return "nice -10"
     except (PermissionError, OSError):
         return "normal priority (no permission for real-time scheduling: expect more jitter)"
+
+
+def lock_memory() -> str:
+    """mlockall(current and future): every page this process has mapped is faulted in
+    now and never paged out, so no page fault (a disk read of a library page, say)
+    lands inside a tick.  Best effort; says what it did."""
+    import ctypes
+    import ctypes.util
+
+    MCL_CURRENT, MCL_FUTURE = 1, 2
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            return "memory locked"
+        return f"memory not locked ({os.strerror(ctypes.get_errno())})"
+    except (OSError, AttributeError) as exc:
+        return f"memory not locked ({exc})"

@@ -80,3 +80,29 @@ class ServerProcess:
             os.killpg(self.proc.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+def pad_frame(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman: bool = False) -> str:
+    """One websocket input message, as a page sends it (LB = button 4 is the deadman)."""
+    b = [0.0] * 17
+    b[4] = 1.0 if deadman else 0.0
+    return json.dumps(
+        {
+            "type": "input",
+            "seq": seq,
+            "t": seq * 10.0,
+            "axes": list(axes),
+            "buttons": b,
+            "source": "gamepad",
+        }
+    )
+
+
+def drive(send, seq: int, seconds: float, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> int:
+    """Pad frames at 100 Hz through `send` (ws.send / ws.send_text); the next seq."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        send(pad_frame(seq, axes, deadman))
+        seq += 1
+        time.sleep(0.01)
+    return seq

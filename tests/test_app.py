@@ -205,6 +205,12 @@ def test_a_second_page_watches_while_the_first_drives(client):
         ({"port": 70000}, "port"),
         ({"preset": "warp"}, "unknown preset"),
         ({"plant": "hardware"}, "--io"),
+        ({"plant": "hardware", "io": "box"}, "not HOST:PORT"),
+        (
+            {"plant": "hardware", "io": "box:5005", "calibration": "/nonexistent.toml"},
+            "cannot read calibration file",
+        ),
+        ({"io": "box:5005"}, "--io is for --plant hardware"),
         ({"staleness_ms": 5}, "staleness_ms"),
         ({"bogus": 1}, "bogus"),
     ],

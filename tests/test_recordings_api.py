@@ -19,34 +19,7 @@ from server.cli import main
 from server.settings import Settings
 from server.signals import LOG_COLUMNS
 from tests.conftest import report
-from tests.serve_util import free_port
-
-DEADMAN = 4
-
-
-def _input(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman: bool = False) -> str:
-    b = [0.0] * 17
-    b[DEADMAN] = 1.0 if deadman else 0.0
-    return json.dumps(
-        {
-            "type": "input",
-            "seq": seq,
-            "t": seq * 10.0,
-            "axes": list(axes),
-            "buttons": b,
-            "source": "gamepad",
-        }
-    )
-
-
-def _drive(ws, seq: int, seconds: float, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> int:
-    """Pad frames at 100 Hz, like a page; returns the next sequence number."""
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        ws.send_text(_input(seq, axes, deadman))
-        seq += 1
-        time.sleep(0.01)
-    return seq
+from tests.serve_util import drive, free_port, pad_frame
 
 
 @pytest.fixture(scope="module")
@@ -60,10 +33,10 @@ def session(tmp_path_factory):
     with TestClient(app) as client:
         with client.websocket_connect("/ws") as ws:
             json.loads(ws.receive_text())
-            seq = _drive(ws, 1, 0.3)  # released first: arms the loop
-            seq = _drive(ws, seq, 1.0, (0.0, -0.9, 0.0, 0.0), deadman=True)
-            seq = _drive(ws, seq, 0.8, (0.7, 0.4, 0.0, 0.0), deadman=True)
-            seq = _drive(ws, seq, 0.5)
+            seq = drive(ws.send_text, 1, 0.3)  # released first: arms the loop
+            seq = drive(ws.send_text, seq, 1.0, (0.0, -0.9, 0.0, 0.0), deadman=True)
+            seq = drive(ws.send_text, seq, 0.8, (0.7, 0.4, 0.0, 0.0), deadman=True)
+            seq = drive(ws.send_text, seq, 0.5)
             sent = seq - 1
         time.sleep(0.1)
         first = client.get("/api/recordings").json()
@@ -210,7 +183,7 @@ def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
     with client.websocket_connect("/ws") as ws:  # a page cannot drive during a replay
         json.loads(ws.receive_text())
         while time.monotonic() < t_end:
-            ws.send_text(_input(10_000, (0.0, 0.0, 0.0, 0.0), deadman=False))
+            ws.send_text(pad_frame(10_000, (0.0, 0.0, 0.0, 0.0), deadman=False))
             peak = max(peak, abs(client.get("/api/state").json()["dq_cmd_u2"]))
             time.sleep(0.02)
     assert peak > 0.05  # the recorded stick push, replayed

@@ -53,7 +53,7 @@ from server.plant.base import DIAG_FIELDS, Plant
 from server.plant.calibration import DEFAULT_CALIBRATION
 from server.plant.hardware import HardwareConfig, HardwarePlant
 from server.plant.sim import SimConfig, SimPlant
-from server.realtime import realtime_priority
+from server.realtime import lock_memory, realtime_priority
 from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
 from server.telemetry import state_row
 
@@ -112,7 +112,6 @@ class _Stats:
 def run_loop(names: ExchangeNames, params: LoopParams) -> int:
     """Process entry point.  Returns (exits with) 0 on a clean stop."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s control-loop: %(message)s")
-    log.info("scheduling: %s", realtime_priority(10))
     stop = {"reason": STOP_NONE}
 
     def on_signal(signum, frame) -> None:
@@ -162,6 +161,9 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     gc.collect()
     gc.freeze()
     gc.disable()
+    # Everything is loaded and allocated: pin it in RAM so no page fault lands in a tick,
+    # and only now take real-time priority (set-up at RT priority would starve others).
+    log.info("scheduling: %s; %s", realtime_priority(10), lock_memory())
     plant.activate()  # last: a hardware box's watchdog starts counting from here
     started = time.monotonic_ns()
     deadline = started + period

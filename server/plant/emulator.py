@@ -39,7 +39,7 @@ from server.plant.protocol import (
     seq_newer,
 )
 from server.plant.sim import SimConfig, SimPlant
-from server.realtime import realtime_priority
+from server.realtime import lock_memory, realtime_priority
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +80,7 @@ class IOBoxEmulator:
         self.watchdog = False
         self.dead = False
         self.rx = self.tx = self.bad = self.dropped = self.dup = self.ooo = 0
+        self.max_gap_ms = 0.0  # longest time between two box ticks (a stalled beat)
         self._delayed: list[tuple[float, int, bytes]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -102,14 +103,17 @@ class IOBoxEmulator:
 
     def run(self) -> None:
         # Below the control loop's priority: the host's loop comes first, then the box.
-        log.info("I/O box scheduling: %s", realtime_priority(5))
+        log.info("I/O box scheduling: %s, %s", realtime_priority(5), lock_memory())
         period = self.dt
         t0 = time.monotonic()
         deadline = t0
         k = 0
         last_report = t0
+        prev = t0
         while not self._stop.is_set():
             now = time.monotonic()
+            self.max_gap_ms = max(self.max_gap_ms, (now - prev) * 1e3)
+            prev = now
             if self.config.dead_after_s is not None and now - t0 >= self.config.dead_after_s:
                 if not self.dead:
                     log.warning("emulated I/O box goes dead (as asked): silent from now on")
@@ -125,11 +129,13 @@ class IOBoxEmulator:
             if now - last_report >= 10.0:
                 last_report = now
                 log.info(
-                    "I/O box: %d commands in, %d status out, %d bad, %d dropped, watchdog %s",
+                    "I/O box: %d commands in, %d status out, %d bad, %d dropped, "
+                    "longest beat gap %.1f ms, watchdog %s",
                     self.rx,
                     self.tx,
                     self.bad,
                     self.dropped,
+                    self.max_gap_ms,
                     "TRIPPED" if self.watchdog else "ok",
                 )
 

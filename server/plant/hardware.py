@@ -172,7 +172,10 @@ class HardwarePlant(Plant):
             if silent_ms >= self.cal.link.fault_after_ms and not self.fault:  # type: ignore[union-attr]
                 self.fault = FAULT_SILENT
                 log.error(
-                    "I/O box silent for %.0f ms: fault; arms stopped until a reset", silent_ms
+                    "I/O box silent for %.0f ms (last status seq %s): fault; arms stopped "
+                    "until a reset",
+                    silent_ms,
+                    self._last.seq if self._last else None,
                 )
         assert self._reading is not None
         return self._reading

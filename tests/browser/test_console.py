@@ -130,5 +130,8 @@ def test_hidden_tab_goes_stale_and_the_console_says_why(console):
     # Stop the page's input loop as a hidden tab would (no more animation frames).
     c.page.evaluate("window.requestAnimationFrame = () => 0")
     _, dt = c.wait_state(lambda s: s["status"]["stale"] == 1 and stopped(s), timeout=1.0)
-    assert dt < 0.1 + 0.03  # the staleness limit; then the command is zeroed at once
+    # The staleness limit, counted from the last frame: one already scheduled still runs
+    # after the swap (software-rendered frames come up to ~50 ms apart here), plus the
+    # 10 ms poll.  The command is zeroed in the same tick as stale is raised.
+    assert dt < 0.1 + 0.06
     c.page.wait_for_selector(".alert:has-text('no fresh input')")

@@ -9,22 +9,13 @@ import signal
 import pytest
 
 from tests.browser.conftest import FAKE_PAD, Console
-from tests.plant.test_hardware_e2e import Emulator
-from tests.serve_util import ServerProcess
+from tests.plant.test_hardware_e2e import hardware_rig
 
 
 @pytest.fixture
 def hw_server(tmp_path):
-    emu = Emulator(tmp_path / "emulator.log")
-    srv = ServerProcess(
-        tmp_path / "serve.log", 180, "--plant", "hardware", "--io", f"127.0.0.1:{emu.port}"
-    )
-    try:
-        srv.wait_healthy()
-        yield emu, srv
-    finally:
-        srv.stop()
-        emu.stop()
+    with hardware_rig(tmp_path) as pair:
+        yield pair
 
 
 def test_the_console_shows_the_hardware_link_and_a_dead_box(browser, hw_server):

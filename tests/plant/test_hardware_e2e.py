@@ -5,7 +5,7 @@ reported fault with zero commands within the watchdog time, cleared only by a re
 
 from __future__ import annotations
 
-import json
+import contextlib
 import os
 import shutil
 import signal
@@ -23,7 +23,7 @@ from websockets.sync.client import connect
 
 from server.cli import main
 from tests.conftest import report
-from tests.serve_util import ServerProcess
+from tests.serve_util import ServerProcess, drive, pad_frame
 
 PUSH = (0.0, -0.8, 0.0, 0.0)
 
@@ -53,9 +53,10 @@ class Emulator:
             self.proc.wait(5)
 
 
-@pytest.fixture
-def rig(request, tmp_path):
-    emu = Emulator(tmp_path / "emulator.log", *getattr(request, "param", ()))
+@contextlib.contextmanager
+def hardware_rig(tmp_path: Path, *emulator_args: str):
+    """`trep emulator` and `trep serve --plant hardware` against it, both stopped after."""
+    emu = Emulator(tmp_path / "emulator.log", *emulator_args)
     srv = ServerProcess(
         tmp_path / "serve.log", 180, "--plant", "hardware", "--io", f"127.0.0.1:{emu.port}"
     )
@@ -67,28 +68,19 @@ def rig(request, tmp_path):
         emu.stop()
 
 
-def _frame(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> str:
-    b = [0.0] * 17
-    b[4] = 1.0 if deadman else 0.0
-    return json.dumps({"type": "input", "seq": seq, "t": 0.0, "axes": list(axes), "buttons": b})
-
-
-def _drive(ws, seq: int, seconds: float, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> int:
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        ws.send(_frame(seq, axes, deadman))
-        seq += 1
-        time.sleep(0.01)
-    return seq
+@pytest.fixture
+def rig(request, tmp_path):
+    with hardware_rig(tmp_path, *getattr(request, "param", ())) as pair:
+        yield pair
 
 
 def _session(srv: ServerProcess, tmp_path: Path) -> tuple[pl.DataFrame, np.ndarray, dict]:
     """Drive a session, end it, and replay its recording on the sim: (recorded, replayed)."""
     with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
         ws.recv()
-        seq = _drive(ws, 1, 0.3)
-        seq = _drive(ws, seq, 1.2, PUSH, deadman=True)
-        _drive(ws, seq, 0.5)
+        seq = drive(ws.send, 1, 0.3)
+        seq = drive(ws.send, seq, 1.2, PUSH, deadman=True)
+        drive(ws.send, seq, 0.5)
     status = srv.get("/api/state")["status"]
     rec_id = srv.get("/api/health")["recording"]["recording"]
     srv.post("/api/control/restart")
@@ -162,13 +154,13 @@ def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
     emu, srv = rig
     with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
         ws.recv()
-        seq = _drive(ws, 1, 0.3)
-        seq = _drive(ws, seq, 0.5, PUSH, deadman=True)
+        seq = drive(ws.send, 1, 0.3)
+        seq = drive(ws.send, seq, 0.5, PUSH, deadman=True)
         assert abs(srv.get("/api/state")["dq_cmd_u2"]) > 0.1
         os.killpg(emu.proc.pid, signal.SIGSTOP)  # the box goes silent
         t0 = time.monotonic()
         while True:
-            ws.send(_frame(seq, PUSH, deadman=True))
+            ws.send(pad_frame(seq, PUSH, deadman=True))
             seq += 1
             s = srv.get("/api/state")
             if s["status"]["plant_fault"] and all(
@@ -181,13 +173,13 @@ def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
         assert health["status"] == "degraded"
         assert health["plant_status"]["fault"] == "I/O box silent"
         os.killpg(emu.proc.pid, signal.SIGCONT)  # the box is back...
-        seq = _drive(ws, seq, 0.5, PUSH, deadman=True)
+        seq = drive(ws.send, seq, 0.5, PUSH, deadman=True)
         s = srv.get("/api/state")
         assert s["status"]["plant_fault"] == 1 and s["dq_cmd_u2"] == 0.0  # ...still stopped
         assert s["status"]["io_silent_ms"] < 20
         srv.post("/api/reset")  # the operator's deliberate reset
-        seq = _drive(ws, seq, 0.2)  # deadman let go once after a reset
-        seq = _drive(ws, seq, 0.4, PUSH, deadman=True)
+        seq = drive(ws.send, seq, 0.2)  # deadman let go once after a reset
+        seq = drive(ws.send, seq, 0.4, PUSH, deadman=True)
         s = srv.get("/api/state")
         assert s["status"]["plant_fault"] == 0 and abs(s["dq_cmd_u2"]) > 0.1
     report("hardware-dead-box", {"seconds_to_zero_command": took})

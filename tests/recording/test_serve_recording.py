@@ -19,13 +19,7 @@ from websockets.sync.client import connect
 
 from server.recording.store import ROW_BYTES
 from tests.conftest import report
-from tests.serve_util import ServerProcess
-
-
-def _frame(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman=False) -> str:
-    b = [0.0] * 17
-    b[4] = 1.0 if deadman else 0.0
-    return json.dumps({"type": "input", "seq": seq, "t": 0.0, "axes": list(axes), "buttons": b})
+from tests.serve_util import ServerProcess, pad_frame
 
 
 def _drive(srv: ServerProcess, seconds: float) -> float:
@@ -37,7 +31,7 @@ def _drive(srv: ServerProcess, seconds: float) -> float:
         seq = 0
         while (t := time.monotonic() - t0) < seconds:
             seq += 1
-            ws.send(_frame(seq, (0.0, -0.8, 0.0, 0.0), deadman=t > 0.2))
+            ws.send(pad_frame(seq, (0.0, -0.8, 0.0, 0.0), deadman=t > 0.2))
             if seq % 10 == 0:
                 peak = max(peak, abs(srv.get("/api/state")["dq_cmd_u2"]))
             time.sleep(0.01)
