@@ -19,6 +19,7 @@ from server.control.loop import LoopParams
 from server.control.modes import PRESETS, preset
 from server.control.pipeline import ControlConfig
 from server.errors import ConfigError
+from server.plant.base import FAULT_NAMES
 from server.plant.sim import SimConfig
 from server.recording.export import track_from_recording
 from server.recording.player import Player
@@ -69,6 +70,7 @@ class Console:
         self.started = time.time()
         self.scene = None
         self.player: Player | None = None
+        self._plant_fault = 0
         # Every control session is recorded: opened as the loop starts, closed as it stops.
         self.store = RecordingStore(settings.recordings)
         self.recorder = Recorder(
@@ -192,12 +194,25 @@ class Console:
         while True:
             next_t += period
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
-            if not self.clients:
-                continue
             try:
+                self._watch_faults()
+                if not self.clients:
+                    continue
                 self._publish()
             except Exception:  # one bad snapshot must not end the telemetry for good
                 log.exception("telemetry broadcast failed; continuing")
+
+    def _watch_faults(self) -> None:
+        """Plant faults (raised and cleared) go into the recording as events."""
+        snap = self.control.snapshot()
+        if snap is None:
+            return
+        code = int(snap["status"].get("plant_fault") or 0)
+        if code != self._plant_fault:
+            self._plant_fault = code
+            name = FAULT_NAMES.get(code, "cleared")
+            self.recorder.event("fault", what="plant", code=code, name=name)
+            log.warning("plant fault: %s", name)
 
     def _publish(self) -> None:
         msg = self.telemetry()

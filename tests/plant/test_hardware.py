@@ -169,3 +169,49 @@ def test_a_box_without_a_common_version_fails_at_start_naming_both():
 def test_io_address_is_checked(text, pattern):
     with pytest.raises(ValueError, match=pattern):
         parse_hostport(text)
+
+
+def _box(**kw) -> IOBoxEmulator:
+    b = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0", **kw))
+    b.start()
+    return b
+
+
+def test_the_delay_option_delays_every_status():
+    gc.disable()
+    b = _box(delay_ms=8.0)
+    try:
+        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"))
+        p.configure()
+        p.activate()
+        _run(p, 0.3)
+        t_box = p.read().t  # box time of the newest status the host has
+        t_now = b.plant.data.time  # the box's own clock now
+        p.close()
+    finally:
+        b.stop()
+        gc.enable()
+    assert 0.006 <= t_now - t_box <= 0.012
+    assert p.diagnostics()[D["plant_fault"]] == 0
+
+
+def test_the_dead_after_option_silences_the_box_for_good():
+    gc.disable()
+    b = _box(dead_after_s=0.4)
+    try:
+        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"))
+        p.configure()
+        p.activate()
+        t0 = time.monotonic()
+        while not p.diagnostics()[D["plant_fault"]] and time.monotonic() - t0 < 2.0:
+            _run(p, 0.01)
+        took = time.monotonic() - t0
+        p.activate()  # a reset does not bring a dead box back
+        _run(p, 0.1)
+        still = p.diagnostics()[D["plant_fault"]]
+        p.close()
+    finally:
+        b.stop()
+        gc.enable()
+    assert b.dead and 0.3 < took < 0.6
+    assert still == FAULT_SILENT

@@ -6,6 +6,7 @@ reported fault with zero commands within the watchdog time, cleared only by a re
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -183,4 +184,8 @@ def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
         s = srv.get("/api/state")
         assert s["status"]["plant_fault"] == 0 and abs(s["dq_cmd_u2"]) > 0.1
     report("hardware-dead-box", {"seconds_to_zero_command": took})
+    rec_id = srv.get("/api/health")["recording"]["recording"]
+    events = (srv.recordings / rec_id / "events.jsonl").read_text().splitlines()
+    faults = [json.loads(e) for e in events if '"fault"' in e]
+    assert [f["name"] for f in faults][:2] == ["I/O box silent", "cleared"]  # recorded
     assert took < 0.05  # the box's own watchdog is 50 ms; the host's fault time is 20 ms

@@ -114,6 +114,7 @@ function onTelemetry(msg) {
   const hw = state.hello && state.hello.plant === "hardware";
   $("plant").textContent = !state.hello ? "–" : hw
     ? `hardware · lost ${st.io_lost ?? 0} · late ${st.io_late ?? 0} · bad ${st.io_bad ?? 0}`
+      + (st.io_dup ? ` · dup ${st.io_dup}` : "") + (st.io_ooo ? ` · out of order ${st.io_ooo}` : "")
     : state.hello.plant;
   $("plant").parentElement.classList.toggle("bad", !!st.plant_fault);
   const driving = msg.driver === state.me;
