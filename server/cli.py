@@ -171,6 +171,25 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from server.bench import format_table, run_bench
+
+    if args.seconds < 3 or args.replay_minutes <= 0:
+        raise TrepError("--seconds must be at least 3 and --replay-minutes positive")
+    result = run_bench(
+        args.seconds,
+        args.replay_minutes,
+        lambda m: print(f"bench: {m}", file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print(json.dumps(result, default=float))
+    else:
+        print(format_table(result))
+    return 0
+
+
 def cmd_experiments(args: argparse.Namespace) -> int:
     from server.experiments import run_experiments
 
@@ -249,6 +268,17 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--dead-after", type=float, help="go silent after this many seconds")
     m.add_argument("--seed", type=int, default=0, help="seed of the loss and sensor noise")
     m.set_defaults(func=cmd_emulator)
+
+    b = sub.add_parser(
+        "bench",
+        help="measure the SPEC §9 figures on this machine",
+        description="Benchmarks (SPEC §9): a live console with a 60 Hz pad client and "
+        "recording on; headless replay speed; SC vs DLS vs inverse Jacobian side by side.",
+    )
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("--seconds", type=float, default=20.0, help="live part length (default 20)")
+    b.add_argument("--replay-minutes", type=float, default=1.0, help="replay input length")
+    b.set_defaults(func=cmd_bench)
 
     e = sub.add_parser(
         "experiments",

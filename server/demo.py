@@ -37,6 +37,16 @@ SINGULARITY: list[Segment] = [
 ]
 
 
+# Toward the stretched singularity from a bent start, the stick held obliquely: the
+# baselines lose the direction there, SC keeps it (tests and `trep bench` share it).
+APPROACH: list[Segment] = [
+    (0.2, (0.0, 0.0, 0.0, 0.0), False),
+    (2.5, (0.5, -0.6, 0.0, 0.0), True),
+    (0.3, (0.0, 0.0, 0.0, 0.0), False),
+]
+APPROACH_START = "sim.q0=[1.2, 0.9, 1.5707963267948966, 0.0]"
+
+
 # The paper's manoeuvre (Fig. 4, "upper arm locus"): from home, a few strokes of
 # the stick drawing a loop, then the stick released with the deadman held while
 # the base settles (vibration suppression acts here), then let go.

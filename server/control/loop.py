@@ -153,7 +153,6 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     ex.ring_reset()
     overruns = 0
     tick = 0
-    hz_t0, hz_n, hz = time.monotonic_ns(), 0, 0.0
     p99 = (0.0, 0.0)
     stats.p99()  # numpy's first percentile call initialises lazily: not inside the loop
     # The per-tick garbage is tuples freed by reference counting; the cyclic
@@ -166,6 +165,7 @@ def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
     log.info("scheduling: %s; %s", realtime_priority(10), lock_memory())
     plant.activate()  # last: a hardware box's watchdog starts counting from here
     started = time.monotonic_ns()
+    hz_t0, hz_n, hz = started, 0, 0.0  # the rate is counted from the first timed tick
     deadline = started + period
     log.info("running at %.0f Hz on the %s plant (pid %d)", 1.0 / dt, params.plant, os.getpid())
     try:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from server import demo
 from server.analysis import Log, direction_error_deg
 from server.control import model as am
 from tests.conftest import replay, report
@@ -27,8 +28,8 @@ THROUGH = [
 ]
 EXTEND = (1.9, 3.9)  # the push that crosses θ2 = 0
 # Approaching the singularity from a bent posture, diagonal command.
-APPROACH = [(0.2, Z, False), (2.5, (0.5, -0.6, 0.0, 0.0), True), (0.3, Z, False)]
-START = "sim.q0=[1.2, 0.9, 1.5707963267948966, 0.0]"
+APPROACH = demo.APPROACH
+START = demo.APPROACH_START
 
 
 def _tip_cmd(log: Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

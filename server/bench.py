@@ -1,0 +1,288 @@
+"""`trep bench` (SPEC §9): measure on this machine, side by side in one run.
+
+- live: a real `trep serve` (sim plant, recording on) with a browser-like client
+  streaming pad input at 60 Hz over the websocket and reading the telemetry:
+  loop rate, period jitter, overruns, tick time, input → command latency,
+  telemetry rate;
+- replay: headless replay speed (sim seconds per wall second);
+- controllers: SC vs DLS vs inverse Jacobian through the singularity (time per
+  tick, direction error, peak joint speed), on the same input.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.errors import TrepError
+
+Progress = Callable[[str], None]
+TARGETS = {
+    "loop_hz": ("≈", 1000.0),  # the configured rate, to 0.1 %
+    "period_jitter_p99_us": ("≤", 200.0),
+    "overrun_ratio": ("≤", 0.001),
+    "tick_p99_us": ("≤", 250.0),
+    "replay_rtf": ("≥", 100.0),
+    "input_to_command_p99_ms": ("≤", 5.0),
+    "telemetry_hz": ("≥", 50.0),
+}
+
+
+def machine() -> dict[str, Any]:
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import mujoco
+
+    return {
+        "platform": platform.platform(),
+        "cpu": model or platform.processor(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "mujoco": mujoco.__version__,
+    }
+
+
+# -- controllers and replay (in process) ------------------------------------------------
+
+
+def bench_controllers() -> dict[str, dict[str, float]]:
+    from server.analysis import Log, direction_error_deg, max_joint_speed
+    from server.demo import APPROACH, APPROACH_START, track_from_segments
+    from server.replay import make_config, run_replay
+
+    track = track_from_segments(APPROACH)
+    out = {}
+    for preset in ("sc", "dls", "jinv"):
+        cfg = make_config(preset, [APPROACH_START])
+        t0 = time.perf_counter()
+        data = run_replay(track, cfg)
+        wall = time.perf_counter() - t0
+        log = Log(data)
+        err = direction_error_deg(log, sc_sign=preset == "sc")
+        out[preset] = {
+            "tick_us": 1e6 * wall / len(data),
+            "direction_error_p99_deg": float(np.percentile(err, 99)),
+            "direction_error_median_deg": float(np.median(err)),
+            "peak_joint_speed": max_joint_speed(log),
+            "peak_base_deflection_mm": float(1e3 * np.max(np.abs(log.x_b))),
+        }
+    return out
+
+
+def bench_replay(minutes: float) -> dict[str, float]:
+    from server.demo import long_track
+    from server.replay import make_config, run_replay
+
+    track = long_track(minutes)
+    t0 = time.perf_counter()
+    data = run_replay(track, make_config("sc"))
+    wall = time.perf_counter() - t0
+    return {
+        "replay_rtf": track.duration / wall,
+        "replay_sim_s": track.duration,
+        "replay_wall_s": wall,
+        "replay_ticks": len(data),
+    }
+
+
+# -- live ---------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str, timeout: float = 5.0) -> dict[str, Any]:
+    with urllib.request.urlopen(url, timeout=timeout) as r:
+        return json.load(r)
+
+
+def _frame(seq: int, t: float, deadman: bool) -> str:
+    b = [0.0] * 17
+    b[4] = 1.0 if deadman else 0.0
+    ax = [0.6 * math.sin(1.3 * t), 0.6 * math.cos(0.9 * t), 0.0, 0.0] if deadman else [0.0] * 4
+    return json.dumps({"type": "input", "seq": seq, "t": t * 1e3, "axes": ax, "buttons": b})
+
+
+def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
+    from websockets.sync.client import connect
+
+    port, vport = _free_port(), _free_port()
+    rec = tempfile.mkdtemp(prefix="trep-bench-")
+    trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
+    env = dict(os.environ, TREP_MAX_LIFETIME_S=str(seconds + 120))
+    log_path = Path(rec) / "serve.log"
+    proc = subprocess.Popen(
+        [trep, "serve", "--port", str(port), "--viser-port", str(vport), "--recordings", rec],
+        env=env,
+        stdout=log_path.open("w"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        t_end = time.monotonic() + 60
+        while True:
+            if proc.poll() is not None:
+                raise TrepError(f"trep serve exited during the benchmark: see {log_path}")
+            try:
+                if _get(url + "/api/health", 1.0)["status"] == "ok":
+                    break
+            except OSError:
+                pass
+            if time.monotonic() > t_end:
+                raise TrepError(f"trep serve did not become healthy: see {log_path}")
+            time.sleep(0.2)
+        progress(f"live: console up; a 60 Hz pad client drives for {seconds:.0f} s")
+        ages: dict[int, float] = {}
+        tel_times: list[float] = []
+        samples: list[dict[str, float]] = []
+        stop = threading.Event()
+        with connect(f"ws://127.0.0.1:{port}/ws", open_timeout=10, max_size=2**22) as ws:
+            ws.recv()
+
+            def reader() -> None:
+                while not stop.is_set():
+                    try:
+                        msg = json.loads(ws.recv(timeout=1.0))
+                    except TimeoutError:
+                        continue
+                    except Exception:
+                        return
+                    if msg.get("type") != "telemetry" or not msg.get("state"):
+                        continue
+                    tel_times.append(time.monotonic())
+                    st = msg["status"]
+                    seq = int(st.get("input_seq") or -1)
+                    if seq > 0 and seq not in ages and st.get("input_age_ms") is not None:
+                        ages[seq] = float(st["input_age_ms"])
+
+            th = threading.Thread(target=reader, daemon=True)
+            th.start()
+            t0 = time.monotonic()
+            seq = 0
+            next_t = t0
+            warm = 1.0  # released first (arms the loop), then measured while driving
+            before = None
+            last_sample = t0
+            while (now := time.monotonic()) - t0 < seconds + warm:
+                seq += 1
+                ws.send(_frame(seq, now - t0, deadman=now - t0 > 0.3))
+                if before is None and now - t0 >= warm:
+                    before = _get(url + "/api/state")["status"]
+                    before["_t"] = time.monotonic()
+                    tel_times.clear()
+                if before is not None and now - last_sample >= 1.0:
+                    last_sample = now
+                    samples.append(_get(url + "/api/state")["status"])
+                    progress(f"live: {now - t0 - warm:.0f}/{seconds:.0f} s")
+                next_t += 1 / 60
+                time.sleep(max(0.0, next_t - time.monotonic()))
+            after = _get(url + "/api/state")["status"]
+            t_after = time.monotonic()
+            stop.set()
+            th.join(2.0)
+        health = _get(url + "/api/health")
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+        shutil.rmtree(rec, ignore_errors=True)
+    ticks = after["loop_tick"] - before["loop_tick"]
+    jit = [s["jitter_p99_us"] for s in samples] or [after["jitter_p99_us"]]
+    tick = [s["tick_p99_us"] for s in samples] or [after["tick_p99_us"]]
+    lat = [v for k, v in ages.items() if k > 0]
+    span = (tel_times[-1] - tel_times[0]) if len(tel_times) > 1 else 0.0
+    return {
+        "loop_hz": ticks / (t_after - before["_t"]),
+        "period_jitter_p99_us": float(np.median(jit)),
+        "period_jitter_p99_us_max": float(np.max(jit)),
+        "overrun_ratio": (after["overruns"] - before["overruns"]) / max(ticks, 1),
+        "tick_p99_us": float(np.median(tick)),
+        "tick_p99_us_max": float(np.max(tick)),
+        "input_to_command_p99_ms": float(np.percentile(lat, 99)) if lat else float("nan"),
+        "input_to_command_median_ms": float(np.median(lat)) if lat else float("nan"),
+        "telemetry_hz": (len(tel_times) - 1) / span if span > 0 else 0.0,
+        "recording_lost_ticks": health["recording"]["lost_ticks"],
+        "recording_error": health["recording"]["error"],
+        "live_seconds": seconds,
+    }
+
+
+def run_bench(seconds: float, replay_minutes: float, progress: Progress) -> dict[str, Any]:
+    progress("machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()))
+    result: dict[str, Any] = {"machine": machine()}
+    progress("controllers: SC vs DLS vs inverse Jacobian through the singularity…")
+    result["controllers"] = bench_controllers()
+    progress(f"replay: {replay_minutes:g} min of operator input, headless…")
+    result.update(bench_replay(replay_minutes))
+    result.update(bench_live(seconds, progress))
+    result["targets"] = {
+        k: {"target": f"{op} {v:g}", "met": _met(result[k], op, v)}
+        for k, (op, v) in TARGETS.items()
+    }
+    return result
+
+
+def _met(x: float, op: str, v: float) -> bool:
+    if op == "≈":
+        return abs(x - v) <= 1e-3 * v
+    return bool(x >= v if op == "≥" else x <= v)
+
+
+def format_table(r: dict[str, Any]) -> str:
+    lines = [
+        f"TREP bench on {r['machine']['cpu']} ({r['machine']['cpus']} CPUs), "
+        f"{r['machine']['platform']}",
+        "",
+    ]
+    lines.append(f"{'figure':28} {'measured':>12}   target")
+    for k, (op, v) in TARGETS.items():
+        met = "ok" if r["targets"][k]["met"] else "NOT MET"
+        lines.append(f"{k:28} {r[k]:12.4g}   {op} {v:g}  {met}")
+    lines += [
+        "",
+        "controllers through the singularity (same input, one run):",
+        f"{'':6} {'tick µs':>9} {'dir err p99°':>13} {'peak |θ̇|':>9} {'peak x_b mm':>12}",
+    ]
+    for name, c in r["controllers"].items():
+        lines.append(
+            f"{name:6} {c['tick_us']:9.1f} {c['direction_error_p99_deg']:13.3f} "
+            f"{c['peak_joint_speed']:9.2f} {c['peak_base_deflection_mm']:12.2f}"
+        )
+    lines.append("")
+    lines.append(
+        f"live {r['live_seconds']:g} s with a 60 Hz pad client and recording on: "
+        f"jitter p99 max {r['period_jitter_p99_us_max']:.0f} µs, tick p99 max "
+        f"{r['tick_p99_us_max']:.0f} µs, input→command median "
+        f"{r['input_to_command_median_ms']:.2f} ms, recording lost "
+        f"{r['recording_lost_ticks']} ticks"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,55 @@
+"""`trep bench --json` runs end to end and prints one JSON object with the SPEC §9 keys
+(the figures themselves are measured by the command, not asserted here)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from server.bench import TARGETS
+
+KEYS = (
+    "loop_hz",
+    "period_jitter_p99_us",
+    "overrun_ratio",
+    "tick_p99_us",
+    "replay_rtf",
+    "input_to_command_p99_ms",
+    "telemetry_hz",
+)
+
+
+def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path):
+    trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
+    proc = subprocess.run(
+        [trep, "bench", "--json", "--seconds", "3", "--replay-minutes", "0.1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "bench: live" in proc.stderr  # progress shown while it runs
+    result = json.loads(proc.stdout)  # one JSON object, nothing else on stdout
+    assert set(KEYS) == set(TARGETS)
+    for key in KEYS:
+        assert isinstance(result[key], float) and math.isfinite(result[key]), key
+        assert "met" in result["targets"][key]
+    assert result["machine"]["cpus"] >= 1 and result["machine"]["mujoco"]
+    assert set(result["controllers"]) == {"sc", "dls", "jinv"}
+    sc, jinv = result["controllers"]["sc"], result["controllers"]["jinv"]
+    assert sc["direction_error_p99_deg"] < jinv["direction_error_p99_deg"]
+    assert 0.0 < result["loop_hz"] < 1100.0 and result["telemetry_hz"] > 0.0
+    assert result["recording_error"] is None
+    assert not list(tmp_path.iterdir())  # nothing left behind where it ran
+
+
+def test_bench_refuses_a_too_short_run(capsys):
+    from server.cli import main
+
+    assert main(["bench", "--seconds", "1"]) == 2
+    assert "--seconds must be at least 3" in capsys.readouterr().err
