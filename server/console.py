@@ -4,6 +4,7 @@ the connected pages and which of them drives.  Routers get it by dependency."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import json
 import logging
@@ -19,6 +20,7 @@ from server.control.loop import LoopParams
 from server.control.modes import PRESETS, preset
 from server.control.pipeline import ControlConfig
 from server.errors import ConfigError
+from server.lease import Lease
 from server.plant.base import FAULT_NAMES
 from server.plant.sim import SimConfig
 from server.recording.export import track_from_recording
@@ -65,7 +67,7 @@ class Console:
         )
         self.control = ControlSupervisor(params, self.config)
         self.clients: dict[int, Client] = {}
-        self.driver: int | None = None
+        self.lease = Lease()
         self._ids = itertools.count(1)
         self.started = time.time()
         self.scene = None
@@ -111,7 +113,7 @@ class Console:
         await self.stop_replay()
         self.set_modes(preset_name, {})
         self.reset("replay")  # the recording started at home: so does its replay
-        self.driver = None
+        self.lease.holder = None
         self.player = Player(self.control, track, rec_id, preset_name)
         self.recorder.event("replay", recording=rec_id, preset=preset_name, action="start")
         self.player.start()
@@ -159,19 +161,40 @@ class Console:
 
     def leave(self, c: Client) -> None:
         self.clients.pop(c.id, None)
-        if self.driver == c.id:
-            self.driver = None
+        if self.lease.release(c.id):
             self.control.release_input()
-            log.info("driving page %d left: input released", c.id)
+            log.info("page %d left: lease and input released", c.id)
 
-    def may_drive(self, c: Client) -> bool:
-        """One page drives at a time: the first to send live input, until it leaves.
+    @property
+    def driver(self) -> int | None:
+        return self.lease.holder
+
+    def offer_input(self, c: Client, live: bool, deadman: bool) -> str:
+        """What to do with a page's input: 'drive', 'neutral' or 'ignore' (Lease.offer).
         Nobody drives while a recording is replayed."""
         if self.player is not None and self.player.active:
-            return False
-        if self.driver is None or self.driver not in self.clients:
-            self.driver = c.id
-        return self.driver == c.id
+            return "ignore"
+        return self.lease.offer(c.id, live, deadman)
+
+    async def take_control(self, c: Client) -> None:
+        """An explicit take-over: the arm is stopped first; the holder is told."""
+        if self.player is not None and self.player.active:
+            await self.stop_replay()
+        old = self.lease.take(c.id)
+        self.control.release_input()
+        self.recorder.event("lease", holder=c.id, taken_from=old)
+        if old is not None and old in self.clients:
+            msg = {"type": "lease", "event": "taken", "by": c.id, "at": self.lease.since}
+            with contextlib.suppress(Exception):
+                await self.clients[old].ws.send_text(json.dumps(msg))
+        log.info("page %d took control%s", c.id, f" from page {old}" if old else "")
+
+    def _expire_lease(self) -> None:
+        old = self.lease.expire(self.settings.staleness_ms / 1e3)
+        if old is not None:
+            self.recorder.event("lease", holder=None, expired=old)
+            log.info("page %d sent no input for %.0f ms: lease freed", old,
+                     self.settings.staleness_ms)  # fmt: skip
 
     def telemetry(self) -> dict[str, Any] | None:
         snap = self.control.snapshot()
@@ -181,6 +204,7 @@ class Console:
         snap["status"]["process_alive"] = self.control.process_alive()
         snap["type"] = "telemetry"
         snap["driver"] = self.driver
+        snap["lease"] = self.lease.status()
         snap["clients"] = len(self.clients)
         snap["recording"] = self.recorder.status()
         snap["replay"] = self.replay_status()
@@ -196,6 +220,7 @@ class Console:
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
             try:
                 self._watch_faults()
+                self._expire_lease()
                 if not self.clients:
                     continue
                 self._publish()

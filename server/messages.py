@@ -27,11 +27,11 @@ class InputMsg(BaseModel):
 
 
 class CommandMsg(BaseModel):
-    """E-stop and reset from the page (the Escape key, the big button)."""
+    """E-stop and reset from the page (the Escape key, the big button); taking control."""
 
     model_config = ConfigDict(extra="forbid")
 
-    type: Literal["estop", "reset"]
+    type: Literal["estop", "reset", "take"]  # take: take control from the holder
 
 
 class ClientMsg(BaseModel):

@@ -69,14 +69,20 @@ async def operator_socket(ws: WebSocket) -> None:
                     return
                 continue
             if isinstance(msg, InputMsg):
-                if console.may_drive(c):
+                deadman = msg.buttons[console.config.input.deadman_button] >= 0.5
+                verdict = console.offer_input(c, msg.source != "none", deadman)
+                if verdict == "drive":
                     console.control.send_input(
                         msg.seq, msg.t, msg.axes, msg.buttons, msg.source != "none"
                     )
                     console.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)
+                elif verdict == "neutral":  # a new holder with the deadman held: not yet
+                    console.control.send_input(msg.seq, msg.t, [0.0] * 4, [0.0] * 17, True)
             elif isinstance(msg, CommandMsg):
-                if msg.type == "estop":
+                if msg.type == "estop":  # any page may stop the arms
                     console.estop(f"page {c.id}")
+                elif msg.type == "take":
+                    await console.take_control(c)
                 else:
                     console.reset(f"page {c.id}")
     except WebSocketDisconnect:

@@ -35,6 +35,9 @@ function connect() {
     const msg = JSON.parse(ev.data);
     if (msg.type === "hello") onHello(msg);
     else if (msg.type === "telemetry") onTelemetry(msg);
+    else if (msg.type === "lease" && msg.event === "taken") {
+      state.leaseNotice = { by: msg.by, at: new Date(msg.at * 1000), until: performance.now() + 15000 };
+    }
     else if (msg.type === "error") console.warn("server refused a message:", msg.message);
   };
 }
@@ -119,7 +122,10 @@ function onTelemetry(msg) {
   $("plant").parentElement.classList.toggle("bad", !!st.plant_fault);
   const driving = msg.driver === state.me;
   const replaying = msg.replay && (msg.replay.state === "playing" || msg.replay.state === "paused");
-  $("role").textContent = replaying ? "replay drives" : driving ? "you drive" : (msg.driver ? "watching (another page drives)" : "nobody drives");
+  const since = msg.lease && msg.lease.since ? new Date(msg.lease.since * 1000).toLocaleTimeString() : "";
+  $("role").textContent = replaying ? "replay drives" : driving ? `you drive (since ${since})`
+    : (msg.driver ? `watching: page ${msg.driver} drives since ${since}` : "nobody drives");
+  $("take").classList.toggle("hidden", driving || !msg.driver || replaying);
   $("role").className = "chip " + (driving ? "driving" : "watching");
   if (state.recordings) state.recordings.update(msg.recording, msg.replay);
   if (!s) { showAlerts([["bad", "control process is not running: press Restart"]]); return; }
@@ -134,6 +140,8 @@ function onTelemetry(msg) {
 
 function alertsFor(s, st, running, rec, replay) {
   const a = [];
+  const n = state.leaseNotice;
+  if (n && performance.now() < n.until) a.push(["warn", `page ${n.by} took control at ${n.at.toLocaleTimeString()}: you are watching now`]);
   if (rec && rec.error) a.push(["bad", `NOT RECORDING: ${rec.error}`]);
   else if (rec && rec.lost_ticks) a.push(["warn", `recording lost ${rec.lost_ticks} ticks (the writer fell behind)`]);
   if (!running) a.push(["bad", st.process_alive ? "control loop stopped" : "control process down: press Restart"]);
@@ -169,6 +177,7 @@ function estop() {
   $("estop").classList.add("active");
 }
 $("estop").addEventListener("click", estop);
+$("take").addEventListener("click", () => send({ type: "take" }));
 $("reset").addEventListener("click", () => fetch("/api/reset", { method: "POST" }));
 $("restart").addEventListener("click", () => fetch("/api/control/restart", { method: "POST" }));
 installKeyboard(estop);

@@ -1,0 +1,68 @@
+"""Control authority (SPEC §10): one page holds the lease at a time; others watch.
+
+A free lease goes to the first page that sends live input (a pad or keys).  Taking
+it from a holder is an explicit request, and the holder is told.  A holder whose
+input stops for the staleness timeout loses it.  A new holder moves nothing until
+it has been seen once with the deadman let go, so a held stick never lurches the
+arm at a hand-over.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass
+class Lease:
+    holder: int | None = None
+    since: float = 0.0  # wall time the holder got it
+    last_input: float = 0.0  # monotonic time of the holder's last input
+    armed: bool = False  # the holder was seen with the deadman let go
+    previous: int | None = None  # who held it before the last take-over
+
+    def offer(self, client: int, live: bool, deadman: bool) -> str:
+        """Input from a page: 'drive' (apply it), 'neutral' (the holder, not yet armed:
+        apply a released pad) or 'ignore' (not the holder: nothing moves)."""
+        now = time.monotonic()
+        if self.holder is None and live:
+            self._grant(client, now)
+        if self.holder != client:
+            return "ignore"
+        self.last_input = now
+        if not self.armed:
+            if deadman:
+                return "neutral"
+            self.armed = True
+        return "drive"
+
+    def take(self, client: int) -> int | None:
+        """An explicit take-over; returns the page it was taken from (or None)."""
+        old = self.holder if self.holder != client else None
+        self._grant(client, time.monotonic())
+        self.previous = old
+        return old
+
+    def release(self, client: int) -> bool:
+        if self.holder != client:
+            return False
+        self.holder = None
+        return True
+
+    def expire(self, timeout_s: float) -> int | None:
+        """Free the lease of a holder silent for timeout_s; returns that holder."""
+        if self.holder is not None and time.monotonic() - self.last_input > timeout_s:
+            old, self.holder = self.holder, None
+            return old
+        return None
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "holder": self.holder,
+            "since": self.since if self.holder else None,
+            "previous": self.previous,
+        }
+
+    def _grant(self, client: int, now: float) -> None:
+        self.holder, self.since, self.last_input, self.armed = client, time.time(), now, False

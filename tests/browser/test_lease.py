@@ -1,0 +1,56 @@
+"""The lease in two real pages: the watcher sees who drives and takes control with a
+button; the former driver is told and its stick no longer moves the arm."""
+
+from __future__ import annotations
+
+import time
+
+from tests.browser.conftest import FAKE_PAD, Console, moving, stopped
+
+PULL = (0.0, 0.8, 0.0, 0.0)
+DEADMAN = 4
+
+
+def _page(browser, server) -> Console:
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    # No 3D view here: two software-rendered WebGL views saturate this GPU-less 2-core
+    # machine (the view has its own tests); this test is about the lease.
+    port = server.viser_port
+    page.route(f"**://*:{port}/**", lambda route: route.abort())
+    return Console(page, server).open()
+
+
+def test_a_watcher_takes_control_explicitly_and_the_driver_is_told(browser, server):
+    server.post("/api/reset")
+    a = _page(browser, server)
+    a.pad((0, 0, 0, 0), [])
+    time.sleep(0.2)
+    a.pad(PULL, [DEADMAN])
+    a.wait_state(moving)
+    b = _page(browser, server)  # its fake pad is idle: it watches
+    try:
+        b.page.wait_for_function(
+            "document.querySelector('#role').textContent.startsWith('watching: page')"
+        )
+        assert a.page.locator("#role").inner_text().startswith("you drive")
+        assert a.page.locator("#take").is_hidden()
+        b.page.click("#take")
+        a.page.locator(".alert", has_text="took control").wait_for(timeout=5_000)
+        a.wait_state(stopped, timeout=2.0)  # a's pad still pulls: nothing moves
+        time.sleep(0.3)
+        assert stopped(a.state())
+        b.page.wait_for_function(
+            "document.querySelector('#role').textContent.startsWith('you drive')"
+        )
+        b.pad((0, 0, 0, 0), [])
+        time.sleep(0.2)
+        b.pad(PULL, [DEADMAN])
+        b.wait_state(moving)  # the new holder drives
+        a.shot("lease-taken")
+        assert a.errors() == [] and b.errors() == []
+    finally:
+        a.page.context.close()
+        b.page.context.close()
+        time.sleep(0.1)
