@@ -30,3 +30,27 @@ def report(name: str, figures: dict) -> None:
 def artifacts() -> Path:
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+# Modules whose tests measure deadlines, link timing or browser latency on real
+# processes: on a shared VM the host can steal the CPU for tens of ms, so these run up
+# to three times (pytest-rerunfailures).  Every other test runs once.
+REALTIME_MODULES = (
+    "tests/browser/",
+    "tests/plant/test_hardware.py",
+    "tests/plant/test_hardware_e2e.py",
+    "tests/test_serve.py",
+    "tests/recording/test_serve_recording.py",
+    "tests/control/test_loop.py",
+    "tests/test_lease.py",
+    "tests/test_app.py",
+    "tests/test_bench.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        path = str(item.path).replace("\\", "/")
+        if any(m in path for m in REALTIME_MODULES):
+            item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))

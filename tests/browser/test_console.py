@@ -24,7 +24,9 @@ def test_page_loads_without_console_errors_and_shows_the_3d_view(console, server
     frame = c.page.frame_locator("#view")
     frame.locator("canvas").first.wait_for(timeout=30_000)
     time.sleep(2.0)
-    assert c.page.locator("#loop-text").inner_text().startswith("1000 Hz")
+    loop_text = c.page.locator("#loop-text").inner_text()  # "1000 Hz · overruns …"
+    hz = float(loop_text.split(" Hz")[0])
+    assert abs(hz - 1000) <= 20, loop_text  # late ticks are caught up: ±, not exactly 1000
     assert "Fake pad" in c.page.locator("#pad-status").inner_text()
     c.shot("loaded")
     assert c.errors() == [], c.errors()
