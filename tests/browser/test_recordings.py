@@ -33,13 +33,16 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     c.pad((0, 0, 0, 0), [])
     time.sleep(0.2)
     c.pad(PULL, [DEADMAN])
-    c.wait_state(moving)
+    c.wait_state(moving, timeout=10.0)
     time.sleep(0.8)
     c.pad((0, 0, 0, 0), [])
     time.sleep(3.0)  # a quiet tail, so the replay below lasts long enough to pause
 
     # the live recording is shown as such and cannot be deleted
-    live_id = server.get("/api/health")["recording"]["recording"]
+    t_end = time.monotonic() + 15
+    while (live_id := server.get("/api/health")["recording"]["recording"]) is None:
+        assert time.monotonic() < t_end, server.get("/api/health")  # a session is recorded
+        time.sleep(0.2)
     _row(c, live_id).wait_for(timeout=5_000)
     assert "live" in _row(c, live_id).get_attribute("class")
     assert _row(c, live_id).locator('button[data-act="delete"]').is_disabled()

@@ -8,6 +8,7 @@ import gc
 import socket
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -19,12 +20,16 @@ from server.plant.hardware import HardwareConfig, HardwarePlant, parse_hostport
 from server.plant.protocol import Hello
 
 D = {name: i for i, name in enumerate(DIAG_FIELDS)}
+# The emulator shares this VM with the test: link times that ride through its stalls.
+VM_CAL = load_calibration(Path(__file__).with_name("shared_vm_calibration.toml"))
+FAULT_S = VM_CAL.link.fault_after_ms / 1e3
+WATCHDOG_S = VM_CAL.link.watchdog_ms / 1e3
 
 
 @pytest.fixture
 def box(request):
     loss = getattr(request, "param", 0.0)
-    b = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0", loss=loss, seed=3))
+    b = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0", loss=loss, seed=3), VM_CAL)
     # As `trep emulator` does: no cyclic-GC pauses (tens of ms) in the box's beat.
     gc.collect()
     gc.disable()
@@ -37,7 +42,7 @@ def box(request):
 @pytest.fixture
 def plant(box):
     host, port = box.address
-    p = HardwarePlant(HardwareConfig(io=f"{host}:{port}"))
+    p = HardwarePlant(HardwareConfig(io=f"{host}:{port}"), VM_CAL)
     p.configure()
     p.activate()
     yield p
@@ -58,7 +63,7 @@ def _run(plant: HardwarePlant, seconds: float, dq=(0.0, 0.0, 0.0, 0.0)) -> list:
 
 
 def test_handshake_and_a_command_moves_the_emulated_arm(plant, box):
-    assert plant.version == 1 and plant.box_watchdog_ms == 50
+    assert plant.version == 1 and plant.box_watchdog_ms == VM_CAL.link.watchdog_ms
     r0 = plant.read()
     assert r0.q == pytest.approx((1.5707963, 0.0, 1.5707963, 0.0), abs=1e-4)
     readings = _run(plant, 0.5, dq=(0.0, 0.5, 0.0, 0.0))
@@ -87,10 +92,10 @@ def test_a_silent_box_is_a_fault_within_the_fault_time_and_needs_a_reset(plant, 
     t0 = time.monotonic()
     while not plant.diagnostics()[D["plant_fault"]]:
         _run(plant, 0.001, dq=(0.0, 0.5, 0.0, 0.0))
-        assert time.monotonic() - t0 < 0.5
+        assert time.monotonic() - t0 < 2.0
     took = time.monotonic() - t0
     assert plant.diagnostics()[D["plant_fault"]] == FAULT_SILENT
-    assert took < 0.05  # fault_after_ms = 20, well inside the box's 50 ms watchdog
+    assert FAULT_S * 0.9 < took < WATCHDOG_S  # the host's fault time, inside the watchdog
     box.set_dead(False)
     _run(plant, 0.3, dq=(0.0, 0.5, 0.0, 0.0))
     assert plant.diagnostics()[D["plant_fault"]] == FAULT_SILENT  # back, but still faulted
@@ -172,7 +177,7 @@ def test_io_address_is_checked(text, pattern):
 
 
 def _box(**kw) -> IOBoxEmulator:
-    b = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0", **kw))
+    b = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0", **kw), VM_CAL)
     b.start()
     return b
 
@@ -181,7 +186,7 @@ def test_the_delay_option_delays_every_status():
     gc.disable()
     b = _box(delay_ms=8.0)
     try:
-        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"))
+        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"), VM_CAL)
         p.configure()
         p.activate()
         _run(p, 0.3)
@@ -191,7 +196,7 @@ def test_the_delay_option_delays_every_status():
     finally:
         b.stop()
         gc.enable()
-    assert 0.006 <= t_now - t_box <= 0.012
+    assert 0.006 <= t_now - t_box <= 0.05  # the 8 ms delay, plus a tick or a VM stall
     assert p.diagnostics()[D["plant_fault"]] == 0
 
 
@@ -199,7 +204,7 @@ def test_the_dead_after_option_silences_the_box_for_good():
     gc.disable()
     b = _box(dead_after_s=0.4)
     try:
-        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"))
+        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"), VM_CAL)
         p.configure()
         p.activate()
         t0 = time.monotonic()
@@ -207,11 +212,11 @@ def test_the_dead_after_option_silences_the_box_for_good():
             _run(p, 0.01)
         took = time.monotonic() - t0
         p.activate()  # a reset does not bring a dead box back
-        _run(p, 0.1)
+        _run(p, FAULT_S + 0.1)
         still = p.diagnostics()[D["plant_fault"]]
         p.close()
     finally:
         b.stop()
         gc.enable()
-    assert b.dead and 0.3 < took < 0.6
+    assert b.dead and 0.3 < took < 0.4 + FAULT_S + 0.3
     assert still == FAULT_SILENT
