@@ -13,6 +13,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+LAPSE_GRACE_S = 2.0
+
 
 @dataclass
 class Lease:
@@ -21,6 +23,7 @@ class Lease:
     last_input: float = 0.0  # monotonic time of the holder's last input
     armed: bool = False  # the holder was seen with the deadman let go
     previous: int | None = None  # who held it before the last take-over
+    lapsed: tuple[int, float] | None = None  # (holder, when) of the last lease that lapsed
 
     def offer(self, client: int, live: bool, deadman: bool) -> str:
         """Input from a page: 'drive' (apply it), 'neutral' (the holder, not yet armed:
@@ -38,8 +41,15 @@ class Lease:
         return "drive"
 
     def take(self, client: int) -> int | None:
-        """An explicit take-over; returns the page it was taken from (or None)."""
+        """An explicit take-over; returns the page it was taken from (or None).  A
+        holder whose lease lapsed a moment ago (a hiccup of its frames) counts as the
+        holder: it is told too."""
         old = self.holder if self.holder != client else None
+        if old is None and self.lapsed is not None:
+            who, when = self.lapsed
+            if who != client and time.monotonic() - when < LAPSE_GRACE_S:
+                old = who
+        self.lapsed = None
         self._grant(client, time.monotonic())
         self.previous = old
         return old
@@ -52,8 +62,10 @@ class Lease:
 
     def expire(self, timeout_s: float) -> int | None:
         """Free the lease of a holder silent for timeout_s; returns that holder."""
-        if self.holder is not None and time.monotonic() - self.last_input > timeout_s:
+        now = time.monotonic()
+        if self.holder is not None and now - self.last_input > timeout_s:
             old, self.holder = self.holder, None
+            self.lapsed = (old, now)
             return old
         return None
 

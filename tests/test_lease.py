@@ -32,6 +32,9 @@ def test_lease_rules():
     time.sleep(0.06)
     assert lease.expire(0.05) == 2 and lease.holder is None
     assert lease.offer(1, live=True, deadman=False) == "drive"
+    time.sleep(0.06)
+    assert lease.expire(0.05) == 1  # page 1's frames hiccup: its lease lapses...
+    assert lease.take(3) == 1  # ...and a take-over right after still tells page 1
 
 
 @pytest.fixture(scope="module")

@@ -77,8 +77,9 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
         inputs = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/input"])]
     assert inputs and inputs[-1]["source"] == "gamepad"
     assert any(i["buttons"][DEADMAN] == 1.0 and i["axes"][1] == 0.8 for i in inputs)
-    seqs = [i["seq"] for i in inputs]
-    assert seqs == sorted(seqs)
+    for client in {i["client"] for i in inputs}:  # each page's frames, in its order
+        seqs = [i["seq"] for i in inputs if i["client"] == client]
+        assert seqs == sorted(seqs)
     frame = pl.read_csv(io.BytesIO(csv_path.read_bytes()))
     assert frame.height == ticks and frame["deadman"].max() == 1
     report(
