@@ -196,8 +196,9 @@ class Console:
             log.info("page %d sent no input for %.0f ms: lease freed", old,
                      self.settings.staleness_ms)  # fmt: skip
 
-    def telemetry(self) -> dict[str, Any] | None:
-        snap = self.control.snapshot()
+    def telemetry(self, snap: dict[str, Any] | None = None) -> dict[str, Any] | None:
+        """The telemetry message of a loop snapshot (the latest one if none is given)."""
+        snap = self.control.snapshot() if snap is None else snap
         if snap is None:
             return None
         snap = _finite(snap)
@@ -206,8 +207,7 @@ class Console:
         snap["driver"] = self.driver
         snap["lease"] = self.lease.status()
         snap["clients"] = len(self.clients)
-        snap["recording"] = self.recorder.status()
-        snap["replay"] = self.replay_status()
+        snap.update(self._sessions())
         snap["t_server"] = time.time()
         return snap
 
@@ -219,17 +219,20 @@ class Console:
             next_t += period
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
             try:
-                self._watch_faults()
+                snap = self.control.snapshot()  # one read of the loop's state per beat
+                self._watch_faults(snap)
                 self._expire_lease()
                 if not self.clients:
                     continue
-                self._publish()
+                self._publish(snap)
             except Exception:  # one bad snapshot must not end the telemetry for good
                 log.exception("telemetry broadcast failed; continuing")
 
-    def _watch_faults(self) -> None:
+    def _sessions(self) -> dict[str, Any]:
+        return {"recording": self.recorder.status(), "replay": self.replay_status()}
+
+    def _watch_faults(self, snap: dict[str, Any] | None) -> None:
         """Plant faults (raised and cleared) go into the recording as events."""
-        snap = self.control.snapshot()
         if snap is None:
             return
         code = int(snap["status"].get("plant_fault") or 0)
@@ -239,15 +242,14 @@ class Console:
             self.recorder.event("fault", what="plant", code=code, name=name)
             log.warning("plant fault: %s", name)
 
-    def _publish(self) -> None:
-        msg = self.telemetry()
+    def _publish(self, snap: dict[str, Any] | None) -> None:
+        msg = self.telemetry(snap)
         if msg is None:
             msg = {
                 "type": "telemetry",
                 "state": None,
                 "status": {"running": False, "process_alive": self.control.process_alive()},
-                "recording": self.recorder.status(),
-                "replay": self.replay_status(),
+                **self._sessions(),
             }
         for c in list(self.clients.values()):
             msg["you"] = c.id

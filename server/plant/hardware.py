@@ -104,12 +104,13 @@ class HardwarePlant(Plant):
             raise PlantError(f"--io {self.config.io}: {exc}") from None
         family, _t, _p, _c, addr = info
         self.box = (addr[0], addr[1])
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-        sock.bind(("::" if family == socket.AF_INET6 else "0.0.0.0", 0))
+        # A box on loopback is answered on loopback only; else on any address.
         if ipaddress.ip_address(addr[0]).is_loopback:
-            sock.close()  # on loopback, listen on loopback only
-            sock = socket.socket(family, socket.SOCK_DGRAM)
-            sock.bind((addr[0], 0))
+            bind_host = addr[0]
+        else:
+            bind_host = "::" if family == socket.AF_INET6 else "0.0.0.0"
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.bind((bind_host, 0))
         sock.setblocking(False)
         self.sock = sock
         self._handshake()

@@ -101,8 +101,8 @@ class Recorder:
         meta = self._meta
         if meta is None:
             return
-        self._drain_locked(final=True)
-        self._put_event({"type": "stop", "reason": reason})
+        self._drain_locked()
+        self.event("stop", reason=reason)
         self._write_events_locked()
         for fh in (self._ticks, self._events_fh):
             try:
@@ -128,11 +128,6 @@ class Recorder:
         self._events.put(
             {"type": kind, "t_wall": time.time(), "tick": self.ex.ring_count(), **data}
         )
-
-    def _put_event(self, ev: dict[str, Any]) -> None:
-        ev.setdefault("t_wall", time.time())
-        ev.setdefault("tick", self.ex.ring_count())
-        self._events.put(ev)
 
     # -- status -----------------------------------------------------------------------
 
@@ -161,12 +156,12 @@ class Recorder:
                 if self._meta is None:
                     self._discard_events()
                     continue
-                self._drain_locked(final=False)
+                self._drain_locked()
                 self._write_events_locked()
                 if not self.loop_alive() and self.ex.ring_count() == self._read:
                     self._end_locked("the control process stopped")
 
-    def _drain_locked(self, final: bool) -> None:
+    def _drain_locked(self) -> None:
         count = self.ex.ring_count()
         if count < self._read:  # the loop restarted under us: nothing of ours is left
             count = self._read
@@ -185,7 +180,7 @@ class Recorder:
         if lost:
             self._lost += lost
             log.error("recorder fell behind: %d ticks lost", lost)
-            self._put_event({"type": "fault", "what": "recorder_lost_ticks", "ticks": lost})
+            self.event("fault", what="recorder_lost_ticks", ticks=lost)
         self._read = count
         if self._ticks is None:  # writing failed earlier: count, do not write
             self._lost += len(rows)

@@ -45,7 +45,7 @@ def health(console: ConsoleDep) -> dict[str, Any]:
             "tick_p99_us": status.get("tick_p99_us"),
             "stopped": status.get("stopped"),
         },
-        "recording": console.recorder.status(),
+        "recording": rec,
         "replay": console.replay_status(),
         "plant": console.settings.plant,
         "plant_status": {k: status.get(k) for k in DIAG_FIELDS}

@@ -69,8 +69,6 @@ def recorded(tmp_path_factory):
                     client=1,
                     source="gamepad",
                 )
-            if k % 10000 == 9999:
-                rec._drain_locked(final=False)
         rec.event("modes", preset="dls", config={"upper": {"ik": "dls"}})
         rec.end("test")
     finally:
