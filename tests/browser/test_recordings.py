@@ -36,7 +36,7 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     c.wait_state(moving, timeout=10.0)
     time.sleep(0.8)
     c.pad((0, 0, 0, 0), [])
-    time.sleep(3.0)  # a quiet tail, so the replay below lasts long enough to pause
+    time.sleep(6.0)  # a quiet tail, so the replay below lasts long enough to pause
 
     # the live recording is shown as such and cannot be deleted
     t_end = time.monotonic() + 15
