@@ -56,6 +56,7 @@ class Recorder:
         self._lag = 0
         self._max_lag = 0
         self._t0_wall = 0.0
+        self._seen_alive = False  # this session's control process was seen running
         self.error: str | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -77,6 +78,7 @@ class Recorder:
         with self._lock:
             self._end_locked("a new session began")
             self._read = self._written = self._lost = self._lag = self._max_lag = 0
+            self._seen_alive = False
             self.error = None
             try:
                 self.store.ensure()
@@ -158,7 +160,12 @@ class Recorder:
                     continue
                 self._drain_locked()
                 self._write_events_locked()
-                if not self.loop_alive() and self.ex.ring_count() == self._read:
+                # The session starts before its process does: only a process that ran
+                # (seen alive, or it pushed ticks) and is now gone ends it.
+                count = self.ex.ring_count()
+                if self.loop_alive():
+                    self._seen_alive = True
+                elif (self._seen_alive or count > 0) and count == self._read:
                     self._end_locked("the control process stopped")
 
     def _drain_locked(self) -> None:

@@ -133,3 +133,20 @@ def test_events_with_nan_are_dropped_not_fatal(tmp_path, ex):
     lines = store.file(rec_id, "events.jsonl").read_text().splitlines()
     assert all(json.loads(line)["type"] != "input" for line in lines)
     assert any(json.loads(line)["type"] == "reset" for line in lines)
+
+
+def test_a_session_begun_before_its_process_runs_is_not_ended_early(tmp_path, ex):
+    # The supervisor opens the recording, then spawns the process: for a moment the
+    # process is not alive yet, and that must not end the new recording.
+    store = RecordingStore(tmp_path)
+    alive = [False]
+    rec = Recorder(store, ex, 0.001, loop_alive=lambda: alive[0])
+    rec.start()
+    rec_id = rec.begin("sc", {})
+    time.sleep(0.35)  # several drains with the process not yet running
+    assert rec.status()["recording"] == rec_id
+    alive[0] = True
+    _push(ex, 0, 100)
+    time.sleep(0.25)
+    assert rec.status()["recording"] == rec_id and rec.status()["ticks"] == 100
+    rec.close()
