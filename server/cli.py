@@ -41,9 +41,11 @@ def _problems(exc) -> str:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from server.inputfile import read_input_csv
+    from server.plant.sim import check_model
     from server.replay import make_config, run_replay, write_state_csv
 
     cfg = make_config(args.preset, args.set or [])
+    check_model(cfg.sim.model_path)
     inp = Path(args.input)
     if inp.suffix.lower() == ".mcap":
         from server.recording.export import track_from_mcap
@@ -89,6 +91,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "plant": args.plant,
             "io": args.io,
             "calibration": args.calibration,
+            "model": args.model,
             "token": args.token,
             "recordings": args.recordings,
             "viser_port": args.viser_port,
@@ -248,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plant", help="sim (default) or hardware")
     s.add_argument("--io", help="HOST:PORT of the I/O box (hardware plant)")
     s.add_argument("--calibration", help="testbed calibration TOML (hardware plant)")
+    s.add_argument("--model", help="MJCF model file of the sim plant (default: the shipped one)")
     s.add_argument("--token", help="operator token (or TREP_TOKEN)")
     s.add_argument("--recordings", help="recordings folder (default ./recordings)")
     s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")

@@ -60,7 +60,7 @@ class Console:
         self.config = ControlConfig(**preset(settings.preset))
         params = LoopParams(
             plant=settings.plant,
-            sim=SimConfig(),
+            sim=SimConfig(model_path=settings.model),
             io=settings.io,
             calibration=settings.calibration,
             staleness_ms=settings.staleness_ms,

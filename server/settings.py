@@ -12,6 +12,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 from server.errors import PlantError
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
 from server.plant.hardware import parse_hostport
+from server.plant.sim import DEFAULT_MODEL, check_model
 
 Port = Annotated[int, Field(ge=1, le=65535)]
 
@@ -35,6 +36,7 @@ class Settings(BaseSettings):
     token: SecretStr | None = None  # env TREP_TOKEN
     recordings: Path = Path("recordings")
     calibration: Path = DEFAULT_CALIBRATION  # the testbed's, for the hardware plant
+    model: Path = DEFAULT_MODEL  # MJCF of the sim plant
     viser_port: Port = 8081
     viser_host: str = "127.0.0.1"
     preset: str = "sc"
@@ -72,6 +74,12 @@ class Settings(BaseSettings):
                 raise ValueError(str(exc)) from None
         elif self.io:
             raise ValueError("--io is for --plant hardware; the sim plant has no I/O box")
+        else:
+            # Checked here, not in the control process, so a bad file is named at start.
+            try:
+                check_model(self.model)
+            except PlantError as exc:
+                raise ValueError(str(exc)) from None
         if self.viser_port == self.port:
             raise ValueError("viser_port must differ from port")
         return self
