@@ -15,8 +15,9 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
+from server.auth import Guard
 from server.console import Console
-from server.routers import api, recordings, ws
+from server.routers import api, recordings, view, ws
 from server.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -69,6 +70,8 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
     app.include_router(api.router)
     app.include_router(recordings.router)
     app.include_router(ws.router)
+    app.include_router(view.router)
+    app.add_middleware(Guard, token=settings.token)
     app.mount("/static", StaticFiles(directory=WEB), name="static")
 
     @app.get("/", include_in_schema=False)

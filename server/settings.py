@@ -15,6 +15,7 @@ from server.plant.hardware import parse_hostport
 from server.plant.sim import DEFAULT_MODEL, check_model
 
 Port = Annotated[int, Field(ge=1, le=65535)]
+MIN_TOKEN = 12
 
 
 def is_loopback(host: str) -> bool:
@@ -62,8 +63,14 @@ class Settings(BaseSettings):
                 f"host {self.host} is not loopback: an operator token is required "
                 "(--token or TREP_TOKEN)"
             )
-        if not is_loopback(self.viser_host) and self.token is None:
-            raise ValueError("viser_host must stay on loopback without a token")
+        if not is_loopback(self.viser_host):
+            # Remote pages get the view through the console's port, behind the token.
+            raise ValueError("viser_host must be a loopback address (the 3D view is relayed)")
+        if self.token is not None and len(self.token.get_secret_value()) < MIN_TOKEN:
+            raise ValueError(
+                f"the token is shorter than {MIN_TOKEN} characters; make one with: "
+                "python -c 'import secrets; print(secrets.token_urlsafe())'"
+            )
         if self.plant == "hardware":
             if not self.io:
                 raise ValueError("plant 'hardware' needs --io HOST:PORT of the I/O box")

@@ -28,6 +28,7 @@ class ServerProcess:
         trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
         env = dict(os.environ, TREP_MAX_LIFETIME_S=str(lifetime_s))
         self.log_path = log_path
+        self.token = args[args.index("--token") + 1] if "--token" in args else None
         if "--recordings" not in args:  # never into the project's own folder
             self.recordings = log_path.parent / "recordings"
             args = (*args, "--recordings", str(self.recordings))
@@ -41,12 +42,16 @@ class ServerProcess:
             start_new_session=True,
         )
 
+    def _headers(self) -> dict[str, str]:
+        return {"authorization": f"Bearer {self.token}"} if self.token else {}
+
     def get(self, path: str, timeout: float = 5.0):
-        with urllib.request.urlopen(self.url + path, timeout=timeout) as r:
+        req = urllib.request.Request(self.url + path, headers=self._headers())
+        with urllib.request.urlopen(req, timeout=timeout) as r:
             return json.load(r)
 
     def post(self, path: str, timeout: float = 20.0):
-        req = urllib.request.Request(self.url + path, method="POST")
+        req = urllib.request.Request(self.url + path, method="POST", headers=self._headers())
         with urllib.request.urlopen(req, timeout=timeout) as r:
             return json.load(r)
 

@@ -221,9 +221,9 @@ def test_bad_configuration_fails_at_start_naming_the_field(kw, pattern):
 
 
 def test_token_from_the_environment_allows_another_host(monkeypatch):
-    monkeypatch.setenv("TREP_TOKEN", "s3cret")
+    monkeypatch.setenv("TREP_TOKEN", "s3cret-operator-token")
     s = Settings(host="0.0.0.0")
-    assert s.token is not None and "s3cret" not in repr(s)
+    assert s.token is not None and "s3cret-operator-token" not in repr(s)
 
 
 def test_telemetry_reaches_every_page_at_60_hz(client):

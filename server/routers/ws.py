@@ -40,6 +40,9 @@ async def operator_socket(ws: WebSocket) -> None:
                 "you": c.id,
                 "columns": list(STATE_COLUMNS),
                 "viser_port": console.settings.viser_port,
+                # With a token the page may be remote: it gets the view relayed.
+                "viser_path": "/viser/" if console.settings.token else None,
+                "auth": console.settings.token is not None,
                 "plant": console.settings.plant,
                 "modes": console.modes(),
                 "staleness_ms": console.settings.staleness_ms,

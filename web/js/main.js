@@ -24,9 +24,13 @@ let backoff = 250;
 function connect() {
   const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
   state.ws = ws;
-  ws.onopen = () => { backoff = 250; setConn(true, "connected"); };
+  let opened = false;
+  ws.onopen = () => { opened = true; backoff = 250; setConn(true, "connected"); };
   ws.onclose = () => {
     setConn(false, "disconnected: reconnecting…");
+    if (!opened) { // refused: a console with a token sends a page without one to log in
+      fetch("/api/health").then((r) => { if (r.status === 401) location.href = "/login"; }, () => {});
+    }
     state.ws = null;
     setTimeout(connect, backoff);
     backoff = Math.min(backoff * 2, 4000);
@@ -53,15 +57,31 @@ function setConn(ok, text) {
   $("conn-text").textContent = text;
 }
 
+function viewUrl(msg) {
+  // Relayed through this port, behind the token, when the page may be remote.
+  if (msg.viser_path) return msg.viser_path;
+  // The other loopback name makes the 3D view a different site, which the browser
+  // renders in its own process: its WebGL then never stalls this page's input loop.
+  const host = { "127.0.0.1": "localhost", localhost: "127.0.0.1" }[location.hostname] ?? location.hostname;
+  return `${location.protocol}//${host}:${msg.viser_port}/`;
+}
+
+function showView() {
+  const on = $("view-on").checked;
+  localStorage.setItem("trep.view", on ? "on" : "off");
+  const want = on && state.hello ? viewUrl(state.hello) : "about:blank";
+  if ($("view").getAttribute("src") !== want) $("view").src = want;
+}
+$("view-on").checked = localStorage.getItem("trep.view") !== "off";
+$("view-on").addEventListener("change", showView);
+
 function onHello(msg) {
   state.me = msg.you;
   state.hello = msg;
+  $("logout").classList.toggle("hidden", !msg.auth);
   if (state.viserPort !== msg.viser_port) {
     state.viserPort = msg.viser_port;
-    // The other loopback name makes the 3D view a different site, which the browser
-    // renders in its own process: its WebGL then never stalls this page's input loop.
-    const host = { "127.0.0.1": "localhost", localhost: "127.0.0.1" }[location.hostname] ?? location.hostname;
-    $("view").src = `${location.protocol}//${host}:${msg.viser_port}/`;
+    showView();
   }
   showModes(msg.modes);
 }
