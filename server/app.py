@@ -10,9 +10,10 @@ import signal
 from collections.abc import AsyncIterator
 from pathlib import Path
 
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.auth import Guard
@@ -67,6 +68,17 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
         docs_url=None,
         redoc_url=None,
     )
+
+    @app.exception_handler(RequestValidationError)
+    async def bad_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes the input, and fails (500) on a body that is
+        # not UTF-8; say what is wrong and where, never repeat the input.
+        detail = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+            for e in exc.errors()[:10]
+        ]
+        return JSONResponse({"detail": detail}, status_code=422)
+
     app.include_router(api.router)
     app.include_router(recordings.router)
     app.include_router(ws.router)

@@ -18,6 +18,7 @@ router = APIRouter()
 
 MAX_ERRORS = 20  # bad messages before the socket is closed
 MAX_RATE = 250  # messages per second a page may send (a 240 Hz display, with margin)
+FLOOD_CLOSE = 4  # a page sending this many times MAX_RATE in a second is cut off
 
 
 async def _sender(c: Client) -> None:
@@ -61,7 +62,21 @@ async def operator_socket(ws: WebSocket) -> None:
                 c.window_start, c.window_count = now, 0
             c.window_count += 1
             if c.window_count > MAX_RATE:
-                continue  # flood: dropped; the newest in-rate message still wins
+                # Flood: dropped (the last in-rate input still holds, and goes stale).
+                if c.window_count > FLOOD_CLOSE * MAX_RATE:
+                    await ws.close(code=1008, reason="message flood")
+                    return
+                if c.window_count == MAX_RATE + 1:
+                    await ws.send_text(
+                        json.dumps(
+                            {
+                                "type": "error",
+                                "message": f"rate limit: at most {MAX_RATE} messages per "
+                                "second; the extra ones are dropped",
+                            }
+                        )
+                    )
+                continue
             try:
                 msg = ClientMsg.model_validate({"msg": json.loads(text)}).msg
             except (ValueError, ValidationError) as exc:
