@@ -12,25 +12,17 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import platform
-import shutil
-import signal
-import socket
-import subprocess
-import sys
-import tempfile
 import threading
 import time
-import urllib.request
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from server.errors import TrepError
+from server.launch import LocalConsole, cpu_steal, pad_frame, steal_ratio
 
 Progress = Callable[[str], None]
 TARGETS = {
@@ -110,59 +102,16 @@ def bench_replay(minutes: float) -> dict[str, float]:
 # -- live ---------------------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _get(url: str, timeout: float = 5.0) -> dict[str, Any]:
-    with urllib.request.urlopen(url, timeout=timeout) as r:
-        return json.load(r)
-
-
-def _frame(seq: int, t: float, deadman: bool) -> str:
-    b = [0.0] * 17
-    b[4] = 1.0 if deadman else 0.0
-    ax = [0.6 * math.sin(1.3 * t), 0.6 * math.cos(0.9 * t), 0.0, 0.0] if deadman else [0.0] * 4
-    return json.dumps({"type": "input", "seq": seq, "t": t * 1e3, "axes": ax, "buttons": b})
-
-
 def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
     from websockets.sync.client import connect
 
-    port, vport = _free_port(), _free_port()
-    rec = tempfile.mkdtemp(prefix="trep-bench-")
-    trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
-    env = dict(os.environ, TREP_MAX_LIFETIME_S=str(seconds + 120))
-    log_path = Path(rec) / "serve.log"
-    proc = subprocess.Popen(
-        [trep, "serve", "--port", str(port), "--viser-port", str(vport), "--recordings", rec],
-        env=env,
-        stdout=log_path.open("w"),
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        t_end = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                raise TrepError(f"trep serve exited during the benchmark: see {log_path}")
-            try:
-                if _get(url + "/api/health", 1.0)["status"] == "ok":
-                    break
-            except OSError:
-                pass
-            if time.monotonic() > t_end:
-                raise TrepError(f"trep serve did not become healthy: see {log_path}")
-            time.sleep(0.2)
+    with LocalConsole(seconds + 120) as console:
         progress(f"live: console up; a 60 Hz pad client drives for {seconds:.0f} s")
         ages: dict[int, float] = {}
         tel_times: list[float] = []
         samples: list[dict[str, float]] = []
         stop = threading.Event()
-        with connect(f"ws://127.0.0.1:{port}/ws", open_timeout=10, max_size=2**22) as ws:
+        with connect(console.ws_url, open_timeout=10, max_size=2**22) as ws:
             ws.recv()
 
             def reader() -> None:
@@ -191,30 +140,24 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
             last_sample = t0
             while (now := time.monotonic()) - t0 < seconds + warm:
                 seq += 1
-                ws.send(_frame(seq, now - t0, deadman=now - t0 > 0.3))
+                ws.send(pad_frame(seq, now - t0, deadman=now - t0 > 0.3))
                 if before is None and now - t0 >= warm:
-                    before = _get(url + "/api/state")["status"]
+                    before = console.get("/api/state")["status"]
                     before["_t"] = time.monotonic()
+                    steal0 = cpu_steal()
                     tel_times.clear()
                 if before is not None and now - last_sample >= 1.0:
                     last_sample = now
-                    samples.append(_get(url + "/api/state")["status"])
+                    samples.append(console.get("/api/state")["status"])
                     progress(f"live: {now - t0 - warm:.0f}/{seconds:.0f} s")
                 next_t += 1 / 60
                 time.sleep(max(0.0, next_t - time.monotonic()))
-            after = _get(url + "/api/state")["status"]
+            after = console.get("/api/state")["status"]
             t_after = time.monotonic()
+            steal = steal_ratio(steal0, cpu_steal())
             stop.set()
             th.join(2.0)
-        health = _get(url + "/api/health")
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-        shutil.rmtree(rec, ignore_errors=True)
+        health = console.get("/api/health")
     ticks = after["loop_tick"] - before["loop_tick"]
     jit = [s["jitter_p99_us"] for s in samples] or [after["jitter_p99_us"]]
     tick = [s["tick_p99_us"] for s in samples] or [after["tick_p99_us"]]
@@ -233,6 +176,7 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
         "recording_lost_ticks": health["recording"]["lost_ticks"],
         "recording_error": health["recording"]["error"],
         "live_seconds": seconds,
+        "cpu_steal_ratio": steal,
     }
 
 
@@ -283,6 +227,7 @@ def format_table(r: dict[str, Any]) -> str:
         f"jitter p99 max {r['period_jitter_p99_us_max']:.0f} µs, tick p99 max "
         f"{r['tick_p99_us_max']:.0f} µs, input→command median "
         f"{r['input_to_command_median_ms']:.2f} ms, recording lost "
-        f"{r['recording_lost_ticks']} ticks"
+        f"{r['recording_lost_ticks']} ticks; CPU stolen by the hypervisor "
+        f"{100 * r['cpu_steal_ratio']:.1f} %"
     )
     return "\n".join(lines)

@@ -193,6 +193,25 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    import json
+
+    from server.soak import format_report, run_soak
+
+    if not 0.25 <= args.minutes <= 24 * 60 or not 0 <= args.viewers <= 50:
+        raise TrepError("--minutes must be 0.25 to 1440 and --viewers 0 to 50")
+    result = run_soak(
+        args.minutes * 60,
+        args.viewers,
+        lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print(json.dumps(result, default=float))
+    else:
+        print(format_report(result))
+    return 0 if result["passed"] else 1
+
+
 def cmd_experiments(args: argparse.Namespace) -> int:
     from server.experiments import run_experiments
 
@@ -283,6 +302,18 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=20.0, help="live part length (default 20)")
     b.add_argument("--replay-minutes", type=float, default=1.0, help="replay input length")
     b.set_defaults(func=cmd_bench)
+
+    k = sub.add_parser(
+        "soak",
+        help="run a live console under load for a while, then check it held up",
+        description="Soak test: a live console (sim, recording on) with a 60 Hz operator "
+        "client and watching pages; afterwards checks memory growth, overruns, the "
+        "recording's completeness and the telemetry rate.  Exit status 1 if a check fails.",
+    )
+    k.add_argument("--minutes", type=float, default=10.0, help="length (default 10)")
+    k.add_argument("--viewers", type=int, default=5, help="watching pages (default 5)")
+    k.add_argument("--json", action="store_true", help="print one JSON object")
+    k.set_defaults(func=cmd_soak)
 
     e = sub.add_parser(
         "experiments",

@@ -45,6 +45,7 @@ REALTIME_MODULES = (
     "tests/test_lease.py",
     "tests/test_app.py",
     "tests/test_bench.py",
+    "tests/test_soak.py",
 )
 
 
