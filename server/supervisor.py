@@ -130,6 +130,10 @@ class ControlSupervisor:
         st = self.ex.state.read()
         if st is None or not self.process_alive():
             return False
+        # The state must be this process's: just after a restart the block still holds
+        # the last ticks of the one before, with a heartbeat that looks fresh.
+        if self._proc is None or int(st[ST_STATUS + STATUS_FIELDS.index("pid")]) != self._proc.pid:
+            return False
         hb = st[ST_STATUS + STATUS_FIELDS.index("heartbeat_ns")]
         return bool(time.monotonic_ns() - hb < ALIVE_WITHIN_NS) and self.stopped_reason(st) == 0
 

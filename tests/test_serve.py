@@ -78,6 +78,19 @@ def test_killed_control_process_is_detected_and_restarted(server):
     assert h["status"] == "ok" and h["control"]["pid"] == r["pid"]
 
 
+def test_a_restart_right_after_a_kill_waits_for_the_new_process(server):
+    # Within half a second of the kill the old process's heartbeat still looks fresh:
+    # the restart must not take it for the new one's (it once did, and /api/state
+    # then served the dead process's last state as current).
+    pid = server.get("/api/health")["control"]["pid"]
+    os.kill(pid, signal.SIGKILL)
+    time.sleep(0.05)
+    r = server.post("/api/control/restart")
+    st = server.get("/api/state")["status"]
+    assert int(st["pid"]) == r["pid"] != pid
+    assert st["running"] is True
+
+
 def test_killed_server_stops_the_arms_and_the_loop_exits(tmp_path):
     srv = ServerProcess(tmp_path / "serve.log")
     try:
