@@ -83,17 +83,24 @@ class _Seqlock:
         self.shm = shm
         self._a = np.ndarray((n + 1,), dtype=np.float64, buffer=shm.buf)
 
-    def write(self, values) -> None:
+    def _begin(self) -> float:
+        # A writer killed mid-write (kill -9 of the control process) leaves the counter
+        # odd; counting on from there would invert it for its successor, and readers
+        # would then only ever see torn or no data.  Every write starts from even.
         a = self._a
-        a[0] += 1.0  # odd: writing
-        a[1:] = values
-        a[0] += 1.0  # even: done
+        s = a[0] + 1.0 if a[0] % 2.0 else a[0]
+        a[0] = s + 1.0  # odd: writing
+        return s
+
+    def write(self, values) -> None:
+        s = self._begin()
+        self._a[1:] = values
+        self._a[0] = s + 2.0  # even: done
 
     def write_at(self, index: int, value: float) -> None:
-        a = self._a
-        a[0] += 1.0
-        a[1 + index] = value
-        a[0] += 1.0
+        s = self._begin()
+        self._a[1 + index] = value
+        self._a[0] = s + 2.0
 
     def read(self, tries: int = 100) -> np.ndarray | None:
         a = self._a

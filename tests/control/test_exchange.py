@@ -70,3 +70,19 @@ def test_the_recording_ring_hands_over_every_row_across_the_wrap():
         reader.close()
     finally:
         ex.close()
+
+
+def test_a_writer_killed_mid_write_does_not_blind_its_successor():
+    # kill -9 of the control process can land between the two counter bumps: the
+    # counter stays odd.  The next process's writes must still be readable.
+    ex = Exchange.create()
+    try:
+        v = np.arange(IN_SIZE, dtype=float)
+        ex.input.write(v)
+        ex.input._a[0] += 1.0  # the old writer died here, half way
+        ex.input.write(v * 3)  # the new one
+        np.testing.assert_array_equal(ex.input.read(tries=10), v * 3)
+        ex.input.write_at(0, 42.0)
+        assert ex.input.read(tries=10)[0] == 42.0 and ex.input.version % 2 == 0
+    finally:
+        ex.close()
