@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint install clean chromium
+.PHONY: run test lint install clean chromium soak bench
 
 # Browser tests drive Debian's Chromium (Playwright's own browser download does not
 # work offline).  Root in CI; sudo elsewhere when available.
@@ -33,6 +33,13 @@ test: $(STAMP) chromium
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest
+
+# Not part of `make test`: ten minutes of a loaded console, then its checks.
+soak: $(STAMP)
+	$(VENV)/bin/trep soak --minutes 10
+
+bench: $(STAMP)
+	$(VENV)/bin/trep bench
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check server tests
