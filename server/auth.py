@@ -100,6 +100,8 @@ class Guard:
             return
         headers = _headers(scope)
         path = scope["path"]
+        if kind == "http":
+            send = _with_security_headers(send)
         query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
         if "token" in query:
             await self._refuse(
@@ -189,6 +191,25 @@ class Guard:
         log.info("operator logged in from %s", who)
         cookie = _set_cookie(session_value(self._token.decode()), None)
         await _respond(send, 303, b"", [(b"location", b"/"), cookie])
+
+
+SECURITY_HEADERS = [
+    # No other site may frame the console (a click on Take control or Reset through a
+    # transparent frame); its own 3D view frame is same-origin when relayed.
+    (b"x-frame-options", b"SAMEORIGIN"),
+    (b"content-security-policy", b"frame-ancestors 'self'"),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"no-referrer"),
+]
+
+
+def _with_security_headers(send: Send) -> Send:
+    async def wrapped(message: Message) -> None:
+        if message["type"] == "http.response.start":
+            message = {**message, "headers": [*message.get("headers", []), *SECURITY_HEADERS]}
+        await send(message)
+
+    return wrapped
 
 
 def _set_cookie(value: str, max_age: int | None) -> tuple[bytes, bytes]:

@@ -194,3 +194,11 @@ def test_another_site_cannot_drive_or_change_a_loopback_console(open_client):
 def test_a_short_token_is_refused_at_start():
     with pytest.raises(ValueError, match="shorter than 12 characters"):
         Settings(token="abc")
+
+
+def test_no_other_site_may_frame_the_console(open_client, fresh):
+    for client, path in ((open_client, "/"), (fresh, "/login"), (fresh, "/api/health")):
+        h = client.get(path).headers
+        assert h["x-frame-options"] == "SAMEORIGIN", path
+        assert "frame-ancestors 'self'" in h["content-security-policy"]
+        assert h["x-content-type-options"] == "nosniff"
