@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import threading
@@ -22,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from server.launch import LocalConsole, cpu_steal, pad_frame, steal_ratio
+from server.errors import TrepError
+from server.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
 
 Progress = Callable[[str], None]
 TARGETS = {
@@ -103,60 +103,42 @@ def bench_replay(minutes: float) -> dict[str, float]:
 
 
 def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
-    from websockets.sync.client import connect
+    ages: dict[int, float] = {}
+    tel_times: list[float] = []
+
+    def on_telemetry(msg: dict[str, Any]) -> None:
+        if not msg.get("state"):
+            return
+        tel_times.append(time.monotonic())
+        st = msg["status"]
+        seq = int(st.get("input_seq") or -1)
+        if seq > 0 and seq not in ages and st.get("input_age_ms") is not None:
+            ages[seq] = float(st["input_age_ms"])  # receipt → the tick that used it
 
     with LocalConsole(seconds + 120) as console:
         progress(f"live: console up; a 60 Hz pad client drives for {seconds:.0f} s")
-        ages: dict[int, float] = {}
-        tel_times: list[float] = []
-        samples: list[dict[str, float]] = []
         stop = threading.Event()
-        with connect(console.ws_url, open_timeout=10, max_size=2**22) as ws:
-            ws.recv()
-
-            def reader() -> None:
-                while not stop.is_set():
-                    try:
-                        msg = json.loads(ws.recv(timeout=1.0))
-                    except TimeoutError:
-                        continue
-                    except Exception:
-                        return
-                    if msg.get("type") != "telemetry" or not msg.get("state"):
-                        continue
-                    tel_times.append(time.monotonic())
-                    st = msg["status"]
-                    seq = int(st.get("input_seq") or -1)
-                    if seq > 0 and seq not in ages and st.get("input_age_ms") is not None:
-                        ages[seq] = float(st["input_age_ms"])
-
-            th = threading.Thread(target=reader, daemon=True)
-            th.start()
-            t0 = time.monotonic()
-            seq = 0
-            next_t = t0
-            warm = 1.0  # released first (arms the loop), then measured while driving
-            before = None
-            last_sample = t0
-            while (now := time.monotonic()) - t0 < seconds + warm:
-                seq += 1
-                ws.send(pad_frame(seq, now - t0, deadman=now - t0 > 0.3))
-                if before is None and now - t0 >= warm:
-                    before = console.get("/api/state")["status"]
-                    before["_t"] = time.monotonic()
-                    steal0 = cpu_steal()
-                    tel_times.clear()
-                if before is not None and now - last_sample >= 1.0:
-                    last_sample = now
-                    samples.append(console.get("/api/state")["status"])
-                    progress(f"live: {now - t0 - warm:.0f}/{seconds:.0f} s")
-                next_t += 1 / 60
-                time.sleep(max(0.0, next_t - time.monotonic()))
-            after = console.get("/api/state")["status"]
-            t_after = time.monotonic()
-            steal = steal_ratio(steal0, cpu_steal())
-            stop.set()
-            th.join(2.0)
+        page = PageClient(console.ws_url, True, stop, on_telemetry)
+        page.start()
+        page.ready.wait(15)
+        time.sleep(1.0)  # released first (arms the loop), then measured while driving
+        before = console.get("/api/state")["status"]
+        before["_t"] = time.monotonic()
+        steal0 = cpu_steal()
+        tel_times.clear()
+        samples: list[dict[str, float]] = []
+        t0 = time.monotonic()
+        while (now := time.monotonic()) - t0 < seconds:
+            time.sleep(max(0.0, 1.0 - (now - t0) % 1.0))
+            samples.append(console.get("/api/state")["status"])
+            progress(f"live: {time.monotonic() - t0:.0f}/{seconds:.0f} s")
+        after = console.get("/api/state")["status"]
+        t_after = time.monotonic()
+        steal = steal_ratio(steal0, cpu_steal())
+        stop.set()
+        page.join(3.0)
+        if page.error:
+            raise TrepError(f"the bench's pad client failed: {page.error}")
         health = console.get("/api/health")
     ticks = after["loop_tick"] - before["loop_tick"]
     jit = [s["jitter_p99_us"] for s in samples] or [after["jitter_p99_us"]]

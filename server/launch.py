@@ -12,8 +12,10 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -35,6 +37,72 @@ def pad_frame(seq: int, t: float, deadman: bool) -> str:
     b[DEADMAN] = 1.0 if deadman else 0.0
     ax = [0.6 * math.sin(1.3 * t), 0.6 * math.cos(0.9 * t), 0.0, 0.0] if deadman else [0.0] * 4
     return json.dumps({"type": "input", "seq": seq, "t": t * 1e3, "axes": ax, "buttons": b})
+
+
+class PageClient(threading.Thread):
+    """A websocket client like a console page: sends its pad at 60 Hz, reads telemetry."""
+
+    def __init__(
+        self,
+        url: str,
+        drive: bool,
+        stop: threading.Event,
+        on_telemetry: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        super().__init__(daemon=True)
+        self.url, self.drive, self.stop = url, drive, stop
+        self.on_telemetry = on_telemetry
+        self.sent = 0
+        self.telemetry = 0
+        self.t_first = self.t_last = 0.0
+        self.error: str | None = None
+        self.ready = threading.Event()
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+
+        try:
+            with connect(self.url, open_timeout=10, max_size=2**22) as ws:
+                json.loads(ws.recv(timeout=10))  # hello
+                reader = threading.Thread(target=self._read, args=(ws,), daemon=True)
+                reader.start()
+                self.ready.set()
+                t0 = next_t = time.monotonic()
+                seq = 0
+                while not self.stop.is_set():
+                    t = time.monotonic() - t0
+                    seq += 1
+                    # Released for the first 0.3 s (arms the loop), then one second in 20.
+                    held = self.drive and t > 0.3 and (t % 20.0) < 19.0
+                    ws.send(pad_frame(seq, t, held))
+                    self.sent = seq
+                    next_t += 1 / 60
+                    time.sleep(max(0.0, next_t - time.monotonic()))
+                reader.join(2.0)
+        except Exception as exc:  # reported in the result, never hidden
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.ready.set()
+
+    def _read(self, ws: Any) -> None:
+        while not self.stop.is_set():
+            try:
+                msg = json.loads(ws.recv(timeout=1.0))
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+            if msg.get("type") == "telemetry":
+                now = time.monotonic()
+                if self.telemetry == 0:
+                    self.t_first = now
+                self.t_last = now
+                self.telemetry += 1
+                if self.on_telemetry is not None:
+                    self.on_telemetry(msg)
+
+    def telemetry_hz(self) -> float:
+        span = self.t_last - self.t_first
+        return (self.telemetry - 1) / span if span > 0 else 0.0
 
 
 class LocalConsole:
@@ -102,15 +170,25 @@ class LocalConsole:
             time.sleep(0.2)
 
     def stop(self, keep: bool = False) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5)
+        stop_group(self.proc)
         if not keep:
             shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def stop_group(proc: subprocess.Popen, timeout: float = 15.0) -> None:
+    """SIGTERM a server started in its own session (a clean stop), SIGKILL if it hangs;
+    then make sure nothing of its session (the control process) is left."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 def cpu_steal() -> tuple[int, int]:

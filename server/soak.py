@@ -19,7 +19,6 @@ Checks, afterwards:
 
 from __future__ import annotations
 
-import json
 import tempfile
 import threading
 import time
@@ -29,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from server.launch import LocalConsole, cpu_steal, pad_frame, rss_mb, steal_ratio
+from server.launch import LocalConsole, PageClient, cpu_steal, rss_mb, steal_ratio
 
 MEMORY_BOUND_MB = {"server": 25.0, "control": 5.0}
 OVERRUN_TARGET = 0.001
@@ -38,73 +37,16 @@ SAMPLE_S = 5.0
 Progress = Callable[[str], None]
 
 
-class _Page(threading.Thread):
-    """A websocket client like a console page: sends its pad at 60 Hz, reads telemetry."""
-
-    def __init__(self, url: str, drive: bool, stop: threading.Event) -> None:
-        super().__init__(daemon=True)
-        self.url, self.drive, self.stop = url, drive, stop
-        self.sent = 0
-        self.telemetry = 0
-        self.t_first = self.t_last = 0.0
-        self.error: str | None = None
-        self.ready = threading.Event()
-
-    def run(self) -> None:
-        from websockets.sync.client import connect
-
-        try:
-            with connect(self.url, open_timeout=10, max_size=2**22) as ws:
-                json.loads(ws.recv(timeout=10))  # hello
-                reader = threading.Thread(target=self._read, args=(ws,), daemon=True)
-                reader.start()
-                self.ready.set()
-                t0 = next_t = time.monotonic()
-                seq = 0
-                while not self.stop.is_set():
-                    t = time.monotonic() - t0
-                    seq += 1
-                    # Released for the first 0.3 s (arms the loop), then one second in 20.
-                    held = self.drive and t > 0.3 and (t % 20.0) < 19.0
-                    ws.send(pad_frame(seq, t, held))
-                    self.sent = seq
-                    next_t += 1 / 60
-                    time.sleep(max(0.0, next_t - time.monotonic()))
-                reader.join(2.0)
-        except Exception as exc:  # reported in the result, never hidden
-            self.error = f"{type(exc).__name__}: {exc}"
-            self.ready.set()
-
-    def _read(self, ws: Any) -> None:
-        while not self.stop.is_set():
-            try:
-                msg = json.loads(ws.recv(timeout=1.0))
-            except TimeoutError:
-                continue
-            except Exception:
-                return
-            if msg.get("type") == "telemetry":
-                now = time.monotonic()
-                if self.telemetry == 0:
-                    self.t_first = now
-                self.t_last = now
-                self.telemetry += 1
-
-    def telemetry_hz(self) -> float:
-        span = self.t_last - self.t_first
-        return (self.telemetry - 1) / span if span > 0 else 0.0
-
-
 def run_soak(seconds: float, viewers: int, progress: Progress) -> dict[str, Any]:
     stop = threading.Event()
     samples: list[dict[str, float]] = []
     with LocalConsole(seconds + 300) as console:
         health = console.get("/api/health")
         control_pid = int(health["control"]["pid"])
-        driver = _Page(console.ws_url, True, stop)
+        driver = PageClient(console.ws_url, True, stop)
         driver.start()
         driver.ready.wait(15)  # first: the operator holds the lease
-        pages = [driver] + [_Page(console.ws_url, False, stop) for _ in range(viewers)]
+        pages = [driver] + [PageClient(console.ws_url, False, stop) for _ in range(viewers)]
         for p in pages[1:]:
             p.start()
         progress(f"soak: 1 operator at 60 Hz, {viewers} viewers, recording on, {seconds:.0f} s")
@@ -177,7 +119,7 @@ def _verdict(
     seconds: float,
     viewers: int,
     samples: list[dict[str, float]],
-    pages: list[_Page],
+    pages: list[PageClient],
     final: dict[str, Any],
     health: dict[str, Any],
     counts: dict[str, int],

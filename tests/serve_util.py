@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -14,11 +13,24 @@ import time
 import urllib.request
 from pathlib import Path
 
+from server.launch import stop_group
+
 
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def console_app(recordings: Path, **settings):
+    """The real app (control process included; no 3D view) for FastAPI's TestClient."""
+    from server.app import create_app
+    from server.settings import Settings
+
+    return create_app(
+        Settings(port=free_port(), viser_port=free_port(), recordings=recordings, **settings),
+        scene=False,
+    )
 
 
 class ServerProcess:
@@ -74,17 +86,7 @@ class ServerProcess:
         return self.log_path.read_text(errors="replace")[-4000:]
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5)
-        try:  # the control process is in the same session
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        stop_group(self.proc, timeout=10.0)
 
 
 def pad_frame(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman: bool = False) -> str:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-import socket
 import time
 
 import pytest
@@ -13,26 +12,17 @@ from fastapi.testclient import TestClient
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect
 
-from server.app import WEB, create_app
+from server.app import WEB
 from server.settings import Settings
 from server.signals import STATE_COLUMNS
+from tests.serve_util import console_app
 
 RELEASED = {"type": "input", "seq": 1, "t": 0.0, "axes": [0.0] * 4, "buttons": [0.0] * 17}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    rec = tmp_path_factory.mktemp("recordings")
-    app = create_app(
-        Settings(port=free_port(), viser_port=free_port(), recordings=rec), scene=False
-    )
-    with TestClient(app) as c:
+    with TestClient(console_app(tmp_path_factory.mktemp("recordings"))) as c:
         yield c
 
 

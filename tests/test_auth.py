@@ -12,9 +12,8 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from server import auth
-from server.app import create_app
 from server.settings import Settings
-from tests.test_app import free_port
+from tests.serve_util import console_app
 
 TOKEN = "correct-horse-battery-staple"
 BEARER = {"authorization": f"Bearer {TOKEN}"}
@@ -22,9 +21,7 @@ BEARER = {"authorization": f"Bearer {TOKEN}"}
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    rec = tmp_path_factory.mktemp("recordings")
-    settings = Settings(port=free_port(), viser_port=free_port(), recordings=rec, token=TOKEN)
-    return create_app(settings, scene=False)
+    return console_app(tmp_path_factory.mktemp("recordings"), token=TOKEN)
 
 
 @pytest.fixture(scope="module")
@@ -160,11 +157,7 @@ def test_a_download_needs_no_token_in_its_url(app, server):
 
 @pytest.fixture(scope="module")
 def open_client(tmp_path_factory):
-    rec = tmp_path_factory.mktemp("recordings-open")
-    app = create_app(
-        Settings(port=free_port(), viser_port=free_port(), recordings=rec), scene=False
-    )
-    with TestClient(app) as c:
+    with TestClient(console_app(tmp_path_factory.mktemp("recordings-open"))) as c:
         yield c
 
 

@@ -20,9 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from starlette.websockets import WebSocketDisconnect
 
-from server.app import create_app
-from server.settings import Settings
-from tests.test_app import free_port
+from tests.serve_util import console_app
 
 DEADMAN = 4
 FUZZ = settings(
@@ -35,11 +33,7 @@ FUZZ = settings(
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    rec = tmp_path_factory.mktemp("recordings")
-    app = create_app(
-        Settings(port=free_port(), viser_port=free_port(), recordings=rec), scene=False
-    )
-    with TestClient(app) as c:
+    with TestClient(console_app(tmp_path_factory.mktemp("recordings"))) as c:
         yield c
 
 

@@ -22,6 +22,11 @@ FLAGS = [
     "--no-first-run",
 ]
 FAKE_PAD = (Path(__file__).with_name("fake_pad.js")).read_text()
+# The page's "3D view" switch, off: tests that are not about the view keep software
+# WebGL (no GPU here) from starving the page's input loop on a 2-core machine.
+# (Init scripts run in every frame: only the console's own window sets it.)
+VIEW_OFF = "if (window === window.top) localStorage.setItem('trep.view', 'off');"
+VIEW_ON = "if (window === window.top) localStorage.setItem('trep.view', 'on');"
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +95,7 @@ def console(browser, server):
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_OFF)  # a test of the view turns it on again (VIEW_ON)
     c = Console(page, server)
     yield c
     ctx.close()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from tests.browser.conftest import moving, stopped
+from tests.browser.conftest import VIEW_ON, moving, stopped
 from tests.conftest import report
 
 PULL = (0.0, 0.8, 0.0, 0.0)  # left stick down: upper tip toward the base
@@ -20,6 +20,7 @@ def _drive(c) -> dict:
 
 
 def test_page_loads_without_console_errors_and_shows_the_3d_view(console, server):
+    console.page.add_init_script(VIEW_ON)
     c = console.open()
     frame = c.page.frame_locator("#view")
     frame.locator("canvas").first.wait_for(timeout=30_000)

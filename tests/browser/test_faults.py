@@ -11,13 +11,12 @@ import urllib.error
 
 import pytest
 
-from tests.browser.conftest import FAKE_PAD, Console, moving, stopped
+from tests.browser.conftest import FAKE_PAD, VIEW_OFF, Console, moving, stopped
 from tests.conftest import report
 from tests.serve_util import ServerProcess
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN = 4
-VIEW_OFF = "localStorage.setItem('trep.view', 'off');"  # no software WebGL competing
 FIGURES: dict[str, float] = {}
 
 

@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-from tests.browser.conftest import FAKE_PAD, Console
+from tests.browser.conftest import FAKE_PAD, VIEW_OFF, Console
 from tests.plant.test_hardware_e2e import hardware_rig
 
 
@@ -23,6 +23,7 @@ def test_the_console_shows_the_hardware_link_and_a_dead_box(browser, hw_server):
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_OFF)  # the emulator needs the CPU more than the view does
     c = Console(page, srv).open()
     try:
         page.wait_for_function(

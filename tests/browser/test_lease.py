@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 
-from tests.browser.conftest import FAKE_PAD, Console, moving, stopped
+from tests.browser.conftest import FAKE_PAD, VIEW_OFF, Console, moving, stopped
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN = 4
@@ -15,10 +15,9 @@ def _page(browser, server) -> Console:
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
-    # No 3D view here: two software-rendered WebGL views saturate this GPU-less 2-core
-    # machine (the view has its own tests); this test is about the lease.
-    port = server.viser_port
-    page.route(f"**://*:{port}/**", lambda route: route.abort())
+    # Two software-rendered WebGL views saturate this GPU-less 2-core machine (the
+    # view has its own tests); this test is about the lease.
+    page.add_init_script(VIEW_OFF)
     return Console(page, server).open()
 
 
