@@ -35,6 +35,8 @@ OPEN_PATHS = ("/login", "/logout")  # reachable without the token (the login pag
 MAX_FAILURES = 5  # failed logins per client address within FAILURE_WINDOW_S
 FAILURE_WINDOW_S = 60.0
 UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
+MAX_CHANGES_PER_S = 20  # requests that change something, per client address (a flood)
+MAX_CLIENTS_TRACKED = 1024
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -76,6 +78,7 @@ class Guard:
         self._token = token.get_secret_value().encode() if token else None
         self._session = session_value(token.get_secret_value()).encode() if token else None
         self._failures: dict[str, deque[float]] = {}
+        self._changes: dict[str, deque[float]] = {}
 
     @property
     def enabled(self) -> bool:
@@ -117,6 +120,19 @@ class Guard:
                 log.warning("refused a %s %s from origin %s", kind, path, headers.get("origin"))
                 await self._refuse(scope, send, 403, "cross-origin request refused")
                 return
+        if kind == "http" and scope["method"] in UNSAFE and self._flooding(scope):
+            await _respond(
+                send,
+                429,
+                json.dumps(
+                    {
+                        "detail": f"too many requests: at most {MAX_CHANGES_PER_S} changes per "
+                        "second from one client; wait a second and try again"
+                    }
+                ).encode(),
+                [(b"content-type", b"application/json"), (b"retry-after", b"1")],
+            )
+            return
         if path in OPEN_PATHS and kind == "http":
             await self._login(scope, receive, send, headers)
             return
@@ -137,6 +153,20 @@ class Guard:
                 )
             return
         await self.app(scope, receive, send)
+
+    def _flooding(self, scope: Scope) -> bool:
+        """A sliding one-second window of changing requests per client address."""
+        who = (scope.get("client") or ("?", 0))[0]
+        now = time.monotonic()
+        if who not in self._changes and len(self._changes) >= MAX_CLIENTS_TRACKED:
+            self._changes.clear()  # bounded memory against many addresses
+        recent = self._changes.setdefault(who, deque())
+        while recent and now - recent[0] > 1.0:
+            recent.popleft()
+        if len(recent) >= MAX_CHANGES_PER_S:
+            return True
+        recent.append(now)
+        return False
 
     async def _refuse(self, scope: Scope, send: Send, status: int, message: str) -> None:
         if scope["type"] == "websocket":

@@ -33,6 +33,17 @@ def console_app(recordings: Path, **settings):
     )
 
 
+def guard_of(app):
+    """The app's access guard (the outermost ASGI layer of ours), for tests to reset."""
+    from server.auth import Guard
+
+    layer = app.middleware_stack
+    while layer is not None and not isinstance(layer, Guard):
+        layer = getattr(layer, "app", None)
+    assert layer is not None
+    return layer
+
+
 class ServerProcess:
     def __init__(self, log_path: Path, lifetime_s: float = 600.0, *args: str) -> None:
         self.port, self.viser_port = free_port(), free_port()

@@ -13,7 +13,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from server import auth
 from server.settings import Settings
-from tests.serve_util import console_app
+from tests.serve_util import console_app, guard_of
 
 TOKEN = "correct-horse-battery-staple"
 BEARER = {"authorization": f"Bearer {TOKEN}"}
@@ -33,16 +33,8 @@ def server(app):
 @pytest.fixture
 def fresh(app, server):
     """A client without cookies (sharing the running app), and a clean failure count."""
-    _guard(app)._failures.clear()
+    guard_of(app)._failures.clear()
     return TestClient(app)
-
-
-def _guard(app) -> auth.Guard:
-    layer = app.middleware_stack
-    while layer is not None and not isinstance(layer, auth.Guard):
-        layer = getattr(layer, "app", None)
-    assert layer is not None
-    return layer
 
 
 def _every_route(app) -> list[tuple[str, str]]:
@@ -138,7 +130,7 @@ def test_repeated_wrong_logins_are_slowed_down(fresh):
 
 
 def test_a_download_needs_no_token_in_its_url(app, server):
-    _guard(app)._failures.clear()
+    guard_of(app)._failures.clear()
     assert server.post("/login", data={"token": TOKEN}).status_code == 200  # after redirect
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
@@ -195,3 +187,15 @@ def test_no_other_site_may_frame_the_console(open_client, fresh):
         assert h["x-frame-options"] == "SAMEORIGIN", path
         assert "frame-ancestors 'self'" in h["content-security-policy"]
         assert h["x-content-type-options"] == "nosniff"
+
+
+def test_a_flood_of_changes_gets_429_and_the_console_carries_on(open_client):
+    guard_of(open_client.app)._changes.clear()
+    codes = [open_client.post("/api/estop").status_code for _ in range(60)]
+    assert codes[:20] == [200] * 20 and set(codes[20:]) == {429}
+    r = open_client.post("/api/reset")
+    assert r.status_code == 429 and r.headers["retry-after"] == "1"
+    assert "at most 20 changes per second" in r.json()["detail"]
+    assert open_client.get("/api/health").status_code == 200  # reading is not limited
+    time.sleep(1.1)
+    assert open_client.post("/api/reset").status_code == 200

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from starlette.websockets import WebSocketDisconnect
 
-from tests.serve_util import console_app
+from tests.serve_util import console_app, guard_of
 
 DEADMAN = 4
 FUZZ = settings(
@@ -203,6 +203,7 @@ path_fragments = st.text(
 def test_api_garbage_is_refused_cleanly_and_never_moves_the_arm(
     client, method, path, fragment, body, content_type
 ):
+    guard_of(client.app)._changes.clear()  # the flood limit is tested on its own
     url = path.replace("{x}", quote(fragment, safe="%.~-_"))  # what a client can put on the wire
     headers = {"content-type": content_type} if content_type else {}
     if isinstance(body, bytes):
