@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from types import SimpleNamespace
 from urllib.parse import quote
 
 import pytest
@@ -20,6 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from starlette.websockets import WebSocketDisconnect
 
+from server.routers import ws as ws_router
 from tests.serve_util import console_app, guard_of
 
 DEADMAN = 4
@@ -218,15 +220,19 @@ def test_api_garbage_is_refused_cleanly_and_never_moves_the_arm(
     _still(client)
 
 
-def test_a_flood_is_limited_told_and_then_cut_off_and_moves_nothing(client):
+def test_a_flood_is_limited_told_and_then_cut_off_and_moves_nothing(client, monkeypatch):
+    # The rate window is one second of the server's clock: frozen here, so the whole
+    # flood falls into one window however slowly a loaded machine processes it.
+    monkeypatch.setattr(ws_router, "time", SimpleNamespace(monotonic=lambda: 1e6))
     released = {"type": "input", "seq": 0, "t": 0.0, "axes": [0.0] * 4, "buttons": [0.0] * 17}
+    flood = ws_router.FLOOD_CLOSE * ws_router.MAX_RATE + 1
     errors, closed = [], None
     try:
         with client.websocket_connect("/ws") as ws:
             ws.receive_text()
-            for i in range(5000):
+            for i in range(flood):
                 ws.send_text(json.dumps({**released, "seq": i}))
-            while True:
+            for _ in range(600):  # until the server closes it (10 s of telemetry at most)
                 m = json.loads(ws.receive_text())
                 if m["type"] == "error":
                     errors.append(m["message"])

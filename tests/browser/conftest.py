@@ -88,6 +88,15 @@ class Console:
         self.page.screenshot(path=str(ARTIFACTS / f"browser-{name}.png"))
 
 
+def open_page(browser, server: ServerProcess) -> Console:
+    """Another page of its own (own context, fake pad, 3D view off), opened."""
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_OFF)
+    return Console(page, server).open()
+
+
 @pytest.fixture
 def console(browser, server):
     server.post("/api/reset")

@@ -11,21 +11,13 @@ import urllib.error
 
 import pytest
 
-from tests.browser.conftest import FAKE_PAD, VIEW_OFF, Console, moving, stopped
+from tests.browser.conftest import Console, moving, open_page, stopped
 from tests.conftest import report
 from tests.serve_util import ServerProcess
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN = 4
 FIGURES: dict[str, float] = {}
-
-
-def _page(browser, server) -> Console:
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    page = ctx.new_page()
-    page.add_init_script(FAKE_PAD)
-    page.add_init_script(VIEW_OFF)
-    return Console(page, server).open()
 
 
 def _drive(c: Console) -> None:
@@ -73,7 +65,7 @@ def _page_fault_dropped_socket(c: Console) -> str:
 )
 def test_a_page_side_fault_stops_the_arm_and_is_shown(browser, server, inject, where):
     server.post("/api/reset")
-    c = _page(browser, server)
+    c = open_page(browser, server)
     try:
         _drive(c)
         t0 = time.monotonic()
@@ -95,7 +87,7 @@ def test_a_page_side_fault_stops_the_arm_and_is_shown(browser, server, inject, w
 
 def test_a_killed_control_process_stops_the_arm_is_shown_and_restarts_safely(browser, server):
     server.post("/api/reset")
-    c = _page(browser, server)
+    c = open_page(browser, server)
     try:
         _drive(c)
         pid = server.get("/api/health")["control"]["pid"]
@@ -126,7 +118,7 @@ def test_a_killed_server_stops_the_arms_and_the_page_says_so(browser, tmp_path):
     srv = ServerProcess(tmp_path / "serve.log", 300)
     try:
         srv.wait_healthy()
-        c = _page(browser, srv)
+        c = open_page(browser, srv)
         _drive(c)
         os.kill(srv.proc.pid, signal.SIGKILL)  # the server only: the loop is orphaned
         t0 = time.monotonic()

@@ -5,30 +5,20 @@ from __future__ import annotations
 
 import time
 
-from tests.browser.conftest import FAKE_PAD, VIEW_OFF, Console, moving, stopped
+from tests.browser.conftest import moving, open_page, stopped
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN = 4
 
 
-def _page(browser, server) -> Console:
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    page = ctx.new_page()
-    page.add_init_script(FAKE_PAD)
-    # Two software-rendered WebGL views saturate this GPU-less 2-core machine (the
-    # view has its own tests); this test is about the lease.
-    page.add_init_script(VIEW_OFF)
-    return Console(page, server).open()
-
-
 def test_a_watcher_takes_control_explicitly_and_the_driver_is_told(browser, server):
     server.post("/api/reset")
-    a = _page(browser, server)
+    a = open_page(browser, server)
     a.pad((0, 0, 0, 0), [])
     time.sleep(0.2)
     a.pad(PULL, [DEADMAN])
     a.wait_state(moving)
-    b = _page(browser, server)  # its fake pad is idle: it watches
+    b = open_page(browser, server)  # its fake pad is idle: it watches
     try:
         b.page.wait_for_function(
             "document.querySelector('#role').textContent.startsWith('watching: page')"
