@@ -70,6 +70,30 @@ def same_origin(headers: dict[str, str]) -> bool:
     return urlsplit(origin).netloc.lower() == headers.get("host", "").lower()
 
 
+def _client(scope: Scope) -> str:
+    return (scope.get("client") or ("?", 0))[0]
+
+
+class _Window:
+    """Times of events per client address over the last `span` seconds."""
+
+    def __init__(self, span: float) -> None:
+        self.span = span
+        self._by: dict[str, deque[float]] = {}
+
+    def recent(self, who: str, now: float) -> deque[float]:
+        """The address's events still in the window (append to it to add one)."""
+        if who not in self._by and len(self._by) >= MAX_CLIENTS_TRACKED:
+            self._by.clear()  # bounded memory against many addresses
+        events = self._by.setdefault(who, deque())
+        while events and now - events[0] > self.span:
+            events.popleft()
+        return events
+
+    def clear(self) -> None:
+        self._by.clear()
+
+
 class Guard:
     """ASGI middleware in front of the whole app, static files and websockets included."""
 
@@ -77,8 +101,8 @@ class Guard:
         self.app = app
         self._token = token.get_secret_value().encode() if token else None
         self._session = session_value(token.get_secret_value()).encode() if token else None
-        self._failures: dict[str, deque[float]] = {}
-        self._changes: dict[str, deque[float]] = {}
+        self._failures = _Window(FAILURE_WINDOW_S)  # wrong logins
+        self._changes = _Window(1.0)  # requests that change something
 
     @property
     def enabled(self) -> bool:
@@ -155,14 +179,9 @@ class Guard:
         await self.app(scope, receive, send)
 
     def _flooding(self, scope: Scope) -> bool:
-        """A sliding one-second window of changing requests per client address."""
-        who = (scope.get("client") or ("?", 0))[0]
+        """More than MAX_CHANGES_PER_S changing requests in a second from one address."""
         now = time.monotonic()
-        if who not in self._changes and len(self._changes) >= MAX_CLIENTS_TRACKED:
-            self._changes.clear()  # bounded memory against many addresses
-        recent = self._changes.setdefault(who, deque())
-        while recent and now - recent[0] > 1.0:
-            recent.popleft()
+        recent = self._changes.recent(_client(scope), now)
         if len(recent) >= MAX_CHANGES_PER_S:
             return True
         recent.append(now)
@@ -196,11 +215,9 @@ class Guard:
         if self._token is None:
             await _respond(send, 303, b"", [(b"location", b"/")])
             return
-        who = (scope.get("client") or ("?", 0))[0]
+        who = _client(scope)
         now = time.monotonic()
-        recent = self._failures.setdefault(who, deque())
-        while recent and now - recent[0] > FAILURE_WINDOW_S:
-            recent.popleft()
+        recent = self._failures.recent(who, now)
         if len(recent) >= MAX_FAILURES:
             wait = int(FAILURE_WINDOW_S - (now - recent[0])) + 1
             await _page(
