@@ -6,6 +6,7 @@ import hmac
 import json
 import re
 import time
+from types import SimpleNamespace
 
 import pytest
 from fastapi.testclient import TestClient
@@ -189,7 +190,11 @@ def test_no_other_site_may_frame_the_console(open_client, fresh):
         assert h["x-content-type-options"] == "nosniff"
 
 
-def test_a_flood_of_changes_gets_429_and_the_console_carries_on(open_client):
+def test_a_flood_of_changes_gets_429_and_the_console_carries_on(open_client, monkeypatch):
+    # The guard's clock, frozen: the 60 requests fall into one second however slowly
+    # a loaded machine serves them; then a second passes.
+    clock = [1e6]
+    monkeypatch.setattr(auth, "time", SimpleNamespace(monotonic=lambda: clock[0]))
     guard_of(open_client.app)._changes.clear()
     codes = [open_client.post("/api/estop").status_code for _ in range(60)]
     assert codes[:20] == [200] * 20 and set(codes[20:]) == {429}
@@ -197,5 +202,5 @@ def test_a_flood_of_changes_gets_429_and_the_console_carries_on(open_client):
     assert r.status_code == 429 and r.headers["retry-after"] == "1"
     assert "at most 20 changes per second" in r.json()["detail"]
     assert open_client.get("/api/health").status_code == 200  # reading is not limited
-    time.sleep(1.1)
+    clock[0] += 1.1
     assert open_client.post("/api/reset").status_code == 200
