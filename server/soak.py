@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from server.errors import TrepError
 from server.launch import LocalConsole, PageClient, cpu_steal, rss_mb, steal_ratio
 
 MEMORY_BOUND_MB = {"server": 25.0, "control": 5.0}
@@ -106,11 +107,8 @@ def _mcap_counts(console: LocalConsole, rec_id: str) -> dict[str, int]:
         with path.open("rb") as f:
             reader = make_reader(f)
             summary = reader.get_summary()
-            if summary is None or summary.statistics is None:
-                counts: dict[str, int] = {}
-                for _schema, channel, _msg in reader.iter_messages():
-                    counts[channel.topic] = counts.get(channel.topic, 0) + 1
-                return counts
+            if summary is None or summary.statistics is None:  # our exporter always writes it
+                raise TrepError(f"the MCAP export of {rec_id} has no summary: it is incomplete")
             topics = {cid: ch.topic for cid, ch in summary.channels.items()}
             return {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
 
