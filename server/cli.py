@@ -174,8 +174,14 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
+def _print_result(result: dict, as_json: bool, table) -> None:
+    """One JSON object on stdout (progress went to stderr), or the readable table."""
     import json
+
+    print(json.dumps(result, default=float) if as_json else table(result))
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
 
     from server.bench import format_table, run_bench
 
@@ -186,15 +192,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.replay_minutes,
         lambda m: print(f"bench: {m}", file=sys.stderr, flush=True),
     )
-    if args.json:
-        print(json.dumps(result, default=float))
-    else:
-        print(format_table(result))
+    _print_result(result, args.json, format_table)
     return 0
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
-    import json
 
     from server.soak import format_report, run_soak
 
@@ -205,10 +207,7 @@ def cmd_soak(args: argparse.Namespace) -> int:
         args.viewers,
         lambda m: print(m, file=sys.stderr, flush=True),
     )
-    if args.json:
-        print(json.dumps(result, default=float))
-    else:
-        print(format_report(result))
+    _print_result(result, args.json, format_report)
     return 0 if result["passed"] else 1
 
 

@@ -67,21 +67,17 @@ async def operator_socket(ws: WebSocket) -> None:
                     await ws.close(code=1008, reason="message flood")
                     return
                 if c.window_count == MAX_RATE + 1:
-                    await ws.send_text(
-                        json.dumps(
-                            {
-                                "type": "error",
-                                "message": f"rate limit: at most {MAX_RATE} messages per "
-                                "second; the extra ones are dropped",
-                            }
-                        )
+                    await _error(
+                        ws,
+                        f"rate limit: at most {MAX_RATE} messages per second; the extra "
+                        "ones are dropped",
                     )
                 continue
             try:
                 msg = ClientMsg.model_validate({"msg": json.loads(text)}).msg
             except (ValueError, ValidationError) as exc:
                 c.errors += 1
-                await ws.send_text(json.dumps({"type": "error", "message": _short(exc)}))
+                await _error(ws, _short(exc))
                 if c.errors >= MAX_ERRORS:
                     await ws.close(code=1008, reason="too many invalid messages")
                     return
@@ -110,6 +106,10 @@ async def operator_socket(ws: WebSocket) -> None:
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await sender
         console.leave(c)
+
+
+async def _error(ws: WebSocket, message: str) -> None:
+    await ws.send_text(json.dumps({"type": "error", "message": message}))
 
 
 def _short(exc: Exception) -> str:
