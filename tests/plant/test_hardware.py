@@ -39,12 +39,18 @@ def box(request):
     gc.enable()
 
 
-@pytest.fixture
-def plant(box):
+def _host(box: IOBoxEmulator) -> HardwarePlant:
+    """The host side, configured and active, talking to `box`."""
     host, port = box.address
     p = HardwarePlant(HardwareConfig(io=f"{host}:{port}"), VM_CAL)
     p.configure()
     p.activate()
+    return p
+
+
+@pytest.fixture
+def plant(box):
+    p = _host(box)
     yield p
     p.close()
 
@@ -186,9 +192,7 @@ def test_the_delay_option_delays_every_status():
     gc.disable()
     b = _box(delay_ms=8.0)
     try:
-        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"), VM_CAL)
-        p.configure()
-        p.activate()
+        p = _host(b)
         _run(p, 0.3)
         t_box = p.read().t  # box time of the newest status the host has
         t_now = b.plant.data.time  # the box's own clock now
@@ -204,9 +208,7 @@ def test_the_dead_after_option_silences_the_box_for_good():
     gc.disable()
     b = _box(dead_after_s=0.4)
     try:
-        p = HardwarePlant(HardwareConfig(io=f"127.0.0.1:{b.address[1]}"), VM_CAL)
-        p.configure()
-        p.activate()
+        p = _host(b)
         t0 = time.monotonic()
         while not p.diagnostics()[D["plant_fault"]] and time.monotonic() - t0 < 2.0:
             _run(p, 0.01)
