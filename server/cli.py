@@ -42,7 +42,7 @@ def _problems(exc) -> str:
 def cmd_replay(args: argparse.Namespace) -> int:
     from server.inputfile import read_input_csv
     from server.plant.sim import check_model
-    from server.replay import make_config, run_replay, write_state_csv
+    from server.tools.replay import make_config, run_replay, write_state_csv
 
     cfg = make_config(args.preset, args.set or [])
     check_model(cfg.sim.model_path)
@@ -81,7 +81,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from server.settings import Settings
+    from server.console.settings import Settings
 
     given = {
         k: v
@@ -105,7 +105,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise TrepError(f"bad configuration: {_problems(exc)}") from None
     import uvicorn
 
-    from server.app import create_app
+    from server.console.app import create_app
 
     print(
         f"TREP console: open http://{settings.host}:{settings.port}/ in a browser (Ctrl-C to stop)",
@@ -183,7 +183,7 @@ def _print_result(result: dict, as_json: bool, table) -> None:
 
 def cmd_bench(args: argparse.Namespace) -> int:
 
-    from server.bench import format_table, run_bench
+    from server.tools.bench import format_table, run_bench
 
     if args.seconds < 3 or args.replay_minutes <= 0:
         raise TrepError("--seconds must be at least 3 and --replay-minutes positive")
@@ -198,7 +198,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_soak(args: argparse.Namespace) -> int:
 
-    from server.soak import format_report, run_soak
+    from server.tools.soak import format_report, run_soak
 
     if not 0.25 <= args.minutes <= 24 * 60 or not 0 <= args.viewers <= 50:
         raise TrepError("--minutes must be 0.25 to 1440 and --viewers 0 to 50")
@@ -212,7 +212,7 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 
 def cmd_experiments(args: argparse.Namespace) -> int:
-    from server.experiments import run_experiments
+    from server.tools.experiments import run_experiments
 
     out = Path(args.out)
     t0 = time.perf_counter()

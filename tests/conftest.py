@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from server.analysis import Log
-from server.demo import Segment, track_from_segments
-from server.replay import make_config, run_replay
+from server.tools.analysis import Log
+from server.tools.inputs import Segment, track_from_segments
+from server.tools.replay import make_config, run_replay
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 
@@ -39,13 +39,13 @@ REALTIME_MODULES = (
     "tests/browser/",
     "tests/plant/test_hardware.py",
     "tests/plant/test_hardware_e2e.py",
-    "tests/test_serve.py",
+    "tests/console/test_serve.py",
     "tests/recording/test_serve_recording.py",
     "tests/control/test_loop.py",
-    "tests/test_lease.py",
-    "tests/test_app.py",
-    "tests/test_bench.py",
-    "tests/test_soak.py",
+    "tests/console/test_lease.py",
+    "tests/console/test_app.py",
+    "tests/tools/test_bench.py",
+    "tests/tools/test_soak.py",
 )
 
 

@@ -12,13 +12,13 @@ import time
 import urllib.request
 from pathlib import Path
 
-from server.launch import free_port, stop_group
+from server.tools.launch import free_port, stop_group
 
 
 def console_app(recordings: Path, **settings):
     """The real app (control process included; no 3D view) for FastAPI's TestClient."""
-    from server.app import create_app
-    from server.settings import Settings
+    from server.console.app import create_app
+    from server.console.settings import Settings
 
     return create_app(
         Settings(port=free_port(), viser_port=free_port(), recordings=recordings, **settings),
@@ -28,7 +28,7 @@ def console_app(recordings: Path, **settings):
 
 def guard_of(app):
     """The app's access guard (the outermost ASGI layer of ours), for tests to reset."""
-    from server.auth import Guard
+    from server.console.auth import Guard
 
     layer = app.middleware_stack
     while layer is not None and not isinstance(layer, Guard):

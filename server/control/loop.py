@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.control.controller import ControlConfig, Controller
 from server.control.exchange import (
     CT_ESTOP,
     CT_HEARTBEAT,
@@ -47,7 +48,7 @@ from server.control.exchange import (
     ExchangeNames,
 )
 from server.control.gamepad import NEUTRAL, map_input
-from server.control.pipeline import ControlConfig, Controller
+from server.control.tick import state_row
 from server.errors import TrepError
 from server.plant.base import DIAG_FIELDS, Plant
 from server.plant.calibration import DEFAULT_CALIBRATION
@@ -55,7 +56,6 @@ from server.plant.hardware import HardwareConfig, HardwarePlant
 from server.plant.sim import SimConfig, SimPlant
 from server.realtime import lock_memory, realtime_priority
 from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
-from server.telemetry import state_row
 
 log = logging.getLogger(__name__)
 

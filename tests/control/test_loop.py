@@ -7,10 +7,10 @@ import time
 
 import pytest
 
+from server.console.supervisor import ControlSupervisor
+from server.control.controller import ControlConfig
 from server.control.loop import LoopParams
 from server.control.modes import preset
-from server.control.pipeline import ControlConfig
-from server.supervisor import ControlSupervisor
 
 DEADMAN = [0.0] * 17
 DEADMAN[4] = 1.0

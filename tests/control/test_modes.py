@@ -6,7 +6,7 @@ import pytest
 
 from server.control.modes import PRESET_HELP, PRESETS, ArmMode, check_modes
 from server.errors import ConfigError
-from server.replay import make_config
+from server.tools.replay import make_config
 
 SPEC_PRESETS = [
     "sc",

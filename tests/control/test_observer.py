@@ -6,13 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
-from server.analysis import Log
-from server.demo import LOCUS_RELEASE_S
 from server.inputfile import read_input_csv
-from server.replay import make_config, run_replay
+from server.tools.analysis import Log
+from server.tools.inputs import LOCUS_RELEASE_S
+from server.tools.replay import make_config, run_replay
 from tests.conftest import report
 
-PAPER_INPUT = Path(__file__).resolve().parents[2] / "server" / "data" / "paper-input.csv"
+PAPER_INPUT = Path(__file__).resolve().parents[2] / "server" / "tools" / "data" / "paper-input.csv"
 
 
 def test_observer_tracks_the_base_far_better_than_differencing_the_gauge():

@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server import demo
-from server.analysis import Log, direction_error_deg
 from server.control import model as am
+from server.tools import inputs
+from server.tools.analysis import Log, direction_error_deg
 from tests.conftest import replay, report
 
 P = am.ArmParams()
@@ -28,8 +28,8 @@ THROUGH = [
 ]
 EXTEND = (1.9, 3.9)  # the push that crosses θ2 = 0
 # Approaching the singularity from a bent posture, diagonal command.
-APPROACH = demo.APPROACH
-START = demo.APPROACH_START
+APPROACH = inputs.APPROACH
+START = inputs.APPROACH_START
 
 
 def _tip_cmd(log: Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

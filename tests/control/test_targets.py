@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from server.analysis import (
+from server.inputfile import read_input_csv
+from server.tools.analysis import (
     Log,
     joint_travel,
     mean_joint_speed,
@@ -18,12 +19,11 @@ from server.analysis import (
     release_time,
     settle_time,
 )
-from server.demo import LOCUS_RELEASE_S
-from server.inputfile import read_input_csv
-from server.replay import make_config, run_replay
+from server.tools.inputs import LOCUS_RELEASE_S
+from server.tools.replay import make_config, run_replay
 from tests.conftest import replay, report
 
-PAPER_INPUT = Path(__file__).resolve().parents[2] / "server" / "data" / "paper-input.csv"
+PAPER_INPUT = Path(__file__).resolve().parents[2] / "server" / "tools" / "data" / "paper-input.csv"
 FIGURES: dict[str, dict[str, float]] = {}
 
 
@@ -122,7 +122,7 @@ def test_symmetric_fails_from_an_asymmetric_start_reactionless_dual_still_cancel
 
 
 def test_single_arm_reactionless_passes_the_stretched_singularity_smoothly():
-    from server.demo import SINGULARITY
+    from server.tools.inputs import SINGULARITY
 
     sc = replay(SINGULARITY, "sc")
     log = replay(SINGULARITY, "reactionless-single")

@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
+from server.console.settings import Settings
 from server.errors import PlantError
 from server.plant.sim import DEFAULT_MODEL, check_model
-from server.settings import Settings
 
 SHIPPED = DEFAULT_MODEL.read_text()
 

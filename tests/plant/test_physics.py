@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from server.control import model as am
-from server.demo import SINGULARITY
 from server.plant.sim import SimConfig, SimPlant, load_model
+from server.tools.inputs import SINGULARITY
 from tests.conftest import replay, report
 from tests.plant.physics_util import energy, free_decay_fit, integrate_base, total_x_momentum
 

@@ -6,8 +6,8 @@ column means the same everywhere.
 
 from __future__ import annotations
 
+from server.control.controller import TickOutput
 from server.control.gamepad import OperatorCommand
-from server.control.pipeline import TickOutput
 from server.plant.base import Reading
 from server.signals import LOG_COLUMNS
 

@@ -18,15 +18,15 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import ConfigDict, Field
 
-from server.config import apply_overrides
+from server.control.controller import ControlConfig, Controller
 from server.control.gamepad import NEUTRAL, map_input
 from server.control.modes import preset
-from server.control.pipeline import ControlConfig, Controller
+from server.control.tick import N_COLUMNS, state_row
 from server.errors import TrepError
 from server.inputfile import InputTrack
+from server.overrides import apply_overrides
 from server.plant.sim import SimConfig, SimPlant
 from server.signals import INT_COLUMNS, LOG_COLUMNS
-from server.telemetry import N_COLUMNS, state_row
 
 log = logging.getLogger(__name__)
 

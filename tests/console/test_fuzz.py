@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from starlette.websockets import WebSocketDisconnect
 
-from server.routers import ws as ws_router
+from server.console.routers import ws as ws_router
 from tests.serve_util import console_app, guard_of
 
 DEADMAN = 4

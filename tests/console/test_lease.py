@@ -9,9 +9,9 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from server.app import create_app
-from server.lease import Lease
-from server.settings import Settings
+from server.console.app import create_app
+from server.console.lease import Lease
+from server.console.settings import Settings
 from tests.serve_util import free_port, pad_frame
 
 PULL = (0.0, 0.8, 0.0, 0.0)

@@ -16,14 +16,14 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.auth import Guard
-from server.console import Console
-from server.routers import api, recordings, view, ws
-from server.settings import Settings
+from server.console.auth import Guard
+from server.console.routers import api, recordings, view, ws
+from server.console.settings import Settings
+from server.console.state import Console
 
 log = logging.getLogger(__name__)
 
-WEB = Path(__file__).resolve().parent.parent / "web"
+WEB = Path(__file__).resolve().parents[2] / "web"
 
 
 def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
@@ -38,7 +38,7 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
             console.recorder.close()
             raise RuntimeError("the control process did not start; see the log above")
         if scene:
-            from server.scene import Scene
+            from server.console.scene import Scene
 
             console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
         task = asyncio.create_task(console.broadcast())

@@ -10,8 +10,8 @@ import time
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from server.console import Client, Console
-from server.messages import ClientMsg, CommandMsg, InputMsg
+from server.console.messages import ClientMsg, CommandMsg, InputMsg
+from server.console.state import Client, Console
 from server.signals import STATE_COLUMNS
 
 router = APIRouter()

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from server.errors import TrepError
-from server.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
+from server.tools.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
 
 Progress = Callable[[str], None]
 TARGETS = {
@@ -60,9 +60,9 @@ def machine() -> dict[str, Any]:
 
 
 def bench_controllers() -> dict[str, dict[str, float]]:
-    from server.analysis import Log, direction_error_deg, max_joint_speed
-    from server.demo import APPROACH, APPROACH_START, track_from_segments
-    from server.replay import make_config, run_replay
+    from server.tools.analysis import Log, direction_error_deg, max_joint_speed
+    from server.tools.inputs import APPROACH, APPROACH_START, track_from_segments
+    from server.tools.replay import make_config, run_replay
 
     track = track_from_segments(APPROACH)
     out = {}
@@ -84,8 +84,8 @@ def bench_controllers() -> dict[str, dict[str, float]]:
 
 
 def bench_replay(minutes: float) -> dict[str, float]:
-    from server.demo import long_track
-    from server.replay import make_config, run_replay
+    from server.tools.inputs import long_track
+    from server.tools.replay import make_config, run_replay
 
     track = long_track(minutes)
     t0 = time.perf_counter()

@@ -12,8 +12,8 @@ from fastapi.testclient import TestClient
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect
 
-from server.app import WEB
-from server.settings import Settings
+from server.console.app import WEB
+from server.console.settings import Settings
 from server.signals import STATE_COLUMNS
 from tests.serve_util import console_app
 

@@ -14,9 +14,9 @@ import pytest
 from fastapi.testclient import TestClient
 from mcap.reader import make_reader
 
-from server.app import create_app
 from server.cli import main
-from server.settings import Settings
+from server.console.app import create_app
+from server.console.settings import Settings
 from server.signals import LOG_COLUMNS
 from tests.conftest import report
 from tests.serve_util import drive, free_port, pad_frame

@@ -12,7 +12,8 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.console import Console
+from server.console.routers.deps import ConsoleDep
+from server.console.state import Console
 from server.errors import ConfigError, InputFileError
 from server.recording.export import csv_chunks, mcap_chunks
 from server.recording.store import (
@@ -21,7 +22,6 @@ from server.recording.store import (
     RecordingError,
     RecordingNotFoundError,
 )
-from server.routers.deps import ConsoleDep
 
 router = APIRouter(prefix="/api", tags=["recordings"])
 

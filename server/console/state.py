@@ -15,20 +15,20 @@ from typing import Any
 
 from fastapi import WebSocket
 
-from server.config import apply_overrides
+from server.console.lease import Lease
+from server.console.player import Player
+from server.console.settings import Settings
+from server.console.supervisor import ControlSupervisor
+from server.control.controller import ControlConfig
 from server.control.loop import LoopParams
 from server.control.modes import PRESETS, preset
-from server.control.pipeline import ControlConfig
 from server.errors import ConfigError
-from server.lease import Lease
+from server.overrides import apply_overrides
 from server.plant.base import FAULT_NAMES
 from server.plant.sim import SimConfig
 from server.recording.export import track_from_recording
-from server.recording.player import Player
 from server.recording.store import RecordingStore
 from server.recording.writer import Recorder
-from server.settings import Settings
-from server.supervisor import ControlSupervisor
 
 log = logging.getLogger(__name__)
 

@@ -11,9 +11,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from server.console.supervisor import ControlSupervisor
 from server.inputfile import InputTrack
 from server.signals import N_AXES, N_BUTTONS
-from server.supervisor import ControlSupervisor
 
 log = logging.getLogger(__name__)
 

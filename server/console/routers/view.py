@@ -19,7 +19,7 @@ import websockets
 from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
 
-from server.routers.deps import ConsoleDep
+from server.console.routers.deps import ConsoleDep
 
 log = logging.getLogger(__name__)
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from server.errors import TrepError
-from server.launch import LocalConsole, PageClient, cpu_steal, rss_mb, steal_ratio
+from server.tools.launch import LocalConsole, PageClient, cpu_steal, rss_mb, steal_ratio
 
 MEMORY_BOUND_MB = {"server": 25.0, "control": 5.0}
 OVERRUN_TARGET = 0.001

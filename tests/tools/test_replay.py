@@ -14,9 +14,9 @@ import pytest
 
 from server.cli import main
 from server.control.modes import PRESETS
-from server.demo import track_from_segments
 from server.inputfile import write_input_csv
 from server.signals import INPUT_COLUMNS, STATE_COLUMNS
+from server.tools.inputs import track_from_segments
 
 Z = (0.0, 0.0, 0.0, 0.0)
 SHORT = [(0.1, Z, False), (0.4, (0.0, 0.8, 0.0, 0.0), True), (0.2, Z, False)]

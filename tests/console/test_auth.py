@@ -12,8 +12,8 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from server import auth
-from server.settings import Settings
+from server.console import auth
+from server.console.settings import Settings
 from tests.serve_util import console_app, guard_of
 
 TOKEN = "correct-horse-battery-staple"

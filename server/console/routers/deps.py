@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from server.console import Console
+from server.console.state import Console
 
 
 def get_console(request: Request) -> Console:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from server.control.controller import ControlConfig
 from server.control.exchange import (
     CT_ESTOP,
     CT_RESET,
@@ -30,7 +31,6 @@ from server.control.exchange import (
     Exchange,
 )
 from server.control.loop import LoopParams, run_loop
-from server.control.pipeline import ControlConfig
 from server.signals import LOG_COLUMNS
 
 log = logging.getLogger(__name__)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.analysis import Log, joint_travel, peak_deflection, release_time, settle_time
 from server.signals import LOG_COLUMNS
+from server.tools.analysis import Log, joint_travel, peak_deflection, release_time, settle_time
 
 
 def _log(n: int = 5000, **cols: np.ndarray) -> Log:

@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from server.bench import TARGETS
+from server.tools.bench import TARGETS
 
 KEYS = (
     "loop_hz",

@@ -2,7 +2,7 @@
 
 `segments` are (duration s, axes (ax0..ax3), deadman held); the stick moves between
 segments with a 0.1 s ramp, as a hand does.  Regenerate the shipped files with
-`python -m server.demo`.
+`python -m server.tools.inputs`.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from server.soak import run_soak
+from server.tools.soak import run_soak
 from tests.conftest import report
 
 

@@ -7,10 +7,10 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.console.routers.deps import ConsoleDep
 from server.control.modes import PRESET_HELP
 from server.errors import ConfigError
 from server.plant.base import DIAG_FIELDS, FAULT_NAMES
-from server.routers.deps import ConsoleDep
 from server.signals import STATE_COLUMNS
 
 router = APIRouter(prefix="/api", tags=["console"])
