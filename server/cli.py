@@ -40,8 +40,8 @@ def _problems(exc) -> str:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from server.control.modelcheck import check_model
     from server.inputfile import read_input_csv
-    from server.plant.sim import check_model
     from server.tools.replay import make_config, run_replay, write_state_csv
 
     cfg = make_config(args.preset, args.set or [])

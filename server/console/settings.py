@@ -9,10 +9,11 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from server.control.modelcheck import check_model
 from server.errors import PlantError
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
 from server.plant.hardware import parse_hostport
-from server.plant.sim import DEFAULT_MODEL, check_model
+from server.plant.sim import DEFAULT_MODEL
 
 Port = Annotated[int, Field(ge=1, le=65535)]
 MIN_TOKEN = 12

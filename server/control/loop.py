@@ -50,10 +50,10 @@ from server.control.exchange import (
 from server.control.gamepad import NEUTRAL, map_input
 from server.control.tick import state_row
 from server.errors import TrepError
-from server.plant.base import DIAG_FIELDS, Plant
+from server.plant.base import DIAG_FIELDS
 from server.plant.calibration import DEFAULT_CALIBRATION
-from server.plant.hardware import HardwareConfig, HardwarePlant
-from server.plant.sim import SimConfig, SimPlant
+from server.plant.factory import make_plant
+from server.plant.sim import SimConfig
 from server.realtime import lock_memory, realtime_priority
 from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
 
@@ -77,18 +77,6 @@ class LoopParams(BaseModel):
     staleness_ms: float = 100.0
     server_timeout_s: float = 1.0
     parent_pid: int = 0
-
-
-def make_plant(params: LoopParams) -> Plant:
-    """The configured backend; the loop and the controllers never ask which it is."""
-    if params.plant == "sim":
-        return SimPlant(params.sim)
-    if params.plant == "hardware" and params.io:
-        cfg = HardwareConfig(
-            io=params.io, calibration=params.calibration, control_dt=params.sim.control_dt
-        )
-        return HardwarePlant(cfg)
-    raise ValueError(f"plant '{params.plant}' is not available (hardware needs io=HOST:PORT)")
 
 
 class _Stats:
@@ -130,7 +118,7 @@ def run_loop(names: ExchangeNames, params: LoopParams) -> int:
 
 
 def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
-    plant = make_plant(params)
+    plant = make_plant(params.plant, params.sim, params.io, params.calibration)
     plant.configure()
     dt = plant.control_dt
     period = round(dt * 1e9)

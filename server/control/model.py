@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-HOME = (np.pi / 2, 0.0)
+from server.plant.base import HOME as HOME  # the plant's home posture is the model's
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,15 @@ command back.  Sim and hardware are equals behind this interface.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import NamedTuple
 
 Joints = tuple[float, float, float, float]  # u1 u2 l1 l2
+
+# Home posture of each arm (SPEC §2.1): along +y, stretched (kinematically singular).
+HOME = (math.pi / 2, 0.0)
 
 
 class TrueState(NamedTuple):

@@ -10,8 +10,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from server.control.model import HOME
 from server.errors import PlantError
+from server.plant.base import HOME
 from server.plant.protocol import ADC_MAX, DAC_MAX
 
 DEFAULT_CALIBRATION = Path(__file__).with_name("calibration.toml")

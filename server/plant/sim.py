@@ -14,12 +14,10 @@ from typing import Annotated
 
 import mujoco
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from server.control.model import HOME, ArmParams, PlantParams, fk, h_bm
 from server.errors import PlantError
-from server.plant.base import Plant, Reading, TrueState
+from server.plant.base import HOME, Plant, Reading, TrueState
 from server.plant.sensors import SensorParams, StrainGauge
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
@@ -68,73 +66,6 @@ def load_model(path: Path = DEFAULT_MODEL, *, lock_arms: bool = False) -> mujoco
         raise PlantError(f"cannot load model file {path}: {detail}") from exc
 
 
-def plant_params_from_model(model: mujoco.MjModel) -> PlantParams:
-    """K_b, D_b and the total translating mass as the model file has them."""
-    jid = model.joint("x_b").id
-    return PlantParams(
-        arm=ArmParams(),
-        H_b=float(model.body_subtreemass[model.body("base").id]),
-        K_b=float(model.jnt_stiffness[jid]),
-        D_b=float(model.dof_damping[model.jnt_dofadr[jid]]),
-    )
-
-
-# Poses at which a model file must agree with the controllers' analytic model.
-CHECK_POSES = ((np.pi / 2, 0.0), (0.3, 1.2), (2.0, -0.8), (-1.0, 2.5))
-
-
-def check_model(path: Path) -> None:
-    """Load a model file and check it is a TREP the controllers can drive.
-
-    The controllers use the analytic model (link lengths, masses), so an edited
-    file whose arms disagree with it would be driven wrongly: refuse it, naming
-    the quantity that disagrees.  Raises PlantError.
-    """
-    if not path.is_file():
-        raise PlantError(f"model file {path} does not exist")
-    model = load_model(path)
-    plant = SimPlant(SimConfig(model_path=path), model)
-    try:
-        plant.configure()
-    except PlantError as exc:
-        raise PlantError(f"model file {path}: {exc}") from None
-    jid = model.joint("x_b").id
-    for name, value in (
-        ("joint x_b stiffness", model.jnt_stiffness[jid]),
-        ("base subtree mass", model.body_subtreemass[model.body("base").id]),
-    ):
-        if not value > 0:
-            raise PlantError(f"model file {path}: {name} must be > 0, got {value:g}")
-    arm = ArmParams()
-    data = mujoco.MjData(model)
-    mass = np.zeros((model.nv, model.nv))
-    base = model.body("base").id
-    for pose in CHECK_POSES:
-        data.qpos[:] = 0.0
-        data.qpos[1:5] = (*pose, *pose)
-        mujoco.mj_forward(model, data)
-        mujoco.mj_fullM(model, data, mass)
-        for k, (tag, site) in enumerate(zip(("upper", "lower"), SITE_NAMES, strict=True)):
-            tip = data.site_xpos[model.site(site).id][:2] - data.xpos[base][:2]
-            want = fk(arm, pose)
-            if not np.allclose(tip, want, atol=1e-6):
-                raise PlantError(
-                    f"model file {path}: the {tag} arm's tip site '{site}' is at "
-                    f"({tip[0]:.4f}, {tip[1]:.4f}) m at q={pose}, but the controllers' "
-                    f"kinematics (l1={arm.l1}, l2={arm.l2} m) put it at "
-                    f"({want[0]:.4f}, {want[1]:.4f}); the link lengths disagree"
-                )
-            got = mass[0, 1 + 2 * k : 3 + 2 * k]
-            want = h_bm(arm, pose)
-            if not np.allclose(got, want, rtol=1e-4, atol=1e-7):
-                raise PlantError(
-                    f"model file {path}: the {tag} arm's base coupling H_bm is "
-                    f"{np.round(got, 5).tolist()} at q={pose}, but the controllers' model "
-                    f"(masses m1..m4, centres lg1, lg2) gives {np.round(want, 5).tolist()}; "
-                    "the link masses or centres of mass disagree"
-                )
-
-
 class SimPlant(Plant):
     """MuJoCo-backed TREP plant."""
 
@@ -170,7 +101,6 @@ class SimPlant(Plant):
         self.sensors = SensorParams.from_model(m)
         if not self.config.sensor_noise:
             self.sensors = SensorParams(**{**self.sensors.__dict__, "strain_noise_sigma": 0.0})
-        self._site_ids = [m.site(s).id for s in SITE_NAMES]
 
     def activate(self) -> None:
         if self._nsub == 0:
@@ -221,8 +151,3 @@ class SimPlant(Plant):
     def deactivate(self) -> None:
         self.data.ctrl[:] = 0.0
         self._active = False
-
-    def tip_positions(self) -> NDArray[np.float64]:
-        """MuJoCo's tip-site positions relative to the base point, (2, 2): for checks."""
-        base = self.data.xpos[self.model.body("base").id]
-        return np.array([self.data.site_xpos[s][:2] - base[:2] for s in self._site_ids])

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from server.control import model as am
-from server.plant.sim import load_model, plant_params_from_model
+from server.control.modelcheck import plant_params_from_model
+from server.plant.sim import load_model
 
 P = am.ArmParams()
 RNG = np.random.default_rng(42)

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from server.control.model import HOME
 from server.errors import PlantError
+from server.plant.base import HOME
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
 
 

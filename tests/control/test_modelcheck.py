@@ -8,8 +8,9 @@ import sys
 import pytest
 
 from server.console.settings import Settings
+from server.control.modelcheck import check_model
 from server.errors import PlantError
-from server.plant.sim import DEFAULT_MODEL, check_model
+from server.plant.sim import DEFAULT_MODEL
 
 SHIPPED = DEFAULT_MODEL.read_text()
 

@@ -1,0 +1,99 @@
+"""The layout of SPEC §11 stays as built: dependencies point one way,
+console → recording → control → plant, with tools/ on top and the `trep` command
+above everything.  Every import counts, the lazy ones inside functions too."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SERVER = Path(__file__).resolve().parent.parent / "server"
+
+# Rank of each room; a module may import its own rank or lower.  The shared
+# vocabulary at the top of server/ (signals, errors, the input file...) is rank 0
+# and imports nothing of the rooms; cli.py is the command, above everything.
+RANK = {"shared": 0, "plant": 1, "control": 2, "recording": 3, "console": 4, "tools": 5, "cli": 6}
+MAX_TOP_LEVEL = 8
+
+
+def room(module: str) -> str:
+    """'server.control.sc' -> 'control'; 'server.signals' -> 'shared'."""
+    parts = module.split(".")
+    if parts[0] != "server" or len(parts) == 1:
+        return "shared"
+    if parts[1] == "cli":
+        return "cli"
+    return parts[1] if parts[1] in RANK else "shared"
+
+
+def module_name(path: Path, root: Path) -> str:
+    rel = path.relative_to(root.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imports_of(path: Path, root: Path) -> list[tuple[int, str]]:
+    """(line, imported module) for every import of a server module in the file."""
+    tree = ast.parse(path.read_text(), str(path))
+    package = module_name(path, root).rsplit(".", 1)[0]
+    found: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, a.name) for a in node.names if a.name.startswith("server")]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: resolve against this module's package
+                up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*up, base]) if base else ".".join(up)
+            if base.startswith("server"):
+                # `from server import x` / `from server.console import auth` name modules
+                found += [(node.lineno, f"{base}.{a.name}") for a in node.names]
+                found.append((node.lineno, base))
+    return found
+
+
+def violations(root: Path = SERVER) -> list[str]:
+    """One line per import (file, line, the room it wrongly reaches)."""
+    bad: dict[tuple[str, int, str], str] = {}
+    for path in sorted(root.rglob("*.py")):
+        here = room(module_name(path, root))
+        where = path.relative_to(root.parent)
+        for line, target in imports_of(path, root):
+            there = room(target)
+            if (here == "shared" and there != "shared") or RANK[there] > RANK[here]:
+                bad.setdefault(
+                    (str(where), line, there), f"{where}:{line}: {here} imports {target}"
+                )
+    return list(bad.values())
+
+
+def test_dependencies_point_one_way():
+    assert violations() == []
+
+
+def test_few_modules_at_the_top_level():
+    top = sorted(p.name for p in SERVER.glob("*.py"))
+    assert len(top) <= MAX_TOP_LEVEL, top
+
+
+@pytest.mark.parametrize(
+    ("here", "source", "why"),
+    [
+        ("plant/bad.py", "from server.control.model import HOME\n", "plant imports"),
+        ("control/bad.py", "def f():\n    from server.console import state\n", "control imports"),
+        ("recording/bad.py", "import server.tools.replay\n", "recording imports"),
+        ("signals2.py", "from server.plant.base import HOME\n", "shared imports"),
+        ("plant/sub/bad.py", "from ...control import sc\n", "plant imports"),
+    ],
+)
+def test_the_rule_catches_a_wrong_direction(tmp_path, here, source, why):
+    root = tmp_path / "server"
+    path = root / here
+    path.parent.mkdir(parents=True)
+    path.write_text(source)
+    found = violations(root)
+    assert len(found) == 1 and why in found[0], found
