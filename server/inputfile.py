@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from server.errors import InputFileError
-from server.signals import INPUT_COLUMNS, N_AXES, N_BUTTONS
+from server.signals import INPUT_COLUMNS, N_AXES
 
 log = logging.getLogger(__name__)
 
@@ -24,6 +24,9 @@ class InputTrack:
     t: NDArray[np.float64]  # (N,) s, non-decreasing, >= 0
     axes: NDArray[np.float64]  # (N, 4) in [-1, 1], standard mapping (+y down)
     buttons: NDArray[np.float64]  # (N, 17) in [0, 1]
+    # (N,) 1 where the operator was gone (stale input, page closed): the loop zeroed
+    # the command at once.  Only a recording knows this; a §8.3 file has none.
+    halt: NDArray[np.bool_] | None = None
 
     @property
     def duration(self) -> float:
@@ -117,7 +120,3 @@ def write_input_csv(path: Path, track: InputTrack) -> None:
         w = csv.writer(fh)
         w.writerow(INPUT_COLUMNS)
         w.writerows([[repr(float(x)) for x in row] for row in a])
-
-
-def neutral_buttons(n: int) -> NDArray[np.float64]:
-    return np.zeros((n, N_BUTTONS))

@@ -46,7 +46,7 @@ class Scene:
         self.period = 1.0 / rate_hz
         self.trails = {a: deque(maxlen=150) for a in LAYER}
         self.frames = 0
-        sc = self.server.console.scene
+        sc = self.server.scene
         sc.set_up_direction("+z")
         sc.add_grid(
             "/grid",
@@ -144,7 +144,7 @@ class Scene:
                 trail.append(tip)
                 if trail_frame and len(trail) > 1:
                     pts = np.array(trail)
-                    self.server.console.scene.add_line_segments(
+                    self.server.scene.add_line_segments(
                         f"/trail_{arm}",
                         np.stack([pts[:-1], pts[1:]], axis=1),
                         (150, 150, 150),

@@ -47,8 +47,8 @@ from server.control.exchange import (
     Exchange,
     ExchangeNames,
 )
-from server.control.gamepad import NEUTRAL, map_input
-from server.control.tick import state_row
+from server.control.gamepad import NEUTRAL, OperatorCommand, map_input
+from server.control.tick import Row, tick
 from server.errors import TrepError
 from server.plant.base import DIAG_FIELDS
 from server.plant.calibration import DEFAULT_CALIBRATION
@@ -109,7 +109,7 @@ def run_loop(names: ExchangeNames, params: LoopParams) -> int:
     signal.signal(signal.SIGINT, on_signal)
     ex = Exchange.attach(names)
     try:
-        return _loop(ex, params, stop)
+        return _Loop(ex, params, stop).run()
     except TrepError as exc:  # a plant that cannot start: say what to do, no traceback
         log.error("cannot start the %s plant: %s", params.plant, exc)
         return 1
@@ -117,182 +117,195 @@ def run_loop(names: ExchangeNames, params: LoopParams) -> int:
         ex.close()
 
 
-def _loop(ex: Exchange, params: LoopParams, stop: dict[str, int]) -> int:
-    plant = make_plant(params.plant, params.sim, params.io, params.calibration)
-    plant.configure()
-    dt = plant.control_dt
-    period = round(dt * 1e9)
-    cfg = ControlConfig.model_validate(params.control)
-    icfg = cfg.input
-    ctrl = Controller(cfg, dt)
-    modes_version = ex.modes_version()
-    stale_ns = round(params.staleness_ms * 1e6)
-    timeout_ns = round(params.server_timeout_s * 1e9)
-    stats = _Stats(max(round(1.0 / dt), 10))
-    status = np.zeros(ST_SIZE - ST_STATUS)
-    status[S["pid"]] = os.getpid()
-    last_input_seq = -1.0
-    cmd = NEUTRAL
-    t_recv = 0.0
-    estop_seen = reset_seen = None
-    armed = connected = False
-    raw_axes, raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
-    ex.ring_prefault()
-    ex.ring_reset()
-    overruns = 0
-    tick = 0
-    p99 = (0.0, 0.0)
-    stats.p99()  # numpy's first percentile call initialises lazily: not inside the loop
-    # The per-tick garbage is tuples freed by reference counting; the cyclic
-    # collector would only add multi-millisecond pauses.  Freeze what setup made.
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    # Everything is loaded and allocated: pin it in RAM so no page fault lands in a tick,
-    # and only now take real-time priority (set-up at RT priority would starve others).
-    log.info("scheduling: %s; %s", realtime_priority(10), lock_memory())
-    plant.activate()  # last: a hardware box's watchdog starts counting from here
-    started = time.monotonic_ns()
-    hz_t0, hz_n, hz = started, 0, 0.0  # the rate is counted from the first timed tick
-    deadline = started + period
-    log.info("running at %.0f Hz on the %s plant (pid %d)", 1.0 / dt, params.plant, os.getpid())
-    try:
-        while stop["reason"] == STOP_NONE:
-            # Sleep to the absolute deadline.
-            now = time.monotonic_ns()
-            if deadline - now > SPIN_NS:
-                time.sleep((deadline - now - SPIN_NS) / 1e9)
-            while time.monotonic_ns() < deadline:
-                pass
-            t_start = time.monotonic_ns()
-            late = t_start - deadline
+class _Loop:
+    """What the loop keeps between periods; each method is one concern of a period:
+    the server's requests, mode changes, operator input, the tick, the figures."""
 
-            # Requests and liveness, from the server.
-            ctl = ex.control.read()
-            if ctl is not None:
-                if estop_seen is None:
-                    estop_seen, reset_seen = ctl[CT_ESTOP], ctl[CT_RESET]
-                if ctl[CT_ESTOP] != estop_seen:
-                    estop_seen = ctl[CT_ESTOP]
-                    ctrl.estop = True
-                if ctl[CT_RESET] != reset_seen:
-                    reset_seen = ctl[CT_RESET]
-                    ctrl.reset()
-                    plant.deactivate()
-                    plant.activate()  # the sim goes back to its initial state
-                    armed = False
-                if ctl[CT_SHUTDOWN]:
-                    stop["reason"] = STOP_REQUESTED
-                hb = ctl[CT_HEARTBEAT]
-                if hb and t_start - hb > timeout_ns:
-                    stop["reason"] = STOP_SERVER_LOST
-            if tick % 100 == 0 and params.parent_pid and os.getppid() != params.parent_pid:
-                stop["reason"] = STOP_SERVER_LOST
-            if stop["reason"] != STOP_NONE:
-                break
+    def __init__(self, ex: Exchange, params: LoopParams, stop: dict[str, int]) -> None:
+        self.ex, self.params, self.stop = ex, params, stop
+        self.plant = make_plant(params.plant, params.sim, params.io, params.calibration)
+        self.plant.configure()
+        self.dt = self.plant.control_dt
+        self.period = round(self.dt * 1e9)
+        cfg = ControlConfig.model_validate(params.control)
+        self.icfg = cfg.input
+        self.ctrl = Controller(cfg, self.dt)
+        self.modes_version = ex.modes_version()
+        self.stale_ns = round(params.staleness_ms * 1e6)
+        self.timeout_ns = round(params.server_timeout_s * 1e9)
+        self.stats = _Stats(max(round(1.0 / self.dt), 10))
+        self.status = np.zeros(ST_SIZE - ST_STATUS)
+        self.status[S["pid"]] = os.getpid()
+        self.last_input_seq = -1.0
+        self.cmd = NEUTRAL
+        self.t_recv = 0.0
+        self.estop_seen: float | None = None
+        self.reset_seen: float | None = None
+        self.armed = self.connected = False
+        self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
+        self.overruns = 0
+        self.ticks = 0
+        self.p99 = (0.0, 0.0)
+        self.hz = 0.0
+        self.hz_t0 = self.hz_n = self.deadline = 0  # set as the loop starts
 
-            # Mode changes (validated by the server; validated again here).
-            if ex.modes_version() != modes_version:
-                got = ex.read_modes()
-                if got is not None:
-                    modes_version, doc = got
-                    try:
-                        new_cfg = ControlConfig.model_validate(doc)
-                    except ValueError as exc:
-                        log.error("ignoring invalid modes v%d: %s", modes_version, exc)
-                    else:
-                        prev, estop = ctrl.shaper.prev, ctrl.estop
-                        ctrl = Controller(new_cfg, dt)
-                        ctrl.shaper.prev, ctrl.estop = prev, estop  # no jump, e-stop stays
-                        icfg = new_cfg.input
-                        cmd = NEUTRAL
-                        last_input_seq = -1.0
+    # -- one period's concerns -----------------------------------------------------------
 
-            # Operator input: newest wins; too old means zero.
-            inp = ex.input.read()
-            if inp is not None and inp[IN_SEQ] != last_input_seq:
-                last_input_seq = inp[IN_SEQ]
-                t_recv = inp[IN_T_RECV]
-                connected = bool(inp[IN_CONNECTED])
-                raw_axes = inp[IN_AXES : IN_AXES + N_AXES].tolist()
-                raw_buttons = inp[IN_BUTTONS : IN_BUTTONS + N_BUTTONS].tolist()
-                cmd = map_input(icfg, raw_axes, raw_buttons) if inp[IN_CONNECTED] else NEUTRAL
-                if inp[IN_CONNECTED] and not cmd.deadman:
-                    armed = True  # an operator input with the deadman let go
-                status[S["input_age_ms"]] = (t_start - t_recv) / 1e6
-            stale = t_start - t_recv > stale_ns
-            if stale or not connected:
-                # The operator is gone (stale input, page closed, pad lost): zero at
-                # once (SPEC §5), unlike a deadman release, which ramps at the limit.
-                ctrl.shaper.stop()
-            # After a start or a reset the deadman must be let go once: a held stick
-            # never makes the arm lurch the moment the stop is lifted.
-            use = NEUTRAL._replace(estop=cmd.estop) if stale or not armed else cmd
+    def requests(self, now: int) -> None:
+        """E-stop, reset and shutdown requests, and the server's heartbeat."""
+        ctl = self.ex.control.read()
+        if ctl is not None:
+            if self.estop_seen is None:
+                self.estop_seen, self.reset_seen = ctl[CT_ESTOP], ctl[CT_RESET]
+            if ctl[CT_ESTOP] != self.estop_seen:
+                self.estop_seen = ctl[CT_ESTOP]
+                self.ctrl.estop = True
+            if ctl[CT_RESET] != self.reset_seen:
+                self.reset_seen = ctl[CT_RESET]
+                self.ctrl.reset()
+                self.plant.deactivate()
+                self.plant.activate()  # the sim goes back to its initial state
+                self.armed = False
+            if ctl[CT_SHUTDOWN]:
+                self.stop["reason"] = STOP_REQUESTED
+            hb = ctl[CT_HEARTBEAT]
+            if hb and now - hb > self.timeout_ns:
+                self.stop["reason"] = STOP_SERVER_LOST
+        parent = self.params.parent_pid
+        if self.ticks % 100 == 0 and parent and os.getppid() != parent:
+            self.stop["reason"] = STOP_SERVER_LOST
 
-            r = plant.read()
-            diag = plant.diagnostics()
-            if diag[0] and not ctrl.estop:
-                # A plant fault (I/O box silent, its watchdog, a driver fault) stops the
-                # arms within this tick, and like an e-stop holds until an operator reset.
-                ctrl.estop = True
-                log.error("plant fault %d: arms stopped; reset once the plant answers", diag[0])
-            out = ctrl.step(r.q, r.dq, r.defl, use)
-            plant.write(out.dq)
-            t_end = time.monotonic_ns()
+    def modes(self) -> None:
+        """A new mode document (validated by the server; validated again here)."""
+        if self.ex.modes_version() == self.modes_version:
+            return
+        got = self.ex.read_modes()
+        if got is None:
+            return
+        self.modes_version, doc = got
+        try:
+            cfg = ControlConfig.model_validate(doc)
+        except ValueError as exc:
+            log.error("ignoring invalid modes v%d: %s", self.modes_version, exc)
+            return
+        prev, estop = self.ctrl.shaper.prev, self.ctrl.estop
+        self.ctrl = Controller(cfg, self.dt)
+        self.ctrl.shaper.prev, self.ctrl.estop = prev, estop  # no jump, e-stop stays
+        self.icfg = cfg.input
+        self.cmd = NEUTRAL
+        self.last_input_seq = -1.0
 
-            tick += 1
-            hz_n += 1
-            if t_end - hz_t0 >= 1_000_000_000:
-                hz = hz_n * 1e9 / (t_end - hz_t0)
-                hz_t0, hz_n = t_end, 0
-                p99 = stats.p99()
-            tick_us = (t_end - t_start) / 1e3
-            stats.add(tick_us, late / 1e3)
-            if t_end > deadline + period:
-                overruns += 1
-            status[S["loop_tick"]], status[S["loop_hz"]], status[S["overruns"]] = tick, hz, overruns
-            status[S["tick_p99_us"]], status[S["jitter_p99_us"]] = p99
-            status[S["input_seq"]], status[S["stale"]] = last_input_seq, stale
-            status[S["modes_version"]], status[S["heartbeat_ns"]] = modes_version, t_end
-            status[S["armed"]] = armed
-            status[DIAG] = diag
-            row = state_row(r.t, r, out, use)
-            ex.state.write((*row, *status))
-            ex.ring_push(
-                tick - 1,
-                (
-                    *row,
-                    last_input_seq,
-                    stale,
-                    armed,
-                    connected,
-                    *raw_axes,
-                    *raw_buttons,
-                ),
-            )
+    def operator(self, now: int) -> tuple[OperatorCommand, bool, bool]:
+        """The command the controllers act on, whether the input is stale, and whether
+        the operator is gone (halt).  Newest input wins; too old means zero."""
+        inp = self.ex.input.read()
+        if inp is not None and inp[IN_SEQ] != self.last_input_seq:
+            self.last_input_seq = inp[IN_SEQ]
+            self.t_recv = inp[IN_T_RECV]
+            self.connected = bool(inp[IN_CONNECTED])
+            self.raw_axes = inp[IN_AXES : IN_AXES + N_AXES].tolist()
+            self.raw_buttons = inp[IN_BUTTONS : IN_BUTTONS + N_BUTTONS].tolist()
+            live = self.connected
+            self.cmd = map_input(self.icfg, self.raw_axes, self.raw_buttons) if live else NEUTRAL
+            if live and not self.cmd.deadman:
+                self.armed = True  # an operator input with the deadman let go
+            self.status[S["input_age_ms"]] = (now - self.t_recv) / 1e6
+        stale = now - self.t_recv > self.stale_ns
+        # After a start or a reset the deadman must be let go once: a held stick
+        # never makes the arm lurch the moment the stop is lifted.
+        use = NEUTRAL._replace(estop=self.cmd.estop) if stale or not self.armed else self.cmd
+        return use, stale, stale or not self.connected
 
-            deadline += period
-            # Late ticks are caught up (the rate stays exact); only when far behind
-            # (a stall) re-anchor rather than burst through the backlog.
-            if t_end > deadline + CATCH_UP * period:
-                deadline = t_end + period
-    except Exception:
-        log.exception("control loop failed")
-        stop["reason"] = STOP_ERROR
-    finally:
-        plant.deactivate()  # zeroes the joint commands
-        plant.close()
-        status[S["stopped_reason"]] = stop["reason"]
-        status[S["heartbeat_ns"]] = time.monotonic_ns()
-        final = ex.state.read()
+    def publish(self, row: Row, stale: bool, t_start: int, t_end: int, late: int) -> None:
+        """The tick's figures and row to the server; the row and the input the loop
+        applied to the recording ring."""
+        self.ticks += 1
+        self.hz_n += 1
+        if t_end - self.hz_t0 >= 1_000_000_000:
+            self.hz = self.hz_n * 1e9 / (t_end - self.hz_t0)
+            self.hz_t0, self.hz_n = t_end, 0
+            self.p99 = self.stats.p99()
+        self.stats.add((t_end - t_start) / 1e3, late / 1e3)
+        if t_end > self.deadline + self.period:
+            self.overruns += 1
+        st = self.status
+        st[S["loop_tick"]], st[S["loop_hz"]], st[S["overruns"]] = self.ticks, self.hz, self.overruns
+        st[S["tick_p99_us"]], st[S["jitter_p99_us"]] = self.p99
+        st[S["input_seq"]], st[S["stale"]] = self.last_input_seq, stale
+        st[S["modes_version"]], st[S["heartbeat_ns"]] = self.modes_version, t_end
+        st[S["armed"]] = self.armed
+        st[DIAG] = self.plant.diagnostics()
+        self.ex.state.write((*row, *st))
+        self.ex.ring_push(
+            self.ticks - 1,
+            (*row, self.last_input_seq, stale, self.armed, self.connected,
+             *self.raw_axes, *self.raw_buttons),
+        )  # fmt: skip
+
+    # -- the loop --------------------------------------------------------------------------
+
+    def run(self) -> int:
+        ex, period = self.ex, self.period
+        ex.ring_prefault()
+        ex.ring_reset()
+        self.stats.p99()  # numpy's first percentile call initialises lazily: not in a tick
+        # The per-tick garbage is tuples freed by reference counting; the cyclic
+        # collector would only add multi-millisecond pauses.  Freeze what setup made.
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        # Everything is loaded and allocated: pin it in RAM so no page fault lands in a
+        # tick, and only now take real-time priority (set-up at RT priority starves others).
+        log.info("scheduling: %s; %s", realtime_priority(10), lock_memory())
+        self.plant.activate()  # last: a hardware box's watchdog starts counting from here
+        started = time.monotonic_ns()
+        self.hz_t0, self.hz_n = started, 0  # the rate is counted from the first timed tick
+        self.deadline = started + period
+        log.info("running at %.0f Hz on the %s plant (pid %d)", 1.0 / self.dt,
+                 self.params.plant, os.getpid())  # fmt: skip
+        try:
+            while self.stop["reason"] == STOP_NONE:
+                self._sleep_to(self.deadline)
+                t_start = time.monotonic_ns()
+                self.requests(t_start)
+                if self.stop["reason"] != STOP_NONE:
+                    break
+                self.modes()
+                use, stale, halt = self.operator(t_start)
+                row = tick(self.plant, self.ctrl, use, self.ticks * self.dt, halt)
+                t_end = time.monotonic_ns()
+                self.publish(row, stale, t_start, t_end, t_start - self.deadline)
+                self.deadline += period
+                # Late ticks are caught up (the rate stays exact); only when far behind
+                # (a stall) re-anchor rather than burst through the backlog.
+                if t_end > self.deadline + CATCH_UP * period:
+                    self.deadline = t_end + period
+        except Exception:
+            log.exception("control loop failed")
+            self.stop["reason"] = STOP_ERROR
+        finally:
+            self.finish()
+        return 0 if self.stop["reason"] in (STOP_SIGNAL, STOP_REQUESTED) else 1
+
+    @staticmethod
+    def _sleep_to(deadline: int) -> None:
+        """Sleep to the absolute deadline: short of it, then spin the rest."""
+        now = time.monotonic_ns()
+        if deadline - now > SPIN_NS:
+            time.sleep((deadline - now - SPIN_NS) / 1e9)
+        while time.monotonic_ns() < deadline:
+            pass
+
+    def finish(self) -> None:
+        """Arms commanded to zero, and the server told why the loop stopped."""
+        self.plant.deactivate()  # zeroes the joint commands
+        self.plant.close()
+        self.status[S["stopped_reason"]] = self.stop["reason"]
+        self.status[S["heartbeat_ns"]] = time.monotonic_ns()
+        final = self.ex.state.read()
         if final is not None:
-            final[ST_STATUS:] = status
+            final[ST_STATUS:] = self.status
             final[DQ_CMD] = 0.0  # what the plant was told last
-            ex.state.write(final)
-        log.info(
-            "stopped (%s): arms commanded to zero after %d ticks, %d overruns",
-            STOP_NAMES.get(stop["reason"], "?"),
-            tick,
-            overruns,
-        )
-    return 0 if stop["reason"] in (STOP_SIGNAL, STOP_REQUESTED) else 1
+            self.ex.state.write(final)
+        log.info("stopped (%s): arms commanded to zero after %d ticks, %d overruns",
+                 STOP_NAMES.get(self.stop["reason"], "?"), self.ticks, self.overruns)  # fmt: skip

@@ -1,20 +1,45 @@
-"""One tick of the plant and controller as one row of the §8.2 vocabulary.
+"""The one control tick (SPEC §11): read → controllers → limits → write → row.
 
-Used by headless replay now and by the live loop and the recorder later, so a
-column means the same everywhere.
+The live loop and every replay (headless, `trep compare`, in the console through
+the live loop) call `tick` and nothing else per period, so a recording replayed
+through the same preset reproduces every column bit for bit by construction.
 """
 
 from __future__ import annotations
 
-from server.control.controller import TickOutput
+import logging
+
+from server.control.controller import Controller, TickOutput
 from server.control.gamepad import OperatorCommand
-from server.plant.base import Reading
+from server.plant.base import Plant, Reading
 from server.signals import LOG_COLUMNS
 
+log = logging.getLogger(__name__)
+
 N_COLUMNS = len(LOG_COLUMNS)
+Row = tuple[float, ...]
 
 
-def state_row(t: float, r: Reading, out: TickOutput, cmd: OperatorCommand) -> tuple[float, ...]:
+def tick(plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool) -> Row:
+    """One period: `cmd` is the operator command the controllers act on; `halt` says
+    the operator is gone (stale input, page closed, pad lost), which zeroes the
+    command at once (SPEC §5), unlike a deadman release, which ramps at the
+    acceleration limit.  `t` is the session time of the row.  Returns the log row."""
+    if halt:
+        ctrl.shaper.stop()
+    r = plant.read()
+    if plant.diagnostics()[0] and not ctrl.estop:
+        # A plant fault (I/O box silent, its watchdog, a driver fault) stops the arms
+        # within this tick, and like an e-stop holds until an operator reset.
+        ctrl.estop = True
+        log.error("plant fault %d: arms stopped; reset once the plant answers",
+                  plant.diagnostics()[0])  # fmt: skip
+    out = ctrl.step(r.q, r.dq, r.defl, cmd)
+    plant.write(out.dq)
+    return state_row(t, r, out, cmd)
+
+
+def state_row(t: float, r: Reading, out: TickOutput, cmd: OperatorCommand) -> Row:
     """Values in LOG_COLUMNS order.  True state where the plant has it, else measured."""
     tr = r.truth
     if tr is not None:

@@ -276,36 +276,51 @@ def _event_message(ev: dict[str, Any]) -> tuple[str, dict[str, Any]]:
 # -- back to operator input, for replay ------------------------------------------------
 
 
-def applied_input(rows: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def applied_input(rows: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
     """Per tick, the pad state the controllers acted on: what the loop applied when the
-    input was live and armed, neutral (deadman released) otherwise."""
-    live = (rows[:, I_CONN] != 0) & (rows[:, I_STALE] == 0) & (rows[:, I_ARMED] != 0)
-    axes = np.where(live[:, None], rows[:, I_AXES : I_AXES + N_AXES], 0.0)
-    buttons = np.where(live[:, None], rows[:, I_BUTTONS : I_BUTTONS + N_BUTTONS], 0.0)
-    return axes, buttons
+    input was live and armed, neutral (deadman released) otherwise; and where the
+    operator was gone (stale or disconnected), which zeroed the command at once."""
+    return _applied(
+        rows[:, I_AXES : I_AXES + N_AXES],
+        rows[:, I_BUTTONS : I_BUTTONS + N_BUTTONS],
+        rows[:, I_CONN] != 0,
+        rows[:, I_STALE] != 0,
+        rows[:, I_ARMED] != 0,
+    )
 
 
-def track_from_ticks(axes: NDArray, buttons: NDArray, dt: float) -> InputTrack:
+def _applied(axes, buttons, connected, stale, armed) -> tuple[NDArray, NDArray, NDArray]:
+    """The loop's own gating (control/loop.py `operator`), over a whole recording."""
+    live = connected & ~stale & armed
+    return (
+        np.where(live[:, None], axes, 0.0),
+        np.where(live[:, None], buttons, 0.0),
+        stale | ~connected,
+    )
+
+
+def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) -> InputTrack:
     """Change-compressed track: a row at k·dt wherever the applied input changed."""
     n = len(axes)
     if n == 0:
         raise InputFileError("the recording holds no control ticks: nothing to replay")
-    both = np.hstack((axes, buttons))
+    both = np.hstack((axes, buttons, halt[:, None]))
     keep = np.ones(n, dtype=bool)
     keep[1:] = np.any(both[1:] != both[:-1], axis=1)
     keep[-1] = True  # the track lasts as long as the recording
     idx = np.flatnonzero(keep)
-    return InputTrack(t=idx * dt, axes=axes[idx].copy(), buttons=buttons[idx].copy())
+    return InputTrack(
+        t=idx * dt, axes=axes[idx].copy(), buttons=buttons[idx].copy(), halt=halt[idx].copy()
+    )
 
 
 def track_from_recording(store: RecordingStore, rec_id: str) -> InputTrack:
     meta = store.meta(rec_id)
     parts = [applied_input(rows) for _, rows in iter_ticks(store.file(rec_id, "ticks.f64"))]
     if not parts:
-        return track_from_ticks(np.zeros((0, N_AXES)), np.zeros((0, N_BUTTONS)), 1.0)
-    axes = np.vstack([p[0] for p in parts])
-    buttons = np.vstack([p[1] for p in parts])
-    return track_from_ticks(axes, buttons, meta.control_dt)
+        raise InputFileError("the recording holds no control ticks: nothing to replay")
+    axes, buttons, halt = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    return track_from_ticks(axes, buttons, halt, meta.control_dt)
 
 
 def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
@@ -315,6 +330,7 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
 
     axes: list[list[float]] = []
     buttons: list[list[float]] = []
+    flags: list[tuple[bool, bool, bool]] = []  # connected, stale, armed
     times: list[float] = []
     try:
         fh = path.open("rb")
@@ -326,9 +342,9 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
             for _schema, _channel, message in reader.iter_messages(topics=[TOPIC_STATE]):
                 m = json.loads(message.data)
                 inp = m["input"]
-                live = inp["connected"] and not inp["stale"] and inp["armed"]
-                axes.append(inp["axes"] if live else [0.0] * N_AXES)
-                buttons.append(inp["buttons"] if live else [0.0] * N_BUTTONS)
+                axes.append(inp["axes"])
+                buttons.append(inp["buttons"])
+                flags.append((bool(inp["connected"]), bool(inp["stale"]), bool(inp["armed"])))
                 times.append(m["t"])
         except (McapError, ValueError, KeyError, TypeError, EOFError) as exc:
             raise InputFileError(
@@ -342,4 +358,6 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
     a, b = np.asarray(axes, dtype=np.float64), np.asarray(buttons, dtype=np.float64)
     if a.shape[1:] != (N_AXES,) or b.shape[1:] != (N_BUTTONS,):
         raise InputFileError(f"{path}: /state input has the wrong number of axes or buttons")
-    return track_from_ticks(a, b, dt), dt
+    f = np.asarray(flags, dtype=bool)
+    a, b, halt = _applied(a, b, f[:, 0], f[:, 1], f[:, 2])
+    return track_from_ticks(a, b, halt, dt), dt

@@ -21,7 +21,7 @@ from pydantic import ConfigDict, Field
 from server.control.controller import ControlConfig, Controller
 from server.control.gamepad import NEUTRAL, map_input
 from server.control.modes import preset
-from server.control.tick import N_COLUMNS, state_row
+from server.control.tick import N_COLUMNS, tick
 from server.errors import TrepError
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
@@ -63,7 +63,8 @@ def run_replay(
     axes = track.axes.tolist()
     buttons = track.buttons.tolist()
     icfg = cfg.input
-    nrows, row, cmd = len(times), -1, NEUTRAL
+    halts = track.halt.tolist() if track.halt is not None else None
+    nrows, row, cmd, halt = len(times), -1, NEUTRAL, False
     every = max(n // 100, 1)
     for k in range(n):
         t = k * dt
@@ -73,10 +74,8 @@ def run_replay(
             moved = True
         if moved:
             cmd = map_input(icfg, axes[row], buttons[row])
-        r = plant.read()
-        out = ctrl.step(r.q, r.dq, r.defl, cmd)
-        plant.write(out.dq)
-        out_log[k] = state_row(t, r, out, cmd)
+            halt = halts is not None and halts[row]
+        out_log[k] = tick(plant, ctrl, cmd, t, halt)
         if progress is not None and k % every == 0:
             progress(k, n)
     plant.deactivate()

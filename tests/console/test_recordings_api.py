@@ -101,12 +101,14 @@ def test_replaying_the_recording_through_its_preset_reproduces_the_trajectory(se
     assert main(["replay", str(path), "--preset", "sc", "--out", str(out), "-q"]) == 0
     replayed = pl.read_csv(out).to_numpy()
     assert len(replayed) == recorded.height
+    # One tick function for the loop and every replay: equal by construction, every
+    # column, to the last bit (the columns that may be NaN compared as NaN).
     worst = {}
-    for c in ("x_b", "q_u1", "q_u2", "q_l1", "q_l2", "dq_cmd_u1", "dq_cmd_u2", "defl_meas"):
-        a = recorded[c].to_numpy()
+    for c in LOG_COLUMNS:
+        a = recorded[c].to_numpy().astype(float)
         b = replayed[:, LOG_COLUMNS.index(c)]
+        np.testing.assert_array_equal(a, b, err_msg=c)
         worst[c] = float(np.max(np.abs(a - b)))
-        assert worst[c] <= 1e-9, (c, worst[c])
     assert np.ptp(recorded["q_u2"].to_numpy()) > 0.1  # the arm really moved
     report("recording_replay_reproduction", worst)
 

@@ -121,9 +121,10 @@ def test_mcap_has_json_schemas_channels_and_one_state_message_per_tick(recorded,
 
 def test_the_input_taken_back_is_what_the_loop_applied(recorded, tmp_path):
     store, rec_id, rows = recorded
-    axes, buttons = applied_input(rows)
+    axes, buttons, halt = applied_input(rows)
     assert np.all(axes[:100] == 0) and np.all(buttons[:100] == 0)  # not armed yet
     assert np.all(axes[2000:2100] == 0)  # stale: the loop applied nothing
+    assert np.flatnonzero(halt).tolist() == list(range(2000, 2100))  # and zeroed at once
     assert axes[600, 1] == -0.8 and buttons[600, 4] == 1.0
     track = track_from_recording(store, rec_id)
     assert track.t[0] == 0.0 and track.duration == pytest.approx((N - 1) * 0.001)
@@ -135,6 +136,8 @@ def test_the_input_taken_back_is_what_the_loop_applied(recorded, tmp_path):
     np.testing.assert_array_equal(from_mcap.t, track.t)
     np.testing.assert_array_equal(from_mcap.axes, track.axes)
     np.testing.assert_array_equal(from_mcap.buttons, track.buttons)
+    np.testing.assert_array_equal(from_mcap.halt, track.halt)
+    assert track.halt.any()
 
 
 @pytest.mark.parametrize("content", [b"", b"not an mcap file at all", b"\x89MCAP0\r\n" + b"x" * 40])
