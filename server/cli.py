@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from server.errors import TrepError
+from server.errors import TrepError, problems
 
 log = logging.getLogger("trep")
 
@@ -30,13 +30,6 @@ def _progress_printer(label: str):
             print(f"{label}: {pct:3d}%", file=sys.stderr, flush=True)
 
     return show
-
-
-def _problems(exc) -> str:
-    """A pydantic ValidationError as 'field: what is wrong; ...'."""
-    return "; ".join(
-        f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
-    )
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -102,7 +95,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         settings = Settings(**given)
     except ValidationError as exc:
-        raise TrepError(f"bad configuration: {_problems(exc)}") from None
+        raise TrepError(f"bad configuration: {problems(exc)}") from None
     import uvicorn
 
     from server.console.app import create_app
@@ -145,7 +138,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     try:
         cfg = EmulatorConfig(**given)
     except ValidationError as exc:
-        raise TrepError(f"bad emulator option: {_problems(exc)}") from None
+        raise TrepError(f"bad emulator option: {problems(exc)}") from None
     try:
         box = IOBoxEmulator(cfg)
     except ValueError as exc:

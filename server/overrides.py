@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from server.errors import ConfigError
+from server.errors import ConfigError, problems
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -52,7 +52,4 @@ def apply_overrides(config: M, overrides: Iterable[str]) -> M:
     try:
         return type(config).model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
-        )
-        raise ConfigError(f"invalid setting: {problems}") from None
+        raise ConfigError(f"invalid setting: {problems(exc, whole='modes')}") from None

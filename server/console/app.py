@@ -20,6 +20,7 @@ from server.console.auth import Guard
 from server.console.routers import api, recordings, view, ws
 from server.console.settings import Settings
 from server.console.state import Console
+from server.errors import error_list
 
 log = logging.getLogger(__name__)
 
@@ -73,11 +74,7 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
     async def bad_request(request: Request, exc: RequestValidationError) -> JSONResponse:
         # FastAPI's own handler echoes the input, and fails (500) on a body that is
         # not UTF-8; say what is wrong and where, never repeat the input.
-        detail = [
-            {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-            for e in exc.errors()[:10]
-        ]
-        return JSONResponse({"detail": detail}, status_code=422)
+        return JSONResponse({"detail": error_list(exc, most=10)}, status_code=422)
 
     app.include_router(api.router)
     app.include_router(recordings.router)

@@ -1,9 +1,17 @@
-"""Typed websocket messages (SPEC §5, §6).  The browser's side is web/js/socket.js;
-keep the two in step (the browser tests exercise every message type)."""
+"""Every websocket message of the console, both ways, in one module (SPEC §5, §6).
+
+The page's side (web/js/main.js) follows `docs/protocol.md`, which is written from
+these classes; keep the three in step.  The browser tests exercise every type.
+
+Page → server: `input` (the pad, every animation frame), `estop`, `reset`, `take`.
+Server → page: `hello` (once, on connect), `telemetry` (telemetry_hz, latest value
+wins), `lease` (your control was taken), `error` (a message was refused).
+Floats that are not finite (a hardware plant has no true `dx_b`) go out as null.
+"""
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -11,6 +19,8 @@ from server.signals import N_AXES, N_BUTTONS
 
 Axis = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
 Button = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+
+# -- page → server -------------------------------------------------------------------
 
 
 class InputMsg(BaseModel):
@@ -36,3 +46,79 @@ class CommandMsg(BaseModel):
 
 class ClientMsg(BaseModel):
     msg: Annotated[InputMsg | CommandMsg, Field(discriminator="type")]
+
+
+# -- server → page -------------------------------------------------------------------
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="null")
+
+
+class HelloMsg(_Out):
+    type: Literal["hello"] = "hello"
+    you: int  # this page's id (pages are told apart by it)
+    columns: list[str]  # the §8.2 names, in order
+    viser_port: int
+    viser_path: str | None  # with a token the page may be remote: the view is relayed here
+    auth: bool
+    plant: str
+    modes: dict[str, Any]  # as GET /api/modes
+    staleness_ms: float
+
+
+class LeaseStatus(_Out):
+    holder: int | None  # the page that drives, if any
+    since: float | None  # UNIX time the holder took it
+    previous: int | None
+
+
+class LeaseMsg(_Out):
+    """To a page whose control was just taken by another."""
+
+    type: Literal["lease"] = "lease"
+    event: Literal["taken"] = "taken"
+    by: int
+    at: float | None
+
+
+class RecordingStatus(_Out):
+    recording: str | None  # id of the recording being written
+    name: str | None
+    ticks: int
+    duration_s: float
+    lost_ticks: int
+    lag_ms: float
+    max_lag_ms: float
+    error: str | None
+    folder: str
+
+
+class ReplayStatus(_Out):
+    recording: str
+    preset: str
+    state: Literal["playing", "paused", "done", "stopped"]
+    position_s: float
+    duration_s: float
+    progress: float
+
+
+class TelemetryMsg(_Out):
+    """The loop's latest state by §8.2 name, its status (STATUS_FIELDS of
+    control/exchange.py plus running, stopped, process_alive) and the console's."""
+
+    type: Literal["telemetry"] = "telemetry"
+    state: dict[str, float | None] | None  # None before the first tick / when down
+    status: dict[str, float | bool | str | None]
+    driver: int | None = None
+    lease: LeaseStatus | None = None
+    clients: int = 0
+    recording: RecordingStatus
+    replay: ReplayStatus | None
+    t_server: float | None = None  # UNIX time
+    you: int = 0  # set per page
+
+
+class ErrorMsg(_Out):
+    type: Literal["error"] = "error"
+    message: str

@@ -14,12 +14,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import viser
 
-from server.control.model import ArmParams
+from server.console.messages import TelemetryMsg
+from server.control.model import ArmParams, arm_kin, elbow
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ class Scene:
         self,
         host: str,
         port: int,
-        source: Callable[[], dict[str, Any] | None],
+        source: Callable[[], TelemetryMsg | None],
         rate_hz: float = 30.0,
     ) -> None:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
@@ -100,9 +100,9 @@ class Scene:
         while not self._stop.is_set():
             next_t += self.period
             try:
-                snap = self.source()
-                if snap and snap.get("state"):
-                    self.draw(snap["state"])
+                msg = self.source()
+                if msg is not None and msg.state:
+                    self.draw(msg.state)
                     self.frames += 1
             except Exception:  # the view must never take the server down
                 log.exception("3D view update failed")
@@ -116,28 +116,17 @@ class Scene:
             self.label.text = f"deflection ×{self.magnification:g}"
             for arm, z in LAYER.items():
                 q1, q2 = s[f"q_{arm}1"], s[f"q_{arm}2"]
+                kin = arm_kin(P, q1, q2)
                 base = np.array([xb, 0.0, z])
-                elbow = base + np.array([P.l1 * math.cos(q1), P.l1 * math.sin(q1), 0.0])
-                tip = elbow + np.array([P.l2 * math.cos(q1 + q2), P.l2 * math.sin(q1 + q2), 0.0])
+                elbow_ = base + np.array([*elbow(P, q1), 0.0])
+                tip = base + np.array([kin.x, kin.y, 0.0])
                 near = 1.0 - min(abs(s[f"det_j_{arm}"]) / (P.l1 * P.l2), 1.0) ** 0.5
                 colour = tuple(int(c) for c in FAR + near * (NEAR - FAR))
-                for k, (a, b) in ((1, (base, elbow)), (2, (elbow, tip))):
+                for k, (a, b) in ((1, (base, elbow_)), (2, (elbow_, tip))):
                     _place(self.links[(arm, k)], a, b)
                     self.links[(arm, k)].color = colour
                 cmd = np.array([s[f"cmd_{arm}_x"], s[f"cmd_{arm}_y"], 0.0]) * ARROW_S
-                d1, d2 = s[f"dq_{arm}1"], s[f"dq_{arm}2"]
-                s1, s12 = math.sin(q1), math.sin(q1 + q2)
-                c1, c12 = math.cos(q1), math.cos(q1 + q2)
-                act = (
-                    np.array(
-                        [
-                            (-P.l1 * s1 - P.l2 * s12) * d1 - P.l2 * s12 * d2,
-                            (P.l1 * c1 + P.l2 * c12) * d1 + P.l2 * c12 * d2,
-                            0.0,
-                        ]
-                    )
-                    * ARROW_S
-                )
+                act = np.array([*kin.j_mul(s[f"dq_{arm}1"], s[f"dq_{arm}2"]), 0.0]) * ARROW_S
                 _place(self.arrows[(arm, "commanded")], tip, tip + cmd)
                 _place(self.arrows[(arm, "actual")], tip, tip + act)
                 trail = self.trails[arm]

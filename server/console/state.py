@@ -16,10 +16,19 @@ from typing import Any
 from fastapi import WebSocket
 
 from server.console.lease import Lease
+from server.console.messages import (
+    CommandMsg,
+    HelloMsg,
+    InputMsg,
+    LeaseMsg,
+    LeaseStatus,
+    TelemetryMsg,
+)
 from server.console.player import Player
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
 from server.control.controller import ControlConfig
+from server.control.gamepad import map_input
 from server.control.loop import LoopParams
 from server.control.modes import PRESETS, preset
 from server.errors import ConfigError
@@ -29,6 +38,7 @@ from server.plant.sim import SimConfig
 from server.recording.export import track_from_recording
 from server.recording.store import RecordingStore
 from server.recording.writer import Recorder
+from server.signals import N_AXES, N_BUTTONS, STATE_COLUMNS
 
 log = logging.getLogger(__name__)
 
@@ -176,6 +186,25 @@ class Console:
             return "ignore"
         return self.lease.offer(c.id, live, deadman)
 
+    def page_input(self, c: Client, msg: InputMsg) -> None:
+        """A page's pad: to the loop if this page drives (SPEC §10: one operator)."""
+        live = msg.source != "none"
+        deadman = map_input(self.config.input, msg.axes, msg.buttons).deadman
+        verdict = self.offer_input(c, live, deadman)
+        if verdict == "drive":
+            self.control.send_input(msg.seq, msg.t, msg.axes, msg.buttons, live)
+            self.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)
+        elif verdict == "neutral":  # a new holder with the deadman held: not yet
+            self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
+
+    async def page_command(self, c: Client, msg: CommandMsg) -> None:
+        if msg.type == "estop":  # any page may stop the arms
+            self.estop(f"page {c.id}")
+        elif msg.type == "take":
+            await self.take_control(c)
+        else:
+            self.reset(f"page {c.id}")
+
     async def take_control(self, c: Client) -> None:
         """An explicit take-over: the arm is stopped first; the holder is told."""
         if self.player is not None and self.player.active:
@@ -184,9 +213,9 @@ class Console:
         self.control.release_input()
         self.recorder.event("lease", holder=c.id, taken_from=old)
         if old is not None and old in self.clients:
-            msg = {"type": "lease", "event": "taken", "by": c.id, "at": self.lease.since}
+            msg = LeaseMsg(by=c.id, at=self.lease.since)
             with contextlib.suppress(Exception):
-                await self.clients[old].ws.send_text(json.dumps(msg))
+                await self.clients[old].ws.send_text(msg.model_dump_json())
         log.info("page %d took control%s", c.id, f" from page {old}" if old else "")
 
     def _expire_lease(self) -> None:
@@ -196,20 +225,35 @@ class Console:
             log.info("page %d sent no input for %.0f ms: lease freed", old,
                      self.settings.staleness_ms)  # fmt: skip
 
-    def telemetry(self, snap: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    def telemetry(self, snap: dict[str, Any] | None = None) -> TelemetryMsg | None:
         """The telemetry message of a loop snapshot (the latest one if none is given)."""
         snap = self.control.snapshot() if snap is None else snap
         if snap is None:
             return None
         snap = _finite(snap)
         snap["status"]["process_alive"] = self.control.process_alive()
-        snap["type"] = "telemetry"
-        snap["driver"] = self.driver
-        snap["lease"] = self.lease.status()
-        snap["clients"] = len(self.clients)
-        snap.update(self._sessions())
-        snap["t_server"] = time.time()
-        return snap
+        return TelemetryMsg(
+            state=snap["state"],
+            status=snap["status"],
+            driver=self.driver,
+            lease=LeaseStatus(**self.lease.status()),
+            clients=len(self.clients),
+            t_server=time.time(),
+            **self._sessions(),
+        )
+
+    def hello(self, c: Client) -> HelloMsg:
+        s = self.settings
+        return HelloMsg(
+            you=c.id,
+            columns=list(STATE_COLUMNS),
+            viser_port=s.viser_port,
+            viser_path="/viser/" if s.token else None,
+            auth=s.token is not None,
+            plant=s.plant,
+            modes=self.modes(),
+            staleness_ms=s.staleness_ms,
+        )
 
     async def broadcast(self) -> None:
         """Latest telemetry to every page at telemetry_hz; a slow page skips values."""
@@ -245,13 +289,9 @@ class Console:
     def _publish(self, snap: dict[str, Any] | None) -> None:
         msg = self.telemetry(snap)
         if msg is None:
-            msg = {
-                "type": "telemetry",
-                "state": None,
-                "status": {"running": False, "process_alive": self.control.process_alive()},
-                **self._sessions(),
-            }
+            status = {"running": False, "process_alive": self.control.process_alive()}
+            msg = TelemetryMsg(state=None, status=status, **self._sessions())
         for c in list(self.clients.values()):
-            msg["you"] = c.id
-            c.latest = json.dumps(msg)
+            msg.you = c.id
+            c.latest = msg.model_dump_json()
             c.wake.set()

@@ -162,5 +162,10 @@ def arm_kin(p: ArmParams, q1: float, q2: float) -> ArmKin:
     )
 
 
+def elbow(p: ArmParams, q1: float) -> tuple[float, float]:
+    """The elbow relative to the shoulder (for drawing; the tip is `arm_kin`'s x, y)."""
+    return p.l1 * math.cos(q1), p.l1 * math.sin(q1)
+
+
 def sgn(x: float) -> int:
     return (x > 0.0) - (x < 0.0)

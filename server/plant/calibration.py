@@ -10,7 +10,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from server.errors import PlantError
+from server.errors import PlantError, problems
 from server.plant.base import HOME
 from server.plant.protocol import ADC_MAX, DAC_MAX
 
@@ -113,10 +113,7 @@ def load_calibration(path: Path = DEFAULT_CALIBRATION) -> Calibration:
     try:
         cal = Calibration.model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or 'file'}: {e['msg']}" for e in exc.errors()
-        )
-        raise PlantError(f"calibration file {path}: {problems}") from None
+        raise PlantError(f"calibration file {path}: {problems(exc, whole='file')}") from None
     for k in cal.encoders.counts_per_rad:
         if not math.isfinite(k):  # pragma: no cover - pydantic refuses these already
             raise PlantError(f"calibration file {path}: encoders.counts_per_rad must be finite")

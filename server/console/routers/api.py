@@ -58,12 +58,12 @@ def health(console: ConsoleDep) -> dict[str, Any]:
 @router.get("/state")
 def state(console: ConsoleDep) -> dict[str, Any]:
     """Latest telemetry: the SPEC §8.2 names at the top level, loop status under 'status'."""
-    snap = console.telemetry()
-    if snap is None:
+    msg = console.telemetry()
+    if msg is None or msg.state is None:
         raise HTTPException(
             503, "the control process has not produced a state yet; check /api/health"
         )
-    return {**snap["state"], "status": snap["status"]}
+    return {**msg.state, "status": msg.status}
 
 
 @router.get("/columns")

@@ -10,9 +10,9 @@ import time
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from server.console.messages import ClientMsg, CommandMsg, InputMsg
+from server.console.messages import ClientMsg, CommandMsg, ErrorMsg, InputMsg
 from server.console.state import Client, Console
-from server.signals import STATE_COLUMNS
+from server.errors import problems
 
 router = APIRouter()
 
@@ -31,74 +31,21 @@ async def _sender(c: Client) -> None:
 
 @router.websocket("/ws")
 async def operator_socket(ws: WebSocket) -> None:
+    """Transport only: frames in, checked and parsed; what they do is the console's."""
     console: Console = ws.app.state.console
     await ws.accept()
     c = console.join(ws)
-    await ws.send_text(
-        json.dumps(
-            {
-                "type": "hello",
-                "you": c.id,
-                "columns": list(STATE_COLUMNS),
-                "viser_port": console.settings.viser_port,
-                # With a token the page may be remote: it gets the view relayed.
-                "viser_path": "/viser/" if console.settings.token else None,
-                "auth": console.settings.token is not None,
-                "plant": console.settings.plant,
-                "modes": console.modes(),
-                "staleness_ms": console.settings.staleness_ms,
-            }
-        )
-    )
+    await ws.send_text(console.hello(c).model_dump_json())
     sender = asyncio.create_task(_sender(c))
     try:
         while True:
-            text = await ws.receive_text()
-            if len(text) > console.settings.max_message_bytes:
-                await ws.close(code=1009, reason="message too large")
+            msg = await _receive(ws, c, console.settings.max_message_bytes)
+            if msg is _CLOSED:
                 return
-            now = time.monotonic()
-            if now - c.window_start >= 1.0:
-                c.window_start, c.window_count = now, 0
-            c.window_count += 1
-            if c.window_count > MAX_RATE:
-                # Flood: dropped (the last in-rate input still holds, and goes stale).
-                if c.window_count > FLOOD_CLOSE * MAX_RATE:
-                    await ws.close(code=1008, reason="message flood")
-                    return
-                if c.window_count == MAX_RATE + 1:
-                    await _error(
-                        ws,
-                        f"rate limit: at most {MAX_RATE} messages per second; the extra "
-                        "ones are dropped",
-                    )
-                continue
-            try:
-                msg = ClientMsg.model_validate({"msg": json.loads(text)}).msg
-            except (ValueError, ValidationError) as exc:
-                c.errors += 1
-                await _error(ws, _short(exc))
-                if c.errors >= MAX_ERRORS:
-                    await ws.close(code=1008, reason="too many invalid messages")
-                    return
-                continue
             if isinstance(msg, InputMsg):
-                deadman = msg.buttons[console.config.input.deadman_button] >= 0.5
-                verdict = console.offer_input(c, msg.source != "none", deadman)
-                if verdict == "drive":
-                    console.control.send_input(
-                        msg.seq, msg.t, msg.axes, msg.buttons, msg.source != "none"
-                    )
-                    console.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)
-                elif verdict == "neutral":  # a new holder with the deadman held: not yet
-                    console.control.send_input(msg.seq, msg.t, [0.0] * 4, [0.0] * 17, True)
-            elif isinstance(msg, CommandMsg):
-                if msg.type == "estop":  # any page may stop the arms
-                    console.estop(f"page {c.id}")
-                elif msg.type == "take":
-                    await console.take_control(c)
-                else:
-                    console.reset(f"page {c.id}")
+                console.page_input(c, msg)
+            elif msg is not None:
+                await console.page_command(c, msg)
     except WebSocketDisconnect:
         pass
     finally:
@@ -108,13 +55,47 @@ async def operator_socket(ws: WebSocket) -> None:
         console.leave(c)
 
 
+_CLOSED = object()  # _receive closed the socket
+
+
+async def _receive(ws: WebSocket, c: Client, max_bytes: int) -> InputMsg | CommandMsg | object:
+    """The next valid message; None for one that was dropped or refused (the page is
+    told why); _CLOSED when the page went too far and its socket was closed."""
+    text = await ws.receive_text()
+    if len(text) > max_bytes:
+        await ws.close(code=1009, reason="message too large")
+        return _CLOSED
+    now = time.monotonic()
+    if now - c.window_start >= 1.0:
+        c.window_start, c.window_count = now, 0
+    c.window_count += 1
+    if c.window_count > MAX_RATE:
+        # Flood: dropped (the last in-rate input still holds, and goes stale).
+        if c.window_count > FLOOD_CLOSE * MAX_RATE:
+            await ws.close(code=1008, reason="message flood")
+            return _CLOSED
+        if c.window_count == MAX_RATE + 1:
+            await _error(
+                ws,
+                f"rate limit: at most {MAX_RATE} messages per second; the extra ones are dropped",
+            )
+        return None
+    try:
+        return ClientMsg.model_validate({"msg": json.loads(text)}).msg
+    except (ValueError, ValidationError) as exc:
+        c.errors += 1
+        await _error(ws, _short(exc))
+        if c.errors >= MAX_ERRORS:
+            await ws.close(code=1008, reason="too many invalid messages")
+            return _CLOSED
+        return None
+
+
 async def _error(ws: WebSocket, message: str) -> None:
-    await ws.send_text(json.dumps({"type": "error", "message": message}))
+    await ws.send_text(ErrorMsg(message=message).model_dump_json())
 
 
 def _short(exc: Exception) -> str:
     if isinstance(exc, ValidationError):
-        return "; ".join(
-            f"{'.'.join(str(p) for p in e['loc'][1:])}: {e['msg']}" for e in exc.errors()[:5]
-        )
+        return problems(exc, drop=1, most=5, whole="message")  # drop: ClientMsg's 'msg'
     return f"not JSON: {exc}"
