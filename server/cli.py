@@ -35,13 +35,14 @@ def _progress_printer(label: str):
 def cmd_replay(args: argparse.Namespace) -> int:
     from server.control.modelcheck import check_model
     from server.inputfile import read_input_csv
-    from server.tools.replay import make_config, run_replay, write_state_csv
+    from server.recording.as_csv import write_state_csv
+    from server.tools.replay import make_config, run_replay
 
     cfg = make_config(args.preset, args.set or [])
     check_model(cfg.sim.model_path)
     inp = Path(args.input)
     if inp.suffix.lower() == ".mcap":
-        from server.recording.export import track_from_mcap
+        from server.recording.track import track_from_mcap
 
         track, dt = track_from_mcap(inp)
         if abs(dt - cfg.sim.control_dt) > 1e-9:

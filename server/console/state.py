@@ -35,8 +35,8 @@ from server.errors import ConfigError
 from server.overrides import apply_overrides
 from server.plant.base import FAULT_NAMES
 from server.plant.sim import SimConfig
-from server.recording.export import track_from_recording
 from server.recording.store import RecordingStore
+from server.recording.track import track_from_recording
 from server.recording.writer import Recorder
 from server.signals import N_AXES, N_BUTTONS, STATE_COLUMNS
 

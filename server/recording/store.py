@@ -12,16 +12,29 @@ import json
 import os
 import re
 import shutil
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
-from server.control.exchange import RING_ROW
+import numpy as np
+from numpy.typing import NDArray
+
+from server.control.exchange import RING_FIELDS, RING_ROW
 from server.errors import TrepError
+from server.signals import LOG_COLUMNS
 
 ID_RE = re.compile(r"^[0-9]{8}-[0-9]{6}-[0-9a-f]{4}$")
 NAME_MAX = 120
 ROW_BYTES = 8 * RING_ROW
+# A row of ticks.f64: the §8.2 log row, then the input the loop applied (RING_FIELDS).
+NL = len(LOG_COLUMNS)
+I_SEQ, I_STALE, I_ARMED, I_CONN = (
+    NL + RING_FIELDS.index(k) for k in ("input_seq", "stale", "armed", "connected")
+)
+I_AXES = NL + RING_FIELDS.index("ax0")
+I_BUTTONS = NL + RING_FIELDS.index("b0")
 
 
 class RecordingError(TrepError):
@@ -186,3 +199,38 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+# -- reading a recording's files, in pieces ------------------------------------------
+
+BATCH = 20_000  # ticks per piece (20 s at 1 kHz; ~15 MB of floats)
+
+
+def iter_ticks(path: Path, batch: int = BATCH) -> Iterator[tuple[int, NDArray[np.float64]]]:
+    """(first tick index, rows) in pieces; a torn last row (a crash mid-write) is dropped."""
+    n = path.stat().st_size // ROW_BYTES if path.exists() else 0
+    if n == 0:
+        return
+    mm = np.memmap(path, dtype=np.float64, mode="r", shape=(n, RING_ROW))
+    for k in range(0, n, batch):
+        yield k, np.array(mm[k : k + batch])
+
+
+def read_events(path: Path) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    if not path.exists():
+        return out
+    with path.open(encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            try:
+                ev = json.loads(line)
+            except ValueError:
+                continue  # a torn last line after a crash
+            if isinstance(ev, dict) and "type" in ev:
+                out.append(ev)
+    return out
+
+
+def session_time(rows: NDArray[np.float64], k0: int, dt: float) -> NDArray[np.float64]:
+    """SPEC §8.2: t is seconds since session start (the plant's clock restarts on reset)."""
+    return (k0 + np.arange(len(rows))) * dt

@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import tempfile
 from collections.abc import Callable, Iterable
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,11 +19,9 @@ from server.control.controller import ControlConfig, Controller
 from server.control.gamepad import NEUTRAL, map_input
 from server.control.modes import preset
 from server.control.tick import N_COLUMNS, tick
-from server.errors import TrepError
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig, SimPlant
-from server.signals import INT_COLUMNS, LOG_COLUMNS
 
 log = logging.getLogger(__name__)
 
@@ -82,29 +77,3 @@ def run_replay(
     if progress is not None:
         progress(n, n)
     return out_log
-
-
-def write_state_csv(path: Path, data: NDArray[np.float64]) -> None:
-    """Atomically write a §8.2 state log: the target appears only when complete."""
-    import polars as pl  # fast, lossless float formatting; imported only when writing
-
-    cols = {}
-    for i, name in enumerate(LOG_COLUMNS):
-        col = data[:, i]
-        cols[name] = col.astype(np.int64) if name in INT_COLUMNS else col
-    frame = pl.DataFrame(cols)
-    path = path.resolve()
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    except OSError as exc:
-        raise TrepError(f"cannot write to {path.parent}: {exc.strerror}") from None
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a log is an ordinary file
-        with os.fdopen(fd, "wb") as fh:
-            frame.write_csv(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -12,14 +12,10 @@ from mcap.reader import make_reader
 
 from server.control.exchange import RING_FIELDS, RING_ROW, Exchange
 from server.errors import InputFileError
-from server.recording.export import (
-    applied_input,
-    csv_chunks,
-    mcap_chunks,
-    track_from_mcap,
-    track_from_recording,
-)
+from server.recording.as_csv import csv_chunks
+from server.recording.as_mcap import mcap_chunks
 from server.recording.store import RecordingStore
+from server.recording.track import applied_input, track_from_mcap, track_from_recording
 from server.recording.writer import Recorder
 from server.signals import INT_COLUMNS, LOG_COLUMNS, N_AXES, N_BUTTONS
 
@@ -149,7 +145,7 @@ def test_a_bad_mcap_is_a_clear_error(tmp_path, content):
 
 
 def test_a_hardware_tick_without_truth_is_valid_json_with_nulls():
-    from server.recording.export import _state_json
+    from server.recording.as_mcap import _state_json
 
     row = [0.25] * RING_ROW
     row[LOG_COLUMNS.index("dx_b")] = float("nan")  # a hardware plant has no true base speed

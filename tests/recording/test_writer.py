@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from server.control.exchange import RING_ROW, RING_SLOTS, Exchange
-from server.recording.export import iter_ticks, read_events
-from server.recording.store import RecordingStore
+from server.recording.store import RecordingStore, iter_ticks, read_events
 from server.recording.writer import Recorder
 
 

@@ -15,7 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.console.routers.deps import ConsoleDep
 from server.console.state import Console
 from server.errors import ConfigError, InputFileError
-from server.recording.export import csv_chunks, mcap_chunks
+from server.recording.as_csv import csv_chunks
+from server.recording.as_mcap import mcap_chunks
 from server.recording.store import (
     NAME_MAX,
     RecordingBusyError,

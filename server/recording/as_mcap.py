@@ -1,0 +1,209 @@
+"""A recording as MCAP (JSON-schema channels, so Foxglove plots it), made on the fly
+and streamed in pieces: memory stays bounded whatever the length."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterator
+from typing import Any
+
+from server.recording.store import (
+    I_ARMED,
+    I_AXES,
+    I_BUTTONS,
+    I_CONN,
+    I_SEQ,
+    I_STALE,
+    NL,
+    Meta,
+    RecordingStore,
+    iter_ticks,
+    read_events,
+)
+from server.signals import INT_COLUMNS, LOG_COLUMNS, N_AXES, N_BUTTONS
+
+TOPIC_STATE, TOPIC_INPUT, TOPIC_MODES, TOPIC_EVENTS = "/state", "/input", "/modes", "/events"
+
+
+class _Pipe:
+    """The file the MCAP writer writes to; what it wrote is taken out piece by piece."""
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = []
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        self._parts.append(bytes(data))
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def take(self) -> bytes:
+        out = b"".join(self._parts)
+        self._parts.clear()
+        return out
+
+
+def _num(title: str) -> dict[str, Any]:
+    return {"type": "number", "title": title}
+
+
+STATE_SCHEMA = {
+    "title": "trep.State",
+    "description": "One control tick: the SPEC §8.2 columns (SI units) and the operator "
+    "input the loop applied on that tick.",
+    "type": "object",
+    "properties": {
+        **{c: _num(c) for c in LOG_COLUMNS},
+        "input": {
+            "type": "object",
+            "properties": {
+                "seq": _num("sequence number of the input in use"),
+                "stale": {"type": "boolean"},
+                "armed": {"type": "boolean"},
+                "connected": {"type": "boolean"},
+                "axes": {"type": "array", "items": {"type": "number"}},
+                "buttons": {"type": "array", "items": {"type": "number"}},
+            },
+        },
+    },
+}
+INPUT_SCHEMA = {
+    "title": "trep.Input",
+    "description": "Operator input as the server received it from the driving page.",
+    "type": "object",
+    "properties": {
+        "seq": {"type": "integer"},
+        "t_browser_ms": _num("browser performance.now() when sent"),
+        "t_wall": _num("server wall clock on receipt, s"),
+        "tick": {"type": "integer"},
+        "client": {"type": "integer"},
+        "source": {"type": "string"},
+        "axes": {"type": "array", "items": {"type": "number"}},
+        "buttons": {"type": "array", "items": {"type": "number"}},
+    },
+}
+MODES_SCHEMA = {
+    "title": "trep.Modes",
+    "description": "The controller configuration in force from this time on.",
+    "type": "object",
+    "properties": {"preset": {"type": ["string", "null"]}, "config": {"type": "object"}},
+}
+EVENT_SCHEMA = {
+    "title": "trep.Event",
+    "description": "Session start/stop, e-stop, reset, faults, replays.",
+    "type": "object",
+    "properties": {"type": {"type": "string"}, "t_wall": {"type": "number"}},
+}
+
+
+def _state_template() -> str:
+    """One JSON object per tick by %-formatting: ~5x faster than json.dumps per row."""
+    parts = [f'"{c}":%d' if c in INT_COLUMNS else f'"{c}":%r' for c in LOG_COLUMNS]
+    ax = ",".join(["%r"] * N_AXES)
+    bt = ",".join(["%r"] * N_BUTTONS)
+    return (
+        "{" + ",".join(parts) + ',"input":{"seq":%d,"stale":%s,"armed":%s,"connected":%s,'
+        f'"axes":[{ax}],"buttons":[{bt}]' + "}}"
+    )
+
+
+_TEMPLATE = _state_template()
+_NONFINITE = re.compile(r"(?<=[:,\[])-?(?:nan|inf)(?=[,}\]])")
+_BOOL = ("false", "true")
+
+
+def _state_json(row: list[float]) -> bytes:
+    vals = (
+        *row[:NL],
+        row[I_SEQ],
+        _BOOL[row[I_STALE] != 0],
+        _BOOL[row[I_ARMED] != 0],
+        _BOOL[row[I_CONN] != 0],
+        *row[I_AXES : I_AXES + N_AXES],
+        *row[I_BUTTONS : I_BUTTONS + N_BUTTONS],
+    )
+    text = _TEMPLATE % vals
+    if "nan" in text or "inf" in text:  # JSON has no NaN/∞ (a hardware plant has no truth)
+        text = _NONFINITE.sub("null", text)
+    return text.encode()
+
+
+def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
+    from mcap.writer import CompressionType, Writer
+
+    meta = store.meta(rec_id)
+    events = read_events(store.file(rec_id, "events.jsonl"))
+    t0_ns = _start_ns(meta)
+    pipe = _Pipe()
+    w = Writer(pipe, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+    w.start(profile="", library="trep-console")
+    ch = {}
+    for topic, schema in (
+        (TOPIC_STATE, STATE_SCHEMA),
+        (TOPIC_INPUT, INPUT_SCHEMA),
+        (TOPIC_MODES, MODES_SCHEMA),
+        (TOPIC_EVENTS, EVENT_SCHEMA),
+    ):
+        sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+        ch[topic] = w.register_channel(topic, "json", sid)
+    w.add_metadata("recording", {k: str(v) for k, v in meta.__dict__.items()})
+
+    dt_ns = round(meta.control_dt * 1e9)
+    ev_i = 0
+    seq = 0
+
+    def add_events_until(t_ns: int | None) -> None:
+        nonlocal ev_i, seq
+        while ev_i < len(events):
+            ev = events[ev_i]
+            ev_ns = _event_ns(ev, t0_ns, dt_ns)
+            if t_ns is not None and ev_ns > t_ns:
+                return
+            topic, body = _event_message(ev)
+            seq += 1
+            w.add_message(ch[topic], ev_ns, json.dumps(body).encode(), ev_ns, seq)
+            ev_i += 1
+
+    for k0, rows in iter_ticks(store.file(rec_id, "ticks.f64")):
+        for j, row in enumerate(rows.tolist()):
+            k = k0 + j
+            t_ns = t0_ns + k * dt_ns
+            row[0] = k * meta.control_dt  # session time (the plant's clock restarts on reset)
+            add_events_until(t_ns)
+            w.add_message(ch[TOPIC_STATE], t_ns, _state_json(row), t_ns, k)
+        yield pipe.take()
+    add_events_until(None)
+    w.finish()
+    yield pipe.take()
+
+
+def _start_ns(meta: Meta) -> int:
+    from datetime import datetime
+
+    return round(datetime.fromisoformat(meta.started).timestamp() * 1e9)
+
+
+def _event_ns(ev: dict[str, Any], t0_ns: int, dt_ns: int) -> int:
+    """An event is placed at the loop tick it was stamped with (same clock as /state)."""
+    tick = ev.get("tick")
+    if isinstance(tick, int | float) and math.isfinite(tick) and tick >= 0:
+        return t0_ns + int(tick) * dt_ns
+    t = ev.get("t_wall")
+    return round(t * 1e9) if isinstance(t, int | float) and math.isfinite(t) else t0_ns
+
+
+def _event_message(ev: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    kind = ev.get("type")
+    if kind == "input":
+        return TOPIC_INPUT, {k: v for k, v in ev.items() if k != "type"}
+    if kind in ("modes", "start"):
+        return TOPIC_MODES, {"preset": ev.get("preset"), "config": ev.get("config")}
+    return TOPIC_EVENTS, ev
