@@ -221,11 +221,20 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from server.control.modes import PRESET_HELP
-
     p = argparse.ArgumentParser(prog="trep", description="TREP operator console")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True)
+    _add_replay(sub)
+    _add_serve(sub)
+    _add_emulator(sub)
+    _add_bench(sub)
+    _add_soak(sub)
+    _add_experiments(sub)
+    return p
+
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    from server.control.modes import PRESET_HELP
 
     r = sub.add_parser(
         "replay",
@@ -252,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     r.set_defaults(func=cmd_replay)
 
+
+def _add_serve(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser(
         "serve",
         help="run the operator console",
@@ -270,6 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preset", help="preset at start (default sc)")
     s.set_defaults(func=cmd_serve)
 
+
+def _add_emulator(sub: argparse._SubParsersAction) -> None:
     m = sub.add_parser(
         "emulator",
         help="play the testbed's I/O box (the sim behind the UDP protocol)",
@@ -285,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--seed", type=int, default=0, help="seed of the loss and sensor noise")
     m.set_defaults(func=cmd_emulator)
 
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
     b = sub.add_parser(
         "bench",
         help="measure the SPEC §9 figures on this machine",
@@ -296,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--replay-minutes", type=float, default=1.0, help="replay input length")
     b.set_defaults(func=cmd_bench)
 
+
+def _add_soak(sub: argparse._SubParsersAction) -> None:
     k = sub.add_parser(
         "soak",
         help="run a live console under load for a while, then check it held up",
@@ -308,6 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--json", action="store_true", help="print one JSON object")
     k.set_defaults(func=cmd_soak)
 
+
+def _add_experiments(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser(
         "experiments",
         help="reproduce the paper's experiments headless",
@@ -318,7 +337,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
     e.set_defaults(func=cmd_experiments)
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:

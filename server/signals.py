@@ -3,7 +3,6 @@
 These names are a stable interface: other tools read them.  Append, never rename.
 """
 
-ARMS = ("u", "l")
 JOINTS = ("u1", "u2", "l1", "l2")
 
 # SPEC §8.2, in this order; more columns may follow them.

@@ -27,7 +27,10 @@ log = logging.getLogger(__name__)
 WEB = Path(__file__).resolve().parents[2] / "web"
 
 
-def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
+def _lifespan(settings: Settings, scene: bool):
+    """Start-up and shut-down of one console: recorder, control process (started and
+    seen ticking before the server answers), 3D view, telemetry."""
+
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         console = Console(settings)
@@ -62,10 +65,14 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
             console.control.close()
             console.recorder.close()
 
+    return lifespan
+
+
+def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
     app = FastAPI(
         title="TREP operator console",
         version="0.1.0",
-        lifespan=lifespan,
+        lifespan=_lifespan(settings, scene),
         docs_url=None,
         redoc_url=None,
     )

@@ -13,6 +13,3 @@ class ArmOutput(NamedTuple):
     latched: bool  # SC: the sign is being held for the current command
     mismatch: bool  # SC: latched sign differs from sgn(det J): tip moves against the command
     stalled: bool  # commanded, but the method yields no joint motion here
-
-
-IDLE = ArmOutput(0.0, 0.0, 0.0, 1, False, False, False)

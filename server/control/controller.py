@@ -153,12 +153,60 @@ class Controller:
             sing = sing or pinv_row(kin, self.cfg.rns.h_min).singular
         return out._replace(dq1=d1, dq2=d2), suppress, sing
 
+    def _upper(
+        self, kin: ArmKin, v: tuple[float, float], live: bool, x: float, xd: float
+    ) -> tuple[ArmOutput, bool, bool]:
+        """The upper arm's command, whether it suppresses vibration, and whether it is
+        at its algorithmic singularity."""
+        mode = self.cfg.upper
+        if mode.role == "teleop":
+            return self._teleop(mode, self.u, kin, v, live, x, xd)
+        out = self._idle(mode, self.u, kin)
+        if mode.role == "suppress" and live:
+            d1, d2, sing = self._suppress(self.u, kin, x, xd)
+            return out._replace(dq1=d1, dq2=d2), True, sing
+        self.u.vs = OFF
+        return out, False, False
+
+    def _lower(
+        self,
+        kin: ArmKin,
+        kin_u: ArmKin,
+        out_u: ArmOutput,
+        q: tuple[float, ...],
+        v: tuple[float, float],
+        live: bool,
+        x: float,
+        xd: float,
+    ) -> tuple[ArmOutput, bool, bool]:
+        """The lower arm, which may follow the upper one (mirror, compensate)."""
+        mode = self.cfg.lower
+        if mode.role == "teleop":
+            return self._teleop(mode, self.l, kin, v, live, x, xd)
+        out = self._idle(mode, self.l, kin)
+        d1 = d2 = 0.0
+        vs = sing = False
+        if mode.role == "mirror":
+            d1, d2 = mirror(out_u.dq1, out_u.dq2)
+        elif mode.role == "compensate":
+            L_u = kin_u.hbm1 * out_u.dq1 + kin_u.hbm2 * out_u.dq2
+            d1, d2, sing = compensate(self.cfg.rns, kin, q[2], q[3], L_u, drift=live)
+        elif mode.role == "suppress" and live:
+            d1, d2, sing = self._suppress(self.l, kin, x, xd)
+            vs = True
+        if not vs:
+            self.l.vs = OFF
+        if d1 != 0.0 or d2 != 0.0:
+            out = out._replace(dq1=d1, dq2=d2)
+        return out, vs, sing
+
     # -- the tick ---------------------------------------------------------------------
 
     def step(
         self, q: tuple[float, ...], dq: tuple[float, ...], defl: float, cmd: OperatorCommand
     ) -> TickOutput:
-        cfg = self.cfg
+        """Measured joint angles and velocities (u1 u2 l1 l2), the gauge's deflection
+        and the operator's command in; the limited joint-velocity command out."""
         if cmd.estop:
             self.estop = True
         kin_u = arm_kin(self.arm, q[0], q[1])
@@ -167,46 +215,15 @@ class Controller:
                     + kin_l.hbm1 * dq[2] + kin_l.hbm2 * dq[3])  # fmt: skip
         x, xd = self.observer.update(defl, coupling)
         live = cmd.deadman and not self.estop
-        mu, ml = cfg.upper, cfg.lower
-        v_u = cmd.u if live and mu.role == "teleop" else _ZERO2
-        v_l = cmd.l if live and ml.role == "teleop" else _ZERO2
-
-        vs_u = vs_l = sing = False
-        if mu.role == "teleop":
-            out_u, vs_u, sing = self._teleop(mu, self.u, kin_u, v_u, live, x, xd)
-        else:
-            out_u = self._idle(mu, self.u, kin_u)
-            if mu.role == "suppress" and live:
-                d1, d2, sing = self._suppress(self.u, kin_u, x, xd)
-                out_u, vs_u = out_u._replace(dq1=d1, dq2=d2), True
-            else:
-                self.u.vs = OFF
-
-        if ml.role == "teleop":
-            out_l, vs_l, s = self._teleop(ml, self.l, kin_l, v_l, live, x, xd)
-            sing = sing or s
-        else:
-            out_l = self._idle(ml, self.l, kin_l)
-            d1 = d2 = 0.0
-            if ml.role == "mirror":
-                d1, d2 = mirror(out_u.dq1, out_u.dq2)
-            elif ml.role == "compensate":
-                L_u = kin_u.hbm1 * out_u.dq1 + kin_u.hbm2 * out_u.dq2
-                d1, d2, s = compensate(cfg.rns, kin_l, q[2], q[3], L_u, drift=live)
-                sing = sing or s
-            elif ml.role == "suppress" and live:
-                d1, d2, s = self._suppress(self.l, kin_l, x, xd)
-                vs_l, sing = True, sing or s
-            if not vs_l:
-                self.l.vs = OFF
-            if d1 != 0.0 or d2 != 0.0:
-                out_l = out_l._replace(dq1=d1, dq2=d2)
-
+        v_u = cmd.u if live and self.cfg.upper.role == "teleop" else _ZERO2
+        v_l = cmd.l if live and self.cfg.lower.role == "teleop" else _ZERO2
+        out_u, vs_u, sing_u = self._upper(kin_u, v_u, live, x, xd)
+        out_l, vs_l, sing_l = self._lower(kin_l, kin_u, out_u, q, v_l, live, x, xd)
         if self.estop:
             shaped = self.shaper.stop()
         else:
             shaped = self.shaper.shape(q, (out_u.dq1, out_u.dq2, out_l.dq1, out_l.dq2))
         return TickOutput(
             shaped.dq, out_u, out_l, v_u, v_l, kin_u, kin_l, shaped.scale, shaped.flags,
-            self.estop, vs_u, vs_l, sing, x, xd,
+            self.estop, vs_u, vs_l, sing_u or sing_l, x, xd,
         )  # fmt: skip

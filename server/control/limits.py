@@ -20,13 +20,6 @@ LIMIT_ACCEL = 2
 LIMIT_POSITION = 4
 LIMIT_DIRECTION = 8  # the acceleration limit could not be met by scaling alone
 
-LIMIT_NAMES = {
-    LIMIT_SPEED: "speed",
-    LIMIT_ACCEL: "acceleration",
-    LIMIT_POSITION: "position",
-    LIMIT_DIRECTION: "direction",
-}
-
 Deg = Annotated[float, Field(ge=-360.0, le=360.0, allow_inf_nan=False)]
 
 
@@ -80,23 +73,37 @@ class LimitShaper:
         return Shaped(self.prev, 0.0, 0)
 
     def shape(self, q: tuple[float, ...], des: tuple[float, float, float, float]) -> Shaped:
-        # Plain loops over four floats: this runs every tick, and generators and zips
-        # cost more than the arithmetic here.
-        cfg, dv, prev = self.cfg, self._dv, self.prev
+        """The desired command `des` (u1 u2 l1 l2) made to respect every limit at the
+        measured posture `q`: position, then speed, then acceleration."""
         if des == (0.0, 0.0, 0.0, 0.0):
-            # Stopping: decelerate along the previous command, uniformly.
-            peak = max(abs(prev[0]), abs(prev[1]), abs(prev[2]), abs(prev[3]))
-            if peak <= dv:
-                self.prev = (0.0, 0.0, 0.0, 0.0)
-                return Shaped(self.prev, 1.0, 0)
-            k = 1.0 - dv / peak
-            self.prev = (k * prev[0], k * prev[1], k * prev[2], k * prev[3])
-            return Shaped(self.prev, 0.0, LIMIT_ACCEL)
-        flags = 0
-        s = 1.0
-        # Position: a braking curve toward the nearer limit in the direction of motion,
-        # in discrete time: from speed v, slowing by a·dt a tick covers v²/2a + v·dt/2.
-        ranges, a, dt = self._ranges, cfg.ddq_max, self._dt
+            return self._decelerate()
+        s, flags = self._position_scale(q, des)
+        # Speed.
+        peak = max(abs(des[0]), abs(des[1]), abs(des[2]), abs(des[3]))
+        if peak * s > self.cfg.dq_max:
+            s = self.cfg.dq_max / peak
+            flags |= LIMIT_SPEED
+        return self._accelerate(q, des, s, flags)
+
+    # Plain loops over four floats in the pieces below: they run every tick, and
+    # generators and zips cost more than the arithmetic here.
+
+    def _decelerate(self) -> Shaped:
+        """Stopping: decelerate along the previous command, uniformly."""
+        dv, prev = self._dv, self.prev
+        peak = max(abs(prev[0]), abs(prev[1]), abs(prev[2]), abs(prev[3]))
+        if peak <= dv:
+            self.prev = (0.0, 0.0, 0.0, 0.0)
+            return Shaped(self.prev, 1.0, 0)
+        k = 1.0 - dv / peak
+        self.prev = (k * prev[0], k * prev[1], k * prev[2], k * prev[3])
+        return Shaped(self.prev, 0.0, LIMIT_ACCEL)
+
+    def _position_scale(self, q: tuple[float, ...], des: tuple[float, ...]) -> tuple[float, int]:
+        """A braking curve toward the nearer limit in the direction of motion, in
+        discrete time: from speed v, slowing by a·dt a tick covers v²/2a + v·dt/2."""
+        ranges, a, dt = self._ranges, self.cfg.ddq_max, self._dt
+        s, flags = 1.0, 0
         for i in range(4):
             di = des[i]
             if di == 0.0:
@@ -112,40 +119,42 @@ class LimitShaper:
             if allowed < abs(di):
                 s = min(s, allowed / abs(di))
                 flags |= LIMIT_POSITION
-        # Speed.
-        peak = max(abs(des[0]), abs(des[1]), abs(des[2]), abs(des[3]))
-        if peak * s > cfg.dq_max:
-            s = cfg.dq_max / peak
-            flags |= LIMIT_SPEED
-        # Acceleration: the largest factor s' <= s with |s' des - prev| <= dv per joint.
+        return s, flags
+
+    def _accelerate(
+        self, q: tuple[float, ...], des: tuple[float, float, float, float], s: float, flags: int
+    ) -> Shaped:
+        """The largest factor s' <= s with |s' des - prev| <= dv per joint; where no
+        factor meets it (a new direction), straight toward the target at the rate."""
+        dv = self._dv
         d0, d1, d2, d3 = des
-        p0, p1, p2, p3 = prev
-        if max(abs(s * d0 - p0), abs(s * d1 - p1), abs(s * d2 - p2), abs(s * d3 - p3)) > dv:
-            flags |= LIMIT_ACCEL
-            lo_s, hi_s = 0.0, s
-            for i in range(4):
-                d, p = des[i], prev[i]
-                if d == 0.0:
-                    if abs(p) > dv:
-                        hi_s = -1.0  # this joint cannot stop in one tick: not a scaling
-                        break
-                    continue
-                a, b = (p - dv) / d, (p + dv) / d
-                if a > b:
-                    a, b = b, a
-                if a > lo_s:
-                    lo_s = a
-                if b < hi_s:
-                    hi_s = b
-            if hi_s >= lo_s:
-                s = hi_s
-            else:
-                flags |= LIMIT_DIRECTION
-                x0, x1, x2, x3 = s * d0 - p0, s * d1 - p1, s * d2 - p2, s * d3 - p3
-                k = dv / max(abs(x0), abs(x1), abs(x2), abs(x3))
-                out = (p0 + k * x0, p1 + k * x1, p2 + k * x2, p3 + k * x3)
-                return self._keep_inside(q, out, 0.0, flags)
-        return self._keep_inside(q, (s * d0, s * d1, s * d2, s * d3), s, flags)
+        p0, p1, p2, p3 = self.prev
+        if max(abs(s * d0 - p0), abs(s * d1 - p1), abs(s * d2 - p2), abs(s * d3 - p3)) <= dv:
+            return self._keep_inside(q, (s * d0, s * d1, s * d2, s * d3), s, flags)
+        flags |= LIMIT_ACCEL
+        lo_s, hi_s = 0.0, s
+        for i in range(4):
+            d, p = des[i], self.prev[i]
+            if d == 0.0:
+                if abs(p) > dv:
+                    hi_s = -1.0  # this joint cannot stop in one tick: not a scaling
+                    break
+                continue
+            a, b = (p - dv) / d, (p + dv) / d
+            if a > b:
+                a, b = b, a
+            if a > lo_s:
+                lo_s = a
+            if b < hi_s:
+                hi_s = b
+        if hi_s >= lo_s:
+            s = hi_s
+            return self._keep_inside(q, (s * d0, s * d1, s * d2, s * d3), s, flags)
+        flags |= LIMIT_DIRECTION
+        x0, x1, x2, x3 = s * d0 - p0, s * d1 - p1, s * d2 - p2, s * d3 - p3
+        k = dv / max(abs(x0), abs(x1), abs(x2), abs(x3))
+        out = (p0 + k * x0, p1 + k * x1, p2 + k * x2, p3 + k * x3)
+        return self._keep_inside(q, out, 0.0, flags)
 
     def _keep_inside(
         self, q: tuple[float, ...], dq: tuple[float, float, float, float], scale: float, flags: int
