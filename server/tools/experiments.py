@@ -3,7 +3,7 @@
 Each experiment replays a shipped stick input through a few presets, draws one
 PNG in the paper's layout (joint angles, joint velocities, base deflection over
 time) and contributes measured numbers to a Markdown report.  The numbers come
-from server/analysis.py, the same code the test suite asserts with.
+from server/tools/analysis.py, the same code the test suite asserts with.
 """
 
 from __future__ import annotations

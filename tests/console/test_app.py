@@ -233,7 +233,7 @@ def test_telemetry_reaches_every_page_at_60_hz(client):
 
 
 def test_a_body_that_is_not_utf8_gets_a_clear_422_that_does_not_echo_it(client):
-    # FastAPI's own handler answered this with a 500 (found by tests/test_fuzz.py).
+    # FastAPI's own handler answered this with a 500 (found by tests/console/test_fuzz.py).
     r = client.post("/api/replay", content=b"\x80\xff", headers={"content-type": "text/plain"})
     assert r.status_code == 422
     detail = r.json()["detail"]

@@ -1,6 +1,6 @@
 """Issue-3 targets on the shipped stick input, sim defaults (noise, servo lag) on.
 
-Each figure is measured from replay logs with server/analysis.py, the same code
+Each figure is measured from replay logs with server/tools/analysis.py, the same code
 `trep experiments` reports with, and written to test-artifacts/targets.json.
 """
 
