@@ -32,33 +32,55 @@ def _progress_printer(label: str):
     return show
 
 
+def _sets(args: argparse.Namespace) -> list[str]:
+    """--set overrides, with --model as the sim's model file."""
+    sets = list(args.set or [])
+    if getattr(args, "model", None):
+        from server.plant.sim import resolve_model
+
+        sets.append(f"sim.model_path={resolve_model(args.model)}")
+    return sets
+
+
+def _read_track(inp: Path, control_dt: float):
+    """An operator-input CSV (SPEC §8.3) or a console recording (.mcap)."""
+    from server.inputfile import read_input_csv
+
+    if inp.suffix.lower() != ".mcap":
+        return read_input_csv(inp)
+    from server.recording.track import track_from_mcap
+
+    track, dt = track_from_mcap(inp)
+    if abs(dt - control_dt) > 1e-9:
+        raise TrepError(
+            f"{inp} was recorded at a control step of {dt} s; replay it with "
+            f"--set sim.control_dt={dt}"
+        )
+    return track
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from server.control.modelcheck import check_model
-    from server.inputfile import read_input_csv
-    from server.recording.as_csv import write_state_csv
+    from server.recording.as_csv import StateCsvWriter
     from server.tools.replay import make_config, run_replay
 
-    cfg = make_config(args.preset, args.set or [])
+    cfg = make_config(args.preset, _sets(args))
     check_model(cfg.sim.model_path)
-    inp = Path(args.input)
-    if inp.suffix.lower() == ".mcap":
-        from server.recording.track import track_from_mcap
-
-        track, dt = track_from_mcap(inp)
-        if abs(dt - cfg.sim.control_dt) > 1e-9:
-            raise TrepError(
-                f"{inp} was recorded at a control step of {dt} s; replay it with "
-                f"--set sim.control_dt={dt}"
-            )
-    else:
-        track = read_input_csv(inp)
+    track = _read_track(Path(args.input), cfg.sim.control_dt)
     out = Path(args.out)
     if not out.parent.is_dir():
         raise TrepError(f"output folder {out.parent} does not exist")
     t0 = time.perf_counter()
-    data = run_replay(track, cfg, None if args.quiet else _progress_printer("replay"))
-    t_sim = time.perf_counter() - t0
-    write_state_csv(out, data)
+    writer = StateCsvWriter(out).start()
+    try:
+        data = run_replay(
+            track, cfg, None if args.quiet else _progress_printer("replay"), writer.add
+        )
+        t_sim = time.perf_counter() - t0
+        writer.finish()
+    except BaseException:
+        writer.abort()
+        raise
     t_all = time.perf_counter() - t0
     log.info(
         "replayed %.1f s of input in %.2f s (%.0fx real time; %.2f s simulating), %d rows -> %s",
@@ -69,6 +91,30 @@ def cmd_replay(args: argparse.Namespace) -> int:
         len(data),
         out,
     )
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from server.control.modelcheck import check_model
+    from server.tools.compare import parse_presets, prepare_out, run_compare
+    from server.tools.replay import make_config
+
+    presets = parse_presets(args.presets)
+    if args.jobs is not None and args.jobs < 1:
+        raise TrepError(f"--jobs must be at least 1, got {args.jobs}")
+    sets = _sets(args)
+    cfg = make_config(presets[0], sets)
+    check_model(cfg.sim.model_path)
+    track = _read_track(Path(args.input), cfg.sim.control_dt)
+    out = Path(args.out)
+    prepare_out(out, args.force)
+    t0 = time.perf_counter()
+    say = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    run_compare(track, presets, out, sets, args.jobs, say)
+    log.info(
+        "compared %d presets in %.1f s: %s (open %s)",
+        len(presets), time.perf_counter() - t0, out / "summary.json", out / "report.md",
+    )  # fmt: skip
     return 0
 
 
@@ -100,6 +146,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.console.app import create_app
+    from server.control.tick import warm_up
+
+    warm_up()  # a first run compiles here, with a word, not in the control process
 
     print(
         f"TREP console: open http://{settings.host}:{settings.port}/ in a browser (Ctrl-C to stop)",
@@ -225,6 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True)
     _add_replay(sub)
+    _add_compare(sub)
     _add_serve(sub)
     _add_emulator(sub)
     _add_bench(sub)
@@ -258,8 +308,28 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
         help="override a setting, e.g. sc.b_mode=tracking (repeatable)",
     )
     r.add_argument("--out", required=True, help="output state-log CSV")
+    r.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     r.set_defaults(func=cmd_replay)
+
+
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    c = sub.add_parser(
+        "compare",
+        help="replay one input under several presets in parallel and compare them",
+        description="Replay an operator-input CSV or a recording (.mcap) under each preset "
+        "on the sim plant, in parallel; write DIR/summary.json, DIR/report.md, plots of base "
+        "deflection and tip paths, and each preset's state log DIR/<preset>.csv.",
+    )
+    c.add_argument("input", help="operator-input CSV (t, ax0..ax3, b0..b16) or a recording .mcap")
+    c.add_argument("--presets", required=True, metavar="LIST", help="comma-separated, or 'all'")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty)")
+    c.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: CPUs)")
+    c.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for replay")
+    c.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    c.set_defaults(func=cmd_compare)
 
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +35,38 @@ class InputTrack:
 
 
 def read_input_csv(path: Path) -> InputTrack:
+    """The file, validated.  A well-formed file is parsed in one vectorised pass; any
+    doubt sends it through the row-by-row reader, whose error names row and column."""
+    fast = _read_fast(path)
+    return fast if fast is not None else _read_checked(path)
+
+
+def _read_fast(path: Path) -> InputTrack | None:
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            header = [h.strip() for h in fh.readline().split(",")]
+            if sorted(header) != sorted(INPUT_COLUMNS):
+                return None
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # an empty file is a warning in numpy
+                a = np.loadtxt(fh, delimiter=",", ndmin=2, dtype=np.float64, comments=None)
+    except (OSError, ValueError, UnicodeDecodeError, UserWarning):
+        return None
+    if a.shape[0] == 0 or a.shape[1] != len(INPUT_COLUMNS):
+        return None
+    a = a[:, [header.index(c) for c in INPUT_COLUMNS]]
+    t, axes, buttons = a[:, 0], a[:, 1 : 1 + N_AXES], a[:, 1 + N_AXES :]
+    ok = (
+        np.isfinite(a).all()
+        and (t >= 0.0).all()
+        and (np.diff(t) >= 0.0).all()
+        and (np.abs(axes) <= 1.0).all()
+        and ((buttons >= 0.0) & (buttons <= 1.0)).all()
+    )
+    return InputTrack(t=t.copy(), axes=axes.copy(), buttons=buttons.copy()) if ok else None
+
+
+def _read_checked(path: Path) -> InputTrack:
     try:
         fh = path.open(newline="", encoding="utf-8")
     except OSError as exc:

@@ -49,6 +49,14 @@ REALTIME_MODULES = (
 )
 
 
+def pytest_sessionstart(session):
+    """The compiled tick, compiled (or loaded) once for the whole suite, before any
+    test or any server it starts needs it."""
+    from server.control.tick import warm_up
+
+    warm_up()
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         path = str(item.path).replace("\\", "/")

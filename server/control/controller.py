@@ -1,9 +1,12 @@
 """One control tick for both arms: operator command → roles → limits (SPEC §4.4).
 
-Pure apart from the controller state it owns (SC latches, vibration-suppression
-ramps, the base observer, the previous command for the acceleration limit, the
-e-stop latch).  It never touches I/O: the loop (or replay) reads the plant,
-calls `step` with the measured signals and writes the result.
+`control_step(params, state, measured…, command) -> (output, state')` is a pure,
+compiled function: `params` is the validated ControlConfig flattened once before
+the loop (a mode change flattens again; the code stays), `state` is everything the
+controllers carry from tick to tick (SC latches, vibration-suppression ramps, the
+base observer, the previous command for the acceleration limit, the e-stop latch).
+It never touches I/O: the tick (control/tick.py) reads the plant, calls it and
+writes the result.  `Controller` holds params and state for a Python caller.
 """
 
 from __future__ import annotations
@@ -13,18 +16,33 @@ from typing import NamedTuple
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.control.arm import ArmOutput
-from server.control.dls import DLSConfig, dls_step
+from server.control.dls import DLSConfig, DLSParams, dls_step
 from server.control.gamepad import InputConfig, OperatorCommand
 from server.control.jinv import JInvConfig, jinv_step
-from server.control.limits import LimitConfig, LimitShaper
+from server.control.limits import (
+    ZERO4,
+    Joints4,
+    LimitConfig,
+    LimitParams,
+    limit_params,
+    shape,
+    stop,
+)
 from server.control.model import ArmKin, ArmParams, PlantParams, arm_kin
-from server.control.modes import PRESETS, ArmMode, check_modes
-from server.control.observer import BaseObserver, ObserverConfig
-from server.control.reactionless import RNSConfig, compensate, pinv_row, project_rns
-from server.control.sc import SCConfig, SCState, sc_step
+from server.control.modes import IKS, PRESETS, ROLES, VS_LAYERS, ArmMode, check_modes
+from server.control.observer import (
+    ObserverConfig,
+    ObserverParams,
+    ObserverState,
+    observer_params,
+    observer_update,
+)
+from server.control.reactionless import RNSConfig, RNSParams, compensate, pinv_row, project_rns
+from server.control.sc import SCConfig, SCParams, SCState, sc_step
 from server.control.symmetric import mirror
-from server.control.vibration import OFF, VSConfig, VSState, vs_step
+from server.control.vibration import OFF, VSConfig, VSParams, VSState, vs_step
 from server.errors import ConfigError
+from server.jit import jit
 
 
 class ControlConfig(BaseModel):
@@ -53,7 +71,7 @@ class ControlConfig(BaseModel):
 
 
 class TickOutput(NamedTuple):
-    dq: tuple[float, float, float, float]  # command to write, rad/s
+    dq: Joints4  # command to write, rad/s
     u: ArmOutput  # per-arm result before the limit shaper
     l: ArmOutput  # noqa: E741
     v_u: tuple[float, float]  # tip-velocity command the arm worked on, m/s
@@ -70,20 +88,189 @@ class TickOutput(NamedTuple):
     dxb_est: float
 
 
+# -- the configuration, flattened ------------------------------------------------------
+
+# Codes of the mode names (the order of the Literals in control/modes.py).
+TELEOP, HOLD, MIRROR, COMPENSATE, SUPPRESS = range(5)
+IK_SC, IK_DLS, IK_JINV = range(3)
+VS_OFF, VS_RELEASED, VS_ALWAYS = range(3)
+
+
+class ModeParams(NamedTuple):
+    role: int
+    ik: int
+    latch: bool
+    rns: bool
+    vs: int
+
+
+class Params(NamedTuple):
+    """Everything the compiled tick reads: the ControlConfig, the analytic model and
+    the control period, as plain numbers."""
+
+    upper: ModeParams
+    lower: ModeParams
+    sc: SCParams
+    dls: DLSParams
+    jinv: float  # the inverse Jacobian's joint-speed clamp
+    rns: RNSParams
+    vs: VSParams
+    observer: ObserverParams
+    limits: LimitParams
+    geometry: tuple[float, float, float, float]  # ArmParams.geometry
+    H_b: float
+    dt: float
+
+
+class State(NamedTuple):
+    sc_u: SCState
+    sc_l: SCState
+    vs_u: VSState
+    vs_l: VSState
+    observer: ObserverState
+    prev: Joints4  # the last command written (the acceleration limit's reference)
+    estop: bool  # latched until a deliberate reset
+
+
+def mode_params(m: ArmMode) -> ModeParams:
+    return ModeParams(ROLES.index(m.role), IKS.index(m.ik), m.latch, m.rns, VS_LAYERS.index(m.vs))
+
+
+def flatten(cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams) -> Params:
+    """Once before the loop starts, and again on a mode change."""
+    return Params(
+        mode_params(cfg.upper), mode_params(cfg.lower), cfg.sc.params(), cfg.dls.params(),
+        cfg.jinv.params(), cfg.rns.params(), cfg.vs.params(),
+        observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
+        arm.geometry, float(plant.H_b), float(dt),
+    )  # fmt: skip
+
+
+INITIAL = State(SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO4, False)
+
+
+# -- the compiled tick -----------------------------------------------------------------
+
 _ZERO2 = (0.0, 0.0)
 
 
-class _Arm:
-    """Mutable per-arm controller state."""
+@jit
+def _with_dq(out: ArmOutput, d1: float, d2: float) -> ArmOutput:
+    return ArmOutput(d1, d2, out.det, out.sigma, out.latched, out.mismatch, out.stalled)
 
-    __slots__ = ("sc", "vs")
 
-    def __init__(self) -> None:
-        self.sc = SCState()
-        self.vs: VSState = OFF
+@jit
+def _ik(p: Params, mode: ModeParams, sc: SCState, kin: ArmKin, v: tuple[float, float]):
+    if mode.ik == IK_SC:
+        return sc_step(p.sc, mode.latch, sc, kin, v[0], v[1])
+    # Baselines keep σ following the posture so a switch to SC starts sane.
+    _, sc = sc_step(p.sc, mode.latch, sc, kin, 0.0, 0.0)
+    if mode.ik == IK_DLS:
+        return dls_step(p.dls, kin, v[0], v[1]), sc
+    return jinv_step(p.jinv, kin, v[0], v[1]), sc
+
+
+@jit
+def _suppress(p: Params, vs: VSState, kin: ArmKin, x: float, xd: float):
+    """(dq1, dq2, algorithmic singularity, new VSState) of a suppressing arm."""
+    pinv = pinv_row(kin, p.rns.h_min)
+    d1, d2, vs = vs_step(p.vs, vs, pinv, p.H_b, x, xd, p.dt)
+    return d1, d2, pinv.singular, vs
+
+
+@jit
+def _teleop(p, mode, sc, vs, kin, v, live, x, xd):
+    """A teleoperated arm: its IK, projected on its RNS if asked, with vibration
+    suppression layered on.  (out, suppressing, singular, SCState, VSState)."""
+    out, sc = _ik(p, mode, sc, kin, v)
+    d1, d2 = out.dq1, out.dq2
+    if mode.rns or mode.vs == VS_ALWAYS:
+        d1, d2 = project_rns(kin, d1, d2)
+    released = v[0] == 0.0 and v[1] == 0.0
+    suppress = live and (mode.vs == VS_ALWAYS or (mode.vs == VS_RELEASED and released))
+    sing = False
+    if suppress:
+        s1, s2, sing, vs = _suppress(p, vs, kin, x, xd)
+        d1, d2 = d1 + s1, d2 + s2
+    else:
+        vs = OFF
+    if mode.rns:
+        sing = sing or pinv_row(kin, p.rns.h_min).singular
+    return _with_dq(out, d1, d2), suppress, sing, sc, vs
+
+
+@jit
+def _upper(p: Params, s: State, kin: ArmKin, v, live: bool, x: float, xd: float):
+    """The upper arm: (out, suppressing, singular, SCState, VSState)."""
+    mode = p.upper
+    if mode.role == TELEOP:
+        return _teleop(p, mode, s.sc_u, s.vs_u, kin, v, live, x, xd)
+    out, sc = sc_step(p.sc, mode.latch, s.sc_u, kin, 0.0, 0.0)
+    if mode.role == SUPPRESS and live:
+        d1, d2, sing, vs = _suppress(p, s.vs_u, kin, x, xd)
+        return _with_dq(out, d1, d2), True, sing, sc, vs
+    return out, False, False, sc, OFF
+
+
+@jit
+def _lower(p: Params, s: State, kin: ArmKin, kin_u: ArmKin, out_u: ArmOutput, q, v, live, x, xd):
+    """The lower arm, which may follow the upper one (mirror, compensate)."""
+    mode = p.lower
+    if mode.role == TELEOP:
+        return _teleop(p, mode, s.sc_l, s.vs_l, kin, v, live, x, xd)
+    out, sc = sc_step(p.sc, mode.latch, s.sc_l, kin, 0.0, 0.0)
+    d1 = d2 = 0.0
+    suppressing = sing = False
+    vs = OFF
+    if mode.role == MIRROR:
+        d1, d2 = mirror(out_u.dq1, out_u.dq2)
+    elif mode.role == COMPENSATE:
+        L_u = kin_u.hbm1 * out_u.dq1 + kin_u.hbm2 * out_u.dq2
+        d1, d2, sing = compensate(p.rns, kin, q[2], q[3], L_u, live)
+    elif mode.role == SUPPRESS and live:
+        d1, d2, sing, vs = _suppress(p, s.vs_l, kin, x, xd)
+        suppressing = True
+    if d1 != 0.0 or d2 != 0.0:
+        out = _with_dq(out, d1, d2)
+    return out, suppressing, sing, sc, vs
+
+
+@jit
+def control_step(
+    p: Params, s: State, q: Joints4, dq: Joints4, defl: float, cmd: OperatorCommand
+) -> tuple[TickOutput, State]:
+    """Measured joint angles and velocities (u1 u2 l1 l2), the gauge's deflection
+    and the operator's command in; the limited joint-velocity command out."""
+    estop = s.estop or cmd.estop
+    kin_u = arm_kin(p.geometry, q[0], q[1])
+    kin_l = arm_kin(p.geometry, q[2], q[3])
+    coupling = (kin_u.hbm1 * dq[0] + kin_u.hbm2 * dq[1]
+                + kin_l.hbm1 * dq[2] + kin_l.hbm2 * dq[3])  # fmt: skip
+    obs = observer_update(p.observer, s.observer, defl, coupling)
+    x, xd = obs.x, obs.v
+    live = cmd.deadman and not estop
+    v_u = cmd.u if live and p.upper.role == TELEOP else _ZERO2
+    v_l = cmd.l if live and p.lower.role == TELEOP else _ZERO2
+    out_u, vs_u, sing_u, sc_u, vss_u = _upper(p, s, kin_u, v_u, live, x, xd)
+    out_l, vs_l, sing_l, sc_l, vss_l = _lower(p, s, kin_l, kin_u, out_u, q, v_l, live, x, xd)
+    if estop:
+        shaped = stop()
+    else:
+        shaped = shape(p.limits, s.prev, q, (out_u.dq1, out_u.dq2, out_l.dq1, out_l.dq2))
+    out = TickOutput(
+        shaped.dq, out_u, out_l, v_u, v_l, kin_u, kin_l, shaped.scale, shaped.flags,
+        estop, vs_u, vs_l, sing_u or sing_l, x, xd,
+    )  # fmt: skip
+    return out, State(sc_u, sc_l, vss_u, vss_l, obs, shaped.dq, estop)
+
+
+# -- for Python callers ---------------------------------------------------------------
 
 
 class Controller:
+    """The flattened configuration and the state between ticks, for the live loop
+    and the tests; the arithmetic is `control_step`'s."""
+
     def __init__(
         self,
         cfg: ControlConfig,
@@ -95,135 +282,27 @@ class Controller:
         self.dt = dt
         self.arm = arm or ArmParams()
         self.plant = plant or PlantParams(arm=self.arm)
-        self.shaper = LimitShaper(cfg.limits, dt)
-        self.observer = BaseObserver(cfg.observer, self.plant, dt)
-        self.reset()
+        self.params = flatten(cfg, dt, self.arm, self.plant)
+        self.state = INITIAL
 
     def reset(self) -> None:
         """Deliberate reset: clears the e-stop latch and all controller state."""
-        self.u = _Arm()
-        self.l = _Arm()
-        self.estop = False
-        self.shaper.reset()
-        self.observer.reset()
+        self.state = INITIAL
 
-    # -- per-arm pieces ---------------------------------------------------------------
+    def reconfigure(self, cfg: ControlConfig) -> None:
+        """New modes: controller state starts afresh, but the command does not jump
+        and an e-stop stays."""
+        self.cfg = cfg
+        self.params = flatten(cfg, self.dt, self.arm, self.plant)
+        self.state = INITIAL._replace(prev=self.state.prev, estop=self.state.estop)
 
-    def _ik(self, mode: ArmMode, st: _Arm, kin: ArmKin, v: tuple[float, float]) -> ArmOutput:
-        if mode.ik == "sc":
-            out, st.sc = sc_step(self.cfg.sc, mode.latch, st.sc, kin, v[0], v[1])
-            return out
-        # Baselines keep σ following the posture so a switch to SC starts sane.
-        _, st.sc = sc_step(self.cfg.sc, mode.latch, st.sc, kin, 0.0, 0.0)
-        if mode.ik == "dls":
-            return dls_step(self.cfg.dls, kin, v[0], v[1])
-        return jinv_step(self.cfg.jinv, kin, v[0], v[1])
+    @property
+    def estop(self) -> bool:
+        return self.state.estop
 
-    def _idle(self, mode: ArmMode, st: _Arm, kin: ArmKin) -> ArmOutput:
-        out, st.sc = sc_step(self.cfg.sc, mode.latch, st.sc, kin, 0.0, 0.0)
+    def request_estop(self) -> None:
+        self.state = self.state._replace(estop=True)
+
+    def step(self, q: Joints4, dq: Joints4, defl: float, cmd: OperatorCommand) -> TickOutput:
+        out, self.state = control_step(self.params, self.state, q, dq, defl, cmd)
         return out
-
-    def _suppress(self, st: _Arm, kin: ArmKin, x: float, v: float) -> tuple[float, float, bool]:
-        p = pinv_row(kin, self.cfg.rns.h_min)
-        d1, d2, st.vs = vs_step(self.cfg.vs, st.vs, p, self.plant.H_b, x, v, self.dt)
-        return d1, d2, p.singular
-
-    def _teleop(
-        self,
-        mode: ArmMode,
-        st: _Arm,
-        kin: ArmKin,
-        v: tuple[float, float],
-        live: bool,
-        x: float,
-        xd: float,
-    ) -> tuple[ArmOutput, bool, bool]:
-        out = self._ik(mode, st, kin, v)
-        d1, d2 = out.dq1, out.dq2
-        if mode.rns or mode.vs == "always":
-            d1, d2 = project_rns(kin, d1, d2)
-        suppress = live and (mode.vs == "always" or (mode.vs == "released" and v == _ZERO2))
-        sing = False
-        if suppress:
-            s1, s2, sing = self._suppress(st, kin, x, xd)
-            d1, d2 = d1 + s1, d2 + s2
-        else:
-            st.vs = OFF
-        if mode.rns:
-            sing = sing or pinv_row(kin, self.cfg.rns.h_min).singular
-        return out._replace(dq1=d1, dq2=d2), suppress, sing
-
-    def _upper(
-        self, kin: ArmKin, v: tuple[float, float], live: bool, x: float, xd: float
-    ) -> tuple[ArmOutput, bool, bool]:
-        """The upper arm's command, whether it suppresses vibration, and whether it is
-        at its algorithmic singularity."""
-        mode = self.cfg.upper
-        if mode.role == "teleop":
-            return self._teleop(mode, self.u, kin, v, live, x, xd)
-        out = self._idle(mode, self.u, kin)
-        if mode.role == "suppress" and live:
-            d1, d2, sing = self._suppress(self.u, kin, x, xd)
-            return out._replace(dq1=d1, dq2=d2), True, sing
-        self.u.vs = OFF
-        return out, False, False
-
-    def _lower(
-        self,
-        kin: ArmKin,
-        kin_u: ArmKin,
-        out_u: ArmOutput,
-        q: tuple[float, ...],
-        v: tuple[float, float],
-        live: bool,
-        x: float,
-        xd: float,
-    ) -> tuple[ArmOutput, bool, bool]:
-        """The lower arm, which may follow the upper one (mirror, compensate)."""
-        mode = self.cfg.lower
-        if mode.role == "teleop":
-            return self._teleop(mode, self.l, kin, v, live, x, xd)
-        out = self._idle(mode, self.l, kin)
-        d1 = d2 = 0.0
-        vs = sing = False
-        if mode.role == "mirror":
-            d1, d2 = mirror(out_u.dq1, out_u.dq2)
-        elif mode.role == "compensate":
-            L_u = kin_u.hbm1 * out_u.dq1 + kin_u.hbm2 * out_u.dq2
-            d1, d2, sing = compensate(self.cfg.rns, kin, q[2], q[3], L_u, drift=live)
-        elif mode.role == "suppress" and live:
-            d1, d2, sing = self._suppress(self.l, kin, x, xd)
-            vs = True
-        if not vs:
-            self.l.vs = OFF
-        if d1 != 0.0 or d2 != 0.0:
-            out = out._replace(dq1=d1, dq2=d2)
-        return out, vs, sing
-
-    # -- the tick ---------------------------------------------------------------------
-
-    def step(
-        self, q: tuple[float, ...], dq: tuple[float, ...], defl: float, cmd: OperatorCommand
-    ) -> TickOutput:
-        """Measured joint angles and velocities (u1 u2 l1 l2), the gauge's deflection
-        and the operator's command in; the limited joint-velocity command out."""
-        if cmd.estop:
-            self.estop = True
-        kin_u = arm_kin(self.arm, q[0], q[1])
-        kin_l = arm_kin(self.arm, q[2], q[3])
-        coupling = (kin_u.hbm1 * dq[0] + kin_u.hbm2 * dq[1]
-                    + kin_l.hbm1 * dq[2] + kin_l.hbm2 * dq[3])  # fmt: skip
-        x, xd = self.observer.update(defl, coupling)
-        live = cmd.deadman and not self.estop
-        v_u = cmd.u if live and self.cfg.upper.role == "teleop" else _ZERO2
-        v_l = cmd.l if live and self.cfg.lower.role == "teleop" else _ZERO2
-        out_u, vs_u, sing_u = self._upper(kin_u, v_u, live, x, xd)
-        out_l, vs_l, sing_l = self._lower(kin_l, kin_u, out_u, q, v_l, live, x, xd)
-        if self.estop:
-            shaped = self.shaper.stop()
-        else:
-            shaped = self.shaper.shape(q, (out_u.dq1, out_u.dq2, out_l.dq1, out_l.dq2))
-        return TickOutput(
-            shaped.dq, out_u, out_l, v_u, v_l, kin_u, kin_l, shaped.scale, shaped.flags,
-            self.estop, vs_u, vs_l, sing_u or sing_l, x, xd,
-        )  # fmt: skip

@@ -9,12 +9,18 @@ commanded direction instead of blowing up.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.arm import ArmOutput
 from server.control.model import ArmKin, sgn
+from server.jit import jit
+
+
+class DLSParams(NamedTuple):
+    w0: float
+    lambda_max: float
 
 
 class DLSConfig(BaseModel):
@@ -24,13 +30,18 @@ class DLSConfig(BaseModel):
     w0: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 2.6e-3
     lambda_max: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.03
 
+    def params(self) -> DLSParams:
+        return DLSParams(float(self.w0), float(self.lambda_max))
 
-def dls_step(cfg: DLSConfig, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
-    sigma = sgn(kin.det) or 1
+
+@jit
+def dls_step(p: DLSParams, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
+    s = sgn(kin.det)
+    sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, False)
     w = abs(kin.det)
-    lam2 = cfg.lambda_max**2 * (1.0 - (w / cfg.w0) ** 2) if w < cfg.w0 else 0.0
+    lam2 = p.lambda_max**2 * (1.0 - (w / p.w0) ** 2) if w < p.w0 else 0.0
     # A = J Jᵀ + λ² I (symmetric 2x2), solve A y = v, then dq = Jᵀ y.
     a11 = kin.j11 * kin.j11 + kin.j12 * kin.j12 + lam2
     a12 = kin.j11 * kin.j21 + kin.j12 * kin.j22

@@ -12,7 +12,8 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.arm import ArmOutput
-from server.control.model import ArmKin, sgn
+from server.control.model import ArmKin, adj_mul, sgn
+from server.jit import jit
 
 SINGULAR_DET = 1e-12  # m²: below this J is treated as having no inverse
 
@@ -22,15 +23,20 @@ class JInvConfig(BaseModel):
 
     dq_clamp: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 3.0
 
+    def params(self) -> float:
+        return float(self.dq_clamp)
 
-def jinv_step(cfg: JInvConfig, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
-    sigma = sgn(kin.det) or 1
+
+@jit
+def jinv_step(dq_clamp: float, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
+    s = sgn(kin.det)
+    sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, False)
     if abs(kin.det) < SINGULAR_DET:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, True)
-    a1, a2 = kin.adj_mul(vx, vy)
-    c = cfg.dq_clamp
+    a1, a2 = adj_mul(kin, vx, vy)
+    c = dq_clamp
     dq1 = min(max(a1 / kin.det, -c), c)
     dq2 = min(max(a2 / kin.det, -c), c)
     return ArmOutput(dq1, dq2, kin.det, sigma, False, False, False)

@@ -35,6 +35,7 @@ from server.control.exchange import (
     IN_CONNECTED,
     IN_SEQ,
     IN_T_RECV,
+    RING_ROW,
     ST_SIZE,
     ST_STATUS,
     STATUS_FIELDS,
@@ -48,7 +49,7 @@ from server.control.exchange import (
     ExchangeNames,
 )
 from server.control.gamepad import NEUTRAL, OperatorCommand, map_input
-from server.control.tick import Row, tick
+from server.control.tick import N_COLUMNS, tick, warm_up
 from server.errors import TrepError
 from server.plant.base import DIAG_FIELDS
 from server.plant.calibration import DEFAULT_CALIBRATION
@@ -123,6 +124,7 @@ class _Loop:
 
     def __init__(self, ex: Exchange, params: LoopParams, stop: dict[str, int]) -> None:
         self.ex, self.params, self.stop = ex, params, stop
+        warm_up()  # the compiled tick, loaded now: not inside the first (real-time) tick
         self.plant = make_plant(params.plant, params.sim, params.io, params.calibration)
         self.plant.configure()
         self.dt = self.plant.control_dt
@@ -143,6 +145,10 @@ class _Loop:
         self.reset_seen: float | None = None
         self.armed = self.connected = False
         self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
+        # Preallocated: the tick fills the row; the state block and the ring get copies.
+        self.row = np.zeros(N_COLUMNS)
+        self.out = np.zeros(ST_SIZE)
+        self.ring_row = np.zeros(RING_ROW)
         self.overruns = 0
         self.ticks = 0
         self.p99 = (0.0, 0.0)
@@ -159,7 +165,7 @@ class _Loop:
                 self.estop_seen, self.reset_seen = ctl[CT_ESTOP], ctl[CT_RESET]
             if ctl[CT_ESTOP] != self.estop_seen:
                 self.estop_seen = ctl[CT_ESTOP]
-                self.ctrl.estop = True
+                self.ctrl.request_estop()
             if ctl[CT_RESET] != self.reset_seen:
                 self.reset_seen = ctl[CT_RESET]
                 self.ctrl.reset()
@@ -188,9 +194,7 @@ class _Loop:
         except ValueError as exc:
             log.error("ignoring invalid modes v%d: %s", self.modes_version, exc)
             return
-        prev, estop = self.ctrl.shaper.prev, self.ctrl.estop
-        self.ctrl = Controller(cfg, self.dt)
-        self.ctrl.shaper.prev, self.ctrl.estop = prev, estop  # no jump, e-stop stays
+        self.ctrl.reconfigure(cfg)  # no jump, e-stop stays
         self.icfg = cfg.input
         self.cmd = NEUTRAL
         self.last_input_seq = -1.0
@@ -216,7 +220,7 @@ class _Loop:
         use = NEUTRAL._replace(estop=self.cmd.estop) if stale or not self.armed else self.cmd
         return use, stale, stale or not self.connected
 
-    def publish(self, row: Row, stale: bool, t_start: int, t_end: int, late: int) -> None:
+    def publish(self, row: np.ndarray, stale: bool, t_start: int, t_end: int, late: int) -> None:
         """The tick's figures and row to the server; the row and the input the loop
         applied to the recording ring."""
         self.ticks += 1
@@ -235,12 +239,13 @@ class _Loop:
         st[S["modes_version"]], st[S["heartbeat_ns"]] = self.modes_version, t_end
         st[S["armed"]] = self.armed
         st[DIAG] = self.plant.diagnostics()
-        self.ex.state.write((*row, *st))
-        self.ex.ring_push(
-            self.ticks - 1,
-            (*row, self.last_input_seq, stale, self.armed, self.connected,
-             *self.raw_axes, *self.raw_buttons),
-        )  # fmt: skip
+        out, ring = self.out, self.ring_row
+        out[:N_COLUMNS], out[N_COLUMNS:] = row, st
+        self.ex.state.write(out)
+        ring[:N_COLUMNS] = row
+        ring[N_COLUMNS:] = (self.last_input_seq, stale, self.armed, self.connected,
+                            *self.raw_axes, *self.raw_buttons)  # fmt: skip
+        self.ex.ring_push(self.ticks - 1, ring)
 
     # -- the loop --------------------------------------------------------------------------
 
@@ -272,9 +277,9 @@ class _Loop:
                     break
                 self.modes()
                 use, stale, halt = self.operator(t_start)
-                row = tick(self.plant, self.ctrl, use, self.ticks * self.dt, halt)
+                tick(self.plant, self.ctrl, use, self.ticks * self.dt, halt, self.row)
                 t_end = time.monotonic_ns()
-                self.publish(row, stale, t_start, t_end, t_start - self.deadline)
+                self.publish(self.row, stale, t_start, t_end, t_start - self.deadline)
                 self.deadline += period
                 # Late ticks are caught up (the rate stays exact); only when far behind
                 # (a stall) re-anchor rather than burst through the backlog.

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from server.jit import jit
 from server.plant.base import HOME as HOME  # the plant's home posture is the model's
 
 
@@ -48,6 +49,11 @@ class ArmParams:
     def c2(self) -> float:
         """First moment of mass about the elbow carried by link 2's angle."""
         return self.m3 * self.lg2 + self.m4 * self.l2
+
+    @property
+    def geometry(self) -> tuple[float, float, float, float]:
+        """(l1, l2, c1, c2): what the compiled kinematics take."""
+        return (self.l1, self.l2, self.c1, self.c2)
 
 
 @dataclass(frozen=True)
@@ -126,10 +132,8 @@ def coupling_momentum(p: ArmParams, q: ArrayLike, dq: ArrayLike) -> NDArray[np.f
 class ArmKin(NamedTuple):
     """Everything a controller needs about one posture, computed once per tick.
 
-    Scalar twin of the vectorised functions above: on 2x2 problems plain floats
-    are ~10x faster than numpy calls, and the 1 kHz loop and faster-than-real-time
-    replay run this every tick.  (Per-tick records are NamedTuples: a frozen
-    dataclass costs several times more to build.)  tests/control/test_model.py holds the two equal.
+    Scalar twin of the vectorised functions above, compiled with the rest of the
+    tick; tests/control/test_model.py holds the two equal.
     """
 
     x: float
@@ -142,19 +146,13 @@ class ArmKin(NamedTuple):
     hbm1: float
     hbm2: float
 
-    def adj_mul(self, ux: float, uy: float) -> tuple[float, float]:
-        """adj(J) @ u."""
-        return self.j22 * ux - self.j12 * uy, -self.j21 * ux + self.j11 * uy
 
-    def j_mul(self, d1: float, d2: float) -> tuple[float, float]:
-        """J @ dq."""
-        return self.j11 * d1 + self.j12 * d2, self.j21 * d1 + self.j22 * d2
-
-
-def arm_kin(p: ArmParams, q1: float, q2: float) -> ArmKin:
+@jit
+def arm_kin(g: tuple[float, float, float, float], q1: float, q2: float) -> ArmKin:
+    """Tip, J, det J and H_bm at (q1, q2); `g` is ArmParams.geometry."""
+    l1, l2, k1, k2 = g
     s1, c1 = math.sin(q1), math.cos(q1)
     s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
-    l1, l2, k1, k2 = p.l1, p.l2, p.c1, p.c2
     x = l1 * c1 + l2 * c12
     y = l1 * s1 + l2 * s12
     return ArmKin(
@@ -162,10 +160,27 @@ def arm_kin(p: ArmParams, q1: float, q2: float) -> ArmKin:
     )
 
 
+@jit
+def adj_mul(k: ArmKin, ux: float, uy: float) -> tuple[float, float]:
+    """adj(J) @ u."""
+    return k.j22 * ux - k.j12 * uy, -k.j21 * ux + k.j11 * uy
+
+
+@jit
+def j_mul(k: ArmKin, d1: float, d2: float) -> tuple[float, float]:
+    """J @ dq."""
+    return k.j11 * d1 + k.j12 * d2, k.j21 * d1 + k.j22 * d2
+
+
 def elbow(p: ArmParams, q1: float) -> tuple[float, float]:
     """The elbow relative to the shoulder (for drawing; the tip is `arm_kin`'s x, y)."""
     return p.l1 * math.cos(q1), p.l1 * math.sin(q1)
 
 
+@jit
 def sgn(x: float) -> int:
-    return (x > 0.0) - (x < 0.0)
+    if x > 0.0:
+        return 1
+    if x < 0.0:
+        return -1
+    return 0

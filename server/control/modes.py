@@ -16,7 +16,7 @@ the range of H_bmᵀ all the time and leaves the null space to the operator.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict
 
@@ -25,6 +25,10 @@ from server.errors import ConfigError
 Role = Literal["teleop", "hold", "mirror", "compensate", "suppress"]
 IK = Literal["sc", "dls", "jinv"]
 VSLayer = Literal["off", "released", "always"]
+# The names in order: the compiled tick knows them by their index.
+ROLES: tuple[str, ...] = get_args(Role)
+IKS: tuple[str, ...] = get_args(IK)
+VS_LAYERS: tuple[str, ...] = get_args(VSLayer)
 
 
 class ArmMode(BaseModel):

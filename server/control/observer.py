@@ -12,11 +12,12 @@ how much gauge noise gets through.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.model import PlantParams
+from server.jit import jit
 
 
 class ObserverConfig(BaseModel):
@@ -26,31 +27,40 @@ class ObserverConfig(BaseModel):
     zeta: Annotated[float, Field(gt=0.0, le=2.0, allow_inf_nan=False)] = 0.7
 
 
-class BaseObserver:
-    def __init__(self, cfg: ObserverConfig, plant: PlantParams, dt: float) -> None:
-        H, D, K = plant.H_b, plant.D_b, plant.K_b
-        # Error dynamics s² + (l1 + D/H) s + (l1 D/H + (K + l2)/H) = s² + 2ζω s + ω².
-        self._l1 = 2.0 * cfg.zeta * cfg.omega - D / H
-        self._l2 = H * (cfg.omega**2 - self._l1 * D / H) - K
-        self._H, self._D, self._K, self._dt = H, D, K, dt
-        self.reset()
+class ObserverParams(NamedTuple):
+    l1: float  # output-injection gains
+    l2: float
+    H: float
+    D: float
+    K: float
+    dt: float
 
-    def reset(self) -> None:
-        """Forget the state; the next update starts settled on its measurement."""
-        self.x = self.p = self.v = 0.0
-        self._fresh = True
 
-    def update(self, defl: float, coupling: float) -> tuple[float, float]:
-        """One tick: measured deflection (m) and coupling momentum L (kg m/s).
-        Returns the estimates (x_b, ẋ_b)."""
-        dt, H = self._dt, self._H
-        if self._fresh:  # start at the measured deflection, base at rest
-            self._fresh = False
-            self.x, self.p, self.v = defl, coupling, 0.0
-            return self.x, self.v
-        v = (self.p - coupling) / H
-        e = defl - self.x
-        self.x += dt * (v + self._l1 * e)
-        self.p += dt * (-self._D * v - self._K * self.x + self._l2 * e)
-        self.v = (self.p - coupling) / H
-        return self.x, self.v
+class ObserverState(NamedTuple):
+    x: float = 0.0
+    p: float = 0.0  # momentum H_b ẋ_b + L
+    v: float = 0.0
+    fresh: bool = True  # the next update starts settled on its measurement
+
+
+def observer_params(cfg: ObserverConfig, plant: PlantParams, dt: float) -> ObserverParams:
+    H, D, K = plant.H_b, plant.D_b, plant.K_b
+    # Error dynamics s² + (l1 + D/H) s + (l1 D/H + (K + l2)/H) = s² + 2ζω s + ω².
+    l1 = 2.0 * cfg.zeta * cfg.omega - D / H
+    l2 = H * (cfg.omega**2 - l1 * D / H) - K
+    return ObserverParams(float(l1), float(l2), float(H), float(D), float(K), float(dt))
+
+
+@jit
+def observer_update(
+    p: ObserverParams, s: ObserverState, defl: float, coupling: float
+) -> ObserverState:
+    """One tick: measured deflection (m) and coupling momentum L (kg m/s) in; the
+    new estimate (x_b in `.x`, ẋ_b in `.v`) out."""
+    if s.fresh:  # start at the measured deflection, base at rest
+        return ObserverState(defl, coupling, 0.0, False)
+    v = (s.p - coupling) / p.H
+    e = defl - s.x
+    x = s.x + p.dt * (v + p.l1 * e)
+    mom = s.p + p.dt * (-p.D * v - p.K * x + p.l2 * e)
+    return ObserverState(x, mom, (mom - coupling) / p.H, False)

@@ -11,6 +11,14 @@ from typing import Annotated, NamedTuple
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.model import HOME, ArmKin
+from server.jit import jit
+
+
+class RNSParams(NamedTuple):
+    h_min: float
+    home_gain: float
+    home1: float
+    home2: float
 
 
 class RNSConfig(BaseModel):
@@ -23,6 +31,11 @@ class RNSConfig(BaseModel):
     home_gain: Annotated[float, Field(ge=0.0, le=20.0, allow_inf_nan=False)] = 0.5
     home: tuple[float, float] = HOME
 
+    def params(self) -> RNSParams:
+        return RNSParams(
+            float(self.h_min), float(self.home_gain), float(self.home[0]), float(self.home[1])
+        )
+
 
 class Pinv(NamedTuple):
     p1: float  # H_bm⁺ = H_bmᵀ / (|H_bm|² + λ²)
@@ -30,6 +43,7 @@ class Pinv(NamedTuple):
     singular: bool  # |H_bm| below h_min: damped, the arm cannot do its full share
 
 
+@jit
 def pinv_row(kin: ArmKin, h_min: float) -> Pinv:
     """Damped right pseudo-inverse of the 1x2 row H_bm (variable damping near zero)."""
     n2 = kin.hbm1 * kin.hbm1 + kin.hbm2 * kin.hbm2
@@ -38,6 +52,7 @@ def pinv_row(kin: ArmKin, h_min: float) -> Pinv:
     return Pinv(kin.hbm1 / d, kin.hbm2 / d, lam2 > 0.0)
 
 
+@jit
 def project_rns(kin: ArmKin, dq1: float, dq2: float) -> tuple[float, float]:
     """(I − H_bm⁺ H_bm) θ̇: the part of a motion that does not push the base."""
     h1, h2 = kin.hbm1, kin.hbm2
@@ -48,17 +63,16 @@ def project_rns(kin: ArmKin, dq1: float, dq2: float) -> tuple[float, float]:
     return dq1 - k * h1, dq2 - k * h2
 
 
+@jit
 def compensate(
-    cfg: RNSConfig, kin: ArmKin, q1: float, q2: float, momentum: float, drift: bool
+    p: RNSParams, kin: ArmKin, q1: float, q2: float, momentum: float, drift: bool
 ) -> tuple[float, float, bool]:
     """Joint velocities that cancel `momentum` (another arm's L), minimum-norm, plus
     (if `drift`) null-space motion toward home.  Returns (dq1, dq2, algorithmic
     singularity)."""
-    p = pinv_row(kin, cfg.h_min)
-    d1, d2 = -p.p1 * momentum, -p.p2 * momentum
-    if drift and cfg.home_gain > 0.0:
-        n1, n2 = project_rns(
-            kin, cfg.home_gain * (cfg.home[0] - q1), cfg.home_gain * (cfg.home[1] - q2)
-        )
+    pinv = pinv_row(kin, p.h_min)
+    d1, d2 = -pinv.p1 * momentum, -pinv.p2 * momentum
+    if drift and p.home_gain > 0.0:
+        n1, n2 = project_rns(kin, p.home_gain * (p.home1 - q1), p.home_gain * (p.home2 - q2))
         d1, d2 = d1 + n1, d2 + n2
-    return d1, d2, p.singular
+    return d1, d2, pinv.singular

@@ -5,13 +5,16 @@ upper arm about the y-axis, θ_l1 = π − θ_u1, θ_l2 = −θ_u2, so in veloci
 
 from __future__ import annotations
 
+import math
 
+from server.jit import jit
+
+
+@jit
 def mirror(dq_u1: float, dq_u2: float) -> tuple[float, float]:
     return -dq_u1, -dq_u2
 
 
 def mirrored_posture(q_u1: float, q_u2: float) -> tuple[float, float]:
     """The lower-arm posture that mirrors the upper arm's."""
-    import math
-
     return math.pi - q_u1, -q_u2

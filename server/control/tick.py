@@ -1,65 +1,189 @@
-"""The one control tick (SPEC §11): read → controllers → limits → write → row.
+"""The control tick (SPEC §11): read → controllers → limits → write → row.
 
-The live loop and every replay (headless, `trep compare`, in the console through
-the live loop) call `tick` and nothing else per period, so a recording replayed
-through the same preset reproduces every column bit for bit by construction.
+Compiled once (numba, server/jit.py) and run the same way everywhere:
+- `tick` is one period of the live loop, on any plant: the plant's read, the
+  compiled `control_tick` (controllers, limits, the §8.2 row), the plant's write.
+  On the sim plant, read and write are the compiled `sim_read` / `sim_write`.
+- `run_sim` is a whole replay on the sim plant (headless, `trep compare`, the
+  experiments) without leaving compiled code: per tick exactly `sim_read`,
+  `control_tick`, `sim_write`, so a recording replayed through its preset gives
+  every column to the last bit, by construction (and tested).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 
-from server.control.controller import Controller, TickOutput
+import numpy as np
+
+from server.control.controller import (
+    ControlConfig,
+    Controller,
+    Params,
+    State,
+    TickOutput,
+    control_step,
+)
 from server.control.gamepad import OperatorCommand
-from server.plant.base import Plant, Reading
+from server.control.limits import ZERO4, Joints4
+from server.jit import jit, timed_first_call
+from server.plant.base import Plant
+from server.plant.sim import SimConfig, SimKernel, SimPlant, sim_read, sim_write
 from server.signals import LOG_COLUMNS
 
 log = logging.getLogger(__name__)
 
 N_COLUMNS = len(LOG_COLUMNS)
-Row = tuple[float, ...]
+_C = {name: i for i, name in enumerate(LOG_COLUMNS)}
+DQ_CMD = _C["dq_cmd_u1"]  # dq_cmd_u1 … dq_cmd_l2 follow in order
+# Where the row's groups start (each group's columns follow in order in signals.py).
+C_T, C_X_B, C_DX_B, C_DEFL = _C["t"], _C["x_b"], _C["dx_b"], _C["defl_meas"]
+C_Q, C_DQ, C_EE, C_CMD, C_DET = _C["q_u1"], _C["dq_u1"], _C["ee_u_x"], _C["cmd_u_x"], _C["det_j_u"]
+C_SIGMA, C_LATCH, C_MISMATCH = _C["sigma_u"], _C["latch_u"], _C["mismatch_u"]
+C_DEADMAN, C_ESTOP, C_STALL = _C["deadman"], _C["estop"], _C["stall_u"]
+C_SCALE, C_FLAGS, C_VS = _C["limit_scale"], _C["limit_flags"], _C["vs_u"]
+C_RNS, C_XB_EST = _C["rns_singular"], _C["xb_est"]
 
 
-def tick(plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool) -> Row:
-    """One period: `cmd` is the operator command the controllers act on; `halt` says
-    the operator is gone (stale input, page closed, pad lost), which zeroes the
-    command at once (SPEC §5), unlike a deadman release, which ramps at the
-    acceleration limit.  `t` is the session time of the row.  Returns the log row."""
-    if halt:
-        ctrl.shaper.stop()
+@jit
+def control_tick(
+    p: Params,
+    s: State,
+    t: float,
+    q: Joints4,
+    dq: Joints4,
+    defl: float,
+    fault: bool,
+    x_b: float,
+    dx_b: float,
+    q_log: Joints4,
+    dq_log: Joints4,
+    cmd: OperatorCommand,
+    halt: bool,
+    row: np.ndarray,
+) -> State:
+    """Measured signals (q, dq, defl) and the operator command in; the §8.2 row out
+    (its dq_cmd columns are what to write), and the controllers' new state.
+
+    `halt` says the operator is gone (stale input, page closed, pad lost): the
+    command is zeroed at once (SPEC §5), unlike a deadman release, which ramps at
+    the acceleration limit.  A plant `fault` stops the arms within this tick and,
+    like an e-stop, holds until an operator reset.  The row logs x_b, ẋ_b, q, q̇ as
+    given: the truth where the plant has it, else what was measured."""
+    if halt or fault:
+        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer,
+                  ZERO4 if halt else s.prev, s.estop or fault)  # fmt: skip
+    out, s = control_step(p, s, q, dq, defl, cmd)
+    _fill_row(row, t, x_b, dx_b, defl, q_log, dq_log, out, cmd)
+    return s
+
+
+@jit
+def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorCommand) -> None:
+    row[C_T], row[C_X_B], row[C_DX_B], row[C_DEFL] = t, x_b, dx_b, defl
+    for i in range(4):
+        row[C_Q + i] = q[i]
+        row[C_DQ + i] = dq[i]
+        row[DQ_CMD + i] = out.dq[i]
+    ku, kl, u, lo = out.kin_u, out.kin_l, out.u, out.l
+    row[C_EE], row[C_EE + 1], row[C_EE + 2], row[C_EE + 3] = ku.x, ku.y, kl.x, kl.y
+    row[C_CMD], row[C_CMD + 1] = out.v_u
+    row[C_CMD + 2], row[C_CMD + 3] = out.v_l
+    row[C_DET], row[C_DET + 1] = u.det, lo.det
+    row[C_SIGMA], row[C_SIGMA + 1] = u.sigma, lo.sigma
+    row[C_LATCH], row[C_LATCH + 1] = u.latched, lo.latched
+    row[C_MISMATCH], row[C_MISMATCH + 1] = u.mismatch, lo.mismatch
+    row[C_DEADMAN], row[C_ESTOP] = cmd.deadman, out.estop
+    row[C_STALL], row[C_STALL + 1] = u.stalled, lo.stalled
+    row[C_SCALE], row[C_FLAGS] = out.scale, out.flags
+    row[C_VS], row[C_VS + 1], row[C_RNS] = out.vs_u, out.vs_l, out.rns_singular
+    row[C_XB_EST], row[C_XB_EST + 1] = out.xb_est, out.dxb_est
+
+
+def tick(
+    plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool, row: np.ndarray
+) -> None:
+    """One period of the live loop: fills `row` (the §8.2 columns) and writes its
+    joint-velocity command to the plant."""
     r = plant.read()
-    if plant.diagnostics()[0] and not ctrl.estop:
-        # A plant fault (I/O box silent, its watchdog, a driver fault) stops the arms
-        # within this tick, and like an e-stop holds until an operator reset.
-        ctrl.estop = True
+    fault = bool(plant.diagnostics()[0])
+    if fault and not ctrl.estop:
         log.error("plant fault %d: arms stopped; reset once the plant answers",
                   plant.diagnostics()[0])  # fmt: skip
-    out = ctrl.step(r.q, r.dq, r.defl, cmd)
-    plant.write(out.dq)
-    return state_row(t, r, out, cmd)
-
-
-def state_row(t: float, r: Reading, out: TickOutput, cmd: OperatorCommand) -> Row:
-    """Values in LOG_COLUMNS order.  True state where the plant has it, else measured."""
     tr = r.truth
     if tr is not None:
-        x_b, dx_b, q, dq = tr.x_b, tr.dx_b, tr.q, tr.dq
+        x_b, dx_b, q_log, dq_log = tr.x_b, tr.dx_b, tr.q, tr.dq
     else:
-        x_b, dx_b, q, dq = r.defl, float("nan"), r.q, r.dq
-    u, lo, ku, kl = out.u, out.l, out.kin_u, out.kin_l
-    return (
-        t, x_b, dx_b, r.defl,
-        q[0], q[1], q[2], q[3],
-        dq[0], dq[1], dq[2], dq[3],
-        *out.dq,
-        ku.x, ku.y, kl.x, kl.y,
-        *out.v_u, *out.v_l,
-        u.det, lo.det,
-        u.sigma, lo.sigma,
-        u.latched, lo.latched,
-        u.mismatch, lo.mismatch,
-        cmd.deadman, out.estop,
-        u.stalled, lo.stalled,
-        out.scale, out.flags,
-        out.vs_u, out.vs_l, out.rns_singular, out.xb_est, out.dxb_est,
+        x_b, dx_b, q_log, dq_log = r.defl, math.nan, r.q, r.dq
+    ctrl.state = control_tick(
+        ctrl.params, ctrl.state, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log, cmd,
+        halt, row,
     )  # fmt: skip
+    plant.write(row[DQ_CMD : DQ_CMD + 4])
+
+
+@jit
+def _run(p, s, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> State:
+    n, rows = out.shape[0], times.shape[0]
+    r = -1
+    cmd = OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False)
+    halt = False
+    for j in range(n):
+        t = (k0 + j) * dt  # session time, as the live loop counts it
+        moved = False
+        while r + 1 < rows and times[r + 1] <= t + 1e-9:
+            r += 1
+            moved = True
+        if moved:
+            c = cmds[r]
+            cmd = OperatorCommand((c[0], c[1]), (c[2], c[3]), c[4] != 0.0, c[5] != 0.0)
+            halt = halts[r]
+        q, dq, defl, x_b, dx_b, q_true = sim_read(k, noise)
+        row = out[j]
+        s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq, cmd, halt, row)
+        sim_write(k, row[DQ_CMD], row[DQ_CMD + 1], row[DQ_CMD + 2], row[DQ_CMD + 3])
+    return s
+
+
+def run_sim(
+    plant: SimPlant,
+    ctrl: Controller,
+    times: np.ndarray,
+    cmds: np.ndarray,
+    halts: np.ndarray,
+    out: np.ndarray,
+    k0: int = 0,
+) -> None:
+    """Run len(out) ticks on an active sim plant without leaving compiled code, the
+    first being session tick k0 (a long replay goes in pieces).
+
+    The operator's commands are a track: row r of `cmds` (u_x, u_y, l_x, l_y,
+    deadman, estop) and of `halts` holds from session time `times[r]` (s) until the
+    next row; before the first row the command is neutral."""
+    n = len(out)
+    plant.gauge.reserve(n)
+    t_before = plant.data.time
+    ctrl.state = _run(
+        ctrl.params, ctrl.state, plant.kernel(), plant.gauge.noise, times, cmds, halts,
+        k0, ctrl.dt, out,
+    )  # fmt: skip
+    plant.check_advanced(t_before, n)
+
+
+def warm_up() -> float:
+    """Compile (once per machine and source version) or load every compiled entry
+    point now, on a throwaway sim plant: never inside the first tick of a loop.
+    Returns the seconds it took."""
+
+    def call() -> None:
+        plant = SimPlant(SimConfig())
+        plant.configure()
+        plant.activate()
+        ctrl = Controller(ControlConfig(), plant.control_dt)
+        tick(plant, ctrl, OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False), 0.0, False,
+             np.zeros(N_COLUMNS))  # fmt: skip
+        one = np.zeros(1)
+        run_sim(plant, ctrl, one, np.zeros((1, 6)), one.astype(bool), np.zeros((1, N_COLUMNS)), 1)
+
+    return timed_first_call("the control tick", [control_tick, _run], call)

@@ -23,6 +23,14 @@ from typing import Annotated, Literal, NamedTuple
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.reactionless import Pinv
+from server.jit import jit
+
+
+class VSParams(NamedTuple):
+    paper: bool  # the paper's acceleration law, else the momentum law
+    gain: float
+    ramp_s: float
+    deadband: float
 
 
 class VSConfig(BaseModel):
@@ -35,6 +43,11 @@ class VSConfig(BaseModel):
     # after its filter, 4.9 µm ADC steps): below it the arm would chase noise.
     deadband: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] = 5e-6  # m
 
+    def params(self) -> VSParams:
+        return VSParams(
+            self.law == "paper", float(self.gain), float(self.ramp_s), float(self.deadband)
+        )
+
 
 class VSState(NamedTuple):
     on_s: float = -1.0  # time since engaged; < 0 while disengaged
@@ -45,6 +58,7 @@ class VSState(NamedTuple):
 OFF = VSState()
 
 
+@jit
 def soft_deadband(x: float, width: float) -> float:
     if x > width:
         return x - width
@@ -53,15 +67,16 @@ def soft_deadband(x: float, width: float) -> float:
     return 0.0
 
 
+@jit
 def vs_step(
-    cfg: VSConfig, state: VSState, p: Pinv, H_b: float, x_meas: float, v_est: float, dt: float
+    p: VSParams, state: VSState, pinv: Pinv, H_b: float, x_meas: float, v_est: float, dt: float
 ) -> tuple[float, float, VSState]:
-    """One engaged tick for the suppressing arm (`p`: its damped H_bm⁺)."""
+    """One engaged tick for the suppressing arm (`pinv`: its damped H_bm⁺)."""
     on = state.on_s + dt if state.on_s >= 0.0 else 0.0
-    g = cfg.gain * (min(on / cfg.ramp_s, 1.0) if cfg.ramp_s > 0.0 else 1.0)
-    if cfg.law == "momentum":
-        L = H_b * g * soft_deadband(x_meas, cfg.deadband)
-        return p.p1 * L, p.p2 * L, VSState(on, 0.0, 0.0)
+    g = p.gain * (min(on / p.ramp_s, 1.0) if p.ramp_s > 0.0 else 1.0)
+    if not p.paper:
+        L = H_b * g * soft_deadband(x_meas, p.deadband)
+        return pinv.p1 * L, pinv.p2 * L, VSState(on, 0.0, 0.0)
     a = H_b * g * v_est * dt
-    d1, d2 = state.dq1 + p.p1 * a, state.dq2 + p.p2 * a
+    d1, d2 = state.dq1 + pinv.p1 * a, state.dq2 + pinv.p2 * a
     return d1, d2, VSState(on, d1, d2)

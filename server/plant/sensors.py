@@ -9,11 +9,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
 from server.errors import PlantError
+from server.jit import jit
 
 
 def model_numeric(model: mujoco.MjModel, name: str) -> float:
@@ -75,8 +77,33 @@ class Encoders:
         return [round(x / k) for x in q]
 
     def measure(self, q: Sequence[float]) -> tuple[float, ...]:
-        k = self._quantum
-        return tuple(round(x / k) * k for x in q)
+        return tuple(encode(x, self._quantum) for x in q)
+
+
+@jit
+def encode(q: float, quantum: float) -> float:
+    """An angle as the encoder reports it: whole counts (round half to even; + 0.0
+    makes a count of -0 a plain 0, as an integer count would be)."""
+    return (np.rint(q / quantum) + 0.0) * quantum
+
+
+class GaugeParams(NamedTuple):
+    alpha: float  # the amplifier filter's step, 1 - exp(-2π f dt)
+    lsb: float  # ADC step, m
+    code_min: float
+    code_max: float
+
+
+@jit
+def gauge_read(g: GaugeParams, gs: np.ndarray, noise: np.ndarray, x: float) -> float:
+    """One reading of x_b: noise → filter → ADC.  `gs` holds the filter output and the
+    index of the next noise sample; both advance."""
+    i = int(gs[1])
+    y = gs[0] + g.alpha * (x + noise[i] - gs[0])
+    gs[0] = y
+    gs[1] = i + 1
+    code = min(max(np.rint(y / g.lsb) + 0.0, g.code_min), g.code_max)  # + 0.0: no -0 code
+    return code * g.lsb
 
 
 class StrainGauge:
@@ -86,25 +113,32 @@ class StrainGauge:
 
     def __init__(self, params: SensorParams, dt: float, rng: np.random.Generator) -> None:
         self._sigma = params.strain_noise_sigma
-        self._alpha = 1.0 - math.exp(-2.0 * math.pi * params.strain_filter_hz * dt)
-        self._lsb = params.adc_lsb
         half = 1 << (params.strain_adc_bits - 1)
-        self._code_min, self._code_max = -half, half - 1
+        self.params = GaugeParams(
+            1.0 - math.exp(-2.0 * math.pi * params.strain_filter_hz * dt),
+            params.adc_lsb,
+            float(-half),
+            float(half - 1),
+        )
         self._rng = rng
-        self._noise = np.empty(0)
-        self._i = 0
-        self._y = 0.0
+        self.noise = np.zeros(0)
+        self.state = np.zeros(2)  # filter output, index of the next noise sample
 
     def reset(self, x: float) -> None:
         """Start the filter settled on x (the amplifier has been on for a while)."""
-        self._y = x
+        self.state[0] = x
+
+    def reserve(self, n: int) -> None:
+        """Make sure the next n readings have their noise drawn.  Drawn in order from
+        one generator, the samples are the same whatever the block sizes."""
+        i = int(self.state[1])
+        left = len(self.noise) - i
+        if left >= n:
+            return
+        fresh = self._rng.standard_normal(max(n - left, self._BLOCK)) * self._sigma
+        self.noise = np.concatenate((self.noise[i:], fresh))
+        self.state[1] = 0.0
 
     def measure(self, x: float) -> float:
-        if self._i >= len(self._noise):
-            # Drawing in blocks keeps the per-tick cost to one index.
-            self._noise = (self._rng.standard_normal(self._BLOCK) * self._sigma).tolist()
-            self._i = 0
-        self._y += self._alpha * (x + self._noise[self._i] - self._y)
-        self._i += 1
-        code = min(max(round(self._y / self._lsb), self._code_min), self._code_max)
-        return code * self._lsb
+        self.reserve(1)
+        return gauge_read(self.params, self.state, self.noise, x)

@@ -8,19 +8,37 @@ replay (as fast as it goes) and the real-time loop (which sleeps between ticks).
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, NamedTuple
 
 import mujoco
+import numba
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from server.errors import PlantError
+from server.jit import jit
 from server.plant.base import HOME, Plant, Reading, TrueState
-from server.plant.sensors import SensorParams, StrainGauge
+from server.plant.sensors import GaugeParams, SensorParams, StrainGauge, encode, gauge_read
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
+SHIPPED_MODELS = {"trep": DEFAULT_MODEL}
+
+
+def resolve_model(name: str) -> Path:
+    """`--model NAME|FILE`: a shipped model's name, or the path of an MJCF file."""
+    if name in SHIPPED_MODELS:
+        return SHIPPED_MODELS[name]
+    path = Path(name)
+    if path.is_file():
+        return path
+    raise PlantError(
+        f"--model {name}: neither a shipped model ({', '.join(SHIPPED_MODELS)}) nor a file"
+    )
+
+
 JOINT_NAMES = ("x_b", "q_u1", "q_u2", "q_l1", "q_l2")
 SITE_NAMES = ("u_tip", "l_tip")
 
@@ -111,38 +129,40 @@ class SimPlant(Plant):
         d.qpos[1:5] = self.config.q0
         d.ctrl[:] = 0.0
         mujoco.mj_forward(m, d)
-        self._quantum = self.sensors.encoder_quantum
         rng = np.random.default_rng(self.config.seed)
-        self._gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
-        self._gauge.reset(self.config.x_b0)
-        self._qpos = d.qpos  # views, reused every tick
-        self._qvel = d.qvel
-        self._ctrl = d.ctrl
+        self.gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
+        self.gauge.reset(self.config.x_b0)
+        self._kernel = self._make_kernel()
         self._active = True
 
+    def kernel(self) -> SimKernel:
+        """What compiled code needs to read and step this plant (views into MuJoCo's
+        own arrays: nothing is copied)."""
+        return self._kernel
+
+    def _make_kernel(self) -> SimKernel:
+        d = self.data
+        return SimKernel(
+            MJ_STEP, self.model._address, d._address, self._nsub, d.qpos, d.qvel, d.ctrl,
+            self.sensors.encoder_quantum, self.gauge.params, self.gauge.state,
+        )  # fmt: skip
+
     def read(self) -> Reading:
-        x_b, q1, q2, q3, q4 = self._qpos.tolist()
-        dx_b, v1, v2, v3, v4 = self._qvel.tolist()
-        k = self._quantum  # encoders: whole counts (Encoders.measure, unrolled)
-        q_meas = (round(q1 / k) * k, round(q2 / k) * k, round(q3 / k) * k, round(q4 / k) * k)
-        dq = (v1, v2, v3, v4)
-        return Reading(
-            self.data.time,
-            q_meas,
-            dq,
-            self._gauge.measure(x_b),
-            TrueState(x_b, dx_b, (q1, q2, q3, q4), dq),
-        )
+        self.gauge.reserve(1)
+        q, dq, defl, x_b, dx_b, q_true = sim_read(self._kernel, self.gauge.noise)
+        return Reading(self.data.time, q, dq, defl, TrueState(x_b, dx_b, q_true, dq))
 
     def write(self, dq_cmd: Sequence[float]) -> None:
         if not self._active:
             raise PlantError("write() before activate()")
-        ctrl = self._ctrl
-        ctrl[0], ctrl[1], ctrl[2], ctrl[3] = dq_cmd  # cheaper than slice-assigning a tuple
         t_before = self.data.time
-        mujoco.mj_step(self.model, self.data, self._nsub)
-        # MuJoCo resets the state (time back to 0) when the accelerations blow up.
-        if not self.data.time > t_before:
+        sim_write(self._kernel, dq_cmd[0], dq_cmd[1], dq_cmd[2], dq_cmd[3])
+        self.check_advanced(t_before)
+
+    def check_advanced(self, t_before: float, ticks: int = 1) -> None:
+        """The clock moved on by `ticks` control periods: MuJoCo resets the state (time
+        back to 0) when the accelerations blow up."""
+        if not abs(self.data.time - t_before - ticks * self.control_dt) < 0.5 * self.control_dt:
             raise PlantError(
                 "simulation diverged and MuJoCo reset it; check the model file "
                 "(timestep, gains) and the commands"
@@ -151,3 +171,68 @@ class SimPlant(Plant):
     def deactivate(self) -> None:
         self.data.ctrl[:] = 0.0
         self._active = False
+
+
+# -- compiled read and write -----------------------------------------------------------
+
+
+class _CFunction(numba.types.WrapperAddressProtocol):
+    """A C function of libmujoco, callable from compiled code through its address
+    (passed in as an argument, so the compile cache stays valid across runs)."""
+
+    def __init__(self, name: str, signature: Any) -> None:
+        self._address = ctypes.cast(getattr(_LIBMUJOCO, name), ctypes.c_void_p).value
+        self._signature = signature
+
+    def __wrapper_address__(self) -> int:
+        return self._address
+
+    def signature(self) -> Any:
+        return self._signature
+
+
+def _libmujoco() -> ctypes.CDLL:
+    found = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))
+    if not found:
+        raise PlantError(f"no libmujoco shared library beside {mujoco.__file__}")
+    return ctypes.CDLL(str(found[0]))
+
+
+_LIBMUJOCO = _libmujoco()
+# void mj_step(const mjModel* m, mjData* d), the pointers passed as integers.
+MJ_STEP = _CFunction("mj_step", numba.types.void(numba.types.intp, numba.types.intp))
+
+
+class SimKernel(NamedTuple):
+    step: Any  # MJ_STEP
+    model: int  # mjModel*
+    data: int  # mjData*
+    nsub: int  # physics steps per control tick
+    qpos: np.ndarray
+    qvel: np.ndarray
+    ctrl: np.ndarray
+    quantum: float  # encoder count, rad
+    gauge: GaugeParams
+    gauge_state: np.ndarray
+
+
+@jit
+def sim_read(k: SimKernel, noise: np.ndarray):
+    """The sensors at the start of a tick: (encoder angles, joint velocities, gauge
+    reading, then the truth for the log: x_b, ẋ_b, angles)."""
+    qp, qv, quantum = k.qpos, k.qvel, k.quantum
+    q_true = (qp[1], qp[2], qp[3], qp[4])
+    q = (encode(qp[1], quantum), encode(qp[2], quantum),
+         encode(qp[3], quantum), encode(qp[4], quantum))  # fmt: skip
+    dq = (qv[1], qv[2], qv[3], qv[4])
+    defl = gauge_read(k.gauge, k.gauge_state, noise, qp[0])
+    return q, dq, defl, qp[0], qv[0], q_true
+
+
+@jit
+def sim_write(k: SimKernel, d1: float, d2: float, d3: float, d4: float) -> None:
+    """The tick's joint-velocity command to the servos, then one control period of
+    physics."""
+    k.ctrl[0], k.ctrl[1], k.ctrl[2], k.ctrl[3] = d1, d2, d3, d4
+    for _ in range(k.nsub):
+        k.step(k.model, k.data)

@@ -6,22 +6,29 @@ from __future__ import annotations
 
 import io
 import os
+import queue
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import polars as pl
 from numpy.typing import NDArray
 
 from server.errors import TrepError
 from server.recording.store import RecordingStore, iter_ticks, session_time
 from server.signals import INT_COLUMNS, LOG_COLUMNS
 
+if TYPE_CHECKING:
+    import polars as pl
+
 
 def state_frame(rows: NDArray[np.float64], t: NDArray[np.float64] | None = None) -> pl.DataFrame:
     """The §8.2 columns of log rows, `t` replaced where given (polars formats floats
-    losslessly, ~10x faster than Python)."""
+    losslessly, ~10x faster than Python; imported here, off a replay's start-up)."""
+    import polars as pl
+
     cols = {
         name: rows[:, i].astype(np.int64) if name in INT_COLUMNS else rows[:, i]
         for i, name in enumerate(LOG_COLUMNS)
@@ -35,9 +42,7 @@ def csv_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
     meta = store.meta(rec_id)
     header = True
     for k0, rows in iter_ticks(store.file(rec_id, "ticks.f64")):
-        frame = state_frame(rows).with_columns(
-            pl.Series("t", session_time(rows, k0, meta.control_dt))
-        )
+        frame = state_frame(rows, session_time(rows, k0, meta.control_dt))
         buf = io.BytesIO()
         frame.write_csv(buf, include_header=header)
         header = False
@@ -46,21 +51,79 @@ def csv_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
         yield (",".join(LOG_COLUMNS) + "\n").encode()
 
 
-def write_state_csv(path: Path, data: NDArray[np.float64]) -> None:
-    """Atomically write a §8.2 state log: the target appears only when complete."""
-    frame = state_frame(data)
-    path = path.resolve()
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    except OSError as exc:
-        raise TrepError(f"cannot write to {path.parent}: {exc.strerror}") from None
-    try:
+class StateCsvWriter:
+    """A §8.2 state log written while it is made: `start`, `add` pieces of rows (they
+    are formatted and appended on a thread of their own, beside a compiled replay
+    that has let go of the GIL), `finish`.  The target appears only when complete;
+    `abort` (or an error) leaves nothing behind."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path.resolve()
+        self._queue: queue.Queue[NDArray[np.float64] | None] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._tmp: Path | None = None
+
+    def start(self) -> StateCsvWriter:
+        try:
+            fd, tmp = tempfile.mkstemp(
+                prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent
+            )
+        except OSError as exc:
+            raise TrepError(f"cannot write to {self.path.parent}: {exc.strerror}") from None
         umask = os.umask(0)
         os.umask(umask)
         os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a log is an ordinary file
-        with os.fdopen(fd, "wb") as fh:
-            frame.write_csv(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        self._tmp = Path(tmp)
+        self._thread = threading.Thread(
+            target=self._write, args=(os.fdopen(fd, "wb"),), name="csv-writer", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def add(self, rows: NDArray[np.float64]) -> None:
+        """Rows to append (not copied: leave them untouched until `finish`)."""
+        if self._error is None:
+            self._queue.put(rows)
+
+    def finish(self) -> None:
+        self._join()
+        if self._error is not None:
+            self.abort()
+            raise TrepError(f"cannot write {self.path}: {self._error}") from None
+        assert self._tmp is not None
+        os.replace(self._tmp, self.path)
+        self._tmp = None
+
+    def abort(self) -> None:
+        self._join()
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+            self._tmp = None
+
+    def _join(self) -> None:
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+
+    def _write(self, fh) -> None:
+        header = True
+        with fh:
+            while (rows := self._queue.get()) is not None:
+                if self._error is not None:
+                    continue
+                try:
+                    state_frame(rows).write_csv(fh, include_header=header)
+                    header = False
+                except BaseException as exc:  # told at finish()
+                    self._error = exc
+            if header and self._error is None:  # no rows at all: still the §8.2 header
+                fh.write((",".join(LOG_COLUMNS) + "\n").encode())
+
+
+def write_state_csv(path: Path, data: NDArray[np.float64]) -> None:
+    """Atomically write a §8.2 state log: the target appears only when complete."""
+    w = StateCsvWriter(path).start()
+    w.add(data)
+    w.finish()

@@ -47,19 +47,25 @@ def release_time(log: Log, after: float, arm: str = "u") -> float:
 
 
 def settle_time(
-    log: Log, t0: float, t1: float | None = None, frac: float = 0.05, lookback: float = 0.6
+    log: Log,
+    t0: float,
+    t1: float | None = None,
+    frac: float = 0.05,
+    lookback: float = 0.6,
+    floor: float = 0.0,
 ) -> tuple[float, float]:
     """(amplitude, settle time) of the base after t0.
 
     amplitude = peak |x_b| in [t0 − lookback, t0 + 0.3] (the vibration at release);
     settle time = from t0 to the last tick in [t0, t1) where |x_b| exceeds frac of
-    it.  t1 (default: end of log) bounds the window, e.g. before the deadman drops.
+    it (and `floor`, m).  t1 (default: end of log) bounds the window, e.g. before the
+    deadman drops.
     """
     t, x = log.t, np.abs(log.x_b)
     t1 = float(t[-1]) + 1e-9 if t1 is None else t1
     amp = float(np.max(x[(t >= t0 - lookback) & (t < t0 + 0.3)]))
     win = (t >= t0) & (t < t1)
-    above = np.where(win & (x > frac * amp))[0]
+    above = np.where(win & (x > max(frac * amp, floor)))[0]
     return amp, (float(t[above[-1]]) - t0 if len(above) else 0.0)
 
 
@@ -114,3 +120,41 @@ def direction_error_series(
     out = np.full(len(tip), np.nan)
     out[moving] = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
     return out
+
+
+def last_release(log: Log) -> float | None:
+    """The last tick at which the operator's tip command (either arm) went back to
+    zero after moving, or None if it never moved."""
+    moving = (np.hypot(log.cmd_u_x, log.cmd_u_y) + np.hypot(log.cmd_l_x, log.cmd_l_y)) > 0
+    ends = np.flatnonzero(moving[:-1] & ~moving[1:])
+    return float(log.t[ends[-1] + 1]) if len(ends) else None
+
+
+STILL_M = 1e-6  # a base deflection below a micrometre is still (the gauge's LSB is 4.9 µm)
+
+
+def summary(log: Log, sc_sign: bool) -> dict[str, float | int | bool | None]:
+    """The figures of one replay that `trep compare` tabulates (SPEC §8.1); the same
+    function serves a `trep replay` log, so the two agree exactly."""
+    x = log.x_b
+    release = last_release(log)
+    settle: float | None = None
+    settled = False
+    if release is not None:
+        amp, settle = settle_time(log, release, floor=STILL_M)
+        # Still above 5 % at the end of the log: it did not settle within the replay.
+        settled = bool(amp == 0.0 or settle < float(log.t[-1]) - release - 1e-9)
+        if not settled:
+            settle = None
+    err = direction_error_deg(log, sc_sign)
+    return {
+        "base_peak_m": float(np.max(np.abs(x))),
+        "base_rms_m": float(np.sqrt(np.mean(x * x))),
+        "settle_s": settle,
+        "settled": settled,
+        "last_release_s": release,
+        "tip_dir_err_p99_deg": float(np.percentile(err, 99)) if len(err) else None,
+        "dq_max": max_joint_speed(log, commanded=False),
+        "stall_ticks": int(np.count_nonzero((log.stall_u != 0) | (log.stall_l != 0))),
+        "mismatch_ticks": int(np.count_nonzero((log.mismatch_u != 0) | (log.mismatch_l != 0))),
+    }

@@ -16,9 +16,9 @@ from numpy.typing import NDArray
 from pydantic import ConfigDict, Field
 
 from server.control.controller import ControlConfig, Controller
-from server.control.gamepad import NEUTRAL, map_input
+from server.control.gamepad import map_input
 from server.control.modes import preset
-from server.control.tick import N_COLUMNS, tick
+from server.control.tick import N_COLUMNS, run_sim
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig, SimPlant
@@ -41,12 +41,29 @@ def make_config(preset_name: str, overrides: Iterable[str] = ()) -> ReplayConfig
 
 
 Progress = Callable[[int, int], None]
+PIECE_S = 20.0  # a long replay runs in pieces of this much sim time, for its progress
+
+
+def commands(track: InputTrack, cfg: ReplayConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The track's rows as the controllers' commands (u_x, u_y, l_x, l_y, deadman,
+    estop) and halts: the pad mapping is applied once per row, not per tick."""
+    cmds = np.zeros((len(track.t), 6))
+    for r, (axes, buttons) in enumerate(zip(track.axes.tolist(), track.buttons.tolist(),
+                                             strict=True)):  # fmt: skip
+        c = map_input(cfg.input, axes, buttons)
+        cmds[r] = (*c.u, *c.l, c.deadman, c.estop)
+    halts = track.halt if track.halt is not None else np.zeros(len(track.t), dtype=bool)
+    return cmds, halts.astype(bool)
 
 
 def run_replay(
-    track: InputTrack, cfg: ReplayConfig, progress: Progress | None = None
+    track: InputTrack,
+    cfg: ReplayConfig,
+    progress: Progress | None = None,
+    sink: Callable[[NDArray[np.float64]], None] | None = None,
 ) -> NDArray[np.float64]:
-    """Simulate; returns the log, shape (ticks, len(LOG_COLUMNS))."""
+    """Simulate; returns the log, shape (ticks, len(LOG_COLUMNS)).  Each finished
+    piece also goes to `sink` (a CSV writer) while the next one is simulated."""
     plant = SimPlant(cfg.sim)
     plant.configure()
     plant.activate()
@@ -54,26 +71,14 @@ def run_replay(
     ctrl = Controller(cfg, dt)
     n = math.floor(track.duration / dt + 1e-9) + 1
     out_log = np.empty((n, N_COLUMNS))
-    times = track.t.tolist()
-    axes = track.axes.tolist()
-    buttons = track.buttons.tolist()
-    icfg = cfg.input
-    halts = track.halt.tolist() if track.halt is not None else None
-    nrows, row, cmd, halt = len(times), -1, NEUTRAL, False
-    every = max(n // 100, 1)
-    for k in range(n):
-        t = k * dt
-        moved = False
-        while row + 1 < nrows and times[row + 1] <= t + 1e-9:
-            row += 1
-            moved = True
-        if moved:
-            cmd = map_input(icfg, axes[row], buttons[row])
-            halt = halts is not None and halts[row]
-        out_log[k] = tick(plant, ctrl, cmd, t, halt)
-        if progress is not None and k % every == 0:
-            progress(k, n)
+    cmds, halts = commands(track, cfg)
+    times = np.ascontiguousarray(track.t, dtype=np.float64)
+    piece = max(round(PIECE_S / dt), 1)
+    for k0 in range(0, n, piece):
+        run_sim(plant, ctrl, times, cmds, halts, out_log[k0 : k0 + piece], k0)
+        if sink is not None:
+            sink(out_log[k0 : k0 + piece])
+        if progress is not None:
+            progress(min(k0 + piece, n), n)
     plant.deactivate()
-    if progress is not None:
-        progress(n, n)
     return out_log

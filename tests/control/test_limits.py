@@ -12,19 +12,38 @@ from server.control.limits import (
     LIMIT_DIRECTION,
     LIMIT_POSITION,
     LIMIT_SPEED,
+    ZERO4,
     LimitConfig,
-    LimitShaper,
+    limit_params,
+    shape,
+    stop,
 )
 
 DT = 0.001
 MID = (1.0, 0.5, 1.0, 0.5)
 
 
+class LimitShaper:
+    """The pure shaper with its one piece of state (the previous command) kept."""
+
+    def __init__(self, cfg: LimitConfig, dt: float, prev=ZERO4) -> None:
+        self.p = limit_params(cfg, dt)
+        self.prev = tuple(float(x) for x in prev)
+
+    def shape(self, q, des):
+        out = shape(self.p, self.prev, tuple(map(float, q)), tuple(map(float, des)))
+        self.prev = out.dq
+        return out
+
+    def stop(self):
+        out = stop()
+        self.prev = out.dq
+        return out
+
+
 def _settled(des):
     """A shaper that has ramped up to `des` already (no accel limit in play)."""
-    s = LimitShaper(LimitConfig(), DT)
-    s.prev = tuple(des)
-    return s
+    return LimitShaper(LimitConfig(), DT, des)
 
 
 def test_speed_limit_scales_all_joints_by_one_factor():

@@ -75,7 +75,7 @@ def test_adjugate_identity_and_det():
 
 def test_scalar_twin_equals_vectorised_model():
     for q1, q2 in RNG.uniform(-np.pi, np.pi, size=(50, 2)):
-        k = am.arm_kin(P, q1, q2)
+        k = am.arm_kin(P.geometry, q1, q2)
         np.testing.assert_allclose((k.x, k.y), am.fk(P, (q1, q2)), atol=1e-15)
         np.testing.assert_allclose(
             ((k.j11, k.j12), (k.j21, k.j22)), am.jacobian(P, (q1, q2)), atol=1e-15
@@ -84,7 +84,7 @@ def test_scalar_twin_equals_vectorised_model():
         np.testing.assert_allclose((k.hbm1, k.hbm2), am.h_bm(P, (q1, q2)), atol=1e-15)
         u = RNG.normal(size=2)
         np.testing.assert_allclose(
-            k.adj_mul(*u), am.adjugate(am.jacobian(P, (q1, q2))) @ u, atol=1e-15
+            am.adj_mul(k, *u), am.adjugate(am.jacobian(P, (q1, q2))) @ u, atol=1e-15
         )
 
 

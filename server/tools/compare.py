@@ -1,0 +1,206 @@
+"""`trep compare` (SPEC §8.1): one operator input replayed under several presets at
+once, side by side.
+
+Each preset runs `run_replay` in a worker process of its own (forked after the
+compiled tick is loaded, so a worker starts at once), writes its state log
+`DIR/<preset>.csv` and returns its figures (`analysis.summary`, the same function
+a `trep replay` log is measured with, so the two agree exactly).  The parent writes
+`DIR/summary.json`, `DIR/report.md` and two plots, one line per preset.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.control.modes import PRESETS
+from server.errors import ConfigError, TrepError
+from server.inputfile import InputTrack
+from server.recording.as_csv import StateCsvWriter
+from server.tools.analysis import Log, summary
+from server.tools.replay import make_config, run_replay
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str], None]
+FIGURES = ("base_peak_m", "base_rms_m", "settle_s", "tip_dir_err_p99_deg", "dq_max",
+           "stall_ticks", "mismatch_ticks", "wall_s")  # fmt: skip
+PLOT_EVERY = 10  # ticks between plotted samples (100 Hz at 1 kHz)
+
+
+def parse_presets(text: str) -> list[str]:
+    """'all', or a comma-separated list of known presets (each once)."""
+    if text.strip() == "all":
+        return list(PRESETS)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in PRESETS]
+    if unknown or not names:
+        raise ConfigError(
+            f"unknown preset(s) {', '.join(unknown) or '(none given)'}; known presets: "
+            f"{', '.join(PRESETS)} (or 'all')"
+        )
+    if len(set(names)) != len(names):
+        raise ConfigError(f"a preset is named twice in '{text}'")
+    return names
+
+
+def prepare_out(out: Path, force: bool) -> None:
+    """The output folder: made if missing; an existing one must be empty unless forced."""
+    if out.exists() and not out.is_dir():
+        raise TrepError(f"--out {out} is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise TrepError(f"--out {out} is not empty; choose another folder or add --force")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TrepError(f"cannot make the output folder {out}: {exc.strerror}") from None
+
+
+def _one(preset: str, track: InputTrack, overrides: Sequence[str], out: Path) -> dict[str, Any]:
+    """A worker: one preset's replay, its CSV, its figures and a thinned series."""
+    t0 = time.perf_counter()
+    cfg = make_config(preset, overrides)
+    writer = StateCsvWriter(out / f"{preset}.csv").start()
+    try:
+        data = run_replay(track, cfg, sink=writer.add)
+        writer.finish()
+    except BaseException:
+        writer.abort()
+        raise
+    wall = time.perf_counter() - t0
+    lg = Log(data)
+    figures = summary(lg, sc_sign=cfg.upper.ik == "sc")
+    thin = data[::PLOT_EVERY]
+    return {
+        "preset": preset,
+        **figures,
+        "wall_s": wall,
+        "_series": {
+            "t": Log(thin).t,
+            "x_b": Log(thin).x_b,
+            "ee_u": np.c_[Log(thin).ee_u_x, Log(thin).ee_u_y],
+            "ee_l": np.c_[Log(thin).ee_l_x, Log(thin).ee_l_y],
+        },
+    }
+
+
+def run_compare(
+    track: InputTrack,
+    presets: Sequence[str],
+    out: Path,
+    overrides: Sequence[str] = (),
+    jobs: int | None = None,
+    progress: Progress | None = None,
+) -> list[dict[str, Any]]:
+    """Replay `track` under each preset in parallel; writes the folder's files and
+    returns the summary (in the order of `presets`)."""
+    from server.control.tick import warm_up
+
+    say = progress or (lambda _m: None)
+    for p in presets:
+        make_config(p, overrides)  # a bad --set fails here, before any work
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(presets)))
+    warm_up()  # loaded once here; the forked workers inherit it
+    t0 = time.perf_counter()
+    results: dict[str, dict[str, Any]] = {}
+    say(f"compare: {len(presets)} presets on {jobs} process(es), {track.duration:.1f} s of input")
+    ctx = mp.get_context("fork")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = {pool.submit(_one, p, track, tuple(overrides), out): p for p in presets}
+        _plotting()  # matplotlib's import while the workers run
+        for fut in as_completed(futures):
+            r = fut.result()
+            results[r["preset"]] = r
+            say(f"compare: {len(results)}/{len(presets)} done ({r['preset']}, {r['wall_s']:.1f} s)")
+    ordered = [results[p] for p in presets]
+    series = {r["preset"]: r.pop("_series") for r in ordered}
+    _write(out, track, ordered, series, overrides, time.perf_counter() - t0)
+    return ordered
+
+
+def _plotting():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _write(out, track, rows, series, overrides, wall: float) -> None:
+    (out / "summary.json").write_text(json.dumps(rows, indent=2, default=float) + "\n")
+    plt = _plotting()
+    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=110)
+    for name, s in series.items():
+        ax.plot(s["t"], 1e3 * s["x_b"], lw=0.9, label=name)
+    ax.set(xlabel="t [s]", ylabel="x_b [mm]", title="Base deflection (true)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    fig.savefig(out / "base_deflection.png")
+    plt.close(fig)
+    fig, (au, al) = plt.subplots(1, 2, figsize=(10, 5), dpi=110)
+    for name, s in series.items():
+        au.plot(s["ee_u"][:, 0] * 1e3, s["ee_u"][:, 1] * 1e3, lw=0.9, label=name)
+        al.plot(s["ee_l"][:, 0] * 1e3, s["ee_l"][:, 1] * 1e3, lw=0.9, label=name)
+    for a, arm in ((au, "upper"), (al, "lower")):
+        a.set(xlabel="x [mm]", ylabel="y [mm]", title=f"{arm} arm tip path (base frame)")
+        a.set_aspect("equal", adjustable="datalim")
+        a.grid(alpha=0.3)
+    au.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "tip_paths.png")
+    plt.close(fig)
+    (out / "report.md").write_text(_report(track, rows, overrides, wall))
+
+
+def _cell(v: Any, scale: float = 1.0, fmt: str = ".3g") -> str:
+    return "—" if v is None else format(v * scale, fmt)
+
+
+def _report(track: InputTrack, rows: list[dict[str, Any]], overrides, wall: float) -> str:
+    lines = [
+        "# Preset comparison",
+        "",
+        f"One operator input ({track.duration:.1f} s) replayed headless on the sim plant "
+        f"under {len(rows)} presets, in {wall:.1f} s"
+        + (f", with `--set {' '.join(overrides)}`" if overrides else "")
+        + ". Servo bandwidth, sensor noise and limits are the model's defaults.",
+        "",
+        "| preset | base peak [mm] | base RMS [mm] | settle after last release [s] | "
+        "tip direction error p99 [°] | peak joint speed [rad/s] | stall ticks | "
+        "mismatch ticks | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| `{r['preset']}` | {_cell(r['base_peak_m'], 1e3)} | {_cell(r['base_rms_m'], 1e3)} "
+            f"| {_cell(r['settle_s'])} | {_cell(r['tip_dir_err_p99_deg'])} "
+            f"| {_cell(r['dq_max'])} | {r['stall_ticks']} | {r['mismatch_ticks']} "
+            f"| {r['wall_s']:.2f} |"
+        )
+    lines += [
+        "",
+        "- settle: from the last release of the stick until |x_b| stays below 5 % of the "
+        "vibration at release; — where it did not settle before the input ended.",
+        "- tip direction error: the angle between the commanded tip velocity and the "
+        "operator's (for SC, its promise σ·sgn(det J)·u), over the ticks the upper arm "
+        "was commanded and moved.",
+        "- each preset's log is `<preset>.csv` here, the same as `trep replay INPUT "
+        "--preset <preset>` writes.",
+        "",
+        "![base deflection](base_deflection.png)",
+        "",
+        "![tip paths](tip_paths.png)",
+        "",
+    ]
+    return "\n".join(lines)
