@@ -43,14 +43,22 @@ def _sets(args: argparse.Namespace) -> list[str]:
 
 
 def _read_track(inp: Path, control_dt: float):
-    """An operator-input CSV (SPEC §8.3) or a console recording (.mcap)."""
+    """An operator-input CSV (SPEC §8.3), a console recording (.mcap), or a recording's
+    own folder in a recordings folder (it holds meta.json)."""
     from server.inputfile import read_input_csv
 
-    if inp.suffix.lower() != ".mcap":
-        return read_input_csv(inp)
-    from server.recording.track import track_from_mcap
+    if inp.is_dir():
+        from server.recording.store import RecordingStore
+        from server.recording.track import track_from_recording
 
-    track, dt = track_from_mcap(inp)
+        store = RecordingStore(inp.resolve().parent)
+        track, dt = track_from_recording(store, inp.name), store.meta(inp.name).control_dt
+    elif inp.suffix.lower() != ".mcap":
+        return read_input_csv(inp)
+    else:
+        from server.recording.track import track_from_mcap
+
+        track, dt = track_from_mcap(inp)
     if abs(dt - control_dt) > 1e-9:
         raise TrepError(
             f"{inp} was recorded at a control step of {dt} s; replay it with "
@@ -228,12 +236,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from server.tools.bench import format_table, run_bench
 
-    if args.seconds < 3 or args.replay_minutes <= 0:
-        raise TrepError("--seconds must be at least 3 and --replay-minutes positive")
+    if args.seconds < 3 or args.replay_minutes <= 0 or args.compare_minutes <= 0:
+        raise TrepError(
+            "--seconds must be at least 3, --replay-minutes and --compare-minutes positive"
+        )
+    if args.replay_runs < 1:
+        raise TrepError("--replay-runs must be at least 1")
     result = run_bench(
         args.seconds,
         args.replay_minutes,
         lambda m: print(f"bench: {m}", file=sys.stderr, flush=True),
+        args.compare_minutes,
+        args.replay_runs,
     )
     _print_result(result, args.json, format_table)
     return 0
@@ -378,7 +392,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--seconds", type=float, default=20.0, help="live part length (default 20)")
-    b.add_argument("--replay-minutes", type=float, default=1.0, help="replay input length")
+    b.add_argument("--replay-minutes", type=float, default=5.0, help="replay input length")
+    b.add_argument("--replay-runs", type=int, default=3, help="whole replays timed (median)")
+    b.add_argument("--compare-minutes", type=float, default=1.0, help="compare input length")
     b.set_defaults(func=cmd_bench)
 
 

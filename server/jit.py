@@ -80,15 +80,19 @@ def report_compile(what: str, seconds: float, dispatchers: list[Any]) -> None:
         log.debug("loaded %s from the compile cache in %.2f s", what, seconds)
 
 
-def cached() -> bool:
-    """Whether this source version has been compiled on this machine already."""
-    return CACHE_DIR.is_dir() and any(CACHE_DIR.rglob("*.nbi"))
+def cached(dispatchers: list[Any]) -> bool:
+    """Whether these functions of this source version are compiled on this machine
+    (numba names each function's cache index after it)."""
+    if not CACHE_DIR.is_dir():
+        return False
+    names = {p.name for p in CACHE_DIR.rglob("*.nbi")}
+    return all(any(f".{d.py_func.__name__}-" in n for n in names) for d in dispatchers)
 
 
 def timed_first_call(what: str, dispatchers: list[Any], call: Callable[[], Any]) -> float:
     """Run `call` (the first call of compiled code in this process), telling the
     user when it compiles: that takes a while once, then never again."""
-    if not cached():
+    if not cached(dispatchers):
         log.info("compiling %s for this machine (once; about a minute)…", what)
     t0 = time.perf_counter()
     call()

@@ -60,6 +60,7 @@ def _lifespan(settings: Settings, scene: bool):
         finally:
             task.cancel()
             await console.stop_replay()
+            console.comparisons.close()
             if console.scene is not None:
                 console.scene.close()
             console.control.close()

@@ -15,6 +15,7 @@ from typing import Any
 
 from fastapi import WebSocket
 
+from server.console.comparisons import Comparisons
 from server.console.lease import Lease
 from server.console.messages import (
     CommandMsg,
@@ -85,6 +86,7 @@ class Console:
         self._plant_fault = 0
         # Every control session is recorded: opened as the loop starts, closed as it stops.
         self.store = RecordingStore(settings.recordings)
+        self.comparisons = Comparisons(self.store)
         self.recorder = Recorder(
             self.store, self.control.ex, params.sim.control_dt, self.control.process_alive
         )

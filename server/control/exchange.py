@@ -75,6 +75,12 @@ RING_FIELDS = (
 RING_ROW = len(LOG_COLUMNS) + len(RING_FIELDS)
 RING_SLOTS = 16384
 
+# Timing histograms (loop → bench): every tick since the loop started, in 1 µs bins
+# (the last bin holds everything longer), so a percentile is over every tick of a
+# window, not a median of per-second figures.
+HIST_BINS = 20_000
+HIST_TICK, HIST_LATE = 0, 1  # tick duration (read → write); start lateness vs deadline
+
 
 class _Seqlock:
     """A float64 array in shared memory with a seqlock counter in slot 0."""
@@ -127,6 +133,7 @@ class ExchangeNames:
     state: str
     modes: str
     ring: str
+    hist: str
 
 
 class Exchange:
@@ -145,6 +152,8 @@ class Exchange:
             (RING_SLOTS, RING_ROW), dtype=np.float64, buffer=shms["ring"].buf, offset=8
         )
         self._modes_hdr = np.ndarray((2,), dtype=np.float64, buffer=shms["modes"].buf)
+        # counts only go up and one writer adds to them: no lock; a reader copies
+        self.hist = np.ndarray((2, HIST_BINS), dtype=np.float64, buffer=shms["hist"].buf)
 
     @classmethod
     def create(cls) -> Exchange:
@@ -154,6 +163,7 @@ class Exchange:
         }
         shms["modes"] = shared_memory.SharedMemory(create=True, size=MODES_BYTES + 16)
         shms["ring"] = shared_memory.SharedMemory(create=True, size=8 * (1 + RING_SLOTS * RING_ROW))
+        shms["hist"] = shared_memory.SharedMemory(create=True, size=8 * 2 * HIST_BINS)
         for s in shms.values():
             s.buf[:] = bytes(len(s.buf))
         return cls(shms, owner=True)
@@ -162,7 +172,7 @@ class Exchange:
     def attach(cls, names: ExchangeNames) -> Exchange:
         shms = {
             k: shared_memory.SharedMemory(name=getattr(names, k))
-            for k in ("input", "control", "state", "modes", "ring")
+            for k in ("input", "control", "state", "modes", "ring", "hist")
         }
         # The loop is spawned by the server's multiprocessing context and shares its
         # resource tracker, so attaching registers nothing new; only the creator unlinks.
@@ -251,3 +261,11 @@ class Exchange:
                     s.unlink()
                 except FileNotFoundError:
                     pass
+
+
+def hist_percentile(counts: np.ndarray, q: float) -> float:
+    """The q-th percentile (0..100) of a 1 µs histogram, in µs (a bin's upper edge)."""
+    total = counts.sum()
+    if total <= 0:
+        return float("nan")
+    return float(np.searchsorted(np.cumsum(counts), q / 100.0 * total) + 1)

@@ -30,6 +30,9 @@ from server.control.exchange import (
     CT_HEARTBEAT,
     CT_RESET,
     CT_SHUTDOWN,
+    HIST_BINS,
+    HIST_LATE,
+    HIST_TICK,
     IN_AXES,
     IN_BUTTONS,
     IN_CONNECTED,
@@ -229,7 +232,11 @@ class _Loop:
             self.hz = self.hz_n * 1e9 / (t_end - self.hz_t0)
             self.hz_t0, self.hz_n = t_end, 0
             self.p99 = self.stats.p99()
-        self.stats.add((t_end - t_start) / 1e3, late / 1e3)
+        tick_us, late_us = (t_end - t_start) / 1e3, late / 1e3
+        self.stats.add(tick_us, late_us)
+        hist = self.ex.hist
+        hist[HIST_TICK, min(int(tick_us), HIST_BINS - 1)] += 1.0
+        hist[HIST_LATE, min(max(int(late_us), 0), HIST_BINS - 1)] += 1.0
         if t_end > self.deadline + self.period:
             self.overruns += 1
         st = self.status

@@ -164,10 +164,17 @@ def run_sim(
     n = len(out)
     plant.gauge.reserve(n)
     t_before = plant.data.time
-    ctrl.state = _run(
-        ctrl.params, ctrl.state, plant.kernel(), plant.gauge.noise, times, cmds, halts,
-        k0, ctrl.dt, out,
-    )  # fmt: skip
+
+    def call() -> None:
+        ctrl.state = _run(
+            ctrl.params, ctrl.state, plant.kernel(), plant.gauge.noise, times, cmds, halts,
+            k0, ctrl.dt, out,
+        )  # fmt: skip
+
+    if _run.signatures:
+        call()
+    else:  # the first in this process: loaded from the cache, or compiled (and said)
+        timed_first_call("the control tick", [_run], call)
     plant.check_advanced(t_before, n)
 
 

@@ -4,15 +4,25 @@
   streaming pad input at 60 Hz over the websocket and reading the telemetry:
   loop rate, period jitter, overruns, tick time, input → command latency,
   telemetry rate;
-- replay: headless replay speed (sim seconds per wall second);
+- replay: headless replay speed (sim seconds per wall second) of a whole `trep
+  replay` process, beside MuJoCo's own speed (its step alone, compiled) measured in
+  the same run; `trep compare` of every preset against the sum of their single
+  replays; the cost of each piece of a tick;
 - controllers: SC vs DLS vs inverse Jacobian through the singularity (time per
   tick, direction error, peak joint speed), on the same input.
+
+Percentiles are over every tick of the window (the loop's histograms), never a
+median of per-second figures.
 """
 
 from __future__ import annotations
 
 import os
 import platform
+import shutil
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -21,7 +31,12 @@ from typing import Any
 
 import numpy as np
 
+from server.control.controller import control_step
+from server.control.exchange import hist_percentile
+from server.control.gamepad import OperatorCommand
 from server.errors import TrepError
+from server.jit import jit
+from server.plant.sim import sim_read, sim_write
 from server.tools.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
 
 Progress = Callable[[str], None]
@@ -29,9 +44,11 @@ TARGETS = {
     "loop_hz": ("≈", 1000.0),  # the configured rate, to 0.1 %
     "period_jitter_p99_us": ("≤", 200.0),
     "overrun_ratio": ("≤", 0.001),
-    "tick_p99_us": ("≤", 250.0),
-    "replay_rtf": ("≥", 100.0),
+    "tick_p99_us": ("≤", 60.0),
+    "replay_rtf": ("≥", 150.0),
+    "compare_speedup": ("≥", 1.6),
     "input_to_command_p99_ms": ("≤", 5.0),
+    "startup_s": ("≤", 3.0),
     "telemetry_hz": ("≥", 50.0),
 }
 
@@ -83,23 +100,157 @@ def bench_controllers() -> dict[str, dict[str, float]]:
     return out
 
 
-def bench_replay(minutes: float) -> dict[str, float]:
-    from server.tools.inputs import long_track
-    from server.tools.replay import make_config, run_replay
-
-    track = long_track(minutes)
+def _trep(*args: str) -> float:
+    """Wall seconds of one whole `trep` process (it must succeed)."""
+    trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
     t0 = time.perf_counter()
-    data = run_replay(track, make_config("sc"))
+    proc = subprocess.run([trep, *args], capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise TrepError(f"trep {' '.join(args)} failed: {proc.stderr.strip()[-400:]}")
+    return wall
+
+
+def bench_replay(minutes: float, runs: int, progress: Progress) -> dict[str, Any]:
+    """`trep replay` of a `minutes` input as whole processes (warm cache), beside
+    MuJoCo stepping the same model alone for as many ticks, in the same run."""
+    from server.inputfile import write_input_csv
+    from server.tools.inputs import long_track
+
+    with tempfile.TemporaryDirectory(prefix="trep-bench-") as tmp:
+        track = long_track(minutes)
+        src, out = Path(tmp) / "input.csv", Path(tmp) / "out.csv"
+        write_input_csv(src, track)
+        walls, mj = [], []
+        for k in range(runs):
+            progress(f"replay: run {k + 1}/{runs}, whole process")
+            walls.append(_trep("replay", str(src), "--preset", "sc", "--out", str(out), "-q"))
+            mj.append(mujoco_step_us(round(track.duration * 1000)))
+    wall = float(np.median(walls))
+    step_us = float(np.median(mj))
+    mujoco_rtf = 1e6 / (step_us * 1000.0)
     return {
         "replay_rtf": track.duration / wall,
         "replay_sim_s": track.duration,
         "replay_wall_s": wall,
-        "replay_ticks": len(data),
+        "replay_wall_s_runs": walls,
+        "mujoco_step_us": step_us,
+        "mujoco_rtf": mujoco_rtf,
+        "replay_vs_mujoco": track.duration / wall / mujoco_rtf,
     }
 
 
+def bench_compare(minutes: float, progress: Progress) -> dict[str, Any]:
+    """compare_speedup: every preset, the sum of their single `trep replay` processes
+    over one `trep compare --presets all` on this machine's CPUs."""
+    from server.control.modes import PRESETS
+    from server.inputfile import write_input_csv
+    from server.tools.inputs import long_track
+
+    with tempfile.TemporaryDirectory(prefix="trep-bench-") as tmp:
+        src = Path(tmp) / "input.csv"
+        write_input_csv(src, long_track(minutes, seed=2))
+        singles = {}
+        for name in PRESETS:
+            progress(f"compare: single replay {len(singles) + 1}/{len(PRESETS)} ({name})")
+            singles[name] = _trep("replay", str(src), "--preset", name, "--out",
+                                  str(Path(tmp) / f"{name}.csv"), "-q")  # fmt: skip
+        progress("compare: trep compare --presets all")
+        wall = _trep("compare", str(src), "--presets", "all", "--out", str(Path(tmp) / "cmp"), "-q")
+    total = sum(singles.values())
+    return {
+        "compare_speedup": total / wall,
+        "compare_wall_s": wall,
+        "compare_singles_wall_s": total,
+        "compare_input_s": minutes * 60.0,
+        "compare_jobs": os.cpu_count(),
+    }
+
+
+def mujoco_step_us(n: int) -> float:
+    """MuJoCo's own step on the TREP model, from compiled code: its floor per tick."""
+    from server.plant.sim import SimConfig, SimPlant
+
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    k = plant.kernel()
+    _steps(k, 10)
+    t0 = time.perf_counter()
+    _steps(k, n)
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def tick_pieces(n: int = 100_000) -> dict[str, float]:
+    """µs per tick of each piece, each run n times from compiled code."""
+    from server.control.controller import ControlConfig, Controller
+    from server.control.tick import N_COLUMNS, run_sim
+    from server.plant.sim import SimConfig, SimPlant
+
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    ctrl = Controller(ControlConfig(), plant.control_dt)
+    k = plant.kernel()
+    plant.gauge.reserve(n + 10)
+    out: dict[str, float] = {}
+    for name, fn in (
+        ("mujoco_step", lambda m: _steps(k, m)),
+        ("sensors", lambda m: _reads(k, plant.gauge.noise, m)),
+        ("controllers_and_limits", lambda m: _controls(ctrl.params, ctrl.state, m)),
+    ):
+        fn(10)
+        t0 = time.perf_counter()
+        fn(n)
+        out[name] = (time.perf_counter() - t0) / n * 1e6
+    cmd = np.array([[0.0, 0.05, 0.0, 0.0, 1.0, 0.0]])
+    rows = np.zeros((n, N_COLUMNS))
+    t0 = time.perf_counter()
+    run_sim(plant, ctrl, np.zeros(1), cmd, np.zeros(1, bool), rows)
+    out["whole_tick"] = (time.perf_counter() - t0) / n * 1e6
+    return out
+
+
+@jit
+def _steps(k, n):
+    for _ in range(n):
+        sim_write(k, 0.0, 0.0, 0.0, 0.0)
+
+
+@jit
+def _reads(k, noise, n):
+    acc = 0.0
+    for _ in range(n):
+        k.gauge_state[1] = 0.0  # the same noise sample again: the cost, not the values
+        r = sim_read(k, noise)
+        acc += r[2] + r[0][0]  # the reading's defl and q_u1, so nothing is left out
+    return acc
+
+
+@jit
+def _controls(p, s, n):
+    cmd = OperatorCommand((0.0, 0.05), (0.0, 0.0), True, False)
+    q, dq = (1.2, 0.6, 1.5, 0.1), (0.1, -0.1, 0.0, 0.0)
+    acc = 0.0
+    for _ in range(n):
+        out, s = control_step(p, s, q, dq, 1e-4, cmd)
+        acc += out.dq[0]
+    return acc
+
+
 # -- live ---------------------------------------------------------------------------------
+
+
+def _hist(console: LocalConsole) -> dict[str, np.ndarray]:
+    """The loop's timing histograms (every tick since it started), as arrays."""
+    h = console.get("/api/loop/timing")
+    out = {}
+    for key in ("tick", "late"):
+        a = np.zeros(h["bins"])
+        for b, c in h[key].items():
+            a[int(b)] = c
+        out[key] = a
+    return out
 
 
 def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
@@ -116,7 +267,9 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
             ages[seq] = float(st["input_age_ms"])  # receipt → the tick that used it
 
     with LocalConsole(seconds + 120) as console:
-        progress(f"live: console up; a 60 Hz pad client drives for {seconds:.0f} s")
+        startup = console.startup_s
+        progress(f"live: console up in {startup:.2f} s; a 60 Hz pad client drives for "
+                 f"{seconds:.0f} s")  # fmt: skip
         stop = threading.Event()
         page = PageClient(console.ws_url, True, stop, on_telemetry)
         page.start()
@@ -124,15 +277,15 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
         time.sleep(1.0)  # released first (arms the loop), then measured while driving
         before = console.get("/api/state")["status"]
         before["_t"] = time.monotonic()
+        hist0 = _hist(console)
         steal0 = cpu_steal()
         tel_times.clear()
-        samples: list[dict[str, float]] = []
         t0 = time.monotonic()
         while (now := time.monotonic()) - t0 < seconds:
             time.sleep(max(0.0, 1.0 - (now - t0) % 1.0))
-            samples.append(console.get("/api/state")["status"])
             progress(f"live: {time.monotonic() - t0:.0f}/{seconds:.0f} s")
         after = console.get("/api/state")["status"]
+        hist1 = _hist(console)
         t_after = time.monotonic()
         steal = steal_ratio(steal0, cpu_steal())
         stop.set()
@@ -141,20 +294,22 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
             raise TrepError(f"the bench's pad client failed: {page.error}")
         health = console.get("/api/health")
     ticks = after["loop_tick"] - before["loop_tick"]
-    jit = [s["jitter_p99_us"] for s in samples] or [after["jitter_p99_us"]]
-    tick = [s["tick_p99_us"] for s in samples] or [after["tick_p99_us"]]
+    tick_h, late_h = hist1["tick"] - hist0["tick"], hist1["late"] - hist0["late"]
     lat = [v for k, v in ages.items() if k > 0]
     span = (tel_times[-1] - tel_times[0]) if len(tel_times) > 1 else 0.0
     return {
         "loop_hz": ticks / (t_after - before["_t"]),
-        "period_jitter_p99_us": float(np.median(jit)),
-        "period_jitter_p99_us_max": float(np.max(jit)),
+        "period_jitter_p99_us": hist_percentile(late_h, 99),
+        "period_jitter_max_us": hist_percentile(late_h, 100),
         "overrun_ratio": (after["overruns"] - before["overruns"]) / max(ticks, 1),
-        "tick_p99_us": float(np.median(tick)),
-        "tick_p99_us_max": float(np.max(tick)),
+        "tick_p99_us": hist_percentile(tick_h, 99),
+        "tick_median_us": hist_percentile(tick_h, 50),
+        "tick_max_us": hist_percentile(tick_h, 100),
+        "timed_ticks": int(tick_h.sum()),
         "input_to_command_p99_ms": float(np.percentile(lat, 99)) if lat else float("nan"),
         "input_to_command_median_ms": float(np.median(lat)) if lat else float("nan"),
         "telemetry_hz": (len(tel_times) - 1) / span if span > 0 else 0.0,
+        "startup_s": startup,
         "recording_lost_ticks": health["recording"]["lost_ticks"],
         "recording_error": health["recording"]["error"],
         "live_seconds": seconds,
@@ -162,13 +317,24 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
     }
 
 
-def run_bench(seconds: float, replay_minutes: float, progress: Progress) -> dict[str, Any]:
+def run_bench(
+    seconds: float, replay_minutes: float, progress: Progress, compare_minutes: float = 1.0,
+    replay_runs: int = 3,
+) -> dict[str, Any]:  # fmt: skip
+    from server.control.tick import warm_up
+
     progress("machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()))
     result: dict[str, Any] = {"machine": machine()}
+    steal0 = cpu_steal()
+    result["compile_s"] = warm_up()  # the cache warm before anything is timed
     progress("controllers: SC vs DLS vs inverse Jacobian through the singularity…")
     result["controllers"] = bench_controllers()
-    progress(f"replay: {replay_minutes:g} min of operator input, headless…")
-    result.update(bench_replay(replay_minutes))
+    progress("tick: the cost of each piece…")
+    result["tick_pieces_us"] = tick_pieces()
+    progress(f"replay: {replay_minutes:g} min of operator input, whole processes…")
+    result.update(bench_replay(replay_minutes, replay_runs, progress))
+    result.update(bench_compare(compare_minutes, progress))
+    result["offline_cpu_steal_ratio"] = steal_ratio(steal0, cpu_steal())
     result.update(bench_live(seconds, progress))
     result["targets"] = {
         k: {"target": f"{op} {v:g}", "met": _met(result[k], op, v)}
@@ -203,13 +369,24 @@ def format_table(r: dict[str, Any]) -> str:
             f"{name:6} {c['tick_us']:9.1f} {c['direction_error_p99_deg']:13.3f} "
             f"{c['peak_joint_speed']:9.2f} {c['peak_base_deflection_mm']:12.2f}"
         )
-    lines.append("")
-    lines.append(
-        f"live {r['live_seconds']:g} s with a 60 Hz pad client and recording on: "
-        f"jitter p99 max {r['period_jitter_p99_us_max']:.0f} µs, tick p99 max "
-        f"{r['tick_p99_us_max']:.0f} µs, input→command median "
-        f"{r['input_to_command_median_ms']:.2f} ms, recording lost "
-        f"{r['recording_lost_ticks']} ticks; CPU stolen by the hypervisor "
-        f"{100 * r['cpu_steal_ratio']:.1f} %"
-    )
+    pieces = r["tick_pieces_us"]
+    lines += [
+        "",
+        "a tick, piece by piece (µs, compiled, in process): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in pieces.items()),
+        f"replay: {r['replay_sim_s']:.0f} s of input in {r['replay_wall_s']:.2f} s (median of "
+        f"{len(r['replay_wall_s_runs'])} whole processes); MuJoCo alone steps at "
+        f"{r['mujoco_step_us']:.2f} µs ({r['mujoco_rtf']:.0f}x real time): the replay runs at "
+        f"{100 * r['replay_vs_mujoco']:.0f} % of it",
+        f"compare: all presets on {r['compare_input_s']:.0f} s of input in "
+        f"{r['compare_wall_s']:.1f} s against {r['compare_singles_wall_s']:.1f} s of single "
+        f"replays; compile cache {r['compile_s']:.2f} s",
+        f"live {r['live_seconds']:g} s with a 60 Hz pad client and recording on, over "
+        f"{r['timed_ticks']} ticks: tick median {r['tick_median_us']:.0f} µs, max "
+        f"{r['tick_max_us']:.0f} µs; jitter max {r['period_jitter_max_us']:.0f} µs; "
+        f"input→command median {r['input_to_command_median_ms']:.2f} ms; recording lost "
+        f"{r['recording_lost_ticks']} ticks",
+        f"CPU stolen by the hypervisor: {100 * r['offline_cpu_steal_ratio']:.1f} % offline, "
+        f"{100 * r['cpu_steal_ratio']:.1f} % live",
+    ]
     return "\n".join(lines)

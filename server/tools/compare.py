@@ -1,8 +1,9 @@
 """`trep compare` (SPEC §8.1): one operator input replayed under several presets at
 once, side by side.
 
-Each preset runs `run_replay` in a worker process of its own (forked after the
-compiled tick is loaded, so a worker starts at once), writes its state log
+Each preset runs `run_replay` in a worker process (spawned: a caller may have
+threads, and a fork copies their locks; each worker loads the compiled tick once
+and takes preset after preset), writes its state log
 `DIR/<preset>.csv` and returns its figures (`analysis.summary`, the same function
 a `trep replay` log is measured with, so the two agree exactly).  The parent writes
 `DIR/summary.json`, `DIR/report.md` and two plots, one line per preset.
@@ -109,12 +110,11 @@ def run_compare(
     for p in presets:
         make_config(p, overrides)  # a bad --set fails here, before any work
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(presets)))
-    warm_up()  # loaded once here; the forked workers inherit it
     t0 = time.perf_counter()
     results: dict[str, dict[str, Any]] = {}
     say(f"compare: {len(presets)} presets on {jobs} process(es), {track.duration:.1f} s of input")
-    ctx = mp.get_context("fork")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=warm_up) as pool:
         futures = {pool.submit(_one, p, track, tuple(overrides), out): p for p in presets}
         _plotting()  # matplotlib's import while the workers run
         for fut in as_completed(futures):
@@ -161,6 +161,7 @@ def _write(out, track, rows, series, overrides, wall: float) -> None:
     fig.savefig(out / "tip_paths.png")
     plt.close(fig)
     (out / "report.md").write_text(_report(track, rows, overrides, wall))
+    (out / "report.html").write_text(_report_html(track, rows, overrides, wall))
 
 
 def _cell(v: Any, scale: float = 1.0, fmt: str = ".3g") -> str:
@@ -204,3 +205,37 @@ def _report(track: InputTrack, rows: list[dict[str, Any]], overrides, wall: floa
         "",
     ]
     return "\n".join(lines)
+
+
+def _report_html(track: InputTrack, rows: list[dict[str, Any]], overrides, wall: float) -> str:
+    """The same report for a browser (the console links to it): no script, no CDN."""
+    import html
+
+    head = ("preset", "base peak [mm]", "base RMS [mm]", "settle after last release [s]",
+            "tip direction error p99 [°]", "peak joint speed [rad/s]", "stall ticks",
+            "mismatch ticks", "wall [s]")  # fmt: skip
+    cells = [
+        (r["preset"], _cell(r["base_peak_m"], 1e3), _cell(r["base_rms_m"], 1e3),
+         _cell(r["settle_s"]), _cell(r["tip_dir_err_p99_deg"]), _cell(r["dq_max"]),
+         r["stall_ticks"], r["mismatch_ticks"], f"{r['wall_s']:.2f}")
+        for r in rows
+    ]  # fmt: skip
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in cells
+    )
+    sets = f", with --set {html.escape(' '.join(overrides))}" if overrides else ""
+    return (
+        "<!doctype html><meta charset=utf-8><title>Preset comparison</title>"
+        "<style>body{font:14px system-ui,sans-serif;margin:2em;color:#111}"
+        "table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px 8px;"
+        "text-align:right}td:first-child{text-align:left;font-family:monospace}"
+        "img{max-width:100%}</style>"
+        f"<h1>Preset comparison</h1><p>One operator input ({track.duration:.1f} s) replayed "
+        f"headless on the sim plant under {len(rows)} presets in {wall:.1f} s{sets}. "
+        "Settle: from the last release until |x_b| stays below 5 % of the vibration at "
+        "release (— : not before the input ended).</p>"
+        f"<table><tr>{''.join(f'<th>{h}</th>' for h in head)}</tr>{body}</table>"
+        '<p><a href="summary.json">summary.json</a> · <a href="report.md">report.md</a></p>'
+        '<img src="base_deflection.png" alt="base deflection per preset">'
+        '<img src="tip_paths.png" alt="tip paths per preset">'
+    )

@@ -117,6 +117,8 @@ class LocalConsole:
         self.log_path = self.folder / "serve.log"
         trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
         env = dict(os.environ, TREP_MAX_LIFETIME_S=str(lifetime_s))
+        self.started = time.monotonic()
+        self.startup_s = float("nan")  # `trep serve` to a healthy /api/health
         self.proc = subprocess.Popen(
             [
                 trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port),
@@ -134,6 +136,7 @@ class LocalConsole:
         except BaseException:
             self.stop()
             raise
+        self.startup_s = time.monotonic() - self.started
         return self
 
     def __exit__(

@@ -12,7 +12,7 @@ import polars as pl
 from mcap.reader import make_reader
 
 from tests.browser.conftest import moving
-from tests.conftest import report
+from tests.conftest import ARTIFACTS, report
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN = 4
@@ -114,6 +114,25 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     c.page.click("#replay-stop")
     c.page.locator("#replay-bar").wait_for(state="hidden", timeout=5_000)
     assert server.get("/api/replay")["state"] == "stopped"
+
+    # compare presets on it: progress, then the report opens from its link
+    assert (
+        _row(c, server.get("/api/health")["recording"]["recording"])
+        .locator('button[data-act="compare"]')
+        .is_disabled()
+    )  # not the live one
+    row.locator('button[data-act="compare"]').click()
+    link = row.locator("a.cmp", has_text="report")
+    link.wait_for(timeout=120_000)
+    with c.page.context.expect_page() as opened:
+        link.click()
+    page = opened.value
+    page.wait_for_load_state()
+    assert "Preset comparison" in page.locator("h1").inner_text()
+    assert page.locator("table tr").count() == 1 + 9  # the header and every preset
+    assert page.evaluate("[...document.images].every((i) => i.complete && i.naturalWidth > 0)")
+    page.screenshot(path=str(ARTIFACTS / "browser-compare-report.png"))
+    page.close()
 
     # delete takes a second click
     delete = row.locator('button[data-act="delete"]')

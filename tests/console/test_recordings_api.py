@@ -198,3 +198,42 @@ def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
     assert client.post("/api/replay/stop").json()["state"] == "stopped"
     assert client.post("/api/replay/stop").status_code == 409
     assert client.post("/api/replay/rewind").status_code == 404
+
+
+def test_presets_compared_on_a_recording_from_the_console(session):
+    """POST starts `trep compare` on the recording's folder; GET tells its progress;
+    the report, summary and plots are served from inside the recording."""
+    client, root, rec_id, _sent = session
+    live = next(r["id"] for r in client.get("/api/recordings").json() if r["active"])
+    assert client.post(f"/api/recordings/{live}/compare", json={}).status_code == 409
+    bad = client.post(f"/api/recordings/{rec_id}/compare", json={"presets": ["sc", "warp"]})
+    assert bad.status_code == 422
+    assert client.get(f"/api/recordings/{rec_id}/compare").status_code == 404  # none yet
+    r = client.post(f"/api/recordings/{rec_id}/compare", json={"presets": ["sc", "vs-lower"]})
+    assert r.status_code == 202 and r.json()["state"] == "running", r.text
+    again = client.post(f"/api/recordings/{rec_id}/compare", json={"presets": "all"})
+    assert again.status_code == 409  # one at a time
+    t0 = time.monotonic()
+    while (st := client.get(f"/api/recordings/{rec_id}/compare").json())["state"] == "running":
+        assert time.monotonic() - t0 < 120, st
+        time.sleep(0.3)
+    assert st["state"] == "done", st
+    assert st["done"] == st["total"] == 2
+    assert {"report.html", "report.md", "summary.json", "sc.csv", "vs-lower.csv"} <= set(
+        st["files"]
+    )
+    html = client.get(st["report"])
+    assert html.status_code == 200 and "Preset comparison" in html.text
+    rows = client.get(f"/api/recordings/{rec_id}/compare/summary.json").json()
+    assert [x["preset"] for x in rows] == ["sc", "vs-lower"]
+    png = client.get(f"/api/recordings/{rec_id}/compare/base_deflection.png")
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    # The compared sc log is the recording replayed: the same trajectory, bit for bit.
+    replayed = pl.read_csv(
+        io.BytesIO(client.get(f"/api/recordings/{rec_id}/compare/sc.csv").content)
+    )
+    recorded = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
+    np.testing.assert_array_equal(replayed["q_u2"].to_numpy(), recorded["q_u2"].to_numpy())
+    for name in ("meta.json", "..%2Fmeta.json", "x.exe", "report.html.bak"):
+        assert client.get(f"/api/recordings/{rec_id}/compare/{name}").status_code == 404, name
+    assert (root / rec_id / "compare" / "report.md").is_file()  # kept with the recording

@@ -18,7 +18,9 @@ KEYS = (
     "overrun_ratio",
     "tick_p99_us",
     "replay_rtf",
+    "compare_speedup",
     "input_to_command_p99_ms",
+    "startup_s",
     "telemetry_hz",
 )
 
@@ -26,7 +28,19 @@ KEYS = (
 def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path):
     trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
     proc = subprocess.run(
-        [trep, "bench", "--json", "--seconds", "3", "--replay-minutes", "0.1"],
+        [
+            trep,
+            "bench",
+            "--json",
+            "--seconds",
+            "3",
+            "--replay-minutes",
+            "0.1",
+            "--replay-runs",
+            "1",
+            "--compare-minutes",
+            "0.05",
+        ],
         capture_output=True,
         text=True,
         timeout=300,
@@ -45,6 +59,15 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
     assert sc["direction_error_p99_deg"] < jinv["direction_error_p99_deg"]
     assert 0.0 < result["loop_hz"] < 1100.0 and result["telemetry_hz"] > 0.0
     assert result["recording_error"] is None
+    # percentiles over every tick of the live window, from the loop's histograms
+    assert result["timed_ticks"] >= 2500
+    assert result["tick_median_us"] <= result["tick_p99_us"] <= result["tick_max_us"]
+    assert result["period_jitter_p99_us"] <= result["period_jitter_max_us"]
+    pieces = result["tick_pieces_us"]
+    assert set(pieces) == {"mujoco_step", "sensors", "controllers_and_limits", "whole_tick"}
+    assert all(v > 0 for v in pieces.values())
+    assert result["mujoco_rtf"] > 0 and 0 < result["replay_vs_mujoco"] < 1.5
+    assert result["compare_speedup"] > 0 and result["startup_s"] > 0
     assert not list(tmp_path.iterdir())  # nothing left behind where it ran
 
 
@@ -53,3 +76,5 @@ def test_bench_refuses_a_too_short_run(capsys):
 
     assert main(["bench", "--seconds", "1"]) == 2
     assert "--seconds must be at least 3" in capsys.readouterr().err
+    assert main(["bench", "--replay-runs", "0"]) == 2
+    assert "--replay-runs must be at least 1" in capsys.readouterr().err

@@ -26,6 +26,7 @@ export class RecordingsPanel {
     this.editing = null;
     this.armed = null; // the id whose delete button waits for its second click
     this.gen = 0;
+    this.compare = {}; // id → the status of its preset comparison (trep compare)
     $("replay-preset").innerHTML = Object.keys(presets).map((p) => `<option>${p}</option>`).join("");
     $("rec-list").addEventListener("click", (ev) => this.onClick(ev));
     $("rec-list").addEventListener("keydown", (ev) => this.onKey(ev));
@@ -62,12 +63,30 @@ export class RecordingsPanel {
           <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)}</span>
           <span class="acts">
             <button data-act="replay" title="replay its operator input through the chosen preset">▶ replay</button>
+            ${this.compareHtml(r)}
             <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
             <a href="/api/recordings/${esc(r.id)}.csv" download title="download as CSV (SPEC §8.2 columns)">CSV</a>
             <button data-act="rename" title="rename">✎</button>
             <button data-act="delete" class="${armed ? "danger" : ""}" title="${r.active ? "being recorded: it can be deleted after the session" : "delete (click twice)"}" ${r.active ? "disabled" : ""}>${armed ? "delete?" : "🗑"}</button>
           </span>
         </div>`;
+  }
+
+  compareHtml(r) {
+    const c = this.compare[r.id];
+    if (c && c.state === "running") return `<span class="cmp">comparing ${c.done}/${c.total}…</span>`;
+    if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="the presets side by side: figures and plots">report</a>`;
+    const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
+    return `<button data-act="compare" ${r.active ? "disabled" : ""} title="${r.active ? "being recorded: compare it after the session" : `replay its input under every preset, side by side${failed}`}">compare</button>`;
+  }
+
+  async pollCompare(id) {
+    try {
+      this.compare[id] = await api("GET", `/api/recordings/${id}/compare`);
+    } catch (e) { this.error(e.message); return; }
+    this.render();
+    if (this.compare[id].state === "running") setTimeout(() => this.pollCompare(id), 1000);
+    else if (this.compare[id].state === "failed") this.error(`compare: ${this.compare[id].error}`);
   }
 
   // Keyed: only items whose content changed are rebuilt, and never the one being
@@ -97,6 +116,11 @@ export class RecordingsPanel {
     const act = btn.dataset.act;
     if (act === "replay") {
       this.act(() => api("POST", "/api/replay", { recording: id, preset: $("replay-preset").value }));
+    } else if (act === "compare") {
+      this.act(async () => {
+        this.compare[id] = await api("POST", `/api/recordings/${id}/compare`, { presets: "all" });
+        this.pollCompare(id);
+      });
     } else if (act === "rename") {
       const cell = btn.closest(".rec-item").querySelector(".name");
       const item = this.items.find((r) => r.id === id);

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -52,6 +53,21 @@ def health(console: ConsoleDep) -> dict[str, Any]:
         | {"fault": FAULT_NAMES.get(int(status.get("plant_fault") or 0))},
         "viser_port": console.settings.viser_port,
         "clients": len(console.clients),
+    }
+
+
+@router.get("/loop/timing")
+def loop_timing(console: ConsoleDep) -> dict[str, Any]:
+    """Every tick since the control process started, as histograms in 1 µs bins
+    (nonzero bins only, `{µs: count}`; the last bin holds everything longer): tick
+    duration and start lateness against the absolute deadline.  Two readings
+    differenced give exact percentiles over every tick of a window."""
+    hist = console.control.ex.hist.copy()
+    return {
+        "bin_us": 1,
+        "bins": int(hist.shape[1]),
+        "tick": {int(i): int(hist[0, i]) for i in np.flatnonzero(hist[0])},
+        "late": {int(i): int(hist[1, i]) for i in np.flatnonzero(hist[1])},
     }
 
 

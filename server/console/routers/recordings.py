@@ -6,14 +6,15 @@ paths and symlinks all end in a 4xx with the reason."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException
-from fastapi.responses import StreamingResponse
+from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.console.routers.deps import ConsoleDep
 from server.console.state import Console
+from server.control.modes import PRESETS
 from server.errors import ConfigError, InputFileError
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
@@ -122,6 +123,53 @@ def delete_recording(rec_id: str, console: ConsoleDep) -> dict[str, str]:
     except OSError as exc:
         raise HTTPException(500, f"cannot delete: {exc.strerror}") from None
     return {"status": f"recording {rec_id} deleted"}
+
+
+PresetName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
+
+
+class CompareStart(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    presets: Literal["all"] | Annotated[list[PresetName], Field(min_length=1, max_length=32)] = (
+        "all"
+    )
+
+
+@router.post("/recordings/{rec_id}/compare", status_code=202)
+def compare_start(rec_id: str, body: CompareStart, console: ConsoleDep) -> dict[str, Any]:
+    """Replay the recording's operator input under several presets, side by side
+    (`trep compare`, in a process of its own); poll GET for progress, then fetch
+    the report.  409 while the recording is being written or another comparison runs."""
+    presets = list(PRESETS) if body.presets == "all" else list(dict.fromkeys(body.presets))
+    try:
+        return console.comparisons.start(rec_id, presets).status(console.store)
+    except RecordingError as exc:
+        raise _http(exc) from None
+
+
+@router.get("/recordings/{rec_id}/compare")
+def compare_status(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
+    try:
+        console.store.meta(rec_id)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    job = console.comparisons.get(rec_id)
+    if job is None:
+        raise HTTPException(404, f"no comparison of {rec_id} in this session; POST to start one")
+    return job.status(console.store)
+
+
+@router.get("/recordings/{rec_id}/compare/{name}", response_class=FileResponse)
+def compare_file(rec_id: str, name: str, console: ConsoleDep) -> FileResponse:
+    """A finished comparison's report.html, report.md, summary.json, plots and logs."""
+    try:
+        path = console.comparisons.file(rec_id, name)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    except FileNotFoundError:
+        raise HTTPException(404, f"no file '{name}' in a finished comparison of {rec_id}") from None
+    return FileResponse(path)
 
 
 @router.get("/replay")

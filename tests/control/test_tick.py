@@ -1,0 +1,107 @@
+"""The one tick: the live loop's `tick` (plant read → compiled control_tick → plant
+write) and the replay's compiled batch `run_sim` give the same rows, bit for bit;
+the compile cache is announced when it is built and quietly loaded after."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from server.control import tick as tk
+from server.control.controller import ControlConfig, Controller
+from server.control.gamepad import OperatorCommand
+from server.control.modes import PRESETS
+from server.plant.sim import SimConfig, SimPlant
+from server.signals import LOG_COLUMNS
+
+# a command track: a push up, a sweep through the singularity, a release, a push, then
+# the operator gone (halt) while still pushing
+TIMES = np.array([0.0, 0.05, 0.4, 0.7, 0.75, 0.9])
+CMDS = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.06, 0.02, 0.0, 1.0, 0.0],
+        [0.05, -0.04, -0.03, 0.03, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+        [0.04, 0.04, 0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # gone: the loop's gate has made it neutral
+    ]
+)
+HALTS = np.array([False, False, False, False, False, True])
+N = 1200
+
+
+def _live(preset: str) -> np.ndarray:
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    ctrl = Controller(ControlConfig(**PRESETS[preset]), plant.control_dt)
+    rows = np.zeros((N, tk.N_COLUMNS))
+    r = -1
+    for k in range(N):
+        t = k * plant.control_dt
+        while r + 1 < len(TIMES) and TIMES[r + 1] <= t + 1e-9:
+            r += 1
+        c = CMDS[r]
+        cmd = OperatorCommand((c[0], c[1]), (c[2], c[3]), bool(c[4]), bool(c[5]))
+        tk.tick(plant, ctrl, cmd, t, bool(HALTS[r]), rows[k])
+    return rows
+
+
+def _batch(preset: str, pieces: int) -> np.ndarray:
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    ctrl = Controller(ControlConfig(**PRESETS[preset]), plant.control_dt)
+    rows = np.zeros((N, tk.N_COLUMNS))
+    step = N // pieces
+    for k0 in range(0, N, step):
+        tk.run_sim(plant, ctrl, TIMES, CMDS, HALTS, rows[k0 : k0 + step], k0)
+    return rows
+
+
+def test_the_live_tick_and_the_compiled_batch_agree_bit_for_bit():
+    for preset in ("sc", "reactionless-dual", "vs-lower", "dls"):
+        live = _live(preset)
+        assert np.ptp(live[:, LOG_COLUMNS.index("q_u2")]) > 0.01, preset  # it moved
+        np.testing.assert_array_equal(live, _batch(preset, 1), err_msg=preset)
+        np.testing.assert_array_equal(live, _batch(preset, 3), err_msg=preset)  # in pieces
+
+
+def test_the_row_columns_are_where_signals_puts_them():
+    rows = _live("sc")
+    col = {c: rows[:, i] for i, c in enumerate(LOG_COLUMNS)}
+    dt = 0.001
+    np.testing.assert_array_equal(col["t"], np.arange(N) * dt)
+    assert col["q_u1"][0] == np.float64(np.pi / 2) and col["q_l1"][0] == np.float64(np.pi / 2)
+    assert set(np.unique(col["deadman"])) == {0.0, 1.0}
+    assert set(np.unique(col["sigma_u"])) <= {-1.0, 1.0}
+    pushed = col["cmd_u_y"] > 0
+    assert pushed.any() and (col["dq_cmd_u1"][pushed] != 0).any()
+    assert col["dx_b"].std() > 0 and col["defl_meas"].std() > 0
+    # the halt (the operator gone while pushing): the command zeroed in the tick it came
+    k = round(0.9 / dt)
+    assert np.any(rows[k - 1, tk.DQ_CMD : tk.DQ_CMD + 4] != 0.0)
+    assert np.all(rows[k, tk.DQ_CMD : tk.DQ_CMD + 4] == 0.0)
+
+
+def test_a_cold_cache_is_announced_and_a_warm_one_is_not(tmp_path):
+    trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
+    src = Path(__file__).resolve().parents[2] / "server" / "tools" / "data" / "demo-input.csv"
+    env = dict(os.environ, TREP_JIT_CACHE=str(tmp_path / "cache"))
+    runs = []
+    for _ in range(2):
+        proc = subprocess.run(
+            [trep, "replay", str(src), "--preset", "sc", "--out", str(tmp_path / "o.csv"), "-q"],
+            capture_output=True, text=True, env=env, timeout=600, check=False,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs.append(proc.stderr)
+    assert "compiling the control tick for this machine" in runs[0]
+    assert "compiled the control tick in" in runs[0]
+    assert "compiling" not in runs[1] and "compiled" not in runs[1]
