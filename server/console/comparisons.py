@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 
 FOLDER = "compare"
 # What may be fetched from a job's folder: the report, its plots, the logs.
-FILE_RE = re.compile(r"^[a-z0-9][a-z0-9-]{0,40}\.(html|md|json|png|csv)$")
+FILE_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,40}\.(html|md|json|png|csv)$")
 PROGRESS_RE = re.compile(r"compare: (\d+)/(\d+) done")
 
 State = Literal["running", "done", "failed"]

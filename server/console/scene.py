@@ -19,7 +19,7 @@ import numpy as np
 import viser
 
 from server.console.messages import TelemetryMsg
-from server.control.model import ArmParams, arm_kin, elbow
+from server.control.model import ArmParams, arm_kin, elbow, j_mul
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ class Scene:
             self.label.text = f"deflection ×{self.magnification:g}"
             for arm, z in LAYER.items():
                 q1, q2 = s[f"q_{arm}1"], s[f"q_{arm}2"]
-                kin = arm_kin(P, q1, q2)
+                kin = arm_kin(P.geometry, q1, q2)
                 base = np.array([xb, 0.0, z])
                 elbow_ = base + np.array([*elbow(P, q1), 0.0])
                 tip = base + np.array([kin.x, kin.y, 0.0])
@@ -126,7 +126,7 @@ class Scene:
                     _place(self.links[(arm, k)], a, b)
                     self.links[(arm, k)].color = colour
                 cmd = np.array([s[f"cmd_{arm}_x"], s[f"cmd_{arm}_y"], 0.0]) * ARROW_S
-                act = np.array([*kin.j_mul(s[f"dq_{arm}1"], s[f"dq_{arm}2"]), 0.0]) * ARROW_S
+                act = np.array([*j_mul(kin, s[f"dq_{arm}1"], s[f"dq_{arm}2"]), 0.0]) * ARROW_S
                 _place(self.arrows[(arm, "commanded")], tip, tip + cmd)
                 _place(self.arrows[(arm, "actual")], tip, tip + act)
                 trail = self.trails[arm]

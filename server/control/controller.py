@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.control.arm import ArmOutput
@@ -149,6 +150,76 @@ def flatten(cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams) -
 INITIAL = State(SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO4, False)
 
 
+# -- flat forms: what crosses from Python into compiled code every tick ------------------
+# (numba types a namedtuple argument in Python on every call, ~10 µs; an array in C)
+
+
+def flat(t: tuple) -> np.ndarray:
+    """A (nested) namedtuple of numbers as float64, its fields in order."""
+    out: list[float] = []
+
+    def walk(x) -> None:
+        if isinstance(x, tuple):
+            for v in x:
+                walk(v)
+        else:
+            out.append(float(x))
+
+    walk(t)
+    return np.array(out)
+
+
+@jit
+def _mode(a, i: int) -> ModeParams:
+    return ModeParams(int(a[i]), int(a[i + 1]), a[i + 2] != 0.0, a[i + 3] != 0.0, int(a[i + 4]))
+
+
+@jit
+def _four(a, i: int) -> Joints4:
+    return (a[i], a[i + 1], a[i + 2], a[i + 3])
+
+
+@jit
+def params_from(a: np.ndarray) -> Params:
+    """The inverse of flat(Params) (tests/control/test_controller.py holds them so)."""
+    return Params(
+        _mode(a, 0), _mode(a, 5),
+        SCParams(a[10] != 0.0, a[11], a[12]), DLSParams(a[13], a[14]), a[15],
+        RNSParams(a[16], a[17], a[18], a[19]), VSParams(a[20] != 0.0, a[21], a[22], a[23]),
+        ObserverParams(a[24], a[25], a[26], a[27], a[28], a[29]),
+        LimitParams(a[30], a[31], a[32], a[33], _four(a, 34), _four(a, 38)),
+        _four(a, 42), a[46], a[47],
+    )  # fmt: skip
+
+
+N_PARAMS = 48
+N_STATE = 19
+S_ESTOP = 18  # where the e-stop latch sits in flat(State)
+S_PREV = 14
+
+
+@jit
+def state_from(a: np.ndarray) -> State:
+    """The inverse of flat(State)."""
+    return State(
+        SCState(int(a[0]), a[1] != 0.0), SCState(int(a[2]), a[3] != 0.0),
+        VSState(a[4], a[5], a[6]), VSState(a[7], a[8], a[9]),
+        ObserverState(a[10], a[11], a[12], a[13] != 0.0), _four(a, 14), a[18] != 0.0,
+    )  # fmt: skip
+
+
+@jit
+def state_into(s: State, a: np.ndarray) -> None:
+    """flat(State), in place."""
+    a[0], a[1], a[2], a[3] = s.sc_u.sigma, s.sc_u.engaged, s.sc_l.sigma, s.sc_l.engaged
+    a[4], a[5], a[6] = s.vs_u.on_s, s.vs_u.dq1, s.vs_u.dq2
+    a[7], a[8], a[9] = s.vs_l.on_s, s.vs_l.dq1, s.vs_l.dq2
+    o = s.observer
+    a[10], a[11], a[12], a[13] = o.x, o.p, o.v, o.fresh
+    a[14], a[15], a[16], a[17] = s.prev
+    a[18] = s.estop
+
+
 # -- the compiled tick -----------------------------------------------------------------
 
 _ZERO2 = (0.0, 0.0)
@@ -269,7 +340,8 @@ def control_step(
 
 class Controller:
     """The flattened configuration and the state between ticks, for the live loop
-    and the tests; the arithmetic is `control_step`'s."""
+    and the tests, as flat arrays (`params`, `state` give them as namedtuples); the
+    arithmetic is `control_step`'s."""
 
     def __init__(
         self,
@@ -282,27 +354,38 @@ class Controller:
         self.dt = dt
         self.arm = arm or ArmParams()
         self.plant = plant or PlantParams(arm=self.arm)
-        self.params = flatten(cfg, dt, self.arm, self.plant)
-        self.state = INITIAL
+        self.p = flat(flatten(cfg, dt, self.arm, self.plant))
+        self.s = flat(INITIAL)
+
+    @property
+    def params(self) -> Params:
+        return params_from(self.p)
+
+    @property
+    def state(self) -> State:
+        return state_from(self.s)
 
     def reset(self) -> None:
         """Deliberate reset: clears the e-stop latch and all controller state."""
-        self.state = INITIAL
+        self.s[:] = flat(INITIAL)
 
     def reconfigure(self, cfg: ControlConfig) -> None:
         """New modes: controller state starts afresh, but the command does not jump
         and an e-stop stays."""
         self.cfg = cfg
-        self.params = flatten(cfg, self.dt, self.arm, self.plant)
-        self.state = INITIAL._replace(prev=self.state.prev, estop=self.state.estop)
+        self.p = flat(flatten(cfg, self.dt, self.arm, self.plant))
+        keep = self.s[S_PREV : S_ESTOP + 1].copy()
+        self.s[:] = flat(INITIAL)
+        self.s[S_PREV : S_ESTOP + 1] = keep
 
     @property
     def estop(self) -> bool:
-        return self.state.estop
+        return bool(self.s[S_ESTOP])
 
     def request_estop(self) -> None:
-        self.state = self.state._replace(estop=True)
+        self.s[S_ESTOP] = 1.0
 
     def step(self, q: Joints4, dq: Joints4, defl: float, cmd: OperatorCommand) -> TickOutput:
-        out, self.state = control_step(self.params, self.state, q, dq, defl, cmd)
+        out, state = control_step(self.params, self.state, q, dq, defl, cmd)
+        self.s[:] = flat(state)
         return out

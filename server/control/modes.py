@@ -29,6 +29,7 @@ VSLayer = Literal["off", "released", "always"]
 ROLES: tuple[str, ...] = get_args(Role)
 IKS: tuple[str, ...] = get_args(IK)
 VS_LAYERS: tuple[str, ...] = get_args(VSLayer)
+ARM_MODE_FIELDS = ("role", "ik", "latch", "rns", "vs")  # what controller.ModeParams holds
 
 
 class ArmMode(BaseModel):

@@ -24,6 +24,9 @@ from server.control.controller import (
     State,
     TickOutput,
     control_step,
+    params_from,
+    state_from,
+    state_into,
 )
 from server.control.gamepad import OperatorCommand
 from server.control.limits import ZERO4, Joints4
@@ -101,6 +104,16 @@ def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorComm
     row[C_XB_EST], row[C_XB_EST + 1] = out.xb_est, out.dxb_est
 
 
+@jit
+def _tick_flat(pa, sa, t, q, dq, defl, fault, x_b, dx_b, q_log, dq_log, c, halt, row) -> None:
+    """control_tick with the controllers' parameters and state as flat arrays and the
+    command as six numbers: what the live loop hands over every tick."""
+    cmd = OperatorCommand((c[0], c[1]), (c[2], c[3]), c[4] != 0.0, c[5] != 0.0)
+    s = control_tick(params_from(pa), state_from(sa), t, q, dq, defl, fault, x_b, dx_b,
+                     q_log, dq_log, cmd, halt, row)  # fmt: skip
+    state_into(s, sa)
+
+
 def tick(
     plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool, row: np.ndarray
 ) -> None:
@@ -116,15 +129,15 @@ def tick(
         x_b, dx_b, q_log, dq_log = tr.x_b, tr.dx_b, tr.q, tr.dq
     else:
         x_b, dx_b, q_log, dq_log = r.defl, math.nan, r.q, r.dq
-    ctrl.state = control_tick(
-        ctrl.params, ctrl.state, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log, cmd,
-        halt, row,
-    )  # fmt: skip
+    c = (cmd.u[0], cmd.u[1], cmd.l[0], cmd.l[1], float(cmd.deadman), float(cmd.estop))
+    _tick_flat(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log, c, halt,
+               row)  # fmt: skip
     plant.write(row[DQ_CMD : DQ_CMD + 4])
 
 
 @jit
-def _run(p, s, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> State:
+def _run(pa, sa, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> None:
+    p, s = params_from(pa), state_from(sa)
     n, rows = out.shape[0], times.shape[0]
     r = -1
     cmd = OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False)
@@ -143,7 +156,7 @@ def _run(p, s, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> State:
         row = out[j]
         s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq, cmd, halt, row)
         sim_write(k, row[DQ_CMD], row[DQ_CMD + 1], row[DQ_CMD + 2], row[DQ_CMD + 3])
-    return s
+    state_into(s, sa)
 
 
 def run_sim(
@@ -166,10 +179,8 @@ def run_sim(
     t_before = plant.data.time
 
     def call() -> None:
-        ctrl.state = _run(
-            ctrl.params, ctrl.state, plant.kernel(), plant.gauge.noise, times, cmds, halts,
-            k0, ctrl.dt, out,
-        )  # fmt: skip
+        _run(ctrl.p, ctrl.s, plant.kernel(), plant.gauge.noise, times, cmds, halts, k0, ctrl.dt,
+             out)  # fmt: skip
 
     if _run.signatures:
         call()
@@ -193,4 +204,4 @@ def warm_up() -> float:
         one = np.zeros(1)
         run_sim(plant, ctrl, one, np.zeros((1, 6)), one.astype(bool), np.zeros((1, N_COLUMNS)), 1)
 
-    return timed_first_call("the control tick", [control_tick, _run], call)
+    return timed_first_call("the control tick", [_tick_flat, _run], call)

@@ -133,6 +133,8 @@ class SimPlant(Plant):
         self.gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
         self.gauge.reset(self.config.x_b0)
         self._kernel = self._make_kernel()
+        self._quantum = self.sensors.encoder_quantum
+        self._g4 = tuple(self.gauge.params)
         self._active = True
 
     def kernel(self) -> SimKernel:
@@ -147,16 +149,25 @@ class SimPlant(Plant):
             self.sensors.encoder_quantum, self.gauge.params, self.gauge.state,
         )  # fmt: skip
 
+    # One tick from Python (the live loop): only arrays and plain tuples cross into
+    # compiled code (numba types a namedtuple argument in Python, at every call).
+
     def read(self) -> Reading:
-        self.gauge.reserve(1)
-        q, dq, defl, x_b, dx_b, q_true = sim_read(self._kernel, self.gauge.noise)
-        return Reading(self.data.time, q, dq, defl, TrueState(x_b, dx_b, q_true, dq))
+        g = self.gauge
+        g.reserve(1)
+        d = self.data
+        q, dq, defl, x_b, dx_b, q_true = _read_arrays(d.qpos, d.qvel, self._quantum, self._g4,
+                                                      g.state, g.noise)  # fmt: skip
+        return Reading(d.time, q, dq, defl, TrueState(x_b, dx_b, q_true, dq))
 
     def write(self, dq_cmd: Sequence[float]) -> None:
         if not self._active:
             raise PlantError("write() before activate()")
-        t_before = self.data.time
-        sim_write(self._kernel, dq_cmd[0], dq_cmd[1], dq_cmd[2], dq_cmd[3])
+        d = self.data
+        t_before = d.time
+        ctrl = d.ctrl
+        ctrl[0], ctrl[1], ctrl[2], ctrl[3] = dq_cmd
+        mujoco.mj_step(self.model, d, self._nsub)  # the C function sim_write calls
         self.check_advanced(t_before)
 
     def check_advanced(self, t_before: float, ticks: int = 1) -> None:
@@ -220,12 +231,21 @@ class SimKernel(NamedTuple):
 def sim_read(k: SimKernel, noise: np.ndarray):
     """The sensors at the start of a tick: (encoder angles, joint velocities, gauge
     reading, then the truth for the log: x_b, ẋ_b, angles)."""
-    qp, qv, quantum = k.qpos, k.qvel, k.quantum
+    return _read(k.qpos, k.qvel, k.quantum, k.gauge, k.gauge_state, noise)
+
+
+@jit
+def _read_arrays(qpos, qvel, quantum, g, gauge_state, noise):
+    return _read(qpos, qvel, quantum, GaugeParams(g[0], g[1], g[2], g[3]), gauge_state, noise)
+
+
+@jit
+def _read(qp, qv, quantum, gauge, gauge_state, noise):
     q_true = (qp[1], qp[2], qp[3], qp[4])
     q = (encode(qp[1], quantum), encode(qp[2], quantum),
          encode(qp[3], quantum), encode(qp[4], quantum))  # fmt: skip
     dq = (qv[1], qv[2], qv[3], qv[4])
-    defl = gauge_read(k.gauge, k.gauge_state, noise, qp[0])
+    defl = gauge_read(gauge, gauge_state, noise, qp[0])
     return q, dq, defl, qp[0], qv[0], q_true
 
 

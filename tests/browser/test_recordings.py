@@ -130,7 +130,11 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     page.wait_for_load_state()
     assert "Preset comparison" in page.locator("h1").inner_text()
     assert page.locator("table tr").count() == 1 + 9  # the header and every preset
-    assert page.evaluate("[...document.images].every((i) => i.complete && i.naturalWidth > 0)")
+    page.wait_for_function(  # both plots load from the recording's folder
+        "document.images.length === 2 && "
+        "[...document.images].every((i) => i.complete && i.naturalWidth > 0)",
+        timeout=10_000,
+    )
     page.screenshot(path=str(ARTIFACTS / "browser-compare-report.png"))
     page.close()
 

@@ -1,0 +1,75 @@
+"""The controllers' parameters and state cross into compiled code as flat arrays:
+the flat forms round-trip exactly, for every preset, and a mode change keeps only
+the command and the e-stop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from server.control.controller import (
+    INITIAL,
+    N_PARAMS,
+    N_STATE,
+    ControlConfig,
+    Controller,
+    ModeParams,
+    ObserverState,
+    SCState,
+    State,
+    VSState,
+    flat,
+    flatten,
+    params_from,
+    state_from,
+    state_into,
+)
+from server.control.gamepad import OperatorCommand
+from server.control.model import ArmParams, PlantParams
+from server.control.modes import ARM_MODE_FIELDS, IKS, PRESETS, ROLES, VS_LAYERS, ArmMode
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_the_flat_parameters_round_trip_exactly(preset):
+    cfg = ControlConfig(**PRESETS[preset])
+    p = flatten(cfg, 0.001, ArmParams(), PlantParams())
+    a = flat(p)
+    assert a.shape == (N_PARAMS,)
+    assert params_from(a) == p
+    assert ROLES[params_from(a).upper.role] == cfg.upper.role
+    assert ROLES[params_from(a).lower.role] == cfg.lower.role
+
+
+def test_the_flat_state_round_trips_exactly():
+    s = State(SCState(-1, True), SCState(1, False), VSState(0.25, 0.1, -0.2),
+              VSState(-1.0, 0.0, 0.0), ObserverState(1e-4, -3e-3, 2e-2, False),
+              (0.5, -0.25, 1e-17, -3.0), True)  # fmt: skip
+    a = flat(s)
+    assert a.shape == (N_STATE,) and state_from(a) == s
+    b = np.zeros(N_STATE)
+    state_into(s, b)
+    np.testing.assert_array_equal(a, b)
+    assert state_from(flat(INITIAL)) == INITIAL
+
+
+def test_the_mode_codes_follow_the_mode_names():
+    assert (ROLES, IKS, VS_LAYERS) == (
+        ("teleop", "hold", "mirror", "compensate", "suppress"),
+        ("sc", "dls", "jinv"),
+        ("off", "released", "always"),
+    )
+    assert tuple(ArmMode.model_fields) == ARM_MODE_FIELDS == ModeParams._fields
+
+
+def test_a_mode_change_keeps_the_command_and_the_estop_only():
+    c = Controller(ControlConfig(**PRESETS["sc"]), 0.001)
+    push = OperatorCommand((0.0, 0.05), (0.0, 0.0), True, False)
+    for _ in range(50):
+        out = c.step((1.2, 0.6, 1.5, 0.1), (0.0, 0.0, 0.0, 0.0), 1e-4, push)
+    c.request_estop()
+    before = c.state
+    c.reconfigure(ControlConfig(**PRESETS["dls"]))
+    after = c.state
+    assert after.prev == before.prev == out.dq and after.estop
+    assert after._replace(prev=INITIAL.prev, estop=False) == INITIAL
+    assert c.params.upper.ik == IKS.index("dls")
