@@ -52,9 +52,16 @@ REALTIME_MODULES = (
 def pytest_sessionstart(session):
     """The compiled tick, compiled (or loaded) once for the whole suite, before any
     test or any server it starts needs it."""
+    import gc
+
     from server.control.tick import warm_up
 
     warm_up()
+    # numba's registries are hundreds of thousands of objects: out of the cyclic
+    # collector's reach, so its passes do not stall the tests' own page clients
+    # (a 100 ms stall loses a driver its lease).
+    gc.collect()
+    gc.freeze()
 
 
 def pytest_collection_modifyitems(config, items):

@@ -116,6 +116,7 @@ class SimPlant(Plant):
                 f"timestep {m.opt.timestep} s"
             )
         self._nsub = round(ratio)
+        _compiled_ready()  # loaded now, not inside a first real-time tick
         self.sensors = SensorParams.from_model(m)
         if not self.config.sensor_noise:
             self.sensors = SensorParams(**{**self.sensors.__dict__, "strain_noise_sigma": 0.0})
@@ -232,6 +233,13 @@ def sim_read(k: SimKernel, noise: np.ndarray):
     """The sensors at the start of a tick: (encoder angles, joint velocities, gauge
     reading, then the truth for the log: x_b, ẋ_b, angles)."""
     return _read(k.qpos, k.qvel, k.quantum, k.gauge, k.gauge_state, noise)
+
+
+def _compiled_ready() -> None:
+    """The per-tick read compiled or loaded in this process (a throwaway reading)."""
+    if not _read_arrays.signatures:
+        z = np.zeros(5)
+        _read_arrays(z, z, 1.0, (0.5, 1.0, -1.0, 1.0), np.zeros(2), np.zeros(1))
 
 
 @jit
