@@ -41,7 +41,7 @@ STATUS_FIELDS = (
     "loop_tick",  # ticks since start
     "loop_hz",  # measured over the last second
     "overruns",  # ticks that started later than one period after their deadline
-    "tick_p99_us",  # controller + plant step, last second
+    "tick_p99_us",  # the tick: plant read, controllers, limits, plant write; last second
     "jitter_p99_us",  # start lateness vs the absolute deadline, last second
     "input_seq",  # last operator-input sequence number applied
     "input_age_ms",  # age of that input when applied (server receipt → use)
@@ -79,7 +79,11 @@ RING_SLOTS = 16384
 # (the last bin holds everything longer), so a percentile is over every tick of a
 # window, not a median of per-second figures.
 HIST_BINS = 20_000
-HIST_TICK, HIST_LATE = 0, 1  # tick duration (read → write); start lateness vs deadline
+# the tick (plant read → controllers → limits → plant write: SPEC §9's tick_p99_us);
+# start lateness against the absolute deadline; the period's whole work (the server's
+# requests, modes and input read, then the tick)
+HIST_TICK, HIST_LATE, HIST_WORK = 0, 1, 2
+N_HIST = 3
 
 
 class _Seqlock:
@@ -153,7 +157,7 @@ class Exchange:
         )
         self._modes_hdr = np.ndarray((2,), dtype=np.float64, buffer=shms["modes"].buf)
         # counts only go up and one writer adds to them: no lock; a reader copies
-        self.hist = np.ndarray((2, HIST_BINS), dtype=np.float64, buffer=shms["hist"].buf)
+        self.hist = np.ndarray((N_HIST, HIST_BINS), dtype=np.float64, buffer=shms["hist"].buf)
 
     @classmethod
     def create(cls) -> Exchange:
@@ -163,7 +167,7 @@ class Exchange:
         }
         shms["modes"] = shared_memory.SharedMemory(create=True, size=MODES_BYTES + 16)
         shms["ring"] = shared_memory.SharedMemory(create=True, size=8 * (1 + RING_SLOTS * RING_ROW))
-        shms["hist"] = shared_memory.SharedMemory(create=True, size=8 * 2 * HIST_BINS)
+        shms["hist"] = shared_memory.SharedMemory(create=True, size=8 * N_HIST * HIST_BINS)
         for s in shms.values():
             s.buf[:] = bytes(len(s.buf))
         return cls(shms, owner=True)

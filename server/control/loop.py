@@ -33,6 +33,7 @@ from server.control.exchange import (
     HIST_BINS,
     HIST_LATE,
     HIST_TICK,
+    HIST_WORK,
     IN_AXES,
     IN_BUTTONS,
     IN_CONNECTED,
@@ -57,13 +58,18 @@ from server.errors import TrepError
 from server.plant.base import DIAG_FIELDS
 from server.plant.calibration import DEFAULT_CALIBRATION
 from server.plant.factory import make_plant
-from server.plant.sim import SimConfig
+from server.plant.sim import SimConfig, SimPlant
 from server.realtime import lock_memory, realtime_priority
 from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
 
 log = logging.getLogger(__name__)
 
 SPIN_NS = 60_000  # wake this early, then spin (SCHED_FIFO wakes within ~20 µs)
+# Woken from a 1 ms sleep, a tick finds its code and data gone from the caches (the
+# host's other tenants share this core): 8.7 µs back to back, 112 µs median after a
+# sleep, measured.  So the loop wakes this much earlier and runs a throwaway tick on
+# a scratch sim plant first, which brings the tick's working set back.
+WARM_NS = 250_000
 CATCH_UP = 20  # periods of backlog the loop runs back to back before re-anchoring
 S = {name: i for i, name in enumerate(STATUS_FIELDS)}
 DQ_CMD = slice(LOG_COLUMNS.index("dq_cmd_u1"), LOG_COLUMNS.index("dq_cmd_l2") + 1)
@@ -157,6 +163,11 @@ class _Loop:
         self.p99 = (0.0, 0.0)
         self.hz = 0.0
         self.hz_t0 = self.hz_n = self.deadline = 0  # set as the loop starts
+        self.scratch = SimPlant(params.sim.model_copy(update={"sensor_noise": False}))
+        self.scratch.configure()
+        self.scratch.activate()
+        self.scratch_ctrl = Controller(cfg, self.dt)
+        self.scratch_row = np.zeros(N_COLUMNS)
 
     # -- one period's concerns -----------------------------------------------------------
 
@@ -223,7 +234,7 @@ class _Loop:
         use = NEUTRAL._replace(estop=self.cmd.estop) if stale or not self.armed else self.cmd
         return use, stale, stale or not self.connected
 
-    def publish(self, row: np.ndarray, stale: bool, t_start: int, t_end: int, late: int) -> None:
+    def publish(self, row: np.ndarray, stale: bool, t_start: int, t_tick: int, t_end: int) -> None:
         """The tick's figures and row to the server; the row and the input the loop
         applied to the recording ring."""
         self.ticks += 1
@@ -232,11 +243,12 @@ class _Loop:
             self.hz = self.hz_n * 1e9 / (t_end - self.hz_t0)
             self.hz_t0, self.hz_n = t_end, 0
             self.p99 = self.stats.p99()
-        tick_us, late_us = (t_end - t_start) / 1e3, late / 1e3
+        tick_us, late_us = (t_end - t_tick) / 1e3, (t_start - self.deadline) / 1e3
         self.stats.add(tick_us, late_us)
         hist = self.ex.hist
         hist[HIST_TICK, min(int(tick_us), HIST_BINS - 1)] += 1.0
         hist[HIST_LATE, min(max(int(late_us), 0), HIST_BINS - 1)] += 1.0
+        hist[HIST_WORK, min(int((t_end - t_start) / 1e3), HIST_BINS - 1)] += 1.0
         if t_end > self.deadline + self.period:
             self.overruns += 1
         st = self.status
@@ -284,9 +296,10 @@ class _Loop:
                     break
                 self.modes()
                 use, stale, halt = self.operator(t_start)
+                t_tick = time.monotonic_ns()
                 tick(self.plant, self.ctrl, use, self.ticks * self.dt, halt, self.row)
                 t_end = time.monotonic_ns()
-                self.publish(self.row, stale, t_start, t_end, t_start - self.deadline)
+                self.publish(self.row, stale, t_start, t_tick, t_end)
                 self.deadline += period
                 # Late ticks are caught up (the rate stays exact); only when far behind
                 # (a stall) re-anchor rather than burst through the backlog.
@@ -299,14 +312,27 @@ class _Loop:
             self.finish()
         return 0 if self.stop["reason"] in (STOP_SIGNAL, STOP_REQUESTED) else 1
 
-    @staticmethod
-    def _sleep_to(deadline: int) -> None:
-        """Sleep to the absolute deadline: short of it, then spin the rest."""
+    def _sleep_to(self, deadline: int) -> None:
+        """Sleep to the absolute deadline: short of it, warm the caches with a throwaway
+        tick, then spin the rest."""
+        now = time.monotonic_ns()
+        if deadline - now > WARM_NS:
+            time.sleep((deadline - now - WARM_NS) / 1e9)
+            self._warm()
         now = time.monotonic_ns()
         if deadline - now > SPIN_NS:
             time.sleep((deadline - now - SPIN_NS) / 1e9)
         while time.monotonic_ns() < deadline:
             pass
+
+    def _warm(self) -> None:
+        self.ex.control.read()  # the period's reads, warmed too (their values unused)
+        self.ex.input.read()
+        try:
+            tick(self.scratch, self.scratch_ctrl, self.cmd, 0.0, False, self.scratch_row)
+        except TrepError:  # the scratch arm ran itself into trouble: start it afresh
+            self.scratch.activate()
+            self.scratch_ctrl.reset()
 
     def finish(self) -> None:
         """Arms commanded to zero, and the server told why the loop stopped."""

@@ -245,7 +245,7 @@ def _hist(console: LocalConsole) -> dict[str, np.ndarray]:
     """The loop's timing histograms (every tick since it started), as arrays."""
     h = console.get("/api/loop/timing")
     out = {}
-    for key in ("tick", "late"):
+    for key in ("tick", "late", "work"):
         a = np.zeros(h["bins"])
         for b, c in h[key].items():
             a[int(b)] = c
@@ -295,6 +295,7 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
         health = console.get("/api/health")
     ticks = after["loop_tick"] - before["loop_tick"]
     tick_h, late_h = hist1["tick"] - hist0["tick"], hist1["late"] - hist0["late"]
+    work_h = hist1["work"] - hist0["work"]
     lat = [v for k, v in ages.items() if k > 0]
     span = (tel_times[-1] - tel_times[0]) if len(tel_times) > 1 else 0.0
     return {
@@ -306,6 +307,7 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
         "tick_median_us": hist_percentile(tick_h, 50),
         "tick_max_us": hist_percentile(tick_h, 100),
         "timed_ticks": int(tick_h.sum()),
+        "period_work_p99_us": hist_percentile(work_h, 99),  # requests, input, then the tick
         "input_to_command_p99_ms": float(np.percentile(lat, 99)) if lat else float("nan"),
         "input_to_command_median_ms": float(np.median(lat)) if lat else float("nan"),
         "telemetry_hz": (len(tel_times) - 1) / span if span > 0 else 0.0,
@@ -383,7 +385,8 @@ def format_table(r: dict[str, Any]) -> str:
         f"replays; compile cache {r['compile_s']:.2f} s",
         f"live {r['live_seconds']:g} s with a 60 Hz pad client and recording on, over "
         f"{r['timed_ticks']} ticks: tick median {r['tick_median_us']:.0f} µs, max "
-        f"{r['tick_max_us']:.0f} µs; jitter max {r['period_jitter_max_us']:.0f} µs; "
+        f"{r['tick_max_us']:.0f} µs; the period's whole work p99 "
+        f"{r['period_work_p99_us']:.0f} µs; jitter max {r['period_jitter_max_us']:.0f} µs; "
         f"input→command median {r['input_to_command_median_ms']:.2f} ms; recording lost "
         f"{r['recording_lost_ticks']} ticks",
         f"CPU stolen by the hypervisor: {100 * r['offline_cpu_steal_ratio']:.1f} % offline, "

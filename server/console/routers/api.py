@@ -9,6 +9,7 @@ from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.console.routers.deps import ConsoleDep
+from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP
 from server.errors import ConfigError
 from server.plant.base import DIAG_FIELDS, FAULT_NAMES
@@ -59,15 +60,22 @@ def health(console: ConsoleDep) -> dict[str, Any]:
 @router.get("/loop/timing")
 def loop_timing(console: ConsoleDep) -> dict[str, Any]:
     """Every tick since the control process started, as histograms in 1 µs bins
-    (nonzero bins only, `{µs: count}`; the last bin holds everything longer): tick
-    duration and start lateness against the absolute deadline.  Two readings
-    differenced give exact percentiles over every tick of a window."""
+    (nonzero bins only, `{µs: count}`; the last bin holds everything longer): the
+    tick (plant read → controllers → limits → plant write), the start lateness
+    against the absolute deadline, and the period's whole work (the server's
+    requests and input, then the tick).  Two readings differenced give exact
+    percentiles over every tick of a window."""
     hist = console.control.ex.hist.copy()
+
+    def sparse(row: np.ndarray) -> dict[int, int]:
+        return {int(i): int(row[i]) for i in np.flatnonzero(row)}
+
     return {
         "bin_us": 1,
         "bins": int(hist.shape[1]),
-        "tick": {int(i): int(hist[0, i]) for i in np.flatnonzero(hist[0])},
-        "late": {int(i): int(hist[1, i]) for i in np.flatnonzero(hist[1])},
+        "tick": sparse(hist[HIST_TICK]),
+        "late": sparse(hist[HIST_LATE]),
+        "work": sparse(hist[HIST_WORK]),
     }
 
 
