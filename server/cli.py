@@ -308,23 +308,31 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
         "the sim plant, faster than real time; write one row per control tick "
         "(SPEC §8.2).",
     )
-    r.add_argument("input", help="operator-input CSV (t, ax0..ax3, b0..b16) or a recording .mcap")
+    _add_input_options(r)
     r.add_argument(
         "--preset",
         required=True,
         metavar="NAME",
         help="; ".join(f"{k}: {v}" for k, v in PRESET_HELP.items()),
     )
-    r.add_argument(
+    r.add_argument("--out", required=True, help="output state-log CSV")
+    r.set_defaults(func=cmd_replay)
+
+
+def _add_input_options(c: argparse.ArgumentParser) -> None:
+    """What replay and compare share: the input, the model, --set, quiet."""
+    c.add_argument(
+        "input",
+        help="operator-input CSV (t, ax0..ax3, b0..b16), a recording .mcap or a recording's folder",
+    )
+    c.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
+    c.add_argument(
         "--set",
         action="append",
         metavar="KEY=VALUE",
         help="override a setting, e.g. sc.b_mode=tracking (repeatable)",
     )
-    r.add_argument("--out", required=True, help="output state-log CSV")
-    r.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
-    r.add_argument("-q", "--quiet", action="store_true", help="no progress display")
-    r.set_defaults(func=cmd_replay)
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress display")
 
 
 def _add_compare(sub: argparse._SubParsersAction) -> None:
@@ -335,14 +343,11 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         "on the sim plant, in parallel; write DIR/summary.json, DIR/report.md, plots of base "
         "deflection and tip paths, and each preset's state log DIR/<preset>.csv.",
     )
-    c.add_argument("input", help="operator-input CSV (t, ax0..ax3, b0..b16) or a recording .mcap")
+    _add_input_options(c)
     c.add_argument("--presets", required=True, metavar="LIST", help="comma-separated, or 'all'")
     c.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty)")
     c.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: CPUs)")
-    c.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
-    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for replay")
     c.add_argument("--force", action="store_true", help="write into a non-empty --out")
-    c.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     c.set_defaults(func=cmd_compare)
 
 
