@@ -22,6 +22,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.errors import PlantError
 from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, load_calibration
 from server.plant.hardware import parse_hostport
 from server.plant.protocol import (
@@ -80,6 +81,7 @@ class IOBoxEmulator:
         self.watchdog = False
         self.dead = False
         self.rx = self.tx = self.bad = self.dropped = self.dup = self.ooo = 0
+        self._beating = threading.Event()  # set by the beat thread once it runs
         self.max_gap_ms = 0.0  # longest time between two box ticks (a stalled beat)
         self._delayed: list[tuple[float, int, bytes]] = []
         self._stop = threading.Event()
@@ -88,8 +90,12 @@ class IOBoxEmulator:
     # -- lifecycle --------------------------------------------------------------------
 
     def start(self) -> None:
+        """Returns once the box beats: its scheduling and memory locking (tens of ms in
+        a large process) are done, so a packet sent now is read within a period."""
         self._thread = threading.Thread(target=self.run, name="trep-iobox", daemon=True)
         self._thread.start()
+        if not self._beating.wait(10.0):
+            raise PlantError("the I/O-box emulator did not start beating within 10 s")
 
     def set_dead(self, dead: bool) -> None:
         """A box that stops answering (power, cable) — and, with False, comes back."""
@@ -104,6 +110,7 @@ class IOBoxEmulator:
     def run(self) -> None:
         # Below the control loop's priority: the host's loop comes first, then the box.
         log.info("I/O box scheduling: %s, %s", realtime_priority(5), lock_memory())
+        self._beating.set()
         period = self.dt
         t0 = time.monotonic()
         deadline = t0
