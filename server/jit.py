@@ -57,15 +57,11 @@ import numba.experimental.function_type  # noqa: E402  (C functions as arguments
 
 numba.config.CACHE_DIR = str(CACHE_DIR)  # for a numba imported before this module
 
-_kernels: list[Any] = []
-
 
 def jit(fn: Callable[..., Any]) -> Any:
     """Compiled in nopython mode, cached, the GIL released (a replay's writer thread
     runs beside it)."""
-    compiled = numba.njit(cache=True, nogil=True)(fn)
-    _kernels.append(compiled)
-    return compiled
+    return numba.njit(cache=True, nogil=True)(fn)
 
 
 def report_compile(what: str, seconds: float, dispatchers: list[Any]) -> None:

@@ -3,11 +3,12 @@
 Compiled once (numba, server/jit.py) and run the same way everywhere:
 - `tick` is one period of the live loop, on any plant: the plant's read, the
   compiled `control_tick` (controllers, limits, the §8.2 row), the plant's write.
-  On the sim plant, read and write are the compiled `sim_read` / `sim_write`.
+  On the sim plant the read is the same compiled sensor code as `sim_read`, and the
+  write the same `mj_step` as `sim_write`, called from Python.
 - `run_sim` is a whole replay on the sim plant (headless, `trep compare`, the
-  experiments) without leaving compiled code: per tick exactly `sim_read`,
-  `control_tick`, `sim_write`, so a recording replayed through its preset gives
-  every column to the last bit, by construction (and tested).
+  experiments) without leaving compiled code: per tick `sim_read`, `control_tick`,
+  `sim_write`, so a recording replayed through its preset gives every column to
+  the last bit (tested: tests/control/test_tick.py).
 """
 
 from __future__ import annotations
@@ -104,13 +105,24 @@ def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorComm
     row[C_XB_EST], row[C_XB_EST + 1] = out.xb_est, out.dxb_est
 
 
+def command_numbers(cmd: OperatorCommand) -> tuple[float, ...]:
+    """An operator command as the six numbers compiled code takes: u_x, u_y, l_x, l_y,
+    deadman, estop."""
+    return (cmd.u[0], cmd.u[1], cmd.l[0], cmd.l[1], float(cmd.deadman), float(cmd.estop))
+
+
+@jit
+def _command(c) -> OperatorCommand:
+    """The inverse of command_numbers."""
+    return OperatorCommand((c[0], c[1]), (c[2], c[3]), c[4] != 0.0, c[5] != 0.0)
+
+
 @jit
 def _tick_flat(pa, sa, t, q, dq, defl, fault, x_b, dx_b, q_log, dq_log, c, halt, row) -> None:
     """control_tick with the controllers' parameters and state as flat arrays and the
     command as six numbers: what the live loop hands over every tick."""
-    cmd = OperatorCommand((c[0], c[1]), (c[2], c[3]), c[4] != 0.0, c[5] != 0.0)
     s = control_tick(params_from(pa), state_from(sa), t, q, dq, defl, fault, x_b, dx_b,
-                     q_log, dq_log, cmd, halt, row)  # fmt: skip
+                     q_log, dq_log, _command(c), halt, row)  # fmt: skip
     state_into(s, sa)
 
 
@@ -129,9 +141,8 @@ def tick(
         x_b, dx_b, q_log, dq_log = tr.x_b, tr.dx_b, tr.q, tr.dq
     else:
         x_b, dx_b, q_log, dq_log = r.defl, math.nan, r.q, r.dq
-    c = (cmd.u[0], cmd.u[1], cmd.l[0], cmd.l[1], float(cmd.deadman), float(cmd.estop))
-    _tick_flat(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log, c, halt,
-               row)  # fmt: skip
+    _tick_flat(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log,
+               command_numbers(cmd), halt, row)  # fmt: skip
     plant.write(row[DQ_CMD : DQ_CMD + 4])
 
 
@@ -149,8 +160,7 @@ def _run(pa, sa, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> None:
             r += 1
             moved = True
         if moved:
-            c = cmds[r]
-            cmd = OperatorCommand((c[0], c[1]), (c[2], c[3]), c[4] != 0.0, c[5] != 0.0)
+            cmd = _command(cmds[r])
             halt = halts[r]
         q, dq, defl, x_b, dx_b, q_true = sim_read(k, noise)
         row = out[j]

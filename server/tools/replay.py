@@ -18,7 +18,7 @@ from pydantic import ConfigDict, Field
 from server.control.controller import ControlConfig, Controller
 from server.control.gamepad import map_input
 from server.control.modes import preset
-from server.control.tick import N_COLUMNS, run_sim
+from server.control.tick import N_COLUMNS, command_numbers, run_sim
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig, SimPlant
@@ -50,8 +50,7 @@ def commands(track: InputTrack, cfg: ReplayConfig) -> tuple[np.ndarray, np.ndarr
     cmds = np.zeros((len(track.t), 6))
     for r, (axes, buttons) in enumerate(zip(track.axes.tolist(), track.buttons.tolist(),
                                              strict=True)):  # fmt: skip
-        c = map_input(cfg.input, axes, buttons)
-        cmds[r] = (*c.u, *c.l, c.deadman, c.estop)
+        cmds[r] = command_numbers(map_input(cfg.input, axes, buttons))
     halts = track.halt if track.halt is not None else np.zeros(len(track.t), dtype=bool)
     return cmds, halts.astype(bool)
 
