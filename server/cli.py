@@ -72,9 +72,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from server.recording.as_csv import StateCsvWriter
     from server.tools.replay import make_config, run_replay
 
-    cfg = make_config(args.preset, _sets(args))
+    sets = _sets(args)
+    apply = args.events == "apply"
+    cfg = make_config(args.preset or "sc", sets)
     check_model(cfg.sim.model_path)
     track = _read_track(Path(args.input), cfg.sim.control_dt)
+    if track.start_config is None and args.preset is None:
+        raise TrepError(
+            f"{args.input} is operator input alone: name the modes to replay it with, "
+            "--preset NAME"
+        )
+    if track.start_config is not None and (apply or args.preset is None):
+        cfg = make_config(args.preset, sets, start=track.start_config)  # its own, then --preset
+    if apply and track.start_config is not None:
+        log.info("replaying the recording's session: its modes from the start, and %d "
+                 "mode changes, e-stops and resets at their ticks (--events ignore: input "
+                 "alone)", len(track.events))  # fmt: skip
     out = Path(args.out)
     if not out.parent.is_dir():
         raise TrepError(f"output folder {out.parent} does not exist")
@@ -82,8 +95,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     writer = StateCsvWriter(out).start()
     try:
         data = run_replay(
-            track, cfg, None if args.quiet else _progress_printer("replay"), writer.add
-        )
+            track, cfg, None if args.quiet else _progress_printer("replay"), writer.add,
+            events=apply, overrides=sets,
+        )  # fmt: skip
         t_sim = time.perf_counter() - t0
         writer.finish()
     except BaseException:
@@ -311,9 +325,16 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     _add_input_options(r)
     r.add_argument(
         "--preset",
-        required=True,
         metavar="NAME",
-        help="; ".join(f"{k}: {v}" for k, v in PRESET_HELP.items()),
+        help="the modes at the start (required for an operator-input CSV; a recording "
+        "starts with its own): " + "; ".join(f"{k}: {v}" for k, v in PRESET_HELP.items()),
+    )
+    r.add_argument(
+        "--events",
+        choices=("apply", "ignore"),
+        default="apply",
+        help="a recording's mode changes, e-stops and resets: applied at their ticks "
+        "(default), or ignored (its operator input alone)",
     )
     r.add_argument("--out", required=True, help="output state-log CSV")
     r.set_defaults(func=cmd_replay)

@@ -35,14 +35,15 @@ def error_list(exc: ValidationError, most: int | None = None) -> list[dict[str, 
 
 
 def problems(exc: ValidationError, *, drop: int = 0, most: int | None = None,
-             whole: str = "settings") -> str:  # fmt: skip
+             whole: str | None = "settings") -> str:  # fmt: skip
     """'field: what is wrong; ...' for a message to a person.  `drop` leaves out the
     leading parts of each location (a wrapper's field); `whole` names an error of the
-    object as a whole (a validator across fields)."""
-    return "; ".join(
-        f"{'.'.join(str(p) for p in e['loc'][drop:]) or whole}: {e['msg']}"
-        for e in error_list(exc, most)
-    )
+    object as a whole (a validator across fields); None says the message alone."""
+    parts = []
+    for e in error_list(exc, most):
+        where = ".".join(str(p) for p in e["loc"][drop:]) or whole
+        parts.append(f"{where}: {e['msg']}" if where else e["msg"])
+    return "; ".join(parts)
 
 
 def _plain(msg: str) -> str:

@@ -8,6 +8,7 @@ import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,6 +17,17 @@ from server.errors import InputFileError
 from server.signals import INPUT_COLUMNS, N_AXES
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SessionEvent:
+    """What a recorded session's loop applied before tick `tick` (SPEC §7): an e-stop,
+    an operator reset (the travel home), and/or the mode set `config` taking effect."""
+
+    tick: int
+    estop: bool = False
+    reset: bool = False
+    config: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -28,6 +40,10 @@ class InputTrack:
     # (N,) 1 where the operator was gone (stale input, page closed): the loop zeroed
     # the command at once.  Only a recording knows this; a §8.3 file has none.
     halt: NDArray[np.bool_] | None = None
+    # A recording's own session: the modes in force at its first tick and what the
+    # loop applied later, in tick order (replayed at their ticks unless ignored).
+    start_config: dict[str, Any] | None = None
+    events: tuple[SessionEvent, ...] = ()
 
     @property
     def duration(self) -> float:

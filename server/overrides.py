@@ -52,4 +52,6 @@ def apply_overrides(config: M, overrides: Iterable[str]) -> M:
     try:
         return type(config).model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(f"invalid setting: {problems(exc, whole='modes')}") from None
+        if all(not e.get("loc") for e in exc.errors()):  # a combination, not one field
+            raise ConfigError(f"not allowed: {problems(exc, whole=None)}") from None
+        raise ConfigError(f"invalid setting: {problems(exc)}") from None

@@ -42,9 +42,10 @@ STATE_COLUMNS: tuple[str, ...] = (
 #  rns_singular 1 while a reactionless or suppressing arm is at its algorithmic
 #               singularity (H_bm ≈ 0: it cannot produce x-momentum)
 #  xb_est, dxb_est  the controller's base-state observer (from the strain gauge)
+#  homing       1 while a reset drives the arms home (control/homing.py)
 EXTRA_COLUMNS: tuple[str, ...] = (
     "stall_u", "stall_l", "limit_scale", "limit_flags",
-    "vs_u", "vs_l", "rns_singular", "xb_est", "dxb_est",
+    "vs_u", "vs_l", "rns_singular", "xb_est", "dxb_est", "homing",
 )  # fmt: skip
 
 LOG_COLUMNS: tuple[str, ...] = STATE_COLUMNS + EXTRA_COLUMNS
@@ -52,7 +53,7 @@ LOG_COLUMNS: tuple[str, ...] = STATE_COLUMNS + EXTRA_COLUMNS
 # Columns that hold whole numbers (flags, signs): written as integers in CSV.
 INT_COLUMNS = frozenset({
     "sigma_u", "sigma_l", "latch_u", "latch_l", "mismatch_u", "mismatch_l", "deadman", "estop",
-    "stall_u", "stall_l", "limit_flags", "vs_u", "vs_l", "rns_singular",
+    "stall_u", "stall_l", "limit_flags", "vs_u", "vs_l", "rns_singular", "homing",
 })  # fmt: skip
 
 N_AXES = 4

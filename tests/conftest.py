@@ -32,23 +32,6 @@ def artifacts() -> Path:
     return ARTIFACTS
 
 
-# Modules whose tests measure deadlines, link timing or browser latency on real
-# processes: on a shared VM the host can steal the CPU for tens of ms, so these run up
-# to three times (pytest-rerunfailures).  Every other test runs once.
-REALTIME_MODULES = (
-    "tests/browser/",
-    "tests/plant/test_hardware.py",
-    "tests/plant/test_hardware_e2e.py",
-    "tests/console/test_serve.py",
-    "tests/recording/test_serve_recording.py",
-    "tests/control/test_loop.py",
-    "tests/console/test_lease.py",
-    "tests/console/test_app.py",
-    "tests/tools/test_bench.py",
-    "tests/tools/test_soak.py",
-)
-
-
 def pytest_sessionstart(session):
     """The compiled tick, compiled (or loaded) once for the whole suite, before any
     test or any server it starts needs it."""
@@ -65,8 +48,16 @@ def pytest_sessionstart(session):
 
 
 def pytest_collection_modifyitems(config, items):
+    """A test whose assertion depends on wall-clock timing on a shared VM (a deadline,
+    a link's timeout, a browser's frame rate) says so with its reason:
+    `@pytest.mark.wallclock("why")`; only those may rerun (twice, pytest-rerunfailures).
+    Every other test passes first time."""
     for item in items:
-        path = str(item.path).replace("\\", "/")
-        if any(m in path for m in REALTIME_MODULES):
-            item.add_marker(pytest.mark.realtime)
+        for mark in item.iter_markers("wallclock"):
+            reason = mark.args[0] if mark.args else mark.kwargs.get("reason", "")
+            if not isinstance(reason, str) or len(reason.strip()) < 10:
+                raise pytest.UsageError(f"{item.nodeid}: @pytest.mark.wallclock needs its reason")
             item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
+            break
+        if item.get_closest_marker("flaky") and not item.get_closest_marker("wallclock"):
+            raise pytest.UsageError(f"{item.nodeid}: a rerun needs @pytest.mark.wallclock(reason)")

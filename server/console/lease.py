@@ -10,7 +10,7 @@ arm at a hand-over.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 LAPSE_GRACE_S = 2.0
@@ -24,13 +24,19 @@ class Lease:
     armed: bool = False  # the holder was seen with the deadman let go
     previous: int | None = None  # who held it before the last take-over
     lapsed: tuple[int, float] | None = None  # (holder, when) of the last lease that lapsed
+    # per page: was its last input seen with the deadman let go (a page without a pad
+    # counts): a page that takes the lease so is armed at once
+    released: dict[int, bool] = field(default_factory=dict)
 
     def offer(self, client: int, live: bool, deadman: bool) -> str:
         """Input from a page: 'drive' (apply it), 'neutral' (the holder, not yet armed:
         apply a released pad) or 'ignore' (not the holder: nothing moves)."""
         now = time.monotonic()
+        was_released = self.released.get(client, False)
+        self.released[client] = not deadman
         if self.holder is None and live:
             self._grant(client, now)
+            self.armed = was_released  # seen let go just before: armed from the start
         if self.holder != client:
             return "ignore"
         self.last_input = now
@@ -51,10 +57,17 @@ class Lease:
                 old = who
         self.lapsed = None
         self._grant(client, time.monotonic())
+        self.armed = self.released.get(client, False)
         self.previous = old
         return old
 
+    def disarm(self) -> None:
+        """After a reset the holder must let go of the deadman once more."""
+        self.armed = False
+        self.released = {k: False for k in self.released}
+
     def release(self, client: int) -> bool:
+        self.released.pop(client, None)
         if self.holder != client:
             return False
         self.holder = None

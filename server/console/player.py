@@ -7,17 +7,19 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
 
 from server.console.supervisor import ControlSupervisor
-from server.inputfile import InputTrack
+from server.inputfile import InputTrack, SessionEvent
 from server.signals import N_AXES, N_BUTTONS
 
 log = logging.getLogger(__name__)
 
 SEND_S = 0.005  # input cadence: well inside the loop's 100 ms staleness window
+HOME_WAIT_S = 30.0  # the longest a replay waits for the arms to reach home
 SEQ_BASE = 1 << 40  # far from any page's sequence numbers
 NEUTRAL_AXES = [0.0] * N_AXES
 NEUTRAL_BUTTONS = [0.0] * N_BUTTONS
@@ -27,12 +29,21 @@ State = Literal["playing", "paused", "done", "stopped"]
 
 class Player:
     def __init__(
-        self, control: ControlSupervisor, track: InputTrack, recording: str, preset: str
+        self,
+        control: ControlSupervisor,
+        track: InputTrack,
+        recording: str,
+        preset: str,
+        on_event: Callable[[SessionEvent], None] | None = None,
+        dt: float = 0.001,
     ) -> None:
         self.control = control
         self.track = track
         self.recording = recording
         self.preset = preset
+        # the recording's own e-stops, resets and mode sets, at their times
+        self.on_event = on_event
+        self._events = [(e.tick * dt, e) for e in track.events] if on_event else []
         self.state: State = "playing"
         self.position = 0.0
         self._seq = SEQ_BASE
@@ -67,6 +78,12 @@ class Player:
         if self.state == "paused":
             self.state = "playing"
 
+    def halt(self) -> None:
+        """Stop at once, from synchronous code (an e-stop): the task sees it and ends,
+        releasing the input."""
+        if self.active:
+            self.state = "stopped"
+
     async def stop(self, state: State = "stopped") -> None:
         if self.active:
             self.state = state
@@ -82,15 +99,28 @@ class Player:
         self._seq += 1
         self.control.send_input(self._seq, 0.0, axes, buttons, connected=True)
 
+    def _homing(self) -> bool:
+        snap = self.control.snapshot()
+        return bool(snap and snap["state"].get("homing"))
+
     async def _run(self) -> None:
         t = self.track.t
         axes, buttons = self.track.axes.tolist(), self.track.buttons.tolist()
+        # The recording began at home: a replay starts once the arms are back there.
+        t_end = time.monotonic() + HOME_WAIT_S
+        await asyncio.sleep(0.05)  # the reset reaches the loop first
+        while self.active and self._homing() and time.monotonic() < t_end:
+            self._send(NEUTRAL_AXES, NEUTRAL_BUTTONS)
+            await asyncio.sleep(SEND_S)
         last = time.monotonic()
         try:
             while self.active:
                 now = time.monotonic()
                 if self.state == "playing":
                     self.position = min(self.position + (now - last), self.duration)
+                    while self._events and self._events[0][0] <= self.position:
+                        assert self.on_event is not None
+                        self.on_event(self._events.pop(0)[1])
                     i = int(np.searchsorted(t, self.position, side="right")) - 1
                     self._send(axes[max(i, 0)], buttons[max(i, 0)])
                     if self.position >= self.duration:

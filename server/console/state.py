@@ -33,6 +33,7 @@ from server.control.gamepad import map_input
 from server.control.loop import LoopParams
 from server.control.modes import PRESETS, preset
 from server.errors import ConfigError
+from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
 from server.plant.base import FAULT_NAMES
 from server.plant.sim import SimConfig
@@ -51,6 +52,7 @@ class Client:
     latest: str | None = None
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     errors: int = 0
+    estop_held: bool = False  # the pad's e-stop button, as last seen (a press is an edge)
     window_start: float = 0.0
     window_count: int = 0
 
@@ -84,6 +86,8 @@ class Console:
         self.scene = None
         self.player: Player | None = None
         self._plant_fault = 0
+        self.modes_sent = 0
+        self._before = (self.config, self.preset)
         # Every control session is recorded: opened as the loop starts, closed as it stops.
         self.store = RecordingStore(settings.recordings)
         self.comparisons = Comparisons(self.store)
@@ -91,7 +95,9 @@ class Console:
             self.store, self.control.ex, params.sim.control_dt, self.control.process_alive
         )
         self.control.on_start.append(
-            lambda: self.recorder.begin(self.preset, self.config.model_dump(mode="json"))
+            lambda: self.recorder.begin(
+                self.preset, self.config.model_dump(mode="json"), self.control.ex.modes_version()
+            )
         )
         self.control.on_stop.append(self.recorder.end)
         try:
@@ -103,11 +109,17 @@ class Console:
     # -- safety requests (recorded as events) -----------------------------------------
 
     def estop(self, source: str) -> None:
+        """From any source, in every state (SPEC §10); a replay playing ends too."""
         self.control.estop()
         self.recorder.event("estop", source=source)
+        if self.player is not None and self.player.active:
+            self.player.halt()
+            self.recorder.event("replay", recording=self.player.recording, action="stop",
+                                reason="e-stop")  # fmt: skip
 
     def reset(self, source: str) -> None:
         self.control.reset()
+        self.lease.disarm()
         self.recorder.event("reset", source=source)
 
     def record_input(self, c: Client, seq: int, t: float, axes, buttons, source: str) -> None:
@@ -117,7 +129,8 @@ class Console:
 
     # -- replay in the console --------------------------------------------------------
 
-    async def start_replay(self, rec_id: str, preset_name: str) -> dict[str, Any]:
+    async def start_replay(self, rec_id: str, preset_name: str, events: bool = True
+                           ) -> dict[str, Any]:  # fmt: skip
         if preset_name not in PRESETS:
             known = ", ".join(PRESETS)
             raise ConfigError(f"unknown preset '{preset_name}'; known presets: {known}")
@@ -126,10 +139,31 @@ class Console:
         self.set_modes(preset_name, {})
         self.reset("replay")  # the recording started at home: so does its replay
         self.lease.holder = None
-        self.player = Player(self.control, track, rec_id, preset_name)
+        self.player = Player(self.control, track, rec_id, preset_name,
+                             self._replayed_event if events else None,
+                             self.control.params.sim.control_dt)  # fmt: skip
         self.recorder.event("replay", recording=rec_id, preset=preset_name, action="start")
         self.player.start()
         return self.player.status()
+
+    def _replayed_event(self, ev: SessionEvent) -> None:
+        """A recording's own e-stop, reset or mode set, replayed at its time (SPEC §7)."""
+        if ev.estop:
+            self.control.estop()
+            self.recorder.event("estop", source="replay")
+        if ev.reset:
+            self.control.reset()
+            self.recorder.event("reset", source="replay")
+        if ev.config is not None:
+            try:
+                cfg = ControlConfig.model_validate(ev.config)
+            except ValueError as exc:
+                log.error("replay: the recording's mode set is not valid here: %s", exc)
+                return
+            self.config, self.preset = cfg, None
+            self.modes_sent = self.control.set_config(cfg)
+            self.recorder.event("modes", preset=None, config=ev.config, version=self.modes_sent,
+                                source="replay")  # fmt: skip
 
     async def stop_replay(self) -> None:
         if self.player is not None and self.player.active:
@@ -158,11 +192,32 @@ class Console:
                 base, [f"{a}.{k}={json.dumps(v)}" for a, m in arms.items() for k, v in m.items()]
             )
         cfg = apply_overrides(base, [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
+        self._before = (self.config, self.preset)
         self.config = cfg
         self.preset = None if overrides else (preset_name or self.preset)
-        self.control.set_config(cfg)
-        self.recorder.event("modes", preset=self.preset, config=cfg.model_dump(mode="json"))
+        self.modes_sent = self.control.set_config(cfg)
+        self.recorder.event("modes", preset=self.preset, config=cfg.model_dump(mode="json"),
+                            version=self.modes_sent)  # fmt: skip
         return self.modes()
+
+    async def change_modes(self, preset_name: str | None, overrides: dict[str, Any],
+                           wait_s: float = 1.0) -> dict[str, Any]:  # fmt: skip
+        """set_modes, then the running loop's verdict: a set it refuses is reported
+        (ConfigError with its reason) and the console's modes go back to those in force."""
+        out = self.set_modes(preset_name, overrides)
+        version = self.modes_sent
+        t_end = time.monotonic() + wait_s
+        while self.control.running() and time.monotonic() < t_end:
+            verdict = self.control.modes_verdict(version)
+            if verdict is not None:
+                applied, why = verdict
+                if applied:
+                    return out
+                self.config, self.preset = self._before
+                self.recorder.event("modes_refused", version=version, reason=why)
+                raise ConfigError(f"the control loop refused these modes: {why}")
+            await asyncio.sleep(0.005)
+        return out
 
     # -- pages ------------------------------------------------------------------------
 
@@ -189,10 +244,19 @@ class Console:
         return self.lease.offer(c.id, live, deadman)
 
     def page_input(self, c: Client, msg: InputMsg) -> None:
-        """A page's pad: to the loop if this page drives (SPEC §10: one operator)."""
+        """A page's pad: to the loop if this page drives (SPEC §10: one operator).  Its
+        e-stop button stops the arms from any page, driving or not, in every state."""
         live = msg.source != "none"
-        deadman = map_input(self.config.input, msg.axes, msg.buttons).deadman
-        verdict = self.offer_input(c, live, deadman)
+        pad = map_input(self.config.input, msg.axes, msg.buttons)
+        if pad.estop and not c.estop_held:
+            self.estop(f"pad of page {c.id}")
+        c.estop_held = pad.estop
+        verdict = self.offer_input(c, live, pad.deadman)
+        replaying = self.player is not None and self.player.active
+        if verdict == "ignore" and self.lease.holder is None and not live and not replaying:
+            # Nobody drives and this page has nothing held: the loop sees the deadman let
+            # go, so the first press of a page that then takes the lease moves the arm.
+            self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, False)
         if verdict == "drive":
             self.control.send_input(msg.seq, msg.t, msg.axes, msg.buttons, live)
             self.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)

@@ -173,6 +173,18 @@ class ControlSupervisor:
         self.config = config
         return self.ex.publish_modes(config.model_dump(mode="json"))
 
+    def modes_verdict(self, version: int) -> tuple[bool, str] | None:
+        """(applied, the loop's reason if refused) for a mode set, once the running loop
+        has seen it; None before then."""
+        st = self.ex.state.read()
+        if st is None:
+            return None
+        if int(st[ST_STATUS + STATUS_FIELDS.index("modes_rejected")]) == version:
+            return False, self.ex.read_reply()
+        if int(st[ST_STATUS + STATUS_FIELDS.index("modes_version")]) >= version:
+            return True, ""
+        return None
+
     def estop(self) -> None:
         self.ex.request(CT_ESTOP)
 

@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from server.control.arm import ArmOutput
 from server.control.dls import DLSConfig, DLSParams, dls_step
 from server.control.gamepad import InputConfig, OperatorCommand
+from server.control.homing import HomingConfig, HomingParams, home_command
 from server.control.jinv import JInvConfig, jinv_step
 from server.control.limits import (
     ZERO4,
@@ -29,7 +30,7 @@ from server.control.limits import (
     shape,
     stop,
 )
-from server.control.model import ArmKin, ArmParams, PlantParams, arm_kin
+from server.control.model import HOME, ArmKin, ArmParams, PlantParams, arm_kin
 from server.control.modes import IKS, PRESETS, ROLES, VS_LAYERS, ArmMode, check_modes
 from server.control.observer import (
     ObserverConfig,
@@ -61,6 +62,7 @@ class ControlConfig(BaseModel):
     observer: ObserverConfig = Field(default_factory=ObserverConfig)
     input: InputConfig = Field(default_factory=InputConfig)
     limits: LimitConfig = Field(default_factory=LimitConfig)
+    homing: HomingConfig = Field(default_factory=HomingConfig)
 
     @model_validator(mode="after")
     def _legal_roles(self) -> ControlConfig:
@@ -82,6 +84,7 @@ class TickOutput(NamedTuple):
     scale: float
     flags: int
     estop: bool
+    homing: bool  # a reset is driving the arms home; the operator is not
     vs_u: bool  # this arm is suppressing vibration this tick
     vs_l: bool
     rns_singular: bool  # a reactionless/suppressing arm is at its algorithmic singularity
@@ -121,6 +124,8 @@ class Params(NamedTuple):
     geometry: tuple[float, float, float, float]  # ArmParams.geometry
     H_b: float
     dt: float
+    homing: HomingParams
+    home: Joints4  # u1 u2 l1 l2, rad
 
 
 class State(NamedTuple):
@@ -131,6 +136,9 @@ class State(NamedTuple):
     observer: ObserverState
     prev: Joints4  # the last command written (the acceleration limit's reference)
     estop: bool  # latched until a deliberate reset
+    homing: bool  # a reset's travel home is under way
+    home_e0: float  # its largest joint error when it began (progress = 1 − left / e0)
+    home_left: float  # the largest joint error now, rad
 
 
 def mode_params(m: ArmMode) -> ModeParams:
@@ -143,11 +151,13 @@ def flatten(cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams) -
         mode_params(cfg.upper), mode_params(cfg.lower), cfg.sc.params(), cfg.dls.params(),
         cfg.jinv.params(), cfg.rns.params(), cfg.vs.params(),
         observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
-        arm.geometry, float(plant.H_b), float(dt),
+        arm.geometry, float(plant.H_b), float(dt), cfg.homing.params(), (*HOME, *HOME),
     )  # fmt: skip
 
 
-INITIAL = State(SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO4, False)
+INITIAL = State(
+    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO4, False, False, 0.0, 0.0
+)
 
 
 # -- flat forms: what crosses from Python into compiled code every tick ------------------
@@ -188,14 +198,15 @@ def params_from(a: np.ndarray) -> Params:
         RNSParams(a[16], a[17], a[18], a[19]), VSParams(a[20] != 0.0, a[21], a[22], a[23]),
         ObserverParams(a[24], a[25], a[26], a[27], a[28], a[29]),
         LimitParams(a[30], a[31], a[32], a[33], _four(a, 34), _four(a, 38)),
-        _four(a, 42), a[46], a[47],
+        _four(a, 42), a[46], a[47], HomingParams(a[48], a[49], a[50]), _four(a, 51),
     )  # fmt: skip
 
 
-N_PARAMS = 48
-N_STATE = 19
+N_PARAMS = 55
+N_STATE = 22
 S_ESTOP = 18  # where the e-stop latch sits in flat(State)
 S_PREV = 14
+S_HOMING, S_HOME_E0, S_HOME_LEFT = 19, 20, 21
 
 
 @jit
@@ -205,6 +216,7 @@ def state_from(a: np.ndarray) -> State:
         SCState(int(a[0]), a[1] != 0.0), SCState(int(a[2]), a[3] != 0.0),
         VSState(a[4], a[5], a[6]), VSState(a[7], a[8], a[9]),
         ObserverState(a[10], a[11], a[12], a[13] != 0.0), _four(a, 14), a[18] != 0.0,
+        a[19] != 0.0, a[20], a[21],
     )  # fmt: skip
 
 
@@ -218,6 +230,7 @@ def state_into(s: State, a: np.ndarray) -> None:
     a[10], a[11], a[12], a[13] = o.x, o.p, o.v, o.fresh
     a[14], a[15], a[16], a[17] = s.prev
     a[18] = s.estop
+    a[19], a[20], a[21] = s.homing, s.home_e0, s.home_left
 
 
 # -- the compiled tick -----------------------------------------------------------------
@@ -311,28 +324,37 @@ def control_step(
     p: Params, s: State, q: Joints4, dq: Joints4, defl: float, cmd: OperatorCommand
 ) -> tuple[TickOutput, State]:
     """Measured joint angles and velocities (u1 u2 l1 l2), the gauge's deflection
-    and the operator's command in; the limited joint-velocity command out."""
+    and the operator's command in; the limited joint-velocity command out.  While a
+    reset drives the arms home the operator moves nothing; an e-stop ends it."""
     estop = s.estop or cmd.estop
+    homing = s.homing and not estop
     kin_u = arm_kin(p.geometry, q[0], q[1])
     kin_l = arm_kin(p.geometry, q[2], q[3])
     coupling = (kin_u.hbm1 * dq[0] + kin_u.hbm2 * dq[1]
                 + kin_l.hbm1 * dq[2] + kin_l.hbm2 * dq[3])  # fmt: skip
     obs = observer_update(p.observer, s.observer, defl, coupling)
     x, xd = obs.x, obs.v
-    live = cmd.deadman and not estop
+    live = cmd.deadman and not estop and not homing
     v_u = cmd.u if live and p.upper.role == TELEOP else _ZERO2
     v_l = cmd.l if live and p.lower.role == TELEOP else _ZERO2
     out_u, vs_u, sing_u, sc_u, vss_u = _upper(p, s, kin_u, v_u, live, x, xd)
     out_l, vs_l, sing_l, sc_l, vss_l = _lower(p, s, kin_l, kin_u, out_u, q, v_l, live, x, xd)
+    left = 0.0
     if estop:
         shaped = stop()
+    elif homing:
+        des, left = home_command(p.homing, p.home, q)
+        shaped = shape(p.limits, s.prev, q, des)
     else:
         shaped = shape(p.limits, s.prev, q, (out_u.dq1, out_u.dq2, out_l.dq1, out_l.dq2))
     out = TickOutput(
         shaped.dq, out_u, out_l, v_u, v_l, kin_u, kin_l, shaped.scale, shaped.flags,
-        estop, vs_u, vs_l, sing_u or sing_l, x, xd,
+        estop, homing, vs_u, vs_l, sing_u or sing_l, x, xd,
     )  # fmt: skip
-    return out, State(sc_u, sc_l, vss_u, vss_l, obs, shaped.dq, estop)
+    if homing and shaped.dq == ZERO4:  # home, and still: the controllers start afresh
+        return out, INITIAL
+    e0 = (s.home_e0 if s.home_e0 > 0.0 else left) if homing else 0.0
+    return out, State(sc_u, sc_l, vss_u, vss_l, obs, shaped.dq, estop, homing, e0, left)
 
 
 # -- for Python callers ---------------------------------------------------------------
@@ -366,17 +388,34 @@ class Controller:
         return state_from(self.s)
 
     def reset(self) -> None:
-        """Deliberate reset: clears the e-stop latch and all controller state."""
+        """Clears the e-stop latch and all controller state at once (where the arms
+        already are home: a replay's start, the tests)."""
         self.s[:] = flat(INITIAL)
 
+    def request_home(self) -> None:
+        """The operator's reset: the e-stop is lifted and the arms travel home through
+        the ticks that follow (control_step); the controllers start afresh there."""
+        self.s[S_ESTOP] = 0.0
+        self.s[S_HOMING] = 1.0
+        self.s[S_HOME_E0] = 0.0
+
+    @property
+    def homing(self) -> bool:
+        return bool(self.s[S_HOMING])
+
+    def home_progress(self) -> float:
+        """0 → 1 while homing (the largest joint error against where it began)."""
+        e0 = self.s[S_HOME_E0]
+        return 1.0 - self.s[S_HOME_LEFT] / e0 if e0 > 0.0 else 0.0
+
     def reconfigure(self, cfg: ControlConfig) -> None:
-        """New modes: controller state starts afresh, but the command does not jump
-        and an e-stop stays."""
+        """New modes: controller state starts afresh, but the command does not jump,
+        an e-stop stays and a travel home goes on."""
         self.cfg = cfg
         self.p = flat(flatten(cfg, self.dt, self.arm, self.plant))
-        keep = self.s[S_PREV : S_ESTOP + 1].copy()
+        keep = self.s[S_PREV:].copy()  # the command, the e-stop, a travel home
         self.s[:] = flat(INITIAL)
-        self.s[S_PREV : S_ESTOP + 1] = keep
+        self.s[S_PREV:] = keep
 
     @property
     def estop(self) -> bool:

@@ -47,10 +47,12 @@ STATUS_FIELDS = (
     "input_age_ms",  # age of that input when applied (server receipt → use)
     "stale",  # 1 while the input is older than the staleness limit
     "modes_version",  # last mode set applied
+    "modes_rejected",  # last mode set the loop refused (its reason: Exchange.reply)
     "heartbeat_ns",  # monotonic time of the last tick
     "pid",
     "stopped_reason",  # STOP_* code (0 = running)
     "armed",  # 0 after a start or an e-stop reset until the deadman is seen released
+    "home_progress",  # 0 → 1 while a reset drives the arms home; −1 otherwise
     *DIAG_FIELDS,  # the plant backend's link and fault figures
 )
 STOP_NONE, STOP_SIGNAL, STOP_SERVER_LOST, STOP_ERROR, STOP_REQUESTED = 0, 1, 2, 3, 4
@@ -65,13 +67,18 @@ ST_SIZE = len(LOG_COLUMNS) + len(STATUS_FIELDS)
 ST_STATUS = len(LOG_COLUMNS)
 
 MODES_BYTES = 16384
+REPLY_BYTES = 1024  # the loop's reason for refusing a mode set, after the document
 
 # Recording ring (loop → recorder): every tick's log row plus the operator input the
 # loop applied, so a recording replays exactly.  16 s of ticks at 1 kHz.
+# `events` holds the server's requests the loop applied before this tick (EV_* bits),
+# `modes_version` the mode set in force: a replay applies them at the same ticks.
 RING_FIELDS = (
     "input_seq", "stale", "armed", "connected",
     *(f"ax{i}" for i in range(N_AXES)), *(f"b{i}" for i in range(N_BUTTONS)),
+    "events", "modes_version",
 )  # fmt: skip
+EV_ESTOP, EV_RESET = 1, 2
 RING_ROW = len(LOG_COLUMNS) + len(RING_FIELDS)
 RING_SLOTS = 16384
 
@@ -156,6 +163,9 @@ class Exchange:
             (RING_SLOTS, RING_ROW), dtype=np.float64, buffer=shms["ring"].buf, offset=8
         )
         self._modes_hdr = np.ndarray((2,), dtype=np.float64, buffer=shms["modes"].buf)
+        self._reply = np.ndarray(
+            (REPLY_BYTES,), dtype=np.uint8, buffer=shms["modes"].buf, offset=MODES_BYTES + 16
+        )
         # counts only go up and one writer adds to them: no lock; a reader copies
         self.hist = np.ndarray((N_HIST, HIST_BINS), dtype=np.float64, buffer=shms["hist"].buf)
 
@@ -165,7 +175,7 @@ class Exchange:
         shms = {
             k: shared_memory.SharedMemory(create=True, size=8 * (n + 1)) for k, n in sizes.items()
         }
-        shms["modes"] = shared_memory.SharedMemory(create=True, size=MODES_BYTES + 16)
+        shms["modes"] = shared_memory.SharedMemory(create=True, size=MODES_BYTES + 16 + REPLY_BYTES)
         shms["ring"] = shared_memory.SharedMemory(create=True, size=8 * (1 + RING_SLOTS * RING_ROW))
         shms["hist"] = shared_memory.SharedMemory(create=True, size=8 * N_HIST * HIST_BINS)
         for s in shms.values():
@@ -217,6 +227,16 @@ class Exchange:
                     return None
                 return version, json.loads(raw.split(b"\0", 1)[0])
         return None
+
+    def write_reply(self, text: str) -> None:
+        """The loop's reason for refusing a mode set (written before the status field
+        `modes_rejected` that tells the server to read it)."""
+        data = text.encode()[: REPLY_BYTES - 1]
+        self._reply[: len(data)] = np.frombuffer(data, dtype=np.uint8)
+        self._reply[len(data)] = 0
+
+    def read_reply(self) -> str:
+        return bytes(self._reply).split(b"\0", 1)[0].decode(errors="replace")
 
     # -- recording ring -----------------------------------------------------------------
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from server.control.controller import ControlConfig, Controller
 from server.control.exchange import (
@@ -30,6 +30,8 @@ from server.control.exchange import (
     CT_HEARTBEAT,
     CT_RESET,
     CT_SHUTDOWN,
+    EV_ESTOP,
+    EV_RESET,
     HIST_BINS,
     HIST_LATE,
     HIST_TICK,
@@ -54,7 +56,7 @@ from server.control.exchange import (
 )
 from server.control.gamepad import NEUTRAL, OperatorCommand, map_input
 from server.control.tick import N_COLUMNS, tick, warm_up
-from server.errors import TrepError
+from server.errors import TrepError, problems
 from server.plant.base import DIAG_FIELDS
 from server.plant.calibration import DEFAULT_CALIBRATION
 from server.plant.factory import make_plant
@@ -141,7 +143,7 @@ class _Loop:
         cfg = ControlConfig.model_validate(params.control)
         self.icfg = cfg.input
         self.ctrl = Controller(cfg, self.dt)
-        self.modes_version = ex.modes_version()
+        self.modes_version = self.modes_seen = ex.modes_version()
         self.stale_ns = round(params.staleness_ms * 1e6)
         self.timeout_ns = round(params.server_timeout_s * 1e9)
         self.stats = _Stats(max(round(1.0 / self.dt), 10))
@@ -151,6 +153,7 @@ class _Loop:
         self.cmd = NEUTRAL
         self.t_recv = 0.0
         self.estop_seen: float | None = None
+        self.event = 0  # the requests this tick applied (EV_* bits), for the recording
         self.reset_seen: float | None = None
         self.armed = self.connected = False
         self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
@@ -174,18 +177,20 @@ class _Loop:
     def requests(self, now: int) -> None:
         """E-stop, reset and shutdown requests, and the server's heartbeat."""
         ctl = self.ex.control.read()
+        self.event = 0
         if ctl is not None:
             if self.estop_seen is None:
                 self.estop_seen, self.reset_seen = ctl[CT_ESTOP], ctl[CT_RESET]
             if ctl[CT_ESTOP] != self.estop_seen:
                 self.estop_seen = ctl[CT_ESTOP]
                 self.ctrl.request_estop()
+                self.event |= EV_ESTOP
             if ctl[CT_RESET] != self.reset_seen:
                 self.reset_seen = ctl[CT_RESET]
-                self.ctrl.reset()
-                self.plant.deactivate()
-                self.plant.activate()  # the sim goes back to its initial state
+                self.plant.clear_faults()
+                self.ctrl.request_home()  # through the ticks, at limited speed (§10)
                 self.armed = False
+                self.event |= EV_RESET
             if ctl[CT_SHUTDOWN]:
                 self.stop["reason"] = STOP_REQUESTED
             hb = ctl[CT_HEARTBEAT]
@@ -197,18 +202,23 @@ class _Loop:
 
     def modes(self) -> None:
         """A new mode document (validated by the server; validated again here)."""
-        if self.ex.modes_version() == self.modes_version:
+        if self.ex.modes_version() == self.modes_seen:
             return
         got = self.ex.read_modes()
         if got is None:
             return
-        self.modes_version, doc = got
+        version, doc = got
+        self.modes_seen = version  # applied or refused below
         try:
             cfg = ControlConfig.model_validate(doc)
-        except ValueError as exc:
-            log.error("ignoring invalid modes v%d: %s", self.modes_version, exc)
+            self.ctrl.reconfigure(cfg)  # no jump, e-stop stays
+        except (ValueError, TrepError) as exc:
+            why = problems(exc, whole="modes") if isinstance(exc, ValidationError) else str(exc)
+            log.error("refused modes v%d: %s", version, why)
+            self.ex.write_reply(why)
+            self.status[S["modes_rejected"]] = version
             return
-        self.ctrl.reconfigure(cfg)  # no jump, e-stop stays
+        self.modes_version = version
         self.icfg = cfg.input
         self.cmd = NEUTRAL
         self.last_input_seq = -1.0
@@ -217,16 +227,17 @@ class _Loop:
         """The command the controllers act on, whether the input is stale, and whether
         the operator is gone (halt).  Newest input wins; too old means zero."""
         inp = self.ex.input.read()
-        if inp is not None and inp[IN_SEQ] != self.last_input_seq:
+        # (an input slot never written holds zeros: not an operator letting go)
+        if inp is not None and inp[IN_SEQ] != self.last_input_seq and inp[IN_T_RECV] > 0:
             self.last_input_seq = inp[IN_SEQ]
             self.t_recv = inp[IN_T_RECV]
             self.connected = bool(inp[IN_CONNECTED])
             self.raw_axes = inp[IN_AXES : IN_AXES + N_AXES].tolist()
             self.raw_buttons = inp[IN_BUTTONS : IN_BUTTONS + N_BUTTONS].tolist()
-            live = self.connected
-            self.cmd = map_input(self.icfg, self.raw_axes, self.raw_buttons) if live else NEUTRAL
-            if live and not self.cmd.deadman:
-                self.armed = True  # an operator input with the deadman let go
+            pad = map_input(self.icfg, self.raw_axes, self.raw_buttons)
+            self.cmd = pad if self.connected else NEUTRAL
+            if not pad.deadman:
+                self.armed = True  # the deadman seen let go (a page with no pad counts)
             self.status[S["input_age_ms"]] = (now - self.t_recv) / 1e6
         stale = now - self.t_recv > self.stale_ns
         # After a start or a reset the deadman must be let go once: a held stick
@@ -257,13 +268,15 @@ class _Loop:
         st[S["input_seq"]], st[S["stale"]] = self.last_input_seq, stale
         st[S["modes_version"]], st[S["heartbeat_ns"]] = self.modes_version, t_end
         st[S["armed"]] = self.armed
+        st[S["home_progress"]] = self.ctrl.home_progress() if self.ctrl.homing else -1.0
         st[DIAG] = self.plant.diagnostics()
         out, ring = self.out, self.ring_row
         out[:N_COLUMNS], out[N_COLUMNS:] = row, st
         self.ex.state.write(out)
         ring[:N_COLUMNS] = row
         ring[N_COLUMNS:] = (self.last_input_seq, stale, self.armed, self.connected,
-                            *self.raw_axes, *self.raw_buttons)  # fmt: skip
+                            *self.raw_axes, *self.raw_buttons, self.event,
+                            self.modes_version)  # fmt: skip
         self.ex.ring_push(self.ticks - 1, ring)
 
     # -- the loop --------------------------------------------------------------------------

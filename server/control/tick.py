@@ -47,7 +47,7 @@ C_Q, C_DQ, C_EE, C_CMD, C_DET = _C["q_u1"], _C["dq_u1"], _C["ee_u_x"], _C["cmd_u
 C_SIGMA, C_LATCH, C_MISMATCH = _C["sigma_u"], _C["latch_u"], _C["mismatch_u"]
 C_DEADMAN, C_ESTOP, C_STALL = _C["deadman"], _C["estop"], _C["stall_u"]
 C_SCALE, C_FLAGS, C_VS = _C["limit_scale"], _C["limit_flags"], _C["vs_u"]
-C_RNS, C_XB_EST = _C["rns_singular"], _C["xb_est"]
+C_RNS, C_XB_EST, C_HOMING = _C["rns_singular"], _C["xb_est"], _C["homing"]
 
 
 @jit
@@ -72,12 +72,13 @@ def control_tick(
 
     `halt` says the operator is gone (stale input, page closed, pad lost): the
     command is zeroed at once (SPEC §5), unlike a deadman release, which ramps at
-    the acceleration limit.  A plant `fault` stops the arms within this tick and,
-    like an e-stop, holds until an operator reset.  The row logs x_b, ẋ_b, q, q̇ as
-    given: the truth where the plant has it, else what was measured."""
-    if halt or fault:
-        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer,
-                  ZERO4 if halt else s.prev, s.estop or fault)  # fmt: skip
+    the acceleration limit (a reset's travel home goes on).  A plant `fault` stops
+    the arms within this tick and, like an e-stop, holds until an operator reset.
+    The row logs x_b, ẋ_b, q, q̇ as given: the truth where the plant has it, else
+    what was measured."""
+    if (halt and not s.homing) or fault:  # (a travel home needs no operator)
+        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, ZERO4 if halt else s.prev,
+                  s.estop or fault, s.homing, s.home_e0, s.home_left)  # fmt: skip
     out, s = control_step(p, s, q, dq, defl, cmd)
     _fill_row(row, t, x_b, dx_b, defl, q_log, dq_log, out, cmd)
     return s
@@ -103,6 +104,7 @@ def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorComm
     row[C_SCALE], row[C_FLAGS] = out.scale, out.flags
     row[C_VS], row[C_VS + 1], row[C_RNS] = out.vs_u, out.vs_l, out.rns_singular
     row[C_XB_EST], row[C_XB_EST + 1] = out.xb_est, out.dxb_est
+    row[C_HOMING] = out.homing
 
 
 def command_numbers(cmd: OperatorCommand) -> tuple[float, ...]:

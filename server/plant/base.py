@@ -85,6 +85,10 @@ class Plant(ABC):
     def deactivate(self) -> None:
         """Zero the commands and release the plant."""
 
+    def clear_faults(self) -> None:  # noqa: B027 - optional: a sim has no faults to clear
+        """After an operator's reset: clear latched faults.  The arm stays where it is
+        (the controllers bring it home, control/homing.py)."""
+
     def diagnostics(self) -> tuple[float, ...]:
         """DIAG_FIELDS, cheap enough to call every tick."""
         return NO_DIAGNOSTICS

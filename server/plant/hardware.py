@@ -165,6 +165,12 @@ class HardwarePlant(Plant):
             if self._reading is None:
                 raise PlantError(f"the I/O box at {self.config.io} sends no status")
 
+    def clear_faults(self) -> None:
+        """Ours at once; the box's through the next commands (CMD_CLEAR_FAULT)."""
+        self.fault = 0
+        self._t_last_rx = time.monotonic()
+        self._clear_until = time.monotonic() + CLEAR_FOR_S
+
     def read(self) -> Reading:
         fresh = self._poll()
         if not fresh:

@@ -14,6 +14,8 @@ from server.recording.store import (
     I_AXES,
     I_BUTTONS,
     I_CONN,
+    I_EVENTS,
+    I_MODES,
     I_SEQ,
     I_STALE,
     NL,
@@ -71,6 +73,9 @@ STATE_SCHEMA = {
                 "connected": {"type": "boolean"},
                 "axes": {"type": "array", "items": {"type": "number"}},
                 "buttons": {"type": "array", "items": {"type": "number"}},
+                "events": {"type": "integer", "title": "requests applied before this tick: "
+                           "1 e-stop, 2 reset (bits)"},
+                "modes_version": {"type": "integer", "title": "the mode set in force (/modes)"},
             },
         },
     },
@@ -94,7 +99,11 @@ MODES_SCHEMA = {
     "title": "trep.Modes",
     "description": "The controller configuration in force from this time on.",
     "type": "object",
-    "properties": {"preset": {"type": ["string", "null"]}, "config": {"type": "object"}},
+    "properties": {
+        "preset": {"type": ["string", "null"]},
+        "config": {"type": "object"},
+        "version": {"type": "integer", "title": "as /state input.modes_version"},
+    },
 }
 EVENT_SCHEMA = {
     "title": "trep.Event",
@@ -111,7 +120,7 @@ def _state_template() -> str:
     bt = ",".join(["%r"] * N_BUTTONS)
     return (
         "{" + ",".join(parts) + ',"input":{"seq":%d,"stale":%s,"armed":%s,"connected":%s,'
-        f'"axes":[{ax}],"buttons":[{bt}]' + "}}"
+        f'"axes":[{ax}],"buttons":[{bt}],"events":%d,"modes_version":%d' + "}}"
     )
 
 
@@ -129,6 +138,8 @@ def _state_json(row: list[float]) -> bytes:
         _BOOL[row[I_CONN] != 0],
         *row[I_AXES : I_AXES + N_AXES],
         *row[I_BUTTONS : I_BUTTONS + N_BUTTONS],
+        row[I_EVENTS],
+        row[I_MODES],
     )
     text = _TEMPLATE % vals
     if "nan" in text or "inf" in text:  # JSON has no NaN/∞ (a hardware plant has no truth)
@@ -205,5 +216,7 @@ def _event_message(ev: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     if kind == "input":
         return TOPIC_INPUT, {k: v for k, v in ev.items() if k != "type"}
     if kind in ("modes", "start"):
-        return TOPIC_MODES, {"preset": ev.get("preset"), "config": ev.get("config")}
+        return TOPIC_MODES, {
+            "preset": ev.get("preset"), "config": ev.get("config"), "version": ev.get("version")
+        }  # fmt: skip
     return TOPIC_EVENTS, ev

@@ -34,6 +34,7 @@ I_SEQ, I_STALE, I_ARMED, I_CONN = (
     NL + RING_FIELDS.index(k) for k in ("input_seq", "stale", "armed", "connected")
 )
 I_AXES = NL + RING_FIELDS.index("ax0")
+I_EVENTS, I_MODES = NL + RING_FIELDS.index("events"), NL + RING_FIELDS.index("modes_version")
 I_BUTTONS = NL + RING_FIELDS.index("b0")
 
 

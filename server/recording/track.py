@@ -4,22 +4,29 @@ applied on each tick, from the recording's own files or from its MCAP."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from server.control.exchange import EV_ESTOP, EV_RESET
 from server.errors import InputFileError
-from server.inputfile import InputTrack
-from server.recording.as_mcap import TOPIC_STATE
+from server.inputfile import InputTrack, SessionEvent
+from server.recording.as_mcap import TOPIC_MODES, TOPIC_STATE
 from server.recording.store import (
     I_ARMED,
     I_AXES,
     I_BUTTONS,
     I_CONN,
+    I_EVENTS,
+    I_MODES,
     I_STALE,
+    RecordingBusyError,
     RecordingStore,
     iter_ticks,
+    read_events,
 )
 from server.signals import N_AXES, N_BUTTONS
 
@@ -47,6 +54,41 @@ def _applied(axes, buttons, connected, stale, armed) -> tuple[NDArray, NDArray, 
     )
 
 
+def session_events(
+    bits: NDArray, versions: NDArray, configs: dict[int, dict[str, Any]]
+) -> tuple[dict[str, Any] | None, tuple[SessionEvent, ...]]:
+    """Per tick, the loop's applied requests (EV_* bits) and mode-set version, with the
+    configuration of each version: (modes at the first tick, the events after)."""
+    if len(versions) == 0:
+        return None, ()
+    v = versions.astype(np.int64)
+    b = bits.astype(np.int64)
+    changed = np.flatnonzero(v[1:] != v[:-1]) + 1
+    ticks = sorted(set(np.flatnonzero(b).tolist()) | set(changed.tolist()))
+    out = []
+    for k in ticks:
+        config = None
+        if k > 0 and v[k] != v[k - 1]:
+            config = configs.get(int(v[k]))
+            if config is None:
+                raise InputFileError(
+                    f"the recording applies mode set {v[k]} at tick {k} but does not hold "
+                    "it; replay its input alone with --events ignore"
+                )
+        out.append(SessionEvent(k, bool(b[k] & EV_ESTOP), bool(b[k] & EV_RESET), config))
+    return configs.get(int(v[0])), tuple(out)
+
+
+def mode_configs(events: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    """version → configuration, from a recording's start and modes events."""
+    return {
+        int(ev["version"]): ev["config"]
+        for ev in events
+        if ev.get("type") in ("start", "modes") and isinstance(ev.get("version"), int)
+        and isinstance(ev.get("config"), dict)
+    }  # fmt: skip
+
+
 def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) -> InputTrack:
     """Change-compressed track: a row at k·dt wherever the applied input changed."""
     n = len(axes)
@@ -64,11 +106,23 @@ def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) 
 
 def track_from_recording(store: RecordingStore, rec_id: str) -> InputTrack:
     meta = store.meta(rec_id)
-    parts = [applied_input(rows) for _, rows in iter_ticks(store.file(rec_id, "ticks.f64"))]
+    if meta.active:
+        raise RecordingBusyError(
+            f"recording '{rec_id}' is being written (the live session): replay it once "
+            "the session ends (restart the control process to end it now)"
+        )
+    parts, bits, versions = [], [], []
+    for _, rows in iter_ticks(store.file(rec_id, "ticks.f64")):
+        parts.append(applied_input(rows))
+        bits.append(rows[:, I_EVENTS])
+        versions.append(rows[:, I_MODES])
     if not parts:
         raise InputFileError("the recording holds no control ticks: nothing to replay")
     axes, buttons, halt = (np.concatenate([p[i] for p in parts]) for i in range(3))
-    return track_from_ticks(axes, buttons, halt, meta.control_dt)
+    track = track_from_ticks(axes, buttons, halt, meta.control_dt)
+    configs = mode_configs(read_events(store.file(rec_id, "events.jsonl")))
+    start, events = session_events(np.concatenate(bits), np.concatenate(versions), configs)
+    return replace(track, start_config=start, events=events)
 
 
 def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
@@ -80,6 +134,8 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
     buttons: list[list[float]] = []
     flags: list[tuple[bool, bool, bool]] = []  # connected, stale, armed
     times: list[float] = []
+    loop: list[tuple[int, int]] = []  # applied requests (EV_* bits), mode-set version
+    configs: dict[int, dict[str, Any]] = {}
     try:
         fh = path.open("rb")
     except OSError as exc:
@@ -87,12 +143,19 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
     with fh:
         try:
             reader = make_reader(fh)
-            for _schema, _channel, message in reader.iter_messages(topics=[TOPIC_STATE]):
+            for _schema, channel, message in reader.iter_messages(
+                topics=[TOPIC_STATE, TOPIC_MODES]
+            ):
                 m = json.loads(message.data)
+                if channel.topic == TOPIC_MODES:
+                    if isinstance(m.get("version"), int) and isinstance(m.get("config"), dict):
+                        configs[m["version"]] = m["config"]
+                    continue
                 inp = m["input"]
                 axes.append(inp["axes"])
                 buttons.append(inp["buttons"])
                 flags.append((bool(inp["connected"]), bool(inp["stale"]), bool(inp["armed"])))
+                loop.append((int(inp.get("events", 0)), int(inp.get("modes_version", 0))))
                 times.append(m["t"])
         except (McapError, ValueError, KeyError, TypeError, EOFError) as exc:
             raise InputFileError(
@@ -108,4 +171,6 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
         raise InputFileError(f"{path}: /state input has the wrong number of axes or buttons")
     f = np.asarray(flags, dtype=bool)
     a, b, halt = _applied(a, b, f[:, 0], f[:, 1], f[:, 2])
-    return track_from_ticks(a, b, halt, dt), dt
+    lp = np.asarray(loop, dtype=np.int64)
+    start, events = session_events(lp[:, 0], lp[:, 1], configs)
+    return replace(track_from_ticks(a, b, halt, dt), start_config=start, events=events), dt

@@ -73,8 +73,9 @@ class Recorder:
         if self._thread is not None:
             self._thread.join(2.0)
 
-    def begin(self, preset: str | None, config: dict[str, Any]) -> str | None:
-        """A new recording for the control session about to start (the ring is empty)."""
+    def begin(self, preset: str | None, config: dict[str, Any], version: int = 0) -> str | None:
+        """A new recording for the control session about to start (the ring is empty),
+        whose loop starts with mode set `version`, `config`."""
         with self._lock:
             self._end_locked("a new session began")
             self._read = self._written = self._lost = self._lag = self._max_lag = 0
@@ -92,7 +93,7 @@ class Recorder:
             self._meta = meta
             self._t0_wall = time.time()
             log.info("recording %s started in %s", meta.id, folder)
-        self.event("start", preset=preset, config=config)
+        self.event("start", preset=preset, config=config, version=version)
         return meta.id
 
     def end(self, reason: str) -> None:

@@ -7,6 +7,10 @@ and takes preset after preset), writes its state log
 `DIR/<preset>.csv` and returns its figures (`analysis.summary`, the same function
 a `trep replay` log is measured with, so the two agree exactly).  The parent writes
 `DIR/summary.json`, `DIR/report.md` and two plots, one line per preset.
+
+A recording's input is replayed alone under each preset, throughout (its own mode
+changes, e-stops and resets are not applied: the preset is what is compared), so
+each preset's figures equal `trep replay --events ignore --preset P`'s.
 """
 
 from __future__ import annotations
@@ -72,7 +76,8 @@ def _one(preset: str, track: InputTrack, overrides: Sequence[str], out: Path) ->
     cfg = make_config(preset, overrides)
     writer = StateCsvWriter(out / f"{preset}.csv").start()
     try:
-        data = run_replay(track, cfg, sink=writer.add)
+        # the presets' own modes throughout: the recording's mode changes are not applied
+        data = run_replay(track, cfg, sink=writer.add, events=False)
         writer.finish()
     except BaseException:
         writer.abort()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Iterable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,9 +35,15 @@ class ReplayConfig(ControlConfig):
     sim: SimConfig = Field(default_factory=SimConfig)
 
 
-def make_config(preset_name: str, overrides: Iterable[str] = ()) -> ReplayConfig:
-    """The preset's arm modes on defaults, then the `--set` overrides on top."""
-    base = ReplayConfig(**preset(preset_name))
+def make_config(
+    preset_name: str | None, overrides: Iterable[str] = (), start: dict[str, Any] | None = None
+) -> ReplayConfig:
+    """The preset's arm modes on defaults (or on a recording's modes at its start, `start`),
+    then the `--set` overrides on top."""
+    base = ReplayConfig(**start) if start is not None else ReplayConfig()
+    if preset_name is not None:
+        arms = {k: v.model_dump() for k, v in preset(preset_name).items()}
+        base = ReplayConfig.model_validate({**base.model_dump(), **arms})
     return apply_overrides(base, overrides)
 
 
@@ -60,9 +67,15 @@ def run_replay(
     cfg: ReplayConfig,
     progress: Progress | None = None,
     sink: Callable[[NDArray[np.float64]], None] | None = None,
+    events: bool = True,
+    overrides: Iterable[str] = (),
 ) -> NDArray[np.float64]:
     """Simulate; returns the log, shape (ticks, len(LOG_COLUMNS)).  Each finished
-    piece also goes to `sink` (a CSV writer) while the next one is simulated."""
+    piece also goes to `sink` (a CSV writer) while the next one is simulated.
+
+    A recording's own session events (`track.events`: e-stops, resets, mode sets) are
+    applied at their ticks, as the live loop applied them, unless `events` is False; a
+    recorded mode set gets the `overrides` (`--set`) on top, like the start modes."""
     plant = SimPlant(cfg.sim)
     plant.configure()
     plant.activate()
@@ -73,11 +86,26 @@ def run_replay(
     cmds, halts = commands(track, cfg)
     times = np.ascontiguousarray(track.t, dtype=np.float64)
     piece = max(round(PIECE_S / dt), 1)
-    for k0 in range(0, n, piece):
-        run_sim(plant, ctrl, times, cmds, halts, out_log[k0 : k0 + piece], k0)
+    pending = [e for e in track.events if e.tick < n] if events else []
+    overrides = list(overrides)
+    k0 = 0
+    while k0 < n:
+        while pending and pending[0].tick == k0:  # what the loop applied before tick k0
+            ev = pending.pop(0)
+            if ev.estop:
+                ctrl.request_estop()
+            if ev.reset:
+                ctrl.request_home()
+            if ev.config is not None:
+                new = apply_overrides(ReplayConfig(**ev.config, sim=cfg.sim), overrides)
+                ctrl.reconfigure(new)
+                cmds, halts = commands(track, new)  # the pad mapping may have changed
+        k1 = min(k0 + piece - k0 % piece, n, pending[0].tick if pending else n)
+        run_sim(plant, ctrl, times, cmds, halts, out_log[k0:k1], k0)
         if sink is not None:
-            sink(out_log[k0 : k0 + piece])
+            sink(out_log[k0:k1])
         if progress is not None:
-            progress(min(k0 + piece, n), n)
+            progress(k1, n)
+        k0 = k1
     plant.deactivate()
     return out_log

@@ -26,6 +26,7 @@ def guarded(tmp_path_factory):
     srv.stop()
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_log_in_drive_view_download_and_log_out(browser, guarded):
     # Without the token nothing is served, not even the page's script.
     with pytest.raises(urllib.error.HTTPError) as err:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from tests.browser.conftest import VIEW_ON, moving, stopped
 from tests.conftest import report
 
@@ -19,6 +21,7 @@ def _drive(c) -> dict:
     return s
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_page_loads_without_console_errors_and_shows_the_3d_view(console, server):
     console.page.add_init_script(VIEW_ON)
     c = console.open()
@@ -34,6 +37,7 @@ def test_page_loads_without_console_errors_and_shows_the_3d_view(console, server
     assert server.get("/api/health")["clients"] >= 1
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_deadman_and_stick_move_the_arm_and_releasing_the_deadman_stops_it(console):
     c = console.open()
     c.pad(PULL, [])  # stick pushed, no deadman: nothing moves
@@ -51,6 +55,7 @@ def test_deadman_and_stick_move_the_arm_and_releasing_the_deadman_stops_it(conso
     assert c.errors() == []
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_closing_the_page_while_driving_stops_the_arm_quickly(console):
     c = console.open()
     _drive(c)
@@ -62,6 +67,7 @@ def test_closing_the_page_while_driving_stops_the_arm_quickly(console):
     assert elapsed <= 0.5  # released at once (59 ms measured); the VM can stall
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_switching_a_preset_in_the_ui_changes_api_modes_and_refusals_are_shown(console, server):
     c = console.open()
     c.page.select_option("#preset", "vs-lower")
@@ -83,6 +89,7 @@ def test_switching_a_preset_in_the_ui_changes_api_modes_and_refusals_are_shown(c
     c.page.wait_for_function("document.getElementById('modes-error').textContent === ''")
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_estop_button_and_escape_stop_the_arm_until_reset(console):
     c = console.open()
     _drive(c)
@@ -102,6 +109,7 @@ def test_estop_button_and_escape_stop_the_arm_until_reset(console):
     c.page.click("#reset")
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_pad_estop_button_stops_the_arm(console):
     c = console.open()
     _drive(c)
@@ -109,6 +117,7 @@ def test_pad_estop_button_stops_the_arm(console):
     c.wait_state(lambda s: s["estop"] == 1 and stopped(s), timeout=1.0)
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_unplugged_pad_stops_the_arm_and_keyboard_fallback_drives(console):
     c = console.open()
     _drive(c)
@@ -127,6 +136,7 @@ def test_unplugged_pad_stops_the_arm_and_keyboard_fallback_drives(console):
     c.page.keyboard.up("s")
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_hidden_tab_goes_stale_and_the_console_says_why(console):
     c = console.open()
     _drive(c)

@@ -54,6 +54,7 @@ def _page_fault_dropped_socket(c: Console) -> str:
     return "disconnected"
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 @pytest.mark.parametrize(
     ("inject", "where"),
     [
@@ -85,6 +86,7 @@ def test_a_page_side_fault_stops_the_arm_and_is_shown(browser, server, inject, w
         time.sleep(0.2)
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_a_killed_control_process_stops_the_arm_is_shown_and_restarts_safely(browser, server):
     server.post("/api/reset")
     c = open_page(browser, server)
@@ -114,6 +116,7 @@ def test_a_killed_control_process_stops_the_arm_is_shown_and_restarts_safely(bro
         time.sleep(0.2)
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_a_killed_server_stops_the_arms_and_the_page_says_so(browser, tmp_path):
     srv = ServerProcess(tmp_path / "serve.log", 300)
     try:

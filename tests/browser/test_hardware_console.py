@@ -18,6 +18,7 @@ def hw_server(tmp_path):
         yield pair
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_the_console_shows_the_hardware_link_and_a_dead_box(browser, hw_server):
     emu, srv = hw_server
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})

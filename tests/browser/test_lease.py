@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from tests.browser.conftest import moving, open_page, stopped
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN = 4
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_a_watcher_takes_control_explicitly_and_the_driver_is_told(browser, server):
     server.post("/api/reset")
     a = open_page(browser, server)

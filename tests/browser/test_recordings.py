@@ -9,6 +9,7 @@ import json
 import time
 
 import polars as pl
+import pytest
 from mcap.reader import make_reader
 
 from tests.browser.conftest import moving
@@ -26,6 +27,7 @@ def _row(c, rec_id: str):
     return c.page.locator(f'#rec-list .rec-item[data-id="{rec_id}"]')
 
 
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     console, server, tmp_path
 ):

@@ -38,6 +38,7 @@ def _state(client) -> dict:
     return r.json()
 
 
+@pytest.mark.wallclock("a rate measured over wall-clock seconds (loop_hz, telemetry_hz)")
 def test_health_and_state_speak_the_spec_vocabulary(client):
     time.sleep(2.2)  # loop_hz is measured over whole seconds
     h = client.get("/api/health").json()
@@ -72,6 +73,29 @@ def test_modes_get_put_and_refusals_name_the_problem(client):
     assert client.get("/api/modes").json()["config"]["upper"]["role"] == "teleop"  # unchanged
 
 
+def test_a_mode_set_the_control_loop_refuses_is_reported_and_not_shown_as_applied(
+    client, monkeypatch
+):
+    console = client.app.state.console
+    before = client.get("/api/modes").json()
+    sup = console.control
+    real = sup.set_config
+
+    def corrupt(cfg):  # a loop that disagrees with the server (another model, a bug)
+        doc = cfg.model_dump(mode="json")
+        doc["lower"]["role"] = "no-such-role"
+        sup.config = cfg
+        return sup.ex.publish_modes(doc)
+
+    monkeypatch.setattr(sup, "set_config", corrupt)
+    r = client.put("/api/modes", json={"preset": "reactionless-dual"})
+    assert r.status_code == 422
+    assert r.json()["detail"].startswith("the control loop refused these modes: lower.role")
+    assert client.get("/api/modes").json() == before  # what is in force, still
+    monkeypatch.setattr(sup, "set_config", real)
+    assert client.put("/api/modes", json={"preset": before["preset"]}).status_code == 200
+
+
 def test_estop_and_reset_over_http(client):
     assert client.post("/api/estop").status_code == 200
     time.sleep(0.02)
@@ -96,6 +120,7 @@ def test_everything_the_page_loads_is_served_locally(client):
         assert client.get(r).status_code == 200, r
 
 
+@pytest.mark.wallclock("waits out the 100 ms staleness limit of SPEC §5 in real time")
 def test_websocket_drives_the_arm_and_echoes_the_applied_sequence(client):
     with client.websocket_connect("/ws") as ws:
         hello = json.loads(ws.receive_text())
@@ -168,6 +193,7 @@ def test_oversized_and_repeatedly_bad_messages_close_the_socket(client):
     assert client.get("/api/health").json()["status"] == "ok"  # the server is fine
 
 
+@pytest.mark.wallclock("a lease expires after 100 ms without input: a CPU stall expires it")
 def test_a_second_page_watches_while_the_first_drives(client):
     with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
         ha, hb = json.loads(a.receive_text()), json.loads(b.receive_text())
@@ -216,6 +242,7 @@ def test_token_from_the_environment_allows_another_host(monkeypatch):
     assert s.token is not None and "s3cret-operator-token" not in repr(s)
 
 
+@pytest.mark.wallclock("a rate measured over wall-clock seconds (loop_hz, telemetry_hz)")
 def test_telemetry_reaches_every_page_at_60_hz(client):
     with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
         for ws in (a, b):

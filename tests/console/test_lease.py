@@ -19,10 +19,16 @@ PULL = (0.0, 0.8, 0.0, 0.0)
 
 def test_lease_rules():
     lease = Lease()
-    assert lease.offer(1, live=False, deadman=False) == "ignore"  # an idle page takes nothing
-    assert lease.offer(1, live=True, deadman=True) == "neutral"  # held deadman: not yet
+    assert lease.offer(1, live=True, deadman=True) == "neutral"  # held from the first: not yet
     assert lease.offer(1, live=True, deadman=False) == "drive"
     assert lease.offer(1, live=True, deadman=True) == "drive"
+    lease.release(1)
+    assert lease.offer(1, live=False, deadman=False) == "ignore"  # an idle page takes nothing
+    # ...but it was seen with nothing held: its first press (Space, LB) drives at once
+    assert lease.offer(1, live=True, deadman=True) == "drive"
+    lease.disarm()  # a reset: the deadman must be let go once more
+    assert lease.offer(1, live=True, deadman=True) == "neutral"
+    assert lease.offer(1, live=True, deadman=False) == "drive"
     assert lease.offer(2, live=True, deadman=True) == "ignore"  # a watcher moves nothing
     assert lease.take(2) == 1 and lease.status()["previous"] == 1
     assert lease.offer(1, live=True, deadman=True) == "ignore"
@@ -62,6 +68,7 @@ def _latest_telemetry(ws) -> dict:
     return msg
 
 
+@pytest.mark.wallclock("a lease expires after 100 ms without input: a CPU stall expires it")
 def test_take_over_is_explicit_told_to_the_holder_and_watchers_never_move_the_arm(client):
     with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
         ha, hb = json.loads(a.receive_text()), json.loads(b.receive_text())

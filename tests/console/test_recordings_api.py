@@ -35,7 +35,18 @@ def session(tmp_path_factory):
             json.loads(ws.receive_text())
             seq = drive(ws.send_text, 1, 0.3)  # released first: arms the loop
             seq = drive(ws.send_text, seq, 1.0, (0.0, -0.9, 0.0, 0.0), deadman=True)
+            # the session's own events, which a replay applies at their ticks (SPEC §7)
+            assert client.put("/api/modes", json={"preset": "reactionless-dual"}).is_success
             seq = drive(ws.send_text, seq, 0.8, (0.7, 0.4, 0.0, 0.0), deadman=True)
+            ws.send_text(json.dumps({"type": "estop"}))
+            seq = drive(ws.send_text, seq, 0.3, (0.7, 0.4, 0.0, 0.0), deadman=True)
+            assert client.post("/api/reset").is_success  # the arms travel home...
+            seq = drive(ws.send_text, seq, 0.3)
+            t_end = time.monotonic() + 15.0
+            while client.get("/api/state").json()["homing"] and time.monotonic() < t_end:
+                seq = drive(ws.send_text, seq, 0.1)
+            assert client.get("/api/state").json()["homing"] == 0, "not home in 15 s"
+            seq = drive(ws.send_text, seq, 0.6, (-0.5, 0.0, 0.0, 0.0), deadman=True)
             seq = drive(ws.send_text, seq, 0.5)
             sent = seq - 1
         time.sleep(0.1)
@@ -110,7 +121,17 @@ def test_replaying_the_recording_through_its_preset_reproduces_the_trajectory(se
         np.testing.assert_array_equal(a, b, err_msg=c)
         worst[c] = float(np.max(np.abs(a - b)))
     assert np.ptp(recorded["q_u2"].to_numpy()) > 0.1  # the arm really moved
-    report("recording_replay_reproduction", worst)
+    assert recorded["estop"].max() == 1 and recorded["homing"].max() == 1  # its events
+    assert recorded["ee_l_x"].n_unique() > 1  # the lower arm compensated (the mode change)
+    # The input alone, without the session's events, departs from what happened.
+    alone = tmp_path / "alone.csv"
+    assert main(["replay", str(path), "--events", "ignore", "--preset", "sc", "--out",
+                 str(alone), "-q"]) == 0  # fmt: skip
+    other = pl.read_csv(alone)
+    q = [f"q_{j}" for j in ("u1", "u2", "l1", "l2")]
+    departs = float(np.abs(other.select(q).to_numpy() - recorded.select(q).to_numpy()).max())
+    assert departs > 0.05
+    report("recording_replay_reproduction", {**worst, "events_ignored_max_dq_rad": departs})
 
 
 def test_replaying_a_bad_mcap_names_the_file_and_writes_nothing(tmp_path, capsys):
@@ -200,7 +221,7 @@ def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
     assert client.post("/api/replay/rewind").status_code == 404
 
 
-def test_presets_compared_on_a_recording_from_the_console(session):
+def test_presets_compared_on_a_recording_from_the_console(session, tmp_path):
     """POST starts `trep compare` on the recording's folder; GET tells its progress;
     the report, summary and plots are served from inside the recording."""
     client, root, rec_id, _sent = session
@@ -228,12 +249,15 @@ def test_presets_compared_on_a_recording_from_the_console(session):
     assert [x["preset"] for x in rows] == ["sc", "vs-lower"]
     png = client.get(f"/api/recordings/{rec_id}/compare/base_deflection.png")
     assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
-    # The compared sc log is the recording replayed: the same trajectory, bit for bit.
-    replayed = pl.read_csv(
+    # The compared sc log is the recording's input replayed through sc alone (each preset
+    # throughout: the session's own mode changes are not applied), bit for bit.
+    compared = pl.read_csv(
         io.BytesIO(client.get(f"/api/recordings/{rec_id}/compare/sc.csv").content)
     )
-    recorded = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
-    np.testing.assert_array_equal(replayed["q_u2"].to_numpy(), recorded["q_u2"].to_numpy())
+    alone = tmp_path / "alone.csv"
+    args = ["replay", str(root / rec_id), "--events", "ignore", "--preset", "sc", "-q"]
+    assert main([*args, "--out", str(alone)]) == 0
+    np.testing.assert_array_equal(compared.to_numpy(), pl.read_csv(alone).to_numpy())
     for name in ("meta.json", "..%2Fmeta.json", "x.exe", "report.html.bak"):
         assert client.get(f"/api/recordings/{rec_id}/compare/{name}").status_code == 404, name
     assert (root / rec_id / "compare" / "report.md").is_file()  # kept with the recording

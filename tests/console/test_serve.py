@@ -24,6 +24,7 @@ def server(tmp_path):
     srv.stop()
 
 
+@pytest.mark.wallclock("a rate measured over wall-clock seconds (loop_hz, telemetry_hz)")
 def test_loop_keeps_its_rate_while_the_server_is_busy(server):
     time.sleep(2.2)
     before = server.get("/api/state")["status"]
@@ -65,6 +66,7 @@ def test_loop_keeps_its_rate_while_the_server_is_busy(server):
     assert overruns / ticks <= 0.25
 
 
+@pytest.mark.wallclock("process start/kill/restart detection within wall-clock timeouts")
 def test_killed_control_process_is_detected_and_restarted(server):
     pid = server.get("/api/health")["control"]["pid"]
     os.kill(pid, signal.SIGKILL)
@@ -78,6 +80,7 @@ def test_killed_control_process_is_detected_and_restarted(server):
     assert h["status"] == "ok" and h["control"]["pid"] == r["pid"]
 
 
+@pytest.mark.wallclock("process start/kill/restart detection within wall-clock timeouts")
 def test_a_restart_right_after_a_kill_waits_for_the_new_process(server):
     # Within half a second of the kill the old process's heartbeat still looks fresh:
     # the restart must not take it for the new one's (it once did, and /api/state
@@ -91,6 +94,7 @@ def test_a_restart_right_after_a_kill_waits_for_the_new_process(server):
     assert st["running"] is True
 
 
+@pytest.mark.wallclock("process start/kill/restart detection within wall-clock timeouts")
 def test_killed_server_stops_the_arms_and_the_loop_exits(tmp_path):
     srv = ServerProcess(tmp_path / "serve.log")
     try:
@@ -119,6 +123,7 @@ def _gone(pid: int) -> bool:
         return True
 
 
+@pytest.mark.wallclock("process start/kill/restart detection within wall-clock timeouts")
 def test_sigterm_shuts_both_down_cleanly(tmp_path):
     srv = ServerProcess(tmp_path / "serve.log")
     srv.wait_healthy()

@@ -42,6 +42,7 @@ def _state(sup):
     return snap["state"], snap["status"]
 
 
+@pytest.mark.wallclock("the 1 kHz loop's deadlines and tick timing on a shared VM (CPU steal)")
 def test_loop_runs_at_1khz_and_times_every_tick(loop):
     time.sleep(2.5)
     _, st = _state(loop)
@@ -54,6 +55,7 @@ def test_loop_runs_at_1khz_and_times_every_tick(loop):
     assert st["pid"] == loop.pid
 
 
+@pytest.mark.wallclock("waits out the 100 ms staleness limit of SPEC §5 in real time")
 def test_operator_input_moves_the_arm_and_staleness_stops_it(loop):
     _drive(loop, 0.8)
     s, st = _state(loop)
@@ -67,6 +69,7 @@ def test_operator_input_moves_the_arm_and_staleness_stops_it(loop):
     assert [s[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
 
 
+@pytest.mark.wallclock("waits out the 100 ms staleness limit of SPEC §5 in real time")
 def test_released_page_stops_at_once_not_after_staleness(loop):
     _drive(loop, 0.5)
     loop.release_input()
@@ -76,6 +79,7 @@ def test_released_page_stops_at_once_not_after_staleness(loop):
     assert abs(s["dq_cmd_u2"]) < 1e-9
 
 
+@pytest.mark.wallclock("e-stop within one tick: a 1 ms deadline on a shared VM")
 def test_estop_within_one_tick_and_holds_until_reset(loop):
     _drive(loop, 0.5)
     loop.estop()
@@ -89,8 +93,15 @@ def test_estop_within_one_tick_and_holds_until_reset(loop):
     time.sleep(0.05)  # the last input (deadman held, stick pushed) is still fresh
     s, st = _state(loop)
     assert s["estop"] == 0 and st["armed"] == 0
-    assert s["q_u2"] == pytest.approx(0.0, abs=1e-9)  # back at home, and not moving
-    assert s["dq_cmd_u2"] == 0.0
+    assert s["homing"] == 1 and 0.0 <= st["home_progress"] < 1.0  # travelling home
+    assert s["dq_cmd_u2"] * s["q_u2"] < 0.0  # toward home, not along the stick
+    t_end = time.monotonic() + 10.0
+    while _state(loop)[0]["homing"] and time.monotonic() < t_end:
+        time.sleep(0.05)
+    s, st = _state(loop)
+    assert s["homing"] == 0 and st["home_progress"] == -1.0
+    assert s["q_u2"] == pytest.approx(0.0, abs=2e-3)  # home, and still
+    assert s["dq_cmd_u2"] == 0.0 and st["armed"] == 0
     _drive(loop, 0.3)  # let go of the deadman once, then drive again
     assert abs(_state(loop)[0]["dq_cmd_u2"]) > 0.05
 
@@ -113,6 +124,7 @@ def test_mode_change_is_applied_live(loop):
     assert st["modes_version"] == version
 
 
+@pytest.mark.wallclock("the heartbeat timeout of the control process, in real time")
 def test_loop_stops_the_arms_and_exits_when_the_server_stops_beating(loop):
     _drive(loop, 0.4)
     loop._beating.clear()  # the server "dies": no more heartbeats
@@ -124,3 +136,19 @@ def test_loop_stops_the_arms_and_exits_when_the_server_stops_beating(loop):
     snap = loop.snapshot()
     assert snap["status"]["stopped"] == "server lost"
     assert [snap["state"][f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
+
+
+def test_a_mode_set_the_loop_refuses_is_reported_with_its_reason_not_applied(loop):
+    before = _state(loop)[1]["modes_version"]
+    doc = ControlConfig().model_dump(mode="json")
+    doc["upper"]["role"] = "mirror"  # (the server never sends this: it validates first)
+    version = loop.ex.publish_modes(doc)
+    t_end = time.monotonic() + 2.0
+    while loop.modes_verdict(version) is None and time.monotonic() < t_end:
+        time.sleep(0.005)
+    applied, why = loop.modes_verdict(version)
+    assert not applied and "only the lower arm" in why
+    assert _state(loop)[1]["modes_version"] == before
+    good = loop.set_config(ControlConfig(**preset("vs-lower")))
+    time.sleep(0.05)
+    assert loop.modes_verdict(good) == (True, "")

@@ -68,6 +68,7 @@ def _run(plant: HardwarePlant, seconds: float, dq=(0.0, 0.0, 0.0, 0.0)) -> list:
     return out
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 def test_handshake_and_a_command_moves_the_emulated_arm(plant, box):
     assert plant.version == 1 and plant.box_watchdog_ms == VM_CAL.link.watchdog_ms
     r0 = plant.read()
@@ -82,6 +83,7 @@ def test_handshake_and_a_command_moves_the_emulated_arm(plant, box):
     assert box.rx > 400
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 @pytest.mark.parametrize("box", [0.10], indirect=True)
 def test_ten_percent_loss_each_way_is_ridden_through(plant, box):
     readings = _run(plant, 1.5, dq=(0.0, 0.4, 0.0, 0.0))
@@ -92,6 +94,7 @@ def test_ten_percent_loss_each_way_is_ridden_through(plant, box):
     assert readings[-1].q[1] - readings[0].q[1] > 0.4
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 def test_a_silent_box_is_a_fault_within_the_fault_time_and_needs_a_reset(plant, box):
     _run(plant, 0.2, dq=(0.0, 0.5, 0.0, 0.0))
     box.set_dead(True)
@@ -188,6 +191,7 @@ def _box(**kw) -> IOBoxEmulator:
     return b
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 def test_the_delay_option_delays_every_status():
     gc.disable()
     b = _box(delay_ms=8.0)
@@ -204,6 +208,7 @@ def test_the_delay_option_delays_every_status():
     assert p.diagnostics()[D["plant_fault"]] == 0
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 def test_the_dead_after_option_silences_the_box_for_good():
     gc.disable()
     b = _box(dead_after_s=0.4)

@@ -122,6 +122,7 @@ def _lag(recorded: pl.DataFrame, replayed: np.ndarray, col: str, cols: list[str]
     return best
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 def test_the_console_on_the_hardware_backend_moves_the_arm_like_the_sim(rig, tmp_path):
     _emu, srv = rig
     recorded, replayed, status = _session(srv, tmp_path)
@@ -149,6 +150,7 @@ def test_the_console_on_the_hardware_backend_moves_the_arm_like_the_sim(rig, tmp
     assert worst["q_u2"] < 0.2 * travel, worst
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 @pytest.mark.parametrize("rig", [("--loss", "0.1", "--seed", "5")], indirect=True)
 def test_ten_percent_packet_loss_is_ridden_through(rig, tmp_path):
     _emu, srv = rig
@@ -168,6 +170,7 @@ def test_ten_percent_packet_loss_is_ridden_through(rig, tmp_path):
     assert worst < 0.2 * travel  # 0.005 rad on a calm machine; a collapse guard here
 
 
+@pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
     emu, srv = rig
     with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:

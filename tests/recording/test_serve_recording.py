@@ -43,6 +43,7 @@ def _download(srv: ServerProcess, path: str) -> bytes:
         return r.read()
 
 
+@pytest.mark.wallclock("a recording's drain period and a killed server, in real time")
 def test_kill_9_loses_at_most_a_second_and_the_next_server_serves_it(tmp_path):
     rec_dir = tmp_path / "rec"
     srv = ServerProcess(tmp_path / "serve1.log", 120, "--recordings", str(rec_dir))

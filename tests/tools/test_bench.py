@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from server.tools.bench import TARGETS
 
 KEYS = (
@@ -25,6 +27,7 @@ KEYS = (
 )
 
 
+@pytest.mark.wallclock("runs the timed benchmarks on a shared VM")
 def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path):
     trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
     proc = subprocess.run(

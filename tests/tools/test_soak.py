@@ -12,10 +12,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from server.tools.soak import run_soak
 from tests.conftest import report
 
 
+@pytest.mark.wallclock("a loaded console for a fixed wall-clock time")
 def test_short_soak_holds_memory_records_everything_and_serves_every_page():
     r = run_soak(20.0, 5, lambda m: None)
     report("soak_short", {k: v for k, v in r.items() if k != "samples"})
@@ -29,6 +32,7 @@ def test_short_soak_holds_memory_records_everything_and_serves_every_page():
     assert rec["ticks"] >= 19_000 and rec["mcap_input"] == rec["operator_frames_sent"] > 1000
 
 
+@pytest.mark.wallclock("a loaded console for a fixed wall-clock time")
 def test_soak_command_prints_progress_and_one_json_object_and_refuses_bad_arguments():
     trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
     bad = subprocess.run([trep, "soak", "--minutes", "0"], capture_output=True, text=True)

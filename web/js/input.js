@@ -4,8 +4,18 @@
 
 export const N_AXES = 4;
 export const N_BUTTONS = 17;
-export const DEADMAN = 4; // LB
-export const ESTOP = 1; // B
+// Which buttons are the deadman and the e-stop, and the press threshold: the
+// server's input mapping (modes.config.input), so a remapped pad works here too.
+export const mapping = { deadman: 4, estop: 1, threshold: 0.5 }; // LB, B until told
+const NAMES = ["A", "B", "X", "Y", "LB", "RB", "LT", "RT", "Back", "Start", "L3", "R3",
+               "D-pad up", "D-pad down", "D-pad left", "D-pad right", "Home"];
+export const buttonName = (i) => NAMES[i] ?? `button ${i}`;
+export function setMapping(input) {
+  if (!input) return;
+  mapping.deadman = input.deadman_button;
+  mapping.estop = input.estop_button;
+  mapping.threshold = input.press_threshold;
+}
 
 const keys = new Set();
 const KEYMAP = {
@@ -22,8 +32,13 @@ function typing(ev) {
 
 export function installKeyboard(onEscape) {
   window.addEventListener("keydown", (ev) => {
+    if (typing(ev)) {
+      // Escape in a field cancels the edit (the E-STOP button and the pad still stop);
+      // pressed again, with no field focused, it is the e-stop.
+      if (ev.key === "Escape") { ev.target.blur(); ev.preventDefault(); }
+      return;
+    }
     if (ev.key === "Escape") { onEscape(); ev.preventDefault(); return; }
-    if (typing(ev)) return;
     if (ev.code in KEYMAP || ev.code === "Space") { keys.add(ev.code); ev.preventDefault(); }
   });
   window.addEventListener("keyup", (ev) => { keys.delete(ev.code); });
@@ -51,7 +66,7 @@ export function readInput() {
   for (const k of keys) if (k in KEYMAP) axes[KEYMAP[k][0]] += KEYMAP[k][1];
   for (let i = 0; i < N_AXES; i++) axes[i] = clamp(axes[i], -1, 1);
   const buttons = new Array(N_BUTTONS).fill(0);
-  if (keys.has("Space")) buttons[DEADMAN] = 1;
+  if (keys.has("Space")) buttons[mapping.deadman] = 1;
   return { axes, buttons, source: keys.size ? "keyboard" : "none", pad: null };
 }
 

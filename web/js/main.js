@@ -1,5 +1,5 @@
 // The console page: websocket, telemetry, plots, alerts, modes, safety (SPEC §5, §6).
-import { DEADMAN, ESTOP, drawStick, installKeyboard, readInput } from "./input.js";
+import { buttonName, drawStick, installKeyboard, mapping, readInput, setMapping } from "./input.js";
 import { LivePlot } from "./plots.js";
 import { RecordingsPanel } from "./recordings.js";
 
@@ -89,14 +89,15 @@ function onHello(msg) {
 // ---- input: every animation frame ------------------------------------------------
 function frame() {
   const inp = readInput();
-  const dead = inp.buttons[DEADMAN] >= 0.5;
+  const dead = inp.buttons[mapping.deadman] >= mapping.threshold;
   drawStick($("stick-left"), inp.axes[0], inp.axes[1], dead);
   drawStick($("stick-right"), inp.axes[2], inp.axes[3], dead);
   $("deadman").classList.toggle("on", dead);
   $("pad-status").textContent = inp.pad
     ? `Gamepad: ${inp.pad.id}${inp.pad.mapping === "standard" ? "" : " (not a standard mapping: check the axes)"}`
     : "No gamepad: press a button on the pad, or use the keyboard.";
-  if (inp.buttons[ESTOP] >= 0.5) $("estop").classList.add("active");
+  // (the pad's e-stop is the server's to act on, from any page: the button's look
+  // comes from telemetry only, never from a press the server may not have seen)
   const seq = ++state.seq;
   const t = performance.now();
   if (send({ type: "input", seq, t, axes: inp.axes, buttons: inp.buttons, source: inp.source })) {
@@ -167,7 +168,9 @@ function alertsFor(s, st, running, rec, replay) {
   if (!running) a.push(["bad", st.process_alive ? "control loop stopped" : "control process down: press Restart"]);
   if (st.plant_fault) a.push(["bad", `PLANT FAULT: ${PLANT_FAULTS[st.plant_fault] ?? "fault " + st.plant_fault} (silent ${Math.round(st.io_silent_ms ?? 0)} ms): arms stopped; press Reset once it answers`]);
   else if (s.estop) a.push(["bad", "EMERGENCY STOP: press Reset to resume"]);
-  if (st.stale && !s.estop) a.push(["warn", "stopped: no fresh input for 100 ms (tab hidden, socket dropped or pad unplugged)"]);
+  if (s.homing) a.push(["info", `homing: the arms travel home (${Math.round(100 * Math.max(st.home_progress ?? 0, 0))} %); the pad is ignored; E-STOP stops it`]);
+  const staleMs = state.hello ? state.hello.staleness_ms : 100;
+  if (st.stale && !s.estop) a.push(["warn", `stopped: no fresh input for ${staleMs} ms (tab hidden, socket dropped or pad unplugged)`]);
   for (const arm of ["u", "l"]) {
     const name = arm === "u" ? "upper" : "lower";
     if (s[`stall_${arm}`]) a.push(["warn", `${name} arm stalled at a singularity: push another direction`]);
@@ -181,7 +184,8 @@ function alertsFor(s, st, running, rec, replay) {
   }
   if (s.rns_singular) a.push(["warn", "reactionless/suppressing arm at its algorithmic singularity (H_bm ≈ 0)"]);
   if (replay && (replay.state === "playing" || replay.state === "paused")) a.push(["info", `replaying a recording (${replay.state}): the pad is ignored until it ends or is stopped`]);
-  else if (!s.deadman && !s.estop && !st.stale) a.push(["info", "deadman released: hold LB (or Space) to move"]);
+  else if (s.deadman && !st.armed && !s.estop) a.push(["warn", `let go of the deadman (${buttonName(mapping.deadman)} or Space) once to arm: nothing moves until then`]);
+  else if (!s.deadman && !s.estop && !st.stale) a.push(["info", `deadman released: hold ${buttonName(mapping.deadman)} (or Space) to move; ${buttonName(mapping.estop)} stops`]);
   return a;
 }
 
@@ -192,13 +196,28 @@ function showAlerts(list) {
 
 // ---- safety ----------------------------------------------------------------------
 function estop() {
-  send({ type: "estop" });
-  fetch("/api/estop", { method: "POST" }); // also over HTTP, in case the socket is down
-  $("estop").classList.add("active");
+  // One request, one e-stop event: the socket, or HTTP when the socket is down.
+  if (!send({ type: "estop" })) fetch("/api/estop", { method: "POST" });
 }
 $("estop").addEventListener("click", estop);
 $("take").addEventListener("click", () => send({ type: "take" }));
-$("reset").addEventListener("click", () => fetch("/api/reset", { method: "POST" }));
+// Reset drives the arms home through the loop.  One that also lifts an e-stop asks
+// once more (a second click within 3 s): lifting a stop is a deliberate act.
+let resetArmed = 0;
+$("reset").addEventListener("click", () => {
+  const stopped = state.last && state.last.state && state.last.state.estop === 1;
+  if (stopped && performance.now() > resetArmed) {
+    resetArmed = performance.now() + 3000;
+    $("reset").textContent = "Lift E-STOP and home? Click again";
+    $("reset").classList.add("confirm");
+    setTimeout(() => { $("reset").textContent = "Reset to home"; $("reset").classList.remove("confirm"); }, 3000);
+    return;
+  }
+  resetArmed = 0;
+  $("reset").textContent = "Reset to home";
+  $("reset").classList.remove("confirm");
+  fetch("/api/reset", { method: "POST" });
+});
 $("restart").addEventListener("click", () => fetch("/api/control/restart", { method: "POST" }));
 installKeyboard(estop);
 
@@ -212,6 +231,8 @@ async function loadPresets() {
 function get(obj, key) { return key.split(".").reduce((o, k) => (o ? o[k] : undefined), obj); }
 
 function showModes(modes) {
+  setMapping(modes.config.input);
+  $("deadman").querySelector(".small").textContent = `${buttonName(mapping.deadman)} / hold Space`;
   $("preset").value = modes.preset ?? "";
   $("preset-help").textContent = modes.preset ? state.presets[modes.preset] ?? "" : "custom settings";
   for (const el of document.querySelectorAll("[data-key]")) {

@@ -106,9 +106,9 @@ def get_modes(console: ConsoleDep) -> dict[str, Any]:
 
 
 @router.put("/modes")
-def put_modes(update: ModesUpdate, console: ConsoleDep) -> dict[str, Any]:
+async def put_modes(update: ModesUpdate, console: ConsoleDep) -> dict[str, Any]:
     try:
-        return console.set_modes(update.preset, update.set)
+        return await console.change_modes(update.preset, update.set)
     except ConfigError as exc:
         raise HTTPException(422, str(exc)) from None
 
@@ -136,7 +136,7 @@ def estop(console: ConsoleDep) -> dict[str, str]:
 @router.post("/reset")
 def reset(console: ConsoleDep) -> dict[str, str]:
     console.reset("api")
-    return {"status": "reset: e-stop cleared, plant back at home"}
+    return {"status": "reset: e-stop lifted; the arms travel home (status.home_progress)"}
 
 
 @router.post("/control/restart")

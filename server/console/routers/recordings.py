@@ -47,6 +47,8 @@ class ReplayStart(BaseModel):
 
     recording: Annotated[str, Field(max_length=64)]
     preset: Annotated[str, Field(max_length=64)]
+    # the recording's own mode changes, e-stops and resets at their times (SPEC §7)
+    events: Literal["apply", "ignore"] = "apply"
 
 
 @router.get("/recordings")
@@ -182,7 +184,7 @@ async def replay_start(body: ReplayStart, console: ConsoleDep) -> dict[str, Any]
     """Replay a recording's operator input through a preset on the live plant (from home).
     Pages cannot drive until it ends or is stopped."""
     try:
-        return await console.start_replay(body.recording, body.preset)
+        return await console.start_replay(body.recording, body.preset, body.events == "apply")
     except RecordingError as exc:
         raise _http(exc) from None
     except (ConfigError, InputFileError) as exc:

@@ -1,0 +1,47 @@
+"""Reset to home through the control loop (SPEC §10): the arms travel home along a
+straight line in joint space at a limited speed, on either plant (a real arm cannot
+jump), then the controllers start afresh.
+
+One scale for all joints, as the limit shaper does: every joint arrives at the same
+moment and the path stays the straight line, whatever the distances.  The command
+is e·min(k, v_max / max|e|): the speed limit far away, a first-order approach (gain
+k, well below the 25 Hz servos) near home, so it settles without overshoot.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, NamedTuple
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.control.limits import ZERO4, Joints4
+from server.jit import jit
+
+
+class HomingConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    speed: Annotated[float, Field(gt=0.0, le=3.0, allow_inf_nan=False)] = 0.5  # rad/s, peak
+    gain: Annotated[float, Field(gt=0.0, le=20.0, allow_inf_nan=False)] = 2.0  # 1/s near home
+    tolerance: Annotated[float, Field(gt=0.0, le=0.1, allow_inf_nan=False)] = 1e-3  # rad
+
+    def params(self) -> HomingParams:
+        return HomingParams(float(self.speed), float(self.gain), float(self.tolerance))
+
+
+class HomingParams(NamedTuple):
+    speed: float
+    gain: float
+    tolerance: float
+
+
+@jit
+def home_command(p: HomingParams, home: Joints4, q: Joints4) -> tuple[Joints4, float]:
+    """(the joint-velocity command toward home, the largest joint error max|home − q|);
+    zero command once every joint is within the tolerance."""
+    e = (home[0] - q[0], home[1] - q[1], home[2] - q[2], home[3] - q[3])
+    e_max = max(abs(e[0]), abs(e[1]), abs(e[2]), abs(e[3]))
+    if e_max < p.tolerance:
+        return ZERO4, e_max
+    k = min(p.gain, p.speed / e_max)
+    return (k * e[0], k * e[1], k * e[2], k * e[3]), e_max

@@ -1,0 +1,105 @@
+"""Reset to home through the control loop (SPEC §10, control/homing.py): a straight
+line in joint space at limited speed, the operator ignored, the e-stop in charge."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from server.control.controller import ControlConfig, Controller
+from server.control.gamepad import OperatorCommand
+from server.control.homing import HomingConfig, home_command
+from server.control.model import HOME
+from server.control.tick import N_COLUMNS, tick
+from server.plant.sim import SimConfig, SimPlant
+from server.signals import LOG_COLUMNS
+from tests.conftest import report
+
+C = {n: i for i, n in enumerate(LOG_COLUMNS)}
+Q = [C[f"q_{j}"] for j in ("u1", "u2", "l1", "l2")]
+DQ_CMD = [C[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")]
+DQ = [C[f"dq_{j}"] for j in ("u1", "u2", "l1", "l2")]
+HOME4 = np.array((*HOME, *HOME))
+# the operator pushing hard, deadman held, throughout: homing must ignore it
+PUSH = OperatorCommand((0.1, 0.0), (0.0, -0.1), True, False)
+AWAY = (2.4, -1.1, 0.9, 0.6)  # every joint off home, by 0.35 to 1.1 rad
+
+
+def test_the_command_is_one_scale_along_the_straight_line_and_zero_at_home():
+    p = HomingConfig().params()
+    q = (HOME4 + np.array([0.8, -0.4, 0.2, 0.0])).tolist()
+    dq, e = home_command(p, tuple(HOME4), tuple(q))
+    assert e == pytest.approx(0.8)
+    assert max(abs(v) for v in dq) == pytest.approx(p.speed)  # the speed limit, far away
+    ratio = np.array(dq[:3]) / (HOME4 - np.array(q))[:3]
+    assert np.allclose(ratio, ratio[0]) and dq[3] == 0.0  # one factor for all joints
+    near = (HOME4 + 1e-2).tolist()
+    dq, _ = home_command(p, tuple(HOME4), tuple(near))
+    assert dq[0] == pytest.approx(-p.gain * 1e-2)  # first order near home
+    dq, _ = home_command(p, tuple(HOME4), tuple((HOME4 + 5e-4).tolist()))
+    assert dq == (0.0, 0.0, 0.0, 0.0)
+
+
+def _run(plant, ctrl, ticks, cmd=PUSH, estop_at=None, halt=True):
+    rows = np.zeros((ticks, N_COLUMNS))
+    progress = []
+    for k in range(ticks):
+        if k == estop_at:
+            ctrl.request_estop()
+        # (halt: the operator's page went away; homing needs none)
+        tick(plant, ctrl, cmd, k * ctrl.dt, halt and k > 50, rows[k])
+        progress.append(ctrl.home_progress() if ctrl.homing else -1.0)
+        if not ctrl.homing and k > 10 and estop_at is None:
+            return rows[: k + 1], np.array(progress)
+    return rows, np.array(progress)
+
+
+@pytest.fixture
+def away():
+    plant = SimPlant(SimConfig(q0=AWAY))
+    plant.configure()
+    plant.activate()
+    ctrl = Controller(ControlConfig(), plant.control_dt)
+    ctrl.request_estop()  # a stopped arm, far from home
+    ctrl.request_home()  # the operator's reset
+    assert not ctrl.estop and ctrl.homing
+    return plant, ctrl
+
+
+def test_a_reset_drives_the_arms_home_at_limited_speed_ignoring_the_stick(away):
+    plant, ctrl = away
+    rows, progress = _run(plant, ctrl, 20_000)
+    home_s = len(rows) * ctrl.dt
+    assert not ctrl.homing, "not home within 20 s"
+    speed = HomingConfig().speed
+    peak_cmd = np.abs(rows[:, DQ_CMD]).max()
+    peak_dq = np.abs(rows[:, DQ]).max()
+    assert peak_cmd <= speed + 1e-12
+    assert peak_dq <= 1.05 * speed  # the servos' lag: no overshoot worth the name
+    assert np.abs(rows[-1, Q] - HOME4).max() < 2e-3
+    assert np.all(rows[:-1, C["homing"]] == 1) and rows[:, C["estop"]].max() == 0
+    assert np.all(rows[:, C["cmd_u_x"]] == 0.0)  # the operator's push never reached an arm
+    # a straight line: every joint's remaining fraction is the same along the way
+    frac = (rows[:, Q] - HOME4) / (np.array(AWAY) - HOME4)
+    assert np.abs(frac - frac[:, :1]).max() < 0.02
+    p = progress[progress >= 0]
+    assert p[0] < 0.01 and p[-1] > 0.99 and np.all(np.diff(p) > -1e-3)
+    # distance 1.1 rad at 0.5 rad/s, then the first-order approach
+    assert 2.2 < home_s < 6.0, home_s
+    assert ctrl.state == Controller(ControlConfig(), ctrl.dt).state._replace(
+        prev=ctrl.state.prev, observer=ctrl.state.observer
+    )  # the controllers start afresh (only the observer runs on)
+    report("homing", {"home_s": home_s, "peak_cmd_rad_s": float(peak_cmd),
+                      "peak_dq_rad_s": float(peak_dq)})  # fmt: skip
+
+
+def test_an_estop_interrupts_the_travel_home(away):
+    plant, ctrl = away
+    rows, _ = _run(plant, ctrl, 1500, estop_at=1000)
+    assert np.abs(rows[999, DQ_CMD]).max() > 0.1  # on its way
+    assert np.all(rows[1000:, DQ_CMD] == 0.0)  # stopped within the tick
+    assert ctrl.estop and not ctrl.homing
+    assert np.abs(rows[-1, Q] - HOME4).max() > 0.3  # not home: a reset is needed again
+    assert math.isclose(rows[-1, C["homing"]], 0.0)
