@@ -79,8 +79,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     track = _read_track(Path(args.input), cfg.sim.control_dt)
     if track.start_config is None and args.preset is None:
         raise TrepError(
-            f"{args.input} is operator input alone: name the modes to replay it with, "
-            "--preset NAME"
+            f"{args.input} is operator input alone: name the modes to replay it with, --preset NAME"
         )
     if track.start_config is not None and (apply or args.preset is None):
         cfg = make_config(args.preset, sets, start=track.start_config)  # its own, then --preset
@@ -158,6 +157,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "recordings": args.recordings,
             "viser_port": args.viser_port,
             "preset": args.preset,
+            "tls_cert": args.tls_cert,
+            "tls_key": args.tls_key,
+            "insecure_http": args.insecure_http or None,
         }.items()
         if v is not None
     }
@@ -172,17 +174,22 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     warm_up()  # a first run compiles here, with a word, not in the control process
 
-    print(
-        f"TREP console: open http://{settings.host}:{settings.port}/ in a browser (Ctrl-C to stop)",
-        file=sys.stderr,
-        flush=True,
-    )
+    url = f"{settings.scheme}://{settings.host}:{settings.port}/"
+    print(f"TREP console: open {url} in a browser (Ctrl-C to stop)", file=sys.stderr, flush=True)
+    if settings.insecure:
+        log.warning("serving %s over plain HTTP (--insecure-http): the token and cookie "
+                    "cross the network in clear, and browsers give the Gamepad API only to "
+                    "secure pages", settings.host)  # fmt: skip
+    tls = {}
+    if settings.tls:
+        tls = {"ssl_certfile": str(settings.tls_cert), "ssl_keyfile": str(settings.tls_key)}
     uvicorn.run(
         create_app(settings),
         host=settings.host,
         port=settings.port,
         log_level="info",
         ws_max_size=settings.max_message_bytes * 4,
+        **tls,
     )
     return 0
 
@@ -389,6 +396,14 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--recordings", help="recordings folder (default ./recordings)")
     s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")
     s.add_argument("--preset", help="preset at start (default sc)")
+    s.add_argument("--tls-cert", help="PEM certificate: serve HTTPS and WSS on the same port")
+    s.add_argument("--tls-key", help="PEM private key of --tls-cert")
+    s.add_argument(
+        "--insecure-http",
+        action="store_true",
+        help="allow a non-loopback --host without TLS (the token crosses in clear; "
+        "browsers give no gamepad to a page on plain HTTP)",
+    )
     s.set_defaults(func=cmd_serve)
 
 

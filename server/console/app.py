@@ -50,7 +50,8 @@ def _lifespan(settings: Settings, scene: bool):
             loop = asyncio.get_running_loop()
             loop.call_later(settings.max_lifetime_s, os.kill, os.getpid(), signal.SIGTERM)
         log.info(
-            "console ready at http://%s:%d/ (3D view on port %d)",
+            "console ready at %s://%s:%d/ (3D view on port %d)",
+            settings.scheme,
             settings.host,
             settings.port,
             settings.viser_port,
@@ -88,7 +89,7 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
     app.include_router(recordings.router)
     app.include_router(ws.router)
     app.include_router(view.router)
-    app.add_middleware(Guard, token=settings.token)
+    app.add_middleware(Guard, token=settings.token, secure=settings.tls)
     app.mount("/static", StaticFiles(directory=WEB), name="static")
 
     @app.get("/", include_in_schema=False)

@@ -97,8 +97,9 @@ class _Window:
 class Guard:
     """ASGI middleware in front of the whole app, static files and websockets included."""
 
-    def __init__(self, app: ASGIApp, token: SecretStr | None) -> None:
+    def __init__(self, app: ASGIApp, token: SecretStr | None, secure: bool = False) -> None:
         self.app = app
+        self._secure = secure
         self._token = token.get_secret_value().encode() if token else None
         self._session = session_value(token.get_secret_value()).encode() if token else None
         self._failures = _Window(FAILURE_WINDOW_S)  # wrong logins
@@ -204,7 +205,9 @@ class Guard:
             if method != "POST":
                 await self._refuse(scope, send, 405, "log out with POST /logout")
                 return
-            await _respond(send, 303, b"", [(b"location", b"/login"), _set_cookie("", 0)])
+            await _respond(
+                send, 303, b"", [(b"location", b"/login"), _set_cookie("", 0, self._secure)]
+            )
             return
         if method == "GET":
             await _page(send, 200, "" if self.enabled else "No token is set: nothing to log in.")
@@ -236,7 +239,7 @@ class Guard:
             return
         recent.clear()
         log.info("operator logged in from %s", who)
-        cookie = _set_cookie(session_value(self._token.decode()), None)
+        cookie = _set_cookie(session_value(self._token.decode()), None, self._secure)
         await _respond(send, 303, b"", [(b"location", b"/"), cookie])
 
 
@@ -259,8 +262,10 @@ def _with_security_headers(send: Send) -> Send:
     return wrapped
 
 
-def _set_cookie(value: str, max_age: int | None) -> tuple[bytes, bytes]:
+def _set_cookie(value: str, max_age: int | None, secure: bool = False) -> tuple[bytes, bytes]:
     parts = [f"{COOKIE}={value}", "Path=/", "HttpOnly", "SameSite=Strict"]
+    if secure:  # served over TLS: the browser never sends it in clear (SPEC §10)
+        parts.append("Secure")
     if max_age is not None:
         parts.append(f"Max-Age={max_age}")
     return (b"set-cookie", "; ".join(parts).encode())

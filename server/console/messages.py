@@ -65,6 +65,7 @@ class HelloMsg(_Out):
     plant: str
     modes: dict[str, Any]  # as GET /api/modes
     staleness_ms: float
+    insecure: bool = False  # served off loopback over plain HTTP (--insecure-http)
 
 
 class LeaseStatus(_Out):

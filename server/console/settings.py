@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ipaddress
+import ssl
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -47,6 +48,24 @@ class Settings(BaseSettings):
     max_message_bytes: Annotated[int, Field(ge=256, le=1_000_000)] = 4096
     # Stop by itself after this long (tests and demos; 0 = run until stopped).
     max_lifetime_s: Annotated[float, Field(ge=0.0)] = 0.0
+    # HTTPS and WSS on the same port (SPEC §10); off loopback, required unless
+    # insecure_http says the operator knows what that gives away.
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    insecure_http: bool = False
+
+    @property
+    def tls(self) -> bool:
+        return self.tls_cert is not None
+
+    @property
+    def insecure(self) -> bool:
+        """Served off loopback over plain HTTP (the page says why that matters)."""
+        return not self.tls and not is_loopback(self.host)
+
+    @property
+    def scheme(self) -> str:
+        return "https" if self.tls else "http"
 
     @field_validator("preset")
     @classmethod
@@ -63,6 +82,13 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"host {self.host} is not loopback: an operator token is required "
                 "(--token or TREP_TOKEN)"
+            )
+        _check_tls(self.tls_cert, self.tls_key)
+        if self.insecure and not self.insecure_http:
+            raise ValueError(
+                f"host {self.host} is not loopback: serve over TLS (--tls-cert FILE "
+                "--tls-key FILE), or pass --insecure-http to send the token in clear "
+                "(and browsers give no gamepad to a page on plain HTTP)"
             )
         if not is_loopback(self.viser_host):
             # Remote pages get the view through the console's port, behind the token.
@@ -91,3 +117,30 @@ class Settings(BaseSettings):
         if self.viser_port == self.port:
             raise ValueError("viser_port must differ from port")
         return self
+
+
+def _check_tls(cert: Path | None, key: Path | None) -> None:
+    """Both or neither; readable files that belong together (named if not)."""
+    if (cert is None) != (key is None):
+        raise ValueError("tls: --tls-cert and --tls-key go together: give both")
+    if cert is None or key is None:
+        return
+    for what, path, marker in (("tls_cert", cert, b"CERTIFICATE-----"),
+                               ("tls_key", key, b"PRIVATE KEY-----")):  # fmt: skip
+        if path.is_dir():
+            raise ValueError(f"{what}: {path} is a folder, not a PEM file")
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ValueError(f"{what}: cannot read {path}: {exc.strerror}") from None
+        if marker not in data:
+            kind = "certificate" if what == "tls_cert" else "private key"
+            raise ValueError(f"{what}: {path} holds no PEM {kind}")
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:
+        ctx.load_cert_chain(cert, key)
+    except ssl.SSLError as exc:
+        why = exc.reason or str(exc)
+        if "KEY_VALUES_MISMATCH" in str(exc) or "key values mismatch" in str(exc).lower():
+            raise ValueError(f"tls_key: {key} does not belong to the certificate {cert}") from None
+        raise ValueError(f"tls: {cert} / {key} is not a PEM certificate and key ({why})") from None

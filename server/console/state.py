@@ -314,11 +314,13 @@ class Console:
             you=c.id,
             columns=list(STATE_COLUMNS),
             viser_port=s.viser_port,
-            viser_path="/viser/" if s.token else None,
+            # relayed through this port when the page may be remote or is on HTTPS
+            viser_path="/viser/" if s.token or s.tls else None,
             auth=s.token is not None,
             plant=s.plant,
             modes=self.modes(),
             staleness_ms=s.staleness_ms,
+            insecure=s.insecure,
         )
 
     async def broadcast(self) -> None:

@@ -73,8 +73,10 @@ STATE_SCHEMA = {
                 "connected": {"type": "boolean"},
                 "axes": {"type": "array", "items": {"type": "number"}},
                 "buttons": {"type": "array", "items": {"type": "number"}},
-                "events": {"type": "integer", "title": "requests applied before this tick: "
-                           "1 e-stop, 2 reset (bits)"},
+                "events": {
+                    "type": "integer",
+                    "title": "requests applied before this tick: 1 e-stop, 2 reset (bits)",
+                },
                 "modes_version": {"type": "integer", "title": "the mode set in force (/modes)"},
             },
         },

@@ -79,6 +79,7 @@ function onHello(msg) {
   state.me = msg.you;
   state.hello = msg;
   $("logout").classList.toggle("hidden", !msg.auth);
+  $("insecure").classList.toggle("hidden", !msg.insecure);
   if (state.viserPort !== msg.viser_port) {
     state.viserPort = msg.viser_port;
     showView();
