@@ -157,6 +157,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "recordings": args.recordings,
             "viser_port": args.viser_port,
             "preset": args.preset,
+            "keep_gb": args.keep_gb,
             "tls_cert": args.tls_cert,
             "tls_key": args.tls_key,
             "insecure_http": args.insecure_http or None,
@@ -396,6 +397,12 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--recordings", help="recordings folder (default ./recordings)")
     s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")
     s.add_argument("--preset", help="preset at start (default sc)")
+    s.add_argument(
+        "--keep-gb",
+        type=float,
+        help="recordings kept on disk, GB (default 20): beyond it the oldest finished "
+        "ones not marked keep are deleted",
+    )
     s.add_argument("--tls-cert", help="PEM certificate: serve HTTPS and WSS on the same port")
     s.add_argument("--tls-key", help="PEM private key of --tls-cert")
     s.add_argument(

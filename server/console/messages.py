@@ -93,6 +93,9 @@ class RecordingStatus(_Out):
     max_lag_ms: float
     error: str | None
     folder: str
+    used_bytes: int  # all recordings in the folder, exports included
+    free_bytes: int | None  # free on its disk (None before the first look)
+    keep_bytes: float  # the retention limit (--keep-gb)
 
 
 class ReplayStatus(_Out):

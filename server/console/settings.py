@@ -50,6 +50,10 @@ class Settings(BaseSettings):
     max_lifetime_s: Annotated[float, Field(ge=0.0)] = 0.0
     # HTTPS and WSS on the same port (SPEC §10); off loopback, required unless
     # insecure_http says the operator knows what that gives away.
+    # retention (SPEC §7): finished recordings beyond this many GB, oldest first, go
+    keep_gb: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 20.0
+    # below this much free disk the recording stops (control goes on)
+    min_free_gb: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 1.0
     tls_cert: Path | None = None
     tls_key: Path | None = None
     insecure_http: bool = False

@@ -92,8 +92,9 @@ class Console:
         self.store = RecordingStore(settings.recordings)
         self.comparisons = Comparisons(self.store)
         self.recorder = Recorder(
-            self.store, self.control.ex, params.sim.control_dt, self.control.process_alive
-        )
+            self.store, self.control.ex, params.sim.control_dt, self.control.process_alive,
+            keep_bytes=settings.keep_gb * 1e9, min_free_bytes=settings.min_free_gb * 1e9,
+        )  # fmt: skip
         self.control.on_start.append(
             lambda: self.recorder.begin(
                 self.preset, self.config.model_dump(mode="json"), self.control.ex.modes_version()

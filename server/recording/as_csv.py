@@ -41,7 +41,7 @@ def state_frame(rows: NDArray[np.float64], t: NDArray[np.float64] | None = None)
 def csv_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
     meta = store.meta(rec_id)
     header = True
-    for k0, rows in iter_ticks(store.file(rec_id, "ticks.f64")):
+    for k0, rows in iter_ticks(store.ticks_file(rec_id)):
         frame = state_frame(rows, session_time(rows, k0, meta.control_dt))
         buf = io.BytesIO()
         frame.write_csv(buf, include_header=header)

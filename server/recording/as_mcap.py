@@ -185,7 +185,7 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
             w.add_message(ch[topic], ev_ns, json.dumps(body).encode(), ev_ns, seq)
             ev_i += 1
 
-    for k0, rows in iter_ticks(store.file(rec_id, "ticks.f64")):
+    for k0, rows in iter_ticks(store.ticks_file(rec_id)):
         for j, row in enumerate(rows.tolist()):
             k = k0 + j
             t_ns = t0_ns + k * dt_ns

@@ -1,7 +1,8 @@
 """The recordings folder: one sub-folder per recording, nothing reachable outside it.
 
 <root>/<id>/meta.json      name, start, state (written atomically)
-<root>/<id>/ticks.f64      every control tick: RING_ROW float64 values, appended
+<root>/<id>/ticks.trz      every control tick: RING_ROW float64 values, in zstd frames
+                           (recording/frames.py; ticks.f64, raw, from older versions)
 <root>/<id>/events.jsonl   input as received, mode changes, e-stops, faults
 <root>/<id>/export.*       MCAP / CSV, made on demand from the two above
 """
@@ -23,11 +24,16 @@ from numpy.typing import NDArray
 
 from server.control.exchange import RING_FIELDS, RING_ROW
 from server.errors import TrepError
+from server.recording.frames import count_rows, read_frames
 from server.signals import LOG_COLUMNS
 
 ID_RE = re.compile(r"^[0-9]{8}-[0-9]{6}-[0-9a-f]{4}$")
 NAME_MAX = 120
-ROW_BYTES = 8 * RING_ROW
+TICKS = "ticks.trz"
+LEGACY_TICKS = "ticks.f64"  # raw float64 rows, written by versions before ticks.trz
+# A legacy row had neither the `homing` column nor the `events`/`modes_version` fields.
+LEGACY_ROW = RING_ROW - 3
+ROW_BYTES = 8 * LEGACY_ROW
 # A row of ticks.f64: the §8.2 log row, then the input the loop applied (RING_FIELDS).
 NL = len(LOG_COLUMNS)
 I_SEQ, I_STALE, I_ARMED, I_CONN = (
@@ -61,6 +67,8 @@ class Meta:
     control_dt: float = 0.001
     preset: str | None = None
     server_pid: int = 0  # the server writing it, while active
+    ticks: int | None = None  # once finished (counted from the file until then)
+    keep: bool = False  # marked by the operator: retention never deletes it
 
 
 class RecordingStore:
@@ -126,9 +134,20 @@ class RecordingStore:
                 f"recording '{rec_id}' has no readable meta.json ({exc})"
             ) from None
 
-    def ticks(self, rec_id: str) -> int:
+    def ticks_file(self, rec_id: str) -> Path:
+        """ticks.trz, or the raw ticks.f64 of a recording made by an older version."""
+        path = self.file(rec_id, TICKS)
+        legacy = self.file(rec_id, LEGACY_TICKS)
+        return legacy if legacy.exists() and not path.exists() else path
+
+    def ticks(self, rec_id: str, meta: Meta | None = None) -> int:
+        if meta is not None and not meta.active and meta.ticks is not None:
+            return meta.ticks
+        path = self.ticks_file(rec_id)
         try:
-            return self.file(rec_id, "ticks.f64").stat().st_size // ROW_BYTES
+            if path.name == LEGACY_TICKS:
+                return path.stat().st_size // ROW_BYTES
+            return count_rows(path)
         except FileNotFoundError:
             return 0
 
@@ -139,7 +158,7 @@ class RecordingStore:
             for f in folder.iterdir()
             if f.is_file() and not f.name.startswith(("export", "."))
         )
-        ticks = self.ticks(meta.id)
+        ticks = self.ticks(meta.id, meta)
         return {
             **asdict(meta),
             "ticks": ticks,
@@ -180,6 +199,49 @@ class RecordingStore:
         self.write_meta(meta)
         return self.describe(meta)
 
+    def set_keep(self, rec_id: str, keep: bool) -> dict:
+        """Marked keep: the retention limit never deletes it."""
+        meta = self.meta(rec_id)
+        meta.keep = keep
+        self.write_meta(meta)
+        return self.describe(meta)
+
+    def used_bytes(self) -> int:
+        """What every recording takes on disk, its exports and comparisons included."""
+        if not self.root.is_dir():
+            return 0
+        return sum(
+            _tree_bytes(p)
+            for p in self.root.iterdir()
+            if ID_RE.fullmatch(p.name) and p.is_dir() and not p.is_symlink()
+        )
+
+    def enforce_retention(self, keep_bytes: float, live: str | None) -> list[tuple[str, int]]:
+        """Delete the oldest finished recordings not marked keep until all of them take
+        at most keep_bytes; never the live one.  Returns (id, bytes) of each deleted."""
+        if not self.root.is_dir():
+            return []
+        items = sorted(
+            p for p in self.root.iterdir()
+            if ID_RE.fullmatch(p.name) and p.is_dir() and not p.is_symlink()
+        )  # fmt: skip
+        sizes = {p.name: _tree_bytes(p) for p in items}
+        total = sum(sizes.values())
+        deleted = []
+        for p in items:  # ids begin with their start time: oldest first
+            if total <= keep_bytes:
+                break
+            try:
+                meta = self.meta(p.name)
+            except RecordingError:
+                continue
+            if meta.active or meta.keep or p.name == live:
+                continue
+            shutil.rmtree(p)
+            total -= sizes[p.name]
+            deleted.append((p.name, sizes[p.name]))
+        return deleted
+
     def delete(self, rec_id: str) -> None:
         meta = self.meta(rec_id)
         if meta.active:
@@ -188,6 +250,17 @@ class RecordingStore:
                 "once the session ends (restart the control process)"
             )
         shutil.rmtree(self.folder(rec_id))
+
+
+def _tree_bytes(path: Path) -> int:
+    total = 0
+    for dirpath, _dirs, files in os.walk(path):
+        for f in files:
+            try:
+                total += os.lstat(os.path.join(dirpath, f)).st_size
+            except OSError:
+                continue
+    return total
 
 
 def _pid_alive(pid: int) -> bool:
@@ -208,13 +281,36 @@ BATCH = 20_000  # ticks per piece (20 s at 1 kHz; ~15 MB of floats)
 
 
 def iter_ticks(path: Path, batch: int = BATCH) -> Iterator[tuple[int, NDArray[np.float64]]]:
-    """(first tick index, rows) in pieces; a torn last row (a crash mid-write) is dropped."""
-    n = path.stat().st_size // ROW_BYTES if path.exists() else 0
+    """(first tick index, rows) in pieces of about `batch` ticks; a torn last frame or
+    row (a crash mid-write) is dropped.  `path` is a recording's ticks_file()."""
+    if not path.exists():
+        return
+    if path.name == LEGACY_TICKS:
+        yield from _iter_legacy(path, batch)
+        return
+    k, held, count = 0, [], 0
+    for rows in read_frames(path):
+        held.append(rows)
+        count += len(rows)
+        if count >= batch:
+            yield k, np.concatenate(held)
+            k, held, count = k + count, [], 0
+    if held:
+        yield k, np.concatenate(held)
+
+
+def _iter_legacy(path: Path, batch: int) -> Iterator[tuple[int, NDArray[np.float64]]]:
+    n = path.stat().st_size // ROW_BYTES
     if n == 0:
         return
-    mm = np.memmap(path, dtype=np.float64, mode="r", shape=(n, RING_ROW))
+    mm = np.memmap(path, dtype=np.float64, mode="r", shape=(n, LEGACY_ROW))
+    homing = LOG_COLUMNS.index("homing")
     for k in range(0, n, batch):
-        yield k, np.array(mm[k : k + batch])
+        old = np.array(mm[k : k + batch])
+        rows = np.zeros((len(old), RING_ROW))
+        rows[:, :homing] = old[:, :homing]  # homing stays 0: it did not exist
+        rows[:, homing + 1 : RING_ROW - 2] = old[:, homing:]
+        yield k, rows  # (events 0, modes version 0: not recorded then)
 
 
 def read_events(path: Path) -> list[dict[str, Any]]:

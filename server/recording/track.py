@@ -112,7 +112,7 @@ def track_from_recording(store: RecordingStore, rec_id: str) -> InputTrack:
             "the session ends (restart the control process to end it now)"
         )
     parts, bits, versions = [], [], []
-    for _, rows in iter_ticks(store.file(rec_id, "ticks.f64")):
+    for _, rows in iter_ticks(store.ticks_file(rec_id)):
         parts.append(applied_input(rows))
         bits.append(rows[:, I_EVENTS])
         versions.append(rows[:, I_MODES])

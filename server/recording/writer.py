@@ -2,8 +2,13 @@
 
 The loop never waits on it: it pushes every tick into a shared-memory ring (16 s
 deep) and moves on.  This thread copies what is new every DRAIN_S and appends it
-to `ticks.f64`; the operating system holds what was written, so a `kill -9` of the
-whole server loses at most the rows not yet drained (≤ DRAIN_S plus one write).
+to `ticks.trz` as one compressed frame (recording/frames.py); the operating system
+holds what was written, so a `kill -9` of the whole server loses at most the rows
+not yet drained (≤ DRAIN_S plus one write).
+
+Disk space (SPEC §7): below `min_free_bytes` free the recording stops cleanly with
+an alert, the loop runs on; finished recordings beyond `keep_bytes` in all are
+deleted oldest first (never the live one, never one marked keep).
 If the thread falls a whole ring behind, the overwritten ticks are counted as lost
 and reported (health, meta, an event), never hidden.  A write error (full disk,
 unwritable folder) ends the writing of that recording and is reported; the
@@ -15,19 +20,21 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import shutil
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, BinaryIO
-
-import numpy as np
+from typing import Any
 
 from server.control.exchange import RING_SLOTS, Exchange
-from server.recording.store import Meta, RecordingError, RecordingStore
+from server.recording.frames import FrameWriter
+from server.recording.store import TICKS, Meta, RecordingError, RecordingStore
 
 log = logging.getLogger(__name__)
 
 DRAIN_S = 0.1
+SPACE_S = 5.0  # how often the space used and free is measured, and retention applied
+GB = 1e9
 
 
 class Recorder:
@@ -40,15 +47,22 @@ class Recorder:
         ex: Exchange,
         control_dt: float,
         loop_alive: Callable[[], bool],
+        keep_bytes: float = 20 * GB,
+        min_free_bytes: float = 1 * GB,
     ) -> None:
         self.store = store
+        self.keep_bytes = keep_bytes
+        self.min_free_bytes = min_free_bytes
+        self.used_bytes = 0
+        self.free_bytes: int | None = None
+        self._space_t = 0.0
         self.ex = ex
         self.control_dt = control_dt
         self.loop_alive = loop_alive
         self._lock = threading.Lock()
         self._events: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._meta: Meta | None = None
-        self._ticks: BinaryIO | None = None
+        self._ticks: FrameWriter | None = None
         self._events_fh = None
         self._read = 0  # ring rows consumed (written or lost) in this session
         self._written = 0
@@ -85,7 +99,7 @@ class Recorder:
                 self.store.ensure()
                 meta = self.store.create(preset, self.control_dt)
                 folder = self.store.folder(meta.id)
-                self._ticks = (folder / "ticks.f64").open("ab")
+                self._ticks = FrameWriter(folder / TICKS).start()
                 self._events_fh = (folder / "events.jsonl").open("a", encoding="utf-8")
             except (OSError, RecordingError) as exc:
                 self._fail(f"cannot start a recording in {self.store.root}: {_why(exc)}")
@@ -110,11 +124,16 @@ class Recorder:
         for fh in (self._ticks, self._events_fh):
             try:
                 if fh is not None:
-                    fh.close()
+                    fh.finish() if isinstance(fh, FrameWriter) else fh.close()
             except OSError as exc:
                 self._fail(f"recording {meta.id}: {_why(exc)}")
+        try:  # as on disk now: a rename or keep mark made while it was recorded stays
+            meta = self.store.meta(meta.id)
+        except RecordingError:
+            pass
         meta.active = False
         meta.lost_ticks = self._lost
+        meta.ticks = self._written
         try:
             self.store.write_meta(meta)
         except OSError as exc:
@@ -146,6 +165,9 @@ class Recorder:
             "max_lag_ms": round(self._max_lag * self.control_dt * 1e3, 1),
             "error": self.error,
             "folder": str(self.store.root),
+            "used_bytes": self.used_bytes,
+            "free_bytes": self.free_bytes,
+            "keep_bytes": self.keep_bytes,
         }
 
     # -- the thread -------------------------------------------------------------------
@@ -161,6 +183,7 @@ class Recorder:
                     continue
                 self._drain_locked()
                 self._write_events_locked()
+                self._space_locked()
                 # The session starts before its process does: only a process that ran
                 # (seen alive, or it pushed ticks) and is now gone ends it.
                 count = self.ex.ring_count()
@@ -194,8 +217,7 @@ class Recorder:
             self._lost += len(rows)
             return
         try:
-            self._ticks.write(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
-            self._ticks.flush()  # into the OS: survives a kill -9 of this process
+            self._ticks.add(rows)  # one frame, into the OS: survives a kill -9 of this process
             self._written += len(rows)
         except OSError as exc:
             self._lost += len(rows)
@@ -228,6 +250,39 @@ class Recorder:
             )
             self._close_quietly()
 
+    def _space_locked(self, force: bool = False) -> None:
+        """Free space first (a full disk stops the recording, not the loop), then the
+        retention limit, every SPACE_S."""
+        now = time.monotonic()
+        if not force and now - self._space_t < SPACE_S and self.free_bytes is not None:
+            free = self.free_bytes
+        else:
+            self._space_t = now
+            try:
+                free = shutil.disk_usage(self.store.root).free
+            except OSError:
+                return  # the folder is gone or unreadable: the writes report it
+            self.free_bytes = free
+            live = self._meta.id if self._meta else None
+            try:
+                for rec_id, size in self.store.enforce_retention(self.keep_bytes, live):
+                    log.warning("retention (--keep-gb %.1f): deleted recording %s (%.2f GB), "
+                                "the oldest not marked keep", self.keep_bytes / GB, rec_id,
+                                size / GB)  # fmt: skip
+                    self.event("retention", deleted=rec_id, bytes=size)
+                self.used_bytes = self.store.used_bytes()
+            except OSError as exc:
+                log.error("cannot apply the retention limit in %s: %s", self.store.root, exc)
+        if self._meta is not None and free < self.min_free_bytes:
+            self._fail(
+                f"recording stopped: only {free / GB:.2f} GB free in {self.store.root} "
+                f"(below {self.min_free_bytes / GB:.1f} GB); control goes on unrecorded. "
+                "Free space (delete recordings, or lower --keep-gb) and restart the control "
+                "process to record again"
+            )
+            self.event("fault", what="disk_low", free_bytes=free)
+            self._end_locked("low disk space")
+
     def _discard_events(self) -> None:
         while True:
             try:
@@ -239,7 +294,7 @@ class Recorder:
         for fh in (self._ticks, self._events_fh):
             try:
                 if fh is not None:
-                    fh.close()
+                    fh.finish() if isinstance(fh, FrameWriter) else fh.close()
             except OSError:
                 pass
         self._ticks = self._events_fh = None

@@ -68,7 +68,7 @@ def test_a_non_finite_state_value_goes_out_as_null():
         status={"running": True},
         recording=m.RecordingStatus(
             recording=None, name=None, ticks=0, duration_s=0.0, lost_ticks=0, lag_ms=0.0,
-            max_lag_ms=0.0, error=None, folder="r",
+            max_lag_ms=0.0, error=None, folder="r", used_bytes=0, free_bytes=None, keep_bytes=1.0,
         ),
         replay=None,
     )  # fmt: skip

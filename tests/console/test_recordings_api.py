@@ -63,7 +63,11 @@ def test_a_driven_session_is_listed_with_the_spec_fields(session):
     rec = items[rec_id]
     for key in ("id", "name", "started", "duration_s", "active", "size"):
         assert key in rec
-    assert rec["active"] is False and rec["duration_s"] > 2.5 and rec["size"] > 1e6
+    assert rec["active"] is False and rec["duration_s"] > 2.5 and rec["size"] > 1e5
+    gb_per_hour = rec["size"] / rec["duration_s"] * 3600 / 1e9  # ticks, events and meta
+    report("recording_size", {"bytes": rec["size"], "duration_s": rec["duration_s"],
+                              "gb_per_hour": gb_per_hour})  # fmt: skip
+    assert gb_per_hour <= 0.6  # SPEC §7 (was 2.1 raw)
     assert [r for r in items.values() if r["active"]]  # recording again, at once
 
 
@@ -169,7 +173,7 @@ def test_a_symlinked_recording_outside_the_folder_is_not_served(session, tmp_pat
     outside = tmp_path / "outside"
     outside.mkdir()
     (outside / "meta.json").write_text(json.dumps({"id": "x", "name": "x", "started": "x"}))
-    (outside / "ticks.f64").write_bytes(b"\0" * 8000)
+    (outside / "ticks.trz").write_bytes(b"\0" * 8000)
     (root / "20261213-120000-beef").symlink_to(outside)
     r = client.get("/api/recordings/20261213-120000-beef.csv")
     assert r.status_code == 404 and "no recording" in r.json()["detail"]
@@ -261,3 +265,26 @@ def test_presets_compared_on_a_recording_from_the_console(session, tmp_path):
     for name in ("meta.json", "..%2Fmeta.json", "x.exe", "report.html.bak"):
         assert client.get(f"/api/recordings/{rec_id}/compare/{name}").status_code == 404, name
     assert (root / rec_id / "compare" / "report.md").is_file()  # kept with the recording
+
+
+def test_a_recording_is_marked_keep_and_bad_updates_change_nothing(session):
+    client, _root, rec_id, _sent = session
+    r = client.patch(f"/api/recordings/{rec_id}", json={"keep": True})
+    assert r.status_code == 200 and r.json()["keep"] is True
+    items = {x["id"]: x for x in client.get("/api/recordings").json()}
+    assert items[rec_id]["keep"] is True
+    for body in ({}, {"keep": "yes please"}, {"keep": None, "name": None}, {"x": 1}):
+        assert client.patch(f"/api/recordings/{rec_id}", json=body).status_code == 422, body
+    assert client.patch(f"/api/recordings/{rec_id}", json={"keep": False}).json()["keep"] is False
+    status = client.get("/api/recordings/status").json()
+    assert status["used_bytes"] > 0 and status["free_bytes"] > 0
+    assert status["keep_bytes"] == 20e9
+
+
+def test_the_live_recording_cannot_be_replayed(session):
+    client, _root, _rec_id, _sent = session
+    live = next(r["id"] for r in client.get("/api/recordings").json() if r["active"])
+    before = client.get("/api/replay").json()
+    r = client.post("/api/replay", json={"recording": live, "preset": "sc"})
+    assert r.status_code == 409 and "being written" in r.json()["detail"]
+    assert client.get("/api/replay").json() == before  # nothing started

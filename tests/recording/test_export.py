@@ -10,8 +10,9 @@ import polars as pl
 import pytest
 from mcap.reader import make_reader
 
-from server.control.exchange import RING_FIELDS, RING_ROW, Exchange
+from server.control.exchange import EV_ESTOP, RING_FIELDS, RING_ROW, Exchange
 from server.errors import InputFileError
+from server.inputfile import SessionEvent
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
 from server.recording.store import RecordingStore
@@ -46,12 +47,16 @@ def recorded(tmp_path_factory):
     push = (np.arange(N) >= 500) & (np.arange(N) < 1500)
     rows[push, ax0 + 1] = -0.8
     rows[push, b0 + 4] = 1.0
+    # what the loop applied: an e-stop before tick 700, mode set 2 from tick 2200 on
+    rows[:, _fields("events")] = 0.0
+    rows[700, _fields("events")] = EV_ESTOP
+    rows[:, _fields("modes_version")] = np.where(np.arange(N) >= 2200, 2.0, 1.0)
     root = tmp_path_factory.mktemp("rec")
     store = RecordingStore(root)
     ex = Exchange.create()
     try:
         rec = Recorder(store, ex, 0.001, lambda: True)
-        rec_id = rec.begin("sc", {"upper": {"role": "teleop"}})
+        rec_id = rec.begin("sc", {"upper": {"role": "teleop"}}, version=1)
         for k in range(N):
             ex.ring_push(k, rows[k])
             if k == 700:
@@ -65,7 +70,7 @@ def recorded(tmp_path_factory):
                     client=1,
                     source="gamepad",
                 )
-        rec.event("modes", preset="dls", config={"upper": {"ik": "dls"}})
+        rec.event("modes", preset="dls", config={"upper": {"ik": "dls"}}, version=2)
         rec.end("test")
     finally:
         ex.close()
@@ -134,6 +139,13 @@ def test_the_input_taken_back_is_what_the_loop_applied(recorded, tmp_path):
     np.testing.assert_array_equal(from_mcap.buttons, track.buttons)
     np.testing.assert_array_equal(from_mcap.halt, track.halt)
     assert track.halt.any()
+    # the session's own events, at the ticks the loop applied them (SPEC §7)
+    assert track.start_config == {"upper": {"role": "teleop"}}
+    assert track.events == (
+        SessionEvent(700, estop=True),
+        SessionEvent(2200, config={"upper": {"ik": "dls"}}),
+    )
+    assert from_mcap.events == track.events and from_mcap.start_config == track.start_config
 
 
 @pytest.mark.parametrize("content", [b"", b"not an mcap file at all", b"\x89MCAP0\r\n" + b"x" * 40])

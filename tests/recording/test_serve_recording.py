@@ -17,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 from websockets.sync.client import connect
 
-from server.recording.store import ROW_BYTES
+from server.recording.store import TICKS, RecordingStore
 from tests.conftest import report
 from tests.serve_util import ServerProcess, pad_frame
 
@@ -59,7 +59,7 @@ def test_kill_9_loses_at_most_a_second_and_the_next_server_serves_it(tmp_path):
     finally:
         srv.stop()
     ran = st["loop_tick"] + (t_kill - t_state) * 1000.0  # ticks the loop had run, at most
-    kept = (rec_dir / rec_id / "ticks.f64").stat().st_size // ROW_BYTES
+    kept = RecordingStore(rec_dir).ticks(rec_id)  # the whole frames a reader gets
     lost_s = (ran - kept) / 1000.0
     report("recording_kill9", {"ticks_run_upper_bound": ran, "ticks_kept": kept, "lost_s": lost_s})
     assert lost_s <= 1.0, f"kill -9 lost {lost_s:.3f} s of the recording"
@@ -87,10 +87,11 @@ def test_a_full_disk_is_reported_and_the_loop_runs_on(tmp_path):
     try:
         srv.wait_healthy()
         rec_id = srv.get("/api/health")["recording"]["recording"]
-        # The disk "fills up" 1 MB from now: a file-size limit on the running server makes
-        # the recording's writes fail as on a full disk (EFBIG; Python ignores SIGXFSZ).
+        # The disk "fills up" 300 kB (a few s of frames) from now: a file-size limit on the
+        # running server makes the recording's writes fail as on a full disk (EFBIG;
+        # Python ignores SIGXFSZ).
         # Root ignores permission bits, but not this.
-        limit = (srv.recordings / rec_id / "ticks.f64").stat().st_size + 1_000_000
+        limit = (srv.recordings / rec_id / TICKS).stat().st_size + 300_000
         resource.prlimit(srv.proc.pid, resource.RLIMIT_FSIZE, (limit, limit))
         t0 = time.monotonic()
         while not srv.get("/api/health")["recording"]["error"]:

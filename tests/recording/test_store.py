@@ -6,15 +6,22 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
+from server.control.exchange import RING_ROW
+from server.recording.frames import FrameWriter
 from server.recording.store import (
-    ROW_BYTES,
+    LEGACY_ROW,
+    LEGACY_TICKS,
+    TICKS,
     RecordingBusyError,
     RecordingError,
     RecordingNotFoundError,
     RecordingStore,
+    iter_ticks,
 )
+from server.signals import LOG_COLUMNS
 
 
 @pytest.fixture
@@ -32,7 +39,7 @@ def _finish(store: RecordingStore, rec_id: str) -> None:
 
 def test_create_lists_with_the_spec_fields(store):
     a = store.create("sc", 0.001)
-    (store.root / a.id / "ticks.f64").write_bytes(b"\0" * ROW_BYTES * 1500)
+    FrameWriter(store.root / a.id / TICKS).start().add(np.zeros((1500, RING_ROW)))
     b = store.create("dls", 0.001)
     items = store.list()
     assert {i["id"] for i in items} == {a.id, b.id}
@@ -41,14 +48,49 @@ def test_create_lists_with_the_spec_fields(store):
         assert key in first
     assert first["duration_s"] == pytest.approx(1.5)
     assert first["ticks"] == 1500
-    assert first["size"] >= ROW_BYTES * 1500
+    assert first["size"] > 0
     assert first["active"] is True
 
 
-def test_a_torn_last_row_is_not_counted(store):
+def test_a_torn_last_frame_is_not_counted_or_read(store):
     m = store.create("sc", 0.001)
-    (store.root / m.id / "ticks.f64").write_bytes(b"\0" * (ROW_BYTES * 3 + 100))
-    assert store.ticks(m.id) == 3
+    path = store.root / m.id / TICKS
+    rows = np.random.default_rng(1).normal(size=(250, RING_ROW))
+    w = FrameWriter(path).start()
+    w.add(rows[:100])
+    w.add(rows[100:])
+    w.finish()
+    whole = path.read_bytes()
+    path.write_bytes(whole[:-7])  # a crash in the middle of the second frame
+    assert store.ticks(m.id) == 100
+    got = np.vstack([r for _, r in iter_ticks(store.ticks_file(m.id))])
+    np.testing.assert_array_equal(got, rows[:100])
+    bad = bytearray(whole)
+    bad[-3] ^= 0xFF  # a flipped bit in the last frame: its CRC refuses it
+    path.write_bytes(bytes(bad))
+    assert len(np.vstack([r for _, r in iter_ticks(path)])) == 100
+
+
+def test_frames_are_lossless_bit_for_bit_including_nan_and_signed_zero(store, tmp_path):
+    rows = np.random.default_rng(2).normal(size=(300, RING_ROW)) * 1e-3
+    rows[5, 3], rows[6, 3], rows[7, 3], rows[8, 3] = np.nan, -0.0, np.inf, 5e-324
+    path = tmp_path / TICKS
+    FrameWriter(path).start().add(rows)
+    got = next(iter_ticks(path))[1]
+    assert got.tobytes() == rows.tobytes()
+
+
+def test_a_recording_made_by_an_older_version_reads_with_its_columns_in_place(store):
+    m = store.create("sc", 0.001)
+    legacy = np.arange(4 * LEGACY_ROW, dtype=float).reshape(4, LEGACY_ROW)
+    (store.root / m.id / LEGACY_TICKS).write_bytes(legacy.tobytes() + b"\0" * 10)
+    assert store.ticks(m.id) == 4
+    rows = next(iter_ticks(store.ticks_file(m.id)))[1]
+    homing = LOG_COLUMNS.index("homing")
+    assert rows.shape == (4, RING_ROW)
+    np.testing.assert_array_equal(rows[:, :homing], legacy[:, :homing])
+    assert np.all(rows[:, homing] == 0) and np.all(rows[:, -2:] == 0)
+    np.testing.assert_array_equal(rows[:, homing + 1 : -2], legacy[:, homing:])
 
 
 @pytest.mark.parametrize(
@@ -84,9 +126,9 @@ def test_a_symlinked_file_inside_a_recording_is_refused(store, tmp_path):
     m = store.create("sc", 0.001)
     secret = tmp_path / "secret"
     secret.write_text("x")
-    (store.root / m.id / "ticks.f64").symlink_to(secret)
+    (store.root / m.id / TICKS).symlink_to(secret)
     with pytest.raises(RecordingError, match="link"):
-        store.file(m.id, "ticks.f64")
+        store.file(m.id, TICKS)
 
 
 def test_rename_validates_the_name(store):

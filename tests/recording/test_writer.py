@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from server.control.exchange import RING_ROW, RING_SLOTS, Exchange
-from server.recording.store import RecordingStore, iter_ticks, read_events
+from server.recording.store import TICKS, RecordingStore, iter_ticks, read_events
 from server.recording.writer import Recorder
 
 
@@ -31,7 +31,7 @@ def _push(ex: Exchange, k0: int, n: int) -> None:
 
 
 def _all(store: RecordingStore, rec_id: str) -> np.ndarray:
-    parts = [r for _, r in iter_ticks(store.file(rec_id, "ticks.f64"))]
+    parts = [r for _, r in iter_ticks(store.ticks_file(rec_id))]
     return np.vstack(parts) if parts else np.zeros((0, RING_ROW))
 
 
@@ -77,7 +77,7 @@ class FullDiskStore(RecordingStore):
     def create(self, preset, control_dt):
         meta = super().create(preset, control_dt)
         if self.full:
-            (self.root / meta.id / "ticks.f64").symlink_to("/dev/full")
+            (self.root / meta.id / TICKS).symlink_to("/dev/full")
         return meta
 
 
@@ -149,3 +149,59 @@ def test_a_session_begun_before_its_process_runs_is_not_ended_early(tmp_path, ex
     time.sleep(0.25)
     assert rec.status()["recording"] == rec_id and rec.status()["ticks"] == 100
     rec.close()
+
+
+def _finished(store: RecordingStore, rec_id: str, rows: int, keep: bool = False,
+              active: bool = False) -> None:  # fmt: skip
+    from server.recording.frames import FrameWriter
+    from server.recording.store import Meta
+
+    (store.root / rec_id).mkdir(parents=True)
+    noise = np.random.default_rng(len(rec_id) + rows).normal(size=(rows, RING_ROW))
+    FrameWriter(store.root / rec_id / TICKS).start().add(noise)
+    store.write_meta(Meta(id=rec_id, name=rec_id, started="2026-01-01T00:00:00",
+                          active=active, keep=keep, server_pid=1))  # fmt: skip
+
+
+def test_retention_deletes_the_oldest_finished_first_never_the_live_or_a_kept_one(tmp_path):
+    store = RecordingStore(tmp_path)
+    ids = [f"20260101-00000{i}-aaaa" for i in range(1, 6)]
+    for i, rec_id in enumerate(ids):
+        _finished(store, rec_id, 2000, keep=(i == 1), active=(i == 0))
+    each = store.used_bytes() / 5
+    deleted = store.enforce_retention(keep_bytes=2.5 * each, live=ids[4])
+    # 0 is being recorded, 1 is kept, 4 is live: 2 and 3 go, oldest first; then it fits
+    assert [d for d, _ in deleted] == [ids[2], ids[3]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [ids[0], ids[1], ids[4]]
+    assert store.enforce_retention(keep_bytes=0.1, live=ids[4]) == []  # nothing deletable
+
+
+def test_below_the_free_space_limit_the_recording_stops_cleanly_with_an_alert(tmp_path, ex):
+    store = RecordingStore(tmp_path)
+    rec = Recorder(store, ex, 0.001, lambda: True, min_free_bytes=1e18)  # never enough
+    rec.start()
+    rec_id = rec.begin("sc", {})
+    _push(ex, 0, 500)
+    t_end = time.monotonic() + 3.0
+    while rec.status()["recording"] is not None and time.monotonic() < t_end:
+        time.sleep(0.05)
+    st = rec.status()
+    assert st["recording"] is None and st["free_bytes"] > 0
+    assert st["error"].startswith("recording stopped: only") and "control goes on" in st["error"]
+    meta = store.meta(rec_id)
+    assert meta.active is False and meta.ticks == store.ticks(rec_id)
+    events = read_events(store.file(rec_id, "events.jsonl"))
+    assert any(e["type"] == "fault" and e["what"] == "disk_low" for e in events)
+    assert events[-1]["type"] == "stop" and events[-1]["reason"] == "low disk space"
+    rec.close()
+
+
+def test_a_rename_or_keep_mark_made_while_recording_survives_its_end(tmp_path, ex):
+    store = RecordingStore(tmp_path)
+    rec = Recorder(store, ex, 0.001, lambda: True)
+    rec_id = rec.begin("sc", {})
+    store.rename(rec_id, "calibration run")
+    store.set_keep(rec_id, True)
+    rec.end("test")
+    meta = store.meta(rec_id)
+    assert meta.name == "calibration run" and meta.keep and not meta.active

@@ -66,6 +66,7 @@ export class RecordingsPanel {
             ${this.compareHtml(r)}
             <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
             <a href="/api/recordings/${esc(r.id)}.csv" download title="download as CSV (SPEC §8.2 columns)">CSV</a>
+            <label class="keep" title="kept: the retention limit (--keep-gb) never deletes it"><input type="checkbox" data-act="keep" ${r.keep ? "checked" : ""}> keep</label>
             <button data-act="rename" title="rename">✎</button>
             <button data-act="delete" class="${armed ? "danger" : ""}" title="${r.active ? "being recorded: it can be deleted after the session" : "delete (click twice)"}" ${r.active ? "disabled" : ""}>${armed ? "delete?" : "🗑"}</button>
           </span>
@@ -110,17 +111,20 @@ export class RecordingsPanel {
   }
 
   onClick(ev) {
-    const btn = ev.target.closest("button[data-act]");
+    const btn = ev.target.closest("button[data-act], input[data-act]");
     if (!btn) return;
     const id = btn.closest(".rec-item").dataset.id;
     const act = btn.dataset.act;
     if (act === "replay") {
-      this.act(() => api("POST", "/api/replay", { recording: id, preset: $("replay-preset").value }));
+      this.act(() => api("POST", "/api/replay", { recording: id, preset: $("replay-preset").value,
+        events: $("replay-events").checked ? "apply" : "ignore" }));
     } else if (act === "compare") {
       this.act(async () => {
         this.compare[id] = await api("POST", `/api/recordings/${id}/compare`, { presets: "all" });
         this.pollCompare(id);
       });
+    } else if (act === "keep") {
+      this.act(() => api("PATCH", `/api/recordings/${id}`, { keep: btn.checked }));
     } else if (act === "rename") {
       const cell = btn.closest(".rec-item").querySelector(".name");
       const item = this.items.find((r) => r.id === id);
@@ -164,6 +168,9 @@ export class RecordingsPanel {
       if (rec.lag_ms > 1000) parts.push(`writer ${rec.lag_ms.toFixed(0)} ms behind`);
       if (rec.lost_ticks) parts.push(`${rec.lost_ticks} ticks lost`);
       $("rec-live").textContent = parts.join(" · ");
+      if (rec.free_bytes !== null && rec.free_bytes !== undefined) {
+        $("rec-space").textContent = `recordings ${fmtSize(rec.used_bytes)} of ${fmtSize(rec.keep_bytes)} kept at most · ${fmtSize(rec.free_bytes)} free on disk`;
+      }
       $("rec-live").classList.toggle("bad", !!(rec.error || rec.lost_ticks));
       $("rec-fault").textContent = rec.error ? `Recording fault: ${rec.error}` : "";
     }

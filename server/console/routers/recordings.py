@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse, StreamingResponse
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.console.routers.deps import ConsoleDep
 from server.console.state import Console
@@ -36,10 +36,19 @@ def _http(exc: RecordingError) -> HTTPException:
     return HTTPException(400, str(exc))
 
 
-class Rename(BaseModel):
+class RecordingUpdate(BaseModel):
+    """A new name, the keep mark (retention never deletes a kept one), or both."""
+
     model_config = ConfigDict(extra="forbid")
 
-    name: Annotated[str, Field(min_length=1, max_length=NAME_MAX)]
+    name: Annotated[str, Field(min_length=1, max_length=NAME_MAX)] | None = None
+    keep: bool | None = None
+
+    @model_validator(mode="after")
+    def _something(self) -> RecordingUpdate:
+        if self.name is None and self.keep is None:
+            raise ValueError("give a name, keep, or both")
+        return self
 
 
 class ReplayStart(BaseModel):
@@ -71,7 +80,7 @@ def recorder_status(console: ConsoleDep) -> dict[str, Any]:
 def _download(console: Console, rec_id: str, kind: str) -> StreamingResponse:
     try:
         meta = console.store.meta(rec_id)
-        console.store.file(rec_id, "ticks.f64")
+        console.store.ticks_file(rec_id)
     except RecordingError as exc:
         raise _http(exc) from None
     make, media = (mcap_chunks, "application/octet-stream")
@@ -107,13 +116,17 @@ def get_recording(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
 
 
 @router.patch("/recordings/{rec_id}")
-def rename_recording(rec_id: str, body: Rename, console: ConsoleDep) -> dict[str, Any]:
+def update_recording(rec_id: str, body: RecordingUpdate, console: ConsoleDep) -> dict[str, Any]:
     try:
-        return console.store.rename(rec_id, body.name)
+        out = console.store.rename(rec_id, body.name) if body.name is not None else None
+        if body.keep is not None:
+            out = console.store.set_keep(rec_id, body.keep)
+        assert out is not None
+        return out
     except RecordingError as exc:
         raise _http(exc) from None
     except OSError as exc:
-        raise HTTPException(507, f"cannot rename: {exc.strerror}") from None
+        raise HTTPException(507, f"cannot change the recording: {exc.strerror}") from None
 
 
 @router.delete("/recordings/{rec_id}")
