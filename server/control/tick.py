@@ -74,8 +74,9 @@ def control_tick(
     command is zeroed at once (SPEC §5), unlike a deadman release, which ramps at
     the acceleration limit (a reset's travel home goes on).  A plant `fault` stops
     the arms within this tick and, like an e-stop, holds until an operator reset.
-    The row logs x_b, ẋ_b, q, q̇ as given: the truth where the plant has it, else
-    what was measured."""
+    The row logs x_b, ẋ_b, q, q̇ as given: the truth where the plant has it; else
+    (x_b, ẋ_b NaN) the observer's estimate of the base and the measured joints
+    (docs/columns.md)."""
     if (halt and not s.homing) or fault:  # (a travel home needs no operator)
         s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, ZERO4 if halt else s.prev,
                   s.estop or fault, s.homing, s.home_e0, s.home_left)  # fmt: skip
@@ -86,6 +87,8 @@ def control_tick(
 
 @jit
 def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorCommand) -> None:
+    if math.isnan(x_b):  # a plant without the truth: what the controllers estimated
+        x_b, dx_b = out.xb_est, out.dxb_est
     row[C_T], row[C_X_B], row[C_DX_B], row[C_DEFL] = t, x_b, dx_b, defl
     for i in range(4):
         row[C_Q + i] = q[i]
@@ -141,8 +144,8 @@ def tick(
     tr = r.truth
     if tr is not None:
         x_b, dx_b, q_log, dq_log = tr.x_b, tr.dx_b, tr.q, tr.dq
-    else:
-        x_b, dx_b, q_log, dq_log = r.defl, math.nan, r.q, r.dq
+    else:  # no truth (the hardware): the log's base state is the observer's estimate
+        x_b, dx_b, q_log, dq_log = math.nan, math.nan, r.q, r.dq
     _tick_flat(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log,
                command_numbers(cmd), halt, row)  # fmt: skip
     plant.write(row[DQ_CMD : DQ_CMD + 4])
@@ -164,9 +167,10 @@ def _run(pa, sa, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> None:
         if moved:
             cmd = _command(cmds[r])
             halt = halts[r]
-        q, dq, defl, x_b, dx_b, q_true = sim_read(k, noise)
+        q, dq, defl, x_b, dx_b, q_true, dq_true = sim_read(k, noise)
         row = out[j]
-        s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq, cmd, halt, row)
+        s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq_true, cmd, halt,
+                         row)  # fmt: skip
         sim_write(k, row[DQ_CMD], row[DQ_CMD + 1], row[DQ_CMD + 2], row[DQ_CMD + 3])
     state_into(s, sa)
 

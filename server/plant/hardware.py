@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.errors import PlantError
@@ -38,11 +39,11 @@ from server.plant.protocol import (
     decode,
     seq_newer,
 )
+from server.plant.sensors import ENC_STATE, VELOCITY_ALPHA, encoder_velocity
 
 log = logging.getLogger(__name__)
 
 CLEAR_FOR_S = 0.1  # after a reset, ask the box to clear its latched faults this long
-DQ_ALPHA = 0.5  # joint-speed estimate from counter differences: light smoothing
 
 
 def parse_hostport(text: str, *, any_port: bool = False) -> tuple[str, int]:
@@ -80,6 +81,7 @@ class HardwarePlant(Plant):
         self._reset_counters()
         self._last: Status | None = None
         self._reading: Reading | None = None
+        self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate (sensors.py)
 
     def _reset_counters(self) -> None:
         self.lost = self.late = self.dup = self.ooo = self.bad = 0
@@ -266,15 +268,9 @@ class HardwarePlant(Plant):
         cal = self.cal
         assert cal is not None
         q = cal.angles(st.enc)
-        prev, last = self._reading, self._last
-        if prev is not None and last is not None and st.t_us > last.t_us:
-            dt = (st.t_us - last.t_us) / 1e6
-            dq = tuple(
-                DQ_ALPHA * (a - b) / dt + (1 - DQ_ALPHA) * v
-                for a, b, v in zip(q, prev.q, prev.dq, strict=True)
-            )
-        else:
-            dq = prev.dq if prev is not None else (0.0, 0.0, 0.0, 0.0)
+        last = self._last
+        dt = (st.t_us - last.t_us) / 1e6 if last is not None else 0.0
+        dq = encoder_velocity(self.enc_state, tuple(q), dt, VELOCITY_ALPHA)  # as the sim
         self._last = st
         self._t_last_rx = time.monotonic()
         self._reading = Reading(st.t_us / 1e6, q, dq, cal.deflection(st.adc), None)  # type: ignore[arg-type]

@@ -87,6 +87,31 @@ def encode(q: float, quantum: float) -> float:
     return (np.rint(q / quantum) + 0.0) * quantum
 
 
+# Joint speeds from encoder counts (SPEC §2.4: controllers see measured signals only),
+# the same arithmetic on every plant: a count difference over the time between two
+# readings, lightly smoothed (one count a millisecond is 0.03 rad/s).
+VELOCITY_ALPHA = 0.5
+ENC_STATE = 9  # previous angles (4), the estimate (4), 1 once a first reading was seen
+
+
+@jit
+def encoder_velocity(state: np.ndarray, q, dt: float, alpha: float):
+    """The joint-speed estimate after reading angles `q` a time `dt` after the last
+    reading; `state` (ENC_STATE floats) carries what it needs and is updated."""
+    if state[8] == 0.0 or dt <= 0.0:
+        if state[8] == 0.0:
+            for i in range(4):
+                state[i] = q[i]
+                state[4 + i] = 0.0
+            state[8] = 1.0
+        return (state[4], state[5], state[6], state[7])
+    for i in range(4):
+        v = alpha * (q[i] - state[i]) / dt + (1.0 - alpha) * state[4 + i]
+        state[i] = q[i]
+        state[4 + i] = v
+    return (state[4], state[5], state[6], state[7])
+
+
 class GaugeParams(NamedTuple):
     alpha: float  # the amplifier filter's step, 1 - exp(-2π f dt)
     lsb: float  # ADC step, m

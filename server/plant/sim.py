@@ -21,7 +21,16 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from server.errors import PlantError
 from server.jit import jit
 from server.plant.base import HOME, Plant, Reading, TrueState
-from server.plant.sensors import GaugeParams, SensorParams, StrainGauge, encode, gauge_read
+from server.plant.sensors import (
+    ENC_STATE,
+    VELOCITY_ALPHA,
+    GaugeParams,
+    SensorParams,
+    StrainGauge,
+    encode,
+    encoder_velocity,
+    gauge_read,
+)
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
 SHIPPED_MODELS = {"trep": DEFAULT_MODEL}
@@ -133,6 +142,7 @@ class SimPlant(Plant):
         rng = np.random.default_rng(self.config.seed)
         self.gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
         self.gauge.reset(self.config.x_b0)
+        self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate starts afresh
         self._kernel = self._make_kernel()
         self._quantum = self.sensors.encoder_quantum
         self._g4 = tuple(self.gauge.params)
@@ -147,7 +157,8 @@ class SimPlant(Plant):
         d = self.data
         return SimKernel(
             MJ_STEP, self.model._address, d._address, self._nsub, d.qpos, d.qvel, d.ctrl,
-            self.sensors.encoder_quantum, self.gauge.params, self.gauge.state,
+            self.sensors.encoder_quantum, self.gauge.params, self.gauge.state, self.enc_state,
+            self.config.control_dt,
         )  # fmt: skip
 
     # One tick from Python (the live loop): only arrays and plain tuples cross into
@@ -157,9 +168,11 @@ class SimPlant(Plant):
         g = self.gauge
         g.reserve(1)
         d = self.data
-        q, dq, defl, x_b, dx_b, q_true = _read_arrays(d.qpos, d.qvel, self._quantum, self._g4,
-                                                      g.state, g.noise)  # fmt: skip
-        return Reading(d.time, q, dq, defl, TrueState(x_b, dx_b, q_true, dq))
+        q, dq, defl, x_b, dx_b, q_true, dq_true = _read_arrays(
+            d.qpos, d.qvel, self._quantum, self._g4, g.state, g.noise, self.enc_state,
+            self.config.control_dt,
+        )  # fmt: skip
+        return Reading(d.time, q, dq, defl, TrueState(x_b, dx_b, q_true, dq_true))
 
     def write(self, dq_cmd: Sequence[float]) -> None:
         if not self._active:
@@ -226,35 +239,39 @@ class SimKernel(NamedTuple):
     quantum: float  # encoder count, rad
     gauge: GaugeParams
     gauge_state: np.ndarray
+    enc_state: np.ndarray  # the joint-speed estimate's (sensors.encoder_velocity)
+    dt: float  # control period, s
 
 
 @jit
 def sim_read(k: SimKernel, noise: np.ndarray):
-    """The sensors at the start of a tick: (encoder angles, joint velocities, gauge
-    reading, then the truth for the log: x_b, ẋ_b, angles)."""
-    return _read(k.qpos, k.qvel, k.quantum, k.gauge, k.gauge_state, noise)
+    """The sensors at the start of a tick: (encoder angles, joint velocities from the
+    encoders, gauge reading, then the truth for the log: x_b, ẋ_b, angles, velocities)."""
+    return _read(k.qpos, k.qvel, k.quantum, k.gauge, k.gauge_state, noise, k.enc_state, k.dt)
 
 
 def _compiled_ready() -> None:
     """The per-tick read compiled or loaded in this process (a throwaway reading)."""
     if not _read_arrays.signatures:
         z = np.zeros(5)
-        _read_arrays(z, z, 1.0, (0.5, 1.0, -1.0, 1.0), np.zeros(2), np.zeros(1))
+        _read_arrays(z, z, 1.0, (0.5, 1.0, -1.0, 1.0), np.zeros(2), np.zeros(1),
+                     np.zeros(ENC_STATE), 0.001)  # fmt: skip
 
 
 @jit
-def _read_arrays(qpos, qvel, quantum, g, gauge_state, noise):
-    return _read(qpos, qvel, quantum, GaugeParams(g[0], g[1], g[2], g[3]), gauge_state, noise)
+def _read_arrays(qpos, qvel, quantum, g, gauge_state, noise, enc_state, dt):
+    g4 = GaugeParams(g[0], g[1], g[2], g[3])
+    return _read(qpos, qvel, quantum, g4, gauge_state, noise, enc_state, dt)
 
 
 @jit
-def _read(qp, qv, quantum, gauge, gauge_state, noise):
+def _read(qp, qv, quantum, gauge, gauge_state, noise, enc_state, dt):
     q_true = (qp[1], qp[2], qp[3], qp[4])
     q = (encode(qp[1], quantum), encode(qp[2], quantum),
          encode(qp[3], quantum), encode(qp[4], quantum))  # fmt: skip
-    dq = (qv[1], qv[2], qv[3], qv[4])
+    dq = encoder_velocity(enc_state, q, dt, VELOCITY_ALPHA)  # as the hardware plant does
     defl = gauge_read(gauge, gauge_state, noise, qp[0])
-    return q, dq, defl, qp[0], qv[0], q_true
+    return q, dq, defl, qp[0], qv[0], q_true, (qv[1], qv[2], qv[3], qv[4])
 
 
 @jit

@@ -228,6 +228,8 @@ def test_a_second_page_watches_while_the_first_drives(client):
         ),
         ({"io": "box:5005"}, "--io is for --plant hardware"),
         ({"staleness_ms": 5}, "staleness_ms"),
+        ({"keep_gb": 0}, "keep_gb"),
+        ({"keep_gb": -2}, "keep_gb"),
         ({"bogus": 1}, "bogus"),
     ],
 )

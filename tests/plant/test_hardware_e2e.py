@@ -137,6 +137,11 @@ def test_the_console_on_the_hardware_backend_moves_the_arm_like_the_sim(rig, tmp
     )
     assert travel > 0.3  # the arm really moved
     assert status["plant_fault"] == 0
+    # no truth on hardware: the log's base state is the observer's estimate (finite),
+    # never the raw gauge and NaN (docs/columns.md)
+    np.testing.assert_array_equal(recorded["x_b"].to_numpy(), recorded["xb_est"].to_numpy())
+    np.testing.assert_array_equal(recorded["dx_b"].to_numpy(), recorded["dxb_est"].to_numpy())
+    assert np.isfinite(recorded["dx_b"].to_numpy()).all()
     assert max(worst["q_l1"], worst["q_l2"]) < 1e-4  # the held arm: within a count
     # The hardware run lags the sim by the link's latency (the status one way, the
     # command the other: a few ticks); shifted by that, they agree closely: on a calm

@@ -75,3 +75,35 @@ def test_sim_reports_measured_values_to_controllers_and_truth_to_the_log():
 
 def test_sensor_parameters_come_from_the_model_file():
     assert SensorParams.from_model(load_model()) == SensorParams()
+
+
+def test_joint_speeds_come_from_the_encoders_on_the_sim_as_on_the_hardware():
+    """SPEC §2.4: the controllers see measured signals; both plants derive the joint
+    speeds from encoder counts with the same function (plant/sensors.py)."""
+    import numpy as np
+
+    from server.plant.sensors import ENC_STATE, VELOCITY_ALPHA, encode, encoder_velocity
+    from server.plant.sim import SimConfig, SimPlant
+
+    quantum = 2 * np.pi / 200_000
+    state = np.zeros(ENC_STATE)
+    for k in range(200):  # 0.8 rad/s on joint u2, read at 1 kHz
+        q = (0.0, encode(0.8 * k * 1e-3, quantum), 0.0, 0.0)
+        dq = encoder_velocity(state, q, 1e-3, VELOCITY_ALPHA)
+    assert abs(dq[1] - 0.8) < quantum / 1e-3 and dq[0] == 0.0
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    readings = []
+    for _ in range(400):
+        readings.append(plant.read())
+        plant.write((0.0, 1.0, 0.0, 0.0))
+    r = readings[-1]
+    assert r.dq != r.truth.dq  # measured, not the truth
+    assert abs(r.dq[1] - r.truth.dq[1]) < 0.05  # within about a count a tick of it
+    seen = np.array([x.dq[1] for x in readings[1:]])
+    steps = np.diff([x.q[1] for x in readings])  # what the encoders saw, count by count
+    est = np.zeros(ENC_STATE)
+    replay = [encoder_velocity(est, x.q, 1e-3, VELOCITY_ALPHA)[1] for x in readings][1:]
+    np.testing.assert_array_equal(seen, replay)  # exactly the shared function's output
+    assert np.abs(steps / quantum - np.round(steps / quantum)).max() < 1e-6
