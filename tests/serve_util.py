@@ -71,6 +71,14 @@ class ServerProcess:
         with urllib.request.urlopen(req, timeout=timeout) as r:
             return json.load(r)
 
+    def send(self, method: str, path: str, body: dict | None = None, timeout: float = 20.0):
+        """A JSON request (PUT, PATCH, POST with a body...); the JSON answer."""
+        data = json.dumps(body).encode() if body is not None else None
+        headers = {**self._headers(), "content-type": "application/json"}
+        req = urllib.request.Request(self.url + path, data=data, method=method, headers=headers)
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return json.load(r)
+
     def wait_healthy(self, timeout: float = 60.0, require_ok: bool = True) -> dict:
         """Until /api/health says ok (or, with require_ok=False, the loop runs)."""
         t_end = time.monotonic() + timeout

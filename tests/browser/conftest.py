@@ -97,9 +97,19 @@ def open_page(browser, server: ServerProcess) -> Console:
     return Console(page, server).open()
 
 
+def reset_home(server: ServerProcess, timeout: float = 20.0) -> None:
+    """A reset, and its travel home through the loop, finished."""
+    server.post("/api/reset")
+    time.sleep(0.05)
+    t_end = time.monotonic() + timeout
+    while server.get("/api/state")["homing"]:
+        assert time.monotonic() < t_end, "the arms did not reach home"
+        time.sleep(0.05)
+
+
 @pytest.fixture
 def console(browser, server):
-    server.post("/api/reset")
+    reset_home(server)
     server.get("/api/health")
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()

@@ -100,13 +100,21 @@ def test_estop_button_and_escape_stop_the_arm_until_reset(console):
     assert stopped(c.state()) and c.state()["estop"] == 1
     c.page.wait_for_selector(".alert.bad:has-text('EMERGENCY STOP')")
     c.shot("estop")
+    c.page.click("#reset")  # lifting an e-stop asks once more
+    assert "Click again" in c.page.locator("#reset").inner_text()
+    time.sleep(0.2)
+    assert c.state()["estop"] == 1  # one click lifts nothing
     c.page.click("#reset")
     c.wait_state(lambda s: s["estop"] == 0, timeout=1.0)
+    c.page.wait_for_selector(".alert.info:has-text('homing')")
+    c.wait_state(lambda s: s["homing"] == 0, timeout=15.0)  # home, through the loop
     assert stopped(c.state())  # the held stick does not move it after the reset
     _drive(c)
     c.page.keyboard.press("Escape")
     c.wait_state(lambda s: s["estop"] == 1 and stopped(s), timeout=1.0)
     c.page.click("#reset")
+    c.page.click("#reset")
+    c.wait_state(lambda s: s["estop"] == 0 and s["homing"] == 0, timeout=15.0)
 
 
 @pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")

@@ -11,7 +11,7 @@ import urllib.error
 
 import pytest
 
-from tests.browser.conftest import Console, moving, open_page, stopped
+from tests.browser.conftest import Console, moving, open_page, reset_home, stopped
 from tests.conftest import report
 from tests.serve_util import ServerProcess
 
@@ -65,7 +65,7 @@ def _page_fault_dropped_socket(c: Console) -> str:
     ids=["pad-unplugged", "socket-silent", "socket-dropped"],
 )
 def test_a_page_side_fault_stops_the_arm_and_is_shown(browser, server, inject, where):
-    server.post("/api/reset")
+    reset_home(server)
     c = open_page(browser, server)
     try:
         _drive(c)
@@ -88,7 +88,7 @@ def test_a_page_side_fault_stops_the_arm_and_is_shown(browser, server, inject, w
 
 @pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_a_killed_control_process_stops_the_arm_is_shown_and_restarts_safely(browser, server):
-    server.post("/api/reset")
+    reset_home(server)
     c = open_page(browser, server)
     try:
         _drive(c)

@@ -38,6 +38,7 @@ def test_the_console_shows_the_hardware_link_and_a_dead_box(browser, hw_server):
         finally:
             os.killpg(emu.proc.pid, signal.SIGCONT)
         assert "press Reset" in alert.inner_text()
+        page.click("#reset")  # a fault holds like an e-stop: lifting it asks once more
         page.click("#reset")
         alert.wait_for(state="detached", timeout=5_000)
         assert c.errors() == [], c.errors()

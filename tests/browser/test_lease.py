@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.browser.conftest import moving, open_page, stopped
+from tests.browser.conftest import moving, open_page, reset_home, stopped
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN = 4
@@ -15,7 +15,7 @@ DEADMAN = 4
 
 @pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_a_watcher_takes_control_explicitly_and_the_driver_is_told(browser, server):
-    server.post("/api/reset")
+    reset_home(server)
     a = open_page(browser, server)
     a.pad((0, 0, 0, 0), [])
     time.sleep(0.2)
