@@ -240,7 +240,7 @@ def test_bad_configuration_fails_at_start_naming_the_field(kw, pattern):
 
 def test_token_from_the_environment_allows_another_host(monkeypatch):
     monkeypatch.setenv("TREP_TOKEN", "s3cret-operator-token")
-    s = Settings(host="0.0.0.0")
+    s = Settings(host="0.0.0.0", insecure_http=True)  # (TLS: tests/console/test_tls.py)
     assert s.token is not None and "s3cret-operator-token" not in repr(s)
 
 

@@ -203,12 +203,23 @@ def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
         s = srv.get("/api/state")
         assert s["status"]["plant_fault"] == 1 and s["dq_cmd_u2"] == 0.0  # ...still stopped
         assert s["status"]["io_silent_ms"] < 150
-        srv.post("/api/reset")  # the operator's deliberate reset
-        seq = drive(ws.send, seq, 0.2)  # deadman let go once after a reset
+        away = s["q_u2"]
+        srv.post("/api/reset")  # the operator's deliberate reset: the arm travels home
+        t_end = time.monotonic() + 15.0
+        peak = 0.0
+        seq = drive(ws.send, seq, 0.1)
+        while (s := srv.get("/api/state"))["homing"]:  # through the loop, as on the sim
+            peak = max(peak, abs(s["dq_u2"]), abs(s["dq_u1"]))
+            seq = drive(ws.send, seq, 0.05)  # deadman let go meanwhile
+            assert time.monotonic() < t_end, "the hardware arm did not reach home"
+        assert s["status"]["plant_fault"] == 0 and s["estop"] == 0
+        assert abs(s["q_u2"]) < 2e-3 < abs(away)  # home (u2 = 0), from where it was
+        assert 0.2 < peak <= 0.6  # at the homing speed (0.5 rad/s), not a jump
         seq = drive(ws.send, seq, 0.4, PUSH, deadman=True)
         s = srv.get("/api/state")
-        assert s["status"]["plant_fault"] == 0 and abs(s["dq_cmd_u2"]) > 0.1
-    report("hardware-dead-box", {"seconds_to_zero_command": took})
+        assert abs(s["dq_cmd_u2"]) > 0.1 and s["homing"] == 0  # the operator drives again
+    report("hardware-dead-box", {"seconds_to_zero_command": took,
+                                 "homing_peak_joint_speed_rad_s": peak})  # fmt: skip
     rec_id = srv.get("/api/health")["recording"]["recording"]
     events = (srv.recordings / rec_id / "events.jsonl").read_text().splitlines()
     faults = [json.loads(e) for e in events if '"fault"' in e]

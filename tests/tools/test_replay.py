@@ -155,6 +155,7 @@ def test_bad_input_file_names_the_problem_and_writes_nothing(case, tmp_path, cap
             "needs a moving upper arm",
         ),
         (["--preset", "vs-lower", "--set", 'vs.law="fast"'], r"vs.law"),
+        ([], r"operator input alone: name the modes to replay it with, --preset NAME"),
     ],
 )
 def test_bad_options_name_the_key_and_write_nothing(args, message, good_input, tmp_path, capsys):
@@ -192,3 +193,26 @@ def test_not_a_csv_is_refused(tmp_path, capsys):
     inp.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00binary")
     assert main(["replay", str(inp), "--preset", "sc", "--out", str(tmp_path / "o.csv")]) == 2
     assert "x.csv" in capsys.readouterr().err
+
+
+def test_a_recording_being_written_is_not_replayed(tmp_path, capsys):
+    from server.recording.store import RecordingStore
+
+    store = RecordingStore(tmp_path / "rec")
+    store.ensure()
+    meta = store.create("sc", 0.001)  # active: the live session's
+    out = tmp_path / "o.csv"
+    assert main(["replay", str(store.root / meta.id), "--out", str(out), "-q"]) == 2
+    assert "is being written" in capsys.readouterr().err and not out.exists()
+
+
+def test_serve_refuses_a_retention_limit_of_zero_or_less(capsys):
+    for gb in ("0", "-1"):
+        assert main(["serve", "--keep-gb", gb]) == 2
+        assert "keep_gb" in capsys.readouterr().err
+
+
+def test_an_unknown_events_choice_is_refused_by_the_parser(good_input, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["replay", str(good_input), "--events", "some", "--out", str(tmp_path / "o.csv")])
+    assert exc.value.code == 2 and "invalid choice: 'some'" in capsys.readouterr().err
