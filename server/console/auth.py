@@ -256,7 +256,11 @@ SECURITY_HEADERS = [
 def _with_security_headers(send: Send) -> Send:
     async def wrapped(message: Message) -> None:
         if message["type"] == "http.response.start":
-            message = {**message, "headers": [*message.get("headers", []), *SECURITY_HEADERS]}
+            own = {k for k, _ in message.get("headers", [])}
+            # (a response that sets its own framing policy keeps it: the 3D view's)
+            extra = [h for h in SECURITY_HEADERS if h[0] not in own and not (
+                h[0] == b"x-frame-options" and b"content-security-policy" in own)]  # fmt: skip
+            message = {**message, "headers": [*message.get("headers", []), *extra]}
         await send(message)
 
     return wrapped

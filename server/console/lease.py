@@ -2,7 +2,9 @@
 
 A free lease goes to the first page that sends live input (a pad or keys).  Taking
 it from a holder is an explicit request, and the holder is told.  A holder whose
-input stops for the staleness timeout loses it.  A new holder moves nothing until
+input stops for a second loses it (its arm stopped at the staleness limit already,
+so a hiccup of its frames does not hand control to a watcher's idle pad).  A new
+holder moves nothing until
 it has been seen once with the deadman let go, so a held stick never lurches the
 arm at a hand-over.
 """
@@ -87,6 +89,7 @@ class Lease:
             "holder": self.holder,
             "since": self.since if self.holder else None,
             "previous": self.previous,
+            "armed": self.armed and self.holder is not None,
         }
 
     def _grant(self, client: int, now: float) -> None:

@@ -3,9 +3,10 @@
 The page's side (web/js/main.js) follows `docs/protocol.md`, which is written from
 these classes; keep the three in step.  The browser tests exercise every type.
 
-Page → server: `input` (the pad, every animation frame), `estop`, `reset`, `take`.
+Page → server: `input` (the pad, every animation frame), `estop`, `reset`, `take`,
+`name` (the operator's name for this page), `ping` (answered by `pong`).
 Server → page: `hello` (once, on connect), `telemetry` (telemetry_hz, latest value
-wins), `lease` (your control was taken), `error` (a message was refused).
+wins), `lease` (your control was taken), `pong`, `error` (a message was refused).
 Floats that are not finite (a hardware plant has no true `dx_b`) go out as null.
 """
 
@@ -44,8 +45,28 @@ class CommandMsg(BaseModel):
     type: Literal["estop", "reset", "take"]  # take: take control from the holder
 
 
+class NameMsg(BaseModel):
+    """The operator's name for this page, typed once (kept by the browser): shown on
+    the lease to every page instead of a number."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["name"]
+    name: Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[^\x00-\x1f\x7f<>]+$")]
+
+
+class PingMsg(BaseModel):
+    """For the page's latency figure (any page, driving or watching): answered at once
+    with a `pong` carrying the same `t`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["ping"]
+    t: Annotated[float, Field(allow_inf_nan=False)]  # the page's performance.now(), ms
+
+
 class ClientMsg(BaseModel):
-    msg: Annotated[InputMsg | CommandMsg, Field(discriminator="type")]
+    msg: Annotated[InputMsg | CommandMsg | NameMsg | PingMsg, Field(discriminator="type")]
 
 
 # -- server → page -------------------------------------------------------------------
@@ -66,12 +87,16 @@ class HelloMsg(_Out):
     modes: dict[str, Any]  # as GET /api/modes
     staleness_ms: float
     insecure: bool = False  # served off loopback over plain HTTP (--insecure-http)
+    det_max: float = 0.0625  # l1·l2, m²: |det J| at its largest (the haptics' scale)
 
 
 class LeaseStatus(_Out):
     holder: int | None  # the page that drives, if any
     since: float | None  # UNIX time the holder took it
     previous: int | None
+    armed: bool = False  # the holder was seen with the deadman let go since it took over
+    holder_name: str | None = None  # the operator's name on that page, if given
+    names: dict[int, str] = {}  # every named page: id → name
 
 
 class LeaseMsg(_Out):
@@ -81,6 +106,7 @@ class LeaseMsg(_Out):
     event: Literal["taken"] = "taken"
     by: int
     at: float | None
+    by_name: str | None = None
 
 
 class RecordingStatus(_Out):
@@ -121,6 +147,12 @@ class TelemetryMsg(_Out):
     replay: ReplayStatus | None
     t_server: float | None = None  # UNIX time
     you: int = 0  # set per page
+    events_seq: int = 0  # the newest event's number (GET /api/events?after=N for them)
+
+
+class PongMsg(_Out):
+    type: Literal["pong"] = "pong"
+    t: float  # as the ping had it
 
 
 class ErrorMsg(_Out):

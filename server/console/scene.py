@@ -1,9 +1,12 @@
 """The viser 3D view (SPEC §6): view-only, on its own loopback port, drawn from the
 latest telemetry at ~30 Hz by its own thread (never from inside the loop).
 
-Shows the beam with its tip displaced by the (magnified) deflection, both arms
-coloured by their closeness to a singularity, commanded (blue) and actual
-(orange) tip-velocity arrows, and a short tip trail.
+The operator's view, not a scene editor: seen from above (the arms are planar) with
+the robot filling it, one colour per arm (upper blue, lower green) tinted red as
+that arm nears a singularity, the beam bent by the (magnified) deflection over a
+ghost of the undeflected one, a live x_b readout in millimetres, commanded (dark
+blue) and actual (orange) tip-velocity arrows, and a short tip trail.  viser's own
+panel and keys are taken out by the page that embeds it (routers/view.py).
 """
 
 from __future__ import annotations
@@ -26,7 +29,12 @@ log = logging.getLogger(__name__)
 P = ArmParams()
 LAYER = {"u": 0.05, "l": -0.05}
 ARROW_S = 1.0  # arrow length per m/s (full stick 0.1 m/s → 10 cm)
-FAR, NEAR = np.array([60, 170, 90]), np.array([230, 60, 40])  # colour far from / at a singularity
+# one colour per arm far from a singularity, each tinted toward red at one
+ARM_COLOUR = {"u": np.array([37, 99, 235]), "l": np.array([22, 163, 74])}
+NEAR = np.array([220, 38, 38])
+BEAM_L = 0.4  # m, drawn toward -y; its tip is the base point
+# Top-down: the arms reach 0.5 m from the base, the beam 0.4 m behind it.
+CAMERA = {"position": (0.0, 0.05, 1.25), "look_at": (0.0, 0.05, 0.0), "up": (0.0, 1.0, 0.0)}
 
 
 class Scene:
@@ -48,29 +56,33 @@ class Scene:
         self.frames = 0
         sc = self.server.scene
         sc.set_up_direction("+z")
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = CAMERA["position"], CAMERA["look_at"], CAMERA["up"]
+        cam.fov = math.radians(50.0)
         sc.add_grid(
             "/grid",
-            width=0.8,
-            height=0.8,
+            width=1.2,
+            height=1.0,
             cell_size=0.05,
             section_size=0.1,
-            position=(0.0, 0.0, -0.12),
+            position=(0.0, 0.05, -0.12),
         )
-        # The beam, drawn only: 0.4 m long toward -y, its tip at the base point.
+        # The undeflected beam, a ghost; the deflected one is drawn over it each frame.
         sc.add_box(
-            "/beam",
-            color=(190, 180, 90),
-            dimensions=(0.002, 0.4, 0.09),
-            position=(0.0, -0.2, -0.05),
-            opacity=0.6,
+            "/beam_ghost",
+            color=(150, 150, 150),
+            dimensions=(0.004, BEAM_L, 0.02),
+            position=(0.0, -BEAM_L / 2, -0.06),
+            opacity=0.35,
         )
-        self.base = sc.add_box("/base", color=(100, 100, 115), dimensions=(0.04, 0.04, 0.13))
-        self.label = sc.add_label("/magnification", "", position=(0.12, -0.05, 0.1))
+        self.beam = sc.add_box("/beam", color=(161, 98, 7), dimensions=(1.0, 0.006, 0.02))
+        self.base = sc.add_box("/base", color=(71, 85, 105), dimensions=(0.04, 0.04, 0.13))
+        self.label = sc.add_label("/deflection", "", position=(0.1, -0.12, 0.1))
         # Fixed meshes moved by pose and scale each frame: cheap for the browser, where
         # re-creating geometry 30 times a second is not.
         self.links = {
             (a, k): sc.add_box(
-                f"/arm_{a}/link{k}", color=tuple(FAR), dimensions=(1.0, 0.016, 0.016)
+                f"/arm_{a}/link{k}", color=tuple(ARM_COLOUR[a]), dimensions=(1.0, 0.018, 0.018)
             )
             for a in LAYER
             for k in (1, 2)
@@ -82,9 +94,10 @@ class Scene:
         }
 
         @self.server.on_client_connect
-        def _camera(client: viser.ClientHandle) -> None:
-            client.camera.position = (0.16, -0.24, 0.34)
-            client.camera.look_at = (0.0, 0.07, 0.0)
+        def _camera(client: viser.ClientHandle) -> None:  # from above, on every load
+            client.camera.position = CAMERA["position"]
+            client.camera.look_at = CAMERA["look_at"]
+            client.camera.up_direction = CAMERA["up"]
 
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="trep-scene", daemon=True)
@@ -113,7 +126,9 @@ class Scene:
         trail_frame = self.frames % 6 == 0  # the trail is redrawn at 5 Hz
         with self.server.atomic():
             self.base.position = (xb, 0.0, 0.0)
-            self.label.text = f"deflection ×{self.magnification:g}"
+            _place(self.beam, np.array([0.0, -BEAM_L, -0.06]), np.array([xb, 0.0, -0.06]))
+            x_mm = (s.get("x_b") or 0.0) * 1e3
+            self.label.text = f"x_b {x_mm:+.3f} mm (drawn ×{self.magnification:g})"
             for arm, z in LAYER.items():
                 q1, q2 = s[f"q_{arm}1"], s[f"q_{arm}2"]
                 kin = arm_kin(P.geometry, q1, q2)
@@ -121,7 +136,8 @@ class Scene:
                 elbow_ = base + np.array([*elbow(P, q1), 0.0])
                 tip = base + np.array([kin.x, kin.y, 0.0])
                 near = 1.0 - min(abs(s[f"det_j_{arm}"]) / (P.l1 * P.l2), 1.0) ** 0.5
-                colour = tuple(int(c) for c in FAR + near * (NEAR - FAR))
+                far = ARM_COLOUR[arm]
+                colour = tuple(int(c) for c in far + near * (NEAR - far))
                 for k, (a, b) in ((1, (base, elbow_)), (2, (elbow_, tip))):
                     _place(self.links[(arm, k)], a, b)
                     self.links[(arm, k)].color = colour

@@ -23,14 +23,17 @@ from server.console.messages import (
     InputMsg,
     LeaseMsg,
     LeaseStatus,
+    NameMsg,
     TelemetryMsg,
 )
+from server.console.notices import Level, Notices, StateWatch
 from server.console.player import Player
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
 from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
 from server.control.loop import LoopParams
+from server.control.model import ArmParams
 from server.control.modes import PRESETS, preset
 from server.errors import ConfigError
 from server.inputfile import SessionEvent
@@ -44,6 +47,8 @@ from server.signals import N_AXES, N_BUTTONS, STATE_COLUMNS
 
 log = logging.getLogger(__name__)
 
+LEASE_IDLE_S = 1.0  # a driving page silent this long loses the lease
+
 
 @dataclass(eq=False)
 class Client:
@@ -53,6 +58,7 @@ class Client:
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     errors: int = 0
     estop_held: bool = False  # the pad's e-stop button, as last seen (a press is an edge)
+    name: str | None = None  # the operator's, as the page told it
     window_start: float = 0.0
     window_count: int = 0
 
@@ -86,6 +92,8 @@ class Console:
         self.scene = None
         self.player: Player | None = None
         self._plant_fault = 0
+        self.notices = Notices()
+        self.watch = StateWatch(self.event)
         self.modes_sent = 0
         self._before = (self.config, self.preset)
         # Every control session is recorded: opened as the loop starts, closed as it stops.
@@ -109,19 +117,32 @@ class Console:
 
     # -- safety requests (recorded as events) -----------------------------------------
 
+    def event(self, kind: str, text: str, level: Level = "info", **data: Any) -> None:
+        """One event: into the recording (with its sentence) and the event log."""
+        self.recorder.event(kind, text=text, **data)
+        self.notices.add(kind, text, level)
+
+    def _who(self, source: str) -> str:
+        """'page 3' as the operator's name where the page gave one."""
+        if source.startswith(("page ", "pad of page ")):
+            c = self.clients.get(int(source.rsplit(" ", 1)[1]))
+            if c is not None and c.name:
+                return source.rsplit(" ", 1)[0].replace("page", "").strip() + f" {c.name}"
+        return source
+
     def estop(self, source: str) -> None:
         """From any source, in every state (SPEC §10); a replay playing ends too."""
         self.control.estop()
-        self.recorder.event("estop", source=source)
+        self.event("estop", f"E-STOP from {self._who(source)}", "bad", source=source)
         if self.player is not None and self.player.active:
             self.player.halt()
-            self.recorder.event("replay", recording=self.player.recording, action="stop",
-                                reason="e-stop")  # fmt: skip
+            self.event("replay", "the replay ended: e-stop", recording=self.player.recording,
+                       action="stop", reason="e-stop")  # fmt: skip
 
     def reset(self, source: str) -> None:
         self.control.reset()
         self.lease.disarm()
-        self.recorder.event("reset", source=source)
+        self.event("reset", f"reset by {self._who(source)}: the arms travel home", source=source)
 
     def record_input(self, c: Client, seq: int, t: float, axes, buttons, source: str) -> None:
         self.recorder.event(
@@ -143,7 +164,8 @@ class Console:
         self.player = Player(self.control, track, rec_id, preset_name,
                              self._replayed_event if events else None,
                              self.control.params.sim.control_dt)  # fmt: skip
-        self.recorder.event("replay", recording=rec_id, preset=preset_name, action="start")
+        self.event("replay", f"replay of {rec_id} through {preset_name}", recording=rec_id,
+                   preset=preset_name, action="start")  # fmt: skip
         self.player.start()
         return self.player.status()
 
@@ -151,10 +173,10 @@ class Console:
         """A recording's own e-stop, reset or mode set, replayed at its time (SPEC §7)."""
         if ev.estop:
             self.control.estop()
-            self.recorder.event("estop", source="replay")
+            self.event("estop", "E-STOP (replayed from the recording)", "bad", source="replay")
         if ev.reset:
             self.control.reset()
-            self.recorder.event("reset", source="replay")
+            self.event("reset", "reset (replayed from the recording)", source="replay")
         if ev.config is not None:
             try:
                 cfg = ControlConfig.model_validate(ev.config)
@@ -163,13 +185,14 @@ class Console:
                 return
             self.config, self.preset = cfg, None
             self.modes_sent = self.control.set_config(cfg)
-            self.recorder.event("modes", preset=None, config=ev.config, version=self.modes_sent,
-                                source="replay")  # fmt: skip
+            self.event("modes", "modes changed (replayed from the recording)", preset=None,
+                       config=ev.config, version=self.modes_sent, source="replay")  # fmt: skip
 
     async def stop_replay(self) -> None:
         if self.player is not None and self.player.active:
             await self.player.stop()
-            self.recorder.event("replay", recording=self.player.recording, action="stop")
+            self.event("replay", "the replay was stopped", recording=self.player.recording,
+                       action="stop")  # fmt: skip
 
     def replay_status(self) -> dict[str, Any] | None:
         return self.player.status() if self.player is not None else None
@@ -197,8 +220,9 @@ class Console:
         self.config = cfg
         self.preset = None if overrides else (preset_name or self.preset)
         self.modes_sent = self.control.set_config(cfg)
-        self.recorder.event("modes", preset=self.preset, config=cfg.model_dump(mode="json"),
-                            version=self.modes_sent)  # fmt: skip
+        what = f"preset {self.preset}" if self.preset else "custom modes"
+        self.event("modes", f"modes: {what}", preset=self.preset,
+                   config=cfg.model_dump(mode="json"), version=self.modes_sent)  # fmt: skip
         return self.modes()
 
     async def change_modes(self, preset_name: str | None, overrides: dict[str, Any],
@@ -215,7 +239,8 @@ class Console:
                 if applied:
                     return out
                 self.config, self.preset = self._before
-                self.recorder.event("modes_refused", version=version, reason=why)
+                self.event("modes_refused", f"the control loop refused the modes: {why}", "bad",
+                           version=version, reason=why)  # fmt: skip
                 raise ConfigError(f"the control loop refused these modes: {why}")
             await asyncio.sleep(0.005)
         return out
@@ -264,8 +289,11 @@ class Console:
         elif verdict == "neutral":  # a new holder with the deadman held: not yet
             self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
 
-    async def page_command(self, c: Client, msg: CommandMsg) -> None:
-        if msg.type == "estop":  # any page may stop the arms
+    async def page_command(self, c: Client, msg: CommandMsg | NameMsg) -> None:
+        if isinstance(msg, NameMsg):
+            c.name = msg.name.strip() or None
+            self.recorder.event("name", client=c.id, name=c.name)
+        elif msg.type == "estop":  # any page may stop the arms
             self.estop(f"page {c.id}")
         elif msg.type == "take":
             await self.take_control(c)
@@ -278,19 +306,30 @@ class Console:
             await self.stop_replay()
         old = self.lease.take(c.id)
         self.control.release_input()
-        self.recorder.event("lease", holder=c.id, taken_from=old)
+        who = c.name or f"page {c.id}"
+        frm = ""
+        if old is not None:
+            oc = self.clients.get(old)
+            frm = f" from {oc.name if oc is not None and oc.name else f'page {old}'}"
+        self.event("lease", f"{who} took control{frm}", holder=c.id, taken_from=old)
         if old is not None and old in self.clients:
-            msg = LeaseMsg(by=c.id, at=self.lease.since)
+            msg = LeaseMsg(by=c.id, at=self.lease.since, by_name=c.name)
             with contextlib.suppress(Exception):
                 await self.clients[old].ws.send_text(msg.model_dump_json())
         log.info("page %d took control%s", c.id, f" from page {old}" if old else "")
 
     def _expire_lease(self) -> None:
-        old = self.lease.expire(self.settings.staleness_ms / 1e3)
+        """A holder silent for LEASE_IDLE_S loses the lease.  (Its arm stopped long before,
+        at the staleness limit: this only keeps a watcher's idle pad from taking
+        control during a hiccup of the driver's frames.)"""
+        idle_s = max(self.settings.staleness_ms / 1e3, LEASE_IDLE_S)
+        old = self.lease.expire(idle_s)
         if old is not None:
-            self.recorder.event("lease", holder=None, expired=old)
-            log.info("page %d sent no input for %.0f ms: lease freed", old,
-                     self.settings.staleness_ms)  # fmt: skip
+            oc = self.clients.get(old)
+            who = oc.name if oc is not None and oc.name else f"page {old}"
+            self.event("lease", f"{who} sent no input for {idle_s:.1f} s: the lease is free",
+                       "warn", holder=None, expired=old)  # fmt: skip
+            log.info("page %d sent no input for %.1f s: lease freed", old, idle_s)
 
     def telemetry(self, snap: dict[str, Any] | None = None) -> TelemetryMsg | None:
         """The telemetry message of a loop snapshot (the latest one if none is given)."""
@@ -303,11 +342,18 @@ class Console:
             state=snap["state"],
             status=snap["status"],
             driver=self.driver,
-            lease=LeaseStatus(**self.lease.status()),
+            lease=self._lease_status(),
+            events_seq=self.notices.last,
             clients=len(self.clients),
             t_server=time.time(),
             **self._sessions(),
         )
+
+    def _lease_status(self) -> LeaseStatus:
+        names = {i: c.name for i, c in self.clients.items() if c.name}
+        holder = self.lease.holder
+        return LeaseStatus(**self.lease.status(), holder_name=names.get(holder) if holder else None,
+                           names=names)  # fmt: skip
 
     def hello(self, c: Client) -> HelloMsg:
         s = self.settings
@@ -315,13 +361,14 @@ class Console:
             you=c.id,
             columns=list(STATE_COLUMNS),
             viser_port=s.viser_port,
-            # relayed through this port when the page may be remote or is on HTTPS
-            viser_path="/viser/" if s.token or s.tls else None,
+            # always through this port: the operator's view (its panel and keys off)
+            viser_path="/viser/",
             auth=s.token is not None,
             plant=s.plant,
             modes=self.modes(),
             staleness_ms=s.staleness_ms,
             insecure=s.insecure,
+            det_max=float(ArmParams().l1 * ArmParams().l2),
         )
 
     async def broadcast(self) -> None:
@@ -345,14 +392,18 @@ class Console:
         return {"recording": self.recorder.status(), "replay": self.replay_status()}
 
     def _watch_faults(self, snap: dict[str, Any] | None) -> None:
-        """Plant faults (raised and cleared) go into the recording as events."""
+        """Plant faults (raised and cleared), and the edges of the loop's state the
+        event log tells (re-takes, stalls, limits, input stalls), as events."""
         if snap is None:
             return
+        self.watch.see(snap["state"], snap["status"], self.lease.holder is not None,
+                       self.config.limits)  # fmt: skip
         code = int(snap["status"].get("plant_fault") or 0)
         if code != self._plant_fault:
             self._plant_fault = code
             name = FAULT_NAMES.get(code, "cleared")
-            self.recorder.event("fault", what="plant", code=code, name=name)
+            self.event("fault", f"plant fault: {name}" if code else "plant fault cleared",
+                       "bad" if code else "info", what="plant", code=code, name=name)  # fmt: skip
             log.warning("plant fault: %s", name)
 
     def _publish(self, snap: dict[str, Any] | None) -> None:

@@ -6,6 +6,17 @@
     timestamp: 0, axes: [0, 0, 0, 0],
     buttons: Array.from({ length: 17 }, () => ({ pressed: false, touched: false, value: 0 })),
   };
+  // A dual-rumble actuator that records every effect (window.__rumbles).
+  window.__rumbles = [];
+  pad.vibrationActuator = {
+    type: "dual-rumble",
+    effects: ["dual-rumble"],
+    playEffect: (type, params) => {
+      window.__rumbles.push({ type, ...params, t: performance.now() });
+      return Promise.resolve("complete");
+    },
+    reset: () => Promise.resolve("complete"),
+  };
   let plugged = true;
   navigator.getGamepads = () => (plugged ? [pad, null, null, null] : [null, null, null, null]);
   window.__setPad = (axes, pressed) => {

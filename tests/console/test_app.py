@@ -193,7 +193,7 @@ def test_oversized_and_repeatedly_bad_messages_close_the_socket(client):
     assert client.get("/api/health").json()["status"] == "ok"  # the server is fine
 
 
-@pytest.mark.wallclock("a lease expires after 100 ms without input: a CPU stall expires it")
+@pytest.mark.wallclock("a lease expires after 1 s without input: a CPU stall can expire it")
 def test_a_second_page_watches_while_the_first_drives(client):
     with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
         ha, hb = json.loads(a.receive_text()), json.loads(b.receive_text())

@@ -68,7 +68,7 @@ def _latest_telemetry(ws) -> dict:
     return msg
 
 
-@pytest.mark.wallclock("a lease expires after 100 ms without input: a CPU stall expires it")
+@pytest.mark.wallclock("a lease expires after 1 s without input: a CPU stall can expire it")
 def test_take_over_is_explicit_told_to_the_holder_and_watchers_never_move_the_arm(client):
     with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
         ha, hb = json.loads(a.receive_text()), json.loads(b.receive_text())
@@ -101,7 +101,13 @@ def test_take_over_is_explicit_told_to_the_holder_and_watchers_never_move_the_ar
             if msg["type"] == "lease":
                 told = msg
                 break
-        assert told == {"type": "lease", "event": "taken", "by": hb["you"], "at": told["at"]}
+        assert told == {
+            "type": "lease",
+            "event": "taken",
+            "by": hb["you"],
+            "at": told["at"],
+            "by_name": None,
+        }
         for _ in range(5):  # b lets go once, then drives
             b.send_text(pad_frame(seq))
             seq += 1
@@ -112,8 +118,12 @@ def test_take_over_is_explicit_told_to_the_holder_and_watchers_never_move_the_ar
             time.sleep(0.01)
         assert client.get("/api/state").json()["dq_cmd_u2"] < -0.05
         assert _latest_telemetry(a)["lease"]["holder"] == hb["you"]
-        # b goes silent (tab hidden, page frozen): the lease is freed after the staleness
+        # b goes silent (tab hidden, page frozen): its arm stops at the staleness limit,
+        # and the lease is freed a second later (LEASE_IDLE_S)
         time.sleep(0.3)
+        assert client.get("/api/state").json()["dq_cmd_u2"] == 0.0
+        assert _latest_telemetry(a)["lease"]["holder"] == hb["you"]
+        time.sleep(1.0)
         assert _latest_telemetry(a)["lease"]["holder"] is None
         a.send_text(pad_frame(seq))  # and a free lease goes to the next live input
         time.sleep(0.05)

@@ -1,23 +1,32 @@
 // The console page: websocket, telemetry, plots, alerts, modes, safety (SPEC §5, §6).
 import { buttonName, drawStick, installKeyboard, mapping, readInput, setMapping } from "./input.js";
-import { LivePlot } from "./plots.js";
+import { Haptics } from "./haptics.js";
+import { LivePlot, StateStrip, freeze, setFrozen } from "./plots.js";
 import { RecordingsPanel } from "./recordings.js";
 
 const $ = (id) => document.getElementById(id);
-const state = { ws: null, seq: 0, sent: new Map(), rtt: null, me: null, hello: null,
-                last: null, presets: {}, viserPort: null, driver: null };
+const state = { ws: null, seq: 0, sent: new Map(), rtt: [], ages: [], me: null, hello: null,
+                last: null, presets: {}, viserPort: null, driver: null, eventsSeen: 0,
+                overruns: [], modes: null };
 window.trep = state; // for the browser tests and for curious operators
 
-// ---- plots -----------------------------------------------------------------------
+const haptics = new Haptics($("haptics-on"));
+
+// ---- plots ---------------------------------------------------------------------
 const plots = {
-  defl: new LivePlot($("plot-defl"), [{ label: "x_b", color: "#111" }, { label: "gauge", color: "#9ca3af" }], { span: 0.2 }),
+  defl: new LivePlot($("plot-defl"), [{ label: "x_b [mm]", color: "#111827" }, { label: "gauge [mm]", color: "#6b7280" }], { span: 0.2 }),
   det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" }], { range: [-1.05, 1.05] }),
-  dq: new LivePlot($("plot-dq"), [{ label: "u1", color: "#2563eb" }, { label: "u2", color: "#f59e0b" },
+  dq: new LivePlot($("plot-dq"), [{ label: "u1", color: "#2563eb" }, { label: "u2", color: "#d97706" },
                                    { label: "l1", color: "#16a34a" }, { label: "l2", color: "#dc2626" }], { span: 0.5 }),
-  sigma: new LivePlot($("plot-sigma"), [{ label: "σ", color: "#111" }, { label: "latch", color: "#2563eb" },
-                                        { label: "mismatch", color: "#dc2626" }], { range: [-1.2, 1.2] }),
 };
-setInterval(() => Object.values(plots).forEach((p) => p.redraw()), 33);
+const strip = new StateStrip($("state-strip"));
+state.plots = plots; state.strip = strip; // (for the browser tests)
+setInterval(() => { Object.values(plots).forEach((p) => p.redraw()); strip.redraw(); }, 33);
+freeze.listeners.push((on) => {
+  $("plots-frozen").classList.toggle("hidden", !on);
+  document.querySelector(".plots").classList.toggle("frozen", on);
+});
+$("plots-live").addEventListener("click", () => setFrozen(false));
 
 // ---- websocket -------------------------------------------------------------------
 let backoff = 250;
@@ -25,7 +34,11 @@ function connect() {
   const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
   state.ws = ws;
   let opened = false;
-  ws.onopen = () => { opened = true; backoff = 250; setConn(true, "connected"); };
+  ws.onopen = () => {
+    opened = true; backoff = 250; setConn(true, "connected");
+    const name = localStorage.getItem("trep.name");
+    if (name) ws.send(JSON.stringify({ type: "name", name }));
+  };
   ws.onclose = () => {
     setConn(false, "disconnected: reconnecting…");
     if (!opened) { // refused: a console with a token sends a page without one to log in
@@ -37,10 +50,11 @@ function connect() {
   };
   ws.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
+    if (msg.type === "pong") { onPong(msg); return; }
     if (msg.type === "hello") onHello(msg);
     else if (msg.type === "telemetry") onTelemetry(msg);
     else if (msg.type === "lease" && msg.event === "taken") {
-      state.leaseNotice = { by: msg.by, at: new Date(msg.at * 1000), until: performance.now() + 15000 };
+      state.leaseNotice = { by: msg.by_name || `page ${msg.by}`, at: new Date(msg.at * 1000), until: performance.now() + 15000 };
     }
     else if (msg.type === "error") console.warn("server refused a message:", msg.message);
   };
@@ -51,6 +65,86 @@ function send(obj) {
   return false;
 }
 
+// ---- latency (every page, by ping), input age, overrun rate ------------------------
+const LAT_WARN_MS = 50, LAT_BAD_MS = 150;
+function pushWindow(arr, v, n) { arr.push(v); if (arr.length > n) arr.shift(); }
+function pct(arr, q) {
+  if (!arr.length) return NaN;
+  const a = [...arr].sort((x, y) => x - y);
+  return a[Math.min(a.length - 1, Math.floor(q * a.length))];
+}
+function onPong(msg) {
+  pushWindow(state.rtt, performance.now() - msg.t, 60);
+  showLatency();
+}
+function showLatency() {
+  const med = pct(state.rtt, 0.5), p95 = pct(state.rtt, 0.95);
+  const waiting = state.pingOut && performance.now() - state.pingOut > LAT_BAD_MS;
+  $("latency").textContent = state.rtt.length ? `${med.toFixed(0)} / p95 ${p95.toFixed(0)}` : "–";
+  const chip = $("latency-chip");
+  chip.classList.toggle("warn", p95 > LAT_WARN_MS && p95 <= LAT_BAD_MS);
+  chip.classList.toggle("bad", p95 > LAT_BAD_MS || !!waiting);
+}
+setInterval(() => {
+  const t = performance.now();
+  if (send({ type: "ping", t })) state.pingOut = t;
+  showLatency();
+}, 500);
+
+function overrunRate(st) { // per minute, over the last minute
+  const now = performance.now();
+  pushWindow(state.overruns, [now, st.overruns ?? 0], 3600);
+  while (state.overruns.length > 2 && now - state.overruns[0][0] > 60000) state.overruns.shift();
+  const [t0, o0] = state.overruns[0];
+  const dt = (now - t0) / 60000;
+  return dt > 0.02 ? ((st.overruns ?? 0) - o0) / dt : 0;
+}
+
+// ---- joints, tips, event log -----------------------------------------------------
+const JOINTS = ["u1", "u2", "l1", "l2"];
+function showJoints(s) {
+  const lim = state.modes ? state.modes.config.limits : null;
+  if (!lim) return;
+  const box = $("joint-bars");
+  if (!box.childElementCount) {
+    box.innerHTML = JOINTS.map((j) => `<div class="jbar"><span class="jname">${j}</span>
+      <span class="jtrack" role="meter" aria-label="joint ${j}" id="jt-${j}"><span class="jmark" id="jm-${j}"></span></span>
+      <span class="jval" id="jv-${j}">–</span></div>`).join("");
+  }
+  for (const j of JOINTS) {
+    const [lo, hi] = j.endsWith("1") ? [lim.q1_min_deg, lim.q1_max_deg] : [lim.q2_min_deg, lim.q2_max_deg];
+    const deg = (s[`q_${j}`] ?? 0) * 180 / Math.PI;
+    const f = Math.min(1, Math.max(0, (deg - lo) / (hi - lo)));
+    $(`jm-${j}`).style.left = `${(100 * f).toFixed(1)}%`;
+    $(`jt-${j}`).classList.toggle("near", f < 0.05 || f > 0.95);
+    $(`jt-${j}`).setAttribute("aria-valuenow", deg.toFixed(1));
+    $(`jt-${j}`).title = `${lo}° … ${hi}°`;
+    $(`jv-${j}`).textContent = `${deg.toFixed(1)}°`;
+  }
+  const mm = (v) => (v === null || v === undefined ? "–" : (v * 1e3).toFixed(0));
+  $("tips").textContent = `tips [mm]: upper (${mm(s.ee_u_x)}, ${mm(s.ee_u_y)}) · lower (${mm(s.ee_l_x)}, ${mm(s.ee_l_y)})`;
+}
+
+async function fetchEvents() {
+  state.eventsBusy = true;
+  try {
+    const items = await (await fetch(`/api/events?after=${state.eventsSeen}`)).json();
+    const log = $("event-log");
+    for (const e of items) {
+      const li = document.createElement("li");
+      li.className = `ev ${e.level}`;
+      li.dataset.kind = e.kind;
+      const t = new Date(e.t_wall * 1000).toLocaleTimeString();
+      li.innerHTML = `<time>${t}</time> `;
+      li.append(document.createTextNode(e.text));
+      log.prepend(li);
+      state.eventsSeen = Math.max(state.eventsSeen, e.seq);
+    }
+    while (log.childElementCount > 200) log.lastElementChild.remove();
+  } catch (err) { /* the next telemetry asks again */ }
+  state.eventsBusy = false;
+}
+
 function setConn(ok, text) {
   $("conn").classList.toggle("ok", ok);
   $("conn").classList.toggle("bad", !ok);
@@ -58,13 +152,21 @@ function setConn(ok, text) {
 }
 
 function viewUrl(msg) {
-  // Relayed through this port, behind the token, when the page may be remote.
-  if (msg.viser_path) return msg.viser_path;
-  // The other loopback name makes the 3D view a different site, which the browser
-  // renders in its own process: its WebGL then never stalls this page's input loop.
-  const host = { "127.0.0.1": "localhost", localhost: "127.0.0.1" }[location.hostname] ?? location.hostname;
-  return `${location.protocol}//${host}:${msg.viser_port}/`;
+  // Relayed through this port (the operator's view: viser's panel and keys off).
+  // Without a token, the other loopback name makes it a different site, which the
+  // browser renders in its own process: its WebGL then never stalls this page's
+  // input loop.  With a token the cookie belongs to this name only.
+  const other = { "127.0.0.1": "localhost", localhost: "127.0.0.1" }[location.hostname];
+  if (msg.auth || !other) return msg.viser_path;
+  return `${location.protocol}//${other}:${location.port}${msg.viser_path}`;
 }
+
+// Keys pressed while the view has the focus come here (the view forwards them).
+window.addEventListener("message", (ev) => {
+  const d = ev.data;
+  if (!d || d.trep !== "key" || ev.source !== $("view").contentWindow) return;
+  window.dispatchEvent(new KeyboardEvent(d.kind, { code: d.code, key: d.key }));
+});
 
 function showView() {
   const on = $("view-on").checked;
@@ -90,6 +192,10 @@ function onHello(msg) {
 // ---- input: every animation frame ------------------------------------------------
 function frame() {
   const inp = readInput();
+  state.lastInput = inp;
+  const last = state.last;
+  haptics.update(inp.pad, last && last.state, !!last && last.driver === state.me,
+                 state.hello ? state.hello.det_max : undefined);
   const dead = inp.buttons[mapping.deadman] >= mapping.threshold;
   drawStick($("stick-left"), inp.axes[0], inp.axes[1], dead);
   drawStick($("stick-right"), inp.axes[2], inp.axes[3], dead);
@@ -124,16 +230,16 @@ function onTelemetry(msg) {
     fetch("/api/modes").then((r) => r.json()).then(showModes);
   }
   const s = msg.state;
-  const sentAt = state.sent.get(st.input_seq);
-  if (sentAt !== undefined) {
-    const rtt = performance.now() - sentAt;
-    state.rtt = state.rtt === null ? rtt : 0.8 * state.rtt + 0.2 * rtt;
-    $("latency").textContent = state.rtt.toFixed(1);
-  }
+  if (msg.driver === state.me && st.input_age_ms !== undefined && st.input_age_ms !== null) {
+    pushWindow(state.ages, st.input_age_ms, 600);
+    $("input-age").textContent = `· input ${pct(state.ages, 0.5).toFixed(1)} / p95 ${pct(state.ages, 0.95).toFixed(1)} ms`;
+  } else $("input-age").textContent = "";
+  showJoints(s);
+  if ((msg.events_seq ?? 0) > state.eventsSeen && !state.eventsBusy) fetchEvents();
   const running = !!st.running;
   $("loop").classList.toggle("bad", !running);
   $("loop-text").textContent = running
-    ? `${(st.loop_hz || 0).toFixed(0)} Hz · overruns ${st.overruns ?? 0} · tick p99 ${(st.tick_p99_us || 0).toFixed(0)} µs`
+    ? `${(st.loop_hz || 0).toFixed(0)} Hz · overruns ${overrunRate(st).toFixed(1)}/min (${st.overruns ?? 0} in all) · tick p99 ${(st.tick_p99_us || 0).toFixed(0)} µs`
     : (st.process_alive ? `stopped (${st.stopped || "?"})` : "CONTROL PROCESS DOWN");
   $("restart").classList.toggle("hidden", running);
   const hw = state.hello && state.hello.plant === "hardware";
@@ -145,25 +251,28 @@ function onTelemetry(msg) {
   const driving = msg.driver === state.me;
   const replaying = msg.replay && (msg.replay.state === "playing" || msg.replay.state === "paused");
   const since = msg.lease && msg.lease.since ? new Date(msg.lease.since * 1000).toLocaleTimeString() : "";
+  const holder = msg.lease && msg.lease.holder_name ? msg.lease.holder_name : `page ${msg.driver}`;
   $("role").textContent = replaying ? "replay drives" : driving ? `you drive (since ${since})`
-    : (msg.driver ? `watching: page ${msg.driver} drives since ${since}` : "nobody drives");
+    : (msg.driver ? `watching: ${holder} drives since ${since}` : "nobody drives");
   $("take").classList.toggle("hidden", driving || !msg.driver || replaying);
   $("role").className = "chip " + (driving ? "driving" : "watching");
   if (state.recordings) state.recordings.update(msg.recording, msg.replay);
+  showArming(msg);
   if (!s) { showAlerts([["bad", "control process is not running: press Restart"]]); return; }
   $("estop").classList.toggle("active", s.estop === 1);
+  $("xb-mm").textContent = s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3);
   const t = s.t;
   plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3]);
   plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100]);
   plots.dq.push(t, [s.dq_u1, s.dq_u2, s.dq_l1, s.dq_l2]);
-  plots.sigma.push(t, [s.sigma_u, s.latch_u, s.mismatch_u]);
+  strip.push(s);
   showAlerts(alertsFor(s, st, running, msg.recording, msg.replay));
 }
 
 function alertsFor(s, st, running, rec, replay) {
   const a = [];
   const n = state.leaseNotice;
-  if (n && performance.now() < n.until) a.push(["warn", `page ${n.by} took control at ${n.at.toLocaleTimeString()}: you are watching now`]);
+  if (n && performance.now() < n.until) a.push(["warn", `${n.by} took control at ${n.at.toLocaleTimeString()}: you are watching now`]);
   if (rec && rec.error) a.push(["bad", `NOT RECORDING: ${rec.error}`]);
   else if (rec && rec.lost_ticks) a.push(["warn", `recording lost ${rec.lost_ticks} ticks (the writer fell behind)`]);
   if (!running) a.push(["bad", st.process_alive ? "control loop stopped" : "control process down: press Restart"]);
@@ -184,10 +293,52 @@ function alertsFor(s, st, running, rec, replay) {
     a.push(["warn", `limit: ${which} (command scaled ×${(s.limit_scale ?? 0).toFixed(2)})`]);
   }
   if (s.rns_singular) a.push(["warn", "reactionless/suppressing arm at its algorithmic singularity (H_bm ≈ 0)"]);
+  const m = state.modes && state.modes.config;
+  for (const [arm, name] of [["upper", "upper"], ["lower", "lower"]]) {
+    if (m && m[arm].vs === "released" && m[arm].role === "teleop" && !s.estop && !s[`vs_${arm[0]}`]) {
+      a.push(["info", `${name} arm damps the base only while the deadman is held with its stick released (vs "released"): ${s.deadman ? "let go of the stick" : `hold ${buttonName(mapping.deadman)} with the stick centred`} to let it suppress`]);
+    }
+  }
   if (replay && (replay.state === "playing" || replay.state === "paused")) a.push(["info", `replaying a recording (${replay.state}): the pad is ignored until it ends or is stopped`]);
   else if (s.deadman && !st.armed && !s.estop) a.push(["warn", `let go of the deadman (${buttonName(mapping.deadman)} or Space) once to arm: nothing moves until then`]);
   else if (!s.deadman && !s.estop && !st.stale) a.push(["info", `deadman released: hold ${buttonName(mapping.deadman)} (or Space) to move; ${buttonName(mapping.estop)} stops`]);
   return a;
+}
+
+// ---- arming: one answer to "will the arm move if I push the stick?" ----------------
+function typingInField() {
+  const el = document.activeElement;
+  return !!el && ["INPUT", "SELECT", "TEXTAREA"].includes(el.tagName);
+}
+
+function armingState(msg, me, inp) {
+  const s = msg.state, st = msg.status || {};
+  if (!s || !st.running) return ["DOWN", "the control process is not running"];
+  if (s.estop) return ["E-STOP", "stopped; Reset to home (twice) lifts it"];
+  if (s.homing) return ["HOMING", "the arms travel home; the pad is ignored until they are there"];
+  const replaying = msg.replay && (msg.replay.state === "playing" || msg.replay.state === "paused");
+  if (replaying) return ["WATCHING", "a replay drives; your input is ignored (E-STOP still works)"];
+  const lease = msg.lease || {};
+  if (msg.driver !== null && msg.driver !== undefined && msg.driver !== me) {
+    const who = lease.holder_name || `page ${msg.driver}`;
+    return ["WATCHING", `${who} drives; your input is ignored (E-STOP still works; Take control to drive)`];
+  }
+  if (!inp.pad && typingInField()) return ["KEYS GO TO A FIELD", "the keyboard types into a field: click the page (Escape) to drive"];
+  if (st.stale && msg.driver === me) return ["STALE", `no fresh input for ${state.hello ? state.hello.staleness_ms : 100} ms`];
+  const held = inp.buttons[mapping.deadman] >= mapping.threshold;
+  const dm = `${buttonName(mapping.deadman)} or Space`;
+  if (held && (msg.driver !== me || !lease.armed || !st.armed)) return ["RELEASE ONCE TO ARM", `let go of the deadman (${dm}) once: nothing moves until then`];
+  if (!held) return ["HOLD DEADMAN", `hold ${dm} to move`];
+  return ["READY", "the arm follows the stick"];
+}
+
+function showArming(msg) {
+  const [name, why] = armingState(msg, state.me, state.lastInput || { buttons: [], pad: null });
+  if ($("arming-state").textContent !== name) {
+    $("arming-state").textContent = name;
+    $("arming").dataset.state = name.toLowerCase().replace(/[^a-z]+/g, "-");
+  }
+  $("arming-why").textContent = why;
 }
 
 function showAlerts(list) {
@@ -232,6 +383,7 @@ async function loadPresets() {
 function get(obj, key) { return key.split(".").reduce((o, k) => (o ? o[k] : undefined), obj); }
 
 function showModes(modes) {
+  state.modes = modes;
   setMapping(modes.config.input);
   $("deadman").querySelector(".small").textContent = `${buttonName(mapping.deadman)} / hold Space`;
   $("preset").value = modes.preset ?? "";
@@ -263,6 +415,14 @@ for (const el of document.querySelectorAll("[data-key]")) {
 }
 $("mag").addEventListener("change", () => fetch("/api/view", {
   method: "PUT", headers: { "content-type": "application/json" }, body: JSON.stringify({ magnification: Number($("mag").value) }) }));
+
+// The operator's name, typed once and kept by this browser.
+$("op-name").value = localStorage.getItem("trep.name") || "";
+$("op-name").addEventListener("change", () => {
+  const name = $("op-name").value.trim().replace(/[<>\u0000-\u001f]/g, "").slice(0, 40);
+  if (name) { localStorage.setItem("trep.name", name); send({ type: "name", name }); }
+  $("op-name").blur();
+});
 
 await loadPresets();
 state.recordings = new RecordingsPanel(state.presets);

@@ -1,26 +1,28 @@
-// Live plots with a fixed history (uPlot, served locally).  Data arrive with every
-// telemetry message; the charts redraw at most 30 times a second.
+// Live plots with a fixed history (uPlot, served locally), and the state strip.
+// Data arrive with every telemetry message; the charts redraw at most 30 times a
+// second, fill their cards (ResizeObserver), clear when the session clock starts
+// again (a restarted control process), show the values under the cursor (uPlot's
+// live legend) and freeze on a click (click again, or "live", to follow again).
 
 const HISTORY_S = 12;
+const SHOWN_S = 10;
 
-export class LivePlot {
-  // span: the smallest symmetric y range shown (a flat signal stays readable)
-  constructor(el, series, { width = 400, height = 150, range = null, span = 1 } = {}) {
-    this.n = 0;
+// Every plot and the strip freeze together: one operator, one moment to look at.
+export const freeze = { on: false, listeners: [] };
+export function setFrozen(on) {
+  freeze.on = on;
+  for (const f of freeze.listeners) f(on);
+}
+
+class History {
+  constructor(columns) {
     this.cap = 60 * HISTORY_S;
-    this.data = [new Float64Array(this.cap), ...series.map(() => new Float64Array(this.cap))];
-    const opts = {
-      width, height, legend: { show: true, live: false },
-      scales: { x: { time: false },
-                y: { range: range ?? ((u, lo, hi) => [Math.min(lo, -span), Math.max(hi, span)]) } },
-      axes: [{ size: 28 }, { size: 44 }],
-      series: [{ label: "t [s]" }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.3, points: { show: false } }))],
-    };
-    this.chart = new uPlot(opts, [[], ...series.map(() => [])], el);
-    this.dirty = false;
+    this.n = 0;
+    this.data = Array.from({ length: columns }, () => new Float64Array(this.cap));
   }
 
   push(t, values) {
+    if (this.n > 0 && t < this.data[0][this.n - 1]) this.n = 0; // the clock restarted
     if (this.n === this.cap) {
       for (const a of this.data) a.copyWithin(0, 1);
       this.n--;
@@ -28,18 +30,144 @@ export class LivePlot {
     this.data[0][this.n] = t;
     values.forEach((v, i) => { this.data[i + 1][this.n] = v ?? NaN; });
     this.n++;
+  }
+
+  window() { // [start, n) of the last SHOWN_S seconds
+    const t = this.data[0];
+    const tEnd = t[this.n - 1];
+    let start = 0;
+    while (start < this.n && t[start] < tEnd - SHOWN_S) start++;
+    return start;
+  }
+}
+
+export class LivePlot {
+  // span: the smallest symmetric y range shown (a flat signal stays readable)
+  constructor(el, series, { height = 150, range = null, span = 1 } = {}) {
+    this.el = el;
+    this.h = new History(series.length + 1);
+    this.height = height;
+    const opts = {
+      width: Math.max(el.clientWidth, 200), height,
+      legend: { show: true, live: true },
+      cursor: { drag: { x: false, y: false } },
+      scales: { x: { time: false },
+                y: { range: range ?? ((u, lo, hi) => [Math.min(lo, -span), Math.max(hi, span)]) } },
+      axes: [{ size: 28 }, { size: 48 }],
+      series: [{ label: "t [s]", value: (u, v) => (v == null ? "–" : v.toFixed(2)) },
+               ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5, points: { show: false },
+                                       value: (u, v) => (v == null ? "–" : v.toPrecision(3)) }))],
+    };
+    this.chart = new uPlot(opts, [[], ...series.map(() => [])], el);
+    this.dirty = false;
+    new ResizeObserver(() => this.fit()).observe(el);
+    el.addEventListener("click", () => setFrozen(!freeze.on));
+    el.title = "click: freeze / follow (the values under the cursor are in the legend)";
+  }
+
+  fit() {
+    const w = Math.floor(this.el.clientWidth);
+    if (w > 0 && w !== this.chart.width) this.chart.setSize({ width: w, height: this.height });
+  }
+
+  push(t, values) {
+    this.h.push(t, values);
     this.dirty = true;
   }
 
   redraw() {
-    if (!this.dirty) return;
+    if (!this.dirty || freeze.on) return;
     this.dirty = false;
-    const t = this.data[0];
-    const tEnd = t[this.n - 1];
-    let start = 0;
-    while (start < this.n && t[start] < tEnd - 10.0) start++;
-    this.chart.setData(this.data.map((a) => Array.from(a.subarray(start, this.n))));
+    const start = this.h.window();
+    this.chart.setData(this.h.data.map((a) => Array.from(a.subarray(start, this.h.n))));
   }
 
-  get points() { return this.n; }
+  get points() { return this.h.n; }
+}
+
+// One lane per flag over the last 10 s, and markers where the operator let go,
+// where the sign was taken again, and where an e-stop began.
+export const LANES = [
+  ["deadman", "#2563eb"], ["σ = −1", "#7c3aed"], ["latch", "#0891b2"], ["mismatch", "#dc2626"],
+  ["stall", "#ea580c"], ["limit", "#b45309"], ["vs", "#16a34a"], ["e-stop", "#991b1b"],
+];
+const MARKERS = { release: "#2563eb", retake: "#7c3aed", estop: "#991b1b" };
+
+export class StateStrip {
+  constructor(canvas) {
+    this.canvas = canvas;
+    this.h = new History(LANES.length + 1);
+    this.marks = []; // [t, kind]
+    this.prev = null;
+    this.dirty = false;
+    new ResizeObserver(() => { this.dirty = true; }).observe(canvas);
+    canvas.addEventListener("click", () => setFrozen(!freeze.on));
+  }
+
+  // the flags of the arm the operator drives (upper) and the shared ones
+  push(s) {
+    const f = [s.deadman, s.sigma_u < 0 ? 1 : 0, s.latch_u, s.mismatch_u,
+               s.stall_u || s.stall_l, s.limit_flags ? 1 : 0, s.vs_u || s.vs_l, s.estop];
+    const p = this.prev;
+    if (p && s.t < p.t) { this.marks = []; this.prev = null; }
+    if (this.prev) {
+      if (p.deadman && !s.deadman) this.marks.push([s.t, "release"]);
+      if (p.sigma_u !== s.sigma_u) this.marks.push([s.t, "retake"]);
+      if (!p.estop && s.estop) this.marks.push([s.t, "estop"]);
+    }
+    this.prev = { t: s.t, deadman: s.deadman, sigma_u: s.sigma_u, estop: s.estop };
+    this.h.push(s.t, f);
+    this.dirty = true;
+  }
+
+  redraw() {
+    if (!this.dirty || freeze.on) return;
+    this.dirty = false;
+    const c = this.canvas;
+    const dpr = window.devicePixelRatio || 1;
+    const W = c.clientWidth, H = c.clientHeight;
+    if (c.width !== Math.round(W * dpr) || c.height !== Math.round(H * dpr)) {
+      c.width = Math.round(W * dpr); c.height = Math.round(H * dpr);
+    }
+    const g = c.getContext("2d");
+    g.setTransform(dpr, 0, 0, dpr, 0, 0);
+    g.clearRect(0, 0, W, H);
+    const left = 70, lane = (H - 14) / LANES.length;
+    const n = this.h.n;
+    if (n === 0) return;
+    const t = this.h.data[0], tEnd = t[n - 1], t0 = tEnd - SHOWN_S;
+    const x = (tt) => left + ((tt - t0) / SHOWN_S) * (W - left - 4);
+    g.font = "11px system-ui, sans-serif";
+    g.textBaseline = "middle";
+    LANES.forEach(([name, colour], i) => {
+      const y = 2 + i * lane;
+      g.fillStyle = "#374151";
+      g.fillText(name, 4, y + lane / 2);
+      g.fillStyle = "#f3f4f6";
+      g.fillRect(left, y + 1, W - left - 4, lane - 2);
+      g.fillStyle = colour;
+      const v = this.h.data[i + 1];
+      let runStart = -1;
+      for (let k = this.h.window(); k <= n; k++) {
+        const on = k < n && v[k] > 0.5;
+        if (on && runStart < 0) runStart = k;
+        if (!on && runStart >= 0) {
+          const xa = x(t[runStart]), xb = x(t[Math.min(k, n - 1)]);
+          g.fillRect(xa, y + 2, Math.max(xb - xa, 1.5), lane - 4);
+          runStart = -1;
+        }
+      }
+    });
+    this.marks = this.marks.filter(([tm]) => tm >= t0);
+    for (const [tm, kind] of this.marks) {
+      g.strokeStyle = MARKERS[kind];
+      g.lineWidth = 1.5;
+      g.beginPath(); g.moveTo(x(tm), 0); g.lineTo(x(tm), H - 12); g.stroke();
+    }
+    g.fillStyle = "#374151";
+    g.fillText(`${(-SHOWN_S).toFixed(0)} s`, left, H - 6);
+    g.fillText("now", W - 26, H - 6);
+  }
+
+  marksOf(kind) { return this.marks.filter((m) => m[1] === kind).length; }
 }

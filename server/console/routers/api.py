@@ -5,9 +5,10 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.console.notices import Notice
 from server.console.routers.deps import ConsoleDep
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP
@@ -88,6 +89,14 @@ def state(console: ConsoleDep) -> dict[str, Any]:
             503, "the control process has not produced a state yet; check /api/health"
         )
     return {**msg.state, "status": msg.status}
+
+
+@router.get("/events")
+def events(console: ConsoleDep, after: Annotated[int, Query(ge=0, le=2**53)] = 0) -> list[Notice]:
+    """The event log, oldest first: what the recording holds (e-stops, resets, mode
+    changes, lease changes, faults, sign re-takes, stalls, limits naming the joint,
+    input stalls), each with a sentence; `after` skips those already seen."""
+    return console.notices.after(after)
 
 
 @router.get("/columns")

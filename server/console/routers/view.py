@@ -12,12 +12,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from functools import lru_cache
 from pathlib import Path
 
 import viser
 import websockets
-from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse
+from fastapi import APIRouter, HTTPException, Request, Response, WebSocket, WebSocketDisconnect
 
 from server.console.routers.deps import ConsoleDep
 
@@ -28,11 +28,48 @@ router = APIRouter(include_in_schema=False)
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
 
+# The operator's view, not a scene editor (SPEC §6): viser's panel (scene tree, URL
+# field, dev settings) hidden, and its camera keys off: every key pressed in the view
+# goes to the console page instead, which drives the arm with it (or stops it).
+OPERATOR_VIEW = b"""<style>
+[data-floating-window], [data-dock-leaf], [data-dock-header], [data-dock-group],
+[data-dock-resize], .mantine-Notifications-root { display: none !important; }
+</style>
+<script>
+(() => {
+  for (const kind of ["keydown", "keyup"]) {
+    window.addEventListener(kind, (e) => {
+      e.stopImmediatePropagation();
+      e.preventDefault();
+      parent.postMessage({ trep: "key", kind, code: e.code, key: e.key }, "*");
+    }, true);
+  }
+})();
+</script>
+"""
+
+
+@lru_cache(maxsize=1)
+def _operator_page() -> bytes:
+    html = CLIENT_PAGE.read_bytes()
+    return html.replace(b"</head>", OPERATOR_VIEW + b"</head>", 1)
+
+
 @router.get("/viser/")
-def view_page(console: ConsoleDep) -> FileResponse:
+def view_page(request: Request, console: ConsoleDep) -> Response:
     if console.scene is None or not CLIENT_PAGE.is_file():
         raise HTTPException(503, "the 3D view is not running on this console")
-    return FileResponse(CLIENT_PAGE, headers={"cache-control": "no-cache"})
+    # Framed by the console page on this port under either loopback name (the other
+    # name keeps the view's WebGL in its own renderer process), by nothing else.
+    port = request.url.port or (443 if request.url.scheme == "https" else 80)
+    own = " ".join(f"{sch}://{h}:{port}" for sch in ("http", "https")
+                   for h in ("127.0.0.1", "localhost"))  # fmt: skip
+    return Response(
+        _operator_page(),
+        media_type="text/html",
+        headers={"cache-control": "no-cache",
+                 "content-security-policy": f"frame-ancestors 'self' {own}"},
+    )  # fmt: skip
 
 
 @router.websocket("/viser")

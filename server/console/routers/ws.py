@@ -10,7 +10,7 @@ import time
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from server.console.messages import ClientMsg, CommandMsg, ErrorMsg, InputMsg
+from server.console.messages import ClientMsg, CommandMsg, ErrorMsg, InputMsg, PingMsg, PongMsg
 from server.console.state import Client, Console
 from server.errors import problems
 
@@ -44,6 +44,8 @@ async def operator_socket(ws: WebSocket) -> None:
                 return
             if isinstance(msg, InputMsg):
                 console.page_input(c, msg)
+            elif isinstance(msg, PingMsg):
+                await ws.send_text(PongMsg(t=msg.t).model_dump_json())
             elif msg is not None:
                 await console.page_command(c, msg)
     except WebSocketDisconnect:
