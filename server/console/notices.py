@@ -50,6 +50,8 @@ class Notices:
 
 
 Emit = Callable[..., None]  # (kind, text, level, **data)
+WATCHED = ("sigma_u", "sigma_l", "stall_u", "stall_l", "limit_flags", "mismatch_u", "mismatch_l",
+           "latch_u", "latch_l")  # fmt: skip
 
 
 class StateWatch:
@@ -63,23 +65,19 @@ class StateWatch:
     def see(self, state: dict[str, Any], status: dict[str, Any], driving: bool,
             limits: LimitConfig) -> None:  # fmt: skip
         p, s = self.prev, state
-        self.prev = {
-            k: s.get(k)
-            for k in (
-                "sigma_u",
-                "sigma_l",
-                "stall_u",
-                "stall_l",
-                "limit_flags",
-                "mismatch_u",
-                "mismatch_l",
-            )
-        }
+        self.prev = {k: s.get(k) for k in WATCHED}
         self.prev["stale"] = status.get("stale")
         if p is None:
             return
         for arm, name in (("u", "upper"), ("l", "lower")):
-            if p[f"sigma_{arm}"] is not None and s.get(f"sigma_{arm}") != p[f"sigma_{arm}"]:
+            # (an arm held at a singular posture flips σ with the noise: only a driven
+            # or latched arm's re-take is news)
+            driven = bool(s.get(f"cmd_{arm}_x") or s.get(f"cmd_{arm}_y") or p[f"latch_{arm}"])
+            if (
+                driven
+                and p[f"sigma_{arm}"] is not None
+                and s.get(f"sigma_{arm}") != p[f"sigma_{arm}"]
+            ):
                 self.emit("retake", f"{name} arm: sign taken again (σ = {s[f'sigma_{arm}']:+.0f})",
                           "info", arm=arm, sigma=s[f"sigma_{arm}"])  # fmt: skip
             if s.get(f"stall_{arm}") and not p[f"stall_{arm}"]:

@@ -34,7 +34,7 @@ ARM_COLOUR = {"u": np.array([37, 99, 235]), "l": np.array([22, 163, 74])}
 NEAR = np.array([220, 38, 38])
 BEAM_L = 0.4  # m, drawn toward -y; its tip is the base point
 # Top-down: the arms reach 0.5 m from the base, the beam 0.4 m behind it.
-CAMERA = {"position": (0.0, 0.05, 1.25), "look_at": (0.0, 0.05, 0.0), "up": (0.0, 1.0, 0.0)}
+CAMERA = {"position": (0.0, 0.05, 0.95), "look_at": (0.0, 0.05, 0.0), "up": (0.0, 1.0, 0.0)}
 
 
 class Scene:

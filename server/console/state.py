@@ -396,8 +396,11 @@ class Console:
         event log tells (re-takes, stalls, limits, input stalls), as events."""
         if snap is None:
             return
-        self.watch.see(snap["state"], snap["status"], self.lease.holder is not None,
-                       self.config.limits)  # fmt: skip
+        try:  # (the event log must never cost the telemetry)
+            self.watch.see(snap["state"], snap["status"], self.lease.holder is not None,
+                           self.config.limits)  # fmt: skip
+        except Exception:
+            log.exception("event log: reading the loop's state failed; continuing")
         code = int(snap["status"].get("plant_fault") or 0)
         if code != self._plant_fault:
             self._plant_fault = code

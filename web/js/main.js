@@ -16,7 +16,7 @@ const haptics = new Haptics($("haptics-on"));
 const plots = {
   defl: new LivePlot($("plot-defl"), [{ label: "x_b [mm]", color: "#111827" }, { label: "gauge [mm]", color: "#6b7280" }], { span: 0.2 }),
   det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" }], { range: [-1.05, 1.05] }),
-  dq: new LivePlot($("plot-dq"), [{ label: "u1", color: "#2563eb" }, { label: "u2", color: "#d97706" },
+  dq: new LivePlot($("plot-dq"), [{ label: "u1", color: "#2563eb" }, { label: "u2", color: "#b45309" },
                                    { label: "l1", color: "#16a34a" }, { label: "l2", color: "#dc2626" }], { span: 0.5 }),
 };
 const strip = new StateStrip($("state-strip"));

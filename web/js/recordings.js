@@ -67,8 +67,8 @@ export class RecordingsPanel {
             <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
             <a href="/api/recordings/${esc(r.id)}.csv" download title="download as CSV (SPEC §8.2 columns)">CSV</a>
             <label class="keep" title="kept: the retention limit (--keep-gb) never deletes it"><input type="checkbox" data-act="keep" ${r.keep ? "checked" : ""}> keep</label>
-            <button data-act="rename" title="rename">✎</button>
-            <button data-act="delete" class="${armed ? "danger" : ""}" title="${r.active ? "being recorded: it can be deleted after the session" : "delete (click twice)"}" ${r.active ? "disabled" : ""}>${armed ? "delete?" : "🗑"}</button>
+            <button data-act="rename" title="rename this recording" aria-label="rename ${esc(r.name)}">Rename</button>
+            <button data-act="delete" aria-label="delete ${esc(r.name)}" class="${armed ? "danger" : ""}" title="${r.active ? "being recorded: it can be deleted after the session" : "delete (click twice)"}" ${r.active ? "disabled" : ""}>${armed ? "Delete? click again" : "Delete"}</button>
           </span>
         </div>`;
   }

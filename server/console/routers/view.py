@@ -32,8 +32,10 @@ CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
 # field, dev settings) hidden, and its camera keys off: every key pressed in the view
 # goes to the console page instead, which drives the arm with it (or stops it).
 OPERATOR_VIEW = b"""<style>
-[data-floating-window], [data-dock-leaf], [data-dock-header], [data-dock-group],
-[data-dock-resize], .mantine-Notifications-root { display: none !important; }
+[data-dock-region], [data-floating-window], [data-dock-leaf], [data-dock-header],
+[data-dock-group], [data-dock-resize], .mantine-Notifications-root { display: none !important; }
+[data-dock-root] > :not([data-dock-region]) { width: 100% !important; max-width: none !important;
+  flex: 1 1 auto !important; }
 </style>
 <script>
 (() => {
