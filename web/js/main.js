@@ -173,6 +173,8 @@ function showView() {
   localStorage.setItem("trep.view", on ? "on" : "off");
   const want = on && state.hello ? viewUrl(state.hello) : "about:blank";
   if ($("view").getAttribute("src") !== want) $("view").src = want;
+  // off: no blank block, the plots take the room
+  document.querySelector(".view-wrap").classList.toggle("off", !on);
 }
 $("view-on").checked = localStorage.getItem("trep.view") !== "off";
 $("view-on").addEventListener("change", showView);

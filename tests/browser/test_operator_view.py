@@ -1,0 +1,205 @@
+"""The operator's console in real Chromium at three sizes (issue: a console an operator
+would choose): the 3D view is the operator's (viser's panel and keys out), the plots
+fill their cards, clear, freeze and mark the strip, the event log tells what the
+recording holds, and the layout reads at 1280x800 to 1920x1080 with WCAG AA
+contrast, E-STOP first in the tab order and labelled buttons.  Screenshots of the
+three sizes go to docs/screenshots/."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.browser.conftest import FAKE_PAD, VIEW_OFF, VIEW_ON, Console, moving, reset_home
+
+PULL = (0.0, 0.8, 0.0, 0.0)
+DEADMAN, ESTOP = 4, 1
+WALL = "a real browser on a shared VM: a 100 ms stall makes input stale"
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
+SIZES = [(1280, 800), (1600, 1000), (1920, 1080)]
+
+CONTRAST = """() => {
+  const lum = (c) => { const v = c.match(/[\\d.]+/g).slice(0, 3).map(Number).map((x) => {
+      x /= 255; return x <= 0.03928 ? x / 12.92 : ((x + 0.055) / 1.055) ** 2.4; });
+    return 0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2]; };
+  const bg = (el) => { for (let e = el; e; e = e.parentElement) {
+      const c = getComputedStyle(e).backgroundColor;
+      if (c && !c.startsWith('rgba(0, 0, 0, 0)') && c !== 'transparent') return c; }
+    return 'rgb(255, 255, 255)'; };
+  const out = [];
+  for (const el of document.querySelectorAll('.alert, #arming b, #arming span, .chip, button, figcaption, .event-log li, .small')) {
+    if (!el.offsetParent || !el.textContent.trim()) continue;
+    const a = lum(getComputedStyle(el).color), b = lum(bg(el));
+    const ratio = (Math.max(a, b) + 0.05) / (Math.min(a, b) + 0.05);
+    out.push([el.className || el.tagName, el.textContent.trim().slice(0, 30), ratio]);
+  }
+  return out;
+}"""
+
+
+def _page(browser, server, w: int, h: int, view: bool) -> Console:
+    ctx = browser.new_context(viewport={"width": w, "height": h})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_ON if view else VIEW_OFF)
+    return Console(page, server).open()
+
+
+@pytest.mark.wallclock(WALL)
+def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, server):
+    reset_home(server)
+    c = _page(browser, server, 1600, 1000, view=True)
+    try:
+        frame = c.page.frame_locator("#view")
+        frame.locator("canvas").first.wait_for(timeout=30_000)
+        time.sleep(1.0)
+        inner = c.page.frames[1]
+        hidden = inner.evaluate("""() => Array.from(document.querySelectorAll(
+            '[data-dock-region], [data-floating-window], [data-dock-leaf]'))
+            .filter((e) => e.offsetParent !== null).length""")
+        assert hidden == 0  # viser's panel, scene tree, URL field: none shown
+        widths = inner.evaluate("[document.querySelector('canvas').clientWidth, innerWidth]")
+        assert widths[0] >= 0.95 * widths[1]  # the scene fills the frame
+        assert c.page.evaluate("document.getElementById('view').tabIndex") == -1
+        # keys pressed in the view go to the console, not to viser's camera
+        c.page.evaluate("window.__unplug()")
+        c.page.locator("#view").click(position={"x": 300, "y": 200})
+        c.page.keyboard.down("Space")
+        c.page.keyboard.down("s")
+        s, _ = c.wait_state(moving, timeout=3.0)
+        assert s["cmd_u_y"] < 0
+        c.page.keyboard.up("s")
+        c.page.keyboard.up("Space")
+        # the millimetre readout beside the magnification is x_b now
+        c.page.wait_for_function("document.getElementById('xb-mm').textContent !== '–'")
+        shown = float(c.page.locator("#xb-mm").inner_text())
+        assert abs(shown - c.state()["x_b"] * 1e3) < 0.2
+    finally:
+        c.page.context.close()
+    reset_home(server)
+
+
+def test_the_scene_colours_each_arm_and_tints_it_near_a_singularity():
+    from server.console.scene import ARM_COLOUR, NEAR, Scene
+    from server.signals import LOG_COLUMNS
+    from tests.serve_util import free_port
+
+    scene = Scene("127.0.0.1", free_port(), lambda: None)
+    try:
+        s = {c: 0.0 for c in LOG_COLUMNS} | {"q_u1": 1.2, "q_u2": 1.5, "q_l1": 1.57,
+                                              "det_j_u": 0.0623, "det_j_l": 0.0}  # fmt: skip
+        scene.draw(s)
+        upper = scene.links[("u", 1)].color
+        lower = scene.links[("l", 1)].color
+        assert tuple(upper) == tuple(int(x) for x in ARM_COLOUR["u"])  # far: its own colour
+        assert tuple(lower) == tuple(int(x) for x in NEAR)  # outstretched: red
+        scene.draw(s | {"x_b": 0.0005})
+        assert "+0.500 mm" in scene.label.text
+    finally:
+        scene.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_plots_fill_their_cards_freeze_clear_and_mark_the_strip(browser, server):
+    reset_home(server)
+    c = _page(browser, server, 1280, 800, view=False)
+    try:
+        sizes = c.page.evaluate("""() => ['plot-defl', 'plot-det', 'plot-dq'].map((id) => {
+            const el = document.getElementById(id);
+            return [el.querySelector('canvas').getBoundingClientRect().width,
+                    el.closest('figure').getBoundingClientRect().width]; })""")
+        for plot, card in sizes:
+            assert plot >= card - 80, sizes  # the axes' gutter aside, the whole card
+        c.pad((0, 0, 0, 0), [])
+        time.sleep(0.2)
+        c.pad(PULL, [DEADMAN])
+        c.wait_state(moving)
+        time.sleep(0.3)
+        c.pad((0, 0, 0, 0), [])
+        c.page.wait_for_function("trep.strip.marksOf('release') >= 1")
+        c.page.locator("#plot-defl").click()  # freeze
+        c.page.wait_for_selector("#plots-frozen:not(.hidden)")
+        before = c.page.evaluate("trep.plots.defl.chart.data[0].at(-1)")
+        time.sleep(0.4)
+        assert c.page.evaluate("trep.plots.defl.chart.data[0].at(-1)") == before
+        c.page.click("#plots-live")
+        c.page.wait_for_function(f"trep.plots.defl.chart.data[0].at(-1) > {before}")
+        # the session clock starting again (a restarted control process) clears them
+        n = c.page.evaluate("(() => { const p = trep.plots.defl; p.push(0.001, [0, 0]);"
+                            " return p.points; })()")  # fmt: skip
+        assert n == 1
+        # legends are inside their cards at 1280x800
+        cut = c.page.evaluate("""() => Array.from(document.querySelectorAll('.plots figure'))
+            .filter((f) => { const r = f.getBoundingClientRect();
+              return Array.from(f.querySelectorAll('.u-legend')).some((l) =>
+                l.getBoundingClientRect().bottom > r.bottom + 1); }).length""")
+        assert cut == 0
+    finally:
+        c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_the_event_log_tells_what_the_recording_holds(browser, server):
+    reset_home(server)
+    c = _page(browser, server, 1600, 1000, view=False)
+    try:
+        c.page.locator("#op-name").fill("Kenji")
+        c.page.locator("#op-name").press("Enter")
+        time.sleep(0.3)
+        c.pad((0, 0, 0, 0), [ESTOP])
+        c.wait_state(lambda s: s["estop"] == 1)
+        item = c.page.locator("#event-log li.bad", has_text="E-STOP from pad of Kenji")
+        item.wait_for(timeout=3_000)
+        rec = server.get("/api/health")["recording"]["recording"]
+        time.sleep(0.3)
+        lines = (server.recordings / rec / "events.jsonl").read_text().splitlines()
+        texts = [json.loads(x).get("text") for x in lines if '"estop"' in x]
+        assert "E-STOP from pad of Kenji" in texts  # the same event, the same words
+        c.pad((0, 0, 0, 0), [])
+    finally:
+        c.page.context.close()
+    reset_home(server)
+
+
+@pytest.mark.wallclock(WALL)
+@pytest.mark.parametrize(("w", "h"), SIZES)
+def test_the_layout_reads_at_every_size_with_aa_contrast(browser, server, w, h):
+    reset_home(server)
+    c = _page(browser, server, w, h, view=True)
+    try:
+        page = c.page
+        assert page.evaluate("document.documentElement.scrollWidth <= innerWidth")
+        rec_top = page.evaluate("document.querySelector('.card.recs').getBoundingClientRect().top")
+        assert rec_top < h - 120  # the recordings card is in view
+        low = [x for x in page.evaluate(CONTRAST) if x[2] < 4.5]
+        assert low == [], low
+        # (before the screenshot: the tab order from a fresh load)
+        page.reload()
+        page.wait_for_function("window.trep && window.trep.last && window.trep.last.state")
+        page.keyboard.press("Tab")
+        assert page.evaluate("document.activeElement.id") == "estop"  # first stop
+        page.frame_locator("#view").locator("canvas").first.wait_for(timeout=30_000)
+        c.pad((0, 0, 0, 0), [])  # a short drive, so the plots and the strip show something
+        time.sleep(0.2)
+        c.pad(PULL, [DEADMAN])
+        c.wait_state(moving)
+        time.sleep(1.0)
+        c.pad((0, 0, 0, 0), [])
+        time.sleep(1.5)
+        for b in page.locator("button").all():
+            if b.is_visible():
+                assert (b.inner_text().strip() or b.get_attribute("aria-label")), b
+        DOCS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(DOCS / f"console-{w}x{h}.png"))
+        # the view switched off leaves no blank block: the plots move up
+        top_on = page.evaluate("document.querySelector('.plots').getBoundingClientRect().top")
+        page.uncheck("#view-on")
+        top_off = page.evaluate("document.querySelector('.plots').getBoundingClientRect().top")
+        assert top_off < top_on - 150
+        page.check("#view-on")
+    finally:
+        c.page.context.close()
+    reset_home(server)
