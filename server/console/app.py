@@ -15,9 +15,12 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from server.console.auth import Guard
 from server.console.routers import api, recordings, view, ws
+from server.console.routers.contract import WHY
 from server.console.settings import Settings
 from server.console.state import Console
 from server.errors import error_list
@@ -85,12 +88,28 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
         # not UTF-8; say what is wrong and where, never repeat the input.
         return JSONResponse({"detail": error_list(exc, most=10)}, status_code=422)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:  # every method of the path, not of one route only
+            allowed: set[str] = set()
+            for route in _routes(app.routes):
+                match, _ = route.matches({**request.scope, "method": "GET"})
+                methods = getattr(route, "methods", None)
+                if match != Match.NONE and methods:
+                    allowed |= set(methods)
+            if allowed:
+                headers["Allow"] = ", ".join(sorted(allowed))
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+
     app.include_router(api.router)
     app.include_router(recordings.router)
     app.include_router(ws.router)
     app.include_router(view.router)
     app.add_middleware(Guard, token=settings.token, secure=settings.tls)
     app.mount("/static", StaticFiles(directory=WEB), name="static")
+
+    app.openapi = lambda: _contract(app)  # type: ignore[method-assign]
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
@@ -108,3 +127,44 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
         )
 
     return app
+
+
+def _contract(app: FastAPI) -> dict:
+    """FastAPI's document, made to say what the server sends: every 422 is our `Invalid`
+    body (not FastAPI's, which this server never sends), and a 405 names its Allow."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    from fastapi.openapi.utils import get_openapi
+
+    doc = get_openapi(title=app.title, version=app.version, routes=app.routes)
+    schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+    schemas.pop("HTTPValidationError", None)
+    schemas.pop("ValidationError", None)
+    invalid = {"$ref": "#/components/schemas/Invalid"}
+    for ops in doc["paths"].values():
+        for op in ops.values():
+            responses = op.get("responses", {})
+            if "422" in responses:
+                responses["422"]["content"] = {"application/json": {"schema": invalid}}
+                responses["422"]["description"] = WHY[422]
+            if "405" in responses:
+                responses["405"]["headers"] = {
+                    "Allow": {"schema": {"type": "string"}, "description": "the methods allowed"}
+                }
+    if "Invalid" not in schemas:
+        from server.console.routers.contract import FieldProblem, Invalid
+
+        schemas["FieldProblem"] = FieldProblem.model_json_schema()
+        schemas["Invalid"] = Invalid.model_json_schema(ref_template="#/components/schemas/{model}")
+        schemas["Invalid"].pop("$defs", None)
+    app.openapi_schema = doc
+    return doc
+
+
+def _routes(routes) -> list:
+    """Every route, those of included routers too."""
+    out = []
+    for r in routes:
+        inner = getattr(r, "original_router", None)
+        out.extend(_routes(inner.routes) if inner is not None else [r])
+    return out

@@ -30,7 +30,8 @@ CONTRAST = """() => {
       if (c && !c.startsWith('rgba(0, 0, 0, 0)') && c !== 'transparent') return c; }
     return 'rgb(255, 255, 255)'; };
   const out = [];
-  for (const el of document.querySelectorAll('.alert, #arming b, #arming span, .chip, button, figcaption, .event-log li, .small')) {
+  const sel = '.alert, #arming b, #arming span, .chip, button, figcaption, .event-log li, .small';
+  for (const el of document.querySelectorAll(sel)) {
     if (!el.offsetParent || !el.textContent.trim()) continue;
     const a = lum(getComputedStyle(el).color), b = lum(bg(el));
     const ratio = (Math.max(a, b) + 0.05) / (Math.min(a, b) + 0.05);
@@ -191,7 +192,7 @@ def test_the_layout_reads_at_every_size_with_aa_contrast(browser, server, w, h):
         time.sleep(1.5)
         for b in page.locator("button").all():
             if b.is_visible():
-                assert (b.inner_text().strip() or b.get_attribute("aria-label")), b
+                assert b.inner_text().strip() or b.get_attribute("aria-label"), b
         DOCS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(DOCS / f"console-{w}x{h}.png"))
         # the view switched off leaves no blank block: the plots move up

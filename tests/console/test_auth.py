@@ -173,7 +173,7 @@ def test_another_site_cannot_drive_or_change_a_loopback_console(open_client):
     own = {"origin": "http://testserver"}
     with open_client.websocket_connect("/ws", headers=own) as ws:
         hello = json.loads(ws.receive_text())
-        assert hello["auth"] is False and hello["viser_path"] is None
+        assert hello["auth"] is False and hello["viser_path"] == "/viser/"  # (always relayed)
     assert open_client.post("/api/reset", headers=own).status_code == 200
 
 

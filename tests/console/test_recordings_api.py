@@ -222,7 +222,7 @@ def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
     assert client.post("/api/replay/resume").json()["state"] == "playing"
     assert client.post("/api/replay/stop").json()["state"] == "stopped"
     assert client.post("/api/replay/stop").status_code == 409
-    assert client.post("/api/replay/rewind").status_code == 404
+    assert client.post("/api/replay/rewind").status_code == 422  # an enum in the contract
 
 
 def test_presets_compared_on_a_recording_from_the_console(session, tmp_path):

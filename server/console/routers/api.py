@@ -9,14 +9,26 @@ from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.console.notices import Notice
+from server.console.routers.contract import (
+    GUARD,
+    Health,
+    ModesOut,
+    PresetName,
+    Restarted,
+    State,
+    Status,
+    Timing,
+    ViewOut,
+    errors,
+)
 from server.console.routers.deps import ConsoleDep
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
-from server.control.modes import PRESET_HELP
+from server.control.modes import PRESET_HELP, PRESETS
 from server.errors import ConfigError
 from server.plant.base import DIAG_FIELDS, FAULT_NAMES
 from server.signals import STATE_COLUMNS
 
-router = APIRouter(prefix="/api", tags=["console"])
+router = APIRouter(prefix="/api", tags=["console"], responses=errors(*GUARD))
 
 
 class ModesUpdate(BaseModel):
@@ -24,11 +36,12 @@ class ModesUpdate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    preset: str | None = None
+    # one of the presets (checked by the server, which names them on a refusal)
+    preset: Annotated[str, Field(json_schema_extra={"enum": list(PRESETS)})] | None = None
     set: Annotated[dict[str, Any], Field(max_length=64)] = {}
 
 
-@router.get("/health")
+@router.get("/health", response_model=Health)
 def health(console: ConsoleDep) -> dict[str, Any]:
     snap = console.control.snapshot()
     status = snap["status"] if snap else {}
@@ -58,7 +71,7 @@ def health(console: ConsoleDep) -> dict[str, Any]:
     }
 
 
-@router.get("/loop/timing")
+@router.get("/loop/timing", response_model=Timing)
 def loop_timing(console: ConsoleDep) -> dict[str, Any]:
     """Every tick since the control process started, as histograms in 1 µs bins
     (nonzero bins only, `{µs: count}`; the last bin holds everything longer): the
@@ -80,7 +93,7 @@ def loop_timing(console: ConsoleDep) -> dict[str, Any]:
     }
 
 
-@router.get("/state")
+@router.get("/state", response_model=State, responses=errors(503))
 def state(console: ConsoleDep) -> dict[str, Any]:
     """Latest telemetry: the SPEC §8.2 names at the top level, loop status under 'status'."""
     msg = console.telemetry()
@@ -91,7 +104,7 @@ def state(console: ConsoleDep) -> dict[str, Any]:
     return {**msg.state, "status": msg.status}
 
 
-@router.get("/events")
+@router.get("/events", responses=errors(422))
 def events(console: ConsoleDep, after: Annotated[int, Query(ge=0, le=2**53)] = 0) -> list[Notice]:
     """The event log, oldest first: what the recording holds (e-stops, resets, mode
     changes, lease changes, faults, sign re-takes, stalls, limits naming the joint,
@@ -105,16 +118,16 @@ def columns() -> list[str]:
 
 
 @router.get("/presets")
-def presets() -> dict[str, str]:
+def presets() -> dict[PresetName, str]:
     return PRESET_HELP
 
 
-@router.get("/modes")
+@router.get("/modes", response_model=ModesOut)
 def get_modes(console: ConsoleDep) -> dict[str, Any]:
     return console.modes()
 
 
-@router.put("/modes")
+@router.put("/modes", response_model=ModesOut, responses=errors(422))
 async def put_modes(update: ModesUpdate, console: ConsoleDep) -> dict[str, Any]:
     try:
         return await console.change_modes(update.preset, update.set)
@@ -128,27 +141,27 @@ class ViewUpdate(BaseModel):
     magnification: Annotated[float, Field(ge=1.0, le=1000.0, allow_inf_nan=False)]
 
 
-@router.put("/view")
-def put_view(update: ViewUpdate, console: ConsoleDep) -> dict[str, float]:
+@router.put("/view", responses=errors(422))
+def put_view(update: ViewUpdate, console: ConsoleDep) -> ViewOut:
     """3D view settings (the view itself is view-only: its controls live in the console)."""
     if console.scene is not None:
         console.scene.magnification = update.magnification
-    return {"magnification": update.magnification}
+    return ViewOut(magnification=update.magnification)
 
 
 @router.post("/estop")
-def estop(console: ConsoleDep) -> dict[str, str]:
+def estop(console: ConsoleDep) -> Status:
     console.estop("api")
-    return {"status": "emergency stop requested; POST /api/reset to resume"}
+    return Status(status="emergency stop requested; POST /api/reset to resume")
 
 
 @router.post("/reset")
-def reset(console: ConsoleDep) -> dict[str, str]:
+def reset(console: ConsoleDep) -> Status:
     console.reset("api")
-    return {"status": "reset: e-stop lifted; the arms travel home (status.home_progress)"}
+    return Status(status="reset: e-stop lifted; the arms travel home (status.home_progress)")
 
 
-@router.post("/control/restart")
+@router.post("/control/restart", response_model=Restarted, responses=errors(500))
 def restart(console: ConsoleDep) -> dict[str, Any]:
     console.control.restart()
     ok = console.control.wait_running()

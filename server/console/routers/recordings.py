@@ -12,6 +12,15 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from server.console.messages import RecordingStatus, ReplayStatus
+from server.console.routers.contract import (
+    GUARD,
+    Comparison,
+    PresetName,
+    Recording,
+    Status,
+    errors,
+)
 from server.console.routers.deps import ConsoleDep
 from server.console.state import Console
 from server.control.modes import PRESETS
@@ -25,7 +34,7 @@ from server.recording.store import (
     RecordingNotFoundError,
 )
 
-router = APIRouter(prefix="/api", tags=["recordings"])
+router = APIRouter(prefix="/api", tags=["recordings"], responses=errors(*GUARD))
 
 
 def _http(exc: RecordingError) -> HTTPException:
@@ -55,12 +64,12 @@ class ReplayStart(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     recording: Annotated[str, Field(max_length=64)]
-    preset: Annotated[str, Field(max_length=64)]
+    preset: Annotated[str, Field(max_length=64, json_schema_extra={"enum": list(PRESETS)})]
     # the recording's own mode changes, e-stops and resets at their times (SPEC §7)
     events: Literal["apply", "ignore"] = "apply"
 
 
-@router.get("/recordings")
+@router.get("/recordings", response_model=list[Recording], responses=errors(503))
 def list_recordings(console: ConsoleDep) -> list[dict[str, Any]]:
     """Newest first: id, name, started, duration_s, active, size (bytes), ticks..."""
     try:
@@ -71,7 +80,7 @@ def list_recordings(console: ConsoleDep) -> list[dict[str, Any]]:
         ) from None
 
 
-@router.get("/recordings/status")
+@router.get("/recordings/status", response_model=RecordingStatus)
 def recorder_status(console: ConsoleDep) -> dict[str, Any]:
     """The recording being written now: ticks, lost ticks, writer lag, last error."""
     return console.recorder.status()
@@ -94,20 +103,24 @@ def _download(console: Console, rec_id: str, kind: str) -> StreamingResponse:
     )
 
 
-@router.get("/recordings/{rec_id}.mcap", response_class=StreamingResponse)
+@router.get("/recordings/{rec_id}.mcap", response_class=StreamingResponse, responses={
+    200: {"content": {"application/octet-stream": {}}, "description": "the MCAP file"},
+    **errors(400, 404)})  # fmt: skip
 def download_mcap(rec_id: str, console: ConsoleDep) -> StreamingResponse:
     """The recording as MCAP: JSON-schema channels /state (every tick), /input, /modes,
     /events; zstd chunks; opens and plots in Foxglove."""
     return _download(console, rec_id, "mcap")
 
 
-@router.get("/recordings/{rec_id}.csv", response_class=StreamingResponse)
+@router.get("/recordings/{rec_id}.csv", response_class=StreamingResponse, responses={
+    200: {"content": {"text/csv": {}}, "description": "the §8.2 columns, a row a tick"},
+    **errors(400, 404)})  # fmt: skip
 def download_csv(rec_id: str, console: ConsoleDep) -> StreamingResponse:
     """The recording as CSV: the SPEC §8.2 columns, one row per control tick."""
     return _download(console, rec_id, "csv")
 
 
-@router.get("/recordings/{rec_id}")
+@router.get("/recordings/{rec_id}", response_model=Recording, responses=errors(400, 404))
 def get_recording(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
     try:
         return console.store.describe(console.store.meta(rec_id))
@@ -115,7 +128,9 @@ def get_recording(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
         raise _http(exc) from None
 
 
-@router.patch("/recordings/{rec_id}")
+@router.patch(
+    "/recordings/{rec_id}", response_model=Recording, responses=errors(400, 404, 422, 507)
+)
 def update_recording(rec_id: str, body: RecordingUpdate, console: ConsoleDep) -> dict[str, Any]:
     try:
         out = console.store.rename(rec_id, body.name) if body.name is not None else None
@@ -129,18 +144,15 @@ def update_recording(rec_id: str, body: RecordingUpdate, console: ConsoleDep) ->
         raise HTTPException(507, f"cannot change the recording: {exc.strerror}") from None
 
 
-@router.delete("/recordings/{rec_id}")
-def delete_recording(rec_id: str, console: ConsoleDep) -> dict[str, str]:
+@router.delete("/recordings/{rec_id}", responses=errors(400, 404, 409, 500))
+def delete_recording(rec_id: str, console: ConsoleDep) -> Status:
     try:
         console.store.delete(rec_id)
     except RecordingError as exc:
         raise _http(exc) from None
     except OSError as exc:
         raise HTTPException(500, f"cannot delete: {exc.strerror}") from None
-    return {"status": f"recording {rec_id} deleted"}
-
-
-PresetName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
+    return Status(status=f"recording {rec_id} deleted")
 
 
 class CompareStart(BaseModel):
@@ -151,7 +163,12 @@ class CompareStart(BaseModel):
     )
 
 
-@router.post("/recordings/{rec_id}/compare", status_code=202)
+@router.post(
+    "/recordings/{rec_id}/compare",
+    status_code=202,
+    response_model=Comparison,
+    responses=errors(400, 404, 409, 422),
+)
 def compare_start(rec_id: str, body: CompareStart, console: ConsoleDep) -> dict[str, Any]:
     """Replay the recording's operator input under several presets, side by side
     (`trep compare`, in a process of its own); poll GET for progress, then fetch
@@ -163,7 +180,7 @@ def compare_start(rec_id: str, body: CompareStart, console: ConsoleDep) -> dict[
         raise _http(exc) from None
 
 
-@router.get("/recordings/{rec_id}/compare")
+@router.get("/recordings/{rec_id}/compare", response_model=Comparison, responses=errors(400, 404))
 def compare_status(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
     try:
         console.store.meta(rec_id)
@@ -175,7 +192,11 @@ def compare_status(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
     return job.status(console.store)
 
 
-@router.get("/recordings/{rec_id}/compare/{name}", response_class=FileResponse)
+@router.get("/recordings/{rec_id}/compare/{name}", response_class=FileResponse,
+            responses={200: {"content": {"text/html": {}, "text/markdown": {},
+                                         "application/json": {}, "image/png": {},
+                                         "text/csv": {}}, "description": "the file"},
+                       **errors(400, 404)})  # fmt: skip
 def compare_file(rec_id: str, name: str, console: ConsoleDep) -> FileResponse:
     """A finished comparison's report.html, report.md, summary.json, plots and logs."""
     try:
@@ -187,12 +208,12 @@ def compare_file(rec_id: str, name: str, console: ConsoleDep) -> FileResponse:
     return FileResponse(path)
 
 
-@router.get("/replay")
+@router.get("/replay", response_model=ReplayStatus | None)
 def replay_status(console: ConsoleDep) -> dict[str, Any] | None:
     return console.replay_status()
 
 
-@router.post("/replay")
+@router.post("/replay", response_model=ReplayStatus, responses=errors(400, 404, 409, 422))
 async def replay_start(body: ReplayStart, console: ConsoleDep) -> dict[str, Any]:
     """Replay a recording's operator input through a preset on the live plant (from home).
     Pages cannot drive until it ends or is stopped."""
@@ -204,11 +225,11 @@ async def replay_start(body: ReplayStart, console: ConsoleDep) -> dict[str, Any]
         raise HTTPException(422, str(exc)) from None
 
 
-@router.post("/replay/{action}")
-async def replay_control(action: str, console: ConsoleDep) -> dict[str, Any] | None:
+@router.post("/replay/{action}", response_model=ReplayStatus | None, responses=errors(409, 422))
+async def replay_control(
+    action: Literal["pause", "resume", "stop"], console: ConsoleDep
+) -> dict[str, Any] | None:
     """pause, resume or stop the replay."""
-    if action not in ("pause", "resume", "stop"):
-        raise HTTPException(404, f"unknown replay action '{action}': pause, resume or stop")
     player = console.player
     if player is None or not player.active:
         raise HTTPException(409, "no replay is running; start one with POST /api/replay")
