@@ -158,6 +158,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "viser_port": args.viser_port,
             "preset": args.preset,
             "keep_gb": args.keep_gb,
+            "foxglove": args.foxglove,
             "tls_cert": args.tls_cert,
             "tls_key": args.tls_key,
             "insecure_http": args.insecure_http or None,
@@ -402,6 +403,12 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
         type=float,
         help="recordings kept on disk, GB (default 20): beyond it the oldest finished "
         "ones not marked keep are deleted",
+    )
+    s.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        help="also serve the live session to the Foxglove app (foxglove-sdk WebSocket server, "
+        "loopback by default): /state, /tf, /scene, /events",
     )
     s.add_argument("--tls-cert", help="PEM certificate: serve HTTPS and WSS on the same port")
     s.add_argument("--tls-key", help="PEM private key of --tls-cert")

@@ -48,6 +48,16 @@ def _lifespan(settings: Settings, scene: bool):
             from server.console.scene import Scene
 
             console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
+        fox = None
+        if settings.foxglove is not None:
+            from server.console.foxglove_live import FoxgloveLive
+
+            host, port = settings.foxglove_address
+            tls = None
+            if settings.tls_cert is not None and settings.tls_key is not None:
+                tls = (settings.tls_cert.read_bytes(), settings.tls_key.read_bytes())
+            fox = FoxgloveLive(host, port, console.telemetry, console.notices, tls=tls).start()
+            console.foxglove = fox
         task = asyncio.create_task(console.broadcast())
         if settings.max_lifetime_s > 0:
             loop = asyncio.get_running_loop()
@@ -67,6 +77,8 @@ def _lifespan(settings: Settings, scene: bool):
             console.comparisons.close()
             if console.scene is not None:
                 console.scene.close()
+            if fox is not None:
+                fox.close()
             console.control.close()
             console.recorder.close()
 

@@ -57,6 +57,15 @@ class Settings(BaseSettings):
     tls_cert: Path | None = None
     tls_key: Path | None = None
     insecure_http: bool = False
+    # [HOST:]PORT of the live Foxglove server (SPEC §6.1); loopback unless a token and
+    # TLS are in force (it publishes only: it takes no commands)
+    foxglove: str | None = None
+
+    @property
+    def foxglove_address(self) -> tuple[str, int]:
+        assert self.foxglove is not None
+        host, sep, port = self.foxglove.rpartition(":")
+        return (host.strip("[]") if sep and host else "127.0.0.1"), int(port)
 
     @property
     def tls(self) -> bool:
@@ -94,6 +103,18 @@ class Settings(BaseSettings):
                 "--tls-key FILE), or pass --insecure-http to send the token in clear "
                 "(and browsers give no gamepad to a page on plain HTTP)"
             )
+        if self.foxglove is not None:
+            host, sep, port = self.foxglove.rpartition(":")
+            if not port.isdigit() or not 0 <= int(port) <= 65535:
+                raise ValueError(f"foxglove: '{self.foxglove}' is not [HOST:]PORT (e.g. 8765)")
+            host = host.strip("[]") if sep and host else "127.0.0.1"
+            if not is_loopback(host) and (self.token is None or not self.tls):
+                raise ValueError(
+                    f"foxglove: host {host} is not loopback: that needs a token and TLS "
+                    "(--token, --tls-cert/--tls-key)"
+                )
+            if int(port) in (self.port, self.viser_port):
+                raise ValueError("foxglove: its port must differ from --port and the 3D view's")
         if not is_loopback(self.viser_host):
             # Remote pages get the view through the console's port, behind the token.
             raise ValueError("viser_host must be a loopback address (the 3D view is relayed)")

@@ -90,6 +90,7 @@ class Console:
         self._ids = itertools.count(1)
         self.started = time.time()
         self.scene = None
+        self.foxglove = None  # the live Foxglove server, with --foxglove
         self.player: Player | None = None
         self._plant_fault = 0
         self.notices = Notices()

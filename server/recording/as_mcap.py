@@ -9,6 +9,9 @@ import re
 from collections.abc import Iterator
 from typing import Any
 
+from foxglove.messages import FrameTransforms, SceneUpdate
+
+from server.recording import robot3d
 from server.recording.store import (
     I_ARMED,
     I_AXES,
@@ -27,6 +30,7 @@ from server.recording.store import (
 from server.signals import INT_COLUMNS, LOG_COLUMNS, N_AXES, N_BUTTONS
 
 TOPIC_STATE, TOPIC_INPUT, TOPIC_MODES, TOPIC_EVENTS = "/state", "/input", "/modes", "/events"
+THREE_D_S = 0.02  # the 3D channels at 50 Hz: smooth in Foxglove, a fraction of the ticks
 
 
 class _Pipe:
@@ -168,6 +172,13 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
         sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
         ch[topic] = w.register_channel(topic, "json", sid)
     w.add_metadata("recording", {k: str(v) for k, v in meta.__dict__.items()})
+    # the robot in 3D, as the live Foxglove server sends it (recording/robot3d.py)
+    for topic, cls in ((robot3d.TOPIC_TF, FrameTransforms), (robot3d.TOPIC_SCENE, SceneUpdate)):
+        schema = cls.get_schema()
+        sid = w.register_schema(schema.name, schema.encoding, schema.data)
+        ch[topic] = w.register_channel(topic, schema.encoding, sid)
+    trail = robot3d.Trail(points=150, every=5)
+    every = max(round(THREE_D_S / meta.control_dt), 1)
 
     dt_ns = round(meta.control_dt * 1e9)
     ev_i = 0
@@ -192,6 +203,12 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
             row[0] = k * meta.control_dt  # session time (the plant's clock restarts on reset)
             add_events_until(t_ns)
             w.add_message(ch[TOPIC_STATE], t_ns, _state_json(row), t_ns, k)
+            if k % every == 0:
+                st = dict(zip(LOG_COLUMNS, row[:NL], strict=True))
+                tf = robot3d.transforms(st, t_ns).encode()
+                w.add_message(ch[robot3d.TOPIC_TF], t_ns, tf, t_ns, k)
+                sc = robot3d.scene(st, t_ns, trail.add(st)).encode()
+                w.add_message(ch[robot3d.TOPIC_SCENE], t_ns, sc, t_ns, k)
         yield pipe.take()
     add_events_until(None)
     w.finish()

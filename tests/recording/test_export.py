@@ -95,12 +95,22 @@ def test_mcap_has_json_schemas_channels_and_one_state_message_per_tick(recorded,
         reader = make_reader(fh)
         summary = reader.get_summary()
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {"/state", "/input", "/modes", "/events"}
-        for ch in topics.values():
+        assert set(topics) == {"/state", "/input", "/modes", "/events", "/tf", "/scene"}
+        for name in ("/state", "/input", "/modes", "/events"):
+            ch = topics[name]
             assert ch.message_encoding == "json"
             assert summary.schemas[ch.schema_id].encoding == "jsonschema"
             json.loads(summary.schemas[ch.schema_id].data)  # a real JSON schema document
+        # the robot in 3D, as Foxglove's own well-known schemas, at 50 Hz
+        for name, schema in (
+            ("/tf", "foxglove.FrameTransforms"),
+            ("/scene", "foxglove.SceneUpdate"),
+        ):
+            ch = topics[name]
+            assert ch.message_encoding == "protobuf"
+            assert summary.schemas[ch.schema_id].name == schema
         counts = summary.statistics.channel_message_counts
+        assert counts[topics["/tf"].id] == counts[topics["/scene"].id] == -(-N // 20)
         assert counts[topics["/state"].id] == N
         assert counts[topics["/input"].id] == 1
         assert counts[topics["/modes"].id] == 2  # the start configuration and the change

@@ -1,0 +1,122 @@
+"""The robot as Foxglove's 3D messages (SPEC §6.1), from one §8.2 state: the same for
+the live Foxglove server (console/foxglove_live.py) and the MCAP download, so a
+recording opened in Foxglove shows the robot moving.
+
+Frames: world → base (the base point, displaced by x_b along x) → arm_u / arm_l
+(the two shoulders, one above the other) → arm_*_link1 (rotated by q1) →
+arm_*_link2 (at the elbow, rotated by q2).  The scene: the beam (root fixed in
+world, its tip at the base), each link a box in its own frame (so it moves with
+the transforms), and the tips' trail in the base frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable
+
+from foxglove.messages import (
+    Color,
+    CubePrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    Timestamp,
+    Vector3,
+)
+
+from server.control.model import ArmParams
+
+P = ArmParams()
+LAYER = {"u": 0.05, "l": -0.05}
+BEAM_L = 0.4
+TOPIC_TF, TOPIC_SCENE = "/tf", "/scene"
+COLOUR = {"u": (0.15, 0.39, 0.92), "l": (0.09, 0.64, 0.29)}
+NEAR = (0.86, 0.15, 0.15)
+
+
+def _ts(t_ns: int) -> Timestamp:
+    return Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
+
+
+def _z(angle: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(angle / 2), w=math.cos(angle / 2))
+
+
+def transforms(s: dict, t_ns: int) -> FrameTransforms:
+    ts = _ts(t_ns)
+    x_b = s.get("x_b") or 0.0
+    out = [FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id="base",
+                          translation=Vector3(x=x_b), rotation=_z(0.0))]  # fmt: skip
+    for arm, z in LAYER.items():
+        q1, q2 = s.get(f"q_{arm}1") or 0.0, s.get(f"q_{arm}2") or 0.0
+        out += [
+            FrameTransform(timestamp=ts, parent_frame_id="base", child_frame_id=f"arm_{arm}",
+                           translation=Vector3(z=z), rotation=_z(0.0)),
+            FrameTransform(timestamp=ts, parent_frame_id=f"arm_{arm}",
+                           child_frame_id=f"arm_{arm}_link1", translation=Vector3(),
+                           rotation=_z(q1)),
+            FrameTransform(timestamp=ts, parent_frame_id=f"arm_{arm}_link1",
+                           child_frame_id=f"arm_{arm}_link2", translation=Vector3(x=P.l1),
+                           rotation=_z(q2)),
+        ]  # fmt: skip
+    return FrameTransforms(transforms=out)
+
+
+def _near(s: dict, arm: str) -> float:
+    det = abs(s.get(f"det_j_{arm}") or 0.0)
+    return 1.0 - min(det / (P.l1 * P.l2), 1.0) ** 0.5
+
+
+def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | None = None
+          ) -> SceneUpdate:  # fmt: skip
+    ts = _ts(t_ns)
+    x_b = s.get("x_b") or 0.0
+    beam = SceneEntity(
+        timestamp=ts, frame_id="world", id="beam", frame_locked=True,
+        cubes=[CubePrimitive(
+            pose=Pose(position=Vector3(x=x_b / 2, y=-BEAM_L / 2, z=-0.06), orientation=_z(0.0)),
+            size=Vector3(x=0.004, y=BEAM_L, z=0.02), color=Color(r=0.63, g=0.38, b=0.03, a=1.0))],
+    )  # fmt: skip
+    entities = [beam]
+    for arm in LAYER:
+        k = _near(s, arm)
+        c = tuple(a + k * (b - a) for a, b in zip(COLOUR[arm], NEAR, strict=True))
+        colour = Color(r=c[0], g=c[1], b=c[2], a=1.0)
+        for link, length in ((1, P.l1), (2, P.l2)):
+            pose = Pose(position=Vector3(x=length / 2), orientation=_z(0.0))
+            cube = CubePrimitive(pose=pose, size=Vector3(x=length, y=0.018, z=0.018),
+                                 color=colour)  # fmt: skip
+            entities.append(SceneEntity(timestamp=ts, frame_id=f"arm_{arm}_link{link}",
+                                        id=f"arm_{arm}_link{link}", frame_locked=True,
+                                        cubes=[cube]))  # fmt: skip
+        pts = list((trail or {}).get(arm, ()))
+        if len(pts) > 1:
+            grey = Color(r=0.5, g=0.5, b=0.5, a=1.0)
+            line = LinePrimitive(points=[Point3(x=x, y=y, z=LAYER[arm]) for x, y in pts],
+                                 thickness=0.002, color=grey)  # fmt: skip
+            entities.append(SceneEntity(timestamp=ts, frame_id="base", id=f"trail_{arm}",
+                                        frame_locked=True, lines=[line]))  # fmt: skip
+    return SceneUpdate(entities=entities)
+
+
+class Trail:
+    """The tips' recent path (base frame), a point every few calls."""
+
+    def __init__(self, points: int = 150, every: int = 1) -> None:
+        self.points = {a: deque(maxlen=points) for a in LAYER}
+        self.every, self.n = every, 0
+
+    def add(self, s: dict) -> dict[str, deque]:
+        self.n += 1
+        if self.n % self.every == 0:
+            for arm in LAYER:
+                x, y = s.get(f"ee_{arm}_x"), s.get(f"ee_{arm}_y")
+                if x is not None and y is not None:
+                    self.points[arm].append((x, y))
+        return self.points

@@ -1,0 +1,125 @@
+"""`trep serve --foxglove` (SPEC §6.1): the live session in the Foxglove app, tested
+with a WebSocket client that speaks the Foxglove protocol (advertise, subscribe,
+binary message data), and the same 3D channels decoded from an MCAP download."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+from pydantic import ValidationError
+from websockets.sync.client import connect
+
+from server.console.settings import Settings
+from tests.serve_util import console_app, free_port, pad_frame
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    port = free_port()
+    app = console_app(tmp_path_factory.mktemp("rec"), foxglove=f"127.0.0.1:{port}")
+    with TestClient(app) as client:
+        yield client, port
+
+
+def _advertised(ws) -> dict[str, dict]:
+    channels: dict[str, dict] = {}
+    t_end = time.monotonic() + 10
+    while time.monotonic() < t_end and not {"/state", "/tf", "/scene", "/events"} <= set(channels):
+        msg = ws.recv(timeout=5)
+        if isinstance(msg, str):
+            m = json.loads(msg)
+            if m.get("op") == "advertise":
+                channels.update({c["topic"]: c for c in m["channels"]})
+    return channels
+
+
+def test_the_live_server_advertises_and_streams_state_robot_and_events(live):
+    client, port = live
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=10) as ws:
+        channels = _advertised(ws)
+        assert channels["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+        assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"
+        assert channels["/state"]["encoding"] == "json"
+        subs = {1: "/state", 2: "/tf", 3: "/scene", 4: "/events"}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))  # fmt: skip
+        with client.websocket_connect("/ws") as page:  # an event for /events
+            page.receive_text()
+            page.send_text(json.dumps({"type": "estop"}))
+            got: dict[str, list[bytes]] = {t: [] for t in subs.values()}
+            t0 = time.monotonic()
+            while (
+                time.monotonic() - t0 < 3.0
+                and not all(len(v) >= 5 for k, v in got.items() if k != "/events")
+            ) or not got["/events"]:
+                msg = ws.recv(timeout=5)
+                if isinstance(msg, bytes) and msg[0] == 0x01:  # message data
+                    sub, _log_time = struct.unpack_from("<IQ", msg, 1)
+                    got[subs[sub]].append(msg[13:])
+            page.send_text(pad_frame(1))
+        elapsed = time.monotonic() - t0
+    state = json.loads(got["/state"][-1])
+    assert {"x_b", "q_u1", "det_j_u", "estop", "status"} <= set(state)
+    assert len(got["/state"]) / elapsed >= 40  # ≥ 50 Hz nominal, minus the start
+    assert len(got["/tf"][-1]) > 100 and len(got["/scene"][-1]) > 100  # protobuf messages
+    assert any(json.loads(e)["kind"] == "estop" for e in got["/events"])
+    client.post("/api/reset")
+
+
+def test_the_foxglove_address_is_checked_at_start():
+    with pytest.raises(ValidationError, match="not .HOST:.PORT"):
+        Settings(foxglove="nope")
+    with pytest.raises(ValidationError, match="needs a token and TLS"):
+        Settings(foxglove="0.0.0.0:8765")
+    assert Settings(foxglove="8765").foxglove_address == ("127.0.0.1", 8765)
+
+
+def test_the_layout_in_the_repo_is_current_and_plots_what_state_carries():
+    from server.signals import LOG_COLUMNS
+    from server.tools.foxglove_layout import OUT, layout
+
+    assert OUT.read_text().strip() == layout().to_json()  # python -m server.tools.foxglove_layout
+    text = OUT.read_text()
+    paths = set(__import__("re").findall(r'"/state\.([a-z_0-9]+)"', text))
+    assert paths and paths <= set(LOG_COLUMNS)
+    assert '"world"' in text  # the 3D panel's frame, as /tf names it
+
+
+def test_an_mcap_download_carries_the_3d_channels_decodable(tmp_path):
+    """The /tf and /scene messages of a recording are Foxglove's protobuf messages of the
+    recorded ticks, byte for byte what the live server would send for them."""
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from server.control.exchange import RING_ROW, Exchange
+    from server.recording import robot3d
+    from server.recording.as_mcap import mcap_chunks
+    from server.recording.store import RecordingStore
+    from server.recording.writer import Recorder
+    from server.signals import LOG_COLUMNS
+
+    store = RecordingStore(tmp_path)
+    ex = Exchange.create()
+    try:
+        rec = Recorder(store, ex, 0.001, lambda: True)
+        rec_id = rec.begin("sc", {})
+        rows = np.zeros((100, RING_ROW))
+        rows[:, LOG_COLUMNS.index("q_u1")] = np.linspace(1.0, 1.2, 100)
+        for k in range(100):
+            ex.ring_push(k, rows[k])
+        rec.end("test")
+    finally:
+        ex.close()
+    data = b"".join(mcap_chunks(store, rec_id))
+    reader = make_reader(__import__("io").BytesIO(data))
+    tf = [(m.log_time, m.data) for _s, _c, m in reader.iter_messages(topics=["/tf"])]
+    assert len(tf) == 5  # 50 Hz over 0.1 s
+    t0 = tf[0][0]
+    state = dict(zip(LOG_COLUMNS, rows[20, : len(LOG_COLUMNS)].tolist(), strict=True))
+    assert tf[1][1] == robot3d.transforms(state, t0 + 20_000_000).encode()
