@@ -21,8 +21,8 @@ def _plot(title: str, *paths: tuple[str, str]) -> fl.SplitItem:
 
 
 def layout() -> fl.Layout:
-    three_d = fl.ThreeDeePanel(title="TREP (from above)",
-                               config=fl.ThreeDeeConfig(fixed_frame="world", follow_tf="world"))  # fmt: skip
+    view = fl.ThreeDeeConfig(fixed_frame="world", follow_tf="world")
+    three_d = fl.ThreeDeePanel(title="TREP (from above)", config=view)
     plots = fl.SplitContainer(direction="column", items=[
         _plot("base deflection [m]", ("x_b", "x_b (true)"), ("defl_meas", "gauge"),
               ("xb_est", "observer")),
