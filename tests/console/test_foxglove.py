@@ -54,10 +54,12 @@ def test_the_live_server_advertises_and_streams_state_robot_and_events(live):
             page.send_text(json.dumps({"type": "estop"}))
             got: dict[str, list[bytes]] = {t: [] for t in subs.values()}
             t0 = time.monotonic()
-            while (
-                time.monotonic() - t0 < 3.0
-                and not all(len(v) >= 5 for k, v in got.items() if k != "/events")
-            ) or not got["/events"]:
+
+            def enough() -> bool:
+                streams = all(len(v) >= 5 for k, v in got.items() if k != "/events")
+                return streams and bool(got["/events"])
+
+            while time.monotonic() - t0 < 5.0 and not enough():
                 msg = ws.recv(timeout=5)
                 if isinstance(msg, bytes) and msg[0] == 0x01:  # message data
                     sub, _log_time = struct.unpack_from("<IQ", msg, 1)
@@ -73,7 +75,7 @@ def test_the_live_server_advertises_and_streams_state_robot_and_events(live):
 
 
 def test_the_foxglove_address_is_checked_at_start():
-    with pytest.raises(ValidationError, match="not .HOST:.PORT"):
+    with pytest.raises(ValidationError, match=r"not .HOST:.PORT"):
         Settings(foxglove="nope")
     with pytest.raises(ValidationError, match="needs a token and TLS"):
         Settings(foxglove="0.0.0.0:8765")
