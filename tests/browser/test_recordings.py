@@ -72,8 +72,9 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
         reader = make_reader(fh)
         summary = reader.get_summary()
         topics = {ch.topic: ch for ch in summary.channels.values()}
-        assert {"/state", "/input", "/modes", "/events"} <= set(topics)
-        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+        assert {"/state", "/input", "/modes", "/events", "/tf", "/scene"} <= set(topics)
+        # JSON-schema channels for the data, Foxglove's protobuf ones for the robot in 3D
+        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema", "protobuf"}
         counts = summary.statistics.channel_message_counts
         assert counts[topics["/state"].id] == ticks
         inputs = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/input"])]

@@ -292,7 +292,7 @@ function alertsFor(s, st, running, rec, replay) {
   }
   if (s.limit_flags) {
     const which = Object.entries(LIMITS).filter(([b]) => s.limit_flags & b).map(([, n]) => n).join(", ");
-    a.push(["warn", `limit: ${which} (command scaled ×${(s.limit_scale ?? 0).toFixed(2)})`]);
+    a.push(["warn", `limit: ${which}${limitJoint(s)} (command scaled ×${(s.limit_scale ?? 0).toFixed(2)})`]);
   }
   if (s.rns_singular) a.push(["warn", "reactionless/suppressing arm at its algorithmic singularity (H_bm ≈ 0)"]);
   const m = state.modes && state.modes.config;
@@ -341,6 +341,24 @@ function showArming(msg) {
     $("arming").dataset.state = name.toLowerCase().replace(/[^a-z]+/g, "-");
   }
   $("arming-why").textContent = why;
+}
+
+// The joint nearest its position limit, or the fastest one: which joint the limit is on.
+function limitJoint(s) {
+  const lim = state.modes && state.modes.config.limits;
+  if (!lim) return "";
+  if (s.limit_flags & 4) {
+    let best = null, gap = Infinity;
+    for (const j of JOINTS) {
+      const [lo, hi] = j.endsWith("1") ? [lim.q1_min_deg, lim.q1_max_deg] : [lim.q2_min_deg, lim.q2_max_deg];
+      const deg = (s[`q_${j}`] ?? 0) * 180 / Math.PI;
+      const d = Math.min(deg - lo, hi - deg);
+      if (d < gap) { gap = d; best = `${j} at ${deg.toFixed(1)}° (${deg - lo < hi - deg ? lo : hi}° stop)`; }
+    }
+    return best ? ` on joint ${best}` : "";
+  }
+  const fast = JOINTS.reduce((a, b) => (Math.abs(s[`dq_cmd_${b}`] ?? 0) > Math.abs(s[`dq_cmd_${a}`] ?? 0) ? b : a));
+  return ` (fastest joint ${fast})`;
 }
 
 function showAlerts(list) {
