@@ -144,7 +144,7 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     # delete takes a second click
     delete = row.locator('button[data-act="delete"]')
     delete.click()
-    assert delete.inner_text() == "delete?"
+    assert delete.inner_text() == "Delete? click again"
     assert live_id in [r["id"] for r in server.get("/api/recordings")]
     delete.click()
     _row(c, live_id).wait_for(state="detached", timeout=5_000)
