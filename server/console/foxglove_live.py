@@ -25,6 +25,7 @@ from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 
 from server.console.messages import TelemetryMsg
 from server.console.notices import Notices
+from server.console.periodic import every
 from server.recording import robot3d
 
 log = logging.getLogger(__name__)
@@ -82,7 +83,10 @@ class FoxgloveLive:
         self.events = foxglove.Channel("/events", schema=EVENT_SCHEMA, context=self.ctx)
         self.tf = FrameTransformsChannel(robot3d.TOPIC_TF, context=self.ctx)
         self.scene = SceneUpdateChannel(robot3d.TOPIC_SCENE, context=self.ctx)
-        self._thread = threading.Thread(target=self._run, name="trep-foxglove", daemon=True)
+        self._thread = threading.Thread(
+            target=every, args=(self.period, self.publish, self._stop, "Foxglove publishing"),
+            name="trep-foxglove", daemon=True,
+        )  # fmt: skip
         self._thread.start()
         log.info("Foxglove: open ws://%s:%d in the Foxglove app (layout: "
                  "docs/foxglove/trep-layout.json)", self.host, self.port)  # fmt: skip
@@ -94,16 +98,6 @@ class FoxgloveLive:
             self._thread.join(2.0)
         if self.server is not None:
             self.server.stop()
-
-    def _run(self) -> None:
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            next_t += self.period
-            try:
-                self.publish()
-            except Exception:  # Foxglove must never take the console down
-                log.exception("Foxglove: publishing failed; continuing")
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
 
     def publish(self) -> None:
         msg = self.source()

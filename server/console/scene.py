@@ -14,7 +14,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from collections import deque
 from collections.abc import Callable
 
@@ -22,6 +21,7 @@ import numpy as np
 import viser
 
 from server.console.messages import TelemetryMsg
+from server.console.periodic import every
 from server.control.model import ArmParams, arm_kin, elbow, j_mul
 
 log = logging.getLogger(__name__)
@@ -100,7 +100,10 @@ class Scene:
             client.camera.up_direction = CAMERA["up"]
 
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="trep-scene", daemon=True)
+        self._thread = threading.Thread(
+            target=every, args=(self.period, self._frame, self._stop, "3D view update"),
+            name="trep-scene", daemon=True,
+        )  # fmt: skip
         self._thread.start()
 
     def close(self) -> None:
@@ -108,18 +111,11 @@ class Scene:
         self._thread.join(2.0)
         self.server.stop()
 
-    def _run(self) -> None:
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            next_t += self.period
-            try:
-                msg = self.source()
-                if msg is not None and msg.state:
-                    self.draw(msg.state)
-                    self.frames += 1
-            except Exception:  # the view must never take the server down
-                log.exception("3D view update failed")
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
+    def _frame(self) -> None:
+        msg = self.source()
+        if msg is not None and msg.state:
+            self.draw(msg.state)
+            self.frames += 1
 
     def draw(self, s: dict[str, float]) -> None:
         xb = (s.get("x_b") or 0.0) * self.magnification
