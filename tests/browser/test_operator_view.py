@@ -76,8 +76,11 @@ def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, serv
         c.page.keyboard.up("Space")
         # the millimetre readout beside the magnification is x_b now
         c.page.wait_for_function("document.getElementById('xb-mm').textContent !== '–'")
-        shown = float(c.page.locator("#xb-mm").inner_text())
-        assert abs(shown - c.state()["x_b"] * 1e3) < 0.2
+        # (read in one go in the page: the base still rings after the drive)
+        shown, x_b = c.page.evaluate(
+            "[Number(document.getElementById('xb-mm').textContent), trep.last.state.x_b]"
+        )
+        assert abs(shown - x_b * 1e3) <= 0.0005 + 1e-9
     finally:
         c.page.context.close()
     reset_home(server)
@@ -204,3 +207,31 @@ def test_the_layout_reads_at_every_size_with_aa_contrast(browser, server, w, h):
     finally:
         c.page.context.close()
     reset_home(server)
+
+
+@pytest.mark.wallclock(WALL)
+def test_joints_latency_overruns_and_the_suppression_condition_are_shown(browser, server):
+    reset_home(server)
+    server.send("PUT", "/api/modes", {"preset": "vs-upper"})
+    a = _page(browser, server, 1600, 1000, view=False)
+    b = _page(browser, server, 1600, 1000, view=False)  # a watcher sees latency too
+    try:
+        a.pad((0, 0, 0, 0), [])
+        a.page.wait_for_function("document.getElementById('jv-u1').textContent.endsWith('°')")
+        s = a.state()
+        shown = float(a.page.locator("#jv-u1").inner_text().rstrip("°"))
+        assert abs(shown - s["q_u1"] * 180 / 3.141592653589793) < 1.0
+        assert a.page.locator("#jt-u1").get_attribute("title") == "-20° … 200°"  # its limits
+        assert "tips [mm]: upper (" in a.page.locator("#tips").inner_text()
+        for page in (a, b):
+            page.page.wait_for_function(
+                "document.getElementById('latency').textContent.includes('p95')", timeout=5_000
+            )
+        assert "/min" in a.page.locator("#loop-text").inner_text()  # overruns as a rate
+        assert "input" in a.page.locator("#input-age").inner_text()  # the driver's input age
+        # vs "released" on the upper arm: the page says when it will damp
+        a.page.wait_for_selector(".alert:has-text('damps the base only while the deadman')")
+    finally:
+        a.page.context.close()
+        b.page.context.close()
+        server.send("PUT", "/api/modes", {"preset": "sc"})

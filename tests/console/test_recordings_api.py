@@ -81,8 +81,9 @@ def test_mcap_round_trip_schemas_channels_and_one_message_per_tick(session, tmp_
     summary = reader.get_summary()
     by_topic = {c.topic: c for c in summary.channels.values()}
     assert {"/state", "/input", "/modes", "/events"} <= set(by_topic)
-    for ch in by_topic.values():
-        assert summary.schemas[ch.schema_id].encoding == "jsonschema"
+    for ch in by_topic.values():  # JSON schemas, Foxglove's protobuf ones for the 3D channels
+        want = "protobuf" if ch.topic in ("/tf", "/scene") else "jsonschema"
+        assert summary.schemas[ch.schema_id].encoding == want, ch.topic
     counts = summary.statistics.channel_message_counts
     assert counts[by_topic["/state"].id] == ticks
     assert counts[by_topic["/input"].id] == sent  # every frame as received, none dropped
