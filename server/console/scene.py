@@ -46,9 +46,8 @@ class Scene:
         rate_hz: float = 30.0,
     ) -> None:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self.server.gui.configure_theme(
-            control_layout="collapsible", show_logo=False, show_share_button=False
-        )
+        # (its panel is hidden in the operator's page anyway: routers/view.py)
+        self.server.gui.configure_theme(show_logo=False, show_share_button=False)
         self.source = source
         self.magnification = 20.0
         self.period = 1.0 / rate_hz
