@@ -128,7 +128,8 @@ class Console:
         if source.startswith(("page ", "pad of page ")):
             c = self.clients.get(int(source.rsplit(" ", 1)[1]))
             if c is not None and c.name:
-                return source.rsplit(" ", 1)[0].replace("page", "").strip() + f" {c.name}"
+                prefix = source.rsplit(" ", 1)[0].replace("page", "").strip()  # "pad of" or ""
+                return f"{prefix} {c.name}".strip()
         return source
 
     def estop(self, source: str) -> None:
