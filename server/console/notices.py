@@ -60,7 +60,6 @@ class StateWatch:
     def __init__(self, emit: Emit) -> None:
         self.emit = emit
         self.prev: dict[str, Any] | None = None
-        self.driver: int | None = None
 
     def see(self, state: dict[str, Any], status: dict[str, Any], driving: bool,
             limits: LimitConfig) -> None:  # fmt: skip

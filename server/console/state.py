@@ -123,14 +123,15 @@ class Console:
         self.recorder.event(kind, text=text, **data)
         self.notices.add(kind, text, level)
 
+    def _name(self, client: int | None) -> str:
+        """A page by its operator's name where it gave one, else by its number."""
+        c = self.clients.get(client) if client is not None else None
+        return c.name if c is not None and c.name else f"page {client}"
+
     def _who(self, source: str) -> str:
-        """'page 3' as the operator's name where the page gave one."""
-        if source.startswith(("page ", "pad of page ")):
-            c = self.clients.get(int(source.rsplit(" ", 1)[1]))
-            if c is not None and c.name:
-                prefix = source.rsplit(" ", 1)[0].replace("page", "").strip()  # "pad of" or ""
-                return f"{prefix} {c.name}".strip()
-        return source
+        """A source ('page 3', 'pad of page 3', 'api') with the operator's name."""
+        head, sep, num = source.rpartition("page ")
+        return f"{head}{self._name(int(num))}" if sep and num.isdigit() else source
 
     def estop(self, source: str) -> None:
         """From any source, in every state (SPEC §10); a replay playing ends too."""
@@ -308,12 +309,8 @@ class Console:
             await self.stop_replay()
         old = self.lease.take(c.id)
         self.control.release_input()
-        who = c.name or f"page {c.id}"
-        frm = ""
-        if old is not None:
-            oc = self.clients.get(old)
-            frm = f" from {oc.name if oc is not None and oc.name else f'page {old}'}"
-        self.event("lease", f"{who} took control{frm}", holder=c.id, taken_from=old)
+        frm = f" from {self._name(old)}" if old is not None else ""
+        self.event("lease", f"{self._name(c.id)} took control{frm}", holder=c.id, taken_from=old)
         if old is not None and old in self.clients:
             msg = LeaseMsg(by=c.id, at=self.lease.since, by_name=c.name)
             with contextlib.suppress(Exception):
@@ -327,10 +324,8 @@ class Console:
         idle_s = max(self.settings.staleness_ms / 1e3, LEASE_IDLE_S)
         old = self.lease.expire(idle_s)
         if old is not None:
-            oc = self.clients.get(old)
-            who = oc.name if oc is not None and oc.name else f"page {old}"
-            self.event("lease", f"{who} sent no input for {idle_s:.1f} s: the lease is free",
-                       "warn", holder=None, expired=old)  # fmt: skip
+            self.event("lease", f"{self._name(old)} sent no input for {idle_s:.1f} s: the "
+                       "lease is free", "warn", holder=None, expired=old)  # fmt: skip
             log.info("page %d sent no input for %.1f s: lease freed", old, idle_s)
 
     def telemetry(self, snap: dict[str, Any] | None = None) -> TelemetryMsg | None:

@@ -166,16 +166,22 @@ class RecordingStore:
             "size": size,
         }
 
+    def _folders(self) -> list[Path]:
+        """The recordings' folders, oldest first (an id begins with its start time)."""
+        if not self.root.is_dir():
+            return []
+        return sorted(
+            p for p in self.root.iterdir()
+            if ID_RE.fullmatch(p.name) and p.is_dir() and not p.is_symlink()
+        )  # fmt: skip
+
     def list(self) -> list[dict]:
         out = []
-        if not self.root.is_dir():
-            return out
-        for p in sorted(self.root.iterdir(), reverse=True):
-            if ID_RE.fullmatch(p.name) and p.is_dir() and not p.is_symlink():
-                try:
-                    out.append(self.describe(self.meta(p.name)))
-                except RecordingError:
-                    continue
+        for p in reversed(self._folders()):
+            try:
+                out.append(self.describe(self.meta(p.name)))
+            except RecordingError:
+                continue
         return out
 
     def recover(self) -> list[str]:
@@ -206,40 +212,34 @@ class RecordingStore:
         self.write_meta(meta)
         return self.describe(meta)
 
-    def used_bytes(self) -> int:
-        """What every recording takes on disk, its exports and comparisons included."""
-        if not self.root.is_dir():
-            return 0
-        return sum(
-            _tree_bytes(p)
-            for p in self.root.iterdir()
-            if ID_RE.fullmatch(p.name) and p.is_dir() and not p.is_symlink()
-        )
+    def sizes(self) -> dict[str, int]:
+        """id → what the recording takes on disk, its exports and comparisons included."""
+        return {p.name: _tree_bytes(p) for p in self._folders()}
 
-    def enforce_retention(self, keep_bytes: float, live: str | None) -> list[tuple[str, int]]:
+    def used_bytes(self) -> int:
+        return sum(self.sizes().values())
+
+    def enforce_retention(
+        self, keep_bytes: float, live: str | None, sizes: dict[str, int] | None = None
+    ) -> list[tuple[str, int]]:
         """Delete the oldest finished recordings not marked keep until all of them take
-        at most keep_bytes; never the live one.  Returns (id, bytes) of each deleted."""
-        if not self.root.is_dir():
-            return []
-        items = sorted(
-            p for p in self.root.iterdir()
-            if ID_RE.fullmatch(p.name) and p.is_dir() and not p.is_symlink()
-        )  # fmt: skip
-        sizes = {p.name: _tree_bytes(p) for p in items}
+        at most keep_bytes; never the live one.  Returns (id, bytes) of each deleted.
+        `sizes` (as sizes() gives them) saves measuring the folders again."""
+        sizes = self.sizes() if sizes is None else sizes
         total = sum(sizes.values())
         deleted = []
-        for p in items:  # ids begin with their start time: oldest first
+        for rec_id in sorted(sizes):  # oldest first
             if total <= keep_bytes:
                 break
             try:
-                meta = self.meta(p.name)
+                meta = self.meta(rec_id)
             except RecordingError:
                 continue
-            if meta.active or meta.keep or p.name == live:
+            if meta.active or meta.keep or rec_id == live:
                 continue
-            shutil.rmtree(p)
-            total -= sizes[p.name]
-            deleted.append((p.name, sizes[p.name]))
+            shutil.rmtree(self.folder(rec_id))
+            total -= sizes[rec_id]
+            deleted.append((rec_id, sizes[rec_id]))
         return deleted
 
     def delete(self, rec_id: str) -> None:

@@ -121,12 +121,9 @@ class Recorder:
         self._drain_locked()
         self.event("stop", reason=reason)
         self._write_events_locked()
-        for fh in (self._ticks, self._events_fh):
-            try:
-                if fh is not None:
-                    fh.finish() if isinstance(fh, FrameWriter) else fh.close()
-            except OSError as exc:
-                self._fail(f"recording {meta.id}: {_why(exc)}")
+        err = self._close_files()
+        if err is not None:
+            self._fail(f"recording {meta.id}: {_why(err)}")
         try:  # as on disk now: a rename or keep mark made while it was recorded stays
             meta = self.store.meta(meta.id)
         except RecordingError:
@@ -225,7 +222,7 @@ class Recorder:
                 f"recording {self._meta.id if self._meta else '?'}: cannot write "
                 f"ticks: {_why(exc)}; the control loop runs on, unrecorded"
             )
-            self._close_quietly()
+            self._close_files()  # (the error was reported above)
 
     def _write_events_locked(self) -> None:
         lines = []
@@ -248,13 +245,13 @@ class Recorder:
                 f"recording {self._meta.id if self._meta else '?'}: cannot write "
                 f"events: {_why(exc)}"
             )
-            self._close_quietly()
+            self._close_files()  # (the error was reported above)
 
-    def _space_locked(self, force: bool = False) -> None:
+    def _space_locked(self) -> None:
         """Free space first (a full disk stops the recording, not the loop), then the
         retention limit, every SPACE_S."""
         now = time.monotonic()
-        if not force and now - self._space_t < SPACE_S and self.free_bytes is not None:
+        if now - self._space_t < SPACE_S and self.free_bytes is not None:
             free = self.free_bytes
         else:
             self._space_t = now
@@ -265,12 +262,15 @@ class Recorder:
             self.free_bytes = free
             live = self._meta.id if self._meta else None
             try:
-                for rec_id, size in self.store.enforce_retention(self.keep_bytes, live):
+                sizes = self.store.sizes()  # measured once for both
+                used = sum(sizes.values())
+                for rec_id, size in self.store.enforce_retention(self.keep_bytes, live, sizes):
                     log.warning("retention (--keep-gb %.1f): deleted recording %s (%.2f GB), "
                                 "the oldest not marked keep", self.keep_bytes / GB, rec_id,
                                 size / GB)  # fmt: skip
                     self.event("retention", deleted=rec_id, bytes=size)
-                self.used_bytes = self.store.used_bytes()
+                    used -= size
+                self.used_bytes = used
             except OSError as exc:
                 log.error("cannot apply the retention limit in %s: %s", self.store.root, exc)
         if self._meta is not None and free < self.min_free_bytes:
@@ -290,14 +290,18 @@ class Recorder:
             except queue.Empty:
                 return
 
-    def _close_quietly(self) -> None:
-        for fh in (self._ticks, self._events_fh):
+    def _close_files(self) -> OSError | None:
+        """The ticks' writer finished and the events file closed; the first error."""
+        err = None
+        for close in (self._ticks.finish if self._ticks is not None else None,
+                      self._events_fh.close if self._events_fh is not None else None):  # fmt: skip
             try:
-                if fh is not None:
-                    fh.finish() if isinstance(fh, FrameWriter) else fh.close()
-            except OSError:
-                pass
+                if close is not None:
+                    close()
+            except OSError as exc:
+                err = err or exc
         self._ticks = self._events_fh = None
+        return err
 
     def _fail(self, message: str) -> None:
         if self.error != message:
