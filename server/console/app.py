@@ -143,7 +143,8 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
 
 def _contract(app: FastAPI) -> dict:
     """FastAPI's document, made to say what the server sends: every 422 is our `Invalid`
-    body (not FastAPI's, which this server never sends), and a 405 names its Allow."""
+    body (not FastAPI's, which this server never sends; routes list it through
+    contract.errors(422), so its schema is in the document), and a 405 names its Allow."""
     if app.openapi_schema:
         return app.openapi_schema
     from fastapi.openapi.utils import get_openapi
@@ -163,12 +164,6 @@ def _contract(app: FastAPI) -> dict:
                 responses["405"]["headers"] = {
                     "Allow": {"schema": {"type": "string"}, "description": "the methods allowed"}
                 }
-    if "Invalid" not in schemas:
-        from server.console.routers.contract import FieldProblem, Invalid
-
-        schemas["FieldProblem"] = FieldProblem.model_json_schema()
-        schemas["Invalid"] = Invalid.model_json_schema(ref_template="#/components/schemas/{model}")
-        schemas["Invalid"].pop("$defs", None)
     app.openapi_schema = doc
     return doc
 
