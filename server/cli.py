@@ -74,7 +74,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     sets = _sets(args)
     apply = args.events == "apply"
-    cfg = make_config(args.preset or "sc", sets)
+    cfg = make_config(args.preset, sets)  # (no preset: the model's default, for the check)
     check_model(cfg.sim.model_path)
     track = _read_track(Path(args.input), cfg.sim.control_dt)
     if track.start_config is None and args.preset is None:
@@ -91,7 +91,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not out.parent.is_dir():
         raise TrepError(f"output folder {out.parent} does not exist")
     t0 = time.perf_counter()
-    writer = StateCsvWriter(out).start()
+    writer = StateCsvWriter(out, cfg.links_u).start()
     try:
         data = run_replay(
             track, cfg, None if args.quiet else _progress_printer("replay"), writer.add,
@@ -120,10 +120,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from server.tools.compare import parse_presets, prepare_out, run_compare
     from server.tools.replay import make_config
 
-    presets = parse_presets(args.presets)
     if args.jobs is not None and args.jobs < 1:
         raise TrepError(f"--jobs must be at least 1, got {args.jobs}")
     sets = _sets(args)
+    presets = parse_presets(args.presets, make_config(None, sets).links_u)
     cfg = make_config(presets[0], sets)
     check_model(cfg.sim.model_path)
     track = _read_track(Path(args.input), cfg.sim.control_dt)

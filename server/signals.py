@@ -50,10 +50,35 @@ EXTRA_COLUMNS: tuple[str, ...] = (
 
 LOG_COLUMNS: tuple[str, ...] = STATE_COLUMNS + EXTRA_COLUMNS
 
+# A 3-link upper arm (model `redundant`, SPEC §2.6) logs these after the columns above;
+# a 2-link model has none of them.
+#  det_je_u  det J_e of the extended Jacobian [J; H_bm] (kg m³); det_j_u is then
+#            |j1 × j2| = √det(J Jᵀ), zero at a kinematic singularity
+#  sing_u    the singularity near: 0 none, 1 kinematic, 2 algorithmic (SPEC §4.5)
+REDUNDANT_COLUMNS: tuple[str, ...] = ("q_u3", "dq_u3", "dq_cmd_u3", "det_je_u", "sing_u")
+
+# The row the compiled tick fills, the loop shares and a recording stores, whatever
+# the model: a 2-link model leaves the redundant columns at 0, and every output (CSV,
+# MCAP, telemetry) gives only `log_columns(links)`.
+ROW_COLUMNS: tuple[str, ...] = LOG_COLUMNS + REDUNDANT_COLUMNS
+
+# Joint slots of the compiled tick, u3 empty (0) on a 2-link upper arm.
+JOINT_SLOTS = ("u1", "u2", "u3", "l1", "l2")
+
+
+def log_columns(links_u: int) -> tuple[str, ...]:
+    """The state-log columns of a model whose upper arm has `links_u` links."""
+    return ROW_COLUMNS if links_u == 3 else LOG_COLUMNS
+
+
+def joints(links_u: int) -> tuple[str, ...]:
+    """The joints of a model, in its order (u1 u2 [u3] l1 l2)."""
+    return JOINT_SLOTS if links_u == 3 else JOINTS
+
 # Columns that hold whole numbers (flags, signs): written as integers in CSV.
 INT_COLUMNS = frozenset({
     "sigma_u", "sigma_l", "latch_u", "latch_l", "mismatch_u", "mismatch_l", "deadman", "estop",
-    "stall_u", "stall_l", "limit_flags", "vs_u", "vs_l", "rns_singular", "homing",
+    "stall_u", "stall_l", "limit_flags", "vs_u", "vs_l", "rns_singular", "homing", "sing_u",
 })  # fmt: skip
 
 N_AXES = 4

@@ -11,7 +11,7 @@ writes the result.  `Controller` holds params and state for a Python caller.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -22,15 +22,25 @@ from server.control.gamepad import InputConfig, OperatorCommand
 from server.control.homing import HomingConfig, HomingParams, home_command
 from server.control.jinv import JInvConfig, jinv_step
 from server.control.limits import (
-    ZERO4,
-    Joints4,
+    ZERO,
+    Joints,
     LimitConfig,
     LimitParams,
+    as_slots,
     limit_params,
     shape,
     stop,
 )
-from server.control.model import HOME, ArmKin, ArmParams, PlantParams, arm_kin
+from server.control.model import (
+    HOME,
+    Arm3Kin,
+    ArmKin,
+    ArmParams,
+    Chain,
+    PlantParams,
+    arm3_kin,
+    arm_kin,
+)
 from server.control.modes import IKS, PRESETS, ROLES, VS_LAYERS, ArmMode, check_modes
 from server.control.observer import (
     ObserverConfig,
@@ -40,9 +50,17 @@ from server.control.observer import (
     observer_update,
 )
 from server.control.reactionless import RNSConfig, RNSParams, compensate, pinv_row, project_rns
+from server.control.redundant import (
+    RedundantConfig,
+    RedundantParams,
+    pinv_step,
+    sc_e_step,
+    self_motion,
+    singularity,
+)
 from server.control.sc import SCConfig, SCParams, SCState, sc_step
 from server.control.symmetric import mirror
-from server.control.vibration import OFF, VSConfig, VSParams, VSState, vs_step
+from server.control.vibration import OFF, VSConfig, VSParams, VSState, momentum_target, vs_step
 from server.errors import ConfigError
 from server.jit import jit
 
@@ -63,24 +81,36 @@ class ControlConfig(BaseModel):
     input: InputConfig = Field(default_factory=InputConfig)
     limits: LimitConfig = Field(default_factory=LimitConfig)
     homing: HomingConfig = Field(default_factory=HomingConfig)
+    redundant: RedundantConfig = Field(default_factory=RedundantConfig)
+    # The upper arm's links in the model driven: set from the model by the server and
+    # the tools (a mode document for the other model is refused).
+    links_u: Literal[2, 3] = 2
 
     @model_validator(mode="after")
     def _legal_roles(self) -> ControlConfig:
         try:
-            check_modes(self.upper, self.lower)
+            check_modes(self.upper, self.lower, self.links_u)
         except ConfigError as exc:
             raise ValueError(str(exc)) from None
+        if self.links_u == 3 and self.upper.suppresses() and self.vs.law == "paper":
+            raise ValueError(
+                "the 3-link arm suppresses by its self-motion with the momentum law; "
+                "set vs.law to 'momentum'"
+            )
         return self
 
 
 class TickOutput(NamedTuple):
-    dq: Joints4  # command to write, rad/s
-    u: ArmOutput  # per-arm result before the limit shaper
+    dq: Joints  # command to write (the joint slots u1 u2 u3 l1 l2), rad/s
+    u: ArmOutput  # per-arm result before the limit shaper (a 3-link arm's: det J_e)
     l: ArmOutput  # noqa: E741
+    dq_u3: float  # a 3-link arm's joint 3 before the limit shaper
     v_u: tuple[float, float]  # tip-velocity command the arm worked on, m/s
     v_l: tuple[float, float]
-    kin_u: ArmKin
-    kin_l: ArmKin
+    ee: tuple[float, float, float, float]  # tips: u x, u y, l x, l y (m, from the shoulder)
+    det_u: float  # det J of a 2-link upper arm; |n_J| = √det(J Jᵀ) of a 3-link one
+    det_je: float  # det J_e of a 3-link upper arm (0 for a 2-link one)
+    sing_u: int  # a 3-link upper arm's singularity (redundant.SING_*)
     scale: float
     flags: int
     estop: bool
@@ -96,7 +126,7 @@ class TickOutput(NamedTuple):
 
 # Codes of the mode names (the order of the Literals in control/modes.py).
 TELEOP, HOLD, MIRROR, COMPENSATE, SUPPRESS = range(5)
-IK_SC, IK_DLS, IK_JINV = range(3)
+IK_SC, IK_DLS, IK_JINV, IK_SC_E, IK_PINV = range(5)
 VS_OFF, VS_RELEASED, VS_ALWAYS = range(3)
 
 
@@ -121,11 +151,14 @@ class Params(NamedTuple):
     vs: VSParams
     observer: ObserverParams
     limits: LimitParams
-    geometry: tuple[float, float, float, float]  # ArmParams.geometry
+    geometry: tuple[float, float, float, float]  # a 2-link arm's (l1 l2 c1 c2)
     H_b: float
     dt: float
     homing: HomingParams
-    home: Joints4  # u1 u2 l1 l2, rad
+    home: Joints  # the joint slots, rad
+    links_u: int  # 2 or 3
+    geometry_u: tuple[float, float, float, float, float, float]  # a 3-link arm's Chain
+    redundant: RedundantParams
 
 
 class State(NamedTuple):
@@ -134,7 +167,7 @@ class State(NamedTuple):
     vs_u: VSState
     vs_l: VSState
     observer: ObserverState
-    prev: Joints4  # the last command written (the acceleration limit's reference)
+    prev: Joints  # the last command written (the acceleration limit's reference)
     estop: bool  # latched until a deliberate reset
     homing: bool  # a reset's travel home is under way
     home_e0: float  # its largest joint error when it began (progress = 1 − left / e0)
@@ -145,18 +178,29 @@ def mode_params(m: ArmMode) -> ModeParams:
     return ModeParams(ROLES.index(m.role), IKS.index(m.ik), m.latch, m.rns, VS_LAYERS.index(m.vs))
 
 
-def flatten(cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams) -> Params:
-    """Once before the loop starts, and again on a mode change."""
+def flatten(
+    cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams, upper: Chain | None = None
+) -> Params:
+    """Once before the loop starts, and again on a mode change.  `upper`: the upper
+    arm's model when it has 3 links (the lower arm, and a 2-link upper one, are `arm`)."""
+    links = upper.links if upper is not None else 2
+    if links != cfg.links_u:
+        raise ConfigError(
+            f"the modes are for a {cfg.links_u}-link upper arm, the model's has {links}"
+        )
+    g3 = upper.geometry if upper is not None else (0.0,) * 6
     return Params(
         mode_params(cfg.upper), mode_params(cfg.lower), cfg.sc.params(), cfg.dls.params(),
         cfg.jinv.params(), cfg.rns.params(), cfg.vs.params(),
         observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
-        arm.geometry, float(plant.H_b), float(dt), cfg.homing.params(), (*HOME, *HOME),
+        arm.geometry, float(plant.H_b), float(dt), cfg.homing.params(), HOME_SLOTS,
+        links, tuple(float(v) for v in g3), cfg.redundant.params(),
     )  # fmt: skip
 
 
+HOME_SLOTS = (HOME[0], HOME[1], 0.0, HOME[0], HOME[1])  # both arms stretched along +y
 INITIAL = State(
-    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO4, False, False, 0.0, 0.0
+    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO, False, False, 0.0, 0.0
 )
 
 
@@ -185,8 +229,13 @@ def _mode(a, i: int) -> ModeParams:
 
 
 @jit
-def _four(a, i: int) -> Joints4:
+def _four(a, i: int) -> tuple[float, float, float, float]:
     return (a[i], a[i + 1], a[i + 2], a[i + 3])
+
+
+@jit
+def _slots(a, i: int) -> Joints:
+    return (a[i], a[i + 1], a[i + 2], a[i + 3], a[i + 4])
 
 
 @jit
@@ -197,16 +246,18 @@ def params_from(a: np.ndarray) -> Params:
         SCParams(a[10] != 0.0, a[11], a[12]), DLSParams(a[13], a[14]), a[15],
         RNSParams(a[16], a[17], a[18], a[19]), VSParams(a[20] != 0.0, a[21], a[22], a[23]),
         ObserverParams(a[24], a[25], a[26], a[27], a[28], a[29]),
-        LimitParams(a[30], a[31], a[32], a[33], _four(a, 34), _four(a, 38)),
-        _four(a, 42), a[46], a[47], HomingParams(a[48], a[49], a[50]), _four(a, 51),
+        LimitParams(a[30], a[31], a[32], a[33], _slots(a, 34), _slots(a, 39)),
+        _four(a, 44), a[48], a[49], HomingParams(a[50], a[51], a[52]), _slots(a, 53),
+        int(a[58]), (a[59], a[60], a[61], a[62], a[63], a[64]),
+        RedundantParams(a[65] != 0.0, a[66], a[67], a[68], a[69], a[70]),
     )  # fmt: skip
 
 
-N_PARAMS = 55
-N_STATE = 22
-S_ESTOP = 18  # where the e-stop latch sits in flat(State)
-S_PREV = 14
-S_HOMING, S_HOME_E0, S_HOME_LEFT = 19, 20, 21
+N_PARAMS = 71
+N_STATE = 23
+S_PREV = 14  # where the previous command starts in flat(State)
+S_ESTOP = 19  # the e-stop latch
+S_HOMING, S_HOME_E0, S_HOME_LEFT = 20, 21, 22
 
 
 @jit
@@ -215,8 +266,8 @@ def state_from(a: np.ndarray) -> State:
     return State(
         SCState(int(a[0]), a[1] != 0.0), SCState(int(a[2]), a[3] != 0.0),
         VSState(a[4], a[5], a[6]), VSState(a[7], a[8], a[9]),
-        ObserverState(a[10], a[11], a[12], a[13] != 0.0), _four(a, 14), a[18] != 0.0,
-        a[19] != 0.0, a[20], a[21],
+        ObserverState(a[10], a[11], a[12], a[13] != 0.0), _slots(a, 14), a[19] != 0.0,
+        a[20] != 0.0, a[21], a[22],
     )  # fmt: skip
 
 
@@ -228,14 +279,16 @@ def state_into(s: State, a: np.ndarray) -> None:
     a[7], a[8], a[9] = s.vs_l.on_s, s.vs_l.dq1, s.vs_l.dq2
     o = s.observer
     a[10], a[11], a[12], a[13] = o.x, o.p, o.v, o.fresh
-    a[14], a[15], a[16], a[17] = s.prev
-    a[18] = s.estop
-    a[19], a[20], a[21] = s.homing, s.home_e0, s.home_left
+    a[14], a[15], a[16], a[17], a[18] = s.prev
+    a[19] = s.estop
+    a[20], a[21], a[22] = s.homing, s.home_e0, s.home_left
 
 
 # -- the compiled tick -----------------------------------------------------------------
 
 _ZERO2 = (0.0, 0.0)
+_NO_KIN3 = Arm3Kin(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                   0.0, 0.0)  # fmt: skip
 
 
 @jit
@@ -270,8 +323,7 @@ def _teleop(p, mode, sc, vs, kin, v, live, x, xd):
     d1, d2 = out.dq1, out.dq2
     if mode.rns or mode.vs == VS_ALWAYS:
         d1, d2 = project_rns(kin, d1, d2)
-    released = v[0] == 0.0 and v[1] == 0.0
-    suppress = live and (mode.vs == VS_ALWAYS or (mode.vs == VS_RELEASED and released))
+    suppress = _suppressing(mode, live, v)
     sing = False
     if suppress:
         s1, s2, sing, vs = _suppress(p, vs, kin, x, xd)
@@ -284,21 +336,52 @@ def _teleop(p, mode, sc, vs, kin, v, live, x, xd):
 
 
 @jit
-def _upper(p: Params, s: State, kin: ArmKin, v, live: bool, x: float, xd: float):
-    """The upper arm: (out, suppressing, singular, SCState, VSState)."""
-    mode = p.upper
-    if mode.role == TELEOP:
-        return _teleop(p, mode, s.sc_u, s.vs_u, kin, v, live, x, xd)
-    out, sc = sc_step(p.sc, mode.latch, s.sc_u, kin, 0.0, 0.0)
-    if mode.role == SUPPRESS and live:
-        d1, d2, sing, vs = _suppress(p, s.vs_u, kin, x, xd)
-        return _with_dq(out, d1, d2), True, sing, sc, vs
-    return out, False, False, sc, OFF
+def _suppressing(mode: ModeParams, live: bool, v: tuple[float, float]) -> bool:
+    """A teleop arm's suppression layer is on this tick."""
+    released = v[0] == 0.0 and v[1] == 0.0
+    return live and (mode.vs == VS_ALWAYS or (mode.vs == VS_RELEASED and released))
 
 
 @jit
-def _lower(p: Params, s: State, kin: ArmKin, kin_u: ArmKin, out_u: ArmOutput, q, v, live, x, xd):
-    """The lower arm, which may follow the upper one (mirror, compensate)."""
+def _upper(p: Params, s: State, kin: ArmKin, v, live: bool, x: float, xd: float):
+    """A 2-link upper arm: (out, joint 3 = 0, suppressing, singular, SCState, VSState)."""
+    mode = p.upper
+    if mode.role == TELEOP:
+        out, sup, sing, sc, vs = _teleop(p, mode, s.sc_u, s.vs_u, kin, v, live, x, xd)
+        return out, 0.0, sup, sing, sc, vs
+    out, sc = sc_step(p.sc, mode.latch, s.sc_u, kin, 0.0, 0.0)
+    if mode.role == SUPPRESS and live:
+        d1, d2, sing, vs = _suppress(p, s.vs_u, kin, x, xd)
+        return _with_dq(out, d1, d2), 0.0, True, sing, sc, vs
+    return out, 0.0, False, False, sc, OFF
+
+
+@jit
+def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float):
+    """A 3-link upper arm (SPEC §4.5), same results as `_upper`: its IK (sc-e or pinv),
+    then suppression by the self-motion, the tip left where it is."""
+    mode = p.upper
+    teleop = mode.role == TELEOP  # (v is zero unless it is)
+    if teleop and mode.ik == IK_PINV:
+        r = pinv_step(p.dls, k, v[0], v[1])
+        _, sc = sc_e_step(p.redundant, mode.latch, s.sc_u, k, 0.0, 0.0)  # σ follows, as above
+    else:
+        r, sc = sc_e_step(p.redundant, mode.latch, s.sc_u, k, v[0], v[1])
+    out, d3 = r.out, r.dq3
+    suppress = _suppressing(mode, live, v) if teleop else mode.role == SUPPRESS and live
+    vs = OFF
+    if suppress:
+        L, vs = momentum_target(p.vs, s.vs_u, p.H_b, x, p.dt)
+        s1, s2, s3 = self_motion(p.redundant, k, L)
+        out, d3 = _with_dq(out, out.dq1 + s1, out.dq2 + s2), d3 + s3
+    sing = suppress and abs(k.det_e) < p.redundant.alg_eps
+    return out, d3, suppress, sing, sc, vs
+
+
+@jit
+def _lower(p: Params, s: State, kin: ArmKin, L_u: float, out_u: ArmOutput, q, v, live, x, xd):
+    """The lower arm, which may follow the upper one (mirror, compensate its coupling
+    momentum L_u)."""
     mode = p.lower
     if mode.role == TELEOP:
         return _teleop(p, mode, s.sc_l, s.vs_l, kin, v, live, x, xd)
@@ -309,8 +392,7 @@ def _lower(p: Params, s: State, kin: ArmKin, kin_u: ArmKin, out_u: ArmOutput, q,
     if mode.role == MIRROR:
         d1, d2 = mirror(out_u.dq1, out_u.dq2)
     elif mode.role == COMPENSATE:
-        L_u = kin_u.hbm1 * out_u.dq1 + kin_u.hbm2 * out_u.dq2
-        d1, d2, sing = compensate(p.rns, kin, q[2], q[3], L_u, live)
+        d1, d2, sing = compensate(p.rns, kin, q[3], q[4], L_u, live)
     elif mode.role == SUPPRESS and live:
         d1, d2, sing, vs = _suppress(p, s.vs_l, kin, x, xd)
         suppressing = True
@@ -321,24 +403,36 @@ def _lower(p: Params, s: State, kin: ArmKin, kin_u: ArmKin, out_u: ArmOutput, q,
 
 @jit
 def control_step(
-    p: Params, s: State, q: Joints4, dq: Joints4, defl: float, cmd: OperatorCommand
+    p: Params, s: State, q: Joints, dq: Joints, defl: float, cmd: OperatorCommand
 ) -> tuple[TickOutput, State]:
-    """Measured joint angles and velocities (u1 u2 l1 l2), the gauge's deflection
-    and the operator's command in; the limited joint-velocity command out.  While a
-    reset drives the arms home the operator moves nothing; an e-stop ends it."""
+    """Measured joint angles and velocities (the slots u1 u2 u3 l1 l2), the gauge's
+    deflection and the operator's command in; the limited joint-velocity command out.
+    While a reset drives the arms home the operator moves nothing; an e-stop ends it."""
     estop = s.estop or cmd.estop
     homing = s.homing and not estop
+    three = p.links_u == 3
     kin_u = arm_kin(p.geometry, q[0], q[1])
-    kin_l = arm_kin(p.geometry, q[2], q[3])
-    coupling = (kin_u.hbm1 * dq[0] + kin_u.hbm2 * dq[1]
-                + kin_l.hbm1 * dq[2] + kin_l.hbm2 * dq[3])  # fmt: skip
-    obs = observer_update(p.observer, s.observer, defl, coupling)
+    k3 = arm3_kin(p.geometry_u, q[0], q[1], q[2]) if three else _NO_KIN3
+    kin_l = arm_kin(p.geometry, q[3], q[4])
+    if three:
+        coupling_u = k3.h1 * dq[0] + k3.h2 * dq[1] + k3.h3 * dq[2]
+    else:
+        coupling_u = kin_u.hbm1 * dq[0] + kin_u.hbm2 * dq[1]
+    obs = observer_update(p.observer, s.observer, defl,
+                          coupling_u + kin_l.hbm1 * dq[3] + kin_l.hbm2 * dq[4])  # fmt: skip
     x, xd = obs.x, obs.v
     live = cmd.deadman and not estop and not homing
     v_u = cmd.u if live and p.upper.role == TELEOP else _ZERO2
     v_l = cmd.l if live and p.lower.role == TELEOP else _ZERO2
-    out_u, vs_u, sing_u, sc_u, vss_u = _upper(p, s, kin_u, v_u, live, x, xd)
-    out_l, vs_l, sing_l, sc_l, vss_l = _lower(p, s, kin_l, kin_u, out_u, q, v_l, live, x, xd)
+    if three:
+        out_u, d3, vs_u, sing_u, sc_u, vss_u = _upper3(p, s, k3, v_u, live, x)
+        L_u = k3.h1 * out_u.dq1 + k3.h2 * out_u.dq2 + k3.h3 * d3
+        ee_u, det_u, kind = (k3.x, k3.y), k3.manip, singularity(p.redundant, k3)
+    else:
+        out_u, d3, vs_u, sing_u, sc_u, vss_u = _upper(p, s, kin_u, v_u, live, x, xd)
+        L_u = kin_u.hbm1 * out_u.dq1 + kin_u.hbm2 * out_u.dq2
+        ee_u, det_u, kind = (kin_u.x, kin_u.y), kin_u.det, 0
+    out_l, vs_l, sing_l, sc_l, vss_l = _lower(p, s, kin_l, L_u, out_u, q, v_l, live, x, xd)
     left = 0.0
     if estop:
         shaped = stop()
@@ -346,12 +440,14 @@ def control_step(
         des, left = home_command(p.homing, p.home, q)
         shaped = shape(p.limits, s.prev, q, des)
     else:
-        shaped = shape(p.limits, s.prev, q, (out_u.dq1, out_u.dq2, out_l.dq1, out_l.dq2))
+        des = (out_u.dq1, out_u.dq2, d3, out_l.dq1, out_l.dq2)
+        shaped = shape(p.limits, s.prev, q, des)
     out = TickOutput(
-        shaped.dq, out_u, out_l, v_u, v_l, kin_u, kin_l, shaped.scale, shaped.flags,
-        estop, homing, vs_u, vs_l, sing_u or sing_l, x, xd,
+        shaped.dq, out_u, out_l, d3, v_u, v_l, (ee_u[0], ee_u[1], kin_l.x, kin_l.y), det_u,
+        k3.det_e, kind, shaped.scale, shaped.flags, estop, homing, vs_u, vs_l, sing_u or sing_l,
+        x, xd,
     )  # fmt: skip
-    if homing and shaped.dq == ZERO4:  # home, and still: the controllers start afresh
+    if homing and shaped.dq == ZERO:  # home, and still: the controllers start afresh
         return out, INITIAL
     e0 = (s.home_e0 if s.home_e0 > 0.0 else left) if homing else 0.0
     return out, State(sc_u, sc_l, vss_u, vss_l, obs, shaped.dq, estop, homing, e0, left)
@@ -371,13 +467,16 @@ class Controller:
         dt: float,
         arm: ArmParams | None = None,
         plant: PlantParams | None = None,
+        upper: Chain | None = None,
     ) -> None:
         self.cfg = cfg
         self.dt = dt
         self.arm = arm or ArmParams()
         self.plant = plant or PlantParams(arm=self.arm)
-        self.p = flat(flatten(cfg, dt, self.arm, self.plant))
+        self.upper = upper  # a 3-link upper arm's model; None: the upper arm is `arm`
+        self.p = flat(flatten(cfg, dt, self.arm, self.plant, upper))
         self.s = flat(INITIAL)
+        self.cmd = np.zeros(cfg.links_u + 2)  # the plant's command, in its joint order
 
     @property
     def params(self) -> Params:
@@ -411,8 +510,8 @@ class Controller:
     def reconfigure(self, cfg: ControlConfig) -> None:
         """New modes: controller state starts afresh, but the command does not jump,
         an e-stop stays and a travel home goes on."""
-        self.cfg = cfg
-        self.p = flat(flatten(cfg, self.dt, self.arm, self.plant))
+        p = flat(flatten(cfg, self.dt, self.arm, self.plant, self.upper))
+        self.cfg, self.p = cfg, p
         keep = self.s[S_PREV:].copy()  # the command, the e-stop, a travel home
         self.s[:] = flat(INITIAL)
         self.s[S_PREV:] = keep
@@ -424,7 +523,10 @@ class Controller:
     def request_estop(self) -> None:
         self.s[S_ESTOP] = 1.0
 
-    def step(self, q: Joints4, dq: Joints4, defl: float, cmd: OperatorCommand) -> TickOutput:
-        out, state = control_step(self.params, self.state, q, dq, defl, cmd)
+    def step(
+        self, q: tuple[float, ...], dq: tuple[float, ...], defl: float, cmd: OperatorCommand
+    ) -> TickOutput:
+        """One tick from Python (the tests); q, dq in the model's joint order."""
+        out, state = control_step(self.params, self.state, as_slots(q), as_slots(dq), defl, cmd)
         self.s[:] = flat(state)
         return out

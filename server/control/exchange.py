@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from server.plant.base import DIAG_FIELDS
-from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
+from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
 # input block layout
 IN_SEQ, IN_T_RECV, IN_T_BROWSER, IN_CONNECTED = 0, 1, 2, 3
@@ -63,8 +63,8 @@ STOP_NAMES = {
     STOP_ERROR: "error",
     STOP_REQUESTED: "stop requested",
 }
-ST_SIZE = len(LOG_COLUMNS) + len(STATUS_FIELDS)
-ST_STATUS = len(LOG_COLUMNS)
+ST_SIZE = len(ROW_COLUMNS) + len(STATUS_FIELDS)
+ST_STATUS = len(ROW_COLUMNS)
 
 MODES_BYTES = 16384
 REPLY_BYTES = 1024  # the loop's reason for refusing a mode set, after the document
@@ -79,7 +79,7 @@ RING_FIELDS = (
     "events", "modes_version",
 )  # fmt: skip
 EV_ESTOP, EV_RESET = 1, 2
-RING_ROW = len(LOG_COLUMNS) + len(RING_FIELDS)
+RING_ROW = len(ROW_COLUMNS) + len(RING_FIELDS)
 RING_SLOTS = 16384
 
 # Timing histograms (loop → bench): every tick since the loop started, in 1 µs bins

@@ -14,7 +14,7 @@ from typing import Annotated, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.control.limits import ZERO4, Joints4
+from server.control.limits import ZERO, Joints
 from server.jit import jit
 
 
@@ -36,12 +36,14 @@ class HomingParams(NamedTuple):
 
 
 @jit
-def home_command(p: HomingParams, home: Joints4, q: Joints4) -> tuple[Joints4, float]:
+def home_command(p: HomingParams, home: Joints, q: Joints) -> tuple[Joints, float]:
     """(the joint-velocity command toward home, the largest joint error max|home − q|);
     zero command once every joint is within the tolerance."""
-    e = (home[0] - q[0], home[1] - q[1], home[2] - q[2], home[3] - q[3])
-    e_max = max(abs(e[0]), abs(e[1]), abs(e[2]), abs(e[3]))
+    e = (home[0] - q[0], home[1] - q[1], home[2] - q[2], home[3] - q[3], home[4] - q[4])
+    e_max = 0.0
+    for v in e:
+        e_max = max(e_max, abs(v))
     if e_max < p.tolerance:
-        return ZERO4, e_max
+        return ZERO, e_max
     k = min(p.gain, p.speed / e_max)
-    return (k * e[0], k * e[1], k * e[2], k * e[3]), e_max
+    return (k * e[0], k * e[1], k * e[2], k * e[3], k * e[4]), e_max

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from typing import Annotated, NamedTuple
 
+from numba import types
+from numba.extending import overload
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.jit import jit
@@ -44,14 +46,31 @@ class LimitConfig(BaseModel):
         return self
 
     def ranges(self) -> tuple[tuple[float, float], ...]:
-        """(lo, hi) in rad for the joints u1 u2 l1 l2."""
+        """(lo, hi) in rad for the joint slots u1 u2 u3 l1 l2 (joint 3, relative to
+        link 2 like joint 2, has joint 2's range)."""
         r1 = (math.radians(self.q1_min_deg), math.radians(self.q1_max_deg))
         r2 = (math.radians(self.q2_min_deg), math.radians(self.q2_max_deg))
-        return (r1, r2, r1, r2)
+        return (r1, r2, r2, r1, r2)
 
 
-Joints4 = tuple[float, float, float, float]
-ZERO4 = (0.0, 0.0, 0.0, 0.0)
+# The compiled tick's joint slots u1 u2 u3 l1 l2 (signals.JOINT_SLOTS); a 2-link upper
+# arm leaves u3 at 0, which no limit ever scales.
+Joints = tuple[float, float, float, float, float]
+ZERO = (0.0, 0.0, 0.0, 0.0, 0.0)
+N_SLOTS = 5
+
+
+def as_slots(q):
+    """A plant's joints (u1 u2 [u3] l1 l2, as its model has them) as the joint slots."""
+    return tuple(q) if len(q) == 5 else (q[0], q[1], 0.0, q[2], q[3])
+
+
+@overload(as_slots)
+def _as_slots_compiled(q):
+    # The tuple's length is part of its type: one specialisation per model.
+    if isinstance(q, types.BaseTuple) and len(q) == 5:
+        return lambda q: q
+    return lambda q: (q[0], q[1], 0.0, q[2], q[3])
 
 
 class LimitParams(NamedTuple):
@@ -61,20 +80,20 @@ class LimitParams(NamedTuple):
     a: float  # ddq_max, rad/s²
     dv: float  # largest change of a joint command per tick
     dt: float
-    lo: Joints4  # position limits of u1 u2 l1 l2, rad
-    hi: Joints4
+    lo: Joints  # position limits of the joint slots, rad
+    hi: Joints
 
 
 def limit_params(cfg: LimitConfig, dt: float) -> LimitParams:
-    (a, b), (c, d), (e, f), (g, h) = cfg.ranges()
+    r = cfg.ranges()
     return LimitParams(
         float(cfg.dq_max), float(cfg.ddq_max), float(cfg.ddq_max * dt), float(dt),
-        (a, c, e, g), (b, d, f, h),
+        tuple(lo for lo, _ in r), tuple(hi for _, hi in r),
     )  # fmt: skip
 
 
 class Shaped(NamedTuple):
-    dq: Joints4  # the command to write; also the shaper's state for the next tick
+    dq: Joints  # the command to write; also the shaper's state for the next tick
     scale: float  # the factor applied to the desired command (0 when not a pure scaling)
     flags: int
 
@@ -82,37 +101,54 @@ class Shaped(NamedTuple):
 @jit
 def stop() -> Shaped:
     """Emergency stop: zero at once, the acceleration limit does not apply."""
-    return Shaped(ZERO4, 0.0, 0)
+    return Shaped(ZERO, 0.0, 0)
 
 
 @jit
-def shape(p: LimitParams, prev: Joints4, q: Joints4, des: Joints4) -> Shaped:
-    """The desired command `des` (u1 u2 l1 l2) made to respect every limit at the
-    measured posture `q`, from the previous command `prev`: position, then speed,
-    then acceleration."""
-    if des == ZERO4:
+def shape(p: LimitParams, prev: Joints, q: Joints, des: Joints) -> Shaped:
+    """The desired command `des` made to respect every limit at the measured posture
+    `q`, from the previous command `prev`: position, then speed, then acceleration."""
+    if des == ZERO:
         return _decelerate(p, prev)
     s, flags = _position_scale(p, q, des)
     # Speed.
-    peak = max(abs(des[0]), abs(des[1]), abs(des[2]), abs(des[3]))
+    peak = _peak(des)
     if peak * s > p.dq_max:
         s = p.dq_max / peak
         flags |= LIMIT_SPEED
     return _accelerate(p, prev, q, des, s, flags)
 
 
-# Plain loops over four floats in the pieces below: they are compiled, and read as
-# the arithmetic they do.
+# Plain loops over the joint slots in the pieces below: they are compiled, and read
+# as the arithmetic they do.
 
 
 @jit
-def _decelerate(p: LimitParams, prev: Joints4) -> Shaped:
+def _peak(d: Joints) -> float:
+    m = 0.0
+    for v in d:
+        m = max(m, abs(v))
+    return m
+
+
+@jit
+def _scaled(k: float, d: Joints) -> Joints:
+    return (k * d[0], k * d[1], k * d[2], k * d[3], k * d[4])
+
+
+@jit
+def _axpy(k: float, x: Joints, y: Joints) -> Joints:
+    """k x + y."""
+    return (k * x[0] + y[0], k * x[1] + y[1], k * x[2] + y[2], k * x[3] + y[3], k * x[4] + y[4])
+
+
+@jit
+def _decelerate(p: LimitParams, prev: Joints) -> Shaped:
     """Stopping: decelerate along the previous command, uniformly."""
-    peak = max(abs(prev[0]), abs(prev[1]), abs(prev[2]), abs(prev[3]))
+    peak = _peak(prev)
     if peak <= p.dv:
-        return Shaped(ZERO4, 1.0, 0)
-    k = 1.0 - p.dv / peak
-    return Shaped((k * prev[0], k * prev[1], k * prev[2], k * prev[3]), 0.0, LIMIT_ACCEL)
+        return Shaped(ZERO, 1.0, 0)
+    return Shaped(_scaled(1.0 - p.dv / peak, prev), 0.0, LIMIT_ACCEL)
 
 
 @jit
@@ -126,10 +162,10 @@ def _allowed(p: LimitParams, dist: float) -> float:
 
 
 @jit
-def _position_scale(p: LimitParams, q: Joints4, des: Joints4) -> tuple[float, int]:
+def _position_scale(p: LimitParams, q: Joints, des: Joints) -> tuple[float, int]:
     """A braking curve toward the nearer limit in the direction of motion."""
     s, flags = 1.0, 0
-    for i in range(4):
+    for i in range(N_SLOTS):
         di = des[i]
         if di == 0.0:
             continue
@@ -142,18 +178,17 @@ def _position_scale(p: LimitParams, q: Joints4, des: Joints4) -> tuple[float, in
 
 @jit
 def _accelerate(
-    p: LimitParams, prev: Joints4, q: Joints4, des: Joints4, s: float, flags: int
+    p: LimitParams, prev: Joints, q: Joints, des: Joints, s: float, flags: int
 ) -> Shaped:
     """The largest factor s' <= s with |s' des - prev| <= dv per joint; where no
     factor meets it (a new direction), straight toward the target at the rate."""
     dv = p.dv
-    d0, d1, d2, d3 = des
-    p0, p1, p2, p3 = prev
-    if max(abs(s * d0 - p0), abs(s * d1 - p1), abs(s * d2 - p2), abs(s * d3 - p3)) <= dv:
-        return _keep_inside(p, q, (s * d0, s * d1, s * d2, s * d3), s, flags)
+    minus_prev = _scaled(-1.0, prev)
+    if _peak(_axpy(s, des, minus_prev)) <= dv:
+        return _keep_inside(p, q, _scaled(s, des), s, flags)
     flags |= LIMIT_ACCEL
     lo_s, hi_s = 0.0, s
-    for i in range(4):
+    for i in range(N_SLOTS):
         d, pv = des[i], prev[i]
         if d == 0.0:
             if abs(pv) > dv:
@@ -168,25 +203,22 @@ def _accelerate(
         if b < hi_s:
             hi_s = b
     if hi_s >= lo_s:
-        s = hi_s
-        return _keep_inside(p, q, (s * d0, s * d1, s * d2, s * d3), s, flags)
+        return _keep_inside(p, q, _scaled(hi_s, des), hi_s, flags)
     flags |= LIMIT_DIRECTION
-    x0, x1, x2, x3 = s * d0 - p0, s * d1 - p1, s * d2 - p2, s * d3 - p3
-    k = dv / max(abs(x0), abs(x1), abs(x2), abs(x3))
-    return _keep_inside(p, q, (p0 + k * x0, p1 + k * x1, p2 + k * x2, p3 + k * x3), 0.0, flags)
+    x = _axpy(s, des, minus_prev)
+    return _keep_inside(p, q, _axpy(dv / _peak(x), x, prev), 0.0, flags)
 
 
 @jit
-def _keep_inside(p: LimitParams, q: Joints4, dq: Joints4, scale: float, flags: int) -> Shaped:
+def _keep_inside(p: LimitParams, q: Joints, dq: Joints, scale: float, flags: int) -> Shaped:
     """A position limit outranks the acceleration limit: never step past a stop."""
     k = 1.0
-    for i in range(4):
+    for i in range(N_SLOTS):
         nxt = q[i] + dq[i] * p.dt
         if nxt > p.hi[i] and dq[i] > 0.0:
             k = min(k, max(p.hi[i] - q[i], 0.0) / (dq[i] * p.dt))
         elif nxt < p.lo[i] and dq[i] < 0.0:
             k = min(k, max(q[i] - p.lo[i], 0.0) / (-dq[i] * p.dt))
     if k < 1.0:
-        scaled = (k * dq[0], k * dq[1], k * dq[2], k * dq[3])
-        return Shaped(scaled, scale * k, flags | LIMIT_POSITION)
+        return Shaped(_scaled(k, dq), scale * k, flags | LIMIT_POSITION)
     return Shaped(dq, scale, flags)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from server.control.controller import ControlConfig, Controller
+from server.control.controller import ControlConfig
 from server.control.exchange import (
     CT_ESTOP,
     CT_HEARTBEAT,
@@ -55,6 +55,7 @@ from server.control.exchange import (
     ExchangeNames,
 )
 from server.control.gamepad import NEUTRAL, OperatorCommand, map_input
+from server.control.modelcheck import analytic_model
 from server.control.tick import N_COLUMNS, tick, warm_up
 from server.errors import TrepError, problems
 from server.plant.base import DIAG_FIELDS
@@ -62,7 +63,7 @@ from server.plant.calibration import DEFAULT_CALIBRATION
 from server.plant.factory import make_plant
 from server.plant.sim import SimConfig, SimPlant
 from server.realtime import lock_memory, realtime_priority
-from server.signals import LOG_COLUMNS, N_AXES, N_BUTTONS
+from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +75,7 @@ SPIN_NS = 60_000  # wake this early, then spin (SCHED_FIFO wakes within ~20 µs)
 WARM_NS = 250_000
 CATCH_UP = 20  # periods of backlog the loop runs back to back before re-anchoring
 S = {name: i for i, name in enumerate(STATUS_FIELDS)}
-DQ_CMD = slice(LOG_COLUMNS.index("dq_cmd_u1"), LOG_COLUMNS.index("dq_cmd_l2") + 1)
+DQ_CMD = [ROW_COLUMNS.index(f"dq_cmd_{j}") for j in ("u1", "u2", "u3", "l1", "l2")]
 DIAG = slice(S[DIAG_FIELDS[0]], S[DIAG_FIELDS[-1]] + 1)
 
 
@@ -142,7 +143,6 @@ class _Loop:
         self.period = round(self.dt * 1e9)
         cfg = ControlConfig.model_validate(params.control)
         self.icfg = cfg.input
-        self.ctrl = Controller(cfg, self.dt)
         self.modes_version = self.modes_seen = ex.modes_version()
         self.stale_ns = round(params.staleness_ms * 1e6)
         self.timeout_ns = round(params.server_timeout_s * 1e9)
@@ -169,7 +169,11 @@ class _Loop:
         self.scratch = SimPlant(params.sim.model_copy(update={"sensor_noise": False}))
         self.scratch.configure()
         self.scratch.activate()
-        self.scratch_ctrl = Controller(cfg, self.dt)
+        # The controllers' model of the arms, from the model file (the hardware plant's
+        # arms are the default file's: a 3-link file is refused for it, plant/factory.py).
+        self.model = analytic_model(self.scratch.model)
+        self.ctrl = self.model.controller(cfg, self.dt)
+        self.scratch_ctrl = self.model.controller(cfg, self.dt)
         self.scratch_row = np.zeros(N_COLUMNS)
 
     # -- one period's concerns -----------------------------------------------------------

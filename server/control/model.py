@@ -55,6 +55,10 @@ class ArmParams:
         """(l1, l2, c1, c2): what the compiled kinematics take."""
         return (self.l1, self.l2, self.c1, self.c2)
 
+    @property
+    def chain(self) -> Chain:
+        return Chain((self.l1, self.l2), (self.c1, self.c2))
+
 
 @dataclass(frozen=True)
 class PlantParams:
@@ -72,6 +76,77 @@ class PlantParams:
     @property
     def zeta(self) -> float:
         return self.D_b / (2.0 * np.sqrt(self.K_b * self.H_b))
+
+
+@dataclass(frozen=True)
+class Chain:
+    """One planar arm of any number of links, as the controllers model it: the link
+    lengths l_i and the first moments c_i, each the mass carried by link i's absolute
+    angle φ_i = q_1 + … + q_i times its lever (Σ m x = Σ c_i cos φ_i).  Built from the
+    model file (modelcheck.chain_from_model) or from ArmParams (`ArmParams.chain`)."""
+
+    lengths: tuple[float, ...]
+    moments: tuple[float, ...]
+
+    @property
+    def links(self) -> int:
+        return len(self.lengths)
+
+    @property
+    def geometry(self) -> tuple[float, ...]:
+        """(l_1 … l_n, c_1 … c_n): what the compiled kinematics take."""
+        return (*self.lengths, *self.moments)
+
+
+def redundant_chain(p: ArmParams | None = None) -> Chain:
+    """The 3-link upper arm of SPEC §2.6: link 3 a copy of link 2, joint 3's drive a
+    point mass m2 at the end of link 2, the payload m4 at the end of link 3."""
+    p = p or ArmParams()
+    l3, lg3, m5 = p.l2, p.lg2, p.m3  # link 3 = link 2
+    beyond1 = p.m2 + p.m3 + p.m2 + m5 + p.m4
+    beyond2 = p.m2 + m5 + p.m4
+    return Chain(
+        (p.l1, p.l2, l3),
+        (p.m1 * p.lg1 + beyond1 * p.l1, p.m3 * p.lg2 + beyond2 * p.l2, m5 * lg3 + p.m4 * l3),
+    )
+
+
+def _angles(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.cumsum(q, axis=-1)
+
+
+def chain_fk(ch: Chain, q: ArrayLike) -> NDArray[np.float64]:
+    """Tip position of an n-link arm, shape (..., 2)."""
+    phi = _angles(np.asarray(q, dtype=float))
+    lengths = np.asarray(ch.lengths)
+    return np.stack(
+        ((lengths * np.cos(phi)).sum(-1), (lengths * np.sin(phi)).sum(-1)), axis=-1
+    )
+
+
+def _tail_sums(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """s_j = Σ_{i ≥ j} a_i along the last axis (joint j moves every link from j on)."""
+    return np.flip(np.cumsum(np.flip(a, -1), -1), -1)
+
+
+def chain_jacobian(ch: Chain, q: ArrayLike) -> NDArray[np.float64]:
+    """Tip Jacobian of an n-link arm, shape (..., 2, n)."""
+    phi = _angles(np.asarray(q, dtype=float))
+    lengths = np.asarray(ch.lengths)
+    return np.stack(
+        (_tail_sums(-lengths * np.sin(phi)), _tail_sums(lengths * np.cos(phi))), axis=-2
+    )
+
+
+def chain_h_bm(ch: Chain, q: ArrayLike) -> NDArray[np.float64]:
+    """H_bm = d(Σ m x)/dq of an n-link arm, shape (..., n)."""
+    phi = _angles(np.asarray(q, dtype=float))
+    return _tail_sums(-np.asarray(ch.moments) * np.sin(phi))
+
+
+def extended_jacobian(ch: Chain, q: ArrayLike) -> NDArray[np.float64]:
+    """J_e = [J; H_bm] of a 3-link arm, shape (..., 3, 3) (SPEC §4.5)."""
+    return np.concatenate((chain_jacobian(ch, q), chain_h_bm(ch, q)[..., None, :]), axis=-2)
 
 
 def fk(p: ArmParams, q: ArrayLike) -> NDArray[np.float64]:
@@ -170,6 +245,60 @@ def adj_mul(k: ArmKin, ux: float, uy: float) -> tuple[float, float]:
 def j_mul(k: ArmKin, d1: float, d2: float) -> tuple[float, float]:
     """J @ dq."""
     return k.j11 * d1 + k.j12 * d2, k.j21 * d1 + k.j22 * d2
+
+
+class Arm3Kin(NamedTuple):
+    """The same for a 3-link arm (SPEC §4.5): tip, J (2x3, rows j1 j2), h = H_bm,
+    n_J = j1 × j2 (the self-motion, J n_J = 0), det J_e = h · n_J and |n_J|."""
+
+    x: float
+    y: float
+    j11: float
+    j12: float
+    j13: float
+    j21: float
+    j22: float
+    j23: float
+    h1: float
+    h2: float
+    h3: float
+    n1: float
+    n2: float
+    n3: float
+    det_e: float
+    manip: float  # |n_J| = √det(J Jᵀ), m²: zero when the links align
+
+
+@jit
+def arm3_kin(g: tuple[float, float, float, float, float, float], q1: float, q2: float,
+             q3: float) -> Arm3Kin:  # fmt: skip
+    """Arm3Kin at (q1, q2, q3); `g` is Chain.geometry (l1 l2 l3 c1 c2 c3)."""
+    l1, l2, l3, k1, k2, k3 = g
+    a1, a2 = q1, q1 + q2
+    a3 = a2 + q3
+    s1, c1, s2, c2, s3, c3 = math.sin(a1), math.cos(a1), math.sin(a2), math.cos(a2), \
+        math.sin(a3), math.cos(a3)  # fmt: skip
+    j13, j23 = -l3 * s3, l3 * c3
+    j12, j22 = j13 - l2 * s2, j23 + l2 * c2
+    j11, j21 = j12 - l1 * s1, j22 + l1 * c1
+    h3 = -k3 * s3
+    h2 = h3 - k2 * s2
+    h1 = h2 - k1 * s1
+    n1 = j12 * j23 - j13 * j22
+    n2 = j13 * j21 - j11 * j23
+    n3 = j11 * j22 - j12 * j21
+    return Arm3Kin(j21, -j11, j11, j12, j13, j21, j22, j23, h1, h2, h3, n1, n2, n3,
+                   h1 * n1 + h2 * n2 + h3 * n3, math.sqrt(n1 * n1 + n2 * n2 + n3 * n3))  # fmt: skip
+
+
+@jit
+def adj_e_mul(k: Arm3Kin, ux: float, uy: float) -> tuple[float, float, float]:
+    """adj(J_e) [u; 0] = u_x (j2 × h) + u_y (h × j1): the columns of the adjugate are
+    the cross products of the other two rows."""
+    a1 = ux * (k.j22 * k.h3 - k.j23 * k.h2) + uy * (k.h2 * k.j13 - k.h3 * k.j12)
+    a2 = ux * (k.j23 * k.h1 - k.j21 * k.h3) + uy * (k.h3 * k.j11 - k.h1 * k.j13)
+    a3 = ux * (k.j21 * k.h2 - k.j22 * k.h1) + uy * (k.h1 * k.j12 - k.h2 * k.j11)
+    return a1, a2, a3
 
 
 def elbow(p: ArmParams, q1: float) -> tuple[float, float]:

@@ -56,6 +56,25 @@ class SCState(NamedTuple):
 
 
 @jit
+def sc_sign(latch: bool, state: SCState, s_det: int) -> int:
+    """σ for a command in progress: held while latched, else sgn(det) (sgn 0 keeps it)."""
+    if latch and state.engaged:
+        return state.sigma
+    return s_det if s_det != 0 else state.sigma
+
+
+@jit
+def sc_gain(tracking: bool, b0: float, dq_cap: float, nu: float, det: float, amax: float,
+            stalled: bool) -> float:  # fmt: skip
+    """b: b0 ν (constant), or ν/|det| so the tip speed is the command, capped so that no
+    joint exceeds dq_cap (tracking).  One scalar: the direction is never altered."""
+    if not tracking:
+        return b0 * nu
+    cap = dq_cap / amax if not stalled else 0.0
+    return min(nu / abs(det), cap) if det != 0.0 else cap
+
+
+@jit
 def sc_step(
     p: SCParams, latch: bool, state: SCState, kin: ArmKin, vx: float, vy: float
 ) -> tuple[ArmOutput, SCState]:
@@ -67,20 +86,10 @@ def sc_step(
         sigma = s_det if s_det != 0 else state.sigma
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, False), SCState(sigma, False)
 
-    if latch and state.engaged:
-        sigma = state.sigma
-    else:
-        sigma = s_det if s_det != 0 else state.sigma
+    sigma = sc_sign(latch, state, s_det)
     a1, a2 = adj_mul(kin, vx / nu, vy / nu)
     amax = max(abs(a1), abs(a2))
     stalled = amax < STALL_EPS
-    if not p.tracking:
-        b = p.b0 * nu
-    else:
-        # Tip speed b|det J| = ν away from singularities; near them the cap bounds
-        # every joint speed.  b is one scalar, so the direction is never altered.
-        cap = p.dq_cap / amax if not stalled else 0.0
-        b = min(nu / abs(kin.det), cap) if kin.det != 0.0 else cap
-    k = sigma * b
+    k = sigma * sc_gain(p.tracking, p.b0, p.dq_cap, nu, kin.det, amax, stalled)
     mismatch = s_det != 0 and sigma != s_det
     return ArmOutput(k * a1, k * a2, kin.det, sigma, latch, mismatch, stalled), SCState(sigma, True)

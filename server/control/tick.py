@@ -30,16 +30,17 @@ from server.control.controller import (
     state_into,
 )
 from server.control.gamepad import OperatorCommand
-from server.control.limits import ZERO4, Joints4
+from server.control.limits import ZERO, Joints, as_slots
+from server.control.modes import DEFAULT_PRESET, preset
 from server.jit import jit, timed_first_call
 from server.plant.base import Plant
 from server.plant.sim import SimConfig, SimKernel, SimPlant, sim_read, sim_write
-from server.signals import LOG_COLUMNS
+from server.signals import ROW_COLUMNS
 
 log = logging.getLogger(__name__)
 
-N_COLUMNS = len(LOG_COLUMNS)
-_C = {name: i for i, name in enumerate(LOG_COLUMNS)}
+N_COLUMNS = len(ROW_COLUMNS)  # the row of every model (signals.ROW_COLUMNS)
+_C = {name: i for i, name in enumerate(ROW_COLUMNS)}
 DQ_CMD = _C["dq_cmd_u1"]  # dq_cmd_u1 … dq_cmd_l2 follow in order
 # Where the row's groups start (each group's columns follow in order in signals.py).
 C_T, C_X_B, C_DX_B, C_DEFL = _C["t"], _C["x_b"], _C["dx_b"], _C["defl_meas"]
@@ -48,6 +49,9 @@ C_SIGMA, C_LATCH, C_MISMATCH = _C["sigma_u"], _C["latch_u"], _C["mismatch_u"]
 C_DEADMAN, C_ESTOP, C_STALL = _C["deadman"], _C["estop"], _C["stall_u"]
 C_SCALE, C_FLAGS, C_VS = _C["limit_scale"], _C["limit_flags"], _C["vs_u"]
 C_RNS, C_XB_EST, C_HOMING = _C["rns_singular"], _C["xb_est"], _C["homing"]
+C_Q3, C_DQ3, C_CMD3, C_DET_JE, C_SING = (
+    _C[c] for c in ("q_u3", "dq_u3", "dq_cmd_u3", "det_je_u", "sing_u")
+)
 
 
 @jit
@@ -55,20 +59,21 @@ def control_tick(
     p: Params,
     s: State,
     t: float,
-    q: Joints4,
-    dq: Joints4,
+    q: Joints,
+    dq: Joints,
     defl: float,
     fault: bool,
     x_b: float,
     dx_b: float,
-    q_log: Joints4,
-    dq_log: Joints4,
+    q_log: Joints,
+    dq_log: Joints,
     cmd: OperatorCommand,
     halt: bool,
     row: np.ndarray,
 ) -> State:
-    """Measured signals (q, dq, defl) and the operator command in; the §8.2 row out
-    (its dq_cmd columns are what to write), and the controllers' new state.
+    """Measured signals (q, dq in joint slots, defl) and the operator command in; the
+    row out (ROW_COLUMNS: its dq_cmd columns are what to write), and the controllers'
+    new state.
 
     `halt` says the operator is gone (stale input, page closed, pad lost): the
     command is zeroed at once (SPEC §5), unlike a deadman release, which ramps at
@@ -78,7 +83,7 @@ def control_tick(
     (x_b, ẋ_b NaN) the observer's estimate of the base and the measured joints
     (docs/columns.md)."""
     if (halt and not s.homing) or fault:  # (a travel home needs no operator)
-        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, ZERO4 if halt else s.prev,
+        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, ZERO if halt else s.prev,
                   s.estop or fault, s.homing, s.home_e0, s.home_left)  # fmt: skip
     out, s = control_step(p, s, q, dq, defl, cmd)
     _fill_row(row, t, x_b, dx_b, defl, q_log, dq_log, out, cmd)
@@ -90,15 +95,17 @@ def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorComm
     if math.isnan(x_b):  # a plant without the truth: what the controllers estimated
         x_b, dx_b = out.xb_est, out.dxb_est
     row[C_T], row[C_X_B], row[C_DX_B], row[C_DEFL] = t, x_b, dx_b, defl
-    for i in range(4):
-        row[C_Q + i] = q[i]
-        row[C_DQ + i] = dq[i]
-        row[DQ_CMD + i] = out.dq[i]
-    ku, kl, u, lo = out.kin_u, out.kin_l, out.u, out.l
-    row[C_EE], row[C_EE + 1], row[C_EE + 2], row[C_EE + 3] = ku.x, ku.y, kl.x, kl.y
+    for i, slot in enumerate((0, 1, 3, 4)):  # u1 u2 l1 l2: the §8.2 block
+        row[C_Q + i] = q[slot]
+        row[C_DQ + i] = dq[slot]
+        row[DQ_CMD + i] = out.dq[slot]
+    row[C_Q3], row[C_DQ3], row[C_CMD3] = q[2], dq[2], out.dq[2]
+    u, lo = out.u, out.l
+    row[C_EE], row[C_EE + 1], row[C_EE + 2], row[C_EE + 3] = out.ee
     row[C_CMD], row[C_CMD + 1] = out.v_u
     row[C_CMD + 2], row[C_CMD + 3] = out.v_l
-    row[C_DET], row[C_DET + 1] = u.det, lo.det
+    row[C_DET], row[C_DET + 1] = out.det_u, lo.det
+    row[C_DET_JE], row[C_SING] = out.det_je, out.sing_u
     row[C_SIGMA], row[C_SIGMA + 1] = u.sigma, lo.sigma
     row[C_LATCH], row[C_LATCH + 1] = u.latched, lo.latched
     row[C_MISMATCH], row[C_MISMATCH + 1] = u.mismatch, lo.mismatch
@@ -108,6 +115,15 @@ def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorComm
     row[C_VS], row[C_VS + 1], row[C_RNS] = out.vs_u, out.vs_l, out.rns_singular
     row[C_XB_EST], row[C_XB_EST + 1] = out.xb_est, out.dxb_est
     row[C_HOMING] = out.homing
+
+
+@jit
+def _command_out(dq: Joints, cmd: np.ndarray) -> None:
+    """The joint slots' command in the plant's joint order (u3 only if it has one)."""
+    if cmd.shape[0] == 5:
+        cmd[0], cmd[1], cmd[2], cmd[3], cmd[4] = dq
+    else:
+        cmd[0], cmd[1], cmd[2], cmd[3] = dq[0], dq[1], dq[3], dq[4]
 
 
 def command_numbers(cmd: OperatorCommand) -> tuple[float, ...]:
@@ -123,12 +139,16 @@ def _command(c) -> OperatorCommand:
 
 
 @jit
-def _tick_flat(pa, sa, t, q, dq, defl, fault, x_b, dx_b, q_log, dq_log, c, halt, row) -> None:
-    """control_tick with the controllers' parameters and state as flat arrays and the
-    command as six numbers: what the live loop hands over every tick."""
-    s = control_tick(params_from(pa), state_from(sa), t, q, dq, defl, fault, x_b, dx_b,
-                     q_log, dq_log, _command(c), halt, row)  # fmt: skip
+def _tick_flat(pa, sa, t, q, dq, defl, fault, x_b, dx_b, q_log, dq_log, c, halt, row,
+               cmd_out) -> None:  # fmt: skip
+    """control_tick with the controllers' parameters and state as flat arrays, the
+    command as six numbers and the joints in the plant's order: what the live loop
+    hands over every tick.  The plant's command comes back in `cmd_out`."""
+    s = control_tick(params_from(pa), state_from(sa), t, as_slots(q), as_slots(dq), defl,
+                     fault, x_b, dx_b, as_slots(q_log), as_slots(dq_log), _command(c), halt,
+                     row)  # fmt: skip
     state_into(s, sa)
+    _command_out(s.prev, cmd_out)
 
 
 def tick(
@@ -146,9 +166,10 @@ def tick(
         x_b, dx_b, q_log, dq_log = tr.x_b, tr.dx_b, tr.q, tr.dq
     else:  # no truth (the hardware): the log's base state is the observer's estimate
         x_b, dx_b, q_log, dq_log = math.nan, math.nan, r.q, r.dq
+    out = ctrl.cmd
     _tick_flat(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log,
-               command_numbers(cmd), halt, row)  # fmt: skip
-    plant.write(row[DQ_CMD : DQ_CMD + 4])
+               command_numbers(cmd), halt, row, out)  # fmt: skip
+    plant.write(out)
 
 
 @jit
@@ -171,7 +192,7 @@ def _run(pa, sa, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> None:
         row = out[j]
         s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq_true, cmd, halt,
                          row)  # fmt: skip
-        sim_write(k, row[DQ_CMD], row[DQ_CMD + 1], row[DQ_CMD + 2], row[DQ_CMD + 3])
+        sim_write(k, s.prev)
     state_into(s, sa)
 
 
@@ -207,17 +228,24 @@ def run_sim(
 
 def warm_up() -> float:
     """Compile (once per machine and source version) or load every compiled entry
-    point now, on a throwaway sim plant: never inside the first tick of a loop.
-    Returns the seconds it took."""
+    point now, on throwaway sim plants of both shapes (2- and 3-link upper arm: the
+    joints' tuple length is part of the compiled signature): never inside the first
+    tick of a loop.  Returns the seconds it took."""
+    from server.control.modelcheck import analytic_model  # (it imports the sim plant)
+    from server.plant.sim import REDUNDANT_MODEL
 
     def call() -> None:
-        plant = SimPlant(SimConfig())
-        plant.configure()
-        plant.activate()
-        ctrl = Controller(ControlConfig(), plant.control_dt)
-        tick(plant, ctrl, OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False), 0.0, False,
-             np.zeros(N_COLUMNS))  # fmt: skip
-        one = np.zeros(1)
-        run_sim(plant, ctrl, one, np.zeros((1, 6)), one.astype(bool), np.zeros((1, N_COLUMNS)), 1)
+        for path in (None, REDUNDANT_MODEL):
+            plant = SimPlant(SimConfig() if path is None else SimConfig(model_path=path))
+            plant.configure()
+            plant.activate()
+            n = plant.links_u
+            cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
+            ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+            tick(plant, ctrl, OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False), 0.0,
+                 False, np.zeros(N_COLUMNS))  # fmt: skip
+            one = np.zeros(1)
+            run_sim(plant, ctrl, one, np.zeros((1, 6)), one.astype(bool),
+                    np.zeros((1, N_COLUMNS)), 1)  # fmt: skip
 
     return timed_first_call("the control tick", [_tick_flat, _run], call)

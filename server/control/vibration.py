@@ -68,15 +68,29 @@ def soft_deadband(x: float, width: float) -> float:
 
 
 @jit
+def momentum_target(
+    p: VSParams, state: VSState, H_b: float, x_meas: float, dt: float
+) -> tuple[float, VSState]:
+    """The momentum law's coupling momentum L = H_b G_b x_b for this engaged tick, the
+    gain ramped in since engaging."""
+    on = state.on_s + dt if state.on_s >= 0.0 else 0.0
+    return H_b * _ramped(p, on) * soft_deadband(x_meas, p.deadband), VSState(on, 0.0, 0.0)
+
+
+@jit
+def _ramped(p: VSParams, on: float) -> float:
+    return p.gain * (min(on / p.ramp_s, 1.0) if p.ramp_s > 0.0 else 1.0)
+
+
+@jit
 def vs_step(
     p: VSParams, state: VSState, pinv: Pinv, H_b: float, x_meas: float, v_est: float, dt: float
 ) -> tuple[float, float, VSState]:
     """One engaged tick for the suppressing arm (`pinv`: its damped H_bm⁺)."""
-    on = state.on_s + dt if state.on_s >= 0.0 else 0.0
-    g = p.gain * (min(on / p.ramp_s, 1.0) if p.ramp_s > 0.0 else 1.0)
     if not p.paper:
-        L = H_b * g * soft_deadband(x_meas, p.deadband)
-        return pinv.p1 * L, pinv.p2 * L, VSState(on, 0.0, 0.0)
-    a = H_b * g * v_est * dt
+        L, state = momentum_target(p, state, H_b, x_meas, dt)
+        return pinv.p1 * L, pinv.p2 * L, state
+    on = state.on_s + dt if state.on_s >= 0.0 else 0.0
+    a = H_b * _ramped(p, on) * v_est * dt
     d1, d2 = state.dq1 + pinv.p1 * a, state.dq2 + pinv.p2 * a
     return d1, d2, VSState(on, d1, d2)

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from server.errors import PlantError
 from server.plant.base import Plant
 from server.plant.hardware import HardwareConfig, HardwarePlant
-from server.plant.sim import SimConfig, SimPlant
+from server.plant.sim import SimConfig, SimPlant, model_links
 
 
 def make_plant(kind: str, sim: SimConfig, io: str | None, calibration: Path) -> Plant:
@@ -16,6 +17,12 @@ def make_plant(kind: str, sim: SimConfig, io: str | None, calibration: Path) -> 
     if kind == "sim":
         return SimPlant(sim)
     if kind == "hardware" and io:
+        if model_links(sim.model_path) != 2:
+            raise PlantError(
+                f"the hardware plant drives the TREP testbed's two 2-link arms; the model "
+                f"{sim.model_path.name} has a 3-link upper arm, which the I/O box protocol "
+                "does not carry (docs/hardware-protocol.md): use --plant sim with it"
+            )
         return HardwarePlant(
             HardwareConfig(io=io, calibration=calibration, control_dt=sim.control_dt)
         )

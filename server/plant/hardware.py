@@ -270,7 +270,8 @@ class HardwarePlant(Plant):
         q = cal.angles(st.enc)
         last = self._last
         dt = (st.t_us - last.t_us) / 1e6 if last is not None else 0.0
-        dq = encoder_velocity(self.enc_state, tuple(q), dt, VELOCITY_ALPHA)  # as the sim
+        v = encoder_velocity(self.enc_state, (q[0], q[1], 0.0, q[2], q[3]), dt, VELOCITY_ALPHA)
+        dq = (v[0], v[1], v[3], v[4])  # as the sim (the estimate works on joint slots)
         self._last = st
         self._t_last_rx = time.monotonic()
         self._reading = Reading(st.t_us / 1e6, q, dq, cal.deflection(st.adc), None)  # type: ignore[arg-type]

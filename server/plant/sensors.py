@@ -91,25 +91,26 @@ def encode(q: float, quantum: float) -> float:
 # the same arithmetic on every plant: a count difference over the time between two
 # readings, lightly smoothed (one count a millisecond is 0.03 rad/s).
 VELOCITY_ALPHA = 0.5
-ENC_STATE = 9  # previous angles (4), the estimate (4), 1 once a first reading was seen
+ENC_STATE = 11  # previous angles (5 slots), the estimate (5), 1 once a first reading was seen
 
 
 @jit
 def encoder_velocity(state: np.ndarray, q, dt: float, alpha: float):
-    """The joint-speed estimate after reading angles `q` a time `dt` after the last
-    reading; `state` (ENC_STATE floats) carries what it needs and is updated."""
-    if state[8] == 0.0 or dt <= 0.0:
-        if state[8] == 0.0:
-            for i in range(4):
+    """The joint-speed estimate after reading angles `q` (the joint slots u1 u2 u3 l1
+    l2, control/limits.py) a time `dt` after the last reading; `state` (ENC_STATE
+    floats) carries what it needs and is updated."""
+    if state[10] == 0.0 or dt <= 0.0:
+        if state[10] == 0.0:
+            for i in range(5):
                 state[i] = q[i]
-                state[4 + i] = 0.0
-            state[8] = 1.0
-        return (state[4], state[5], state[6], state[7])
-    for i in range(4):
-        v = alpha * (q[i] - state[i]) / dt + (1.0 - alpha) * state[4 + i]
+                state[5 + i] = 0.0
+            state[10] = 1.0
+        return (state[5], state[6], state[7], state[8], state[9])
+    for i in range(5):
+        v = alpha * (q[i] - state[i]) / dt + (1.0 - alpha) * state[5 + i]
         state[i] = q[i]
-        state[4 + i] = v
-    return (state[4], state[5], state[6], state[7])
+        state[5 + i] = v
+    return (state[5], state[6], state[7], state[8], state[9])
 
 
 class GaugeParams(NamedTuple):

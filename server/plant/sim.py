@@ -33,7 +33,8 @@ from server.plant.sensors import (
 )
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
-SHIPPED_MODELS = {"trep": DEFAULT_MODEL}
+REDUNDANT_MODEL = Path(__file__).with_name("trep-redundant.xml")  # SPEC §2.6
+SHIPPED_MODELS = {"trep": DEFAULT_MODEL, "redundant": REDUNDANT_MODEL}
 
 
 def resolve_model(name: str) -> Path:
@@ -49,7 +50,23 @@ def resolve_model(name: str) -> Path:
 
 
 JOINT_NAMES = ("x_b", "q_u1", "q_u2", "q_l1", "q_l2")
+JOINT_NAMES_3 = ("x_b", "q_u1", "q_u2", "q_u3", "q_l1", "q_l2")  # a 3-link upper arm
 SITE_NAMES = ("u_tip", "l_tip")
+
+
+def links_of(model: mujoco.MjModel) -> int:
+    """The upper arm's links in a TREP model (2, or 3 for the redundant arm)."""
+    return 3 if model.njnt == len(JOINT_NAMES_3) else 2
+
+
+def model_links(path: Path) -> int:
+    """The upper arm's links of the model in a file (PlantError if it cannot load)."""
+    return links_of(load_model(path))
+
+
+def home_of(links_u: int) -> tuple[float, ...]:
+    """The home posture in the model's joint order (every arm stretched along +y)."""
+    return (*HOME, 0.0, *HOME) if links_u == 3 else (*HOME, *HOME)
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -62,9 +79,17 @@ class SimConfig(BaseModel):
     model_path: Path = DEFAULT_MODEL
     seed: int = 0
     control_dt: Annotated[float, Field(gt=0.0, le=0.1, allow_inf_nan=False)] = 0.001
-    q0: tuple[Finite, Finite, Finite, Finite] = (*HOME, *HOME)
+    # the arms' start in the model's joint order (u1 u2 [u3] l1 l2); None: home
+    q0: tuple[Finite, ...] | None = None
     x_b0: Annotated[float, Field(ge=-0.05, le=0.05, allow_inf_nan=False)] = 0.0
     sensor_noise: bool = True
+
+    @field_validator("q0")
+    @classmethod
+    def _arms(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if v is not None and len(v) not in (4, 5):
+            raise ValueError("q0 is 4 angles (u1 u2 l1 l2), or 5 with a 3-link upper arm")
+        return v
 
     @field_validator("model_path")
     @classmethod
@@ -110,13 +135,24 @@ class SimPlant(Plant):
     def configure(self) -> None:
         m = self.model
         names = [m.joint(i).name for i in range(m.njnt)]
-        if tuple(names) != JOINT_NAMES:
-            raise PlantError(f"model joints must be {JOINT_NAMES} in this order, got {names}")
-        if m.nu != 4:
-            raise PlantError(f"model must have 4 velocity actuators, got {m.nu}")
-        for i in range(4):
+        if tuple(names) not in (JOINT_NAMES, JOINT_NAMES_3):
+            raise PlantError(
+                f"model joints must be {JOINT_NAMES} or, with a 3-link upper arm, "
+                f"{JOINT_NAMES_3}, in this order; got {names}"
+            )
+        n = len(names) - 1
+        if m.nu != n:
+            raise PlantError(f"model must have {n} velocity actuators, one a joint, got {m.nu}")
+        for i in range(n):
             if m.actuator_trnid[i, 0] != i + 1:
                 raise PlantError(f"actuator {m.actuator(i).name} must drive joint {names[i + 1]}")
+        q0 = self.config.q0
+        if q0 is not None and len(q0) != n:
+            raise PlantError(
+                f"sim.q0 has {len(q0)} angles; this model's arms have {n} joints "
+                f"({', '.join(names[1:])})"
+            )
+        self.links_u = links_of(m)
         # dm_control's rule: the control step is a whole number of physics steps.
         ratio = self.config.control_dt / m.opt.timestep
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -136,7 +172,7 @@ class SimPlant(Plant):
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[0] = self.config.x_b0
-        d.qpos[1:5] = self.config.q0
+        d.qpos[1:] = self.config.q0 if self.config.q0 is not None else home_of(self.links_u)
         d.ctrl[:] = 0.0
         mujoco.mj_forward(m, d)
         rng = np.random.default_rng(self.config.seed)
@@ -172,6 +208,10 @@ class SimPlant(Plant):
             d.qpos, d.qvel, self._quantum, self._g4, g.state, g.noise, self.enc_state,
             self.config.control_dt,
         )  # fmt: skip
+        if self.links_u == 2:  # the slots' empty u3 dropped: the model's joints
+            q, dq = (q[0], q[1], q[3], q[4]), (dq[0], dq[1], dq[3], dq[4])
+            q_true = (q_true[0], q_true[1], q_true[3], q_true[4])
+            dq_true = (dq_true[0], dq_true[1], dq_true[3], dq_true[4])
         return Reading(d.time, q, dq, defl, TrueState(x_b, dx_b, q_true, dq_true))
 
     def write(self, dq_cmd: Sequence[float]) -> None:
@@ -179,8 +219,7 @@ class SimPlant(Plant):
             raise PlantError("write() before activate()")
         d = self.data
         t_before = d.time
-        ctrl = d.ctrl
-        ctrl[0], ctrl[1], ctrl[2], ctrl[3] = dq_cmd
+        d.ctrl[:] = dq_cmd
         mujoco.mj_step(self.model, d, self._nsub)  # the C function sim_write calls
         self.check_advanced(t_before)
 
@@ -253,7 +292,7 @@ def sim_read(k: SimKernel, noise: np.ndarray):
 def _compiled_ready() -> None:
     """The per-tick read compiled or loaded in this process (a throwaway reading)."""
     if not _read_arrays.signatures:
-        z = np.zeros(5)
+        z = np.zeros(6)
         _read_arrays(z, z, 1.0, (0.5, 1.0, -1.0, 1.0), np.zeros(2), np.zeros(1),
                      np.zeros(ENC_STATE), 0.001)  # fmt: skip
 
@@ -266,18 +305,28 @@ def _read_arrays(qpos, qvel, quantum, g, gauge_state, noise, enc_state, dt):
 
 @jit
 def _read(qp, qv, quantum, gauge, gauge_state, noise, enc_state, dt):
-    q_true = (qp[1], qp[2], qp[3], qp[4])
-    q = (encode(qp[1], quantum), encode(qp[2], quantum),
-         encode(qp[3], quantum), encode(qp[4], quantum))  # fmt: skip
+    """In joint slots (u1 u2 u3 l1 l2; u3 is 0 on a 2-link upper arm)."""
+    if qp.shape[0] == 6:
+        q_true = (qp[1], qp[2], qp[3], qp[4], qp[5])
+        dq_true = (qv[1], qv[2], qv[3], qv[4], qv[5])
+    else:
+        q_true = (qp[1], qp[2], 0.0, qp[3], qp[4])
+        dq_true = (qv[1], qv[2], 0.0, qv[3], qv[4])
+    q = (encode(q_true[0], quantum), encode(q_true[1], quantum), encode(q_true[2], quantum),
+         encode(q_true[3], quantum), encode(q_true[4], quantum))  # fmt: skip
     dq = encoder_velocity(enc_state, q, dt, VELOCITY_ALPHA)  # as the hardware plant does
     defl = gauge_read(gauge, gauge_state, noise, qp[0])
-    return q, dq, defl, qp[0], qv[0], q_true, (qv[1], qv[2], qv[3], qv[4])
+    return q, dq, defl, qp[0], qv[0], q_true, dq_true
 
 
 @jit
-def sim_write(k: SimKernel, d1: float, d2: float, d3: float, d4: float) -> None:
-    """The tick's joint-velocity command to the servos, then one control period of
-    physics."""
-    k.ctrl[0], k.ctrl[1], k.ctrl[2], k.ctrl[3] = d1, d2, d3, d4
+def sim_write(k: SimKernel, dq) -> None:
+    """The tick's joint-velocity command (joint slots) to the servos, then one control
+    period of physics."""
+    c = k.ctrl
+    if c.shape[0] == 5:
+        c[0], c[1], c[2], c[3], c[4] = dq
+    else:
+        c[0], c[1], c[2], c[3] = dq[0], dq[1], dq[3], dq[4]
     for _ in range(k.nsub):
         k.step(k.model, k.data)

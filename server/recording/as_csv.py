@@ -18,21 +18,26 @@ from numpy.typing import NDArray
 
 from server.errors import TrepError
 from server.recording.store import RecordingStore, iter_ticks, session_time
-from server.signals import INT_COLUMNS, LOG_COLUMNS
+from server.signals import INT_COLUMNS, LOG_COLUMNS, ROW_COLUMNS, log_columns
 
 if TYPE_CHECKING:
     import polars as pl
 
 
-def state_frame(rows: NDArray[np.float64], t: NDArray[np.float64] | None = None) -> pl.DataFrame:
-    """The §8.2 columns of log rows, `t` replaced where given (polars formats floats
-    losslessly, ~10x faster than Python; imported here, off a replay's start-up)."""
+def state_frame(
+    rows: NDArray[np.float64],
+    t: NDArray[np.float64] | None = None,
+    columns: tuple[str, ...] = LOG_COLUMNS,
+) -> pl.DataFrame:
+    """The log `columns` (a model's, signals.log_columns) of rows laid out as
+    ROW_COLUMNS, `t` replaced where given (polars formats floats losslessly, ~10x faster
+    than Python; imported here, off a replay's start-up)."""
     import polars as pl
 
-    cols = {
-        name: rows[:, i].astype(np.int64) if name in INT_COLUMNS else rows[:, i]
-        for i, name in enumerate(LOG_COLUMNS)
-    }
+    cols = {}
+    for name in columns:
+        i = ROW_COLUMNS.index(name)
+        cols[name] = rows[:, i].astype(np.int64) if name in INT_COLUMNS else rows[:, i]
     if t is not None:
         cols["t"] = t
     return pl.DataFrame(cols)
@@ -40,15 +45,16 @@ def state_frame(rows: NDArray[np.float64], t: NDArray[np.float64] | None = None)
 
 def csv_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
     meta = store.meta(rec_id)
+    columns = log_columns(meta.links_u)
     header = True
     for k0, rows in iter_ticks(store.ticks_file(rec_id)):
-        frame = state_frame(rows, session_time(rows, k0, meta.control_dt))
+        frame = state_frame(rows, session_time(rows, k0, meta.control_dt), columns)
         buf = io.BytesIO()
         frame.write_csv(buf, include_header=header)
         header = False
         yield buf.getvalue()
     if header:  # no ticks at all: still a valid CSV with the §8.2 header
-        yield (",".join(LOG_COLUMNS) + "\n").encode()
+        yield (",".join(columns) + "\n").encode()
 
 
 class StateCsvWriter:
@@ -57,8 +63,9 @@ class StateCsvWriter:
     that has let go of the GIL), `finish`.  The target appears only when complete;
     `abort` (or an error) leaves nothing behind."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, links_u: int = 2) -> None:
         self.path = path.resolve()
+        self.columns = log_columns(links_u)
         self._queue: queue.Queue[NDArray[np.float64] | None] = queue.Queue()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
@@ -114,16 +121,16 @@ class StateCsvWriter:
                 if self._error is not None:
                     continue
                 try:
-                    state_frame(rows).write_csv(fh, include_header=header)
+                    state_frame(rows, None, self.columns).write_csv(fh, include_header=header)
                     header = False
                 except BaseException as exc:  # told at finish()
                     self._error = exc
             if header and self._error is None:  # no rows at all: still the §8.2 header
-                fh.write((",".join(LOG_COLUMNS) + "\n").encode())
+                fh.write((",".join(self.columns) + "\n").encode())
 
 
-def write_state_csv(path: Path, data: NDArray[np.float64]) -> None:
+def write_state_csv(path: Path, data: NDArray[np.float64], links_u: int = 2) -> None:
     """Atomically write a §8.2 state log: the target appears only when complete."""
-    w = StateCsvWriter(path).start()
+    w = StateCsvWriter(path, links_u).start()
     w.add(data)
     w.finish()

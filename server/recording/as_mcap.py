@@ -27,7 +27,7 @@ from server.recording.store import (
     iter_ticks,
     read_events,
 )
-from server.signals import INT_COLUMNS, LOG_COLUMNS, N_AXES, N_BUTTONS
+from server.signals import INT_COLUMNS, N_AXES, N_BUTTONS, ROW_COLUMNS, log_columns
 
 TOPIC_STATE, TOPIC_INPUT, TOPIC_MODES, TOPIC_EVENTS = "/state", "/input", "/modes", "/events"
 THREE_D_S = 0.02  # the 3D channels at 50 Hz: smooth in Foxglove, a fraction of the ticks
@@ -61,13 +61,18 @@ def _num(title: str) -> dict[str, Any]:
     return {"type": "number", "title": title}
 
 
-STATE_SCHEMA = {
+def state_schema(links_u: int = 2) -> dict[str, Any]:
+    """trep.State of a model (a 3-link upper arm adds the columns of SPEC §2.6)."""
+    return {**_STATE_SCHEMA, "properties": {
+        **{c: _num(c) for c in log_columns(links_u)}, **_STATE_SCHEMA["properties"]}}  # fmt: skip
+
+
+_STATE_SCHEMA = {
     "title": "trep.State",
     "description": "One control tick: the SPEC §8.2 columns (SI units) and the operator "
     "input the loop applied on that tick.",
     "type": "object",
     "properties": {
-        **{c: _num(c) for c in LOG_COLUMNS},
         "input": {
             "type": "object",
             "properties": {
@@ -119,9 +124,9 @@ EVENT_SCHEMA = {
 }
 
 
-def _state_template() -> str:
+def _state_template(columns: tuple[str, ...]) -> str:
     """One JSON object per tick by %-formatting: ~5x faster than json.dumps per row."""
-    parts = [f'"{c}":%d' if c in INT_COLUMNS else f'"{c}":%r' for c in LOG_COLUMNS]
+    parts = [f'"{c}":%d' if c in INT_COLUMNS else f'"{c}":%r' for c in columns]
     ax = ",".join(["%r"] * N_AXES)
     bt = ",".join(["%r"] * N_BUTTONS)
     return (
@@ -130,14 +135,14 @@ def _state_template() -> str:
     )
 
 
-_TEMPLATE = _state_template()
+_TEMPLATES = {n: _state_template(log_columns(n)) for n in (2, 3)}
 _NONFINITE = re.compile(r"(?<=[:,\[])-?(?:nan|inf)(?=[,}\]])")
 _BOOL = ("false", "true")
 
 
-def _state_json(row: list[float]) -> bytes:
+def _state_json(row: list[float], links_u: int = 2) -> bytes:
     vals = (
-        *row[:NL],
+        *row[: len(log_columns(links_u))],  # (a 2-link model's: the first of ROW_COLUMNS)
         row[I_SEQ],
         _BOOL[row[I_STALE] != 0],
         _BOOL[row[I_ARMED] != 0],
@@ -147,7 +152,7 @@ def _state_json(row: list[float]) -> bytes:
         row[I_EVENTS],
         row[I_MODES],
     )
-    text = _TEMPLATE % vals
+    text = _TEMPLATES[links_u] % vals
     if "nan" in text or "inf" in text:  # JSON has no NaN/∞ (a hardware plant has no truth)
         text = _NONFINITE.sub("null", text)
     return text.encode()
@@ -164,7 +169,7 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
     w.start(profile="", library="trep-console")
     ch = {}
     for topic, schema in (
-        (TOPIC_STATE, STATE_SCHEMA),
+        (TOPIC_STATE, state_schema(meta.links_u)),
         (TOPIC_INPUT, INPUT_SCHEMA),
         (TOPIC_MODES, MODES_SCHEMA),
         (TOPIC_EVENTS, EVENT_SCHEMA),
@@ -202,9 +207,9 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
             t_ns = t0_ns + k * dt_ns
             row[0] = k * meta.control_dt  # session time (the plant's clock restarts on reset)
             add_events_until(t_ns)
-            w.add_message(ch[TOPIC_STATE], t_ns, _state_json(row), t_ns, k)
+            w.add_message(ch[TOPIC_STATE], t_ns, _state_json(row, meta.links_u), t_ns, k)
             if k % every == 0:
-                st = dict(zip(LOG_COLUMNS, row[:NL], strict=True))
+                st = dict(zip(ROW_COLUMNS, row[:NL], strict=True))
                 tf = robot3d.transforms(st, t_ns).encode()
                 w.add_message(ch[robot3d.TOPIC_TF], t_ns, tf, t_ns, k)
                 sc = robot3d.scene(st, t_ns, trail.add(st)).encode()

@@ -25,17 +25,20 @@ from numpy.typing import NDArray
 from server.control.exchange import RING_FIELDS, RING_ROW
 from server.errors import TrepError
 from server.recording.frames import count_rows, read_frames
-from server.signals import LOG_COLUMNS
+from server.signals import LOG_COLUMNS, REDUNDANT_COLUMNS, ROW_COLUMNS
 
 ID_RE = re.compile(r"^[0-9]{8}-[0-9]{6}-[0-9a-f]{4}$")
 NAME_MAX = 120
 TICKS = "ticks.trz"
 LEGACY_TICKS = "ticks.f64"  # raw float64 rows, written by versions before ticks.trz
-# A legacy row had neither the `homing` column nor the `events`/`modes_version` fields.
-LEGACY_ROW = RING_ROW - 3
+# A row as versions before the redundant arm stored it: without REDUNDANT_COLUMNS.
+PREV_ROW = RING_ROW - len(REDUNDANT_COLUMNS)
+# A legacy (ticks.f64) row had neither the `homing` column nor the `events` and
+# `modes_version` fields either.
+LEGACY_ROW = PREV_ROW - 3
 ROW_BYTES = 8 * LEGACY_ROW
-# A row of ticks.f64: the §8.2 log row, then the input the loop applied (RING_FIELDS).
-NL = len(LOG_COLUMNS)
+# A stored row: the tick's row (ROW_COLUMNS), then the input the loop applied (RING_FIELDS).
+NL = len(ROW_COLUMNS)
 I_SEQ, I_STALE, I_ARMED, I_CONN = (
     NL + RING_FIELDS.index(k) for k in ("input_seq", "stale", "armed", "connected")
 )
@@ -69,6 +72,7 @@ class Meta:
     server_pid: int = 0  # the server writing it, while active
     ticks: int | None = None  # once finished (counted from the file until then)
     keep: bool = False  # marked by the operator: retention never deletes it
+    links_u: int = 2  # the model's upper arm: 3 logs REDUNDANT_COLUMNS (SPEC §2.6)
 
 
 class RecordingStore:
@@ -102,7 +106,7 @@ class RecordingStore:
             raise RecordingError(f"recording '{rec_id}': {name} is a link; refused")
         return path
 
-    def create(self, preset: str | None, control_dt: float) -> Meta:
+    def create(self, preset: str | None, control_dt: float, links_u: int = 2) -> Meta:
         now = datetime.now(UTC)
         rec_id = f"{now:%Y%m%d-%H%M%S}-{os.urandom(2).hex()}"
         (self.root / rec_id).mkdir(parents=True)
@@ -113,6 +117,7 @@ class RecordingStore:
             preset=preset,
             control_dt=control_dt,
             server_pid=os.getpid(),
+            links_u=links_u,
         )
         self.write_meta(meta)
         return meta
@@ -290,7 +295,7 @@ def iter_ticks(path: Path, batch: int = BATCH) -> Iterator[tuple[int, NDArray[np
         return
     k, held, count = 0, [], 0
     for rows in read_frames(path):
-        held.append(rows)
+        held.append(_widened(rows))
         count += len(rows)
         if count >= batch:
             yield k, np.concatenate(held)
@@ -307,10 +312,20 @@ def _iter_legacy(path: Path, batch: int) -> Iterator[tuple[int, NDArray[np.float
     homing = LOG_COLUMNS.index("homing")
     for k in range(0, n, batch):
         old = np.array(mm[k : k + batch])
-        rows = np.zeros((len(old), RING_ROW))
+        rows = np.zeros((len(old), PREV_ROW))
         rows[:, :homing] = old[:, :homing]  # homing stays 0: it did not exist
-        rows[:, homing + 1 : RING_ROW - 2] = old[:, homing:]
-        yield k, rows  # (events 0, modes version 0: not recorded then)
+        rows[:, homing + 1 : PREV_ROW - 2] = old[:, homing:]
+        yield k, _widened(rows)  # (events 0, modes version 0: not recorded then)
+
+
+def _widened(rows: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rows of an older version (no REDUNDANT_COLUMNS) in today's layout."""
+    if rows.shape[1] != PREV_ROW:
+        return rows
+    nl = len(LOG_COLUMNS)
+    return np.concatenate(
+        (rows[:, :nl], np.zeros((len(rows), len(REDUNDANT_COLUMNS))), rows[:, nl:]), axis=1
+    )
 
 
 def read_events(path: Path) -> list[dict[str, Any]]:

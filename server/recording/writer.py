@@ -97,7 +97,7 @@ class Recorder:
             self.error = None
             try:
                 self.store.ensure()
-                meta = self.store.create(preset, self.control_dt)
+                meta = self.store.create(preset, self.control_dt, int(config.get("links_u", 2)))
                 folder = self.store.folder(meta.id)
                 self._ticks = FrameWriter(folder / TICKS).start()
                 self._events_fh = (folder / "events.jsonl").open("a", encoding="utf-8")

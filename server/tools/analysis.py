@@ -9,17 +9,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from server.control import model as am
-from server.signals import LOG_COLUMNS
+from server.signals import LOG_COLUMNS, ROW_COLUMNS, joints
 
 Array = NDArray[np.float64]
 
 
 class Log(Mapping[str, Array]):
-    """A state log by column name: log["q_u2"], or log.q_u2."""
+    """A state log by column name: log["q_u2"], or log.q_u2.  Rows as the tick makes
+    them (ROW_COLUMNS) or as a 2-link model's CSV has them (LOG_COLUMNS), told by their
+    width unless `columns` says; `links_u` is the model's upper arm."""
 
-    def __init__(self, data: Array, columns: tuple[str, ...] = LOG_COLUMNS) -> None:
+    def __init__(
+        self, data: Array, columns: tuple[str, ...] | None = None, links_u: int = 2
+    ) -> None:
         self.data = data
+        if columns is None:
+            columns = ROW_COLUMNS if data.shape[1] == len(ROW_COLUMNS) else LOG_COLUMNS
         self._index = {c: i for i, c in enumerate(columns)}
+        self.links_u = links_u
 
     def __getitem__(self, name: str) -> Array:
         return self.data[:, self._index[name]]
@@ -76,8 +83,8 @@ def peak_deflection(log: Log, t0: float = 0.0, t1: float = np.inf) -> float:
 
 def joint_travel(log: Log, arm: str = "u") -> float:
     """Total joint-angle travel of one arm, rad (did it really move?)."""
-    return float(np.sum(np.abs(np.diff(log[f"q_{arm}1"]))) +
-                 np.sum(np.abs(np.diff(log[f"q_{arm}2"]))))  # fmt: skip
+    n = log.links_u if arm == "u" else 2
+    return float(sum(np.sum(np.abs(np.diff(log[f"q_{arm}{i}"]))) for i in range(1, n + 1)))
 
 
 def mean_joint_speed(log: Log, t0: float, t1: float, arm: str) -> float:
@@ -87,7 +94,7 @@ def mean_joint_speed(log: Log, t0: float, t1: float, arm: str) -> float:
 
 def max_joint_speed(log: Log, commanded: bool = True) -> float:
     pre = "dq_cmd_" if commanded else "dq_"
-    return float(np.max(np.abs(np.c_[tuple(log[f"{pre}{j}"] for j in ("u1", "u2", "l1", "l2"))])))
+    return float(np.max(np.abs(np.c_[tuple(log[f"{pre}{j}"] for j in joints(log.links_u))])))
 
 
 def direction_error_deg(
@@ -107,12 +114,14 @@ def direction_error_series(
     latched sign mismatches).
     """
     p = params or am.ArmParams()
-    q = np.c_[log[f"q_{arm}1"], log[f"q_{arm}2"]]
-    dq = np.c_[log[f"dq_cmd_{arm}1"], log[f"dq_cmd_{arm}2"]]
-    tip = np.einsum("nij,nj->ni", am.jacobian(p, q), dq)
+    n = log.links_u if arm == "u" else 2
+    chain = am.redundant_chain(p) if n == 3 else p.chain
+    q = np.c_[tuple(log[f"q_{arm}{i}"] for i in range(1, n + 1))]
+    dq = np.c_[tuple(log[f"dq_cmd_{arm}{i}"] for i in range(1, n + 1))]
+    tip = np.einsum("nij,nj->ni", am.chain_jacobian(chain, q), dq)
     cmd = np.c_[log[f"cmd_{arm}_x"], log[f"cmd_{arm}_y"]]
     if sc_sign:
-        det = log[f"det_j_{arm}"]
+        det = log["det_je_u"] if n == 3 else log[f"det_j_{arm}"]
         cmd = cmd * (log[f"sigma_{arm}"] * np.where(det == 0, 1.0, np.sign(det)))[:, None]
     moving = (np.linalg.norm(cmd, axis=1) > 0) & (np.linalg.norm(tip, axis=1) > 1e-12)
     a, b = tip[moving], cmd[moving]

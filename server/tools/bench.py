@@ -141,9 +141,9 @@ def bench_replay(minutes: float, runs: int, progress: Progress) -> dict[str, Any
 
 
 def bench_compare(minutes: float, progress: Progress) -> dict[str, Any]:
-    """compare_speedup: every preset, the sum of their single `trep replay` processes
-    over one `trep compare --presets all` on this machine's CPUs."""
-    from server.control.modes import PRESETS
+    """compare_speedup: every preset of the default model, the sum of their single
+    `trep replay` processes over one `trep compare --presets all` on this machine's CPUs."""
+    from server.control.modes import PRESETS_2 as PRESETS
     from server.inputfile import write_input_csv
     from server.tools.inputs import long_track
 
@@ -214,7 +214,7 @@ def tick_pieces(n: int = 100_000) -> dict[str, float]:
 @jit
 def _steps(k, n):
     for _ in range(n):
-        sim_write(k, 0.0, 0.0, 0.0, 0.0)
+        sim_write(k, (0.0, 0.0, 0.0, 0.0, 0.0))
 
 
 @jit
@@ -230,7 +230,7 @@ def _reads(k, noise, n):
 @jit
 def _controls(p, s, n):
     cmd = OperatorCommand((0.0, 0.05), (0.0, 0.0), True, False)
-    q, dq = (1.2, 0.6, 1.5, 0.1), (0.1, -0.1, 0.0, 0.0)
+    q, dq = (1.2, 0.6, 0.0, 1.5, 0.1), (0.1, -0.1, 0.0, 0.0, 0.0)  # joint slots
     acc = 0.0
     for _ in range(n):
         out, s = control_step(p, s, q, dq, 1e-4, cmd)

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from server.control.modes import PRESETS
+from server.control.modes import PRESETS, preset, presets_for
 from server.errors import ConfigError, TrepError
 from server.inputfile import InputTrack
 from server.recording.as_csv import StateCsvWriter
@@ -42,17 +42,21 @@ FIGURES = ("base_peak_m", "base_rms_m", "settle_s", "tip_dir_err_p99_deg", "dq_m
 PLOT_EVERY = 10  # ticks between plotted samples (100 Hz at 1 kHz)
 
 
-def parse_presets(text: str) -> list[str]:
-    """'all', or a comma-separated list of known presets (each once)."""
+def parse_presets(text: str, links_u: int = 2) -> list[str]:
+    """'all' (the model's presets), or a comma-separated list of known presets (each
+    once) that the model offers (`links_u`: its upper arm's links)."""
+    offered = presets_for(links_u)
     if text.strip() == "all":
-        return list(PRESETS)
+        return list(offered)
     names = [n.strip() for n in text.split(",") if n.strip()]
     unknown = [n for n in names if n not in PRESETS]
     if unknown or not names:
         raise ConfigError(
             f"unknown preset(s) {', '.join(unknown) or '(none given)'}; known presets: "
-            f"{', '.join(PRESETS)} (or 'all')"
+            f"{', '.join(offered)} (or 'all')"
         )
+    for n in names:
+        preset(n, links_u)  # another model's: refused, naming this model's
     if len(set(names)) != len(names):
         raise ConfigError(f"a preset is named twice in '{text}'")
     return names
@@ -74,7 +78,7 @@ def _one(preset: str, track: InputTrack, overrides: Sequence[str], out: Path) ->
     """A worker: one preset's replay, its CSV, its figures and a thinned series."""
     t0 = time.perf_counter()
     cfg = make_config(preset, overrides)
-    writer = StateCsvWriter(out / f"{preset}.csv").start()
+    writer = StateCsvWriter(out / f"{preset}.csv", cfg.links_u).start()
     try:
         # the presets' own modes throughout: the recording's mode changes are not applied
         data = run_replay(track, cfg, sink=writer.add, events=False)
@@ -83,8 +87,8 @@ def _one(preset: str, track: InputTrack, overrides: Sequence[str], out: Path) ->
         writer.abort()
         raise
     wall = time.perf_counter() - t0
-    lg = Log(data)
-    figures = summary(lg, sc_sign=cfg.upper.ik == "sc")
+    lg = Log(data, links_u=cfg.links_u)
+    figures = summary(lg, sc_sign=cfg.upper.ik in ("sc", "sc-e"))
     thin = data[::PLOT_EVERY]
     return {
         "preset": preset,

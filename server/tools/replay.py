@@ -16,13 +16,14 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import ConfigDict, Field
 
-from server.control.controller import ControlConfig, Controller
+from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
-from server.control.modes import preset
+from server.control.modelcheck import analytic_model
+from server.control.modes import DEFAULT_PRESET, preset
 from server.control.tick import N_COLUMNS, command_numbers, run_sim
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
-from server.plant.sim import SimConfig, SimPlant
+from server.plant.sim import SimConfig, SimPlant, model_links
 
 log = logging.getLogger(__name__)
 
@@ -39,11 +40,17 @@ def make_config(
     preset_name: str | None, overrides: Iterable[str] = (), start: dict[str, Any] | None = None
 ) -> ReplayConfig:
     """The preset's arm modes on defaults (or on a recording's modes at its start, `start`),
-    then the `--set` overrides on top."""
+    then the `--set` overrides on top.  The model (`sim.model_path`) says which presets
+    apply; with none named, a model whose arms differ from `start`'s takes its default."""
+    overrides = list(overrides)
     base = ReplayConfig(**start) if start is not None else ReplayConfig()
+    sim_only = [o for o in overrides if o.startswith("sim.")]
+    links = model_links(apply_overrides(base, sim_only).sim.model_path)
+    if preset_name is None and links != base.links_u:
+        preset_name = DEFAULT_PRESET[links]
     if preset_name is not None:
-        arms = {k: v.model_dump() for k, v in preset(preset_name).items()}
-        base = ReplayConfig.model_validate({**base.model_dump(), **arms})
+        arms = {k: v.model_dump() for k, v in preset(preset_name, links).items()}
+        base = ReplayConfig.model_validate({**base.model_dump(), **arms, "links_u": links})
     return apply_overrides(base, overrides)
 
 
@@ -70,7 +77,7 @@ def run_replay(
     events: bool = True,
     overrides: Iterable[str] = (),
 ) -> NDArray[np.float64]:
-    """Simulate; returns the log, shape (ticks, len(LOG_COLUMNS)).  Each finished
+    """Simulate; returns the log, shape (ticks, len(ROW_COLUMNS)).  Each finished
     piece also goes to `sink` (a CSV writer) while the next one is simulated.
 
     A recording's own session events (`track.events`: e-stops, resets, mode sets) are
@@ -80,7 +87,7 @@ def run_replay(
     plant.configure()
     plant.activate()
     dt = plant.control_dt
-    ctrl = Controller(cfg, dt)
+    ctrl = analytic_model(plant.model).controller(cfg, dt)
     n = math.floor(track.duration / dt + 1e-9) + 1
     out_log = np.empty((n, N_COLUMNS))
     cmds, halts = commands(track, cfg)

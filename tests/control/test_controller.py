@@ -25,14 +25,23 @@ from server.control.controller import (
     state_into,
 )
 from server.control.gamepad import OperatorCommand
-from server.control.model import ArmParams, PlantParams
-from server.control.modes import ARM_MODE_FIELDS, IKS, PRESETS, ROLES, VS_LAYERS, ArmMode
+from server.control.model import ArmParams, PlantParams, redundant_chain
+from server.control.modes import (
+    ARM_MODE_FIELDS,
+    IKS,
+    PRESETS,
+    PRESETS_3,
+    ROLES,
+    VS_LAYERS,
+    ArmMode,
+)
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_the_flat_parameters_round_trip_exactly(preset):
-    cfg = ControlConfig(**PRESETS[preset])
-    p = flatten(cfg, 0.001, ArmParams(), PlantParams())
+    three = preset in PRESETS_3
+    cfg = ControlConfig(**PRESETS[preset], links_u=3 if three else 2)
+    p = flatten(cfg, 0.001, ArmParams(), PlantParams(), redundant_chain() if three else None)
     a = flat(p)
     assert a.shape == (N_PARAMS,)
     assert params_from(a) == p
@@ -43,7 +52,7 @@ def test_the_flat_parameters_round_trip_exactly(preset):
 def test_the_flat_state_round_trips_exactly():
     s = State(SCState(-1, True), SCState(1, False), VSState(0.25, 0.1, -0.2),
               VSState(-1.0, 0.0, 0.0), ObserverState(1e-4, -3e-3, 2e-2, False),
-              (0.5, -0.25, 1e-17, -3.0), True, True, 0.75, 0.125)  # fmt: skip
+              (0.5, -0.25, 2.5, 1e-17, -3.0), True, True, 0.75, 0.125)  # fmt: skip
     a = flat(s)
     assert a.shape == (N_STATE,) and state_from(a) == s
     b = np.zeros(N_STATE)
@@ -55,7 +64,7 @@ def test_the_flat_state_round_trips_exactly():
 def test_the_mode_codes_follow_the_mode_names():
     assert (ROLES, IKS, VS_LAYERS) == (
         ("teleop", "hold", "mirror", "compensate", "suppress"),
-        ("sc", "dls", "jinv"),
+        ("sc", "dls", "jinv", "sc-e", "pinv"),
         ("off", "released", "always"),
     )
     assert tuple(ArmMode.model_fields) == ARM_MODE_FIELDS == ModeParams._fields

@@ -22,6 +22,7 @@ Q = [C[f"q_{j}"] for j in ("u1", "u2", "l1", "l2")]
 DQ_CMD = [C[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")]
 DQ = [C[f"dq_{j}"] for j in ("u1", "u2", "l1", "l2")]
 HOME4 = np.array((*HOME, *HOME))
+HOME_SLOTS = np.array((*HOME, 0.0, *HOME))  # the compiled tick's joint slots u1 u2 u3 l1 l2
 # the operator pushing hard, deadman held, throughout: homing must ignore it
 PUSH = OperatorCommand((0.1, 0.0), (0.0, -0.1), True, False)
 AWAY = (2.4, -1.1, 0.9, 0.6)  # every joint off home, by 0.35 to 1.1 rad
@@ -29,17 +30,17 @@ AWAY = (2.4, -1.1, 0.9, 0.6)  # every joint off home, by 0.35 to 1.1 rad
 
 def test_the_command_is_one_scale_along_the_straight_line_and_zero_at_home():
     p = HomingConfig().params()
-    q = (HOME4 + np.array([0.8, -0.4, 0.2, 0.0])).tolist()
-    dq, e = home_command(p, tuple(HOME4), tuple(q))
+    q = (HOME_SLOTS + np.array([0.8, -0.4, 0.3, 0.2, 0.0])).tolist()
+    dq, e = home_command(p, tuple(HOME_SLOTS), tuple(q))
     assert e == pytest.approx(0.8)
     assert max(abs(v) for v in dq) == pytest.approx(p.speed)  # the speed limit, far away
-    ratio = np.array(dq[:3]) / (HOME4 - np.array(q))[:3]
-    assert np.allclose(ratio, ratio[0]) and dq[3] == 0.0  # one factor for all joints
-    near = (HOME4 + 1e-2).tolist()
-    dq, _ = home_command(p, tuple(HOME4), tuple(near))
+    ratio = np.array(dq[:4]) / (HOME_SLOTS - np.array(q))[:4]
+    assert np.allclose(ratio, ratio[0]) and dq[4] == 0.0  # one factor for all joints
+    near = (HOME_SLOTS + 1e-2).tolist()
+    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple(near))
     assert dq[0] == pytest.approx(-p.gain * 1e-2)  # first order near home
-    dq, _ = home_command(p, tuple(HOME4), tuple((HOME4 + 5e-4).tolist()))
-    assert dq == (0.0, 0.0, 0.0, 0.0)
+    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple((HOME_SLOTS + 5e-4).tolist()))
+    assert dq == (0.0,) * 5
 
 
 def _run(plant, ctrl, ticks, cmd=PUSH, estop_at=None, halt=True):

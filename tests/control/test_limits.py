@@ -12,8 +12,9 @@ from server.control.limits import (
     LIMIT_DIRECTION,
     LIMIT_POSITION,
     LIMIT_SPEED,
-    ZERO4,
     LimitConfig,
+    Shaped,
+    as_slots,
     limit_params,
     shape,
     stop,
@@ -23,22 +24,43 @@ DT = 0.001
 MID = (1.0, 0.5, 1.0, 0.5)
 
 
-class LimitShaper:
-    """The pure shaper with its one piece of state (the previous command) kept."""
+def _four(out: Shaped) -> Shaped:
+    """The joint slots' result for a 2-link model (u1 u2 l1 l2; its u3 slot stays 0)."""
+    d = out.dq
+    assert d[2] == 0.0
+    return Shaped((d[0], d[1], d[3], d[4]), out.scale, out.flags)
 
-    def __init__(self, cfg: LimitConfig, dt: float, prev=ZERO4) -> None:
+
+class LimitShaper:
+    """The pure shaper with its one piece of state (the previous command) kept; joints
+    as a 2-link model has them (u1 u2 l1 l2)."""
+
+    def __init__(self, cfg: LimitConfig, dt: float, prev=(0.0,) * 4) -> None:
         self.p = limit_params(cfg, dt)
-        self.prev = tuple(float(x) for x in prev)
+        self.prev = as_slots(tuple(float(x) for x in prev))
 
     def shape(self, q, des):
-        out = shape(self.p, self.prev, tuple(map(float, q)), tuple(map(float, des)))
+        out = shape(self.p, self.prev, as_slots(tuple(map(float, q))),
+                    as_slots(tuple(map(float, des))))  # fmt: skip
         self.prev = out.dq
-        return out
+        return _four(out)
 
     def stop(self):
         out = stop()
         self.prev = out.dq
-        return out
+        return _four(out)
+
+
+def test_a_third_joint_is_scaled_with_the_others_and_stops_at_its_limit():
+    """The redundant arm's u3 slot: the same factor, and joint 2's range."""
+    p = limit_params(LimitConfig(), DT)
+    q = (1.0, 0.5, 0.0, 1.0, 0.5)
+    out = shape(p, (3.0, -1.5, 3.0, 0.75, 0.0), q, (6.0, -3.0, 6.0, 1.5, 0.0))
+    assert out.flags == LIMIT_SPEED and out.dq == (3.0, -1.5, 3.0, 0.75, 0.0)
+    hi = math.radians(175.0)
+    near = (1.0, 0.5, hi - 1e-4, 1.0, 0.5)
+    out = shape(p, (0.0, 0.0, 1.0, 0.0, 0.0), near, (0.0, 0.0, 1.0, 0.0, 0.0))
+    assert out.flags & LIMIT_POSITION and near[2] + out.dq[2] * DT <= hi + 1e-12
 
 
 def _settled(des):
@@ -119,7 +141,7 @@ def test_driving_into_a_limit_never_passes_it():
 def test_emergency_stop_is_immediate():
     s = _settled((3.0, 3.0, 3.0, 3.0))
     assert s.stop().dq == (0.0, 0.0, 0.0, 0.0)
-    assert s.prev == (0.0, 0.0, 0.0, 0.0)
+    assert s.prev == (0.0,) * 5
 
 
 def test_limit_configuration_is_validated():

@@ -82,13 +82,14 @@ def test_joint_speeds_come_from_the_encoders_on_the_sim_as_on_the_hardware():
     speeds from encoder counts with the same function (plant/sensors.py)."""
     import numpy as np
 
+    from server.control.limits import as_slots
     from server.plant.sensors import ENC_STATE, VELOCITY_ALPHA, encode, encoder_velocity
     from server.plant.sim import SimConfig, SimPlant
 
     quantum = 2 * np.pi / 200_000
     state = np.zeros(ENC_STATE)
     for k in range(200):  # 0.8 rad/s on joint u2, read at 1 kHz
-        q = (0.0, encode(0.8 * k * 1e-3, quantum), 0.0, 0.0)
+        q = (0.0, encode(0.8 * k * 1e-3, quantum), 0.0, 0.0, 0.0)  # joint slots
         dq = encoder_velocity(state, q, 1e-3, VELOCITY_ALPHA)
     assert abs(dq[1] - 0.8) < quantum / 1e-3 and dq[0] == 0.0
     plant = SimPlant(SimConfig())
@@ -104,6 +105,6 @@ def test_joint_speeds_come_from_the_encoders_on_the_sim_as_on_the_hardware():
     seen = np.array([x.dq[1] for x in readings[1:]])
     steps = np.diff([x.q[1] for x in readings])  # what the encoders saw, count by count
     est = np.zeros(ENC_STATE)
-    replay = [encoder_velocity(est, x.q, 1e-3, VELOCITY_ALPHA)[1] for x in readings][1:]
+    replay = [encoder_velocity(est, as_slots(x.q), 1e-3, VELOCITY_ALPHA)[1] for x in readings][1:]
     np.testing.assert_array_equal(seen, replay)  # exactly the shared function's output
     assert np.abs(steps / quantum - np.round(steps / quantum)).max() < 1e-6

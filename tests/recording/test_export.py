@@ -18,9 +18,9 @@ from server.recording.as_mcap import mcap_chunks
 from server.recording.store import RecordingStore
 from server.recording.track import applied_input, track_from_mcap, track_from_recording
 from server.recording.writer import Recorder
-from server.signals import INT_COLUMNS, LOG_COLUMNS, N_AXES, N_BUTTONS
+from server.signals import INT_COLUMNS, LOG_COLUMNS, N_AXES, N_BUTTONS, ROW_COLUMNS
 
-NL = len(LOG_COLUMNS)
+NL = len(ROW_COLUMNS)
 N = 2500
 
 
@@ -35,7 +35,7 @@ def recorded(tmp_path_factory):
     rng = np.random.default_rng(1)
     rows = rng.normal(size=(N, RING_ROW))
     for c in INT_COLUMNS:
-        rows[:, LOG_COLUMNS.index(c)] = rng.integers(0, 2, N)
+        rows[:, ROW_COLUMNS.index(c)] = rng.integers(0, 2, N)
     rows[:, 0] = np.arange(N) * 0.001
     rows[:, _fields("input_seq")] = np.arange(N) // 16
     rows[:, _fields("connected")] = 1.0

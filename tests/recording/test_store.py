@@ -21,7 +21,7 @@ from server.recording.store import (
     RecordingStore,
     iter_ticks,
 )
-from server.signals import LOG_COLUMNS
+from server.signals import LOG_COLUMNS, REDUNDANT_COLUMNS
 
 
 @pytest.fixture
@@ -86,11 +86,24 @@ def test_a_recording_made_by_an_older_version_reads_with_its_columns_in_place(st
     (store.root / m.id / LEGACY_TICKS).write_bytes(legacy.tobytes() + b"\0" * 10)
     assert store.ticks(m.id) == 4
     rows = next(iter_ticks(store.ticks_file(m.id)))[1]
-    homing = LOG_COLUMNS.index("homing")
+    homing, nl = LOG_COLUMNS.index("homing"), len(LOG_COLUMNS)
     assert rows.shape == (4, RING_ROW)
     np.testing.assert_array_equal(rows[:, :homing], legacy[:, :homing])
     assert np.all(rows[:, homing] == 0) and np.all(rows[:, -2:] == 0)
-    np.testing.assert_array_equal(rows[:, homing + 1 : -2], legacy[:, homing:])
+    np.testing.assert_array_equal(rows[:, homing + 1 : nl], legacy[:, homing:nl - 1])
+    assert np.all(rows[:, nl : nl + len(REDUNDANT_COLUMNS)] == 0)  # a 2-link model's
+    np.testing.assert_array_equal(rows[:, nl + len(REDUNDANT_COLUMNS) : -2], legacy[:, nl - 1 :])
+
+
+def test_a_recording_from_before_the_redundant_arm_reads_in_todays_layout(store):
+    m = store.create("sc", 0.001)
+    nl, extra = len(LOG_COLUMNS), len(REDUNDANT_COLUMNS)
+    prev = np.random.default_rng(3).normal(size=(50, RING_ROW - extra))
+    FrameWriter(store.root / m.id / TICKS).start().add(prev)
+    rows = next(iter_ticks(store.ticks_file(m.id)))[1]
+    assert rows.shape == (50, RING_ROW) and np.all(rows[:, nl : nl + extra] == 0)
+    np.testing.assert_array_equal(rows[:, :nl], prev[:, :nl])
+    np.testing.assert_array_equal(rows[:, nl + extra :], prev[:, nl:])
 
 
 @pytest.mark.parametrize(

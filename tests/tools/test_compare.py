@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 
 from server.cli import main
-from server.control.modes import PRESETS
+from server.control.modes import PRESETS_2
 from server.inputfile import write_input_csv
 from server.tools.analysis import Log, summary
 from server.tools.inputs import long_track
@@ -35,7 +35,7 @@ def compared(short_input, tmp_path_factory) -> Path:
 
 def test_every_preset_is_summarised_in_order_with_the_spec_figures(compared):
     rows = json.loads((compared / "summary.json").read_text())
-    assert [r["preset"] for r in rows] == list(PRESETS)
+    assert [r["preset"] for r in rows] == list(PRESETS_2)
     for r in rows:
         assert set(KEYS) <= set(r), r
         assert r["wall_s"] > 0 and r["base_peak_m"] >= r["base_rms_m"] >= 0
@@ -47,7 +47,7 @@ def test_every_preset_is_summarised_in_order_with_the_spec_figures(compared):
 
 def test_the_report_and_the_plots_are_written(compared):
     report = (compared / "report.md").read_text()
-    for name in PRESETS:
+    for name in PRESETS_2:
         assert f"| `{name}` |" in report
     for png in ("base_deflection.png", "tip_paths.png"):
         data = (compared / png).read_bytes()

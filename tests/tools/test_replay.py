@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from server.cli import main
-from server.control.modes import PRESETS
+from server.control.modes import PRESETS, PRESETS_3
 from server.inputfile import write_input_csv
-from server.signals import INPUT_COLUMNS, STATE_COLUMNS
+from server.signals import INPUT_COLUMNS, STATE_COLUMNS, log_columns
 from server.tools.inputs import track_from_segments
 
 Z = (0.0, 0.0, 0.0, 0.0)
@@ -80,7 +80,11 @@ def test_installed_console_script_runs(good_input, tmp_path):
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_every_preset_runs(preset, good_input, tmp_path):
     out = tmp_path / "o.csv"
-    assert main(["replay", str(good_input), "--preset", preset, "--out", str(out), "-q"]) == 0
+    model = ["--model", "redundant"] if preset in PRESETS_3 else []
+    assert main(["replay", str(good_input), "--preset", preset, "--out", str(out), "-q",
+                 *model]) == 0  # fmt: skip
+    header = out.read_text().partition("\n")[0].split(",")
+    assert tuple(header) == log_columns(3 if model else 2)
 
 
 def _write(path: Path, header: list[str], rows: list[list[str]]) -> Path:

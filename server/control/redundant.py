@@ -1,0 +1,130 @@
+"""Controllers of the redundant (3-link) arm (SPEC §4.5).
+
+With h = H_bm (1x3) the extended Jacobian J_e = [J; h] maps θ̇ to [v; λ], the tip
+velocity and the arm's coupling momentum.
+
+- `sc-e`: θ̇ = σ b adj(J_e) [u_r; 0].  Since J_e adj(J_e) = det(J_e) I, the tip moves
+  along σ sgn(det J_e) u_r at speed b |det J_e| and h θ̇ = 0 at every posture, singular
+  ones included: tip teleoperation and reactionless motion with one arm.  σ is
+  latched and b chosen exactly as in §4.1 (control/sc.py), on det J_e.
+- Suppression by the self-motion: n_J = j1 × j2 spans the self-motion (J n_J = 0)
+  and h · n_J = det J_e, so θ̇_vs = n_J det J_e / (det J_e² + ε²) · L sets the coupling
+  momentum to L (the momentum law of §4.3) while the tip stays.  No σ on this term:
+  after a crossing it would turn damping into anti-damping.
+- `pinv`: the baseline, the tip by the damped pseudo-inverse of J alone (the DLS
+  damping of §4.1 on |n_J|), no reaction control.
+- Singularities told apart: kinematic (J loses rank, |n_J| → 0) and algorithmic (J
+  has full rank but det J_e = 0: the self-motion is itself reactionless).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, NamedTuple
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.control.arm import ArmOutput
+from server.control.dls import DLSParams
+from server.control.model import Arm3Kin, adj_e_mul, sgn
+from server.control.sc import STALL_EPS, SCState, sc_gain, sc_sign
+from server.jit import jit
+
+SING_NONE, SING_KINEMATIC, SING_ALGORITHMIC = 0, 1, 2
+
+
+class RedundantParams(NamedTuple):
+    tracking: bool
+    b0: float
+    dq_cap: float
+    eps: float  # ε of the self-motion's damped inverse, kg m³
+    kin_eps: float  # |n_J| below this: near a kinematic singularity, m²
+    alg_eps: float  # |det J_e| below this (J full rank): near an algorithmic one, kg m³
+
+
+class RedundantConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    b_mode: Literal["constant", "tracking"] = "tracking"
+    # constant mode: tip speed b0 ν |det J_e|; with b0 = 1600 (kg m³)⁻¹ it equals the
+    # command at θ_u = (90°, 90°, −90°), where det J_e = 6.2e-4 kg m³.
+    b0: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 1600.0
+    dq_cap: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 3.0  # rad/s
+    # det J_e is about 2e-4 kg m³ at a typical posture (median over the workspace).
+    eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] = 3e-5
+    kin_eps: Annotated[float, Field(gt=0.0, le=1e-1, allow_inf_nan=False)] = 2e-3
+    alg_eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] = 3e-5
+
+    def params(self) -> RedundantParams:
+        return RedundantParams(
+            self.b_mode == "tracking", float(self.b0), float(self.dq_cap), float(self.eps),
+            float(self.kin_eps), float(self.alg_eps),
+        )  # fmt: skip
+
+
+class Arm3Output(NamedTuple):
+    """What a 3-link arm's controller returns: ArmOutput (det is det J_e) and joint 3."""
+
+    out: ArmOutput
+    dq3: float
+
+
+@jit
+def sc_e_step(
+    p: RedundantParams, latch: bool, state: SCState, k: Arm3Kin, vx: float, vy: float
+) -> tuple[Arm3Output, SCState]:
+    """One tick of SC on the extended Jacobian."""
+    s_det = sgn(k.det_e)
+    nu = math.hypot(vx, vy)
+    if nu == 0.0:
+        sigma = s_det if s_det != 0 else state.sigma
+        out = ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, False)
+        return Arm3Output(out, 0.0), SCState(sigma, False)
+    sigma = sc_sign(latch, state, s_det)
+    a1, a2, a3 = adj_e_mul(k, vx / nu, vy / nu)
+    amax = max(abs(a1), abs(a2), abs(a3))
+    stalled = amax < STALL_EPS
+    g = sigma * sc_gain(p.tracking, p.b0, p.dq_cap, nu, k.det_e, amax, stalled)
+    mismatch = s_det != 0 and sigma != s_det
+    out = ArmOutput(g * a1, g * a2, k.det_e, sigma, latch, mismatch, stalled)
+    return Arm3Output(out, g * a3), SCState(sigma, True)
+
+
+@jit
+def pinv_step(p: DLSParams, k: Arm3Kin, vx: float, vy: float) -> Arm3Output:
+    """θ̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v with λ² = λ_max² (1 − (w/w0)²) below w0, w = |n_J|."""
+    s = sgn(k.det_e)
+    sigma = s if s != 0 else 1
+    if vx == 0.0 and vy == 0.0:
+        return Arm3Output(ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, False), 0.0)
+    w = k.manip
+    lam2 = p.lambda_max**2 * (1.0 - (w / p.w0) ** 2) if w < p.w0 else 0.0
+    a11 = k.j11 * k.j11 + k.j12 * k.j12 + k.j13 * k.j13 + lam2
+    a12 = k.j11 * k.j21 + k.j12 * k.j22 + k.j13 * k.j23
+    a22 = k.j21 * k.j21 + k.j22 * k.j22 + k.j23 * k.j23 + lam2
+    det_a = a11 * a22 - a12 * a12
+    if det_a <= 0.0:
+        return Arm3Output(ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, True), 0.0)
+    y1 = (a22 * vx - a12 * vy) / det_a
+    y2 = (-a12 * vx + a11 * vy) / det_a
+    d1, d2, d3 = k.j11 * y1 + k.j21 * y2, k.j12 * y1 + k.j22 * y2, k.j13 * y1 + k.j23 * y2
+    stalled = abs(d1) + abs(d2) + abs(d3) < 1e-9
+    return Arm3Output(ArmOutput(d1, d2, k.det_e, sigma, False, False, stalled), d3)
+
+
+@jit
+def self_motion(p: RedundantParams, k: Arm3Kin, L: float) -> tuple[float, float, float]:
+    """The self-motion whose coupling momentum is L (damped near det J_e = 0): the tip
+    does not move (J n_J = 0)."""
+    c = k.det_e / (k.det_e * k.det_e + p.eps * p.eps) * L
+    return c * k.n1, c * k.n2, c * k.n3
+
+
+@jit
+def singularity(p: RedundantParams, k: Arm3Kin) -> int:
+    """SING_KINEMATIC where J loses rank, SING_ALGORITHMIC where only J_e does."""
+    if k.manip < p.kin_eps:
+        return SING_KINEMATIC
+    if abs(k.det_e) < p.alg_eps:
+        return SING_ALGORITHMIC
+    return SING_NONE
