@@ -1,0 +1,210 @@
+"""The redundant arm (SPEC §2.6, §4.5): its model against MuJoCo, the identities its
+controllers rest on, the singularity kinds, the latch through an algorithmic crossing."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from server.control import model as am
+from server.control.controller import ControlConfig
+from server.control.dls import DLSConfig
+from server.control.gamepad import OperatorCommand
+from server.control.modelcheck import analytic_model, chain_from_model, check_model
+from server.control.modes import PRESETS_3
+from server.control.redundant import (
+    SING_ALGORITHMIC,
+    SING_KINEMATIC,
+    SING_NONE,
+    RedundantConfig,
+    pinv_step,
+    sc_e_step,
+    self_motion,
+    singularity,
+)
+from server.control.sc import SCState
+from server.control.tick import N_COLUMNS, tick
+from server.errors import PlantError
+from server.plant.sim import REDUNDANT_MODEL, SimConfig, SimPlant, load_model
+from server.signals import REDUNDANT_COLUMNS, ROW_COLUMNS
+
+CH = am.redundant_chain()
+P = RedundantConfig().params()
+RNG = np.random.default_rng(7)
+POSTURES = RNG.uniform([-0.3, -3.0, -3.0], [3.4, 3.0, 3.0], size=(40, 3))
+C = {n: i for i, n in enumerate(ROW_COLUMNS)}
+
+
+def _kin(q) -> am.Arm3Kin:
+    return am.arm3_kin(CH.geometry, *map(float, q))
+
+
+@pytest.fixture(scope="module")
+def mj():
+    m = load_model(REDUNDANT_MODEL)
+    return m, mujoco.MjData(m)
+
+
+def test_the_model_file_is_spec_2_6(mj):
+    m, _ = mj
+    assert m.body_subtreemass[m.body("base").id] == pytest.approx(2.68)
+    assert m.body_subtreemass[m.body("u_link1").id] == pytest.approx(0.74)
+    assert m.body_subtreemass[m.body("l_link1").id] == pytest.approx(0.43)
+    built = chain_from_model(m, "u")  # from the file's parameters: §2.6
+    np.testing.assert_allclose(built.geometry, CH.geometry, rtol=1e-12)
+    assert analytic_model(m).plant.H_b == pytest.approx(2.68)
+    check_model(REDUNDANT_MODEL)  # the start-up check passes
+
+
+@pytest.mark.parametrize("q", POSTURES[:12], ids=[f"posture{i}" for i in range(12)])
+def test_fk_jacobian_and_h_bm_match_mujoco(mj, q):
+    m, d = mj
+    d.qpos[:] = (0.003, *q, 0.4, -0.7)
+    mujoco.mj_forward(m, d)
+    full = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, full)
+    np.testing.assert_allclose(full[0, 1:4], am.chain_h_bm(CH, q), atol=1e-7)
+    sid = m.site("u_tip").id
+    base = d.xpos[m.body("base").id]
+    np.testing.assert_allclose(d.site_xpos[sid][:2] - base[:2], am.chain_fk(CH, q), atol=1e-12)
+    jacp = np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jacp, None, sid)
+    np.testing.assert_allclose(jacp[:2, 1:4], am.chain_jacobian(CH, q), atol=1e-12)
+    k = _kin(q)  # the compiled twin
+    np.testing.assert_allclose((k.x, k.y), am.chain_fk(CH, q), atol=1e-15)
+    np.testing.assert_allclose((k.h1, k.h2, k.h3), am.chain_h_bm(CH, q), atol=1e-15)
+    assert k.det_e == pytest.approx(np.linalg.det(am.extended_jacobian(CH, q)), abs=1e-15)
+
+
+def test_an_edited_file_whose_arm_disagrees_is_refused_naming_it(tmp_path):
+    text = REDUNDANT_MODEL.read_text().replace(
+        '<body name="u_link3" pos="0.1 0 0">', '<body name="u_link3" pos="0.1 0.02 0">'
+    )
+    bad = tmp_path / "bent.xml"
+    bad.write_text(text)
+    with pytest.raises(PlantError, match="upper arm's"):
+        check_model(bad)
+
+
+def _singular_postures() -> list[tuple[float, float, float]]:
+    """Constructed: the stretched home (kinematic), and an algorithmic one found by
+    bisection on det J_e along q3 at q = (π/2, 0.5, q3) (full rank there)."""
+    f = lambda q3: _kin((math.pi / 2, 0.5, q3)).det_e  # noqa: E731
+    a, b = 0.2, 0.9
+    assert np.sign(f(a)) != np.sign(f(b))
+    for _ in range(200):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if np.sign(f(mid)) == np.sign(f(a)) else (a, mid)
+    return [(math.pi / 2, 0.0, 0.0), (math.pi / 2, 0.5, 0.5 * (a + b))]
+
+
+@pytest.mark.parametrize("q", [*POSTURES[:20], *_singular_postures()])
+def test_the_identities_of_sc_e_hold_at_random_and_singular_postures(q):
+    k = _kin(q)
+    Je = am.extended_jacobian(CH, q)
+    J, h = Je[:2], Je[2]
+    n = np.array((k.n1, k.n2, k.n3))
+    scale = 1.0 + abs(k.det_e)
+    for u in ((1.0, 0.0), (0.6, -0.8)):
+        a = np.array(am.adj_e_mul(k, *u))
+        # J adj(J_e)[u; 0] = det(J_e) u, and H_bm adj(J_e)[u; 0] = 0
+        np.testing.assert_allclose(J @ a, k.det_e * np.array(u), atol=1e-15 * scale)
+        assert abs(h @ a) < 1e-16
+        out, _ = sc_e_step(P, True, SCState(), k, 0.05 * u[0], 0.05 * u[1])
+        dq = np.array((out.out.dq1, out.out.dq2, out.dq3))
+        assert abs(h @ dq) <= 1e-14 * max(1.0, np.abs(dq).max())  # no reaction, ever
+        assert np.all(np.isfinite(dq)) and np.abs(dq).max() <= P.dq_cap + 1e-12
+    np.testing.assert_allclose(J @ n, 0.0, atol=1e-16)  # the self-motion moves no tip
+    assert h @ n == pytest.approx(k.det_e, abs=1e-18)
+    s = np.array(self_motion(P, k, 0.1))
+    np.testing.assert_allclose(J @ s, 0.0, atol=1e-14)
+    assert h @ s == pytest.approx(0.1 * k.det_e**2 / (k.det_e**2 + P.eps**2), rel=1e-9, abs=1e-15)
+
+
+def test_the_singularities_are_told_apart():
+    home, alg = _singular_postures()
+    assert singularity(P, _kin(home)) == SING_KINEMATIC
+    assert _kin(home).manip < 1e-12
+    assert singularity(P, _kin(alg)) == SING_ALGORITHMIC
+    assert _kin(alg).manip > 5e-3 and abs(_kin(alg).det_e) < 1e-15  # J full rank, J_e not
+    assert singularity(P, _kin((math.pi / 2, math.pi / 2, -math.pi / 2))) == SING_NONE
+
+
+def test_tracking_sc_e_moves_the_tip_along_the_command_at_its_speed():
+    k = _kin((math.pi / 2, math.pi / 2, -math.pi / 2))
+    out, st = sc_e_step(P, True, SCState(), k, 0.03, -0.04)
+    v = am.chain_jacobian(CH, (math.pi / 2, math.pi / 2, -math.pi / 2)) @ (
+        out.out.dq1, out.out.dq2, out.dq3)  # fmt: skip
+    np.testing.assert_allclose(v, (0.03, -0.04), rtol=1e-9)  # σ sgn det = +1 here
+    assert st.engaged and not out.out.mismatch
+
+
+def test_pinv_follows_the_tip_and_pushes_the_base():
+    q = (1.2, 1.0, -0.5)
+    k = _kin(q)
+    r = pinv_step(DLSConfig().params(), k, 0.05, 0.0)
+    dq = np.array((r.out.dq1, r.out.dq2, r.dq3))
+    np.testing.assert_allclose(am.chain_jacobian(CH, q) @ dq, (0.05, 0.0), atol=1e-15)
+    assert abs(am.chain_h_bm(CH, q) @ dq) > 1e-3  # no reaction control: that is the point
+
+
+def test_the_latch_holds_sigma_through_an_algorithmic_crossing_and_the_tip_reverses():
+    """Driven through det J_e = 0 with one command: σ held, the tip turns back (the
+    sign mismatch shown), joint speeds finite; without the latch σ flips there."""
+    _, alg = _singular_postures()
+    q3s = np.linspace(alg[2] - 0.05, alg[2] + 0.05, 41)
+    for latch in (True, False):
+        st, sigmas, tips, peak = SCState(), [], [], 0.0
+        for q3 in q3s:
+            q = (alg[0], alg[1], q3)
+            k = _kin(q)
+            out, st = sc_e_step(P, latch, st, k, 0.0, 0.05)
+            dq = np.array((out.out.dq1, out.out.dq2, out.dq3))
+            peak = max(peak, np.abs(dq).max())
+            sigmas.append(out.out.sigma)
+            tips.append(np.sign((am.chain_jacobian(CH, q) @ dq)[1]))
+        assert peak <= P.dq_cap + 1e-12
+        if latch:
+            assert len(set(sigmas)) == 1  # held
+            assert tips[0] == -tips[-1]  # the tip reverses past the crossing
+        else:
+            assert sigmas[0] == -sigmas[-1]  # re-evaluated: flips (and would chatter)
+
+
+def _drive(preset: str, q0, cmd, ticks: int, x_b0: float = 0.0):
+    plant = SimPlant(SimConfig(model_path=REDUNDANT_MODEL, q0=q0, x_b0=x_b0))
+    plant.configure()
+    plant.activate()
+    cfg = ControlConfig(links_u=3, **PRESETS_3[preset])
+    ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+    rows = np.zeros((ticks, N_COLUMNS))
+    for j in range(ticks):
+        tick(plant, ctrl, cmd, j * plant.control_dt, False, rows[j])
+    return rows
+
+
+def test_one_arm_drives_its_tip_with_no_reaction_in_the_loop():
+    q0 = (math.pi / 2, 0.6, -0.3, math.pi / 2, 0.0)
+    push = OperatorCommand((0.05, 0.0), (0.0, 0.0), True, False)
+    free = _drive("redundant-free", q0, push, 1500)
+    quiet = _drive("redundant-reactionless", q0, push, 1500)
+    tip = quiet[:, C["ee_u_x"]]
+    assert tip[-1] - tip[0] > 0.03  # the tip went where it was sent
+    peak_free = np.abs(free[:, C["x_b"]]).max()
+    assert np.abs(quiet[:, C["x_b"]]).max() < 0.1 * peak_free  # and the base stayed quiet
+    assert set(REDUNDANT_COLUMNS) <= set(C)
+    assert np.any(quiet[:, C["dq_cmd_u3"]] != 0)
+
+
+def test_the_self_motion_damps_the_base_with_the_tip_held():
+    q0 = (1.9, 1.2, -1.6, math.pi / 2, 0.0)
+    rest = OperatorCommand((0.0, 0.0), (0.0, 0.0), True, False)
+    rows = _drive("redundant-vs", q0, rest, 2000, x_b0=0.002)
+    x = np.abs(rows[:, C["x_b"]])
+    after = x[1000:].max()
+    assert after < 0.05 * 0.002  # free decay would still be at ~64 %
+    tip = rows[:, [C["ee_u_x"], C["ee_u_y"]]]
+    assert np.abs(tip - tip[0]).max() < 5e-4
