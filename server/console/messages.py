@@ -79,7 +79,7 @@ class _Out(BaseModel):
 class HelloMsg(_Out):
     type: Literal["hello"] = "hello"
     you: int  # this page's id (pages are told apart by it)
-    columns: list[str]  # the §8.2 names, in order
+    columns: list[str]  # the model's log columns (§8.2, then §2.6 for a 3-link arm)
     viser_port: int
     viser_path: str | None  # with a token the page may be remote: the view is relayed here
     auth: bool
@@ -88,6 +88,8 @@ class HelloMsg(_Out):
     staleness_ms: float
     insecure: bool = False  # served off loopback over plain HTTP (--insecure-http)
     det_max: float = 0.0625  # l1·l2, m²: |det J| at its largest (the haptics' scale)
+    links_u: int = 2  # the model's upper arm: 3 links adds the columns of SPEC §2.6
+    det_e_max: float = 1.0  # a 3-link arm's |det J_e| scale for the plot, kg m³
 
 
 class LeaseStatus(_Out):

@@ -19,7 +19,7 @@ from typing import Any, Literal
 from pydantic import BaseModel
 
 from server.control.limits import LIMIT_ACCEL, LIMIT_POSITION, LIMIT_SPEED, LimitConfig
-from server.signals import JOINTS
+from server.signals import JOINT_SLOTS
 
 Level = Literal["info", "warn", "bad"]
 KEEP = 500
@@ -101,7 +101,7 @@ def limit_text(flags: int, s: dict[str, Any], limits: LimitConfig) -> str:
     if flags & LIMIT_POSITION:
         ranges = limits.ranges()
         near, gap = "", math.inf
-        for j, (lo, hi) in zip(JOINTS, ranges, strict=True):
+        for j, (lo, hi) in zip(JOINT_SLOTS, ranges, strict=True):  # (u3: absent on 2 links)
             q = s.get(f"q_{j}")
             if q is None:
                 continue
@@ -111,7 +111,7 @@ def limit_text(flags: int, s: dict[str, Any], limits: LimitConfig) -> str:
         if near:
             parts.append(f"joint {near} at its {side} position limit "
                          f"({math.degrees(s[f'q_{near}']):.1f}°)")  # fmt: skip
-    fast = max(JOINTS, key=lambda j: abs(s.get(f"dq_cmd_{j}") or 0.0))
+    fast = max(JOINT_SLOTS, key=lambda j: abs(s.get(f"dq_cmd_{j}") or 0.0))
     if flags & LIMIT_SPEED:
         parts.append(f"speed limit {limits.dq_max:g} rad/s (fastest joint {fast})")
     if flags & LIMIT_ACCEL and not parts:

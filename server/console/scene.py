@@ -22,16 +22,18 @@ import viser
 
 from server.console.messages import TelemetryMsg
 from server.console.periodic import every
-from server.control.model import ArmParams, arm_kin, elbow, j_mul
+from server.control.model import ArmParams, chain_jacobian, chain_points, redundant_chain
 
 log = logging.getLogger(__name__)
 
 P = ArmParams()
+CHAINS = {2: P.chain, 3: redundant_chain(P)}  # by the number of links
 LAYER = {"u": 0.05, "l": -0.05}
 ARROW_S = 1.0  # arrow length per m/s (full stick 0.1 m/s → 10 cm)
 # one colour per arm far from a singularity, each tinted toward red at one
 ARM_COLOUR = {"u": np.array([37, 99, 235]), "l": np.array([22, 163, 74])}
-NEAR = np.array([220, 38, 38])
+NEAR = np.array([220, 38, 38])  # a kinematic singularity (links aligned)
+ALGORITHMIC = (124, 58, 237)  # a 3-link arm at an algorithmic one (SPEC §4.5)
 BEAM_L = 0.4  # m, drawn toward -y; its tip is the base point
 # Top-down: the arms reach 0.5 m from the base, the beam 0.4 m behind it.
 CAMERA = {"position": (0.0, 0.05, 0.95), "look_at": (0.0, 0.05, 0.0), "up": (0.0, 1.0, 0.0)}
@@ -84,7 +86,7 @@ class Scene:
                 f"/arm_{a}/link{k}", color=tuple(ARM_COLOUR[a]), dimensions=(1.0, 0.018, 0.018)
             )
             for a in LAYER
-            for k in (1, 2)
+            for k in (1, 2, 3)  # (link 3: a 3-link upper arm's; hidden otherwise)
         }
         self.arrows = {
             (a, k): sc.add_box(f"/arm_{a}/{k}_velocity", color=c, dimensions=(1.0, 0.004, 0.004))
@@ -125,19 +127,23 @@ class Scene:
             x_mm = (s.get("x_b") or 0.0) * 1e3
             self.label.text = f"x_b {x_mm:+.3f} mm (drawn ×{self.magnification:g})"
             for arm, z in LAYER.items():
-                q1, q2 = s[f"q_{arm}1"], s[f"q_{arm}2"]
-                kin = arm_kin(P.geometry, q1, q2)
+                n = 3 if arm == "u" and f"q_{arm}3" in s else 2
+                q = [s[f"q_{arm}{i}"] for i in range(1, n + 1)]
+                pts = chain_points(CHAINS[n], q)
                 base = np.array([xb, 0.0, z])
-                elbow_ = base + np.array([*elbow(P, q1), 0.0])
-                tip = base + np.array([kin.x, kin.y, 0.0])
-                near = 1.0 - min(abs(s[f"det_j_{arm}"]) / (P.l1 * P.l2), 1.0) ** 0.5
-                far = ARM_COLOUR[arm]
-                colour = tuple(int(c) for c in far + near * (NEAR - far))
-                for k, (a, b) in ((1, (base, elbow_)), (2, (elbow_, tip))):
-                    _place(self.links[(arm, k)], a, b)
-                    self.links[(arm, k)].color = colour
+                joints = [base + np.array([*p, 0.0]) for p in pts]
+                tip = joints[-1]
+                colour = _colour(arm, s, n)
+                for k in (1, 2, 3):
+                    box = self.links[(arm, k)]
+                    if k > n:
+                        box.visible = False
+                        continue
+                    _place(box, joints[k - 1], joints[k])
+                    box.color = colour
                 cmd = np.array([s[f"cmd_{arm}_x"], s[f"cmd_{arm}_y"], 0.0]) * ARROW_S
-                act = np.array([*j_mul(kin, s[f"dq_{arm}1"], s[f"dq_{arm}2"]), 0.0]) * ARROW_S
+                dq = [s[f"dq_{arm}{i}"] for i in range(1, n + 1)]
+                act = np.array([*chain_jacobian(CHAINS[n], q) @ dq, 0.0]) * ARROW_S
                 _place(self.arrows[(arm, "commanded")], tip, tip + cmd)
                 _place(self.arrows[(arm, "actual")], tip, tip + act)
                 trail = self.trails[arm]
@@ -150,6 +156,16 @@ class Scene:
                         (150, 150, 150),
                         thickness=0.002,
                     )
+
+
+def _colour(arm: str, s: dict[str, float], links: int) -> tuple[int, int, int]:
+    """The arm's colour, tinted toward red near a kinematic singularity (det J, or
+    |j1 × j2| of a 3-link arm, both m²); purple at a 3-link arm's algorithmic one."""
+    if links == 3 and s.get("sing_u") == 2:
+        return ALGORITHMIC
+    near = 1.0 - min(abs(s[f"det_j_{arm}"]) / (P.l1 * P.l2), 1.0) ** 0.5
+    far = ARM_COLOUR[arm]
+    return tuple(int(c) for c in far + near * (NEAR - far))  # type: ignore[return-value]
 
 
 def _place(box, a: np.ndarray, b: np.ndarray) -> None:

@@ -14,7 +14,7 @@ from server.control.modelcheck import check_model
 from server.errors import PlantError
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
 from server.plant.hardware import parse_hostport
-from server.plant.sim import DEFAULT_MODEL
+from server.plant.sim import DEFAULT_MODEL, SHIPPED_MODELS, model_links
 
 Port = Annotated[int, Field(ge=1, le=65535)]
 MIN_TOKEN = 12
@@ -39,10 +39,10 @@ class Settings(BaseSettings):
     token: SecretStr | None = None  # env TREP_TOKEN
     recordings: Path = Path("recordings")
     calibration: Path = DEFAULT_CALIBRATION  # the testbed's, for the hardware plant
-    model: Path = DEFAULT_MODEL  # MJCF of the sim plant
+    model: Path = DEFAULT_MODEL  # MJCF of the sim plant, or a shipped model's name
     viser_port: Port = 8081
     viser_host: str = "127.0.0.1"
-    preset: str = "sc"
+    preset: str | None = None  # at start; None: the model's default (sc, or SC-e)
     staleness_ms: Annotated[float, Field(ge=20.0, le=1000.0)] = 100.0
     telemetry_hz: Annotated[float, Field(ge=10.0, le=200.0)] = 60.0
     max_message_bytes: Annotated[int, Field(ge=256, le=1_000_000)] = 4096
@@ -80,14 +80,21 @@ class Settings(BaseSettings):
     def scheme(self) -> str:
         return "https" if self.tls else "http"
 
-    @field_validator("preset")
+    @field_validator("model", mode="before")
     @classmethod
-    def _known_preset(cls, v: str) -> str:
-        from server.control.modes import PRESETS
+    def _shipped(cls, v: object) -> object:
+        return SHIPPED_MODELS.get(v, v) if isinstance(v, str) else v
 
-        if v not in PRESETS:
-            raise ValueError(f"unknown preset '{v}'; known presets: {', '.join(PRESETS)}")
-        return v
+    @property
+    def links_u(self) -> int:
+        """The model's upper arm: 2 links, or 3 (`redundant`, SPEC §2.6)."""
+        return model_links(self.model)
+
+    @property
+    def start_preset(self) -> str:
+        from server.control.modes import DEFAULT_PRESET
+
+        return self.preset or DEFAULT_PRESET[self.links_u]
 
     @model_validator(mode="after")
     def _safe(self) -> Settings:
@@ -123,7 +130,25 @@ class Settings(BaseSettings):
                 f"the token is shorter than {MIN_TOKEN} characters; make one with: "
                 "python -c 'import secrets; print(secrets.token_urlsafe())'"
             )
+        try:
+            links = self.links_u
+        except PlantError as exc:
+            raise ValueError(str(exc)) from None
+        if self.preset is not None:
+            from server.control.modes import preset
+            from server.errors import ConfigError
+
+            try:
+                preset(self.preset, links)
+            except ConfigError as exc:
+                raise ValueError(str(exc)) from None
         if self.plant == "hardware":
+            if links != 2:
+                raise ValueError(
+                    f"plant 'hardware' drives the testbed's two 2-link arms; the model "
+                    f"{self.model.name} has a 3-link upper arm, which the I/O box protocol "
+                    "(docs/hardware-protocol.md) does not carry: use --plant sim with it"
+                )
             if not self.io:
                 raise ValueError("plant 'hardware' needs --io HOST:PORT of the I/O box")
             parse_hostport(self.io)

@@ -34,7 +34,7 @@ from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
 from server.control.loop import LoopParams
 from server.control.model import ArmParams
-from server.control.modes import PRESETS, preset
+from server.control.modes import preset, presets_for
 from server.errors import ConfigError
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
@@ -43,7 +43,7 @@ from server.plant.sim import SimConfig
 from server.recording.store import RecordingStore
 from server.recording.track import track_from_recording
 from server.recording.writer import Recorder
-from server.signals import N_AXES, N_BUTTONS, STATE_COLUMNS
+from server.signals import N_AXES, N_BUTTONS
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,11 @@ class Client:
     window_count: int = 0
 
 
+# |det J_e| of the 3-link arm at θ_u = (90°, 90°, −90°), a well-conditioned posture:
+# the det J_e plot's scale (its values elsewhere stay within about ±1.2 of it)
+DET_E_MAX = 6.2e-4
+
+
 def _finite(obj: Any) -> Any:
     """JSON has no NaN/∞: send null instead."""
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -75,8 +80,9 @@ def _finite(obj: Any) -> Any:
 class Console:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
-        self.preset: str | None = settings.preset
-        self.config = ControlConfig(**preset(settings.preset))
+        self.links_u = settings.links_u  # the model's upper arm: 2 links, or 3 (SPEC §2.6)
+        self.preset: str | None = settings.start_preset
+        self.config = ControlConfig(links_u=self.links_u, **preset(self.preset, self.links_u))
         params = LoopParams(
             plant=settings.plant,
             sim=SimConfig(model_path=settings.model),
@@ -156,9 +162,7 @@ class Console:
 
     async def start_replay(self, rec_id: str, preset_name: str, events: bool = True
                            ) -> dict[str, Any]:  # fmt: skip
-        if preset_name not in PRESETS:
-            known = ", ".join(PRESETS)
-            raise ConfigError(f"unknown preset '{preset_name}'; known presets: {known}")
+        preset(preset_name, self.links_u)  # unknown, or another model's: refused (ConfigError)
         track = track_from_recording(self.store, rec_id)  # RecordingError / InputFileError
         await self.stop_replay()
         self.set_modes(preset_name, {})
@@ -206,7 +210,8 @@ class Console:
         return {
             "preset": self.preset,
             "config": self.config.model_dump(mode="json"),
-            "presets": list(PRESETS),
+            "presets": list(presets_for(self.links_u)),
+            "links_u": self.links_u,
         }
 
     def set_modes(self, preset_name: str | None, overrides: dict[str, Any]) -> dict[str, Any]:
@@ -214,11 +219,13 @@ class Console:
         overrides on top; validated as a whole.  Any override makes the modes custom."""
         base = self.config
         if preset_name:
-            arms = {k: v.model_dump() for k, v in preset(preset_name).items()}
+            arms = {k: v.model_dump() for k, v in preset(preset_name, self.links_u).items()}
             base = apply_overrides(
                 base, [f"{a}.{k}={json.dumps(v)}" for a, m in arms.items() for k, v in m.items()]
             )
         cfg = apply_overrides(base, [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
+        if cfg.links_u != self.links_u:
+            raise ConfigError(f"links_u is the model's ({self.links_u}); it cannot be set")
         self._before = (self.config, self.preset)
         self.config = cfg
         self.preset = None if overrides else (preset_name or self.preset)
@@ -356,7 +363,7 @@ class Console:
         s = self.settings
         return HelloMsg(
             you=c.id,
-            columns=list(STATE_COLUMNS),
+            columns=list(self.control.columns),
             viser_port=s.viser_port,
             # always through this port: the operator's view (its panel and keys off)
             viser_path="/viser/",
@@ -366,6 +373,8 @@ class Console:
             staleness_ms=s.staleness_ms,
             insecure=s.insecure,
             det_max=float(ArmParams().l1 * ArmParams().l2),
+            links_u=self.links_u,
+            det_e_max=DET_E_MAX,
         )
 
     async def broadcast(self) -> None:

@@ -31,7 +31,8 @@ from server.control.exchange import (
     Exchange,
 )
 from server.control.loop import LoopParams, run_loop
-from server.signals import LOG_COLUMNS
+from server.plant.sim import model_links
+from server.signals import log_columns
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,8 @@ class ControlSupervisor:
     def __init__(self, params: LoopParams, config: ControlConfig) -> None:
         self.params = params
         self.config = config
+        self.links_u = model_links(params.sim.model_path)
+        self.columns = log_columns(self.links_u)  # the model's, as telemetry gives them
         self.ex = Exchange.create()
         self._ctx = mp.get_context("spawn")  # a clean interpreter, no server state forked
         self._proc: mp.process.BaseProcess | None = None
@@ -146,7 +149,8 @@ class ControlSupervisor:
         st = self.ex.state.read()
         if st is None or st[ST_STATUS + STATUS_FIELDS.index("loop_tick")] == 0:
             return None
-        state = dict(zip(LOG_COLUMNS, st[: len(LOG_COLUMNS)].tolist(), strict=True))
+        cols = self.columns
+        state = dict(zip(cols, st[: len(cols)].tolist(), strict=True))  # (the first of ROW_COLUMNS)
         status = dict(zip(STATUS_FIELDS, st[ST_STATUS:].tolist(), strict=True))
         status["running"] = self.running()
         status["stopped"] = STOP_NAMES.get(int(status["stopped_reason"]), "?")

@@ -301,6 +301,14 @@ def adj_e_mul(k: Arm3Kin, ux: float, uy: float) -> tuple[float, float, float]:
     return a1, a2, a3
 
 
+def chain_points(ch: Chain, q: ArrayLike) -> NDArray[np.float64]:
+    """The shoulder, every joint after it and the tip of an n-link arm, shape (n+1, 2)
+    (for drawing)."""
+    phi = _angles(np.asarray(q, dtype=float))
+    steps = np.asarray(ch.lengths)[:, None] * np.stack((np.cos(phi), np.sin(phi)), axis=-1)
+    return np.vstack((np.zeros(2), np.cumsum(steps, axis=0)))
+
+
 def elbow(p: ArmParams, q1: float) -> tuple[float, float]:
     """The elbow relative to the shoulder (for drawing; the tip is `arm_kin`'s x, y)."""
     return p.l1 * math.cos(q1), p.l1 * math.sin(q1)

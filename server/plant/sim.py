@@ -9,6 +9,7 @@ replay (as fast as it goes) and the real-time loop (which sleeps between ticks).
 from __future__ import annotations
 
 import ctypes
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, NamedTuple
@@ -59,9 +60,10 @@ def links_of(model: mujoco.MjModel) -> int:
     return 3 if model.njnt == len(JOINT_NAMES_3) else 2
 
 
+@functools.lru_cache(maxsize=16)
 def model_links(path: Path) -> int:
     """The upper arm's links of the model in a file (PlantError if it cannot load)."""
-    return links_of(load_model(path))
+    return links_of(load_model(Path(path)))
 
 
 def home_of(links_u: int) -> tuple[float, ...]:

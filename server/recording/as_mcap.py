@@ -21,13 +21,12 @@ from server.recording.store import (
     I_MODES,
     I_SEQ,
     I_STALE,
-    NL,
     Meta,
     RecordingStore,
     iter_ticks,
     read_events,
 )
-from server.signals import INT_COLUMNS, N_AXES, N_BUTTONS, ROW_COLUMNS, log_columns
+from server.signals import INT_COLUMNS, N_AXES, N_BUTTONS, log_columns
 
 TOPIC_STATE, TOPIC_INPUT, TOPIC_MODES, TOPIC_EVENTS = "/state", "/input", "/modes", "/events"
 THREE_D_S = 0.02  # the 3D channels at 50 Hz: smooth in Foxglove, a fraction of the ticks
@@ -183,6 +182,7 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
         sid = w.register_schema(schema.name, schema.encoding, schema.data)
         ch[topic] = w.register_channel(topic, schema.encoding, sid)
     trail = robot3d.Trail(points=150, every=5)
+    columns = log_columns(meta.links_u)
     every = max(round(THREE_D_S / meta.control_dt), 1)
 
     dt_ns = round(meta.control_dt * 1e9)
@@ -209,7 +209,7 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
             add_events_until(t_ns)
             w.add_message(ch[TOPIC_STATE], t_ns, _state_json(row, meta.links_u), t_ns, k)
             if k % every == 0:
-                st = dict(zip(ROW_COLUMNS, row[:NL], strict=True))
+                st = dict(zip(columns, row, strict=False))  # (the model's: the first ones)
                 tf = robot3d.transforms(st, t_ns).encode()
                 w.add_message(ch[robot3d.TOPIC_TF], t_ns, tf, t_ns, k)
                 sc = robot3d.scene(st, t_ns, trail.add(st)).encode()

@@ -38,6 +38,12 @@ BEAM_L = 0.4
 TOPIC_TF, TOPIC_SCENE = "/tf", "/scene"
 COLOUR = {"u": (0.15, 0.39, 0.92), "l": (0.09, 0.64, 0.29)}
 NEAR = (0.86, 0.15, 0.15)
+ALGORITHMIC = (0.49, 0.23, 0.93)  # a 3-link arm at an algorithmic singularity (SPEC §4.5)
+
+
+def _links(s: dict, arm: str) -> tuple[float, ...]:
+    """The arm's link lengths: three for a 3-link upper arm (its state has q_u3)."""
+    return (P.l1, P.l2, P.l2) if arm == "u" and "q_u3" in s else (P.l1, P.l2)
 
 
 def _ts(t_ns: int) -> Timestamp:
@@ -54,17 +60,16 @@ def transforms(s: dict, t_ns: int) -> FrameTransforms:
     out = [FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id="base",
                           translation=Vector3(x=x_b), rotation=_z(0.0))]  # fmt: skip
     for arm, z in LAYER.items():
-        q1, q2 = s.get(f"q_{arm}1") or 0.0, s.get(f"q_{arm}2") or 0.0
-        out += [
-            FrameTransform(timestamp=ts, parent_frame_id="base", child_frame_id=f"arm_{arm}",
-                           translation=Vector3(z=z), rotation=_z(0.0)),
-            FrameTransform(timestamp=ts, parent_frame_id=f"arm_{arm}",
-                           child_frame_id=f"arm_{arm}_link1", translation=Vector3(),
-                           rotation=_z(q1)),
-            FrameTransform(timestamp=ts, parent_frame_id=f"arm_{arm}_link1",
-                           child_frame_id=f"arm_{arm}_link2", translation=Vector3(x=P.l1),
-                           rotation=_z(q2)),
-        ]  # fmt: skip
+        out.append(FrameTransform(timestamp=ts, parent_frame_id="base",
+                                  child_frame_id=f"arm_{arm}", translation=Vector3(z=z),
+                                  rotation=_z(0.0)))  # fmt: skip
+        parent, offset = f"arm_{arm}", 0.0
+        for i, length in enumerate(_links(s, arm), start=1):
+            out.append(FrameTransform(timestamp=ts, parent_frame_id=parent,
+                                      child_frame_id=f"arm_{arm}_link{i}",
+                                      translation=Vector3(x=offset),
+                                      rotation=_z(s.get(f"q_{arm}{i}") or 0.0)))  # fmt: skip
+            parent, offset = f"arm_{arm}_link{i}", length
     return FrameTransforms(transforms=out)
 
 
@@ -87,8 +92,10 @@ def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | 
     for arm in LAYER:
         k = _near(s, arm)
         c = tuple(a + k * (b - a) for a, b in zip(COLOUR[arm], NEAR, strict=True))
+        if arm == "u" and s.get("sing_u") == 2:
+            c = ALGORITHMIC
         colour = Color(r=c[0], g=c[1], b=c[2], a=1.0)
-        for link, length in ((1, P.l1), (2, P.l2)):
+        for link, length in enumerate(_links(s, arm), start=1):
             pose = Pose(position=Vector3(x=length / 2), orientation=_z(0.0))
             cube = CubePrimitive(pose=pose, size=Vector3(x=length, y=0.018, z=0.018),
                                  color=colour)  # fmt: skip

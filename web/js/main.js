@@ -15,9 +15,12 @@ const haptics = new Haptics($("haptics-on"));
 // ---- plots ---------------------------------------------------------------------
 const plots = {
   defl: new LivePlot($("plot-defl"), [{ label: "x_b [mm]", color: "#111827" }, { label: "gauge [mm]", color: "#6b7280" }], { span: 0.2 }),
-  det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" }], { range: [-1.05, 1.05] }),
+  // (det J_e and u3: a 3-link upper arm's, SPEC §4.5; empty on a 2-link model)
+  det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" },
+                                    { label: "det J_e (norm.)", color: "#7c3aed" }], { range: [-1.05, 1.05] }),
   dq: new LivePlot($("plot-dq"), [{ label: "u1", color: "#2563eb" }, { label: "u2", color: "#b45309" },
-                                   { label: "l1", color: "#16a34a" }, { label: "l2", color: "#dc2626" }], { span: 0.5 }),
+                                   { label: "l1", color: "#16a34a" }, { label: "l2", color: "#dc2626" },
+                                   { label: "u3", color: "#7c3aed" }], { span: 0.5 }),
 };
 const strip = new StateStrip($("state-strip"));
 state.plots = plots; state.strip = strip; // (for the browser tests)
@@ -101,12 +104,13 @@ function overrunRate(st) { // per minute, over the last minute
 }
 
 // ---- joints, tips, event log -----------------------------------------------------
-const JOINTS = ["u1", "u2", "l1", "l2"];
+const links3 = () => !!state.hello && state.hello.links_u === 3;
 function showJoints(s) {
   const lim = state.modes ? state.modes.config.limits : null;
   if (!lim) return;
+  const JOINTS = links3() ? ["u1", "u2", "u3", "l1", "l2"] : ["u1", "u2", "l1", "l2"];
   const box = $("joint-bars");
-  if (!box.childElementCount) {
+  if (box.childElementCount !== JOINTS.length) {
     box.innerHTML = JOINTS.map((j) => `<div class="jbar"><span class="jname">${j}</span>
       <span class="jtrack" role="meter" aria-label="joint ${j}" id="jt-${j}"><span class="jmark" id="jm-${j}"></span></span>
       <span class="jval" id="jv-${j}">–</span></div>`).join("");
@@ -179,9 +183,25 @@ function showView() {
 $("view-on").checked = localStorage.getItem("trep.view") !== "off";
 $("view-on").addEventListener("change", showView);
 
+// Which singularity the 3-link arm is near (SPEC §4.5): the chip and the 3D view's
+// colour say the same (sing_u: 1 kinematic, 2 algorithmic).
+const SING = { 1: ["kinematic singularity near", "links aligned: J loses rank"],
+               2: ["algorithmic singularity near", "det J_e = 0: one tip direction only with reaction"] };
+function showSingularity(s) {
+  const el = $("sing");
+  el.classList.toggle("hidden", !links3());
+  const kind = SING[s.sing_u];
+  el.textContent = kind ? kind[0] : "no singularity near";
+  el.title = kind ? kind[1] : "";
+  el.dataset.kind = String(s.sing_u ?? 0);
+}
+
 function onHello(msg) {
   state.me = msg.you;
   state.hello = msg;
+  for (const el of document.querySelectorAll("[data-links]")) {
+    el.classList.toggle("hidden", Number(el.dataset.links) !== msg.links_u);
+  }
   $("logout").classList.toggle("hidden", !msg.auth);
   $("insecure").classList.toggle("hidden", !msg.insecure);
   if (state.viserPort !== msg.viser_port) {
@@ -265,8 +285,11 @@ function onTelemetry(msg) {
   $("xb-mm").textContent = s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3);
   const t = s.t;
   plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3]);
-  plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100]);
-  plots.dq.push(t, [s.dq_u1, s.dq_u2, s.dq_l1, s.dq_l2]);
+  const three = links3();
+  plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100,
+                     three ? s.det_je_u / state.hello.det_e_max : null]);
+  plots.dq.push(t, [s.dq_u1, s.dq_u2, s.dq_l1, s.dq_l2, three ? s.dq_u3 : null]);
+  showSingularity(s);
   strip.push(s);
   showAlerts(alertsFor(s, st, running, msg.recording, msg.replay));
 }

@@ -23,7 +23,7 @@ from server.console.routers.contract import (
 )
 from server.console.routers.deps import ConsoleDep
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
-from server.control.modes import PRESET_HELP, PRESETS
+from server.control.modes import PRESET_HELP, PRESETS, presets_for
 from server.errors import ConfigError
 from server.plant.base import DIAG_FIELDS, FAULT_NAMES
 from server.signals import STATE_COLUMNS
@@ -118,8 +118,9 @@ def columns() -> list[str]:
 
 
 @router.get("/presets")
-def presets() -> dict[PresetName, str]:
-    return PRESET_HELP
+def presets(console: ConsoleDep) -> dict[PresetName, str]:
+    """The presets of the model being driven, with what each does."""
+    return {name: PRESET_HELP[name] for name in presets_for(console.links_u)}
 
 
 @router.get("/modes", response_model=ModesOut)
