@@ -296,7 +296,9 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     t0 = time.perf_counter()
-    report = run_experiments(out, lambda msg: print(msg, file=sys.stderr, flush=True))
+    if args.model not in ("trep", "redundant"):
+        raise TrepError(f"--model {args.model}: the experiments know 'trep' and 'redundant'")
+    report = run_experiments(out, lambda msg: print(msg, file=sys.stderr, flush=True), args.model)
     log.info(
         "experiments done in %.0f s: figures and report in %s (open %s)",
         time.perf_counter() - t0,
@@ -477,6 +479,8 @@ def _add_experiments(sub: argparse._SubParsersAction) -> None:
         "plant; write PNG figures and a Markdown report.",
     )
     e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
+    e.add_argument("--model", default="trep", metavar="NAME",
+                   help="'redundant' adds the 3-link arm's experiments (SPEC §4.5)")  # fmt: skip
     e.set_defaults(func=cmd_experiments)
 
 

@@ -75,6 +75,7 @@ def joints(links_u: int) -> tuple[str, ...]:
     """The joints of a model, in its order (u1 u2 [u3] l1 l2)."""
     return JOINT_SLOTS if links_u == 3 else JOINTS
 
+
 # Columns that hold whole numbers (flags, signs): written as integers in CSV.
 INT_COLUMNS = frozenset({
     "sigma_u", "sigma_l", "latch_u", "latch_l", "mismatch_u", "mismatch_l", "deadman", "estop",

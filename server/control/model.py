@@ -119,9 +119,7 @@ def chain_fk(ch: Chain, q: ArrayLike) -> NDArray[np.float64]:
     """Tip position of an n-link arm, shape (..., 2)."""
     phi = _angles(np.asarray(q, dtype=float))
     lengths = np.asarray(ch.lengths)
-    return np.stack(
-        ((lengths * np.cos(phi)).sum(-1), (lengths * np.sin(phi)).sum(-1)), axis=-1
-    )
+    return np.stack(((lengths * np.cos(phi)).sum(-1), (lengths * np.sin(phi)).sum(-1)), axis=-1)
 
 
 def _tail_sums(a: NDArray[np.float64]) -> NDArray[np.float64]:

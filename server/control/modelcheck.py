@@ -33,8 +33,11 @@ def chain_from_model(model: mujoco.MjModel, arm: str) -> Chain:
     zero joint angles (every link along +x).  `arm`: 'u' or 'l'."""
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
-    links = [model.body(f"{arm}_link{i}").id for i in range(1, 4)
-             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{arm}_link{i}") >= 0]
+    links = [
+        model.body(f"{arm}_link{i}").id
+        for i in range(1, 4)
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{arm}_link{i}") >= 0
+    ]
     ends = [data.xpos[b][0] for b in links[1:]] + [data.site_xpos[model.site(f"{arm}_tip").id][0]]
     lengths, moments = [], []
     for i, b in enumerate(links):

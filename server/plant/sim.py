@@ -70,6 +70,7 @@ def home_of(links_u: int) -> tuple[float, ...]:
     """The home posture in the model's joint order (every arm stretched along +y)."""
     return (*HOME, 0.0, *HOME) if links_u == 3 else (*HOME, *HOME)
 
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 

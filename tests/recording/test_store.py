@@ -90,7 +90,7 @@ def test_a_recording_made_by_an_older_version_reads_with_its_columns_in_place(st
     assert rows.shape == (4, RING_ROW)
     np.testing.assert_array_equal(rows[:, :homing], legacy[:, :homing])
     assert np.all(rows[:, homing] == 0) and np.all(rows[:, -2:] == 0)
-    np.testing.assert_array_equal(rows[:, homing + 1 : nl], legacy[:, homing:nl - 1])
+    np.testing.assert_array_equal(rows[:, homing + 1 : nl], legacy[:, homing : nl - 1])
     assert np.all(rows[:, nl : nl + len(REDUNDANT_COLUMNS)] == 0)  # a 2-link model's
     np.testing.assert_array_equal(rows[:, nl + len(REDUNDANT_COLUMNS) : -2], legacy[:, nl - 1 :])
 
