@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 
 from server.cli import main
-from server.control.modes import PRESETS_2
+from server.control.modes import PRESETS_2, PRESETS_3
 from server.inputfile import write_input_csv
 from server.tools.analysis import Log, summary
 from server.tools.inputs import long_track
@@ -96,3 +96,21 @@ def test_a_non_empty_out_folder_is_refused_unless_forced(short_input, tmp_path, 
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     assert main([*args, "--force"]) == 0
     assert (out / "summary.json").exists() and (out / "keep.txt").read_text() == "mine"
+
+
+def test_the_redundant_model_compares_its_own_presets(short_input, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["compare", str(short_input), "--presets", "all", "--model", "redundant",
+                 "--out", str(out), "-q"]) == 0  # fmt: skip
+    rows = {r["preset"]: r for r in json.loads((out / "summary.json").read_text())}
+    assert list(rows) == list(PRESETS_3)
+    # one arm, tip and no reaction: far quieter than the tip-only pseudo-inverse
+    assert (
+        rows["redundant-reactionless"]["base_peak_m"] < 0.2 * rows["redundant-free"]["base_peak_m"]
+    )
+    header = (out / "redundant-vs.csv").read_text().partition("\n")[0]
+    assert header.endswith("q_u3,dq_u3,dq_cmd_u3,det_je_u,sing_u")
+    capsys.readouterr()
+    assert main(["compare", str(short_input), "--presets", "sc", "--model", "redundant",
+                 "--out", str(tmp_path / "x"), "-q"]) == 2  # fmt: skip
+    assert "is for a 2-link upper arm" in capsys.readouterr().err

@@ -67,7 +67,8 @@ class Status(BaseModel):
 class ModesOut(BaseModel):
     preset: PresetName | None  # None: custom settings
     config: ControlConfig
-    presets: list[PresetName]
+    presets: list[PresetName]  # the model's
+    links_u: Literal[2, 3] = Field(2, description="the model's upper arm: 3 links for `redundant`")
 
 
 class ViewOut(BaseModel):
@@ -133,6 +134,7 @@ class Recording(BaseModel):
     server_pid: int
     ticks: int
     keep: bool
+    links_u: int = Field(2, description="the model's upper arm; 3 adds the SPEC §2.6 columns")
     duration_s: float
     size: int = Field(description="bytes on disk: ticks, events and meta")
 
