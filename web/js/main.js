@@ -105,10 +105,11 @@ function overrunRate(st) { // per minute, over the last minute
 
 // ---- joints, tips, event log -----------------------------------------------------
 const links3 = () => !!state.hello && state.hello.links_u === 3;
+const joints = () => (links3() ? ["u1", "u2", "u3", "l1", "l2"] : ["u1", "u2", "l1", "l2"]);
 function showJoints(s) {
   const lim = state.modes ? state.modes.config.limits : null;
   if (!lim) return;
-  const JOINTS = links3() ? ["u1", "u2", "u3", "l1", "l2"] : ["u1", "u2", "l1", "l2"];
+  const JOINTS = joints();
   const box = $("joint-bars");
   if (box.childElementCount !== JOINTS.length) {
     box.innerHTML = JOINTS.map((j) => `<div class="jbar"><span class="jname">${j}</span>
@@ -372,7 +373,7 @@ function limitJoint(s) {
   if (!lim) return "";
   if (s.limit_flags & 4) {
     let best = null, gap = Infinity;
-    for (const j of JOINTS) {
+    for (const j of joints()) {
       const [lo, hi] = j.endsWith("1") ? [lim.q1_min_deg, lim.q1_max_deg] : [lim.q2_min_deg, lim.q2_max_deg];
       const deg = (s[`q_${j}`] ?? 0) * 180 / Math.PI;
       const d = Math.min(deg - lo, hi - deg);
@@ -380,7 +381,7 @@ function limitJoint(s) {
     }
     return best ? ` on joint ${best}` : "";
   }
-  const fast = JOINTS.reduce((a, b) => (Math.abs(s[`dq_cmd_${b}`] ?? 0) > Math.abs(s[`dq_cmd_${a}`] ?? 0) ? b : a));
+  const fast = joints().reduce((a, b) => (Math.abs(s[`dq_cmd_${b}`] ?? 0) > Math.abs(s[`dq_cmd_${a}`] ?? 0) ? b : a));
   return ` (fastest joint ${fast})`;
 }
 
