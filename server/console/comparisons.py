@@ -56,8 +56,9 @@ class Job:
 
 
 class Comparisons:
-    def __init__(self, store: RecordingStore) -> None:
+    def __init__(self, store: RecordingStore, model: Path) -> None:
         self.store = store
+        self.model = model  # the console's model file: its recordings replay on it
         self.jobs: dict[str, Job] = {}
         self._lock = threading.Lock()
 
@@ -75,7 +76,8 @@ class Comparisons:
         folder = self.store.folder(rec_id)
         cmd = [
             sys.executable, "-m", "server.cli", "compare", str(folder), "--presets",
-            ",".join(presets), "--out", str(folder / FOLDER), "--force",
+            ",".join(presets), "--out", str(folder / FOLDER), "--force", "--model",
+            str(self.model),
         ]  # fmt: skip
         job.proc = subprocess.Popen(
             cmd,

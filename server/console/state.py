@@ -105,7 +105,7 @@ class Console:
         self._before = (self.config, self.preset)
         # Every control session is recorded: opened as the loop starts, closed as it stops.
         self.store = RecordingStore(settings.recordings)
-        self.comparisons = Comparisons(self.store)
+        self.comparisons = Comparisons(self.store, settings.model)
         self.recorder = Recorder(
             self.store, self.control.ex, params.sim.control_dt, self.control.process_alive,
             keep_bytes=settings.keep_gb * 1e9, min_free_bytes=settings.min_free_gb * 1e9,

@@ -21,6 +21,7 @@ from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
 from server.control.tick import N_COLUMNS, command_numbers, run_sim
+from server.errors import ConfigError
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig, SimPlant, model_links
@@ -46,6 +47,11 @@ def make_config(
     base = ReplayConfig(**start) if start is not None else ReplayConfig()
     sim_only = [o for o in overrides if o.startswith("sim.")]
     links = model_links(apply_overrides(base, sim_only).sim.model_path)
+    if start is not None and links != base.links_u:
+        raise ConfigError(
+            f"the recording was made with a {base.links_u}-link upper arm and the model has "
+            f"{links} links: replay it with --model {'redundant' if base.links_u == 3 else 'trep'}"
+        )
     if preset_name is None and links != base.links_u:
         preset_name = DEFAULT_PRESET[links]
     if preset_name is not None:

@@ -220,3 +220,15 @@ def test_an_unknown_events_choice_is_refused_by_the_parser(good_input, tmp_path,
     with pytest.raises(SystemExit) as exc:
         main(["replay", str(good_input), "--events", "some", "--out", str(tmp_path / "o.csv")])
     assert exc.value.code == 2 and "invalid choice: 'some'" in capsys.readouterr().err
+
+
+def test_a_recording_of_the_other_model_is_refused_naming_the_model_to_use():
+    from server.control.controller import ControlConfig
+    from server.errors import ConfigError
+    from server.tools.replay import make_config
+
+    start = ControlConfig(links_u=3, **PRESETS_3["redundant-vs"]).model_dump(mode="json")
+    with pytest.raises(ConfigError, match="replay it with --model redundant"):
+        make_config(None, [], start=start)
+    cfg = make_config(None, ["sim.model_path=server/plant/trep-redundant.xml"], start=start)
+    assert cfg.links_u == 3 and cfg.upper.vs == "always"

@@ -23,7 +23,7 @@ from server.console.routers.contract import (
 )
 from server.console.routers.deps import ConsoleDep
 from server.console.state import Console
-from server.control.modes import PRESETS
+from server.control.modes import PRESETS, presets_for
 from server.errors import ConfigError, InputFileError
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
@@ -173,7 +173,12 @@ def compare_start(rec_id: str, body: CompareStart, console: ConsoleDep) -> dict[
     """Replay the recording's operator input under several presets, side by side
     (`trep compare`, in a process of its own); poll GET for progress, then fetch
     the report.  409 while the recording is being written or another comparison runs."""
-    presets = list(PRESETS) if body.presets == "all" else list(dict.fromkeys(body.presets))
+    offered = presets_for(console.links_u)
+    presets = list(offered) if body.presets == "all" else list(dict.fromkeys(body.presets))
+    other = [p for p in presets if p not in offered]
+    if other:
+        raise HTTPException(422, f"preset(s) {', '.join(other)} are not this model's; "
+                                 f"its presets: {', '.join(offered)}")  # fmt: skip
     try:
         return console.comparisons.start(rec_id, presets).status(console.store)
     except RecordingError as exc:
