@@ -395,11 +395,13 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--plant", help="sim (default) or hardware")
     s.add_argument("--io", help="HOST:PORT of the I/O box (hardware plant)")
     s.add_argument("--calibration", help="testbed calibration TOML (hardware plant)")
-    s.add_argument("--model", help="MJCF model file of the sim plant (default: the shipped one)")
+    s.add_argument("--model", help="the sim plant's model: trep (default), redundant (a 3-link "
+                   "upper arm, SPEC §2.6) or an MJCF file")  # fmt: skip
     s.add_argument("--token", help="operator token (or TREP_TOKEN)")
     s.add_argument("--recordings", help="recordings folder (default ./recordings)")
     s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")
-    s.add_argument("--preset", help="preset at start (default sc)")
+    s.add_argument("--preset", help="preset at start (default sc; redundant-reactionless "
+                   "on the redundant model)")  # fmt: skip
     s.add_argument(
         "--keep-gb",
         type=float,
