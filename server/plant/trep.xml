@@ -27,9 +27,10 @@
 
   To try other parameters, edit the numbers here: the controllers keep their own
   analytic model (server/control/model.py, ArmParams), and the test suite checks
-  the two against each other.  To add a third link, nest another body with a
-  hinge joint, an inertial and a velocity actuator the same way (the analytic
-  2-link model will then no longer match and its tests will say so).
+  the two against each other.  trep-redundant.xml (model `redundant`) adds a third
+  link to the upper arm, nested the same way: a body with a hinge joint, an
+  inertial and a velocity actuator; the controllers build their model of a 3-link
+  arm from the file and check it against MuJoCo at start.
 
   Actuators (SPEC §2.4): the harmonic-drive motor drivers close a velocity loop;
   the controller sends joint velocities (rad/s).  They are MuJoCo velocity servos
