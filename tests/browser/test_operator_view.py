@@ -8,6 +8,7 @@ three sizes go to docs/screenshots/."""
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -87,7 +88,8 @@ def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, serv
 
 
 def test_the_scene_colours_each_arm_and_tints_it_near_a_singularity():
-    from server.console.scene import ARM_COLOUR, NEAR, Scene
+    from server.console.scene import ALGORITHMIC, ARM_COLOUR, NEAR, Scene
+    from server.control.model import chain_points, redundant_chain
     from server.signals import LOG_COLUMNS
     from tests.serve_util import free_port
 
@@ -102,8 +104,35 @@ def test_the_scene_colours_each_arm_and_tints_it_near_a_singularity():
         assert tuple(lower) == tuple(int(x) for x in NEAR)  # outstretched: red
         scene.draw(s | {"x_b": 0.0005})
         assert "+0.500 mm" in scene.label.text
+        assert not scene.links[("u", 3)].visible  # a 2-link arm: no third link drawn
+        # a 3-link upper arm (SPEC §2.6): three links, purple at an algorithmic singularity
+        s3 = s | {"q_u3": -0.6, "dq_u3": 0.0, "det_je_u": 1e-4, "sing_u": 0.0}
+        scene.draw(s3)
+        assert scene.links[("u", 3)].visible
+        assert scene.links[("u", 3)].color == scene.links[("u", 1)].color
+        scene.draw(s3 | {"sing_u": 2.0})
+        assert tuple(scene.links[("u", 2)].color) == ALGORITHMIC
+        pts = chain_points(redundant_chain(), (1.2, 1.5, -0.6))  # link 3: joint 3 → tip
+        assert scene.links[("u", 3)].position[:2] == pytest.approx((pts[2] + pts[3]) / 2)
     finally:
         scene.close()
+
+
+def test_the_foxglove_scene_of_a_3_link_arm_has_three_link_frames_and_tells_the_kind():
+    import struct
+
+    from server.recording import robot3d
+    from server.signals import ROW_COLUMNS
+
+    s = {c: 0.0 for c in ROW_COLUMNS} | {"q_u1": 1.2, "q_u2": 0.4, "q_u3": -0.5, "sing_u": 0}
+    tf = robot3d.transforms(s, 0).encode()  # (protobuf: the frame names stand in it as text)
+    assert b"arm_u_link3" in tf and b"arm_l_link3" not in tf
+    assert struct.pack("<d", math.sin(-0.25)) in tf  # joint 3's rotation
+    two = {k: v for k, v in s.items() if k not in ("q_u3", "sing_u")}
+    assert b"arm_u_link3" not in robot3d.transforms(two, 0).encode()
+    purple = struct.pack("<d", robot3d.ALGORITHMIC[0])
+    assert purple not in robot3d.scene(s, 0).encode()
+    assert purple in robot3d.scene(s | {"sing_u": 2}, 0).encode()
 
 
 @pytest.mark.wallclock(WALL)

@@ -63,6 +63,14 @@ def test_the_telemetry_and_the_recording_carry_the_3_link_columns(client):
     assert rec["links_u"] == 3
     header = client.get(f"/api/recordings/{rec['id']}.csv").text.partition("\n")[0]
     assert header.split(",") == list(log_columns(3))
+    import io
+
+    from mcap.reader import make_reader
+
+    data = client.get(f"/api/recordings/{rec['id']}.mcap").content
+    schemas = {s.name: s for s in make_reader(io.BytesIO(data)).get_summary().schemas.values()}
+    props = __import__("json").loads(schemas["trep.State"].data)["properties"]
+    assert set(REDUNDANT_COLUMNS) <= set(props)
 
 
 def test_a_2_link_preset_or_the_hardware_plant_is_refused_for_it_at_start(tmp_path):

@@ -142,6 +142,16 @@ def test_tracking_sc_e_moves_the_tip_along_the_command_at_its_speed():
     assert st.engaged and not out.out.mismatch
 
 
+def test_constant_b_gives_tip_speed_b0_nu_det_je():
+    p = RedundantConfig(b_mode="constant").params()
+    q = (1.2, 1.0, -0.5)
+    k = _kin(q)
+    out, _ = sc_e_step(p, True, SCState(), k, 0.0, 0.02)
+    v = am.chain_jacobian(CH, q) @ (out.out.dq1, out.out.dq2, out.dq3)
+    assert np.linalg.norm(v) == pytest.approx(p.b0 * 0.02 * abs(k.det_e), rel=1e-9)
+    assert v[0] == pytest.approx(0.0, abs=1e-15) and np.sign(v[1]) == np.sign(k.det_e)
+
+
 def test_pinv_follows_the_tip_and_pushes_the_base():
     q = (1.2, 1.0, -0.5)
     k = _kin(q)
