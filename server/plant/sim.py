@@ -63,7 +63,10 @@ def links_of(model: mujoco.MjModel) -> int:
 @functools.lru_cache(maxsize=16)
 def model_links(path: Path) -> int:
     """The upper arm's links of the model in a file (PlantError if it cannot load)."""
-    return links_of(load_model(Path(path)))
+    path = Path(path)
+    if not path.is_file():
+        raise PlantError(f"model file {path} does not exist")
+    return links_of(load_model(path))
 
 
 def home_of(links_u: int) -> tuple[float, ...]:
