@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.control.arm import ArmOutput
 from server.control.dls import DLSParams
 from server.control.model import Arm3Kin, adj_e_mul, sgn
-from server.control.sc import STALL_EPS, SCState, sc_gain, sc_sign
+from server.control.sc import STALL_EPS, SCState, sc_gain, sc_released, sc_sign
 from server.jit import jit
 
 SING_NONE, SING_KINEMATIC, SING_ALGORITHMIC = 0, 1, 2
@@ -74,12 +74,11 @@ def sc_e_step(
     p: RedundantParams, latch: bool, state: SCState, k: Arm3Kin, vx: float, vy: float
 ) -> tuple[Arm3Output, SCState]:
     """One tick of SC on the extended Jacobian."""
-    s_det = sgn(k.det_e)
     nu = math.hypot(vx, vy)
-    if nu == 0.0:
-        sigma = s_det if s_det != 0 else state.sigma
-        out = ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, False)
-        return Arm3Output(out, 0.0), SCState(sigma, False)
+    if nu == 0.0:  # interrupted, as in §4.1
+        out, state = sc_released(k.det_e, state)
+        return Arm3Output(out, 0.0), state
+    s_det = sgn(k.det_e)
     sigma = sc_sign(latch, state, s_det)
     a1, a2, a3 = adj_e_mul(k, vx / nu, vy / nu)
     amax = max(abs(a1), abs(a2), abs(a3))

@@ -75,17 +75,22 @@ def sc_gain(tracking: bool, b0: float, dq_cap: float, nu: float, det: float, ama
 
 
 @jit
+def sc_released(det: float, state: SCState) -> tuple[ArmOutput, SCState]:
+    """No command: the latch opens and σ follows the posture again (sgn 0 keeps it)."""
+    s_det = sgn(det)
+    sigma = s_det if s_det != 0 else state.sigma
+    return ArmOutput(0.0, 0.0, det, sigma, False, False, False), SCState(sigma, False)
+
+
+@jit
 def sc_step(
     p: SCParams, latch: bool, state: SCState, kin: ArmKin, vx: float, vy: float
 ) -> tuple[ArmOutput, SCState]:
     """One tick of SC for one arm: measured posture `kin`, tip-velocity command (m/s)."""
-    s_det = sgn(kin.det)
     nu = math.hypot(vx, vy)
-    if nu == 0.0:
-        # Interrupted: the latch opens and σ follows the posture again.
-        sigma = s_det if s_det != 0 else state.sigma
-        return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, False), SCState(sigma, False)
-
+    if nu == 0.0:  # interrupted
+        return sc_released(kin.det, state)
+    s_det = sgn(kin.det)
     sigma = sc_sign(latch, state, s_det)
     a1, a2 = adj_mul(kin, vx / nu, vy / nu)
     amax = max(abs(a1), abs(a2))
