@@ -190,6 +190,10 @@ class Console:
             except ValueError as exc:
                 log.error("replay: the recording's mode set is not valid here: %s", exc)
                 return
+            if cfg.links_u != self.links_u:  # a recording of the other model
+                log.error("replay: the recording's mode set is for a %d-link upper arm; this "
+                          "model's has %d: not applied", cfg.links_u, self.links_u)  # fmt: skip
+                return
             self.config, self.preset = cfg, None
             self.modes_sent = self.control.set_config(cfg)
             self.event("modes", "modes changed (replayed from the recording)", preset=None,

@@ -85,3 +85,17 @@ def test_a_2_link_preset_or_the_hardware_plant_is_refused_for_it_at_start(tmp_pa
 
     with pytest.raises(PlantError, match="use --plant sim"):
         make_plant("hardware", SimConfig(model_path=REDUNDANT_MODEL), "127.0.0.1:9", tmp_path)
+
+
+def test_a_replayed_mode_set_of_the_other_model_is_not_applied(client):
+    from server.control.controller import ControlConfig
+    from server.inputfile import SessionEvent
+
+    console = client.app.state.console
+    before = client.get("/api/modes").json()
+    two = ControlConfig(**PRESETS_2["vs-lower"]).model_dump(mode="json")
+    console._replayed_event(SessionEvent(tick=0, config=two))
+    assert client.get("/api/modes").json() == before  # refused, the modes in force kept
+    three = ControlConfig(links_u=3, **PRESETS_3["redundant-dual"]).model_dump(mode="json")
+    console._replayed_event(SessionEvent(tick=0, config=three))
+    assert client.get("/api/modes").json()["config"]["lower"]["role"] == "teleop"
