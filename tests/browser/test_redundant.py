@@ -89,6 +89,13 @@ def test_the_redundant_presets_are_offered_and_switched(console, server):
     while server.get("/api/modes")["config"]["upper"]["ik"] != "pinv":
         assert time.monotonic() - t0 < 3.0, "ik not applied"
         time.sleep(0.05)
+    # b is the 3-link arm's own (det J_e in kg m³): the panel sets `redundant.b_mode`
+    c.page.select_option('[data-key="redundant.b_mode"]', "constant")
+    t0 = time.monotonic()
+    while server.get("/api/modes")["config"]["redundant"]["b_mode"] != "constant":
+        assert time.monotonic() - t0 < 3.0, "b mode not applied"
+        time.sleep(0.05)
+    c.page.select_option('[data-key="redundant.b_mode"]', "tracking")
     c.page.select_option("#preset", "redundant-reactionless")
     c.page.wait_for_function("document.getElementById('modes-error').textContent === ''")
     assert c.errors() == [], c.errors()

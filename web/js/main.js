@@ -203,6 +203,8 @@ function onHello(msg) {
   for (const el of document.querySelectorAll("[data-links]")) {
     el.classList.toggle("hidden", Number(el.dataset.links) !== msg.links_u);
   }
+  // SC's b of a 3-link arm is its own setting (det J_e is in kg m³, not m²)
+  if (msg.links_u === 3) for (const el of document.querySelectorAll("[data-key3]")) el.dataset.key = el.dataset.key3;
   $("logout").classList.toggle("hidden", !msg.auth);
   $("insecure").classList.toggle("hidden", !msg.insecure);
   if (state.viserPort !== msg.viser_port) {
