@@ -104,7 +104,6 @@ class TickOutput(NamedTuple):
     dq: Joints  # command to write (the joint slots u1 u2 u3 l1 l2), rad/s
     u: ArmOutput  # per-arm result before the limit shaper (a 3-link arm's: det J_e)
     l: ArmOutput  # noqa: E741
-    dq_u3: float  # a 3-link arm's joint 3 before the limit shaper
     v_u: tuple[float, float]  # tip-velocity command the arm worked on, m/s
     v_l: tuple[float, float]
     ee: tuple[float, float, float, float]  # tips: u x, u y, l x, l y (m, from the shoulder)
@@ -443,7 +442,7 @@ def control_step(
         des = (out_u.dq1, out_u.dq2, d3, out_l.dq1, out_l.dq2)
         shaped = shape(p.limits, s.prev, q, des)
     out = TickOutput(
-        shaped.dq, out_u, out_l, d3, v_u, v_l, (ee_u[0], ee_u[1], kin_l.x, kin_l.y), det_u,
+        shaped.dq, out_u, out_l, v_u, v_l, (ee_u[0], ee_u[1], kin_l.x, kin_l.y), det_u,
         k3.det_e, kind, shaped.scale, shaped.flags, estop, homing, vs_u, vs_l, sing_u or sing_l,
         x, xd,
     )  # fmt: skip

@@ -31,10 +31,18 @@ from server.control.controller import (
 )
 from server.control.gamepad import OperatorCommand
 from server.control.limits import ZERO, Joints, as_slots
+from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
 from server.jit import jit, timed_first_call
 from server.plant.base import Plant
-from server.plant.sim import SimConfig, SimKernel, SimPlant, sim_read, sim_write
+from server.plant.sim import (
+    REDUNDANT_MODEL,
+    SimConfig,
+    SimKernel,
+    SimPlant,
+    sim_read,
+    sim_write,
+)
 from server.signals import ROW_COLUMNS
 
 log = logging.getLogger(__name__)
@@ -231,8 +239,6 @@ def warm_up() -> float:
     point now, on throwaway sim plants of both shapes (2- and 3-link upper arm: the
     joints' tuple length is part of the compiled signature): never inside the first
     tick of a loop.  Returns the seconds it took."""
-    from server.control.modelcheck import analytic_model  # (it imports the sim plant)
-    from server.plant.sim import REDUNDANT_MODEL
 
     def call() -> None:
         for path in (None, REDUNDANT_MODEL):
