@@ -135,13 +135,14 @@ def _state_template(columns: tuple[str, ...]) -> str:
 
 
 _TEMPLATES = {n: _state_template(log_columns(n)) for n in (2, 3)}
+_WIDTHS = {n: len(log_columns(n)) for n in (2, 3)}  # (the first of ROW_COLUMNS)
 _NONFINITE = re.compile(r"(?<=[:,\[])-?(?:nan|inf)(?=[,}\]])")
 _BOOL = ("false", "true")
 
 
 def _state_json(row: list[float], links_u: int = 2) -> bytes:
     vals = (
-        *row[: len(log_columns(links_u))],  # (a 2-link model's: the first of ROW_COLUMNS)
+        *row[: _WIDTHS[links_u]],
         row[I_SEQ],
         _BOOL[row[I_STALE] != 0],
         _BOOL[row[I_ARMED] != 0],
