@@ -53,7 +53,6 @@ _prune(CACHE_DIR)
 os.environ["NUMBA_CACHE_DIR"] = str(CACHE_DIR)  # read by numba's import and its reloads
 
 import numba  # noqa: E402  (after the cache folder is set)
-import numba.experimental.function_type  # noqa: E402  (C functions as arguments)
 
 numba.config.CACHE_DIR = str(CACHE_DIR)  # for a numba imported before this module
 
@@ -85,13 +84,22 @@ def cached(dispatchers: list[Any]) -> bool:
     return all(any(f".{d.py_func.__name__}-" in n for n in names) for d in dispatchers)
 
 
+_timing = [0]  # timed_first_call calls running (one inside another says nothing)
+
+
 def timed_first_call(what: str, dispatchers: list[Any], call: Callable[[], Any]) -> float:
     """Run `call` (the first call of compiled code in this process), telling the
     user when it compiles: that takes a while once, then never again."""
-    if not cached(dispatchers):
+    outer = _timing[0] == 0
+    if outer and not cached(dispatchers):
         log.info("compiling %s for this machine (once; about a minute)…", what)
+    _timing[0] += 1
     t0 = time.perf_counter()
-    call()
+    try:
+        call()
+    finally:
+        _timing[0] -= 1
     seconds = time.perf_counter() - t0
-    report_compile(what, seconds, dispatchers)
+    if outer:
+        report_compile(what, seconds, dispatchers)
     return seconds

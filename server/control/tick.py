@@ -1,14 +1,14 @@
 """The control tick (SPEC §11): read → controllers → limits → write → row.
 
 Compiled once (numba, server/jit.py) and run the same way everywhere:
-- `tick` is one period of the live loop, on any plant: the plant's read, the
-  compiled `control_tick` (controllers, limits, the §8.2 row), the plant's write.
-  On the sim plant the read is the same compiled sensor code as `sim_read`, and the
-  write the same `mj_step` as `sim_write`, called from Python.
-- `run_sim` is a whole replay on the sim plant (headless, `trep compare`, the
-  experiments) without leaving compiled code: per tick `sim_read`, `control_tick`,
-  `sim_write`, so a recording replayed through its preset gives every column to
-  the last bit (tested: tests/control/test_tick.py).
+- `_sim_tick` is one tick on the sim plant without leaving compiled code: its
+  sensors (`sim_read`), `control_tick` (controllers, limits, the §8.2 row), its
+  servos and physics (`sim_write`).  The live loop on the sim plant (`tick`) and
+  every replay (`run_sim`: headless, `trep compare`, the experiments) run it, so a
+  recording replayed through its preset gives every column to the last bit.
+- `tick_io` is the live loop's tick on any other plant (the hardware): the plant's
+  read, the compiled `control_tick`, the plant's write.  On the sim plant it gives
+  the same rows bit for bit (tested: tests/control/test_tick.py).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from server.plant.sim import (
     SimConfig,
     SimKernel,
     SimPlant,
+    kernel_from,
     sim_read,
     sim_write,
 )
@@ -163,7 +164,23 @@ def tick(
     plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool, row: np.ndarray
 ) -> None:
     """One period of the live loop: fills `row` (the §8.2 columns) and writes its
-    joint-velocity command to the plant."""
+    joint-velocity command to the plant.  On the sim plant the whole tick is one
+    compiled call, the replays' own per-tick code; any other plant is read and
+    written through its interface around the compiled controllers (`tick_io`)."""
+    if not isinstance(plant, SimPlant):
+        tick_io(plant, ctrl, cmd, t, halt, row)
+        return
+    plant.gauge.reserve(1)
+    t_before = plant.data.time
+    _sim_tick_flat(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, t,
+                   command_numbers(cmd), halt, row)  # fmt: skip
+    plant.check_advanced(t_before)
+
+
+def tick_io(
+    plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool, row: np.ndarray
+) -> None:
+    """`tick` through the plant interface: read, the compiled controllers, write."""
     r = plant.read()
     fault = bool(plant.diagnostics()[0])
     if fault and not ctrl.estop:
@@ -181,8 +198,27 @@ def tick(
 
 
 @jit
-def _run(pa, sa, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> None:
-    p, s = params_from(pa), state_from(sa)
+def _sim_tick(p: Params, s: State, k: SimKernel, noise, t, cmd, halt, row) -> State:
+    """One tick on the sim plant: its sensors, control_tick, its servos and physics (the
+    sim has no plant faults)."""
+    q, dq, defl, x_b, dx_b, q_true, dq_true = sim_read(k, noise)
+    s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq_true, cmd, halt, row)
+    sim_write(k, s.prev)
+    return s
+
+
+@jit
+def _sim_tick_flat(pa, sa, ka, noise, t, c, halt, row) -> None:
+    """_sim_tick as the live loop calls it: flat parameters and state, the kernel's
+    arguments, the command as six numbers."""
+    s = _sim_tick(params_from(pa), state_from(sa), kernel_from(*ka), noise, t, _command(c),
+                  halt, row)  # fmt: skip
+    state_into(s, sa)
+
+
+@jit
+def _run(pa, sa, ka, noise, times, cmds, halts, k0, dt, out) -> None:
+    p, s, k = params_from(pa), state_from(sa), kernel_from(*ka)
     n, rows = out.shape[0], times.shape[0]
     r = -1
     cmd = OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False)
@@ -196,11 +232,7 @@ def _run(pa, sa, k: SimKernel, noise, times, cmds, halts, k0, dt, out) -> None:
         if moved:
             cmd = _command(cmds[r])
             halt = halts[r]
-        q, dq, defl, x_b, dx_b, q_true, dq_true = sim_read(k, noise)
-        row = out[j]
-        s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq_true, cmd, halt,
-                         row)  # fmt: skip
-        sim_write(k, s.prev)
+        s = _sim_tick(p, s, k, noise, t, cmd, halt, out[j])
     state_into(s, sa)
 
 
@@ -224,8 +256,8 @@ def run_sim(
     t_before = plant.data.time
 
     def call() -> None:
-        _run(ctrl.p, ctrl.s, plant.kernel(), plant.gauge.noise, times, cmds, halts, k0, ctrl.dt,
-             out)  # fmt: skip
+        _run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, times, cmds, halts, k0,
+             ctrl.dt, out)  # fmt: skip
 
     if _run.signatures:
         call()
@@ -248,10 +280,11 @@ def warm_up() -> float:
             n = plant.links_u
             cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
             ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
-            tick(plant, ctrl, OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False), 0.0,
-                 False, np.zeros(N_COLUMNS))  # fmt: skip
+            neutral = OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False)
+            for one in (tick, tick_io):
+                one(plant, ctrl, neutral, 0.0, False, np.zeros(N_COLUMNS))
             one = np.zeros(1)
             run_sim(plant, ctrl, one, np.zeros((1, 6)), one.astype(bool),
                     np.zeros((1, N_COLUMNS)), 1)  # fmt: skip
 
-    return timed_first_call("the control tick", [_tick_flat, _run], call)
+    return timed_first_call("the control tick", [_tick_flat, _sim_tick_flat, _run], call)

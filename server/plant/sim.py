@@ -14,8 +14,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, NamedTuple
 
+import llvmlite.ir
 import mujoco
 import numba
+import numba.extending
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -190,17 +192,20 @@ class SimPlant(Plant):
         self._g4 = tuple(self.gauge.params)
         self._active = True
 
-    def kernel(self) -> SimKernel:
-        """What compiled code needs to read and step this plant (views into MuJoCo's
-        own arrays: nothing is copied)."""
+    def kernel_args(self) -> tuple[Any, ...]:
+        """What compiled code needs to read and step this plant, as kernel_from's
+        arguments: views into MuJoCo's own arrays (nothing is copied), numbers and a
+        plain tuple.  A namedtuple would cost ~90 µs to type at every call."""
+        if not self._active:
+            raise PlantError("the plant is not active: activate() it first")
         return self._kernel
 
-    def _make_kernel(self) -> SimKernel:
+    def _make_kernel(self) -> tuple[Any, ...]:
         d = self.data
-        return SimKernel(
+        return (
             MJ_STEP, self.model._address, d._address, self._nsub, d.qpos, d.qvel, d.ctrl,
-            self.sensors.encoder_quantum, self.gauge.params, self.gauge.state, self.enc_state,
-            self.config.control_dt,
+            self.sensors.encoder_quantum, tuple(self.gauge.params), self.gauge.state,
+            self.enc_state, self.config.control_dt,
         )  # fmt: skip
 
     # One tick from Python (the live loop): only arrays and plain tuples cross into
@@ -246,21 +251,6 @@ class SimPlant(Plant):
 # -- compiled read and write -----------------------------------------------------------
 
 
-class _CFunction(numba.types.WrapperAddressProtocol):
-    """A C function of libmujoco, callable from compiled code through its address
-    (passed in as an argument, so the compile cache stays valid across runs)."""
-
-    def __init__(self, name: str, signature: Any) -> None:
-        self._address = ctypes.cast(getattr(_LIBMUJOCO, name), ctypes.c_void_p).value
-        self._signature = signature
-
-    def __wrapper_address__(self) -> int:
-        return self._address
-
-    def signature(self) -> Any:
-        return self._signature
-
-
 def _libmujoco() -> ctypes.CDLL:
     found = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))
     if not found:
@@ -268,13 +258,31 @@ def _libmujoco() -> ctypes.CDLL:
     return ctypes.CDLL(str(found[0]))
 
 
-_LIBMUJOCO = _libmujoco()
-# void mj_step(const mjModel* m, mjData* d), the pointers passed as integers.
-MJ_STEP = _CFunction("mj_step", numba.types.void(numba.types.intp, numba.types.intp))
+# void mj_step(const mjModel* m, mjData* d): its address, passed into compiled code as a
+# number at every call (an address baked into the code would not survive the compile
+# cache: the library loads elsewhere in the next process).
+MJ_STEP = ctypes.cast(_libmujoco().mj_step, ctypes.c_void_p).value
+
+
+@numba.extending.intrinsic
+def _call_void_pp(typingctx, fn, a, b):
+    """fn(a, b) for the C function `void fn(void*, void*)` at address fn (all integers).
+    A plain number crosses from Python in well under a microsecond; numba's own
+    first-class function argument costs ~20 µs to type at every call."""
+    if not all(isinstance(x, numba.types.Integer) for x in (fn, a, b)):
+        return None
+
+    def codegen(context, builder, sig, args):
+        word = context.get_value_type(numba.types.intp)
+        fnty = llvmlite.ir.FunctionType(llvmlite.ir.VoidType(), [word, word])
+        builder.call(builder.inttoptr(args[0], fnty.as_pointer()), [args[1], args[2]])
+        return context.get_dummy_value()
+
+    return numba.types.void(fn, a, b), codegen
 
 
 class SimKernel(NamedTuple):
-    step: Any  # MJ_STEP
+    step: int  # MJ_STEP
     model: int  # mjModel*
     data: int  # mjData*
     nsub: int  # physics steps per control tick
@@ -286,6 +294,14 @@ class SimKernel(NamedTuple):
     gauge_state: np.ndarray
     enc_state: np.ndarray  # the joint-speed estimate's (sensors.encoder_velocity)
     dt: float  # control period, s
+
+
+@jit
+def kernel_from(step, model, data, nsub, qpos, qvel, ctrl, quantum, g, gauge_state, enc_state,
+                dt) -> SimKernel:  # fmt: skip
+    """The kernel, built in compiled code from SimPlant.kernel_args()."""
+    return SimKernel(step, model, data, nsub, qpos, qvel, ctrl, quantum,
+                     GaugeParams(g[0], g[1], g[2], g[3]), gauge_state, enc_state, dt)  # fmt: skip
 
 
 @jit
@@ -335,4 +351,4 @@ def sim_write(k: SimKernel, dq) -> None:
     else:
         c[0], c[1], c[2], c[3] = dq[0], dq[1], dq[3], dq[4]
     for _ in range(k.nsub):
-        k.step(k.model, k.data)
+        _call_void_pp(k.step, k.model, k.data)

@@ -36,7 +36,7 @@ from server.control.exchange import hist_percentile
 from server.control.gamepad import OperatorCommand
 from server.errors import TrepError
 from server.jit import jit
-from server.plant.sim import sim_read, sim_write
+from server.plant.sim import kernel_from, sim_read, sim_write
 from server.tools.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
 
 Progress = Callable[[str], None]
@@ -174,7 +174,7 @@ def mujoco_step_us(n: int) -> float:
     plant = SimPlant(SimConfig())
     plant.configure()
     plant.activate()
-    k = plant.kernel()
+    k = plant.kernel_args()
     _steps(k, 10)
     t0 = time.perf_counter()
     _steps(k, n)
@@ -191,7 +191,7 @@ def tick_pieces(n: int = 100_000) -> dict[str, float]:
     plant.configure()
     plant.activate()
     ctrl = Controller(ControlConfig(), plant.control_dt)
-    k = plant.kernel()
+    k = plant.kernel_args()
     plant.gauge.reserve(n + 10)
     out: dict[str, float] = {}
     for name, fn in (
@@ -212,13 +212,15 @@ def tick_pieces(n: int = 100_000) -> dict[str, float]:
 
 
 @jit
-def _steps(k, n):
+def _steps(ka, n):
+    k = kernel_from(*ka)
     for _ in range(n):
         sim_write(k, (0.0, 0.0, 0.0, 0.0, 0.0))
 
 
 @jit
-def _reads(k, noise, n):
+def _reads(ka, noise, n):
+    k = kernel_from(*ka)
     acc = 0.0
     for _ in range(n):
         k.gauge_state[1] = 0.0  # the same noise sample again: the cost, not the values

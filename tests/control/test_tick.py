@@ -1,5 +1,6 @@
-"""The one tick: the live loop's `tick` (plant read → compiled control_tick → plant
-write) and the replay's compiled batch `run_sim` give the same rows, bit for bit;
+"""The one tick: the live loop's `tick` (on the sim plant one compiled call), its
+`tick_io` (plant read → compiled control_tick → plant write: the hardware's way) and
+the replay's compiled batch `run_sim` give the same rows, bit for bit;
 the compile cache is announced when it is built and quietly loaded after."""
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ HALTS = np.array([False, False, False, False, False, True])
 N = 1200
 
 
-def _live(preset: str) -> np.ndarray:
+def _live(preset: str, one=tk.tick) -> np.ndarray:
     plant = SimPlant(SimConfig())
     plant.configure()
     plant.activate()
@@ -49,7 +50,7 @@ def _live(preset: str) -> np.ndarray:
             r += 1
         c = CMDS[r]
         cmd = OperatorCommand((c[0], c[1]), (c[2], c[3]), bool(c[4]), bool(c[5]))
-        tk.tick(plant, ctrl, cmd, t, bool(HALTS[r]), rows[k])
+        one(plant, ctrl, cmd, t, bool(HALTS[r]), rows[k])
     return rows
 
 
@@ -69,6 +70,7 @@ def test_the_live_tick_and_the_compiled_batch_agree_bit_for_bit():
     for preset in ("sc", "reactionless-dual", "vs-lower", "dls"):
         live = _live(preset)
         assert np.ptp(live[:, LOG_COLUMNS.index("q_u2")]) > 0.01, preset  # it moved
+        np.testing.assert_array_equal(live, _live(preset, tk.tick_io), err_msg=preset)
         np.testing.assert_array_equal(live, _batch(preset, 1), err_msg=preset)
         np.testing.assert_array_equal(live, _batch(preset, 3), err_msg=preset)  # in pieces
 

@@ -22,6 +22,8 @@ def test_lifecycle_runs_and_advances_one_control_period_per_write():
     assert list(plant.data.ctrl) == [0.0] * 4
     with pytest.raises(PlantError, match="before activate"):
         plant.write((0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(PlantError, match="not active"):  # nor from compiled code
+        plant.kernel_args()
 
 
 def test_control_step_must_be_a_whole_multiple_of_the_physics_step():
