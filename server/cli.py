@@ -172,9 +172,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.console.app import create_app
-    from server.control.tick import warm_up
+    from server.control.tick import compiled, warm_up
 
-    warm_up()  # a first run compiles here, with a word, not in the control process
+    if not compiled():  # a first run compiles here, with a word, not in the control process
+        warm_up()  # (once compiled, the control process alone loads it: 0.3 s less start-up)
 
     url = f"{settings.scheme}://{settings.host}:{settings.port}/"
     print(f"TREP console: open {url} in a browser (Ctrl-C to stop)", file=sys.stderr, flush=True)

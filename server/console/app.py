@@ -40,14 +40,16 @@ def _lifespan(settings: Settings, scene: bool):
         app.state.console = console
         console.recorder.start()
         console.control.start()
-        if not await asyncio.to_thread(console.control.wait_running):
-            console.control.close()
-            console.recorder.close()
-            raise RuntimeError("the control process did not start; see the log above")
-        if scene:
+        if scene:  # (the 3D view's server starts while the control process comes up)
             from server.console.scene import Scene
 
             console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
+        if not await asyncio.to_thread(console.control.wait_running):
+            if console.scene is not None:
+                console.scene.close()
+            console.control.close()
+            console.recorder.close()
+            raise RuntimeError("the control process did not start; see the log above")
         fox = None
         if settings.foxglove is not None:
             from server.console.foxglove_live import FoxgloveLive

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -33,9 +34,10 @@ from server.control.gamepad import OperatorCommand
 from server.control.limits import ZERO, Joints, as_slots
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
-from server.jit import jit, timed_first_call
+from server.jit import cached, jit, timed_first_call
 from server.plant.base import Plant
 from server.plant.sim import (
+    DEFAULT_MODEL,
     REDUNDANT_MODEL,
     SimConfig,
     SimKernel,
@@ -266,15 +268,21 @@ def run_sim(
     plant.check_advanced(t_before, n)
 
 
-def warm_up() -> float:
+def compiled() -> bool:
+    """Whether warm_up has compiled the tick on this machine for this source version
+    (only warm_up compiles the live entry points, and it does every shape at once)."""
+    return cached([_tick_flat, _sim_tick_flat, _run])
+
+
+def warm_up(models: tuple[Path, ...] = (DEFAULT_MODEL, REDUNDANT_MODEL)) -> float:
     """Compile (once per machine and source version) or load every compiled entry
-    point now, on throwaway sim plants of both shapes (2- and 3-link upper arm: the
-    joints' tuple length is part of the compiled signature): never inside the first
-    tick of a loop.  Returns the seconds it took."""
+    point now, on throwaway sim plants of these models (by default both shapes, 2- and
+    3-link upper arm: the joints' tuple length is part of the compiled signature):
+    never inside the first tick of a loop.  Returns the seconds it took."""
 
     def call() -> None:
-        for path in (None, REDUNDANT_MODEL):
-            plant = SimPlant(SimConfig() if path is None else SimConfig(model_path=path))
+        for path in models:
+            plant = SimPlant(SimConfig(model_path=path))
             plant.configure()
             plant.activate()
             n = plant.links_u

@@ -170,7 +170,7 @@ class LocalConsole:
                 pass
             if time.monotonic() > t_end:
                 raise TrepError(f"trep serve did not become healthy: see {self.log_path}")
-            time.sleep(0.2)
+            time.sleep(0.05)  # (start-up is a §9 figure: measured to this step)
 
     def stop(self, keep: bool = False) -> None:
         stop_group(self.proc)

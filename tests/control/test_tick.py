@@ -107,3 +107,10 @@ def test_a_cold_cache_is_announced_and_a_warm_one_is_not(tmp_path):
     assert "compiling the control tick for this machine" in runs[0]
     assert "compiled the control tick in" in runs[0]
     assert "compiling" not in runs[1] and "compiled" not in runs[1]
+    # A replay compiles its own entry point only: `trep serve` still compiles the live
+    # ones itself, with a word, rather than leave them to the control process.
+    ask = "from server.control.tick import compiled; print(compiled())"
+    proc = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env,
+                          timeout=60, check=True)  # fmt: skip
+    assert proc.stdout.strip() == "False"
+    assert tk.compiled()  # this session's cache: the suite's warm-up compiled all of it
