@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 import time
@@ -498,6 +499,13 @@ def main(argv: list[str] | None = None) -> int:
     except TrepError as exc:
         print(f"trep: error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        # The interpreter's last full garbage collection at exit walks every object the
+        # process made (numba's and MuJoCo's included): 0.1-0.2 s that only hands memory
+        # back to the OS, which takes it anyway.  Frozen, it is skipped; files, threads
+        # and children are closed by then, and the exit handlers still run.
+        if argv is None:  # (the `trep` process itself, not a caller of main())
+            gc.freeze()
 
 
 if __name__ == "__main__":
