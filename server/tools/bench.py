@@ -112,28 +112,36 @@ def _trep(*args: str) -> float:
 
 
 def bench_replay(minutes: float, runs: int, progress: Progress) -> dict[str, Any]:
-    """`trep replay` of a `minutes` input as whole processes (warm cache), beside
-    MuJoCo stepping the same model alone for as many ticks, in the same run."""
+    """`trep replay` of a `minutes` input as whole processes (warm cache), beside a
+    1-s input (what a process costs whatever its length: start-up, exit) and MuJoCo
+    stepping the same model alone for as many ticks, in the same run."""
     from server.inputfile import write_input_csv
     from server.tools.inputs import long_track
 
     with tempfile.TemporaryDirectory(prefix="trep-bench-") as tmp:
-        track = long_track(minutes)
-        src, out = Path(tmp) / "input.csv", Path(tmp) / "out.csv"
+        track, short = long_track(minutes), long_track(1.0 / 60.0)
+        src, src1 = Path(tmp) / "input.csv", Path(tmp) / "short.csv"
+        out = Path(tmp) / "out.csv"
         write_input_csv(src, track)
-        walls, mj = [], []
+        write_input_csv(src1, short)
+        walls, fixed, mj = [], [], []
         for k in range(runs):
             progress(f"replay: run {k + 1}/{runs}, whole process")
             walls.append(_trep("replay", str(src), "--preset", "sc", "--out", str(out), "-q"))
+            fixed.append(_trep("replay", str(src1), "--preset", "sc", "--out", str(out), "-q"))
             mj.append(mujoco_step_us(round(track.duration * 1000)))
-    wall = float(np.median(walls))
+    wall, wall1 = float(np.median(walls)), float(np.median(fixed))
     step_us = float(np.median(mj))
     mujoco_rtf = 1e6 / (step_us * 1000.0)
+    extra = wall - wall1  # (on a short --replay-minutes, lost in the runs' scatter)
+    marginal = (track.duration - short.duration) / extra if extra > 0 else float("nan")
     return {
         "replay_rtf": track.duration / wall,
         "replay_sim_s": track.duration,
         "replay_wall_s": wall,
         "replay_wall_s_runs": walls,
+        "replay_fixed_s": wall1,  # a whole process on 1 s of input
+        "replay_marginal_rtf": marginal,  # each further sim second, start-up aside
         "mujoco_step_us": step_us,
         "mujoco_rtf": mujoco_rtf,
         "replay_vs_mujoco": track.duration / wall / mujoco_rtf,
@@ -381,7 +389,9 @@ def format_table(r: dict[str, Any]) -> str:
         f"replay: {r['replay_sim_s']:.0f} s of input in {r['replay_wall_s']:.2f} s (median of "
         f"{len(r['replay_wall_s_runs'])} whole processes); MuJoCo alone steps at "
         f"{r['mujoco_step_us']:.2f} µs ({r['mujoco_rtf']:.0f}x real time): the replay runs at "
-        f"{100 * r['replay_vs_mujoco']:.0f} % of it",
+        f"{100 * r['replay_vs_mujoco']:.0f} % of it; a process on 1 s of input takes "
+        f"{r['replay_fixed_s']:.2f} s, each further sim second runs at "
+        f"{r['replay_marginal_rtf']:.0f}x",
         f"compare: all presets on {r['compare_input_s']:.0f} s of input in "
         f"{r['compare_wall_s']:.1f} s against {r['compare_singles_wall_s']:.1f} s of single "
         f"replays; compile cache {r['compile_s']:.2f} s",

@@ -70,6 +70,8 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
     assert set(pieces) == {"mujoco_step", "sensors", "controllers_and_limits", "whole_tick"}
     assert all(v > 0 for v in pieces.values())
     assert result["mujoco_rtf"] > 0 and 0 < result["replay_vs_mujoco"] < 1.5
+    # a process on 1 s of input: what a replay costs whatever its length (start-up, exit)
+    assert 0 < result["replay_fixed_s"] < 30 and "replay_marginal_rtf" in result
     assert result["compare_speedup"] > 0 and result["startup_s"] > 0
     assert not list(tmp_path.iterdir())  # nothing left behind where it ran
 
