@@ -187,9 +187,9 @@ class SimPlant(Plant):
         self.gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
         self.gauge.reset(self.config.x_b0)
         self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate starts afresh
-        self._kernel = self._make_kernel()
         self._quantum = self.sensors.encoder_quantum
         self._g4 = tuple(self.gauge.params)
+        self._kernel = self._make_kernel()
         self._active = True
 
     def kernel_args(self) -> tuple[Any, ...]:
@@ -204,12 +204,11 @@ class SimPlant(Plant):
         d = self.data
         return (
             MJ_STEP, self.model._address, d._address, self._nsub, d.qpos, d.qvel, d.ctrl,
-            self.sensors.encoder_quantum, tuple(self.gauge.params), self.gauge.state,
-            self.enc_state, self.config.control_dt,
+            self._quantum, self._g4, self.gauge.state, self.enc_state, self.config.control_dt,
         )  # fmt: skip
 
-    # One tick from Python (the live loop): only arrays and plain tuples cross into
-    # compiled code (numba types a namedtuple argument in Python, at every call).
+    # Through the Plant interface (the live loop ticks the sim in compiled code instead:
+    # control/tick.py): only arrays and plain tuples cross into compiled code here too.
 
     def read(self) -> Reading:
         g = self.gauge
@@ -261,7 +260,8 @@ def _libmujoco() -> ctypes.CDLL:
 # void mj_step(const mjModel* m, mjData* d): its address, passed into compiled code as a
 # number at every call (an address baked into the code would not survive the compile
 # cache: the library loads elsewhere in the next process).
-MJ_STEP = ctypes.cast(_libmujoco().mj_step, ctypes.c_void_p).value
+_LIBMUJOCO = _libmujoco()
+MJ_STEP = ctypes.cast(_LIBMUJOCO.mj_step, ctypes.c_void_p).value
 
 
 @numba.extending.intrinsic
