@@ -127,7 +127,11 @@ def bench_replay(minutes: float, runs: int, progress: Progress) -> dict[str, Any
         walls, fixed, mj = [], [], []
         for k in range(runs):
             progress(f"replay: run {k + 1}/{runs}, whole process")
+            # Each run writes a new file: replacing the last run's 150 MB output costs
+            # ~50 ms of the file system's own (freeing its blocks), not the replay's.
+            out.unlink(missing_ok=True)
             walls.append(_trep("replay", str(src), "--preset", "sc", "--out", str(out), "-q"))
+            out.unlink()
             fixed.append(_trep("replay", str(src1), "--preset", "sc", "--out", str(out), "-q"))
             mj.append(mujoco_step_us(round(track.duration * 1000)))
     wall, wall1 = float(np.median(walls)), float(np.median(fixed))
