@@ -63,6 +63,12 @@ def jit(fn: Callable[..., Any]) -> Any:
     return numba.njit(cache=True, nogil=True)(fn)
 
 
+def jit_inline(fn: Callable[..., Any]) -> Any:
+    """`jit`, its body inlined into each compiled caller (no call, no copies of the
+    tuples it takes and returns)."""
+    return numba.njit(cache=True, nogil=True, inline="always")(fn)
+
+
 def report_compile(what: str, seconds: float, dispatchers: list[Any]) -> None:
     """Say whether the first call compiled (once per machine) or loaded the cache."""
     misses = sum(sum(d.stats.cache_misses.values()) for d in dispatchers)

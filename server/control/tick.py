@@ -34,7 +34,7 @@ from server.control.gamepad import OperatorCommand
 from server.control.limits import ZERO, Joints, as_slots
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
-from server.jit import cached, jit, timed_first_call
+from server.jit import cached, jit, jit_inline, timed_first_call
 from server.plant.base import Plant
 from server.plant.sim import (
     DEFAULT_MODEL,
@@ -199,7 +199,7 @@ def tick_io(
     plant.write(out)
 
 
-@jit
+@jit_inline  # (a call here cost 0.1 µs a tick: 3 % of a replay)
 def _sim_tick(p: Params, s: State, k: SimKernel, noise, t, cmd, halt, row) -> State:
     """One tick on the sim plant: its sensors, control_tick, its servos and physics (the
     sim has no plant faults)."""
