@@ -501,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         # The interpreter's last full garbage collection at exit walks every object the
-        # process made (numba's and MuJoCo's included): 0.1-0.2 s that only hands memory
+        # process made (numba's and MuJoCo's included): 0.2-0.3 s that only hands memory
         # back to the OS, which takes it anyway.  Frozen, it is skipped; files, threads
         # and children are closed by then, and the exit handlers still run.
         if argv is None:  # (the `trep` process itself, not a caller of main())

@@ -40,16 +40,19 @@ def _lifespan(settings: Settings, scene: bool):
         app.state.console = console
         console.recorder.start()
         console.control.start()
-        if scene:  # (the 3D view's server starts while the control process comes up)
-            from server.console.scene import Scene
+        try:
+            if scene:  # (the 3D view's server starts while the control process comes up)
+                from server.console.scene import Scene
 
-            console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
-        if not await asyncio.to_thread(console.control.wait_running):
+                console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
+            if not await asyncio.to_thread(console.control.wait_running):
+                raise RuntimeError("the control process did not start; see the log above")
+        except BaseException:  # (a 3D view's port taken, say): nothing left running
             if console.scene is not None:
                 console.scene.close()
             console.control.close()
             console.recorder.close()
-            raise RuntimeError("the control process did not start; see the log above")
+            raise
         fox = None
         if settings.foxglove is not None:
             from server.console.foxglove_live import FoxgloveLive

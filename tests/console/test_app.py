@@ -268,3 +268,26 @@ def test_a_body_that_is_not_utf8_gets_a_clear_422_that_does_not_echo_it(client):
     detail = r.json()["detail"]
     assert detail and detail[0]["loc"] == ["body"] and detail[0]["msg"]
     assert "input" not in detail[0] and "\\x80" not in r.text
+
+
+def test_a_failed_start_up_leaves_nothing_running(tmp_path, monkeypatch):
+    """The 3D view starts while the control process comes up; when that process is not
+    seen running, start-up fails and takes the view, the process and the recorder down."""
+    import socket
+
+    from server.console.app import create_app
+    from server.console.supervisor import ControlSupervisor
+    from tests.serve_util import free_port
+
+    monkeypatch.setattr(ControlSupervisor, "wait_running", lambda self, timeout=20.0: False)
+    viser_port = free_port()
+    app = create_app(Settings(port=free_port(), viser_port=viser_port, recordings=tmp_path))
+    with pytest.raises(RuntimeError, match="control process did not start"):
+        with TestClient(app):
+            pass
+    console = app.state.console
+    assert console.scene is not None  # it was started...
+    with pytest.raises(OSError), socket.create_connection(("127.0.0.1", viser_port), 1.0):
+        pass  # ...and is gone
+    assert not console.control.process_alive()
+    assert console.recorder._thread is not None and not console.recorder._thread.is_alive()
