@@ -47,7 +47,7 @@ def _lifespan(settings: Settings, scene: bool):
                 console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
             if not await asyncio.to_thread(console.control.wait_running):
                 raise RuntimeError("the control process did not start; see the log above")
-        except BaseException:  # (a 3D view's port taken, say): nothing left running
+        except BaseException:  # the view or the control process failed: nothing left running
             if console.scene is not None:
                 console.scene.close()
             console.control.close()

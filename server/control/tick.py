@@ -30,7 +30,7 @@ from server.control.controller import (
     state_from,
     state_into,
 )
-from server.control.gamepad import OperatorCommand
+from server.control.gamepad import NEUTRAL, OperatorCommand
 from server.control.limits import ZERO, Joints, as_slots
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
@@ -288,9 +288,8 @@ def warm_up(models: tuple[Path, ...] = (DEFAULT_MODEL, REDUNDANT_MODEL)) -> floa
             n = plant.links_u
             cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
             ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
-            neutral = OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False)
             for one in (tick, tick_io):
-                one(plant, ctrl, neutral, 0.0, False, np.zeros(N_COLUMNS))
+                one(plant, ctrl, NEUTRAL, 0.0, False, np.zeros(N_COLUMNS))
             one = np.zeros(1)
             run_sim(plant, ctrl, one, np.zeros((1, 6)), one.astype(bool),
                     np.zeros((1, N_COLUMNS)), 1)  # fmt: skip
