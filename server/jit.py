@@ -1,4 +1,13 @@
-"""The per-tick path is compiled (SPEC §9, §11): numba, cached once per machine.
+"""The per-tick path is compiled (SPEC §9, §11): numba, once per machine.
+
+Two forms of the same source:
+- `jit` functions are numba's, compiled on first use and cached on disk: what tests,
+  the bench and any Python caller of a controller use.  numba itself is imported only
+  then (`numba_module`; its import and first use cost ~0.4 s).
+- `build_library` compiles chosen entry points ahead of time into a small extension
+  module (numba's pycc) loaded with no numba at all: the control tick the live loop
+  and every replay call (control/tick.py).  The same LLVM code generation for this
+  CPU gives the same bits as the `jit` form (tested).
 
 numba keys its cache on the file of each function only, so an edited callee in
 another module would leave its callers' cached code stale.  The cache folder is
@@ -8,14 +17,24 @@ any edit compiles afresh, an unchanged tree loads in a fraction of a second.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import functools
 import hashlib
+import importlib.machinery
+import importlib.util
 import logging
 import os
 import shutil
+import tempfile
 import time
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
 from typing import Any
+
+from server.errors import TrepError
 
 log = logging.getLogger(__name__)
 
@@ -52,27 +71,77 @@ CACHE_DIR = _cache_dir()
 _prune(CACHE_DIR)
 os.environ["NUMBA_CACHE_DIR"] = str(CACHE_DIR)  # read by numba's import and its reloads
 
-import numba  # noqa: E402  (after the cache folder is set)
+_numba: ModuleType | None = None
+_on_load: list[Callable[[ModuleType], None]] = []
 
-numba.config.CACHE_DIR = str(CACHE_DIR)  # for a numba imported before this module
+
+def numba_module() -> ModuleType:
+    """numba, imported (and the extensions of `on_numba` registered) on first need."""
+    global _numba
+    if _numba is None:
+        import numba
+
+        numba.config.CACHE_DIR = str(CACHE_DIR)  # for a numba imported before this module
+        _numba = numba
+        for hook in _on_load:
+            hook(numba)
+    return _numba
+
+
+def on_numba(hook: Callable[[ModuleType], None]) -> Callable[[ModuleType], None]:
+    """Register a numba extension (an overload, an intrinsic) once numba is imported:
+    before anything is compiled, never in a process that does not compile."""
+    _on_load.append(hook)
+    if _numba is not None:
+        hook(_numba)
+    return hook
+
+
+class Compiled:
+    """A function numba compiles (nopython, cached, the GIL released: a replay's writer
+    thread runs beside it) on its first call, or when compiled code that calls it is
+    compiled: numba types this object as the dispatcher (`_numba_type_`)."""
+
+    def __init__(self, fn: Callable[..., Any], **options: Any) -> None:
+        functools.update_wrapper(self, fn)
+        self.py_func = fn
+        self._options = options
+        self._dispatcher: Any = None
+
+    @property
+    def dispatcher(self) -> Any:
+        if self._dispatcher is None:
+            njit = numba_module().njit
+            self._dispatcher = njit(cache=True, nogil=True, **self._options)(self.py_func)
+        return self._dispatcher
+
+    @property
+    def _numba_type_(self) -> Any:
+        return self.dispatcher._numba_type_
+
+    def __call__(self, *args: Any) -> Any:
+        return self.dispatcher(*args)
+
+    def __getattr__(self, name: str) -> Any:  # signatures, stats, targetoptions...
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.dispatcher, name)
 
 
 def jit(fn: Callable[..., Any]) -> Any:
-    """Compiled in nopython mode, cached, the GIL released (a replay's writer thread
-    runs beside it)."""
-    return numba.njit(cache=True, nogil=True)(fn)
+    """Compiled in nopython mode, cached, the GIL released."""
+    return Compiled(fn)
 
 
 def jit_inline(fn: Callable[..., Any]) -> Any:
     """`jit`, its body inlined into each compiled caller (no call, no copies of the
     tuples it takes and returns)."""
-    return numba.njit(cache=True, nogil=True, inline="always")(fn)
+    return Compiled(fn, inline="always")
 
 
-def report_compile(what: str, seconds: float, dispatchers: list[Any]) -> None:
+def report_compile(what: str, seconds: float, compiled: bool) -> None:
     """Say whether the first call compiled (once per machine) or loaded the cache."""
-    misses = sum(sum(d.stats.cache_misses.values()) for d in dispatchers)
-    if misses:
+    if compiled:
         log.info(
             "compiled %s in %.1f s (once per machine and source version; cached in %s)",
             what, seconds, CACHE_DIR,
@@ -81,23 +150,23 @@ def report_compile(what: str, seconds: float, dispatchers: list[Any]) -> None:
         log.debug("loaded %s from the compile cache in %.2f s", what, seconds)
 
 
-def cached(dispatchers: list[Any]) -> bool:
-    """Whether these functions of this source version are compiled on this machine
-    (numba names each function's cache index after it)."""
+def cached(functions: list[Any]) -> bool:
+    """Whether these `jit` functions of this source version are compiled on this
+    machine (numba names each function's cache index after it)."""
     if not CACHE_DIR.is_dir():
         return False
     names = {p.name for p in CACHE_DIR.rglob("*.nbi")}
-    return all(any(f".{d.py_func.__name__}-" in n for n in names) for d in dispatchers)
+    return all(any(f".{f.py_func.__name__}-" in n for n in names) for f in functions)
 
 
 _timing = [0]  # timed_first_call calls running (one inside another says nothing)
 
 
-def timed_first_call(what: str, dispatchers: list[Any], call: Callable[[], Any]) -> float:
+def timed_first_call(what: str, functions: list[Any], call: Callable[[], Any]) -> float:
     """Run `call` (the first call of compiled code in this process), telling the
     user when it compiles: that takes a while once, then never again."""
     outer = _timing[0] == 0
-    if outer and not cached(dispatchers):
+    if outer and not cached(functions):
         log.info("compiling %s for this machine (once; about a minute)…", what)
     _timing[0] += 1
     t0 = time.perf_counter()
@@ -107,5 +176,105 @@ def timed_first_call(what: str, dispatchers: list[Any], call: Callable[[], Any])
         _timing[0] -= 1
     seconds = time.perf_counter() - t0
     if outer:
-        report_compile(what, seconds, dispatchers)
+        misses = sum(sum(f.stats.cache_misses.values()) for f in functions)
+        report_compile(what, seconds, misses > 0)
     return seconds
+
+
+# -- ahead of time ------------------------------------------------------------------------
+
+Exports = dict[str, tuple[Any, tuple[Any, ...]]]  # name: (a `jit` function, example args)
+
+
+def library_path(name: str) -> Path:
+    """Where the extension module `name` of this source version is built."""
+    return CACHE_DIR / f"{name}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+
+
+def load_library(name: str) -> ModuleType | None:
+    """The extension module `name` built for this source version, or None if it is not."""
+    path = library_path(name)
+    if not path.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        return None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """One builder at a time across processes (the parallel replays of `trep compare`,
+    a server and a replay started together): the others wait, then load its result."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def build_library(name: str, what: str, exports: Callable[[], Exports]) -> ModuleType:
+    """The extension module `name` of this source version: loaded if built, else built
+    now (once per machine and source version, announced) from `exports()`, each entry
+    point compiled for the types of its example arguments, for this CPU."""
+    module = load_library(name)
+    if module is not None:
+        return module
+    with _locked(CACHE_DIR / "build.lock"):
+        module = load_library(name)  # another process built it while this one waited
+        if module is not None:
+            return module
+        log.info("compiling %s for this machine (once; about a minute)…", what)
+        t0 = time.perf_counter()
+        _compile(name, exports())
+        report_compile(what, time.perf_counter() - t0, True)
+    module = load_library(name)
+    if module is None:  # (the compiler wrote it elsewhere: a bug here, not the user's)
+        raise TrepError(f"built {what} but found no {library_path(name)}")
+    return module
+
+
+def _compile(name: str, exports: Exports) -> None:
+    numba = numba_module()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # pycc's pending deprecation; setuptools' notes
+        import numba.pycc.compiler as pycc
+        from numba.pycc import CC
+
+        cc = CC(name)
+        cc.target_cpu = "host"  # what the `jit` form compiles for: the same bits
+        for export, (fn, args) in exports.items():
+            sig = numba.void(*(numba.typeof(a) for a in args))
+            cc.export(export, sig)(fn.py_func)
+        flags = pycc.Flags
+        pycc.Flags = _no_gil_flags()  # pycc has no option for it (numba is pinned)
+        with tempfile.TemporaryDirectory(dir=CACHE_DIR) as tmp:
+            cc.output_dir = tmp
+            try:
+                cc.compile()
+            except Exception as exc:  # a missing C compiler, most likely
+                raise TrepError(
+                    f"could not build the compiled tick ({type(exc).__name__}: {exc}); it "
+                    "needs a C compiler and Python's headers: apt-get install gcc python3-dev"
+                ) from exc
+            finally:
+                pycc.Flags = flags
+            os.replace(Path(tmp) / library_path(name).name, library_path(name))
+
+
+def _no_gil_flags() -> type:
+    from numba.core.compiler import Flags
+
+    class NoGilFlags(Flags):
+        """Each entry point lets go of the GIL, as `jit` functions do: a replay's writer
+        thread formats the last piece while the next one is simulated."""
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.release_gil = True
+
+    return NoGilFlags

@@ -11,13 +11,11 @@ move the command straight toward the target at the allowed rate, and it says so.
 from __future__ import annotations
 
 import math
-from typing import Annotated, NamedTuple
+from typing import Annotated, Any, NamedTuple
 
-from numba import types
-from numba.extending import overload
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from server.jit import jit
+from server.jit import jit, on_numba
 
 LIMIT_SPEED = 1
 LIMIT_ACCEL = 2
@@ -65,12 +63,16 @@ def as_slots(q):
     return tuple(q) if len(q) == 5 else (q[0], q[1], 0.0, q[2], q[3])
 
 
-@overload(as_slots)
-def _as_slots_compiled(q):
-    # The tuple's length is part of its type: one specialisation per model.
-    if isinstance(q, types.BaseTuple) and len(q) == 5:
-        return lambda q: q
-    return lambda q: (q[0], q[1], 0.0, q[2], q[3])
+@on_numba
+def _compiled_as_slots(numba: Any) -> None:
+    from numba.extending import overload
+
+    @overload(as_slots)
+    def _as_slots(q):
+        # The tuple's length is part of its type: one specialisation per model.
+        if isinstance(q, numba.types.BaseTuple) and len(q) == 5:
+            return lambda q: q
+        return lambda q: (q[0], q[1], 0.0, q[2], q[3])
 
 
 class LimitParams(NamedTuple):

@@ -136,8 +136,8 @@ class _Loop:
 
     def __init__(self, ex: Exchange, params: LoopParams, stop: dict[str, int]) -> None:
         self.ex, self.params, self.stop = ex, params, stop
-        # The compiled tick of this model's shape, loaded now: not in the first real-time tick.
-        warm_up((params.sim.model_path,))
+        # The compiled tick, loaded now: not in the first real-time tick.
+        warm_up()
         self.plant = make_plant(params.plant, params.sim, params.io, params.calibration)
         self.plant.configure()
         self.dt = self.plant.control_dt

@@ -1,6 +1,7 @@
 """The control tick (SPEC §11): read → controllers → limits → write → row.
 
-Compiled once (numba, server/jit.py) and run the same way everywhere:
+Compiled once per machine ahead of time (server/jit.py: numba's code generation,
+loaded without numba) and run the same way everywhere:
 - `_sim_tick` is one tick on the sim plant without leaving compiled code: its
   sensors (`sim_read`), `control_tick` (controllers, limits, the §8.2 row), its
   servos and physics (`sim_write`).  The live loop on the sim plant (`tick`) and
@@ -9,13 +10,18 @@ Compiled once (numba, server/jit.py) and run the same way everywhere:
 - `tick_io` is the live loop's tick on any other plant (the hardware): the plant's
   read, the compiled `control_tick`, the plant's write.  On the sim plant it gives
   the same rows bit for bit (tested: tests/control/test_tick.py).
+
+The entry points from Python (`_run`, `_sim_tick_flat`, `_tick_flat`) are called
+through the built library (`_library`), never through numba's dispatcher: a replay
+loads it in a millisecond where numba's import and first use take 0.4 s.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from pathlib import Path
+import time
+from types import ModuleType
 
 import numpy as np
 
@@ -34,7 +40,7 @@ from server.control.gamepad import NEUTRAL, OperatorCommand
 from server.control.limits import ZERO, Joints, as_slots
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
-from server.jit import cached, jit, jit_inline, timed_first_call
+from server.jit import Exports, build_library, jit, jit_inline, library_path
 from server.plant.base import Plant
 from server.plant.sim import (
     DEFAULT_MODEL,
@@ -174,8 +180,8 @@ def tick(
         return
     plant.gauge.reserve(1)
     t_before = plant.data.time
-    _sim_tick_flat(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, t,
-                   command_numbers(cmd), halt, row)  # fmt: skip
+    (_lib or _library()).sim_tick(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, t,
+                                  command_numbers(cmd), halt, row)  # fmt: skip
     plant.check_advanced(t_before)
 
 
@@ -194,8 +200,10 @@ def tick_io(
     else:  # no truth (the hardware): the log's base state is the observer's estimate
         x_b, dx_b, q_log, dq_log = math.nan, math.nan, r.q, r.dq
     out = ctrl.cmd
-    _tick_flat(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log,
-               command_numbers(cmd), halt, row, out)  # fmt: skip
+    lib = _lib or _library()
+    entry = lib.tick_4 if len(r.q) == 4 else lib.tick_5
+    entry(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log,
+          command_numbers(cmd), halt, row, out)  # fmt: skip
     plant.write(out)
 
 
@@ -254,44 +262,71 @@ def run_sim(
     deadman, estop) and of `halts` holds from session time `times[r]` (s) until the
     next row; before the first row the command is neutral."""
     n = len(out)
+    _check_arrays(times, cmds, halts, out)
     plant.gauge.reserve(n)
     t_before = plant.data.time
-
-    def call() -> None:
-        _run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, times, cmds, halts, k0,
-             ctrl.dt, out)  # fmt: skip
-
-    if _run.signatures:
-        call()
-    else:  # the first in this process: loaded from the cache, or compiled (and said)
-        timed_first_call("the control tick", [_run], call)
+    (_lib or _library()).run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, times,
+                             cmds, halts, k0, ctrl.dt, out)  # fmt: skip
     plant.check_advanced(t_before, n)
 
 
+def _check_arrays(times, cmds, halts, out) -> None:
+    """The library trusts its arrays' layout (compiled code indexes them by shape):
+    anything else is refused here."""
+    for name, a, dtype, shape in (("times", times, np.float64, (len(times),)),
+                                  ("cmds", cmds, np.float64, (len(times), 6)),
+                                  ("halts", halts, np.bool_, (len(times),)),
+                                  ("out", out, np.float64, (len(out), N_COLUMNS))):  # fmt: skip
+        if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.shape == shape
+                and a.flags.c_contiguous):  # fmt: skip
+            raise TypeError(f"run_sim: {name} must be a C-contiguous {np.dtype(dtype)} array "
+                            f"of shape {shape}")  # fmt: skip
+
+
+LIBRARY = "trep_tick"
+_lib: ModuleType | None = None  # the built library, once loaded in this process
+
+
+def _library() -> ModuleType:
+    """The compiled tick: loaded, or built now (once per machine and source version)."""
+    global _lib
+    if _lib is None:
+        _lib = build_library(LIBRARY, "the control tick", _exports)
+    return _lib
+
+
+def _exports() -> Exports:
+    """Each entry point with arguments of the types its callers pass, on throwaway sim
+    plants of both shapes (2- and 3-link upper arm: a joints tuple's length is part of
+    `_tick_flat`'s type; the others take arrays)."""
+    exports: Exports = {}
+    for path in (DEFAULT_MODEL, REDUNDANT_MODEL):
+        plant = SimPlant(SimConfig(model_path=path))
+        plant.configure()
+        plant.activate()
+        n = plant.links_u
+        cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
+        ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+        row, c = np.zeros(N_COLUMNS), command_numbers(NEUTRAL)
+        q = tuple(float(x) for x in plant.data.qpos[1:])
+        ka, noise = plant.kernel_args(), plant.gauge.noise
+        exports[f"tick_{len(q)}"] = (_tick_flat, (ctrl.p, ctrl.s, 0.0, q, q, 0.0, False, 0.0,
+                                                  0.0, q, q, c, False, row, ctrl.cmd))  # fmt: skip
+        exports["sim_tick"] = (_sim_tick_flat, (ctrl.p, ctrl.s, ka, noise, 0.0, c, False, row))
+        one, rows = np.zeros(1), np.zeros((1, N_COLUMNS))
+        exports["run"] = (_run, (ctrl.p, ctrl.s, ka, noise, one, np.zeros((1, 6)),
+                                 one.astype(bool), 0, ctrl.dt, rows))  # fmt: skip
+    return exports
+
+
 def compiled() -> bool:
-    """Whether warm_up has compiled the tick on this machine for this source version
-    (only warm_up compiles the live entry points, and it does every shape at once)."""
-    return cached([_tick_flat, _sim_tick_flat, _run])
+    """Whether the tick is built on this machine for this source version."""
+    return library_path(LIBRARY).is_file()
 
 
-def warm_up(models: tuple[Path, ...] = (DEFAULT_MODEL, REDUNDANT_MODEL)) -> float:
-    """Compile (once per machine and source version) or load every compiled entry
-    point now, on throwaway sim plants of these models (by default both shapes, 2- and
-    3-link upper arm: the joints' tuple length is part of the compiled signature):
-    never inside the first tick of a loop.  Returns the seconds it took."""
-
-    def call() -> None:
-        for path in models:
-            plant = SimPlant(SimConfig(model_path=path))
-            plant.configure()
-            plant.activate()
-            n = plant.links_u
-            cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
-            ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
-            for one in (tick, tick_io):
-                one(plant, ctrl, NEUTRAL, 0.0, False, np.zeros(N_COLUMNS))
-            one = np.zeros(1)
-            run_sim(plant, ctrl, one, np.zeros((1, 6)), one.astype(bool),
-                    np.zeros((1, N_COLUMNS)), 1)  # fmt: skip
-
-    return timed_first_call("the control tick", [_tick_flat, _sim_tick_flat, _run], call)
+def warm_up() -> float:
+    """Load the compiled tick now, building it if this machine has not (once per source
+    version): never inside the first tick of a loop.  Returns the seconds it took."""
+    t0 = time.perf_counter()
+    _library()
+    return time.perf_counter() - t0

@@ -39,7 +39,7 @@ from server.plant.protocol import (
     decode,
     seq_newer,
 )
-from server.plant.sim import SimConfig, SimPlant
+from server.plant.sim import SimConfig, SimPlant, warm_read
 from server.realtime import lock_memory, realtime_priority
 
 log = logging.getLogger(__name__)
@@ -72,6 +72,7 @@ class IOBoxEmulator:
         self.plant = SimPlant(config.sim)
         self.plant.configure()
         self.plant.activate()
+        warm_read()
         self.dt = self.plant.control_dt
         self._rng = random.Random(config.seed)
         self.peer: tuple[str, int] | None = None

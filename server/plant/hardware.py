@@ -116,6 +116,9 @@ class HardwarePlant(Plant):
         sock.setblocking(False)
         self.sock = sock
         self._handshake()
+        # The joint-speed estimate's compiled code (numba: 0.4 s to import and load) now,
+        # not in activate, where the box's watchdog already counts.
+        encoder_velocity(np.zeros(ENC_STATE), (0.0,) * 5, 0.001, VELOCITY_ALPHA)
 
     def _handshake(self) -> None:
         """HELLO until the box answers with the version both speak (blocking: start-up only)."""

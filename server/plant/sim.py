@@ -14,15 +14,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, NamedTuple
 
-import llvmlite.ir
 import mujoco
-import numba
-import numba.extending
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from server.errors import PlantError
-from server.jit import jit
+from server.jit import jit, on_numba
 from server.plant.base import HOME, Plant, Reading, TrueState
 from server.plant.sensors import (
     ENC_STATE,
@@ -169,7 +166,6 @@ class SimPlant(Plant):
                 f"timestep {m.opt.timestep} s"
             )
         self._nsub = round(ratio)
-        _compiled_ready()  # loaded now, not inside a first real-time tick
         self.sensors = SensorParams.from_model(m)
         if not self.config.sensor_noise:
             self.sensors = SensorParams(**{**self.sensors.__dict__, "strain_noise_sigma": 0.0})
@@ -264,21 +260,30 @@ _LIBMUJOCO = _libmujoco()
 MJ_STEP = ctypes.cast(_LIBMUJOCO.mj_step, ctypes.c_void_p).value
 
 
-@numba.extending.intrinsic
-def _call_void_pp(typingctx, fn, a, b):
-    """fn(a, b) for the C function `void fn(void*, void*)` at address fn (all integers).
-    A plain number crosses from Python in well under a microsecond; numba's own
-    first-class function argument costs ~20 µs to type at every call."""
-    if not all(isinstance(x, numba.types.Integer) for x in (fn, a, b)):
-        return None
+_call_void_pp: Any = None  # compiled code only: the intrinsic below, once numba is imported
 
-    def codegen(context, builder, sig, args):
-        word = context.get_value_type(numba.types.intp)
-        fnty = llvmlite.ir.FunctionType(llvmlite.ir.VoidType(), [word, word])
-        builder.call(builder.inttoptr(args[0], fnty.as_pointer()), [args[1], args[2]])
-        return context.get_dummy_value()
 
-    return numba.types.void(fn, a, b), codegen
+@on_numba
+def _intrinsics(numba: Any) -> None:
+    global _call_void_pp
+    import llvmlite.ir
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _call_void_pp(typingctx, fn, a, b):
+        """fn(a, b) for the C function `void fn(void*, void*)` at address fn (all
+        integers).  A plain number crosses from Python in well under a microsecond;
+        numba's own first-class function argument costs ~20 µs to type at every call."""
+        if not all(isinstance(x, numba.types.Integer) for x in (fn, a, b)):
+            return None
+
+        def codegen(context, builder, sig, args):
+            word = context.get_value_type(numba.types.intp)
+            fnty = llvmlite.ir.FunctionType(llvmlite.ir.VoidType(), [word, word])
+            builder.call(builder.inttoptr(args[0], fnty.as_pointer()), [args[1], args[2]])
+            return context.get_dummy_value()
+
+        return numba.types.void(fn, a, b), codegen
 
 
 class SimKernel(NamedTuple):
@@ -311,8 +316,9 @@ def sim_read(k: SimKernel, noise: np.ndarray):
     return _read(k.qpos, k.qvel, k.quantum, k.gauge, k.gauge_state, noise, k.enc_state, k.dt)
 
 
-def _compiled_ready() -> None:
-    """The per-tick read compiled or loaded in this process (a throwaway reading)."""
+def warm_read() -> None:
+    """SimPlant.read's compiled code loaded (with numba: 0.4 s) by a throwaway reading:
+    for a caller that reads in real time (the emulator), before its first period."""
     if not _read_arrays.signatures:
         z = np.zeros(6)
         _read_arrays(z, z, 1.0, (0.5, 1.0, -1.0, 1.0), np.zeros(2), np.zeros(1),

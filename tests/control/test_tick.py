@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from server.control import tick as tk
 from server.control.controller import ControlConfig, Controller
@@ -75,6 +76,35 @@ def test_the_live_tick_and_the_compiled_batch_agree_bit_for_bit():
         np.testing.assert_array_equal(live, _batch(preset, 3), err_msg=preset)  # in pieces
 
 
+def test_the_built_tick_gives_the_bits_of_numbas_own_compile():
+    """The library (compiled ahead of time) and numba's just-in-time form of the same
+    source agree to the last bit: one tick, two ways of loading it."""
+    from server.control.modelcheck import analytic_model
+    from server.control.modes import DEFAULT_PRESET, preset
+    from server.plant.sim import DEFAULT_MODEL, REDUNDANT_MODEL
+
+    for name, path in (("sc", DEFAULT_MODEL), ("reactionless-dual", DEFAULT_MODEL),
+                       (DEFAULT_PRESET[3], REDUNDANT_MODEL)):  # fmt: skip
+        runs = []
+        for entry in ("library", "jit"):
+            plant = SimPlant(SimConfig(model_path=path))
+            plant.configure()
+            plant.activate()
+            n = plant.links_u
+            cfg = ControlConfig(links_u=n, **preset(name, n))
+            ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+            rows = np.zeros((N, tk.N_COLUMNS))
+            if entry == "library":
+                tk.run_sim(plant, ctrl, TIMES, CMDS, HALTS, rows)
+            else:
+                plant.gauge.reserve(N)
+                tk._run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, TIMES, CMDS,
+                        HALTS, 0, ctrl.dt, rows)  # fmt: skip
+            runs.append(rows)
+        assert np.ptp(runs[0][:, LOG_COLUMNS.index("q_u2")]) > 0.01, name  # it moved
+        np.testing.assert_array_equal(runs[0], runs[1], err_msg=name)
+
+
 def test_the_row_columns_are_where_signals_puts_them():
     rows = _live("sc")
     col = {c: rows[:, i] for i, c in enumerate(LOG_COLUMNS)}
@@ -107,10 +137,80 @@ def test_a_cold_cache_is_announced_and_a_warm_one_is_not(tmp_path):
     assert "compiling the control tick for this machine" in runs[0]
     assert "compiled the control tick in" in runs[0]
     assert "compiling" not in runs[1] and "compiled" not in runs[1]
-    # A replay compiles its own entry point only: `trep serve` still compiles the live
-    # ones itself, with a word, rather than leave them to the control process.
+    # One build serves every entry point: `trep serve` after this replay just loads it.
     ask = "from server.control.tick import compiled; print(compiled())"
     proc = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env,
                           timeout=60, check=True)  # fmt: skip
-    assert proc.stdout.strip() == "False"
-    assert tk.compiled()  # this session's cache: the suite's warm-up compiled all of it
+    assert proc.stdout.strip() == "True"
+    assert tk.compiled()  # this session's cache: the suite's warm-up built it
+
+
+def test_a_replay_runs_the_built_tick_without_numba(tmp_path):
+    """numba's import and first use (0.4 s) stay out of a replay's process: the tick is
+    the built library, and nothing else of a replay is compiled."""
+    src = Path(__file__).resolve().parents[2] / "server" / "tools" / "data" / "demo-input.csv"
+    out = tmp_path / "o.csv"
+    script = (
+        "import sys\n"
+        "from server.cli import main\n"
+        f"rc = main(['replay', {str(src)!r}, '--preset', 'sc', '--out', {str(out)!r}, '-q'])\n"
+        "print(rc, sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'llvmlite')))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=120, check=True)  # fmt: skip
+    assert proc.stdout.strip() == "0 []", proc.stdout + proc.stderr[-2000:]
+    assert out.stat().st_size > 0
+
+
+def test_the_built_tick_lets_go_of_the_gil():
+    """A replay's writer thread formats one piece while the next is simulated: the
+    library's entry points release the GIL, as numba's `nogil` functions do."""
+    import threading
+    import time
+
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    ctrl = Controller(ControlConfig(**PRESETS["sc"]), plant.control_dt)
+    rows = np.zeros((20_000, tk.N_COLUMNS))
+    seen: list[float] = []
+    stop = threading.Event()
+
+    def count() -> None:
+        while not stop.is_set():
+            seen.append(time.perf_counter())
+            time.sleep(0.001)
+
+    other = threading.Thread(target=count)
+    other.start()
+    time.sleep(0.01)
+    t0 = time.perf_counter()
+    tk.run_sim(plant, ctrl, TIMES, CMDS, HALTS, rows)
+    t1 = time.perf_counter()
+    stop.set()
+    other.join()
+    inside = [t for t in seen if t0 < t < t1]
+    assert t1 - t0 > 0.02  # 20 s of simulation: long enough to see the other thread run
+    assert len(inside) >= 3, (len(inside), t1 - t0)
+
+
+def test_run_sim_refuses_arrays_the_library_cannot_index():
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    ctrl = Controller(ControlConfig(**PRESETS["sc"]), plant.control_dt)
+    rows = np.zeros((10, tk.N_COLUMNS))
+    before = plant.data.time
+    for bad in (
+        dict(out=np.zeros((20, tk.N_COLUMNS))[::2]),  # not contiguous
+        dict(out=np.zeros((10, tk.N_COLUMNS), dtype=np.float32)),
+        dict(out=np.zeros((10, tk.N_COLUMNS - 1))),
+        dict(halts=HALTS.astype(np.int8)),
+        dict(cmds=CMDS[:, :5].copy()),
+        dict(times=TIMES[:3].copy()),
+        dict(cmds=np.asfortranarray(CMDS)),
+    ):
+        args = dict(times=TIMES, cmds=CMDS, halts=HALTS, out=rows) | bad
+        with pytest.raises(TypeError, match="run_sim: "):
+            tk.run_sim(plant, ctrl, args["times"], args["cmds"], args["halts"], args["out"])
+    assert plant.data.time == before  # nothing moved
