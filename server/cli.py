@@ -71,7 +71,7 @@ def _read_track(inp: Path, control_dt: float):
 def cmd_replay(args: argparse.Namespace) -> int:
     from server.control.modelcheck import check_model
     from server.recording.as_csv import StateCsvWriter
-    from server.tools.replay import make_config, run_replay
+    from server.tools.replay import make_config, stream_replay
 
     sets = _sets(args)
     apply = args.events == "apply"
@@ -94,8 +94,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     writer = StateCsvWriter(out, cfg.links_u).start()
     try:
-        data = run_replay(
-            track, cfg, None if args.quiet else _progress_printer("replay"), writer.add,
+        rows = stream_replay(
+            track, cfg, writer, None if args.quiet else _progress_printer("replay"),
             events=apply, overrides=sets,
         )  # fmt: skip
         t_sim = time.perf_counter() - t0
@@ -110,7 +110,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         t_all,
         track.duration / t_all,
         t_sim,
-        len(data),
+        rows,
         out,
     )
     return 0

@@ -63,10 +63,14 @@ class StateCsvWriter:
     that has let go of the GIL), `finish`.  The target appears only when complete;
     `abort` (or an error) leaves nothing behind."""
 
+    LENT = 3  # buffers at most: one being filled, one queued, one being written
+
     def __init__(self, path: Path, links_u: int = 2) -> None:
         self.path = path.resolve()
         self.columns = log_columns(links_u)
         self._queue: queue.Queue[NDArray[np.float64] | None] = queue.Queue()
+        self._lent: list[NDArray[np.float64]] = []  # buffers of rows lent by `buffer`
+        self._free: queue.SimpleQueue[NDArray[np.float64]] = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._tmp: Path | None = None
@@ -89,9 +93,24 @@ class StateCsvWriter:
         return self
 
     def add(self, rows: NDArray[np.float64]) -> None:
-        """Rows to append (not copied: leave them untouched until `finish`)."""
-        if self._error is None:
-            self._queue.put(rows)
+        """Rows (laid out as ROW_COLUMNS) to append: not copied, so left untouched until
+        `finish`, unless they came from `buffer`."""
+        self._queue.put(rows)  # (after an error too: the writer hands lent rows back)
+
+    def buffer(self, n: int) -> NDArray[np.float64]:
+        """n rows to fill and then `add`: the writer takes them back once written (waits
+        for that if all its buffers are out), so a long log streams through the same
+        few pieces of memory, warm in the cache."""
+        try:
+            buf = self._free.get_nowait()
+        except queue.Empty:
+            buf = self._free.get() if len(self._lent) >= self.LENT else None
+        if buf is None or len(buf) < n:
+            if buf is not None:
+                self._lent = [b for b in self._lent if b is not buf]
+            buf = np.empty((n, len(ROW_COLUMNS)))
+            self._lent.append(buf)
+        return buf[:n]
 
     def finish(self) -> None:
         self._join()
@@ -118,13 +137,15 @@ class StateCsvWriter:
         header = True
         with fh:
             while (rows := self._queue.get()) is not None:
-                if self._error is not None:
-                    continue
-                try:
-                    state_frame(rows, None, self.columns).write_csv(fh, include_header=header)
-                    header = False
-                except BaseException as exc:  # told at finish()
-                    self._error = exc
+                if self._error is None:
+                    try:
+                        frame = state_frame(rows, None, self.columns)
+                        frame.write_csv(fh, include_header=header)
+                        header = False
+                    except BaseException as exc:  # told at finish()
+                        self._error = exc
+                if any(rows.base is b for b in self._lent):  # written (or failed): back
+                    self._free.put(rows.base)
             if header and self._error is None:  # no rows at all: still the §8.2 header
                 fh.write((",".join(self.columns) + "\n").encode())
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +25,9 @@ from server.errors import ConfigError
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig, SimPlant, model_links
+
+if TYPE_CHECKING:
+    from server.recording.as_csv import StateCsvWriter
 
 log = logging.getLogger(__name__)
 
@@ -66,13 +69,25 @@ PIECE_S = 20.0  # a long replay runs in pieces of this much sim time, for its pr
 
 def commands(track: InputTrack, cfg: ReplayConfig) -> tuple[np.ndarray, np.ndarray]:
     """The track's rows as the controllers' commands (u_x, u_y, l_x, l_y, deadman,
-    estop) and halts: the pad mapping is applied once per row, not per tick."""
-    cmds = np.zeros((len(track.t), 6))
-    for r, (axes, buttons) in enumerate(zip(track.axes.tolist(), track.buttons.tolist(),
-                                             strict=True)):  # fmt: skip
-        cmds[r] = command_numbers(map_input(cfg.input, axes, buttons))
+    estop) and halts: the pad mapping is applied once per distinct row, a row equal to
+    the one before (a stick held, the pad at rest) taking its command."""
+    pad = np.hstack([track.axes, track.buttons])
+    new = np.ones(len(pad), dtype=bool)
+    new[1:] = (pad[1:] != pad[:-1]).any(axis=1)
+    first = np.flatnonzero(new)
+    rows = zip(track.axes[first].tolist(), track.buttons[first].tolist(), strict=True)
+    mapped = [command_numbers(map_input(cfg.input, axes, buttons)) for axes, buttons in rows]
+    cmds = np.array(mapped, dtype=np.float64).reshape(len(first), 6)[np.cumsum(new) - 1]
     halts = track.halt if track.halt is not None else np.zeros(len(track.t), dtype=bool)
     return cmds, halts.astype(bool)
+
+
+Rows = Callable[[int, int], NDArray[np.float64]]  # (k0, k1): where ticks k0..k1-1 go
+
+
+def ticks(track: InputTrack, dt: float) -> int:
+    """How many control ticks a replay of the track runs (its last input row included)."""
+    return math.floor(track.duration / dt + 1e-9) + 1
 
 
 def run_replay(
@@ -89,13 +104,41 @@ def run_replay(
     A recording's own session events (`track.events`: e-stops, resets, mode sets) are
     applied at their ticks, as the live loop applied them, unless `events` is False; a
     recorded mode set gets the `overrides` (`--set`) on top, like the start modes."""
+    out_log = np.empty((ticks(track, cfg.sim.control_dt), N_COLUMNS))
+    _simulate(track, cfg, lambda k0, k1: out_log[k0:k1], sink, progress, events, overrides)
+    return out_log
+
+
+def stream_replay(
+    track: InputTrack,
+    cfg: ReplayConfig,
+    writer: StateCsvWriter,
+    progress: Progress | None = None,
+    events: bool = True,
+    overrides: Iterable[str] = (),
+) -> int:
+    """run_replay straight into a CSV writer, each piece in rows the writer lends and
+    takes back once written: a few pieces in memory, not the whole log (170 MB for five
+    minutes, whose first touch alone costs 0.15 s here).  Returns the rows written."""
+    return _simulate(track, cfg, lambda k0, k1: writer.buffer(k1 - k0), writer.add,
+                     progress, events, overrides)  # fmt: skip
+
+
+def _simulate(
+    track: InputTrack,
+    cfg: ReplayConfig,
+    rows_for: Rows,
+    sink: Callable[[NDArray[np.float64]], None] | None,
+    progress: Progress | None,
+    events: bool,
+    overrides: Iterable[str],
+) -> int:
     plant = SimPlant(cfg.sim)
     plant.configure()
     plant.activate()
     dt = plant.control_dt
     ctrl = analytic_model(plant.model).controller(cfg, dt)
-    n = math.floor(track.duration / dt + 1e-9) + 1
-    out_log = np.empty((n, N_COLUMNS))
+    n = ticks(track, dt)
     cmds, halts = commands(track, cfg)
     times = np.ascontiguousarray(track.t, dtype=np.float64)
     piece = max(round(PIECE_S / dt), 1)
@@ -114,11 +157,12 @@ def run_replay(
                 ctrl.reconfigure(new)
                 cmds, halts = commands(track, new)  # the pad mapping may have changed
         k1 = min(k0 + piece - k0 % piece, n, pending[0].tick if pending else n)
-        run_sim(plant, ctrl, times, cmds, halts, out_log[k0:k1], k0)
+        rows = rows_for(k0, k1)
+        run_sim(plant, ctrl, times, cmds, halts, rows, k0)
         if sink is not None:
-            sink(out_log[k0:k1])
+            sink(rows)
         if progress is not None:
             progress(k1, n)
         k0 = k1
     plant.deactivate()
-    return out_log
+    return n

@@ -232,3 +232,80 @@ def test_a_recording_of_the_other_model_is_refused_naming_the_model_to_use():
         make_config(None, [], start=start)
     cfg = make_config(None, ["sim.model_path=server/plant/trep-redundant.xml"], start=start)
     assert cfg.links_u == 3 and cfg.upper.vs == "always"
+
+
+def test_commands_map_each_distinct_row_as_the_pad_mapping_does():
+    from server.control.gamepad import map_input
+    from server.control.tick import command_numbers
+    from server.tools.replay import commands, make_config
+
+    rng = np.random.default_rng(3)
+    track = track_from_segments(SHORT * 3)
+    axes, buttons = track.axes.copy(), track.buttons.copy()
+    axes[::7] = rng.uniform(-1.0, 1.0, axes[::7].shape)  # rows that differ from their neighbours
+    buttons[::11, 1] = 1.0  # an e-stop press now and then
+    buttons[5::13, 4] = 0.0  # the deadman let go now and then
+    track = type(track)(t=track.t, axes=axes, buttons=buttons)
+    cfg = make_config("sc", [])
+    cmds, halts = commands(track, cfg)
+    want = [command_numbers(map_input(cfg.input, a, b))
+            for a, b in zip(axes.tolist(), buttons.tolist(), strict=True)]  # fmt: skip
+    np.testing.assert_array_equal(cmds, np.array(want))
+    assert len(np.unique(cmds, axis=0)) > 8 and not halts.any()
+
+
+def test_a_streamed_replay_writes_what_the_whole_log_holds(tmp_path):
+    """`trep replay` streams through a few lent buffers; the file is the same bytes as
+    the whole log written at once, over more pieces than there are buffers."""
+    from server.recording.as_csv import StateCsvWriter, write_state_csv
+    from server.tools.inputs import long_track
+    from server.tools.replay import PIECE_S, make_config, run_replay, stream_replay
+
+    track = long_track(1.5)
+    cfg = make_config("sc", [])
+    whole = run_replay(track, cfg)
+    write_state_csv(tmp_path / "whole.csv", whole)
+    writer = StateCsvWriter(tmp_path / "streamed.csv").start()
+    lent = writer.buffer
+    bases: list[int] = []
+
+    def buffer(n: int) -> np.ndarray:
+        rows = lent(n)
+        bases.append(id(rows.base))
+        return rows
+
+    writer.buffer = buffer  # type: ignore[method-assign]
+    assert stream_replay(track, cfg, writer) == len(whole)
+    writer.finish()
+    assert len(bases) >= track.duration / PIECE_S > StateCsvWriter.LENT
+    assert len(set(bases)) <= StateCsvWriter.LENT
+    assert (tmp_path / "streamed.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
+
+
+def test_a_writer_that_fails_still_hands_its_buffers_back(tmp_path, monkeypatch):
+    """A write error must not leave the replay waiting for a buffer: it is reported at
+    finish, and nothing is left behind."""
+    import threading
+
+    from server.errors import TrepError
+    from server.recording import as_csv
+
+    def broken(*_args, **_kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(as_csv, "state_frame", broken)
+    writer = as_csv.StateCsvWriter(tmp_path / "o.csv").start()
+
+    def produce() -> None:
+        for _ in range(4 * writer.LENT):
+            rows = writer.buffer(100)
+            rows[:] = 0.0
+            writer.add(rows)
+
+    t = threading.Thread(target=produce, daemon=True)
+    t.start()
+    t.join(timeout=30)
+    assert not t.is_alive(), "the producer waits for a buffer that never comes back"
+    with pytest.raises(TrepError, match="disk full"):
+        writer.finish()
+    assert list(tmp_path.iterdir()) == []
