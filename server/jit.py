@@ -25,6 +25,7 @@ import importlib.machinery
 import importlib.util
 import logging
 import os
+import platform
 import shutil
 import tempfile
 import time
@@ -139,56 +140,27 @@ def jit_inline(fn: Callable[..., Any]) -> Any:
     return Compiled(fn, inline="always")
 
 
-def report_compile(what: str, seconds: float, compiled: bool) -> None:
-    """Say whether the first call compiled (once per machine) or loaded the cache."""
-    if compiled:
-        log.info(
-            "compiled %s in %.1f s (once per machine and source version; cached in %s)",
-            what, seconds, CACHE_DIR,
-        )  # fmt: skip
-    else:
-        log.debug("loaded %s from the compile cache in %.2f s", what, seconds)
-
-
-def cached(functions: list[Any]) -> bool:
-    """Whether these `jit` functions of this source version are compiled on this
-    machine (numba names each function's cache index after it)."""
-    if not CACHE_DIR.is_dir():
-        return False
-    names = {p.name for p in CACHE_DIR.rglob("*.nbi")}
-    return all(any(f".{f.py_func.__name__}-" in n for n in names) for f in functions)
-
-
-_timing = [0]  # timed_first_call calls running (one inside another says nothing)
-
-
-def timed_first_call(what: str, functions: list[Any], call: Callable[[], Any]) -> float:
-    """Run `call` (the first call of compiled code in this process), telling the
-    user when it compiles: that takes a while once, then never again."""
-    outer = _timing[0] == 0
-    if outer and not cached(functions):
-        log.info("compiling %s for this machine (once; about a minute)…", what)
-    _timing[0] += 1
-    t0 = time.perf_counter()
-    try:
-        call()
-    finally:
-        _timing[0] -= 1
-    seconds = time.perf_counter() - t0
-    if outer:
-        misses = sum(sum(f.stats.cache_misses.values()) for f in functions)
-        report_compile(what, seconds, misses > 0)
-    return seconds
-
-
 # -- ahead of time ------------------------------------------------------------------------
 
 Exports = dict[str, tuple[Any, tuple[Any, ...]]]  # name: (a `jit` function, example args)
 
 
+def _cpu_tag() -> str:
+    """The CPU a library is built for (its features: "host"), so that a cache folder
+    shared with a machine of another CPU holds a library for each."""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith(("flags", "Features")):
+                    return hashlib.sha1(line.encode()).hexdigest()[:8]
+    except OSError:
+        pass
+    return platform.machine()
+
+
 def library_path(name: str) -> Path:
-    """Where the extension module `name` of this source version is built."""
-    return CACHE_DIR / f"{name}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+    """Where the extension module `name` of this source version is built for this CPU."""
+    return CACHE_DIR / f"{name}-{_cpu_tag()}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
 
 
 def load_library(name: str) -> ModuleType | None:
@@ -231,7 +203,8 @@ def build_library(name: str, what: str, exports: Callable[[], Exports]) -> Modul
         log.info("compiling %s for this machine (once; about a minute)…", what)
         t0 = time.perf_counter()
         _compile(name, exports())
-        report_compile(what, time.perf_counter() - t0, True)
+        log.info("compiled %s in %.1f s (once per machine and source version; cached in %s)",
+                 what, time.perf_counter() - t0, CACHE_DIR)  # fmt: skip
     module = load_library(name)
     if module is None:  # (the compiler wrote it elsewhere: a bug here, not the user's)
         raise TrepError(f"built {what} but found no {library_path(name)}")
@@ -263,7 +236,8 @@ def _compile(name: str, exports: Exports) -> None:
                 ) from exc
             finally:
                 pycc.Flags = flags
-            os.replace(Path(tmp) / library_path(name).name, library_path(name))
+            built = Path(tmp) / f"{name}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+            os.replace(built, library_path(name))
 
 
 def _no_gil_flags() -> type:
