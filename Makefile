@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint install clean chromium soak bench
+.PHONY: run test lint install clean chromium compiler soak bench
 
 # Browser tests drive Debian's Chromium (Playwright's own browser download does not
 # work offline).  Root in CI; sudo elsewhere when available.
@@ -17,19 +17,30 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	# pip compiles site-packages to bytecode, not an editable install's own sources:
+	# without this every `trep` process compiles ours afresh (~60 ms of a replay).
+	$(PY) -m compileall -q server
 	touch $(STAMP)
 
-install: $(STAMP)
+install: $(STAMP) compiler
+
+# The control tick is built once per machine into a small C extension (server/jit.py):
+# it needs a C compiler and Python's headers (a stock Debian Python: python3-dev).
+compiler: $(STAMP)
+	@command -v cc >/dev/null || { $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq gcc; }
+	@test -f "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["include"])')/Python.h" || \
+	  { $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq python3-dev; }
 
 # The console on the simulated plant: open http://127.0.0.1:8000/ (Ctrl-C stops it).
-run: $(STAMP)
+run: $(STAMP) compiler
 	$(VENV)/bin/trep serve
 
 chromium:
 	@test -x /usr/bin/chromium || { $(SUDO) apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium; }
 
-test: $(STAMP) chromium
+test: $(STAMP) chromium compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest
