@@ -145,22 +145,31 @@ def jit_inline(fn: Callable[..., Any]) -> Any:
 Exports = dict[str, tuple[Any, tuple[Any, ...]]]  # name: (a `jit` function, example args)
 
 
-def _cpu_tag() -> str:
-    """The CPU a library is built for (its features: "host"), so that a cache folder
-    shared with a machine of another CPU holds a library for each."""
+@functools.cache
+def _build_tag() -> str:
+    """What a library is built for besides its sources: this CPU's features (it is
+    compiled for "host"), numpy's C API and numba's code generation, so a cache folder
+    shared with another machine, or kept across an upgrade, builds afresh."""
+    import numpy
+
+    digest = hashlib.sha1(numpy.__version__.encode())
     try:
         with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
-            for line in fh:
-                if line.startswith(("flags", "Features")):
-                    return hashlib.sha1(line.encode()).hexdigest()[:8]
+            digest.update(next((ln for ln in fh if ln.startswith(("flags", "Features"))),
+                               platform.machine()).encode())  # fmt: skip
     except OSError:
-        pass
-    return platform.machine()
+        digest.update(platform.machine().encode())
+    spec = importlib.util.find_spec("numba")  # (its version file: no import of numba)
+    if spec is not None and spec.origin is not None:
+        with contextlib.suppress(OSError):
+            digest.update((Path(spec.origin).parent / "_version.py").read_bytes())
+    return digest.hexdigest()[:8]
 
 
 def library_path(name: str) -> Path:
-    """Where the extension module `name` of this source version is built for this CPU."""
-    return CACHE_DIR / f"{name}-{_cpu_tag()}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+    """Where the extension module `name` of this source version is built for this
+    machine."""
+    return CACHE_DIR / f"{name}-{_build_tag()}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
 
 
 def load_library(name: str) -> ModuleType | None:
@@ -218,22 +227,22 @@ def _compile(name: str, exports: Exports) -> None:
         import numba.pycc.compiler as pycc
         from numba.pycc import CC
 
-        cc = CC(name)
-        cc.target_cpu = "host"  # what the `jit` form compiles for: the same bits
-        for export, (fn, args) in exports.items():
-            sig = numba.void(*(numba.typeof(a) for a in args))
-            cc.export(export, sig)(fn.py_func)
         flags = pycc.Flags
         pycc.Flags = _no_gil_flags()  # pycc has no option for it (numba is pinned)
         with tempfile.TemporaryDirectory(dir=CACHE_DIR) as tmp:
-            cc.output_dir = tmp
             try:
+                cc = CC(name)  # (it looks for the C compiler here)
+                cc.output_dir = tmp
+                cc.target_cpu = "host"  # what the `jit` form compiles for: the same bits
+                for export, (fn, args) in exports.items():
+                    cc.export(export, numba.void(*(numba.typeof(a) for a in args)))(fn.py_func)
                 cc.compile()
             except Exception as exc:  # a missing C compiler, most likely
+                why = " ".join(str(exc).split())
                 raise TrepError(
-                    f"could not build the compiled tick ({type(exc).__name__}: {exc}); it "
+                    f"could not build the compiled tick ({type(exc).__name__}: {why}); it "
                     "needs a C compiler and Python's headers: apt-get install gcc python3-dev"
-                ) from exc
+                ) from None
             finally:
                 pycc.Flags = flags
             built = Path(tmp) / f"{name}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
