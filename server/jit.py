@@ -142,7 +142,8 @@ def jit_inline(fn: Callable[..., Any]) -> Any:
 
 # -- ahead of time ------------------------------------------------------------------------
 
-Exports = dict[str, tuple[Any, tuple[Any, ...]]]  # name: (a `jit` function, example args)
+# name: (a `jit` function, the arguments its callers pass, one example of each caller)
+Exports = dict[str, tuple[Any, list[tuple[Any, ...]]]]
 
 
 @functools.cache
@@ -234,8 +235,8 @@ def _compile(name: str, exports: Exports) -> None:
                 cc = CC(name)  # (it looks for the C compiler here)
                 cc.output_dir = tmp
                 cc.target_cpu = "host"  # what the `jit` form compiles for: the same bits
-                for export, (fn, args) in exports.items():
-                    cc.export(export, numba.void(*(numba.typeof(a) for a in args)))(fn.py_func)
+                for export, (fn, examples) in exports.items():
+                    cc.export(export, _signature(numba, export, examples))(fn.py_func)
                 cc.compile()
             except Exception as exc:  # a missing C compiler, most likely
                 why = " ".join(str(exc).split())
@@ -247,6 +248,15 @@ def _compile(name: str, exports: Exports) -> None:
                 pycc.Flags = flags
             built = Path(tmp) / f"{name}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
             os.replace(built, library_path(name))
+
+
+def _signature(numba: ModuleType, export: str, examples: list[tuple[Any, ...]]) -> Any:
+    """The one signature of an export: an argument whose type differs between callers
+    would be read wrongly by the library, which checks no types beyond its arrays'."""
+    sigs = {numba.void(*(numba.typeof(a) for a in args)) for args in examples}
+    if len(sigs) != 1:
+        raise TypeError(f"{export}: its callers pass different types ({sigs}); export each")
+    return sigs.pop()
 
 
 def _no_gil_flags() -> type:

@@ -300,6 +300,10 @@ def _exports() -> Exports:
     plants of both shapes (2- and 3-link upper arm: a joints tuple's length is part of
     `_tick_flat`'s type; the others take arrays)."""
     exports: Exports = {}
+
+    def add(name: str, fn: object, *args: object) -> None:
+        exports.setdefault(name, (fn, []))[1].append(args)
+
     for path in (DEFAULT_MODEL, REDUNDANT_MODEL):
         plant = SimPlant(SimConfig(model_path=path))
         plant.configure()
@@ -307,15 +311,15 @@ def _exports() -> Exports:
         n = plant.links_u
         cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
         ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
-        row, c = np.zeros(N_COLUMNS), command_numbers(NEUTRAL)
+        p, s, row, c = ctrl.p, ctrl.s, np.zeros(N_COLUMNS), command_numbers(NEUTRAL)
         q = tuple(float(x) for x in plant.data.qpos[1:])
         ka, noise = plant.kernel_args(), plant.gauge.noise
-        exports[f"tick_{len(q)}"] = (_tick_flat, (ctrl.p, ctrl.s, 0.0, q, q, 0.0, False, 0.0,
-                                                  0.0, q, q, c, False, row, ctrl.cmd))  # fmt: skip
-        exports["sim_tick"] = (_sim_tick_flat, (ctrl.p, ctrl.s, ka, noise, 0.0, c, False, row))
-        one, rows = np.zeros(1), np.zeros((1, N_COLUMNS))
-        exports["run"] = (_run, (ctrl.p, ctrl.s, ka, noise, one, np.zeros((1, 6)),
-                                 one.astype(bool), 0, ctrl.dt, rows))  # fmt: skip
+        add(f"tick_{len(q)}", _tick_flat, p, s, 0.0, q, q, 0.0, False, 0.0, 0.0, q, q, c, False,
+            row, ctrl.cmd)  # fmt: skip
+        add("sim_tick", _sim_tick_flat, p, s, ka, noise, 0.0, c, False, row)
+        one = np.zeros(1)
+        add("run", _run, p, s, ka, noise, one, np.zeros((1, 6)), one.astype(bool), 0, ctrl.dt,
+            np.zeros((1, N_COLUMNS)))  # fmt: skip
     return exports
 
 
