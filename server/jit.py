@@ -230,6 +230,11 @@ def _compile(name: str, exports: Exports) -> None:
 
         flags = pycc.Flags
         pycc.Flags = _no_gil_flags()  # pycc has no option for it (numba is pinned)
+        # setuptools' compiler logs each command at INFO, and pycc sets its threshold
+        # through the root logger: quiet while it builds, as the process had it after.
+        root = logging.getLogger()
+        level = root.level
+        root.setLevel(logging.WARNING)
         with tempfile.TemporaryDirectory(dir=CACHE_DIR) as tmp:
             try:
                 cc = CC(name)  # (it looks for the C compiler here)
@@ -246,6 +251,7 @@ def _compile(name: str, exports: Exports) -> None:
                 ) from None
             finally:
                 pycc.Flags = flags
+                root.setLevel(level)
             built = Path(tmp) / f"{name}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
             os.replace(built, library_path(name))
 

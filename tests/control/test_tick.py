@@ -136,6 +136,8 @@ def test_a_cold_cache_is_announced_and_a_warm_one_is_not(tmp_path):
         runs.append(proc.stderr)
     assert "compiling the control tick for this machine" in runs[0]
     assert "compiled the control tick in" in runs[0]
+    # the compiler's own commands stay quiet, and the process's logging is as it was
+    assert "gcc" not in runs[0] and "INFO trep: replayed" in runs[0]
     assert "compiling" not in runs[1] and "compiled" not in runs[1]
     # One build serves every entry point: `trep serve` after this replay just loads it.
     ask = "from server.control.tick import compiled; print(compiled())"
