@@ -123,22 +123,30 @@ def test_the_row_columns_are_where_signals_puts_them():
 
 
 def test_a_cold_cache_is_announced_and_a_warm_one_is_not(tmp_path):
+    """Two replays started together on an empty cache: one builds the tick (and says
+    so), the other waits for it and loads it; a third says nothing."""
     trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
     src = Path(__file__).resolve().parents[2] / "server" / "tools" / "data" / "demo-input.csv"
     env = dict(os.environ, TREP_JIT_CACHE=str(tmp_path / "cache"))
-    runs = []
-    for _ in range(2):
-        proc = subprocess.run(
-            [trep, "replay", str(src), "--preset", "sc", "--out", str(tmp_path / "o.csv"), "-q"],
-            capture_output=True, text=True, env=env, timeout=600, check=False,
+
+    def replay(name: str) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            [trep, "replay", str(src), "--preset", "sc", "--out", str(tmp_path / name), "-q"],
+            stderr=subprocess.PIPE, text=True, env=env,
         )  # fmt: skip
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        runs.append(proc.stderr)
-    assert "compiling the control tick for this machine" in runs[0]
-    assert "compiled the control tick in" in runs[0]
+
+    together = [replay("a.csv"), replay("b.csv")]
+    errs = [p.communicate(timeout=600)[1] for p in together]
+    assert [p.returncode for p in together] == [0, 0], errs
+    built = [e for e in errs if "compiling the control tick for this machine" in e]
+    assert len(built) == 1, errs  # one build, the other process waited for it
+    assert "compiled the control tick in" in built[0]
     # the compiler's own commands stay quiet, and the process's logging is as it was
-    assert "gcc" not in runs[0] and "INFO trep: replayed" in runs[0]
-    assert "compiling" not in runs[1] and "compiled" not in runs[1]
+    assert all("gcc" not in e and "INFO trep: replayed" in e for e in errs)
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    third = replay("c.csv")
+    err = third.communicate(timeout=600)[1]
+    assert third.returncode == 0 and "compiling" not in err and "compiled" not in err
     # One build serves every entry point: `trep serve` after this replay just loads it.
     ask = "from server.control.tick import compiled; print(compiled())"
     proc = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env,
