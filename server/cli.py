@@ -173,10 +173,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.console.app import create_app
-    from server.control.tick import compiled, warm_up
+    from server.control.tick import warm_up
 
-    if not compiled():  # a first run compiles here, with a word, not in the control process
-        warm_up()  # (once compiled, the control process alone loads it: 0.3 s less start-up)
+    warm_up()  # a first run builds the tick here, with a word, not in the control process
 
     url = f"{settings.scheme}://{settings.host}:{settings.port}/"
     print(f"TREP console: open {url} in a browser (Ctrl-C to stop)", file=sys.stderr, flush=True)
@@ -501,9 +500,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         # The interpreter's last full garbage collection at exit walks every object the
-        # process made (numba's and MuJoCo's included): 0.2-0.3 s that only hands memory
-        # back to the OS, which takes it anyway.  Frozen, it is skipped; files, threads
-        # and children are closed by then, and the exit handlers still run.
+        # process made (0.2-0.3 s when a replay still loaded numba, less without), only
+        # to hand memory back to the OS, which takes it anyway.  Frozen, it is skipped;
+        # files, threads and children are closed by then, and the exit handlers still run.
         if argv is None:  # (the `trep` process itself, not a caller of main())
             gc.freeze()
 

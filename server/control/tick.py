@@ -40,7 +40,7 @@ from server.control.gamepad import NEUTRAL, OperatorCommand
 from server.control.limits import ZERO, Joints, as_slots
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
-from server.jit import Exports, build_library, jit, jit_inline, library_path
+from server.jit import Exports, build_library, jit, jit_inline
 from server.plant.base import Plant
 from server.plant.sim import (
     DEFAULT_MODEL,
@@ -180,8 +180,8 @@ def tick(
         return
     plant.gauge.reserve(1)
     t_before = plant.data.time
-    (_lib or _library()).sim_tick(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, t,
-                                  command_numbers(cmd), halt, row)  # fmt: skip
+    _library().sim_tick(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, t,
+                       command_numbers(cmd), halt, row)  # fmt: skip
     plant.check_advanced(t_before)
 
 
@@ -200,7 +200,7 @@ def tick_io(
     else:  # no truth (the hardware): the log's base state is the observer's estimate
         x_b, dx_b, q_log, dq_log = math.nan, math.nan, r.q, r.dq
     out = ctrl.cmd
-    lib = _lib or _library()
+    lib = _library()
     entry = lib.tick_4 if len(r.q) == 4 else lib.tick_5
     entry(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log,
           command_numbers(cmd), halt, row, out)  # fmt: skip
@@ -265,8 +265,8 @@ def run_sim(
     _check_arrays(times, cmds, halts, out)
     plant.gauge.reserve(n)
     t_before = plant.data.time
-    (_lib or _library()).run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, times,
-                             cmds, halts, k0, ctrl.dt, out)  # fmt: skip
+    _library().run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, times, cmds,
+                   halts, k0, ctrl.dt, out)  # fmt: skip
     plant.check_advanced(t_before, n)
 
 
@@ -321,11 +321,6 @@ def _exports() -> Exports:
         add("run", _run, p, s, ka, noise, one, np.zeros((1, 6)), one.astype(bool), 0, ctrl.dt,
             np.zeros((1, N_COLUMNS)))  # fmt: skip
     return exports
-
-
-def compiled() -> bool:
-    """Whether the tick is built on this machine for this source version."""
-    return library_path(LIBRARY).is_file()
 
 
 def warm_up() -> float:

@@ -18,6 +18,7 @@ from server.control import tick as tk
 from server.control.controller import ControlConfig, Controller
 from server.control.gamepad import OperatorCommand
 from server.control.modes import PRESETS
+from server.jit import library_path
 from server.plant.sim import SimConfig, SimPlant
 from server.signals import LOG_COLUMNS
 
@@ -148,11 +149,14 @@ def test_a_cold_cache_is_announced_and_a_warm_one_is_not(tmp_path):
     err = third.communicate(timeout=600)[1]
     assert third.returncode == 0 and "compiling" not in err and "compiled" not in err
     # One build serves every entry point: `trep serve` after this replay just loads it.
-    ask = "from server.control.tick import compiled; print(compiled())"
+    ask = (
+        "from server.control.tick import LIBRARY; from server.jit import library_path; "
+        "print(library_path(LIBRARY).is_file())"
+    )
     proc = subprocess.run([sys.executable, "-c", ask], capture_output=True, text=True, env=env,
                           timeout=60, check=True)  # fmt: skip
     assert proc.stdout.strip() == "True"
-    assert tk.compiled()  # this session's cache: the suite's warm-up built it
+    assert library_path(tk.LIBRARY).is_file()  # this session's cache: the suite's warm-up
 
 
 def test_a_replay_runs_the_built_tick_without_numba(tmp_path):
