@@ -11,93 +11,49 @@ writes the result.  `Controller` holds params and state for a Python caller.
 
 from __future__ import annotations
 
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.control.arm import ArmOutput
-from server.control.dls import DLSConfig, DLSParams, dls_step
-from server.control.gamepad import InputConfig, OperatorCommand
-from server.control.homing import HomingConfig, HomingParams, home_command
-from server.control.jinv import JInvConfig, jinv_step
-from server.control.limits import (
-    ZERO,
-    Joints,
-    LimitConfig,
-    LimitParams,
-    as_slots,
-    limit_params,
-    shape,
-    stop,
+from server.control.config import (
+    COMPENSATE,
+    IK_DLS,
+    IK_PINV,
+    IK_SC,
+    INITIAL,
+    MIRROR,
+    S_ESTOP,
+    S_HOME_E0,
+    S_HOME_LEFT,
+    S_HOMING,
+    S_PREV,
+    SUPPRESS,
+    TELEOP,
+    VS_ALWAYS,
+    VS_RELEASED,
+    ControlConfig,
+    Params,
+    State,
+    flatten,
+    params_from,
+    state_from,
 )
-from server.control.model import (
-    HOME,
-    Arm3Kin,
-    ArmKin,
-    ArmParams,
-    Chain,
-    PlantParams,
-    arm3_kin,
-    arm_kin,
-)
-from server.control.modes import IKS, PRESETS, ROLES, VS_LAYERS, ArmMode, check_modes
-from server.control.observer import (
-    ObserverConfig,
-    ObserverParams,
-    ObserverState,
-    observer_params,
-    observer_update,
-)
-from server.control.reactionless import RNSConfig, RNSParams, compensate, pinv_row, project_rns
-from server.control.redundant import (
-    RedundantConfig,
-    RedundantParams,
-    pinv_step,
-    sc_e_step,
-    self_motion,
-    singularity,
-)
-from server.control.sc import SCConfig, SCParams, SCState, sc_step
+from server.control.dls import dls_step
+from server.control.gamepad import OperatorCommand
+from server.control.homing import home_command
+from server.control.jinv import jinv_step
+from server.control.limits import ZERO, Joints, as_slots, shape, stop
+from server.control.model import Arm3Kin, ArmKin, ArmParams, Chain, PlantParams, arm3_kin, arm_kin
+from server.control.modes import ArmModeParams
+from server.control.observer import observer_update
+from server.control.reactionless import compensate, pinv_row, project_rns
+from server.control.redundant import pinv_step, sc_e_step, self_motion, singularity
+from server.control.sc import SCState, sc_step
 from server.control.symmetric import mirror
-from server.control.vibration import OFF, VSConfig, VSParams, VSState, momentum_target, vs_step
-from server.errors import ConfigError
+from server.control.vibration import OFF, VSState, momentum_target, vs_step
 from server.jit import jit
-
-
-class ControlConfig(BaseModel):
-    """Everything the controllers need; one validated object (SPEC §4)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    upper: ArmMode = Field(default_factory=lambda: PRESETS["sc"]["upper"])
-    lower: ArmMode = Field(default_factory=lambda: PRESETS["sc"]["lower"])
-    sc: SCConfig = Field(default_factory=SCConfig)
-    dls: DLSConfig = Field(default_factory=DLSConfig)
-    jinv: JInvConfig = Field(default_factory=JInvConfig)
-    rns: RNSConfig = Field(default_factory=RNSConfig)
-    vs: VSConfig = Field(default_factory=VSConfig)
-    observer: ObserverConfig = Field(default_factory=ObserverConfig)
-    input: InputConfig = Field(default_factory=InputConfig)
-    limits: LimitConfig = Field(default_factory=LimitConfig)
-    homing: HomingConfig = Field(default_factory=HomingConfig)
-    redundant: RedundantConfig = Field(default_factory=RedundantConfig)
-    # The upper arm's links in the model driven: set from the model by the server and
-    # the tools (a mode document for the other model is refused).
-    links_u: Literal[2, 3] = 2
-
-    @model_validator(mode="after")
-    def _legal_roles(self) -> ControlConfig:
-        try:
-            check_modes(self.upper, self.lower, self.links_u)
-        except ConfigError as exc:
-            raise ValueError(str(exc)) from None
-        if self.links_u == 3 and self.upper.suppresses() and self.vs.law == "paper":
-            raise ValueError(
-                "the 3-link arm suppresses by its self-motion with the momentum law; "
-                "set vs.law to 'momentum'"
-            )
-        return self
+from server.jit.codec import flat
 
 
 class TickOutput(NamedTuple):
@@ -121,168 +77,6 @@ class TickOutput(NamedTuple):
     dxb_est: float
 
 
-# -- the configuration, flattened ------------------------------------------------------
-
-# Codes of the mode names (the order of the Literals in control/modes.py).
-TELEOP, HOLD, MIRROR, COMPENSATE, SUPPRESS = range(5)
-IK_SC, IK_DLS, IK_JINV, IK_SC_E, IK_PINV = range(5)
-VS_OFF, VS_RELEASED, VS_ALWAYS = range(3)
-
-
-class ModeParams(NamedTuple):
-    role: int
-    ik: int
-    latch: bool
-    rns: bool
-    vs: int
-
-
-class Params(NamedTuple):
-    """Everything the compiled tick reads: the ControlConfig, the analytic model and
-    the control period, as plain numbers."""
-
-    upper: ModeParams
-    lower: ModeParams
-    sc: SCParams
-    dls: DLSParams
-    jinv: float  # the inverse Jacobian's joint-speed clamp
-    rns: RNSParams
-    vs: VSParams
-    observer: ObserverParams
-    limits: LimitParams
-    geometry: tuple[float, float, float, float]  # a 2-link arm's (l1 l2 c1 c2)
-    H_b: float
-    dt: float
-    homing: HomingParams
-    home: Joints  # the joint slots, rad
-    links_u: int  # 2 or 3
-    geometry_u: tuple[float, float, float, float, float, float]  # a 3-link arm's Chain
-    redundant: RedundantParams
-
-
-class State(NamedTuple):
-    sc_u: SCState
-    sc_l: SCState
-    vs_u: VSState
-    vs_l: VSState
-    observer: ObserverState
-    prev: Joints  # the last command written (the acceleration limit's reference)
-    estop: bool  # latched until a deliberate reset
-    homing: bool  # a reset's travel home is under way
-    home_e0: float  # its largest joint error when it began (progress = 1 − left / e0)
-    home_left: float  # the largest joint error now, rad
-
-
-def mode_params(m: ArmMode) -> ModeParams:
-    return ModeParams(ROLES.index(m.role), IKS.index(m.ik), m.latch, m.rns, VS_LAYERS.index(m.vs))
-
-
-def flatten(
-    cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams, upper: Chain | None = None
-) -> Params:
-    """Once before the loop starts, and again on a mode change.  `upper`: the upper
-    arm's model when it has 3 links (the lower arm, and a 2-link upper one, are `arm`)."""
-    links = upper.links if upper is not None else 2
-    if links != cfg.links_u:
-        raise ConfigError(
-            f"the modes are for a {cfg.links_u}-link upper arm, the model's has {links}"
-        )
-    g3 = upper.geometry if upper is not None else (0.0,) * 6
-    return Params(
-        mode_params(cfg.upper), mode_params(cfg.lower), cfg.sc.params(), cfg.dls.params(),
-        cfg.jinv.params(), cfg.rns.params(), cfg.vs.params(),
-        observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
-        arm.geometry, float(plant.H_b), float(dt), cfg.homing.params(), HOME_SLOTS,
-        links, tuple(float(v) for v in g3), cfg.redundant.params(),
-    )  # fmt: skip
-
-
-HOME_SLOTS = (HOME[0], HOME[1], 0.0, HOME[0], HOME[1])  # both arms stretched along +y
-INITIAL = State(
-    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO, False, False, 0.0, 0.0
-)
-
-
-# -- flat forms: what crosses from Python into compiled code every tick ------------------
-# (numba types a namedtuple argument in Python on every call, ~10 µs; an array in C)
-
-
-def flat(t: tuple) -> np.ndarray:
-    """A (nested) namedtuple of numbers as float64, its fields in order."""
-    out: list[float] = []
-
-    def walk(x) -> None:
-        if isinstance(x, tuple):
-            for v in x:
-                walk(v)
-        else:
-            out.append(float(x))
-
-    walk(t)
-    return np.array(out)
-
-
-@jit
-def _mode(a, i: int) -> ModeParams:
-    return ModeParams(int(a[i]), int(a[i + 1]), a[i + 2] != 0.0, a[i + 3] != 0.0, int(a[i + 4]))
-
-
-@jit
-def _four(a, i: int) -> tuple[float, float, float, float]:
-    return (a[i], a[i + 1], a[i + 2], a[i + 3])
-
-
-@jit
-def _slots(a, i: int) -> Joints:
-    return (a[i], a[i + 1], a[i + 2], a[i + 3], a[i + 4])
-
-
-@jit
-def params_from(a: np.ndarray) -> Params:
-    """The inverse of flat(Params) (tests/control/test_controller.py holds them so)."""
-    return Params(
-        _mode(a, 0), _mode(a, 5),
-        SCParams(a[10] != 0.0, a[11], a[12]), DLSParams(a[13], a[14]), a[15],
-        RNSParams(a[16], a[17], a[18], a[19]), VSParams(a[20] != 0.0, a[21], a[22], a[23]),
-        ObserverParams(a[24], a[25], a[26], a[27], a[28], a[29]),
-        LimitParams(a[30], a[31], a[32], a[33], _slots(a, 34), _slots(a, 39)),
-        _four(a, 44), a[48], a[49], HomingParams(a[50], a[51], a[52]), _slots(a, 53),
-        int(a[58]), (a[59], a[60], a[61], a[62], a[63], a[64]),
-        RedundantParams(a[65] != 0.0, a[66], a[67], a[68], a[69], a[70]),
-    )  # fmt: skip
-
-
-N_PARAMS = 71
-N_STATE = 23
-S_PREV = 14  # where the previous command starts in flat(State)
-S_ESTOP = 19  # the e-stop latch
-S_HOMING, S_HOME_E0, S_HOME_LEFT = 20, 21, 22
-
-
-@jit
-def state_from(a: np.ndarray) -> State:
-    """The inverse of flat(State)."""
-    return State(
-        SCState(int(a[0]), a[1] != 0.0), SCState(int(a[2]), a[3] != 0.0),
-        VSState(a[4], a[5], a[6]), VSState(a[7], a[8], a[9]),
-        ObserverState(a[10], a[11], a[12], a[13] != 0.0), _slots(a, 14), a[19] != 0.0,
-        a[20] != 0.0, a[21], a[22],
-    )  # fmt: skip
-
-
-@jit
-def state_into(s: State, a: np.ndarray) -> None:
-    """flat(State), in place."""
-    a[0], a[1], a[2], a[3] = s.sc_u.sigma, s.sc_u.engaged, s.sc_l.sigma, s.sc_l.engaged
-    a[4], a[5], a[6] = s.vs_u.on_s, s.vs_u.dq1, s.vs_u.dq2
-    a[7], a[8], a[9] = s.vs_l.on_s, s.vs_l.dq1, s.vs_l.dq2
-    o = s.observer
-    a[10], a[11], a[12], a[13] = o.x, o.p, o.v, o.fresh
-    a[14], a[15], a[16], a[17], a[18] = s.prev
-    a[19] = s.estop
-    a[20], a[21], a[22] = s.homing, s.home_e0, s.home_left
-
-
 # -- the compiled tick -----------------------------------------------------------------
 
 _ZERO2 = (0.0, 0.0)
@@ -296,7 +90,7 @@ def _with_dq(out: ArmOutput, d1: float, d2: float) -> ArmOutput:
 
 
 @jit
-def _ik(p: Params, mode: ModeParams, sc: SCState, kin: ArmKin, v: tuple[float, float]):
+def _ik(p: Params, mode: ArmModeParams, sc: SCState, kin: ArmKin, v: tuple[float, float]):
     if mode.ik == IK_SC:
         return sc_step(p.sc, mode.latch, sc, kin, v[0], v[1])
     # Baselines keep σ following the posture so a switch to SC starts sane.
@@ -335,7 +129,7 @@ def _teleop(p, mode, sc, vs, kin, v, live, x, xd):
 
 
 @jit
-def _suppressing(mode: ModeParams, live: bool, v: tuple[float, float]) -> bool:
+def _suppressing(mode: ArmModeParams, live: bool, v: tuple[float, float]) -> bool:
     """A teleop arm's suppression layer is on this tick."""
     released = v[0] == 0.0 and v[1] == 0.0
     return live and (mode.vs == VS_ALWAYS or (mode.vs == VS_RELEASED and released))

@@ -9,29 +9,23 @@ commanded direction instead of blowing up.
 
 from __future__ import annotations
 
-from typing import Annotated, NamedTuple
+from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from server.control.arm import ArmOutput
 from server.control.model import ArmKin, sgn
 from server.jit import jit
+from server.jit.codec import Declared, params_type
 
 
-class DLSParams(NamedTuple):
-    w0: float
-    lambda_max: float
-
-
-class DLSConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
+class DLSConfig(Declared):
     # Damping starts below w0 = l1 l2 sin(15°) and reaches λ_max at the singularity.
     w0: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 2.6e-3
     lambda_max: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.03
 
-    def params(self) -> DLSParams:
-        return DLSParams(float(self.w0), float(self.lambda_max))
+
+DLSParams = params_type(DLSConfig)
 
 
 @jit

@@ -10,29 +10,22 @@ k, well below the 25 Hz servos) near home, so it settles without overshoot.
 
 from __future__ import annotations
 
-from typing import Annotated, NamedTuple
+from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from server.control.limits import ZERO, Joints
 from server.jit import jit
+from server.jit.codec import Declared, params_type
 
 
-class HomingConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
+class HomingConfig(Declared):
     speed: Annotated[float, Field(gt=0.0, le=3.0, allow_inf_nan=False)] = 0.5  # rad/s, peak
     gain: Annotated[float, Field(gt=0.0, le=20.0, allow_inf_nan=False)] = 2.0  # 1/s near home
     tolerance: Annotated[float, Field(gt=0.0, le=0.1, allow_inf_nan=False)] = 1e-3  # rad
 
-    def params(self) -> HomingParams:
-        return HomingParams(float(self.speed), float(self.gain), float(self.tolerance))
 
-
-class HomingParams(NamedTuple):
-    speed: float
-    gain: float
-    tolerance: float
+HomingParams = params_type(HomingConfig)
 
 
 @jit

@@ -9,26 +9,25 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from server.control.arm import ArmOutput
 from server.control.model import ArmKin, adj_mul, sgn
 from server.jit import jit
+from server.jit.codec import Declared, params_type
 
 SINGULAR_DET = 1e-12  # m²: below this J is treated as having no inverse
 
 
-class JInvConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
+class JInvConfig(Declared):
     dq_clamp: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 3.0
 
-    def params(self) -> float:
-        return float(self.dq_clamp)
+
+JInvParams = params_type(JInvConfig)
 
 
 @jit
-def jinv_step(dq_clamp: float, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
+def jinv_step(p: JInvParams, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
     s = sgn(kin.det)
     sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
@@ -36,7 +35,7 @@ def jinv_step(dq_clamp: float, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
     if abs(kin.det) < SINGULAR_DET:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, True)
     a1, a2 = adj_mul(kin, vx, vy)
-    c = dq_clamp
+    c = p.dq_clamp
     dq1 = min(max(a1 / kin.det, -c), c)
     dq2 = min(max(a2 / kin.det, -c), c)
     return ArmOutput(dq1, dq2, kin.det, sigma, False, False, False)

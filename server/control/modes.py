@@ -22,9 +22,8 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-from pydantic import BaseModel, ConfigDict
-
 from server.errors import ConfigError
+from server.jit.codec import Declared, params_type
 
 Role = Literal["teleop", "hold", "mirror", "compensate", "suppress"]
 IK = Literal["sc", "dls", "jinv", "sc-e", "pinv"]
@@ -33,14 +32,11 @@ VSLayer = Literal["off", "released", "always"]
 ROLES: tuple[str, ...] = get_args(Role)
 IKS: tuple[str, ...] = get_args(IK)
 VS_LAYERS: tuple[str, ...] = get_args(VSLayer)
-ARM_MODE_FIELDS = ("role", "ik", "latch", "rns", "vs")  # what controller.ModeParams holds
 IKS_2 = ("sc", "dls", "jinv")  # methods of a 2-link arm (a 2x2 J)
 IKS_3 = ("sc-e", "pinv")  # methods of a 3-link arm (SPEC §4.5)
 
 
-class ArmMode(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
+class ArmMode(Declared):
     role: Role = "hold"
     ik: IK = "sc"  # for teleop
     latch: bool = True  # SC sign latch, for teleop with ik = sc
@@ -49,6 +45,9 @@ class ArmMode(BaseModel):
 
     def suppresses(self) -> bool:
         return self.role == "suppress" or (self.role == "teleop" and self.vs != "off")
+
+
+ArmModeParams = params_type(ArmMode)  # what the compiled tick reads of an arm's mode
 
 
 def check_modes(upper: ArmMode, lower: ArmMode, links_u: int = 2) -> None:

@@ -8,33 +8,25 @@ from __future__ import annotations
 
 from typing import Annotated, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from server.control.model import HOME, ArmKin
 from server.jit import jit
+from server.jit.codec import Declared, params_type
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class RNSParams(NamedTuple):
-    h_min: float
-    home_gain: float
-    home1: float
-    home2: float
-
-
-class RNSConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
+class RNSConfig(Declared):
     # Below this |H_bm| (kg m) the pseudo-inverse is damped: the arm lies along x
     # (stretched or folded) and can no longer produce x-momentum.  Home: 0.054.
     h_min: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.01
     # Compensating arm's drift back to its home posture, in its own null space (1/s).
     home_gain: Annotated[float, Field(ge=0.0, le=20.0, allow_inf_nan=False)] = 0.5
-    home: tuple[float, float] = HOME
+    home: tuple[Finite, Finite] = HOME
 
-    def params(self) -> RNSParams:
-        return RNSParams(
-            float(self.h_min), float(self.home_gain), float(self.home[0]), float(self.home[1])
-        )
+
+RNSParams = params_type(RNSConfig)
 
 
 class Pinv(NamedTuple):
@@ -73,6 +65,6 @@ def compensate(
     pinv = pinv_row(kin, p.h_min)
     d1, d2 = -pinv.p1 * momentum, -pinv.p2 * momentum
     if drift and p.home_gain > 0.0:
-        n1, n2 = project_rns(kin, p.home_gain * (p.home1 - q1), p.home_gain * (p.home2 - q2))
+        n1, n2 = project_rns(kin, p.home_gain * (p.home[0] - q1), p.home_gain * (p.home[1] - q2))
         d1, d2 = d1 + n1, d2 + n2
     return d1, d2, pinv.singular

@@ -20,46 +20,44 @@ velocity and the arm's coupling momentum.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, NamedTuple
+from typing import Annotated, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from server.control.arm import ArmOutput
 from server.control.dls import DLSParams
 from server.control.model import Arm3Kin, adj_e_mul, sgn
-from server.control.sc import STALL_EPS, SCState, sc_gain, sc_released, sc_sign
+from server.control.sc import (
+    STALL_EPS,
+    TRACKING,
+    BMode,
+    SCState,
+    sc_gain,
+    sc_released,
+    sc_sign,
+)
 from server.jit import jit
+from server.jit.codec import Declared, params_type
 
 SING_NONE, SING_KINEMATIC, SING_ALGORITHMIC = 0, 1, 2
 
 
-class RedundantParams(NamedTuple):
-    tracking: bool
-    b0: float
-    dq_cap: float
-    eps: float  # ε of the self-motion's damped inverse, kg m³
-    kin_eps: float  # |n_J| below this: near a kinematic singularity, m²
-    alg_eps: float  # |det J_e| below this (J full rank): near an algorithmic one, kg m³
-
-
-class RedundantConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    b_mode: Literal["constant", "tracking"] = "tracking"
+class RedundantConfig(Declared):
+    b_mode: BMode = "tracking"
     # constant mode: tip speed b0 ν |det J_e|; with b0 = 1600 (kg m³)⁻¹ it equals the
     # command at θ_u = (90°, 90°, −90°), where det J_e = 6.2e-4 kg m³.
     b0: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 1600.0
     dq_cap: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 3.0  # rad/s
     # det J_e is about 2e-4 kg m³ at a typical posture (median over the workspace).
+    # ε of the self-motion's damped inverse, kg m³
     eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] = 3e-5
+    # |n_J| below this: near a kinematic singularity, m²; |det J_e| below alg_eps (J of
+    # full rank): near an algorithmic one, kg m³
     kin_eps: Annotated[float, Field(gt=0.0, le=1e-1, allow_inf_nan=False)] = 2e-3
     alg_eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] = 3e-5
 
-    def params(self) -> RedundantParams:
-        return RedundantParams(
-            self.b_mode == "tracking", float(self.b0), float(self.dq_cap), float(self.eps),
-            float(self.kin_eps), float(self.alg_eps),
-        )  # fmt: skip
+
+RedundantParams = params_type(RedundantConfig)
 
 
 class Arm3Output(NamedTuple):
@@ -83,7 +81,7 @@ def sc_e_step(
     a1, a2, a3 = adj_e_mul(k, vx / nu, vy / nu)
     amax = max(abs(a1), abs(a2), abs(a3))
     stalled = amax < STALL_EPS
-    g = sigma * sc_gain(p.tracking, p.b0, p.dq_cap, nu, k.det_e, amax, stalled)
+    g = sigma * sc_gain(p.b_mode == TRACKING, p.b0, p.dq_cap, nu, k.det_e, amax, stalled)
     mismatch = s_det != 0 and sigma != s_det
     out = ArmOutput(g * a1, g * a2, k.det_e, sigma, latch, mismatch, stalled)
     return Arm3Output(out, g * a3), SCState(sigma, True)

@@ -15,39 +15,34 @@ progress σ follows sgn(det J), so `mismatch` is exactly "σ ≠ sgn(det J)".
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, NamedTuple
+from typing import Annotated, Literal, NamedTuple, get_args
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from server.control.arm import ArmOutput
 from server.control.model import ArmKin, adj_mul, sgn
 from server.jit import jit
+from server.jit.codec import Declared, params_type
 
 # |adj(J) u| below this (m) means the command lies in the range of a singular J:
 # the method yields no motion ("stalled"), which the console must show.
 STALL_EPS = 1e-9
 
 
-class SCParams(NamedTuple):
-    """SCConfig flattened for the compiled tick."""
-
-    tracking: bool
-    b0: float
-    dq_cap: float
+BMode = Literal["constant", "tracking"]
+TRACKING = get_args(BMode).index("tracking")  # how compiled code knows b_mode
 
 
-class SCConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    b_mode: Literal["constant", "tracking"] = "constant"
+class SCConfig(Declared):
+    b_mode: BMode = "constant"
     # constant mode: b = b0 ν, so the tip speed is b0 ν |det J|; with b0 = 100 m^-2 the
     # tip speed equals the command at θ2 = 90° (det J = 0.01 m²).
     b0: Annotated[float, Field(gt=0.0, le=1e4, allow_inf_nan=False)] = 100.0
     # tracking mode: joint-speed cap near singularities, rad/s.
     dq_cap: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 3.0
 
-    def params(self) -> SCParams:
-        return SCParams(self.b_mode == "tracking", float(self.b0), float(self.dq_cap))
+
+SCParams = params_type(SCConfig)
 
 
 class SCState(NamedTuple):
@@ -95,6 +90,6 @@ def sc_step(
     a1, a2 = adj_mul(kin, vx / nu, vy / nu)
     amax = max(abs(a1), abs(a2))
     stalled = amax < STALL_EPS
-    k = sigma * sc_gain(p.tracking, p.b0, p.dq_cap, nu, kin.det, amax, stalled)
+    k = sigma * sc_gain(p.b_mode == TRACKING, p.b0, p.dq_cap, nu, kin.det, amax, stalled)
     mismatch = s_det != 0 and sigma != s_det
     return ArmOutput(k * a1, k * a2, kin.det, sigma, latch, mismatch, stalled), SCState(sigma, True)

@@ -25,17 +25,8 @@ from types import ModuleType
 
 import numpy as np
 
-from server.control.controller import (
-    ControlConfig,
-    Controller,
-    Params,
-    State,
-    TickOutput,
-    control_step,
-    params_from,
-    state_from,
-    state_into,
-)
+from server.control.config import ControlConfig, Params, State, params_from, state_from, state_into
+from server.control.controller import Controller, TickOutput, control_step
 from server.control.gamepad import NEUTRAL, OperatorCommand
 from server.control.limits import ZERO, Joints, as_slots
 from server.control.modelcheck import analytic_model

@@ -18,35 +18,28 @@ its noise, so that noise does not keep the arm jittering at rest.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, NamedTuple
+from typing import Annotated, Literal, NamedTuple, get_args
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from server.control.reactionless import Pinv
 from server.jit import jit
+from server.jit.codec import Declared, params_type
+
+Law = Literal["momentum", "paper"]
+PAPER = get_args(Law).index("paper")  # how compiled code knows the law
 
 
-class VSParams(NamedTuple):
-    paper: bool  # the paper's acceleration law, else the momentum law
-    gain: float
-    ramp_s: float
-    deadband: float
-
-
-class VSConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    law: Literal["momentum", "paper"] = "momentum"
+class VSConfig(Declared):
+    law: Law = "momentum"
     gain: Annotated[float, Field(ge=0.0, le=200.0, allow_inf_nan=False)] = 21.8  # G_b, 1/s
     ramp_s: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 0.1
     # About the noise left on the observer's x_b estimate (the raw gauge: σ 4.6 µm
     # after its filter, 4.9 µm ADC steps): below it the arm would chase noise.
     deadband: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] = 5e-6  # m
 
-    def params(self) -> VSParams:
-        return VSParams(
-            self.law == "paper", float(self.gain), float(self.ramp_s), float(self.deadband)
-        )
+
+VSParams = params_type(VSConfig)
 
 
 class VSState(NamedTuple):
@@ -87,7 +80,7 @@ def vs_step(
     p: VSParams, state: VSState, pinv: Pinv, H_b: float, x_meas: float, v_est: float, dt: float
 ) -> tuple[float, float, VSState]:
     """One engaged tick for the suppressing arm (`pinv`: its damped H_bm⁺)."""
-    if not p.paper:
+    if p.law != PAPER:
         L, state = momentum_target(p, state, H_b, x_meas, dt)
         return pinv.p1 * L, pinv.p2 * L, state
     on = state.on_s + dt if state.on_s >= 0.0 else 0.0

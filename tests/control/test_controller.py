@@ -7,34 +7,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.control.controller import (
+from server.control.config import (
     INITIAL,
     N_PARAMS,
     N_STATE,
     ControlConfig,
-    Controller,
-    ModeParams,
-    ObserverState,
-    SCState,
+    Params,
     State,
-    VSState,
-    flat,
     flatten,
     params_from,
     state_from,
     state_into,
 )
+from server.control.controller import Controller
 from server.control.gamepad import OperatorCommand
 from server.control.model import ArmParams, PlantParams, redundant_chain
-from server.control.modes import (
-    ARM_MODE_FIELDS,
-    IKS,
-    PRESETS,
-    PRESETS_3,
-    ROLES,
-    VS_LAYERS,
-    ArmMode,
-)
+from server.control.modes import IKS, PRESETS, PRESETS_3, ROLES, VS_LAYERS, ArmMode, ArmModeParams
+from server.control.observer import ObserverState
+from server.control.sc import SCConfig, SCState
+from server.control.vibration import VSState
+from server.jit.codec import flat, layout, offset, unflat_py
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))
@@ -67,7 +59,21 @@ def test_the_mode_codes_follow_the_mode_names():
         ("sc", "dls", "jinv", "sc-e", "pinv"),
         ("off", "released", "always"),
     )
-    assert tuple(ArmMode.model_fields) == ARM_MODE_FIELDS == ModeParams._fields
+    assert tuple(ArmMode.model_fields) == ArmModeParams._fields
+
+
+def test_the_flat_layout_is_the_declaration():
+    """Each config field is one number of the flat form, where the declaration puts it:
+    a field added to a config moves everything after it, with no index to renumber."""
+    names = [path for path, _ in layout(Params)]
+    sc = offset(Params, "sc")
+    assert names[sc : sc + len(SCConfig.model_fields)] == [f"sc.{f}" for f in SCConfig.model_fields]
+    assert len(names) == N_PARAMS == len(set(names))
+    cfg = ControlConfig(**PRESETS["vs-upper"], sc=SCConfig(b_mode="tracking", b0=42.0))
+    a = flat(flatten(cfg, 0.001, ArmParams(), PlantParams()))
+    assert a[offset(Params, "sc.b0")] == 42.0
+    assert a[offset(Params, "sc.b_mode")] == 1.0  # "tracking": its index in the Literal
+    assert unflat_py(a, Params) == params_from(a)  # Python's codec is the compiled one
 
 
 def test_a_mode_change_keeps_the_command_and_the_estop_only():

@@ -39,9 +39,9 @@ from server.errors import TrepError
 
 log = logging.getLogger(__name__)
 
-_HERE = Path(__file__).resolve().parent
+_HERE = Path(__file__).resolve().parent.parent  # server/
 _SOURCES = sorted(
-    [_HERE / "jit.py", _HERE / "signals.py", *(_HERE / "plant").glob("*.py"),
+    [*(_HERE / "jit").glob("*.py"), _HERE / "signals.py", *(_HERE / "plant").glob("*.py"),
      *(_HERE / "control").glob("*.py")]
 )  # fmt: skip
 

@@ -1,0 +1,176 @@
+"""The controllers' configuration, and the flat form the compiled tick reads (SPEC §11).
+
+`ControlConfig` is the one validated object of every setting (each controller's
+fields declared once, in its own module).  `flatten` turns it, with the analytic
+model and the control period, into `Params`; `State` is what the controllers carry
+from tick to tick.  Both cross into compiled code as flat float64 arrays whose
+layout, and both codecs, are derived from these NamedTuples (server/jit/codec.py):
+no index is numbered by hand.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from server.control.dls import DLSConfig, DLSParams
+from server.control.gamepad import InputConfig
+from server.control.homing import HomingConfig, HomingParams
+from server.control.jinv import JInvConfig, JInvParams
+from server.control.limits import ZERO, Joints, LimitConfig, LimitParams, limit_params
+from server.control.model import HOME, ArmParams, Chain, PlantParams
+from server.control.modes import (
+    IKS,
+    PRESETS,
+    ROLES,
+    VS_LAYERS,
+    ArmMode,
+    ArmModeParams,
+    check_modes,
+)
+from server.control.observer import (
+    ObserverConfig,
+    ObserverParams,
+    ObserverState,
+    observer_params,
+)
+from server.control.reactionless import RNSConfig, RNSParams
+from server.control.redundant import RedundantConfig, RedundantParams
+from server.control.sc import SCConfig, SCParams, SCState
+from server.control.vibration import OFF, VSConfig, VSParams, VSState
+from server.errors import ConfigError
+from server.jit import jit
+from server.jit.codec import flat_into, offset, size, unflat
+
+
+class ControlConfig(BaseModel):
+    """Everything the controllers need; one validated object (SPEC §4)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    upper: ArmMode = Field(default_factory=lambda: PRESETS["sc"]["upper"])
+    lower: ArmMode = Field(default_factory=lambda: PRESETS["sc"]["lower"])
+    sc: SCConfig = Field(default_factory=SCConfig)
+    dls: DLSConfig = Field(default_factory=DLSConfig)
+    jinv: JInvConfig = Field(default_factory=JInvConfig)
+    rns: RNSConfig = Field(default_factory=RNSConfig)
+    vs: VSConfig = Field(default_factory=VSConfig)
+    observer: ObserverConfig = Field(default_factory=ObserverConfig)
+    input: InputConfig = Field(default_factory=InputConfig)
+    limits: LimitConfig = Field(default_factory=LimitConfig)
+    homing: HomingConfig = Field(default_factory=HomingConfig)
+    redundant: RedundantConfig = Field(default_factory=RedundantConfig)
+    # The upper arm's links in the model driven: set from the model by the server and
+    # the tools (a mode document for the other model is refused).
+    links_u: Literal[2, 3] = 2
+
+    @model_validator(mode="after")
+    def _legal_roles(self) -> ControlConfig:
+        try:
+            check_modes(self.upper, self.lower, self.links_u)
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
+        if self.links_u == 3 and self.upper.suppresses() and self.vs.law == "paper":
+            raise ValueError(
+                "the 3-link arm suppresses by its self-motion with the momentum law; "
+                "set vs.law to 'momentum'"
+            )
+        return self
+
+
+# Codes of the mode names (their index among the Literals of control/modes.py).
+TELEOP, HOLD, MIRROR, COMPENSATE, SUPPRESS = (ROLES.index(r) for r in
+    ("teleop", "hold", "mirror", "compensate", "suppress"))  # fmt: skip
+IK_SC, IK_DLS, IK_JINV, IK_SC_E, IK_PINV = (IKS.index(k) for k in
+    ("sc", "dls", "jinv", "sc-e", "pinv"))  # fmt: skip
+VS_OFF, VS_RELEASED, VS_ALWAYS = (VS_LAYERS.index(v) for v in ("off", "released", "always"))
+
+
+class Params(NamedTuple):
+    """Everything the compiled tick reads: the ControlConfig, the analytic model and
+    the control period, as plain numbers."""
+
+    upper: ArmModeParams
+    lower: ArmModeParams
+    sc: SCParams
+    dls: DLSParams
+    jinv: JInvParams
+    rns: RNSParams
+    vs: VSParams
+    observer: ObserverParams
+    limits: LimitParams
+    geometry: tuple[float, float, float, float]  # a 2-link arm's (l1 l2 c1 c2)
+    H_b: float
+    dt: float
+    homing: HomingParams
+    home: Joints  # the joint slots, rad
+    links_u: int  # 2 or 3
+    geometry_u: tuple[float, float, float, float, float, float]  # a 3-link arm's Chain
+    redundant: RedundantParams
+
+
+class State(NamedTuple):
+    sc_u: SCState
+    sc_l: SCState
+    vs_u: VSState
+    vs_l: VSState
+    observer: ObserverState
+    prev: Joints  # the last command written (the acceleration limit's reference)
+    estop: bool  # latched until a deliberate reset
+    homing: bool  # a reset's travel home is under way
+    home_e0: float  # its largest joint error when it began (progress = 1 − left / e0)
+    home_left: float  # the largest joint error now, rad
+
+
+def flatten(
+    cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams, upper: Chain | None = None
+) -> Params:
+    """Once before the loop starts, and again on a mode change.  `upper`: the upper
+    arm's model when it has 3 links (the lower arm, and a 2-link upper one, are `arm`)."""
+    links = upper.links if upper is not None else 2
+    if links != cfg.links_u:
+        raise ConfigError(
+            f"the modes are for a {cfg.links_u}-link upper arm, the model's has {links}"
+        )
+    g3 = upper.geometry if upper is not None else (0.0,) * 6
+    return Params(
+        cfg.upper.params(), cfg.lower.params(), cfg.sc.params(), cfg.dls.params(),
+        cfg.jinv.params(), cfg.rns.params(), cfg.vs.params(),
+        observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
+        arm.geometry, float(plant.H_b), float(dt), cfg.homing.params(), HOME_SLOTS,
+        links, tuple(float(v) for v in g3), cfg.redundant.params(),
+    )  # fmt: skip
+
+
+HOME_SLOTS = (HOME[0], HOME[1], 0.0, HOME[0], HOME[1])  # both arms stretched along +y
+INITIAL = State(
+    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO, False, False, 0.0, 0.0
+)
+
+# -- the flat forms: what crosses from Python into compiled code every tick --------------
+# (numba types a namedtuple argument in Python on every call, ~10 µs; an array in C)
+
+N_PARAMS, N_STATE = size(Params), size(State)
+S_PREV = offset(State, "prev")  # where the previous command starts in flat(State)
+S_ESTOP, S_HOMING = offset(State, "estop"), offset(State, "homing")
+S_HOME_E0, S_HOME_LEFT = offset(State, "home_e0"), offset(State, "home_left")
+
+
+@jit
+def params_from(a: np.ndarray) -> Params:
+    """The inverse of flat(Params)."""
+    return unflat(a, 0, Params)
+
+
+@jit
+def state_from(a: np.ndarray) -> State:
+    """The inverse of flat(State)."""
+    return unflat(a, 0, State)
+
+
+@jit
+def state_into(s: State, a: np.ndarray) -> None:
+    """flat(State), in place."""
+    flat_into(s, a, 0)
