@@ -89,6 +89,24 @@ def test_switching_a_preset_in_the_ui_changes_api_modes_and_refusals_are_shown(c
     c.page.wait_for_function("document.getElementById('modes-error').textContent === ''")
 
 
+def test_the_forms_bounds_are_the_controllers_declaration(console, server):
+    """Every numeric field of the modes panel takes its bounds from the served schema
+    (the pydantic field), none from the page."""
+    schema = server.get("/api/modes/schema")
+    c = console.open()
+    c.page.wait_for_function("document.querySelector('[data-key=\"vs.gain\"]').max !== ''")
+    fields = c.page.eval_on_selector_all(
+        "[data-type=number]", "els => els.map(e => [e.dataset.key, e.min, e.max])"
+    )
+    assert len(fields) >= 4
+    for key, lo, hi in fields:
+        section, name = key.split(".")
+        ref = schema["properties"][section]["$ref"].split("/")[-1]
+        f = schema["$defs"][ref]["properties"][name]
+        assert float(lo) == f.get("minimum", f.get("exclusiveMinimum")), key
+        assert float(hi) == f.get("maximum", f.get("exclusiveMaximum")), key
+
+
 @pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_estop_button_and_escape_stop_the_arm_until_reset(console):
     c = console.open()

@@ -437,7 +437,27 @@ function showModes(modes) {
   for (const el of document.querySelectorAll("[data-key]")) {
     const v = get(modes.config, el.dataset.key);
     el.value = String(v);
+    if (el.dataset.type === "number") setBounds(el, fieldSchema(el.dataset.key));
   }
+}
+
+// A setting's bounds come from the controllers' own declaration (GET /api/modes/schema),
+// never copied into the page.
+function fieldSchema(key) {
+  let node = state.schema;
+  for (const part of key.split(".")) {
+    if (!node) return null;
+    if (node.$ref) node = state.schema.$defs[node.$ref.split("/").pop()];
+    node = node.properties?.[part];
+  }
+  return node?.$ref ? state.schema.$defs[node.$ref.split("/").pop()] : node;
+}
+
+function setBounds(el, f) {
+  if (!f) return;
+  const lo = f.minimum ?? f.exclusiveMinimum, hi = f.maximum ?? f.exclusiveMaximum;
+  if (lo !== undefined) el.min = String(lo); else el.removeAttribute("min");
+  if (hi !== undefined) el.max = String(hi); else el.removeAttribute("max");
 }
 
 async function putModes(body) {
@@ -471,6 +491,7 @@ $("op-name").addEventListener("change", () => {
 });
 
 await loadPresets();
+state.schema = await (await fetch("/api/modes/schema")).json();
 state.recordings = new RecordingsPanel(state.presets);
 connect();
 requestAnimationFrame(frame);

@@ -22,6 +22,7 @@ from server.console.routers.contract import (
     errors,
 )
 from server.console.routers.deps import ConsoleDep
+from server.control.config import ControlConfig
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP, PRESETS, presets_for
 from server.errors import ConfigError
@@ -126,6 +127,14 @@ def presets(console: ConsoleDep) -> dict[PresetName, str]:
 @router.get("/modes", response_model=ModesOut)
 def get_modes(console: ConsoleDep) -> dict[str, Any]:
     return console.modes()
+
+
+@router.get("/modes/schema")
+def modes_schema() -> dict[str, Any]:
+    """The JSON schema of the modes' configuration (what `PUT /api/modes` `set` keys
+    address): each field's type, bounds and default, as the controllers declare them.
+    The page's form takes its bounds from here."""
+    return ControlConfig.model_json_schema()
 
 
 @router.put("/modes", response_model=ModesOut, responses=errors(422))
