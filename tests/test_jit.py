@@ -35,7 +35,7 @@ def test_a_loaded_library_is_not_rebuilt():
         raise AssertionError("built again")
 
     lib = jit.build_library(tk.LIBRARY, "the control tick", refuse)
-    assert {"run", "sim_tick", "tick_4", "tick_5"} <= set(dir(lib))
+    assert {"run_sim", "tick_sim", "tick_hardware"} <= set(dir(lib))
 
 
 def test_a_machine_without_a_c_compiler_is_told_what_to_install(tmp_path):

@@ -56,12 +56,12 @@ from server.control.exchange import (
 )
 from server.control.gamepad import NEUTRAL, OperatorCommand, map_input
 from server.control.modelcheck import analytic_model
-from server.control.tick import N_COLUMNS, tick, warm_up
+from server.control.tick import N_COLUMNS, tick, warm_tick, warm_up
 from server.errors import TrepError, problems
 from server.plant.base import DIAG_FIELDS
 from server.plant.calibration import DEFAULT_CALIBRATION
 from server.plant.factory import make_plant
-from server.plant.sim import SimConfig, SimPlant
+from server.plant.sim import SimConfig, load_model
 from server.realtime import lock_memory, realtime_priority
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
@@ -71,7 +71,7 @@ SPIN_NS = 60_000  # wake this early, then spin (SCHED_FIFO wakes within ~20 µs)
 # Woken from a 1 ms sleep, a tick finds its code and data gone from the caches (the
 # host's other tenants share this core): 8.7 µs back to back, 112 µs median after a
 # sleep, measured.  So the loop wakes this much earlier and runs a throwaway tick on
-# a scratch sim plant first, which brings the tick's working set back.
+# the plant's scratch twin first (tick.warm_tick), which brings the working set back.
 WARM_NS = 250_000
 CATCH_UP = 20  # periods of backlog the loop runs back to back before re-anchoring
 S = {name: i for i, name in enumerate(STATUS_FIELDS)}
@@ -167,12 +167,9 @@ class _Loop:
         self.p99 = (0.0, 0.0)
         self.hz = 0.0
         self.hz_t0 = self.hz_n = self.deadline = 0  # set as the loop starts
-        self.scratch = SimPlant(params.sim.model_copy(update={"sensor_noise": False}))
-        self.scratch.configure()
-        self.scratch.activate()
         # The controllers' model of the arms, from the model file (the hardware plant's
         # arms are the default file's: a 3-link file is refused for it, plant/factory.py).
-        self.model = analytic_model(self.scratch.model)
+        self.model = analytic_model(load_model(params.sim.model_path))
         self.ctrl = self.model.controller(cfg, self.dt)
         self.scratch_ctrl = self.model.controller(cfg, self.dt)
         self.scratch_row = np.zeros(N_COLUMNS)
@@ -346,11 +343,7 @@ class _Loop:
     def _warm(self) -> None:
         self.ex.control.read()  # the period's reads, warmed too (their values unused)
         self.ex.input.read()
-        try:
-            tick(self.scratch, self.scratch_ctrl, self.cmd, 0.0, False, self.scratch_row)
-        except TrepError:  # the scratch arm ran itself into trouble: start it afresh
-            self.scratch.activate()
-            self.scratch_ctrl.reset()
+        warm_tick(self.plant, self.scratch_ctrl, self.cmd, self.scratch_row)
 
     def finish(self) -> None:
         """Arms commanded to zero, and the server told why the loop stopped."""

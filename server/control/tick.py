@@ -1,51 +1,40 @@
 """The control tick (SPEC §11): read → controllers → limits → write → row.
 
-Compiled once per machine ahead of time (server/jit.py: numba's code generation,
-loaded without numba) and run the same way everywhere:
-- `_sim_tick` is one tick on the sim plant without leaving compiled code: its
-  sensors (`sim_read`), `control_tick` (controllers, limits, the §8.2 row), its
-  servos and physics (`sim_write`).  The live loop on the sim plant (`tick`) and
-  every replay (`run_sim`: headless, `trep compare`, the experiments) run it, so a
-  recording replayed through its preset gives every column to the last bit.
-- `tick_io` is the live loop's tick on any other plant (the hardware): the plant's
-  read, the compiled `control_tick`, the plant's write.  On the sim plant it gives
-  the same rows bit for bit (tested: tests/control/test_tick.py).
+Compiled once per machine ahead of time (server/jit: numba's code generation,
+loaded without numba) and run the same way on every plant.  Each backend brings
+its compiled read and write (`Plant.kernel`, plant/base.py); for each one this
+module compiles
 
-The entry points from Python (`_run`, `_sim_tick_flat`, `_tick_flat`) are called
-through the built library (`_library`), never through numba's dispatcher: a replay
-loads it in a millisecond where numba's import and first use take 0.4 s.
+- `tick_<name>`: one tick, the plant's read, `control_tick` (controllers, limits,
+  the §8.2 row) and the plant's write, in one call: what the live loop runs
+  (`tick`), around the backend's Python side (`prepare`, `finish`: the hardware's
+  UDP packets);
+- `run_<name>`, for a backend that needs no Python between ticks (the sim): many
+  ticks in one call, what every replay runs (`run_ticks`: headless, `trep compare`,
+  the experiments), so a recording replayed through its preset gives every column
+  to the last bit.
+
+Nothing here asks which plant it has.
 """
 
 from __future__ import annotations
 
-import logging
 import math
 import time
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 
 from server.control.config import ControlConfig, Params, State, params_from, state_from, state_into
 from server.control.controller import Controller, TickOutput, control_step
 from server.control.gamepad import NEUTRAL, OperatorCommand
-from server.control.limits import ZERO, Joints, as_slots
-from server.control.modelcheck import analytic_model
-from server.control.modes import DEFAULT_PRESET, preset
+from server.control.limits import ZERO, Joints
 from server.jit import Exports, build_library, jit, jit_inline
-from server.plant.base import Plant
-from server.plant.sim import (
-    DEFAULT_MODEL,
-    REDUNDANT_MODEL,
-    SimConfig,
-    SimKernel,
-    SimPlant,
-    kernel_from,
-    sim_read,
-    sim_write,
-)
+from server.plant.base import Plant, PlantKernel
+from server.plant.kernels import kernels
+from server.plant.kernels import library as plant_library
 from server.signals import ROW_COLUMNS
-
-log = logging.getLogger(__name__)
 
 N_COLUMNS = len(ROW_COLUMNS)  # the row of every model (signals.ROW_COLUMNS)
 _C = {name: i for i, name in enumerate(ROW_COLUMNS)}
@@ -125,15 +114,6 @@ def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorComm
     row[C_HOMING] = out.homing
 
 
-@jit
-def _command_out(dq: Joints, cmd: np.ndarray) -> None:
-    """The joint slots' command in the plant's joint order (u3 only if it has one)."""
-    if cmd.shape[0] == 5:
-        cmd[0], cmd[1], cmd[2], cmd[3], cmd[4] = dq
-    else:
-        cmd[0], cmd[1], cmd[2], cmd[3] = dq[0], dq[1], dq[3], dq[4]
-
-
 def command_numbers(cmd: OperatorCommand) -> tuple[float, ...]:
     """An operator command as the six numbers compiled code takes: u_x, u_y, l_x, l_y,
     deadman, estop."""
@@ -146,99 +126,70 @@ def _command(c) -> OperatorCommand:
     return OperatorCommand((c[0], c[1]), (c[2], c[3]), c[4] != 0.0, c[5] != 0.0)
 
 
-@jit
-def _tick_flat(pa, sa, t, q, dq, defl, fault, x_b, dx_b, q_log, dq_log, c, halt, row,
-               cmd_out) -> None:  # fmt: skip
-    """control_tick with the controllers' parameters and state as flat arrays, the
-    command as six numbers and the joints in the plant's order: what the live loop
-    hands over every tick.  The plant's command comes back in `cmd_out`."""
-    s = control_tick(params_from(pa), state_from(sa), t, as_slots(q), as_slots(dq), defl,
-                     fault, x_b, dx_b, as_slots(q_log), as_slots(dq_log), _command(c), halt,
-                     row)  # fmt: skip
-    state_into(s, sa)
-    _command_out(s.prev, cmd_out)
-
-
 def tick(
     plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool, row: np.ndarray
 ) -> None:
     """One period of the live loop: fills `row` (the §8.2 columns) and writes its
-    joint-velocity command to the plant.  On the sim plant the whole tick is one
-    compiled call, the replays' own per-tick code; any other plant is read and
-    written through its interface around the compiled controllers (`tick_io`)."""
-    if not isinstance(plant, SimPlant):
-        tick_io(plant, ctrl, cmd, t, halt, row)
-        return
-    plant.gauge.reserve(1)
-    t_before = plant.data.time
-    _library().sim_tick(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, t,
-                       command_numbers(cmd), halt, row)  # fmt: skip
-    plant.check_advanced(t_before)
+    joint-velocity command to the plant, in one compiled call."""
+    plant.prepare()
+    getattr(_library(), f"tick_{plant.kernel.name}")(
+        ctrl.p, ctrl.s, plant.kernel_args(), t, command_numbers(cmd), halt, row
+    )
+    plant.finish()
 
 
-def tick_io(
-    plant: Plant, ctrl: Controller, cmd: OperatorCommand, t: float, halt: bool, row: np.ndarray
-) -> None:
-    """`tick` through the plant interface: read, the compiled controllers, write."""
-    r = plant.read()
-    fault = bool(plant.diagnostics()[0])
-    if fault and not ctrl.estop:
-        log.error("plant fault %d: arms stopped; reset once the plant answers",
-                  plant.diagnostics()[0])  # fmt: skip
-    tr = r.truth
-    if tr is not None:
-        x_b, dx_b, q_log, dq_log = tr.x_b, tr.dx_b, tr.q, tr.dq
-    else:  # no truth (the hardware): the log's base state is the observer's estimate
-        x_b, dx_b, q_log, dq_log = math.nan, math.nan, r.q, r.dq
-    out = ctrl.cmd
-    lib = _library()
-    entry = lib.tick_4 if len(r.q) == 4 else lib.tick_5
-    entry(ctrl.p, ctrl.s, t, r.q, r.dq, r.defl, fault, x_b, dx_b, q_log, dq_log,
-          command_numbers(cmd), halt, row, out)  # fmt: skip
-    plant.write(out)
+def warm_tick(plant: Plant, ctrl: Controller, cmd: OperatorCommand, row: np.ndarray) -> None:
+    """A throwaway tick on the plant's scratch twin (nothing real is read or moved):
+    the live loop runs one just before each real tick to bring its working set back
+    into the caches."""
+    getattr(_library(), f"tick_{plant.kernel.name}")(
+        ctrl.p, ctrl.s, plant.scratch_args(), 0.0, command_numbers(cmd), False, row
+    )
 
 
-@jit_inline  # (a call here cost 0.1 µs a tick: 3 % of a replay)
-def _sim_tick(p: Params, s: State, k: SimKernel, noise, t, cmd, halt, row) -> State:
-    """One tick on the sim plant: its sensors, control_tick, its servos and physics (the
-    sim has no plant faults)."""
-    q, dq, defl, x_b, dx_b, q_true, dq_true = sim_read(k, noise)
-    s = control_tick(p, s, t, q, dq, defl, False, x_b, dx_b, q_true, dq_true, cmd, halt, row)
-    sim_write(k, s.prev)
-    return s
+def _entries(kern: PlantKernel) -> tuple[Any, Any]:
+    """The compiled entry points of one backend's kernel: (tick, run)."""
+    make, read, write = kern.make, kern.read, kern.write
+
+    @jit_inline  # (a call here cost 0.1 µs a tick: 3 % of a replay)
+    def one(p: Params, s: State, k, t: float, cmd: OperatorCommand, halt: bool, row) -> State:
+        r = read(k)
+        s = control_tick(p, s, t, r.q, r.dq, r.defl, r.fault, r.x_b, r.dx_b, r.q_log,
+                         r.dq_log, cmd, halt, row)  # fmt: skip
+        write(k, s.prev)
+        return s
+
+    @jit
+    def tick_flat(pa, sa, ka, t, c, halt, row) -> None:
+        """One tick: flat parameters and state, the kernel's arguments, the command as
+        six numbers."""
+        s = one(params_from(pa), state_from(sa), make(*ka), t, _command(c), halt, row)
+        state_into(s, sa)
+
+    @jit
+    def run(pa, sa, ka, times, cmds, halts, k0, dt, out) -> None:
+        p, s, k = params_from(pa), state_from(sa), make(*ka)
+        n, rows = out.shape[0], times.shape[0]
+        r = -1
+        cmd = OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False)
+        halt = False
+        for j in range(n):
+            t = (k0 + j) * dt  # session time, as the live loop counts it
+            moved = False
+            while r + 1 < rows and times[r + 1] <= t + 1e-9:
+                r += 1
+                moved = True
+            if moved:
+                cmd = _command(cmds[r])
+                halt = halts[r]
+            s = one(p, s, k, t, cmd, halt, out[j])
+        state_into(s, sa)
+
+    return tick_flat, run
 
 
-@jit
-def _sim_tick_flat(pa, sa, ka, noise, t, c, halt, row) -> None:
-    """_sim_tick as the live loop calls it: flat parameters and state, the kernel's
-    arguments, the command as six numbers."""
-    s = _sim_tick(params_from(pa), state_from(sa), kernel_from(*ka), noise, t, _command(c),
-                  halt, row)  # fmt: skip
-    state_into(s, sa)
-
-
-@jit
-def _run(pa, sa, ka, noise, times, cmds, halts, k0, dt, out) -> None:
-    p, s, k = params_from(pa), state_from(sa), kernel_from(*ka)
-    n, rows = out.shape[0], times.shape[0]
-    r = -1
-    cmd = OperatorCommand((0.0, 0.0), (0.0, 0.0), False, False)
-    halt = False
-    for j in range(n):
-        t = (k0 + j) * dt  # session time, as the live loop counts it
-        moved = False
-        while r + 1 < rows and times[r + 1] <= t + 1e-9:
-            r += 1
-            moved = True
-        if moved:
-            cmd = _command(cmds[r])
-            halt = halts[r]
-        s = _sim_tick(p, s, k, noise, t, cmd, halt, out[j])
-    state_into(s, sa)
-
-
-def run_sim(
-    plant: SimPlant,
+def run_ticks(
+    plant: Plant,
     ctrl: Controller,
     times: np.ndarray,
     cmds: np.ndarray,
@@ -246,19 +197,22 @@ def run_sim(
     out: np.ndarray,
     k0: int = 0,
 ) -> None:
-    """Run len(out) ticks on an active sim plant without leaving compiled code, the
-    first being session tick k0 (a long replay goes in pieces).
+    """Run len(out) ticks on an active plant without leaving compiled code, the first
+    being session tick k0 (a long replay goes in pieces); for a backend with no Python
+    between its ticks (`kernel.batch`: the sim).
 
     The operator's commands are a track: row r of `cmds` (u_x, u_y, l_x, l_y,
     deadman, estop) and of `halts` holds from session time `times[r]` (s) until the
     next row; before the first row the command is neutral."""
+    if not plant.kernel.batch:
+        raise TypeError(f"run_ticks: the {plant.kernel.name} plant is ticked one at a time")
     n = len(out)
     _check_arrays(times, cmds, halts, out)
-    plant.gauge.reserve(n)
-    t_before = plant.data.time
-    _library().run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, times, cmds,
-                   halts, k0, ctrl.dt, out)  # fmt: skip
-    plant.check_advanced(t_before, n)
+    plant.prepare(n)
+    getattr(_library(), f"run_{plant.kernel.name}")(
+        ctrl.p, ctrl.s, plant.kernel_args(), times, cmds, halts, k0, ctrl.dt, out
+    )
+    plant.finish(n)
 
 
 def _check_arrays(times, cmds, halts, out) -> None:
@@ -270,8 +224,8 @@ def _check_arrays(times, cmds, halts, out) -> None:
                                   ("out", out, np.float64, (len(out), N_COLUMNS))):  # fmt: skip
         if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.shape == shape
                 and a.flags.c_contiguous):  # fmt: skip
-            raise TypeError(f"run_sim: {name} must be a C-contiguous {np.dtype(dtype)} array "
-                            f"of shape {shape}")  # fmt: skip
+            raise TypeError(f"run_ticks: {name} must be a C-contiguous {np.dtype(dtype)} "
+                            f"array of shape {shape}")  # fmt: skip
 
 
 LIBRARY = "trep_tick"
@@ -287,36 +241,29 @@ def _library() -> ModuleType:
 
 
 def _exports() -> Exports:
-    """Each entry point with arguments of the types its callers pass, on throwaway sim
-    plants of both shapes (2- and 3-link upper arm: a joints tuple's length is part of
-    `_tick_flat`'s type; the others take arrays)."""
+    """Each backend's entry points with arguments of the types its callers pass: its
+    kernel's examples, one for each shape it takes (a 2- or 3-link upper arm)."""
     exports: Exports = {}
-
-    def add(name: str, fn: object, *args: object) -> None:
-        exports.setdefault(name, (fn, []))[1].append(args)
-
-    for path in (DEFAULT_MODEL, REDUNDANT_MODEL):
-        plant = SimPlant(SimConfig(model_path=path))
-        plant.configure()
-        plant.activate()
-        n = plant.links_u
-        cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
-        ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
-        p, s, row, c = ctrl.p, ctrl.s, np.zeros(N_COLUMNS), command_numbers(NEUTRAL)
-        q = tuple(float(x) for x in plant.data.qpos[1:])
-        ka, noise = plant.kernel_args(), plant.gauge.noise
-        add(f"tick_{len(q)}", _tick_flat, p, s, 0.0, q, q, 0.0, False, 0.0, 0.0, q, q, c, False,
-            row, ctrl.cmd)  # fmt: skip
-        add("sim_tick", _sim_tick_flat, p, s, ka, noise, 0.0, c, False, row)
-        one = np.zeros(1)
-        add("run", _run, p, s, ka, noise, one, np.zeros((1, 6)), one.astype(bool), 0, ctrl.dt,
-            np.zeros((1, N_COLUMNS)))  # fmt: skip
+    ctrl = Controller(ControlConfig(), 0.001)  # (flat arrays: the same types for any model)
+    p, s, row, c = ctrl.p, ctrl.s, np.zeros(N_COLUMNS), command_numbers(NEUTRAL)
+    for kern in kernels():
+        tick_flat, run = _entries(kern)
+        for ka in kern.examples():
+            exports.setdefault(f"tick_{kern.name}", (tick_flat, []))[1].append(
+                (p, s, ka, 0.0, c, False, row)
+            )
+            if kern.batch:
+                one, track = np.zeros(1), np.zeros((1, 6))
+                args = (p, s, ka, one, track, one.astype(bool), 0, 0.001, np.zeros((1, N_COLUMNS)))
+                exports.setdefault(f"run_{kern.name}", (run, []))[1].append(args)
     return exports
 
 
 def warm_up() -> float:
-    """Load the compiled tick now, building it if this machine has not (once per source
-    version): never inside the first tick of a loop.  Returns the seconds it took."""
+    """Load the compiled tick and the plants' library now, building them if this machine
+    has not (once per source version): never inside the first tick of a loop.  Returns
+    the seconds it took."""
     t0 = time.perf_counter()
     _library()
+    plant_library()
     return time.perf_counter() - t0

@@ -1,19 +1,27 @@
 """The plant interface (SPEC §3), in the spirit of ros2_control's hardware interface.
 
 A backend is configured, activated, then read and written once per control tick,
-and deactivated.  Controllers never see a backend: the loop reads a `Reading`,
-hands its measured fields to the controllers and writes their joint-velocity
-command back.  Sim and hardware are equals behind this interface.
+and deactivated.  Controllers never see a backend.  Sim and hardware are equals
+behind this interface.
+
+Each backend brings its compiled read and write (`PlantKernel`): the control tick
+(control/tick.py) runs read → controllers → limits → write in one compiled call
+on whatever plant it is given, around the backend's own Python-side work
+(`kernel_args` before: the hardware takes in the box's newest status; `kernel_done`
+after: the hardware sends the command).  `read`/`write` are the same compiled code
+for a Python caller (the I/O-box emulator, the tests).
 """
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar, NamedTuple
 
 Joints = tuple[float, float, float, float]  # u1 u2 l1 l2
+# The joint slots u1 u2 u3 l1 l2 compiled code works in (u3 is 0 on a 2-link upper arm).
+Slots = tuple[float, float, float, float, float]
 
 # Home posture of each arm (SPEC §2.1): along +y, stretched (kinematically singular).
 HOME = (math.pi / 2, 0.0)
@@ -57,8 +65,34 @@ FAULT_NAMES = {
 NO_DIAGNOSTICS = (0.0,) * len(DIAG_FIELDS)
 
 
+class KernelReading(NamedTuple):
+    """What a plant's compiled read returns, in joint slots."""
+
+    q: Slots  # encoder angles, rad
+    dq: Slots  # joint velocities as the plant measures them, rad/s
+    defl: float  # strain-gauge base deflection, m
+    fault: bool  # a plant fault (FAULT_*): the tick stops the arms and latches it
+    x_b: float  # for the log: the truth where the plant has it, else NaN
+    dx_b: float
+    q_log: Slots
+    dq_log: Slots
+
+
+class PlantKernel(NamedTuple):
+    """A backend's compiled read and write, which the control tick compiles in."""
+
+    name: str  # its entry points in the tick's library: tick_<name> (and run_<name>)
+    make: Any  # jit: make(*kernel_args) -> the kernel its read and write take
+    read: Any  # jit: read(kernel) -> KernelReading
+    write: Any  # jit: write(kernel, dq) for a command in joint slots, rad/s
+    batch: bool  # many ticks in one call (no Python between ticks): the sim's replays
+    examples: Callable[[], list[tuple[Any, ...]]]  # kernel_args of each shape it takes
+
+
 class Plant(ABC):
     """configure → activate → (read, write)* → deactivate."""
+
+    kernel: ClassVar[PlantKernel]
 
     @property
     @abstractmethod
@@ -80,6 +114,19 @@ class Plant(ABC):
     @abstractmethod
     def write(self, dq_cmd: Sequence[float]) -> None:
         """Send joint-velocity commands (4,) rad/s for this tick."""
+
+    @abstractmethod
+    def kernel_args(self, ticks: int = 1) -> tuple[Any, ...]:
+        """The arguments of `kernel.make` for the next `ticks` ticks (arrays and numbers:
+        nothing compiled code takes long to type), after the Python side's own work."""
+
+    def kernel_done(self, ticks: int = 1) -> None:  # noqa: B027 - optional
+        """After compiled code has ticked the kernel `ticks` times."""
+
+    @abstractmethod
+    def scratch_args(self) -> tuple[Any, ...]:
+        """kernel_args of a throwaway twin that touches nothing real: the loop ticks it
+        to bring the tick's working set back into the caches before a real tick."""
 
     @abstractmethod
     def deactivate(self) -> None:

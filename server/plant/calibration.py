@@ -6,11 +6,13 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NamedTuple
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from server.errors import PlantError, problems
+from server.jit.codec import flat
 from server.plant.base import HOME
 from server.plant.protocol import ADC_MAX, DAC_MAX
 
@@ -66,7 +68,8 @@ class Calibration(_Section):
     dac: Dac
     link: Link
 
-    # -- conversions (both ends use the same ones) ------------------------------------
+    # -- the box's direction (SI → counts, codes: the emulator); the hardware's direction
+    # is compiled (plant/hardware.py), from `flat()`
 
     def counts(self, q: tuple[float, ...]) -> tuple[int, int, int, int]:
         e = self.encoders
@@ -76,31 +79,35 @@ class Calibration(_Section):
             for x, q0, k, h in zip(q, home, e.counts_per_rad, e.home_counts, strict=True)
         )
 
-    def angles(self, counts: tuple[int, ...]) -> tuple[float, float, float, float]:
-        e = self.encoders
-        home = (*HOME, *HOME)
-        return tuple(  # type: ignore[return-value]
-            q0 + (c - h) / k
-            for c, q0, k, h in zip(counts, home, e.counts_per_rad, e.home_counts, strict=True)
-        )
-
     def adc_code(self, defl: float) -> int:
         s = self.strain
         code = round((s.zero_volts + s.volts_per_metre * defl) / s.adc_volts * (ADC_MAX + 1))
         return max(-(ADC_MAX + 1), min(ADC_MAX, code))
 
-    def deflection(self, code: int) -> float:
-        s = self.strain
-        return (code / (ADC_MAX + 1) * s.adc_volts - s.zero_volts) / s.volts_per_metre
-
-    def dac_code(self, dq: float) -> int:
-        d = self.dac
-        volts = max(-d.limit_volts, min(d.limit_volts, dq * d.volts_per_rad_s))
-        return round(volts / d.full_scale_volts * DAC_MAX)
-
     def velocity(self, code: int) -> float:
         d = self.dac
         return code / DAC_MAX * d.full_scale_volts / d.volts_per_rad_s
+
+    def flat(self) -> np.ndarray:
+        """The hardware's direction (counts, codes → SI) as its compiled code reads it
+        (plant/hardware.py HwCal)."""
+        e, s, d = self.encoders, self.strain, self.dac
+        return flat(HwCal(tuple(float(h) for h in e.home_counts), e.counts_per_rad,
+                          s.adc_volts, s.zero_volts, s.volts_per_metre, d.limit_volts,
+                          d.volts_per_rad_s, d.full_scale_volts))  # fmt: skip
+
+
+class HwCal(NamedTuple):
+    """A calibration's hardware direction, for compiled code."""
+
+    home_counts: tuple[float, float, float, float]
+    counts_per_rad: tuple[float, float, float, float]
+    adc_volts: float
+    zero_volts: float
+    volts_per_metre: float
+    limit_volts: float
+    volts_per_rad_s: float
+    full_scale_volts: float
 
 
 def load_calibration(path: Path = DEFAULT_CALIBRATION) -> Calibration:

@@ -17,17 +17,31 @@ import socket
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.errors import PlantError
-from server.plant.base import FAULT_BOX, FAULT_SILENT, FAULT_WATCHDOG, Plant, Reading
-from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, load_calibration
+from server.jit import Exports, jit
+from server.jit.codec import flat_into, offset, size, unflat
+from server.plant.base import (
+    FAULT_BOX,
+    FAULT_SILENT,
+    FAULT_WATCHDOG,
+    HOME,
+    KernelReading,
+    Plant,
+    PlantKernel,
+    Reading,
+)
+from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, HwCal, load_calibration
+from server.plant.kernels import library, read_kernel, write_kernel
 from server.plant.protocol import (
+    ADC_MAX,
     CMD_CLEAR_FAULT,
     CMD_ENABLE,
+    DAC_MAX,
     ST_FAULT,
     ST_WATCHDOG,
     SUPPORTED,
@@ -80,8 +94,14 @@ class HardwarePlant(Plant):
         self.box_watchdog_ms = 0
         self._reset_counters()
         self._last: Status | None = None
-        self._reading: Reading | None = None
         self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate (sensors.py)
+        # The kernel's arrays: the newest reading (held between statuses), the
+        # calibration and the command's D/A codes (HwKernel below).
+        self.held = np.zeros(size(KernelReading))
+        self.dac = np.zeros(4)
+        self._cal = np.zeros(size(HwCal))
+        self._args = (self.held, self._cal, self.dac)
+        self._scratch: tuple[np.ndarray, ...] | None = None
 
     def _reset_counters(self) -> None:
         self.lost = self.late = self.dup = self.ooo = self.bad = 0
@@ -99,6 +119,7 @@ class HardwarePlant(Plant):
     def configure(self) -> None:
         if self.cal is None:
             self.cal = load_calibration(self.config.calibration)
+        self._cal[:] = self.cal.flat()
         try:
             host, port = parse_hostport(self.config.io)
             info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
@@ -116,9 +137,7 @@ class HardwarePlant(Plant):
         sock.setblocking(False)
         self.sock = sock
         self._handshake()
-        # The joint-speed estimate's compiled code (numba: 0.4 s to import and load) now,
-        # not in activate, where the box's watchdog already counts.
-        encoder_velocity(np.zeros(ENC_STATE), (0.0,) * 5, 0.001, VELOCITY_ALPHA)
+        library()  # the codec's compiled code loaded now, not where the box's watchdog counts
 
     def _handshake(self) -> None:
         """HELLO until the box answers with the version both speak (blocking: start-up only)."""
@@ -159,15 +178,15 @@ class HardwarePlant(Plant):
         self.fault = 0
         self._t_last_rx = time.monotonic()
         self._clear_until = time.monotonic() + CLEAR_FOR_S
-        self.write((0.0, 0.0, 0.0, 0.0))
-        if self._reading is None:  # the first reading must be a real one
+        self._send((0, 0, 0, 0))
+        if self._last is None:  # the first reading must be a real one
             t_end = time.monotonic() + self.cal.link.connect_timeout_s  # type: ignore[union-attr]
-            while self._reading is None and time.monotonic() < t_end:
+            while self._last is None and time.monotonic() < t_end:
                 self._poll()
-                if self._reading is None:
+                if self._last is None:
                     time.sleep(0.001)
-                    self.write((0.0, 0.0, 0.0, 0.0))
-            if self._reading is None:
+                    self._send((0, 0, 0, 0))
+            if self._last is None:
                 raise PlantError(f"the I/O box at {self.config.io} sends no status")
 
     def clear_faults(self) -> None:
@@ -176,7 +195,11 @@ class HardwarePlant(Plant):
         self._t_last_rx = time.monotonic()
         self._clear_until = time.monotonic() + CLEAR_FOR_S
 
-    def read(self) -> Reading:
+    # -- the kernel: the compiled tick reads `held` and writes `dac` ---------------------
+
+    def prepare(self, ticks: int = 1) -> None:
+        """Take in what the box sent (each status through the compiled codec and
+        joint-speed estimate); count a tick with none, and fault on a long silence."""
         fresh = self._poll()
         if not fresh:
             self.late += 1
@@ -189,16 +212,38 @@ class HardwarePlant(Plant):
                     silent_ms,
                     self._last.seq if self._last else None,
                 )
-        assert self._reading is not None
-        return self._reading
+        self.held[R_FAULT] = float(self.fault != 0)
+
+    def kernel_args(self) -> tuple[Any, ...]:
+        return self._args
+
+    def finish(self, ticks: int = 1) -> None:
+        """Send the command the compiled write left in `dac` (zero while faulted)."""
+        self._send(tuple(int(c) for c in self.dac) if not self.fault else (0, 0, 0, 0))
+
+    def scratch_args(self) -> tuple[Any, ...]:
+        # Copies: a throwaway tick reads the same numbers and writes codes nobody sends.
+        if self._scratch is None or self._scratch[0] is self.held:
+            self._scratch = (self.held.copy(), self._cal.copy(), self.dac.copy())
+        self._scratch[0][:] = self.held
+        return self._scratch
+
+    def read(self) -> Reading:
+        r = read_kernel(self)
+        slots = (0, 1, 3, 4)
+        q, dq = tuple(r.q[i] for i in slots), tuple(r.dq[i] for i in slots)
+        t = self._last.t_us / 1e6 if self._last is not None else 0.0
+        return Reading(t, q, dq, r.defl, None)  # type: ignore[arg-type]
 
     def write(self, dq_cmd: Sequence[float]) -> None:
-        assert self.sock is not None and self.cal is not None and self.box is not None
+        write_kernel(self, dq_cmd)
+
+    def _send(self, dac: tuple[int, ...]) -> None:
+        assert self.sock is not None and self.box is not None
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         flags = CMD_ENABLE if not self.fault else 0
         if time.monotonic() < self._clear_until:
             flags |= CMD_CLEAR_FAULT
-        dac = tuple(self.cal.dac_code(v) for v in dq_cmd) if not self.fault else (0, 0, 0, 0)
         pkt = Command(self._seq, time.monotonic_ns() // 1000, dac, flags).pack()  # type: ignore[arg-type]
         try:
             self.sock.sendto(pkt, self.box)
@@ -268,16 +313,12 @@ class HardwarePlant(Plant):
         return fresh
 
     def _take(self, st: Status) -> None:
-        cal = self.cal
-        assert cal is not None
-        q = cal.angles(st.enc)
         last = self._last
         dt = (st.t_us - last.t_us) / 1e6 if last is not None else 0.0
-        v = encoder_velocity(self.enc_state, (q[0], q[1], 0.0, q[2], q[3]), dt, VELOCITY_ALPHA)
-        dq = (v[0], v[1], v[3], v[4])  # as the sim (the estimate works on joint slots)
+        library().take_status(self._cal, self.enc_state, self.held,
+                              np.array(st.enc, dtype=np.float64), float(st.adc), dt)  # fmt: skip
         self._last = st
         self._t_last_rx = time.monotonic()
-        self._reading = Reading(st.t_us / 1e6, q, dq, cal.deflection(st.adc), None)  # type: ignore[arg-type]
         if (
             st.flags & (ST_WATCHDOG | ST_FAULT)
             and not self.fault
@@ -288,3 +329,69 @@ class HardwarePlant(Plant):
                 "I/O box reports %s: arms stopped until a reset",
                 "its watchdog tripped" if st.flags & ST_WATCHDOG else "a fault",
             )
+
+
+# -- compiled: the box's counts and codes <-> SI, the joint-speed estimate -----------------
+
+R_FAULT = offset(KernelReading, "fault")
+
+
+class HwKernel(NamedTuple):
+    held: np.ndarray  # the newest reading, a flat KernelReading (take_status writes it)
+    cal: np.ndarray  # a flat HwCal
+    dac: np.ndarray  # the command's D/A codes (hw_write writes them)
+
+
+@jit
+def hw_kernel(held, cal, dac) -> HwKernel:
+    return HwKernel(held, cal, dac)
+
+
+@jit
+def hw_read(k: HwKernel) -> KernelReading:
+    """The newest status, held until the next (a late packet is ridden through)."""
+    return unflat(k.held, 0, KernelReading)
+
+
+@jit
+def dac_code(c: HwCal, dq: float) -> float:
+    """A joint-velocity command as the D/A converter's code (volts limited)."""
+    volts = max(-c.limit_volts, min(c.limit_volts, dq * c.volts_per_rad_s))
+    return np.rint(volts / c.full_scale_volts * DAC_MAX) + 0.0
+
+
+@jit
+def hw_write(k: HwKernel, dq) -> None:
+    c = unflat(k.cal, 0, HwCal)
+    k.dac[0], k.dac[1] = dac_code(c, dq[0]), dac_code(c, dq[1])  # (the slots: no u3)
+    k.dac[2], k.dac[3] = dac_code(c, dq[3]), dac_code(c, dq[4])
+
+
+@jit
+def take_status(cal, enc_state, held, counts, adc: float, dt: float) -> None:
+    """One status packet's encoder counts and strain-gauge code into `held`, the joint
+    speeds estimated from the counts as on the sim (sensors.encoder_velocity)."""
+    c = unflat(cal, 0, HwCal)
+    q4 = (HOME[0] + (counts[0] - c.home_counts[0]) / c.counts_per_rad[0],
+          HOME[1] + (counts[1] - c.home_counts[1]) / c.counts_per_rad[1],
+          HOME[0] + (counts[2] - c.home_counts[2]) / c.counts_per_rad[2],
+          HOME[1] + (counts[3] - c.home_counts[3]) / c.counts_per_rad[3])  # fmt: skip
+    q = (q4[0], q4[1], 0.0, q4[2], q4[3])
+    v = encoder_velocity(enc_state, q, dt, VELOCITY_ALPHA)
+    defl = (adc / (ADC_MAX + 1) * c.adc_volts - c.zero_volts) / c.volts_per_metre
+    fault = held[R_FAULT] != 0.0
+    flat_into(KernelReading(q, v, defl, fault, np.nan, np.nan, q, v), held, 0)
+
+
+def _examples() -> list[tuple[Any, ...]]:
+    return [(np.zeros(size(KernelReading)), np.zeros(size(HwCal)), np.zeros(4))]
+
+
+def library_exports() -> Exports:
+    """The codec and speed estimate, for the hardware's Python side (plant/kernels.py)."""
+    z = np.zeros
+    return {"take_status": (take_status, [(z(size(HwCal)), z(ENC_STATE),
+                                           z(size(KernelReading)), z(4), 0.0, 0.0)])}  # fmt: skip
+
+
+HardwarePlant.kernel = PlantKernel("hardware", hw_kernel, hw_read, hw_write, False, _examples)

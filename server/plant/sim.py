@@ -20,7 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from server.errors import PlantError
 from server.jit import jit, on_numba
-from server.plant.base import HOME, Plant, Reading, TrueState
+from server.plant.base import HOME, KernelReading, Plant, PlantKernel, Reading, TrueState
+from server.plant.kernels import read_kernel, write_kernel
 from server.plant.sensors import (
     ENC_STATE,
     VELOCITY_ALPHA,
@@ -132,6 +133,8 @@ class SimPlant(Plant):
         self.data = mujoco.MjData(self.model)
         self._nsub = 0
         self._active = False
+        self._t_before = 0.0
+        self._scratch: SimPlant | None = None
 
     @property
     def control_dt(self) -> float:
@@ -188,13 +191,31 @@ class SimPlant(Plant):
         self._kernel = self._make_kernel()
         self._active = True
 
-    def kernel_args(self) -> tuple[Any, ...]:
-        """What compiled code needs to read and step this plant, as kernel_from's
-        arguments: views into MuJoCo's own arrays (nothing is copied), numbers and a
-        plain tuple.  A namedtuple would cost ~90 µs to type at every call."""
+    # -- the compiled kernel (SimKernel below): the tick steps MuJoCo by address ------
+
+    def prepare(self, ticks: int = 1) -> None:
         if not self._active:
             raise PlantError("the plant is not active: activate() it first")
-        return self._kernel
+        self.gauge.reserve(ticks)  # their noise drawn (in order: the same whatever blocks)
+        self._t_before = self.data.time
+
+    def kernel_args(self) -> tuple[Any, ...]:
+        """Views into MuJoCo's own arrays (nothing is copied), numbers, the gauge's noise."""
+        return (*self._kernel, self.gauge.noise)
+
+    def finish(self, ticks: int = 1) -> None:
+        self.check_advanced(self._t_before, ticks)
+
+    def scratch_args(self) -> tuple[Any, ...]:
+        s = self._scratch
+        if s is None:  # a noiseless twin on the same model
+            s = self._scratch = SimPlant(self.config.model_copy(update={"sensor_noise": False}),
+                                         self.model)  # fmt: skip
+            s.activate()
+        elif not abs(s.data.time - s._t_before - self.control_dt) < 0.5 * self.control_dt:
+            s.activate()  # it ran itself into trouble (MuJoCo reset it): start afresh
+        s.prepare()
+        return s.kernel_args()
 
     def _make_kernel(self) -> tuple[Any, ...]:
         d = self.data
@@ -203,31 +224,23 @@ class SimPlant(Plant):
             self._quantum, self._g4, self.gauge.state, self.enc_state, self.config.control_dt,
         )  # fmt: skip
 
-    # Through the Plant interface (the live loop ticks the sim in compiled code instead:
-    # control/tick.py): only arrays and plain tuples cross into compiled code here too.
+    # Python callers (the emulator, tests): the same compiled read and write, from the
+    # plants' library (plant/kernels.py), with no numba.
 
     def read(self) -> Reading:
-        g = self.gauge
-        g.reserve(1)
-        d = self.data
-        q, dq, defl, x_b, dx_b, q_true, dq_true = _read_arrays(
-            d.qpos, d.qvel, self._quantum, self._g4, g.state, g.noise, self.enc_state,
-            self.config.control_dt,
-        )  # fmt: skip
-        if self.links_u == 2:  # the slots' empty u3 dropped: the model's joints
-            q, dq = (q[0], q[1], q[3], q[4]), (dq[0], dq[1], dq[3], dq[4])
-            q_true = (q_true[0], q_true[1], q_true[3], q_true[4])
-            dq_true = (dq_true[0], dq_true[1], dq_true[3], dq_true[4])
-        return Reading(d.time, q, dq, defl, TrueState(x_b, dx_b, q_true, dq_true))
+        r = read_kernel(self)
+        truth = TrueState(r.x_b, r.dx_b, self._joints(r.q_log), self._joints(r.dq_log))
+        return Reading(self.data.time, self._joints(r.q), self._joints(r.dq), r.defl, truth)
+
+    def _joints(self, slots: tuple[float, ...]) -> tuple[float, ...]:
+        """The joint slots as the model has them (a 2-link upper arm has no u3)."""
+        return slots if self.links_u == 3 else (slots[0], slots[1], slots[3], slots[4])
 
     def write(self, dq_cmd: Sequence[float]) -> None:
         if not self._active:
             raise PlantError("write() before activate()")
-        d = self.data
-        t_before = d.time
-        d.ctrl[:] = dq_cmd
-        mujoco.mj_step(self.model, d, self._nsub)  # the C function sim_write calls
-        self.check_advanced(t_before)
+        self._t_before = self.data.time
+        write_kernel(self, dq_cmd)
 
     def check_advanced(self, t_before: float, ticks: int = 1) -> None:
         """The clock moved on by `ticks` control periods: MuJoCo resets the state (time
@@ -299,52 +312,36 @@ class SimKernel(NamedTuple):
     gauge_state: np.ndarray
     enc_state: np.ndarray  # the joint-speed estimate's (sensors.encoder_velocity)
     dt: float  # control period, s
+    noise: np.ndarray  # the gauge's noise samples (gauge_state[1] is the next one's index)
 
 
 @jit
-def kernel_from(step, model, data, nsub, qpos, qvel, ctrl, quantum, g, gauge_state, enc_state,
-                dt) -> SimKernel:  # fmt: skip
+def sim_kernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, g, gauge_state, enc_state,
+               dt, noise) -> SimKernel:  # fmt: skip
     """The kernel, built in compiled code from SimPlant.kernel_args()."""
-    return SimKernel(step, model, data, nsub, qpos, qvel, ctrl, quantum,
-                     GaugeParams(g[0], g[1], g[2], g[3]), gauge_state, enc_state, dt)  # fmt: skip
+    gauge = GaugeParams(g[0], g[1], g[2], g[3])
+    return SimKernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, gauge, gauge_state,
+                     enc_state, dt, noise)  # fmt: skip
 
 
 @jit
-def sim_read(k: SimKernel, noise: np.ndarray):
-    """The sensors at the start of a tick: (encoder angles, joint velocities from the
-    encoders, gauge reading, then the truth for the log: x_b, ẋ_b, angles, velocities)."""
-    return _read(k.qpos, k.qvel, k.quantum, k.gauge, k.gauge_state, noise, k.enc_state, k.dt)
-
-
-def warm_read() -> None:
-    """SimPlant.read's compiled code loaded (with numba: 0.4 s) by a throwaway reading:
-    for a caller that reads in real time (the emulator), before its first period."""
-    if not _read_arrays.signatures:
-        z = np.zeros(6)
-        _read_arrays(z, z, 1.0, (0.5, 1.0, -1.0, 1.0), np.zeros(2), np.zeros(1),
-                     np.zeros(ENC_STATE), 0.001)  # fmt: skip
-
-
-@jit
-def _read_arrays(qpos, qvel, quantum, g, gauge_state, noise, enc_state, dt):
-    g4 = GaugeParams(g[0], g[1], g[2], g[3])
-    return _read(qpos, qvel, quantum, g4, gauge_state, noise, enc_state, dt)
-
-
-@jit
-def _read(qp, qv, quantum, gauge, gauge_state, noise, enc_state, dt):
-    """In joint slots (u1 u2 u3 l1 l2; u3 is 0 on a 2-link upper arm)."""
+def sim_read(k: SimKernel) -> KernelReading:
+    """The sensors at the start of a tick (encoder angles, joint velocities from the
+    encoders, the gauge), and the truth for the log; in joint slots (u1 u2 u3 l1 l2;
+    u3 is 0 on a 2-link upper arm)."""
+    qp, qv = k.qpos, k.qvel
     if qp.shape[0] == 6:
         q_true = (qp[1], qp[2], qp[3], qp[4], qp[5])
         dq_true = (qv[1], qv[2], qv[3], qv[4], qv[5])
     else:
         q_true = (qp[1], qp[2], 0.0, qp[3], qp[4])
         dq_true = (qv[1], qv[2], 0.0, qv[3], qv[4])
-    q = (encode(q_true[0], quantum), encode(q_true[1], quantum), encode(q_true[2], quantum),
-         encode(q_true[3], quantum), encode(q_true[4], quantum))  # fmt: skip
-    dq = encoder_velocity(enc_state, q, dt, VELOCITY_ALPHA)  # as the hardware plant does
-    defl = gauge_read(gauge, gauge_state, noise, qp[0])
-    return q, dq, defl, qp[0], qv[0], q_true, dq_true
+    c = k.quantum
+    q = (encode(q_true[0], c), encode(q_true[1], c), encode(q_true[2], c),
+         encode(q_true[3], c), encode(q_true[4], c))  # fmt: skip
+    dq = encoder_velocity(k.enc_state, q, k.dt, VELOCITY_ALPHA)  # as the hardware plant does
+    defl = gauge_read(k.gauge, k.gauge_state, k.noise, qp[0])
+    return KernelReading(q, dq, defl, False, qp[0], qv[0], q_true, dq_true)
 
 
 @jit
@@ -358,3 +355,17 @@ def sim_write(k: SimKernel, dq) -> None:
         c[0], c[1], c[2], c[3] = dq[0], dq[1], dq[3], dq[4]
     for _ in range(k.nsub):
         _call_void_pp(k.step, k.model, k.data)
+
+
+def _examples() -> list[tuple[Any, ...]]:
+    """kernel_args of throwaway plants of both shapes (2- and 3-link upper arm)."""
+    out = []
+    for path in (DEFAULT_MODEL, REDUNDANT_MODEL):
+        plant = SimPlant(SimConfig(model_path=path))
+        plant.activate()
+        plant.prepare()
+        out.append(plant.kernel_args())
+    return out
+
+
+SimPlant.kernel = PlantKernel("sim", sim_kernel, sim_read, sim_write, True, _examples)

@@ -36,7 +36,7 @@ from server.control.exchange import hist_percentile
 from server.control.gamepad import OperatorCommand
 from server.errors import TrepError
 from server.jit import jit
-from server.plant.sim import kernel_from, sim_read, sim_write
+from server.plant.sim import sim_kernel, sim_read, sim_write
 from server.tools.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
 
 Progress = Callable[[str], None]
@@ -186,6 +186,7 @@ def mujoco_step_us(n: int) -> float:
     plant = SimPlant(SimConfig())
     plant.configure()
     plant.activate()
+    plant.prepare()
     k = plant.kernel_args()
     _steps(k, 10)
     t0 = time.perf_counter()
@@ -196,19 +197,19 @@ def mujoco_step_us(n: int) -> float:
 def tick_pieces(n: int = 100_000) -> dict[str, float]:
     """µs per tick of each piece, each run n times from compiled code."""
     from server.control.controller import ControlConfig, Controller
-    from server.control.tick import N_COLUMNS, run_sim
+    from server.control.tick import N_COLUMNS, run_ticks
     from server.plant.sim import SimConfig, SimPlant
 
     plant = SimPlant(SimConfig())
     plant.configure()
     plant.activate()
     ctrl = Controller(ControlConfig(), plant.control_dt)
+    plant.prepare(n + 10)
     k = plant.kernel_args()
-    plant.gauge.reserve(n + 10)
     out: dict[str, float] = {}
     for name, fn in (
         ("mujoco_step", lambda m: _steps(k, m)),
-        ("sensors", lambda m: _reads(k, plant.gauge.noise, m)),
+        ("sensors", lambda m: _reads(k, m)),
         ("controllers_and_limits", lambda m: _controls(ctrl.params, ctrl.state, m)),
     ):
         fn(10)
@@ -218,26 +219,26 @@ def tick_pieces(n: int = 100_000) -> dict[str, float]:
     cmd = np.array([[0.0, 0.05, 0.0, 0.0, 1.0, 0.0]])
     rows = np.zeros((n, N_COLUMNS))
     t0 = time.perf_counter()
-    run_sim(plant, ctrl, np.zeros(1), cmd, np.zeros(1, bool), rows)
+    run_ticks(plant, ctrl, np.zeros(1), cmd, np.zeros(1, bool), rows)
     out["whole_tick"] = (time.perf_counter() - t0) / n * 1e6
     return out
 
 
 @jit
 def _steps(ka, n):
-    k = kernel_from(*ka)
+    k = sim_kernel(*ka)
     for _ in range(n):
         sim_write(k, (0.0, 0.0, 0.0, 0.0, 0.0))
 
 
 @jit
-def _reads(ka, noise, n):
-    k = kernel_from(*ka)
+def _reads(ka, n):
+    k = sim_kernel(*ka)
     acc = 0.0
     for _ in range(n):
         k.gauge_state[1] = 0.0  # the same noise sample again: the cost, not the values
-        r = sim_read(k, noise)
-        acc += r[2] + r[0][0]  # the reading's defl and q_u1, so nothing is left out
+        r = sim_read(k)
+        acc += r.defl + r.q[0]  # the reading's defl and q_u1, so nothing is left out
     return acc
 
 

@@ -20,7 +20,7 @@ from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
-from server.control.tick import N_COLUMNS, command_numbers, run_sim
+from server.control.tick import N_COLUMNS, command_numbers, run_ticks
 from server.errors import ConfigError
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
@@ -158,7 +158,7 @@ def _simulate(
                 cmds, halts = commands(track, new)  # the pad mapping may have changed
         k1 = min(k0 + piece - k0 % piece, n, pending[0].tick if pending else n)
         rows = rows_for(k0, k1)
-        run_sim(plant, ctrl, times, cmds, halts, rows, k0)
+        run_ticks(plant, ctrl, times, cmds, halts, rows, k0)
         if sink is not None:
             sink(rows)
         if progress is not None:

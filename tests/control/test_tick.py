@@ -1,6 +1,6 @@
-"""The one tick: the live loop's `tick` (on the sim plant one compiled call), its
-`tick_io` (plant read → compiled control_tick → plant write: the hardware's way) and
-the replay's compiled batch `run_sim` give the same rows, bit for bit;
+"""The one tick: the live loop's `tick` (one compiled call through the plant's kernel),
+the plant interface from Python (`Plant.read` → control_tick → `Plant.write`) and the
+replay's compiled batch `run_ticks` give the same rows, bit for bit;
 the compile cache is announced when it is built and quietly loaded after."""
 
 from __future__ import annotations
@@ -15,10 +15,13 @@ import numpy as np
 import pytest
 
 from server.control import tick as tk
-from server.control.controller import ControlConfig, Controller
+from server.control.config import ControlConfig
+from server.control.controller import Controller
 from server.control.gamepad import OperatorCommand
+from server.control.limits import as_slots
 from server.control.modes import PRESETS
 from server.jit import library_path
+from server.jit.codec import flat
 from server.plant.sim import SimConfig, SimPlant
 from server.signals import LOG_COLUMNS
 
@@ -37,6 +40,17 @@ CMDS = np.array(
 )
 HALTS = np.array([False, False, False, False, False, True])
 N = 1200
+
+
+def _via_interface(plant, ctrl, cmd, t, halt, row) -> None:
+    """A tick through the plant interface from Python: the plants' library's read and
+    write around numba's own compile of control_tick."""
+    r = plant.read()
+    tr, q, dq = r.truth, as_slots(r.q), as_slots(r.dq)
+    s = tk.control_tick(ctrl.params, ctrl.state, t, q, dq, r.defl, False, tr.x_b, tr.dx_b,
+                        as_slots(tr.q), as_slots(tr.dq), cmd, halt, row)  # fmt: skip
+    ctrl.s[:] = flat(s)
+    plant.write(tuple(row[tk.DQ_CMD : tk.DQ_CMD + 4]))
 
 
 def _live(preset: str, one=tk.tick) -> np.ndarray:
@@ -64,7 +78,7 @@ def _batch(preset: str, pieces: int) -> np.ndarray:
     rows = np.zeros((N, tk.N_COLUMNS))
     step = N // pieces
     for k0 in range(0, N, step):
-        tk.run_sim(plant, ctrl, TIMES, CMDS, HALTS, rows[k0 : k0 + step], k0)
+        tk.run_ticks(plant, ctrl, TIMES, CMDS, HALTS, rows[k0 : k0 + step], k0)
     return rows
 
 
@@ -72,7 +86,7 @@ def test_the_live_tick_and_the_compiled_batch_agree_bit_for_bit():
     for preset in ("sc", "reactionless-dual", "vs-lower", "dls"):
         live = _live(preset)
         assert np.ptp(live[:, LOG_COLUMNS.index("q_u2")]) > 0.01, preset  # it moved
-        np.testing.assert_array_equal(live, _live(preset, tk.tick_io), err_msg=preset)
+        np.testing.assert_array_equal(live, _live(preset, _via_interface), err_msg=preset)
         np.testing.assert_array_equal(live, _batch(preset, 1), err_msg=preset)
         np.testing.assert_array_equal(live, _batch(preset, 3), err_msg=preset)  # in pieces
 
@@ -96,11 +110,11 @@ def test_the_built_tick_gives_the_bits_of_numbas_own_compile():
             ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
             rows = np.zeros((N, tk.N_COLUMNS))
             if entry == "library":
-                tk.run_sim(plant, ctrl, TIMES, CMDS, HALTS, rows)
+                tk.run_ticks(plant, ctrl, TIMES, CMDS, HALTS, rows)
             else:
-                plant.gauge.reserve(N)
-                tk._run(ctrl.p, ctrl.s, plant.kernel_args(), plant.gauge.noise, TIMES, CMDS,
-                        HALTS, 0, ctrl.dt, rows)  # fmt: skip
+                plant.prepare(N)
+                _, run = tk._entries(plant.kernel)
+                run(ctrl.p, ctrl.s, plant.kernel_args(), TIMES, CMDS, HALTS, 0, ctrl.dt, rows)
             runs.append(rows)
         assert np.ptp(runs[0][:, LOG_COLUMNS.index("q_u2")]) > 0.01, name  # it moved
         np.testing.assert_array_equal(runs[0], runs[1], err_msg=name)
@@ -199,7 +213,7 @@ def test_the_built_tick_lets_go_of_the_gil():
     other.start()
     time.sleep(0.01)
     t0 = time.perf_counter()
-    tk.run_sim(plant, ctrl, TIMES, CMDS, HALTS, rows)
+    tk.run_ticks(plant, ctrl, TIMES, CMDS, HALTS, rows)
     t1 = time.perf_counter()
     stop.set()
     other.join()
@@ -208,7 +222,7 @@ def test_the_built_tick_lets_go_of_the_gil():
     assert len(inside) >= 3, (len(inside), t1 - t0)
 
 
-def test_run_sim_refuses_arrays_the_library_cannot_index():
+def test_run_ticks_refuses_arrays_the_library_cannot_index():
     plant = SimPlant(SimConfig())
     plant.configure()
     plant.activate()
@@ -225,6 +239,6 @@ def test_run_sim_refuses_arrays_the_library_cannot_index():
         dict(cmds=np.asfortranarray(CMDS)),
     ):
         args = dict(times=TIMES, cmds=CMDS, halts=HALTS, out=rows) | bad
-        with pytest.raises(TypeError, match="run_sim: "):
-            tk.run_sim(plant, ctrl, args["times"], args["cmds"], args["halts"], args["out"])
+        with pytest.raises(TypeError, match="run_ticks: "):
+            tk.run_ticks(plant, ctrl, args["times"], args["cmds"], args["halts"], args["out"])
     assert plant.data.time == before  # nothing moved

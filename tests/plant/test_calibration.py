@@ -4,23 +4,40 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from server.errors import PlantError
-from server.plant.base import HOME
-from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
+from server.jit.codec import size, unflat_py
+from server.plant.base import HOME, KernelReading
+from server.plant.calibration import DEFAULT_CALIBRATION, HwCal, load_calibration
+from server.plant.hardware import dac_code, take_status
+from server.plant.sensors import ENC_STATE
+
+
+def _hardware_side(cal, counts, adc: int) -> KernelReading:
+    """The hardware backend's compiled codec on one status: angles, deflection."""
+    held = np.zeros(size(KernelReading))
+    take_status(cal.flat(), np.zeros(ENC_STATE), held, np.array(counts, dtype=float), adc, 0.0)
+    return unflat_py(held, KernelReading)
+
+
+def _dac(cal, dq: float) -> int:
+    return int(dac_code(unflat_py(cal.flat(), HwCal), dq))
 
 
 def test_conversions_round_trip_within_one_count_or_code():
+    """The box's side (the emulator, Python) and the hardware's (compiled) agree."""
     cal = load_calibration()
     q = (1.9, -0.4, 1.2, 0.3)
-    back = cal.angles(cal.counts(q))
+    r = _hardware_side(cal, cal.counts(q), cal.adc_code(0.0031))
+    back = (r.q[0], r.q[1], r.q[3], r.q[4])
     assert max(abs(a - b) for a, b in zip(q, back, strict=True)) <= 0.5 / 31830.98 + 1e-12
     assert cal.counts((*HOME, *HOME)) == (0, 0, 0, 0)
-    assert abs(cal.deflection(cal.adc_code(0.0031)) - 0.0031) <= 0.5 * 0.02 / 4096
+    assert abs(r.defl - 0.0031) <= 0.5 * 0.02 / 4096
     assert cal.adc_code(1.0) == 2047 and cal.adc_code(-1.0) == -2048  # saturates
-    assert abs(cal.velocity(cal.dac_code(1.25)) - 1.25) < 1e-4
-    assert cal.velocity(cal.dac_code(99.0)) == pytest.approx(3.0, abs=1e-3)  # limit_volts
+    assert abs(cal.velocity(_dac(cal, 1.25)) - 1.25) < 1e-4
+    assert cal.velocity(_dac(cal, 99.0)) == pytest.approx(3.0, abs=1e-3)  # limit_volts
 
 
 def _write(tmp_path, text):

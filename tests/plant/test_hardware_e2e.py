@@ -124,7 +124,12 @@ def _lag(recorded: pl.DataFrame, replayed: np.ndarray, col: str, cols: list[str]
 
 @pytest.mark.wallclock("the UDP link timing (loss, watchdog, delay) against the emulator")
 def test_the_console_on_the_hardware_backend_moves_the_arm_like_the_sim(rig, tmp_path):
-    _emu, srv = rig
+    emu, srv = rig
+    # The plants bring their compiled read and write in the built libraries: neither the
+    # control process on the hardware plant nor the emulator loads numba.
+    for pid in (srv.get("/api/health")["control"]["pid"], emu.proc.pid):
+        maps = Path(f"/proc/{pid}/maps").read_text().splitlines()
+        assert not [m for m in maps if "-packages/numba" in m or "-packages/llvmlite" in m], pid
     recorded, replayed, status = _session(srv, tmp_path)
     cols = recorded.columns
     travel = float(np.ptp(recorded["q_u2"].to_numpy()))

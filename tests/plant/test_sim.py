@@ -23,7 +23,7 @@ def test_lifecycle_runs_and_advances_one_control_period_per_write():
     with pytest.raises(PlantError, match="before activate"):
         plant.write((0.0, 0.0, 0.0, 0.0))
     with pytest.raises(PlantError, match="not active"):  # nor from compiled code
-        plant.kernel_args()
+        plant.prepare()
 
 
 def test_control_step_must_be_a_whole_multiple_of_the_physics_step():
