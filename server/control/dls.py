@@ -29,22 +29,33 @@ DLSParams = params_type(DLSConfig)
 
 
 @jit
+def damped_solve(
+    w: float, w0: float, lambda_max: float, jj11: float, jj12: float, jj22: float,
+    vx: float, vy: float,
+) -> tuple[float, float, bool]:  # fmt: skip
+    """y = (J Jᵀ + λ² I)⁻¹ v for a 2-row J of any width (J Jᵀ given: jj11 jj12 jj22),
+    with the variable damping λ² = λ_max² (1 − (w/w0)²) below the manipulability w0;
+    then θ̇ = Jᵀ y.  (y1, y2, solvable)."""
+    lam2 = lambda_max**2 * (1.0 - (w / w0) ** 2) if w < w0 else 0.0
+    a11, a22 = jj11 + lam2, jj22 + lam2
+    det_a = a11 * a22 - jj12 * jj12
+    if det_a <= 0.0:  # only when J is singular and λ = 0: cannot happen with w0 > 0
+        return 0.0, 0.0, False
+    return (a22 * vx - jj12 * vy) / det_a, (-jj12 * vx + a11 * vy) / det_a, True
+
+
+@jit
 def dls_step(p: DLSParams, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
     s = sgn(kin.det)
     sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, False)
-    w = abs(kin.det)
-    lam2 = p.lambda_max**2 * (1.0 - (w / p.w0) ** 2) if w < p.w0 else 0.0
-    # A = J Jᵀ + λ² I (symmetric 2x2), solve A y = v, then dq = Jᵀ y.
-    a11 = kin.j11 * kin.j11 + kin.j12 * kin.j12 + lam2
-    a12 = kin.j11 * kin.j21 + kin.j12 * kin.j22
-    a22 = kin.j21 * kin.j21 + kin.j22 * kin.j22 + lam2
-    det_a = a11 * a22 - a12 * a12
-    if det_a <= 0.0:  # only when J is singular and λ = 0: cannot happen with w0 > 0
+    y1, y2, ok = damped_solve(abs(kin.det), p.w0, p.lambda_max,
+                              kin.j11 * kin.j11 + kin.j12 * kin.j12,
+                              kin.j11 * kin.j21 + kin.j12 * kin.j22,
+                              kin.j21 * kin.j21 + kin.j22 * kin.j22, vx, vy)  # fmt: skip
+    if not ok:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, True)
-    y1 = (a22 * vx - a12 * vy) / det_a
-    y2 = (-a12 * vx + a11 * vy) / det_a
     dq1 = kin.j11 * y1 + kin.j21 * y2
     dq2 = kin.j12 * y1 + kin.j22 * y2
     stalled = abs(dq1) + abs(dq2) < 1e-9

@@ -25,17 +25,9 @@ from typing import Annotated, NamedTuple
 from pydantic import Field
 
 from server.control.arm import ArmOutput
-from server.control.dls import DLSParams
+from server.control.dls import DLSParams, damped_solve
 from server.control.model import Arm3Kin, adj_e_mul, sgn
-from server.control.sc import (
-    STALL_EPS,
-    TRACKING,
-    BMode,
-    SCState,
-    sc_gain,
-    sc_released,
-    sc_sign,
-)
+from server.control.sc import BMode, SCState, sc_factor, sc_released
 from server.jit import jit
 from server.jit.codec import Declared, params_type
 
@@ -76,15 +68,11 @@ def sc_e_step(
     if nu == 0.0:  # interrupted, as in §4.1
         out, state = sc_released(k.det_e, state)
         return Arm3Output(out, 0.0), state
-    s_det = sgn(k.det_e)
-    sigma = sc_sign(latch, state, s_det)
     a1, a2, a3 = adj_e_mul(k, vx / nu, vy / nu)
-    amax = max(abs(a1), abs(a2), abs(a3))
-    stalled = amax < STALL_EPS
-    g = sigma * sc_gain(p.b_mode == TRACKING, p.b0, p.dq_cap, nu, k.det_e, amax, stalled)
-    mismatch = s_det != 0 and sigma != s_det
+    g, sigma, mismatch, stalled, state = sc_factor(p, latch, state, k.det_e, nu,
+                                                   max(abs(a1), abs(a2), abs(a3)))  # fmt: skip
     out = ArmOutput(g * a1, g * a2, k.det_e, sigma, latch, mismatch, stalled)
-    return Arm3Output(out, g * a3), SCState(sigma, True)
+    return Arm3Output(out, g * a3), state
 
 
 @jit
@@ -94,16 +82,12 @@ def pinv_step(p: DLSParams, k: Arm3Kin, vx: float, vy: float) -> Arm3Output:
     sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
         return Arm3Output(ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, False), 0.0)
-    w = k.manip
-    lam2 = p.lambda_max**2 * (1.0 - (w / p.w0) ** 2) if w < p.w0 else 0.0
-    a11 = k.j11 * k.j11 + k.j12 * k.j12 + k.j13 * k.j13 + lam2
-    a12 = k.j11 * k.j21 + k.j12 * k.j22 + k.j13 * k.j23
-    a22 = k.j21 * k.j21 + k.j22 * k.j22 + k.j23 * k.j23 + lam2
-    det_a = a11 * a22 - a12 * a12
-    if det_a <= 0.0:
+    y1, y2, ok = damped_solve(k.manip, p.w0, p.lambda_max,
+                              k.j11 * k.j11 + k.j12 * k.j12 + k.j13 * k.j13,
+                              k.j11 * k.j21 + k.j12 * k.j22 + k.j13 * k.j23,
+                              k.j21 * k.j21 + k.j22 * k.j22 + k.j23 * k.j23, vx, vy)  # fmt: skip
+    if not ok:
         return Arm3Output(ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, True), 0.0)
-    y1 = (a22 * vx - a12 * vy) / det_a
-    y2 = (-a12 * vx + a11 * vy) / det_a
     d1, d2, d3 = k.j11 * y1 + k.j21 * y2, k.j12 * y1 + k.j22 * y2, k.j13 * y1 + k.j23 * y2
     stalled = abs(d1) + abs(d2) + abs(d3) < 1e-9
     return Arm3Output(ArmOutput(d1, d2, k.det_e, sigma, False, False, stalled), d3)

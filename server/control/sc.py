@@ -78,6 +78,21 @@ def sc_released(det: float, state: SCState) -> tuple[ArmOutput, SCState]:
 
 
 @jit
+def sc_factor(
+    p: SCParams, latch: bool, state: SCState, det: float, nu: float, amax: float
+) -> tuple[float, int, bool, bool, SCState]:
+    """The SC law's scalar for a command in progress, for any arm: θ̇ = k · adj(J) u_r
+    with k = σ b.  `det` is the arm's det J (det J_e for a 3-link arm), `amax` the
+    largest |adj(J) u_r| entry.  (k, σ, mismatch, stalled, the new state)."""
+    s_det = sgn(det)
+    sigma = sc_sign(latch, state, s_det)
+    stalled = amax < STALL_EPS
+    k = sigma * sc_gain(p.b_mode == TRACKING, p.b0, p.dq_cap, nu, det, amax, stalled)
+    mismatch = s_det != 0 and sigma != s_det
+    return k, sigma, mismatch, stalled, SCState(sigma, True)
+
+
+@jit
 def sc_step(
     p: SCParams, latch: bool, state: SCState, kin: ArmKin, vx: float, vy: float
 ) -> tuple[ArmOutput, SCState]:
@@ -85,11 +100,7 @@ def sc_step(
     nu = math.hypot(vx, vy)
     if nu == 0.0:  # interrupted
         return sc_released(kin.det, state)
-    s_det = sgn(kin.det)
-    sigma = sc_sign(latch, state, s_det)
     a1, a2 = adj_mul(kin, vx / nu, vy / nu)
-    amax = max(abs(a1), abs(a2))
-    stalled = amax < STALL_EPS
-    k = sigma * sc_gain(p.b_mode == TRACKING, p.b0, p.dq_cap, nu, kin.det, amax, stalled)
-    mismatch = s_det != 0 and sigma != s_det
-    return ArmOutput(k * a1, k * a2, kin.det, sigma, latch, mismatch, stalled), SCState(sigma, True)
+    k, sigma, mismatch, stalled, state = sc_factor(p, latch, state, kin.det, nu,
+                                                   max(abs(a1), abs(a2)))  # fmt: skip
+    return ArmOutput(k * a1, k * a2, kin.det, sigma, latch, mismatch, stalled), state
