@@ -156,7 +156,7 @@ def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float):
     mode = p.upper
     teleop = mode.role == TELEOP  # (v is zero unless it is)
     if teleop and mode.ik == IK_PINV:
-        r = pinv_step(p.dls, k, v[0], v[1])
+        r = pinv_step(p.redundant, k, v[0], v[1])
         _, sc = sc_e_step(p.redundant, mode.latch, s.sc_u, k, 0.0, 0.0)  # σ follows, as above
     else:
         r, sc = sc_e_step(p.redundant, mode.latch, s.sc_u, k, v[0], v[1])

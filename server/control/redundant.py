@@ -11,8 +11,9 @@ velocity and the arm's coupling momentum.
   and h · n_J = det J_e, so θ̇_vs = n_J det J_e / (det J_e² + ε²) · L sets the coupling
   momentum to L (the momentum law of §4.3) while the tip stays.  No σ on this term:
   after a crossing it would turn damping into anti-damping.
-- `pinv`: the baseline, the tip by the damped pseudo-inverse of J alone (the DLS
-  damping of §4.1 on |n_J|), no reaction control.
+- `pinv`: the baseline, the tip by the damped pseudo-inverse of J alone (the
+  variable damping of §4.1's DLS, on |n_J|, with its own settings), no reaction
+  control.
 - Singularities told apart: kinematic (J loses rank, |n_J| → 0) and algorithmic (J
   has full rank but det J_e = 0: the self-motion is itself reactionless).
 """
@@ -25,7 +26,7 @@ from typing import Annotated, NamedTuple
 from pydantic import Field
 
 from server.control.arm import ArmOutput
-from server.control.dls import DLSParams, damped_solve
+from server.control.dls import damped_solve
 from server.control.model import Arm3Kin, adj_e_mul, sgn
 from server.control.sc import BMode, SCState, sc_factor, sc_released
 from server.jit import jit
@@ -47,6 +48,10 @@ class RedundantConfig(Declared):
     # full rank): near an algorithmic one, kg m³
     kin_eps: Annotated[float, Field(gt=0.0, le=1e-1, allow_inf_nan=False)] = 2e-3
     alg_eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] = 3e-5
+    # pinv's variable damping, on |n_J| (m²): from pinv_w0 down, reaching λ_max at a
+    # kinematic singularity (the 2-link DLS's figures by default; its own to tune).
+    pinv_w0: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 2.6e-3
+    pinv_lambda_max: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.03
 
 
 RedundantParams = params_type(RedundantConfig)
@@ -76,13 +81,13 @@ def sc_e_step(
 
 
 @jit
-def pinv_step(p: DLSParams, k: Arm3Kin, vx: float, vy: float) -> Arm3Output:
+def pinv_step(p: RedundantParams, k: Arm3Kin, vx: float, vy: float) -> Arm3Output:
     """θ̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v with λ² = λ_max² (1 − (w/w0)²) below w0, w = |n_J|."""
     s = sgn(k.det_e)
     sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
         return Arm3Output(ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, False), 0.0)
-    y1, y2, ok = damped_solve(k.manip, p.w0, p.lambda_max,
+    y1, y2, ok = damped_solve(k.manip, p.pinv_w0, p.pinv_lambda_max,
                               k.j11 * k.j11 + k.j12 * k.j12 + k.j13 * k.j13,
                               k.j11 * k.j21 + k.j12 * k.j22 + k.j13 * k.j23,
                               k.j21 * k.j21 + k.j22 * k.j22 + k.j23 * k.j23, vx, vy)  # fmt: skip

@@ -155,10 +155,29 @@ def test_constant_b_gives_tip_speed_b0_nu_det_je():
 def test_pinv_follows_the_tip_and_pushes_the_base():
     q = (1.2, 1.0, -0.5)
     k = _kin(q)
-    r = pinv_step(DLSConfig().params(), k, 0.05, 0.0)
+    r = pinv_step(P, k, 0.05, 0.0)
     dq = np.array((r.out.dq1, r.out.dq2, r.dq3))
     np.testing.assert_allclose(am.chain_jacobian(CH, q) @ dq, (0.05, 0.0), atol=1e-15)
     assert abs(am.chain_h_bm(CH, q) @ dq) > 1e-3  # no reaction control: that is the point
+
+
+def test_pinv_is_damped_by_its_own_settings_not_the_2_link_dls():
+    """Near a kinematic singularity (|n_J| < pinv_w0) pinv's damping is its own: the
+    2-link DLS's settings leave it alone; a larger pinv λ slows it down."""
+    q = (1.2, 0.02, 0.0)  # nearly stretched: |n_J| well below 2.6e-3 m²
+    k = _kin(q)
+    assert k.manip < P.pinv_w0
+
+    def speed(cfg: ControlConfig) -> float:
+        ctrl = analytic_model(load_model(REDUNDANT_MODEL)).controller(cfg, 0.001)
+        r = pinv_step(ctrl.params.redundant, k, 0.05, 0.0)
+        return float(np.linalg.norm(am.chain_jacobian(CH, q) @ (r.out.dq1, r.out.dq2, r.dq3)))
+
+    base = ControlConfig(links_u=3, **PRESETS_3["redundant-free"])
+    dls_changed = base.model_copy(update={"dls": DLSConfig(w0=0.5, lambda_max=0.9)})
+    assert speed(dls_changed) == speed(base)
+    damped = base.model_copy(update={"redundant": RedundantConfig(pinv_lambda_max=0.2)})
+    assert speed(damped) < 0.85 * speed(base)  # 0.037 against 0.047 m/s
 
 
 def test_the_latch_holds_sigma_through_an_algorithmic_crossing_and_the_tip_reverses():
