@@ -75,6 +75,15 @@ def test_dependencies_point_one_way():
     assert violations() == []
 
 
+MAX_LINES = 450  # past this a module does too many things to read as one
+
+
+def test_no_module_is_over_450_lines():
+    long = {str(p.relative_to(SERVER)): n for p in SERVER.rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > MAX_LINES}  # fmt: skip
+    assert long == {}, f"split these by what they do: {long}"
+
+
 def test_few_modules_at_the_top_level():
     top = sorted(p.name for p in SERVER.glob("*.py"))
     assert len(top) <= MAX_TOP_LEVEL, top

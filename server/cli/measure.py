@@ -1,0 +1,117 @@
+"""`trep bench`, `trep soak` and `trep experiments`: figures of this build on this machine."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from server.cli.common import print_result
+from server.errors import TrepError
+
+log = logging.getLogger("trep")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+
+    from server.tools.bench import format_table, run_bench
+
+    if args.seconds < 3 or args.replay_minutes <= 0 or args.compare_minutes <= 0:
+        raise TrepError(
+            "--seconds must be at least 3, --replay-minutes and --compare-minutes positive"
+        )
+    if args.replay_runs < 1:
+        raise TrepError("--replay-runs must be at least 1")
+    result = run_bench(
+        args.seconds,
+        args.replay_minutes,
+        lambda m: print(f"bench: {m}", file=sys.stderr, flush=True),
+        args.compare_minutes,
+        args.replay_runs,
+    )
+    print_result(result, args.json, format_table)
+    return 0
+
+
+def cmd_soak(args: argparse.Namespace) -> int:
+
+    from server.tools.soak import format_report, run_soak
+
+    if not 0.25 <= args.minutes <= 24 * 60 or not 0 <= args.viewers <= 50:
+        raise TrepError("--minutes must be 0.25 to 1440 and --viewers 0 to 50")
+    result = run_soak(
+        args.minutes * 60,
+        args.viewers,
+        lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    print_result(result, args.json, format_report)
+    return 0 if result["passed"] else 1
+
+
+def cmd_experiments(args: argparse.Namespace) -> int:
+    from server.tools.experiments import run_experiments
+
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    if args.model not in ("trep", "redundant"):
+        raise TrepError(f"--model {args.model}: the experiments know 'trep' and 'redundant'")
+    report = run_experiments(out, lambda msg: print(msg, file=sys.stderr, flush=True), args.model)
+    log.info(
+        "experiments done in %.0f s: figures and report in %s (open %s)",
+        time.perf_counter() - t0,
+        out,
+        report,
+    )
+    return 0
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    _add_bench(sub)
+    _add_soak(sub)
+    _add_experiments(sub)
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser(
+        "bench",
+        help="measure the SPEC §9 figures on this machine",
+        description="Benchmarks (SPEC §9): a live console with a 60 Hz pad client and "
+        "recording on; headless replay speed; SC vs DLS vs inverse Jacobian side by side.",
+    )
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("--seconds", type=float, default=20.0, help="live part length (default 20)")
+    b.add_argument("--replay-minutes", type=float, default=5.0, help="replay input length")
+    b.add_argument("--replay-runs", type=int, default=3, help="whole replays timed (median)")
+    b.add_argument("--compare-minutes", type=float, default=1.0, help="compare input length")
+    b.set_defaults(func=cmd_bench)
+
+
+def _add_soak(sub: argparse._SubParsersAction) -> None:
+    k = sub.add_parser(
+        "soak",
+        help="run a live console under load for a while, then check it held up",
+        description="Soak test: a live console (sim, recording on) with a 60 Hz operator "
+        "client and watching pages; afterwards checks memory growth, overruns, the "
+        "recording's completeness and the telemetry rate.  Exit status 1 if a check fails.",
+    )
+    k.add_argument("--minutes", type=float, default=10.0, help="length (default 10)")
+    k.add_argument("--viewers", type=int, default=5, help="watching pages (default 5)")
+    k.add_argument("--json", action="store_true", help="print one JSON object")
+    k.set_defaults(func=cmd_soak)
+
+
+def _add_experiments(sub: argparse._SubParsersAction) -> None:
+    e = sub.add_parser(
+        "experiments",
+        help="reproduce the paper's experiments headless",
+        description="Run the paper's experiments (single-arm reactionless, "
+        "dual-arm reactionless vs symmetric, SC through the singularity, SC vs "
+        "DLS vs inverse Jacobian, vibration suppression vs none) on the sim "
+        "plant; write PNG figures and a Markdown report.",
+    )
+    e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
+    e.add_argument("--model", default="trep", metavar="NAME",
+                   help="'redundant' adds the 3-link arm's experiments (SPEC §4.5)")  # fmt: skip
+    e.set_defaults(func=cmd_experiments)

@@ -1,0 +1,136 @@
+"""`trep replay` and `trep compare`: operator input through presets, headless (SPEC §8.1)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from server.cli.common import add_input_options, progress_printer, read_track, sets_of
+from server.errors import TrepError
+
+log = logging.getLogger("trep")
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from server.control.modelcheck import check_model
+    from server.recording.as_csv import StateCsvWriter
+    from server.tools.replay import make_config, stream_replay
+
+    sets = sets_of(args)
+    apply = args.events == "apply"
+    cfg = make_config(args.preset, sets)  # (no preset: the model's default, for the check)
+    check_model(cfg.sim.model_path)
+    track = read_track(Path(args.input), cfg.sim.control_dt)
+    if track.start_config is None and args.preset is None:
+        raise TrepError(
+            f"{args.input} is operator input alone: name the modes to replay it with, --preset NAME"
+        )
+    if track.start_config is not None and (apply or args.preset is None):
+        cfg = make_config(args.preset, sets, start=track.start_config)  # its own, then --preset
+    if apply and track.start_config is not None:
+        log.info("replaying the recording's session: its modes from the start, and %d "
+                 "mode changes, e-stops and resets at their ticks (--events ignore: input "
+                 "alone)", len(track.events))  # fmt: skip
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise TrepError(f"output folder {out.parent} does not exist")
+    t0 = time.perf_counter()
+    writer = StateCsvWriter(out, cfg.links_u).start()
+    try:
+        rows = stream_replay(
+            track, cfg, writer, None if args.quiet else progress_printer("replay"),
+            events=apply, overrides=sets,
+        )  # fmt: skip
+        t_sim = time.perf_counter() - t0
+        writer.finish()
+    except BaseException:
+        writer.abort()
+        raise
+    t_all = time.perf_counter() - t0
+    log.info(
+        "replayed %.1f s of input in %.2f s (%.0fx real time; %.2f s simulating), %d rows -> %s",
+        track.duration,
+        t_all,
+        track.duration / t_all,
+        t_sim,
+        rows,
+        out,
+    )
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from server.control.modelcheck import check_model
+    from server.tools.compare import parse_presets, prepare_out, run_compare
+    from server.tools.replay import make_config
+
+    if args.jobs is not None and args.jobs < 1:
+        raise TrepError(f"--jobs must be at least 1, got {args.jobs}")
+    sets = sets_of(args)
+    presets = parse_presets(args.presets, make_config(None, sets).links_u)
+    cfg = make_config(presets[0], sets)
+    check_model(cfg.sim.model_path)
+    track = read_track(Path(args.input), cfg.sim.control_dt)
+    out = Path(args.out)
+    prepare_out(out, args.force)
+    t0 = time.perf_counter()
+    say = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    run_compare(track, presets, out, sets, args.jobs, say)
+    log.info(
+        "compared %d presets in %.1f s: %s (open %s)",
+        len(presets), time.perf_counter() - t0, out / "summary.json", out / "report.md",
+    )  # fmt: skip
+    return 0
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    _add_replay(sub)
+    _add_compare(sub)
+
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    from server.control.modes import PRESET_HELP
+
+    r = sub.add_parser(
+        "replay",
+        help="replay operator input headless on the sim plant",
+        description="Feed an operator-input CSV (SPEC §8.3), or the operator input of a "
+        "console recording (.mcap), through a preset on "
+        "the sim plant, faster than real time; write one row per control tick "
+        "(SPEC §8.2).",
+    )
+    add_input_options(r)
+    r.add_argument(
+        "--preset",
+        metavar="NAME",
+        help="the modes at the start (required for an operator-input CSV; a recording "
+        "starts with its own): " + "; ".join(f"{k}: {v}" for k, v in PRESET_HELP.items()),
+    )
+    r.add_argument(
+        "--events",
+        choices=("apply", "ignore"),
+        default="apply",
+        help="a recording's mode changes, e-stops and resets: applied at their ticks "
+        "(default), or ignored (its operator input alone)",
+    )
+    r.add_argument("--out", required=True, help="output state-log CSV")
+    r.set_defaults(func=cmd_replay)
+
+
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    c = sub.add_parser(
+        "compare",
+        help="replay one input under several presets in parallel and compare them",
+        description="Replay an operator-input CSV or a recording (.mcap) under each preset "
+        "on the sim plant, in parallel; write DIR/summary.json, DIR/report.md, plots of base "
+        "deflection and tip paths, and each preset's state log DIR/<preset>.csv.",
+    )
+    add_input_options(c)
+    c.add_argument("--presets", required=True, metavar="LIST", help="comma-separated, or 'all'")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty)")
+    c.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: CPUs)")
+    c.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    c.set_defaults(func=cmd_compare)
