@@ -53,6 +53,7 @@ STATUS_FIELDS = (
     "stopped_reason",  # STOP_* code (0 = running)
     "armed",  # 0 after a start or an e-stop reset until the deadman is seen released
     "home_progress",  # 0 → 1 while a reset drives the arms home; −1 otherwise
+    "server_stalls",  # times the server's heartbeat stopped for server_timeout_s
     *DIAG_FIELDS,  # the plant backend's link and fault figures
 )
 STOP_NONE, STOP_SIGNAL, STOP_SERVER_LOST, STOP_ERROR, STOP_REQUESTED = 0, 1, 2, 3, 4

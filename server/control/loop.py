@@ -8,7 +8,10 @@ deadline is an overrun.
 Safety lives here, not in the browser: deadman (in the gamepad mapping), input
 staleness (no fresh input for `staleness_ms` → zero command, reported), e-stop
 within one tick until a deliberate reset, limits.  If the server stops beating
-(or this process is orphaned) the arms are stopped and the loop exits.
+for `server_timeout_s` the arms are stopped and the loop waits, disarmed, for it
+(a slow server on a busy machine is not a dead one: its operator input is stale
+long before, so the arms stopped already); if this process is orphaned (the server
+is gone, checked every 0.1 s) the arms are stopped and the loop exits.
 """
 
 from __future__ import annotations
@@ -157,6 +160,7 @@ class _Loop:
         self.event = 0  # the requests this tick applied (EV_* bits), for the recording
         self.reset_seen: float | None = None
         self.armed = self.connected = False
+        self.server_stalled = False  # no heartbeat for server_timeout_s: arms held stopped
         self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
         # Preallocated: the tick fills the row; the state block and the ring get copies.
         self.row = np.zeros(N_COLUMNS)
@@ -196,8 +200,15 @@ class _Loop:
             if ctl[CT_SHUTDOWN]:
                 self.stop["reason"] = STOP_REQUESTED
             hb = ctl[CT_HEARTBEAT]
-            if hb and now - hb > self.timeout_ns:
-                self.stop["reason"] = STOP_SERVER_LOST
+            stalled = bool(hb) and now - hb > self.timeout_ns
+            if stalled and not self.server_stalled:
+                log.warning("no heartbeat from the server for %.1f s: arms stopped until "
+                            "it beats again and the deadman is let go once",
+                            (now - hb) / 1e9)  # fmt: skip
+                self.status[S["server_stalls"]] += 1
+            elif self.server_stalled and not stalled:
+                log.info("the server beats again")
+            self.server_stalled = stalled
         parent = self.params.parent_pid
         if self.ticks % 100 == 0 and parent and os.getppid() != parent:
             self.stop["reason"] = STOP_SERVER_LOST
@@ -244,8 +255,10 @@ class _Loop:
         stale = now - self.t_recv > self.stale_ns
         # After a start or a reset the deadman must be let go once: a held stick
         # never makes the arm lurch the moment the stop is lifted.
+        if self.server_stalled:
+            self.armed = False  # once it is back, the deadman is let go before any motion
         use = NEUTRAL._replace(estop=self.cmd.estop) if stale or not self.armed else self.cmd
-        return use, stale, stale or not self.connected
+        return use, stale, stale or not self.connected or self.server_stalled
 
     def publish(self, row: np.ndarray, stale: bool, t_start: int, t_tick: int, t_end: int) -> None:
         """The tick's figures and row to the server; the row and the input the loop

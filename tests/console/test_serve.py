@@ -11,9 +11,10 @@ import threading
 import time
 
 import pytest
+from websockets.sync.client import connect
 
 from tests.conftest import report
-from tests.serve_util import ServerProcess
+from tests.serve_util import ServerProcess, drive
 
 
 @pytest.fixture
@@ -92,6 +93,42 @@ def test_a_restart_right_after_a_kill_waits_for_the_new_process(server):
     st = server.get("/api/state")["status"]
     assert int(st["pid"]) == r["pid"] != pid
     assert st["running"] is True
+
+
+@pytest.mark.wallclock("a stall of the server and a loaded machine, timed in wall-clock seconds")
+def test_a_slow_server_under_load_is_not_taken_for_a_dead_one(server):
+    """The server stalled outright (SIGSTOP, 2.5 s: past the loop's 1 s heartbeat
+    timeout) on a machine loaded with busy processes: the loop stops the arms and
+    waits; the server comes back to the same control process, which drives again."""
+    pid = server.get("/api/health")["control"]["pid"]
+    hogs = [subprocess.Popen([sys.executable, "-c", "import time\nt = time.monotonic() + 8\n"
+                              "while time.monotonic() < t: pass"]) for _ in range(4)]  # fmt: skip
+    try:
+        with connect(f"ws://127.0.0.1:{server.port}/ws", open_timeout=10) as ws:
+            ws.recv()
+            seq = drive(ws.send, 1, 0.3)
+            seq = drive(ws.send, seq, 1.5, (0.0, -0.8, 0.0, 0.0), deadman=True)
+            os.kill(server.proc.pid, signal.SIGSTOP)
+            time.sleep(2.5)
+            os.kill(server.proc.pid, signal.SIGCONT)
+            t0 = time.monotonic()
+            while not server.get("/api/health")["control"]["running"]:
+                assert time.monotonic() - t0 < 5.0, "the control process did not come back"
+                time.sleep(0.05)
+            st = server.get("/api/state")
+            assert st["status"]["server_stalls"] >= 1 and st["status"]["armed"] == 0
+            assert [st[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
+            seq = drive(ws.send, seq, 0.3)  # the deadman let go once, then driven again
+            drive(ws.send, seq, 1.0, (0.0, -0.8, 0.0, 0.0), deadman=True)
+            st = server.get("/api/state")
+            assert abs(st["dq_cmd_u2"]) > 0.05, st
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    health = server.get("/api/health")["control"]
+    assert health["pid"] == pid and health["starts"] == 1  # never stopped, never restarted
+    report("slow-server", {"server_stalls": st["status"]["server_stalls"]})
 
 
 @pytest.mark.wallclock("process start/kill/restart detection within wall-clock timeouts")

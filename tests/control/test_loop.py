@@ -3,6 +3,7 @@ and what it does when the server goes away."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -125,17 +126,37 @@ def test_mode_change_is_applied_live(loop):
 
 
 @pytest.mark.wallclock("the heartbeat timeout of the control process, in real time")
-def test_loop_stops_the_arms_and_exits_when_the_server_stops_beating(loop):
-    _drive(loop, 0.4)
-    loop._beating.clear()  # the server "dies": no more heartbeats
+def test_a_server_that_stops_beating_has_the_arms_stopped_and_the_loop_waits_for_it(loop):
+    """A slow server (a busy machine, a long GIL hold) is not a dead one: the loop stops
+    the arms within its timeout and stays up, disarmed, until the server beats again
+    and the deadman is let go once.  (A dead server: tests/console/test_serve.py.)"""
+    seq = _drive(loop, 0.4)
+    assert abs(_state(loop)[0]["dq_cmd_u2"]) > 0.05
+    loop._beating.clear()  # the server stalls: no more heartbeats, input still arrives
     loop._beat_thread.join(1.0)
     t0 = time.monotonic()
-    loop._proc.join(5.0)
-    assert not loop._proc.is_alive()
-    assert time.monotonic() - t0 < 2.0  # 1 s timeout + a tick
-    snap = loop.snapshot()
-    assert snap["status"]["stopped"] == "server lost"
-    assert [snap["state"][f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
+    while abs(_state(loop)[0]["dq_cmd_u2"]) > 0.0:
+        assert time.monotonic() - t0 < 2.0, "the arms did not stop within 2 s"
+        seq += 1
+        loop.send_input(seq, 0.0, [0.0, 0.8, 0.0, 0.0], DEADMAN, True)
+        time.sleep(1 / 60)
+    stopped_after = time.monotonic() - t0
+    assert 0.9 < stopped_after < 2.0  # the 1 s timeout, then at once
+    s, st = _state(loop)
+    assert loop.process_alive() and st["stopped"] == "running" and st["server_stalls"] == 1
+    assert st["armed"] == 0 and [s[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
+    for _ in range(30):  # it beats again; the held deadman moves nothing
+        loop.ex.beat()
+        seq += 1
+        loop.send_input(seq, 0.0, [0.0, 0.8, 0.0, 0.0], DEADMAN, True)
+        time.sleep(1 / 60)
+    assert _state(loop)[0]["dq_cmd_u2"] == 0.0
+    loop._beating.set()
+    loop._beat_thread = threading.Thread(target=loop._beat, daemon=True)
+    loop._beat_thread.start()
+    _drive(loop, 0.4)  # released once, then driven: it moves
+    assert abs(_state(loop)[0]["dq_cmd_u2"]) > 0.05
+    assert loop.pid == st["pid"]  # the same process throughout
 
 
 def test_a_mode_set_the_loop_refuses_is_reported_with_its_reason_not_applied(loop):
