@@ -38,7 +38,7 @@ from server.control.modes import preset, presets_for
 from server.errors import ConfigError
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
-from server.plant.base import FAULT_NAMES
+from server.plant.base import fault_text
 from server.plant.sim import SimConfig
 from server.recording.store import RecordingStore
 from server.recording.track import track_from_recording
@@ -414,7 +414,7 @@ class Console:
         code = int(snap["status"].get("plant_fault") or 0)
         if code != self._plant_fault:
             self._plant_fault = code
-            name = FAULT_NAMES.get(code, "cleared")
+            name = fault_text(code, int(snap["status"].get("fault_joint") or 0))
             self.event("fault", f"plant fault: {name}" if code else "plant fault cleared",
                        "bad" if code else "info", what="plant", code=code, name=name)  # fmt: skip
             log.warning("plant fault: %s", name)

@@ -10,6 +10,7 @@ no index is numbered by hand.
 
 from __future__ import annotations
 
+import math
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -20,7 +21,7 @@ from server.control.gamepad import InputConfig
 from server.control.homing import HomingConfig, HomingParams
 from server.control.jinv import JInvConfig, JInvParams
 from server.control.limits import ZERO, Joints, LimitConfig, LimitParams, limit_params
-from server.control.model import HOME, ArmParams, Chain, PlantParams
+from server.control.model import HOME, ArmParams, Chain, PlantParams, det_e_max
 from server.control.modes import (
     IKS,
     PRESETS,
@@ -38,7 +39,7 @@ from server.control.observer import (
 )
 from server.control.reactionless import RNSConfig, RNSParams
 from server.control.redundant import RedundantConfig, RedundantParams
-from server.control.sc import SCConfig, SCParams, SCState
+from server.control.sc import DET_ZERO_REL, STALL_REL, SCConfig, SCParams, SCState, Sizes
 from server.control.vibration import OFF, VSConfig, VSParams, VSState
 from server.errors import ConfigError
 from server.jit import jit
@@ -109,6 +110,8 @@ class Params(NamedTuple):
     links_u: int  # 2 or 3
     geometry_u: tuple[float, float, float, float, float, float]  # a 3-link arm's Chain
     redundant: RedundantParams
+    sizes_u: Sizes  # the upper arm's scales for SC (of J_e for a 3-link arm)
+    sizes_l: Sizes
 
 
 class State(NamedTuple):
@@ -135,15 +138,34 @@ def flatten(
             f"the modes are for a {cfg.links_u}-link upper arm, the model's has {links}"
         )
     g3 = upper.geometry if upper is not None else (0.0,) * 6
+    nu_max = float(cfg.input.speed)
+    vs, red = cfg.vs.params(), cfg.redundant.params()
+    if math.isnan(vs.gain):  # critical damping of this base (SPEC §4.3)
+        vs = vs._replace(gain=2.0 * math.sqrt(plant.K_b / plant.H_b) - plant.D_b / plant.H_b)
+    if math.isnan(red.alg_eps):
+        red = red._replace(alg_eps=ALG_REL * det_e_max(upper) if upper is not None else 0.0)
     return Params(
         cfg.upper.params(), cfg.lower.params(), cfg.sc.params(), cfg.dls.params(),
-        cfg.jinv.params(), cfg.rns.params(), cfg.vs.params(),
+        cfg.jinv.params(), cfg.rns.params(), vs,
         observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
         arm.geometry, float(plant.H_b), float(dt), cfg.homing.params(), HOME_SLOTS,
-        links, tuple(float(v) for v in g3), cfg.redundant.params(),
+        links, tuple(float(v) for v in g3), red,
+        sizes_of(upper or arm.chain, nu_max), sizes_of(arm.chain, nu_max),
     )  # fmt: skip
 
 
+def sizes_of(ch: Chain, nu_max: float) -> Sizes:
+    """An arm's scales for SC: the largest |det| (l1 l2 for 2 links at θ2 = ±90°; det J_e
+    searched over the workspace for 3), the largest |adj(J) u_r| (of the reach, times
+    the first moments for J_e, whose third row is H_bm)."""
+    reach = sum(ch.lengths)
+    if ch.links == 2:
+        return Sizes(nu_max, DET_ZERO_REL * ch.lengths[0] * ch.lengths[1], STALL_REL * reach)
+    moments = sum(abs(c) for c in ch.moments)
+    return Sizes(nu_max, DET_ZERO_REL * det_e_max(ch), STALL_REL * reach * moments)
+
+
+ALG_REL = 0.01  # an algorithmic singularity: |det J_e| under 1 % of its largest
 HOME_SLOTS = (HOME[0], HOME[1], 0.0, HOME[0], HOME[1])  # both arms stretched along +y
 INITIAL = State(
     SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO, False, False, 0.0, 0.0

@@ -11,9 +11,8 @@ writes the result.  `Controller` holds params and state for a Python caller.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
-
-import numpy as np
 
 from server.control.arm import ArmOutput
 from server.control.config import (
@@ -43,17 +42,18 @@ from server.control.dls import dls_step
 from server.control.gamepad import OperatorCommand
 from server.control.homing import home_command
 from server.control.jinv import jinv_step
-from server.control.limits import ZERO, Joints, as_slots, shape, stop
+from server.control.limits import LIMIT_NONFINITE, ZERO, Joints, Shaped, as_slots, shape, stop
 from server.control.model import Arm3Kin, ArmKin, ArmParams, Chain, PlantParams, arm3_kin, arm_kin
 from server.control.modes import ArmModeParams
 from server.control.observer import observer_update
 from server.control.reactionless import compensate, pinv_row, project_rns
 from server.control.redundant import pinv_step, sc_e_step, self_motion, singularity
-from server.control.sc import SCState, sc_step
+from server.control.sc import SCState, Sizes, sc_step
 from server.control.symmetric import mirror
 from server.control.vibration import OFF, VSState, momentum_target, vs_step
 from server.jit import jit
 from server.jit.codec import flat
+from server.plant.base import first_nonfinite
 
 
 class TickOutput(NamedTuple):
@@ -90,11 +90,11 @@ def _with_dq(out: ArmOutput, d1: float, d2: float) -> ArmOutput:
 
 
 @jit
-def _ik(p: Params, mode: ArmModeParams, sc: SCState, kin: ArmKin, v: tuple[float, float]):
+def _ik(p: Params, sz: Sizes, mode: ArmModeParams, sc: SCState, kin: ArmKin, v):
     if mode.ik == IK_SC:
-        return sc_step(p.sc, mode.latch, sc, kin, v[0], v[1])
+        return sc_step(p.sc, sz, mode.latch, sc, kin, v[0], v[1])
     # Baselines keep σ following the posture so a switch to SC starts sane.
-    _, sc = sc_step(p.sc, mode.latch, sc, kin, 0.0, 0.0)
+    _, sc = sc_step(p.sc, sz, mode.latch, sc, kin, 0.0, 0.0)
     if mode.ik == IK_DLS:
         return dls_step(p.dls, kin, v[0], v[1]), sc
     return jinv_step(p.jinv, kin, v[0], v[1]), sc
@@ -109,10 +109,10 @@ def _suppress(p: Params, vs: VSState, kin: ArmKin, x: float, xd: float):
 
 
 @jit
-def _teleop(p, mode, sc, vs, kin, v, live, x, xd):
+def _teleop(p, sz, mode, sc, vs, kin, v, live, x, xd):
     """A teleoperated arm: its IK, projected on its RNS if asked, with vibration
     suppression layered on.  (out, suppressing, singular, SCState, VSState)."""
-    out, sc = _ik(p, mode, sc, kin, v)
+    out, sc = _ik(p, sz, mode, sc, kin, v)
     d1, d2 = out.dq1, out.dq2
     if mode.rns or mode.vs == VS_ALWAYS:
         d1, d2 = project_rns(kin, d1, d2)
@@ -140,9 +140,10 @@ def _upper(p: Params, s: State, kin: ArmKin, v, live: bool, x: float, xd: float)
     """A 2-link upper arm: (out, joint 3 = 0, suppressing, singular, SCState, VSState)."""
     mode = p.upper
     if mode.role == TELEOP:
-        out, sup, sing, sc, vs = _teleop(p, mode, s.sc_u, s.vs_u, kin, v, live, x, xd)
+        out, sup, sing, sc, vs = _teleop(p, p.sizes_u, mode, s.sc_u, s.vs_u, kin, v, live, x,
+                                         xd)  # fmt: skip
         return out, 0.0, sup, sing, sc, vs
-    out, sc = sc_step(p.sc, mode.latch, s.sc_u, kin, 0.0, 0.0)
+    out, sc = sc_step(p.sc, p.sizes_u, mode.latch, s.sc_u, kin, 0.0, 0.0)
     if mode.role == SUPPRESS and live:
         d1, d2, sing, vs = _suppress(p, s.vs_u, kin, x, xd)
         return _with_dq(out, d1, d2), 0.0, True, sing, sc, vs
@@ -157,9 +158,9 @@ def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float):
     teleop = mode.role == TELEOP  # (v is zero unless it is)
     if teleop and mode.ik == IK_PINV:
         r = pinv_step(p.redundant, k, v[0], v[1])
-        _, sc = sc_e_step(p.redundant, mode.latch, s.sc_u, k, 0.0, 0.0)  # σ follows, as above
+        _, sc = sc_e_step(p.redundant, p.sizes_u, mode.latch, s.sc_u, k, 0.0, 0.0)  # σ follows
     else:
-        r, sc = sc_e_step(p.redundant, mode.latch, s.sc_u, k, v[0], v[1])
+        r, sc = sc_e_step(p.redundant, p.sizes_u, mode.latch, s.sc_u, k, v[0], v[1])
     out, d3 = r.out, r.dq3
     suppress = _suppressing(mode, live, v) if teleop else mode.role == SUPPRESS and live
     vs = OFF
@@ -177,8 +178,8 @@ def _lower(p: Params, s: State, kin: ArmKin, L_u: float, out_u: ArmOutput, q, v,
     momentum L_u)."""
     mode = p.lower
     if mode.role == TELEOP:
-        return _teleop(p, mode, s.sc_l, s.vs_l, kin, v, live, x, xd)
-    out, sc = sc_step(p.sc, mode.latch, s.sc_l, kin, 0.0, 0.0)
+        return _teleop(p, p.sizes_l, mode, s.sc_l, s.vs_l, kin, v, live, x, xd)
+    out, sc = sc_step(p.sc, p.sizes_l, mode.latch, s.sc_l, kin, 0.0, 0.0)
     d1 = d2 = 0.0
     suppressing = sing = False
     vs = OFF
@@ -227,6 +228,7 @@ def control_step(
         ee_u, det_u, kind = (kin_u.x, kin_u.y), kin_u.det, 0
     out_l, vs_l, sing_l, sc_l, vss_l = _lower(p, s, kin_l, L_u, out_u, q, v_l, live, x, xd)
     left = 0.0
+    des = ZERO
     if estop:
         shaped = stop()
     elif homing:
@@ -235,6 +237,14 @@ def control_step(
     else:
         des = (out_u.dq1, out_u.dq2, d3, out_l.dq1, out_l.dq2)
         shaped = shape(p.limits, s.prev, q, des)
+    bad = first_nonfinite(des)
+    if bad < 0:
+        bad = first_nonfinite(shaped.dq)
+    if bad >= 0:  # SPEC §10: the plant is handed that joint's command alone, refuses it
+        # (every command zeroed, its fault latched, naming the joint); the arms stop here
+        # as on an e-stop, whose next tick (stop()) leaves nothing non-finite in the state
+        shaped = Shaped(_nan_at(bad), 0.0, shaped.flags | LIMIT_NONFINITE)
+        estop = True
     out = TickOutput(
         shaped.dq, out_u, out_l, v_u, v_l, (ee_u[0], ee_u[1], kin_l.x, kin_l.y), det_u,
         k3.det_e, kind, shaped.scale, shaped.flags, estop, homing, vs_u, vs_l, sing_u or sing_l,
@@ -244,6 +254,13 @@ def control_step(
         return out, INITIAL
     e0 = (s.home_e0 if s.home_e0 > 0.0 else left) if homing else 0.0
     return out, State(sc_u, sc_l, vss_u, vss_l, obs, shaped.dq, estop, homing, e0, left)
+
+
+@jit
+def _nan_at(slot: int) -> Joints:
+    n = math.nan
+    return (n if slot == 0 else 0.0, n if slot == 1 else 0.0, n if slot == 2 else 0.0,
+            n if slot == 3 else 0.0, n if slot == 4 else 0.0)  # fmt: skip
 
 
 # -- for Python callers ---------------------------------------------------------------
@@ -269,7 +286,6 @@ class Controller:
         self.upper = upper  # a 3-link upper arm's model; None: the upper arm is `arm`
         self.p = flat(flatten(cfg, dt, self.arm, self.plant, upper))
         self.s = flat(INITIAL)
-        self.cmd = np.zeros(cfg.links_u + 2)  # the plant's command, in its joint order
 
     @property
     def params(self) -> Params:

@@ -21,6 +21,7 @@ LIMIT_SPEED = 1
 LIMIT_ACCEL = 2
 LIMIT_POSITION = 4
 LIMIT_DIRECTION = 8  # the acceleration limit could not be met by scaling alone
+LIMIT_NONFINITE = 16  # a NaN or ±∞ command: refused, the arms stopped (SPEC §10)
 
 Deg = Annotated[float, Field(ge=-360.0, le=360.0, allow_inf_nan=False)]
 

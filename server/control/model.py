@@ -9,6 +9,7 @@ base point).  The tests hold all of this against MuJoCo's model.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -109,6 +110,19 @@ def redundant_chain(p: ArmParams | None = None) -> Chain:
         (p.l1, p.l2, l3),
         (p.m1 * p.lg1 + beyond1 * p.l1, p.m3 * p.lg2 + beyond2 * p.l2, m5 * lg3 + p.m4 * l3),
     )
+
+
+@functools.lru_cache(maxsize=8)
+def det_e_max(ch: Chain) -> float:
+    """The largest |det J_e| of a 3-link arm over its joints (a grid, then the best
+    point refined): the scale of what counts as zero or singular for it."""
+    g = np.linspace(-np.pi, np.pi, 25)
+    q = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    d = np.abs(np.linalg.det(extended_jacobian(ch, q)))
+    best = q[np.argmax(d)]
+    fine = best + np.stack(np.meshgrid(*[np.linspace(-0.26, 0.26, 13)] * 3, indexing="ij"),
+                           axis=-1).reshape(-1, 3)  # fmt: skip
+    return float(np.abs(np.linalg.det(extended_jacobian(ch, fine))).max())
 
 
 def _angles(q: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -28,7 +28,7 @@ from pydantic import Field
 from server.control.arm import ArmOutput
 from server.control.dls import damped_solve
 from server.control.model import Arm3Kin, adj_e_mul, sgn
-from server.control.sc import BMode, SCState, sc_factor, sc_released
+from server.control.sc import BMode, SCState, Sizes, sc_factor, sc_released
 from server.jit import jit
 from server.jit.codec import Declared, params_type
 
@@ -45,9 +45,11 @@ class RedundantConfig(Declared):
     # ε of the self-motion's damped inverse, kg m³
     eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] = 3e-5
     # |n_J| below this: near a kinematic singularity, m²; |det J_e| below alg_eps (J of
-    # full rank): near an algorithmic one, kg m³
+    # full rank): near an algorithmic one, kg m³.
     kin_eps: Annotated[float, Field(gt=0.0, le=1e-1, allow_inf_nan=False)] = 2e-3
-    alg_eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] = 3e-5
+    # None: 1 % of this model's largest |det J_e| (6.2e-6 kg m³ on `redundant`, where a
+    # fixed 3e-5 labelled 8.7 % of random postures algorithmic; 1.8 % now)
+    alg_eps: Annotated[float, Field(gt=0.0, le=1e-2, allow_inf_nan=False)] | None = None
     # pinv's variable damping, on |n_J| (m²): from pinv_w0 down, reaching λ_max at a
     # kinematic singularity (the 2-link DLS's figures by default; its own to tune).
     pinv_w0: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 2.6e-3
@@ -66,15 +68,15 @@ class Arm3Output(NamedTuple):
 
 @jit
 def sc_e_step(
-    p: RedundantParams, latch: bool, state: SCState, k: Arm3Kin, vx: float, vy: float
+    p: RedundantParams, sz: Sizes, latch: bool, state: SCState, k: Arm3Kin, vx: float, vy: float
 ) -> tuple[Arm3Output, SCState]:
     """One tick of SC on the extended Jacobian."""
     nu = math.hypot(vx, vy)
     if nu == 0.0:  # interrupted, as in §4.1
-        out, state = sc_released(k.det_e, state)
+        out, state = sc_released(k.det_e, sz, state)
         return Arm3Output(out, 0.0), state
     a1, a2, a3 = adj_e_mul(k, vx / nu, vy / nu)
-    g, sigma, mismatch, stalled, state = sc_factor(p, latch, state, k.det_e, nu,
+    g, sigma, mismatch, stalled, state = sc_factor(p, sz, latch, state, k.det_e, nu,
                                                    max(abs(a1), abs(a2), abs(a3)))  # fmt: skip
     out = ArmOutput(g * a1, g * a2, k.det_e, sigma, latch, mismatch, stalled)
     return Arm3Output(out, g * a3), state

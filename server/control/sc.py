@@ -24,9 +24,20 @@ from server.control.model import ArmKin, adj_mul, sgn
 from server.jit import jit
 from server.jit.codec import Declared, params_type
 
-# |adj(J) u| below this (m) means the command lies in the range of a singular J:
-# the method yields no motion ("stalled"), which the console must show.
-STALL_EPS = 1e-9
+
+class Sizes(NamedTuple):
+    """What SC needs of the model's and the stick's scale (SPEC §4.1), one per arm:
+    made by `control.config.flatten` from the model (`sizes_of`)."""
+
+    nu_max: float  # the stick's full tip speed (input.speed), m/s: the cap scales with ν/ν_max
+    det_zero: float  # |det| below this is exactly 0 (roundoff): 1e-12 of its largest
+    stall: float  # |adj(J) u_r| below this: the command lies in the range of a singular J,
+    # the method yields no motion ("stalled"), which the console must show
+
+
+# Relative to the model's scale (its largest |det|, its largest |adj(J) u_r|): the
+# stall threshold is 1e-9 m on the shipped 2-link arm (reach 0.2 m), as it was absolute.
+DET_ZERO_REL, STALL_REL = 1e-12, 5e-9
 
 
 BMode = Literal["constant", "tracking"]
@@ -59,48 +70,57 @@ def sc_sign(latch: bool, state: SCState, s_det: int) -> int:
 
 
 @jit
-def sc_gain(tracking: bool, b0: float, dq_cap: float, nu: float, det: float, amax: float,
-            stalled: bool) -> float:  # fmt: skip
+def sc_gain(tracking: bool, b0: float, dq_cap: float, nu: float, nu_max: float, det: float,
+            amax: float, stalled: bool) -> float:  # fmt: skip
     """b: b0 ν (constant), or ν/|det| so the tip speed is the command, capped so that no
-    joint exceeds dq_cap (tracking).  One scalar: the direction is never altered."""
+    joint exceeds dq_cap·ν/ν_max (tracking: a 1 % push at a singularity gives at most 1 %
+    of dq_cap).  One scalar: the direction is never altered."""
     if not tracking:
         return b0 * nu
-    cap = dq_cap / amax if not stalled else 0.0
+    cap = dq_cap * min(nu / nu_max, 1.0) / amax if not stalled else 0.0
     return min(nu / abs(det), cap) if det != 0.0 else cap
 
 
 @jit
-def sc_released(det: float, state: SCState) -> tuple[ArmOutput, SCState]:
+def exact_zero(det: float, det_zero: float) -> float:
+    """det, or exactly 0 below roundoff for the model's units: σ at the stretched home
+    is +1 however the posture was reached."""
+    return det if abs(det) >= det_zero else 0.0
+
+
+@jit
+def sc_released(det: float, sz: Sizes, state: SCState) -> tuple[ArmOutput, SCState]:
     """No command: the latch opens and σ follows the posture again (sgn 0 keeps it)."""
-    s_det = sgn(det)
+    s_det = sgn(exact_zero(det, sz.det_zero))
     sigma = s_det if s_det != 0 else state.sigma
     return ArmOutput(0.0, 0.0, det, sigma, False, False, False), SCState(sigma, False)
 
 
 @jit
 def sc_factor(
-    p: SCParams, latch: bool, state: SCState, det: float, nu: float, amax: float
+    p: SCParams, sz: Sizes, latch: bool, state: SCState, det: float, nu: float, amax: float
 ) -> tuple[float, int, bool, bool, SCState]:
     """The SC law's scalar for a command in progress, for any arm: θ̇ = k · adj(J) u_r
     with k = σ b.  `det` is the arm's det J (det J_e for a 3-link arm), `amax` the
     largest |adj(J) u_r| entry.  (k, σ, mismatch, stalled, the new state)."""
+    det = exact_zero(det, sz.det_zero)
     s_det = sgn(det)
     sigma = sc_sign(latch, state, s_det)
-    stalled = amax < STALL_EPS
-    k = sigma * sc_gain(p.b_mode == TRACKING, p.b0, p.dq_cap, nu, det, amax, stalled)
+    stalled = amax < sz.stall
+    k = sigma * sc_gain(p.b_mode == TRACKING, p.b0, p.dq_cap, nu, sz.nu_max, det, amax, stalled)
     mismatch = s_det != 0 and sigma != s_det
     return k, sigma, mismatch, stalled, SCState(sigma, True)
 
 
 @jit
 def sc_step(
-    p: SCParams, latch: bool, state: SCState, kin: ArmKin, vx: float, vy: float
+    p: SCParams, sz: Sizes, latch: bool, state: SCState, kin: ArmKin, vx: float, vy: float
 ) -> tuple[ArmOutput, SCState]:
     """One tick of SC for one arm: measured posture `kin`, tip-velocity command (m/s)."""
     nu = math.hypot(vx, vy)
     if nu == 0.0:  # interrupted
-        return sc_released(kin.det, state)
+        return sc_released(kin.det, sz, state)
     a1, a2 = adj_mul(kin, vx / nu, vy / nu)
-    k, sigma, mismatch, stalled, state = sc_factor(p, latch, state, kin.det, nu,
+    k, sigma, mismatch, stalled, state = sc_factor(p, sz, latch, state, kin.det, nu,
                                                    max(abs(a1), abs(a2)))  # fmt: skip
     return ArmOutput(k * a1, k * a2, kin.det, sigma, latch, mismatch, stalled), state

@@ -88,6 +88,12 @@ def control_tick(
 
 
 @jit
+def _applied(v: float) -> float:
+    """What the plant applies of a command: a non-finite one is refused (zero)."""
+    return v if math.isfinite(v) else 0.0
+
+
+@jit
 def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorCommand) -> None:
     if math.isnan(x_b):  # a plant without the truth: what the controllers estimated
         x_b, dx_b = out.xb_est, out.dxb_est
@@ -95,8 +101,8 @@ def _fill_row(row, t, x_b, dx_b, defl, q, dq, out: TickOutput, cmd: OperatorComm
     for i, slot in enumerate((0, 1, 3, 4)):  # u1 u2 l1 l2: the §8.2 block
         row[C_Q + i] = q[slot]
         row[C_DQ + i] = dq[slot]
-        row[DQ_CMD + i] = out.dq[slot]
-    row[C_Q3], row[C_DQ3], row[C_CMD3] = q[2], dq[2], out.dq[2]
+        row[DQ_CMD + i] = _applied(out.dq[slot])
+    row[C_Q3], row[C_DQ3], row[C_CMD3] = q[2], dq[2], _applied(out.dq[2])
     u, lo = out.u, out.l
     row[C_EE], row[C_EE + 1], row[C_EE + 2], row[C_EE + 3] = out.ee
     row[C_CMD], row[C_CMD + 1] = out.v_u

@@ -32,7 +32,9 @@ PAPER = get_args(Law).index("paper")  # how compiled code knows the law
 
 class VSConfig(Declared):
     law: Law = "momentum"
-    gain: Annotated[float, Field(ge=0.0, le=200.0, allow_inf_nan=False)] = 21.8  # G_b, 1/s
+    # G_b, 1/s; None: critical damping of this model's base, 2 √(K_b/H_b) − D_b/H_b
+    # (21.3 on `trep`, 20.1 on `redundant`)
+    gain: Annotated[float, Field(ge=0.0, le=200.0, allow_inf_nan=False)] | None = None
     ramp_s: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 0.1
     # About the noise left on the observer's x_b estimate (the raw gauge: σ 4.6 µm
     # after its filter, 4.9 µm ADC steps): below it the arm would chase noise.

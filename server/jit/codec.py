@@ -18,6 +18,8 @@ Leaves are float, int (float64 → int64 by truncation, as int() does) and bool
 from __future__ import annotations
 
 import functools
+import math
+import types
 import typing
 from collections.abc import Iterator
 from typing import Any, Literal, NamedTuple, get_args, get_origin
@@ -110,10 +112,14 @@ def unflat_py(a: np.ndarray, t: type, i: int = 0) -> Any:
 
 
 def _leaf_of(annotation: Any) -> Any:
-    """The compiled form of a config field's type."""
+    """The compiled form of a config field's type (`X | None`: X, None as NaN: "derived
+    from the model", filled in before compiled code reads it)."""
     origin = get_origin(annotation)
     if origin is typing.Annotated:
         return _leaf_of(get_args(annotation)[0])
+    if origin in (typing.Union, types.UnionType):
+        (inner,) = [a for a in get_args(annotation) if a is not type(None)]
+        return _leaf_of(inner)
     if origin is Literal:
         return int  # the index of the value among the Literal's
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
@@ -157,7 +163,9 @@ def params_of(cfg: BaseModel) -> tuple:
     values = []
     for f, info in model.model_fields.items():
         v = getattr(cfg, f)
-        if isinstance(v, BaseModel):
+        if v is None:
+            values.append(math.nan)
+        elif isinstance(v, BaseModel):
             values.append(params_of(v))
         elif get_origin(_unannotated(info.annotation)) is Literal:
             values.append(code(model, f, v))

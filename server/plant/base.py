@@ -19,6 +19,8 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, NamedTuple
 
+from server.jit import jit
+
 Joints = tuple[float, float, float, float]  # u1 u2 l1 l2
 # The joint slots u1 u2 u3 l1 l2 compiled code works in (u3 is 0 on a 2-link upper arm).
 Slots = tuple[float, float, float, float, float]
@@ -55,13 +57,24 @@ DIAG_FIELDS = (
     "io_ooo",  # status packets that came out of order (older than one already used)
     "io_bad",  # malformed or foreign datagrams, ignored
     "io_silent_ms",  # time since the last valid status
+    "fault_joint",  # FAULT_NONFINITE: the joint slot (1..5: u1 u2 u3 l1 l2) it came for
 )
-FAULT_NONE, FAULT_SILENT, FAULT_WATCHDOG, FAULT_BOX = 0, 1, 2, 3
+FAULT_NONE, FAULT_SILENT, FAULT_WATCHDOG, FAULT_BOX, FAULT_NONFINITE = 0, 1, 2, 3, 4
 FAULT_NAMES = {
     FAULT_SILENT: "I/O box silent",
     FAULT_WATCHDOG: "I/O box watchdog tripped",
     FAULT_BOX: "I/O box reports a fault",
+    FAULT_NONFINITE: "a non-finite joint command (every command zeroed)",
 }
+SLOT_NAMES = ("u1", "u2", "u3", "l1", "l2")  # the joint slots, as fault_joint counts them
+
+
+def fault_text(code: int, joint: int) -> str:
+    """A plant fault in words, naming the joint where it has one."""
+    name = FAULT_NAMES.get(code, "cleared")
+    return f"{name}: joint q_{SLOT_NAMES[joint - 1]}" if code == FAULT_NONFINITE and joint else name
+
+
 NO_DIAGNOSTICS = (0.0,) * len(DIAG_FIELDS)
 
 
@@ -113,7 +126,9 @@ class Plant(ABC):
 
     @abstractmethod
     def write(self, dq_cmd: Sequence[float]) -> None:
-        """Send joint-velocity commands (4,) rad/s for this tick."""
+        """Send joint-velocity commands rad/s for this tick, in the model's joint order.
+        A non-finite one (SPEC §10) zeroes every command and latches FAULT_NONFINITE
+        naming the joint, until clear_faults()."""
 
     @abstractmethod
     def kernel_args(self, ticks: int = 1) -> tuple[Any, ...]:
@@ -142,3 +157,13 @@ class Plant(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional: most backends hold nothing
         """Release what configure() acquired (sockets...)."""
+
+
+@jit
+def first_nonfinite(dq) -> int:
+    """The first joint slot whose command is NaN or ±∞ (-1: none): what a plant's
+    compiled write refuses before anything reaches an actuator."""
+    for i in range(len(dq)):
+        if not math.isfinite(dq[i]):
+            return i
+    return -1

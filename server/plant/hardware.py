@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import math
 import socket
 import time
 from collections.abc import Sequence
@@ -27,6 +28,7 @@ from server.jit import Exports, jit
 from server.jit.codec import flat_into, offset, size, unflat
 from server.plant.base import (
     FAULT_BOX,
+    FAULT_NONFINITE,
     FAULT_SILENT,
     FAULT_WATCHDOG,
     HOME,
@@ -34,6 +36,8 @@ from server.plant.base import (
     Plant,
     PlantKernel,
     Reading,
+    fault_text,
+    first_nonfinite,
 )
 from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, HwCal, load_calibration
 from server.plant.kernels import library, read_kernel, write_kernel
@@ -99,13 +103,15 @@ class HardwarePlant(Plant):
         # calibration and the command's D/A codes (HwKernel below).
         self.held = np.zeros(size(KernelReading))
         self.dac = np.zeros(4)
+        self.refused = np.zeros(2)  # hw_write's FAULT_NONFINITE and joint slot + 1
         self._cal = np.zeros(size(HwCal))
-        self._args = (self.held, self._cal, self.dac)
+        self._args = (self.held, self._cal, self.dac, self.refused)
         self._scratch: tuple[np.ndarray, ...] | None = None
 
     def _reset_counters(self) -> None:
         self.lost = self.late = self.dup = self.ooo = self.bad = 0
         self.fault = 0
+        self.fault_joint = 0
         self._clear_until = 0.0
         self._seq = 0
         self._t_last_rx = time.monotonic()
@@ -191,7 +197,8 @@ class HardwarePlant(Plant):
 
     def clear_faults(self) -> None:
         """Ours at once; the box's through the next commands (CMD_CLEAR_FAULT)."""
-        self.fault = 0
+        self.fault = self.fault_joint = 0
+        self.refused[:] = 0.0
         self._t_last_rx = time.monotonic()
         self._clear_until = time.monotonic() + CLEAR_FOR_S
 
@@ -218,13 +225,18 @@ class HardwarePlant(Plant):
         return self._args
 
     def finish(self, ticks: int = 1) -> None:
-        """Send the command the compiled write left in `dac` (zero while faulted)."""
+        """Send the command the compiled write left in `dac` (zero while faulted: a
+        non-finite command it refused is a fault)."""
+        if self.refused[0] and not self.fault:
+            self.fault, self.fault_joint = FAULT_NONFINITE, int(self.refused[1])
+            log.error("plant fault: %s; arms stopped until a reset",
+                      fault_text(self.fault, self.fault_joint))  # fmt: skip
         self._send(tuple(int(c) for c in self.dac) if not self.fault else (0, 0, 0, 0))
 
     def scratch_args(self) -> tuple[Any, ...]:
         # Copies: a throwaway tick reads the same numbers and writes codes nobody sends.
         if self._scratch is None or self._scratch[0] is self.held:
-            self._scratch = (self.held.copy(), self._cal.copy(), self.dac.copy())
+            self._scratch = tuple(a.copy() for a in self._args)
         self._scratch[0][:] = self.held
         return self._scratch
 
@@ -269,7 +281,8 @@ class HardwarePlant(Plant):
 
     def diagnostics(self) -> tuple[float, ...]:
         silent_ms = (time.monotonic() - self._t_last_rx) * 1e3
-        return (self.fault, self.lost, self.late, self.dup, self.ooo, self.bad, silent_ms)
+        return (self.fault, self.lost, self.late, self.dup, self.ooo, self.bad, silent_ms,
+                self.fault_joint)  # fmt: skip
 
     # -- receiving --------------------------------------------------------------------
 
@@ -340,11 +353,12 @@ class HwKernel(NamedTuple):
     held: np.ndarray  # the newest reading, a flat KernelReading (take_status writes it)
     cal: np.ndarray  # a flat HwCal
     dac: np.ndarray  # the command's D/A codes (hw_write writes them)
+    refused: np.ndarray  # a non-finite command refused: FAULT_NONFINITE, joint slot + 1
 
 
 @jit
-def hw_kernel(held, cal, dac) -> HwKernel:
-    return HwKernel(held, cal, dac)
+def hw_kernel(held, cal, dac, refused) -> HwKernel:
+    return HwKernel(held, cal, dac, refused)
 
 
 @jit
@@ -355,13 +369,22 @@ def hw_read(k: HwKernel) -> KernelReading:
 
 @jit
 def dac_code(c: HwCal, dq: float) -> float:
-    """A joint-velocity command as the D/A converter's code (volts limited)."""
+    """A joint-velocity command as the D/A converter's code (volts limited); never a
+    voltage for a non-finite command (max/min would pass a NaN as a limit)."""
+    if not math.isfinite(dq):
+        return 0.0
     volts = max(-c.limit_volts, min(c.limit_volts, dq * c.volts_per_rad_s))
     return np.rint(volts / c.full_scale_volts * DAC_MAX) + 0.0
 
 
 @jit
 def hw_write(k: HwKernel, dq) -> None:
+    bad = first_nonfinite(dq)
+    if bad >= 0:  # every command zeroed, the fault latched (finish reports it)
+        k.dac[:] = 0.0
+        if k.refused[0] == 0.0:
+            k.refused[0], k.refused[1] = FAULT_NONFINITE, bad + 1
+        return
     c = unflat(k.cal, 0, HwCal)
     k.dac[0], k.dac[1] = dac_code(c, dq[0]), dac_code(c, dq[1])  # (the slots: no u3)
     k.dac[2], k.dac[3] = dac_code(c, dq[3]), dac_code(c, dq[4])
@@ -384,7 +407,7 @@ def take_status(cal, enc_state, held, counts, adc: float, dt: float) -> None:
 
 
 def _examples() -> list[tuple[Any, ...]]:
-    return [(np.zeros(size(KernelReading)), np.zeros(size(HwCal)), np.zeros(4))]
+    return [(np.zeros(size(KernelReading)), np.zeros(size(HwCal)), np.zeros(4), np.zeros(2))]
 
 
 def library_exports() -> Exports:

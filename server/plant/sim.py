@@ -20,7 +20,17 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from server.errors import PlantError
 from server.jit import jit, on_numba
-from server.plant.base import HOME, KernelReading, Plant, PlantKernel, Reading, TrueState
+from server.plant.base import (
+    DIAG_FIELDS,
+    FAULT_NONFINITE,
+    HOME,
+    KernelReading,
+    Plant,
+    PlantKernel,
+    Reading,
+    TrueState,
+    first_nonfinite,
+)
 from server.plant.kernels import read_kernel, write_kernel
 from server.plant.sensors import (
     ENC_STATE,
@@ -186,6 +196,7 @@ class SimPlant(Plant):
         self.gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
         self.gauge.reset(self.config.x_b0)
         self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate starts afresh
+        self.fault = np.zeros(2)  # a refused command's FAULT_NONFINITE and joint slot + 1
         self._quantum = self.sensors.encoder_quantum
         self._g4 = tuple(self.gauge.params)
         self._kernel = self._make_kernel()
@@ -222,10 +233,19 @@ class SimPlant(Plant):
         return (
             MJ_STEP, self.model._address, d._address, self._nsub, d.qpos, d.qvel, d.ctrl,
             self._quantum, self._g4, self.gauge.state, self.enc_state, self.config.control_dt,
+            self.fault,
         )  # fmt: skip
 
     # Python callers (the emulator, tests): the same compiled read and write, from the
     # plants' library (plant/kernels.py), with no numba.
+
+    def diagnostics(self) -> tuple[float, ...]:
+        d = [0.0] * len(DIAG_FIELDS)
+        d[0], d[-1] = float(self.fault[0]), float(self.fault[1])
+        return tuple(d)
+
+    def clear_faults(self) -> None:
+        self.fault[:] = 0.0
 
     def read(self) -> Reading:
         r = read_kernel(self)
@@ -312,16 +332,17 @@ class SimKernel(NamedTuple):
     gauge_state: np.ndarray
     enc_state: np.ndarray  # the joint-speed estimate's (sensors.encoder_velocity)
     dt: float  # control period, s
+    fault: np.ndarray  # FAULT_NONFINITE and the joint slot + 1, once a command is refused
     noise: np.ndarray  # the gauge's noise samples (gauge_state[1] is the next one's index)
 
 
 @jit
 def sim_kernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, g, gauge_state, enc_state,
-               dt, noise) -> SimKernel:  # fmt: skip
+               dt, fault, noise) -> SimKernel:  # fmt: skip
     """The kernel, built in compiled code from SimPlant.kernel_args()."""
     gauge = GaugeParams(g[0], g[1], g[2], g[3])
     return SimKernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, gauge, gauge_state,
-                     enc_state, dt, noise)  # fmt: skip
+                     enc_state, dt, fault, noise)  # fmt: skip
 
 
 @jit
@@ -341,15 +362,20 @@ def sim_read(k: SimKernel) -> KernelReading:
          encode(q_true[3], c), encode(q_true[4], c))  # fmt: skip
     dq = encoder_velocity(k.enc_state, q, k.dt, VELOCITY_ALPHA)  # as the hardware plant does
     defl = gauge_read(k.gauge, k.gauge_state, k.noise, qp[0])
-    return KernelReading(q, dq, defl, False, qp[0], qv[0], q_true, dq_true)
+    return KernelReading(q, dq, defl, k.fault[0] != 0.0, qp[0], qv[0], q_true, dq_true)
 
 
 @jit
 def sim_write(k: SimKernel, dq) -> None:
     """The tick's joint-velocity command (joint slots) to the servos, then one control
-    period of physics."""
+    period of physics.  A non-finite command zeroes every servo and latches the fault."""
     c = k.ctrl
-    if c.shape[0] == 5:
+    bad = first_nonfinite(dq)
+    if bad >= 0 and k.fault[0] == 0.0:
+        k.fault[0], k.fault[1] = FAULT_NONFINITE, bad + 1
+    if k.fault[0] != 0.0:  # latched until clear_faults (an operator's reset)
+        c[:] = 0.0
+    elif c.shape[0] == 5:
         c[0], c[1], c[2], c[3], c[4] = dq
     else:
         c[0], c[1], c[2], c[3] = dq[0], dq[1], dq[3], dq[4]

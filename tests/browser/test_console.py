@@ -103,6 +103,7 @@ def test_the_forms_bounds_are_the_controllers_declaration(console, server):
         section, name = key.split(".")
         ref = schema["properties"][section]["$ref"].split("/")[-1]
         f = schema["$defs"][ref]["properties"][name]
+        f = next((x for x in f.get("anyOf", []) if x.get("type") == "number"), f)
         assert float(lo) == f.get("minimum", f.get("exclusiveMinimum")), key
         assert float(hi) == f.get("maximum", f.get("exclusiveMaximum")), key
 

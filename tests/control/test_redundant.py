@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from server.control import model as am
-from server.control.controller import ControlConfig
+from server.control.config import sizes_of
+from server.control.controller import ControlConfig, Controller
 from server.control.dls import DLSConfig
-from server.control.gamepad import OperatorCommand
+from server.control.gamepad import InputConfig, OperatorCommand
 from server.control.modelcheck import analytic_model, chain_from_model, check_model
 from server.control.modes import PRESETS_3
 from server.control.redundant import (
@@ -32,7 +33,10 @@ from server.plant.sim import REDUNDANT_MODEL, SimConfig, SimPlant, load_model
 from server.signals import REDUNDANT_COLUMNS, ROW_COLUMNS
 
 CH = am.redundant_chain()
-P = RedundantConfig().params()
+# The 3-link arm's parameters as the tick reads them (alg_eps derived from the model)
+P = Controller(ControlConfig(links_u=3, **PRESETS_3["redundant-reactionless"]), 0.001,
+               upper=am.redundant_chain()).params.redundant  # fmt: skip
+SZ3 = sizes_of(am.redundant_chain(), InputConfig().speed)
 RNG = np.random.default_rng(7)
 POSTURES = RNG.uniform([-0.3, -3.0, -3.0], [3.4, 3.0, 3.0], size=(40, 3))
 C = {n: i for i, n in enumerate(ROW_COLUMNS)}
@@ -113,7 +117,7 @@ def test_the_identities_of_sc_e_hold_at_random_and_singular_postures(q):
         # J adj(J_e)[u; 0] = det(J_e) u, and H_bm adj(J_e)[u; 0] = 0
         np.testing.assert_allclose(J @ a, k.det_e * np.array(u), atol=1e-15 * scale)
         assert abs(h @ a) < 1e-16
-        out, _ = sc_e_step(P, True, SCState(), k, 0.05 * u[0], 0.05 * u[1])
+        out, _ = sc_e_step(P, SZ3, True, SCState(), k, 0.05 * u[0], 0.05 * u[1])
         dq = np.array((out.out.dq1, out.out.dq2, out.dq3))
         assert abs(h @ dq) <= 1e-14 * max(1.0, np.abs(dq).max())  # no reaction, ever
         assert np.all(np.isfinite(dq)) and np.abs(dq).max() <= P.dq_cap + 1e-12
@@ -135,7 +139,7 @@ def test_the_singularities_are_told_apart():
 
 def test_tracking_sc_e_moves_the_tip_along_the_command_at_its_speed():
     k = _kin((math.pi / 2, math.pi / 2, -math.pi / 2))
-    out, st = sc_e_step(P, True, SCState(), k, 0.03, -0.04)
+    out, st = sc_e_step(P, SZ3, True, SCState(), k, 0.03, -0.04)
     v = am.chain_jacobian(CH, (math.pi / 2, math.pi / 2, -math.pi / 2)) @ (
         out.out.dq1, out.out.dq2, out.dq3)  # fmt: skip
     np.testing.assert_allclose(v, (0.03, -0.04), rtol=1e-9)  # σ sgn det = +1 here
@@ -143,10 +147,10 @@ def test_tracking_sc_e_moves_the_tip_along_the_command_at_its_speed():
 
 
 def test_constant_b_gives_tip_speed_b0_nu_det_je():
-    p = RedundantConfig(b_mode="constant").params()
+    p = P._replace(b_mode=0)  # constant
     q = (1.2, 1.0, -0.5)
     k = _kin(q)
-    out, _ = sc_e_step(p, True, SCState(), k, 0.0, 0.02)
+    out, _ = sc_e_step(p, SZ3, True, SCState(), k, 0.0, 0.02)
     v = am.chain_jacobian(CH, q) @ (out.out.dq1, out.out.dq2, out.dq3)
     assert np.linalg.norm(v) == pytest.approx(p.b0 * 0.02 * abs(k.det_e), rel=1e-9)
     assert v[0] == pytest.approx(0.0, abs=1e-15) and np.sign(v[1]) == np.sign(k.det_e)
@@ -190,7 +194,7 @@ def test_the_latch_holds_sigma_through_an_algorithmic_crossing_and_the_tip_rever
         for q3 in q3s:
             q = (alg[0], alg[1], q3)
             k = _kin(q)
-            out, st = sc_e_step(P, latch, st, k, 0.0, 0.05)
+            out, st = sc_e_step(P, SZ3, latch, st, k, 0.0, 0.05)
             dq = np.array((out.out.dq1, out.out.dq2, out.dq3))
             peak = max(peak, np.abs(dq).max())
             sigmas.append(out.out.sigma)
@@ -237,3 +241,12 @@ def test_the_self_motion_damps_the_base_with_the_tip_held():
     assert after < 0.05 * 0.002  # free decay would still be at ~64 %
     tip = rows[:, [C["ee_u_x"], C["ee_u_y"]]]
     assert np.abs(tip - tip[0]).max() < 5e-4
+
+
+def test_the_tracking_cap_of_sc_e_scales_with_the_stick_at_the_stretched_home():
+    """SPEC §4.1 on the 3-link arm (tracking is its default): a 2 % push at the stretched
+    home gives at most 2 % of dq_cap on any joint (before: 1.23 rad/s)."""
+    k = _kin((np.pi / 2, 0.0, 0.0))
+    out, _ = sc_e_step(P, SZ3, True, SCState(), k, 0.0, -0.02 * SZ3.nu_max)
+    peak = max(abs(out.out.dq1), abs(out.out.dq2), abs(out.dq3))
+    assert 0.0 < peak <= 0.02 * P.dq_cap * (1 + 1e-9)

@@ -242,3 +242,41 @@ def test_run_ticks_refuses_arrays_the_library_cannot_index():
         with pytest.raises(TypeError, match="run_ticks: "):
             tk.run_ticks(plant, ctrl, args["times"], args["cmds"], args["halts"], args["out"])
     assert plant.data.time == before  # nothing moved
+
+
+def test_a_nan_from_the_controllers_stops_everything_and_is_a_plant_fault_naming_the_joint():
+    """SPEC §10 on the sim: a controller's output made NaN (its gain set past validation,
+    as a bug would) reaches no servo: every command zero in that tick, the row finite,
+    the limit flag and the plant fault naming the joint, the e-stop latched."""
+    import math
+
+    from server.control.config import Params
+    from server.control.gamepad import OperatorCommand
+    from server.control.limits import LIMIT_NONFINITE
+    from server.jit.codec import offset
+    from server.plant.base import DIAG_FIELDS, FAULT_NONFINITE
+
+    plant = SimPlant(SimConfig())
+    plant.configure()
+    plant.activate()
+    ctrl = Controller(ControlConfig(**PRESETS["sc"]), plant.control_dt)
+    row = np.zeros(tk.N_COLUMNS)
+    push = OperatorCommand((0.0, -0.05), (0.0, 0.0), True, False)
+    for k in range(200):  # it moves
+        tk.tick(plant, ctrl, push, k * 0.001, False, row)
+    assert abs(row[tk.DQ_CMD + 1]) > 0.05
+    ctrl.p[offset(Params, "sc.b0")] = math.nan
+    tk.tick(plant, ctrl, push, 0.2, False, row)
+    col = dict(zip(LOG_COLUMNS, row, strict=False))
+    assert (
+        np.isfinite(row).all()
+        and [col[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
+    )
+    assert int(col["limit_flags"]) & LIMIT_NONFINITE and col["estop"] == 1.0
+    assert plant.data.ctrl.tolist() == [0.0] * 4
+    diag = dict(zip(DIAG_FIELDS, plant.diagnostics(), strict=True))
+    assert diag["plant_fault"] == FAULT_NONFINITE and diag["fault_joint"] == 1
+    for k in range(300):  # latched: nothing moves until a reset
+        tk.tick(plant, ctrl, push, 0.201 + k * 0.001, False, row)
+    assert plant.data.qvel[1:].tolist() == pytest.approx([0.0] * 4, abs=1e-3)
+    assert ctrl.estop and plant.diagnostics()[0] == FAULT_NONFINITE

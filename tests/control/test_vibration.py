@@ -32,7 +32,7 @@ def test_momentum_law_sets_coupling_momentum_to_hb_gb_x_after_the_ramp():
 
 
 def test_momentum_law_is_still_inside_the_deadband():
-    cfg = VSConfig(ramp_s=0.0)
+    cfg = VSConfig(gain=21.3, ramp_s=0.0)
     d1, d2, _ = vs_step(cfg.params(), OFF, PINV, H_B, 4e-6, 0.0, DT)
     assert (d1, d2) == (0.0, 0.0)
     assert soft_deadband(-3e-5, 1e-5) == pytest.approx(-2e-5)

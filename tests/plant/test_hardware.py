@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from server.errors import PlantError
-from server.plant.base import DIAG_FIELDS, FAULT_NAMES, FAULT_SILENT
+from server.plant.base import DIAG_FIELDS, FAULT_NAMES, FAULT_SILENT, fault_text
 from server.plant.calibration import load_calibration
 from server.plant.emulator import EmulatorConfig, IOBoxEmulator
 from server.plant.hardware import HardwareConfig, HardwarePlant, parse_hostport
@@ -227,3 +227,40 @@ def test_the_dead_after_option_silences_the_box_for_good():
         gc.enable()
     assert b.dead and 0.3 < took < 0.4 + FAULT_S + 0.3
     assert still == FAULT_SILENT
+
+
+@pytest.mark.wallclock("the UDP link timing (the box's answer) against the emulator")
+def test_a_nan_from_the_controllers_reaches_no_dac_and_is_a_fault_naming_the_joint(plant, box):
+    """SPEC §10 on the hardware path: a controller's output made NaN (its gain, past
+    validation) is refused by the compiled write: every D/A code 0, the fault latched
+    naming the joint, the arm still; only a reset clears it."""
+    import math
+
+    import numpy as np
+
+    from server.control.config import ControlConfig, Params
+    from server.control.controller import Controller
+    from server.control.gamepad import OperatorCommand
+    from server.control.modes import PRESETS
+    from server.control.tick import N_COLUMNS, tick
+    from server.jit.codec import offset
+    from server.plant.base import FAULT_NONFINITE
+
+    ctrl = Controller(ControlConfig(**PRESETS["sc"]), 0.001)
+    ctrl.p[offset(Params, "sc.b0")] = math.nan  # a controller gone wrong
+    push = OperatorCommand((0.0, -0.05), (0.0, 0.0), True, False)
+    row = np.zeros(N_COLUMNS)
+    q0 = plant.read().q
+    t_next = time.monotonic()
+    for k in range(300):
+        tick(plant, ctrl, push, k * 0.001, False, row)
+        assert np.isfinite(row).all()  # the row logs what was applied: zero
+        t_next += 0.001
+        time.sleep(max(0.0, t_next - time.monotonic()))
+    d = plant.diagnostics()
+    assert d[D["plant_fault"]] == FAULT_NONFINITE and d[D["fault_joint"]] == 1  # q_u1
+    assert fault_text(int(d[D["plant_fault"]]), int(d[D["fault_joint"]])).endswith("joint q_u1")
+    assert box.cmd is not None and box.cmd.dac == (0, 0, 0, 0)  # what the box was sent
+    assert ctrl.estop and max(abs(a - b) for a, b in zip(plant.read().q, q0, strict=True)) < 1e-3
+    plant.clear_faults()
+    assert plant.diagnostics()[D["plant_fault"]] == 0

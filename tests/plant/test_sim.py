@@ -83,3 +83,30 @@ def test_model_with_wrong_joints_is_refused(tmp_path):
     path.write_text(text)
     with pytest.raises(PlantError, match="model joints must be"):
         SimPlant(SimConfig(model_path=path)).configure()
+
+
+def test_a_non_finite_command_zeroes_every_servo_and_latches_a_fault_naming_the_joint():
+    """SPEC §10: nothing non-finite reaches the physics, from any caller."""
+    import math
+
+    from server.plant.base import DIAG_FIELDS, FAULT_NONFINITE, fault_text
+
+    d = {name: i for i, name in enumerate(DIAG_FIELDS)}
+    for bad in (math.nan, math.inf, -math.inf):
+        plant = SimPlant(SimConfig(sensor_noise=False))
+        plant.configure()
+        plant.activate()
+        plant.write((0.5, 0.5, 0.5, 0.5))
+        assert plant.data.ctrl.tolist() == [0.5] * 4
+        plant.write((0.5, 0.5, bad, 0.5))  # the lower arm's first joint
+        assert plant.data.ctrl.tolist() == [0.0] * 4
+        diag = plant.diagnostics()
+        assert diag[d["plant_fault"]] == FAULT_NONFINITE and diag[d["fault_joint"]] == 4
+        assert fault_text(FAULT_NONFINITE, 4).endswith("joint q_l1")
+        assert plant.read().q == pytest.approx(plant.read().q)  # still reads, finite
+        plant.write((0.1, 0.0, 0.0, 0.0))  # latched: zero, the first fault's joint named
+        assert plant.data.ctrl.tolist() == [0.0] * 4 and plant.diagnostics()[d["fault_joint"]] == 4
+        plant.clear_faults()
+        assert plant.diagnostics()[d["plant_fault"]] == 0
+        plant.write((0.1, 0.0, 0.0, 0.0))
+        assert plant.data.ctrl.tolist() == [0.1, 0.0, 0.0, 0.0]

@@ -436,7 +436,7 @@ function showModes(modes) {
   $("preset-help").textContent = modes.preset ? state.presets[modes.preset] ?? "" : "custom settings";
   for (const el of document.querySelectorAll("[data-key]")) {
     const v = get(modes.config, el.dataset.key);
-    el.value = String(v);
+    el.value = v === null ? "" : String(v);  // null: derived from the model ("auto")
     if (el.dataset.type === "number") setBounds(el, fieldSchema(el.dataset.key));
   }
 }
@@ -455,6 +455,10 @@ function fieldSchema(key) {
 
 function setBounds(el, f) {
   if (!f) return;
+  if (f.anyOf) {  // `number | null`: null is the model's own value
+    el.placeholder = "auto";
+    f = f.anyOf.find((x) => x.type === "number") ?? f;
+  }
   const lo = f.minimum ?? f.exclusiveMinimum, hi = f.maximum ?? f.exclusiveMaximum;
   if (lo !== undefined) el.min = String(lo); else el.removeAttribute("min");
   if (hi !== undefined) el.max = String(hi); else el.removeAttribute("max");
@@ -475,7 +479,14 @@ for (const el of document.querySelectorAll("[data-key]")) {
   el.addEventListener("change", () => {
     let v = el.value;
     if (el.dataset.type === "bool") v = v === "true";
-    if (el.dataset.type === "number") v = Number(v);
+    if (el.dataset.type === "number") {
+      if (v.trim() === "") v = null;  // back to the model's own value, where it has one
+      else if (!Number.isFinite(Number(v))) {  // refused in place; the value in force stays
+        $("modes-error").textContent = `${el.dataset.key}: "${v}" is not a number`;
+        showModes(state.modes);
+        return;
+      } else v = Number(v);
+    }
     putModes({ set: { [el.dataset.key]: v } });
   });
 }

@@ -26,7 +26,7 @@ from server.control.config import ControlConfig
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP, PRESETS, presets_for
 from server.errors import ConfigError
-from server.plant.base import DIAG_FIELDS, FAULT_NAMES
+from server.plant.base import DIAG_FIELDS, fault_text
 from server.signals import STATE_COLUMNS
 
 router = APIRouter(prefix="/api", tags=["console"], responses=errors(*GUARD))
@@ -66,7 +66,13 @@ def health(console: ConsoleDep) -> dict[str, Any]:
         "replay": console.replay_status(),
         "plant": console.settings.plant,
         "plant_status": {k: status.get(k) for k in DIAG_FIELDS}
-        | {"fault": FAULT_NAMES.get(int(status.get("plant_fault") or 0))},
+        | {
+            "fault": fault_text(
+                int(status.get("plant_fault") or 0), int(status.get("fault_joint") or 0)
+            )
+            if status.get("plant_fault")
+            else None
+        },
         "viser_port": console.settings.viser_port,
         "clients": len(console.clients),
     }
