@@ -43,7 +43,7 @@ chromium:
 test: $(STAMP) chromium compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
-	$(PY) -m pytest
+	$(PY) -m pytest -n 3
 
 # Not part of `make test`: ten minutes of a loaded console, then its checks.
 soak: $(STAMP)
