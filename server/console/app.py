@@ -9,6 +9,7 @@ import os
 import signal
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -23,6 +24,7 @@ from server.console.routers import api, recordings, view, ws
 from server.console.routers.contract import WHY
 from server.console.settings import Settings
 from server.console.state import Console
+from server.control.modes import PRESETS, presets_for
 from server.errors import error_list
 
 log = logging.getLogger(__name__)
@@ -126,7 +128,8 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
     app.add_middleware(Guard, token=settings.token, secure=settings.tls)
     app.mount("/static", StaticFiles(directory=WEB), name="static")
 
-    app.openapi = lambda: _contract(app)  # type: ignore[method-assign]
+    offered = list(presets_for(settings.links_u))
+    app.openapi = lambda: _contract(app, offered)  # type: ignore[method-assign]
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
@@ -146,15 +149,16 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
     return app
 
 
-def _contract(app: FastAPI) -> dict:
+def _contract(app: FastAPI, presets: list[str]) -> dict:
     """FastAPI's document, made to say what the server sends: every 422 is our `Invalid`
     body (not FastAPI's, which this server never sends; routes list it through
-    contract.errors(422), so its schema is in the document), and a 405 names its Allow."""
+    contract.errors(422), so its schema is in the document), a 405 names its Allow,
+    and a preset is one of the presets of the model this server drives."""
     if app.openapi_schema:
         return app.openapi_schema
     from fastapi.openapi.utils import get_openapi
 
-    doc = get_openapi(title=app.title, version=app.version, routes=app.routes)
+    doc = _offering(get_openapi(title=app.title, version=app.version, routes=app.routes), presets)
     schemas = doc.setdefault("components", {}).setdefault("schemas", {})
     schemas.pop("HTTPValidationError", None)
     schemas.pop("ValidationError", None)
@@ -171,6 +175,17 @@ def _contract(app: FastAPI) -> dict:
                 }
     app.openapi_schema = doc
     return doc
+
+
+def _offering(node: Any, presets: list[str]) -> Any:
+    """The document with every enum of all presets cut to those this server offers."""
+    if isinstance(node, dict):
+        if node.get("enum") == list(PRESETS):
+            node = {**node, "enum": presets}
+        return {k: _offering(v, presets) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_offering(v, presets) for v in node]
+    return node
 
 
 def _routes(routes) -> list:

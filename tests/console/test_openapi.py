@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from server.control.modes import PRESETS
+from server.control.modes import PRESETS_2, PRESETS_3
 from tests.serve_util import console_app, guard_of
 
 UNKNOWN_ID = "20990101-000000-0000"  # well formed, never there
@@ -148,8 +148,10 @@ def test_a_wrong_method_is_a_documented_405_that_says_what_is_allowed(api):
 def test_presets_modes_and_actions_are_enums_and_422_is_the_body_sent(api):
     client, doc = api
     s = doc["components"]["schemas"]
-    assert set(s["ModesUpdate"]["properties"]["preset"]["anyOf"][0]["enum"]) == set(PRESETS)
-    assert set(s["ReplayStart"]["properties"]["preset"]["enum"]) == set(PRESETS)
+    # the presets this server's model offers, not the other model's it would refuse
+    assert s["ModesUpdate"]["properties"]["preset"]["anyOf"][0]["enum"] == list(PRESETS_2)
+    assert s["ReplayStart"]["properties"]["preset"]["enum"] == list(PRESETS_2)
+    assert not [p for p in PRESETS_3 if p in json.dumps(doc)]
     action = next(p for p in doc["paths"]["/api/replay/{action}"]["post"]["parameters"])
     assert set(_resolve(doc, action["schema"])["enum"]) == {"pause", "resume", "stop"}
     arm = _resolve(doc, s["ArmMode"])["properties"]
@@ -162,3 +164,33 @@ def test_presets_modes_and_actions_are_enums_and_422_is_the_body_sent(api):
     assert r.status_code == 422 and re.search("known presets: sc", r.json()["detail"])
     assert conforms(doc, s["Invalid"], r.json()) == []
     assert "HTTPValidationError" not in s
+
+
+def test_a_recording_id_is_declared_and_a_malformed_one_is_no_such_path(api):
+    client, doc = api
+    op = doc["paths"]["/api/recordings/{rec_id}"]["get"]
+    (param,) = [p for p in op["parameters"] if p["name"] == "rec_id"]
+    assert re.fullmatch(param["schema"]["pattern"], UNKNOWN_ID)
+    assert not re.fullmatch(param["schema"]["pattern"], BAD_ID)
+    for url in (f"/api/recordings/{BAD_ID}", f"/api/recordings/{BAD_ID}.mcap"):
+        r = client.get(url)
+        assert r.status_code == 404 and "detail" in r.json(), (url, r.status_code)
+
+
+def test_allow_on_a_download_names_the_download_s_methods_only(api):
+    client, _doc = api
+    guard_of(client.app)._changes.clear()
+    r = client.put(f"/api/recordings/{UNKNOWN_ID}.mcap")
+    assert r.status_code == 405 and r.headers["allow"] == "GET"
+
+
+def test_a_patch_body_is_strict_and_the_document_says_what_it_needs(api):
+    client, doc = api
+    upd = doc["components"]["schemas"]["RecordingUpdate"]
+    assert upd["minProperties"] == 1  # {} is refused, and the document says so
+    listed = client.get("/api/recordings").json()
+    rec_id = listed[0]["id"] if listed else UNKNOWN_ID
+    for body in ({"keep": 0}, {"keep": "yes"}, {"name": 3}, {}):
+        guard_of(client.app)._changes.clear()
+        r = client.patch(f"/api/recordings/{rec_id}", json=body)
+        assert r.status_code == 422, (body, r.status_code, r.text)

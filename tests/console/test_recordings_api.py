@@ -187,7 +187,7 @@ def test_rename_and_bad_names(session):
     assert r.status_code == 200 and r.json()["name"] == "vs-upper, run 2"
     assert client.get(f"/api/recordings/{rec_id}").json()["name"] == "vs-upper, run 2"
     assert client.patch(f"/api/recordings/{rec_id}", json={"name": ""}).status_code == 422
-    assert client.patch(f"/api/recordings/{rec_id}", json={"name": "a\nb"}).status_code == 400
+    assert client.patch(f"/api/recordings/{rec_id}", json={"name": "a\nb"}).status_code == 422
     assert client.patch(f"/api/recordings/{rec_id}", json={"title": "x"}).status_code == 422
 
 

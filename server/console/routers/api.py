@@ -26,6 +26,7 @@ from server.control.config import ControlConfig
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP, PRESETS, presets_for
 from server.errors import ConfigError
+from server.overrides import known_keys
 from server.plant.base import DIAG_FIELDS, fault_text
 from server.signals import STATE_COLUMNS
 
@@ -35,11 +36,14 @@ router = APIRouter(prefix="/api", tags=["console"], responses=errors(*GUARD))
 class ModesUpdate(BaseModel):
     """A preset and/or settings by dotted key, e.g. {"set": {"sc.b_mode": "tracking"}}."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # no lax coercion of a body
 
     # one of the presets (checked by the server, which names them on a refusal)
     preset: Annotated[str, Field(json_schema_extra={"enum": list(PRESETS)})] | None = None
-    set: Annotated[dict[str, Any], Field(max_length=64)] = {}
+    # settings by their dotted keys (the document names every one; their values and
+    # combinations are the controllers' to judge: a refusal is a 422 with the reason)
+    set: Annotated[dict[str, Any], Field(max_length=64, json_schema_extra={
+        "propertyNames": {"enum": known_keys(ControlConfig)}})] = {}  # fmt: skip
 
 
 @router.get("/health", response_model=Health)
@@ -152,7 +156,7 @@ async def put_modes(update: ModesUpdate, console: ConsoleDep) -> dict[str, Any]:
 
 
 class ViewUpdate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # no lax coercion of a body
 
     magnification: Annotated[float, Field(ge=1.0, le=1000.0, allow_inf_nan=False)]
 

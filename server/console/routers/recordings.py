@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Path
 from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from starlette.convertors import Convertor, register_url_convertor
 
 from server.console.messages import RecordingStatus, ReplayStatus
 from server.console.routers.contract import (
@@ -28,6 +29,7 @@ from server.errors import ConfigError, InputFileError
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
 from server.recording.store import (
+    ID_RE,
     NAME_MAX,
     RecordingBusyError,
     RecordingError,
@@ -35,6 +37,25 @@ from server.recording.store import (
 )
 
 router = APIRouter(prefix="/api", tags=["recordings"], responses=errors(*GUARD))
+
+
+class _RecordingId(Convertor[str]):
+    """A path segment that is a recording id, and nothing else: `{rec_id}` never
+    matches `ID.mcap` (whose Allow would then list this path's methods too), and a
+    malformed id is no such path (404)."""
+
+    regex = ID_RE.pattern.strip("^$")
+
+    def convert(self, value: str) -> str:
+        return value
+
+    def to_string(self, value: str) -> str:
+        return value
+
+
+register_url_convertor("recid", _RecordingId())
+# the id as the document declares it (the router has matched it already)
+RecId = Annotated[str, Path(pattern=ID_RE.pattern, description="a recording id")]
 
 
 def _http(exc: RecordingError) -> HTTPException:
@@ -45,13 +66,20 @@ def _http(exc: RecordingError) -> HTTPException:
     return HTTPException(400, str(exc))
 
 
+# A name the store takes: printable, not blank (RecordingStore.rename).
+PRINTABLE = r"^[^\x00-\x1f]*[^\s\x00-\x1f][^\x00-\x1f]*$"
+
+
 class RecordingUpdate(BaseModel):
     """A new name, the keep mark (retention never deletes a kept one), or both."""
 
-    model_config = ConfigDict(extra="forbid")
+    # strict: `{"keep": 0}` is not a yes; the document says one of the two is needed
+    model_config = ConfigDict(extra="forbid", strict=True,
+                              json_schema_extra={"minProperties": 1})  # fmt: skip
 
-    name: Annotated[str, Field(min_length=1, max_length=NAME_MAX)] | None = None
-    keep: bool | None = None
+    # (absent, not null: the document and the server agree on what a body may hold)
+    name: Annotated[str, Field(min_length=1, max_length=NAME_MAX, pattern=PRINTABLE)] = None  # type: ignore[assignment]
+    keep: bool = None  # type: ignore[assignment]
 
     @model_validator(mode="after")
     def _something(self) -> RecordingUpdate:
@@ -61,9 +89,9 @@ class RecordingUpdate(BaseModel):
 
 
 class ReplayStart(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # no lax coercion of a body
 
-    recording: Annotated[str, Field(max_length=64)]
+    recording: Annotated[str, Field(pattern=ID_RE.pattern)]
     preset: Annotated[str, Field(max_length=64, json_schema_extra={"enum": list(PRESETS)})]
     # the recording's own mode changes, e-stops and resets at their times (SPEC §7)
     events: Literal["apply", "ignore"] = "apply"
@@ -103,25 +131,25 @@ def _download(console: Console, rec_id: str, kind: str) -> StreamingResponse:
     )
 
 
-@router.get("/recordings/{rec_id}.mcap", response_class=StreamingResponse, responses={
+@router.get("/recordings/{rec_id:recid}.mcap", response_class=StreamingResponse, responses={
     200: {"content": {"application/octet-stream": {}}, "description": "the MCAP file"},
     **errors(400, 404)})  # fmt: skip
-def download_mcap(rec_id: str, console: ConsoleDep) -> StreamingResponse:
+def download_mcap(rec_id: RecId, console: ConsoleDep) -> StreamingResponse:
     """The recording as MCAP: JSON-schema channels /state (every tick), /input, /modes,
     /events; zstd chunks; opens and plots in Foxglove."""
     return _download(console, rec_id, "mcap")
 
 
-@router.get("/recordings/{rec_id}.csv", response_class=StreamingResponse, responses={
+@router.get("/recordings/{rec_id:recid}.csv", response_class=StreamingResponse, responses={
     200: {"content": {"text/csv": {}}, "description": "the §8.2 columns, a row a tick"},
     **errors(400, 404)})  # fmt: skip
-def download_csv(rec_id: str, console: ConsoleDep) -> StreamingResponse:
+def download_csv(rec_id: RecId, console: ConsoleDep) -> StreamingResponse:
     """The recording as CSV: the SPEC §8.2 columns, one row per control tick."""
     return _download(console, rec_id, "csv")
 
 
-@router.get("/recordings/{rec_id}", response_model=Recording, responses=errors(400, 404))
-def get_recording(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
+@router.get("/recordings/{rec_id:recid}", response_model=Recording, responses=errors(400, 404))
+def get_recording(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
     try:
         return console.store.describe(console.store.meta(rec_id))
     except RecordingError as exc:
@@ -129,9 +157,9 @@ def get_recording(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
 
 
 @router.patch(
-    "/recordings/{rec_id}", response_model=Recording, responses=errors(400, 404, 422, 507)
+    "/recordings/{rec_id:recid}", response_model=Recording, responses=errors(400, 404, 422, 507)
 )
-def update_recording(rec_id: str, body: RecordingUpdate, console: ConsoleDep) -> dict[str, Any]:
+def update_recording(rec_id: RecId, body: RecordingUpdate, console: ConsoleDep) -> dict[str, Any]:
     try:
         out = console.store.rename(rec_id, body.name) if body.name is not None else None
         if body.keep is not None:
@@ -144,8 +172,8 @@ def update_recording(rec_id: str, body: RecordingUpdate, console: ConsoleDep) ->
         raise HTTPException(507, f"cannot change the recording: {exc.strerror}") from None
 
 
-@router.delete("/recordings/{rec_id}", responses=errors(400, 404, 409, 500))
-def delete_recording(rec_id: str, console: ConsoleDep) -> Status:
+@router.delete("/recordings/{rec_id:recid}", responses=errors(400, 404, 409, 500))
+def delete_recording(rec_id: RecId, console: ConsoleDep) -> Status:
     try:
         console.store.delete(rec_id)
     except RecordingError as exc:
@@ -156,7 +184,7 @@ def delete_recording(rec_id: str, console: ConsoleDep) -> Status:
 
 
 class CompareStart(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # no lax coercion of a body
 
     presets: Literal["all"] | Annotated[list[PresetName], Field(min_length=1, max_length=32)] = (
         "all"
@@ -164,12 +192,12 @@ class CompareStart(BaseModel):
 
 
 @router.post(
-    "/recordings/{rec_id}/compare",
+    "/recordings/{rec_id:recid}/compare",
     status_code=202,
     response_model=Comparison,
     responses=errors(400, 404, 409, 422),
 )
-def compare_start(rec_id: str, body: CompareStart, console: ConsoleDep) -> dict[str, Any]:
+def compare_start(rec_id: RecId, body: CompareStart, console: ConsoleDep) -> dict[str, Any]:
     """Replay the recording's operator input under several presets, side by side
     (`trep compare`, in a process of its own); poll GET for progress, then fetch
     the report.  409 while the recording is being written or another comparison runs."""
@@ -185,8 +213,10 @@ def compare_start(rec_id: str, body: CompareStart, console: ConsoleDep) -> dict[
         raise _http(exc) from None
 
 
-@router.get("/recordings/{rec_id}/compare", response_model=Comparison, responses=errors(400, 404))
-def compare_status(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
+@router.get(
+    "/recordings/{rec_id:recid}/compare", response_model=Comparison, responses=errors(400, 404)
+)
+def compare_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
     try:
         console.store.meta(rec_id)
     except RecordingError as exc:
@@ -197,12 +227,12 @@ def compare_status(rec_id: str, console: ConsoleDep) -> dict[str, Any]:
     return job.status(console.store)
 
 
-@router.get("/recordings/{rec_id}/compare/{name}", response_class=FileResponse,
+@router.get("/recordings/{rec_id:recid}/compare/{name}", response_class=FileResponse,
             responses={200: {"content": {"text/html": {}, "text/markdown": {},
                                          "application/json": {}, "image/png": {},
                                          "text/csv": {}}, "description": "the file"},
                        **errors(400, 404)})  # fmt: skip
-def compare_file(rec_id: str, name: str, console: ConsoleDep) -> FileResponse:
+def compare_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
     """A finished comparison's report.html, report.md, summary.json, plots and logs."""
     try:
         path = console.comparisons.file(rec_id, name)
