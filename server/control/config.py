@@ -120,6 +120,8 @@ class State(NamedTuple):
     vs_u: VSState
     vs_l: VSState
     observer: ObserverState
+    held: bool  # a 3-link arm holds its tip at `hold` (stick released, damping)
+    hold: tuple[float, float]  # the tip where the stick was let go, m
     prev: Joints  # the last command written (the acceleration limit's reference)
     estop: bool  # latched until a deliberate reset
     homing: bool  # a reset's travel home is under way
@@ -168,7 +170,18 @@ def sizes_of(ch: Chain, nu_max: float) -> Sizes:
 ALG_REL = 0.01  # an algorithmic singularity: |det J_e| under 1 % of its largest
 HOME_SLOTS = (HOME[0], HOME[1], 0.0, HOME[0], HOME[1])  # both arms stretched along +y
 INITIAL = State(
-    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), ZERO, False, False, 0.0, 0.0
+    SCState(1, False),
+    SCState(1, False),
+    OFF,
+    OFF,
+    ObserverState(),
+    False,
+    (0.0, 0.0),
+    ZERO,
+    False,
+    False,
+    0.0,
+    0.0,
 )
 
 # -- the flat forms: what crosses from Python into compiled code every tick --------------

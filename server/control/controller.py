@@ -47,7 +47,7 @@ from server.control.model import Arm3Kin, ArmKin, ArmParams, Chain, PlantParams,
 from server.control.modes import ArmModeParams
 from server.control.observer import observer_update
 from server.control.reactionless import compensate, pinv_row, project_rns
-from server.control.redundant import pinv_step, sc_e_step, self_motion, singularity
+from server.control.redundant import pinv_step, sc_e_step, self_motion, singularity, tip_hold
 from server.control.sc import SCState, Sizes, sc_step
 from server.control.symmetric import mirror
 from server.control.vibration import OFF, VSState, momentum_target, vs_step
@@ -137,17 +137,18 @@ def _suppressing(mode: ArmModeParams, live: bool, v: tuple[float, float]) -> boo
 
 @jit
 def _upper(p: Params, s: State, kin: ArmKin, v, live: bool, x: float, xd: float):
-    """A 2-link upper arm: (out, joint 3 = 0, suppressing, singular, SCState, VSState)."""
+    """A 2-link upper arm: (out, joint 3 = 0, suppressing, singular, SCState, VSState,
+    and a 3-link arm's tip hold, not held)."""
     mode = p.upper
     if mode.role == TELEOP:
         out, sup, sing, sc, vs = _teleop(p, p.sizes_u, mode, s.sc_u, s.vs_u, kin, v, live, x,
                                          xd)  # fmt: skip
-        return out, 0.0, sup, sing, sc, vs
+        return out, 0.0, sup, sing, sc, vs, False, s.hold
     out, sc = sc_step(p.sc, p.sizes_u, mode.latch, s.sc_u, kin, 0.0, 0.0)
     if mode.role == SUPPRESS and live:
         d1, d2, sing, vs = _suppress(p, s.vs_u, kin, x, xd)
-        return _with_dq(out, d1, d2), 0.0, True, sing, sc, vs
-    return out, 0.0, False, False, sc, OFF
+        return _with_dq(out, d1, d2), 0.0, True, sing, sc, vs, False, s.hold
+    return out, 0.0, False, False, sc, OFF, False, s.hold
 
 
 @jit
@@ -164,12 +165,17 @@ def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float):
     out, d3 = r.out, r.dq3
     suppress = _suppressing(mode, live, v) if teleop else mode.role == SUPPRESS and live
     vs = OFF
+    held, hold = False, s.hold
     if suppress:
         L, vs = momentum_target(p.vs, s.vs_u, p.H_b, x, p.dt)
         s1, s2, s3 = self_motion(p.redundant, k, L)
         out, d3 = _with_dq(out, out.dq1 + s1, out.dq2 + s2), d3 + s3
+        if v[0] == 0.0 and v[1] == 0.0 and p.redundant.hold_gain > 0.0:
+            held, hold = True, s.hold if s.held else (k.x, k.y)  # where it was let go
+            c1, c2, c3 = tip_hold(p.redundant, k, hold)
+            out, d3 = _with_dq(out, out.dq1 + c1, out.dq2 + c2), d3 + c3
     sing = suppress and abs(k.det_e) < p.redundant.alg_eps
-    return out, d3, suppress, sing, sc, vs
+    return out, d3, suppress, sing, sc, vs, held, hold
 
 
 @jit
@@ -219,11 +225,11 @@ def control_step(
     v_u = cmd.u if live and p.upper.role == TELEOP else _ZERO2
     v_l = cmd.l if live and p.lower.role == TELEOP else _ZERO2
     if three:
-        out_u, d3, vs_u, sing_u, sc_u, vss_u = _upper3(p, s, k3, v_u, live, x)
+        out_u, d3, vs_u, sing_u, sc_u, vss_u, held, hold = _upper3(p, s, k3, v_u, live, x)
         L_u = k3.h1 * out_u.dq1 + k3.h2 * out_u.dq2 + k3.h3 * d3
         ee_u, det_u, kind = (k3.x, k3.y), k3.manip, singularity(p.redundant, k3)
     else:
-        out_u, d3, vs_u, sing_u, sc_u, vss_u = _upper(p, s, kin_u, v_u, live, x, xd)
+        out_u, d3, vs_u, sing_u, sc_u, vss_u, held, hold = _upper(p, s, kin_u, v_u, live, x, xd)
         L_u = kin_u.hbm1 * out_u.dq1 + kin_u.hbm2 * out_u.dq2
         ee_u, det_u, kind = (kin_u.x, kin_u.y), kin_u.det, 0
     out_l, vs_l, sing_l, sc_l, vss_l = _lower(p, s, kin_l, L_u, out_u, q, v_l, live, x, xd)
@@ -253,7 +259,8 @@ def control_step(
     if homing and shaped.dq == ZERO:  # home, and still: the controllers start afresh
         return out, INITIAL
     e0 = (s.home_e0 if s.home_e0 > 0.0 else left) if homing else 0.0
-    return out, State(sc_u, sc_l, vss_u, vss_l, obs, shaped.dq, estop, homing, e0, left)
+    return out, State(sc_u, sc_l, vss_u, vss_l, obs, held, hold, shaped.dq, estop, homing, e0,
+                      left)  # fmt: skip
 
 
 @jit

@@ -29,6 +29,7 @@ from server.control.arm import ArmOutput
 from server.control.dls import damped_solve
 from server.control.model import Arm3Kin, adj_e_mul, sgn
 from server.control.sc import BMode, SCState, Sizes, sc_factor, sc_released
+from server.control.vibration import soft_deadband
 from server.jit import jit
 from server.jit.codec import Declared, params_type
 
@@ -54,6 +55,11 @@ class RedundantConfig(Declared):
     # kinematic singularity (the 2-link DLS's figures by default; its own to tune).
     pinv_w0: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 2.6e-3
     pinv_lambda_max: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.03
+    # While the stick is released and the arm damps by its self-motion, the tip is held
+    # where it was let go: a reactionless correction K (hold − tip), 1/s (0: off), past a
+    # soft deadband of a few encoder counts at the tip (or the arm would chase them).
+    hold_gain: Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)] = 40.0
+    hold_deadband: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] = 2e-5  # m
 
 
 RedundantParams = params_type(RedundantConfig)
@@ -106,6 +112,19 @@ def self_motion(p: RedundantParams, k: Arm3Kin, L: float) -> tuple[float, float,
     does not move (J n_J = 0)."""
     c = k.det_e / (k.det_e * k.det_e + p.eps * p.eps) * L
     return c * k.n1, c * k.n2, c * k.n3
+
+
+@jit
+def tip_hold(p: RedundantParams, k: Arm3Kin, hold: tuple[float, float]):
+    """The reactionless motion that takes the tip back toward `hold` (the paper's tip
+    position control): θ̇ = J_e⁻¹ [K (hold − tip); 0], damped near det J_e = 0 as the
+    self-motion is.  The self-motion's first-order stillness of the tip leaves a drift
+    while it rotates; this closes the loop on it."""
+    vx = p.hold_gain * soft_deadband(hold[0] - k.x, p.hold_deadband)
+    vy = p.hold_gain * soft_deadband(hold[1] - k.y, p.hold_deadband)
+    a1, a2, a3 = adj_e_mul(k, vx, vy)
+    c = k.det_e / (k.det_e * k.det_e + p.eps * p.eps)
+    return c * a1, c * a2, c * a3
 
 
 @jit

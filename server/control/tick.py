@@ -80,8 +80,9 @@ def control_tick(
     (x_b, ẋ_b NaN) the observer's estimate of the base and the measured joints
     (docs/columns.md)."""
     if (halt and not s.homing) or fault:  # (a travel home needs no operator)
-        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, ZERO if halt else s.prev,
-                  s.estop or fault, s.homing, s.home_e0, s.home_left)  # fmt: skip
+        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, s.held, s.hold,
+                  ZERO if halt else s.prev, s.estop or fault, s.homing, s.home_e0,
+                  s.home_left)  # fmt: skip
     out, s = control_step(p, s, q, dq, defl, cmd)
     _fill_row(row, t, x_b, dx_b, defl, q_log, dq_log, out, cmd)
     return s

@@ -250,3 +250,25 @@ def test_the_tracking_cap_of_sc_e_scales_with_the_stick_at_the_stretched_home():
     out, _ = sc_e_step(P, SZ3, True, SCState(), k, 0.0, -0.02 * SZ3.nu_max)
     peak = max(abs(out.out.dq1), abs(out.out.dq2), abs(out.dq3))
     assert 0.0 < peak <= 0.02 * P.dq_cap * (1 + 1e-9)
+
+
+def test_the_tip_is_held_where_it_was_let_go_while_the_arm_damps_the_base():
+    """redundant-vs from 5 mm of base deflection, the stick released: the self-motion
+    damps the base (≤ 0.8 s to 5 %) and the closed loop on the tip brings it back where
+    it was let go (without it the tip stays 0.4 mm off here, 3.2 mm from other starts)."""
+    from server.tools.analysis import Log, settle_time
+    from server.tools.inputs import track_from_segments
+    from server.tools.replay import make_config, run_replay
+
+    track = track_from_segments([(3.0, (0.0, 0.0, 0.0, 0.0), True)])
+    start = [f"sim.model_path={REDUNDANT_MODEL}", "sim.x_b0=0.005",
+             "sim.q0=[1.9, 1.2, -1.6, 1.5707963267948966, 0.0]"]  # fmt: skip
+    off = {}
+    for gain in (0.0, 40.0):
+        cfg = make_config("redundant-vs", [*start, f"redundant.hold_gain={gain}"])
+        lg = Log(run_replay(track, cfg), links_u=3)
+        tip = np.hypot(lg.ee_u_x - lg.ee_u_x[0], lg.ee_u_y - lg.ee_u_y[0])
+        off[gain] = (tip.max(), tip[-500:].max(), settle_time(lg, 0.0, 3.0, lookback=0.0)[1])
+    assert off[0.0][1] > 3e-4  # the drift the loop is for
+    peak, end, settle = off[40.0]
+    assert end < 5e-5 and peak < 5.5e-4 and settle < 0.8, off
