@@ -127,6 +127,7 @@ class State(NamedTuple):
     homing: bool  # a reset's travel home is under way
     home_e0: float  # its largest joint error when it began (progress = 1 − left / e0)
     home_left: float  # the largest joint error now, rad
+    home_quiet: float  # how long the base has been quiet near home, s (homing ends at quiet_s)
 
 
 def flatten(
@@ -170,19 +171,9 @@ def sizes_of(ch: Chain, nu_max: float) -> Sizes:
 ALG_REL = 0.01  # an algorithmic singularity: |det J_e| under 1 % of its largest
 HOME_SLOTS = (HOME[0], HOME[1], 0.0, HOME[0], HOME[1])  # both arms stretched along +y
 INITIAL = State(
-    SCState(1, False),
-    SCState(1, False),
-    OFF,
-    OFF,
-    ObserverState(),
-    False,
-    (0.0, 0.0),
-    ZERO,
-    False,
-    False,
-    0.0,
-    0.0,
-)
+    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), False, (0.0, 0.0), ZERO,
+    False, False, 0.0, 0.0, 0.0,
+)  # fmt: skip
 
 # -- the flat forms: what crosses from Python into compiled code every tick --------------
 # (numba types a namedtuple argument in Python on every call, ~10 µs; an array in C)
@@ -191,6 +182,7 @@ N_PARAMS, N_STATE = size(Params), size(State)
 S_PREV = offset(State, "prev")  # where the previous command starts in flat(State)
 S_ESTOP, S_HOMING = offset(State, "estop"), offset(State, "homing")
 S_HOME_E0, S_HOME_LEFT = offset(State, "home_e0"), offset(State, "home_left")
+S_HOME_QUIET = offset(State, "home_quiet")
 
 
 @jit

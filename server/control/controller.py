@@ -25,6 +25,7 @@ from server.control.config import (
     S_ESTOP,
     S_HOME_E0,
     S_HOME_LEFT,
+    S_HOME_QUIET,
     S_HOMING,
     S_PREV,
     SUPPRESS,
@@ -239,6 +240,9 @@ def control_step(
         shaped = stop()
     elif homing:
         des, left = home_command(p.homing, p.home, q)
+        if p.homing.quiet > 0.0:  # the lower arm damps the base all the way home
+            s1, s2, _, vss_l = _suppress(p, s.vs_l, kin_l, x, xd)
+            des = (des[0], des[1], des[2], des[3] + s1, des[4] + s2)
         shaped = shape(p.limits, s.prev, q, des)
     else:
         des = (out_u.dq1, out_u.dq2, d3, out_l.dq1, out_l.dq2)
@@ -256,11 +260,15 @@ def control_step(
         k3.det_e, kind, shaped.scale, shaped.flags, estop, homing, vs_u, vs_l, sing_u or sing_l,
         x, xd,
     )  # fmt: skip
-    if homing and shaped.dq == ZERO:  # home, and still: the controllers start afresh
-        return out, INITIAL
+    quiet = 0.0
+    if homing:  # quiet near home for quiet_s (the arms within tolerance, the base within quiet)
+        near = left < p.homing.tolerance and abs(x) < p.homing.quiet
+        quiet = s.home_quiet + p.dt if near or p.homing.quiet == 0.0 else 0.0
+        if shaped.dq == ZERO and quiet >= p.homing.quiet_s:  # home, still, the base quiet:
+            return out, INITIAL  # the controllers start afresh
     e0 = (s.home_e0 if s.home_e0 > 0.0 else left) if homing else 0.0
     return out, State(sc_u, sc_l, vss_u, vss_l, obs, held, hold, shaped.dq, estop, homing, e0,
-                      left)  # fmt: skip
+                      left, quiet)  # fmt: skip
 
 
 @jit
@@ -313,6 +321,7 @@ class Controller:
         self.s[S_ESTOP] = 0.0
         self.s[S_HOMING] = 1.0
         self.s[S_HOME_E0] = 0.0
+        self.s[S_HOME_QUIET] = 0.0
 
     @property
     def homing(self) -> bool:

@@ -3,7 +3,9 @@ straight line in joint space at a limited speed, on either plant (a real arm can
 jump), then the controllers start afresh.
 
 One scale for all joints, as the limit shaper does: every joint arrives at the same
-moment and the path stays the straight line, whatever the distances.  The command
+moment and the path stays the straight line, whatever the distances.  The lower arm
+damps the base all the way (control/controller.py), and the arms are home only once
+the base has been quiet for a while: a homing never leaves the beam ringing.  The command
 is e·min(k, v_max / max|e|): the speed limit far away, a first-order approach (gain
 k, well below the 25 Hz servos) near home, so it settles without overshoot.
 """
@@ -23,6 +25,11 @@ class HomingConfig(Declared):
     speed: Annotated[float, Field(gt=0.0, le=3.0, allow_inf_nan=False)] = 0.5  # rad/s, peak
     gain: Annotated[float, Field(gt=0.0, le=20.0, allow_inf_nan=False)] = 2.0  # 1/s near home
     tolerance: Annotated[float, Field(gt=0.0, le=0.1, allow_inf_nan=False)] = 1e-3  # rad
+    # The base is damped before the arms are reported home (SPEC §10): all the way the
+    # lower arm damps it (the momentum law), and home is home once the base estimate has
+    # stayed within `quiet` for `quiet_s` (0: no damping, home on arrival).
+    quiet: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] = 1.5e-5  # m
+    quiet_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.5
 
 
 HomingParams = params_type(HomingConfig)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from server.control.controller import ControlConfig, Controller
-from server.control.gamepad import OperatorCommand
+from server.control.gamepad import NEUTRAL, OperatorCommand
 from server.control.homing import HomingConfig, home_command
 from server.control.model import HOME
 from server.control.tick import N_COLUMNS, tick
@@ -104,3 +104,47 @@ def test_an_estop_interrupts_the_travel_home(away):
     assert ctrl.estop and not ctrl.homing
     assert np.abs(rows[-1, Q] - HOME4).max() > 0.3  # not home: a reset is needed again
     assert math.isclose(rows[-1, C["homing"]], 0.0)
+
+
+@pytest.mark.parametrize("model", ["trep", "redundant"])
+def test_a_homing_leaves_the_base_quiet_from_any_start(model):
+    """SPEC §10: the lower arm damps the base all the way home, and the arms are home
+    only once it has been quiet: |x_b| ≤ 0.02 mm over the 2 s after (before: 0.065 mm,
+    ringing for ~7 s, after an upper-arm drive)."""
+    import numpy as np
+
+    from server.control.config import ControlConfig
+    from server.control.modelcheck import analytic_model
+    from server.control.modes import DEFAULT_PRESET, preset
+    from server.control.tick import N_COLUMNS, tick
+    from server.plant.sim import SimConfig, SimPlant, resolve_model
+    from server.signals import LOG_COLUMNS
+
+    rng = np.random.default_rng(7)
+    xb = LOG_COLUMNS.index("x_b")
+    for _ in range(3):
+        n = 3 if model == "redundant" else 2
+        q_u = [rng.uniform(0.3, 2.8), rng.uniform(-1.5, 1.5)] + (
+            [rng.uniform(-1.5, 1.5)] if n == 3 else []
+        )
+        q0 = (*q_u, rng.uniform(0.3, 2.8), rng.uniform(-1.5, 1.5))
+        plant = SimPlant(SimConfig(model_path=resolve_model(model), q0=q0))
+        plant.configure()
+        plant.activate()
+        cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
+        ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+        row = np.zeros(N_COLUMNS)
+        ctrl.request_home()
+        k = 0
+        while ctrl.homing:
+            tick(plant, ctrl, NEUTRAL, k * 0.001, False, row)
+            k += 1
+            assert k < 20_000, "not home within 20 s"
+        after = []
+        for _ in range(2000):
+            tick(plant, ctrl, NEUTRAL, k * 0.001, False, row)
+            k += 1
+            after.append(abs(row[xb]))
+        assert max(after) <= 2e-5, (q0, max(after))
+        home = (*HOME, *(0.0,) * (n - 2), *HOME)
+        np.testing.assert_allclose(plant.data.qpos[1:], home, atol=2e-3)
