@@ -117,6 +117,7 @@ def test_a_silent_box_is_a_fault_within_the_fault_time_and_needs_a_reset(plant, 
     assert plant.read().q[1] - q_before > 0.05
 
 
+@pytest.mark.wallclock("the box's 300 ms watchdog counts wall-clock time from the fixture on")
 def test_malformed_and_foreign_datagrams_are_counted_and_ignored(plant, box):
     port = plant.sock.getsockname()[1]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
