@@ -107,10 +107,17 @@ def pinv_step(p: RedundantParams, k: Arm3Kin, vx: float, vy: float) -> Arm3Outpu
 
 
 @jit
+def _inverse_det_e(p: RedundantParams, k: Arm3Kin) -> float:
+    """1 / det J_e, damped near det J_e = 0 (ε): what J_e⁻¹ = adj(J_e) / det J_e and
+    the self-motion's scaling share."""
+    return k.det_e / (k.det_e * k.det_e + p.eps * p.eps)
+
+
+@jit
 def self_motion(p: RedundantParams, k: Arm3Kin, L: float) -> tuple[float, float, float]:
     """The self-motion whose coupling momentum is L (damped near det J_e = 0): the tip
     does not move (J n_J = 0)."""
-    c = k.det_e / (k.det_e * k.det_e + p.eps * p.eps) * L
+    c = _inverse_det_e(p, k) * L
     return c * k.n1, c * k.n2, c * k.n3
 
 
@@ -123,7 +130,7 @@ def tip_hold(p: RedundantParams, k: Arm3Kin, hold: tuple[float, float]):
     vx = p.hold_gain * soft_deadband(hold[0] - k.x, p.hold_deadband)
     vy = p.hold_gain * soft_deadband(hold[1] - k.y, p.hold_deadband)
     a1, a2, a3 = adj_e_mul(k, vx, vy)
-    c = k.det_e / (k.det_e * k.det_e + p.eps * p.eps)
+    c = _inverse_det_e(p, k)
     return c * a1, c * a2, c * a3
 
 

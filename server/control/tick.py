@@ -19,6 +19,7 @@ Nothing here asks which plant it has.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from types import ModuleType
@@ -139,7 +140,7 @@ def tick(
     """One period of the live loop: fills `row` (the §8.2 columns) and writes its
     joint-velocity command to the plant, in one compiled call."""
     plant.prepare()
-    getattr(_library(), f"tick_{plant.kernel.name}")(
+    _entry("tick", plant.kernel.name)(
         ctrl.p, ctrl.s, plant.kernel_args(), t, command_numbers(cmd), halt, row
     )
     plant.finish()
@@ -149,7 +150,7 @@ def warm_tick(plant: Plant, ctrl: Controller, cmd: OperatorCommand, row: np.ndar
     """A throwaway tick on the plant's scratch twin (nothing real is read or moved):
     the live loop runs one just before each real tick to bring its working set back
     into the caches."""
-    getattr(_library(), f"tick_{plant.kernel.name}")(
+    _entry("tick", plant.kernel.name)(
         ctrl.p, ctrl.s, plant.scratch_args(), 0.0, command_numbers(cmd), False, row
     )
 
@@ -216,7 +217,7 @@ def run_ticks(
     n = len(out)
     _check_arrays(times, cmds, halts, out)
     plant.prepare(n)
-    getattr(_library(), f"run_{plant.kernel.name}")(
+    _entry("run", plant.kernel.name)(
         ctrl.p, ctrl.s, plant.kernel_args(), times, cmds, halts, k0, ctrl.dt, out
     )
     plant.finish(n)
@@ -245,6 +246,13 @@ def _library() -> ModuleType:
     if _lib is None:
         _lib = build_library(LIBRARY, "the control tick", _exports)
     return _lib
+
+
+@functools.cache
+def _entry(kind: str, plant: str) -> Any:
+    """The library's `tick_<plant>` or `run_<plant>`, looked up once (the live loop
+    calls it every period)."""
+    return getattr(_library(), f"{kind}_{plant}")
 
 
 def _exports() -> Exports:

@@ -144,19 +144,6 @@ def params_type(model: type[BaseModel]) -> type:
     return nt
 
 
-def code(model: type[BaseModel], field: str, value: str) -> int:
-    """The index compiled code knows a Literal field's value by."""
-    return get_args(_literal(model.model_fields[field].annotation)).index(value)
-
-
-def _literal(annotation: Any) -> Any:
-    if get_origin(annotation) is typing.Annotated:
-        return _literal(get_args(annotation)[0])
-    if get_origin(annotation) is not Literal:
-        raise TypeError(f"{annotation} is not a Literal")
-    return annotation
-
-
 def params_of(cfg: BaseModel) -> tuple:
     """A config's values in its params_type (Literals by index)."""
     model = type(cfg)
@@ -167,12 +154,12 @@ def params_of(cfg: BaseModel) -> tuple:
             values.append(math.nan)
         elif isinstance(v, BaseModel):
             values.append(params_of(v))
-        elif get_origin(_unannotated(info.annotation)) is Literal:
-            values.append(code(model, f, v))
+        elif get_origin(literal := _unannotated(info.annotation)) is Literal:
+            values.append(get_args(literal).index(v))  # the index compiled code knows it by
         elif isinstance(v, tuple):
             values.append(tuple(float(x) for x in v))
         else:
-            values.append(type(v)(v) if isinstance(v, bool | int) else float(v))
+            values.append(v if isinstance(v, bool | int) else float(v))
     return params_type(model)(*values)
 
 
