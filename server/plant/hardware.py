@@ -235,7 +235,7 @@ class HardwarePlant(Plant):
 
     def scratch_args(self) -> tuple[Any, ...]:
         # Copies: a throwaway tick reads the same numbers and writes codes nobody sends.
-        if self._scratch is None or self._scratch[0] is self.held:
+        if self._scratch is None:
             self._scratch = tuple(a.copy() for a in self._args)
         self._scratch[0][:] = self.held
         return self._scratch
