@@ -207,10 +207,14 @@ def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
     assert missing.status_code == 404
     st = client.post("/api/replay", json={"recording": rec_id, "preset": "sc"}).json()
     assert st["state"] == "playing" and st["duration_s"] > 2.5
-    peak, t_end = 0.0, time.monotonic() + 1.2
+    # Until the recorded push has been replayed (it starts 0.3 s in): read by the replay's
+    # own position, not by a wall-clock window, which a loaded machine can overrun.
+    peak, t_end = 0.0, time.monotonic() + 30.0
     with client.websocket_connect("/ws") as ws:  # a page cannot drive during a replay
         json.loads(ws.receive_text())
-        while time.monotonic() < t_end:
+        while peak <= 0.05 and time.monotonic() < t_end:
+            pos = client.get("/api/replay").json()["position_s"]
+            assert pos < 1.5, f"push not replayed by {pos} s"
             ws.send_text(pad_frame(10_000, (0.0, 0.0, 0.0, 0.0), deadman=False))
             peak = max(peak, abs(client.get("/api/state").json()["dq_cmd_u2"]))
             time.sleep(0.02)
