@@ -139,31 +139,14 @@ def last_release(log: Log) -> float | None:
     return float(log.t[ends[-1] + 1]) if len(ends) else None
 
 
-STILL_M = 1e-6  # a base deflection below a micrometre is still (the gauge's LSB is 4.9 µm)
-
-
 def summary(log: Log, sc_sign: bool) -> dict[str, float | int | bool | None]:
-    """The figures of one replay that `trep compare` tabulates (SPEC §8.1); the same
-    function serves a `trep replay` log, so the two agree exactly."""
-    x = log.x_b
-    release = last_release(log)
-    settle: float | None = None
-    settled = False
-    if release is not None:
-        amp, settle = settle_time(log, release, floor=STILL_M)
-        # Still above 5 % at the end of the log: it did not settle within the replay.
-        settled = bool(amp == 0.0 or settle < float(log.t[-1]) - release - 1e-9)
-        if not settled:
-            settle = None
-    err = direction_error_deg(log, sc_sign)
-    return {
-        "base_peak_m": float(np.max(np.abs(x))),
-        "base_rms_m": float(np.sqrt(np.mean(x * x))),
-        "settle_s": settle,
-        "settled": settled,
-        "last_release_s": release,
-        "tip_dir_err_p99_deg": float(np.percentile(err, 99)) if len(err) else None,
-        "dq_max": max_joint_speed(log, commanded=False),
-        "stall_ticks": int(np.count_nonzero((log.stall_u != 0) | (log.stall_l != 0))),
-        "mismatch_ticks": int(np.count_nonzero((log.mismatch_u != 0) | (log.mismatch_l != 0))),
-    }
+    """The figures `trep compare` tabulates (SPEC §8.1) of a whole log: the same
+    accumulator a replay feeds piece by piece, so the two agree to the bit."""
+    from server.tools.figures import Figures
+
+    cols = tuple(log)
+    if cols != ROW_COLUMNS[: len(cols)]:
+        raise ValueError("summary: the log's columns are not the tick's (ROW_COLUMNS)")
+    figs = Figures(log.links_u, sc_sign)
+    figs.add(log.data)
+    return figs.finish()

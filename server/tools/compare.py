@@ -4,8 +4,9 @@ once, side by side.
 Each preset runs `run_replay` in a worker process (spawned: a caller may have
 threads, and a fork copies their locks; each worker loads the compiled tick once
 and takes preset after preset), writes its state log
-`DIR/<preset>.csv` and returns its figures (`analysis.summary`, the same function
-a `trep replay` log is measured with, so the two agree exactly).  The parent writes
+`DIR/<preset>.csv` and returns its figures (`figures.Figures`, accumulated as the
+replay runs; `analysis.summary` measures a `trep replay` log with the same, so the
+two agree exactly).  The parent writes
 `DIR/summary.json`, `DIR/report.md` and two plots, one line per preset.
 
 A recording's input is replayed alone under each preset, throughout (its own mode
@@ -31,14 +32,15 @@ from server.control.modes import PRESETS, preset, presets_for
 from server.errors import ConfigError, TrepError
 from server.inputfile import InputTrack
 from server.recording.as_csv import StateCsvWriter
-from server.tools.analysis import Log, summary
-from server.tools.replay import make_config, run_replay
+from server.signals import ROW_COLUMNS
+from server.tools.figures import FOLLOWED_FRAC, Figures, followed
+from server.tools.replay import SC_METHODS, make_config, stream_replay
 
 log = logging.getLogger(__name__)
 
 Progress = Callable[[str], None]
 FIGURES = ("base_peak_m", "base_rms_m", "settle_s", "tip_dir_err_p99_deg", "dq_max",
-           "stall_ticks", "mismatch_ticks", "wall_s")  # fmt: skip
+           "stall_ticks", "mismatch_ticks", "tip_path_m", "followed", "wall_s")  # fmt: skip
 PLOT_EVERY = 10  # ticks between plotted samples (100 Hz at 1 kHz)
 
 
@@ -75,30 +77,39 @@ def prepare_out(out: Path, force: bool) -> None:
 
 
 def _one(preset: str, track: InputTrack, overrides: Sequence[str], out: Path) -> dict[str, Any]:
-    """A worker: one preset's replay, its CSV, its figures and a thinned series."""
+    """A worker: one preset's replay, its CSV, its figures (accumulated as it runs: no
+    whole log in memory) and a thinned series for the plots."""
     t0 = time.perf_counter()
     cfg = make_config(preset, overrides)
+    figs = Figures(cfg.links_u, sc_sign=cfg.upper.ik in SC_METHODS)
+    cols = [ROW_COLUMNS.index(c) for c in ("t", "x_b", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y")]
+    thin: list[np.ndarray] = []
+    seen = [0]
+
+    def tap(rows: np.ndarray) -> None:
+        figs.add(rows)
+        first = -seen[0] % PLOT_EVERY  # every PLOT_EVERY-th tick of the whole replay
+        thin.append(rows[first::PLOT_EVERY][:, cols].copy())
+        seen[0] += len(rows)
+
     writer = StateCsvWriter(out / f"{preset}.csv", cfg.links_u).start()
     try:
         # the presets' own modes throughout: the recording's mode changes are not applied
-        data = run_replay(track, cfg, sink=writer.add, events=False)
+        stream_replay(track, cfg, writer, events=False, tap=tap)
         writer.finish()
     except BaseException:
         writer.abort()
         raise
-    wall = time.perf_counter() - t0
-    lg = Log(data, links_u=cfg.links_u)
-    figures = summary(lg, sc_sign=cfg.upper.ik in ("sc", "sc-e"))
-    thin = data[::PLOT_EVERY]
+    series = np.concatenate(thin)
     return {
         "preset": preset,
-        **figures,
-        "wall_s": wall,
+        **figs.finish(),
+        "wall_s": time.perf_counter() - t0,
         "_series": {
-            "t": Log(thin).t,
-            "x_b": Log(thin).x_b,
-            "ee_u": np.c_[Log(thin).ee_u_x, Log(thin).ee_u_y],
-            "ee_l": np.c_[Log(thin).ee_l_x, Log(thin).ee_l_y],
+            "t": series[:, 0],
+            "x_b": series[:, 1],
+            "ee_u": series[:, 2:4],
+            "ee_l": series[:, 4:6],
         },
     }
 
@@ -131,6 +142,8 @@ def run_compare(
             results[r["preset"]] = r
             say(f"compare: {len(results)}/{len(presets)} done ({r['preset']}, {r['wall_s']:.1f} s)")
     ordered = [results[p] for p in presets]
+    for r, ok in zip(ordered, followed([r["tip_path_m"] for r in ordered]), strict=True):
+        r["followed"] = ok
     series = {r["preset"]: r.pop("_series") for r in ordered}
     _write(out, track, ordered, series, overrides, time.perf_counter() - t0)
     return ordered
@@ -177,6 +190,13 @@ def _cell(v: Any, scale: float = 1.0, fmt: str = ".3g") -> str:
     return "—" if v is None else format(v * scale, fmt)
 
 
+def _followed_note(rows: list[dict[str, Any]]) -> str:
+    names = ", ".join(r["preset"] for r in rows if not r["followed"])
+    return (f"**Did not follow the stick: {names}.** Their tips travelled under "
+            f"{FOLLOWED_FRAC:.0%} of the longest tip path of this run (they stalled), so a "
+            "quiet base there means nothing.")  # fmt: skip
+
+
 def _report(track: InputTrack, rows: list[dict[str, Any]], overrides, wall: float) -> str:
     lines = [
         "# Preset comparison",
@@ -188,16 +208,19 @@ def _report(track: InputTrack, rows: list[dict[str, Any]], overrides, wall: floa
         "",
         "| preset | base peak [mm] | base RMS [mm] | settle after last release [s] | "
         "tip direction error p99 [°] | peak joint speed [rad/s] | stall ticks | "
-        "mismatch ticks | wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "mismatch ticks | tip path [mm] | followed the stick | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| `{r['preset']}` | {_cell(r['base_peak_m'], 1e3)} | {_cell(r['base_rms_m'], 1e3)} "
+            f"| `{r['preset']}` "
+            f"| {_cell(r['base_peak_m'], 1e3)} | {_cell(r['base_rms_m'], 1e3)} "
             f"| {_cell(r['settle_s'])} | {_cell(r['tip_dir_err_p99_deg'])} "
             f"| {_cell(r['dq_max'])} | {r['stall_ticks']} | {r['mismatch_ticks']} "
+            f"| {_cell(r['tip_path_m'], 1e3)} | {'yes' if r['followed'] else '**no**'} "
             f"| {r['wall_s']:.2f} |"
         )
+    lines += ["", _followed_note(rows)] if not all(r["followed"] for r in rows) else []
     lines += [
         "",
         "- settle: from the last release of the stick until |x_b| stays below 5 % of the "
@@ -222,17 +245,20 @@ def _report_html(track: InputTrack, rows: list[dict[str, Any]], overrides, wall:
 
     head = ("preset", "base peak [mm]", "base RMS [mm]", "settle after last release [s]",
             "tip direction error p99 [°]", "peak joint speed [rad/s]", "stall ticks",
-            "mismatch ticks", "wall [s]")  # fmt: skip
+            "mismatch ticks", "tip path [mm]", "followed the stick", "wall [s]")  # fmt: skip
     cells = [
-        (r["preset"], _cell(r["base_peak_m"], 1e3), _cell(r["base_rms_m"], 1e3),
-         _cell(r["settle_s"]), _cell(r["tip_dir_err_p99_deg"]), _cell(r["dq_max"]),
-         r["stall_ticks"], r["mismatch_ticks"], f"{r['wall_s']:.2f}")
+        (r["preset"], _cell(r["base_peak_m"], 1e3),
+         _cell(r["base_rms_m"], 1e3), _cell(r["settle_s"]), _cell(r["tip_dir_err_p99_deg"]),
+         _cell(r["dq_max"]), r["stall_ticks"], r["mismatch_ticks"],
+         _cell(r["tip_path_m"], 1e3), "yes" if r["followed"] else "NO", f"{r['wall_s']:.2f}")
         for r in rows
     ]  # fmt: skip
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in cells
     )
     sets = f", with --set {html.escape(' '.join(overrides))}" if overrides else ""
+    stalled = ("" if all(r["followed"] for r in rows)
+               else f"<p>{html.escape(_followed_note(rows).replace('**', ''))}</p>")  # fmt: skip
     return (
         "<!doctype html><meta charset=utf-8><title>Preset comparison</title>"
         "<style>body{font:14px system-ui,sans-serif;margin:2em;color:#111}"
@@ -244,6 +270,7 @@ def _report_html(track: InputTrack, rows: list[dict[str, Any]], overrides, wall:
         "Settle: from the last release until |x_b| stays below 5 % of the vibration at "
         "release (— : not before the input ended).</p>"
         f"<table><tr>{''.join(f'<th>{h}</th>' for h in head)}</tr>{body}</table>"
+        f"{stalled}"
         '<p><a href="summary.json">summary.json</a> · <a href="report.md">report.md</a></p>'
         '<img src="base_deflection.png" alt="base deflection per preset">'
         '<img src="tip_paths.png" alt="tip paths per preset">'

@@ -64,6 +64,7 @@ def make_config(
 
 
 Progress = Callable[[int, int], None]
+SC_METHODS = ("sc", "sc-e")  # whose direction is judged against SC's promise σ·sgn(det J)·u
 PIECE_S = 20.0  # a long replay runs in pieces of this much sim time, for its progress
 
 
@@ -116,12 +117,33 @@ def stream_replay(
     progress: Progress | None = None,
     events: bool = True,
     overrides: Iterable[str] = (),
+    tap: Callable[[NDArray[np.float64]], None] | None = None,
 ) -> int:
     """run_replay straight into a CSV writer, each piece in rows the writer lends and
     takes back once written: a few pieces in memory, not the whole log (170 MB for five
-    minutes, whose first touch alone costs 0.15 s here).  Returns the rows written."""
-    return _simulate(track, cfg, lambda k0, k1: writer.buffer(k1 - k0), writer.add,
+    minutes, whose first touch alone costs 0.15 s here).  `tap` sees each piece first
+    (the figures).  Returns the rows written."""
+
+    def sink(rows: NDArray[np.float64]) -> None:
+        if tap is not None:
+            tap(rows)
+        writer.add(rows)
+
+    return _simulate(track, cfg, lambda k0, k1: writer.buffer(k1 - k0), sink,
                      progress, events, overrides)  # fmt: skip
+
+
+def figures_replay(
+    track: InputTrack, cfg: ReplayConfig, events: bool = False
+) -> dict[str, float | int | bool | None]:
+    """A replay's §8.1 figures alone (`trep sweep`), accumulated piece by piece through
+    one reused piece of rows: memory stays flat however long the input."""
+    from server.tools.figures import Figures
+
+    figs = Figures(cfg.links_u, sc_sign=cfg.upper.ik in SC_METHODS)
+    piece = np.empty((max(round(PIECE_S / cfg.sim.control_dt), 1), N_COLUMNS))
+    _simulate(track, cfg, lambda k0, k1: piece[: k1 - k0], figs.add, None, events, ())
+    return figs.finish()
 
 
 def _simulate(

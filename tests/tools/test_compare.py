@@ -16,7 +16,7 @@ from server.tools.analysis import Log, summary
 from server.tools.inputs import long_track
 
 KEYS = ("preset", "base_peak_m", "base_rms_m", "settle_s", "tip_dir_err_p99_deg", "dq_max",
-        "stall_ticks", "mismatch_ticks", "wall_s")  # fmt: skip
+        "stall_ticks", "mismatch_ticks", "tip_path_m", "followed", "wall_s")  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +43,12 @@ def test_every_preset_is_summarised_in_order_with_the_spec_figures(compared):
     # The physics shows through: reactionless motion keeps the base far quieter than SC.
     assert by["reactionless-dual"]["base_peak_m"] < 0.2 * by["sc"]["base_peak_m"]
     assert by["jinv"]["stall_ticks"] > 0  # stuck at the singular home posture
+    # ... so its quiet base means nothing: it did not follow the stick, and says so
+    assert by["jinv"]["followed"] is False and by["jinv"]["tip_path_m"] < 1e-6
+    assert all(r["followed"] for r in rows if r["preset"] != "jinv")
+    assert "Did not follow the stick: jinv." in (compared / "report.md").read_text()
+    assert "Did not follow the stick: jinv." in (compared / "report.html").read_text()
+    assert str(compared) not in (compared / "report.md").read_text()  # no absolute paths
 
 
 def test_the_report_and_the_plots_are_written(compared):
@@ -62,7 +68,8 @@ def test_each_preset_equals_its_own_replay_exactly(compared, short_input, tmp_pa
         assert main(["replay", str(short_input), "--preset", preset, "--out", str(out), "-q"]) == 0
         assert out.read_bytes() == (compared / f"{preset}.csv").read_bytes()
         figures = summary(Log(pl.read_csv(out).to_numpy()), sc_sign=preset != "dls")
-        assert {k: v for k, v in rows[preset].items() if k != "wall_s"} == {
+        # (`followed` is against the other presets of the run: not a replay's own)
+        assert {k: v for k, v in rows[preset].items() if k not in ("wall_s", "followed")} == {
             "preset": preset,
             **figures,
         }
