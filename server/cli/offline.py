@@ -1,4 +1,4 @@
-"""`trep replay` and `trep compare`: operator input through presets, headless (SPEC §8.1)."""
+"""`trep replay`, `compare` and `sweep`: operator input through presets, headless (SPEC §8.1)."""
 
 from __future__ import annotations
 
@@ -86,9 +86,69 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from server.control.modelcheck import check_model
+    from server.tools.compare import parse_presets
+    from server.tools.replay import make_config
+    from server.tools.sweep import parse_grid, run_sweep
+
+    if args.jobs is not None and args.jobs < 1:
+        raise TrepError(f"--jobs must be at least 1, got {args.jobs}")
+    if len(set(args.input)) != len(args.input):
+        raise TrepError("an input is named twice")
+    sets = sets_of(args)
+    presets = parse_presets(args.presets, make_config(None, sets).links_u)
+    grid = parse_grid(args.grid or [], presets, sets)  # every key and value, before any work
+    cfg = make_config(presets[0], sets)
+    check_model(cfg.sim.model_path)
+    tracks = {name: read_track(Path(name), cfg.sim.control_dt) for name in args.input}
+    t0 = time.perf_counter()
+    say = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    held = [s for s in sets if not s.startswith("sim.model_path=")]  # the model: by name
+    rows = run_sweep(tracks, presets, grid, Path(args.out), args.model or "trep", held,
+                     args.jobs, args.dask, say)  # fmt: skip
+    log.info("swept %d cells in %.1f s: %s (open %s)", len(rows), time.perf_counter() - t0,
+             Path(args.out) / "results.parquet", Path(args.out) / "report.html")  # fmt: skip
+    return 0
+
+
 def add(sub: argparse._SubParsersAction) -> None:
     _add_replay(sub)
     _add_compare(sub)
+    _add_sweep(sub)
+
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser(
+        "sweep",
+        help="replay inputs × presets × grid values on Dask (a parameter study)",
+        description="Replay each input (operator-input CSV, recording .mcap or folder) under "
+        "each preset at each point of the grid (the Cartesian product of the --grid values), "
+        "one replay per cell, on a local Dask cluster or a running one (--dask); write the "
+        "SPEC §8.1 figures of every cell to DIR/results.parquet and DIR/report.html. "
+        "Resumable: cells already in DIR are not run again.",
+    )
+    s.add_argument("input", nargs="+", help="operator-input CSVs, recordings (.mcap) or folders")
+    s.add_argument("--presets", required=True, metavar="LIST", help="comma-separated, or 'all'")
+    s.add_argument(
+        "--grid",
+        action="append",
+        metavar="KEY=V1,V2,...",
+        help="a --set key and its values, e.g. vs.gain=10,20,30 (repeatable)",
+    )
+    s.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder (new, empty, or this sweep's own to resume it)")  # fmt: skip
+    where = s.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=int, metavar="N",
+                       help="local worker processes (default: CPUs)")  # fmt: skip
+    where.add_argument("--dask", metavar="ADDRESS",
+                       help="a Dask scheduler, e.g. tcp://10.0.0.5:8786 (workers need "
+                       "trep-console installed)")  # fmt: skip
+    s.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="a setting held in every cell (repeatable)")  # fmt: skip
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    s.set_defaults(func=cmd_sweep)
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
