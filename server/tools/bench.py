@@ -17,6 +17,7 @@ median of per-second figures.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import shutil
@@ -50,6 +51,8 @@ TARGETS = {
     "input_to_command_p99_ms": ("≤", 5.0),
     "startup_s": ("≤", 3.0),
     "telemetry_hz": ("≥", 50.0),
+    "replay_rtf_min": ("≥", 150.0),
+    "sweep_speedup": ("≥", 1.8),
 }
 
 
@@ -115,6 +118,7 @@ def bench_replay(minutes: float, runs: int, progress: Progress) -> dict[str, Any
     """`trep replay` of a `minutes` input as whole processes (warm cache), beside a
     1-s input (what a process costs whatever its length: start-up, exit) and MuJoCo
     stepping the same model alone for as many ticks, in the same run."""
+    from server.control.modes import PRESETS_2
     from server.inputfile import write_input_csv
     from server.tools.inputs import long_track
 
@@ -125,6 +129,12 @@ def bench_replay(minutes: float, runs: int, progress: Progress) -> dict[str, Any
         write_input_csv(src, track)
         write_input_csv(src1, short)
         walls, fixed, mj = [], [], []
+        each = {}  # the slowest preset's speed: one whole process each, beside the sc runs
+        for name in PRESETS_2:
+            if name != "sc":
+                progress(f"replay: {name}, whole process")
+                each[name] = _trep("replay", str(src), "--preset", name, "--out", str(out), "-q")
+                out.unlink()
         for k in range(runs):
             progress(f"replay: run {k + 1}/{runs}, whole process")
             # Each run writes a new file: replacing the last run's 150 MB output costs
@@ -139,8 +149,14 @@ def bench_replay(minutes: float, runs: int, progress: Progress) -> dict[str, Any
     mujoco_rtf = 1e6 / (step_us * 1000.0)
     extra = wall - wall1  # (on a short --replay-minutes, lost in the runs' scatter)
     marginal = (track.duration - short.duration) / extra if extra > 0 else float("nan")
+    each["sc"] = wall
+    slowest = max(each, key=each.__getitem__)
     return {
         "replay_rtf": track.duration / wall,
+        "replay_rtf_min": track.duration / each[slowest],
+        "replay_rtf_min_preset": slowest,
+        "replay_rtf_presets": {k: track.duration / v for k, v in each.items()},
+        "replay_min_vs_mujoco": track.duration / each[slowest] / mujoco_rtf,
         "replay_sim_s": track.duration,
         "replay_wall_s": wall,
         "replay_wall_s_runs": walls,
@@ -176,6 +192,35 @@ def bench_compare(minutes: float, progress: Progress) -> dict[str, Any]:
         "compare_singles_wall_s": total,
         "compare_input_s": minutes * 60.0,
         "compare_jobs": os.cpu_count(),
+    }
+
+
+def bench_sweep(minutes: float, progress: Progress) -> dict[str, Any]:
+    """sweep_speedup: the cells per second of one `trep sweep` (every preset × 2 gains)
+    on 2 local workers over 1, counted once its workers are up and warm (the sweep's
+    timing.json): what more workers buy, a cluster's start aside."""
+    from server.inputfile import write_input_csv
+    from server.tools.inputs import long_track
+
+    rates, starts, peak = {}, {}, 0.0
+    with tempfile.TemporaryDirectory(prefix="trep-bench-") as tmp:
+        src = Path(tmp) / "input.csv"
+        write_input_csv(src, long_track(minutes, seed=4))
+        for jobs in (1, 2):
+            progress(f"sweep: all presets × 2 gains on {jobs} local worker(s)")
+            out = Path(tmp) / f"jobs{jobs}"
+            wall = _trep("sweep", str(src), "--presets", "all", "--grid", "vs.gain=15,25",
+                         "--out", str(out), "--jobs", str(jobs), "-q")  # fmt: skip
+            timing = json.loads((out / "timing.json").read_text())
+            rates[jobs] = timing["cells"] / timing["cells_s"]
+            peak = max(timing["worker_peak_rss_mb"].values())
+            starts[jobs] = wall - timing["cells_s"]
+    return {
+        "sweep_speedup": rates[2] / rates[1],
+        "sweep_cells_per_s": rates,
+        "sweep_start_s": starts,  # the process, its cluster and the report around the cells
+        "sweep_input_s": minutes * 60.0,
+        "sweep_worker_peak_rss_mb": peak,  # the 2-worker run's largest worker
     }
 
 
@@ -351,6 +396,7 @@ def run_bench(
     progress(f"replay: {replay_minutes:g} min of operator input, whole processes…")
     result.update(bench_replay(replay_minutes, replay_runs, progress))
     result.update(bench_compare(compare_minutes, progress))
+    result.update(bench_sweep(compare_minutes, progress))
     result["offline_cpu_steal_ratio"] = steal_ratio(steal0, cpu_steal())
     result.update(bench_live(seconds, progress))
     result["targets"] = {
@@ -400,6 +446,10 @@ def format_table(r: dict[str, Any]) -> str:
         f"compare: all presets on {r['compare_input_s']:.0f} s of input in "
         f"{r['compare_wall_s']:.1f} s against {r['compare_singles_wall_s']:.1f} s of single "
         f"replays; compile cache {r['compile_s']:.2f} s",
+        f"slowest preset: {r['replay_rtf_min_preset']} at {r['replay_rtf_min']:.0f}x "
+        f"({100 * r['replay_min_vs_mujoco']:.0f} % of MuJoCo's own rate); sweep: "
+        f"{r['sweep_cells_per_s'][1]:.2f} cells/s on 1 worker, {r['sweep_cells_per_s'][2]:.2f} "
+        f"on 2",
         f"live {r['live_seconds']:g} s with a 60 Hz pad client and recording on, over "
         f"{r['timed_ticks']} ticks: tick median {r['tick_median_us']:.0f} µs, max "
         f"{r['tick_max_us']:.0f} µs; the period's whole work p99 "

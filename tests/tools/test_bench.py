@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from server.control.modes import PRESETS_2
 from server.tools.bench import TARGETS
 
 KEYS = (
@@ -24,6 +25,8 @@ KEYS = (
     "input_to_command_p99_ms",
     "startup_s",
     "telemetry_hz",
+    "replay_rtf_min",
+    "sweep_speedup",
 )
 
 
@@ -73,6 +76,9 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
     # a process on 1 s of input: what a replay costs whatever its length (start-up, exit)
     assert 0 < result["replay_fixed_s"] < 30 and "replay_marginal_rtf" in result
     assert result["compare_speedup"] > 0 and result["startup_s"] > 0
+    assert result["replay_rtf_min"] <= result["replay_rtf_presets"]["sc"]  # the slowest
+    assert set(result["replay_rtf_presets"]) == set(PRESETS_2)
+    assert result["sweep_speedup"] > 0 and set(result["sweep_cells_per_s"]) == {"1", "2"}
     assert not list(tmp_path.iterdir())  # nothing left behind where it ran
 
 
