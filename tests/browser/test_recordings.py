@@ -141,6 +141,33 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     page.screenshot(path=str(ARTIFACTS / "browser-compare-report.png"))
     page.close()
 
+    # sweep a small grid on it from the form: a bad value refused with its reason first
+    c.page.locator("#sweep-form summary").click()
+    form = {"#sweep-presets": "vs-upper", "#sweep-k1": "vs.gain", "#sweep-v1": "15,-3",
+            "#sweep-k2": "sc.b0", "#sweep-v2": "80,120"}  # fmt: skip
+    for field, value in form.items():
+        c.page.fill(field, value)
+    assert c.page.locator('#sweep-keys option[value="vs.gain"]').count() == 1  # the form's keys
+    row.locator('button[data-act="sweep"]').click()
+    c.page.locator("#rec-error", has_text="--grid vs.gain=-3").wait_for(timeout=5_000)
+    c.page.fill("#sweep-v1", "15,25")
+    row.locator('button[data-act="sweep"]').click()
+    link = row.locator("a.cmp", has_text="sweep report")
+    link.wait_for(timeout=120_000)
+    assert c.page.locator("#rec-error").inner_text() == ""
+    with c.page.context.expect_page() as opened:
+        link.click()
+    page = opened.value
+    page.wait_for_load_state()
+    assert "Parameter sweep" in page.locator("h1").inner_text()
+    page.wait_for_function(  # a heat map per figure, from the recording's folder
+        "document.images.length === 3 && "
+        "[...document.images].every((i) => i.complete && i.naturalWidth > 0)",
+        timeout=10_000,
+    )
+    page.screenshot(path=str(ARTIFACTS / "browser-sweep-report.png"), full_page=True)
+    page.close()
+
     # delete takes a second click
     delete = row.locator('button[data-act="delete"]')
     delete.click()
@@ -150,4 +177,6 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     _row(c, live_id).wait_for(state="detached", timeout=5_000)
     assert live_id not in [r["id"] for r in server.get("/api/recordings")]
     assert _rows(c).count() >= 1  # the live one is still listed
-    assert c.errors() == [], c.errors()
+    # (Chromium logs the refused grid's answer, the one 422 above, as a failed load)
+    refused = [e for e in c.errors() if "status of 422" in e[1]]
+    assert len(refused) == 1 and [e for e in c.errors() if e not in refused] == [], c.errors()

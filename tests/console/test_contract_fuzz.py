@@ -43,8 +43,9 @@ def client(tmp_path_factory):
 
 
 # A mode document valid by its schema may still be refused: its values and their
-# combinations are the controllers' to judge (a 422 with the reason, documented).
-JUDGED = {"PUT /api/modes"}
+# combinations are the controllers' to judge (a 422 with the reason, documented); so
+# are a sweep's grid keys and values.
+JUDGED = {"PUT /api/modes", "POST /api/recordings/{rec_id}/sweep"}
 
 
 @SCHEMA.parametrize()

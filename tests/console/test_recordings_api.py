@@ -293,3 +293,39 @@ def test_the_live_recording_cannot_be_replayed(session):
     r = client.post("/api/replay", json={"recording": live, "preset": "sc"})
     assert r.status_code == 409 and "being written" in r.json()["detail"]
     assert client.get("/api/replay").json() == before  # nothing started
+
+
+def test_a_small_grid_swept_on_a_recording_from_the_console(session):
+    """POST starts `trep sweep` on the recording's folder (one worker); GET tells its
+    progress; the report, heat maps and results.parquet are served from inside it."""
+    client, root, rec_id, _sent = session
+    url = f"/api/recordings/{rec_id}/sweep"
+    live = next(r["id"] for r in client.get("/api/recordings").json() if r["active"])
+    grid = {"vs.gain": ["15", "25"], "sc.b0": ["80", "120"]}
+    body = {"presets": ["sc", "vs-upper"], "grid": grid}
+    assert client.post(f"/api/recordings/{live}/sweep", json=body).status_code == 409
+    for grid, says in (({"vs.gian": ["1"]}, "--grid vs.gian=1"),
+                       ({"vs.gain": ["-4"]}, "--grid vs.gain=-4"),
+                       ({"vs.gain": [str(v) for v in range(1, 9)],
+                         "sc.b0": [str(v) for v in range(1, 9)]}, "at most 120")):  # fmt: skip
+        bad = client.post(url, json={"presets": "all", "grid": grid})
+        assert bad.status_code == 422 and says in bad.json()["detail"], bad.text
+    assert client.post(url, json={"grid": {}}).status_code == 422  # a key at least
+    assert client.get(url).status_code == 404  # none yet
+    r = client.post(url, json=body)
+    assert r.status_code == 202 and r.json()["state"] == "running", r.text
+    assert r.json()["total"] == 8 and r.json()["grid"] == body["grid"]
+    t0 = time.monotonic()
+    while (st := client.get(url).json())["state"] == "running":
+        assert time.monotonic() - t0 < 120, st
+        time.sleep(0.3)
+    assert st["state"] == "done" and st["done"] == 8, st
+    assert {"report.html", "results.parquet", "map-base_peak_m-sc.png"} <= set(st["files"])
+    html = client.get(st["report"])
+    assert html.status_code == 200 and "Parameter sweep" in html.text
+    frame = pl.read_parquet(io.BytesIO(client.get(f"{url}/results.parquet").content))
+    assert len(frame) == 8 and set(frame["vs.gain"]) == {15.0, 25.0}
+    assert client.get(f"{url}/map-base_peak_m-sc.png").content[:4] == b"\x89PNG"
+    for name in ("sweep.json", "..%2Fmeta.json", "cells", "x.exe"):
+        assert client.get(f"{url}/{name}").status_code == 404, name
+    assert (root / rec_id / "sweep" / "report.html").is_file()  # kept with the recording

@@ -27,6 +27,10 @@ export class RecordingsPanel {
     this.armed = null; // the id whose delete button waits for its second click
     this.gen = 0;
     this.compare = {}; // id → the status of its preset comparison (trep compare)
+    this.sweep = {}; // id → the status of its sweep (trep sweep)
+    // the grid's keys: the numeric settings of the modes form (the controllers' own)
+    $("sweep-keys").innerHTML = [...document.querySelectorAll("[data-key][data-type=number]")]
+      .map((el) => `<option value="${esc(el.dataset.key)}"></option>`).join("");
     $("replay-preset").innerHTML = Object.keys(presets).map((p) => `<option>${p}</option>`).join("");
     $("rec-list").addEventListener("click", (ev) => this.onClick(ev));
     $("rec-list").addEventListener("keydown", (ev) => this.onKey(ev));
@@ -64,6 +68,7 @@ export class RecordingsPanel {
           <span class="acts">
             <button data-act="replay" title="replay its operator input through the chosen preset">▶ replay</button>
             ${this.compareHtml(r)}
+            ${this.sweepHtml(r)}
             <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
             <a href="/api/recordings/${esc(r.id)}.csv" download title="download as CSV (SPEC §8.2 columns)">CSV</a>
             <label class="keep" title="kept: the retention limit (--keep-gb) never deletes it"><input type="checkbox" data-act="keep" ${r.keep ? "checked" : ""}> keep</label>
@@ -79,6 +84,36 @@ export class RecordingsPanel {
     if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="the presets side by side: figures and plots">report</a>`;
     const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
     return `<button data-act="compare" ${r.active ? "disabled" : ""} title="${r.active ? "being recorded: compare it after the session" : `replay its input under every preset, side by side${failed}`}">compare</button>`;
+  }
+
+  sweepHtml(r) {
+    const c = this.sweep[r.id];
+    if (c && c.state === "running") return `<span class="cmp">sweeping ${c.done}/${c.total}…</span>`;
+    if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="the sweep's heat maps and best cells">sweep report</a>`;
+    const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
+    return `<button data-act="sweep" ${r.active ? "disabled" : ""} title="${r.active ? "being recorded: sweep it after the session" : `replay its input at each point of the sweep grid${failed}`}">sweep</button>`;
+  }
+
+  sweepBody() {
+    const grid = {};
+    for (const k of [1, 2]) {
+      const key = $(`sweep-k${k}`).value.trim(), vals = $(`sweep-v${k}`).value.trim();
+      if (!key && !vals) continue;
+      if (!key || !vals) throw new Error(`sweep grid: give key ${k} and its values (comma-separated)`);
+      grid[key] = vals.split(",").map((v) => v.trim());
+    }
+    if (!Object.keys(grid).length) throw new Error("sweep grid: give at least one key and its values");
+    const p = $("sweep-presets").value.trim();
+    return { presets: p === "all" ? "all" : p.split(",").map((v) => v.trim()).filter(Boolean), grid };
+  }
+
+  async pollSweep(id) {
+    try {
+      this.sweep[id] = await api("GET", `/api/recordings/${id}/sweep`);
+    } catch (e) { this.error(e.message); return; }
+    this.render();
+    if (this.sweep[id].state === "running") setTimeout(() => this.pollSweep(id), 1000);
+    else if (this.sweep[id].state === "failed") this.error(`sweep: ${this.sweep[id].error}`);
   }
 
   async pollCompare(id) {
@@ -122,6 +157,11 @@ export class RecordingsPanel {
       this.act(async () => {
         this.compare[id] = await api("POST", `/api/recordings/${id}/compare`, { presets: "all" });
         this.pollCompare(id);
+      });
+    } else if (act === "sweep") {
+      this.act(async () => {
+        this.sweep[id] = await api("POST", `/api/recordings/${id}/sweep`, this.sweepBody());
+        this.pollSweep(id);
       });
     } else if (act === "keep") {
       this.act(() => api("PATCH", `/api/recordings/${id}`, { keep: btn.checked }));

@@ -148,3 +148,7 @@ class Comparison(BaseModel):
     error: str | None
     files: list[str]
     report: str | None
+
+
+class SweepStatus(Comparison):
+    grid: dict[str, list[str]] = Field(description="each --set key and its values")

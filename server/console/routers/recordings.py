@@ -20,6 +20,7 @@ from server.console.routers.contract import (
     PresetName,
     Recording,
     Status,
+    SweepStatus,
     errors,
 )
 from server.console.routers.deps import ConsoleDep
@@ -241,6 +242,97 @@ def compare_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
     except FileNotFoundError:
         raise HTTPException(404, f"no file '{name}' in a finished comparison of {rec_id}") from None
     return FileResponse(path)
+
+
+GridKey = Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)+$", max_length=60)]
+GridValue = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+-]{1,32}$")]
+SWEEP_MAX_CELLS = 120  # a console sweep runs on one worker beside the loop: a small study
+
+
+class SweepStart(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    presets: Literal["all"] | Annotated[list[PresetName], Field(min_length=1, max_length=32)] = (
+        "all"
+    )
+    grid: Annotated[
+        dict[GridKey, Annotated[list[GridValue], Field(min_length=1, max_length=8)]],
+        Field(min_length=1, max_length=3, description="a --set key → its values (≤ 3 keys)"),
+    ]
+
+
+@router.post(
+    "/recordings/{rec_id:recid}/sweep",
+    status_code=202,
+    response_model=SweepStatus,
+    responses=errors(400, 404, 409, 422),
+)
+def sweep_start(rec_id: RecId, body: SweepStart, console: ConsoleDep) -> dict[str, Any]:
+    """Replay the recording's input under each preset at each point of a small grid
+    (`trep sweep`, one local worker, in a process of its own); poll GET for progress,
+    then open the report.  A key or value the controllers refuse: 422 naming it; more
+    than SWEEP_MAX_CELLS cells: 422 (run `trep sweep` for a larger study)."""
+    from server.tools.sweep import parse_grid
+
+    try:
+        console.store.meta(rec_id)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    offered = presets_for(console.links_u)
+    presets = list(offered) if body.presets == "all" else list(dict.fromkeys(body.presets))
+    other = [p for p in presets if p not in offered]
+    if other:
+        raise HTTPException(422, f"preset(s) {', '.join(other)} are not this model's; "
+                                 f"its presets: {', '.join(offered)}")  # fmt: skip
+    cells = len(presets)
+    for values in body.grid.values():
+        cells *= len(values)
+    if cells > SWEEP_MAX_CELLS:
+        raise HTTPException(
+            422,
+            f"{cells} cells: a console sweep takes at most {SWEEP_MAX_CELLS}; run "
+            "`trep sweep` for a larger study",
+        )
+    specs = [f"{k}={','.join(vs)}" for k, vs in body.grid.items()]
+    try:
+        parse_grid(specs, presets, [f"sim.model_path={console.comparisons.model}"])
+    except ConfigError as exc:
+        raise HTTPException(422, str(exc)) from None
+    try:
+        job = console.comparisons.start(rec_id, presets, "sweep", dict(body.grid))
+    except RecordingError as exc:
+        raise _http(exc) from None
+    return job.status(console.store)
+
+
+@router.get(
+    "/recordings/{rec_id:recid}/sweep", response_model=SweepStatus, responses=errors(400, 404)
+)
+def sweep_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
+    try:
+        console.store.meta(rec_id)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    job = console.comparisons.get(rec_id, "sweep")
+    if job is None:
+        raise HTTPException(404, f"no sweep of {rec_id} in this session; POST to start one")
+    return job.status(console.store)
+
+
+@router.get("/recordings/{rec_id:recid}/sweep/{name}", response_class=FileResponse,
+            responses={200: {"content": {"text/html": {}, "image/png": {}, "application/json": {},
+                                         "application/octet-stream": {}},
+                             "description": "the file"}, **errors(400, 404)})  # fmt: skip
+def sweep_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
+    """A finished sweep's report.html, its heat maps and results.parquet."""
+    try:
+        path = console.comparisons.file(rec_id, name, "sweep")
+    except RecordingError as exc:
+        raise _http(exc) from None
+    except FileNotFoundError:
+        raise HTTPException(404, f"no file '{name}' in a finished sweep of {rec_id}") from None
+    media = "application/octet-stream" if name.endswith(".parquet") else None
+    return FileResponse(path, media_type=media)
 
 
 @router.get("/replay", response_model=ReplayStatus | None)
