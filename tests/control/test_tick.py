@@ -20,7 +20,7 @@ from server.control.controller import Controller
 from server.control.gamepad import OperatorCommand
 from server.control.limits import as_slots
 from server.control.modes import PRESETS
-from server.jit import library_path
+from server.jit import CACHE_DIR, library_path
 from server.jit.codec import flat
 from server.plant.sim import SimConfig, SimPlant
 from server.signals import LOG_COLUMNS
@@ -138,10 +138,16 @@ def test_the_row_columns_are_where_signals_puts_them():
 
 
 def test_a_cold_cache_is_announced_and_a_warm_one_is_not(tmp_path):
-    """Two replays started together on an empty cache: one builds the tick (and says
-    so), the other waits for it and loads it; a third says nothing."""
+    """Two replays started together on a cache with no built library: one builds the
+    tick (and says so), the other waits for it and loads it; a third says nothing.
+
+    numba's per-function cache is copied from this session's (whose warm-up built the
+    library from nothing on a fresh machine): what the build costs here is the library's
+    own (5 s, not 20 s of compiling every function again under the suite's load)."""
     trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
     src = Path(__file__).resolve().parents[2] / "server" / "tools" / "data" / "demo-input.csv"
+    shutil.copytree(CACHE_DIR, tmp_path / "cache" / CACHE_DIR.name,
+                    ignore=shutil.ignore_patterns("*.so", "*.lock"))  # fmt: skip
     env = dict(os.environ, TREP_JIT_CACHE=str(tmp_path / "cache"))
 
     def replay(name: str) -> subprocess.Popen[str]:
