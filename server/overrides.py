@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
@@ -55,3 +57,48 @@ def apply_overrides(config: M, overrides: Iterable[str]) -> M:
         if all(not e.get("loc") for e in exc.errors()):  # a combination, not one field
             raise ConfigError(f"not allowed: {problems(exc, whole=None)}") from None
         raise ConfigError(f"invalid setting: {problems(exc)}") from None
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A parameter study's grid (`trep sweep --grid KEY=V1,V2,...`): `--set` keys and
+    their values, in the order given."""
+
+    keys: tuple[str, ...]
+    values: tuple[tuple[str, ...], ...]
+
+    def points(self) -> list[tuple[tuple[str, str], ...]]:
+        """Every combination, as (key, value) pairs (one empty point with no grid)."""
+        return [tuple(zip(self.keys, combo, strict=True))
+                for combo in itertools.product(*self.values)]  # fmt: skip
+
+
+def parse_grid(
+    specs: Sequence[str], presets: Sequence[str], make: Callable[[str, list[str]], Any]
+) -> Grid:
+    """The grid from `KEY=V1,V2,...` specs, each key and value checked by building the
+    config of every preset with it (`make(preset, overrides)`, which raises ConfigError):
+    a bad one raises ConfigError naming it, before anything runs."""
+    keys: list[str] = []
+    values: list[tuple[str, ...]] = []
+    for spec in specs:
+        key, eq, rest = spec.partition("=")
+        key = key.strip()
+        vals = tuple(v.strip() for v in rest.split(","))
+        if not eq or not key or not all(vals):
+            raise ConfigError(f"--grid {spec!r}: give KEY=V1,V2,... (no empty value)")
+        if key in keys:
+            raise ConfigError(f"--grid {key}: the key is given twice")
+        if key.startswith("sim.model_path"):
+            raise ConfigError(f"--grid {key}: the model is --model, not a grid key")
+        if len(set(vals)) != len(vals):
+            raise ConfigError(f"--grid {key}: a value is given twice")
+        for v in vals:
+            for p in presets:
+                try:
+                    make(p, [f"{key}={v}"])
+                except ConfigError as exc:
+                    raise ConfigError(f"--grid {key}={v}: {exc}") from None
+        keys.append(key)
+        values.append(vals)
+    return Grid(tuple(keys), tuple(values))

@@ -90,7 +90,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from server.control.modelcheck import check_model
     from server.tools.compare import parse_presets
     from server.tools.replay import make_config
-    from server.tools.sweep import parse_grid, run_sweep
+    from server.tools.sweep import parse_sweep_grid, run_sweep
 
     if args.jobs is not None and args.jobs < 1:
         raise TrepError(f"--jobs must be at least 1, got {args.jobs}")
@@ -98,7 +98,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise TrepError("an input is named twice")
     sets = sets_of(args)
     presets = parse_presets(args.presets, make_config(None, sets).links_u)
-    grid = parse_grid(args.grid or [], presets, sets)  # every key and value, before any work
+    grid = parse_sweep_grid(args.grid or [], presets, sets)  # every key and value, before any work
     cfg = make_config(presets[0], sets)
     check_model(cfg.sim.model_path)
     tracks = {name: read_track(Path(name), cfg.sim.control_dt) for name in args.input}

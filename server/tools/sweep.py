@@ -18,7 +18,6 @@ the same folder runs only what is missing."""
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import logging
 import os
@@ -30,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from server.errors import ConfigError, TrepError
+from server.errors import TrepError
 from server.inputfile import InputTrack
+from server.overrides import Grid, parse_grid
 from server.tools.compare import FIGURES
 from server.tools.figures import followed
 
@@ -42,47 +42,11 @@ SWEEP_FILE = "sweep.json"  # what the folder holds: refused if another sweep's
 CONNECT_TIMEOUT = "20s"  # to reach a scheduler (a cluster's may be busy starting)
 
 
-@dataclass(frozen=True)
-class Grid:
-    """`--grid KEY=V1,V2,...` each: a `--set` key and its values, in the order given."""
-
-    keys: tuple[str, ...]
-    values: tuple[tuple[str, ...], ...]
-
-    def points(self) -> list[tuple[tuple[str, str], ...]]:
-        """Every combination, as (key, value) pairs (one empty point with no grid)."""
-        return [tuple(zip(self.keys, combo, strict=True))
-                for combo in itertools.product(*self.values)]  # fmt: skip
-
-
-def parse_grid(specs: Sequence[str], presets: Sequence[str], sets: Sequence[str]) -> Grid:
-    """The grid, each key and value checked against every preset before anything runs:
-    a bad one raises ConfigError naming it."""
+def parse_sweep_grid(specs: Sequence[str], presets: Sequence[str], sets: Sequence[str]) -> Grid:
+    """The grid checked against every preset's replay config (the sim's keys included)."""
     from server.tools.replay import make_config
 
-    keys: list[str] = []
-    values: list[tuple[str, ...]] = []
-    for spec in specs:
-        key, eq, rest = spec.partition("=")
-        key = key.strip()
-        vals = tuple(v.strip() for v in rest.split(","))
-        if not eq or not key or not all(vals):
-            raise ConfigError(f"--grid {spec!r}: give KEY=V1,V2,... (no empty value)")
-        if key in keys:
-            raise ConfigError(f"--grid {key}: the key is given twice")
-        if key.startswith("sim.model_path"):
-            raise ConfigError(f"--grid {key}: the model is --model, not a grid key")
-        if len(set(vals)) != len(vals):
-            raise ConfigError(f"--grid {key}: a value is given twice")
-        for v in vals:
-            for p in presets:
-                try:
-                    make_config(p, [*sets, f"{key}={v}"])
-                except ConfigError as exc:
-                    raise ConfigError(f"--grid {key}={v}: {exc}") from None
-        keys.append(key)
-        values.append(vals)
-    return Grid(tuple(keys), tuple(values))
+    return parse_grid(specs, presets, lambda p, kv: make_config(p, [*sets, *kv]))
 
 
 def code_version() -> str:
@@ -197,7 +161,7 @@ def run_sweep(
         f"{len(grid.points())} grid point(s)); {len(done)} already in {out}, {len(todo)} to run"
     )
     if todo:
-        _run_cells(todo, tracks, keys, out, sets, model, jobs, dask, say, done)
+        _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, done)
     rows = [_row(c, done[c], grid) for c in cells]
     for name in tracks:  # followed: against the longest tip path of the same input
         mine = [r for r in rows if r["input"] == name]
@@ -221,10 +185,10 @@ def _read_cell(out: Path, key: str) -> dict[str, Any] | None:
         return None
 
 
-def _run_cells(todo, tracks, keys, out, sets, model, jobs, dask, say, done) -> None:
+def _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, done) -> None:
     from distributed import Client, LocalCluster, as_completed
 
-    from server.tools.sweep_worker import WarmUp, peak_rss_mb, run_cell
+    from server.tools.sweep_worker import WarmUp, input_track, peak_rss_mb, run_cell
 
     if not log.isEnabledFor(logging.DEBUG):  # (the scheduler's and nannies' chatter)
         logging.getLogger("distributed").setLevel(logging.WARNING)
@@ -253,8 +217,11 @@ def _run_cells(todo, tracks, keys, out, sets, model, jobs, dask, say, done) -> N
         if cluster is not None:
             client.wait_for_workers(len(cluster.workers), timeout=120)
         client.register_plugin(WarmUp())  # (each worker's library loaded before it returns)
-        shipped = {name: client.scatter(compact(t), broadcast=True, hash=False)
-                   for name, t in tracks.items()}  # fmt: skip
+        # Each input is a task of its own (its compacted rows in the graph once), not
+        # scattered data: a result the scheduler loses with its worker is computed again,
+        # where scattered data would be gone and fail every cell that needs it.
+        shipped = {name: client.submit(input_track, compact(t), key=f"input-{digests[name]}",
+                                       pure=False) for name, t in tracks.items()}  # fmt: skip
         futures = {}
         t_start = time.perf_counter()
         for c in todo:

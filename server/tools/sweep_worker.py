@@ -29,6 +29,11 @@ class WarmUp(WorkerPlugin):
         warm_up()
 
 
+def input_track(track: InputTrack) -> InputTrack:
+    """An input as a task's result: computed again if its worker is lost."""
+    return track
+
+
 def run_cell(track: InputTrack, preset: str, sets: Sequence[str], model: str) -> dict[str, Any]:
     """One cell: its §8.1 figures (streamed: no log kept), its wall time and worker.
     `model`: a shipped model's name (this worker's own copy) or an MJCF file's path."""

@@ -112,6 +112,16 @@ def _start(cmd: list[str]) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
 
 
+def _workers_so_far(out: Path) -> set[str]:
+    found = set()
+    for path in (out / "cells").glob("*.json"):
+        try:
+            found.add(json.loads(path.read_text())["worker"])
+        except (OSError, ValueError):  # (being written)
+            pass
+    return found
+
+
 def test_a_dask_cluster_with_a_worker_killed_mid_sweep_gives_the_local_results(
     local, inputs, tmp_path
 ):
@@ -126,14 +136,19 @@ def test_a_dask_cluster_with_a_worker_killed_mid_sweep_gives_the_local_results(
         for _ in range(2):
             procs.append(_start([dask, "worker", address, "--nthreads", "1", "--no-nanny",
                                  "--no-dashboard", "--host", "127.0.0.1"]))  # fmt: skip
+        from distributed import Client
+
+        with Client(address, timeout="60s") as probe:  # both workers in before the sweep
+            probe.wait_for_workers(2, timeout=60)
         out = tmp_path / "dask"
         sweep = _start(_sweep_cmd(inputs, out, "--dask", address))
         procs.append(sweep)
         t_end = time.monotonic() + 120
-        while len(list((out / "cells").glob("*.json"))) < 3:
+        while len(_workers_so_far(out)) < 2:  # each has finished a cell: now lose one
             assert sweep.poll() is None and time.monotonic() < t_end, sweep.stderr
-            time.sleep(0.05)
+            time.sleep(0.02)
         os.killpg(procs[1].pid, signal.SIGKILL)  # a worker lost mid-sweep
+        assert len(list((out / "cells").glob("*.json"))) < 24  # (with cells still to run)
         err = sweep.communicate(timeout=300)[1]
         assert sweep.returncode == 0, err[-3000:]
         got = pl.read_parquet(out / "results.parquet")

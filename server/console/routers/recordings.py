@@ -25,8 +25,10 @@ from server.console.routers.contract import (
 )
 from server.console.routers.deps import ConsoleDep
 from server.console.state import Console
-from server.control.modes import PRESETS, presets_for
+from server.control.config import ControlConfig
+from server.control.modes import PRESETS, preset, presets_for
 from server.errors import ConfigError, InputFileError
+from server.overrides import apply_overrides, parse_grid
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
 from server.recording.store import (
@@ -272,8 +274,6 @@ def sweep_start(rec_id: RecId, body: SweepStart, console: ConsoleDep) -> dict[st
     (`trep sweep`, one local worker, in a process of its own); poll GET for progress,
     then open the report.  A key or value the controllers refuse: 422 naming it; more
     than SWEEP_MAX_CELLS cells: 422 (run `trep sweep` for a larger study)."""
-    from server.tools.sweep import parse_grid
-
     try:
         console.store.meta(rec_id)
     except RecordingError as exc:
@@ -294,8 +294,13 @@ def sweep_start(rec_id: RecId, body: SweepStart, console: ConsoleDep) -> dict[st
             "`trep sweep` for a larger study",
         )
     specs = [f"{k}={','.join(vs)}" for k, vs in body.grid.items()]
-    try:
-        parse_grid(specs, presets, [f"sim.model_path={console.comparisons.model}"])
+
+    def config(name: str, kv: list[str]) -> ControlConfig:
+        arms = preset(name, console.links_u)
+        return apply_overrides(ControlConfig(links_u=console.links_u, **arms), kv)
+
+    try:  # the controllers' settings: what a sweep from the console varies
+        parse_grid(specs, presets, config)
     except ConfigError as exc:
         raise HTTPException(422, str(exc)) from None
     try:
