@@ -33,8 +33,10 @@ def server(app):
 
 @pytest.fixture
 def fresh(app, server):
-    """A client without cookies (sharing the running app), and a clean failure count."""
+    """A client without cookies (sharing the running app), and clean failure and change
+    counts (every TestClient is the same client to the guard: 'testclient')."""
     guard_of(app)._failures.clear()
+    guard_of(app)._changes.clear()
     return TestClient(app)
 
 
@@ -132,6 +134,7 @@ def test_repeated_wrong_logins_are_slowed_down(fresh):
 
 def test_a_download_needs_no_token_in_its_url(app, server):
     guard_of(app)._failures.clear()
+    guard_of(app)._changes.clear()  # (the tests before it posted as the same client)
     assert server.post("/login", data={"token": TOKEN}).status_code == 200  # after redirect
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
