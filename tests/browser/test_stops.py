@@ -168,9 +168,11 @@ def test_the_first_space_press_after_a_load_moves_and_escape_in_a_field_is_no_es
         page.locator("button[data-act='rename']").first.click()
         page.wait_for_selector("input.rename")
         page.keyboard.press("Escape")  # cancels the edit...
+        page.keyboard.press("Escape")  # (a reflexive second one closes nothing more)
         page.wait_for_selector("input.rename", state="detached")
         time.sleep(0.2)
         assert c.state()["estop"] == 0  # ...and stops nothing
+        time.sleep(0.6)  # past the dismissal (700 ms): Escape is the stop again
         page.keyboard.press("Escape")  # with no field focused it is the e-stop
         c.wait_state(lambda s: s["estop"] == 1, timeout=1.0)
     finally:

@@ -94,9 +94,13 @@ setInterval(() => {
   showLatency();
 }, 500);
 
+state.overrunRate = (st) => overrunRate(st); // (for the browser tests)
 function overrunRate(st) { // per minute, over the last minute
   const now = performance.now();
-  pushWindow(state.overruns, [now, st.overruns ?? 0], 3600);
+  const count = st.overruns ?? 0;
+  const last = state.overruns[state.overruns.length - 1];
+  if (last && count < last[1]) state.overruns.length = 0; // a restarted loop counts from 0
+  pushWindow(state.overruns, [now, count], 3600);
   while (state.overruns.length > 2 && now - state.overruns[0][0] > 60000) state.overruns.shift();
   const [t0, o0] = state.overruns[0];
   const dt = (now - t0) / 60000;
@@ -211,6 +215,8 @@ function onHello(msg) {
     state.viserPort = msg.viser_port;
     showView();
   }
+  plots.dq.showSeries("u3", msg.links_u === 3);
+  plots.det.showSeries("det J_e (norm.)", msg.links_u === 3);
   showModes(msg.modes);
 }
 
@@ -414,7 +420,8 @@ $("reset").addEventListener("click", () => {
   resetArmed = 0;
   $("reset").textContent = "Reset to home";
   $("reset").classList.remove("confirm");
-  fetch("/api/reset", { method: "POST" });
+  // over the page's socket, so the event log names its operator (as an e-stop does)
+  if (!send({ type: "reset" })) fetch("/api/reset", { method: "POST" });
 });
 $("restart").addEventListener("click", () => fetch("/api/control/restart", { method: "POST" }));
 installKeyboard(estop);
@@ -490,8 +497,18 @@ for (const el of document.querySelectorAll("[data-key]")) {
     putModes({ set: { [el.dataset.key]: v } });
   });
 }
-$("mag").addEventListener("change", () => fetch("/api/view", {
-  method: "PUT", headers: { "content-type": "application/json" }, body: JSON.stringify({ magnification: Number($("mag").value) }) }));
+// The magnification: refused in place with the server's reason, the value in force kept.
+state.mag = Number($("mag").value);
+$("mag").addEventListener("change", async () => {
+  const raw = $("mag").value.trim(), v = Number(raw);
+  const r = await fetch("/api/view", { method: "PUT", headers: { "content-type": "application/json" },
+    body: JSON.stringify({ magnification: raw === "" || !Number.isFinite(v) ? raw : v }) });
+  if (r.ok) { state.mag = v; $("mag-error").textContent = ""; return; }
+  const d = await r.json().catch(() => ({}));
+  const why = Array.isArray(d.detail) ? d.detail.map((e) => e.msg).join("; ") : (d.detail || r.statusText);
+  $("mag-error").textContent = `×${raw || "(not a number)"} refused: ${why}; still ×${state.mag}`;
+  $("mag").value = String(state.mag);
+});
 
 // The operator's name, typed once and kept by this browser.
 $("op-name").value = localStorage.getItem("trep.name") || "";

@@ -52,7 +52,9 @@ export class LivePlot {
       legend: { show: true, live: true },
       cursor: { drag: { x: false, y: false } },
       scales: { x: { time: false },
-                y: { range: range ?? ((u, lo, hi) => [Math.min(lo, -span), Math.max(hi, span)]) } },
+                // (a series with no values, e.g. u3 on a 2-link model, gives no lo/hi)
+                y: { range: range ?? ((u, lo, hi) => [Math.min(Number.isFinite(lo) ? lo : 0, -span),
+                                                      Math.max(Number.isFinite(hi) ? hi : 0, span)]) } },
       axes: [{ size: 28 }, { size: 48 }],
       series: [{ label: "t [s]", value: (u, v) => (v == null ? "–" : v.toFixed(2)) },
                ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5, points: { show: false },
@@ -63,6 +65,16 @@ export class LivePlot {
     new ResizeObserver(() => this.fit()).observe(el);
     el.addEventListener("click", () => setFrozen(!freeze.on));
     el.title = "click: freeze / follow (the values under the cursor are in the legend)";
+  }
+
+  // A series the model does not have (u3, det J_e on a 2-link arm): off the chart and
+  // its legend, so the auto-range and the reader see only what exists.
+  showSeries(label, on) {
+    const i = this.chart.series.findIndex((s) => s.label === label);
+    if (i <= 0) return;
+    if (this.chart.series[i].show !== on) this.chart.setSeries(i, { show: on });
+    const row = this.chart.root.querySelectorAll(".u-legend .u-series")[i];
+    if (row) row.style.display = on ? "" : "none";
   }
 
   fit() {

@@ -151,6 +151,14 @@ export class RecordingsPanel {
     const id = btn.closest(".rec-item").dataset.id;
     const act = btn.dataset.act;
     if (act === "replay") {
+      // One start per click, not a restart per click of a double or triple click: the
+      // replay already playing this recording is stopped first (Stop replay) to restart.
+      const now = performance.now();
+      if (now < (this.replayLock ?? 0) || this.replaying === id) {
+        if (this.replaying === id) this.error("this recording is replaying: Stop replay first to start it again");
+        return;
+      }
+      this.replayLock = now + 1500;
       this.act(() => api("POST", "/api/replay", { recording: id, preset: $("replay-preset").value,
         events: $("replay-events").checked ? "apply" : "ignore" }));
     } else if (act === "compare") {
@@ -215,6 +223,7 @@ export class RecordingsPanel {
       $("rec-fault").textContent = rec.error ? `Recording fault: ${rec.error}` : "";
     }
     const on = !!(replay && (replay.state === "playing" || replay.state === "paused"));
+    this.replaying = on ? replay.recording : null;
     $("replay-bar").classList.toggle("hidden", !on);
     if (on) {
       const item = this.items.find((r) => r.id === replay.recording);

@@ -1,0 +1,247 @@
+"""What a newcomer met in the console (issue 24), each in a real headless Chromium with
+the fake pad: the joint-speed plot draws on the 2-link model, every button keeps its
+contrast under the mouse, the operator's name reads, a restarted loop's overrun rate
+is never negative, a reflexive Escape after closing a menu stops nothing, a reset
+names the page's operator, and a shrunk window reflows its plots."""
+
+from __future__ import annotations
+
+import io
+import time
+from collections import Counter
+
+import pytest
+from PIL import Image
+
+from tests.browser.conftest import FAKE_PAD, VIEW_OFF, Console, moving, reset_home
+from tests.conftest import ARTIFACTS
+
+WALL = "a real browser on a shared VM: a 100 ms stall makes input stale"
+PULL = (0.0, 0.8, 0.0, 0.0)
+DEADMAN = 4
+
+
+def _open(browser, server, w: int = 1600, h: int = 1000) -> Console:
+    ctx = browser.new_context(viewport={"width": w, "height": h})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_OFF)
+    return Console(page, server).open()
+
+
+def _lum(rgb: tuple[int, ...]) -> float:
+    v = [(x / 255) / 12.92 if x / 255 <= 0.03928 else ((x / 255 + 0.055) / 1.055) ** 2.4
+         for x in rgb[:3]]  # fmt: skip
+    return 0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2]
+
+
+def _contrast(a: tuple[int, ...], b: tuple[int, ...]) -> float:
+    la, lb = _lum(a), _lum(b)
+    return (max(la, lb) + 0.05) / (min(la, lb) + 0.05)
+
+
+def _pixels_contrast(png: bytes) -> float:
+    """A rendered button's text against its background, from its pixels (hover filters
+    included): the commonest colour is the background; its text is the most contrasting
+    of the colours that cover a few pixels (anti-aliasing aside)."""
+    img = Image.open(io.BytesIO(png)).convert("RGB")
+    counts = Counter(img.getdata())
+    bg = counts.most_common(1)[0][0]
+    enough = [c for c, n in counts.items() if n >= 6 and c != bg]
+    return max((_contrast(bg, c) for c in enough), default=1.0)
+
+
+@pytest.mark.wallclock(WALL)
+def test_the_joint_speed_plot_draws_its_series_on_the_2_link_model(browser, server):
+    reset_home(server)
+    c = _open(browser, server)
+    try:
+        c.pad((0, 0, 0, 0), [])
+        time.sleep(0.2)
+        c.pad(PULL, [DEADMAN])
+        c.wait_state(moving)
+        time.sleep(1.5)
+        c.pad((0, 0, 0, 0), [])
+        time.sleep(0.3)
+        scale = c.page.evaluate("(() => { const u = window.trep.plots.dq.chart;"
+                                " return [u.scales.y.min, u.scales.y.max,"
+                                " u.series.map((s) => s.show)]; })()")  # fmt: skip
+        lo, hi, shown = scale
+        assert lo is not None and hi is not None and lo < 0 < hi  # a y range, labelled
+        assert shown == [True, True, True, True, True, False]  # t, u1 u2 l1 l2; no u3
+        legend = c.page.locator("#plot-dq .u-legend .u-series")
+        assert [legend.nth(i).is_visible() for i in range(6)][5] is False
+        png = c.page.locator("#plot-dq canvas").screenshot()
+        img = Image.open(io.BytesIO(png)).convert("RGB")
+        u1 = sum(1 for p in img.getdata() if _contrast(p, (0x25, 0x63, 0xEB)) < 1.15)
+        assert u1 > 40, u1  # the u1 line's own blue is drawn
+    finally:
+        c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_every_button_keeps_its_contrast_under_the_mouse_and_the_name_reads(browser, server):
+    reset_home(server)
+    c = _open(browser, server)
+    try:
+        page = c.page
+        page.fill("#op-name", "Kenji")
+        low = []
+        buttons = page.locator("button:visible")
+        for i in range(buttons.count()):
+            b = buttons.nth(i)
+            if b.is_disabled():
+                continue
+            b.hover()
+            page.wait_for_timeout(30)
+            ratio = _pixels_contrast(b.screenshot())
+            if ratio < 4.5:
+                low.append((b.inner_text()[:20], round(ratio, 2)))
+        assert low == [], low
+        page.hover("#estop")
+        page.locator("#estop").screenshot(path=str(ARTIFACTS / "browser-estop-hover.png"))
+        ratio = _pixels_contrast(page.locator("#op-name").screenshot())
+        assert ratio >= 4.5, ratio  # (was dark grey on navy)
+    finally:
+        c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_the_overrun_rate_after_a_restart_is_never_negative(browser, server):
+    c = _open(browser, server)
+    try:
+        rates = c.page.evaluate("""() => {
+            const rate = window.trep.overrunRate, out = [];
+            window.trep.overruns.length = 0;
+            out.push(rate({ overruns: 500 }));
+            out.push(rate({ overruns: 520 }));
+            out.push(rate({ overruns: 3 }));   // the loop restarted: it counts from 0
+            out.push(rate({ overruns: 4 }));
+            return out; }""")
+        assert all(r >= 0 for r in rates), rates
+        server.post("/api/control/restart")
+        time.sleep(2.0)
+        text = c.page.locator("#loop-text").inner_text()
+        assert "−" not in text and "-" not in text.split("overruns")[1].split("/min")[0], text
+    finally:
+        c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_a_reflexive_escape_after_closing_a_menu_stops_nothing(browser, server):
+    reset_home(server)
+    c = _open(browser, server)
+    try:
+        page = c.page
+        page.focus("#replay-preset")  # a dropdown of the page's own, closed by Escape...
+        page.keyboard.press("Escape")
+        page.keyboard.press("Escape")  # ...and the reflex that follows
+        time.sleep(0.3)
+        assert c.state()["estop"] == 0
+        page.select_option("#replay-preset", index=1)  # a choice made in a menu
+        page.locator("body").click(position={"x": 5, "y": 700})
+        page.keyboard.press("Escape")
+        time.sleep(0.3)
+        assert c.state()["estop"] == 0
+        page.locator("#sweep-form summary").click()  # a panel opened, closed
+        page.locator("#sweep-form summary").click()
+        page.keyboard.press("Escape")
+        time.sleep(0.3)
+        assert c.state()["estop"] == 0
+        time.sleep(0.5)  # past it: Escape is the stop
+        page.keyboard.press("Escape")
+        c.wait_state(lambda s: s["estop"] == 1, timeout=1.0)
+    finally:
+        c.page.context.close()
+    reset_home(server)
+
+
+@pytest.mark.wallclock(WALL)
+def test_a_reset_from_the_page_names_its_operator(browser, server):
+    reset_home(server)
+    c = _open(browser, server)
+    try:
+        page = c.page
+        page.fill("#op-name", "Ayumi")
+        page.press("#op-name", "Enter")
+        time.sleep(0.3)
+        page.click("#estop")
+        c.wait_state(lambda s: s["estop"] == 1)
+        by_api = page.locator("#event-log li", has_text="reset by api").count()  # (the suite's)
+        page.click("#reset")
+        page.click("#reset")
+        c.wait_state(lambda s: s["estop"] == 0)
+        item = page.locator("#event-log li", has_text="reset by Ayumi")
+        item.wait_for(timeout=3_000)
+        assert page.locator("#event-log li", has_text="reset by api").count() == by_api
+    finally:
+        c.page.context.close()
+    reset_home(server)
+
+
+@pytest.mark.wallclock(WALL)
+def test_a_window_shrunk_from_1600_to_1280_reflows_its_plots_and_strip(browser, server):
+    c = _open(browser, server, 1600, 1000)
+    try:
+        page = c.page
+        page.set_viewport_size({"width": 1280, "height": 800})
+        time.sleep(0.6)
+        # each card within the column that shows it, and its chart within the card
+        cut = page.evaluate("""() => {
+            const col = document.querySelector('.left').getBoundingClientRect().right;
+            return [...document.querySelectorAll('.plots figure')].map((f) => {
+              const card = f.getBoundingClientRect();
+              const inner = [...f.querySelectorAll('canvas, .u-legend')]
+                .map((e) => e.getBoundingClientRect().right);
+              return Math.max(card.right - col, Math.max(0, ...inner) - card.right); }); }""")
+        assert all(c <= 1.0 for c in cut), cut  # nothing past the edge that clips it
+        assert page.evaluate("document.documentElement.scrollWidth <= innerWidth")
+    finally:
+        c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_rapid_replay_clicks_start_one_replay(browser, server):
+    reset_home(server)
+    rec = server.get("/api/health")["recording"]["recording"]
+    server.post("/api/control/restart")  # the session so far becomes a finished recording
+    c = _open(browser, server)
+    try:
+        row = c.page.locator(f'#rec-list .rec-item[data-id="{rec}"]')
+        row.wait_for(timeout=10_000)
+        for _ in range(3):  # a triple click
+            row.locator('button[data-act="replay"]').click()
+        c.page.locator("#replay-bar").wait_for(state="visible", timeout=5_000)
+        time.sleep(1.0)
+        row.locator('button[data-act="replay"]').click()  # again, while it plays
+        assert "Stop replay first" in c.page.locator("#rec-error").inner_text()
+        events = server.get("/api/events")
+        starts = [e for e in events if e["kind"] == "replay" and e["text"].startswith("replay of")]
+        assert len(starts) == 1, starts
+        c.page.click("#replay-stop")
+    finally:
+        c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_garbage_magnification_is_refused_in_place_with_the_reason(browser, server):
+    c = _open(browser, server)
+    try:
+        page = c.page
+        change = "(v) => { const el = document.getElementById('mag'); el.value = v;" \
+                 " el.dispatchEvent(new Event('change')); }"  # fmt: skip
+        for bad, why in (
+            ("-1", "greater than or equal to 1"),
+            ("99999", "less than or equal"),
+            ("", "valid number"),
+        ):  # ("abc" in a number field reads as "")
+            page.evaluate(change, bad)
+            page.locator("#mag-error", has_text=why).wait_for(timeout=3_000)
+            assert page.locator("#mag").input_value() == "20"  # the value in force, shown
+            assert "still ×20" in page.locator("#mag-error").inner_text()
+        page.evaluate(change, "35")
+        page.wait_for_function("window.trep.mag === 35")
+        assert page.locator("#mag-error").inner_text() == ""
+        page.evaluate(change, "20")
+    finally:
+        c.page.context.close()
