@@ -46,7 +46,8 @@ def _lifespan(settings: Settings, scene: bool):
             if scene:  # (the 3D view's server starts while the control process comes up)
                 from server.console.scene import Scene
 
-                console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry)
+                console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry,
+                                      limits=lambda: console.config.limits)  # fmt: skip
             if not await asyncio.to_thread(console.control.wait_running):
                 raise RuntimeError("the control process did not start; see the log above")
         except BaseException:  # the view or the control process failed: nothing left running

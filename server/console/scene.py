@@ -22,6 +22,7 @@ import viser
 
 from server.console.messages import TelemetryMsg
 from server.console.periodic import every
+from server.control.limits import LimitConfig
 from server.control.model import ArmParams, chain_jacobian, chain_points, redundant_chain
 
 log = logging.getLogger(__name__)
@@ -46,11 +47,14 @@ class Scene:
         port: int,
         source: Callable[[], TelemetryMsg | None],
         rate_hz: float = 30.0,
+        limits: Callable[[], LimitConfig] | None = None,
     ) -> None:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         # (its panel is hidden in the operator's page anyway: routers/view.py)
         self.server.gui.configure_theme(show_logo=False, show_share_button=False)
         self.source = source
+        self.limits = limits  # the joints' ranges in force, drawn at the shoulders
+        self._drawn_limits: LimitConfig | None = None
         self.magnification = 20.0
         self.period = 1.0 / rate_hz
         self.trails = {a: deque(maxlen=150) for a in LAYER}
@@ -77,6 +81,9 @@ class Scene:
             opacity=0.35,
         )
         self.beam = sc.add_box("/beam", color=(161, 98, 7), dimensions=(1.0, 0.006, 0.02))
+        # Each shoulder's frame moves with the base: its reach circle and joint 1's range
+        self.shoulders = {a: sc.add_frame(f"/shoulder_{a}", show_axes=False) for a in LAYER}
+        self._reach: dict[str, int] = {}  # the links each arm's reach circle was drawn for
         self.base = sc.add_box("/base", color=(71, 85, 105), dimensions=(0.04, 0.04, 0.13))
         self.label = sc.add_label("/deflection", "", position=(0.1, -0.12, 0.1))
         # Fixed meshes moved by pose and scale each frame: cheap for the browser, where
@@ -126,6 +133,7 @@ class Scene:
             _place(self.beam, np.array([0.0, -BEAM_L, -0.06]), np.array([xb, 0.0, -0.06]))
             x_mm = (s.get("x_b") or 0.0) * 1e3
             self.label.text = f"x_b {x_mm:+.3f} mm (drawn ×{self.magnification:g})"
+            self._guides(s, xb)
             for arm, z in LAYER.items():
                 n = 3 if arm == "u" and f"q_{arm}3" in s else 2
                 q = [s[f"q_{arm}{i}"] for i in range(1, n + 1)]
@@ -157,10 +165,42 @@ class Scene:
                         thickness=0.002,
                     )
 
+    def _guides(self, s: dict[str, float], xb: float) -> None:
+        """The reach circle (the stretched arm's tip) and joint 1's range (an arc at the
+        shoulder, redrawn when the limits change) of each arm."""
+        lim = self.limits() if self.limits is not None else None
+        for arm, z in LAYER.items():
+            self.shoulders[arm].position = (xb, 0.0, z)
+            n = 3 if arm == "u" and f"q_{arm}3" in s else 2
+            if self._reach.get(arm) != n:
+                self._reach[arm] = n
+                self.server.scene.add_line_segments(
+                    f"/shoulder_{arm}/reach", _arc(sum(CHAINS[n].lengths), 0.0, 2 * math.pi),
+                    (203, 213, 225), thickness=0.0015)  # fmt: skip
+            if lim is not None and lim != self._drawn_limits:
+                lo, hi = lim.ranges()[0]
+                self.server.scene.add_line_segments(
+                    f"/shoulder_{arm}/q1_range", _arc(0.035, lo, hi), (180, 83, 9),
+                    thickness=0.003)  # fmt: skip
+        self._drawn_limits = lim
+
+
+def _arc(radius: float, a0: float, a1: float, n: int = 96) -> np.ndarray:
+    """Line segments (k, 2, 3) along a circle's arc from angle a0 to a1, in the x-y plane."""
+    a = np.linspace(a0, a1, n + 1)
+    pts = np.c_[radius * np.cos(a), radius * np.sin(a), np.zeros_like(a)]
+    return np.stack([pts[:-1], pts[1:]], axis=1)
+
 
 def _colour(arm: str, s: dict[str, float], links: int) -> tuple[int, int, int]:
     """The arm's colour, tinted toward red near a kinematic singularity (det J, or
-    |j1 × j2| of a 3-link arm, both m²); purple at a 3-link arm's algorithmic one."""
+    |j1 × j2| of a 3-link arm, both m²); purple at a 3-link arm's algorithmic one.  The
+    lower arm while nobody drives it (no tip or joint command: idle at home, stretched)
+    keeps its own colour: its singularity matters only once it moves."""
+    idle = arm == "l" and s["cmd_l_x"] == 0.0 and s["cmd_l_y"] == 0.0 and (
+        s["dq_cmd_l1"] == 0.0 and s["dq_cmd_l2"] == 0.0)  # fmt: skip
+    if idle:
+        return tuple(int(c) for c in ARM_COLOUR[arm])  # type: ignore[return-value]
     if links == 3 and s.get("sing_u") == 2:
         return ALGORITHMIC
     near = 1.0 - min(abs(s[f"det_j_{arm}"]) / (P.l1 * P.l2), 1.0) ** 0.5

@@ -245,3 +245,28 @@ def test_garbage_magnification_is_refused_in_place_with_the_reason(browser, serv
         page.evaluate(change, "20")
     finally:
         c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_the_2_link_arm_has_its_singularity_chip_and_margin(browser, server):
+    reset_home(server)
+    c = _open(browser, server)
+    try:
+        page = c.page
+        page.wait_for_function("document.getElementById('sing-margin').textContent !== ''")
+        assert page.locator("#sing").is_visible()
+        assert page.locator("#sing").inner_text() == "singularity near"  # home: stretched
+        assert page.locator("#sing-margin").inner_text() == "det J 0 % of its largest"
+        c.pad((0, 0, 0, 0), [])
+        time.sleep(0.2)
+        c.pad(PULL, [DEADMAN])  # SC leaves the singularity
+        page.wait_for_function(
+            "document.getElementById('sing').textContent === 'no singularity near'", timeout=8000
+        )
+        c.pad((0, 0, 0, 0), [])
+        margin = int(page.locator("#sing-margin").inner_text().split()[2])
+        s = c.state()
+        assert abs(margin - 100 * abs(s["det_j_u"]) / 0.01) <= 3  # |det J| / (l1 l2)
+    finally:
+        c.page.context.close()
+    reset_home(server)

@@ -89,11 +89,12 @@ def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, serv
 
 def test_the_scene_colours_each_arm_and_tints_it_near_a_singularity():
     from server.console.scene import ALGORITHMIC, ARM_COLOUR, NEAR, Scene
+    from server.control.limits import LimitConfig
     from server.control.model import chain_points, redundant_chain
     from server.signals import LOG_COLUMNS
     from tests.serve_util import free_port
 
-    scene = Scene("127.0.0.1", free_port(), lambda: None)
+    scene = Scene("127.0.0.1", free_port(), lambda: None, limits=LimitConfig)
     try:
         s = {c: 0.0 for c in LOG_COLUMNS} | {"q_u1": 1.2, "q_u2": 1.5, "q_l1": 1.57,
                                               "det_j_u": 0.0623, "det_j_l": 0.0}  # fmt: skip
@@ -101,7 +102,19 @@ def test_the_scene_colours_each_arm_and_tints_it_near_a_singularity():
         upper = scene.links[("u", 1)].color
         lower = scene.links[("l", 1)].color
         assert tuple(upper) == tuple(int(x) for x in ARM_COLOUR["u"])  # far: its own colour
-        assert tuple(lower) == tuple(int(x) for x in NEAR)  # outstretched: red
+        assert tuple(lower) == tuple(int(x) for x in ARM_COLOUR["l"])  # stretched, but idle
+        scene.draw(s | {"cmd_l_x": 0.02})  # driven: its singularity now matters
+        assert tuple(scene.links[("l", 1)].color) == tuple(int(x) for x in NEAR)  # red
+        # the guides: each arm's reach circle, and joint 1's range at the shoulder
+        get = scene.server.scene.get_handle_by_name
+        pts = get("/shoulder_u/reach").points.reshape(-1, 3)
+        assert [math.hypot(x, y) for x, y, _ in pts] == pytest.approx([0.2] * len(pts))  # l1+l2
+        arc = get("/shoulder_l/q1_range").points  # from joint 1's lower limit to its upper
+        lo, hi = (math.radians(d) for d in (LimitConfig().q1_min_deg, LimitConfig().q1_max_deg))
+        r = math.hypot(*arc[0, 0, :2])
+        assert arc[0, 0, :2] == pytest.approx((r * math.cos(lo), r * math.sin(lo)))
+        assert arc[-1, 1, :2] == pytest.approx((r * math.cos(hi), r * math.sin(hi)))
+        assert get("/shoulder_u").position[0] == pytest.approx(0.0)  # it follows the base
         scene.draw(s | {"x_b": 0.0005})
         assert "+0.500 mm" in scene.label.text
         assert not scene.links[("u", 3)].visible  # a 2-link arm: no third link drawn

@@ -192,13 +192,27 @@ $("view-on").addEventListener("change", showView);
 // colour say the same (sing_u: 1 kinematic, 2 algorithmic).
 const SING = { 1: ["kinematic singularity near", "links aligned: J loses rank"],
                2: ["algorithmic singularity near", "det J_e = 0: one tip direction only with reaction"] };
+// A 2-link arm (SPEC §4.1) is near its singularity when |det J| falls under NEAR_FRAC of
+// its largest (l1·l2, the elbow at 90°); the margin says how far, on both models.
+const NEAR_FRAC = 0.1;
 function showSingularity(s) {
-  const el = $("sing");
-  el.classList.toggle("hidden", !links3());
-  const kind = SING[s.sing_u];
+  const el = $("sing"), h = state.hello;
+  if (!h) return;
+  el.classList.remove("hidden");
+  let kind, margin;
+  if (links3()) {
+    kind = SING[s.sing_u];
+    margin = `det J_e ${(100 * Math.abs(s.det_je_u) / h.det_e_max).toFixed(0)} %`;
+    el.dataset.kind = String(s.sing_u ?? 0);
+  } else {
+    const m = Math.abs(s.det_j_u) / h.det_max;
+    kind = m < NEAR_FRAC ? ["singularity near", "the upper arm's links nearly aligned: det J → 0 (SC passes through it; J⁻¹ stalls)"] : null;
+    margin = `det J ${(100 * m).toFixed(0)} % of its largest`;
+    el.dataset.kind = kind ? "1" : "0";
+  }
   el.textContent = kind ? kind[0] : "no singularity near";
   el.title = kind ? kind[1] : "";
-  el.dataset.kind = String(s.sing_u ?? 0);
+  $("sing-margin").textContent = margin;
 }
 
 function onHello(msg) {
