@@ -55,6 +55,19 @@ class NameMsg(BaseModel):
     name: Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[^\x00-\x1f\x7f<>]+$")]
 
 
+Note = Annotated[str, Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f<>]+$")]
+
+
+class MarkMsg(BaseModel):
+    """A mark in the recording (SPEC §7): a `mark` event with its note, from any page,
+    shown in the plots, the event log and Foxglove."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["mark"]
+    note: Note
+
+
 class PingMsg(BaseModel):
     """For the page's latency figure (any page, driving or watching): answered at once
     with a `pong` carrying the same `t`."""
@@ -66,7 +79,7 @@ class PingMsg(BaseModel):
 
 
 class ClientMsg(BaseModel):
-    msg: Annotated[InputMsg | CommandMsg | NameMsg | PingMsg, Field(discriminator="type")]
+    msg: Annotated[InputMsg | CommandMsg | NameMsg | MarkMsg | PingMsg, Field(discriminator="type")]
 
 
 # -- server → page -------------------------------------------------------------------

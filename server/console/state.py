@@ -23,6 +23,7 @@ from server.console.messages import (
     InputMsg,
     LeaseMsg,
     LeaseStatus,
+    MarkMsg,
     NameMsg,
     TelemetryMsg,
 )
@@ -40,7 +41,7 @@ from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
 from server.plant.base import fault_text
 from server.plant.sim import SimConfig
-from server.recording.store import RecordingStore
+from server.recording.store import RecordingBusyError, RecordingStore
 from server.recording.track import track_from_recording
 from server.recording.writer import Recorder
 from server.signals import N_AXES, N_BUTTONS
@@ -138,6 +139,16 @@ class Console:
         """A source ('page 3', 'pad of page 3', 'api') with the operator's name."""
         head, sep, num = source.rpartition("page ")
         return f"{head}{self._name(int(num))}" if sep and num.isdigit() else source
+
+    def mark(self, note: str, source: str) -> str:
+        """A mark with its note in the live recording (SPEC §7); its id.  Raises
+        RecordingBusyError while nothing is being recorded."""
+        rec = self.recorder.status()["recording"]
+        if rec is None:
+            raise RecordingBusyError("nothing is being recorded now (the control process is "
+                                     "not running, or the recording failed): no mark")  # fmt: skip
+        self.event("mark", f"mark by {self._who(source)}: {note}", note=note, source=source)
+        return rec
 
     def estop(self, source: str) -> None:
         """From any source, in every state (SPEC §10); a replay playing ends too."""
@@ -303,10 +314,15 @@ class Console:
         elif verdict == "neutral":  # a new holder with the deadman held: not yet
             self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
 
-    async def page_command(self, c: Client, msg: CommandMsg | NameMsg) -> None:
+    async def page_command(self, c: Client, msg: CommandMsg | NameMsg | MarkMsg) -> None:
         if isinstance(msg, NameMsg):
             c.name = msg.name.strip() or None
             self.recorder.event("name", client=c.id, name=c.name)
+        elif isinstance(msg, MarkMsg):
+            try:
+                self.mark(msg.note, f"page {c.id}")
+            except RecordingBusyError as exc:  # told in the event log: the page shows it
+                self.notices.add("mark", str(exc), "warn")
         elif msg.type == "estop":  # any page may stop the arms
             self.estop(f"page {c.id}")
         elif msg.type == "take":

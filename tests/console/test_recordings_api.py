@@ -329,3 +329,24 @@ def test_a_small_grid_swept_on_a_recording_from_the_console(session):
     for name in ("sweep.json", "..%2Fmeta.json", "cells", "x.exe"):
         assert client.get(f"{url}/{name}").status_code == 404, name
     assert (root / rec_id / "sweep" / "report.html").is_file()  # kept with the recording
+
+
+def test_a_mark_goes_into_the_live_recording_with_its_note(session):
+    client, root, _id, _sent = session
+    live = next(r["id"] for r in client.get("/api/recordings").json() if r["active"])
+    r = client.post("/api/recordings/mark", json={"note": "trial 3: start"})
+    assert r.status_code == 200 and r.json()["recording"] == live, r.text
+    for bad in ("", "a\nb", "<b>", "x" * 201, 5, None):
+        assert client.post("/api/recordings/mark", json={"note": bad}).status_code == 422, bad
+    assert client.post("/api/recordings/mark", json={}).status_code == 422
+    assert any(e["kind"] == "mark" and e["text"] == "mark by api: trial 3: start"
+               for e in client.get("/api/events").json())  # fmt: skip
+    t_end = time.monotonic() + 5
+    while time.monotonic() < t_end:  # the recorder writes its events every 0.2 s
+        lines = (root / live / "events.jsonl").read_text().splitlines()
+        marks = [json.loads(x) for x in lines if '"mark"' in x]
+        if marks:
+            break
+        time.sleep(0.1)
+    assert [m["note"] for m in marks] == ["trial 3: start"] and marks[0]["type"] == "mark"
+    assert marks[0]["tick"] > 0  # at the loop's tick when it was made

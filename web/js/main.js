@@ -147,6 +147,8 @@ async function fetchEvents() {
       li.innerHTML = `<time>${t}</time> `;
       li.append(document.createTextNode(e.text));
       log.prepend(li);
+      if (e.kind === "mark" && state.last && state.last.state) strip.mark(state.last.state.t);
+      if (e.kind === "mark" && e.level === "warn") $("mark-error").textContent = e.text;
       state.eventsSeen = Math.max(state.eventsSeen, e.seq);
     }
     while (log.childElementCount > 200) log.lastElementChild.remove();
@@ -438,6 +440,22 @@ $("reset").addEventListener("click", () => {
   if (!send({ type: "reset" })) fetch("/api/reset", { method: "POST" });
 });
 $("restart").addEventListener("click", () => fetch("/api/control/restart", { method: "POST" }));
+// A mark (SPEC §7): over the page's socket, so the event log names its operator.
+function mark() {
+  const note = $("mark-note").value.trim();
+  if (!note || /[\u0000-\u001f\u007f<>]/.test(note)) {
+    $("mark-error").textContent = "a mark needs a note: up to 200 characters, no control characters or < >";
+    return;
+  }
+  $("mark-error").textContent = "";
+  if (!send({ type: "mark", note })) {
+    fetch("/api/recordings/mark", { method: "POST", headers: { "content-type": "application/json" },
+      body: JSON.stringify({ note }) });
+  }
+  $("mark-note").value = "";
+}
+$("mark").addEventListener("click", mark);
+$("mark-note").addEventListener("keydown", (ev) => { if (ev.key === "Enter") mark(); });
 installKeyboard(estop);
 
 // ---- modes -----------------------------------------------------------------------

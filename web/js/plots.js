@@ -103,7 +103,7 @@ export const LANES = [
   ["deadman", "#2563eb"], ["σ = −1", "#7c3aed"], ["latch", "#0891b2"], ["mismatch", "#dc2626"],
   ["stall", "#ea580c"], ["limit", "#b45309"], ["vs", "#16a34a"], ["e-stop", "#991b1b"],
 ];
-const MARKERS = { release: "#2563eb", retake: "#7c3aed", estop: "#991b1b" };
+const MARKERS = { release: "#2563eb", retake: "#7c3aed", estop: "#991b1b", mark: "#0f766e" };
 
 export class StateStrip {
   constructor(canvas) {
@@ -180,6 +180,8 @@ export class StateStrip {
     g.fillText(`${(-SHOWN_S).toFixed(0)} s`, left, H - 6);
     g.fillText("now", W - 26, H - 6);
   }
+
+  mark(t) { this.marks.push([t, "mark"]); this.dirty = true; } // an operator's mark
 
   marksOf(kind) { return this.marks.filter((m) => m[1] === kind).length; }
 }

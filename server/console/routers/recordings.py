@@ -13,7 +13,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from starlette.convertors import Convertor, register_url_convertor
 
-from server.console.messages import RecordingStatus, ReplayStatus
+from server.console.messages import Note, RecordingStatus, ReplayStatus
 from server.console.routers.contract import (
     GUARD,
     Comparison,
@@ -244,6 +244,29 @@ def compare_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
     except FileNotFoundError:
         raise HTTPException(404, f"no file '{name}' in a finished comparison of {rec_id}") from None
     return FileResponse(path)
+
+
+class MarkIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    note: Note
+
+
+class Marked(BaseModel):
+    status: str
+    recording: str
+
+
+@router.post("/recordings/mark", response_model=Marked, responses=errors(409, 422))
+def mark(body: MarkIn, console: ConsoleDep) -> dict[str, Any]:
+    """A `mark` event with its note in the live recording (SPEC §7): shown in the plots,
+    the event log and Foxglove, and kept with the recording (its MCAP's /events).
+    409 while nothing is being recorded."""
+    try:
+        rec = console.mark(body.note, "api")
+    except RecordingError as exc:
+        raise _http(exc) from None
+    return {"status": "marked", "recording": rec}
 
 
 GridKey = Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)+$", max_length=60)]
