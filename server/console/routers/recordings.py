@@ -13,6 +13,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from starlette.convertors import Convertor, register_url_convertor
 
+from server.console.comparisons import WHAT, Kind
 from server.console.messages import Note, RecordingStatus, ReplayStatus
 from server.console.routers.contract import (
     GUARD,
@@ -204,12 +205,7 @@ def compare_start(rec_id: RecId, body: CompareStart, console: ConsoleDep) -> dic
     """Replay the recording's operator input under several presets, side by side
     (`trep compare`, in a process of its own); poll GET for progress, then fetch
     the report.  409 while the recording is being written or another comparison runs."""
-    offered = presets_for(console.links_u)
-    presets = list(offered) if body.presets == "all" else list(dict.fromkeys(body.presets))
-    other = [p for p in presets if p not in offered]
-    if other:
-        raise HTTPException(422, f"preset(s) {', '.join(other)} are not this model's; "
-                                 f"its presets: {', '.join(offered)}")  # fmt: skip
+    presets = _presets(body.presets, console)
     try:
         return console.comparisons.start(rec_id, presets).status(console.store)
     except RecordingError as exc:
@@ -220,14 +216,42 @@ def compare_start(rec_id: RecId, body: CompareStart, console: ConsoleDep) -> dic
     "/recordings/{rec_id:recid}/compare", response_model=Comparison, responses=errors(400, 404)
 )
 def compare_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
+    return _status(rec_id, console, "compare")
+
+
+def _presets(asked: Literal["all"] | list[str], console: Console) -> list[str]:
+    """The presets a compare or sweep asked for, each once: the model's own only."""
+    offered = presets_for(console.links_u)
+    presets = list(offered) if asked == "all" else list(dict.fromkeys(asked))
+    other = [p for p in presets if p not in offered]
+    if other:
+        raise HTTPException(422, f"preset(s) {', '.join(other)} are not this model's; "
+                                 f"its presets: {', '.join(offered)}")  # fmt: skip
+    return presets
+
+
+def _status(rec_id: str, console: Console, kind: Kind) -> dict[str, Any]:
     try:
         console.store.meta(rec_id)
     except RecordingError as exc:
         raise _http(exc) from None
-    job = console.comparisons.get(rec_id)
+    job = console.comparisons.get(rec_id, kind)
     if job is None:
-        raise HTTPException(404, f"no comparison of {rec_id} in this session; POST to start one")
+        raise HTTPException(404, f"no {WHAT[kind]} of {rec_id} in this session; POST to start one")
     return job.status(console.store)
+
+
+def _file(rec_id: str, name: str, console: Console, kind: Kind) -> FileResponse:
+    try:
+        path = console.comparisons.file(rec_id, name, kind)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    except FileNotFoundError:
+        raise HTTPException(
+            404, f"no file '{name}' in a finished {WHAT[kind]} of {rec_id}"
+        ) from None
+    return FileResponse(path, media_type="application/octet-stream" if name.endswith(".parquet")
+                        else None)  # fmt: skip
 
 
 @router.get("/recordings/{rec_id:recid}/compare/{name}", response_class=FileResponse,
@@ -237,13 +261,7 @@ def compare_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
                        **errors(400, 404)})  # fmt: skip
 def compare_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
     """A finished comparison's report.html, report.md, summary.json, plots and logs."""
-    try:
-        path = console.comparisons.file(rec_id, name)
-    except RecordingError as exc:
-        raise _http(exc) from None
-    except FileNotFoundError:
-        raise HTTPException(404, f"no file '{name}' in a finished comparison of {rec_id}") from None
-    return FileResponse(path)
+    return _file(rec_id, name, console, "compare")
 
 
 class MarkIn(BaseModel):
@@ -301,12 +319,7 @@ def sweep_start(rec_id: RecId, body: SweepStart, console: ConsoleDep) -> dict[st
         console.store.meta(rec_id)
     except RecordingError as exc:
         raise _http(exc) from None
-    offered = presets_for(console.links_u)
-    presets = list(offered) if body.presets == "all" else list(dict.fromkeys(body.presets))
-    other = [p for p in presets if p not in offered]
-    if other:
-        raise HTTPException(422, f"preset(s) {', '.join(other)} are not this model's; "
-                                 f"its presets: {', '.join(offered)}")  # fmt: skip
+    presets = _presets(body.presets, console)
     cells = len(presets)
     for values in body.grid.values():
         cells *= len(values)
@@ -337,14 +350,7 @@ def sweep_start(rec_id: RecId, body: SweepStart, console: ConsoleDep) -> dict[st
     "/recordings/{rec_id:recid}/sweep", response_model=SweepStatus, responses=errors(400, 404)
 )
 def sweep_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
-    try:
-        console.store.meta(rec_id)
-    except RecordingError as exc:
-        raise _http(exc) from None
-    job = console.comparisons.get(rec_id, "sweep")
-    if job is None:
-        raise HTTPException(404, f"no sweep of {rec_id} in this session; POST to start one")
-    return job.status(console.store)
+    return _status(rec_id, console, "sweep")
 
 
 @router.get("/recordings/{rec_id:recid}/sweep/{name}", response_class=FileResponse,
@@ -353,14 +359,7 @@ def sweep_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
                              "description": "the file"}, **errors(400, 404)})  # fmt: skip
 def sweep_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
     """A finished sweep's report.html, its heat maps and results.parquet."""
-    try:
-        path = console.comparisons.file(rec_id, name, "sweep")
-    except RecordingError as exc:
-        raise _http(exc) from None
-    except FileNotFoundError:
-        raise HTTPException(404, f"no file '{name}' in a finished sweep of {rec_id}") from None
-    media = "application/octet-stream" if name.endswith(".parquet") else None
-    return FileResponse(path, media_type=media)
+    return _file(rec_id, name, console, "sweep")
 
 
 @router.get("/replay", response_model=ReplayStatus | None)
