@@ -309,3 +309,22 @@ def test_a_mark_from_the_page_is_in_the_event_log_and_the_strip(browser, server)
         c.shot("mark")
     finally:
         c.page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_a_compare_on_a_chosen_subset_and_the_list_shows_each_recordings_preset(browser, server):
+    reset_home(server)
+    rec = server.get("/api/health")["recording"]["recording"]
+    server.post("/api/control/restart")  # the session so far: a finished recording
+    c = _open(browser, server)
+    try:
+        row = c.page.locator(f'#rec-list .rec-item[data-id="{rec}"]')
+        row.wait_for(timeout=10_000)
+        preset = server.get(f"/api/recordings/{rec}")["preset"]
+        assert row.locator(".rec-preset").inner_text() == (preset or "custom modes")
+        c.page.fill("#compare-presets", "sc, dls")
+        row.locator('button[data-act="compare"]').click()
+        row.locator("a.cmp", has_text="report").wait_for(timeout=60_000)
+        assert server.get(f"/api/recordings/{rec}/compare")["presets"] == ["sc", "dls"]
+    finally:
+        c.page.context.close()

@@ -64,7 +64,7 @@ export class RecordingsPanel {
     return `
         <div class="name" title="${esc(r.id)}">${r.active ? '<span class="rec-dot" title="recording now"></span>' : ""}${esc(r.name)}${r.interrupted ? ' <span class="tag" title="the server stopped without closing it (crash); the data up to then is kept">interrupted</span>' : ""}</div>
         <div class="rec-meta">
-          <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)}</span>
+          <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span></span>
           <span class="acts">
             <button data-act="replay" title="replay its operator input through the chosen preset">▶ replay</button>
             ${this.compareHtml(r)}
@@ -83,7 +83,7 @@ export class RecordingsPanel {
     if (c && c.state === "running") return `<span class="cmp">comparing ${c.done}/${c.total}…</span>`;
     if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="the presets side by side: figures and plots">report</a>`;
     const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
-    return `<button data-act="compare" ${r.active ? "disabled" : ""} title="${r.active ? "being recorded: compare it after the session" : `replay its input under every preset, side by side${failed}`}">compare</button>`;
+    return `<button data-act="compare" ${r.active ? "disabled" : ""} title="${r.active ? "being recorded: compare it after the session" : `replay its input under the presets named below (all, or a list), side by side${failed}`}">compare</button>`;
   }
 
   sweepHtml(r) {
@@ -163,7 +163,9 @@ export class RecordingsPanel {
         events: $("replay-events").checked ? "apply" : "ignore" }));
     } else if (act === "compare") {
       this.act(async () => {
-        this.compare[id] = await api("POST", `/api/recordings/${id}/compare`, { presets: "all" });
+        const p = $("compare-presets").value.trim();
+        const presets = !p || p === "all" ? "all" : p.split(",").map((v) => v.trim()).filter(Boolean);
+        this.compare[id] = await api("POST", `/api/recordings/${id}/compare`, { presets });
         this.pollCompare(id);
       });
     } else if (act === "sweep") {
