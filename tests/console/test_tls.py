@@ -122,7 +122,9 @@ def test_https_and_wss_on_the_same_port_with_a_secure_cookie(tls_server):
     assert "Secure" in cookie and "HttpOnly" in cookie
     session = cookie.split(";")[0]
     wss = srv.url.replace("https://", "wss://")
-    with connect(wss + "/ws", ssl=srv.ctx, additional_headers={"cookie": session}) as ws:
+    # (open_timeout: a TLS handshake on a loaded 2-core machine took over 10 s once)
+    with connect(wss + "/ws", ssl=srv.ctx, additional_headers={"cookie": session},
+                 open_timeout=30) as ws:  # fmt: skip
         hello = json.loads(ws.recv(timeout=5))
         assert hello["type"] == "hello" and hello["viser_path"] == "/viser/"
         assert hello["insecure"] is False
@@ -133,7 +135,7 @@ def test_https_and_wss_on_the_same_port_with_a_secure_cookie(tls_server):
     with urllib.request.urlopen(req, context=srv.ctx, timeout=5) as r:
         assert r.status == 200 and b"<html" in r.read().lower()
     with connect(wss + "/viser", ssl=srv.ctx, additional_headers={"cookie": session},
-                 subprotocols=["viser-v1.1.1"], open_timeout=10) as view:  # fmt: skip
+                 subprotocols=["viser-v1.1.1"], open_timeout=30) as view:  # fmt: skip
         assert view.recv(timeout=10)  # viser's first message, relayed
 
 

@@ -23,13 +23,15 @@ from tests.serve_util import ServerProcess, pad_frame
 
 
 def _drive(srv: ServerProcess, seconds: float) -> float:
-    """A page: released, then the stick pushed with the deadman; returns the peak |dq_cmd|."""
+    """A page: released, then the stick pushed with the deadman, for `seconds` and until
+    the arm answers (at most 15 s: a loaded machine takes its time to arm); returns the
+    peak |dq_cmd|."""
     peak = 0.0
     with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
         ws.recv()
         t0 = time.monotonic()
         seq = 0
-        while (t := time.monotonic() - t0) < seconds:
+        while (t := time.monotonic() - t0) < seconds or (peak <= 0.05 and t < 15.0):
             seq += 1
             ws.send(pad_frame(seq, (0.0, -0.8, 0.0, 0.0), deadman=t > 0.2))
             if seq % 10 == 0:
