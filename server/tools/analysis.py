@@ -131,14 +131,6 @@ def direction_error_series(
     return out
 
 
-def last_release(log: Log) -> float | None:
-    """The last tick at which the operator's tip command (either arm) went back to
-    zero after moving, or None if it never moved."""
-    moving = (np.hypot(log.cmd_u_x, log.cmd_u_y) + np.hypot(log.cmd_l_x, log.cmd_l_y)) > 0
-    ends = np.flatnonzero(moving[:-1] & ~moving[1:])
-    return float(log.t[ends[-1] + 1]) if len(ends) else None
-
-
 def summary(log: Log, sc_sign: bool) -> dict[str, float | int | bool | None]:
     """The figures `trep compare` tabulates (SPEC §8.1) of a whole log: the same
     accumulator a replay feeds piece by piece, so the two agree to the bit."""

@@ -162,12 +162,13 @@ def run_sweep(
     )
     if todo:
         _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, done)
-    rows = [_row(c, done[c], grid) for c in cells]
+    numeric = {k: _numeric(vs) for k, vs in zip(grid.keys, grid.values, strict=True)}
+    rows = [_row(c, done[c], numeric) for c in cells]
     for name in tracks:  # followed: against the longest tip path of the same input
         mine = [r for r in rows if r["input"] == name]
         for r, ok in zip(mine, followed([r["tip_path_m"] for r in mine]), strict=True):
             r["followed"] = ok
-    _write_results(out, rows, grid)
+    _write_results(out, rows)
     from server.tools.sweep_report import write_report
 
     write_report(out, rows, grid, presets, list(tracks))
@@ -265,6 +266,21 @@ def _point_text(point: tuple[tuple[str, str], ...]) -> str:
     return " ".join(f"{k}={v}" for k, v in point) or "(no grid)"
 
 
+def _row(c: Cell, result: dict[str, Any], numeric: dict[str, bool]) -> dict[str, Any]:
+    """A cell's row: its input, preset and grid values (a number where every value of its
+    key is one), then its figures; `followed` is set by the caller, against the input's
+    longest tip path."""
+    row: dict[str, Any] = {"input": c.input, "preset": c.preset}
+    row.update({k: float(v) if numeric[k] else v for k, v in c.point})
+    for name in (*FIGURES, "settled", "last_release_s"):
+        if name not in ("wall_s", "followed"):
+            row[name] = result[name]
+    row["followed"] = True
+    row["wall_s"] = result["wall_s"]
+    row["worker"] = result["worker"]
+    return row
+
+
 def _numeric(values: Sequence[str]) -> bool:
     try:
         [float(v) for v in values]
@@ -273,20 +289,7 @@ def _numeric(values: Sequence[str]) -> bool:
     return True
 
 
-def _row(c: Cell, result: dict[str, Any], grid: Grid) -> dict[str, Any]:
-    row: dict[str, Any] = {"input": c.input, "preset": c.preset}
-    numeric = {k: _numeric(vs) for k, vs in zip(grid.keys, grid.values, strict=True)}
-    row.update({k: float(v) if numeric[k] else v for k, v in c.point})
-    for name in (*FIGURES, "settled", "last_release_s"):
-        if name not in ("wall_s", "followed"):
-            row[name] = result[name]
-    row["followed"] = True  # (set against the input's longest path by the caller)
-    row["wall_s"] = result["wall_s"]
-    row["worker"] = result["worker"]
-    return row
-
-
-def _write_results(out: Path, rows: list[dict[str, Any]], grid: Grid) -> None:
+def _write_results(out: Path, rows: list[dict[str, Any]]) -> None:
     import polars as pl
 
     frame = pl.DataFrame(rows, infer_schema_length=None)

@@ -21,10 +21,18 @@ DATA = Path(__file__).resolve().parents[2] / "server" / "tools" / "data"
 COL = {c: i for i, c in enumerate(ROW_COLUMNS)}
 
 
+def _last_release(log: an.Log) -> float | None:
+    """The last tick at which the operator's tip command (either arm) went back to
+    zero after moving, or None if it never moved (the whole log's own computation)."""
+    moving = (np.hypot(log.cmd_u_x, log.cmd_u_y) + np.hypot(log.cmd_l_x, log.cmd_l_y)) > 0
+    ends = np.flatnonzero(moving[:-1] & ~moving[1:])
+    return float(log.t[ends[-1] + 1]) if len(ends) else None
+
+
 def _whole_log(log: an.Log, sc: bool) -> dict:
     """The figures as numpy computes them over the whole log at once (the reference)."""
     x = log.x_b
-    release = an.last_release(log)
+    release = _last_release(log)
     amp, settle = an.settle_time(log, release, floor=1e-6)
     settled = amp == 0.0 or settle < float(log.t[-1]) - release - 1e-9
     err = an.direction_error_deg(log, sc)

@@ -20,14 +20,22 @@ async function api(method, path, body) {
   return data;
 }
 
+// The background jobs on a recording (trep compare, trep sweep): how each is shown.
+const JOBS = {
+  compare: { running: "comparing", report: "report", reportTitle: "the presets side by side: figures and plots",
+             what: "replay its input under the presets named below (all, or a list), side by side" },
+  sweep: { running: "sweeping", report: "sweep report", reportTitle: "the sweep's heat maps and best cells",
+           what: "replay its input at each point of the sweep grid" },
+};
+const presetList = (p) => (p === "all" ? "all" : p.split(",").map((v) => v.trim()).filter(Boolean));
+
 export class RecordingsPanel {
   constructor(presets) {
     this.items = [];
     this.editing = null;
     this.armed = null; // the id whose delete button waits for its second click
     this.gen = 0;
-    this.compare = {}; // id → the status of its preset comparison (trep compare)
-    this.sweep = {}; // id → the status of its sweep (trep sweep)
+    this.jobs = { compare: {}, sweep: {} }; // kind → id → the status of that job on it
     // the grid's keys: the numeric settings of the modes form (the controllers' own)
     $("sweep-keys").innerHTML = [...document.querySelectorAll("[data-key][data-type=number]")]
       .map((el) => `<option value="${esc(el.dataset.key)}"></option>`).join("");
@@ -67,8 +75,8 @@ export class RecordingsPanel {
           <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span></span>
           <span class="acts">
             <button data-act="replay" title="replay its operator input through the chosen preset">▶ replay</button>
-            ${this.compareHtml(r)}
-            ${this.sweepHtml(r)}
+            ${this.jobHtml(r, "compare")}
+            ${this.jobHtml(r, "sweep")}
             <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
             <a href="/api/recordings/${esc(r.id)}.csv" download title="download as CSV (SPEC §8.2 columns)">CSV</a>
             <label class="keep" title="kept: the retention limit (--keep-gb) never deletes it"><input type="checkbox" data-act="keep" ${r.keep ? "checked" : ""}> keep</label>
@@ -78,20 +86,12 @@ export class RecordingsPanel {
         </div>`;
   }
 
-  compareHtml(r) {
-    const c = this.compare[r.id];
-    if (c && c.state === "running") return `<span class="cmp">comparing ${c.done}/${c.total}…</span>`;
-    if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="the presets side by side: figures and plots">report</a>`;
+  jobHtml(r, kind) {
+    const c = this.jobs[kind][r.id], j = JOBS[kind];
+    if (c && c.state === "running") return `<span class="cmp">${j.running} ${c.done}/${c.total}…</span>`;
+    if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="${j.reportTitle}">${j.report}</a>`;
     const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
-    return `<button data-act="compare" ${r.active ? "disabled" : ""} title="${r.active ? "being recorded: compare it after the session" : `replay its input under the presets named below (all, or a list), side by side${failed}`}">compare</button>`;
-  }
-
-  sweepHtml(r) {
-    const c = this.sweep[r.id];
-    if (c && c.state === "running") return `<span class="cmp">sweeping ${c.done}/${c.total}…</span>`;
-    if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="the sweep's heat maps and best cells">sweep report</a>`;
-    const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
-    return `<button data-act="sweep" ${r.active ? "disabled" : ""} title="${r.active ? "being recorded: sweep it after the session" : `replay its input at each point of the sweep grid${failed}`}">sweep</button>`;
+    return `<button data-act="${kind}" ${r.active ? "disabled" : ""} title="${r.active ? `being recorded: ${kind} it after the session` : `${j.what}${failed}`}">${kind}</button>`;
   }
 
   sweepBody() {
@@ -103,26 +103,17 @@ export class RecordingsPanel {
       grid[key] = vals.split(",").map((v) => v.trim());
     }
     if (!Object.keys(grid).length) throw new Error("sweep grid: give at least one key and its values");
-    const p = $("sweep-presets").value.trim();
-    return { presets: p === "all" ? "all" : p.split(",").map((v) => v.trim()).filter(Boolean), grid };
+    return { presets: presetList($("sweep-presets").value.trim()), grid };
   }
 
-  async pollSweep(id) {
+  async poll(kind, id) {
+    const jobs = this.jobs[kind];
     try {
-      this.sweep[id] = await api("GET", `/api/recordings/${id}/sweep`);
+      jobs[id] = await api("GET", `/api/recordings/${id}/${kind}`);
     } catch (e) { this.error(e.message); return; }
     this.render();
-    if (this.sweep[id].state === "running") setTimeout(() => this.pollSweep(id), 1000);
-    else if (this.sweep[id].state === "failed") this.error(`sweep: ${this.sweep[id].error}`);
-  }
-
-  async pollCompare(id) {
-    try {
-      this.compare[id] = await api("GET", `/api/recordings/${id}/compare`);
-    } catch (e) { this.error(e.message); return; }
-    this.render();
-    if (this.compare[id].state === "running") setTimeout(() => this.pollCompare(id), 1000);
-    else if (this.compare[id].state === "failed") this.error(`compare: ${this.compare[id].error}`);
+    if (jobs[id].state === "running") setTimeout(() => this.poll(kind, id), 1000);
+    else if (jobs[id].state === "failed") this.error(`${kind}: ${jobs[id].error}`);
   }
 
   // Keyed: only items whose content changed are rebuilt, and never the one being
@@ -161,17 +152,12 @@ export class RecordingsPanel {
       this.replayLock = now + 1500;
       this.act(() => api("POST", "/api/replay", { recording: id, preset: $("replay-preset").value,
         events: $("replay-events").checked ? "apply" : "ignore" }));
-    } else if (act === "compare") {
+    } else if (act in JOBS) {
       this.act(async () => {
-        const p = $("compare-presets").value.trim();
-        const presets = !p || p === "all" ? "all" : p.split(",").map((v) => v.trim()).filter(Boolean);
-        this.compare[id] = await api("POST", `/api/recordings/${id}/compare`, { presets });
-        this.pollCompare(id);
-      });
-    } else if (act === "sweep") {
-      this.act(async () => {
-        this.sweep[id] = await api("POST", `/api/recordings/${id}/sweep`, this.sweepBody());
-        this.pollSweep(id);
+        const body = act === "sweep" ? this.sweepBody()
+          : { presets: presetList($("compare-presets").value.trim() || "all") };
+        this.jobs[act][id] = await api("POST", `/api/recordings/${id}/${act}`, body);
+        this.poll(act, id);
       });
     } else if (act === "keep") {
       this.act(() => api("PATCH", `/api/recordings/${id}`, { keep: btn.checked }));

@@ -292,12 +292,7 @@ GridValue = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+-]{1,32}$")]
 SWEEP_MAX_CELLS = 120  # a console sweep runs on one worker beside the loop: a small study
 
 
-class SweepStart(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    presets: Literal["all"] | Annotated[list[PresetName], Field(min_length=1, max_length=32)] = (
-        "all"
-    )
+class SweepStart(CompareStart):
     grid: Annotated[
         dict[GridKey, Annotated[list[GridValue], Field(min_length=1, max_length=8)]],
         Field(min_length=1, max_length=3, description="a --set key → its values (≤ 3 keys)"),
