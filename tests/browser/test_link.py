@@ -1,0 +1,75 @@
+"""The space link panel in Chromium (SPEC §12): the link in force, changed from the
+page while nobody drives, a bad value refused in place, the confirmed state's age."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from tests.browser.conftest import linked_page
+
+pytestmark = pytest.mark.usefixtures("no_link_left")
+
+
+def test_the_link_panel_changes_the_link_and_refuses_a_bad_value_in_place(console):
+    c = console.open()
+    page = c.page
+    try:
+        page.click("#link summary")
+        page.wait_for_selector("#link-up_s")
+        assert float(page.get_attribute("#link-up_s", "max")) == 30.0  # the server's bounds
+        assert "none" in page.inner_text("#link-summary")
+        page.fill("#link-up_s", "0.3")
+        page.fill("#link-down_s", "0.2")
+        page.click("#link-apply")
+        page.wait_for_function("document.getElementById('link-summary').textContent"
+                               ".includes('round trip 0.5 s')")  # fmt: skip
+        assert c.server.get("/api/link") == {"up_s": 0.3, "down_s": 0.2, "jitter_s": 0.0,
+                                             "loss": 0.0}  # fmt: skip
+        page.wait_for_function("document.getElementById('link-age').textContent"
+                               ".includes('0.2 s old')")  # fmt: skip
+        page.fill("#link-loss", "7")
+        page.click("#link-apply")
+        page.wait_for_function("document.getElementById('link-error').textContent.length > 0")
+        assert "loss" in page.inner_text("#link-error")
+        assert page.input_value("#link-loss") == "0"  # the value in force, shown again
+        assert c.server.get("/api/link")["loss"] == 0.0
+        page.screenshot(
+            path="docs/screenshots/link-panel.png", clip=page.locator("#link").bounding_box()
+        )
+    finally:
+        c.server.send("PUT", "/api/link", {"up_s": 0.0, "down_s": 0.0})
+    assert c.errors() == []
+
+
+@pytest.mark.wallclock("a real browser driven through a 1 s round trip in real time")
+def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browser, server):
+    """SPEC §12: through a delayed link the 2D view draws the phantom (dashed) and the
+    link panel says how far ahead it is and how well it foretold what came down."""
+    c = linked_page(browser, server, 0.5, 0.5)
+    page = c.page
+    try:
+        page.click("#link summary")
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+        time.sleep(0.8)  # the release crosses the uplink: the loop arms
+        c.pad((0.5, -0.4, 0.0, 0.0), [4])
+        page.wait_for_function("(window.trep.topView.phantomFrames || 0) > 10", timeout=15_000)
+        page.wait_for_function(
+            "document.getElementById('link-phantom').textContent.includes('foretold')",
+            timeout=15_000,
+        )
+        c.wait_state(lambda s: abs(s["dq_cmd_u1"]) > 0.05, timeout=10.0)  # seen moving
+        time.sleep(0.3)
+        text = page.inner_text("#link-phantom")
+        ahead = float(text.split("phantom (dashed): ")[1].split(" s ahead")[0])
+        assert ahead == pytest.approx(1.0, abs=0.15), text
+        # the phantom is where the arm will be: ahead of the confirmed tip while it moves
+        last = page.evaluate("window.trep.last")
+        p, s = last["predicted"], last["state"]
+        assert abs(p["ee_u_x"] - s["ee_u_x"]) + abs(p["ee_u_y"] - s["ee_u_y"]) > 1e-3
+        page.screenshot(path="docs/screenshots/phantom.png")
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+    finally:
+        page.context.close()
+    assert c.errors() == []
