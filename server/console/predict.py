@@ -1,0 +1,372 @@
+"""The predictive display (SPEC §12): the phantom, computed on the ground.
+
+Through a link of seconds the state shown is old (onboard time t − d_down) and the
+operator's input lands late (t + d_up).  The phantom is the robot at the moment the
+current input lands: the same compiled tick the loop runs (`run_ticks`) on a twin of
+the model file, started from the last state that came down (the row, and the
+controllers' state the loop had before that tick: its sign latches, filters,
+observer, hold), with every input sent up since, each from the tick it lands on.
+
+- A **re-sync** runs the whole window again from the newest confirmed state (a
+  round trip of ticks: 8000 at 8 s); between re-syncs the phantom is only carried
+  on to the new "now + d_up" with the newest inputs.  Re-syncs come at ≥ 10 Hz, the
+  phantom at ~30 Hz.
+- Every confirmed state that comes down is held against what the phantom showed for
+  its onboard time: the error (tip, mm; x_b, mm) and its p95 are shown.
+- The ticks run in a worker process (console/phantom.py): the compiled call holds
+  the GIL for milliseconds, and the server must pass the pad on within a few.
+
+The twin is a noiseless sim of the model file, whichever the plant: on hardware the
+error figure says how well the file matches the arms, and each re-sync pulls the
+phantom back to what was measured, so it never drifts away.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.control.config import ControlConfig, InputConfig
+from server.control.gamepad import NEUTRAL, map_input
+from server.signals import ROW_COLUMNS
+
+log = logging.getLogger(__name__)
+
+_C = {name: i for i, name in enumerate(ROW_COLUMNS)}
+# What the phantom is (SPEC §12 `predicted`): the joints, the tips and the base.
+SHOWN = ("q_u1", "q_u2", "q_u3", "q_l1", "q_l2", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y", "x_b")
+_SHOWN_IDX = [_C["t"]] + [_C[n] for n in SHOWN]
+EVERY = 5  # the phantom's path is kept every 5 ticks (5 ms): the error is read off it
+CYCLE_S = 1.0 / 30.0  # the phantom is carried on at 30 Hz
+RESYNC_S = 0.1  # and re-synced from the newest confirmed state at 10 Hz
+KEPT_INPUTS = 4000  # inputs sent up, kept for the window (over 60 s at 60 Hz)
+ERR_KEPT = 2000  # the error figures of the last 2000 confirmed states (p95 over them)
+
+
+@dataclass(frozen=True)
+class Sent:
+    """One operator input sent up: when it lands onboard (monotonic s), and the
+    command it makes there (the six numbers of the compiled tick, and its halt)."""
+
+    lands: float
+    cmd: tuple[float, ...]
+    halt: bool
+    deadman: bool
+
+
+def command_of(icfg: InputConfig, axes: Sequence[float], buttons: Sequence[float],
+               connected: bool) -> tuple[tuple[float, ...], bool, bool]:  # fmt: skip
+    """An input as the loop maps it (control/loop.py `operator`): its six numbers, its
+    halt, and whether the deadman is held."""
+    from server.control.tick import command_numbers
+
+    if not connected:
+        return command_numbers(NEUTRAL), True, False
+    pad = map_input(icfg, list(axes), list(buttons))
+    return command_numbers(pad), False, bool(pad.deadman)
+
+
+def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float,
+          armed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The command track of a run starting at session time t0: the input in force at
+    t0, then each one from the tick it lands on (`t_of`: monotonic → session time).
+    Unarmed (after a start or a reset) a held deadman is neutral until it is let go
+    once, as the loop has it."""
+    rows: list[tuple[float, tuple[float, ...], bool]] = []
+    for s in sent:
+        t = t_of(s.lands)
+        cmd = s.cmd
+        if not armed:
+            if s.deadman:
+                cmd = (0.0, 0.0, 0.0, 0.0, 0.0, cmd[5])
+            else:
+                armed = True
+        if t <= t0:
+            rows = [(t0, cmd, s.halt)]  # (the newest before t0 is the one in force)
+        else:
+            rows.append((t, cmd, s.halt))
+    if not rows or rows[0][0] > t0:  # nothing in force yet: neutral
+        rows.insert(0, (t0, (0.0,) * 6, False))
+    times = np.array([r[0] for r in rows], dtype=np.float64)
+    cmds = np.array([r[1] for r in rows], dtype=np.float64).reshape(len(rows), 6)
+    halts = np.array([r[2] for r in rows], dtype=np.bool_)
+    return times, cmds, halts
+
+
+class Twin:
+    """The ground's copy of the robot: a noiseless sim of the model file and the
+    controllers, set to a confirmed state and run ahead by the compiled tick."""
+
+    def __init__(self, model_path: Path, dt: float, config: dict[str, Any]) -> None:
+        from server.control.modelcheck import analytic_model
+        from server.plant.sim import SimConfig, SimPlant
+
+        self.plant = SimPlant(SimConfig(model_path=model_path, control_dt=dt, sensor_noise=False))
+        self.plant.activate()
+        self.model = analytic_model(self.plant.model)
+        self.dt = dt
+        self.k = 0  # the session tick the twin runs next
+        self.configure(config)
+
+    def configure(self, config: dict[str, Any]) -> None:
+        from server.control.controller import Controller
+
+        self.ctrl = Controller(ControlConfig.model_validate(config), self.dt, self.model)
+
+    def sync(self, row: np.ndarray, pre: np.ndarray) -> None:
+        """The plant as the row has it (the truth on the sim, the measurement on
+        hardware: at the start of its tick); the controllers and the sensor filters as
+        they were before it (`pre`, as the loop publishes it: N_STATE floats, then the
+        plant's SENSOR_STATE, NaN where it has no such filter)."""
+        import mujoco
+
+        from server.control.config import N_STATE
+        from server.plant.sensors import ENC_STATE
+
+        p, d = self.plant, self.plant.data
+        slots = ("u1", "u2", "u3", "l1", "l2")
+        q = [row[_C[f"q_{j}"]] for j in slots]
+        dq = [row[_C[f"dq_{j}"]] for j in slots]
+        joints = [0, 1, 2, 3, 4] if p.links_u == 3 else [0, 1, 3, 4]
+        d.qpos[0], d.qvel[0] = row[_C["x_b"]], row[_C["dx_b"]]
+        d.qpos[1:] = [q[i] for i in joints]
+        d.qvel[1:] = [dq[i] for i in joints]
+        d.ctrl[:] = 0.0
+        mujoco.mj_forward(p.model, d)
+        sens = pre[N_STATE:]
+        if np.isfinite(sens[:ENC_STATE]).all():
+            p.enc_state[:] = sens[:ENC_STATE]
+        else:  # (settled on the row's speeds)
+            p.enc_state[0:5] = [a - v * self.dt for a, v in zip(q, dq, strict=True)]
+            p.enc_state[5:10] = dq
+            p.enc_state[10] = 1.0
+        gauge = sens[ENC_STATE]
+        p.gauge.reset(float(gauge if math.isfinite(gauge) else row[_C["defl_meas"]]))
+        p.fault[:] = 0.0
+        self.ctrl.s[:] = pre[:N_STATE]
+        self.k = round(row[_C["t"]] / self.dt)
+
+    def run(self, times: np.ndarray, cmds: np.ndarray, halts: np.ndarray, n: int) -> np.ndarray:
+        """n ticks from the twin's tick on; the rows (all §8.2 columns)."""
+        from server.control.tick import run_ticks
+
+        out = np.zeros((n, len(ROW_COLUMNS)))
+        if n > 0:
+            run_ticks(self.plant, self.ctrl, times, cmds, halts, out, self.k)
+            self.k += n
+        return out
+
+
+def shown(rows: np.ndarray) -> np.ndarray:
+    """The phantom's columns (t, then SHOWN) of every EVERY-th row and the last."""
+    if not len(rows):
+        return np.zeros((0, 1 + len(SHOWN)))
+    pick = list(range(EVERY - 1, len(rows), EVERY))
+    if not pick or pick[-1] != len(rows) - 1:
+        pick.append(len(rows) - 1)
+    return rows[np.ix_(pick, _SHOWN_IDX)]
+
+
+# -- the phantom ------------------------------------------------------------------------
+
+
+class Phantom:
+    """Runs while the link delays anything: `step()` at ~30 Hz from a thread.
+
+    `step` is given the newest state that came down (the snapshot the ground shows:
+    its row, status and `pre`, the state before the row's tick) and the uplink's
+    delay; `sent` holds the inputs sent up.  `latest` is the phantom, for
+    telemetry (SPEC §12 `predicted`), `error` the figures of the phantom against what
+    came down."""
+
+    def __init__(self, ask: Callable[..., Any], icfg: Callable[[], InputConfig],
+                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+        self.ask = ask
+        self.icfg = icfg
+        self.clock = clock
+        self.sent: deque[Sent] = deque(maxlen=KEPT_INPUTS)
+        self.latest: dict[str, Any] | None = None
+        self._path: deque[np.ndarray] = deque()  # the phantom as shown: blocks of rows
+        self._errs: deque[tuple[float, float]] = deque(maxlen=ERR_KEPT)
+        self._checked_t = -math.inf
+        self._synced_k: int | None = None  # the confirmed tick of the last re-sync
+        self._t_sync = -math.inf
+        self._end_t = -math.inf  # the session time the twin has reached
+        self._offset = 0.0  # session time − monotonic time, from the newest confirmed state
+        self._last_tk = -math.inf
+        self._resync_s = 0.0  # what the last re-sync's run took, s
+        self.resyncs = 0
+        self.checking = True  # (off while a plan is previewed: the phantom shows a plan)
+        self._clear = False
+        self.lock = threading.Lock()
+
+    def note_input(self, lands: float | None, axes: Sequence[float], buttons: Sequence[float],
+                   connected: bool) -> None:  # fmt: skip
+        """An input sent up, landing onboard at `lands` (None: lost on the way)."""
+        if lands is None:
+            return
+        cmd, halt, deadman = command_of(self.icfg(), axes, buttons, connected)
+        with self.lock:
+            self.sent.append(Sent(lands, cmd, halt, deadman))
+
+    def forget(self) -> None:
+        """The loop restarted or the modes changed: the next step re-syncs."""
+        with self.lock:
+            self._synced_k = None
+            self._t_sync = -math.inf
+
+    def shows_plans(self, on: bool) -> None:
+        """A plan's preview starts (on) or ends: what the phantom showed meanwhile was
+        a plan, not a prediction, and is not held against what comes down."""
+        self.checking = not on
+        if not on:
+            self._clear = True  # (by the phantom's own thread, at its next step)
+
+    def step(self, snap: dict[str, Any] | None, up_s: float, dt: float) -> None:
+        """One cycle: re-sync when due and a newer confirmed state is in, else carry
+        the phantom on to now + up_s; then check what came down."""
+        if snap is None or snap.get("pre") is None:
+            self.latest = None
+            return
+        row, status = snap["row"], snap["status"]
+        if self._clear:
+            self._path.clear()
+            self._clear = False
+        t_k = float(row[_C["t"]])
+        if t_k < self._last_tk:  # a new session (the loop restarted): start afresh
+            self._path.clear()
+            self._checked_t = self._end_t = -math.inf
+            self.forget()
+        self._last_tk = t_k
+        self._offset = t_k - status["heartbeat_ns"] * 1e-9
+        now = self.clock()
+        target = now + up_s + self._offset
+        k_conf = round(t_k / dt)
+        with self.lock:
+            sent = list(self.sent)
+        # (every third cycle: half a cycle's slack, or the clock's jitter makes it the fourth)
+        # (at most half of one core: a long link's re-sync waits twice its own run)
+        every = max(RESYNC_S - 0.5 * CYCLE_S, 2.0 * self._resync_s)
+        due = now - self._t_sync >= every or self._synced_k is None
+        if due and k_conf != self._synced_k:
+            self.ask("sync", row, snap["pre"])
+            times, cmds, halts = track(sent, self._t, t_k, bool(status.get("armed", 1.0)))
+            n = max(round((target - t_k) / dt), 1)
+            t_run = time.perf_counter()
+            got = self.ask("run", times, cmds, halts, n)
+            self._resync_s = time.perf_counter() - t_run
+            self._synced_k, self._t_sync = k_conf, now
+            self.resyncs += 1
+        else:
+            n = round((target - self._end_t) / dt)
+            if n <= 0:
+                self._check(row)
+                return
+            t0 = self._end_t + dt
+            times, cmds, halts = track(sent, self._t, t0, True)
+            got = self.ask("run", times, cmds, halts, n)
+        end = got[-1]
+        self._end_t = float(end[0])
+        new = got[got[:, 0] > self._shown_until()]
+        if len(new):
+            self._path.append(new)
+        while self._path and self._path[0][-1, 0] < t_k - 1.0:
+            self._path.popleft()
+        self.latest = {"t_onboard": round(self._end_t, 4)} | {
+            name: float(end[1 + i]) for i, name in enumerate(SHOWN)
+        }
+        self._check(row)
+
+    def _t(self, mono: float) -> float:
+        return mono + self._offset
+
+    def _shown_until(self) -> float:
+        return float(self._path[-1][-1, 0]) if self._path else -math.inf
+
+    def _check(self, row: np.ndarray) -> None:
+        """The confirmed state against the phantom shown for its onboard time."""
+        t = float(row[_C["t"]])
+        if t <= self._checked_t or not self._path or not self.checking:
+            return
+        path = np.concatenate(list(self._path))
+        if not path[0, 0] <= t <= path[-1, 0]:
+            return
+        self._checked_t = t
+        i = int(np.searchsorted(path[:, 0], t))
+        a, b = path[max(i - 1, 0)], path[min(i, len(path) - 1)]
+        w = 0.0 if b[0] == a[0] else (t - a[0]) / (b[0] - a[0])
+        p = a + w * (b - a)
+        col = {name: 1 + i for i, name in enumerate(SHOWN)}
+        tip = max(
+            math.hypot(row[_C["ee_u_x"]] - p[col["ee_u_x"]], row[_C["ee_u_y"]] - p[col["ee_u_y"]]),
+            math.hypot(row[_C["ee_l_x"]] - p[col["ee_l_x"]], row[_C["ee_l_y"]] - p[col["ee_l_y"]]),
+        )
+        self._errs.append((tip * 1e3, abs(row[_C["x_b"]] - p[col["x_b"]]) * 1e3))
+
+    @property
+    def error(self) -> dict[str, Any] | None:
+        if not self._errs:
+            return None
+        e = np.array(self._errs)
+        return {
+            "tip_mm": round(float(e[-1, 0]), 4),
+            "x_b_mm": round(float(e[-1, 1]), 4),
+            "tip_p95_mm": round(float(np.percentile(e[:, 0], 95)), 4),
+            "x_b_p95_mm": round(float(np.percentile(e[:, 1], 95)), 4),
+            "checked": len(e),
+        }
+
+
+# -- preview, then commit (SPEC §12): a plan's path and what it meets ---------------------
+
+_PLAN_COLS = [_C[n] for n in ("t", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y", "limit_flags", "x_b")]
+_LIMITS = {1: "speed", 2: "acceleration", 4: "position", 8: "direction", 16: "non-finite"}
+
+
+def preview(twin: Twin, row: np.ndarray, pre: np.ndarray, times: np.ndarray, cmds: np.ndarray,
+            halts: np.ndarray, n: int, every: int) -> dict[str, Any]:  # fmt: skip
+    """A plan run on the twin from a confirmed state: its path every `every` ticks
+    (t from the plan's start, ee_u_x, ee_u_y, ee_l_x, ee_l_y, the limits that acted
+    since the row before, x_b) and every singularity passed, stall and limit met."""
+    twin.sync(row, pre)
+    t0 = float(row[_C["t"]])
+    rows = twin.run(times, cmds, halts, n)
+    flags = rows[:, _C["limit_flags"]].astype(np.int64)
+    pick = np.arange(0, n, every)
+    path = rows[np.ix_(pick, _PLAN_COLS)]
+    path[:, 0] -= t0
+    # the limits of the ticks each path row stands for (an OR over them)
+    path[:, 5] = [np.bitwise_or.reduce(flags[i : i + every]) for i in pick]
+    events: list[dict[str, Any]] = []
+
+    def runs(mask: np.ndarray) -> list[int]:
+        edge = np.flatnonzero(np.diff(mask.astype(np.int8), prepend=0) == 1)
+        return edge.tolist()
+
+    for arm in ("u", "l"):
+        for i in runs(rows[:, _C[f"stall_{arm}"]] > 0):
+            events.append({"t": rows[i, 0] - t0, "kind": "stall", "arm": arm})
+        sig = rows[:, _C[f"sigma_{arm}"]]
+        driven = np.hypot(rows[:, _C[f"cmd_{arm}_x"]], rows[:, _C[f"cmd_{arm}_y"]]) > 0.0
+        for i in np.flatnonzero(np.diff(np.sign(sig)) != 0).tolist():
+            if driven[i + 1]:  # (an arm held still at a stretched home flips on round-off)
+                events.append({"t": rows[i + 1, 0] - t0, "kind": "singularity", "arm": arm})
+    for bit, name in _LIMITS.items():
+        for i in runs((flags & bit) > 0):
+            events.append({"t": rows[i, 0] - t0, "kind": "limit", "what": name})
+    events.sort(key=lambda e: e["t"])
+    x_b = rows[:, _C["x_b"]]
+    return {
+        "path": path,
+        "events": [{**e, "t": round(float(e["t"]), 3)} for e in events],
+        "x_b_peak_mm": float(np.max(np.abs(x_b)) * 1e3) if n else 0.0,
+    }

@@ -1,0 +1,79 @@
+"""The phantom in a live console (SPEC §12): through a 2 s round trip it is one round
+trip ahead of the state shown, re-synced at ≥ 10 Hz, within 0.5 mm of what then came
+down, and its worker starts only once the link delays anything."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from tests.serve_util import console_app, pad_frame
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory):
+    from fastapi.testclient import TestClient
+
+    app = console_app(tmp_path_factory.mktemp("recordings"))
+    with TestClient(app) as client:
+        # nothing delayed yet: no phantom, no worker (checked once: a rerun reuses it)
+        assert client.get("/api/health").json()["phantom"]["pid"] is None
+        assert app.state.console.telemetry() is None or (
+            app.state.console.telemetry().predicted is None
+        )
+        yield client, app.state.console
+
+
+def _drive(ws, seconds: float, seq: int) -> int:
+    t0 = time.monotonic()
+    while (t := time.monotonic() - t0) < seconds:
+        axes = (0.6 * math.sin(1.3 * t), 0.5 * math.cos(0.9 * t), 0.0, 0.0)
+        ws.send_text(pad_frame(seq, axes, deadman=True))
+        seq += 1
+        time.sleep(0.016)
+    return seq
+
+
+@pytest.mark.wallclock("a link of seconds and a phantom re-synced at 10 Hz, in wall-clock time")
+def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(console):
+    client, c = console
+    r = client.put("/api/link", json={"up_s": 1.0, "down_s": 1.0})
+    assert r.status_code == 200, r.text
+    try:
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_json()
+            seq = 1
+            for _ in range(30):  # the deadman let go: the loop arms
+                ws.send_text(pad_frame(seq))
+                seq += 1
+                time.sleep(0.01)
+            t0 = time.monotonic()
+            r0 = client.get("/api/health").json()["phantom"]["resyncs"]
+            seq = _drive(ws, 6.0, seq)
+            tel = c.telemetry()
+            health = client.get("/api/health").json()["phantom"]
+            elapsed = time.monotonic() - t0
+            for _ in range(30):
+                ws.send_text(pad_frame(seq))
+                seq += 1
+                time.sleep(0.01)
+        p, err = tel.predicted, tel.predict_err
+        assert p is not None and set(p) >= {"t_onboard", "q_u1", "ee_u_x", "ee_l_y", "x_b"}
+        assert p["t_onboard"] - tel.t_onboard == pytest.approx(2.0, abs=0.1)  # up + down
+        assert health["active"] and health["error"] is None
+        assert (health["resyncs"] - r0) / elapsed >= 8.0, health  # ~10 Hz
+        assert err is not None and err["checked"] > 100, err
+        assert err["tip_p95_mm"] <= 0.5 and err["x_b_p95_mm"] <= 0.05, err
+        assert tel.state["ee_u_x"] != pytest.approx(p["ee_u_x"], abs=1e-3)  # it is ahead
+    finally:  # (once the arm is at rest: the page's release crosses the uplink)
+        t_end = time.monotonic() + 10.0
+        while client.put("/api/link", json={"up_s": 0.0, "down_s": 0.0}).status_code == 409:
+            assert time.monotonic() < t_end, "the link could not be set direct again"
+            time.sleep(0.2)
+    # a direct link again: no phantom
+    t_end = time.monotonic() + 2.0
+    while c.telemetry().predicted is not None:
+        assert time.monotonic() < t_end, "the phantom stayed after the link was set direct"
+        time.sleep(0.05)
