@@ -1,0 +1,93 @@
+"""Preview, then commit (SPEC §12): `GET/POST /api/plan`."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.console.phantom import PredictorError
+from server.console.plan import PlanError
+from server.console.routers.contract import GUARD, errors
+from server.console.routers.deps import ConsoleDep
+from server.errors import ConfigError
+
+router = APIRouter(prefix="/api", tags=["plan"], responses=errors(*GUARD))
+
+
+class PlanRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    action: Literal["preview", "commit", "cancel"]
+    # preview: how far the actual tip may leave the planned path before the loop
+    # aborts the plan onboard, mm
+    tolerance_mm: Annotated[float, Field(ge=0.1, le=50.0, allow_inf_nan=False)] = 5.0
+
+
+class PlanStatus(BaseModel):
+    state: Literal["idle", "preview", "sent", "running", "done", "aborted"]
+    reason: str
+
+
+class PlanOut(PlanStatus):
+    path: list[list[float]]  # [t, ee_u_x, ee_u_y, x_b] from the plan's start (s, m)
+    events: list[dict[str, Any]]  # singularities passed, stalls and limits met, by t
+    x_b_peak_mm: float | None
+    duration_s: float
+    frames: int
+    tolerance_mm: float
+    preset: str | None  # the preset the path is under (None: the modes in force)
+
+
+@router.get("/plan/schema")
+def plan_schema() -> dict:
+    """PlanRequest's JSON schema: the page's tolerance field and its bounds."""
+    return PlanRequest.model_json_schema()
+
+
+@router.get("/plan", responses=errors(409, 422))
+async def get_plan(
+    console: ConsoleDep,
+    preset: Annotated[str | None, Query(max_length=64, pattern=r"^[a-z0-9-]+$")] = None,
+) -> PlanOut:
+    """The plan in preview (or the last one sent): its path on the twin from the
+    confirmed state, under the modes in force or another preset's."""
+    desk = console.plan
+    out: dict[str, Any] = {"path": [], "events": [], "x_b_peak_mm": None, "duration_s": 0.0}
+    if desk.frames:
+        try:
+            got = await asyncio.to_thread(desk.path, preset)
+        except ConfigError as exc:  # an unknown preset, or another model's
+            raise HTTPException(422, str(exc)) from None
+        except (PlanError, PredictorError) as exc:
+            raise HTTPException(409, str(exc)) from None
+        p = got["path"]
+        out = {
+            "path": p[:, [0, 1, 2, 6]].round(6).tolist(),
+            "events": got["events"],
+            "x_b_peak_mm": got["x_b_peak_mm"],
+            "duration_s": float(p[-1, 0]) if len(p) else 0.0,
+        }
+    return PlanOut(**desk.status(), **out, frames=len(desk.frames),
+                   tolerance_mm=desk.tolerance_mm, preset=preset)  # fmt: skip
+
+
+@router.post("/plan", responses=errors(409, 422))
+async def post_plan(req: PlanRequest, console: ConsoleDep) -> PlanStatus:
+    """preview: the stick drives the phantom only, and its frames are the plan (from
+    rest); commit: the plan goes up the link and runs onboard, aborting itself if
+    the tip leaves its path by more than the tolerance or meets a limit it did not
+    plan; cancel: the preview ends, or the plan under way is stopped."""
+    desk = console.plan
+    try:
+        if req.action == "preview":
+            desk.preview(req.tolerance_mm)
+        elif req.action == "commit":
+            await asyncio.to_thread(desk.commit)
+        else:
+            desk.cancel("api")
+    except (PlanError, PredictorError) as exc:
+        raise HTTPException(409, str(exc)) from None
+    return PlanStatus(**desk.status())

@@ -1,0 +1,54 @@
+"""Preview, then commit, in Chromium (SPEC §12): the panel previews what the stick
+drives (the planned path drawn in the 2D view, what it meets listed, the same plan
+under another preset), commits it up the link and follows it to done."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from tests.browser.conftest import linked_page
+
+pytestmark = pytest.mark.usefixtures("no_link_left")
+
+
+@pytest.mark.wallclock("a plan driven and run through a 1 s round trip in real time")
+def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, server):
+    c = linked_page(browser, server, 0.5, 0.5)
+    page = c.page
+    try:
+        page.click("#link summary")
+        assert page.get_attribute("#plan-tol", "min") == "0.1"  # the server's bounds
+        assert page.locator("#plan-commit").is_disabled()  # no plan yet
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+        time.sleep(1.2)  # the ground sees the robot at rest (a round trip)
+        page.click("#plan-preview")
+        page.wait_for_function("document.getElementById('plan-state').dataset.state === 'preview'")
+        c.pad((0.5, -0.5, 0.0, 0.0), [4])
+        time.sleep(1.5)
+        assert abs(c.state()["dq_cmd_u1"]) < 1e-9  # the stick moves nothing onboard
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+        page.wait_for_function("(window.trep.topView.planFrames || 0) > 5", timeout=10_000)
+        page.wait_for_function(
+            "document.getElementById('plan-summary').textContent.includes('frames')",
+            timeout=10_000,
+        )
+        assert page.locator("#plan-events li").count() > 0  # what the plan meets
+        page.select_option("#plan-preset", "dls")
+        page.wait_for_function(
+            "document.getElementById('plan-summary').textContent.includes('under dls')",
+            timeout=10_000,
+        )
+        page.select_option("#plan-preset", "")
+        page.screenshot(path="docs/screenshots/plan.png")
+        page.click("#plan-commit")
+        page.wait_for_function(
+            "document.getElementById('plan-state').dataset.state === 'done'", timeout=20_000
+        )
+        assert "followed the plan" in page.inner_text("#plan-state")
+        assert page.locator("#plan-commit").is_disabled()  # nothing left to commit
+        assert page.locator("#plan-cancel").is_disabled()
+    finally:
+        page.context.close()
+    assert c.errors() == []

@@ -1,0 +1,90 @@
+// Preview, then commit (SPEC §12). In preview the stick drives only the phantom and
+// what it drives is the plan; the planned tip path is drawn in the 2D view, with what
+// the plan meets (singularities, stalls, limits) listed, under the modes in force or
+// another preset. Commit sends it up the link: onboard it runs, and aborts itself if
+// the tip leaves its path by more than the tolerance. The tolerance's bounds come from
+// the server's declaration (GET /api/plan/schema).
+const $ = (id) => document.getElementById(id);
+const POLL_MS = 500;
+
+export class PlanPanel {
+  constructor(topView) {
+    this.topView = topView;
+    this.state = "idle";
+    this.polling = null;
+    this.ready = this.build();
+    this.show({ state: "idle", reason: "" });
+    $("plan-preview").addEventListener("click", () => this.act("preview"));
+    $("plan-commit").addEventListener("click", () => this.act("commit"));
+    $("plan-cancel").addEventListener("click", () => this.act("cancel"));
+    $("plan-preset").addEventListener("change", () => this.refresh());
+  }
+
+  async build() {
+    const schema = await (await fetch("/api/plan/schema")).json();
+    const tol = schema.properties.tolerance_mm, input = $("plan-tol");
+    input.min = tol.minimum; input.max = tol.maximum; input.value = tol.default;
+    input.title = `${tol.minimum} to ${tol.maximum} mm`;
+  }
+
+  presets(names) {
+    const sel = $("plan-preset");
+    sel.replaceChildren(new Option("the modes in force", ""), ...names.map((n) => new Option(n, n)));
+  }
+
+  async act(action) {
+    $("plan-error").textContent = "";
+    const body = { action };
+    if (action === "preview") {
+      const v = Number($("plan-tol").value), input = $("plan-tol");
+      if (!Number.isFinite(v) || v < Number(input.min) || v > Number(input.max)) {
+        $("plan-error").textContent = `tolerance: from ${input.min} to ${input.max} mm, not ${input.value}`;
+        return;
+      }
+      body.tolerance_mm = v;
+    }
+    const r = await fetch("/api/plan", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+    const data = await r.json().catch(() => ({}));
+    if (!r.ok) {
+      const d = data.detail;
+      $("plan-error").textContent = typeof d === "string" ? d : Array.isArray(d) ? d.map((e) => e.msg).join("; ") : `${r.status}`;
+      return;
+    }
+    this.show(data);
+    this.refresh();
+  }
+
+  show(st) {
+    this.state = st.state;
+    $("plan-state").textContent = `${st.state}${st.reason ? ": " + st.reason : ""}`;
+    $("plan-state").dataset.state = st.state;
+    const live = ["preview", "sent", "running"].includes(st.state);
+    // what can be asked now (the server refuses the rest, with its reason)
+    $("plan-commit").disabled = st.state !== "preview";
+    $("plan-cancel").disabled = !live;
+    $("plan-preview").disabled = st.state === "sent" || st.state === "running";
+    if (live && !this.polling) this.polling = setInterval(() => this.refresh(), POLL_MS);
+    if (!live && this.polling) { clearInterval(this.polling); this.polling = null; }
+  }
+
+  async refresh() {
+    const preset = $("plan-preset").value;
+    const r = await fetch("/api/plan" + (preset ? `?preset=${encodeURIComponent(preset)}` : ""));
+    if (!r.ok) return;
+    const p = await r.json();
+    this.topView.plan = p.path.length && this.state !== "idle" ? p.path : null;
+    $("plan-summary").textContent = p.frames
+      ? `${p.duration_s.toFixed(1)} s, ${p.frames} frames${p.preset ? ` under ${p.preset}` : ""}; base peak ${p.x_b_peak_mm.toFixed(3)} mm; aborts beyond ${p.tolerance_mm} mm`
+      : "";
+    $("plan-events").replaceChildren(...p.events.slice(0, 12).map((e) => {
+      const li = document.createElement("li");
+      li.textContent = `${e.t.toFixed(2)} s: ${e.kind}${e.arm ? ` (${e.arm === "u" ? "upper" : "lower"} arm)` : ""}${e.what ? ` (${e.what})` : ""}`;
+      return li;
+    }));
+  }
+
+  telemetry(msg) {
+    if (msg.plan && msg.plan.state !== this.state) this.show(msg.plan);
+    else if (msg.plan) $("plan-state").textContent = `${msg.plan.state}${msg.plan.reason ? ": " + msg.plan.reason : ""}`;
+  }
+}
