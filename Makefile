@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint install clean chromium compiler soak bench
+.PHONY: run test lint install clean chromium postgresql compiler soak bench
 
 # Browser tests drive Debian's Chromium (Playwright's own browser download does not
 # work offline).  Root in CI; sudo elsewhere when available.
@@ -40,10 +40,16 @@ chromium:
 	@test -x /usr/bin/chromium || { $(SUDO) apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium; }
 
-test: $(STAMP) chromium compiler
+# The training database's tests run a real PostgreSQL server (a throwaway cluster on
+# loopback, tests/training/conftest.py): Debian's package gives its binaries.
+postgresql:
+	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq postgresql; }
+
+test: $(STAMP) chromium postgresql compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
-	$(PY) -m pytest -n 3
+	$(PY) -m pytest -n 2
 
 # Not part of `make test`: ten minutes of a loaded console, then its checks.
 soak: $(STAMP)

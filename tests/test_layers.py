@@ -1,5 +1,5 @@
 """The layout of SPEC §11 stays as built: dependencies point one way,
-console → recording → control → plant, with tools/ on top and the `trep` command
+console → training → recording → control → plant, with tools/ on top and the `trep` command
 above everything.  Every import counts, the lazy ones inside functions too."""
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ SERVER = Path(__file__).resolve().parent.parent / "server"
 # Rank of each room; a module may import its own rank or lower.  The shared
 # vocabulary at the top of server/ (signals, errors, the input file...) is rank 0
 # and imports nothing of the rooms; cli.py is the command, above everything.
-RANK = {"shared": 0, "plant": 1, "control": 2, "recording": 3, "console": 4, "tools": 5, "cli": 6}
+RANK = {"shared": 0, "plant": 1, "control": 2, "recording": 3, "training": 4, "console": 5,
+        "tools": 6, "cli": 7}  # fmt: skip
 MAX_TOP_LEVEL = 8
 
 

@@ -35,6 +35,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "tls_cert": args.tls_cert,
             "tls_key": args.tls_key,
             "insecure_http": args.insecure_http or None,
+            "tasks": args.tasks,
+            "db": args.db,
+            "link_delay": args.link_delay,
+            "uplink_delay": args.uplink_delay,
+            "downlink_delay": args.downlink_delay,
+            "link_jitter": args.link_jitter,
+            "link_loss": args.link_loss,
+            "link_estop": args.link_estop,
         }.items()
         if v is not None
     }
@@ -42,6 +50,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         settings = Settings(**given)
     except ValidationError as exc:
         raise TrepError(f"bad configuration: {problems(exc)}") from None
+    from server.console.training import open_training
+
+    training = open_training(settings)  # a bad task file, an unreachable --db: exit 2 here
     import uvicorn
 
     from server.console.app import create_app
@@ -59,7 +70,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if settings.tls:
         tls = {"ssl_certfile": str(settings.tls_cert), "ssl_keyfile": str(settings.tls_key)}
     uvicorn.run(
-        create_app(settings),
+        create_app(settings, training=training),
         host=settings.host,
         port=settings.port,
         log_level="info",
@@ -156,6 +167,34 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
         metavar="[HOST:]PORT",
         help="also serve the live session to the Foxglove app (foxglove-sdk WebSocket server, "
         "loopback by default): /state, /tf, /scene, /events",
+    )
+    s.add_argument("--tasks", help="an instructor's folder of training task files (*.toml), "
+                   "beside the shipped ones (SPEC §13)")  # fmt: skip
+    s.add_argument("--db", help="the training database: postgresql://USER@HOST[:PORT]/NAME for a "
+                   "training centre (default: a SQLite file in the recordings folder)")  # fmt: skip
+    link = s.add_argument_group("the space link, emulated (SPEC §12; also GET/PUT /api/link)")
+    link.add_argument(
+        "--link-delay",
+        type=float,
+        metavar="S",
+        help="round trip, s (0-60; half each way unless a way is given)",
+    )
+    link.add_argument("--uplink-delay", type=float, metavar="S", help="ground → onboard, s")
+    link.add_argument("--downlink-delay", type=float, metavar="S", help="onboard → ground, s")
+    link.add_argument(
+        "--link-jitter", type=float, metavar="S", help="extra delay up to S, order kept (0-5)"
+    )
+    link.add_argument(
+        "--link-loss",
+        type=float,
+        metavar="P",
+        help="share of input and telemetry frames dropped (0-1)",
+    )
+    link.add_argument(
+        "--link-estop",
+        choices=("immediate", "delayed"),
+        help="immediate (default): the e-stop never waits for the link; delayed: "
+        "training, the stop travels the uplink and the page counts down (sim only)",
     )
     s.add_argument("--tls-cert", help="PEM certificate: serve HTTPS and WSS on the same port")
     s.add_argument("--tls-key", help="PEM private key of --tls-cert")

@@ -24,12 +24,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
         )
     if args.replay_runs < 1:
         raise TrepError("--replay-runs must be at least 1")
+    if not args.phantom_seconds >= 8:  # (1 s to settle, a 6 s round trip, re-syncs)
+        raise TrepError("--phantom-seconds must be at least 8 (a 6 s round trip ahead)")
     result = run_bench(
         args.seconds,
         args.replay_minutes,
         lambda m: print(f"bench: {m}", file=sys.stderr, flush=True),
         args.compare_minutes,
         args.replay_runs,
+        args.phantom_seconds,
     )
     print_result(result, args.json, format_table)
     return 0
@@ -85,6 +88,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--replay-minutes", type=float, default=5.0, help="replay input length")
     b.add_argument("--replay-runs", type=int, default=3, help="whole replays timed (median)")
     b.add_argument("--compare-minutes", type=float, default=1.0, help="compare input length")
+    b.add_argument("--phantom-seconds", type=float, default=20.0,
+                   help="the phantom's drive per preset (default 20; at least 8)")  # fmt: skip
     b.set_defaults(func=cmd_bench)
 
 

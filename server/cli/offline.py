@@ -112,8 +112,41 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_score(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from server.recording.store import ID_RE, RecordingStore
+    from server.training.score import score_recording
+    from server.training.tasks import SHIPPED, load_task, load_tasks
+
+    given = Path(args.recording)
+    if ID_RE.fullmatch(given.name) and given.is_dir():  # a recording's folder
+        store, rec_id = RecordingStore(given.parent), given.name
+    elif ID_RE.fullmatch(args.recording):  # an id, in --recordings
+        store, rec_id = RecordingStore(Path(args.recordings)), args.recording
+    else:
+        raise TrepError(f"{args.recording}: neither a recording's folder (RECORDINGS/ID) nor "
+                        "a recording id (with --recordings DIR)")  # fmt: skip
+    task = None
+    if args.task is not None:
+        path = Path(args.task)
+        if path.suffix == ".toml" or path.exists():
+            task = load_task(path)
+        else:
+            tasks = load_tasks(Path(args.tasks) if args.tasks else None)
+            if args.task not in tasks:
+                raise TrepError(f"--task {args.task}: no such task in {SHIPPED}"
+                                f"{' or ' + args.tasks if args.tasks else ''}; tasks: "
+                                f"{', '.join(tasks)}")  # fmt: skip
+            task = tasks[args.task]
+    print(json.dumps(score_recording(store, rec_id, task), indent=1))
+    return 0
+
+
 def add(sub: argparse._SubParsersAction) -> None:
     _add_replay(sub)
+    _add_score(sub)
     _add_compare(sub)
     _add_sweep(sub)
 
@@ -194,3 +227,20 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: CPUs)")
     c.add_argument("--force", action="store_true", help="write into a non-empty --out")
     c.set_defaults(func=cmd_compare)
+
+
+def _add_score(sub: argparse._SubParsersAction) -> None:
+    c = sub.add_parser(
+        "score",
+        help="the training score of a recorded attempt (SPEC §13), as JSON",
+        description="Score a recorded training attempt from its recording alone: the same "
+        "result the console gave live (total, completed, one key per component).",
+    )
+    c.add_argument("recording", metavar="RECORDING",
+                   help="the recording's folder (RECORDINGS/ID), or its id")  # fmt: skip
+    c.add_argument("--recordings", default="recordings", metavar="DIR",
+                   help="the recordings folder of an id (default ./recordings)")  # fmt: skip
+    c.add_argument("--task", metavar="FILE|NAME",
+                   help="score against this task (default: the one the attempt ran)")  # fmt: skip
+    c.add_argument("--tasks", metavar="DIR", help="an instructor's task folder, for --task NAME")
+    c.set_defaults(func=cmd_score)

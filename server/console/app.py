@@ -21,9 +21,13 @@ from starlette.routing import Match
 
 from server.console.auth import Guard
 from server.console.routers import api, recordings, view, ws
+from server.console.routers import link as link_api
+from server.console.routers import plan as plan_api
+from server.console.routers import training as training_api
 from server.console.routers.contract import WHY
 from server.console.settings import Settings
 from server.console.state import Console
+from server.console.training import TrainingParts
 from server.control.modes import PRESETS, presets_for
 from server.errors import error_list
 
@@ -32,13 +36,13 @@ log = logging.getLogger(__name__)
 WEB = Path(__file__).resolve().parents[2] / "web"
 
 
-def _lifespan(settings: Settings, scene: bool):
+def _lifespan(settings: Settings, scene: bool, training: TrainingParts | None):
     """Start-up and shut-down of one console: recorder, control process (started and
     seen ticking before the server answers), 3D view, telemetry."""
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        console = Console(settings)
+        console = Console(settings, training)
         app.state.console = console
         console.recorder.start()
         console.control.start()
@@ -46,13 +50,17 @@ def _lifespan(settings: Settings, scene: bool):
             if scene:  # (the 3D view's server starts while the control process comes up)
                 from server.console.scene import Scene
 
+                arms = settings.arms
                 console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry,
-                                      limits=lambda: console.config.limits)  # fmt: skip
+                                      limits=lambda: console.config.limits,
+                                      targets=console.training.drawn,
+                                      chains={"u": arms.upper, "l": arms.lower})  # fmt: skip
             if not await asyncio.to_thread(console.control.wait_running):
                 raise RuntimeError("the control process did not start; see the log above")
         except BaseException:  # the view or the control process failed: nothing left running
             if console.scene is not None:
                 console.scene.close()
+            console.phantom.close()
             console.control.close()
             console.recorder.close()
             raise
@@ -64,9 +72,18 @@ def _lifespan(settings: Settings, scene: bool):
             tls = None
             if settings.tls_cert is not None and settings.tls_key is not None:
                 tls = (settings.tls_cert.read_bytes(), settings.tls_key.read_bytes())
-            fox = FoxgloveLive(host, port, console.telemetry, console.notices, tls=tls).start()
+            fox = FoxgloveLive(
+                host,
+                port,
+                console.telemetry,
+                console.notices,
+                tls=tls,
+                targets=console.training.drawn,
+            ).start()
             console.foxglove = fox
         task = asyncio.create_task(console.broadcast())
+        pump = asyncio.create_task(console.link.run())  # the uplink (SPEC §12)
+        console.phantom.start()
         if settings.max_lifetime_s > 0:
             loop = asyncio.get_running_loop()
             loop.call_later(settings.max_lifetime_s, os.kill, os.getpid(), signal.SIGTERM)
@@ -81,23 +98,29 @@ def _lifespan(settings: Settings, scene: bool):
             yield
         finally:
             task.cancel()
+            pump.cancel()
             await console.stop_replay()
             console.comparisons.close()
             if console.scene is not None:
                 console.scene.close()
             if fox is not None:
                 fox.close()
+            console.phantom.close()
             console.control.close()
             console.recorder.close()
+            console.training.close()
 
     return lifespan
 
 
-def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
+def create_app(settings: Settings, *, scene: bool = True,
+               training: TrainingParts | None = None) -> FastAPI:  # fmt: skip
+    """The console's app; `training` (tasks and database, opened by `trep serve` before
+    it starts, so a bad one exits there) or opened at start-up."""
     app = FastAPI(
         title="TREP operator console",
         version="0.1.0",
-        lifespan=_lifespan(settings, scene),
+        lifespan=_lifespan(settings, scene, training),
         docs_url=None,
         redoc_url=None,
     )
@@ -123,7 +146,10 @@ def create_app(settings: Settings, *, scene: bool = True) -> FastAPI:
         return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
 
     app.include_router(api.router)
+    app.include_router(link_api.router)
+    app.include_router(plan_api.router)
     app.include_router(recordings.router)
+    app.include_router(training_api.router)
     app.include_router(ws.router)
     app.include_router(view.router)
     app.add_middleware(Guard, token=settings.token, secure=settings.tls)

@@ -80,11 +80,7 @@ class Comparisons:
     ) -> Job:  # fmt: skip
         """A `trep compare` (or, with `grid`, a `trep sweep` of the grid's product; its
         keys and values checked by the caller) on the recording, in the background."""
-        meta = self.store.meta(rec_id)  # RecordingNotFoundError
-        if meta.active:
-            raise RecordingBusyError(
-                f"recording {rec_id} is being written; {kind} it once its session has ended"
-            )
+        self.store.meta(rec_id)  # RecordingNotFoundError (the live one: up to now)
         grid = grid or {}
         points = 1
         for values in grid.values():

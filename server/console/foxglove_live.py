@@ -61,10 +61,12 @@ class FoxgloveLive:
         notices: Notices,
         rate_hz: float = 50.0,
         tls: tuple[bytes, bytes] | None = None,
+        targets: Callable[[], dict | None] | None = None,
     ) -> None:
         self.host, self.port = host, port
         self.tls = tls
         self.source, self.notices = source, notices
+        self.targets = targets  # a training attempt's, while one runs
         self.period = 1.0 / rate_hz
         self.ctx = foxglove.Context()
         self.server: Any = None
@@ -106,7 +108,8 @@ class FoxgloveLive:
             s = msg.state
             self.state.log({**s, "status": msg.status}, log_time=t_ns)
             self.tf.log(robot3d.transforms(s, t_ns), log_time=t_ns)
-            self.scene.log(robot3d.scene(s, t_ns, self.trail.add(s)), log_time=t_ns)
+            drawn = self.targets() if self.targets is not None else None
+            self.scene.log(robot3d.scene(s, t_ns, self.trail.add(s), drawn), log_time=t_ns)
         for n in self.notices.after(self._seen):
             self.events.log(n.model_dump(), log_time=t_ns)
             self._seen = n.seq

@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.console.link import LinkConfig
 from server.signals import N_AXES, N_BUTTONS
 
 Axis = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
@@ -103,6 +104,10 @@ class HelloMsg(_Out):
     det_max: float = 0.0625  # l1·l2, m²: |det J| at its largest (the haptics' scale)
     links_u: int = 2  # the model's upper arm: 3 links adds the columns of SPEC §2.6
     det_e_max: float = 1.0  # a 3-link arm's |det J_e| scale for the plot, kg m³
+    # each arm's link lengths from the model file, m (the 2D view draws with them)
+    link_lengths: dict[str, list[float]] = {"u": [0.1, 0.1], "l": [0.1, 0.1]}
+    # "delayed": training with an e-stop that travels the uplink (SPEC §12)
+    link_estop: Literal["immediate", "delayed"] = "immediate"
 
 
 class LeaseStatus(_Out):
@@ -163,6 +168,18 @@ class TelemetryMsg(_Out):
     t_server: float | None = None  # UNIX time
     you: int = 0  # set per page
     events_seq: int = 0  # the newest event's number (GET /api/events?after=N for them)
+    link: LinkConfig | None = None  # the emulated space link in force (SPEC §12)
+    t_onboard: float | None = None  # the onboard time (§8.2 t) of the state shown, s
+    # the phantom (SPEC §12): t_onboard (when the current input lands) and the §8.2
+    # q_*, ee_*, x_b predicted then; None while the link delays nothing
+    predicted: dict[str, float] | None = None
+    # the phantom held against what came down: tip_mm, x_b_mm, their p95, checked
+    predict_err: dict[str, float] | None = None
+    # a travelling e-stop's countdown, s (`--link-estop delayed`, training); else None
+    estop_lands_in_s: float | None = None
+    # preview, then commit (SPEC §12): state idle | preview | sent | running | done |
+    # aborted, and its reason
+    plan: dict[str, str] | None = None
 
 
 class PongMsg(_Out):

@@ -23,7 +23,7 @@ import viser
 from server.console.messages import TelemetryMsg
 from server.console.periodic import every
 from server.control.limits import LimitConfig
-from server.control.model import ArmParams, chain_jacobian, chain_points, redundant_chain
+from server.control.model import ArmParams, Chain, chain_jacobian, chain_points, redundant_chain
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +35,7 @@ ARROW_S = 1.0  # arrow length per m/s (full stick 0.1 m/s → 10 cm)
 ARM_COLOUR = {"u": np.array([37, 99, 235]), "l": np.array([22, 163, 74])}
 NEAR = np.array([220, 38, 38])  # a kinematic singularity (links aligned)
 ALGORITHMIC = (124, 58, 237)  # a 3-link arm at an algorithmic one (SPEC §4.5)
+TARGET_NOW, TARGET_DONE, TARGET_LATER = (234, 88, 12), (22, 163, 74), (148, 163, 184)
 BEAM_L = 0.4  # m, drawn toward -y; its tip is the base point
 # Top-down: the arms reach 0.5 m from the base, the beam 0.4 m behind it.
 CAMERA = {"position": (0.0, 0.05, 0.95), "look_at": (0.0, 0.05, 0.0), "up": (0.0, 1.0, 0.0)}
@@ -48,13 +49,19 @@ class Scene:
         source: Callable[[], TelemetryMsg | None],
         rate_hz: float = 30.0,
         limits: Callable[[], LimitConfig] | None = None,
+        targets: Callable[[], dict | None] | None = None,
+        chains: dict[str, Chain] | None = None,
     ) -> None:
+        self.chains = chains or {"u": P.chain, "l": P.chain}  # the model file's (Settings.arms)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         # (its panel is hidden in the operator's page anyway: routers/view.py)
         self.server.gui.configure_theme(show_logo=False, show_share_button=False)
         self.source = source
         self.limits = limits  # the joints' ranges in force, drawn at the shoulders
         self._drawn_limits: LimitConfig | None = None
+        self.targets = targets  # a training attempt's (SPEC §13), while one runs
+        self._drawn_targets: tuple | None = None
+        self._target_handles: list = []
         self.magnification = 20.0
         self.period = 1.0 / rate_hz
         self.trails = {a: deque(maxlen=150) for a in LAYER}
@@ -95,6 +102,23 @@ class Scene:
             for a in LAYER
             for k in (1, 2, 3)  # (link 3: a 3-link upper arm's; hidden otherwise)
         }
+        # The phantom (SPEC §12): the robot when the current input lands onboard,
+        # translucent, its base at its predicted deflection; hidden while the link
+        # delays nothing.
+        self.phantom_base = sc.add_box("/phantom/base", color=(71, 85, 105),
+                                       dimensions=(0.04, 0.04, 0.13), opacity=0.3,
+                                       visible=False)  # fmt: skip
+        self.phantom_links = {
+            (a, k): sc.add_box(
+                f"/phantom/arm_{a}/link{k}",
+                color=tuple(ARM_COLOUR[a]),
+                dimensions=(1.0, 0.018, 0.018),
+                opacity=0.3,
+                visible=False,
+            )
+            for a in LAYER
+            for k in (1, 2, 3)
+        }
         self.arrows = {
             (a, k): sc.add_box(f"/arm_{a}/{k}_velocity", color=c, dimensions=(1.0, 0.004, 0.004))
             for a in LAYER
@@ -123,7 +147,27 @@ class Scene:
         msg = self.source()
         if msg is not None and msg.state:
             self.draw(msg.state)
+            self.draw_phantom(msg.predicted)
             self.frames += 1
+
+    def draw_phantom(self, p: dict[str, float] | None) -> None:
+        if p is None:
+            if self.phantom_base.visible:
+                with self.server.atomic():
+                    self.phantom_base.visible = False
+                    for box in self.phantom_links.values():
+                        box.visible = False
+            return
+        xb = (p.get("x_b") or 0.0) * self.magnification
+        with self.server.atomic():
+            self.phantom_base.visible = True
+            self.phantom_base.position = (xb, 0.0, 0.0)
+            for arm, z in LAYER.items():
+                n = 3 if arm == "u" and self.chains[arm].links == 3 else 2
+                q = [p.get(f"q_{arm}{i}") or 0.0 for i in range(1, n + 1)]
+                pts = chain_points(self._chain(arm, n), q)
+                joints = [np.array([xb, 0.0, z + 0.002]) + np.array([*pt, 0.0]) for pt in pts]
+                _place_links(self.phantom_links, arm, n, joints)
 
     def draw(self, s: dict[str, float]) -> None:
         xb = (s.get("x_b") or 0.0) * self.magnification
@@ -134,24 +178,22 @@ class Scene:
             x_mm = (s.get("x_b") or 0.0) * 1e3
             self.label.text = f"x_b {x_mm:+.3f} mm (drawn ×{self.magnification:g})"
             self._guides(s, xb)
+            self._targets()
             for arm, z in LAYER.items():
                 n = 3 if arm == "u" and f"q_{arm}3" in s else 2
                 q = [s[f"q_{arm}{i}"] for i in range(1, n + 1)]
-                pts = chain_points(CHAINS[n], q)
+                ch = self._chain(arm, n)
+                pts = chain_points(ch, q)
                 base = np.array([xb, 0.0, z])
                 joints = [base + np.array([*p, 0.0]) for p in pts]
                 tip = joints[-1]
-                colour = _colour(arm, s, n)
-                for k in (1, 2, 3):
-                    box = self.links[(arm, k)]
-                    if k > n:
-                        box.visible = False
-                        continue
-                    _place(box, joints[k - 1], joints[k])
-                    box.color = colour
+                colour = _colour(arm, s, n, ch.lengths[0] * ch.lengths[1])
+                _place_links(self.links, arm, n, joints)
+                for k in range(1, n + 1):
+                    self.links[(arm, k)].color = colour
                 cmd = np.array([s[f"cmd_{arm}_x"], s[f"cmd_{arm}_y"], 0.0]) * ARROW_S
                 dq = [s[f"dq_{arm}{i}"] for i in range(1, n + 1)]
-                act = np.array([*chain_jacobian(CHAINS[n], q) @ dq, 0.0]) * ARROW_S
+                act = np.array([*chain_jacobian(ch, q) @ dq, 0.0]) * ARROW_S
                 _place(self.arrows[(arm, "commanded")], tip, tip + cmd)
                 _place(self.arrows[(arm, "actual")], tip, tip + act)
                 trail = self.trails[arm]
@@ -165,6 +207,12 @@ class Scene:
                         thickness=0.002,
                     )
 
+    def _chain(self, arm: str, links: int) -> Chain:
+        """The model's chain of this arm (the shipped one's if the frame has another
+        number of links)."""
+        ch = self.chains[arm]
+        return ch if ch.links == links else CHAINS[links]
+
     def _guides(self, s: dict[str, float], xb: float) -> None:
         """The reach circle (the stretched arm's tip) and joint 1's range (an arc at the
         shoulder, redrawn when the limits change) of each arm."""
@@ -175,7 +223,8 @@ class Scene:
             if self._reach.get(arm) != n:
                 self._reach[arm] = n
                 self.server.scene.add_line_segments(
-                    f"/shoulder_{arm}/reach", _arc(sum(CHAINS[n].lengths), 0.0, 2 * math.pi),
+                    f"/shoulder_{arm}/reach",
+                    _arc(sum(self._chain(arm, n).lengths), 0.0, 2 * math.pi),
                     (203, 213, 225), thickness=0.0015)  # fmt: skip
             if lim is not None and lim != self._drawn_limits:
                 lo, hi = lim.ranges()[0]
@@ -183,6 +232,33 @@ class Scene:
                     f"/shoulder_{arm}/q1_range", _arc(0.035, lo, hi), (180, 83, 9),
                     thickness=0.003)  # fmt: skip
         self._drawn_limits = lim
+
+    def _targets(self) -> None:
+        """A training attempt's targets, rings in each arm's shoulder frame: the one to
+        reach now orange and thick, those reached green, the rest grey; redrawn as the
+        attempt moves on."""
+        drawn = self.targets() if self.targets is not None else None
+        key = None if drawn is None else (
+            tuple((t["x"], t["y"], t["r"], t["arm"]) for t in drawn["targets"]),
+            tuple(drawn["now"]), drawn["reached"])  # fmt: skip
+        if key == self._drawn_targets:
+            return
+        self._drawn_targets = key
+        for h in self._target_handles:
+            h.remove()
+        self._target_handles = []
+        if drawn is None:
+            return
+        for i, t in enumerate(drawn["targets"]):
+            now = i in drawn["now"]
+            colour = TARGET_NOW if now else TARGET_DONE if i < drawn["reached"] else TARGET_LATER
+            self._target_handles.append(self.server.scene.add_line_segments(
+                f"/shoulder_{t['arm']}/target_{i}", _ring(t["x"], t["y"], t["r"]), colour,
+                thickness=0.004 if now else 0.002))  # fmt: skip
+
+
+def _ring(x: float, y: float, r: float) -> np.ndarray:
+    return _arc(r, 0.0, 2 * math.pi, 48) + np.array([x, y, 0.0])
 
 
 def _arc(radius: float, a0: float, a1: float, n: int = 96) -> np.ndarray:
@@ -192,7 +268,7 @@ def _arc(radius: float, a0: float, a1: float, n: int = 96) -> np.ndarray:
     return np.stack([pts[:-1], pts[1:]], axis=1)
 
 
-def _colour(arm: str, s: dict[str, float], links: int) -> tuple[int, int, int]:
+def _colour(arm: str, s: dict[str, float], links: int, det_max: float) -> tuple[int, int, int]:
     """The arm's colour, tinted toward red near a kinematic singularity (det J, or
     |j1 × j2| of a 3-link arm, both m²); purple at a 3-link arm's algorithmic one.  The
     lower arm while nobody drives it (no tip or joint command: idle at home, stretched)
@@ -203,9 +279,19 @@ def _colour(arm: str, s: dict[str, float], links: int) -> tuple[int, int, int]:
         return tuple(int(c) for c in ARM_COLOUR[arm])  # type: ignore[return-value]
     if links == 3 and s.get("sing_u") == 2:
         return ALGORITHMIC
-    near = 1.0 - min(abs(s[f"det_j_{arm}"]) / (P.l1 * P.l2), 1.0) ** 0.5
+    near = 1.0 - min(abs(s[f"det_j_{arm}"]) / det_max, 1.0) ** 0.5
     far = ARM_COLOUR[arm]
     return tuple(int(c) for c in far + near * (NEAR - far))  # type: ignore[return-value]
+
+
+def _place_links(boxes: dict, arm: str, n: int, joints: list[np.ndarray]) -> None:
+    """An arm's n link boxes from joint to joint; a third box it lacks is hidden."""
+    for k in (1, 2, 3):
+        box = boxes[(arm, k)]
+        if k > n:
+            box.visible = False
+            continue
+        _place(box, joints[k - 1], joints[k])
 
 
 def _place(box, a: np.ndarray, b: np.ndarray) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import ipaddress
 import ssl
 from pathlib import Path
@@ -10,11 +11,13 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from server.control.modelcheck import check_model
+from server.console.link import LinkConfig
+from server.control.model import AnalyticModel
+from server.control.modelcheck import analytic_model, check_model
 from server.errors import PlantError
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
 from server.plant.hardware import parse_hostport
-from server.plant.sim import DEFAULT_MODEL, SHIPPED_MODELS, model_links
+from server.plant.sim import DEFAULT_MODEL, SHIPPED_MODELS, load_model, model_links
 
 Port = Annotated[int, Field(ge=1, le=65535)]
 MIN_TOKEN = 12
@@ -60,6 +63,20 @@ class Settings(BaseSettings):
     # [HOST:]PORT of the live Foxglove server (SPEC §6.1); loopback unless a token and
     # TLS are in force (it publishes only: it takes no commands)
     foxglove: str | None = None
+    # training (SPEC §13): an instructor's folder of task files beside the shipped ones;
+    # the database URL (None: a SQLite file in the recordings folder)
+    tasks: Path | None = None
+    db: Annotated[str, Field(min_length=1, max_length=500)] | None = None
+    # the emulated space link at start (SPEC §12): the round trip, half each way unless
+    # a way is given; jitter (order kept) and loss; changeable from the page
+    link_delay: Annotated[float, Field(ge=0.0, le=60.0, allow_inf_nan=False)] = 0.0
+    uplink_delay: Annotated[float, Field(ge=0.0, le=30.0, allow_inf_nan=False)] | None = None
+    downlink_delay: Annotated[float, Field(ge=0.0, le=30.0, allow_inf_nan=False)] | None = None
+    link_jitter: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 0.0
+    link_loss: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
+    # the e-stop never waits for an emulated link; "delayed" trains with a stop that
+    # travels the uplink (the sim plant only: a real stop is immediate)
+    link_estop: Literal["immediate", "delayed"] = "immediate"
 
     @property
     def foxglove_address(self) -> tuple[str, int]:
@@ -86,6 +103,21 @@ class Settings(BaseSettings):
         return SHIPPED_MODELS.get(v, v) if isinstance(v, str) else v
 
     @property
+    def link(self) -> LinkConfig:
+        half = self.link_delay / 2
+        return LinkConfig(
+            up_s=half if self.uplink_delay is None else self.uplink_delay,
+            down_s=half if self.downlink_delay is None else self.downlink_delay,
+            jitter_s=self.link_jitter,
+            loss=self.link_loss,
+        )
+
+    @property
+    def arms(self) -> AnalyticModel:
+        """The controllers' model of the model file (both arms' chains, the base)."""
+        return _arms(self.model)
+
+    @property
     def links_u(self) -> int:
         """The model's upper arm: 2 links, or 3 (`redundant`, SPEC §2.6)."""
         return model_links(self.model)
@@ -98,6 +130,11 @@ class Settings(BaseSettings):
 
     @model_validator(mode="after")
     def _safe(self) -> Settings:
+        if self.link_estop == "delayed" and self.plant != "sim":
+            raise ValueError(
+                "--link-estop delayed trains on the sim plant only: on the hardware "
+                "the e-stop is immediate (the arms are in the room)"
+            )
         if not is_loopback(self.host) and self.token is None:
             raise ValueError(
                 f"host {self.host} is not loopback: an operator token is required "
@@ -194,3 +231,8 @@ def _check_tls(cert: Path | None, key: Path | None) -> None:
         if "KEY_VALUES_MISMATCH" in str(exc) or "key values mismatch" in str(exc).lower():
             raise ValueError(f"tls_key: {key} does not belong to the certificate {cert}") from None
         raise ValueError(f"tls: {cert} / {key} is not a PEM certificate and key ({why})") from None
+
+
+@functools.lru_cache(maxsize=4)
+def _arms(path: Path) -> AnalyticModel:
+    return analytic_model(load_model(path))

@@ -8,38 +8,37 @@ import contextlib
 import itertools
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 from fastapi import WebSocket
 
+from server.console.broadcast import Broadcasting
 from server.console.comparisons import Comparisons
 from server.console.lease import Lease
+from server.console.link import Link, LinkConfig, LinkedControl
 from server.console.messages import (
     CommandMsg,
-    HelloMsg,
     InputMsg,
     LeaseMsg,
-    LeaseStatus,
     MarkMsg,
     NameMsg,
-    TelemetryMsg,
 )
 from server.console.notices import Level, Notices, StateWatch
+from server.console.phantom import PhantomRunner
+from server.console.plan import PlanDesk
 from server.console.player import Player
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
+from server.console.training import Training, TrainingParts, open_training
 from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
 from server.control.loop import LoopParams
-from server.control.model import ArmParams
 from server.control.modes import preset, presets_for
 from server.errors import ConfigError
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
-from server.plant.base import fault_text
 from server.plant.sim import SimConfig
 from server.recording.store import RecordingBusyError, RecordingStore
 from server.recording.track import track_from_recording
@@ -64,22 +63,8 @@ class Client:
     window_count: int = 0
 
 
-# |det J_e| of the 3-link arm at θ_u = (90°, 90°, −90°), a well-conditioned posture:
-# the det J_e plot's scale (its values elsewhere stay within about ±1.2 of it)
-DET_E_MAX = 6.2e-4
-
-
-def _finite(obj: Any) -> Any:
-    """JSON has no NaN/∞: send null instead."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    return obj
-
-
-class Console:
-    def __init__(self, settings: Settings) -> None:
+class Console(Broadcasting):
+    def __init__(self, settings: Settings, training: TrainingParts | None = None) -> None:
         self.settings = settings
         self.links_u = settings.links_u  # the model's upper arm: 2 links, or 3 (SPEC §2.6)
         self.preset: str | None = settings.start_preset
@@ -91,7 +76,15 @@ class Console:
             calibration=settings.calibration,
             staleness_ms=settings.staleness_ms,
         )
-        self.control = ControlSupervisor(params, self.config)
+        self.link = Link(settings.link)
+        self.control = LinkedControl(ControlSupervisor(params, self.config), self.link,
+                                     estop_delayed=settings.link_estop == "delayed")  # fmt: skip
+        # The predictive display (SPEC §12): its thread is started with the server.
+        self.phantom = PhantomRunner(lambda: self.control.shown, lambda: self.control.delayed_up,
+                                     lambda: self.config, settings.model,
+                                     params.sim.control_dt)  # fmt: skip
+        self.control.on_input = self.phantom.phantom.note_input
+        self.plan = PlanDesk(self)  # preview, then commit (SPEC §12)
         self.clients: dict[int, Client] = {}
         self.lease = Lease()
         self._ids = itertools.count(1)
@@ -117,11 +110,30 @@ class Console:
             )
         )
         self.control.on_stop.append(self.recorder.end)
+        self.training = Training(self, *(training or open_training(settings)))
         try:
             for rec_id in self.store.recover():
                 log.warning("recording %s was interrupted (crash); it is kept and listed", rec_id)
         except OSError as exc:
             log.error("cannot check the recordings folder %s: %s", self.store.root, exc)
+
+    # -- the link (SPEC §12) ------------------------------------------------------------
+
+    def set_link(self, cfg: LinkConfig, source: str) -> None:
+        """A new link while nobody drives; an event in the log and the recording."""
+        holder = self.lease.holder
+        snap = self.control.snapshot()
+        moving = snap is not None and any(
+            v for k, v in snap["state"].items() if k.startswith("dq_cmd_") and v
+        )
+        if (holder is not None and not self.lease.released.get(holder, True)) or moving:
+            who = self._name(holder) if holder is not None else "the arm"
+            raise RuntimeError(f"{who} is driving: the link changes only while nobody drives "
+                               "(let go of the deadman and let the arm stop)")  # fmt: skip
+        self.link.configure(cfg)
+        self.event("link", f"link: up {cfg.up_s:g} s, down {cfg.down_s:g} s, jitter "
+                   f"{cfg.jitter_s:g} s, loss {cfg.loss:.0%} (by {self._who(source)})",
+                   source=source, **cfg.model_dump())  # fmt: skip
 
     # -- safety requests (recorded as events) -----------------------------------------
 
@@ -150,10 +162,32 @@ class Console:
         self.event("mark", f"mark by {self._who(source)}: {note}", note=note, source=source)
         return rec
 
+    def split(self, source: str, **meta: Any) -> tuple[str, str]:
+        """The live recording ends here and the next begins (SPEC §7); (ended, new).
+        `meta`: the new recording's Meta fields (a training attempt's task, operator).
+        Raises RecordingBusyError while nothing is being recorded."""
+        old = self.recorder.status()["recording"]
+        new = None
+        if old is not None:
+            new = self.recorder.split(self.preset, self.config.model_dump(mode="json"),
+                                      self.control.ex.modes_version(),
+                                      f"split by {self._who(source)}", **meta)  # fmt: skip
+        if old is None or new is None:
+            why = "nothing is being recorded now (the control process is not running)"
+            raise RecordingBusyError(self.recorder.error or f"{why}: nothing to split")
+        self.notices.add("split", f"recording {old} ended; {new} began ({self._who(source)})")
+        return old, new
+
     def estop(self, source: str) -> None:
         """From any source, in every state (SPEC §10); a replay playing ends too."""
-        self.control.estop()
-        self.event("estop", f"E-STOP from {self._who(source)}", "bad", source=source)
+        due = self.control.estop()
+        travels = (
+            ""
+            if due is None
+            else (f" (training: it travels the uplink, lands in {due - self.link.clock():.1f} s)")
+        )
+        self.event("estop", f"E-STOP from {self._who(source)}{travels}", "bad", source=source,
+                   delayed=due is not None)  # fmt: skip
         if self.player is not None and self.player.active:
             self.player.halt()
             self.event("replay", "the replay ended: e-stop", recording=self.player.recording,
@@ -164,6 +198,14 @@ class Console:
         self.lease.disarm()
         self.event("reset", f"reset by {self._who(source)}: the arms travel home", source=source)
 
+    def disturb(self, dx_b: float, source: str) -> None:
+        """A kick of the (simulated) base: its velocity steps by dx_b m/s (SPEC §13)."""
+        if self.settings.plant != "sim":
+            raise ConfigError("only the sim plant's base can be kicked (a damp task needs it)")
+        self.control.disturb(dx_b)
+        self.event("disturb", f"the base was kicked ({dx_b * 1e3:+.1f} mm/s) by {source}",
+                   dx_b=dx_b, source=source)  # fmt: skip
+
     def record_input(self, c: Client, seq: int, t: float, axes, buttons, source: str) -> None:
         self.recorder.event(
             "input", client=c.id, seq=seq, t_browser_ms=t, axes=axes, buttons=buttons, source=source
@@ -171,12 +213,13 @@ class Console:
 
     # -- replay in the console --------------------------------------------------------
 
-    async def start_replay(self, rec_id: str, preset_name: str, events: bool = True
-                           ) -> dict[str, Any]:  # fmt: skip
+    async def start_replay(self, rec_id: str, preset_name: str, events: bool = True,
+                           overrides: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+        """`overrides`: settings on top of the preset (a training task's, to watch it)."""
         preset(preset_name, self.links_u)  # unknown, or another model's: refused (ConfigError)
         track = track_from_recording(self.store, rec_id)  # RecordingError / InputFileError
         await self.stop_replay()
-        self.set_modes(preset_name, {})
+        self.set_modes(preset_name, overrides or {})
         self.reset("replay")  # the recording started at home: so does its replay
         self.lease.holder = None
         self.player = Player(self.control, track, rec_id, preset_name,
@@ -195,6 +238,8 @@ class Console:
         if ev.reset:
             self.control.reset()
             self.event("reset", "reset (replayed from the recording)", source="replay")
+        if ev.disturb:
+            self.disturb(ev.disturb, "replay")
         if ev.config is not None:
             try:
                 cfg = ControlConfig.model_validate(ev.config)
@@ -229,7 +274,8 @@ class Console:
             "links_u": self.links_u,
         }
 
-    def set_modes(self, preset_name: str | None, overrides: dict[str, Any]) -> dict[str, Any]:
+    def set_modes(self, preset_name: str | None, overrides: dict[str, Any],
+                  source: str = "") -> dict[str, Any]:  # fmt: skip
         """A preset (its two arm modes; every other setting kept), then dotted
         overrides on top; validated as a whole.  Any override makes the modes custom."""
         base = self.config
@@ -238,6 +284,9 @@ class Console:
             base = apply_overrides(
                 base, [f"{a}.{k}={json.dumps(v)}" for a, m in arms.items() for k, v in m.items()]
             )
+        locked = self.training.locked()
+        if locked and source != "training":
+            raise ConfigError(locked)
         cfg = apply_overrides(base, [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
         if cfg.links_u != self.links_u:
             raise ConfigError(f"links_u is the model's ({self.links_u}); it cannot be set")
@@ -251,10 +300,10 @@ class Console:
         return self.modes()
 
     async def change_modes(self, preset_name: str | None, overrides: dict[str, Any],
-                           wait_s: float = 1.0) -> dict[str, Any]:  # fmt: skip
+                           wait_s: float = 1.0, source: str = "") -> dict[str, Any]:  # fmt: skip
         """set_modes, then the running loop's verdict: a set it refuses is reported
         (ConfigError with its reason) and the console's modes go back to those in force."""
-        out = self.set_modes(preset_name, overrides)
+        out = self.set_modes(preset_name, overrides, source)
         version = self.modes_sent
         t_end = time.monotonic() + wait_s
         while self.control.running() and time.monotonic() < t_end:
@@ -309,7 +358,14 @@ class Console:
             # go, so the first press of a page that then takes the lease moves the arm.
             self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, False)
         if verdict == "drive":
-            self.control.send_input(msg.seq, msg.t, msg.axes, msg.buttons, live)
+            if self.plan.state == "preview":  # the stick drives the phantom only
+                self.plan.take(msg.axes, msg.buttons)
+                self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS,
+                                        live, shown=(msg.axes, msg.buttons))  # fmt: skip
+            elif self.plan.state in ("sent", "running"):  # the plan drives: the stick waits
+                self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, live)
+            else:
+                self.control.send_input(msg.seq, msg.t, msg.axes, msg.buttons, live)
             self.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)
         elif verdict == "neutral":  # a new holder with the deadman held: not yet
             self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
@@ -354,93 +410,3 @@ class Console:
             self.event("lease", f"{self._name(old)} sent no input for {idle_s:.1f} s: the "
                        "lease is free", "warn", holder=None, expired=old)  # fmt: skip
             log.info("page %d sent no input for %.1f s: lease freed", old, idle_s)
-
-    def telemetry(self, snap: dict[str, Any] | None = None) -> TelemetryMsg | None:
-        """The telemetry message of a loop snapshot (the latest one if none is given)."""
-        snap = self.control.snapshot() if snap is None else snap
-        if snap is None:
-            return None
-        snap = _finite(snap)
-        snap["status"]["process_alive"] = self.control.process_alive()
-        return TelemetryMsg(
-            state=snap["state"],
-            status=snap["status"],
-            driver=self.driver,
-            lease=self._lease_status(),
-            events_seq=self.notices.last,
-            clients=len(self.clients),
-            t_server=time.time(),
-            **self._sessions(),
-        )
-
-    def _lease_status(self) -> LeaseStatus:
-        names = {i: c.name for i, c in self.clients.items() if c.name}
-        holder = self.lease.holder
-        return LeaseStatus(**self.lease.status(), holder_name=names.get(holder) if holder else None,
-                           names=names)  # fmt: skip
-
-    def hello(self, c: Client) -> HelloMsg:
-        s = self.settings
-        return HelloMsg(
-            you=c.id,
-            columns=list(self.control.columns),
-            viser_port=s.viser_port,
-            # always through this port: the operator's view (its panel and keys off)
-            viser_path="/viser/",
-            auth=s.token is not None,
-            plant=s.plant,
-            modes=self.modes(),
-            staleness_ms=s.staleness_ms,
-            insecure=s.insecure,
-            det_max=float(ArmParams().l1 * ArmParams().l2),
-            links_u=self.links_u,
-            det_e_max=DET_E_MAX,
-        )
-
-    async def broadcast(self) -> None:
-        """Latest telemetry to every page at telemetry_hz; a slow page skips values."""
-        period = 1.0 / self.settings.telemetry_hz
-        next_t = time.monotonic()
-        while True:
-            next_t += period
-            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
-            try:
-                snap = self.control.snapshot()  # one read of the loop's state per beat
-                self._watch_faults(snap)
-                self._expire_lease()
-                if not self.clients:
-                    continue
-                self._publish(snap)
-            except Exception:  # one bad snapshot must not end the telemetry for good
-                log.exception("telemetry broadcast failed; continuing")
-
-    def _sessions(self) -> dict[str, Any]:
-        return {"recording": self.recorder.status(), "replay": self.replay_status()}
-
-    def _watch_faults(self, snap: dict[str, Any] | None) -> None:
-        """Plant faults (raised and cleared), and the edges of the loop's state the
-        event log tells (re-takes, stalls, limits, input stalls), as events."""
-        if snap is None:
-            return
-        try:  # (the event log must never cost the telemetry)
-            self.watch.see(snap["state"], snap["status"], self.lease.holder is not None,
-                           self.config.limits)  # fmt: skip
-        except Exception:
-            log.exception("event log: reading the loop's state failed; continuing")
-        code = int(snap["status"].get("plant_fault") or 0)
-        if code != self._plant_fault:
-            self._plant_fault = code
-            name = fault_text(code, int(snap["status"].get("fault_joint") or 0))
-            self.event("fault", f"plant fault: {name}" if code else "plant fault cleared",
-                       "bad" if code else "info", what="plant", code=code, name=name)  # fmt: skip
-            log.warning("plant fault: %s", name)
-
-    def _publish(self, snap: dict[str, Any] | None) -> None:
-        msg = self.telemetry(snap)
-        if msg is None:
-            status = {"running": False, "process_alive": self.control.process_alive()}
-            msg = TelemetryMsg(state=None, status=status, **self._sessions())
-        for c in list(self.clients.values()):
-            msg.you = c.id
-            c.latest = msg.model_dump_json()
-            c.wake.set()

@@ -25,6 +25,7 @@ from server.control.exchange import (
     IN_SIZE,
     IN_T_BROWSER,
     IN_T_RECV,
+    ST_PRE,
     ST_STATUS,
     STATUS_FIELDS,
     STOP_NAMES,
@@ -47,6 +48,7 @@ class ControlSupervisor:
         self.links_u = model_links(params.sim.model_path)
         self.columns = log_columns(self.links_u)  # the model's, as telemetry gives them
         self.ex = Exchange.create()
+        self._last_snap: dict[str, Any] | None = None
         self._ctx = mp.get_context("spawn")  # a clean interpreter, no server state forked
         self._proc: mp.process.BaseProcess | None = None
         self._beating = threading.Event()
@@ -145,16 +147,23 @@ class ControlSupervisor:
         return int(st[ST_STATUS + STATUS_FIELDS.index("stopped_reason")])
 
     def snapshot(self) -> dict[str, Any] | None:
-        """Latest state by §8.2 name, plus loop status; None before the first tick."""
+        """Latest state by §8.2 name, plus loop status; None before the first tick.
+        `row` and `pre` (arrays) are for the ground's twin: the whole row, and the
+        controllers' and sensors' state just before its tick (console/predict.py)."""
         st = self.ex.state.read()
-        if st is None or st[ST_STATUS + STATUS_FIELDS.index("loop_tick")] == 0:
+        if st is None:  # the loop kept the block busy (a write preempted): the last read
+            return self._last_snap
+        if st[ST_STATUS + STATUS_FIELDS.index("loop_tick")] == 0:
+            self._last_snap = None
             return None
         cols = self.columns
         state = dict(zip(cols, st[: len(cols)].tolist(), strict=True))  # (the first of ROW_COLUMNS)
-        status = dict(zip(STATUS_FIELDS, st[ST_STATUS:].tolist(), strict=True))
+        status = dict(zip(STATUS_FIELDS, st[ST_STATUS:ST_PRE].tolist(), strict=True))
         status["running"] = self.running()
         status["stopped"] = STOP_NAMES.get(int(status["stopped_reason"]), "?")
-        return {"state": state, "status": status}
+        self._last_snap = {"state": state, "status": status, "row": st[:ST_STATUS],
+                           "pre": st[ST_PRE:]}  # fmt: skip
+        return self._last_snap
 
     # -- commands to the loop ---------------------------------------------------------
 
@@ -167,6 +176,10 @@ class ControlSupervisor:
         v[IN_AXES : IN_AXES + 4] = axes
         v[IN_BUTTONS : IN_BUTTONS + len(buttons)] = buttons
         self.ex.input.write(v)
+
+    def send_plan(self, block: np.ndarray) -> None:
+        """A committed plan (control/plan.py `pack`), or its cancel, to the loop."""
+        self.ex.plan.write(block)
 
     def release_input(self) -> None:
         """The driving page went away: neutral input, at once (not after staleness)."""
@@ -194,3 +207,7 @@ class ControlSupervisor:
 
     def reset(self) -> None:
         self.ex.request(CT_RESET)
+
+    def disturb(self, dx_b: float) -> None:
+        """A kick of the base (sim plant): its velocity steps by dx_b m/s."""
+        self.ex.request_disturb(dx_b)

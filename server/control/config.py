@@ -21,7 +21,7 @@ from server.control.gamepad import InputConfig
 from server.control.homing import HomingConfig, HomingParams
 from server.control.jinv import JInvConfig, JInvParams
 from server.control.limits import ZERO, Joints, LimitConfig, LimitParams, limit_params
-from server.control.model import HOME, ArmParams, Chain, PlantParams, det_e_max
+from server.control.model import HOME, AnalyticModel, Chain, det_e_max
 from server.control.modes import (
     IKS,
     PRESETS,
@@ -102,7 +102,8 @@ class Params(NamedTuple):
     vs: VSParams
     observer: ObserverParams
     limits: LimitParams
-    geometry: tuple[float, float, float, float]  # a 2-link arm's (l1 l2 c1 c2)
+    geometry: tuple[float, float, float, float]  # a 2-link upper arm's (l1 l2 c1 c2)
+    geometry_l: tuple[float, float, float, float]  # the lower arm's
     H_b: float
     dt: float
     homing: HomingParams
@@ -130,30 +131,31 @@ class State(NamedTuple):
     home_quiet: float  # how long the base has been quiet near home, s (homing ends at quiet_s)
 
 
-def flatten(
-    cfg: ControlConfig, dt: float, arm: ArmParams, plant: PlantParams, upper: Chain | None = None
-) -> Params:
-    """Once before the loop starts, and again on a mode change.  `upper`: the upper
-    arm's model when it has 3 links (the lower arm, and a 2-link upper one, are `arm`)."""
-    links = upper.links if upper is not None else 2
+def flatten(cfg: ControlConfig, dt: float, model: AnalyticModel) -> Params:
+    """Once before the loop starts, and again on a mode change."""
+    upper, lower, plant = model.upper, model.lower, model.plant
+    if lower.links != 2:
+        raise ConfigError(f"the lower arm must have 2 links, the model's has {lower.links}")
+    links = upper.links
     if links != cfg.links_u:
         raise ConfigError(
             f"the modes are for a {cfg.links_u}-link upper arm, the model's has {links}"
         )
-    g3 = upper.geometry if upper is not None else (0.0,) * 6
+    three = links == 3
     nu_max = float(cfg.input.speed)
     vs, red = cfg.vs.params(), cfg.redundant.params()
     if math.isnan(vs.gain):  # critical damping of this base (SPEC §4.3)
         vs = vs._replace(gain=2.0 * math.sqrt(plant.K_b / plant.H_b) - plant.D_b / plant.H_b)
     if math.isnan(red.alg_eps):
-        red = red._replace(alg_eps=ALG_REL * det_e_max(upper) if upper is not None else 0.0)
+        red = red._replace(alg_eps=ALG_REL * det_e_max(upper) if three else 0.0)
     return Params(
         cfg.upper.params(), cfg.lower.params(), cfg.sc.params(), cfg.dls.params(),
         cfg.jinv.params(), cfg.rns.params(), vs,
         observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
-        arm.geometry, float(plant.H_b), float(dt), cfg.homing.params(), HOME_SLOTS,
-        links, tuple(float(v) for v in g3), red,
-        sizes_of(upper or arm.chain, nu_max), sizes_of(arm.chain, nu_max),
+        (lower if three else upper).geometry, lower.geometry, float(plant.H_b), float(dt),
+        cfg.homing.params(), HOME_SLOTS, links,
+        upper.geometry if three else (0.0,) * 6, red,
+        sizes_of(upper, nu_max), sizes_of(lower, nu_max),
     )  # fmt: skip
 
 

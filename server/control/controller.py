@@ -44,11 +44,18 @@ from server.control.gamepad import OperatorCommand
 from server.control.homing import home_command
 from server.control.jinv import jinv_step
 from server.control.limits import LIMIT_NONFINITE, ZERO, Joints, Shaped, as_slots, shape, stop
-from server.control.model import Arm3Kin, ArmKin, ArmParams, Chain, PlantParams, arm3_kin, arm_kin
+from server.control.model import AnalyticModel, Arm3Kin, ArmKin, arm3_kin, arm_kin
 from server.control.modes import ArmModeParams
 from server.control.observer import observer_update
 from server.control.reactionless import compensate, pinv_row, project_rns
-from server.control.redundant import pinv_step, sc_e_step, self_motion, singularity, tip_hold
+from server.control.redundant import (
+    feasible_share,
+    pinv_step,
+    sc_e_step,
+    self_motion,
+    singularity,
+    tip_hold,
+)
 from server.control.sc import SCState, Sizes, sc_step
 from server.control.symmetric import mirror
 from server.control.vibration import OFF, VSState, momentum_target, vs_step
@@ -153,7 +160,7 @@ def _upper(p: Params, s: State, kin: ArmKin, v, live: bool, x: float, xd: float)
 
 
 @jit
-def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float):
+def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float, dq):
     """A 3-link upper arm (SPEC §4.5), same results as `_upper`: its IK (sc-e or pinv),
     then suppression by the self-motion, the tip left where it is."""
     mode = p.upper
@@ -169,12 +176,16 @@ def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float):
     held, hold = False, s.hold
     if suppress:
         L, vs = momentum_target(p.vs, s.vs_u, p.H_b, x, p.dt)
-        s1, s2, s3 = self_motion(p.redundant, k, L)
-        out, d3 = _with_dq(out, out.dq1 + s1, out.dq2 + s2), d3 + s3
+        m = self_motion(p.redundant, k, L)
         if v[0] == 0.0 and v[1] == 0.0 and p.redundant.hold_gain > 0.0:
             held, hold = True, s.hold if s.held else (k.x, k.y)  # where it was let go
-            c1, c2, c3 = tip_hold(p.redundant, k, hold)
+            c1, c2, c3 = tip_hold(p.redundant, k, hold, dq)
             out, d3 = _with_dq(out, out.dq1 + c1, out.dq2 + c2), d3 + c3
+            # the tip held still: the self-motion only as fast as the limits let it go
+            f = feasible_share(p.limits.dq_max, p.limits.dv, (s.prev[0], s.prev[1], s.prev[2]),
+                               (out.dq1, out.dq2, d3), m)  # fmt: skip
+            m = (f * m[0], f * m[1], f * m[2])
+        out, d3 = _with_dq(out, out.dq1 + m[0], out.dq2 + m[1]), d3 + m[2]
     sing = suppress and abs(k.det_e) < p.redundant.alg_eps
     return out, d3, suppress, sing, sc, vs, held, hold
 
@@ -214,7 +225,7 @@ def control_step(
     three = p.links_u == 3
     kin_u = arm_kin(p.geometry, q[0], q[1])
     k3 = arm3_kin(p.geometry_u, q[0], q[1], q[2]) if three else _NO_KIN3
-    kin_l = arm_kin(p.geometry, q[3], q[4])
+    kin_l = arm_kin(p.geometry_l, q[3], q[4])
     if three:
         coupling_u = k3.h1 * dq[0] + k3.h2 * dq[1] + k3.h3 * dq[2]
     else:
@@ -226,7 +237,7 @@ def control_step(
     v_u = cmd.u if live and p.upper.role == TELEOP else _ZERO2
     v_l = cmd.l if live and p.lower.role == TELEOP else _ZERO2
     if three:
-        out_u, d3, vs_u, sing_u, sc_u, vss_u, held, hold = _upper3(p, s, k3, v_u, live, x)
+        out_u, d3, vs_u, sing_u, sc_u, vss_u, held, hold = _upper3(p, s, k3, v_u, live, x, dq)
         L_u = k3.h1 * out_u.dq1 + k3.h2 * out_u.dq2 + k3.h3 * d3
         ee_u, det_u, kind = (k3.x, k3.y), k3.manip, singularity(p.redundant, k3)
     else:
@@ -286,20 +297,11 @@ class Controller:
     and the tests, as flat arrays (`params`, `state` give them as namedtuples); the
     arithmetic is `control_step`'s."""
 
-    def __init__(
-        self,
-        cfg: ControlConfig,
-        dt: float,
-        arm: ArmParams | None = None,
-        plant: PlantParams | None = None,
-        upper: Chain | None = None,
-    ) -> None:
+    def __init__(self, cfg: ControlConfig, dt: float, model: AnalyticModel | None = None) -> None:
         self.cfg = cfg
         self.dt = dt
-        self.arm = arm or ArmParams()
-        self.plant = plant or PlantParams(arm=self.arm)
-        self.upper = upper  # a 3-link upper arm's model; None: the upper arm is `arm`
-        self.p = flat(flatten(cfg, dt, self.arm, self.plant, upper))
+        self.model = model or AnalyticModel()  # (the shipped 2-link TREP by default)
+        self.p = flat(flatten(cfg, dt, self.model))
         self.s = flat(INITIAL)
 
     @property
@@ -335,7 +337,7 @@ class Controller:
     def reconfigure(self, cfg: ControlConfig) -> None:
         """New modes: controller state starts afresh, but the command does not jump,
         an e-stop stays and a travel home goes on."""
-        p = flat(flatten(cfg, self.dt, self.arm, self.plant, self.upper))
+        p = flat(flatten(cfg, self.dt, self.model))
         self.cfg, self.p = cfg, p
         keep = self.s[S_PREV:].copy()  # the command, the e-stop, a travel home
         self.s[:] = flat(INITIAL)

@@ -9,7 +9,8 @@ modes and publishes its newest state; a slow reader simply sees a newer value
 Blocks (float64 slots):
 - input   (server → loop): seq, receipt time, axes, buttons, pad connected
 - modes   (server → loop): version + JSON of the ControlConfig
-- control (server → loop): e-stop and reset request counters, server heartbeat
+- control (server → loop): e-stop, reset and disturbance request counters, server
+  heartbeat, the disturbance's base-velocity step
 - state   (loop → server): the §8.2 log row and loop status
 """
 
@@ -23,7 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from server.plant.base import DIAG_FIELDS
+from server.control.config import N_STATE
+from server.control.plan import PLAN_SIZE
+from server.plant.base import DIAG_FIELDS, SENSOR_STATE
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
 # input block layout
@@ -33,8 +36,8 @@ IN_BUTTONS = IN_AXES + N_AXES
 IN_SIZE = IN_BUTTONS + N_BUTTONS
 
 # control block layout
-CT_ESTOP, CT_RESET, CT_HEARTBEAT, CT_SHUTDOWN = 0, 1, 2, 3
-CT_SIZE = 4
+CT_ESTOP, CT_RESET, CT_HEARTBEAT, CT_SHUTDOWN, CT_DISTURB, CT_DISTURB_V = 0, 1, 2, 3, 4, 5
+CT_SIZE = 6
 
 # loop status fields after the log row
 STATUS_FIELDS = (
@@ -54,6 +57,11 @@ STATUS_FIELDS = (
     "armed",  # 0 after a start or an e-stop reset until the deadman is seen released
     "home_progress",  # 0 → 1 while a reset drives the arms home; −1 otherwise
     "server_stalls",  # times the server's heartbeat stopped for server_timeout_s
+    "plan_state",  # a committed plan (control/plan.py): idle, running, done, aborted
+    "plan_reason",  # why it was aborted (WHY_*)
+    "plan_dev_mm",  # the tip's distance from the planned path now
+    "plan_dev_max_mm",  # …and the largest of the plan so far
+    "plan_version",  # the plan these are about
     *DIAG_FIELDS,  # the plant backend's link and fault figures
 )
 STOP_NONE, STOP_SIGNAL, STOP_SERVER_LOST, STOP_ERROR, STOP_REQUESTED = 0, 1, 2, 3, 4
@@ -64,8 +72,11 @@ STOP_NAMES = {
     STOP_ERROR: "error",
     STOP_REQUESTED: "stop requested",
 }
-ST_SIZE = len(ROW_COLUMNS) + len(STATUS_FIELDS)
 ST_STATUS = len(ROW_COLUMNS)
+# After the status: what the loop had just before the row's tick, the controllers'
+# state and the plant's sensor filters: what the ground's twin starts from (SPEC §12).
+ST_PRE = ST_STATUS + len(STATUS_FIELDS)
+ST_SIZE = ST_PRE + N_STATE + SENSOR_STATE
 
 MODES_BYTES = 16384
 REPLY_BYTES = 1024  # the loop's reason for refusing a mode set, after the document
@@ -79,7 +90,7 @@ RING_FIELDS = (
     *(f"ax{i}" for i in range(N_AXES)), *(f"b{i}" for i in range(N_BUTTONS)),
     "events", "modes_version",
 )  # fmt: skip
-EV_ESTOP, EV_RESET = 1, 2
+EV_ESTOP, EV_RESET, EV_DISTURB = 1, 2, 4  # EV_DISTURB: a training task's base kick (§13)
 RING_ROW = len(ROW_COLUMNS) + len(RING_FIELDS)
 RING_SLOTS = 16384
 
@@ -146,6 +157,7 @@ class ExchangeNames:
     modes: str
     ring: str
     hist: str
+    plan: str
 
 
 class Exchange:
@@ -157,6 +169,7 @@ class Exchange:
         self.input = _Seqlock(shms["input"], IN_SIZE)
         self.control = _Seqlock(shms["control"], CT_SIZE)
         self.state = _Seqlock(shms["state"], ST_SIZE)
+        self.plan = _Seqlock(shms["plan"], PLAN_SIZE)  # a committed plan (server → loop)
         self._modes = np.ndarray((MODES_BYTES + 16,), dtype=np.uint8, buffer=shms["modes"].buf)
         # ring: [write count][slots × row]; one writer (the loop), readers copy behind it
         self._ring_count = np.ndarray((1,), dtype=np.float64, buffer=shms["ring"].buf)
@@ -172,7 +185,7 @@ class Exchange:
 
     @classmethod
     def create(cls) -> Exchange:
-        sizes = {"input": IN_SIZE, "control": CT_SIZE, "state": ST_SIZE}
+        sizes = {"input": IN_SIZE, "control": CT_SIZE, "state": ST_SIZE, "plan": PLAN_SIZE}
         shms = {
             k: shared_memory.SharedMemory(create=True, size=8 * (n + 1)) for k, n in sizes.items()
         }
@@ -187,7 +200,7 @@ class Exchange:
     def attach(cls, names: ExchangeNames) -> Exchange:
         shms = {
             k: shared_memory.SharedMemory(name=getattr(names, k))
-            for k in ("input", "control", "state", "modes", "ring", "hist")
+            for k in ("input", "control", "state", "modes", "ring", "hist", "plan")
         }
         # The loop is spawned by the server's multiprocessing context and shares its
         # resource tracker, so attaching registers nothing new; only the creator unlinks.
@@ -274,6 +287,11 @@ class Exchange:
     def request(self, slot: int) -> None:
         cur = self.control.read()
         self.control.write_at(slot, (cur[slot] if cur is not None else 0.0) + 1.0)
+
+    def request_disturb(self, dx_b: float) -> None:
+        """A step of the base's velocity (m/s), applied by the loop before its next tick."""
+        self.control.write_at(CT_DISTURB_V, float(dx_b))
+        self.request(CT_DISTURB)
 
     def close(self) -> None:
         for s in self._shms.values():

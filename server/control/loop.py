@@ -27,12 +27,16 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from server.control.controller import ControlConfig
+from server.control.config import N_STATE
+from server.control.controller import ControlConfig, Controller
 from server.control.exchange import (
+    CT_DISTURB,
+    CT_DISTURB_V,
     CT_ESTOP,
     CT_HEARTBEAT,
     CT_RESET,
     CT_SHUTDOWN,
+    EV_DISTURB,
     EV_ESTOP,
     EV_RESET,
     HIST_BINS,
@@ -45,6 +49,7 @@ from server.control.exchange import (
     IN_SEQ,
     IN_T_RECV,
     RING_ROW,
+    ST_PRE,
     ST_SIZE,
     ST_STATUS,
     STATUS_FIELDS,
@@ -59,6 +64,7 @@ from server.control.exchange import (
 )
 from server.control.gamepad import NEUTRAL, OperatorCommand, map_input
 from server.control.modelcheck import analytic_model
+from server.control.plan import OnboardPlan
 from server.control.tick import N_COLUMNS, tick, warm_tick, warm_up
 from server.errors import TrepError, problems
 from server.plant.base import DIAG_FIELDS
@@ -151,7 +157,7 @@ class _Loop:
         self.stale_ns = round(params.staleness_ms * 1e6)
         self.timeout_ns = round(params.server_timeout_s * 1e9)
         self.stats = _Stats(max(round(1.0 / self.dt), 10))
-        self.status = np.zeros(ST_SIZE - ST_STATUS)
+        self.status = np.zeros(ST_PRE - ST_STATUS)
         self.status[S["pid"]] = os.getpid()
         self.last_input_seq = -1.0
         self.cmd = NEUTRAL
@@ -159,6 +165,7 @@ class _Loop:
         self.estop_seen: float | None = None
         self.event = 0  # the requests this tick applied (EV_* bits), for the recording
         self.reset_seen: float | None = None
+        self.disturb_seen: float | None = None
         self.armed = self.connected = False
         self.server_stalled = False  # no heartbeat for server_timeout_s: arms held stopped
         self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
@@ -174,9 +181,12 @@ class _Loop:
         # The controllers' model of the arms, from the model file (the hardware plant's
         # arms are the default file's: a 3-link file is refused for it, plant/factory.py).
         self.model = analytic_model(load_model(params.sim.model_path))
-        self.ctrl = self.model.controller(cfg, self.dt)
-        self.scratch_ctrl = self.model.controller(cfg, self.dt)
+        self.ctrl = Controller(cfg, self.dt, self.model)
+        self.scratch_ctrl = Controller(cfg, self.dt, self.model)
         self.scratch_row = np.zeros(N_COLUMNS)
+        self.plan = OnboardPlan()
+        self.plan_seen = ex.plan.version
+        self.plan_drove = False  # the plan gave the last tick's input
 
     # -- one period's concerns -----------------------------------------------------------
 
@@ -187,16 +197,26 @@ class _Loop:
         if ctl is not None:
             if self.estop_seen is None:
                 self.estop_seen, self.reset_seen = ctl[CT_ESTOP], ctl[CT_RESET]
+                self.disturb_seen = ctl[CT_DISTURB]
             if ctl[CT_ESTOP] != self.estop_seen:
                 self.estop_seen = ctl[CT_ESTOP]
                 self.ctrl.request_estop()
+                self.plan.estop()
                 self.event |= EV_ESTOP
             if ctl[CT_RESET] != self.reset_seen:
                 self.reset_seen = ctl[CT_RESET]
                 self.plant.clear_faults()
                 self.ctrl.request_home()  # through the ticks, at limited speed (§10)
+                self.plan.cancel()
                 self.armed = False
                 self.event |= EV_RESET
+            if ctl[CT_DISTURB] != self.disturb_seen:
+                self.disturb_seen = ctl[CT_DISTURB]
+                try:
+                    self.plant.disturb(float(ctl[CT_DISTURB_V]))
+                    self.event |= EV_DISTURB
+                except TrepError as exc:  # (the server refuses it first: a hardware plant)
+                    log.error("disturbance refused: %s", exc)
             if ctl[CT_SHUTDOWN]:
                 self.stop["reason"] = STOP_REQUESTED
             hb = ctl[CT_HEARTBEAT]
@@ -209,6 +229,11 @@ class _Loop:
             elif self.server_stalled and not stalled:
                 log.info("the server beats again")
             self.server_stalled = stalled
+        if self.ex.plan.version != self.plan_seen:  # a plan committed (or cancelled)
+            block = self.ex.plan.read()
+            if block is not None:
+                self.plan_seen = self.ex.plan.version
+                self.plan.load(block, self.ticks * self.dt)
         parent = self.params.parent_pid
         if self.ticks % 100 == 0 and parent and os.getppid() != parent:
             self.stop["reason"] = STOP_SERVER_LOST
@@ -240,6 +265,19 @@ class _Loop:
         """The command the controllers act on, whether the input is stale, and whether
         the operator is gone (halt).  Newest input wins; too old means zero."""
         inp = self.ex.input.read()
+        planned = self.plan.frame(self.ticks * self.dt)
+        if planned is not None:  # a committed plan drives (its own frames, recorded)
+            if inp is not None:
+                self.last_input_seq, self.t_recv = inp[IN_SEQ], now  # (fresh after it)
+            self.raw_axes, self.raw_buttons = planned
+            self.connected = self.armed = True  # (as the recording must say, for a replay)
+            self.plan_drove = True
+            return map_input(self.icfg, *planned), False, False
+        if self.plan_drove:  # it ended (done, aborted): let go of the deadman to drive again
+            self.plan_drove = self.armed = False
+            self.cmd = NEUTRAL
+            # (the recording holds what is applied from here: the stick let go)
+            self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
         # (an input slot never written holds zeros: not an operator letting go)
         if inp is not None and inp[IN_SEQ] != self.last_input_seq and inp[IN_T_RECV] > 0:
             self.last_input_seq = inp[IN_SEQ]
@@ -259,6 +297,13 @@ class _Loop:
             self.armed = False  # once it is back, the deadman is let go before any motion
         use = NEUTRAL._replace(estop=self.cmd.estop) if stale or not self.armed else self.cmd
         return use, stale, stale or not self.connected or self.server_stalled
+
+    def before_tick(self) -> None:
+        """What the ground's twin starts from, beside the row this tick makes: the
+        controllers' state and the sensor filters' as they are before it."""
+        pre = self.out[ST_PRE:]
+        pre[:N_STATE] = self.ctrl.s
+        self.plant.sensor_state_into(pre[N_STATE:])
 
     def publish(self, row: np.ndarray, stale: bool, t_start: int, t_tick: int, t_end: int) -> None:
         """The tick's figures and row to the server; the row and the input the loop
@@ -284,9 +329,14 @@ class _Loop:
         st[S["modes_version"]], st[S["heartbeat_ns"]] = self.modes_version, t_end
         st[S["armed"]] = self.armed
         st[S["home_progress"]] = self.ctrl.home_progress() if self.ctrl.homing else -1.0
+        self.plan.check(row)
+        p = self.plan
+        st[S["plan_state"]], st[S["plan_reason"]] = p.state, p.reason
+        st[S["plan_dev_mm"]], st[S["plan_version"]] = p.dev_mm, p.version
+        st[S["plan_dev_max_mm"]] = p.dev_max_mm
         st[DIAG] = self.plant.diagnostics()
         out, ring = self.out, self.ring_row
-        out[:N_COLUMNS], out[N_COLUMNS:] = row, st
+        out[:N_COLUMNS], out[ST_STATUS:ST_PRE] = row, st  # (out[ST_PRE:]: before the tick)
         self.ex.state.write(out)
         ring[:N_COLUMNS] = row
         ring[N_COLUMNS:] = (self.last_input_seq, stale, self.armed, self.connected,
@@ -324,6 +374,7 @@ class _Loop:
                     break
                 self.modes()
                 use, stale, halt = self.operator(t_start)
+                self.before_tick()
                 t_tick = time.monotonic_ns()
                 tick(self.plant, self.ctrl, use, self.ticks * self.dt, halt, self.row)
                 t_end = time.monotonic_ns()
@@ -366,7 +417,7 @@ class _Loop:
         self.status[S["heartbeat_ns"]] = time.monotonic_ns()
         final = self.ex.state.read()
         if final is not None:
-            final[ST_STATUS:] = self.status
+            final[ST_STATUS:ST_PRE] = self.status
             final[DQ_CMD] = 0.0  # what the plant was told last
             self.ex.state.write(final)
         log.info("stopped (%s): arms commanded to zero after %d ticks, %d overruns",

@@ -63,9 +63,8 @@ class ArmParams:
 
 @dataclass(frozen=True)
 class PlantParams:
-    """The whole FSMS: two identical arms on a base translating along x (Table 2)."""
+    """The base of the FSMS, translating along x (Table 2)."""
 
-    arm: ArmParams = field(default_factory=ArmParams)
     H_b: float = 2.37  # composite translating mass, both arms included
     K_b: float = 293.0
     D_b: float = 2.12
@@ -97,6 +96,21 @@ class Chain:
     def geometry(self) -> tuple[float, ...]:
         """(l_1 … l_n, c_1 … c_n): what the compiled kinematics take."""
         return (*self.lengths, *self.moments)
+
+
+@dataclass(frozen=True)
+class AnalyticModel:
+    """What the controllers are built from: the base and each arm's Chain.  Built from
+    the model file (modelcheck.analytic_model, any number of links, SPEC §2.6); the
+    default is the shipped 2-link TREP of Table 1."""
+
+    plant: PlantParams = field(default_factory=PlantParams)
+    upper: Chain = field(default_factory=lambda: ArmParams().chain)
+    lower: Chain = field(default_factory=lambda: ArmParams().chain)
+
+    @property
+    def links_u(self) -> int:
+        return self.upper.links
 
 
 def redundant_chain(p: ArmParams | None = None) -> Chain:

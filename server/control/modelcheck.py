@@ -1,26 +1,26 @@
-"""The analytic model held against a model file (SPEC §2.5): the controllers drive
-with `model.py`, so a file whose arms disagree with it would be driven wrongly.
-Checked at start by `trep serve` and `trep replay`; also what the tests hold."""
+"""The controllers' analytic model read from a model file and held against it (SPEC
+§2.5, §2.6): the link lengths and first moments of both arms, for any number of
+links, and the base's mass, stiffness and damping come from the file; MuJoCo's own
+kinematics and mass matrix then check that the file is a planar chain the model can
+describe.  Checked at start by `trep serve` and `trep replay`; also what the tests
+hold."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from server.control.controller import ControlConfig, Controller
-from server.control.model import ArmParams, Chain, PlantParams, chain_fk, chain_h_bm
+from server.control.model import AnalyticModel, Chain, PlantParams, chain_fk, chain_h_bm
 from server.errors import PlantError
-from server.plant.sim import SITE_NAMES, SimConfig, SimPlant, links_of, load_model
+from server.plant.sim import SITE_NAMES, SimConfig, SimPlant, load_model
 
 
 def plant_params_from_model(model: mujoco.MjModel) -> PlantParams:
     """K_b, D_b and the total translating mass as the model file has them."""
     jid = model.joint("x_b").id
     return PlantParams(
-        arm=ArmParams(),
         H_b=float(model.body_subtreemass[model.body("base").id]),
         K_b=float(model.jnt_stiffness[jid]),
         D_b=float(model.dof_damping[model.jnt_dofadr[jid]]),
@@ -61,26 +61,12 @@ def _within(model: mujoco.MjModel, body: int, root: int) -> bool:
     return body == root
 
 
-@dataclass(frozen=True)
-class AnalyticModel:
-    """What the controllers are built from: the base and, for a 3-link upper arm, its
-    Chain (2-link arms are ArmParams, checked against the file)."""
-
-    plant: PlantParams
-    upper: Chain | None = None
-
-    @property
-    def links_u(self) -> int:
-        return self.upper.links if self.upper is not None else 2
-
-    def controller(self, cfg: ControlConfig, dt: float) -> Controller:
-        return Controller(cfg, dt, self.plant.arm, self.plant, self.upper)
-
-
 def analytic_model(model: mujoco.MjModel) -> AnalyticModel:
-    """The controllers' model of a (checked) model file."""
-    upper = chain_from_model(model, "u") if links_of(model) == 3 else None
-    return AnalyticModel(plant_params_from_model(model), upper)
+    """The controllers' model of a model file: the base and both arms, read from the
+    file for any number of links (SPEC §2.6); check_model holds it against MuJoCo."""
+    return AnalyticModel(
+        plant_params_from_model(model), chain_from_model(model, "u"), chain_from_model(model, "l")
+    )
 
 
 # Poses at which a model file must agree with the controllers' analytic model (a
@@ -91,9 +77,11 @@ CHECK_POSES = ((np.pi / 2, 0.0), (0.3, 1.2), (2.0, -0.8), (-1.0, 2.5))
 def check_model(path: Path) -> None:
     """Load a model file and check it is a TREP the controllers can drive.
 
-    The controllers use the analytic model (link lengths, masses), so an edited
-    file whose arms disagree with it would be driven wrongly: refuse it, naming
-    the quantity that disagrees.  Raises PlantError.
+    The controllers' model is read from the file (analytic_model): edited link
+    lengths, masses and base parameters are adopted.  What it cannot describe is
+    refused, naming what disagrees: arms that are not planar chains along their links
+    (a link or a centre of mass off its axis), a lower arm not of 2 links, a base with
+    no spring.  Raises PlantError.
     """
     if not path.is_file():
         raise PlantError(f"model file {path} does not exist")
@@ -110,12 +98,21 @@ def check_model(path: Path) -> None:
     ):
         if not value > 0:
             raise PlantError(f"model file {path}: {name} must be > 0, got {value:g}")
-    arm = ArmParams()
-    chains = {"u": analytic_model(model).upper or arm.chain, "l": arm.chain}
+    am = analytic_model(model)
+    chains = {"u": am.upper, "l": am.lower}
+    if am.lower.links != 2:
+        raise PlantError(f"model file {path}: the lower arm has {am.lower.links} links, "
+                         "the controllers drive a 2-link lower arm (SPEC §2.6)")  # fmt: skip
+    for tag, ch in chains.items():
+        if not all(v > 0 for v in ch.lengths):
+            lengths = ", ".join(f"l{i + 1}={v:g}" for i, v in enumerate(ch.lengths))
+            raise PlantError(f"model file {path}: the {'upper' if tag == 'u' else 'lower'} "
+                             f"arm's link lengths must be > 0 along +x at zero angles, "
+                             f"got {lengths} m")  # fmt: skip
     data = mujoco.MjData(model)
     mass = np.zeros((model.nv, model.nv))
     base = model.body("base").id
-    n_u = chains["u"].links
+    n_u = am.links_u
     for pose in CHECK_POSES:
         pose_u = (*pose, -pose[1])[:n_u]
         data.qpos[:] = 0.0
@@ -133,16 +130,18 @@ def check_model(path: Path) -> None:
                 lengths = ", ".join(f"l{i + 1}={v:g}" for i, v in enumerate(ch.lengths))
                 raise PlantError(
                     f"model file {path}: the {tag} arm's tip site '{site}' is at "
-                    f"({tip[0]:.4f}, {tip[1]:.4f}) m at q={arm_q}, but the controllers' "
-                    f"kinematics ({lengths} m) put it at "
-                    f"({want[0]:.4f}, {want[1]:.4f}); the link lengths disagree"
+                    f"({tip[0]:.4f}, {tip[1]:.4f}) m at q={arm_q}, but a planar chain of its "
+                    f"link lengths ({lengths} m, read at zero angles) puts it at "
+                    f"({want[0]:.4f}, {want[1]:.4f}): a link or the tip site is off its "
+                    "link's axis, which the controllers' model cannot describe"
                 )
             got = mass[0, cols]
             want = chain_h_bm(ch, arm_q)
             if not np.allclose(got, want, rtol=1e-4, atol=1e-7):
                 raise PlantError(
                     f"model file {path}: the {tag} arm's base coupling H_bm is "
-                    f"{np.round(got, 5).tolist()} at q={arm_q}, but the controllers' model "
-                    f"(masses m1..m4, centres lg1, lg2) gives {np.round(want, 5).tolist()}; "
-                    "the link masses or centres of mass disagree"
+                    f"{np.round(got, 5).tolist()} at q={arm_q}, but its first moments "
+                    f"({', '.join(f'{v:g}' for v in ch.moments)} kg m, read at zero angles) "
+                    f"give {np.round(want, 5).tolist()}: a centre of mass is off its "
+                    "link's axis, which the controllers' model cannot describe"
                 )

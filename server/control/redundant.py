@@ -58,7 +58,10 @@ class RedundantConfig(Declared):
     # While the stick is released and the arm damps by its self-motion, the tip is held
     # where it was let go: a reactionless correction K (hold − tip), 1/s (0: off), past a
     # soft deadband of a few encoder counts at the tip (or the arm would chase them).
-    hold_gain: Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)] = 40.0
+    hold_gain: Annotated[float, Field(ge=0.0, le=300.0, allow_inf_nan=False)] = 100.0
+    # and the tip's measured velocity fed back (the servos' lag on a turning self-motion
+    # moves the tip before its position shows it): share of J·θ̇ taken off, 0 to 1
+    hold_damping: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     hold_deadband: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] = 2e-5  # m
 
 
@@ -122,16 +125,43 @@ def self_motion(p: RedundantParams, k: Arm3Kin, L: float) -> tuple[float, float,
 
 
 @jit
-def tip_hold(p: RedundantParams, k: Arm3Kin, hold: tuple[float, float]):
+def tip_hold(p: RedundantParams, k: Arm3Kin, hold: tuple[float, float], dq):
     """The reactionless motion that takes the tip back toward `hold` (the paper's tip
     position control): θ̇ = J_e⁻¹ [K (hold − tip); 0], damped near det J_e = 0 as the
     self-motion is.  The self-motion's first-order stillness of the tip leaves a drift
     while it rotates; this closes the loop on it."""
     vx = p.hold_gain * soft_deadband(hold[0] - k.x, p.hold_deadband)
     vy = p.hold_gain * soft_deadband(hold[1] - k.y, p.hold_deadband)
+    if p.hold_damping > 0.0:
+        vx -= p.hold_damping * (k.j11 * dq[0] + k.j12 * dq[1] + k.j13 * dq[2])
+        vy -= p.hold_damping * (k.j21 * dq[0] + k.j22 * dq[1] + k.j23 * dq[2])
     a1, a2, a3 = adj_e_mul(k, vx, vy)
     c = _inverse_det_e(p, k)
     return c * a1, c * a2, c * a3
+
+
+@jit
+def feasible_share(
+    dq_max: float,
+    dv: float,
+    prev: tuple[float, float, float],
+    base: tuple[float, float, float],
+    m: tuple[float, float, float],
+) -> float:
+    """The largest f in [0, 1] with base + f·m within the joint speed limit and within
+    one tick's acceleration of the last command `prev`, joint by joint (m: the
+    self-motion, base: the rest of the arm's command).  The limit shaper would
+    otherwise bend a too-fast self-motion off the null space, and the tip would move;
+    scaled here it stays a self-motion.  0 where no share fits (the shaper decides)."""
+    lo, hi = 0.0, 1.0
+    for i in range(3):
+        for r, lim in ((0.0, dq_max), (prev[i], dv)):
+            a, b = r - lim - base[i], r + lim - base[i]  # f·m_i must lie in [a, b]
+            if m[i] > 0.0:
+                lo, hi = max(lo, a / m[i]), min(hi, b / m[i])
+            elif m[i] < 0.0:
+                lo, hi = max(lo, b / m[i]), min(hi, a / m[i])
+    return hi if hi >= lo else 0.0
 
 
 @jit

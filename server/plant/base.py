@@ -19,6 +19,9 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, NamedTuple
 
+import numpy as np
+
+from server.errors import PlantError
 from server.jit import jit
 
 Joints = tuple[float, float, float, float]  # u1 u2 l1 l2
@@ -102,6 +105,9 @@ class PlantKernel(NamedTuple):
     examples: Callable[[], list[tuple[Any, ...]]]  # kernel_args of each shape it takes
 
 
+SENSOR_STATE = 12  # the joint-speed estimate's state (ENC_STATE), the gauge's filter
+
+
 class Plant(ABC):
     """configure → activate → (read, write)* → deactivate."""
 
@@ -150,6 +156,16 @@ class Plant(ABC):
     def clear_faults(self) -> None:  # noqa: B027 - optional: a sim has no faults to clear
         """After an operator's reset: clear latched faults.  The arm stays where it is
         (the controllers bring it home, control/homing.py)."""
+
+    def disturb(self, dx_b: float) -> None:
+        """A kick of the base: its velocity steps by dx_b m/s (a training task's
+        disturbance, SPEC §13).  Only a simulated base can be kicked."""
+        raise PlantError("this plant's base cannot be kicked: a disturbance needs the sim plant")
+
+    def sensor_state_into(self, out: np.ndarray) -> None:
+        """The sensor filters' state (SENSOR_STATE floats; NaN where a backend has no
+        such filter) into `out`: with the controllers' state, where a twin starts."""
+        out[:] = np.nan
 
     def diagnostics(self) -> tuple[float, ...]:
         """DIAG_FIELDS, cheap enough to call every tick."""

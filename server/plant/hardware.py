@@ -279,6 +279,10 @@ class HardwarePlant(Plant):
             self.sock.close()
             self.sock = None
 
+    def sensor_state_into(self, out: np.ndarray) -> None:
+        out[:ENC_STATE] = self.enc_state
+        out[ENC_STATE] = np.nan  # the gauge's code is read as it comes: no filter here
+
     def diagnostics(self) -> tuple[float, ...]:
         silent_ms = (time.monotonic() - self._t_last_rx) * 1e3
         return (self.fault, self.lost, self.late, self.dup, self.ooo, self.bad, silent_ms,

@@ -239,6 +239,10 @@ class SimPlant(Plant):
     # Python callers (the emulator, tests): the same compiled read and write, from the
     # plants' library (plant/kernels.py), with no numba.
 
+    def sensor_state_into(self, out: np.ndarray) -> None:
+        out[:ENC_STATE] = self.enc_state
+        out[ENC_STATE] = self.gauge.state[0]
+
     def diagnostics(self) -> tuple[float, ...]:
         d = [0.0] * len(DIAG_FIELDS)
         d[0], d[-1] = float(self.fault[0]), float(self.fault[1])
@@ -246,6 +250,9 @@ class SimPlant(Plant):
 
     def clear_faults(self) -> None:
         self.fault[:] = 0.0
+
+    def disturb(self, dx_b: float) -> None:
+        self.data.qvel[0] += dx_b  # MuJoCo's own state: the compiled step reads it
 
     def read(self) -> Reading:
         r = read_kernel(self)

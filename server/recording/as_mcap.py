@@ -183,6 +183,8 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
         sid = w.register_schema(schema.name, schema.encoding, schema.data)
         ch[topic] = w.register_channel(topic, schema.encoding, sid)
     trail = robot3d.Trail(points=150, every=5)
+    # a training attempt's targets, drawn in its scene (SPEC §13)
+    targets = {"targets": meta.task.get("targets", [])} if meta.task else None
     columns = log_columns(meta.links_u)
     every = max(round(THREE_D_S / meta.control_dt), 1)
 
@@ -213,7 +215,7 @@ def mcap_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
                 st = dict(zip(columns, row, strict=False))  # (the model's: the first ones)
                 tf = robot3d.transforms(st, t_ns).encode()
                 w.add_message(ch[robot3d.TOPIC_TF], t_ns, tf, t_ns, k)
-                sc = robot3d.scene(st, t_ns, trail.add(st)).encode()
+                sc = robot3d.scene(st, t_ns, trail.add(st), targets).encode()
                 w.add_message(ch[robot3d.TOPIC_SCENE], t_ns, sc, t_ns, k)
         yield pipe.take()
     add_events_until(None)

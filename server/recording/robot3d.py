@@ -78,8 +78,42 @@ def _near(s: dict, arm: str) -> float:
     return 1.0 - min(det / (P.l1 * P.l2), 1.0) ** 0.5
 
 
-def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | None = None
-          ) -> SceneUpdate:  # fmt: skip
+# a training task's targets (SPEC §13): the one to reach now, those reached, the rest
+TARGET_COLOUR = {"now": Color(r=0.92, g=0.35, b=0.05, a=1.0),
+                 "reached": Color(r=0.09, g=0.64, b=0.29, a=1.0),
+                 "later": Color(r=0.58, g=0.64, b=0.72, a=1.0)}  # fmt: skip
+
+
+def target_lines(targets: list[dict], now: Iterable[int] = (), reached: int = 0
+                 ) -> list[tuple[str, list[tuple[float, float, float]]]]:  # fmt: skip
+    """Each target as (which: now, reached or later; its ring's points in the base frame,
+    in its arm's layer)."""
+    now = set(now)
+    out = []
+    for i, t in enumerate(targets):
+        which = "now" if i in now else "reached" if i < reached else "later"
+        z = LAYER[t["arm"]]
+        a = [2 * math.pi * k / 48 for k in range(49)]
+        pts = [(t["x"] + t["r"] * math.cos(v), t["y"] + t["r"] * math.sin(v), z) for v in a]
+        out.append((which, pts))
+    return out
+
+
+def target_rings(targets: list[dict], now: Iterable[int] = (), reached: int = 0,
+                 ts: Timestamp | None = None) -> SceneEntity:  # fmt: skip
+    """A task's targets as rings in the base frame, each in its arm's layer."""
+    lines = [LinePrimitive(points=[Point3(x=x, y=y, z=z) for x, y, z in pts],
+                           thickness=0.003 if which == "now" else 0.0015,
+                           color=TARGET_COLOUR[which])
+             for which, pts in target_lines(targets, now, reached)]  # fmt: skip
+    return SceneEntity(timestamp=ts or _ts(0), frame_id="base", id="targets", frame_locked=True,
+                       lines=lines)  # fmt: skip
+
+
+def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | None = None,
+          targets: dict | None = None) -> SceneUpdate:  # fmt: skip
+    """The robot; with a training attempt's `targets` ({"targets", "now", "reached"}),
+    its targets too."""
     ts = _ts(t_ns)
     x_b = s.get("x_b") or 0.0
     beam = SceneEntity(
@@ -109,6 +143,9 @@ def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | 
                                  thickness=0.002, color=grey)  # fmt: skip
             entities.append(SceneEntity(timestamp=ts, frame_id="base", id=f"trail_{arm}",
                                         frame_locked=True, lines=[line]))  # fmt: skip
+    if targets is not None:
+        entities.append(target_rings(targets["targets"], targets.get("now", ()),
+                                     targets.get("reached", 0), ts))  # fmt: skip
     return SceneUpdate(entities=entities)
 
 

@@ -73,6 +73,8 @@ class Meta:
     ticks: int | None = None  # once finished (counted from the file until then)
     keep: bool = False  # marked by the operator: retention never deletes it
     links_u: int = 2  # the model's upper arm: 3 logs REDUNDANT_COLUMNS (SPEC §2.6)
+    task: dict[str, Any] | None = None  # a training attempt's task, as it was (§13)
+    operator: str | None = None  # ... and its operator
 
 
 class RecordingStore:
@@ -106,7 +108,8 @@ class RecordingStore:
             raise RecordingError(f"recording '{rec_id}': {name} is a link; refused")
         return path
 
-    def create(self, preset: str | None, control_dt: float, links_u: int = 2) -> Meta:
+    def create(self, preset: str | None, control_dt: float, links_u: int = 2,
+               **extra: Any) -> Meta:  # fmt: skip
         now = datetime.now(UTC)
         rec_id = f"{now:%Y%m%d-%H%M%S}-{os.urandom(2).hex()}"
         (self.root / rec_id).mkdir(parents=True)
@@ -118,6 +121,7 @@ class RecordingStore:
             control_dt=control_dt,
             server_pid=os.getpid(),
             links_u=links_u,
+            **extra,
         )
         self.write_meta(meta)
         return meta

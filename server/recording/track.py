@@ -4,6 +4,7 @@ applied on each tick, from the recording's own files or from its MCAP."""
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -11,10 +12,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.control.exchange import EV_ESTOP, EV_RESET
+from server.control.exchange import EV_DISTURB, EV_ESTOP, EV_RESET
 from server.errors import InputFileError
 from server.inputfile import InputTrack, SessionEvent
-from server.recording.as_mcap import TOPIC_MODES, TOPIC_STATE
+from server.recording.as_mcap import TOPIC_EVENTS, TOPIC_MODES, TOPIC_STATE
 from server.recording.store import (
     I_ARMED,
     I_AXES,
@@ -23,7 +24,6 @@ from server.recording.store import (
     I_EVENTS,
     I_MODES,
     I_STALE,
-    RecordingBusyError,
     RecordingStore,
     iter_ticks,
     read_events,
@@ -55,10 +55,14 @@ def _applied(axes, buttons, connected, stale, armed) -> tuple[NDArray, NDArray, 
 
 
 def session_events(
-    bits: NDArray, versions: NDArray, configs: dict[int, dict[str, Any]]
+    bits: NDArray,
+    versions: NDArray,
+    configs: dict[int, dict[str, Any]],
+    kicks: list[float] | None = None,
 ) -> tuple[dict[str, Any] | None, tuple[SessionEvent, ...]]:
     """Per tick, the loop's applied requests (EV_* bits) and mode-set version, with the
-    configuration of each version: (modes at the first tick, the events after)."""
+    configuration of each version and the base kicks' velocity steps in order (from
+    the `disturb` events): (modes at the first tick, the events after)."""
     if len(versions) == 0:
         return None, ()
     v = versions.astype(np.int64)
@@ -66,6 +70,7 @@ def session_events(
     changed = np.flatnonzero(v[1:] != v[:-1]) + 1
     ticks = sorted(set(np.flatnonzero(b).tolist()) | set(changed.tolist()))
     out = []
+    kicks = list(kicks or [])
     for k in ticks:
         config = None
         if k > 0 and v[k] != v[k - 1]:
@@ -75,7 +80,16 @@ def session_events(
                     f"the recording applies mode set {v[k]} at tick {k} but does not hold "
                     "it; replay its input alone with --events ignore"
                 )
-        out.append(SessionEvent(k, bool(b[k] & EV_ESTOP), bool(b[k] & EV_RESET), config))
+        disturb = 0.0
+        if b[k] & EV_DISTURB:
+            if not kicks:
+                raise InputFileError(
+                    f"the recording kicks the base at tick {k} but does not hold by how much; "
+                    "replay its input alone with --events ignore"
+                )
+            disturb = kicks.pop(0)
+        out.append(SessionEvent(k, bool(b[k] & EV_ESTOP), bool(b[k] & EV_RESET), config,
+                                disturb))  # fmt: skip
     return configs.get(int(v[0])), tuple(out)
 
 
@@ -87,6 +101,12 @@ def mode_configs(events: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
         if ev.get("type") in ("start", "modes") and isinstance(ev.get("version"), int)
         and isinstance(ev.get("config"), dict)
     }  # fmt: skip
+
+
+def base_kicks(events: list[dict[str, Any]]) -> list[float]:
+    """The velocity steps of a recording's base kicks, in order (its `disturb` events)."""
+    return [float(ev["dx_b"]) for ev in events if ev.get("type") == "disturb"
+            and isinstance(ev.get("dx_b"), int | float) and math.isfinite(ev["dx_b"])]  # fmt: skip
 
 
 def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) -> InputTrack:
@@ -105,12 +125,9 @@ def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) 
 
 
 def track_from_recording(store: RecordingStore, rec_id: str) -> InputTrack:
+    """A recording's applied input and session events; the live one's up to now (what
+    the recorder has written: at most DRAIN_S behind), SPEC §7."""
     meta = store.meta(rec_id)
-    if meta.active:
-        raise RecordingBusyError(
-            f"recording '{rec_id}' is being written (the live session): replay it once "
-            "the session ends (restart the control process to end it now)"
-        )
     parts, bits, versions = [], [], []
     for _, rows in iter_ticks(store.ticks_file(rec_id)):
         parts.append(applied_input(rows))
@@ -120,8 +137,9 @@ def track_from_recording(store: RecordingStore, rec_id: str) -> InputTrack:
         raise InputFileError("the recording holds no control ticks: nothing to replay")
     axes, buttons, halt = (np.concatenate([p[i] for p in parts]) for i in range(3))
     track = track_from_ticks(axes, buttons, halt, meta.control_dt)
-    configs = mode_configs(read_events(store.file(rec_id, "events.jsonl")))
-    start, events = session_events(np.concatenate(bits), np.concatenate(versions), configs)
+    recorded = read_events(store.file(rec_id, "events.jsonl"))
+    start, events = session_events(np.concatenate(bits), np.concatenate(versions),
+                                   mode_configs(recorded), base_kicks(recorded))  # fmt: skip
     return replace(track, start_config=start, events=events)
 
 
@@ -136,6 +154,7 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
     times: list[float] = []
     loop: list[tuple[int, int]] = []  # applied requests (EV_* bits), mode-set version
     configs: dict[int, dict[str, Any]] = {}
+    kicks: list[dict[str, Any]] = []
     try:
         fh = path.open("rb")
     except OSError as exc:
@@ -144,9 +163,12 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
         try:
             reader = make_reader(fh)
             for _schema, channel, message in reader.iter_messages(
-                topics=[TOPIC_STATE, TOPIC_MODES]
+                topics=[TOPIC_STATE, TOPIC_MODES, TOPIC_EVENTS]
             ):
                 m = json.loads(message.data)
+                if channel.topic == TOPIC_EVENTS:
+                    kicks.append(m)
+                    continue
                 if channel.topic == TOPIC_MODES:
                     if isinstance(m.get("version"), int) and isinstance(m.get("config"), dict):
                         configs[m["version"]] = m["config"]
@@ -172,5 +194,5 @@ def track_from_mcap(path: Path) -> tuple[InputTrack, float]:
     f = np.asarray(flags, dtype=bool)
     a, b, halt = _applied(a, b, f[:, 0], f[:, 1], f[:, 2])
     lp = np.asarray(loop, dtype=np.int64)
-    start, events = session_events(lp[:, 0], lp[:, 1], configs)
+    start, events = session_events(lp[:, 0], lp[:, 1], configs, base_kicks(kicks))
     return replace(track_from_ticks(a, b, halt, dt), start_config=start, events=events), dt

@@ -26,6 +26,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from server.control.exchange import RING_SLOTS, Exchange
 from server.recording.frames import FrameWriter
 from server.recording.store import TICKS, Meta, RecordingError, RecordingStore
@@ -37,9 +40,14 @@ SPACE_S = 5.0  # how often the space used and free is measured, and retention ap
 GB = 1e9
 
 
+RowsListener = Callable[[str, NDArray[np.float64]], None]
+
+
 class Recorder:
     """Lifecycle: start() the thread; begin() / end() one recording per control
-    session; event() from any thread; close() at shutdown."""
+    session, split() it into the next while the session runs; event() from any
+    thread; close() at shutdown.  `listeners` see every block of rows as it is
+    written, with its recording's id: exactly the rows the recording holds."""
 
     def __init__(
         self,
@@ -65,6 +73,8 @@ class Recorder:
         self._ticks: FrameWriter | None = None
         self._events_fh = None
         self._read = 0  # ring rows consumed (written or lost) in this session
+        self._first = 0  # the ring index of the current recording's first row
+        self.listeners: list[RowsListener] = []
         self._written = 0
         self._lost = 0
         self._lag = 0
@@ -93,20 +103,41 @@ class Recorder:
         with self._lock:
             self._end_locked("a new session began")
             self._read = self._written = self._lost = self._lag = self._max_lag = 0
+            self._first = 0
             self._seen_alive = False
-            self.error = None
-            try:
-                self.store.ensure()
-                meta = self.store.create(preset, self.control_dt, int(config.get("links_u", 2)))
-                folder = self.store.folder(meta.id)
-                self._ticks = FrameWriter(folder / TICKS).start()
-                self._events_fh = (folder / "events.jsonl").open("a", encoding="utf-8")
-            except (OSError, RecordingError) as exc:
-                self._fail(f"cannot start a recording in {self.store.root}: {_why(exc)}")
+            return self._open_locked(preset, config, version, {})
+
+    def split(self, preset: str | None, config: dict[str, Any], version: int,
+              reason: str, **meta: Any) -> str | None:  # fmt: skip
+        """The current recording ends at the rows drained now and the next one begins
+        with the next tick (SPEC §7: one recording per trial); `meta` (Meta fields:
+        a training attempt's task and operator) is the new one's.  None while no
+        session is recorded."""
+        with self._lock:
+            if self._meta is None:
                 return None
-            self._meta = meta
-            self._t0_wall = time.time()
-            log.info("recording %s started in %s", meta.id, folder)
+            self._drain_locked()
+            self._end_locked(reason)
+            self._first = self._read
+            self._written = self._lost = 0
+            return self._open_locked(preset, config, version, meta)
+
+    def _open_locked(self, preset: str | None, config: dict[str, Any], version: int,
+                     extra: dict[str, Any]) -> str | None:  # fmt: skip
+        self.error = None
+        try:
+            self.store.ensure()
+            meta = self.store.create(preset, self.control_dt, int(config.get("links_u", 2)),
+                                     **extra)  # fmt: skip
+            folder = self.store.folder(meta.id)
+            self._ticks = FrameWriter(folder / TICKS).start()
+            self._events_fh = (folder / "events.jsonl").open("a", encoding="utf-8")
+        except (OSError, RecordingError) as exc:
+            self._fail(f"cannot start a recording in {self.store.root}: {_why(exc)}")
+            return None
+        self._meta = meta
+        self._t0_wall = time.time()
+        log.info("recording %s started in %s", meta.id, folder)
         self.event("start", preset=preset, config=config, version=version)
         return meta.id
 
@@ -143,10 +174,10 @@ class Recorder:
     # -- events (any thread) ----------------------------------------------------------
 
     def event(self, kind: str, **data: Any) -> None:
-        """Queue an event; stamped with the wall time and the loop's tick count now."""
-        self._events.put(
-            {"type": kind, "t_wall": time.time(), "tick": self.ex.ring_count(), **data}
-        )
+        """Queue an event; stamped with the wall time and the loop's tick now, counted
+        from the current recording's first row."""
+        tick = self.ex.ring_count() - self._first
+        self._events.put({"type": kind, "t_wall": time.time(), "tick": tick, **data})
 
     # -- status -----------------------------------------------------------------------
 
@@ -216,6 +247,12 @@ class Recorder:
         try:
             self._ticks.add(rows)  # one frame, into the OS: survives a kill -9 of this process
             self._written += len(rows)
+            rec = self._meta.id if self._meta is not None else ""
+            for listen in self.listeners:
+                try:  # (a listener's fault must never cost the recording)
+                    listen(rec, rows)
+                except Exception:
+                    log.exception("a recording listener failed; the recording goes on")
         except OSError as exc:
             self._lost += len(rows)
             self._fail(

@@ -34,6 +34,7 @@ from server.errors import TrepError
 from server.jit import jit
 from server.plant.sim import sim_kernel, sim_read, sim_write
 from server.tools.bench_offline import bench_compare, bench_replay, bench_sweep
+from server.tools.bench_phantom import bench_phantom, bench_phantom_live
 from server.tools.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
 
 Progress = Callable[[str], None]
@@ -49,6 +50,8 @@ TARGETS = {
     "telemetry_hz": ("≥", 50.0),
     "replay_rtf_min": ("≥", 150.0),
     "sweep_speedup": ("≥", 1.8),
+    "predict_tip_err_p95_mm": ("≤", 0.5),
+    "delay_task_ratio": ("≤", 1.3),
 }
 
 
@@ -256,7 +259,7 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
 
 def run_bench(
     seconds: float, replay_minutes: float, progress: Progress, compare_minutes: float = 1.0,
-    replay_runs: int = 3,
+    replay_runs: int = 3, phantom_seconds: float = 20.0,
 ) -> dict[str, Any]:  # fmt: skip
     from server.control.tick import warm_up
 
@@ -272,8 +275,10 @@ def run_bench(
     result.update(bench_replay(replay_minutes, replay_runs, progress, mujoco_step_us))
     result.update(bench_compare(compare_minutes, progress))
     result.update(bench_sweep(compare_minutes, progress))
+    result.update(bench_phantom(phantom_seconds, progress))
     result["offline_cpu_steal_ratio"] = steal_ratio(steal0, cpu_steal())
     result.update(bench_live(seconds, progress))
+    result.update(bench_phantom_live(seconds, progress))
     result["targets"] = {
         k: {"target": f"{op} {v:g}", "met": _met(result[k], op, v)}
         for k, (op, v) in TARGETS.items()
@@ -331,6 +336,13 @@ def format_table(r: dict[str, Any]) -> str:
         f"{r['period_work_p99_us']:.0f} µs; jitter max {r['period_jitter_max_us']:.0f} µs; "
         f"input→command median {r['input_to_command_median_ms']:.2f} ms; recording lost "
         f"{r['recording_lost_ticks']} ticks",
+        f"phantom (SPEC §12): worst {r['predict_worst_preset']} (tip p95 "
+        f"{r['predict_tip_err_p95_mm']:.3f} mm, x_b p95 {r['predict_x_b_err_p95_mm']:.4f} mm); "
+        f"live at an 8 s round trip: worker {100 * (r['phantom_cpu_share_8s'] or 0):.0f} % of "
+        f"a core, re-synced {r['phantom_resync_hz']:.1f}/s, tip p95 "
+        f"{r['phantom_live_tip_p95_mm']:.3f} mm, loop overruns {r['overrun_ratio_linked_8s']:.5f}",
+        f"the reach task at a 6 s round trip: {r['delay_task_ratio']:.2f}x its time at no delay "
+        f"with the phantom, {r['delay_task_ratio_move_and_wait']:.2f}x by move-and-wait",
         f"CPU stolen by the hypervisor: {100 * r['offline_cpu_steal_ratio']:.1f} % offline, "
         f"{100 * r['cpu_steal_ratio']:.1f} % live",
     ]

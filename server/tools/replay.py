@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import ConfigDict, Field
 
-from server.control.controller import ControlConfig
+from server.control.controller import ControlConfig, Controller
 from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.modes import DEFAULT_PRESET, preset
@@ -159,7 +159,7 @@ def _simulate(
     plant.configure()
     plant.activate()
     dt = plant.control_dt
-    ctrl = analytic_model(plant.model).controller(cfg, dt)
+    ctrl = Controller(cfg, dt, analytic_model(plant.model))
     n = ticks(track, dt)
     cmds, halts = commands(track, cfg)
     times = np.ascontiguousarray(track.t, dtype=np.float64)
@@ -174,6 +174,8 @@ def _simulate(
                 ctrl.request_estop()
             if ev.reset:
                 ctrl.request_home()
+            if ev.disturb:
+                plant.disturb(ev.disturb)
             if ev.config is not None:
                 new = apply_overrides(ReplayConfig(**ev.config, sim=cfg.sim), overrides)
                 ctrl.reconfigure(new)

@@ -14,7 +14,8 @@ Checks, afterwards:
   failure of the soak when not met);
 - the recording is complete: no tick lost by the recorder, its MCAP has one /state
   message per tick written and one /input message per operator frame sent;
-- every viewer got telemetry at ≥ 50 Hz, and the server answered throughout.
+- every viewer got telemetry at ≥ 50 Hz, the server answered each sample within
+  ANSWER_BOUND_S, and the control process stayed up (never restarted or stopped).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ MEMORY_BOUND_MB = {"server": 25.0, "control": 5.0}
 OVERRUN_TARGET = 0.001
 TELEMETRY_TARGET_HZ = 50.0
 SAMPLE_S = 5.0
+ANSWER_BOUND_S = 1.0  # /api/state and /api/recordings/status, asked together
 Progress = Callable[[str], None]
 
 
@@ -44,6 +46,7 @@ def run_soak(seconds: float, viewers: int, progress: Progress) -> dict[str, Any]
     with LocalConsole(seconds + 300) as console:
         health = console.get("/api/health")
         control_pid = int(health["control"]["pid"])
+        starts = int(health["control"]["starts"])
         driver = PageClient(console.ws_url, True, stop)
         driver.start()
         driver.ready.wait(15)  # first: the operator holds the lease
@@ -54,15 +57,14 @@ def run_soak(seconds: float, viewers: int, progress: Progress) -> dict[str, Any]
         t0 = time.monotonic()
         steal0 = cpu_steal()
         next_sample = t0
-        slow_answers = 0
+        answer_s: list[float] = []
         while (now := time.monotonic()) - t0 < seconds:
             if now >= next_sample:
                 next_sample += SAMPLE_S
                 t_ask = time.monotonic()
                 st = console.get("/api/state", 10.0)["status"]
                 rec = console.get("/api/recordings/status", 10.0)
-                if time.monotonic() - t_ask > 1.0:
-                    slow_answers += 1
+                answer_s.append(time.monotonic() - t_ask)
                 samples.append(
                     {
                         "t": now - t0,
@@ -94,7 +96,8 @@ def run_soak(seconds: float, viewers: int, progress: Progress) -> dict[str, Any]
         final = console.get(f"/api/recordings/{rec_id}")
         progress("soak: checking the recording (MCAP export)…")
         counts = _mcap_counts(console, rec_id)
-    result = _verdict(seconds, viewers, samples, pages, final, health, counts, slow_answers)
+    health["control"]["restarted"] = int(health["control"]["starts"]) != starts
+    result = _verdict(seconds, viewers, samples, pages, final, health, counts, answer_s)
     result["cpu_steal_ratio"] = steal
     return result
 
@@ -121,7 +124,7 @@ def _verdict(
     final: dict[str, Any],
     health: dict[str, Any],
     counts: dict[str, int],
-    slow_answers: int,
+    answer_s: list[float],
 ) -> dict[str, Any]:
     warm = [s for s in samples if s["t"] >= 0.2 * seconds] or samples
     first, last = warm[0], warm[-1]
@@ -145,7 +148,13 @@ def _verdict(
         "recording_closed": not final["active"] and not final["interrupted"],
         "telemetry_every_page": min(tel) >= TELEMETRY_TARGET_HZ,
         "pages_without_errors": all(p.error is None for p in pages),
-        "server_answered": slow_answers == 0 and health["control"]["running"],
+        # each sample's pair of questions answered within ANSWER_BOUND_S
+        "server_answered": max(answer_s, default=0.0) <= ANSWER_BOUND_S,
+        # the control process never died, restarted or stopped itself (its last tick's
+        # age is load, and the overrun figure's)
+        "control_stayed_up": bool(health["control"]["process_alive"])
+        and not health["control"]["restarted"]
+        and health["control"]["stopped"] == "running",
     }
     return {
         "seconds": seconds,
@@ -170,7 +179,9 @@ def _verdict(
         "telemetry_hz_min": min(tel),
         "telemetry_hz_viewers": [round(p.telemetry_hz(), 1) for p in watchers],
         "page_errors": [p.error for p in pages if p.error],
-        "slow_answers": slow_answers,
+        "answer_s_max": max(answer_s, default=0.0),
+        "answer_bound_s": ANSWER_BOUND_S,
+        "control": health["control"],
         "checks": checks,
         "passed": all(checks.values()),
         "samples": samples,
@@ -210,7 +221,8 @@ def format_report(r: dict[str, Any]) -> str:
         f"CPU steal by the hypervisor during the run: {100 * r['cpu_steal_ratio']:.1f} % "
         "(late wake-ups of the loop are the host's: see docs/performance.md)",
         f"recording {rec['id']} closed cleanly: {rec['closed_cleanly']}; jitter p99 median "
-        f"{r['jitter_p99_us_median']:.0f} µs; slow API answers {r['slow_answers']}",
+        f"{r['jitter_p99_us_median']:.0f} µs; slowest API answer {r['answer_s_max']:.2f} s "
+        f"(≤ {r['answer_bound_s']:g} s)",
     ]
     failed = [k for k, ok in r["checks"].items() if not ok]
     lines.append("")

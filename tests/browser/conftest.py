@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import fcntl
+import tempfile
 import time
 from pathlib import Path
 
@@ -26,7 +28,26 @@ FAKE_PAD = (Path(__file__).with_name("fake_pad.js")).read_text()
 # WebGL (no GPU here) from starving the page's input loop on a 2-core machine.
 # (Init scripts run in every frame: only the console's own window sets it.)
 VIEW_OFF = "if (window === window.top) localStorage.setItem('trep.view', 'off');"
-VIEW_ON = "if (window === window.top) localStorage.setItem('trep.view', 'on');"
+VIEW_ON = ("if (window === window.top) { localStorage.setItem('trep.view', 'on'); "
+           "localStorage.setItem('trep.viewkind', '3d'); }")  # fmt: skip
+# The light 2D top view (the default where WebGL is drawn in software, as here)
+VIEW_2D = ("if (window === window.top) { localStorage.setItem('trep.view', 'on'); "
+           "localStorage.setItem('trep.viewkind', '2d'); }")  # fmt: skip
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_browser_module_at_a_time():
+    """The suite's workers take turns at the browser tests, a module at a time: one
+    console and one busy Chromium page at once beside the other workers' tests.  Three
+    of each at once on 2 cores starved the pages (load average 30-50, page loads timing
+    out after 30 s in test after test).  (xdist's `--dist loadgroup` does nothing under
+    pytest 9, and `loadscope` loses the fuzz suite's tests, whose ids repeat.)"""
+    with open(Path(tempfile.gettempdir()) / "trep-tests-browser.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @pytest.fixture(scope="module")
@@ -127,3 +148,33 @@ def moving(s: dict) -> bool:
 
 def stopped(s: dict) -> bool:
     return all(s[f"dq_cmd_{j}"] == 0.0 for j in ("u1", "u2", "l1", "l2"))
+
+
+def linked_page(browser, server: ServerProcess, up_s: float, down_s: float) -> Console:
+    """A console page in the 2D view with a fake pad, the arms home and a link of
+    up_s/down_s in force, opened."""
+    reset_home(server)
+    assert server.send("PUT", "/api/link", {"up_s": up_s, "down_s": down_s})["up_s"] == up_s
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_2D)
+    return Console(page, server).open()
+
+
+@pytest.fixture
+def no_link_left(server):
+    """After the test, the link direct again (refused while the arm still moves: the
+    page's release is on its way up)."""
+    import urllib.error
+
+    yield
+    t_end = time.monotonic() + 10.0
+    while True:
+        try:
+            server.send("PUT", "/api/link", {"up_s": 0.0, "down_s": 0.0})
+            return
+        except urllib.error.HTTPError as exc:
+            if exc.code != 409 or time.monotonic() > t_end:
+                raise
+            time.sleep(0.2)

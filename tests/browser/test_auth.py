@@ -10,7 +10,7 @@ import urllib.request
 
 import pytest
 
-from tests.browser.conftest import FAKE_PAD, Console, moving
+from tests.browser.conftest import FAKE_PAD, VIEW_ON, Console, moving
 from tests.conftest import report
 from tests.serve_util import ServerProcess
 
@@ -36,6 +36,7 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
     ctx = browser.new_context(viewport={"width": 1400, "height": 900}, accept_downloads=True)
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_ON)  # (the 3D view: this machine's default would be 2D)
     urls: list[str] = []
     page.on("request", lambda r: urls.append(r.url))
     c = Console(page, guarded)
@@ -67,7 +68,7 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
 
     # Download the live recording through the link the operator clicks.
     with page.expect_download() as dl:
-        page.locator("a[href$='.csv']", has_text="CSV").first.click()
+        page.locator("#rec-list a[href$='.csv']", has_text="CSV").first.click()
     csv = open(dl.value.path()).read()
     assert csv.startswith("t,x_b,dx_b")
 

@@ -277,3 +277,33 @@ def test_joints_latency_overruns_and_the_suppression_condition_are_shown(browser
         a.page.context.close()
         b.page.context.close()
         server.send("PUT", "/api/modes", {"preset": "sc"})
+
+
+def test_the_scene_draws_a_training_attempts_targets_and_redraws_them_as_it_moves_on():
+    from server.console.scene import TARGET_DONE, TARGET_LATER, TARGET_NOW, Scene
+    from server.signals import LOG_COLUMNS
+    from tests.serve_util import free_port
+
+    targets = [{"x": 0.08, "y": 0.15, "r": 0.012, "arm": "u"},
+               {"x": -0.08, "y": 0.15, "r": 0.012, "arm": "l"},
+               {"x": 0.0, "y": 0.12, "r": 0.01, "arm": "u"}]  # fmt: skip
+    drawn = {"now": {"targets": targets, "now": [1], "reached": 1}}
+    scene = Scene("127.0.0.1", free_port(), lambda: None, targets=lambda: drawn["now"])
+    try:
+        s = {c: 0.0 for c in LOG_COLUMNS} | {"q_u1": 1.57, "q_l1": 1.57}
+        scene.draw(s)
+        get = scene.server.scene.get_handle_by_name
+        colours = [tuple(get(f"/shoulder_{t['arm']}/target_{i}").colors.reshape(-1, 3)[0])
+                   for i, t in enumerate(targets)]  # fmt: skip
+        assert colours == [TARGET_DONE, TARGET_NOW, TARGET_LATER]
+        ring = get("/shoulder_l/target_1").points.reshape(-1, 3)  # around its centre
+        assert [math.hypot(x + 0.08, y - 0.15) for x, y, _ in ring] == pytest.approx(
+            [0.012] * len(ring), abs=1e-7)  # (float32 points)  # fmt: skip
+        drawn["now"] = {"targets": targets, "now": [2], "reached": 2}
+        scene.draw(s)
+        assert tuple(get("/shoulder_u/target_2").colors.reshape(-1, 3)[0]) == TARGET_NOW
+        drawn["now"] = None  # the attempt ended: the targets go
+        scene.draw(s)
+        assert not scene._target_handles
+    finally:
+        scene.close()

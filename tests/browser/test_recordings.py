@@ -79,7 +79,8 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
         assert counts[topics["/state"].id] == ticks
         inputs = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/input"])]
     assert inputs and inputs[-1]["source"] == "gamepad"
-    assert any(i["buttons"][DEADMAN] == 1.0 and i["axes"][1] == 0.8 for i in inputs)
+    held = [(i["seq"], i["buttons"][DEADMAN], i["axes"][1]) for i in inputs]
+    assert any(d == 1.0 and a == 0.8 for _s, d, a in held), (len(held), held[:5], held[-5:])
     for client in {i["client"] for i in inputs}:  # each page's frames, in its order
         seqs = [i["seq"] for i in inputs if i["client"] == client]
         assert seqs == sorted(seqs)
@@ -119,11 +120,10 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     assert server.get("/api/replay")["state"] == "stopped"
 
     # compare presets on it: progress, then the report opens from its link
-    assert (
-        _row(c, server.get("/api/health")["recording"]["recording"])
-        .locator('button[data-act="compare"]')
-        .is_disabled()
-    )  # not the live one
+    live_cmp = _row(c, server.get("/api/health")["recording"]["recording"]).locator(
+        'button[data-act="compare"]'
+    )  # the live one too: what it holds up to now (SPEC §7)
+    assert live_cmp.is_enabled() and "up to now" in live_cmp.get_attribute("title")
     row.locator('button[data-act="compare"]').click()
     link = row.locator("a.cmp", has_text="report")
     link.wait_for(timeout=120_000)

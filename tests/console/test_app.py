@@ -108,9 +108,10 @@ def test_estop_and_reset_over_http(client):
 def test_everything_the_page_loads_is_served_locally(client):
     html = client.get("/").text
     refs = re.findall(r'(?:src|href)="([^"]+)"', html)
-    assert refs and all(r.startswith(("/static/", "/docs", "data:", "about:")) for r in refs), refs
+    local = ("/static/", "/docs", "/api/", "data:", "about:")  # (/api/: a CSV download)
+    assert refs and all(r.startswith(local) for r in refs), refs
     for r in refs:
-        if r.startswith("/static/"):
+        if r.startswith(("/static/", "/api/")):
             assert client.get(r).status_code == 200, r
     for js in (WEB / "js").glob("*.js"):
         assert "http://" not in js.read_text() and "https://" not in js.read_text(), js

@@ -125,3 +125,48 @@ def test_an_mcap_download_carries_the_3d_channels_decodable(tmp_path):
     t0 = tf[0][0]
     state = dict(zip(LOG_COLUMNS, rows[20, : len(LOG_COLUMNS)].tolist(), strict=True))
     assert tf[1][1] == robot3d.transforms(state, t0 + 20_000_000).encode()
+
+
+def test_a_training_attempts_targets_are_in_its_scene_live_and_in_its_mcap(tmp_path):
+    """SPEC §13: the targets drawn in the Foxglove scene: rings in each arm's layer,
+    the one to reach now, those reached and the rest apart."""
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from server.control.exchange import RING_ROW, Exchange
+    from server.recording import robot3d
+    from server.recording.as_mcap import mcap_chunks
+    from server.recording.store import RecordingStore
+    from server.recording.writer import Recorder
+    from server.training.tasks import load_tasks
+
+    task = load_tasks()["dual-arms"]
+    targets = [t.model_dump(exclude={"step"}) for t in task.targets]
+    lines = robot3d.target_lines(targets, now=[2, 3], reached=2)
+    assert [w for w, _ in lines] == ["reached", "reached", "now", "now"]
+    for (_w, pts), t in zip(lines, targets, strict=True):  # each ring around its target
+        xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+        assert (
+            abs((max(xs) + min(xs)) / 2 - t["x"]) < 1e-9
+            and abs(max(ys) - min(ys) - 2 * t["r"]) < 1e-3
+        )
+        assert {p[2] for p in pts} == {robot3d.LAYER[t["arm"]]}  # in its arm's layer
+    live = robot3d.scene({}, 0, None, {"targets": targets, "now": [0, 1], "reached": 0}).encode()
+    assert b"targets" in live and b"targets" not in robot3d.scene({}, 0).encode()
+
+    store = RecordingStore(tmp_path)
+    ex = Exchange.create()
+    try:
+        rec = Recorder(store, ex, 0.001, lambda: True)
+        rec_id = rec.begin("sc", {})
+        for k in range(40):
+            ex.ring_push(k, np.zeros(RING_ROW))
+        rec.end("test")
+    finally:
+        ex.close()
+    meta = store.meta(rec_id)
+    meta.task = task.model_dump(mode="json")
+    store.write_meta(meta)
+    reader = make_reader(__import__("io").BytesIO(b"".join(mcap_chunks(store, rec_id))))
+    scenes = [m.data for _s, _c, m in reader.iter_messages(topics=["/scene"])]
+    assert scenes and all(b"targets" in d for d in scenes)

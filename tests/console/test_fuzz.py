@@ -78,9 +78,14 @@ def _state(client) -> dict:
 
 
 def _still(client) -> None:
-    """The arm is commanded to rest (a few ticks after the last message)."""
+    """The arm is commanded to rest (a few ticks after the last message).  A reset (a
+    POST /api/reset takes any body) sends the arms home first: the rest comes after."""
     time.sleep(0.01)
     s = _state(client)
+    t_end = time.monotonic() + 20.0
+    while s["homing"] and time.monotonic() < t_end:
+        time.sleep(0.05)
+        s = _state(client)
     cmd = [s[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")]
     assert cmd == [0.0, 0.0, 0.0, 0.0], s
 

@@ -234,8 +234,6 @@ def test_presets_compared_on_a_recording_from_the_console(session, tmp_path):
     """POST starts `trep compare` on the recording's folder; GET tells its progress;
     the report, summary and plots are served from inside the recording."""
     client, root, rec_id, _sent = session
-    live = next(r["id"] for r in client.get("/api/recordings").json() if r["active"])
-    assert client.post(f"/api/recordings/{live}/compare", json={}).status_code == 409
     bad = client.post(f"/api/recordings/{rec_id}/compare", json={"presets": ["sc", "warp"]})
     assert bad.status_code == 422
     assert client.get(f"/api/recordings/{rec_id}/compare").status_code == 404  # none yet
@@ -286,13 +284,25 @@ def test_a_recording_is_marked_keep_and_bad_updates_change_nothing(session):
     assert status["keep_bytes"] == 20e9
 
 
-def test_the_live_recording_cannot_be_replayed(session):
+def test_the_live_recording_is_replayed_and_compared_up_to_now(session):
+    """SPEC §7: without a restart, what the live recording holds so far."""
     client, _root, _rec_id, _sent = session
-    live = next(r["id"] for r in client.get("/api/recordings").json() if r["active"])
-    before = client.get("/api/replay").json()
-    r = client.post("/api/replay", json={"recording": live, "preset": "sc"})
-    assert r.status_code == 409 and "being written" in r.json()["detail"]
-    assert client.get("/api/replay").json() == before  # nothing started
+    time.sleep(1.0)  # a second of the live session written
+    live = next(r for r in client.get("/api/recordings").json() if r["active"])
+    r = client.post("/api/replay", json={"recording": live["id"], "preset": "sc"})
+    assert r.status_code == 200, r.text
+    assert r.json()["state"] == "playing" and r.json()["duration_s"] >= live["duration_s"] - 0.2
+    assert client.post("/api/replay/stop").status_code == 200
+    c = client.post(f"/api/recordings/{live['id']}/compare", json={"presets": ["sc", "dls"]})
+    assert c.status_code == 202, c.text
+    t0 = time.monotonic()
+    while (st := client.get(f"/api/recordings/{live['id']}/compare").json())["state"] == "running":
+        assert time.monotonic() - t0 < 120, st
+        time.sleep(0.3)
+    assert st["state"] == "done", st
+    summary = client.get(f"/api/recordings/{live['id']}/compare/summary.json").json()
+    assert [s["preset"] for s in summary] == ["sc", "dls"]
+    assert client.get("/api/recordings/status").json()["recording"] == live["id"]  # still live
 
 
 def test_a_small_grid_swept_on_a_recording_from_the_console(session):
@@ -300,10 +310,8 @@ def test_a_small_grid_swept_on_a_recording_from_the_console(session):
     progress; the report, heat maps and results.parquet are served from inside it."""
     client, root, rec_id, _sent = session
     url = f"/api/recordings/{rec_id}/sweep"
-    live = next(r["id"] for r in client.get("/api/recordings").json() if r["active"])
     grid = {"vs.gain": ["15", "25"], "sc.b0": ["80", "120"]}
     body = {"presets": ["sc", "vs-upper"], "grid": grid}
-    assert client.post(f"/api/recordings/{live}/sweep", json=body).status_code == 409
     for grid, says in (({"vs.gian": ["1"]}, "--grid vs.gian=1"),
                        ({"vs.gain": ["-4"]}, "--grid vs.gain=-4"),
                        ({"vs.gain": [str(v) for v in range(1, 9)],
@@ -350,3 +358,18 @@ def test_a_mark_goes_into_the_live_recording_with_its_note(session):
         time.sleep(0.1)
     assert [m["note"] for m in marks] == ["trial 3: start"] and marks[0]["type"] == "mark"
     assert marks[0]["tick"] > 0  # at the loop's tick when it was made
+
+
+def test_a_recordings_series_is_thinned_to_the_rate_asked(session):
+    client, _root, rec_id, _sent = session
+    r = client.get(f"/api/recordings/{rec_id}/series", params={"columns": "x_b,q_u2", "hz": 50})
+    assert r.status_code == 200, r.text
+    d = r.json()
+    meta = client.get(f"/api/recordings/{rec_id}").json()
+    assert d["hz"] == 50.0 and abs(len(d["t"]) - meta["duration_s"] * 50) <= 1
+    assert d["t"][:3] == [0.0, 0.02, 0.04]
+    csv = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
+    assert d["columns"]["q_u2"][:50] == csv["q_u2"].to_list()[:1000:20]  # every 20th tick
+    for bad in ({"columns": "x_b,warp"}, {"columns": "t"}, {"hz": 0}, {"hz": 1e6},
+                {"columns": ",".join(["x_b"] * 9)}):  # fmt: skip
+        assert client.get(f"/api/recordings/{rec_id}/series", params=bad).status_code == 422, bad

@@ -116,7 +116,13 @@ def test_a_slow_server_under_load_is_not_taken_for_a_dead_one(server):
                 assert time.monotonic() - t0 < 5.0, "the control process did not come back"
                 time.sleep(0.05)
             st = server.get("/api/state")
-            assert st["status"]["server_stalls"] >= 1 and st["status"]["armed"] == 0
+            assert st["status"]["server_stalls"] >= 1
+            # The stick still held after the stall moves nothing.  (Which guard holds it
+            # depends on the order the server wakes in: the loop's, disarmed by the
+            # stall, or the lease's, lapsed after 2.5 s of silence and taken back with
+            # the deadman held; either way the deadman must be let go once.)
+            seq = drive(ws.send, seq, 0.5, (0.0, -0.8, 0.0, 0.0), deadman=True)
+            st = server.get("/api/state")
             assert [st[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")] == [0.0] * 4
             seq = drive(ws.send, seq, 0.3)  # the deadman let go once, then driven again
             drive(ws.send, seq, 1.0, (0.0, -0.8, 0.0, 0.0), deadman=True)

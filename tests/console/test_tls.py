@@ -4,6 +4,7 @@ HTTP off loopback are refused at start, naming what to fix."""
 
 from __future__ import annotations
 
+import asyncio
 import datetime
 import http.client
 import ipaddress
@@ -22,7 +23,6 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
-from websockets.sync.client import connect
 
 from server.console.settings import Settings
 from tests.serve_util import ServerProcess, console_app
@@ -122,21 +122,35 @@ def test_https_and_wss_on_the_same_port_with_a_secure_cookie(tls_server):
     assert "Secure" in cookie and "HttpOnly" in cookie
     session = cookie.split(";")[0]
     wss = srv.url.replace("https://", "wss://")
-    # (open_timeout: a TLS handshake on a loaded 2-core machine took over 10 s once)
-    with connect(wss + "/ws", ssl=srv.ctx, additional_headers={"cookie": session},
-                 open_timeout=30) as ws:  # fmt: skip
-        hello = json.loads(ws.recv(timeout=5))
-        assert hello["type"] == "hello" and hello["viser_path"] == "/viser/"
-        assert hello["insecure"] is False
-        assert json.loads(ws.recv(timeout=5))["type"] == "telemetry"
+    # websockets' asyncio client: its sync one reads in a thread of its own while the
+    # caller writes, and Python's SSL sockets are not safe for that (an "[SSL] internal
+    # error" on a loaded run). (open_timeout: a TLS handshake on a loaded 2-core machine
+    # took over 10 s once.)
+    hello, first = asyncio.run(_wss_first(wss + "/ws", srv.ctx, session, 2))
+    assert hello["type"] == "hello" and hello["viser_path"] == "/viser/"
+    assert hello["insecure"] is False
+    assert first["type"] == "telemetry"
     # the 3D view, relayed through the same port (viser itself serves plain HTTP on
     # loopback): its page and its socket over TLS
     req = urllib.request.Request(srv.url + "/viser/", headers={"cookie": session})
     with urllib.request.urlopen(req, context=srv.ctx, timeout=5) as r:
         assert r.status == 200 and b"<html" in r.read().lower()
-    with connect(wss + "/viser", ssl=srv.ctx, additional_headers={"cookie": session},
-                 subprotocols=["viser-v1.1.1"], open_timeout=30) as view:  # fmt: skip
-        assert view.recv(timeout=10)  # viser's first message, relayed
+    (view,) = asyncio.run(_wss_first(wss + "/viser", srv.ctx, session, 1, ["viser-v1.1.1"]))
+    assert view  # viser's first message, relayed
+
+
+async def _wss_first(url: str, ctx: ssl.SSLContext, session: str, n: int,
+                     subprotocols: list[str] | None = None) -> list:  # fmt: skip
+    """The first n messages of a WSS socket (JSON decoded where they are text)."""
+    from websockets.asyncio.client import connect as aconnect
+
+    async with aconnect(url, ssl=ctx, additional_headers={"cookie": session},
+                        subprotocols=subprotocols, open_timeout=30) as ws:  # fmt: skip
+        out = []
+        for _ in range(n):
+            m = await asyncio.wait_for(ws.recv(), 10)
+            out.append(json.loads(m) if isinstance(m, str) else m)
+        return out
 
 
 @pytest.mark.parametrize(

@@ -21,7 +21,7 @@ from server.control.config import (
 )
 from server.control.controller import Controller
 from server.control.gamepad import OperatorCommand
-from server.control.model import ArmParams, PlantParams, redundant_chain
+from server.control.model import AnalyticModel, ArmParams, redundant_chain
 from server.control.modes import IKS, PRESETS, PRESETS_3, ROLES, VS_LAYERS, ArmMode, ArmModeParams
 from server.control.observer import ObserverState
 from server.control.sc import SCConfig, SCState
@@ -33,7 +33,7 @@ from server.jit.codec import flat, layout, offset, unflat_py
 def test_the_flat_parameters_round_trip_exactly(preset):
     three = preset in PRESETS_3
     cfg = ControlConfig(**PRESETS[preset], links_u=3 if three else 2)
-    p = flatten(cfg, 0.001, ArmParams(), PlantParams(), redundant_chain() if three else None)
+    p = flatten(cfg, 0.001, AnalyticModel(upper=redundant_chain() if three else ArmParams().chain))
     a = flat(p)
     assert a.shape == (N_PARAMS,)
     assert params_from(a) == p
@@ -71,7 +71,7 @@ def test_the_flat_layout_is_the_declaration():
     assert names[sc : sc + len(SCConfig.model_fields)] == [f"sc.{f}" for f in SCConfig.model_fields]
     assert len(names) == N_PARAMS == len(set(names))
     cfg = ControlConfig(**PRESETS["vs-upper"], sc=SCConfig(b_mode="tracking", b0=42.0))
-    a = flat(flatten(cfg, 0.001, ArmParams(), PlantParams()))
+    a = flat(flatten(cfg, 0.001, AnalyticModel()))
     assert a[offset(Params, "sc.b0")] == 42.0
     assert a[offset(Params, "sc.b_mode")] == 1.0  # "tracking": its index in the Literal
     assert unflat_py(a, Params) == params_from(a)  # Python's codec is the compiled one

@@ -132,7 +132,7 @@ def test_a_homing_leaves_the_base_quiet_from_any_start(model):
         plant.configure()
         plant.activate()
         cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
-        ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+        ctrl = Controller(cfg, plant.control_dt, analytic_model(plant.model))
         row = np.zeros(N_COLUMNS)
         ctrl.request_home()
         k = 0

@@ -132,9 +132,12 @@ def test_a_server_that_stops_beating_has_the_arms_stopped_and_the_loop_waits_for
     and the deadman is let go once.  (A dead server: tests/console/test_serve.py.)"""
     seq = _drive(loop, 0.4)
     assert abs(_state(loop)[0]["dq_cmd_u2"]) > 0.05
-    loop._beating.clear()  # the server stalls: no more heartbeats, input still arrives
-    loop._beat_thread.join(1.0)
+    # the server stalls: no more heartbeats (the last one within HEARTBEAT_S before
+    # this), input still arrives; timed from here, not from the join, which a loaded
+    # machine may take most of the timeout to return from
     t0 = time.monotonic()
+    loop._beating.clear()
+    loop._beat_thread.join(1.0)
     while abs(_state(loop)[0]["dq_cmd_u2"]) > 0.0:
         assert time.monotonic() - t0 < 2.0, "the arms did not stop within 2 s"
         seq += 1

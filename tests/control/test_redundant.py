@@ -35,7 +35,7 @@ from server.signals import REDUNDANT_COLUMNS, ROW_COLUMNS
 CH = am.redundant_chain()
 # The 3-link arm's parameters as the tick reads them (alg_eps derived from the model)
 P = Controller(ControlConfig(links_u=3, **PRESETS_3["redundant-reactionless"]), 0.001,
-               upper=am.redundant_chain()).params.redundant  # fmt: skip
+               am.AnalyticModel(upper=am.redundant_chain())).params.redundant  # fmt: skip
 SZ3 = sizes_of(am.redundant_chain(), InputConfig().speed)
 RNG = np.random.default_rng(7)
 POSTURES = RNG.uniform([-0.3, -3.0, -3.0], [3.4, 3.0, 3.0], size=(40, 3))
@@ -173,7 +173,7 @@ def test_pinv_is_damped_by_its_own_settings_not_the_2_link_dls():
     assert k.manip < P.pinv_w0
 
     def speed(cfg: ControlConfig) -> float:
-        ctrl = analytic_model(load_model(REDUNDANT_MODEL)).controller(cfg, 0.001)
+        ctrl = Controller(cfg, 0.001, analytic_model(load_model(REDUNDANT_MODEL)))
         r = pinv_step(ctrl.params.redundant, k, 0.05, 0.0)
         return float(np.linalg.norm(am.chain_jacobian(CH, q) @ (r.out.dq1, r.out.dq2, r.dq3)))
 
@@ -212,7 +212,7 @@ def _drive(preset: str, q0, cmd, ticks: int, x_b0: float = 0.0):
     plant.configure()
     plant.activate()
     cfg = ControlConfig(links_u=3, **PRESETS_3[preset])
-    ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+    ctrl = Controller(cfg, plant.control_dt, analytic_model(plant.model))
     rows = np.zeros((ticks, N_COLUMNS))
     for j in range(ticks):
         tick(plant, ctrl, cmd, j * plant.control_dt, False, rows[j])
@@ -252,23 +252,53 @@ def test_the_tracking_cap_of_sc_e_scales_with_the_stick_at_the_stretched_home():
     assert 0.0 < peak <= 0.02 * P.dq_cap * (1 + 1e-9)
 
 
-def test_the_tip_is_held_where_it_was_let_go_while_the_arm_damps_the_base():
-    """redundant-vs from 5 mm of base deflection, the stick released: the self-motion
-    damps the base (≤ 0.8 s to 5 %) and the closed loop on the tip brings it back where
-    it was let go (without it the tip stays 0.4 mm off here, 3.2 mm from other starts)."""
+# Start postures (θ_u, x_b0 m) of the tip-hold tests.  HOLD_STARTS: where the self-motion
+# damps the base within 0.8 s; WEAK: where it cannot (1.0–1.6 s with or without the hold:
+# little coupling there).  The near-algorithmic start (2.0, −0.6, −0.7) from −5 mm, where
+# det J_e crosses zero and neither damping nor the hold has authority, is left out
+# (closing note of #23).
+HOLD_STARTS = [((1.9, 1.2, -1.6), 0.005), ((1.9, 1.2, -1.6), -0.005),
+               ((2.4, -1.3, 1.0), 0.005), ((2.4, -1.3, 1.0), -0.005),
+               ((1.6, 0.5, -0.4), 0.005), ((1.6, 0.5, -0.4), -0.005),
+               ((0.9, 1.6, -0.9), 0.005), ((0.9, 1.6, -0.9), -0.005)]  # fmt: skip
+WEAK = [((1.2, 1.0, 0.8), 0.005), ((1.2, 1.0, 0.8), -0.005), ((2.0, -0.6, -0.7), 0.005)]
+
+
+def _hold_runs(q_u, x_b0) -> dict:
+    """(peak, end, settle) of the tip's offset without the hold (0.0) and with (None)."""
     from server.tools.analysis import Log, settle_time
     from server.tools.inputs import track_from_segments
     from server.tools.replay import make_config, run_replay
 
     track = track_from_segments([(3.0, (0.0, 0.0, 0.0, 0.0), True)])
-    start = [f"sim.model_path={REDUNDANT_MODEL}", "sim.x_b0=0.005",
-             "sim.q0=[1.9, 1.2, -1.6, 1.5707963267948966, 0.0]"]  # fmt: skip
+    start = [f"sim.model_path={REDUNDANT_MODEL}", f"sim.x_b0={x_b0}",
+             f"sim.q0=[{q_u[0]}, {q_u[1]}, {q_u[2]}, 1.5707963267948966, 0.0]"]  # fmt: skip
     off = {}
-    for gain in (0.0, 40.0):
-        cfg = make_config("redundant-vs", [*start, f"redundant.hold_gain={gain}"])
-        lg = Log(run_replay(track, cfg), links_u=3)
+    for gain in (0.0, None):
+        extra = [f"redundant.hold_gain={gain}"] if gain is not None else []
+        lg = Log(run_replay(track, make_config("redundant-vs", [*start, *extra])), links_u=3)
         tip = np.hypot(lg.ee_u_x - lg.ee_u_x[0], lg.ee_u_y - lg.ee_u_y[0])
         off[gain] = (tip.max(), tip[-500:].max(), settle_time(lg, 0.0, 3.0, lookback=0.0)[1])
-    assert off[0.0][1] > 3e-4  # the drift the loop is for
-    peak, end, settle = off[40.0]
-    assert end < 5e-5 and peak < 5.5e-4 and settle < 0.8, off
+    return off
+
+
+@pytest.mark.parametrize(("q_u", "x_b0"), HOLD_STARTS)
+def test_the_tip_is_held_where_it_was_let_go_while_the_arm_damps_the_base(q_u, x_b0):
+    """redundant-vs from 5 mm of base deflection, the stick released: the self-motion
+    damps the base (≤ 0.8 s to 5 %) and the closed loop on the tip (position and
+    measured velocity, the self-motion kept within the joint limits) keeps it within
+    0.5 mm of where it was let go and brings it back."""
+    off = _hold_runs(q_u, x_b0)
+    assert off[0.0][1] > 2e-4  # the drift the loop is for
+    peak, end, settle = off[None]
+    assert end < 5e-5 and peak < 5e-4 and settle < 0.8, off
+
+
+@pytest.mark.parametrize(("q_u", "x_b0"), WEAK)
+def test_the_tip_is_held_where_the_base_damps_slowly(q_u, x_b0):
+    """Where the self-motion has little authority over the base it damps slowly, with
+    the hold as without it (so not because of it); the tip is held all the same."""
+    off = _hold_runs(q_u, x_b0)
+    peak, end, settle = off[None]
+    assert end < 5e-5 and peak < 5e-4 and off[0.0][1] > 1e-3, off
+    assert 0.8 < off[0.0][2] and settle < 1.1 * off[0.0][2], off

@@ -107,7 +107,7 @@ def test_the_built_tick_gives_the_bits_of_numbas_own_compile():
             plant.activate()
             n = plant.links_u
             cfg = ControlConfig(links_u=n, **preset(name, n))
-            ctrl = analytic_model(plant.model).controller(cfg, plant.control_dt)
+            ctrl = Controller(cfg, plant.control_dt, analytic_model(plant.model))
             rows = np.zeros((N, tk.N_COLUMNS))
             if entry == "library":
                 tk.run_ticks(plant, ctrl, TIMES, CMDS, HALTS, rows)

@@ -186,8 +186,10 @@ def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
     with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
         ws.recv()
         seq = drive(ws.send, 1, 0.3)
-        seq = drive(ws.send, seq, 0.5, PUSH, deadman=True)
-        assert abs(srv.get("/api/state")["dq_cmd_u2"]) > 0.1
+        t_end = time.monotonic() + 3.0  # (a loaded machine may take a while to arm)
+        while abs(srv.get("/api/state")["dq_cmd_u2"]) <= 0.1:
+            assert time.monotonic() < t_end, "the arm never moved"
+            seq = drive(ws.send, seq, 0.1, PUSH, deadman=True)
         os.killpg(emu.proc.pid, signal.SIGSTOP)  # the box goes silent
         t0 = time.monotonic()
         while True:

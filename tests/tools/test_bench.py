@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from server.control.modes import PRESETS_2
+from server.control.modes import PRESETS_2, PRESETS_3
 from server.tools.bench import TARGETS
 
 KEYS = (
@@ -27,6 +27,8 @@ KEYS = (
     "telemetry_hz",
     "replay_rtf_min",
     "sweep_speedup",
+    "predict_tip_err_p95_mm",
+    "delay_task_ratio",
 )
 
 
@@ -46,6 +48,8 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
             "1",
             "--compare-minutes",
             "0.05",
+            "--phantom-seconds",
+            "8",
         ],
         capture_output=True,
         text=True,
@@ -78,6 +82,17 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
     assert result["compare_speedup"] > 0 and result["startup_s"] > 0
     assert result["replay_rtf_min"] <= result["replay_rtf_presets"]["sc"]  # the slowest
     assert set(result["replay_rtf_presets"]) == set(PRESETS_2)
+    # the phantom: every preset of both models, and what it costs live at 8 s
+    assert {(r["model"], r["preset"]) for r in result["phantom_table"]} == {
+        *(("trep", p) for p in PRESETS_2),
+        *(("redundant", p) for p in PRESETS_3),
+    }
+    assert result["predict_tip_err_p95_mm"] == max(
+        r["tip_err_p95_mm"] for r in result["phantom_table"]
+    )
+    # (the rate itself is the bench's figure: under the suite's load only a collapse)
+    assert result["phantom_error"] is None and result["phantom_resync_hz"] > 1.0
+    assert 0.0 < result["phantom_cpu_share_8s"] < 1.0 and result["phantom_live_checked"] > 0
     assert result["sweep_speedup"] > 0 and set(result["sweep_cells_per_s"]) == {"1", "2"}
     assert not list(tmp_path.iterdir())  # nothing left behind where it ran
 
@@ -89,3 +104,7 @@ def test_bench_refuses_a_too_short_run(capsys):
     assert "--seconds must be at least 3" in capsys.readouterr().err
     assert main(["bench", "--replay-runs", "0"]) == 2
     assert "--replay-runs must be at least 1" in capsys.readouterr().err
+    assert main(["bench", "--phantom-seconds", "7"]) == 2
+    assert "--phantom-seconds must be at least 8" in capsys.readouterr().err
+    assert main(["bench", "--phantom-seconds", "nan"]) == 2
+    assert "--phantom-seconds must be at least 8" in capsys.readouterr().err

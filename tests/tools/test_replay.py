@@ -199,15 +199,15 @@ def test_not_a_csv_is_refused(tmp_path, capsys):
     assert "x.csv" in capsys.readouterr().err
 
 
-def test_a_recording_being_written_is_not_replayed(tmp_path, capsys):
+def test_a_recording_being_written_is_replayed_up_to_now_and_an_empty_one_refused(tmp_path, capsys):
     from server.recording.store import RecordingStore
 
     store = RecordingStore(tmp_path / "rec")
     store.ensure()
-    meta = store.create("sc", 0.001)  # active: the live session's
+    meta = store.create("sc", 0.001)  # active: the live session's, nothing written yet
     out = tmp_path / "o.csv"
     assert main(["replay", str(store.root / meta.id), "--out", str(out), "-q"]) == 2
-    assert "is being written" in capsys.readouterr().err and not out.exists()
+    assert "holds no control ticks" in capsys.readouterr().err and not out.exists()
 
 
 def test_serve_refuses_a_retention_limit_of_zero_or_less(capsys):

@@ -1,8 +1,12 @@
 // The console page: websocket, telemetry, plots, alerts, modes, safety (SPEC §5, §6).
 import { buttonName, drawStick, installKeyboard, mapping, readInput, setMapping } from "./input.js";
 import { Haptics } from "./haptics.js";
-import { LivePlot, StateStrip, freeze, setFrozen } from "./plots.js";
+import { LivePlot, StateStrip, freeze, setFrozen, setWindow, view } from "./plots.js";
 import { RecordingsPanel } from "./recordings.js";
+import { TrainingPanel } from "./training.js";
+import { LinkPanel } from "./link.js";
+import { PlanPanel } from "./plan.js";
+import { TopView, softwareWebGL } from "./topview.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { ws: null, seq: 0, sent: new Map(), rtt: [], ages: [], me: null, hello: null,
@@ -14,10 +18,12 @@ const haptics = new Haptics($("haptics-on"));
 
 // ---- plots ---------------------------------------------------------------------
 const plots = {
-  defl: new LivePlot($("plot-defl"), [{ label: "x_b [mm]", color: "#111827" }, { label: "gauge [mm]", color: "#6b7280" }], { span: 0.2 }),
+  defl: new LivePlot($("plot-defl"), [{ label: "x_b [mm]", color: "#111827" }, { label: "gauge [mm]", color: "#6b7280" },
+                                      { label: "recorded x_b", color: "#d97706", dash: [6, 4] }], { span: 0.2 }),
   // (det J_e and u3: a 3-link upper arm's, SPEC §4.5; empty on a 2-link model)
   det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" },
-                                    { label: "det J_e (norm.)", color: "#7c3aed" }], { range: [-1.05, 1.05] }),
+                                    { label: "det J_e (norm.)", color: "#7c3aed" },
+                                    { label: "recorded upper", color: "#d97706", dash: [6, 4] }], { range: [-1.05, 1.05] }),
   dq: new LivePlot($("plot-dq"), [{ label: "u1", color: "#2563eb" }, { label: "u2", color: "#b45309" },
                                    { label: "l1", color: "#16a34a" }, { label: "l2", color: "#dc2626" },
                                    { label: "u3", color: "#7c3aed" }], { span: 0.5 }),
@@ -25,6 +31,46 @@ const plots = {
 const strip = new StateStrip($("state-strip"));
 state.plots = plots; state.strip = strip; // (for the browser tests)
 setInterval(() => { Object.values(plots).forEach((p) => p.redraw()); strip.redraw(); }, 33);
+
+// The plots' window and y scale (every plot together), and a recording overlaid on the
+// live x_b and det J: from the moment it is chosen (t = 0 of the recording now), or at
+// the replay's position while that recording is replayed (the original beside its
+// replay through another preset).
+$("plot-window").addEventListener("change", () => setWindow(Number($("plot-window").value)));
+$("plot-y").addEventListener("change", () => {
+  view.lockY = $("plot-y").value === "locked";
+  Object.values(plots).forEach((p) => p.lock(view.lockY));
+});
+async function fillOverlays() {
+  const items = await (await fetch("/api/recordings")).json().catch(() => []);
+  const keep = $("plot-overlay").value;
+  $("plot-overlay").innerHTML = '<option value="">none</option>' + (Array.isArray(items) ? items : [])
+    .map((r) => `<option value="${r.id}">${r.name.replace(/[&<>"']/g, "")}${r.active ? " (live, so far)" : ""}</option>`).join("");
+  $("plot-overlay").value = keep;
+}
+$("plot-overlay").addEventListener("focus", fillOverlays);
+$("plot-overlay").addEventListener("change", async () => {
+  const id = $("plot-overlay").value;
+  state.overlay = null;
+  $("plot-overlay-note").textContent = "";
+  if (id) {
+    const r = await fetch(`/api/recordings/${id}/series?columns=x_b,det_j_u&hz=50`);
+    const d = await r.json().catch(() => ({}));
+    if (!r.ok) { $("plot-overlay-note").textContent = `cannot overlay it: ${d.detail || r.statusText}`; return; }
+    state.overlay = { id, t0: state.last && state.last.state ? state.last.state.t : 0, ...d };
+    $("plot-overlay-note").textContent = `${(d.t.length / d.hz).toFixed(1)} s, from now`;
+  }
+  plots.defl.showSeries("recorded x_b", !!state.overlay);
+  plots.det.showSeries("recorded upper", !!state.overlay);
+});
+function overlayAt(t, replay) {
+  const o = state.overlay;
+  if (!o || !o.t.length) return [null, null];
+  const tr = replay && replay.recording === o.id && replay.state !== "done" ? replay.position_s : t - o.t0;
+  const i = Math.round((tr - o.t[0]) * o.hz);
+  if (i < 0 || i >= o.t.length) return [null, null];
+  return [o.columns.x_b[i] * 1e3, o.columns.det_j_u[i] * 100];
+}
 freeze.listeners.push((on) => {
   $("plots-frozen").classList.toggle("hidden", !on);
   document.querySelector(".plots").classList.toggle("frozen", on);
@@ -112,7 +158,7 @@ const links3 = () => !!state.hello && state.hello.links_u === 3;
 const joints = () => (links3() ? ["u1", "u2", "u3", "l1", "l2"] : ["u1", "u2", "l1", "l2"]);
 function showJoints(s) {
   const lim = state.modes ? state.modes.config.limits : null;
-  if (!lim) return;
+  if (!lim || !s) return; // (no state while the control process is down)
   const JOINTS = joints();
   const box = $("joint-bars");
   if (box.childElementCount !== JOINTS.length) {
@@ -181,14 +227,54 @@ window.addEventListener("message", (ev) => {
 
 function showView() {
   const on = $("view-on").checked;
+  const kind = $("view-kind").value;
   localStorage.setItem("trep.view", on ? "on" : "off");
-  const want = on && state.hello ? viewUrl(state.hello) : "about:blank";
+  localStorage.setItem("trep.viewkind", kind);
+  const three = on && kind === "3d";
+  const want = three && state.hello ? viewUrl(state.hello) : "about:blank";
   if ($("view").getAttribute("src") !== want) $("view").src = want;
+  $("view").classList.toggle("hidden", !three);
+  $("top-view").classList.toggle("hidden", !(on && kind === "2d"));
   // off: no blank block, the plots take the room
   document.querySelector(".view-wrap").classList.toggle("off", !on);
 }
 $("view-on").checked = localStorage.getItem("trep.view") !== "off";
+// 3D where the machine draws WebGL on a GPU; the light 2D view where it draws it in
+// software (SwiftShader, llvmpipe), which starves the page's pad loop (a newcomer saw
+// the deadman "released" twice in 4 s with the 3D view on)
+$("view-kind").value = localStorage.getItem("trep.viewkind") || (softwareWebGL() ? "2d" : "3d");
 $("view-on").addEventListener("change", showView);
+$("view-kind").addEventListener("change", () => { state.viewSlow = 0; $("view-note").textContent = ""; showView(); });
+const topView = new TopView($("top-view"));
+state.topView = topView;
+
+// The pad input kept first, measured in the page: the 3D view on and this page driving
+// (the deadman held), when its frames are late (on average over SLOW_MS apart for
+// SLOW_S) or its input is late twice in LATE_WINDOW_S (a frame later than 80 % of the
+// staleness limit, or the loop reporting the input stale: the software-drawn view also
+// starves the server on a small machine), the view goes 2D and says why.
+const SLOW_MS = 50, SLOW_S = 2.0, LATE_WINDOW_S = 5.0;
+function watchFrames(now, driving) {
+  const gap = state.lastFrame ? now - state.lastFrame : 0;
+  state.lastFrame = now;
+  state.frameGap = state.frameGap === undefined ? gap : 0.9 * state.frameGap + 0.1 * gap;
+  const three = $("view-on").checked && $("view-kind").value === "3d";
+  state.viewSlow = three && driving && state.frameGap > SLOW_MS ? (state.viewSlow || 0) + gap : 0;
+  const late = 0.8 * (state.hello ? state.hello.staleness_ms : 100);
+  state.lateFrames = (state.lateFrames || []).filter((t) => now - t < LATE_WINDOW_S * 1e3);
+  if (three && driving && gap > late) state.lateFrames.push(now);
+  if (three && driving && state.staleSeen) state.lateFrames.push(now);
+  state.staleSeen = false;
+  if (state.viewSlow > SLOW_S * 1e3 || state.lateFrames.length >= 2) {
+    const why = state.lateFrames.length >= 2 ? `the input late ${state.lateFrames.length} times in ${LATE_WINDOW_S} s`
+      : `frames ${Math.round(state.frameGap)} ms apart`;
+    state.viewSlow = 0;
+    state.lateFrames = [];
+    $("view-kind").value = "2d";
+    showView();
+    $("view-note").textContent = `the 3D view slowed the pad input (${why}): switched to 2D`;
+  }
+}
 
 // Which singularity the 3-link arm is near (SPEC §4.5): the chip and the 3D view's
 // colour say the same (sing_u: 1 kinematic, 2 algorithmic).
@@ -232,8 +318,13 @@ function onHello(msg) {
     showView();
   }
   plots.dq.showSeries("u3", msg.links_u === 3);
+  if (msg.link_lengths) topView.lengths = msg.link_lengths;
+  if (msg.link_estop === "delayed") $("estop-help").textContent = "Training: the stop travels the uplink (--link-estop delayed), and lands after its delay; only Reset resumes.";
   plots.det.showSeries("det J_e (norm.)", msg.links_u === 3);
+  plots.defl.showSeries("recorded x_b", !!state.overlay); // (none until one is chosen)
+  plots.det.showSeries("recorded upper", !!state.overlay);
   showModes(msg.modes);
+  if (state.plan && msg.modes) state.plan.presets(msg.modes.presets || []);
 }
 
 // ---- input: every animation frame ------------------------------------------------
@@ -258,6 +349,13 @@ function frame() {
     state.sent.set(seq, t);
     if (state.sent.size > 600) state.sent.delete(state.sent.keys().next().value);
   }
+  // the input is sent first; then the 2D view, if it is the one on (≤ 30 frames/s)
+  watchFrames(t, dead);
+  if ($("view-on").checked && $("view-kind").value === "2d" && last && last.state) {
+    topView.magnification = state.mag;
+    topView.targets = state.training ? state.training.drawn() : null;
+    topView.draw(last.state, state.hello ? state.hello.links_u : 2, t, last.predicted || null);
+  }
   requestAnimationFrame(frame);
 }
 window.addEventListener("gamepadconnected", (e) => console.info("gamepad connected:", e.gamepad.id));
@@ -269,8 +367,14 @@ const LIMITS = { 1: "speed", 2: "acceleration", 4: "position", 8: "direction" };
 
 function onTelemetry(msg) {
   state.last = msg;
+  if (state.link) state.link.telemetry(msg);
+  if (state.plan) state.plan.telemetry(msg);
   state.driver = msg.driver;
   const st = msg.status || {};
+  // (watchFrames: this page's deadman held and the loop's input stale; a lease lost to a
+  // stall counts too, the page then holding a deadman the loop no longer hears)
+  if (st.stale === 1 || (msg.driver !== state.me && state.lastInput
+      && state.lastInput.buttons[mapping.deadman] >= mapping.threshold)) state.staleSeen = true;
   if (st.modes_version !== undefined && st.modes_version !== state.modesVersion) {
     // modes changed (here, on another page or through the API): show what is in force
     state.modesVersion = st.modes_version;
@@ -307,12 +411,17 @@ function onTelemetry(msg) {
   showArming(msg);
   if (!s) { showAlerts([["bad", "control process is not running: press Restart"]]); return; }
   $("estop").classList.toggle("active", s.estop === 1);
+  // training with a travelling stop (--link-estop delayed): when it lands onboard
+  const due = msg.estop_lands_in_s;
+  $("estop-countdown").classList.toggle("hidden", due == null);
+  if (due != null) $("estop-countdown").textContent = `E-STOP on its way up the link: it lands in ${due.toFixed(1)} s (training: --link-estop delayed)`;
   $("xb-mm").textContent = s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3);
   const t = s.t;
-  plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3]);
+  const [recX, recDet] = overlayAt(t, msg.replay);
+  plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3, recX]);
   const three = links3();
   plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100,
-                     three ? s.det_je_u / state.hello.det_e_max : null]);
+                     three ? s.det_je_u / state.hello.det_e_max : null, recDet]);
   plots.dq.push(t, [s.dq_u1, s.dq_u2, s.dq_l1, s.dq_l2, three ? s.dq_u3 : null]);
   showSingularity(s);
   strip.push(s);
@@ -553,5 +662,9 @@ $("op-name").addEventListener("change", () => {
 await loadPresets();
 state.schema = await (await fetch("/api/modes/schema")).json();
 state.recordings = new RecordingsPanel(state.presets);
+const modesNow = await (await fetch("/api/modes")).json();
+state.training = new TrainingPanel(modesNow.links_u, () => $("op-name").value.trim());
+state.link = new LinkPanel();
+state.plan = new PlanPanel(topView);
 connect();
 requestAnimationFrame(frame);

@@ -4,8 +4,12 @@
 // again (a restarted control process), show the values under the cursor (uPlot's
 // live legend) and freeze on a click (click again, or "live", to follow again).
 
-const HISTORY_S = 12;
-const SHOWN_S = 10;
+const HISTORY_S = 62; // the longest window (60 s) and a little
+// The window shown (the operator's choice: 5, 10, 30 or 60 s) and the y scale (auto,
+// or locked at the range shown when it was locked): every plot and the strip together.
+export const view = { shown: 10, lockY: false };
+let SHOWN_S = view.shown;
+export function setWindow(s) { view.shown = SHOWN_S = s; }
 
 // Every plot and the strip freeze together: one operator, one moment to look at.
 export const freeze = { on: false, listeners: [] };
@@ -53,12 +57,17 @@ export class LivePlot {
       cursor: { drag: { x: false, y: false } },
       scales: { x: { time: false },
                 // (a series with no values, e.g. u3 on a 2-link model, gives no lo/hi)
-                y: { range: range ?? ((u, lo, hi) => [Math.min(Number.isFinite(lo) ? lo : 0, -span),
-                                                      Math.max(Number.isFinite(hi) ? hi : 0, span)]) } },
+                y: { range: (u, lo, hi) => {
+                  if (view.lockY && this.locked) return this.locked;
+                  const r = range ?? [Math.min(Number.isFinite(lo) ? lo : 0, -span),
+                                      Math.max(Number.isFinite(hi) ? hi : 0, span)];
+                  this.shownY = r;
+                  return r;
+                } } },
       axes: [{ size: 28 }, { size: 48 }],
       series: [{ label: "t [s]", value: (u, v) => (v == null ? "–" : v.toFixed(2)) },
                ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5, points: { show: false },
-                                       value: (u, v) => (v == null ? "–" : v.toPrecision(3)) }))],
+                                       dash: s.dash, value: (u, v) => (v == null ? "–" : v.toPrecision(3)) }))],
     };
     this.chart = new uPlot(opts, [[], ...series.map(() => [])], el);
     this.dirty = false;
@@ -76,6 +85,9 @@ export class LivePlot {
     const row = this.chart.root.querySelectorAll(".u-legend .u-series")[i];
     if (row) row.style.display = on ? "" : "none";
   }
+
+  // The y scale locked at the range shown now (view.lockY), or free again.
+  lock(on) { this.locked = on ? this.shownY : null; this.dirty = true; }
 
   fit() {
     const w = Math.floor(this.el.clientWidth);

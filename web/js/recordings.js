@@ -74,7 +74,7 @@ export class RecordingsPanel {
         <div class="rec-meta">
           <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span></span>
           <span class="acts">
-            <button data-act="replay" title="replay its operator input through the chosen preset">▶ replay</button>
+            <button data-act="replay" title="replay its operator input through the chosen preset${r.active ? " (the live recording: up to now)" : ""}">▶ replay</button>
             ${this.jobHtml(r, "compare")}
             ${this.jobHtml(r, "sweep")}
             <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
@@ -91,7 +91,8 @@ export class RecordingsPanel {
     if (c && c.state === "running") return `<span class="cmp">${j.running} ${c.done}/${c.total}…</span>`;
     if (c && c.state === "done") return `<a class="cmp" href="${esc(c.report)}" target="_blank" rel="noopener" title="${j.reportTitle}">${j.report}</a>`;
     const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
-    return `<button data-act="${kind}" ${r.active ? "disabled" : ""} title="${r.active ? `being recorded: ${kind} it after the session` : `${j.what}${failed}`}">${kind}</button>`;
+    // (the live recording: what it holds up to now, SPEC §7)
+    return `<button data-act="${kind}" title="${j.what}${r.active ? ", up to now" : ""}${failed}">${kind}</button>`;
   }
 
   sweepBody() {

@@ -68,6 +68,7 @@ def health(console: ConsoleDep) -> dict[str, Any]:
         },
         "recording": rec,
         "replay": console.replay_status(),
+        "phantom": console.phantom.status(),  # the predictive display (SPEC §12)
         "plant": console.settings.plant,
         "plant_status": {k: status.get(k) for k in DIAG_FIELDS}
         | {

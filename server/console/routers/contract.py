@@ -38,14 +38,16 @@ WHY = {
     400: "a malformed request (a token in the URL, an id that is not one)",
     401: "the operator token is required (log in on /login, or Authorization: Bearer)",
     403: "refused: a request from another web site",
-    404: "no such recording, file or comparison",
+    404: "no such recording, file, comparison or training task",
     405: "the method is not allowed here (Allow names those that are)",
-    409: "not now: the recording is being written, or another job runs",
+    409: "not now: the recording is being written, another job or training attempt runs, "
+    "or the arms are e-stopped",
     413: "the request body is too large",
     422: "the request does not validate, or the setting is refused",
     429: "too many requests or wrong logins; retry after the Retry-After seconds",
     500: "the server could not do it (the message says why)",
-    503: "the control process or the 3D view is not running yet",
+    503: "the control process or the 3D view is not running yet, or the training database "
+    "is unreachable",
     507: "the disk is full or not writable",
 }
 # Answered by the access guard before any route (console/auth.py): every /api route.
@@ -93,6 +95,7 @@ class Health(BaseModel):
     control: ControlHealth
     recording: dict[str, Any]  # as GET /api/recordings/status
     replay: dict[str, Any] | None
+    phantom: dict[str, Any]  # the predictive display's worker: active, rates, CPU (SPEC §12)
     plant: Literal["sim", "hardware"]
     plant_status: dict[str, float | str | None]
     viser_port: int
@@ -137,6 +140,8 @@ class Recording(BaseModel):
     links_u: int = Field(2, description="the model's upper arm; 3 adds the SPEC §2.6 columns")
     duration_s: float
     size: int = Field(description="bytes on disk: ticks, events and meta")
+    task: dict[str, Any] | None = Field(None, description="a training attempt's task (§13)")
+    operator: str | None = Field(None, description="a training attempt's operator (§13)")
 
 
 class Comparison(BaseModel):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Path
+from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from starlette.convertors import Convertor, register_url_convertor
@@ -32,6 +32,7 @@ from server.errors import ConfigError, InputFileError
 from server.overrides import apply_overrides, parse_grid
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
+from server.recording.series import series
 from server.recording.store import (
     ID_RE,
     NAME_MAX,
@@ -160,6 +161,20 @@ def get_recording(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
         raise _http(exc) from None
 
 
+@router.get("/recordings/{rec_id:recid}/series", responses=errors(400, 404, 422))
+def get_series(rec_id: RecId, console: ConsoleDep,
+               columns: Annotated[str, Query(max_length=200, pattern=r"^[a-z0-9_,]+$")] = "x_b",
+               hz: Annotated[float, Query(ge=1.0, le=200.0)] = 50.0) -> dict[str, Any]:  # fmt: skip
+    """Named §8.2 columns thinned to `hz` (session time `t`): to overlay a recording on
+    the live plots.  The live recording: up to now."""
+    try:
+        return series(console.store, rec_id, columns.split(","), hz)
+    except RecordingError as exc:
+        raise _http(exc) from None
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+
+
 @router.patch(
     "/recordings/{rec_id:recid}", response_model=Recording, responses=errors(400, 404, 422, 507)
 )
@@ -285,6 +300,23 @@ def mark(body: MarkIn, console: ConsoleDep) -> dict[str, Any]:
     except RecordingError as exc:
         raise _http(exc) from None
     return {"status": "marked", "recording": rec}
+
+
+class Split(BaseModel):
+    status: str
+    ended: str = Field(description="the recording that ended")
+    recording: str = Field(description="the recording that began")
+
+
+@router.post("/recordings/split", response_model=Split, responses=errors(409))
+def split(console: ConsoleDep) -> dict[str, Any]:
+    """The live recording ends and the next begins, the session going on (SPEC §7: one
+    recording per trial).  409 while nothing is being recorded."""
+    try:
+        old, new = console.split("api")
+    except RecordingError as exc:
+        raise _http(exc) from None
+    return {"status": "split", "ended": old, "recording": new}
 
 
 GridKey = Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)+$", max_length=60)]
