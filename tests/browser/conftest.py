@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
+import logging
 import tempfile
+import threading
 import time
 from pathlib import Path
 
+import psutil
 import pytest
-from playwright.sync_api import Page, sync_playwright
+from playwright.sync_api import Browser, Page, sync_playwright
+from playwright.sync_api import Error as PlaywrightError
 
 from tests.conftest import ARTIFACTS
 from tests.serve_util import ServerProcess
 
+log = logging.getLogger(__name__)
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
     "--headless",
@@ -58,14 +64,95 @@ def server(tmp_path_factory):
     srv.stop()
 
 
+WEDGED_S = 150.0  # no browser test takes this long: its Chromium no longer answers
+FRAME_S = 5.0  # a healthy blank page draws a frame within this
+
+
+class _Chromium:
+    """This worker's Chromium, launched again when one has wedged.
+
+    Software WebGL (the 3D view) on a loaded 2-core machine has wedged Chromium's
+    frames: requestAnimationFrame stopped in every page of that browser, and a
+    Playwright call with no timeout of its own (an evaluate, a key press) waited for
+    ever (a suite hung 8 minutes; in CI every later browser test failed).  So each
+    test gets a browser that has just drawn a frame, and a watchdog kills Chromium
+    when a test outlives WEDGED_S: the stuck call then fails at once, and the test
+    fails (or reruns, if it is marked wallclock) instead of hanging the suite."""
+
+    def __init__(self) -> None:
+        self._pw = sync_playwright().start()
+        self.browser: Browser | None = None
+        self.pids: list[int] = []
+
+    def _launch(self) -> None:
+        driver = psutil.Process()
+        before = {c.pid for c in driver.children(recursive=True)}
+        self.browser = self._pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        self.pids = [c.pid for c in driver.children(recursive=True)
+                     if c.pid not in before and _is_chromium(c)]  # fmt: skip
+
+    def healthy(self) -> Browser:
+        """The browser, launched (again) unless it is connected and draws frames."""
+        b = self.browser
+        if b is not None and b.is_connected():
+            try:  # (a blank page of its own, kept open: a frame costs milliseconds)
+                self._blank.wait_for_function("true", polling="raf", timeout=FRAME_S * 1e3)
+                return b
+            except PlaywrightError as exc:
+                log.warning("Chromium drew no frame in %s s (%s): launching it again",
+                            FRAME_S, exc)  # fmt: skip
+            self.kill()
+        self._launch()
+        assert self.browser is not None
+        self._blank = self.browser.new_page()
+        return self.browser
+
+    def kill(self) -> None:
+        """Chromium's processes ended now (from any thread)."""
+        for pid in self.pids:
+            with contextlib.suppress(psutil.Error):
+                psutil.Process(pid).kill()
+        self.pids = []
+
+    def close(self) -> None:
+        if self.browser is not None and self.browser.is_connected():
+            with contextlib.suppress(PlaywrightError):
+                self.browser.close()
+        self.kill()
+        self._pw.stop()
+
+
+def _is_chromium(p: psutil.Process) -> bool:
+    with contextlib.suppress(psutil.Error):
+        cmd = p.cmdline()
+        return bool(cmd) and cmd[0].startswith(("/usr/lib/chromium", CHROMIUM)) \
+            and not any(a.startswith("--type=") for a in cmd)  # fmt: skip
+    return False
+
+
 @pytest.fixture(scope="session")
-def browser():
+def _chromium():
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium package")
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-        yield b
-        b.close()
+    c = _Chromium()
+    yield c
+    c.close()
+
+
+@pytest.fixture
+def browser(_chromium, request):
+    b = _chromium.healthy()
+    done = threading.Event()
+
+    def watch() -> None:
+        if not done.wait(WEDGED_S):
+            log.error("%s: still running after %s s: Chromium is killed so that it ends",
+                      request.node.nodeid, WEDGED_S)  # fmt: skip
+            _chromium.kill()
+
+    threading.Thread(target=watch, name="chromium-watchdog", daemon=True).start()
+    yield b
+    done.set()
 
 
 class Console:
