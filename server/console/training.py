@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from server.console.link import LinkConfig
 from server.errors import ConfigError, TrepError
 from server.plant.sim import load_model
 from server.training.db import PENDING_FILE, DatabaseError, TrainingDB, database_url
@@ -55,6 +56,7 @@ class LiveAttempt:
         self.result: dict[str, Any] | None = None
         self.stored: bool | None = None
         self.error: str | None = None
+        self.link_before: LinkConfig | None = None  # the console's link, back at the end
 
     def on_rows(self, rec_id: str, rows: NDArray[np.float64]) -> None:
         if rec_id == self.recording and self.state == "running":
@@ -116,6 +118,7 @@ class Training:
         self.console, self.tasks, self.db, self.off = console, tasks, db, off
         self.current: LiveAttempt | None = None
         self._runner: asyncio.Task | None = None
+        self._restoring: asyncio.Task | None = None
         console.recorder.listeners.append(self._on_rows)
 
     def _on_rows(self, rec_id: str, rows: NDArray[np.float64]) -> None:
@@ -184,10 +187,21 @@ class Training:
                 "attempt is scored from its recording"
             )
         kick = task.kick_velocity(load_model(c.settings.model)) if task.kind == "damp" else 0.0
+        # the task's link (half its round trip each way; 0: in the room) for the attempt,
+        # the console's own back when it ends
+        half = task.link_delay_s / 2
+        link = LinkConfig(up_s=half, down_s=half)
+        before = c.link.cfg
+        if link != before:
+            try:
+                c.set_link(link, "training")
+            except RuntimeError as exc:
+                raise TrainingBusyError(f"the task's link cannot be set: {exc}") from None
         await c.change_modes(None, task.overrides(), source="training")
         c.preset = task.preset if not task.set else None
         c.reset(f"training ({operator})")
         attempt = LiveAttempt(task, operator, c.control.params.sim.control_dt)
+        attempt.link_before = before if link != before else None
         self.current = attempt
         c.event(
             "training",
@@ -235,8 +249,33 @@ class Training:
         except Exception as exc:  # an attempt's failure must never end the console
             log.exception("training attempt failed")
             a.error, a.state = str(exc), "failed"
+            self._restore_link(a)
+
+    def _restore_link(self, a: LiveAttempt) -> None:
+        """The console's link again after an attempt through the task's: now, or once
+        nobody drives (it changes only then)."""
+        before, a.link_before = a.link_before, None
+        if before is None:
+            return
+        try:
+            self.console.set_link(before, "training")
+        except RuntimeError:
+            self._restoring = asyncio.create_task(self._restore_later(before))
+
+    async def _restore_later(self, before: LinkConfig) -> None:
+        while True:
+            await asyncio.sleep(POLL_S)
+            with contextlib.suppress(RuntimeError):
+                self.console.set_link(before, "training")
+                return
 
     async def _finish(self, a: LiveAttempt, abandoned: bool = False) -> None:
+        try:
+            await self._score_and_store(a, abandoned)
+        finally:
+            self._restore_link(a)
+
+    async def _score_and_store(self, a: LiveAttempt, abandoned: bool) -> None:
         c = self.console
         rec = a.recording
         if rec is not None and c.recorder.status()["recording"] == rec:
@@ -314,8 +353,9 @@ class Training:
         return a.status()
 
     def close(self) -> None:
-        if self._runner is not None:
-            self._runner.cancel()
+        for task in (self._runner, self._restoring):
+            if task is not None:
+                task.cancel()
         if self.db is not None:
             self.db.close()
 

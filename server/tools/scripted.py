@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from server.console.predict import Phantom, Sent, Twin, shown
 from server.control.controller import Controller
 from server.control.exchange import EV_DISTURB, RING_FIELDS
 from server.control.gamepad import map_input
@@ -20,6 +21,7 @@ from server.control.tick import N_COLUMNS, command_numbers, run_ticks
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant
 from server.recording.store import I_EVENTS
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
+from server.tools.phantom import before_tick
 from server.tools.replay import ReplayConfig
 from server.training.score import EE, X_B, Scorer
 from server.training.tasks import Task
@@ -30,6 +32,7 @@ DEADMAN = 4  # LB
 Operator = Callable[[NDArray[np.float64], "Drill"], list[float]]
 
 
+_COL = {name: i for i, name in enumerate(ROW_COLUMNS)}
 SLEW = 0.06  # the most a scripted hand moves the stick per pad frame (full in 0.33 s)
 
 
@@ -63,6 +66,9 @@ class Drill:
         self.rows: list[NDArray[np.float64]] = []
 
     def run(self, keep_rows: bool = False) -> dict[str, Any]:
+        self.seen_step = 0
+        if self.task.link_delay_s > 0:
+            return self._run_linked(keep_rows)
         n = max(round(PAD_S / self.dt), 1)
         limit = round(self.task.time_limit_s / self.dt) + n
         piece = np.zeros((n, N_COLUMNS))
@@ -87,15 +93,73 @@ class Drill:
             if keep_rows:
                 self.rows.append(stored)
             last = piece[-1].copy()
+            self.seen_step = self.scorer.step
             k += n
         return self.scorer.result()
 
+    def _run_linked(self, keep_rows: bool) -> dict[str, Any]:
+        """Through the task's link (half its round trip each way, SPEC §12): the
+        operator's input lands d_up later; the page shows the phantom (the console's
+        Phantom and twin), predicted from the state of d_down ago with the inputs
+        sent since, and the attempt's progress as it came down.  An operator that
+        does not look (`looks = False`) is spared the phantom's cost."""
+        up = down = self.task.link_delay_s / 2
+        dt, per = self.dt, max(round(PAD_S / self.dt), 1)
+        frames = round(self.task.time_limit_s / PAD_S) + 1
+        rows = np.zeros((frames * per, N_COLUMNS))
+        pres = np.zeros((frames, len(before_tick(self.ctrl, self.plant))))
+        times, cmds = np.zeros(frames), np.zeros((frames, 6))
+        halts = np.zeros(frames, dtype=np.bool_)
+        steps = np.zeros(frames, dtype=np.int64)  # the scorer's step after each frame
+        twin = Twin(SHIPPED_MODELS[self.task.model], dt, self.task.config().model_dump(mode="json"))
+        clock = [0.0]
+
+        def ask(kind: str, *args: Any) -> Any:
+            return twin.sync(*args) if kind == "sync" else shown(twin.run(*args))
+
+        phantom = Phantom(ask, lambda: self.cfg.input, clock=lambda: clock[0])
+        looks = getattr(self.operator, "looks", True)
+        self.plant.read()
+        for f in range(frames):
+            t = clock[0] = f * PAD_S
+            k = f * per
+            pres[f] = before_tick(self.ctrl, self.plant)  # onboard, with what has landed
+            out = rows[k : k + per]
+            run_ticks(self.plant, self.ctrl, times[:f], cmds[:f], halts[:f], out, k)
+            stored = np.zeros((per, len(ROW_COLUMNS) + len(RING_FIELDS)))
+            stored[:, : len(ROW_COLUMNS)] = out[:, : len(ROW_COLUMNS)]
+            self.scorer.add(stored)
+            if keep_rows:
+                self.rows.append(stored)
+            steps[f] = self.scorer.step
+            if self.scorer.end is not None:
+                break
+            # the ground: what came down (before the attempt, the robot at rest at
+            # home: the countdown ran a round trip at least), and the phantom on it
+            seen = max(round((t - down) / PAD_S), 0)
+            self.seen_step = int(steps[seen])
+            view = rows[seen * per].copy()
+            if looks and f:
+                status = {"heartbeat_ns": seen * PAD_S * 1e9, "armed": 1.0}
+                phantom.step({"row": view, "pre": pres[seen], "status": status}, up, dt)
+                for name, v in (phantom.latest or {}).items():
+                    if name in _COL:
+                        view[_COL[name]] = v
+            axes = self.operator(view, self) if f else [0.0] * N_AXES
+            buttons = [0.0] * N_BUTTONS
+            buttons[DEADMAN] = 1.0 if f else 0.0  # let go at the start: the loop arms
+            c = command_numbers(map_input(self.cfg.input, axes, buttons))
+            times[f], cmds[f] = t + up, c
+            phantom.sent.append(Sent(t + up, tuple(c), False, bool(f)))
+        return self.scorer.result()
+
     def current_targets(self):
-        """The targets of the step to reach now (none once all are reached)."""
+        """The targets of the step to reach now, as the page has been told (none once
+        all are reached)."""
         steps = self.scorer.steps
         return (
-            [self.task.targets[i] for i in steps[self.scorer.step]]
-            if self.scorer.step < len(steps)
+            [self.task.targets[i] for i in steps[self.seen_step]]
+            if self.seen_step < len(steps)
             else []
         )
 
@@ -159,7 +223,12 @@ def damper(gain: float = 30.0, work_y: float = 0.15) -> Operator:
 
 def idle() -> Operator:
     """Does nothing: the attempt runs out of time (or the base decays by itself)."""
-    return lambda row, drill: [0.0] * N_AXES
+
+    def push(row: NDArray[np.float64], drill: Drill) -> list[float]:
+        return [0.0] * N_AXES
+
+    push.looks = False  # type: ignore[attr-defined]
+    return push
 
 
 OPERATORS: dict[str, Callable[[], Operator]] = {

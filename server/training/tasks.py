@@ -119,11 +119,6 @@ class Task(BaseModel):
                 )
         if self.par_time_s is not None and self.par_time_s >= self.time_limit_s:
             raise ValueError("par_time_s: must be below time_limit_s")
-        if self.link_delay_s > 0:
-            raise ValueError(
-                "link_delay_s: this console has no emulated space link yet "
-                "(SPEC §12): a delayed task cannot run; leave it 0"
-            )
         self.config()  # the preset and settings: valid for the model, or refused here
         return self
 

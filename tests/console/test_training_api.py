@@ -161,6 +161,39 @@ def test_while_an_attempt_runs_a_second_and_a_mode_change_are_refused(live):
     assert client.put("/api/modes", json={"preset": "sc"}).status_code == 200
 
 
+def test_a_task_through_the_link_sets_it_for_the_attempt_and_gives_it_back(live):
+    """The task's 6 s round trip is the attempt's link (half each way): set at the
+    start, locked while it runs, the console's own again when it ends."""
+    client, _root, _push = live
+    direct = {"up_s": 0.0, "down_s": 0.0, "jitter_s": 0.0, "loss": 0.0}
+    assert client.get("/api/link").json() == direct
+    t_end = time.monotonic() + 20.0  # (the link changes only with the arm at rest)
+    while any(client.get("/api/state").json()[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
+        assert time.monotonic() < t_end, "the arm did not come to rest"
+        time.sleep(0.05)
+    r = client.post("/api/training/attempts",
+                    json={"task": "reach-through-the-link", "operator": "Fay"})  # fmt: skip
+    assert r.status_code == 201, r.text
+    assert client.get("/api/link").json() == direct | {"up_s": 3.0, "down_s": 3.0}
+    events = client.get("/api/events").json()
+    assert any("link: up 3 s, down 3 s" in e["text"] and "training" in e["text"]
+               for e in events), events  # fmt: skip
+    bad = client.put("/api/link", json=direct)
+    assert bad.status_code == 409 and "reach-through-the-link" in bad.text
+    assert client.get("/api/link").json()["up_s"] == 3.0  # (moved nothing)
+    gone = client.delete("/api/training/attempts/current")
+    assert gone.status_code == 200 and gone.json()["state"] == "failed"
+    t_end = time.monotonic() + 10.0  # (refused while the arm still moves: then retried)
+    while client.get("/api/link").json() != direct:
+        assert time.monotonic() < t_end, client.get("/api/link").json()
+        time.sleep(0.05)
+    assert client.put("/api/link", json=direct).status_code == 200
+    link = client.app.state.console.link
+    while not link.drained():  # (what was on its way down arrives: the next test sees now)
+        assert time.monotonic() < t_end + 5.0
+        time.sleep(0.05)
+
+
 def test_an_estopped_arm_refuses_a_start_until_reset(live):
     client, _root, push = live
     assert client.post("/api/estop").status_code == 200

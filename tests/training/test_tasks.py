@@ -34,6 +34,7 @@ def test_the_shipped_tasks_cover_every_kind_and_the_redundant_model():
     tasks = load_tasks()
     assert {t.kind for t in tasks.values()} == set(KINDS)
     assert any(t.model == "redundant" for t in tasks.values())
+    assert any(t.link_delay_s >= 6.0 for t in tasks.values())  # one from the ground (§12)
     for t in tasks.values():
         assert t.config().links_u == t.links_u  # its preset and settings are valid
         assert t.summary()["time_limit_s"] == t.time_limit_s
@@ -58,7 +59,7 @@ def test_an_instructors_folder_adds_its_tasks(tmp_path):
     (GOOD.replace('kind = "reach"', 'kind = "damp"'), "base_bound_m"),
     (GOOD.replace('kind = "reach"', 'kind = "singularity"'), "passes"),
     (GOOD.replace('kind = "reach"', 'kind = "dual"'), "targets"),
-    (GOOD + "link_delay_s = 6\n", "link_delay_s"),  # no space link yet (SPEC §12)
+    (GOOD + "link_delay_s = 11\n", "link_delay_s"),  # over SPEC §12's round trips
     (GOOD.replace("description = \"one target\"", "description = \"a\\u0007b\""), "description"),
 ])  # fmt: skip
 def test_a_bad_task_file_is_refused_naming_the_file_and_the_field(tmp_path, text, field):
