@@ -40,6 +40,21 @@ def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, se
             "document.getElementById('plan-summary').textContent.includes('under dls')",
             timeout=10_000,
         )
+        # side by side: a row per preset of the model, the quietest base marked; a
+        # row clicked draws the plan under its preset
+        page.click("#plan-compare")
+        page.wait_for_selector("#plan-table tbody tr", timeout=20_000)
+        rows = page.locator("#plan-table tbody tr")
+        assert rows.count() == 9, page.inner_text("#plan-table")  # (the 2-link presets)
+        quiet = page.locator("#plan-table tr.quietest")
+        assert quiet.count() >= 1 and "(quietest)" in quiet.first.inner_text()
+        page.locator("#plan-table tr[data-preset='vs-upper']").click()
+        page.wait_for_function(
+            "document.getElementById('plan-summary').textContent.includes('under vs-upper')",
+            timeout=10_000,
+        )
+        assert page.input_value("#plan-preset") == "vs-upper"
+        assert "chosen" in page.get_attribute("#plan-table tr[data-preset='vs-upper']", "class")
         page.select_option("#plan-preset", "")
         page.screenshot(path="docs/screenshots/plan.png")
         page.click("#plan-commit")

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from server.control.modes import presets_for
 from tests.conftest import report
 from tests.serve_util import console_app, pad_frame
 
@@ -89,6 +90,17 @@ def test_a_previewed_plan_runs_onboard_within_a_millimetre_of_its_preview(linked
         assert other["preset"] == "dls" and other["path"] != plan["path"]
         assert client.get("/api/plan?preset=nosuch").status_code == 422
         assert client.get("/api/plan?preset=redundant-vs").status_code == 422  # another model's
+        # side by side: a row per preset, each its own path from the same state
+        table = client.get("/api/plan/compare?presets=sc,dls,vs-upper").json()
+        assert [r["preset"] for r in table] == ["sc", "dls", "vs-upper"], table
+        assert table[1]["x_b_peak_mm"] == other["x_b_peak_mm"]
+        assert table[0]["x_b_peak_mm"] == client.get("/api/plan?preset=sc").json()["x_b_peak_mm"]
+        assert table[0]["events"]["limit"] >= 1 and len(table[0]["tip_end"]) == 2
+        assert table[0]["tip_end"] != table[1]["tip_end"]
+        everyone = client.get("/api/plan/compare").json()
+        assert [r["preset"] for r in everyone] == list(presets_for(2))
+        for bad in ("sc,redundant-vs", "SC;rm", "sc," * 20 + "sc", ""):
+            assert client.get("/api/plan/compare", params={"presets": bad}).status_code == 422
         r = client.post("/api/plan", json={"action": "commit"})
         assert r.status_code == 200 and r.json()["state"] == "sent", r.text
         states, _st, seq = _follow(client, console, ws, seq)

@@ -17,7 +17,40 @@ export class PlanPanel {
     $("plan-preview").addEventListener("click", () => this.act("preview"));
     $("plan-commit").addEventListener("click", () => this.act("commit"));
     $("plan-cancel").addEventListener("click", () => this.act("cancel"));
-    $("plan-preset").addEventListener("change", () => this.refresh());
+    $("plan-preset").addEventListener("change", () => { this.refresh(); this.mark(); });
+    $("plan-compare").addEventListener("click", () => this.compare());
+  }
+
+  // The plan under every preset side by side (GET /api/plan/compare), the quietest
+  // base marked; a row picks its preset for the path drawn.
+  async compare() {
+    $("plan-error").textContent = "";
+    const r = await fetch("/api/plan/compare");
+    const rows = await r.json().catch(() => ({}));
+    if (!r.ok) {
+      $("plan-error").textContent = typeof rows.detail === "string" ? rows.detail : `${r.status}`;
+      return;
+    }
+    const best = Math.min(...rows.map((x) => x.x_b_peak_mm));
+    const head = document.createElement("thead");
+    head.innerHTML = "<tr><th>preset</th><th>base peak mm</th><th>sing.</th><th>stalls</th><th>limits</th><th>tip ends at mm</th></tr>";
+    const body = document.createElement("tbody");
+    for (const x of rows) {
+      const tr = body.insertRow();
+      tr.dataset.preset = x.preset;
+      tr.classList.toggle("quietest", x.x_b_peak_mm === best);
+      const end = x.tip_end.length ? `${(1e3 * x.tip_end[0]).toFixed(1)}, ${(1e3 * x.tip_end[1]).toFixed(1)}` : "–";
+      for (const v of [x.preset + (x.x_b_peak_mm === best ? " (quietest)" : ""), x.x_b_peak_mm.toFixed(3),
+                       x.events.singularity, x.events.stall, x.events.limit, end]) tr.insertCell().textContent = v;
+      tr.addEventListener("click", () => { $("plan-preset").value = x.preset; this.refresh(); this.mark(); });
+    }
+    $("plan-table").replaceChildren(head, body);
+    $("plan-table").classList.remove("hidden");
+    this.mark();
+  }
+
+  mark() {
+    for (const tr of $("plan-table").querySelectorAll("tbody tr")) tr.classList.toggle("chosen", tr.dataset.preset === $("plan-preset").value);
   }
 
   async build() {

@@ -12,6 +12,7 @@ from server.console.phantom import PredictorError
 from server.console.plan import PlanError
 from server.console.routers.contract import GUARD, errors
 from server.console.routers.deps import ConsoleDep
+from server.control.modes import presets_for
 from server.errors import ConfigError
 
 router = APIRouter(prefix="/api", tags=["plan"], responses=errors(*GUARD))
@@ -72,6 +73,48 @@ async def get_plan(
         }
     return PlanOut(**desk.status(), **out, frames=len(desk.frames),
                    tolerance_mm=desk.tolerance_mm, preset=preset)  # fmt: skip
+
+
+PRESET_LIST = r"^[a-z0-9-]+(,[a-z0-9-]+){0,19}$"  # up to 20 preset names, comma-separated
+
+
+class PlanUnder(BaseModel):
+    """The plan in preview under one preset: one row of the side-by-side table."""
+
+    preset: str
+    x_b_peak_mm: float
+    duration_s: float
+    tip_end: list[float]  # where the upper tip ends, [x, y] (m)
+    events: dict[str, int]  # how many singularities passed, stalls and limits met
+
+
+@router.get("/plan/compare", responses=errors(409, 422))
+async def compare_plan(
+    console: ConsoleDep,
+    presets: Annotated[str | None, Query(max_length=600, pattern=PRESET_LIST)] = None,
+) -> list[PlanUnder]:
+    """The plan in preview under several presets side by side (comma-separated; the
+    model's presets by default), each from the same confirmed state: to pick, say,
+    the quietest before committing."""
+    desk = console.plan
+    names = presets.split(",") if presets else list(presets_for(console.links_u))
+    out = []
+    for name in dict.fromkeys(names):
+        try:
+            got = await asyncio.to_thread(desk.path, name)
+        except ConfigError as exc:
+            raise HTTPException(422, str(exc)) from None
+        except (PlanError, PredictorError) as exc:
+            raise HTTPException(409, str(exc)) from None
+        p = got["path"]
+        counts = {k: 0 for k in ("singularity", "stall", "limit")}
+        for e in got["events"]:
+            counts[e["kind"]] += 1
+        out.append(PlanUnder(preset=name, x_b_peak_mm=got["x_b_peak_mm"],
+                             duration_s=float(p[-1, 0]) if len(p) else 0.0,
+                             tip_end=p[-1, 1:3].round(6).tolist() if len(p) else [],
+                             events=counts))  # fmt: skip
+    return out
 
 
 @router.post("/plan", responses=errors(409, 422))
