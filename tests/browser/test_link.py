@@ -20,6 +20,7 @@ def test_the_link_panel_changes_the_link_and_refuses_a_bad_value_in_place(consol
         page.wait_for_selector("#link-up_s")
         assert float(page.get_attribute("#link-up_s", "max")) == 30.0  # the server's bounds
         assert "none" in page.inner_text("#link-summary")
+        assert page.evaluate(AHEAD)[0::2] == [0, False]  # in the room: nothing foretold
         page.fill("#link-up_s", "0.3")
         page.fill("#link-down_s", "0.2")
         page.click("#link-apply")
@@ -41,6 +42,19 @@ def test_the_link_panel_changes_the_link_and_refuses_a_bad_value_in_place(consol
     finally:
         c.server.send("PUT", "/api/link", {"up_s": 0.0, "down_s": 0.0})
     assert c.errors() == []
+
+
+# The x_b plot's points past its newest confirmed sample: how many of the foretold
+# series, how far past it the last one is (s), and whether that series is shown.
+AHEAD = """() => {
+  const p = window.trep.plots.defl, d = p.chart.data;
+  const i = p.chart.series.findIndex((s) => s.label === 'x_b foretold');
+  let k = d[0].length - 1;
+  while (k > 0 && d[1][k] == null) k--;
+  let n = 0;
+  for (let j = k + 1; j < d[0].length; j++) if (d[i][j] != null) n++;
+  return [n, d[0][d[0].length - 1] - d[0][k], p.chart.series[i].show];
+}"""
 
 
 @pytest.mark.wallclock("a real browser driven through a 1 s round trip in real time")
@@ -68,6 +82,11 @@ def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browse
         last = page.evaluate("window.trep.last")
         p, s = last["predicted"], last["state"]
         assert abs(p["ee_u_x"] - s["ee_u_x"]) + abs(p["ee_u_y"] - s["ee_u_y"]) > 1e-3
+        # the x_b plot runs on past the confirmed state with what the phantom foretold,
+        # up to where the input lands: a round trip ahead
+        n, lead, shown = page.evaluate(AHEAD)
+        assert shown and n >= 10, (n, lead, shown)
+        assert lead == pytest.approx(1.0, abs=0.15)
         page.screenshot(path="docs/screenshots/phantom.png")
         c.pad((0.0, 0.0, 0.0, 0.0), [])
     finally:

@@ -19,7 +19,8 @@ const haptics = new Haptics($("haptics-on"));
 // ---- plots ---------------------------------------------------------------------
 const plots = {
   defl: new LivePlot($("plot-defl"), [{ label: "x_b [mm]", color: "#111827" }, { label: "gauge [mm]", color: "#6b7280" },
-                                      { label: "recorded x_b", color: "#d97706", dash: [6, 4] }], { span: 0.2 }),
+                                      { label: "recorded x_b", color: "#d97706", dash: [6, 4] },
+                                      { label: "x_b foretold", color: "#111827", dash: [2, 3] }], { span: 0.2 }),
   // (det J_e and u3: a 3-link upper arm's, SPEC §4.5; empty on a 2-link model)
   det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" },
                                     { label: "det J_e (norm.)", color: "#7c3aed" },
@@ -322,6 +323,7 @@ function onHello(msg) {
   if (msg.link_estop === "delayed") $("estop-help").textContent = "Training: the stop travels the uplink (--link-estop delayed), and lands after its delay; only Reset resumes.";
   plots.det.showSeries("det J_e (norm.)", msg.links_u === 3);
   plots.defl.showSeries("recorded x_b", !!state.overlay); // (none until one is chosen)
+  plots.defl.showSeries("x_b foretold", false); // (until a link delays anything)
   plots.det.showSeries("recorded upper", !!state.overlay);
   showModes(msg.modes);
   if (state.plan && msg.modes) state.plan.presets(msg.modes.presets || []);
@@ -364,6 +366,23 @@ window.addEventListener("gamepaddisconnected", () => console.info("gamepad disco
 // ---- telemetry -------------------------------------------------------------------
 const PLANT_FAULTS = { 1: "I/O box silent", 2: "I/O box watchdog tripped", 3: "I/O box reports a fault" };
 const LIMITS = { 1: "speed", 2: "acceleration", 4: "position", 8: "direction" };
+
+// The x_b plot ahead of "now" through a delayed link (SPEC §12): what the phantom
+// foretold for each moment not yet confirmed (the newest foretelling wins), dotted,
+// up to where the operator's input lands.
+function showAhead(p, t) {
+  const a = state.ahead || (state.ahead = []);
+  if (!p || p.t_onboard == null) {
+    if (a.length) { a.length = 0; plots.defl.setAhead("x_b foretold", []); }
+    plots.defl.showSeries("x_b foretold", false);
+    return;
+  }
+  while (a.length && a[a.length - 1][0] >= p.t_onboard) a.pop();
+  a.push([p.t_onboard, p.x_b * 1e3]);
+  while (a.length && a[0][0] <= t) a.shift();
+  plots.defl.setAhead("x_b foretold", a);
+  plots.defl.showSeries("x_b foretold", true);
+}
 
 function onTelemetry(msg) {
   state.last = msg;
@@ -418,7 +437,8 @@ function onTelemetry(msg) {
   $("xb-mm").textContent = s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3);
   const t = s.t;
   const [recX, recDet] = overlayAt(t, msg.replay);
-  plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3, recX]);
+  plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3, recX, null]);
+  showAhead(msg.predicted, t);
   const three = links3();
   plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100,
                      three ? s.det_je_u / state.hello.det_e_max : null, recDet]);

@@ -99,11 +99,28 @@ export class LivePlot {
     this.dirty = true;
   }
 
+  // Points ahead of the newest sample ([t, value], SPEC §12: what the phantom foretells
+  // for moments not yet confirmed), drawn in series `label` alone, from the newest
+  // sample of series `from` on; [] for none.
+  setAhead(label, points, from = 0) {
+    this.ahead = { i: this.chart.series.findIndex((s) => s.label === label), points, from };
+    this.dirty = true;
+  }
+
   redraw() {
     if (!this.dirty || freeze.on) return;
     this.dirty = false;
     const start = this.h.window();
-    this.chart.setData(this.h.data.map((a) => Array.from(a.subarray(start, this.h.n))));
+    const data = this.h.data.map((a) => Array.from(a.subarray(start, this.h.n)));
+    const a = this.ahead, last = data[0].length - 1;
+    if (a && a.i > 0 && a.points.length && last >= 0) {
+      data[a.i][last] = data[a.from + 1][last]; // (one line from "now" on)
+      for (const [t, v] of a.points) {
+        if (t <= data[0][data[0].length - 1]) continue;
+        data.forEach((col, j) => col.push(j === 0 ? t : j === a.i ? v : null));
+      }
+    }
+    this.chart.setData(data);
   }
 
   get points() { return this.h.n; }
