@@ -41,7 +41,11 @@ def test_loop_keeps_its_rate_while_the_server_is_busy(server):
     threads = [threading.Thread(target=hammer) for _ in range(6)]
     for t in threads:
         t.start()
+    t0 = time.monotonic()
     time.sleep(4.0)
+    # (a loaded machine answers fewer: the flood goes on until it has made 500)
+    while count[0] <= 500 and time.monotonic() - t0 < 20.0:
+        time.sleep(0.1)
     during = server.get("/api/state")["status"]
     stop.set()
     for t in threads:
