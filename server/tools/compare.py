@@ -31,9 +31,10 @@ import numpy as np
 from server.control.modes import PRESETS, preset, presets_for
 from server.errors import ConfigError, TrepError
 from server.inputfile import InputTrack
+from server.merit import FOLLOWED_FRAC, followed
 from server.recording.as_csv import StateCsvWriter
 from server.signals import ROW_COLUMNS
-from server.tools.figures import FOLLOWED_FRAC, Figures, followed
+from server.tools.figures import Figures
 from server.tools.replay import SC_METHODS, make_config, stream_replay
 
 log = logging.getLogger(__name__)

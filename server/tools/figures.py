@@ -21,7 +21,6 @@ SETTLE_FRAC = 0.05  # settled: |x_b| below 5 % of the vibration at the last rele
 LOOKBACK_S = 0.6  # the vibration at release: peak |x_b| in [t0 − 0.6, t0 + 0.3)
 AHEAD_S = 0.3
 STILL_M = 1e-6  # a base deflection below a micrometre is still (the gauge's LSB is 4.9 µm)
-FOLLOWED_FRAC = 0.1  # a tip that travelled under 10 % of the run's longest path stalled
 
 _COL = {c: i for i, c in enumerate(ROW_COLUMNS)}
 
@@ -172,10 +171,3 @@ class Figures:
         hit = tx[(tx[:, 0] >= self.release) & (tx[:, 1] > self._thr), 0]
         if len(hit):
             self._last_above = float(hit[-1])
-
-
-def followed(paths: list[float]) -> list[bool]:
-    """Per run, whether its tips went anywhere: under FOLLOWED_FRAC of the longest path
-    of the runs compared, a method stalled (a quiet base then means nothing)."""
-    longest = max(paths, default=0.0)
-    return [p >= FOLLOWED_FRAC * longest and p > 0.0 for p in paths]

@@ -31,9 +31,9 @@ import numpy as np
 
 from server.errors import TrepError
 from server.inputfile import InputTrack
+from server.merit import followed
 from server.overrides import Grid, parse_grid
 from server.tools.compare import FIGURES
-from server.tools.figures import followed
 
 log = logging.getLogger(__name__)
 

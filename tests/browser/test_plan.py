@@ -48,6 +48,9 @@ def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, se
         assert rows.count() == 9, page.inner_text("#plan-table")  # (the 2-link presets)
         quiet = page.locator("#plan-table tr.quietest")
         assert quiet.count() >= 1 and "(quietest)" in quiet.first.inner_text()
+        # J⁻¹ stalls at the stretched home: marked, and never the quietest
+        jinv = page.inner_text("#plan-table tr[data-preset='jinv']")
+        assert "did not follow" in jinv and "quietest" not in jinv, jinv
         page.locator("#plan-table tr[data-preset='vs-upper']").click()
         page.wait_for_function(
             "document.getElementById('plan-summary').textContent.includes('under vs-upper')",

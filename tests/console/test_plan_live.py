@@ -12,6 +12,7 @@ import time
 import pytest
 
 from server.control.modes import presets_for
+from server.merit import FOLLOWED_FRAC
 from tests.conftest import report
 from tests.serve_util import console_app, pad_frame
 
@@ -23,6 +24,7 @@ def linked(tmp_path_factory):
     app = console_app(tmp_path_factory.mktemp("recordings"), uplink_delay=1.0,
                       downlink_delay=1.0)  # fmt: skip
     with TestClient(app) as client:
+        time.sleep(2.2)  # the ground has seen the robot (a round trip)
         yield client, app.state.console
 
 
@@ -74,7 +76,6 @@ def _rest(client) -> None:
 @pytest.mark.wallclock("a plan through a 2 s round trip, run in wall-clock time")
 def test_a_previewed_plan_runs_onboard_within_a_millimetre_of_its_preview(linked):
     client, console = linked
-    time.sleep(2.2)  # the ground has seen the robot (a round trip)
     with client.websocket_connect("/ws") as ws:
         ws.receive_json()
         seq = _let_go(ws, 1, 30)
@@ -99,6 +100,12 @@ def test_a_previewed_plan_runs_onboard_within_a_millimetre_of_its_preview(linked
         assert table[0]["tip_end"] != table[1]["tip_end"]
         everyone = client.get("/api/plan/compare").json()
         assert [r["preset"] for r in everyone] == list(presets_for(2))
+        longest = max(r["tip_path_m"] for r in everyone)
+        assert longest > 0.01 and all(r["followed"] == (r["tip_path_m"] >= FOLLOWED_FRAC * longest)
+                                      for r in everyone), everyone  # fmt: skip
+        # J⁻¹ cannot leave the stretched home: it stalls, and its quiet base is no merit
+        jinv = next(r for r in everyone if r["preset"] == "jinv")
+        assert jinv["events"]["stall"] >= 1 and not jinv["followed"], jinv
         for bad in ("sc,redundant-vs", "SC;rm", "sc," * 20 + "sc", ""):
             assert client.get("/api/plan/compare", params={"presets": bad}).status_code == 422
         r = client.post("/api/plan", json={"action": "commit"})
@@ -113,7 +120,7 @@ def test_a_previewed_plan_runs_onboard_within_a_millimetre_of_its_preview(linked
 
 
 @pytest.mark.wallclock("a plan through a 2 s round trip, run in wall-clock time")
-def test_a_pushed_base_makes_the_plan_abort_itself_onboard(linked):
+def test_a_pushed_base_aborts_the_plan_onboard_and_the_session_replays(linked, tmp_path):
     client, console = linked
     _rest(client)
     with client.websocket_connect("/ws") as ws:
@@ -129,6 +136,7 @@ def test_a_pushed_base_makes_the_plan_abort_itself_onboard(linked):
     events = client.get("/api/events").json()
     assert any(e["kind"] == "plan" and "aborted onboard" in e["text"] for e in events)
     _rest(client)  # it stopped by itself
+    _replays_to_the_last_bit(client, console, tmp_path)
 
 
 def test_bad_plan_requests_are_refused_with_the_reason_and_move_nothing(linked):
@@ -149,9 +157,10 @@ def test_bad_plan_requests_are_refused_with_the_reason_and_move_nothing(linked):
     assert console.plan.state in ("idle", "done", "aborted")
 
 
-def test_the_session_of_the_plans_replays_to_the_last_bit(linked, tmp_path):
+def _replays_to_the_last_bit(client, console, tmp_path) -> None:
     """The recording holds what the loop applied (the plans' frames, the abort's let
-    go, the kick), so its replay through the preset gives every column again."""
+    go, the kick), so its replay through the preset gives every column again.  (In the
+    test that made the session: under xdist a module's tests may run on two workers.)"""
     import io
 
     import numpy as np
@@ -160,7 +169,6 @@ def test_the_session_of_the_plans_replays_to_the_last_bit(linked, tmp_path):
     from server.cli import main
     from server.signals import LOG_COLUMNS
 
-    client, console = linked
     rec_id = console.recorder.status()["recording"]
     assert client.post("/api/control/restart").status_code == 200  # the session ends
     recorded = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))

@@ -31,16 +31,20 @@ export class PlanPanel {
       $("plan-error").textContent = typeof rows.detail === "string" ? rows.detail : `${r.status}`;
       return;
     }
-    const best = Math.min(...rows.map((x) => x.x_b_peak_mm));
+    // (the quietest among the presets that followed the stick: a stalled one's base is
+    // quiet because its arm did not move)
+    const best = Math.min(...rows.filter((x) => x.followed).map((x) => x.x_b_peak_mm));
     const head = document.createElement("thead");
     head.innerHTML = "<tr><th>preset</th><th>base peak mm</th><th>sing.</th><th>stalls</th><th>limits</th><th>tip ends at mm</th></tr>";
     const body = document.createElement("tbody");
     for (const x of rows) {
       const tr = body.insertRow();
       tr.dataset.preset = x.preset;
-      tr.classList.toggle("quietest", x.x_b_peak_mm === best);
+      const quietest = x.followed && x.x_b_peak_mm === best;
+      tr.classList.toggle("quietest", quietest);
+      tr.classList.toggle("stalled", !x.followed);
       const end = x.tip_end.length ? `${(1e3 * x.tip_end[0]).toFixed(1)}, ${(1e3 * x.tip_end[1]).toFixed(1)}` : "–";
-      for (const v of [x.preset + (x.x_b_peak_mm === best ? " (quietest)" : ""), x.x_b_peak_mm.toFixed(3),
+      for (const v of [x.preset + (quietest ? " (quietest)" : x.followed ? "" : " (did not follow)"), x.x_b_peak_mm.toFixed(3),
                        x.events.singularity, x.events.stall, x.events.limit, end]) tr.insertCell().textContent = v;
       tr.addEventListener("click", () => { $("plan-preset").value = x.preset; this.refresh(); this.mark(); });
     }

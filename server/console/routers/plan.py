@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -14,6 +15,7 @@ from server.console.routers.contract import GUARD, errors
 from server.console.routers.deps import ConsoleDep
 from server.control.modes import presets_for
 from server.errors import ConfigError
+from server.merit import followed
 
 router = APIRouter(prefix="/api", tags=["plan"], responses=errors(*GUARD))
 
@@ -85,6 +87,10 @@ class PlanUnder(BaseModel):
     x_b_peak_mm: float
     duration_s: float
     tip_end: list[float]  # where the upper tip ends, [x, y] (m)
+    tip_path_m: float  # both tips' travel (m)
+    # the tips went somewhere (≥ a share of the longest travel, as in `trep compare`):
+    # a preset that stalls has a quiet base that means nothing
+    followed: bool
     events: dict[str, int]  # how many singularities passed, stalls and limits met
 
 
@@ -98,7 +104,7 @@ async def compare_plan(
     the quietest before committing."""
     desk = console.plan
     names = presets.split(",") if presets else list(presets_for(console.links_u))
-    out = []
+    rows = []
     for name in dict.fromkeys(names):
         try:
             got = await asyncio.to_thread(desk.path, name)
@@ -110,11 +116,13 @@ async def compare_plan(
         counts = {k: 0 for k in ("singularity", "stall", "limit")}
         for e in got["events"]:
             counts[e["kind"]] += 1
-        out.append(PlanUnder(preset=name, x_b_peak_mm=got["x_b_peak_mm"],
-                             duration_s=float(p[-1, 0]) if len(p) else 0.0,
-                             tip_end=p[-1, 1:3].round(6).tolist() if len(p) else [],
-                             events=counts))  # fmt: skip
-    return out
+        travel = float(sum(np.hypot(*np.diff(p[:, c : c + 2], axis=0).T).sum() for c in (1, 3)))
+        rows.append(dict(preset=name, x_b_peak_mm=got["x_b_peak_mm"],
+                         duration_s=float(p[-1, 0]) if len(p) else 0.0,
+                         tip_end=p[-1, 1:3].round(6).tolist() if len(p) else [],
+                         tip_path_m=round(travel, 6), events=counts))  # fmt: skip
+    went = followed([r["tip_path_m"] for r in rows])
+    return [PlanUnder(**r, followed=f) for r, f in zip(rows, went, strict=True)]
 
 
 @router.post("/plan", responses=errors(409, 422))
