@@ -101,6 +101,25 @@ class ServerProcess:
         stop_group(self.proc, timeout=10.0)
 
 
+def replay_of(client, rec_id: str, tmp_path: Path, preset: str = "sc"):
+    """A recording's CSV as the console serves it (a DataFrame), its MCAP saved, and
+    that MCAP replayed through `preset` by `trep replay` (rows, as an array): what a
+    bit-exact replay test compares."""
+    import io
+
+    import polars as pl
+
+    from server.cli import main
+
+    recorded = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
+    path = tmp_path / f"{rec_id}.mcap"
+    path.write_bytes(client.get(f"/api/recordings/{rec_id}.mcap").content)
+    out = tmp_path / f"{rec_id}-replayed.csv"
+    # SPEC §8.1: trep replay REC.mcap --preset NAME --out OUT.csv
+    assert main(["replay", str(path), "--preset", preset, "--out", str(out), "-q"]) == 0
+    return recorded, path, pl.read_csv(out).to_numpy()
+
+
 def pad_frame(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman: bool = False) -> str:
     """One websocket input message, as a page sends it (LB = button 4 is the deadman)."""
     b = [0.0] * 17

@@ -14,7 +14,7 @@ import pytest
 from server.control.modes import presets_for
 from server.merit import FOLLOWED_FRAC
 from tests.conftest import report
-from tests.serve_util import console_app, pad_frame
+from tests.serve_util import console_app, pad_frame, replay_of
 
 
 @pytest.fixture(scope="module")
@@ -161,22 +161,13 @@ def _replays_to_the_last_bit(client, console, tmp_path) -> None:
     """The recording holds what the loop applied (the plans' frames, the abort's let
     go, the kick), so its replay through the preset gives every column again.  (In the
     test that made the session: under xdist a module's tests may run on two workers.)"""
-    import io
-
     import numpy as np
-    import polars as pl
 
-    from server.cli import main
     from server.signals import LOG_COLUMNS
 
     rec_id = console.recorder.status()["recording"]
     assert client.post("/api/control/restart").status_code == 200  # the session ends
-    recorded = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
-    path = tmp_path / "plans.mcap"
-    path.write_bytes(client.get(f"/api/recordings/{rec_id}.mcap").content)
-    out = tmp_path / "replayed.csv"
-    assert main(["replay", str(path), "--preset", "sc", "--out", str(out), "-q"]) == 0
-    replayed = pl.read_csv(out).to_numpy()
+    recorded, _path, replayed = replay_of(client, rec_id, tmp_path)
     assert len(replayed) == recorded.height
     for c in LOG_COLUMNS:
         np.testing.assert_array_equal(recorded[c].to_numpy().astype(float),

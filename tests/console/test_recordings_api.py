@@ -19,7 +19,7 @@ from server.console.app import create_app
 from server.console.settings import Settings
 from server.signals import LOG_COLUMNS
 from tests.conftest import report
-from tests.serve_util import drive, free_port, pad_frame
+from tests.serve_util import drive, free_port, pad_frame, replay_of
 
 
 @pytest.fixture(scope="module")
@@ -109,13 +109,7 @@ def test_csv_round_trip_has_every_tick_at_full_rate(session):
 
 def test_replaying_the_recording_through_its_preset_reproduces_the_trajectory(session, tmp_path):
     client, _root, rec_id, _sent = session
-    recorded = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
-    path = tmp_path / "rec.mcap"
-    path.write_bytes(client.get(f"/api/recordings/{rec_id}.mcap").content)
-    out = tmp_path / "replayed.csv"
-    # SPEC §8.1: trep replay REC.mcap --preset NAME --out OUT.csv
-    assert main(["replay", str(path), "--preset", "sc", "--out", str(out), "-q"]) == 0
-    replayed = pl.read_csv(out).to_numpy()
+    recorded, path, replayed = replay_of(client, rec_id, tmp_path)
     assert len(replayed) == recorded.height
     # One tick function for the loop and every replay: equal by construction, every
     # column, to the last bit (the columns that may be NaN compared as NaN).

@@ -11,10 +11,11 @@ import pytest
 
 from server.control.modes import presets_for
 from server.inputfile import read_input_csv
+from server.merit import followed
 from server.plant.sim import resolve_model
 from server.signals import ROW_COLUMNS
 from server.tools import analysis as an
-from server.tools.figures import Figures, followed
+from server.tools.figures import Figures
 from server.tools.replay import SC_METHODS, figures_replay, make_config, run_replay
 
 DATA = Path(__file__).resolve().parents[2] / "server" / "tools" / "data"
