@@ -12,7 +12,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from playwright.sync_api import Browser, Page, sync_playwright
+from playwright.sync_api import Browser, Page, Playwright, sync_playwright
 from playwright.sync_api import Error as PlaywrightError
 
 from tests.conftest import ARTIFACTS
@@ -79,8 +79,8 @@ class _Chromium:
     when a test outlives WEDGED_S: the stuck call then fails at once, and the test
     fails (or reruns, if it is marked wallclock) instead of hanging the suite."""
 
-    def __init__(self) -> None:
-        self._pw = sync_playwright().start()
+    def __init__(self, pw: Playwright) -> None:
+        self._pw = pw
         self.browser: Browser | None = None
         self.pids: list[int] = []
 
@@ -119,7 +119,6 @@ class _Chromium:
             with contextlib.suppress(PlaywrightError):
                 self.browser.close()
         self.kill()
-        self._pw.stop()
 
 
 def _is_chromium(p: psutil.Process) -> bool:
@@ -131,10 +130,18 @@ def _is_chromium(p: psutil.Process) -> bool:
 
 
 @pytest.fixture(scope="session")
-def _chromium():
+def _playwright():
+    """This worker's one Playwright (its sync API runs one per thread)."""
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium package")
-    c = _Chromium()
+    pw = sync_playwright().start()
+    yield pw
+    pw.stop()
+
+
+@pytest.fixture(scope="session")
+def _chromium(_playwright):
+    c = _Chromium(_playwright)
     yield c
     c.close()
 

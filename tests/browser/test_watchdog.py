@@ -13,8 +13,8 @@ from playwright.sync_api import Error as PlaywrightError
 from tests.browser.conftest import _Chromium
 
 
-def test_a_killed_chromium_ends_a_waiting_call_and_is_launched_again():
-    chromium = _Chromium()
+def test_a_killed_chromium_ends_a_waiting_call_and_is_launched_again(_playwright):
+    chromium = _Chromium(_playwright)  # (one of its own, beside the suite's)
     try:
         first = chromium.healthy()
         assert chromium.pids, "the watchdog found no Chromium process to kill"
