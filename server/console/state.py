@@ -121,10 +121,8 @@ class Console(Broadcasting):
 
     def set_link(self, cfg: LinkConfig, source: str) -> None:
         """A new link while nobody drives; an event in the log and the recording."""
-        attempt = self.training.current
-        running = attempt is not None and attempt.state in ("countdown", "running")
-        if source != "training" and running:
-            assert attempt is not None
+        attempt = self.training.running()
+        if source != "training" and attempt is not None:
             raise RuntimeError(f"the training attempt '{attempt.task.name}' runs through its "
                                "task's link: it changes once the attempt ends")  # fmt: skip
         holder = self.lease.holder

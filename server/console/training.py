@@ -129,11 +129,16 @@ class Training:
     def task_list(self) -> list[dict[str, Any]]:
         return [t.summary() for t in self.tasks.values()]
 
+    def running(self) -> LiveAttempt | None:
+        """The attempt under way (in its countdown or running), if any."""
+        a = self.current
+        return a if a is not None and a.state in ("countdown", "running") else None
+
     def drawn(self) -> dict[str, Any] | None:
         """The targets to draw (3D view, Foxglove) while an attempt runs: all of them,
         the step's to reach now, how many come before it (reached)."""
-        a = self.current
-        if a is None or a.state not in ("countdown", "running"):
+        a = self.running()
+        if a is None:
             return None
         steps, step = a.scorer.steps, a.scorer.step
         now = steps[step] if step < len(steps) else []
@@ -142,8 +147,8 @@ class Training:
 
     def locked(self) -> str | None:
         """Why the modes cannot be changed now (an attempt whose preset is locked)."""
-        a = self.current
-        if a is not None and a.state in ("countdown", "running") and a.task.preset_locked:
+        a = self.running()
+        if a is not None and a.task.preset_locked:
             return f"the training task '{a.task.name}' locks its modes until it ends"
         return None
 
@@ -162,10 +167,10 @@ class Training:
         c = self.console
         task = self.task(name)
         self.database()
-        if self.current is not None and self.current.state in ("countdown", "running"):
+        if (busy := self.running()) is not None:
             raise TrainingBusyError(
-                f"an attempt is running ({self.current.task.name} by "
-                f"{self.current.operator}): finish or abandon it first"
+                f"an attempt is running ({busy.task.name} by "
+                f"{busy.operator}): finish or abandon it first"
             )
         if task.links_u != c.links_u:
             raise ConfigError(
@@ -191,8 +196,8 @@ class Training:
         # the console's own back when it ends
         half = task.link_delay_s / 2
         link = LinkConfig(up_s=half, down_s=half)
-        before = c.link.cfg
-        if link != before:
+        before = c.link.cfg if link != c.link.cfg else None  # (None: left as it is)
+        if before is not None:
             try:
                 c.set_link(link, "training")
             except RuntimeError as exc:
@@ -201,7 +206,7 @@ class Training:
         c.preset = task.preset if not task.set else None
         c.reset(f"training ({operator})")
         attempt = LiveAttempt(task, operator, c.control.params.sim.control_dt)
-        attempt.link_before = before if link != before else None
+        attempt.link_before = before
         self.current = attempt
         c.event(
             "training",
@@ -325,7 +330,7 @@ class Training:
 
     async def watch(self, attempt_id: int) -> dict[str, Any]:
         """Replay an attempt from its recording in the console, under its task's modes."""
-        if self.current is not None and self.current.state in ("countdown", "running"):
+        if self.running() is not None:
             raise TrainingBusyError("an attempt is running: watch once it ends")
         row = self.database().attempt(attempt_id)
         if row is None:
@@ -342,8 +347,8 @@ class Training:
         )
 
     async def abandon(self) -> dict[str, Any]:
-        a = self.current
-        if a is None or a.state not in ("countdown", "running"):
+        a = self.running()
+        if a is None:
             raise TrainingBusyError("no attempt is running")
         if self._runner is not None:
             self._runner.cancel()
