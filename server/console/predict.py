@@ -370,3 +370,18 @@ def preview(twin: Twin, row: np.ndarray, pre: np.ndarray, times: np.ndarray, cmd
         "events": [{**e, "t": round(float(e["t"]), 3)} for e in events],
         "x_b_peak_mm": float(np.max(np.abs(x_b)) * 1e3) if n else 0.0,
     }
+
+
+def in_process(model_path: Path, dt: float, config: ControlConfig) -> tuple[Phantom, list[float]]:
+    """A Phantom whose twin runs in this process (made when first asked) on a clock the
+    caller sets, `clock[0]` in session seconds: the ground of the headless tools (the
+    delay task, the scripted operators), where ground and onboard share one clock."""
+    twin: list[Twin] = []
+    clock = [0.0]
+
+    def ask(kind: str, *args: Any) -> Any:
+        if not twin:
+            twin.append(Twin(model_path, dt, config.model_dump(mode="json")))
+        return twin[0].sync(*args) if kind == "sync" else shown(twin[0].run(*args))
+
+    return Phantom(ask, lambda: config.input, clock=lambda: clock[0]), clock

@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from server.console.predict import Phantom, Sent, Twin, shown
+from server.console.predict import Sent, in_process
 from server.control.config import ControlConfig
 from server.control.controller import Controller
 from server.control.gamepad import map_input
@@ -68,14 +68,7 @@ def reach_task(mode: Mode, round_trip_s: float = 6.0, time_limit_s: float = 120.
     pres = np.zeros((frames, len(before_tick(ctrl, plant))))
     times, cmds = np.zeros(frames), np.zeros((frames, 6))
     halts = np.zeros(frames, dtype=np.bool_)
-    twin = Twin(path, dt, cfg.model_dump(mode="json")) if mode == "phantom" else None
-    clock = [0.0]
-
-    def ask(kind: str, *args: Any) -> Any:
-        assert twin is not None
-        return twin.sync(*args) if kind == "sync" else shown(twin.run(*args))
-
-    phantom = Phantom(ask, lambda: cfg.input, clock=lambda: clock[0])
+    phantom, clock = in_process(path, dt, cfg)  # (its twin made only if it is asked)
     held = np.zeros(N_AXES)
     aim = 0  # the target the operator goes for
     reached = 0  # the targets the robot has reached, onboard

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.console.predict import Phantom, Sent, Twin, shown
+from server.console.predict import Sent, in_process
 from server.control.controller import Controller
 from server.control.exchange import EV_DISTURB, RING_FIELDS
 from server.control.gamepad import map_input
@@ -111,13 +111,7 @@ class Drill:
         times, cmds = np.zeros(frames), np.zeros((frames, 6))
         halts = np.zeros(frames, dtype=np.bool_)
         steps = np.zeros(frames, dtype=np.int64)  # the scorer's step after each frame
-        twin = Twin(SHIPPED_MODELS[self.task.model], dt, self.task.config().model_dump(mode="json"))
-        clock = [0.0]
-
-        def ask(kind: str, *args: Any) -> Any:
-            return twin.sync(*args) if kind == "sync" else shown(twin.run(*args))
-
-        phantom = Phantom(ask, lambda: self.cfg.input, clock=lambda: clock[0])
+        phantom, clock = in_process(SHIPPED_MODELS[self.task.model], dt, self.task.config())
         looks = getattr(self.operator, "looks", True)
         self.plant.read()
         for f in range(frames):
