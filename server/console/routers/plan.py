@@ -13,6 +13,7 @@ from server.console.phantom import PredictorError
 from server.console.plan import PlanError
 from server.console.routers.contract import GUARD, errors
 from server.console.routers.deps import ConsoleDep
+from server.console.state import Console
 from server.control.modes import presets_for
 from server.errors import ConfigError
 from server.merit import followed
@@ -44,6 +45,21 @@ class PlanOut(PlanStatus):
     preset: str | None  # the preset the path is under (None: the modes in force)
 
 
+async def _path_under(console: Console, preset: str | None) -> dict[str, Any]:
+    """The plan's path on the twin under `preset` (None: the modes in force), its
+    refusals as the API answers them."""
+    try:
+        return await asyncio.to_thread(console.plan.path, preset)
+    except ConfigError as exc:  # an unknown preset, or another model's
+        raise HTTPException(422, str(exc)) from None
+    except (PlanError, PredictorError) as exc:
+        raise HTTPException(409, str(exc)) from None
+
+
+def _duration(path: np.ndarray) -> float:
+    return float(path[-1, 0]) if len(path) else 0.0
+
+
 @router.get("/plan/schema")
 def plan_schema() -> dict:
     """PlanRequest's JSON schema: the page's tolerance field and its bounds."""
@@ -60,18 +76,13 @@ async def get_plan(
     desk = console.plan
     out: dict[str, Any] = {"path": [], "events": [], "x_b_peak_mm": None, "duration_s": 0.0}
     if desk.frames:
-        try:
-            got = await asyncio.to_thread(desk.path, preset)
-        except ConfigError as exc:  # an unknown preset, or another model's
-            raise HTTPException(422, str(exc)) from None
-        except (PlanError, PredictorError) as exc:
-            raise HTTPException(409, str(exc)) from None
+        got = await _path_under(console, preset)
         p = got["path"]
         out = {
             "path": p[:, [0, 1, 2, 6]].round(6).tolist(),
             "events": got["events"],
             "x_b_peak_mm": got["x_b_peak_mm"],
-            "duration_s": float(p[-1, 0]) if len(p) else 0.0,
+            "duration_s": _duration(p),
         }
     return PlanOut(**desk.status(), **out, frames=len(desk.frames),
                    tolerance_mm=desk.tolerance_mm, preset=preset)  # fmt: skip
@@ -102,23 +113,17 @@ async def compare_plan(
     """The plan in preview under several presets side by side (comma-separated; the
     model's presets by default), each from the same confirmed state: to pick, say,
     the quietest before committing."""
-    desk = console.plan
     names = presets.split(",") if presets else list(presets_for(console.links_u))
     rows = []
     for name in dict.fromkeys(names):
-        try:
-            got = await asyncio.to_thread(desk.path, name)
-        except ConfigError as exc:
-            raise HTTPException(422, str(exc)) from None
-        except (PlanError, PredictorError) as exc:
-            raise HTTPException(409, str(exc)) from None
+        got = await _path_under(console, name)
         p = got["path"]
         counts = {k: 0 for k in ("singularity", "stall", "limit")}
         for e in got["events"]:
             counts[e["kind"]] += 1
         travel = float(sum(np.hypot(*np.diff(p[:, c : c + 2], axis=0).T).sum() for c in (1, 3)))
         rows.append(dict(preset=name, x_b_peak_mm=got["x_b_peak_mm"],
-                         duration_s=float(p[-1, 0]) if len(p) else 0.0,
+                         duration_s=_duration(p),
                          tip_end=p[-1, 1:3].round(6).tolist() if len(p) else [],
                          tip_path_m=round(travel, 6), events=counts))  # fmt: skip
     went = followed([r["tip_path_m"] for r in rows])
