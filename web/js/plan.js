@@ -7,6 +7,12 @@
 const $ = (id) => document.getElementById(id);
 const POLL_MS = 500;
 
+// A refusal's reason as the server gave it (a sentence, or a 422's list of fields).
+function reason(r, data) {
+  const d = data.detail;
+  return typeof d === "string" ? d : Array.isArray(d) ? d.map((e) => e.msg).join("; ") : `${r.status}`;
+}
+
 export class PlanPanel {
   constructor(topView) {
     this.topView = topView;
@@ -27,10 +33,7 @@ export class PlanPanel {
     $("plan-error").textContent = "";
     const r = await fetch("/api/plan/compare");
     const rows = await r.json().catch(() => ({}));
-    if (!r.ok) {
-      $("plan-error").textContent = typeof rows.detail === "string" ? rows.detail : `${r.status}`;
-      return;
-    }
+    if (!r.ok) { $("plan-error").textContent = reason(r, rows); return; }
     // (the quietest among the presets that followed the stick: a stalled one's base is
     // quiet because its arm did not move)
     const best = Math.min(...rows.filter((x) => x.followed).map((x) => x.x_b_peak_mm));
@@ -82,11 +85,7 @@ export class PlanPanel {
     }
     const r = await fetch("/api/plan", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
     const data = await r.json().catch(() => ({}));
-    if (!r.ok) {
-      const d = data.detail;
-      $("plan-error").textContent = typeof d === "string" ? d : Array.isArray(d) ? d.map((e) => e.msg).join("; ") : `${r.status}`;
-      return;
-    }
+    if (!r.ok) { $("plan-error").textContent = reason(r, data); return; }
     this.show(data);
     this.refresh();
   }
