@@ -53,7 +53,9 @@ def _page(browser, server, w: int, h: int, view: bool) -> Console:
 @pytest.mark.wallclock(WALL)
 def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, server):
     reset_home(server)
-    c = _page(browser, server, 1600, 1000, view=True)
+    # (the smallest supported size: the 3D view drawn in software at 1600x1000 wedged
+    # Chromium's frames in this test twice in one run, each ended by the watchdog)
+    c = _page(browser, server, 1280, 800, view=True)
     try:
         frame = c.page.frame_locator("#view")
         frame.locator("canvas").first.wait_for(timeout=30_000)
