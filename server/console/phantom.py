@@ -28,8 +28,9 @@ log = logging.getLogger(__name__)
 
 def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> None:
     """The worker: ("config", doc) | ("sync", row, pre) | ("run", times, cmds, halts, n)
-    → the shown rows | ("preview", config or None, row, pre, times, cmds, halts, n,
-    every) → a plan's path (a twin of its own per mode document) | None to end."""
+    → (the shown rows, the run's CPU s) | ("preview", config or None, row, pre, times,
+    cmds, halts, n, every) → a plan's path (a twin of its own per mode document) | None
+    to end."""
     logging.basicConfig(level=logging.WARNING)
     os.nice(5)  # the server's threads first (the loop is real-time anyway)
     twin = Twin(Path(model_path), dt, config)
@@ -55,8 +56,10 @@ def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> Non
             elif msg[0] == "sync":
                 twin.sync(msg[1], msg[2])
                 conn.send(twin.k)
-            else:
-                conn.send(shown(twin.run(msg[1], msg[2], msg[3], msg[4])))
+            else:  # (with its CPU seconds: the cap is on the core, not on contention)
+                c0 = time.thread_time()
+                rows = shown(twin.run(msg[1], msg[2], msg[3], msg[4]))
+                conn.send((rows, time.thread_time() - c0))
         except Exception as exc:  # one bad run must not end the phantom
             log.exception("predictor: a run failed")
             conn.send(exc)

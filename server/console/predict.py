@@ -186,7 +186,8 @@ class Phantom:
     its row, status and `pre`, the state before the row's tick) and the uplink's
     delay; `sent` holds the inputs sent up.  `latest` is the phantom, for
     telemetry (SPEC §12 `predicted`), `error` the figures of the phantom against what
-    came down."""
+    came down.  `ask` is the twin: ("sync", row, pre) and ("run", times, cmds, halts,
+    n) → (the shown rows, the CPU seconds the run took)."""
 
     def __init__(self, ask: Callable[..., Any], icfg: Callable[[], InputConfig],
                  clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
@@ -203,7 +204,7 @@ class Phantom:
         self._end_t = -math.inf  # the session time the twin has reached
         self._offset = 0.0  # session time − monotonic time, from the newest confirmed state
         self._last_tk = -math.inf
-        self._resync_s = 0.0  # what the last re-sync's run took, s
+        self._resync_s = 0.0  # the CPU seconds the last re-sync's run took
         self.resyncs = 0
         self.checking = True  # (off while a plan is previewed: the phantom shows a plan)
         self._clear = False
@@ -255,15 +256,14 @@ class Phantom:
             sent = list(self.sent)
         # (every third cycle: half a cycle's slack, or the clock's jitter makes it the fourth)
         # (at most half of one core: a long link's re-sync waits twice its own run)
+        # (CPU seconds, not wall: on a loaded machine the wait would grow with the load)
         every = max(RESYNC_S - 0.5 * CYCLE_S, 2.0 * self._resync_s)
         due = now - self._t_sync >= every or self._synced_k is None
         if due and k_conf != self._synced_k:
             self.ask("sync", row, snap["pre"])
             times, cmds, halts = track(sent, self._t, t_k, bool(status.get("armed", 1.0)))
             n = max(round((target - t_k) / dt), 1)
-            t_run = time.perf_counter()
-            got = self.ask("run", times, cmds, halts, n)
-            self._resync_s = time.perf_counter() - t_run
+            got, self._resync_s = self.ask("run", times, cmds, halts, n)
             self._synced_k, self._t_sync = k_conf, now
             self.resyncs += 1
         else:
@@ -273,7 +273,7 @@ class Phantom:
                 return
             t0 = self._end_t + dt
             times, cmds, halts = track(sent, self._t, t0, True)
-            got = self.ask("run", times, cmds, halts, n)
+            got, _ = self.ask("run", times, cmds, halts, n)
         end = got[-1]
         self._end_t = float(end[0])
         new = got[got[:, 0] > self._shown_until()]
@@ -382,6 +382,8 @@ def in_process(model_path: Path, dt: float, config: ControlConfig) -> tuple[Phan
     def ask(kind: str, *args: Any) -> Any:
         if not twin:
             twin.append(Twin(model_path, dt, config.model_dump(mode="json")))
-        return twin[0].sync(*args) if kind == "sync" else shown(twin[0].run(*args))
+        # (no CPU cap here: a headless tool's re-syncs keep their cadence on its clock,
+        # so its figures do not depend on the machine it ran on)
+        return twin[0].sync(*args) if kind == "sync" else (shown(twin[0].run(*args)), 0.0)
 
     return Phantom(ask, lambda: config.input, clock=lambda: clock[0]), clock

@@ -131,7 +131,7 @@ def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it():
     def ask(kind, *args):
         if kind == "sync":
             return twin.sync(*args)
-        return shown(twin.run(*args))
+        return shown(twin.run(*args)), 0.0
 
     now = [0.0]
     up = down = 1.0
