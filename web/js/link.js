@@ -1,6 +1,7 @@
 // The space link panel (SPEC §12): the emulated link in force, how old the confirmed
 // state is, and a form to change it while nobody drives. The fields and their bounds
 // come from the server's declaration (GET /api/link/schema): nothing is copied here.
+import { reason } from "./api.js";
 const $ = (id) => document.getElementById(id);
 const LABELS = { up_s: "uplink s", down_s: "downlink s", jitter_s: "jitter s", loss: "loss 0–1" };
 
@@ -67,9 +68,7 @@ export class LinkPanel {
     const r = await fetch("/api/link", { method: "PUT", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
     const data = await r.json().catch(() => ({}));
     if (!r.ok) {
-      const d = data.detail;
-      $("link-error").textContent = typeof d === "string" ? d
-        : Array.isArray(d) ? d.map((e) => `${LABELS[(e.loc || []).slice(-1)[0]] || (e.loc || []).slice(-1)[0]}: ${e.msg}`).join("; ") : `${r.status}`;
+      $("link-error").textContent = reason(r, data, (field) => LABELS[field] || field);
       if (this.inForce) this.show(this.inForce); // the value in force stays, and is shown
       return;
     }

@@ -1,5 +1,6 @@
 // The console page: websocket, telemetry, plots, alerts, modes, safety (SPEC §5, §6).
 import { buttonName, drawStick, installKeyboard, mapping, readInput, setMapping } from "./input.js";
+import { reason } from "./api.js";
 import { Haptics } from "./haptics.js";
 import { LivePlot, StateStrip, freeze, setFrozen, setWindow, view } from "./plots.js";
 import { RecordingsPanel } from "./recordings.js";
@@ -57,7 +58,7 @@ $("plot-overlay").addEventListener("change", async () => {
   if (id) {
     const r = await fetch(`/api/recordings/${id}/series?columns=x_b,det_j_u&hz=50`);
     const d = await r.json().catch(() => ({}));
-    if (!r.ok) { $("plot-overlay-note").textContent = `cannot overlay it: ${d.detail || r.statusText}`; return; }
+    if (!r.ok) { $("plot-overlay-note").textContent = `cannot overlay it: ${reason(r, d)}`; return; }
     state.overlay = { id, t0: state.last && state.last.state ? state.last.state.t : 0, ...d };
     $("plot-overlay-note").textContent = `${(d.t.length / d.hz).toFixed(1)} s, from now`;
   }
@@ -637,7 +638,7 @@ async function putModes(body) {
   const data = await r.json();
   if (r.ok) { $("modes-error").textContent = ""; showModes(data); }
   else {
-    $("modes-error").textContent = typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail);
+    $("modes-error").textContent = reason(r, data);
     showModes((await (await fetch("/api/modes")).json()));
   }
 }
@@ -666,7 +667,7 @@ $("mag").addEventListener("change", async () => {
     body: JSON.stringify({ magnification: raw === "" || !Number.isFinite(v) ? raw : v }) });
   if (r.ok) { state.mag = v; $("mag-error").textContent = ""; return; }
   const d = await r.json().catch(() => ({}));
-  const why = Array.isArray(d.detail) ? d.detail.map((e) => e.msg).join("; ") : (d.detail || r.statusText);
+  const why = reason(r, d, () => "");
   $("mag-error").textContent = `×${raw || "(not a number)"} refused: ${why}; still ×${state.mag}`;
   $("mag").value = String(state.mag);
 });

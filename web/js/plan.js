@@ -4,14 +4,10 @@
 // another preset. Commit sends it up the link: onboard it runs, and aborts itself if
 // the tip leaves its path by more than the tolerance. The tolerance's bounds come from
 // the server's declaration (GET /api/plan/schema).
+import { reason } from "./api.js";
 const $ = (id) => document.getElementById(id);
 const POLL_MS = 500;
 
-// A refusal's reason as the server gave it (a sentence, or a 422's list of fields).
-function reason(r, data) {
-  const d = data.detail;
-  return typeof d === "string" ? d : Array.isArray(d) ? d.map((e) => e.msg).join("; ") : `${r.status}`;
-}
 
 export class PlanPanel {
   constructor(topView) {

@@ -1,5 +1,6 @@
 // The recordings panel (SPEC §7): the list with rename / delete / download, the
 // recording being written now, and replay through a preset with pause/stop/progress.
+import { api } from "./api.js";
 const $ = (id) => document.getElementById(id);
 
 const fmtSize = (n) => (n >= 1e9 ? `${(n / 1e9).toFixed(1)} GB` : n >= 1e6 ? `${(n / 1e6).toFixed(1)} MB` : `${Math.ceil(n / 1e3)} kB`);
@@ -10,15 +11,6 @@ const fmtDur = (s) => {
 const fmtDate = (iso) => new Date(iso).toLocaleString([], { dateStyle: "short", timeStyle: "medium" });
 const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 
-async function api(method, path, body) {
-  const r = await fetch(path, {
-    method, headers: body ? { "content-type": "application/json" } : {},
-    body: body ? JSON.stringify(body) : undefined,
-  });
-  const data = await r.json().catch(() => ({}));
-  if (!r.ok) throw new Error(typeof data.detail === "string" ? data.detail : `${r.status} ${r.statusText}`);
-  return data;
-}
 
 // The background jobs on a recording (trep compare, trep sweep): how each is shown.
 const JOBS = {

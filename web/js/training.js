@@ -1,24 +1,13 @@
 // The training panel (SPEC §13): pick a task and an operator, a countdown, the live
 // score while it runs, a result card per component, the operator's history with a
 // progress plot, the task's leaderboard, and "watch" (an attempt's recording replayed).
+import { api } from "./api.js";
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 const fmtDate = (iso) => new Date(iso).toLocaleString([], { dateStyle: "short", timeStyle: "short" });
 const mm = (m) => (m == null ? "–" : `${(m * 1e3).toFixed(2)} mm`);
 const num = (v, d = 2) => (v == null ? "–" : Number(v).toFixed(d));
 
-async function api(method, path, body) {
-  const r = await fetch(path, {
-    method, headers: body ? { "content-type": "application/json" } : {},
-    body: body ? JSON.stringify(body) : undefined,
-  });
-  const data = await r.json().catch(() => ({}));
-  if (!r.ok) {
-    const d = data.detail;
-    throw new Error(typeof d === "string" ? d : Array.isArray(d) ? d.map((e) => `${(e.loc || []).slice(1).join(".")}: ${e.msg}`).join("; ") : `${r.status} ${r.statusText}`);
-  }
-  return data;
-}
 
 // The result's components, as the card shows them (docs/training.md has the formula).
 const ROWS = [
