@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 Say = Callable[[str], None]
 SWEEP_FILE = "sweep.json"  # what the folder holds: refused if another sweep's
 CONNECT_TIMEOUT = "20s"  # to reach a scheduler (a cluster's may be busy starting)
+CLOSE_TIMEOUT = 30.0  # s, to close the client and a local cluster (one hung a CI run)
 
 
 def parse_sweep_grid(specs: Sequence[str], presets: Sequence[str], sets: Sequence[str]) -> Grid:
@@ -209,7 +210,7 @@ def _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, d
         client = Client(cluster if cluster is not None else dask, timeout=CONNECT_TIMEOUT)
     except OSError as exc:
         if cluster is not None:
-            cluster.close()
+            _closed("the local Dask cluster", lambda: cluster.close(timeout=CLOSE_TIMEOUT))
         raise TrepError(
             f"cannot reach the Dask scheduler at {dask} ({exc}); is it running? (start "
             "one: dask scheduler; and workers: dask worker ADDRESS)"
@@ -251,10 +252,18 @@ def _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, d
                   "workers": len(client.scheduler_info()["workers"]),
                   "worker_peak_rss_mb": client.run(peak_rss_mb)}  # fmt: skip
         _write_atomic(out / "timing.json", json.dumps(timing) + "\n")
-    finally:
-        client.close()
+    finally:  # (the cells are written by now: a close that hangs must not keep the sweep)
+        _closed("the Dask client", lambda: client.close(timeout=CLOSE_TIMEOUT))
         if cluster is not None:
-            cluster.close()
+            _closed("the local Dask cluster", lambda: cluster.close(timeout=CLOSE_TIMEOUT))
+
+
+def _closed(what: str, close: Callable[[], Any]) -> None:
+    try:
+        close()
+    except Exception as exc:  # (a timeout's type differs between distributed's versions)
+        log.warning("sweep: %s did not close within %.0f s (%s: %s); its processes end "
+                    "with this one", what, CLOSE_TIMEOUT, type(exc).__name__, exc)  # fmt: skip
 
 
 def _clock(s: float) -> str:

@@ -207,11 +207,25 @@ def test_an_unreachable_scheduler_and_a_foreign_folder_are_refused(inputs, tmp_p
     assert np.all([p.name != "results.parquet" for p in (tmp_path / "a").iterdir()])
 
 
-def test_the_redundant_model_sweeps_its_own_presets(inputs, tmp_path, capsys):
+def test_the_redundant_model_sweeps_its_own_presets(inputs, tmp_path, capsys, caplog,
+                                                    monkeypatch):  # fmt: skip
+    from distributed import LocalCluster
+
+    # (and a local cluster whose close times out, as one hung in CI: the sweep ends)
+    real_close, timeouts = LocalCluster.close, []
+
+    def close_timing_out(self, timeout=None):
+        real_close(self, timeout=timeout)
+        timeouts.append(timeout)
+        raise TimeoutError("the cluster did not close")
+
+    monkeypatch.setattr(LocalCluster, "close", close_timing_out)
     out = tmp_path / "r3"
     args = ["sweep", str(inputs[0]), "--model", "redundant", "--presets", "redundant-vs",
             "--grid", "redundant.hold_gain=20,40", "--out", str(out), "--jobs", "1"]  # fmt: skip
     assert main(args) == 0
+    assert timeouts and all(t is not None and 0 < t <= 60 for t in timeouts), timeouts
+    assert "did not close within" in caplog.text
     got = pl.read_parquet(out / "results.parquet")
     assert got["redundant.hold_gain"].to_list() == [20.0, 40.0] and all(got["followed"])
     assert main([*args[:5], "sc", *args[6:], "-q"]) == 2  # the other model's preset
