@@ -79,9 +79,10 @@ def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, serv
         c.page.keyboard.up("Space")
         # the millimetre readout beside the magnification is x_b now
         c.page.wait_for_function("document.getElementById('xb-mm').textContent !== '–'")
-        # (read in one go in the page: the base still rings after the drive)
+        # (read in one go in the page, against the message the readouts show: the base
+        # still rings after the drive, and they are written at most 20 times a second)
         shown, x_b = c.page.evaluate(
-            "[Number(document.getElementById('xb-mm').textContent), trep.last.state.x_b]"
+            "[Number(document.getElementById('xb-mm').textContent), trep.shown.state.x_b]"
         )
         assert abs(shown - x_b * 1e3) <= 0.0005 + 1e-9
     finally:
@@ -148,6 +149,39 @@ def test_the_foxglove_scene_of_a_3_link_arm_has_three_link_frames_and_tells_the_
     purple = struct.pack("<d", robot3d.ALGORITHMIC[0])
     assert purple not in robot3d.scene(s, 0).encode()
     assert purple in robot3d.scene(s | {"sing_u": 2}, 0).encode()
+
+
+# Counts the page's writes for 2 s, per element (the nearest one with an id).
+COUNT_WRITES = """() => new Promise((done) => {
+  const n = {}, t0 = trep.shown.state.t;
+  const ob = new MutationObserver((list) => { for (const m of list) {
+    const el = m.target.nodeType === 1 ? m.target : m.target.parentElement;
+    const id = (el.closest("[id]") || { id: "?" }).id; n[id] = (n[id] || 0) + 1; } });
+  ob.observe(document.body, { subtree: true, childList: true, characterData: true });
+  setTimeout(() => { ob.disconnect(); done({ n, shown_s: trep.shown.state.t - t0 }); }, 2000);
+})"""
+
+
+def test_the_readouts_are_written_at_most_20_times_a_second_and_only_when_they_change(
+    browser, server
+):
+    """Telemetry comes 60 times a second; a person reads the readouts: written every
+    message, they kept a software-drawn page repainting (page_cpu.py: 1.27 cores for an
+    idle console before, 0.58 after)."""
+    reset_home(server)
+    c = _page(browser, server, 1280, 800, view=False)
+    try:
+        c.page.wait_for_function("window.trep.shown && window.trep.shown.state", timeout=20_000)
+        c.page.wait_for_function("!window.trep.shown.state.homing", timeout=30_000)
+        got = c.page.evaluate(COUNT_WRITES)
+        n = got["n"]
+        assert got["shown_s"] > 1.0, got  # the readouts kept up with what came down
+        for still in ("pad-status", "tips", "arming-why", "role", "plant"):  # nothing moved
+            assert n.get(still, 0) == 0, (still, n)
+        for live in ("loop-text", "xb-mm", "input-age"):
+            assert n.get(live, 0) <= 2 * 20 + 2, (live, n)
+    finally:
+        c.page.context.close()
 
 
 @pytest.mark.wallclock(WALL)

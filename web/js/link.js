@@ -2,6 +2,7 @@
 // state is, and a form to change it while nobody drives. The fields and their bounds
 // come from the server's declaration (GET /api/link/schema): nothing is copied here.
 import { reason } from "./api.js";
+import { setText } from "./dom.js";
 const $ = (id) => document.getElementById(id);
 const LABELS = { up_s: "uplink s", down_s: "downlink s", jitter_s: "jitter s", loss: "loss 0–1" };
 
@@ -79,11 +80,11 @@ export class LinkPanel {
     // the confirmed state's age: how far behind onboard the ground sees
     if (msg.link && JSON.stringify(msg.link) !== JSON.stringify(this.inForce)) this.show(msg.link);
     const age = msg.link ? msg.link.down_s : 0;
-    $("link-age").textContent = msg.t_onboard == null ? "" : age ? `the state shown is ${age.toFixed(1)} s old (onboard t ${msg.t_onboard.toFixed(1)} s)` : "";
+    setText($("link-age"), msg.t_onboard == null ? "" : age ? `the state shown is ${age.toFixed(1)} s old (onboard t ${msg.t_onboard.toFixed(1)} s)` : "");
     // the phantom: how far ahead it is, and how well it foretold what came down
     const p = msg.predicted, e = msg.predict_err;
-    $("link-phantom").textContent = !p || msg.t_onboard == null ? ""
+    setText($("link-phantom"), !p || msg.t_onboard == null ? ""
       : `phantom (dashed): ${(p.t_onboard - msg.t_onboard).toFixed(1)} s ahead of the state shown`
-        + (e ? `; it foretold the tip within ${e.tip_mm.toFixed(2)} mm (p95 ${e.tip_p95_mm.toFixed(2)} mm), x_b within ${(1e3 * e.x_b_mm).toFixed(1)} µm` : "");
+        + (e ? `; it foretold the tip within ${e.tip_mm.toFixed(2)} mm (p95 ${e.tip_p95_mm.toFixed(2)} mm), x_b within ${(1e3 * e.x_b_mm).toFixed(1)} µm` : ""));
   }
 }

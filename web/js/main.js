@@ -1,6 +1,7 @@
 // The console page: websocket, telemetry, plots, alerts, modes, safety (SPEC §5, §6).
 import { buttonName, drawStick, installKeyboard, mapping, readInput, setMapping } from "./input.js";
 import { reason } from "./api.js";
+import { setText } from "./dom.js";
 import { Haptics } from "./haptics.js";
 import { LivePlot, StateStrip, freeze, setFrozen, setWindow, view } from "./plots.js";
 import { RecordingsPanel } from "./recordings.js";
@@ -172,14 +173,15 @@ function showJoints(s) {
     const [lo, hi] = j.endsWith("1") ? [lim.q1_min_deg, lim.q1_max_deg] : [lim.q2_min_deg, lim.q2_max_deg];
     const deg = (s[`q_${j}`] ?? 0) * 180 / Math.PI;
     const f = Math.min(1, Math.max(0, (deg - lo) / (hi - lo)));
-    $(`jm-${j}`).style.left = `${(100 * f).toFixed(1)}%`;
-    $(`jt-${j}`).classList.toggle("near", f < 0.05 || f > 0.95);
-    $(`jt-${j}`).setAttribute("aria-valuenow", deg.toFixed(1));
-    $(`jt-${j}`).title = `${lo}° … ${hi}°`;
-    $(`jv-${j}`).textContent = `${deg.toFixed(1)}°`;
+    const left = `${(100 * f).toFixed(1)}%`, track = $(`jt-${j}`);
+    if ($(`jm-${j}`).style.left !== left) $(`jm-${j}`).style.left = left;
+    track.classList.toggle("near", f < 0.05 || f > 0.95);
+    if (track.getAttribute("aria-valuenow") !== deg.toFixed(1)) track.setAttribute("aria-valuenow", deg.toFixed(1));
+    track.title = `${lo}° … ${hi}°`;
+    setText($(`jv-${j}`), `${deg.toFixed(1)}°`);
   }
   const mm = (v) => (v === null || v === undefined ? "–" : (v * 1e3).toFixed(0));
-  $("tips").textContent = `tips [mm]: upper (${mm(s.ee_u_x)}, ${mm(s.ee_u_y)}) · lower (${mm(s.ee_l_x)}, ${mm(s.ee_l_y)})`;
+  setText($("tips"), `tips [mm]: upper (${mm(s.ee_u_x)}, ${mm(s.ee_u_y)}) · lower (${mm(s.ee_l_x)}, ${mm(s.ee_l_y)})`);
 }
 
 async function fetchEvents() {
@@ -300,9 +302,9 @@ function showSingularity(s) {
     margin = `det J ${(100 * m).toFixed(0)} % of its largest`;
     el.dataset.kind = kind ? "1" : "0";
   }
-  el.textContent = kind ? kind[0] : "no singularity near";
+  setText(el, kind ? kind[0] : "no singularity near");
   el.title = kind ? kind[1] : "";
-  $("sing-margin").textContent = margin;
+  setText($("sing-margin"), margin);
 }
 
 function onHello(msg) {
@@ -338,12 +340,16 @@ function frame() {
   haptics.update(inp.pad, last && last.state, !!last && last.driver === state.me,
                  state.hello ? state.hello.det_max : undefined);
   const dead = inp.buttons[mapping.deadman] >= mapping.threshold;
-  drawStick($("stick-left"), inp.axes[0], inp.axes[1], dead);
-  drawStick($("stick-right"), inp.axes[2], inp.axes[3], dead);
-  $("deadman").classList.toggle("on", dead);
-  $("pad-status").textContent = inp.pad
+  const sticks = `${inp.axes.slice(0, 4).join()} ${dead}`;
+  if (sticks !== state.sticksDrawn) {  // (a redrawn canvas is repainted and composited)
+    state.sticksDrawn = sticks;
+    drawStick($("stick-left"), inp.axes[0], inp.axes[1], dead);
+    drawStick($("stick-right"), inp.axes[2], inp.axes[3], dead);
+    $("deadman").classList.toggle("on", dead);
+  }
+  setText($("pad-status"), inp.pad
     ? `Gamepad: ${inp.pad.id}${inp.pad.mapping === "standard" ? "" : " (not a standard mapping: check the axes)"}`
-    : "No gamepad: press a button on the pad, or use the keyboard.";
+    : "No gamepad: press a button on the pad, or use the keyboard.");
   // (the pad's e-stop is the server's to act on, from any page: the button's look
   // comes from telemetry only, never from a press the server may not have seen)
   const seq = ++state.seq;
@@ -385,10 +391,13 @@ function showAhead(p, t) {
   plots.defl.showSeries("x_b foretold", true);
 }
 
+// Every message feeds the plots and the page's own checks; the readouts, which a person
+// reads, are written at most every SHOW_MS, and only where they changed: at 60 messages
+// a second they kept a software-drawn page repainting (measured: Chromium at 1.1 cores
+// for an idle console, 0.5 of them in the readouts).
+const SHOW_MS = 50;
 function onTelemetry(msg) {
   state.last = msg;
-  if (state.link) state.link.telemetry(msg);
-  if (state.plan) state.plan.telemetry(msg);
   state.driver = msg.driver;
   const st = msg.status || {};
   // (watchFrames: this page's deadman held and the loop's input stale; a lease lost to a
@@ -400,31 +409,59 @@ function onTelemetry(msg) {
     state.modesVersion = st.modes_version;
     fetch("/api/modes").then((r) => r.json()).then(showModes);
   }
-  const s = msg.state;
   if (msg.driver === state.me && st.input_age_ms !== undefined && st.input_age_ms !== null) {
     pushWindow(state.ages, st.input_age_ms, 600);
-    $("input-age").textContent = `· input ${pct(state.ages, 0.5).toFixed(1)} / p95 ${pct(state.ages, 0.95).toFixed(1)} ms`;
-  } else $("input-age").textContent = "";
-  showJoints(s);
+  }
   if ((msg.events_seq ?? 0) > state.eventsSeen && !state.eventsBusy) fetchEvents();
+  const s = msg.state;
+  if (s) {
+    const t = s.t;
+    const [recX, recDet] = overlayAt(t, msg.replay);
+    plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3, recX, null]);
+    showAhead(msg.predicted, t);
+    const three = links3();
+    plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100,
+                       three ? s.det_je_u / state.hello.det_e_max : null, recDet]);
+    plots.dq.push(t, [s.dq_u1, s.dq_u2, s.dq_l1, s.dq_l2, three ? s.dq_u3 : null]);
+    strip.push(s);
+  }
+  if (state.showTimer === undefined) {
+    const wait = Math.max(0, (state.shownAt ?? -Infinity) + SHOW_MS - performance.now());
+    state.showTimer = setTimeout(() => {
+      state.showTimer = undefined;
+      state.shownAt = performance.now();
+      showTelemetry(state.last);
+    }, wait);
+  }
+}
+
+function showTelemetry(msg) {
+  state.shown = msg;  // (what the readouts show: the newest message when they were written)
+  if (state.link) state.link.telemetry(msg);
+  if (state.plan) state.plan.telemetry(msg);
+  const st = msg.status || {};
+  const s = msg.state;
+  setText($("input-age"), msg.driver === state.me && state.ages.length
+    ? `· input ${pct(state.ages, 0.5).toFixed(1)} / p95 ${pct(state.ages, 0.95).toFixed(1)} ms` : "");
+  showJoints(s);
   const running = !!st.running;
   $("loop").classList.toggle("bad", !running);
-  $("loop-text").textContent = running
+  setText($("loop-text"), running
     ? `${(st.loop_hz || 0).toFixed(0)} Hz · overruns ${overrunRate(st).toFixed(1)}/min (${st.overruns ?? 0} in all) · tick p99 ${(st.tick_p99_us || 0).toFixed(0)} µs`
-    : (st.process_alive ? `stopped (${st.stopped || "?"})` : "CONTROL PROCESS DOWN");
+    : (st.process_alive ? `stopped (${st.stopped || "?"})` : "CONTROL PROCESS DOWN"));
   $("restart").classList.toggle("hidden", running);
   const hw = state.hello && state.hello.plant === "hardware";
-  $("plant").textContent = !state.hello ? "–" : hw
+  setText($("plant"), !state.hello ? "–" : hw
     ? `hardware · lost ${st.io_lost ?? 0} · late ${st.io_late ?? 0} · bad ${st.io_bad ?? 0}`
       + (st.io_dup ? ` · dup ${st.io_dup}` : "") + (st.io_ooo ? ` · out of order ${st.io_ooo}` : "")
-    : state.hello.plant;
+    : state.hello.plant);
   $("plant").parentElement.classList.toggle("bad", !!st.plant_fault);
   const driving = msg.driver === state.me;
   const replaying = msg.replay && (msg.replay.state === "playing" || msg.replay.state === "paused");
   const since = msg.lease && msg.lease.since ? new Date(msg.lease.since * 1000).toLocaleTimeString() : "";
   const holder = msg.lease && msg.lease.holder_name ? msg.lease.holder_name : `page ${msg.driver}`;
-  $("role").textContent = replaying ? "replay drives" : driving ? `you drive (since ${since})`
-    : (msg.driver ? `watching: ${holder} drives since ${since}` : "nobody drives");
+  setText($("role"), replaying ? "replay drives" : driving ? `you drive (since ${since})`
+    : (msg.driver ? `watching: ${holder} drives since ${since}` : "nobody drives"));
   $("take").classList.toggle("hidden", driving || !msg.driver || replaying);
   $("role").className = "chip " + (driving ? "driving" : "watching");
   if (state.recordings) state.recordings.update(msg.recording, msg.replay);
@@ -434,18 +471,9 @@ function onTelemetry(msg) {
   // training with a travelling stop (--link-estop delayed): when it lands onboard
   const due = msg.estop_lands_in_s;
   $("estop-countdown").classList.toggle("hidden", due == null);
-  if (due != null) $("estop-countdown").textContent = `E-STOP on its way up the link: it lands in ${due.toFixed(1)} s (training: --link-estop delayed)`;
-  $("xb-mm").textContent = s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3);
-  const t = s.t;
-  const [recX, recDet] = overlayAt(t, msg.replay);
-  plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3, recX, null]);
-  showAhead(msg.predicted, t);
-  const three = links3();
-  plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100,
-                     three ? s.det_je_u / state.hello.det_e_max : null, recDet]);
-  plots.dq.push(t, [s.dq_u1, s.dq_u2, s.dq_l1, s.dq_l2, three ? s.dq_u3 : null]);
+  if (due != null) setText($("estop-countdown"), `E-STOP on its way up the link: it lands in ${due.toFixed(1)} s (training: --link-estop delayed)`);
+  setText($("xb-mm"), s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3));
   showSingularity(s);
-  strip.push(s);
   showAlerts(alertsFor(s, st, running, msg.recording, msg.replay));
 }
 
@@ -518,7 +546,7 @@ function showArming(msg) {
     $("arming-state").textContent = name;
     $("arming").dataset.state = name.toLowerCase().replace(/[^a-z]+/g, "-");
   }
-  $("arming-why").textContent = why;
+  setText($("arming-why"), why);
 }
 
 // The joint nearest its position limit, or the fastest one: which joint the limit is on.

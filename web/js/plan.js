@@ -5,6 +5,7 @@
 // the tip leaves its path by more than the tolerance. The tolerance's bounds come from
 // the server's declaration (GET /api/plan/schema).
 import { reason } from "./api.js";
+import { setText } from "./dom.js";
 const $ = (id) => document.getElementById(id);
 const POLL_MS = 500;
 
@@ -117,6 +118,6 @@ export class PlanPanel {
 
   telemetry(msg) {
     if (msg.plan && msg.plan.state !== this.state) this.show(msg.plan);
-    else if (msg.plan) $("plan-state").textContent = `${msg.plan.state}${msg.plan.reason ? ": " + msg.plan.reason : ""}`;
+    else if (msg.plan) setText($("plan-state"), `${msg.plan.state}${msg.plan.reason ? ": " + msg.plan.reason : ""}`);
   }
 }

@@ -1,6 +1,7 @@
 // The recordings panel (SPEC §7): the list with rename / delete / download, the
 // recording being written now, and replay through a preset with pause/stop/progress.
 import { api } from "./api.js";
+import { setText } from "./dom.js";
 const $ = (id) => document.getElementById(id);
 
 const fmtSize = (n) => (n >= 1e9 ? `${(n / 1e9).toFixed(1)} GB` : n >= 1e6 ? `${(n / 1e6).toFixed(1)} MB` : `${Math.ceil(n / 1e3)} kB`);
@@ -196,23 +197,23 @@ export class RecordingsPanel {
       if (rec.recording) parts.push(`● REC ${fmtDur(rec.duration_s)}`);
       if (rec.lag_ms > 1000) parts.push(`writer ${rec.lag_ms.toFixed(0)} ms behind`);
       if (rec.lost_ticks) parts.push(`${rec.lost_ticks} ticks lost`);
-      $("rec-live").textContent = parts.join(" · ");
+      setText($("rec-live"), parts.join(" · "));
       if (rec.free_bytes !== null && rec.free_bytes !== undefined) {
-        $("rec-space").textContent = `recordings ${fmtSize(rec.used_bytes)} of ${fmtSize(rec.keep_bytes)} kept at most · ${fmtSize(rec.free_bytes)} free on disk`;
+        setText($("rec-space"), `recordings ${fmtSize(rec.used_bytes)} of ${fmtSize(rec.keep_bytes)} kept at most · ${fmtSize(rec.free_bytes)} free on disk`);
       }
       $("rec-live").classList.toggle("bad", !!(rec.error || rec.lost_ticks));
-      $("rec-fault").textContent = rec.error ? `Recording fault: ${rec.error}` : "";
+      setText($("rec-fault"), rec.error ? `Recording fault: ${rec.error}` : "");
     }
     const on = !!(replay && (replay.state === "playing" || replay.state === "paused"));
     this.replaying = on ? replay.recording : null;
     $("replay-bar").classList.toggle("hidden", !on);
     if (on) {
       const item = this.items.find((r) => r.id === replay.recording);
-      $("replay-name").textContent = item ? item.name : replay.recording;
-      $("replay-through").textContent = replay.preset;
+      setText($("replay-name"), item ? item.name : replay.recording);
+      setText($("replay-through"), replay.preset);
       $("replay-progress").value = replay.progress;
-      $("replay-time").textContent = `${fmtDur(replay.position_s)} / ${fmtDur(replay.duration_s)}`;
-      $("replay-pause").textContent = replay.state === "paused" ? "Resume" : "Pause";
+      setText($("replay-time"), `${fmtDur(replay.position_s)} / ${fmtDur(replay.duration_s)}`);
+      setText($("replay-pause"), replay.state === "paused" ? "Resume" : "Pause");
       $("replay-pause").dataset.state = replay.state;
     }
   }
