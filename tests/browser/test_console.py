@@ -167,8 +167,10 @@ def test_unplugged_pad_stops_the_arm_and_keyboard_fallback_drives(console):
 def test_hidden_tab_goes_stale_and_the_console_says_why(console):
     c = console.open()
     _drive(c)
-    # Stop the page's input loop as a hidden tab would (no more animation frames).
-    c.page.evaluate("window.requestAnimationFrame = () => 0")
+    # The page hidden, as a tab put behind another (no more animation frames either):
+    # it sends nothing more.
+    c.page.evaluate("""() => { Object.defineProperty(document, "hidden", { get: () => true });
+                               window.requestAnimationFrame = () => 0; }""")
     _, dt = c.wait_state(lambda s: s["status"]["stale"] == 1 and stopped(s), timeout=1.0)
     # The staleness limit, counted from the last frame: one already scheduled still runs
     # after the swap (software-rendered frames come up to ~50 ms apart here), plus the

@@ -254,30 +254,38 @@ state.topView = topView;
 
 // The pad input kept first, measured in the page: the 3D view on and this page driving
 // (the deadman held), when its frames are late (on average over SLOW_MS apart for
-// SLOW_S) or its input is late twice in LATE_WINDOW_S (a frame later than 80 % of the
-// staleness limit, or the loop reporting the input stale: the software-drawn view also
-// starves the server on a small machine), the view goes 2D and says why.
+// SLOW_S: what it shows lags) or its input is late twice in LATE_WINDOW_S (the input
+// timer later than 80 % of the staleness limit, or the loop reporting the input stale:
+// the software-drawn view also starves the server on a small machine), the view goes
+// 2D and says why.
 const SLOW_MS = 50, SLOW_S = 2.0, LATE_WINDOW_S = 5.0;
+const threeOn = () => $("view-on").checked && $("view-kind").value === "3d";
+function watchInput(now, driving) {
+  const gap = state.lastSent ? now - state.lastSent : 0;
+  state.lastSent = now;
+  const late = 0.8 * (state.hello ? state.hello.staleness_ms : 100);
+  state.lateFrames = (state.lateFrames || []).filter((t) => now - t < LATE_WINDOW_S * 1e3);
+  if (threeOn() && driving && (gap > late || state.staleSeen)) state.lateFrames.push(now);
+  state.staleSeen = false;
+  if (state.lateFrames.length >= 2) {
+    viewTo2d(`the 3D view slowed the pad input (the input late ${state.lateFrames.length} times in ${LATE_WINDOW_S} s)`);
+  }
+}
+
 function watchFrames(now, driving) {
   const gap = state.lastFrame ? now - state.lastFrame : 0;
   state.lastFrame = now;
   state.frameGap = state.frameGap === undefined ? gap : 0.9 * state.frameGap + 0.1 * gap;
-  const three = $("view-on").checked && $("view-kind").value === "3d";
-  state.viewSlow = three && driving && state.frameGap > SLOW_MS ? (state.viewSlow || 0) + gap : 0;
-  const late = 0.8 * (state.hello ? state.hello.staleness_ms : 100);
-  state.lateFrames = (state.lateFrames || []).filter((t) => now - t < LATE_WINDOW_S * 1e3);
-  if (three && driving && gap > late) state.lateFrames.push(now);
-  if (three && driving && state.staleSeen) state.lateFrames.push(now);
-  state.staleSeen = false;
-  if (state.viewSlow > SLOW_S * 1e3 || state.lateFrames.length >= 2) {
-    const why = state.lateFrames.length >= 2 ? `the input late ${state.lateFrames.length} times in ${LATE_WINDOW_S} s`
-      : `frames ${Math.round(state.frameGap)} ms apart`;
-    state.viewSlow = 0;
-    state.lateFrames = [];
-    $("view-kind").value = "2d";
-    showView();
-    $("view-note").textContent = `the 3D view slowed the pad input (${why}): switched to 2D`;
-  }
+  state.viewSlow = threeOn() && driving && state.frameGap > SLOW_MS ? (state.viewSlow || 0) + gap : 0;
+  if (state.viewSlow > SLOW_S * 1e3) viewTo2d(`the 3D view lagged (frames ${Math.round(state.frameGap)} ms apart)`);
+}
+
+function viewTo2d(why) {
+  state.viewSlow = 0;
+  state.lateFrames = [];
+  $("view-kind").value = "2d";
+  showView();
+  $("view-note").textContent = `${why}: switched to 2D`;
 }
 
 // Which singularity the 3-link arm is near (SPEC §4.5): the chip and the 3D view's
@@ -332,13 +340,37 @@ function onHello(msg) {
   if (state.plan && msg.modes) state.plan.presets(msg.modes.presets || []);
 }
 
-// ---- input: every animation frame ------------------------------------------------
-function frame() {
+// ---- input: on a timer of its own; drawn every animation frame ---------------------
+// The pad is read and sent every INPUT_MS from a timer, not from the animation frame:
+// with the 3D view drawn in software, the compositor held this page's frames back for
+// seconds (measured: frames up to 2.6-5.9 s apart in a 10 s drive at 1600x1000) while
+// its timers ran on.  A hidden page sends nothing: nobody is looking, and the loop's
+// staleness stop acts, as it did when hidden pages drew no frames.
+const INPUT_MS = 1000 / 60;
+function sendInput() {
+  if (document.hidden) return;
   const inp = readInput();
   state.lastInput = inp;
   const last = state.last;
   haptics.update(inp.pad, last && last.state, !!last && last.driver === state.me,
                  state.hello ? state.hello.det_max : undefined);
+  const dead = inp.buttons[mapping.deadman] >= mapping.threshold;
+  // (the pad's e-stop is the server's to act on, from any page: the button's look
+  // comes from telemetry only, never from a press the server may not have seen)
+  const seq = ++state.seq;
+  const t = performance.now();
+  if (send({ type: "input", seq, t, axes: inp.axes, buttons: inp.buttons, source: inp.source })) {
+    state.sent.set(seq, t);
+    if (state.sent.size > 600) state.sent.delete(state.sent.keys().next().value);
+  }
+  watchInput(t, dead);
+}
+setInterval(sendInput, INPUT_MS);
+
+function frame() {
+  const inp = state.lastInput;
+  if (!inp) { requestAnimationFrame(frame); return; }
+  const last = state.last;
   const dead = inp.buttons[mapping.deadman] >= mapping.threshold;
   const sticks = `${inp.axes.slice(0, 4).join()} ${dead}`;
   if (sticks !== state.sticksDrawn) {  // (a redrawn canvas is repainted and composited)
@@ -350,16 +382,8 @@ function frame() {
   setText($("pad-status"), inp.pad
     ? `Gamepad: ${inp.pad.id}${inp.pad.mapping === "standard" ? "" : " (not a standard mapping: check the axes)"}`
     : "No gamepad: press a button on the pad, or use the keyboard.");
-  // (the pad's e-stop is the server's to act on, from any page: the button's look
-  // comes from telemetry only, never from a press the server may not have seen)
-  const seq = ++state.seq;
   const t = performance.now();
-  if (send({ type: "input", seq, t, axes: inp.axes, buttons: inp.buttons, source: inp.source })) {
-    state.sent.set(seq, t);
-    if (state.sent.size > 600) state.sent.delete(state.sent.keys().next().value);
-  }
-  // the input is sent first; then the 2D view, if it is the one on (≤ 30 frames/s)
-  watchFrames(t, dead);
+  watchFrames(t, dead);  // then the 2D view, if it is the one on (≤ 30 frames/s)
   if ($("view-on").checked && $("view-kind").value === "2d" && last && last.state) {
     topView.magnification = state.mag;
     topView.targets = state.training ? state.training.drawn() : null;
