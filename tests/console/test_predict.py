@@ -85,13 +85,16 @@ def test_the_twin_synced_to_a_row_runs_that_tick_again_to_the_last_bit():
     assert path[0, 0] == pytest.approx(rows[1504, C["t"]]) and path[-1, 0] == rows[-1, C["t"]]
 
 
-# The redundant arm's suppression works at its joints' acceleration limit on one tick in
-# twelve (limit_flags, clean or noisy alike): the gauge's noise, which the twin cannot
-# know, moves which tick meets it, and the limiter's switch grows that to ~1 mm at 6 s.
+# The redundant arm's suppression moves it along its self-motion with the observer's
+# x_b, which carries the gauge's noise (the twin's gauge has none): the tip stays, the
+# posture drifts apart (q_u3 12 mrad in 6 s), and where det J_e then crosses zero the
+# two meet the algorithmic singularity apart, ~1 mm at 6 s.  (Not the acceleration
+# limit: lifted to 1000 rad/s², the errors stay as large.)
 NOT_YET = pytest.mark.xfail(
     strict=True,
-    reason="the redundant arm's suppression at its acceleration limit turns the gauge's "
-    "noise into ~1 mm by 6 s ahead (tip p95 0.8-1.0 mm from a bent start; #25's note)",
+    reason="the redundant arm's suppression drifts its self-motion with the gauge's "
+    "noise, and an algorithmic singularity crossed apart makes ~1 mm by 6 s ahead (tip "
+    "p95 0.8-1.0 mm from a bent start; #25's note)",
 )
 CASES = [("trep", p) for p in PRESETS_2] + [
     pytest.param("redundant", p, marks=NOT_YET if p in ("redundant-vs", "redundant-dual") else ())

@@ -1,0 +1,51 @@
+"""The live phantom's re-sync rate through a 2 s round trip, in a console driven by a
+scripted page: three 6 s windows, each printed as one JSON line.
+
+    .venv/bin/python -m tests.console.phantom_rate
+
+Not a test: a measurement, for before/after figures (load the machine beside it to see
+what contention does, e.g. three `python3 -c "while True: pass"`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from fastapi.testclient import TestClient
+
+from tests.console.test_phantom_live import _drive
+from tests.serve_util import console_app, pad_frame
+
+
+def main() -> None:
+    app = console_app(Path(tempfile.mkdtemp()))
+    with TestClient(app) as client:
+        client.put("/api/link", json={"up_s": 1.0, "down_s": 1.0})
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_json()
+            seq = 1
+            for _ in range(30):  # the deadman let go: the loop arms
+                ws.send_text(pad_frame(seq))
+                seq += 1
+                time.sleep(0.01)
+            seq = _drive(ws, 2.0, seq)
+            for _ in range(3):
+                t0 = time.monotonic()
+                r0 = client.get("/api/health").json()["phantom"]["resyncs"]
+                seq = _drive(ws, 6.0, seq)
+                h = client.get("/api/health").json()["phantom"]
+                rate = (h["resyncs"] - r0) / (time.monotonic() - t0)
+                keep = ("cycle_ms_p50", "cycle_ms_max", "worker_cpu_share")
+                line = {"resyncs_per_s": round(rate, 2)} | {k: h[k] for k in keep}
+                sys.stdout.write(json.dumps(line) + "\n")
+            for _ in range(30):
+                ws.send_text(pad_frame(seq))
+                seq += 1
+                time.sleep(0.01)
+
+
+if __name__ == "__main__":
+    main()
