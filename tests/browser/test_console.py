@@ -164,6 +164,26 @@ def test_unplugged_pad_stops_the_arm_and_keyboard_fallback_drives(console):
 
 
 @pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
+def test_frames_held_back_leave_the_pad_input_flowing_and_the_arm_armed(console):
+    """The compositor held a page's frames back for seconds while the 3D view was drawn
+    in software (#24): the pad's input must not wait for them."""
+    c = console.open()
+    _drive(c)
+    c.page.evaluate("window.requestAnimationFrame = () => 0")  # no more frames; timers run
+    t_end = time.monotonic() + 2.5
+    while time.monotonic() < t_end:
+        s = c.state()
+        assert s["status"]["stale"] == 0 and s["deadman"] == 1, s["status"]
+        time.sleep(0.05)
+    c.pad((0, 0, 0, 0), [DEADMAN])  # a new input still reaches the loop: the arm stops
+    s, _ = c.wait_state(stopped, timeout=1.0)
+    assert s["status"]["armed"] == 1  # and it was not disarmed: it drives on at once
+    c.pad(PULL, [DEADMAN])
+    c.wait_state(moving, timeout=1.0)
+    c.pad((0, 0, 0, 0), [])
+
+
+@pytest.mark.wallclock("a real browser on a shared VM: a 100 ms stall makes input stale")
 def test_hidden_tab_goes_stale_and_the_console_says_why(console):
     c = console.open()
     _drive(c)

@@ -340,12 +340,12 @@ function onHello(msg) {
   if (state.plan && msg.modes) state.plan.presets(msg.modes.presets || []);
 }
 
-// ---- input: on a timer of its own; drawn every animation frame ---------------------
-// The pad is read and sent every INPUT_MS from a timer, not from the animation frame:
-// with the 3D view drawn in software, the compositor held this page's frames back for
-// seconds (measured: frames up to 2.6-5.9 s apart in a 10 s drive at 1600x1000) while
-// its timers ran on.  A hidden page sends nothing: nobody is looking, and the loop's
-// staleness stop acts, as it did when hidden pages drew no frames.
+// ---- input: every animation frame, and from a timer when a frame is late -----------
+// The pad is read and sent every animation frame (SPEC §5), and from a timer whenever
+// no frame has sent it for INPUT_MS·1.5: with the 3D view drawn in software, the
+// compositor held this page's frames back for seconds (measured: up to 2.6-8.3 s in a
+// 10 s drive at 1600x1000) while its timers ran on.  A hidden page sends nothing:
+// nobody is looking, and the loop's staleness stop acts.
 const INPUT_MS = 1000 / 60;
 function sendInput() {
   if (document.hidden) return;
@@ -365,9 +365,10 @@ function sendInput() {
   }
   watchInput(t, dead);
 }
-setInterval(sendInput, INPUT_MS);
+setInterval(() => { if (!(performance.now() - state.lastSent < 1.5 * INPUT_MS)) sendInput(); }, INPUT_MS);
 
 function frame() {
+  sendInput();
   const inp = state.lastInput;
   if (!inp) { requestAnimationFrame(frame); return; }
   const last = state.last;
