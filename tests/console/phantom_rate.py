@@ -16,8 +16,8 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
-from tests.console.test_phantom_live import _drive
-from tests.serve_util import console_app, pad_frame
+from tests.console.test_phantom_live import _drive, _release
+from tests.serve_util import console_app
 
 
 def main() -> None:
@@ -26,12 +26,7 @@ def main() -> None:
         client.put("/api/link", json={"up_s": 1.0, "down_s": 1.0})
         with client.websocket_connect("/ws") as ws:
             ws.receive_json()
-            seq = 1
-            for _ in range(30):  # the deadman let go: the loop arms
-                ws.send_text(pad_frame(seq))
-                seq += 1
-                time.sleep(0.01)
-            seq = _drive(ws, 2.0, seq)
+            seq = _drive(ws, 2.0, _release(ws, 1))
             for _ in range(3):
                 t0 = time.monotonic()
                 r0 = client.get("/api/health").json()["phantom"]["resyncs"]
@@ -41,10 +36,7 @@ def main() -> None:
                 keep = ("cycle_ms_p50", "cycle_ms_max", "worker_cpu_share")
                 line = {"resyncs_per_s": round(rate, 2)} | {k: h[k] for k in keep}
                 sys.stdout.write(json.dumps(line) + "\n")
-            for _ in range(30):
-                ws.send_text(pad_frame(seq))
-                seq += 1
-                time.sleep(0.01)
+            _release(ws, seq)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,15 @@ def console(tmp_path_factory):
         yield client, app.state.console
 
 
+def _release(ws, seq: int) -> int:
+    """The stick and the deadman let go for 0.3 s (after a reset: the loop arms)."""
+    for _ in range(30):
+        ws.send_text(pad_frame(seq))
+        seq += 1
+        time.sleep(0.01)
+    return seq
+
+
 def _drive(ws, seconds: float, seq: int) -> int:
     t0 = time.monotonic()
     while (t := time.monotonic() - t0) < seconds:
@@ -44,21 +53,14 @@ def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(con
     try:
         with client.websocket_connect("/ws") as ws:
             ws.receive_json()
-            seq = 1
-            for _ in range(30):  # the deadman let go: the loop arms
-                ws.send_text(pad_frame(seq))
-                seq += 1
-                time.sleep(0.01)
+            seq = _release(ws, 1)
             t0 = time.monotonic()
             r0 = client.get("/api/health").json()["phantom"]["resyncs"]
             seq = _drive(ws, 6.0, seq)
             tel = c.telemetry()
             health = client.get("/api/health").json()["phantom"]
             elapsed = time.monotonic() - t0
-            for _ in range(30):
-                ws.send_text(pad_frame(seq))
-                seq += 1
-                time.sleep(0.01)
+            _release(ws, seq)
         p, err = tel.predicted, tel.predict_err
         assert p is not None and set(p) >= {"t_onboard", "q_u1", "ee_u_x", "ee_l_y", "x_b"}
         assert p["t_onboard"] - tel.t_onboard == pytest.approx(2.0, abs=0.1)  # up + down
