@@ -418,8 +418,8 @@ function showAhead(p, t) {
 
 // Every message feeds the plots and the page's own checks; the readouts, which a person
 // reads, are written at most every SHOW_MS, and only where they changed: at 60 messages
-// a second they kept a software-drawn page repainting (measured: Chromium at 1.1 cores
-// for an idle console, 0.5 of them in the readouts).
+// a second they kept a software-drawn page repainting (measured with page_cpu.py:
+// Chromium at 1.27 cores for an idle console, 0.58 since).
 const SHOW_MS = 50;
 function onTelemetry(msg) {
   state.last = msg;
