@@ -11,9 +11,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import os
 import threading
 import time
+from collections import deque
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
@@ -23,6 +25,7 @@ from numpy.typing import NDArray
 from server.console.link import LinkConfig
 from server.errors import ConfigError, TrepError
 from server.plant.sim import load_model
+from server.signals import ROW_COLUMNS
 from server.training.db import PENDING_FILE, DatabaseError, TrainingDB, database_url
 from server.training.score import Scorer, score_recording
 from server.training.tasks import Task, load_tasks, task_from
@@ -33,6 +36,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+_T = ROW_COLUMNS.index("t")  # (the recorder's rows begin with the §8.2 columns)
 COUNTDOWN_S = 3.0
 TrainingParts = tuple[dict[str, Task], TrainingDB | None, str | None]
 POLL_S = 0.05
@@ -43,8 +47,15 @@ class TrainingBusyError(TrepError):
 
 
 class LiveAttempt:
-    def __init__(self, task: Task, operator: str, dt: float) -> None:
+    """An attempt under way.  Its live score is what the ground has seen: through the
+    task's link, each row counts once it has come down (`down_s` after it was
+    recorded onboard), so the panel, the targets drawn and the attempt's end follow
+    the state the trainee sees; the result, from the whole recording, is the same."""
+
+    def __init__(self, task: Task, operator: str, dt: float, down_s: float = 0.0) -> None:
         self.task, self.operator = task, operator
+        self.down_s = down_s
+        self._arrived: deque[NDArray[np.float64]] = deque()  # recorded, not yet come down
         self.uid = os.urandom(8).hex()
         self.state = "countdown"
         self.t_created = time.monotonic()
@@ -61,7 +72,25 @@ class LiveAttempt:
     def on_rows(self, rec_id: str, rows: NDArray[np.float64]) -> None:
         if rec_id == self.recording and self.state == "running":
             with self.lock:
-                self.scorer.add(rows)
+                self._arrived.append(rows)
+                self._come_down(float(rows[-1, _T]) - self.down_s)
+
+    def all_rows(self) -> None:
+        """The attempt is over: every row it recorded counts."""
+        with self.lock:
+            self._come_down(math.inf)
+
+    def _come_down(self, until: float) -> None:
+        """The scorer fed the rows recorded onboard up to `until` (session time)."""
+        while self._arrived:
+            rows = self._arrived[0]
+            n = int(np.searchsorted(rows[:, _T], until, side="right"))
+            if n:
+                self.scorer.add(rows[:n])
+            if n < len(rows):
+                self._arrived[0] = rows[n:]
+                return
+            self._arrived.popleft()
 
     def status(self) -> dict[str, Any]:
         task = self.task
@@ -205,7 +234,7 @@ class Training:
         await c.change_modes(None, task.overrides(), source="training")
         c.preset = task.preset if not task.set else None
         c.reset(f"training ({operator})")
-        attempt = LiveAttempt(task, operator, c.control.params.sim.control_dt)
+        attempt = LiveAttempt(task, operator, c.control.params.sim.control_dt, link.down_s)
         attempt.link_before = before
         self.current = attempt
         c.event(
@@ -286,6 +315,7 @@ class Training:
         if rec is not None and c.recorder.status()["recording"] == rec:
             with contextlib.suppress(TrepError):
                 c.split(f"training ({a.operator}) ended")
+        a.all_rows()
         if rec is not None:
             result = await asyncio.to_thread(score_recording, c.store, rec, a.task)
             with a.lock:

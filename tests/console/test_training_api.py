@@ -194,6 +194,44 @@ def test_a_task_through_the_link_sets_it_for_the_attempt_and_gives_it_back(live)
         time.sleep(0.05)
 
 
+@pytest.mark.wallclock("a 3 s downlink and a live score read against the wall clock")
+def test_through_the_tasks_link_the_live_score_is_what_has_come_down(live):
+    """The trainee sees the robot a downlink late: the panel's score and the attempt's
+    end follow what has come down, and the result still counts every row recorded."""
+    client, _root, _push = live
+    t_end = time.monotonic() + 20.0  # (the link changes only with the arm at rest)
+    while any(client.get("/api/state").json()[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
+        assert time.monotonic() < t_end, "the arm did not come to rest"
+        time.sleep(0.05)
+    r = client.post("/api/training/attempts",
+                    json={"task": "reach-through-the-link", "operator": "Gus"})  # fmt: skip
+    assert r.status_code == 201, r.text
+    now = "/api/training/attempts/current"
+    while (a := client.get(now).json())["state"] == "countdown":
+        assert time.monotonic() < t_end + 10.0, a
+        time.sleep(0.02)
+    t_run = time.monotonic()
+    assert a["state"] == "running", a
+    time.sleep(max(0.0, t_run + 1.5 - time.monotonic()))
+    early = client.get(now).json()
+    assert early["elapsed_s"] == 0.0, early  # nothing of the attempt has come down yet
+    time.sleep(max(0.0, t_run + 4.5 - time.monotonic()))
+    later = client.get(now).json()
+    assert later["elapsed_s"] == pytest.approx(1.5, abs=0.6), later  # 3 s behind onboard
+    gone = client.delete(now).json()
+    assert gone["state"] == "failed"  # abandoned; its result counts every row recorded
+    assert gone["result"]["time_s"] >= later["elapsed_s"] + 2.5, gone["result"]
+    t_end = time.monotonic() + 10.0
+    direct = {"up_s": 0.0, "down_s": 0.0, "jitter_s": 0.0, "loss": 0.0}
+    while client.get("/api/link").json() != direct:  # (the console's own link, back)
+        assert time.monotonic() < t_end, client.get("/api/link").json()
+        time.sleep(0.05)
+    link = client.app.state.console.link
+    while not link.drained():  # (what was on its way down arrives: the next test sees now)
+        assert time.monotonic() < t_end + 5.0
+        time.sleep(0.05)
+
+
 def test_an_estopped_arm_refuses_a_start_until_reset(live):
     client, _root, push = live
     assert client.post("/api/estop").status_code == 200
