@@ -161,19 +161,26 @@ def test_while_an_attempt_runs_a_second_and_a_mode_change_are_refused(live):
     assert client.put("/api/modes", json={"preset": "sc"}).status_code == 200
 
 
+def _start_linked(client, operator: str) -> float:
+    """reach-through-the-link started, once the arm is at rest (the link changes only
+    then); the monotonic time it was started at."""
+    t_end = time.monotonic() + 20.0
+    while any(client.get("/api/state").json()[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
+        assert time.monotonic() < t_end, "the arm did not come to rest"
+        time.sleep(0.05)
+    r = client.post("/api/training/attempts",
+                    json={"task": "reach-through-the-link", "operator": operator})  # fmt: skip
+    assert r.status_code == 201, r.text
+    return time.monotonic()
+
+
 def test_a_task_through_the_link_sets_it_for_the_attempt_and_gives_it_back(live):
     """The task's 6 s round trip is the attempt's link (half each way): set at the
     start, locked while it runs, the console's own again when it ends."""
     client, _root, _push = live
     direct = {"up_s": 0.0, "down_s": 0.0, "jitter_s": 0.0, "loss": 0.0}
     assert client.get("/api/link").json() == direct
-    t_end = time.monotonic() + 20.0  # (the link changes only with the arm at rest)
-    while any(client.get("/api/state").json()[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
-        assert time.monotonic() < t_end, "the arm did not come to rest"
-        time.sleep(0.05)
-    r = client.post("/api/training/attempts",
-                    json={"task": "reach-through-the-link", "operator": "Fay"})  # fmt: skip
-    assert r.status_code == 201, r.text
+    _start_linked(client, "Fay")
     assert client.get("/api/link").json() == direct | {"up_s": 3.0, "down_s": 3.0}
     events = client.get("/api/events").json()
     assert any("link: up 3 s, down 3 s" in e["text"] and "training" in e["text"]
@@ -199,16 +206,10 @@ def test_through_the_tasks_link_the_live_score_is_what_has_come_down(live):
     """The trainee sees the robot a downlink late: the panel's score and the attempt's
     end follow what has come down, and the result still counts every row recorded."""
     client, _root, _push = live
-    t_end = time.monotonic() + 20.0  # (the link changes only with the arm at rest)
-    while any(client.get("/api/state").json()[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
-        assert time.monotonic() < t_end, "the arm did not come to rest"
-        time.sleep(0.05)
-    r = client.post("/api/training/attempts",
-                    json={"task": "reach-through-the-link", "operator": "Gus"})  # fmt: skip
-    assert r.status_code == 201, r.text
+    t_start = _start_linked(client, "Gus")
     now = "/api/training/attempts/current"
     while (a := client.get(now).json())["state"] == "countdown":
-        assert time.monotonic() < t_end + 10.0, a
+        assert time.monotonic() < t_start + 30.0, a  # (the countdown, and the arm home)
         time.sleep(0.02)
     t_run = time.monotonic()
     assert a["state"] == "running", a
