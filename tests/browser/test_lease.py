@@ -10,6 +10,9 @@ import pytest
 from tests.browser.conftest import moving, open_page, reset_home, stopped
 
 PULL = (0.0, 0.8, 0.0, 0.0)
+# (the other way: a's pull may have folded the elbow to its 175° stop by the time b
+# takes over, on a loaded machine, and a pull then moves nothing)
+PUSH = (0.0, -0.8, 0.0, 0.0)
 DEADMAN = 4
 
 
@@ -38,7 +41,7 @@ def test_a_watcher_takes_control_explicitly_and_the_driver_is_told(browser, serv
         )
         b.pad((0, 0, 0, 0), [])
         time.sleep(0.2)
-        b.pad(PULL, [DEADMAN])
+        b.pad(PUSH, [DEADMAN])
         b.wait_state(moving)  # the new holder drives
         a.shot("lease-taken")
         assert a.errors() == [] and b.errors() == []
