@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.console.predict import Phantom, Sent, Twin, command_of, shown, track
+from server.console.predict import Sent, Twin, command_of, in_process, shown, track
 from server.control.config import ControlConfig, InputConfig
 from server.control.modes import PRESETS_2, PRESETS_3
 from server.plant.sim import SHIPPED_MODELS
@@ -129,16 +129,8 @@ def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it():
     plant.activate()
     dt = plant.control_dt
     ctrl = Controller(cfg, dt, analytic_model(plant.model))
-    twin = Twin(SHIPPED_MODELS["trep"], dt, cfg.model_dump(mode="json"))
-
-    def ask(kind, *args):
-        if kind == "sync":
-            return twin.sync(*args)
-        return shown(twin.run(*args)), 0.0
-
-    now = [0.0]
+    ph, now = in_process(SHIPPED_MODELS["trep"], dt, cfg)
     up = down = 1.0
-    ph = Phantom(ask, lambda: cfg.input, clock=lambda: now[0])
     # onboard: session time = monotonic time here; inputs land `up` after being sent
     pad_times, pad_cmds, pad_halts = operator_track(cfg, 8.0, seed=5)
     rows = np.zeros((8000, N_COLUMNS))
