@@ -174,6 +174,21 @@ def _start_linked(client, operator: str) -> float:
     return time.monotonic()
 
 
+def _link_back_direct(client) -> None:
+    """After an attempt through its task's link: the console's own (direct) link back
+    (refused while the arm still moves: then retried), and what was on its way down
+    arrived, so the next test sees now."""
+    direct = {"up_s": 0.0, "down_s": 0.0, "jitter_s": 0.0, "loss": 0.0}
+    t_end = time.monotonic() + 10.0
+    while client.get("/api/link").json() != direct:
+        assert time.monotonic() < t_end, client.get("/api/link").json()
+        time.sleep(0.05)
+    link = client.app.state.console.link
+    while not link.drained():
+        assert time.monotonic() < t_end + 5.0
+        time.sleep(0.05)
+
+
 def test_a_task_through_the_link_sets_it_for_the_attempt_and_gives_it_back(live):
     """The task's 6 s round trip is the attempt's link (half each way): set at the
     start, locked while it runs, the console's own again when it ends."""
@@ -190,15 +205,8 @@ def test_a_task_through_the_link_sets_it_for_the_attempt_and_gives_it_back(live)
     assert client.get("/api/link").json()["up_s"] == 3.0  # (moved nothing)
     gone = client.delete("/api/training/attempts/current")
     assert gone.status_code == 200 and gone.json()["state"] == "failed"
-    t_end = time.monotonic() + 10.0  # (refused while the arm still moves: then retried)
-    while client.get("/api/link").json() != direct:
-        assert time.monotonic() < t_end, client.get("/api/link").json()
-        time.sleep(0.05)
+    _link_back_direct(client)
     assert client.put("/api/link", json=direct).status_code == 200
-    link = client.app.state.console.link
-    while not link.drained():  # (what was on its way down arrives: the next test sees now)
-        assert time.monotonic() < t_end + 5.0
-        time.sleep(0.05)
 
 
 @pytest.mark.wallclock("a 3 s downlink and a live score read against the wall clock")
@@ -222,15 +230,7 @@ def test_through_the_tasks_link_the_live_score_is_what_has_come_down(live):
     gone = client.delete(now).json()
     assert gone["state"] == "failed"  # abandoned; its result counts every row recorded
     assert gone["result"]["time_s"] >= later["elapsed_s"] + 2.5, gone["result"]
-    t_end = time.monotonic() + 10.0
-    direct = {"up_s": 0.0, "down_s": 0.0, "jitter_s": 0.0, "loss": 0.0}
-    while client.get("/api/link").json() != direct:  # (the console's own link, back)
-        assert time.monotonic() < t_end, client.get("/api/link").json()
-        time.sleep(0.05)
-    link = client.app.state.console.link
-    while not link.drained():  # (what was on its way down arrives: the next test sees now)
-        assert time.monotonic() < t_end + 5.0
-        time.sleep(0.05)
+    _link_back_direct(client)
 
 
 def test_an_estopped_arm_refuses_a_start_until_reset(live):
