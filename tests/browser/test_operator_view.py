@@ -162,6 +162,7 @@ COUNT_WRITES = """() => new Promise((done) => {
 })"""
 
 
+@pytest.mark.wallclock("that the readouts kept up is read over 2 s of wall time")
 def test_the_readouts_are_written_at_most_20_times_a_second_and_only_when_they_change(
     browser, server
 ):

@@ -264,11 +264,11 @@ function watchInput(now, driving) {
   const gap = state.lastSent ? now - state.lastSent : 0;
   state.lastSent = now;
   const late = 0.8 * (state.hello ? state.hello.staleness_ms : 100);
-  state.lateFrames = (state.lateFrames || []).filter((t) => now - t < LATE_WINDOW_S * 1e3);
-  if (threeOn() && driving && (gap > late || state.staleSeen)) state.lateFrames.push(now);
+  state.lateInputs = (state.lateInputs || []).filter((t) => now - t < LATE_WINDOW_S * 1e3);
+  if (threeOn() && driving && (gap > late || state.staleSeen)) state.lateInputs.push(now);
   state.staleSeen = false;
-  if (state.lateFrames.length >= 2) {
-    viewTo2d(`the 3D view slowed the pad input (the input late ${state.lateFrames.length} times in ${LATE_WINDOW_S} s)`);
+  if (state.lateInputs.length >= 2) {
+    viewTo2d(`the 3D view slowed the pad input (the input late ${state.lateInputs.length} times in ${LATE_WINDOW_S} s)`);
   }
 }
 
@@ -282,7 +282,7 @@ function watchFrames(now, driving) {
 
 function viewTo2d(why) {
   state.viewSlow = 0;
-  state.lateFrames = [];
+  state.lateInputs = [];
   $("view-kind").value = "2d";
   showView();
   $("view-note").textContent = `${why}: switched to 2D`;

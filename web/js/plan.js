@@ -4,11 +4,11 @@
 // another preset. Commit sends it up the link: onboard it runs, and aborts itself if
 // the tip leaves its path by more than the tolerance. The tolerance's bounds come from
 // the server's declaration (GET /api/plan/schema).
-import { reason } from "./api.js";
+import { api } from "./api.js";
 import { setText } from "./dom.js";
 const $ = (id) => document.getElementById(id);
 const POLL_MS = 500;
-
+const stateText = (st) => `${st.state}${st.reason ? ": " + st.reason : ""}`;
 
 export class PlanPanel {
   constructor(topView) {
@@ -28,9 +28,8 @@ export class PlanPanel {
   // base marked; a row picks its preset for the path drawn.
   async compare() {
     $("plan-error").textContent = "";
-    const r = await fetch("/api/plan/compare");
-    const rows = await r.json().catch(() => ({}));
-    if (!r.ok) { $("plan-error").textContent = reason(r, rows); return; }
+    let rows;
+    try { rows = await api("GET", "/api/plan/compare"); } catch (err) { $("plan-error").textContent = err.message; return; }
     // (the quietest among the presets that followed the stick: a stalled one's base is
     // quiet because its arm did not move)
     const best = Math.min(...rows.filter((x) => x.followed).map((x) => x.x_b_peak_mm));
@@ -80,16 +79,15 @@ export class PlanPanel {
       }
       body.tolerance_mm = v;
     }
-    const r = await fetch("/api/plan", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
-    const data = await r.json().catch(() => ({}));
-    if (!r.ok) { $("plan-error").textContent = reason(r, data); return; }
+    let data;
+    try { data = await api("POST", "/api/plan", body); } catch (err) { $("plan-error").textContent = err.message; return; }
     this.show(data);
     this.refresh();
   }
 
   show(st) {
     this.state = st.state;
-    $("plan-state").textContent = `${st.state}${st.reason ? ": " + st.reason : ""}`;
+    setText($("plan-state"), stateText(st));
     $("plan-state").dataset.state = st.state;
     const live = ["preview", "sent", "running"].includes(st.state);
     // what can be asked now (the server refuses the rest, with its reason)
@@ -118,6 +116,6 @@ export class PlanPanel {
 
   telemetry(msg) {
     if (msg.plan && msg.plan.state !== this.state) this.show(msg.plan);
-    else if (msg.plan) setText($("plan-state"), `${msg.plan.state}${msg.plan.reason ? ": " + msg.plan.reason : ""}`);
+    else if (msg.plan) setText($("plan-state"), stateText(msg.plan));
   }
 }

@@ -12,7 +12,6 @@ const fmtDur = (s) => {
 const fmtDate = (iso) => new Date(iso).toLocaleString([], { dateStyle: "short", timeStyle: "medium" });
 const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 
-
 // The background jobs on a recording (trep compare, trep sweep): how each is shown.
 const JOBS = {
   compare: { running: "comparing", report: "report", reportTitle: "the presets side by side: figures and plots",

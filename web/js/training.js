@@ -8,7 +8,6 @@ const fmtDate = (iso) => new Date(iso).toLocaleString([], { dateStyle: "short", 
 const mm = (m) => (m == null ? "–" : `${(m * 1e3).toFixed(2)} mm`);
 const num = (v, d = 2) => (v == null ? "–" : Number(v).toFixed(d));
 
-
 // The result's components, as the card shows them (docs/training.md has the formula).
 const ROWS = [
   ["time_s", "time", (v) => `${num(v, 1)} s`],
