@@ -172,4 +172,5 @@ def _replays_to_the_last_bit(client, console, tmp_path) -> None:
     for c in LOG_COLUMNS:
         np.testing.assert_array_equal(recorded[c].to_numpy().astype(float),
                                       replayed[:, LOG_COLUMNS.index(c)], err_msg=c)  # fmt: skip
-    assert np.ptp(recorded["q_u1"].to_numpy()) > 0.05  # the plans moved the arm
+    # the plans moved the arm (run alone, the aborted one moves it ~0.03 rad)
+    assert np.ptp(recorded["q_u1"].to_numpy()) > 0.02
