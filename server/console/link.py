@@ -161,6 +161,7 @@ class LinkedControl:
         self._version = 0  # the last mode version sent up
         self._shown: dict[str, Any] | None = None  # the state the ground shows
         self.on_input: Callable[[float | None, list, list, bool], None] | None = None
+        self.on_modes: Callable[[float | None, int, dict[str, Any]], None] | None = None
 
     def __getattr__(self, name: str) -> Any:  # start, stop, restart, running, pid, …
         return getattr(self.inner, name)
@@ -185,7 +186,9 @@ class LinkedControl:
         """The mode version it will have onboard (the loop's verdict comes back later)."""
         self._version = max(self._version, self.inner.ex.modes_version()) + 1
         self.inner.config = config  # (a restart starts the loop on the modes in force)
-        self.link.up(lambda: self.inner.set_config(config), droppable=False)
+        lands = self.link.up(lambda: self.inner.set_config(config), droppable=False)
+        if self.on_modes is not None:  # (the phantom: the twin takes them when they land)
+            self.on_modes(lands, self._version, config.model_dump(mode="json"))
         return self._version
 
     def estop(self) -> float | None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import multiprocessing as mp
 import os
 import threading
@@ -27,10 +28,10 @@ log = logging.getLogger(__name__)
 
 
 def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> None:
-    """The worker: ("config", doc) | ("sync", row, pre) | ("run", times, cmds, halts, n)
-    → (the shown rows, the run's CPU s) | ("preview", config or None, row, pre, times,
-    cmds, halts, n, every) → a plan's path (a twin of its own per mode document) | None
-    to end."""
+    """The worker: ("sync", row, pre, version, doc) | ("run", times, cmds, halts, n,
+    switches) → (the shown rows, the run's CPU s) | ("preview", config, row, pre,
+    times, cmds, halts, n, every) → a plan's path (a twin of its own per mode document)
+    | None to end."""
     logging.basicConfig(level=logging.WARNING)
     os.nice(5)  # the server's threads first (the loop is real-time anyway)
     twin = Twin(Path(model_path), dt, config)
@@ -44,21 +45,18 @@ def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> Non
         if msg is None:
             return
         try:
-            if msg[0] == "config":
-                twin.configure(msg[1])
-                conn.send(None)
-            elif msg[0] == "preview":
+            if msg[0] == "preview":
                 doc = msg[1]
                 key = json.dumps(doc, sort_keys=True)
                 if key not in others:
                     others[key] = Twin(Path(model_path), dt, doc)
                 conn.send(preview(others[key], *msg[2:]))
             elif msg[0] == "sync":
-                twin.sync(msg[1], msg[2])
+                twin.sync(*msg[1:])
                 conn.send(twin.k)
             else:  # (with its CPU seconds: the cap is on the core, not on contention)
                 c0 = time.thread_time()
-                rows = shown(twin.run(msg[1], msg[2], msg[3], msg[4]))
+                rows = shown(twin.run(*msg[1:]))
                 conn.send((rows, time.thread_time() - c0))
         except Exception as exc:  # one bad run must not end the phantom
             log.exception("predictor: a run failed")
@@ -130,13 +128,14 @@ class PhantomRunner:
 
     def __init__(self, shown: Callable[[], dict[str, Any] | None],
                  up_s: Callable[[], float | None], config: Callable[[], ControlConfig],
-                 model_path: Path, dt: float) -> None:  # fmt: skip
+                 model_path: Path, dt: float, stale_s: float | None = None) -> None:  # fmt: skip
         self.shown, self.up_s, self.config = shown, up_s, config
         self.model_path, self.dt = model_path, dt
-        self.phantom = Phantom(self._ask, lambda: self.config().input)
+        self.phantom = Phantom(self._ask, lambda: self.config().input, stale_s=stale_s)
+        # (the modes before any set is sent: the twin's for every version until one lands)
+        self.phantom.note_modes(-math.inf, 0, config().model_dump(mode="json"))
         self.worker: Worker | None = None
         self.error: str | None = None
-        self._conf: ControlConfig | None = None
         self._stop = threading.Event()
         self._start_lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="trep-phantom", daemon=True)
@@ -175,12 +174,6 @@ class PhantomRunner:
             self.phantom.latest = None
             return
         self.ensure_worker()
-        assert self.worker is not None
-        conf = self.config()
-        if conf is not self._conf:
-            self.worker.ask("config", conf.model_dump(mode="json"))
-            self._conf = conf
-            self.phantom.forget()
         self.phantom.step(self.shown(), up, self.dt)
 
     def ensure_worker(self) -> Worker:
@@ -189,7 +182,6 @@ class PhantomRunner:
             if self.worker is None:
                 conf = self.config()
                 self.worker = Worker(self.model_path, self.dt, conf.model_dump(mode="json"))
-                self._conf = conf
                 self._cpu0 = (time.monotonic(), _cpu_s(self.worker.pid()) or 0.0)
                 log.info("phantom: predictor started (pid %s)", self.worker.pid())
             return self.worker

@@ -212,6 +212,6 @@ class PlanDesk:
                 icfg = self.c.config.input
                 for f in frames:
                     cmd, halt, deadman = command_of(icfg, f[1 : 1 + N_AXES], f[1 + N_AXES :], True)
-                    ph.sent.append(Sent(lands + float(f[0]), cmd, halt, deadman))
+                    ph.sent.append(Sent(lands + float(f[0]), cmd, halt, deadman, planned=True))
         ph.forget()
         ph.shows_plans(False)

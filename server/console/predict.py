@@ -23,6 +23,7 @@ phantom back to what was measured, so it never drifts away.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import threading
@@ -48,7 +49,10 @@ _SHOWN_IDX = [_C["t"]] + [_C[n] for n in SHOWN]
 EVERY = 5  # the phantom's path is kept every 5 ticks (5 ms): the error is read off it
 CYCLE_S = 1.0 / 30.0  # the phantom is carried on at 30 Hz
 RESYNC_S = 0.1  # and re-synced from the newest confirmed state at 10 Hz
+CPU_SHARE = 0.5  # the worker's CPU seconds per second, at most (SPEC §12: half a core)
+CPU_WINDOW_S = 1.0  # over the last second
 KEPT_INPUTS = 4000  # inputs sent up, kept for the window (over 60 s at 60 Hz)
+KEPT_MODES = 64  # mode sets sent up
 ERR_KEPT = 2000  # the error figures of the last 2000 confirmed states (p95 over them)
 
 
@@ -61,6 +65,17 @@ class Sent:
     cmd: tuple[float, ...]
     halt: bool
     deadman: bool
+    planned: bool = False  # a committed plan's frame (the loop's own: never stale)
+
+
+@dataclass(frozen=True)
+class ModesSent:
+    """A mode set sent up: when it lands onboard (monotonic s), the version the loop
+    will have with it, and its document (the loop applies it at the tick it lands)."""
+
+    lands: float
+    version: int
+    doc: dict[str, Any]
 
 
 def command_of(icfg: InputConfig, axes: Sequence[float], buttons: Sequence[float],
@@ -75,14 +90,16 @@ def command_of(icfg: InputConfig, axes: Sequence[float], buttons: Sequence[float
     return command_numbers(pad), False, bool(pad.deadman)
 
 
-def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float,
-          armed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float, armed: bool,
+          stale_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The command track of a run starting at session time t0: the input in force at
     t0, then each one from the tick it lands on (`t_of`: monotonic → session time).
     Unarmed (after a start or a reset) a held deadman is neutral until it is let go
-    once, as the loop has it."""
-    rows: list[tuple[float, tuple[float, ...], bool]] = []
-    for s in sent:
+    once, as the loop has it.  `stale_s`: the loop's staleness limit; where no input
+    lands for longer, the command is neutral and halted until the next one lands
+    (a committed plan's frames are the loop's own: they never go stale)."""
+    landed: list[tuple[float, tuple[float, ...], bool]] = []
+    for i, s in enumerate(sent):
         t = t_of(s.lands)
         cmd = s.cmd
         if not armed:
@@ -90,10 +107,17 @@ def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float,
                 cmd = (0.0, 0.0, 0.0, 0.0, 0.0, cmd[5])
             else:
                 armed = True
+        landed.append((t, cmd, s.halt))
+        nxt = t_of(sent[i + 1].lands) if i + 1 < len(sent) else math.inf
+        if stale_s is not None and not s.planned and nxt - t > stale_s:
+            # (control/loop.py `operator`: stale once older than the limit, strictly)
+            landed.append((t + stale_s + 1e-9, (0.0, 0.0, 0.0, 0.0, 0.0, cmd[5]), True))
+    rows: list[tuple[float, tuple[float, ...], bool]] = []
+    for t, cmd, halt in landed:
         if t <= t0:
-            rows = [(t0, cmd, s.halt)]  # (the newest before t0 is the one in force)
+            rows = [(t0, cmd, halt)]  # (the newest before t0 is the one in force)
         else:
-            rows.append((t, cmd, s.halt))
+            rows.append((t, cmd, halt))
     if not rows or rows[0][0] > t0:  # nothing in force yet: neutral
         rows.insert(0, (t0, (0.0,) * 6, False))
     times = np.array([r[0] for r in rows], dtype=np.float64)
@@ -115,18 +139,33 @@ class Twin:
         self.model = analytic_model(self.plant.model)
         self.dt = dt
         self.k = 0  # the session tick the twin runs next
-        self.configure(config)
-
-    def configure(self, config: dict[str, Any]) -> None:
+        self.version = 0  # the mode version in force in the twin (as the loop numbers them)
+        self._base = config  # the modes it was made with (before any noted version)
+        self._configs: dict[str, ControlConfig] = {}
+        self._in_force = config
         from server.control.controller import Controller
 
-        self.ctrl = Controller(ControlConfig.model_validate(config), self.dt, self.model)
+        self.ctrl = Controller(self._config(config), self.dt, self.model)
 
-    def sync(self, row: np.ndarray, pre: np.ndarray) -> None:
+    def _config(self, doc: dict[str, Any]) -> ControlConfig:
+        key = json.dumps(doc, sort_keys=True)
+        if key not in self._configs:
+            self._configs[key] = ControlConfig.model_validate(doc)
+        return self._configs[key]
+
+    def _reconfigure(self, doc: dict[str, Any]) -> None:
+        """New modes as the loop takes them (control/loop.py `modes`): the controllers
+        start afresh, the command does not jump (even for the same document again)."""
+        self.ctrl.reconfigure(self._config(doc))
+        self._in_force = doc
+
+    def sync(self, row: np.ndarray, pre: np.ndarray, version: int = 0,
+             doc: dict[str, Any] | None = None) -> None:  # fmt: skip
         """The plant as the row has it (the truth on the sim, the measurement on
         hardware: at the start of its tick); the controllers and the sensor filters as
         they were before it (`pre`, as the loop publishes it: N_STATE floats, then the
-        plant's SENSOR_STATE, NaN where it has no such filter)."""
+        plant's SENSOR_STATE, NaN where it has no such filter), under the modes in
+        force there (`version`, its document; None: those the twin was made with)."""
         import mujoco
 
         from server.control.config import N_STATE
@@ -152,17 +191,36 @@ class Twin:
         gauge = sens[ENC_STATE]
         p.gauge.reset(float(gauge if math.isfinite(gauge) else row[_C["defl_meas"]]))
         p.fault[:] = 0.0
+        doc = self._base if doc is None else doc
+        if doc != self._in_force:  # (its state is set below)
+            self._reconfigure(doc)
         self.ctrl.s[:] = pre[:N_STATE]
+        self.version = version
         self.k = round(row[_C["t"]] / self.dt)
 
-    def run(self, times: np.ndarray, cmds: np.ndarray, halts: np.ndarray, n: int) -> np.ndarray:
-        """n ticks from the twin's tick on; the rows (all §8.2 columns)."""
+    def run(self, times: np.ndarray, cmds: np.ndarray, halts: np.ndarray, n: int,
+            switches: Sequence[tuple[int, int, dict[str, Any]]] = ()) -> np.ndarray:  # fmt: skip
+        """n ticks from the twin's tick on; the rows (all §8.2 columns).  `switches`:
+        mode sets on their way up, (the tick they land at, version, document): each
+        newer than the twin's is taken before its tick, as the loop does."""
         from server.control.tick import run_ticks
 
         out = np.zeros((n, len(ROW_COLUMNS)))
-        if n > 0:
-            run_ticks(self.plant, self.ctrl, times, cmds, halts, out, self.k)
-            self.k += n
+        k0, done = self.k, 0
+        for k_at, version, doc in sorted(switches, key=lambda w: (w[0], w[1])):
+            if version <= self.version:
+                continue
+            at = min(max(k_at - k0, done), n)
+            if at == n:
+                break  # (it lands after this run: a later one takes it)
+            if at > done:
+                run_ticks(self.plant, self.ctrl, times, cmds, halts, out[done:at], k0 + done)
+                done = at
+            self._reconfigure(doc)
+            self.version = version
+        if n > done:
+            run_ticks(self.plant, self.ctrl, times, cmds, halts, out[done:], k0 + done)
+        self.k = k0 + n
         return out
 
 
@@ -190,11 +248,14 @@ class Phantom:
     n) → (the shown rows, the CPU seconds the run took)."""
 
     def __init__(self, ask: Callable[..., Any], icfg: Callable[[], InputConfig],
-                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+                 clock: Callable[[], float] = time.monotonic,
+                 stale_s: float | None = None) -> None:  # fmt: skip
         self.ask = ask
         self.icfg = icfg
         self.clock = clock
+        self.stale_s = stale_s  # the loop's staleness limit (None: a robot without one)
         self.sent: deque[Sent] = deque(maxlen=KEPT_INPUTS)
+        self.modes: deque[ModesSent] = deque(maxlen=KEPT_MODES)
         self.latest: dict[str, Any] | None = None
         self._path: deque[np.ndarray] = deque()  # the phantom as shown: blocks of rows
         self._errs: deque[tuple[float, float]] = deque(maxlen=ERR_KEPT)
@@ -205,6 +266,7 @@ class Phantom:
         self._offset = 0.0  # session time − monotonic time, from the newest confirmed state
         self._last_tk = -math.inf
         self._resync_s = 0.0  # the CPU seconds the last re-sync's run took
+        self._spent: deque[tuple[float, float]] = deque()  # (when, CPU s) of each run
         self.resyncs = 0
         self.checking = True  # (off while a plan is previewed: the phantom shows a plan)
         self._clear = False
@@ -218,6 +280,30 @@ class Phantom:
         cmd, halt, deadman = command_of(self.icfg(), axes, buttons, connected)
         with self.lock:
             self.sent.append(Sent(lands, cmd, halt, deadman))
+
+    def note_modes(self, lands: float | None, version: int, doc: dict[str, Any]) -> None:
+        """A mode set sent up, landing onboard at `lands` as `version`: the twin takes it
+        at the tick it lands, not before (the robot acts on the old ones until then)."""
+        if lands is not None:
+            with self.lock:
+                self.modes.append(ModesSent(lands, version, doc))
+
+    def _modes_at(self, status: dict[str, Any], dt: float) -> tuple[int, Any, list[Any]]:
+        """The version in force at the confirmed state, its document (None: not noted,
+        so the twin's own), and the switches to come, (tick, version, doc): each newer
+        set on its way up that the loop did not refuse."""
+        v = int(status.get("modes_version", 0))
+        refused = int(status.get("modes_rejected", 0))
+        with self.lock:
+            modes = list(self.modes)
+        doc = None
+        for m in modes:
+            if m.version <= v:
+                doc = m.doc
+        # (the loop takes a set before the first tick that starts at or after it lands)
+        switches = [(math.ceil(self._t(m.lands) / dt - 1e-6), m.version, m.doc)
+                    for m in modes if m.version > v and m.version != refused]  # fmt: skip
+        return v, doc, switches
 
     def forget(self) -> None:
         """The loop restarted or the modes changed: the next step re-syncs."""
@@ -252,18 +338,23 @@ class Phantom:
         now = self.clock()
         target = now + up_s + self._offset
         k_conf = round(t_k / dt)
+        t_k_mono = t_k - self._offset
         with self.lock:
+            # (an input followed by one landed before the confirmed state is never in force
+            # in a run again: every run starts there or later)
+            while len(self.sent) > 1 and self.sent[0].lands <= self.sent[1].lands <= t_k_mono:
+                self.sent.popleft()
             sent = list(self.sent)
         # (every third cycle: half a cycle's slack, or the clock's jitter makes it the fourth)
-        # (at most half of one core: a long link's re-sync waits twice its own run)
-        # (CPU seconds, not wall: on a loaded machine the wait would grow with the load)
-        every = max(RESYNC_S - 0.5 * CYCLE_S, 2.0 * self._resync_s)
-        due = now - self._t_sync >= every or self._synced_k is None
-        if due and k_conf != self._synced_k:
-            self.ask("sync", row, snap["pre"])
-            times, cmds, halts = track(sent, self._t, t_k, bool(status.get("armed", 1.0)))
+        due = now - self._t_sync >= RESYNC_S - 0.5 * CYCLE_S or self._synced_k is None
+        version, doc, switches = self._modes_at(status, dt)
+        if due and k_conf != self._synced_k and self._affords(now):
+            self.ask("sync", row, snap["pre"], version, doc)
+            armed = bool(status.get("armed", 1.0))
+            times, cmds, halts = track(sent, self._t, t_k, armed, self.stale_s)
             n = max(round((target - t_k) / dt), 1)
-            got, self._resync_s = self.ask("run", times, cmds, halts, n)
+            got, self._resync_s = self.ask("run", times, cmds, halts, n, switches)
+            self._spent.append((now, self._resync_s))
             self._synced_k, self._t_sync = k_conf, now
             self.resyncs += 1
         else:
@@ -272,8 +363,9 @@ class Phantom:
                 self._check(row)
                 return
             t0 = self._end_t + dt
-            times, cmds, halts = track(sent, self._t, t0, True)
-            got, _ = self.ask("run", times, cmds, halts, n)
+            times, cmds, halts = track(sent, self._t, t0, True, self.stale_s)
+            got, cpu = self.ask("run", times, cmds, halts, n, switches)
+            self._spent.append((now, cpu))
         end = got[-1]
         self._end_t = float(end[0])
         new = got[got[:, 0] > self._shown_until()]
@@ -285,6 +377,15 @@ class Phantom:
             name: float(end[1 + i]) for i, name in enumerate(SHOWN)
         }
         self._check(row)
+
+    def _affords(self, now: float) -> bool:
+        """Whether a re-sync like the last one keeps the worker within its share of a
+        core over the last second (a long link's re-sync runs the whole round trip).
+        CPU seconds, not wall: on a loaded machine wall time would grow with the load."""
+        while self._spent and self._spent[0][0] <= now - CPU_WINDOW_S:
+            self._spent.popleft()
+        spent = sum(cpu for _, cpu in self._spent)
+        return spent + self._resync_s <= CPU_SHARE * CPU_WINDOW_S
 
     def _t(self, mono: float) -> float:
         return mono + self._offset

@@ -82,8 +82,10 @@ class Console(Broadcasting):
         # The predictive display (SPEC §12): its thread is started with the server.
         self.phantom = PhantomRunner(lambda: self.control.shown, lambda: self.control.delayed_up,
                                      lambda: self.config, settings.model,
-                                     params.sim.control_dt)  # fmt: skip
+                                     params.sim.control_dt,
+                                     stale_s=settings.staleness_ms / 1e3)  # fmt: skip
         self.control.on_input = self.phantom.phantom.note_input
+        self.control.on_modes = self.phantom.phantom.note_modes
         self.plan = PlanDesk(self)  # preview, then commit (SPEC §12)
         self.clients: dict[int, Client] = {}
         self.lease = Lease()

@@ -1,7 +1,7 @@
-"""The live phantom's re-sync rate through a 2 s round trip, in a console driven by a
-scripted page: three 6 s windows, each printed as one JSON line.
+"""The live phantom's re-sync rate through a round trip (2 s unless given), in a
+console driven by a scripted page: three 6 s windows, each printed as one JSON line.
 
-    .venv/bin/python -m tests.console.phantom_rate
+    .venv/bin/python -m tests.console.phantom_rate [ROUND_TRIP_S]
 
 Not a test: a measurement, for before/after figures (load the machine beside it to see
 what contention does, e.g. three `python3 -c "while True: pass"`)."""
@@ -20,13 +20,14 @@ from tests.console.test_phantom_live import _drive, _release
 from tests.serve_util import console_app
 
 
-def main() -> None:
+def main(round_trip_s: float) -> None:
     app = console_app(Path(tempfile.mkdtemp()))
     with TestClient(app) as client:
-        client.put("/api/link", json={"up_s": 1.0, "down_s": 1.0})
+        half = round_trip_s / 2
+        client.put("/api/link", json={"up_s": half, "down_s": half})
         with client.websocket_connect("/ws") as ws:
             ws.receive_json()
-            seq = _drive(ws, 2.0, _release(ws, 1))
+            seq = _drive(ws, max(2.0, half + 1.0), _release(ws, 1))
             for _ in range(3):
                 t0 = time.monotonic()
                 r0 = client.get("/api/health").json()["phantom"]["resyncs"]
@@ -40,4 +41,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 2.0)

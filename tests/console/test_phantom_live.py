@@ -79,3 +79,39 @@ def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(con
     while c.telemetry().predicted is not None:
         assert time.monotonic() < t_end, "the phantom stayed after the link was set direct"
         time.sleep(0.05)
+
+
+@pytest.mark.wallclock("a link of seconds and a phantom re-synced at 10 Hz, in wall-clock time")
+def test_modes_changed_while_driving_are_foretold_from_the_tick_they_land(console):
+    """Through a 2 s round trip the modes go from `sc` to `dls` mid-drive: they reach
+    the robot 1 s later, and the phantom takes them then too, so what comes down stays
+    as foretold (neither preset feeds the gauge's noise back: the prediction is exact
+    but for reading the path between its points).  The PUT holds this test's pad for
+    the second it waits for the loop's verdict: an outage of the input that the loop
+    stops the arm for (staleness), and that the phantom foretells as well.  (Modes
+    taken when sent, 9 mm; the outage not foretold, 40 mm.)"""
+    client, c = console
+    assert client.put("/api/modes", json={"preset": "sc"}).status_code == 200
+    assert client.put("/api/link", json={"up_s": 1.0, "down_s": 1.0}).status_code == 200
+    worst: list[float] = []
+    try:
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_json()
+            seq = _drive(ws, 3.0, _release(ws, 1))
+            r = client.put("/api/modes", json={"preset": "dls"})
+            assert r.status_code == 200, r.text
+            t_end = time.monotonic() + 3.5  # the change lands, and comes down a second on
+            while time.monotonic() < t_end:
+                seq = _drive(ws, 0.1, seq)
+                err = c.telemetry().predict_err
+                if err is not None:
+                    worst.append(err["tip_mm"])
+            _release(ws, seq)
+        assert len(worst) > 20
+        assert max(worst) <= 0.5, " ".join(f"{w:.3f}" for w in worst)
+    finally:
+        t_end = time.monotonic() + 10.0
+        while client.put("/api/link", json={"up_s": 0.0, "down_s": 0.0}).status_code == 409:
+            assert time.monotonic() < t_end, "the link could not be set direct again"
+            time.sleep(0.2)
+        client.put("/api/modes", json={"preset": "sc"})

@@ -53,6 +53,25 @@ def test_an_unarmed_loop_ignores_a_held_deadman_until_it_is_let_go_and_a_lost_pa
     assert halts.tolist() == [False, True] and not cmds.any()
 
 
+def test_where_no_input_lands_for_the_staleness_limit_the_track_halts_until_the_next():
+    """The loop's staleness stop (control/loop.py `operator`) in the twin's track: an
+    outage of the input (a page that stalls, a lost stretch of the uplink) stops the
+    phantom as it stops the robot; a committed plan's frames never go stale."""
+    sent = [_sent(1.0, 0.2), _sent(1.05, 0.4), _sent(1.5, 0.6)]
+    times, cmds, halts = track(sent, lambda m: m, 1.0, armed=True, stale_s=0.1)
+    assert times == pytest.approx([1.0, 1.05, 1.15, 1.5, 1.6])
+    assert halts.tolist() == [False, False, True, False, True]
+    assert (cmds[2, :5] == 0.0).all() and (cmds[4, :5] == 0.0).all() and cmds[3, 0] > 0
+    # already stale where the run starts: halted from its first tick
+    times, _, halts = track(sent[:2], lambda m: m, 1.3, armed=True, stale_s=0.1)
+    assert times.tolist() == [1.3] and halts.tolist() == [True]
+    planned = [Sent(s.lands, s.cmd, s.halt, s.deadman, planned=True) for s in sent]
+    _, _, halts = track(planned, lambda m: m, 1.0, armed=True, stale_s=0.1)
+    assert not halts.any()
+    _, _, halts = track(sent, lambda m: m, 1.0, armed=True)  # (a robot with no such stop)
+    assert not halts.any()
+
+
 def test_the_twin_synced_to_a_row_runs_that_tick_again_to_the_last_bit():
     """The row of tick k and the controllers' and sensor filters' state before it are
     all the twin needs: the ticks after k come out bit-exact, but for what the gauge's
@@ -85,6 +104,49 @@ def test_the_twin_synced_to_a_row_runs_that_tick_again_to_the_last_bit():
     assert path[0, 0] == pytest.approx(rows[1504, C["t"]]) and path[-1, 0] == rows[-1, C["t"]]
 
 
+def test_a_mode_set_on_its_way_up_is_taken_at_the_tick_it_lands_to_the_last_bit():
+    """Modes changed on the ground reach the robot a link's delay later, and the loop
+    takes them before the tick they land at: the twin synced to a state before they
+    land runs on under the old modes and takes the new ones at that tick, bit-exact;
+    the robot's state carries the version in force, so a later re-sync starts under
+    the new ones."""
+    from server.control.controller import Controller
+    from server.control.modelcheck import analytic_model
+    from server.control.modes import preset
+    from server.control.tick import N_COLUMNS, run_ticks
+    from server.plant.sim import SimConfig, SimPlant
+
+    old, new = ControlConfig(**preset("sc")), ControlConfig(**preset("dls"))
+    plant = SimPlant(SimConfig(seed=4, sensor_noise=False))
+    plant.activate()
+    ctrl = Controller(old, plant.control_dt, analytic_model(plant.model))
+    times, cmds, halts = operator_track(old, 3.0, seed=4)
+    rows = np.zeros((3000, N_COLUMNS))
+    run_ticks(plant, ctrl, times, cmds, halts, rows[:1000], 0)
+    pre = before_tick(ctrl, plant)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[1000:1700], 1000)
+    ctrl.reconfigure(new)  # (control/loop.py `modes`, before tick 1700)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[1700:2000], 1700)
+    pre_2000 = before_tick(ctrl, plant)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[2000:], 2000)
+    doc_old, doc_new = old.model_dump(mode="json"), new.model_dump(mode="json")
+    twin = Twin(SHIPPED_MODELS["trep"], plant.control_dt, doc_old)
+    landing = [(1700, 2, doc_new)]
+    twin.sync(rows[1000], pre, 1, doc_old)
+    got = np.concatenate([twin.run(times, cmds, halts, 400, landing),
+                          twin.run(times, cmds, halts, 1600, landing)])  # fmt: skip
+    assert np.array_equal(got, rows[1000:]) and twin.version == 2
+    # a re-sync after it landed: under the new modes (the twin was made with the old)
+    twin.sync(rows[2000], pre_2000, 2, doc_new)
+    assert np.array_equal(twin.run(times, cmds, halts, 1000, landing), rows[2000:])
+    # what the ground did before: the new modes from the confirmed state on
+    wrong = Twin(SHIPPED_MODELS["trep"], plant.control_dt, doc_new)
+    wrong.sync(rows[1000], pre)
+    early = wrong.run(times, cmds, halts, 700)
+    tip = np.hypot(*(early[:, C[c]] - rows[1000:1700, C[c]] for c in ("ee_u_x", "ee_u_y")))
+    assert tip.max() > 1e-4, tip.max()  # (wrong by this much before they landed)
+
+
 # The redundant arm's suppression moves it along its self-motion with the observer's
 # x_b, which carries the gauge's noise (the twin's gauge has none): the tip stays, the
 # posture drifts apart (q_u3 12 mrad in 6 s), and where det J_e then crosses zero the
@@ -114,10 +176,12 @@ def test_the_phantom_is_within_half_a_millimetre_at_a_6_s_round_trip(model, pres
     assert r["x_b_err_p95_mm"] <= 0.05, r
 
 
-def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it():
+@pytest.mark.parametrize("change", [False, True], ids=["same-modes", "modes-changed"])
+def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it(change):
     """The Phantom on a fake clock and an in-process twin: the phantom is at the time
     the newest input lands (now + up), and each confirmed state that comes down later
-    is checked against what it showed."""
+    is checked against what it showed.  Modes changed on the ground at 2 s land at
+    3 s: the robot acts on the old ones until then, and so does the phantom."""
     from server.control.controller import Controller
     from server.control.modelcheck import analytic_model
     from server.control.modes import preset
@@ -134,13 +198,20 @@ def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it():
     # onboard: session time = monotonic time here; inputs land `up` after being sent
     pad_times, pad_cmds, pad_halts = operator_track(cfg, 8.0, seed=5)
     rows = np.zeros((8000, N_COLUMNS))
-    ctls = {}
+    ctls, versions = {}, {}
+    new = ControlConfig(**preset("dls"))
     for k in range(0, 8000, 20):
+        if change and k == 3000:  # (the loop takes them before the tick they land at)
+            ctrl.reconfigure(new)
+        versions[k] = 2 if change and k >= 3000 else 1
         ctls[k] = before_tick(ctrl, plant)
         run_ticks(plant, ctrl, pad_times + up, pad_cmds, pad_halts, rows[k : k + 20], k)
+    ph.note_modes(-1.0, 1, cfg.model_dump(mode="json"))
     sent_i = 0
     for step in range(1, 200):  # 30 Hz, 6.6 s
         now[0] = step / 30.0
+        if change and step == 60:  # sent at 2 s: it lands at 3 s, at tick 3000
+            ph.note_modes(now[0] + up, 2, new.model_dump(mode="json"))
         while sent_i < len(pad_times) and pad_times[sent_i] <= now[0]:
             c = pad_cmds[sent_i]
             ph.sent.append(Sent(pad_times[sent_i] + up, tuple(c), False, bool(c[4])))
@@ -148,7 +219,7 @@ def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it():
         k = int((now[0] - down) / dt) // 20 * 20  # the newest state that came down
         if k < 0:
             continue
-        status = {"heartbeat_ns": rows[k, 0] * 1e9, "armed": 1.0}
+        status = {"heartbeat_ns": rows[k, 0] * 1e9, "armed": 1.0, "modes_version": versions[k]}
         snap = {"row": rows[k], "pre": ctls[k], "status": status}
         ph.step(snap, up, dt)
         assert ph.latest["t_onboard"] == pytest.approx(now[0] + up, abs=2 * dt)
@@ -158,6 +229,56 @@ def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it():
     # every 5 ms) between its points
     assert err["tip_p95_mm"] < 0.02, err
     assert ph.resyncs >= 40  # re-synced at ~10 Hz (of 30 steps a second)
+
+
+@pytest.mark.parametrize(("us_per_tick", "jitter"), [(5.6, 0.0), (5.6, 0.16), (10.0, 0.16)])
+def test_through_an_8_s_round_trip_it_re_syncs_at_10_hz_within_half_a_core(us_per_tick, jitter):
+    """The cap on the worker's CPU (SPEC §12: re-sync ≥ 10 Hz, ≤ half a core at 8 s
+    round trip). A fake twin costs `us_per_tick` CPU µs a tick, ± `jitter` from one
+    run to the next: at 5.6 (what a re-sync of 8000 ticks costs here, ~45 ms) 10 Hz
+    fits in half a core and is kept, also when some runs cost 52 ms (the cap is on
+    the share over a second, not on the last run); at 10 it does not fit, and the
+    re-syncs thin out to keep the share."""
+    from server.console.predict import SHOWN, Phantom
+
+    dt, up, down = 0.001, 4.0, 4.0
+    state = {"k": 0}
+    spent: list[tuple[float, float]] = []
+    now = [0.0]
+
+    def ask(kind, *args):
+        if kind == "sync":
+            state["k"] = round(args[0][C["t"]] / dt)
+            return state["k"]
+        n = args[3]
+        t = (state["k"] + np.arange(1, n + 1)) * dt
+        state["k"] += n
+        rows = np.zeros((n, 1 + len(SHOWN)))
+        rows[:, 0] = t
+        spent.append((now[0], n * us_per_tick * 1e-6 * (1 + jitter * (-1) ** len(spent))))
+        return rows, spent[-1][1]
+
+    ph = Phantom(ask, InputConfig, clock=lambda: now[0])
+    row = np.zeros(len(ROW_COLUMNS))
+    for step in range(1, 30 * 14):  # 30 Hz for 14 s; the first state comes down at 4 s
+        now[0] = step / 30.0
+        if now[0] < down:
+            continue
+        row[C["t"]] = round((now[0] - down) / dt) * dt  # onboard: session = monotonic
+        status = {"heartbeat_ns": row[C["t"]] * 1e9}
+        snap = {"row": row.copy(), "pre": np.zeros(1), "status": status}
+        ph.step(snap, up, dt)
+        if step == 30 * 6:
+            first = ph.resyncs
+    window = [c for t, c in spent if t > 6.0]
+    share = sum(window) / (now[0] - 6.0)
+    rate = (ph.resyncs - first) / (now[0] - 6.0)
+    report(f"phantom_cap_{us_per_tick:g}_{jitter:g}", {"resyncs_per_s": rate, "cpu_share": share})
+    assert share <= 0.5 + 0.02, share  # (the carry-on cycles: ~0.2 ms each)
+    if us_per_tick * 8000e-6 <= 0.05:
+        assert rate >= 9.9, rate
+    else:
+        assert 4.0 <= rate < 9.0 and share > 0.35, (rate, share)  # (whole cycles of 33 ms)
 
 
 def test_a_payload_the_file_does_not_know_is_reported_and_re_synced_never_drifting():
