@@ -40,6 +40,33 @@ VIEW_ON = ("if (window === window.top) { localStorage.setItem('trep.view', 'on')
 VIEW_2D = ("if (window === window.top) { localStorage.setItem('trep.view', 'on'); "
            "localStorage.setItem('trep.viewkind', '2d'); }")  # fmt: skip
 
+# The input-stall probe (#24), sampled on a timer, not on frames (the frames are what
+# stall): stale episodes and the arming state every 20 ms; the frames' gaps from
+# requestAnimationFrame.
+STALL_PROBE = """() => {
+  const p = window.__probe = { stale: 0, was: false, states: {}, samples: 0, frames: 0,
+                               late: 0, maxGap: 0, last: performance.now(), run: true };
+  const raf = () => {
+    const now = performance.now(), gap = now - p.last;
+    p.last = now; p.frames++; p.maxGap = Math.max(p.maxGap, gap); if (gap > 80) p.late++;
+    if (p.run) requestAnimationFrame(raf);
+  };
+  requestAnimationFrame(raf);
+  p.timer = setInterval(() => {
+    const m = window.trep && window.trep.last;
+    if (!m || !m.status) return;
+    p.samples++;
+    const stale = m.status.stale === 1;
+    if (stale && !p.was) p.stale++;
+    p.was = stale;
+    const a = document.getElementById("arming-state").textContent;
+    p.states[a] = (p.states[a] || 0) + 1;
+  }, 20);
+}"""
+STALL_PROBE_END = (
+    "() => { const p = window.__probe; p.run = false; clearInterval(p.timer); return p; }"
+)
+
 
 @pytest.fixture(scope="module", autouse=True)
 def _one_browser_module_at_a_time():

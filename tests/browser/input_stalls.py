@@ -18,33 +18,10 @@ from pathlib import Path
 
 from playwright.sync_api import sync_playwright
 
-from tests.browser.conftest import CHROMIUM, FAKE_PAD, FLAGS, VIEW_ON
+from tests.browser.conftest import CHROMIUM, FAKE_PAD, FLAGS, STALL_PROBE, STALL_PROBE_END, VIEW_ON
 from tests.serve_util import ServerProcess
 
 DEADMAN = 4
-# Sampled on a timer, not on frames (the frames are what stall): stale episodes and
-# the arming state every 20 ms; the frames' gaps from requestAnimationFrame.
-PROBE = """() => {
-  const p = window.__probe = { stale: 0, was: false, states: {}, samples: 0, frames: 0,
-                               late: 0, maxGap: 0, last: performance.now(), run: true };
-  const raf = () => {
-    const now = performance.now(), gap = now - p.last;
-    p.last = now; p.frames++; p.maxGap = Math.max(p.maxGap, gap); if (gap > 80) p.late++;
-    if (p.run) requestAnimationFrame(raf);
-  };
-  requestAnimationFrame(raf);
-  p.timer = setInterval(() => {
-    const m = window.trep && window.trep.last;
-    if (!m || !m.status) return;
-    p.samples++;
-    const stale = m.status.stale === 1;
-    if (stale && !p.was) p.stale++;
-    p.was = stale;
-    const a = document.getElementById("arming-state").textContent;
-    p.states[a] = (p.states[a] || 0) + 1;
-  }, 20);
-}"""
-STOP = "() => { const p = window.__probe; p.run = false; clearInterval(p.timer); return p; }"
 
 
 def measure(width: int, height: int, seconds: float = 10.0) -> dict:
@@ -64,13 +41,13 @@ def measure(width: int, height: int, seconds: float = 10.0) -> dict:
             time.sleep(0.5)
             page.evaluate(f"window.__setPad([0, 0, 0, 0], [{DEADMAN}])")  # held: it arms
             time.sleep(0.5)
-            page.evaluate(PROBE)
+            page.evaluate(STALL_PROBE)
             t0 = time.monotonic()
             while (t := time.monotonic() - t0) < seconds:
                 x, y = 0.6 * math.sin(1.3 * t), 0.5 * math.cos(0.9 * t)
                 page.evaluate(f"window.__setPad([{x:.3f}, {y:.3f}, 0, 0], [{DEADMAN}])")
                 time.sleep(0.05)
-            p = page.evaluate(STOP)
+            p = page.evaluate(STALL_PROBE_END)
             kind = page.input_value("#view-kind")
             note = page.inner_text("#view-note")
             browser.close()

@@ -14,7 +14,17 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser.conftest import FAKE_PAD, VIEW_OFF, VIEW_ON, Console, moving, reset_home
+from tests.browser.conftest import (
+    FAKE_PAD,
+    STALL_PROBE,
+    STALL_PROBE_END,
+    VIEW_OFF,
+    VIEW_ON,
+    Console,
+    moving,
+    reset_home,
+)
+from tests.conftest import report
 
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN, ESTOP = 4, 1
@@ -86,6 +96,45 @@ def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, serv
         )
         assert abs(shown - x_b * 1e3) <= 0.0005 + 1e-9
     finally:
+        c.page.context.close()
+    reset_home(server)
+
+
+@pytest.mark.wallclock(WALL)
+def test_a_10_s_drive_with_the_3d_view_on_never_starves_the_input_nor_disarms(browser, server):
+    """#24: the 3D view drawn in software (no GPU here) at 1600x1000, and the pad
+    driven for 10 s with the deadman held: the loop never finds the input stale and
+    the page never falls to "RELEASE ONCE TO ARM".  The page may give the view up for
+    the 2D one when its frames lag (it says so): the input comes first."""
+    reset_home(server)
+    c = _page(browser, server, 1600, 1000, view=True)
+    try:
+        c.page.frame_locator("#view").locator("canvas").first.wait_for(timeout=60_000)
+        c.pad((0, 0, 0, 0), [])
+        time.sleep(0.5)
+        c.pad((0, 0, 0, 0), [DEADMAN])  # held from let go: it arms
+        c.page.wait_for_function("trep.last.status.armed === 1", timeout=5_000)
+        c.page.evaluate(STALL_PROBE)
+        t0 = time.monotonic()
+        while (t := time.monotonic() - t0) < 10.0:
+            c.pad((0.6 * math.sin(1.3 * t), 0.5 * math.cos(0.9 * t), 0, 0), [DEADMAN])
+            time.sleep(0.05)
+        p = c.page.evaluate(STALL_PROBE_END)
+        figures = {
+            "stale_episodes": p["stale"],
+            "arming_samples": p["states"],
+            "frame_gap_max_ms": p["maxGap"],
+            "view_at_end": c.page.input_value("#view-kind"),
+        }
+        report("input_stalls_3d", figures)
+        # (every 20 ms for 10 s while telemetry came: fewer on a loaded machine, whose
+        # page timers run late)
+        assert p["samples"] > 100, p
+        assert p["stale"] == 0, figures
+        assert set(p["states"]) == {"READY"}, figures
+        assert c.state()["status"]["armed"] == 1
+    finally:
+        c.pad((0, 0, 0, 0), [])
         c.page.context.close()
     reset_home(server)
 
