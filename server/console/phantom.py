@@ -20,7 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from server.console.predict import CYCLE_S, Phantom, Twin, preview, shown
+from server.console.predict import CYCLE_S, Phantom
+from server.console.twin import Twin, preview, shown
 from server.control.config import ControlConfig
 from server.errors import TrepError
 
@@ -199,6 +200,7 @@ class PhantomRunner:
             "active": self.phantom.latest is not None,
             "pid": w.pid() if w is not None else None,
             "resyncs": self.phantom.resyncs,
+            "resyncs_held": dict(self.phantom.held),  # due, but: no newer state, CPU cap
             "cycle_ms_p50": round(ms[len(ms) // 2], 2) if ms else None,
             "cycle_ms_max": round(ms[-1], 2) if ms else None,
             "worker_cpu_share": cpu,  # of one core, since it started

@@ -1,9 +1,9 @@
-"""#24's measure: a 10 s drive from the fake pad with the 3D view on, in Debian's
-Chromium, headless: how often the loop found the input stale, whether the page was
-disarmed ("RELEASE ONCE TO ARM" with the deadman held), how far apart its frames
-came, and whether it gave way to the 2D view.  One JSON line.
+"""#24's measure: a 10 s drive from the fake pad with the 3D view on (or the 2D one),
+in Debian's Chromium, headless: how often the loop found the input stale, whether the
+page was disarmed ("RELEASE ONCE TO ARM" with the deadman held), how far apart its
+frames came, and whether it gave way to the 2D view.  One JSON line.
 
-    .venv/bin/python -m tests.browser.input_stalls [WxH]
+    .venv/bin/python -m tests.browser.input_stalls [WxH] [3d|2d]
 
 Not a test: a measurement, for before/after figures (it starts its own `trep serve`)."""
 
@@ -18,13 +18,21 @@ from pathlib import Path
 
 from playwright.sync_api import sync_playwright
 
-from tests.browser.conftest import CHROMIUM, FAKE_PAD, FLAGS, STALL_PROBE, STALL_PROBE_END, VIEW_ON
+from tests.browser.conftest import (
+    CHROMIUM,
+    FAKE_PAD,
+    FLAGS,
+    STALL_PROBE,
+    STALL_PROBE_END,
+    VIEW_2D,
+    VIEW_ON,
+)
 from tests.serve_util import ServerProcess
 
 DEADMAN = 4
 
 
-def measure(width: int, height: int, seconds: float = 10.0) -> dict:
+def measure(width: int, height: int, kind: str = "3d", seconds: float = 10.0) -> dict:
     srv = ServerProcess(Path(tempfile.mkdtemp()) / "serve.log", lifetime_s=300)
     try:
         srv.wait_healthy()
@@ -32,10 +40,11 @@ def measure(width: int, height: int, seconds: float = 10.0) -> dict:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
             page = browser.new_page(viewport={"width": width, "height": height})
             page.add_init_script(FAKE_PAD)
-            page.add_init_script(VIEW_ON)
+            page.add_init_script(VIEW_ON if kind == "3d" else VIEW_2D)
             page.goto(srv.url)
             page.wait_for_selector("#conn.ok", timeout=30_000)
-            page.frame_locator("#view").locator("canvas").first.wait_for(timeout=60_000)
+            if kind == "3d":
+                page.frame_locator("#view").locator("canvas").first.wait_for(timeout=60_000)
             time.sleep(2.0)
             page.evaluate("window.__setPad([0, 0, 0, 0], [])")
             time.sleep(0.5)
@@ -68,4 +77,5 @@ def measure(width: int, height: int, seconds: float = 10.0) -> dict:
 
 if __name__ == "__main__":
     w, h = (int(v) for v in (sys.argv[1] if len(sys.argv) > 1 else "1600x1000").split("x"))
-    sys.stdout.write(json.dumps(measure(w, h)) + "\n")
+    kind = sys.argv[2] if len(sys.argv) > 2 else "3d"
+    sys.stdout.write(json.dumps(measure(w, h, kind)) + "\n")

@@ -35,9 +35,10 @@ def _release(ws, seq: int) -> int:
     return seq
 
 
-def _drive(ws, seconds: float, seq: int) -> int:
-    t0 = time.monotonic()
-    while (t := time.monotonic() - t0) < seconds:
+def _drive(ws, seconds: float, seq: int, t_from: float = 0.0) -> int:
+    """The sticks on a smooth path (from `t_from` s into it) for `seconds`."""
+    t0 = time.monotonic() - t_from
+    while (t := time.monotonic() - t0) < t_from + seconds:
         axes = (0.6 * math.sin(1.3 * t), 0.5 * math.cos(0.9 * t), 0.0, 0.0)
         ws.send_text(pad_frame(seq, axes, deadman=True))
         seq += 1
@@ -56,14 +57,19 @@ def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(con
             seq = _release(ws, 1)
             t0 = time.monotonic()
             r0 = client.get("/api/health").json()["phantom"]["resyncs"]
-            seq = _drive(ws, 6.0, seq)
-            tel = c.telemetry()
+            seq = _drive(ws, 5.5, seq)
+            ahead = []  # (the phantom's last cycle may be late by one under load: a median)
+            for i in range(9):
+                seq = _drive(ws, 0.05, seq, t_from=5.5 + 0.05 * i)
+                tel = c.telemetry()
+                if tel.predicted is not None:
+                    ahead.append(tel.predicted["t_onboard"] - tel.t_onboard)
             health = client.get("/api/health").json()["phantom"]
             elapsed = time.monotonic() - t0
             _release(ws, seq)
         p, err = tel.predicted, tel.predict_err
         assert p is not None and set(p) >= {"t_onboard", "q_u1", "ee_u_x", "ee_l_y", "x_b"}
-        assert p["t_onboard"] - tel.t_onboard == pytest.approx(2.0, abs=0.1)  # up + down
+        assert sorted(ahead)[len(ahead) // 2] == pytest.approx(2.0, abs=0.1), ahead  # up + down
         assert health["active"] and health["error"] is None
         assert (health["resyncs"] - r0) / elapsed >= 8.0, health  # ~10 Hz
         assert err is not None and err["checked"] > 100, err

@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.console.predict import Sent, Twin, command_of, in_process, shown, track
+from server.console.predict import Sent, command_of, in_process, track
+from server.console.twin import SHOWN
 from server.control.config import ControlConfig, InputConfig
 from server.control.modes import PRESETS_2, PRESETS_3
 from server.plant.sim import SHIPPED_MODELS
@@ -70,81 +71,6 @@ def test_where_no_input_lands_for_the_staleness_limit_the_track_halts_until_the_
     assert not halts.any()
     _, _, halts = track(sent, lambda m: m, 1.0, armed=True)  # (a robot with no such stop)
     assert not halts.any()
-
-
-def test_the_twin_synced_to_a_row_runs_that_tick_again_to_the_last_bit():
-    """The row of tick k and the controllers' and sensor filters' state before it are
-    all the twin needs: the ticks after k come out bit-exact, but for what the gauge's
-    noise (which the twin cannot know) reaches."""
-    from server.control.controller import Controller
-    from server.control.modelcheck import analytic_model
-    from server.control.modes import preset
-    from server.control.tick import N_COLUMNS, run_ticks
-    from server.plant.sim import SimConfig, SimPlant
-
-    cfg = ControlConfig(**preset("sc"))
-    plant = SimPlant(SimConfig(seed=3))
-    plant.activate()
-    ctrl = Controller(cfg, plant.control_dt, analytic_model(plant.model))
-    times, cmds, halts = operator_track(cfg, 3.0, seed=3)
-    rows = np.zeros((3000, N_COLUMNS))
-    run_ticks(plant, ctrl, times, cmds, halts, rows[:1500], 0)
-    pre = before_tick(ctrl, plant)
-    run_ticks(plant, ctrl, times, cmds, halts, rows[1500:], 1500)
-    assert np.ptp(rows[:, C["ee_u_x"]]) > 0.02  # the arm went somewhere
-    twin = Twin(SHIPPED_MODELS["trep"], plant.control_dt, cfg.model_dump(mode="json"))
-    twin.sync(rows[1500], pre)
-    got = twin.run(times, cmds, halts, 1500)
-    # (the gauge's noise, and the base observer it feeds: the twin's gauge is noiseless)
-    noisy = ("defl_meas", "xb_est", "dxb_est")
-    keep = [i for i, n in enumerate(ROW_COLUMNS) if n not in noisy]
-    assert np.array_equal(got[:, keep], rows[1500:, keep])
-    # the shown path: every 5th tick and the last, the phantom's columns
-    path = shown(got)
-    assert path[0, 0] == pytest.approx(rows[1504, C["t"]]) and path[-1, 0] == rows[-1, C["t"]]
-
-
-def test_a_mode_set_on_its_way_up_is_taken_at_the_tick_it_lands_to_the_last_bit():
-    """Modes changed on the ground reach the robot a link's delay later, and the loop
-    takes them before the tick they land at: the twin synced to a state before they
-    land runs on under the old modes and takes the new ones at that tick, bit-exact;
-    the robot's state carries the version in force, so a later re-sync starts under
-    the new ones."""
-    from server.control.controller import Controller
-    from server.control.modelcheck import analytic_model
-    from server.control.modes import preset
-    from server.control.tick import N_COLUMNS, run_ticks
-    from server.plant.sim import SimConfig, SimPlant
-
-    old, new = ControlConfig(**preset("sc")), ControlConfig(**preset("dls"))
-    plant = SimPlant(SimConfig(seed=4, sensor_noise=False))
-    plant.activate()
-    ctrl = Controller(old, plant.control_dt, analytic_model(plant.model))
-    times, cmds, halts = operator_track(old, 3.0, seed=4)
-    rows = np.zeros((3000, N_COLUMNS))
-    run_ticks(plant, ctrl, times, cmds, halts, rows[:1000], 0)
-    pre = before_tick(ctrl, plant)
-    run_ticks(plant, ctrl, times, cmds, halts, rows[1000:1700], 1000)
-    ctrl.reconfigure(new)  # (control/loop.py `modes`, before tick 1700)
-    run_ticks(plant, ctrl, times, cmds, halts, rows[1700:2000], 1700)
-    pre_2000 = before_tick(ctrl, plant)
-    run_ticks(plant, ctrl, times, cmds, halts, rows[2000:], 2000)
-    doc_old, doc_new = old.model_dump(mode="json"), new.model_dump(mode="json")
-    twin = Twin(SHIPPED_MODELS["trep"], plant.control_dt, doc_old)
-    landing = [(1700, 2, doc_new)]
-    twin.sync(rows[1000], pre, 1, doc_old)
-    got = np.concatenate([twin.run(times, cmds, halts, 400, landing),
-                          twin.run(times, cmds, halts, 1600, landing)])  # fmt: skip
-    assert np.array_equal(got, rows[1000:]) and twin.version == 2
-    # a re-sync after it landed: under the new modes (the twin was made with the old)
-    twin.sync(rows[2000], pre_2000, 2, doc_new)
-    assert np.array_equal(twin.run(times, cmds, halts, 1000, landing), rows[2000:])
-    # what the ground did before: the new modes from the confirmed state on
-    wrong = Twin(SHIPPED_MODELS["trep"], plant.control_dt, doc_new)
-    wrong.sync(rows[1000], pre)
-    early = wrong.run(times, cmds, halts, 700)
-    tip = np.hypot(*(early[:, C[c]] - rows[1000:1700, C[c]] for c in ("ee_u_x", "ee_u_y")))
-    assert tip.max() > 1e-4, tip.max()  # (wrong by this much before they landed)
 
 
 # The redundant arm's suppression moves it along its self-motion with the observer's
@@ -239,7 +165,7 @@ def test_through_an_8_s_round_trip_it_re_syncs_at_10_hz_within_half_a_core(us_pe
     fits in half a core and is kept, also when some runs cost 52 ms (the cap is on
     the share over a second, not on the last run); at 10 it does not fit, and the
     re-syncs thin out to keep the share."""
-    from server.console.predict import SHOWN, Phantom
+    from server.console.predict import Phantom
 
     dt, up, down = 0.001, 4.0, 4.0
     state = {"k": 0}
@@ -275,6 +201,9 @@ def test_through_an_8_s_round_trip_it_re_syncs_at_10_hz_within_half_a_core(us_pe
     rate = (ph.resyncs - first) / (now[0] - 6.0)
     report(f"phantom_cap_{us_per_tick:g}_{jitter:g}", {"resyncs_per_s": rate, "cpu_share": share})
     assert share <= 0.5 + 0.02, share  # (the carry-on cycles: ~0.2 ms each)
+    assert ph.held["no_newer_state"] == 0  # (a newer state every cycle here)
+    # and said why: at 10 µs most due cycles wait for the cap
+    assert (ph.held["cpu_share"] > 30) == (us_per_tick > 6.0), ph.held
     if us_per_tick * 8000e-6 <= 0.05:
         assert rate >= 9.9, rate
     else:

@@ -1,0 +1,176 @@
+"""The ground's copy of the robot (SPEC §12): a noiseless sim of the model file and
+the controllers, set to a confirmed state and run ahead by the same compiled tick the
+loop runs; the phantom's columns of its rows; a plan's preview run on it."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.control.config import ControlConfig
+from server.signals import ROW_COLUMNS
+
+_C = {name: i for i, name in enumerate(ROW_COLUMNS)}
+# What the phantom is (SPEC §12 `predicted`): the joints, the tips and the base.
+SHOWN = ("q_u1", "q_u2", "q_u3", "q_l1", "q_l2", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y", "x_b")
+_SHOWN_IDX = [_C["t"]] + [_C[n] for n in SHOWN]
+EVERY = 5  # the phantom's path is kept every 5 ticks (5 ms): the error is read off it
+
+
+class Twin:
+    """The ground's copy of the robot: a noiseless sim of the model file and the
+    controllers, set to a confirmed state and run ahead by the compiled tick."""
+
+    def __init__(self, model_path: Path, dt: float, config: dict[str, Any]) -> None:
+        from server.control.modelcheck import analytic_model
+        from server.plant.sim import SimConfig, SimPlant
+
+        self.plant = SimPlant(SimConfig(model_path=model_path, control_dt=dt, sensor_noise=False))
+        self.plant.activate()
+        self.model = analytic_model(self.plant.model)
+        self.dt = dt
+        self.k = 0  # the session tick the twin runs next
+        self.version = 0  # the mode version in force in the twin (as the loop numbers them)
+        self._base = config  # the modes it was made with (before any noted version)
+        self._configs: dict[str, ControlConfig] = {}
+        self._in_force = config
+        from server.control.controller import Controller
+
+        self.ctrl = Controller(self._config(config), self.dt, self.model)
+
+    def _config(self, doc: dict[str, Any]) -> ControlConfig:
+        key = json.dumps(doc, sort_keys=True)
+        if key not in self._configs:
+            self._configs[key] = ControlConfig.model_validate(doc)
+        return self._configs[key]
+
+    def _reconfigure(self, doc: dict[str, Any]) -> None:
+        """New modes as the loop takes them (control/loop.py `modes`): the controllers
+        start afresh, the command does not jump (even for the same document again)."""
+        self.ctrl.reconfigure(self._config(doc))
+        self._in_force = doc
+
+    def sync(self, row: np.ndarray, pre: np.ndarray, version: int = 0,
+             doc: dict[str, Any] | None = None) -> None:  # fmt: skip
+        """The plant as the row has it (the truth on the sim, the measurement on
+        hardware: at the start of its tick); the controllers and the sensor filters as
+        they were before it (`pre`, as the loop publishes it: N_STATE floats, then the
+        plant's SENSOR_STATE, NaN where it has no such filter), under the modes in
+        force there (`version`, its document; None: those the twin was made with)."""
+        import mujoco
+
+        from server.control.config import N_STATE
+        from server.plant.sensors import ENC_STATE
+
+        p, d = self.plant, self.plant.data
+        slots = ("u1", "u2", "u3", "l1", "l2")
+        q = [row[_C[f"q_{j}"]] for j in slots]
+        dq = [row[_C[f"dq_{j}"]] for j in slots]
+        joints = [0, 1, 2, 3, 4] if p.links_u == 3 else [0, 1, 3, 4]
+        d.qpos[0], d.qvel[0] = row[_C["x_b"]], row[_C["dx_b"]]
+        d.qpos[1:] = [q[i] for i in joints]
+        d.qvel[1:] = [dq[i] for i in joints]
+        d.ctrl[:] = 0.0
+        mujoco.mj_forward(p.model, d)
+        sens = pre[N_STATE:]
+        if np.isfinite(sens[:ENC_STATE]).all():
+            p.enc_state[:] = sens[:ENC_STATE]
+        else:  # (settled on the row's speeds)
+            p.enc_state[0:5] = [a - v * self.dt for a, v in zip(q, dq, strict=True)]
+            p.enc_state[5:10] = dq
+            p.enc_state[10] = 1.0
+        gauge = sens[ENC_STATE]
+        p.gauge.reset(float(gauge if math.isfinite(gauge) else row[_C["defl_meas"]]))
+        p.fault[:] = 0.0
+        doc = self._base if doc is None else doc
+        if doc != self._in_force:  # (its state is set below)
+            self._reconfigure(doc)
+        self.ctrl.s[:] = pre[:N_STATE]
+        self.version = version
+        self.k = round(row[_C["t"]] / self.dt)
+
+    def run(self, times: np.ndarray, cmds: np.ndarray, halts: np.ndarray, n: int,
+            switches: Sequence[tuple[int, int, dict[str, Any]]] = ()) -> np.ndarray:  # fmt: skip
+        """n ticks from the twin's tick on; the rows (all §8.2 columns).  `switches`:
+        mode sets on their way up, (the tick they land at, version, document): each
+        newer than the twin's is taken before its tick, as the loop does."""
+        from server.control.tick import run_ticks
+
+        out = np.zeros((n, len(ROW_COLUMNS)))
+        k0, done = self.k, 0
+        for k_at, version, doc in sorted(switches, key=lambda w: (w[0], w[1])):
+            if version <= self.version:
+                continue
+            at = min(max(k_at - k0, done), n)
+            if at == n:
+                break  # (it lands after this run: a later one takes it)
+            if at > done:
+                run_ticks(self.plant, self.ctrl, times, cmds, halts, out[done:at], k0 + done)
+                done = at
+            self._reconfigure(doc)
+            self.version = version
+        if n > done:
+            run_ticks(self.plant, self.ctrl, times, cmds, halts, out[done:], k0 + done)
+        self.k = k0 + n
+        return out
+
+
+def shown(rows: np.ndarray) -> np.ndarray:
+    """The phantom's columns (t, then SHOWN) of every EVERY-th row and the last."""
+    if not len(rows):
+        return np.zeros((0, 1 + len(SHOWN)))
+    pick = list(range(EVERY - 1, len(rows), EVERY))
+    if not pick or pick[-1] != len(rows) - 1:
+        pick.append(len(rows) - 1)
+    return rows[np.ix_(pick, _SHOWN_IDX)]
+
+
+# -- preview, then commit (SPEC §12): a plan's path and what it meets ---------------------
+
+_PLAN_COLS = [_C[n] for n in ("t", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y", "limit_flags", "x_b")]
+_LIMITS = {1: "speed", 2: "acceleration", 4: "position", 8: "direction", 16: "non-finite"}
+
+
+def preview(twin: Twin, row: np.ndarray, pre: np.ndarray, times: np.ndarray, cmds: np.ndarray,
+            halts: np.ndarray, n: int, every: int) -> dict[str, Any]:  # fmt: skip
+    """A plan run on the twin from a confirmed state: its path every `every` ticks
+    (t from the plan's start, ee_u_x, ee_u_y, ee_l_x, ee_l_y, the limits that acted
+    since the row before, x_b) and every singularity passed, stall and limit met."""
+    twin.sync(row, pre)
+    t0 = float(row[_C["t"]])
+    rows = twin.run(times, cmds, halts, n)
+    flags = rows[:, _C["limit_flags"]].astype(np.int64)
+    pick = np.arange(0, n, every)
+    path = rows[np.ix_(pick, _PLAN_COLS)]
+    path[:, 0] -= t0
+    # the limits of the ticks each path row stands for (an OR over them)
+    path[:, 5] = [np.bitwise_or.reduce(flags[i : i + every]) for i in pick]
+    events: list[dict[str, Any]] = []
+
+    def runs(mask: np.ndarray) -> list[int]:
+        edge = np.flatnonzero(np.diff(mask.astype(np.int8), prepend=0) == 1)
+        return edge.tolist()
+
+    for arm in ("u", "l"):
+        for i in runs(rows[:, _C[f"stall_{arm}"]] > 0):
+            events.append({"t": rows[i, 0] - t0, "kind": "stall", "arm": arm})
+        sig = rows[:, _C[f"sigma_{arm}"]]
+        driven = np.hypot(rows[:, _C[f"cmd_{arm}_x"]], rows[:, _C[f"cmd_{arm}_y"]]) > 0.0
+        for i in np.flatnonzero(np.diff(np.sign(sig)) != 0).tolist():
+            if driven[i + 1]:  # (an arm held still at a stretched home flips on round-off)
+                events.append({"t": rows[i + 1, 0] - t0, "kind": "singularity", "arm": arm})
+    for bit, name in _LIMITS.items():
+        for i in runs((flags & bit) > 0):
+            events.append({"t": rows[i, 0] - t0, "kind": "limit", "what": name})
+    events.sort(key=lambda e: e["t"])
+    x_b = rows[:, _C["x_b"]]
+    return {
+        "path": path,
+        "events": [{**e, "t": round(float(e["t"]), 3)} for e in events],
+        "x_b_peak_mm": float(np.max(np.abs(x_b)) * 1e3) if n else 0.0,
+    }

@@ -1,0 +1,90 @@
+"""The ground's twin (SPEC §12): set to a confirmed state, it runs the robot's ticks
+again to the last bit, and takes a mode set on its way up at the tick it lands."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from server.console.twin import Twin, shown
+from server.control.config import ControlConfig
+from server.plant.sim import SHIPPED_MODELS
+from server.signals import ROW_COLUMNS
+from server.tools.phantom import before_tick, operator_track
+
+C = {n: i for i, n in enumerate(ROW_COLUMNS)}
+
+
+def test_the_twin_synced_to_a_row_runs_that_tick_again_to_the_last_bit():
+    """The row of tick k and the controllers' and sensor filters' state before it are
+    all the twin needs: the ticks after k come out bit-exact, but for what the gauge's
+    noise (which the twin cannot know) reaches."""
+    from server.control.controller import Controller
+    from server.control.modelcheck import analytic_model
+    from server.control.modes import preset
+    from server.control.tick import N_COLUMNS, run_ticks
+    from server.plant.sim import SimConfig, SimPlant
+
+    cfg = ControlConfig(**preset("sc"))
+    plant = SimPlant(SimConfig(seed=3))
+    plant.activate()
+    ctrl = Controller(cfg, plant.control_dt, analytic_model(plant.model))
+    times, cmds, halts = operator_track(cfg, 3.0, seed=3)
+    rows = np.zeros((3000, N_COLUMNS))
+    run_ticks(plant, ctrl, times, cmds, halts, rows[:1500], 0)
+    pre = before_tick(ctrl, plant)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[1500:], 1500)
+    assert np.ptp(rows[:, C["ee_u_x"]]) > 0.02  # the arm went somewhere
+    twin = Twin(SHIPPED_MODELS["trep"], plant.control_dt, cfg.model_dump(mode="json"))
+    twin.sync(rows[1500], pre)
+    got = twin.run(times, cmds, halts, 1500)
+    # (the gauge's noise, and the base observer it feeds: the twin's gauge is noiseless)
+    noisy = ("defl_meas", "xb_est", "dxb_est")
+    keep = [i for i, n in enumerate(ROW_COLUMNS) if n not in noisy]
+    assert np.array_equal(got[:, keep], rows[1500:, keep])
+    # the shown path: every 5th tick and the last, the phantom's columns
+    path = shown(got)
+    assert path[0, 0] == pytest.approx(rows[1504, C["t"]]) and path[-1, 0] == rows[-1, C["t"]]
+
+
+def test_a_mode_set_on_its_way_up_is_taken_at_the_tick_it_lands_to_the_last_bit():
+    """Modes changed on the ground reach the robot a link's delay later, and the loop
+    takes them before the tick they land at: the twin synced to a state before they
+    land runs on under the old modes and takes the new ones at that tick, bit-exact;
+    the robot's state carries the version in force, so a later re-sync starts under
+    the new ones."""
+    from server.control.controller import Controller
+    from server.control.modelcheck import analytic_model
+    from server.control.modes import preset
+    from server.control.tick import N_COLUMNS, run_ticks
+    from server.plant.sim import SimConfig, SimPlant
+
+    old, new = ControlConfig(**preset("sc")), ControlConfig(**preset("dls"))
+    plant = SimPlant(SimConfig(seed=4, sensor_noise=False))
+    plant.activate()
+    ctrl = Controller(old, plant.control_dt, analytic_model(plant.model))
+    times, cmds, halts = operator_track(old, 3.0, seed=4)
+    rows = np.zeros((3000, N_COLUMNS))
+    run_ticks(plant, ctrl, times, cmds, halts, rows[:1000], 0)
+    pre = before_tick(ctrl, plant)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[1000:1700], 1000)
+    ctrl.reconfigure(new)  # (control/loop.py `modes`, before tick 1700)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[1700:2000], 1700)
+    pre_2000 = before_tick(ctrl, plant)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[2000:], 2000)
+    doc_old, doc_new = old.model_dump(mode="json"), new.model_dump(mode="json")
+    twin = Twin(SHIPPED_MODELS["trep"], plant.control_dt, doc_old)
+    landing = [(1700, 2, doc_new)]
+    twin.sync(rows[1000], pre, 1, doc_old)
+    got = np.concatenate([twin.run(times, cmds, halts, 400, landing),
+                          twin.run(times, cmds, halts, 1600, landing)])  # fmt: skip
+    assert np.array_equal(got, rows[1000:]) and twin.version == 2
+    # a re-sync after it landed: under the new modes (the twin was made with the old)
+    twin.sync(rows[2000], pre_2000, 2, doc_new)
+    assert np.array_equal(twin.run(times, cmds, halts, 1000, landing), rows[2000:])
+    # what the ground did before: the new modes from the confirmed state on
+    wrong = Twin(SHIPPED_MODELS["trep"], plant.control_dt, doc_new)
+    wrong.sync(rows[1000], pre)
+    early = wrong.run(times, cmds, halts, 700)
+    tip = np.hypot(*(early[:, C[c]] - rows[1000:1700, C[c]] for c in ("ee_u_x", "ee_u_y")))
+    assert tip.max() > 1e-4, tip.max()  # (wrong by this much before they landed)
