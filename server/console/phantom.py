@@ -201,6 +201,7 @@ class PhantomRunner:
             "pid": w.pid() if w is not None else None,
             "resyncs": self.phantom.resyncs,
             "resyncs_held": dict(self.phantom.held),  # due, but: no newer state, CPU cap
+            "resync_cpu_ms": round(self.phantom.resync_cpu_s * 1e3, 2),  # the last one's
             "cycle_ms_p50": round(ms[len(ms) // 2], 2) if ms else None,
             "cycle_ms_max": round(ms[-1], 2) if ms else None,
             "worker_cpu_share": cpu,  # of one core, since it started

@@ -153,7 +153,7 @@ class Phantom:
         self._end_t = -math.inf  # the session time the twin has reached
         self._offset = 0.0  # session time − monotonic time, from the newest confirmed state
         self._last_tk = -math.inf
-        self._resync_s = 0.0  # the CPU seconds the last re-sync's run took
+        self.resync_cpu_s = 0.0  # the CPU seconds the last re-sync's run took
         self._spent: deque[tuple[float, float]] = deque()  # (when, CPU s) of each run
         self.resyncs = 0
         # re-syncs due but held back: no newer confirmed state yet, or the CPU cap
@@ -250,8 +250,8 @@ class Phantom:
             armed = bool(status.get("armed", 1.0))
             times, cmds, halts = track(sent, self._t, t_k, armed, self.stale_s)
             n = max(round((target - t_k) / dt), 1)
-            got, self._resync_s = self.ask("run", times, cmds, halts, n, switches)
-            self._spent.append((now, self._resync_s))
+            got, self.resync_cpu_s = self.ask("run", times, cmds, halts, n, switches)
+            self._spent.append((now, self.resync_cpu_s))
             self._synced_k, self._t_sync = k_conf, now
             self.resyncs += 1
         else:
@@ -282,7 +282,7 @@ class Phantom:
         while self._spent and self._spent[0][0] <= now - CPU_WINDOW_S:
             self._spent.popleft()
         spent = sum(cpu for _, cpu in self._spent)
-        return spent + self._resync_s <= CPU_SHARE * CPU_WINDOW_S
+        return spent + self.resync_cpu_s <= CPU_SHARE * CPU_WINDOW_S
 
     def _t(self, mono: float) -> float:
         return mono + self._offset
