@@ -36,6 +36,18 @@ def _parse_value(text: str) -> Any:
         return text
 
 
+def changed(doc: dict[str, Any], base: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """The dotted leaf keys of a (nested) document whose values differ from `base`'s."""
+    out: dict[str, Any] = {}
+    for key, value in doc.items():
+        other = base.get(key)
+        if isinstance(value, dict) and isinstance(other, dict):
+            out |= changed(value, other, f"{prefix}{key}.")
+        elif value != other:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 def apply_overrides(config: M, overrides: Iterable[str]) -> M:
     data = config.model_dump()
     keys = set(known_keys(config))

@@ -75,6 +75,9 @@ class Meta:
     links_u: int = 2  # the model's upper arm: 3 logs REDUNDANT_COLUMNS (SPEC §2.6)
     task: dict[str, Any] | None = None  # a training attempt's task, as it was (§13)
     operator: str | None = None  # ... and its operator
+    # the modes it started with that differ from its preset's defaults (dotted keys;
+    # from the console's defaults when no preset was in force)
+    settings: dict[str, Any] | None = None
 
 
 class RecordingStore:

@@ -127,7 +127,9 @@ class Recorder:
         self.error = None
         try:
             self.store.ensure()
-            meta = self.store.create(preset, self.control_dt, int(config.get("links_u", 2)),
+            links_u = int(config.get("links_u", 2))
+            meta = self.store.create(preset, self.control_dt, links_u,
+                                     settings=settings_of(config, preset, links_u),
                                      **extra)  # fmt: skip
             folder = self.store.folder(meta.id)
             self._ticks = FrameWriter(folder / TICKS).start()
@@ -344,6 +346,22 @@ class Recorder:
         if self.error != message:
             log.error("%s", message)
         self.error = message
+
+
+def settings_of(config: dict[str, Any], preset_name: str | None, links_u: int) -> dict[str, Any]:
+    """A mode document's settings that differ from its preset's defaults (from the
+    console's defaults when it has no preset); {} for an unreadable one."""
+    from server.control.config import ControlConfig
+    from server.control.modes import preset
+    from server.errors import ConfigError
+    from server.overrides import changed
+
+    try:
+        arms = preset(preset_name, links_u) if preset_name else {}
+        base = ControlConfig(links_u=links_u, **arms).model_dump(mode="json")
+    except (ConfigError, ValueError):
+        return {}
+    return changed(config, base)
 
 
 def _why(exc: BaseException) -> str:

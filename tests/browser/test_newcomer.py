@@ -314,16 +314,25 @@ def test_a_mark_from_the_page_is_in_the_event_log_and_the_strip(browser, server)
 def test_a_compare_on_a_chosen_subset_and_the_list_shows_each_recordings_preset(browser, server):
     reset_home(server)
     rec = server.get("/api/health")["recording"]["recording"]
+    b0 = server.get("/api/modes")["config"]["sc"]["b0"]
+    server.send("PUT", "/api/modes", {"preset": "sc", "set": {"sc.b0": b0 / 2}})
     server.post("/api/control/restart")  # the session so far: a finished recording
+    new = server.get("/api/health")["recording"]["recording"]  # (started with sc.b0 halved)
     c = _open(browser, server)
     try:
         row = c.page.locator(f'#rec-list .rec-item[data-id="{rec}"]')
         row.wait_for(timeout=10_000)
         preset = server.get(f"/api/recordings/{rec}")["preset"]
         assert row.locator(".rec-preset").inner_text() == (preset or "custom modes")
+        # and the settings it started with beside its preset's, in the list too
+        assert server.get(f"/api/recordings/{new}")["settings"] == {"sc.b0": b0 / 2}
+        shown = c.page.locator(f'#rec-list .rec-item[data-id="{new}"] .rec-settings')
+        assert shown.inner_text() == f"(sc.b0 {b0 / 2:g})"
+        assert f"sc.b0 {b0 / 2:g}" in shown.get_attribute("title")
         c.page.fill("#compare-presets", "sc, dls")
         row.locator('button[data-act="compare"]').click()
         row.locator("a.cmp", has_text="report").wait_for(timeout=60_000)
         assert server.get(f"/api/recordings/{rec}/compare")["presets"] == ["sc", "dls"]
     finally:
         c.page.context.close()
+        server.send("PUT", "/api/modes", {"set": {"sc.b0": b0}})

@@ -19,6 +19,15 @@ const JOBS = {
   sweep: { running: "sweeping", report: "sweep report", reportTitle: "the sweep's heat maps and best cells",
            what: "replay its input at each point of the sweep grid" },
 };
+// The settings a recording started with beside its preset's defaults: the first two
+// shown, every one in the tooltip.
+function settingsHtml(settings) {
+  const pairs = Object.entries(settings || {}).map(([k, v]) => `${k} ${typeof v === "object" ? JSON.stringify(v) : v}`);
+  if (!pairs.length) return "";
+  const shown = pairs.slice(0, 2).join(", ") + (pairs.length > 2 ? `, +${pairs.length - 2}` : "");
+  return ` <span class="rec-settings" title="${esc("settings beside the preset's: " + pairs.join("; "))}">(${esc(shown)})</span>`;
+}
+
 const presetList = (p) => (p === "all" ? "all" : p.split(",").map((v) => v.trim()).filter(Boolean));
 
 export class RecordingsPanel {
@@ -64,7 +73,7 @@ export class RecordingsPanel {
     return `
         <div class="name" title="${esc(r.id)}">${r.active ? '<span class="rec-dot" title="recording now"></span>' : ""}${esc(r.name)}${r.interrupted ? ' <span class="tag" title="the server stopped without closing it (crash); the data up to then is kept">interrupted</span>' : ""}</div>
         <div class="rec-meta">
-          <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span></span>
+          <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span>${settingsHtml(r.settings)}</span>
           <span class="acts">
             <button data-act="replay" title="replay its operator input through the chosen preset${r.active ? " (the live recording: up to now)" : ""}">▶ replay</button>
             ${this.jobHtml(r, "compare")}

@@ -142,6 +142,9 @@ class Recording(BaseModel):
     size: int = Field(description="bytes on disk: ticks, events and meta")
     task: dict[str, Any] | None = Field(None, description="a training attempt's task (§13)")
     operator: str | None = Field(None, description="a training attempt's operator (§13)")
+    settings: dict[str, Any] | None = Field(
+        None, description="the modes it started with that differ from its preset's defaults"
+    )
 
 
 class Comparison(BaseModel):
