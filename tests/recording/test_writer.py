@@ -74,8 +74,8 @@ class FullDiskStore(RecordingStore):
 
     full = True
 
-    def create(self, preset, control_dt, links_u=2):
-        meta = super().create(preset, control_dt, links_u)
+    def create(self, preset, control_dt, links_u=2, **extra):
+        meta = super().create(preset, control_dt, links_u, **extra)
         if self.full:
             (self.root / meta.id / TICKS).symlink_to("/dev/full")
         return meta
