@@ -262,6 +262,38 @@ def test_garbage_magnification_is_refused_in_place_with_the_reason(browser, serv
         c.page.context.close()
 
 
+def test_garbage_in_every_numeric_mode_field_changes_nothing_and_says_why(browser, server):
+    """Typed as an operator types: what is not a number ("1e", "--2": a number field
+    then reads as "", which is not clearing it) and what is out of range are refused
+    in place with the reason, and the value in force stays, in the field and in the
+    loop.  (Before: "1e" in G_b silently set it back to auto.)"""
+    c = _open(browser, server)
+    try:
+        page = c.page
+        page.wait_for_function("document.querySelector('[data-key=\"vs.gain\"]').max !== ''")
+        before = server.get("/api/modes")["config"]
+        keys = page.eval_on_selector_all(
+            "[data-type=number]", "els => els.filter(e => e.offsetParent).map(e => e.dataset.key)"
+        )
+        assert {"sc.b0", "vs.gain", "input.deadzone", "input.speed"} <= set(keys)
+        for key in keys:
+            field = page.locator(f'[data-key="{key}"]')
+            shown = field.input_value()
+            for bad, why in (("1e", "is not a number"), ("--2", "is not a number"),
+                             ("-5", "greater than")):  # fmt: skip
+                page.evaluate("document.getElementById('modes-error').textContent = ''")
+                field.focus()  # (a click could land on its spin buttons)
+                field.press("Control+a")
+                field.press_sequentially(bad)
+                field.press("Tab")  # (a change event, as a person leaving the field)
+                page.locator("#modes-error", has_text=why).wait_for(timeout=10_000)
+                assert key in page.locator("#modes-error").inner_text()
+                assert field.input_value() == shown, (key, bad)
+                assert server.get("/api/modes")["config"] == before, (key, bad)
+    finally:
+        c.page.context.close()
+
+
 @pytest.mark.wallclock(WALL)
 def test_the_2_link_arm_has_its_singularity_chip_and_margin(browser, server):
     reset_home(server)

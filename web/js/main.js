@@ -697,20 +697,28 @@ async function putModes(body) {
 }
 
 $("preset").addEventListener("change", () => { if ($("preset").value) putModes({ preset: $("preset").value }); });
+// A number field holding what is not a number ("1e", "--2") reads as "", which is not
+// the operator clearing it: refused in place, the value in force shown again.  (An
+// empty field left holding such text fires no change: its blur is caught too.)
+function notANumber(el) {
+  const v = el.value;
+  if (!el.validity.badInput && (v.trim() === "" || Number.isFinite(Number(v)))) return false;
+  $("modes-error").textContent = `${el.dataset.key}: ${v ? `"${v}" ` : ""}is not a number; the value in force is kept`;
+  showModes(state.modes);
+  return true;
+}
+
 for (const el of document.querySelectorAll("[data-key]")) {
   el.addEventListener("change", () => {
     let v = el.value;
     if (el.dataset.type === "bool") v = v === "true";
     if (el.dataset.type === "number") {
-      if (v.trim() === "") v = null;  // back to the model's own value, where it has one
-      else if (!Number.isFinite(Number(v))) {  // refused in place; the value in force stays
-        $("modes-error").textContent = `${el.dataset.key}: "${v}" is not a number`;
-        showModes(state.modes);
-        return;
-      } else v = Number(v);
+      if (notANumber(el)) return;
+      v = v.trim() === "" ? null : Number(v);  // "": back to the model's own value, if any
     }
     putModes({ set: { [el.dataset.key]: v } });
   });
+  if (el.dataset.type === "number") el.addEventListener("blur", () => notANumber(el));
 }
 // The magnification: refused in place with the server's reason, the value in force kept.
 state.mag = Number($("mag").value);
