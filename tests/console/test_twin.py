@@ -8,29 +8,32 @@ import pytest
 
 from server.console.twin import Twin, shown
 from server.control.config import ControlConfig
-from server.plant.sim import SHIPPED_MODELS
+from server.control.controller import Controller
+from server.control.modelcheck import analytic_model
+from server.control.modes import preset
+from server.control.tick import N_COLUMNS, run_ticks
+from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant
 from server.signals import ROW_COLUMNS
 from server.tools.phantom import before_tick, operator_track
 
 C = {n: i for i, n in enumerate(ROW_COLUMNS)}
 
 
+def _robot(cfg: ControlConfig, seed: int, sensor_noise: bool = True):
+    """The robot the twin is held against: the sim plant and its controllers, with a
+    seeded operator's 3 s track and room for its 3000 rows."""
+    plant = SimPlant(SimConfig(seed=seed, sensor_noise=sensor_noise))
+    plant.activate()
+    ctrl = Controller(cfg, plant.control_dt, analytic_model(plant.model))
+    return plant, ctrl, operator_track(cfg, 3.0, seed=seed), np.zeros((3000, N_COLUMNS))
+
+
 def test_the_twin_synced_to_a_row_runs_that_tick_again_to_the_last_bit():
     """The row of tick k and the controllers' and sensor filters' state before it are
     all the twin needs: the ticks after k come out bit-exact, but for what the gauge's
     noise (which the twin cannot know) reaches."""
-    from server.control.controller import Controller
-    from server.control.modelcheck import analytic_model
-    from server.control.modes import preset
-    from server.control.tick import N_COLUMNS, run_ticks
-    from server.plant.sim import SimConfig, SimPlant
-
     cfg = ControlConfig(**preset("sc"))
-    plant = SimPlant(SimConfig(seed=3))
-    plant.activate()
-    ctrl = Controller(cfg, plant.control_dt, analytic_model(plant.model))
-    times, cmds, halts = operator_track(cfg, 3.0, seed=3)
-    rows = np.zeros((3000, N_COLUMNS))
+    plant, ctrl, (times, cmds, halts), rows = _robot(cfg, 3)
     run_ticks(plant, ctrl, times, cmds, halts, rows[:1500], 0)
     pre = before_tick(ctrl, plant)
     run_ticks(plant, ctrl, times, cmds, halts, rows[1500:], 1500)
@@ -53,18 +56,8 @@ def test_a_mode_set_on_its_way_up_is_taken_at_the_tick_it_lands_to_the_last_bit(
     land runs on under the old modes and takes the new ones at that tick, bit-exact;
     the robot's state carries the version in force, so a later re-sync starts under
     the new ones."""
-    from server.control.controller import Controller
-    from server.control.modelcheck import analytic_model
-    from server.control.modes import preset
-    from server.control.tick import N_COLUMNS, run_ticks
-    from server.plant.sim import SimConfig, SimPlant
-
     old, new = ControlConfig(**preset("sc")), ControlConfig(**preset("dls"))
-    plant = SimPlant(SimConfig(seed=4, sensor_noise=False))
-    plant.activate()
-    ctrl = Controller(old, plant.control_dt, analytic_model(plant.model))
-    times, cmds, halts = operator_track(old, 3.0, seed=4)
-    rows = np.zeros((3000, N_COLUMNS))
+    plant, ctrl, (times, cmds, halts), rows = _robot(old, 4, sensor_noise=False)
     run_ticks(plant, ctrl, times, cmds, halts, rows[:1000], 0)
     pre = before_tick(ctrl, plant)
     run_ticks(plant, ctrl, times, cmds, halts, rows[1000:1700], 1000)
