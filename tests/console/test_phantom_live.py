@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from tests.conftest import report
 from tests.serve_util import console_app, pad_frame
 
 
@@ -113,6 +114,7 @@ def test_modes_changed_while_driving_are_foretold_from_the_tick_they_land(consol
                 if err is not None:
                     worst.append(err["tip_mm"])
             _release(ws, seq)
+        report("phantom_modes_live", {"newest_tip_mm": worst})
         assert len(worst) > 20
         assert max(worst) <= 0.5, " ".join(f"{w:.3f}" for w in worst)
     finally:
