@@ -288,7 +288,9 @@ def test_garbage_in_every_numeric_mode_field_changes_nothing_and_says_why(browse
                 field.press("Tab")  # (a change event, as a person leaving the field)
                 page.locator("#modes-error", has_text=why).wait_for(timeout=10_000)
                 assert key in page.locator("#modes-error").inner_text()
-                assert field.input_value() == shown, (key, bad)
+                # (the value in force, shown again with the reason)
+                page.wait_for_function("([k, v]) => document.querySelector(`[data-key='${k}']`)"
+                                       ".value === v", arg=[key, shown], timeout=5_000)  # fmt: skip
                 assert server.get("/api/modes")["config"] == before, (key, bad)
     finally:
         c.page.context.close()

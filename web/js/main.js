@@ -690,9 +690,10 @@ async function putModes(body) {
   const r = await fetch("/api/modes", { method: "PUT", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
   const data = await r.json();
   if (r.ok) { $("modes-error").textContent = ""; showModes(data); }
-  else {
+  else {  // (the modes in force shown again, and the reason with them: one update)
+    const inForce = await (await fetch("/api/modes")).json();
+    showModes(inForce);
     $("modes-error").textContent = reason(r, data);
-    showModes((await (await fetch("/api/modes")).json()));
   }
 }
 
