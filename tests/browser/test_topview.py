@@ -140,3 +140,27 @@ def test_a_3d_view_that_makes_the_page_late_gives_way_to_the_2d_view(browser, se
     finally:
         c.pad((0.0, 0.0, 0.0, 0.0), [])
         page.context.close()
+
+
+@pytest.mark.wallclock("the page's frames stopped for seconds, timed in wall-clock milliseconds")
+def test_a_3d_view_whose_frames_stop_gives_way_to_the_2d_view(browser, server):
+    """The compositor held a software-drawn page's frames back altogether for seconds
+    (#24: measured 6 frames in a 10 s drive): no frame comes to say it lags, so the
+    input's own timer sees it, and the view goes 2D."""
+    reset_home(server)
+    c = _page(browser, server, VIEW_ON)
+    page = c.page
+    try:
+        assert page.input_value("#view-kind") == "3d"
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+        time.sleep(0.3)
+        c.pad((0.0, 0.0, 0.0, 0.0), [4])  # driving (the deadman held)
+        time.sleep(0.5)
+        page.evaluate("window.requestAnimationFrame = () => 0")  # no more frames; timers run
+        page.wait_for_function("document.getElementById('view-kind').value === '2d'",
+                               timeout=10_000)  # fmt: skip
+        assert "drew no frame for" in page.inner_text("#view-note")
+        assert c.state()["status"]["stale"] == 0  # and the input flowed meanwhile
+    finally:
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+        page.context.close()

@@ -270,6 +270,12 @@ function watchInput(now, driving) {
   if (state.lateInputs.length >= 2) {
     viewTo2d(`the 3D view slowed the pad input (the input late ${state.lateInputs.length} times in ${LATE_WINDOW_S} s)`);
   }
+  // (frames that stop altogether, as the compositor does with a software-drawn view on a
+  // loaded machine, leave watchFrames uncalled: the input's timer sees it instead)
+  const still = state.lastFrame ? now - state.lastFrame : 0;
+  if (threeOn() && driving && still > SLOW_S * 1e3) {
+    viewTo2d(`the 3D view drew no frame for ${(still / 1e3).toFixed(1)} s`);
+  }
 }
 
 function watchFrames(now, driving) {
