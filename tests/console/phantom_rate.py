@@ -30,12 +30,14 @@ def main(round_trip_s: float) -> None:
             seq = _drive(ws, max(2.0, half + 1.0), _release(ws, 1))
             for _ in range(3):
                 t0 = time.monotonic()
-                r0 = client.get("/api/health").json()["phantom"]["resyncs"]
+                h0 = client.get("/api/health").json()["phantom"]
+                r0 = h0["resyncs"]
                 seq = _drive(ws, 6.0, seq)
                 h = client.get("/api/health").json()["phantom"]
                 rate = (h["resyncs"] - r0) / (time.monotonic() - t0)
-                keep = ("cycle_ms_p50", "cycle_ms_max", "worker_cpu_share")
-                line = {"resyncs_per_s": round(rate, 2)} | {k: h[k] for k in keep}
+                keep = ("cycle_ms_p50", "cycle_ms_max", "worker_cpu_share", "resync_cpu_ms")
+                held = {k: h["resyncs_held"][k] - h0["resyncs_held"][k] for k in h["resyncs_held"]}
+                line = {"resyncs_per_s": round(rate, 2), "held": held} | {k: h[k] for k in keep}
                 sys.stdout.write(json.dumps(line) + "\n")
             _release(ws, seq)
 
