@@ -110,10 +110,14 @@ def test_a_10_s_drive_with_the_3d_view_on_never_starves_the_input_nor_disarms(br
     c = _page(browser, server, 1600, 1000, view=True)
     try:
         c.page.frame_locator("#view").locator("canvas").first.wait_for(timeout=60_000)
+        # let go, seen by the loop (it arms), then held, seen by the page: the probe
+        # starts from READY (on a loaded machine telemetry can take a while to say so)
         c.pad((0, 0, 0, 0), [])
-        time.sleep(0.5)
-        c.pad((0, 0, 0, 0), [DEADMAN])  # held from let go: it arms
-        c.page.wait_for_function("trep.last.status.armed === 1", timeout=5_000)
+        c.page.wait_for_function("trep.last.status.armed === 1", timeout=15_000)
+        c.pad((0, 0, 0, 0), [DEADMAN])
+        c.page.wait_for_function(
+            "document.getElementById('arming-state').textContent === 'READY'", timeout=15_000
+        )
         c.page.evaluate(STALL_PROBE)
         t0 = time.monotonic()
         while (t := time.monotonic() - t0) < 10.0:
