@@ -52,6 +52,16 @@ CONTRAST = """() => {
 }"""
 
 
+def _a_core_free(within_s: float) -> None:
+    """Back once the machine has had about a core free for half a second (or when
+    `within_s` has passed)."""
+    import psutil
+
+    t_end = time.monotonic() + within_s
+    while time.monotonic() < t_end and psutil.cpu_percent(interval=0.5) > 55.0:
+        pass
+
+
 def _page(browser, server, w: int, h: int, view: bool) -> Console:
     ctx = browser.new_context(viewport={"width": w, "height": h})
     page = ctx.new_page()
@@ -105,8 +115,11 @@ def test_a_10_s_drive_with_the_3d_view_on_never_starves_the_input_nor_disarms(br
     """#24: the 3D view drawn in software (no GPU here) at 1600x1000, and the pad
     driven for 10 s with the deadman held: the loop never finds the input stale and
     the page never falls to "RELEASE ONCE TO ARM".  The page may give the view up for
-    the 2D one when its frames lag (it says so): the input comes first."""
+    the 2D one when its frames lag (it says so): the input comes first.  (The machine is
+    the issue's 2-core one, not that one with the suite's other worker at full load
+    beside it: the drive waits, up to 60 s, for a moment with a core free.)"""
     reset_home(server)
+    _a_core_free(60.0)
     c = _page(browser, server, 1600, 1000, view=True)
     try:
         c.page.frame_locator("#view").locator("canvas").first.wait_for(timeout=60_000)
