@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,11 @@ _C = {name: i for i, name in enumerate(ROW_COLUMNS)}
 SHOWN = ("q_u1", "q_u2", "q_u3", "q_l1", "q_l2", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y", "x_b")
 _SHOWN_IDX = [_C["t"]] + [_C[n] for n in SHOWN]
 EVERY = 5  # the phantom's path is kept every 5 ticks (5 ms): the error is read off it
+# The columns a noiseless twin gives to the last bit where nothing feeds the gauge back
+# (the gauge's noise reaches only these otherwise: tests/console/test_twin.py).
+NOISY = ("defl_meas", "xb_est", "dxb_est")
+_EXACT = [i for i, name in enumerate(ROW_COLUMNS) if name not in NOISY]
+TRAIL_MAX = 70_000  # rows kept for `confirms`: a round trip of 60 s and some (~27 MB)
 
 
 class Twin:
@@ -42,6 +48,12 @@ class Twin:
         from server.control.controller import Controller
 
         self.ctrl = Controller(self._config(config), self.dt, self.model)
+        # the rows run since the last sync, (first tick, rows), oldest first: what the
+        # twin foretold for each tick, for `confirms`
+        self._trail: deque[tuple[int, np.ndarray]] = deque()
+        # the modes it ran under since then let the gauge's noise feed back (an arm
+        # suppresses: the observer drives it), so its rows can agree while its state does not
+        self._fed_back = _feeds_back(self.ctrl.cfg)
 
     def _config(self, doc: dict[str, Any]) -> ControlConfig:
         key = json.dumps(doc, sort_keys=True)
@@ -54,6 +66,7 @@ class Twin:
         start afresh, the command does not jump (even for the same document again)."""
         self.ctrl.reconfigure(self._config(doc))
         self._in_force = doc
+        self._fed_back = self._fed_back or _feeds_back(self.ctrl.cfg)
 
     def sync(self, row: np.ndarray, pre: np.ndarray, version: int = 0,
              doc: dict[str, Any] | None = None) -> None:  # fmt: skip
@@ -93,6 +106,24 @@ class Twin:
         self.ctrl.s[:] = pre[:N_STATE]
         self.version = version
         self.k = round(row[_C["t"]] / self.dt)
+        self._trail.clear()
+        self._fed_back = _feeds_back(self.ctrl.cfg)
+
+    def confirms(self, row: np.ndarray) -> bool:
+        """Whether the twin's own row for the row's tick is the row, to the last bit in
+        every column but the gauge's noise (NaN equal to NaN), where nothing it ran
+        under since its sync fed that noise back (no arm suppressed, no travel home,
+        whose quiet check reads the observer).  Then its state is the row's in all that
+        moves the arms: a re-sync from there gives the rows it has.  Rows before the
+        row's tick are let go (confirmed states come in order)."""
+        k = round(row[_C["t"]] / self.dt)
+        while self._trail and self._trail[0][0] + len(self._trail[0][1]) <= k:
+            self._trail.popleft()
+        if self._fed_back or row[_C["homing"]] or not self._trail or k < self._trail[0][0]:
+            return False
+        k0, rows = self._trail[0]
+        own = rows[k - k0]
+        return bool(np.array_equal(own[_EXACT], row[_EXACT], equal_nan=True))
 
     def run(self, times: np.ndarray, cmds: np.ndarray, halts: np.ndarray, n: int,
             switches: Sequence[tuple[int, int, dict[str, Any]]] = ()) -> np.ndarray:  # fmt: skip
@@ -117,14 +148,26 @@ class Twin:
         if n > done:
             run_ticks(self.plant, self.ctrl, times, cmds, halts, out[done:], k0 + done)
         self.k = k0 + n
+        if n:
+            self._trail.append((k0, out))
+            while sum(len(r) for _, r in self._trail) > TRAIL_MAX:
+                self._trail.popleft()  # (a twin nobody asks: a preview's, a long carry-on)
         return out
 
 
-def shown(rows: np.ndarray) -> np.ndarray:
-    """The phantom's columns (t, then SHOWN) of every EVERY-th row and the last."""
+def _feeds_back(cfg: ControlConfig) -> bool:
+    """Whether the gauge (its noise, which the twin's has not) reaches the arms' command
+    under these modes: through an arm that suppresses the base's vibration."""
+    return cfg.upper.suppresses() or cfg.lower.suppresses()
+
+
+def shown(rows: np.ndarray, k0: int = 0) -> np.ndarray:
+    """The phantom's columns (t, then SHOWN) of the rows of every EVERY-th session tick
+    and the last; `k0`: the first row's tick (the path then samples the same ticks
+    however the runs were cut)."""
     if not len(rows):
         return np.zeros((0, 1 + len(SHOWN)))
-    pick = list(range(EVERY - 1, len(rows), EVERY))
+    pick = list(range((EVERY - 1 - k0) % EVERY, len(rows), EVERY))
     if not pick or pick[-1] != len(rows) - 1:
         pick.append(len(rows) - 1)
     return rows[np.ix_(pick, _SHOWN_IDX)]
