@@ -29,8 +29,9 @@ log = logging.getLogger(__name__)
 
 
 def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> None:
-    """The worker: ("sync", row, pre, version, doc) | ("run", times, cmds, halts, n,
-    switches) → (the shown rows, the run's CPU s) | ("preview", config, row, pre,
+    """The worker: ("sync", row, pre, version, doc) | ("confirms", row) → whether the
+    twin has that row | ("run", times, cmds, halts, n, switches) → (the shown rows, the
+    run's CPU s) | ("preview", config, row, pre,
     times, cmds, halts, n, every) → a plan's path (a twin of its own per mode document)
     | None to end."""
     logging.basicConfig(level=logging.WARNING)
@@ -55,9 +56,12 @@ def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> Non
             elif msg[0] == "sync":
                 twin.sync(*msg[1:])
                 conn.send(twin.k)
+            elif msg[0] == "confirms":
+                conn.send(twin.confirms(*msg[1:]))
             else:  # (with its CPU seconds: the cap is on the core, not on contention)
                 c0 = time.thread_time()
-                rows = shown(twin.run(*msg[1:]))
+                k0 = twin.k
+                rows = shown(twin.run(*msg[1:]), k0)
                 conn.send((rows, time.thread_time() - c0))
         except Exception as exc:  # one bad run must not end the phantom
             log.exception("predictor: a run failed")
@@ -200,6 +204,8 @@ class PhantomRunner:
             "active": self.phantom.latest is not None,
             "pid": w.pid() if w is not None else None,
             "resyncs": self.phantom.resyncs,
+            # of which to a state the twin had foretold to the last bit (nothing ran again)
+            "resyncs_confirmed": self.phantom.confirmed,
             "resyncs_held": dict(self.phantom.held),  # due, but: no newer state, CPU cap
             "resync_cpu_ms": round(self.phantom.resync_cpu_s * 1e3, 2),  # the last one's
             "cycle_ms_p50": round(ms[len(ms) // 2], 2) if ms else None,

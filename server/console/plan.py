@@ -208,10 +208,10 @@ class PlanDesk:
             keep = [s for s in ph.sent if s.lands < self.t0]
             ph.sent.clear()
             ph.sent.extend(keep)
-            if lands is not None and frames is not None:
-                icfg = self.c.config.input
-                for f in frames:
-                    cmd, halt, deadman = command_of(icfg, f[1 : 1 + N_AXES], f[1 + N_AXES :], True)
-                    ph.sent.append(Sent(lands + float(f[0]), cmd, halt, deadman, planned=True))
-        ph.forget()
+        if lands is not None and frames is not None:
+            icfg = self.c.config.input
+            for f in frames:
+                cmd, halt, deadman = command_of(icfg, f[1 : 1 + N_AXES], f[1 + N_AXES :], True)
+                ph.note_sent(Sent(lands + float(f[0]), cmd, halt, deadman, planned=True))
+        ph.forget()  # (what it ran on is rewritten: the next re-sync runs)
         ph.shows_plans(False)

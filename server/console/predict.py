@@ -9,8 +9,11 @@ observer, hold), with every input sent up since, each from the tick it lands on.
 
 - A **re-sync** runs the whole window again from the newest confirmed state (a
   round trip of ticks: 8000 at 8 s); between re-syncs the phantom is only carried
-  on to the new "now + d_up" with the newest inputs.  Re-syncs come at ≥ 10 Hz, the
-  phantom at ~30 Hz.
+  on to the new "now + d_up" with the newest inputs.  Re-syncs are due at 15 Hz (so
+  that a late cycle or the CPU cap leaves ≥ 10), the phantom moves at ~30 Hz.  Where
+  the twin foretold the confirmed state to the last bit (the sim, where nothing feeds
+  the gauge's noise back) a re-sync would run again what it ran: its rows stand, and
+  only the CPU of a comparison is spent.
 - Every confirmed state that comes down is held against what the phantom showed for
   its onboard time: the error (tip, mm; x_b, mm) and its p95 are shown.
 - The ticks run in a worker process (console/phantom.py): the compiled call holds
@@ -44,7 +47,7 @@ log = logging.getLogger(__name__)
 
 _C = {name: i for i, name in enumerate(ROW_COLUMNS)}
 CYCLE_S = 1.0 / 30.0  # the phantom is carried on at 30 Hz
-RESYNC_S = 0.1  # and re-synced from the newest confirmed state at 10 Hz
+RESYNC_S = 1.0 / 15.0  # and re-synced from the newest confirmed state at 15 Hz (≥ 10)
 CPU_SHARE = 0.5  # the worker's CPU seconds per second, at most (SPEC §12: half a core)
 CPU_WINDOW_S = 1.0  # over the last second
 KEPT_INPUTS = 4000  # inputs sent up, kept for the window (over 60 s at 60 Hz)
@@ -156,6 +159,12 @@ class Phantom:
         self.resync_cpu_s = 0.0  # the CPU seconds the last re-sync's run took
         self._spent: deque[tuple[float, float]] = deque()  # (when, CPU s) of each run
         self.resyncs = 0
+        self.confirmed = 0  # re-syncs to a state the twin had to the last bit (nothing ran)
+        self._noted = [0, 0]  # inputs, mode sets noted so far
+        self._ran_noted = (0, 0)  # … when the twin last ran: what its rows were run with
+        # something noted since landed where the twin had already run: its rows stand no
+        # more (carried on, they did not take it), until the next re-sync runs
+        self._untrue = False
         # re-syncs due but held back: no newer confirmed state yet, or the CPU cap
         self.held = {"no_newer_state": 0, "cpu_share": 0}
         self.checking = True  # (off while a plan is previewed: the phantom shows a plan)
@@ -167,9 +176,14 @@ class Phantom:
         """An input sent up, landing onboard at `lands` (None: lost on the way)."""
         if lands is None:
             return
-        cmd, halt, deadman = command_of(self.icfg(), axes, buttons, connected)
+        self.note_sent(Sent(lands, *command_of(self.icfg(), axes, buttons, connected)))
+
+    def note_sent(self, sent: Sent) -> None:
+        """An input sent up, as the command it makes onboard (every one goes in here:
+        the twin's rows stand only while it knows what was noted since it ran)."""
         with self.lock:
-            self.sent.append(Sent(lands, cmd, halt, deadman))
+            self.sent.append(sent)
+            self._noted[0] += 1
 
     def note_modes(self, lands: float | None, version: int, doc: dict[str, Any]) -> None:
         """A mode set sent up, landing onboard at `lands` as `version`: the twin takes it
@@ -177,6 +191,7 @@ class Phantom:
         if lands is not None:
             with self.lock:
                 self.modes.append(ModesSent(lands, version, doc))
+                self._noted[1] += 1
 
     def _modes_at(self, status: dict[str, Any], dt: float) -> tuple[int, Any, list[Any]]:
         """The version in force at the confirmed state, its document (None: not noted,
@@ -234,13 +249,21 @@ class Phantom:
             # in a run again: every run starts there or later)
             while len(self.sent) > 1 and self.sent[0].lands <= self.sent[1].lands <= t_k_mono:
                 self.sent.popleft()
-            sent = list(self.sent)
-        # (every third cycle: half a cycle's slack, or the clock's jitter makes it the fourth)
+            sent, modes = list(self.sent), list(self.modes)
+            noted = (self._noted[0], self._noted[1])
+        # (every other cycle: half a cycle's slack, or the clock's jitter makes it the third)
         due = now - self._t_sync >= RESYNC_S - 0.5 * CYCLE_S or self._synced_k is None
         version, doc, switches = self._modes_at(status, dt)
+        if self._landed_behind(sent, modes, noted):
+            self._untrue = True
         resync = False
         if due and k_conf == self._synced_k:
             self.held["no_newer_state"] += 1
+        elif due and self._foretold(row, status):
+            # (a re-sync from there would run again what the twin ran: its rows stand)
+            self._synced_k, self._t_sync = k_conf, now
+            self.resyncs += 1
+            self.confirmed += 1
         elif due and not self._affords(now):
             self.held["cpu_share"] += 1
         else:
@@ -249,19 +272,22 @@ class Phantom:
             self.ask("sync", row, snap["pre"], version, doc)
             armed = bool(status.get("armed", 1.0))
             times, cmds, halts = track(sent, self._t, t_k, armed, self.stale_s)
-            n = max(round((target - t_k) / dt), 1)
+            n = max(round((target - t_k) / dt), 1)  # (rows t_k … the tick before target)
             got, self.resync_cpu_s = self.ask("run", times, cmds, halts, n, switches)
+            self._ran_noted, self._untrue = noted, False
             self._spent.append((now, self.resync_cpu_s))
             self._synced_k, self._t_sync = k_conf, now
             self.resyncs += 1
         else:
-            n = round((target - self._end_t) / dt)
+            # (to the tick before target, as a re-sync: the input sent now lands at target)
+            n = round((target - self._end_t) / dt) - 1
             if n <= 0:
                 self._check(row)
                 return
             t0 = self._end_t + dt
             times, cmds, halts = track(sent, self._t, t0, True, self.stale_s)
             got, cpu = self.ask("run", times, cmds, halts, n, switches)
+            self._ran_noted = noted
             self._spent.append((now, cpu))
         end = got[-1]
         self._end_t = float(end[0])
@@ -274,6 +300,27 @@ class Phantom:
             name: float(end[1 + i]) for i, name in enumerate(SHOWN)
         }
         self._check(row)
+
+    def _landed_behind(self, sent: list[Sent], modes: list[ModesSent],
+                       noted: tuple[int, int]) -> bool:  # fmt: skip
+        """Whether an input or a mode set noted since the twin last ran lands where it
+        had already run (one sent as a cycle ran, landing on its last tick)."""
+        for items, since in ((sent, noted[0] - self._ran_noted[0]),
+                             (modes, noted[1] - self._ran_noted[1])):  # fmt: skip
+            # (+1e-9: the compiled run takes an input at a tick it lands within 1e-9 of)
+            if since > 0 and any(self._t(m.lands) <= self._end_t + 1e-9 for m in items[-since:]):
+                return True
+        return False
+
+    def _foretold(self, row: np.ndarray, status: dict[str, Any]) -> bool:
+        """Whether a re-sync to this confirmed state would give the rows the twin has:
+        it foretold the state to the last bit (on the sim, wherever nothing feeds the
+        gauge's noise back), and its rows were run on what a re-sync would run on
+        (nothing noted since it last ran landed where it had run; the robot armed, as
+        its runs on from a re-sync take it)."""
+        if self._synced_k is None or self._untrue or not status.get("armed", 1.0):
+            return False
+        return bool(self.ask("confirms", row))
 
     def _affords(self, now: float) -> bool:
         """Whether a re-sync like the last one keeps the worker within its share of a
@@ -336,6 +383,9 @@ def in_process(model_path: Path, dt: float, config: ControlConfig) -> tuple[Phan
             twin.append(Twin(model_path, dt, config.model_dump(mode="json")))
         # (no CPU cap here: a headless tool's re-syncs keep their cadence on its clock,
         # so its figures do not depend on the machine it ran on)
-        return twin[0].sync(*args) if kind == "sync" else (shown(twin[0].run(*args)), 0.0)
+        if kind == "run":
+            k0 = twin[0].k
+            return shown(twin[0].run(*args), k0), 0.0
+        return getattr(twin[0], kind)(*args)  # sync, confirms
 
     return Phantom(ask, lambda: config.input, clock=lambda: clock[0]), clock

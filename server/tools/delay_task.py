@@ -130,7 +130,7 @@ def reach_task(mode: Mode, round_trip_s: float = 6.0, time_limit_s: float = 120.
         c = command_numbers(map_input(cfg.input, held.tolist(), buttons))
         times[sent], cmds[sent] = t + up, c
         sent += 1
-        phantom.sent.append(Sent(t + up, tuple(c), False, True))
+        phantom.note_sent(Sent(t + up, tuple(c), False, True))
     return {
         "mode": mode,
         "round_trip_s": 0.0 if mode == "direct" else round_trip_s,

@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 
-from server.console.predict import RESYNC_S
 from server.console.twin import Twin
 from server.control.config import N_STATE, ControlConfig
 from server.control.controller import Controller
@@ -27,6 +26,7 @@ from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant, links_of, load
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
 PAD_S = 0.02
+RESYNC_S = 0.1  # the SPEC's least re-sync rate (10 Hz): the worst the live phantom does
 SLEW = 0.06  # per pad frame: full deflection in a third of a second
 DEADMAN = 4
 _C = {name: i for i, name in enumerate(ROW_COLUMNS)}

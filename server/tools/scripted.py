@@ -144,7 +144,7 @@ class Drill:
             buttons[DEADMAN] = 1.0 if f else 0.0  # let go at the start: the loop arms
             c = command_numbers(map_input(self.cfg.input, axes, buttons))
             times[f], cmds[f] = t + up, c
-            phantom.sent.append(Sent(t + up, tuple(c), False, bool(f)))
+            phantom.note_sent(Sent(t + up, tuple(c), False, bool(f)))
         return self.scorer.result()
 
     def current_targets(self):

@@ -102,25 +102,21 @@ def test_the_phantom_is_within_half_a_millimetre_at_a_6_s_round_trip(model, pres
     assert r["x_b_err_p95_mm"] <= 0.05, r
 
 
-@pytest.mark.parametrize("change", [False, True], ids=["same-modes", "modes-changed"])
-def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it(change):
-    """The Phantom on a fake clock and an in-process twin: the phantom is at the time
-    the newest input lands (now + up), and each confirmed state that comes down later
-    is checked against what it showed.  Modes changed on the ground at 2 s land at
-    3 s: the robot acts on the old ones until then, and so does the phantom."""
+def _onboard(preset_name: str, change: bool) -> dict:
+    """The robot through a 1 s + 1 s link, 8 s of a seeded operator (its SPEC noise on),
+    published every 20 ticks; with `change`, dls sent at 2 s lands at 3 s (tick 3000)."""
     from server.control.controller import Controller
     from server.control.modelcheck import analytic_model
     from server.control.modes import preset
     from server.control.tick import N_COLUMNS, run_ticks
     from server.plant.sim import SimConfig, SimPlant
 
-    cfg = ControlConfig(**preset("sc"))
+    cfg = ControlConfig(**preset(preset_name))
     plant = SimPlant(SimConfig(seed=5))
     plant.activate()
     dt = plant.control_dt
     ctrl = Controller(cfg, dt, analytic_model(plant.model))
-    ph, now = in_process(SHIPPED_MODELS["trep"], dt, cfg)
-    up = down = 1.0
+    up = 1.0
     # onboard: session time = monotonic time here; inputs land `up` after being sent
     pad_times, pad_cmds, pad_halts = operator_track(cfg, 8.0, seed=5)
     rows = np.zeros((8000, N_COLUMNS))
@@ -132,39 +128,88 @@ def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it(ch
         versions[k] = 2 if change and k >= 3000 else 1
         ctls[k] = before_tick(ctrl, plant)
         run_ticks(plant, ctrl, pad_times + up, pad_cmds, pad_halts, rows[k : k + 20], k)
+    return {"cfg": cfg, "new": new, "change": change, "dt": dt, "rows": rows, "ctls": ctls,
+            "versions": versions, "pad": (pad_times, pad_cmds)}  # fmt: skip
+
+
+def _ground(onboard: dict, foretells: bool = True):
+    """The Phantom on a fake clock and an in-process twin, stepped at 30 Hz for 6.6 s
+    on what comes down; `foretells` False: a twin that never says it foretold a state
+    (every re-sync runs).  Returns it and what it showed at each step."""
+    cfg, dt, rows = onboard["cfg"], onboard["dt"], onboard["rows"]
+    pad_times, pad_cmds = onboard["pad"]
+    ph, now = in_process(SHIPPED_MODELS["trep"], dt, cfg)
+    if not foretells:
+        ask = ph.ask
+        ph.ask = lambda kind, *a: False if kind == "confirms" else ask(kind, *a)
+    up = down = 1.0
     ph.note_modes(-1.0, 1, cfg.model_dump(mode="json"))
-    sent_i = 0
+    sent_i, shown = 0, []
     for step in range(1, 200):  # 30 Hz, 6.6 s
         now[0] = step / 30.0
-        if change and step == 60:  # sent at 2 s: it lands at 3 s, at tick 3000
-            ph.note_modes(now[0] + up, 2, new.model_dump(mode="json"))
+        if onboard["change"] and step == 60:  # sent at 2 s: it lands at 3 s, at tick 3000
+            ph.note_modes(now[0] + up, 2, onboard["new"].model_dump(mode="json"))
         while sent_i < len(pad_times) and pad_times[sent_i] <= now[0]:
             c = pad_cmds[sent_i]
-            ph.sent.append(Sent(pad_times[sent_i] + up, tuple(c), False, bool(c[4])))
+            ph.note_sent(Sent(pad_times[sent_i] + up, tuple(c), False, bool(c[4])))
             sent_i += 1
         k = int((now[0] - down) / dt) // 20 * 20  # the newest state that came down
         if k < 0:
             continue
-        status = {"heartbeat_ns": rows[k, 0] * 1e9, "armed": 1.0, "modes_version": versions[k]}
-        snap = {"row": rows[k], "pre": ctls[k], "status": status}
-        ph.step(snap, up, dt)
+        status = {"heartbeat_ns": rows[k, 0] * 1e9, "armed": 1.0,
+                  "modes_version": onboard["versions"][k]}  # fmt: skip
+        ph.step({"row": rows[k], "pre": onboard["ctls"][k], "status": status}, up, dt)
         assert ph.latest["t_onboard"] == pytest.approx(now[0] + up, abs=2 * dt)
+        shown.append(ph.latest)
+    return ph, shown
+
+
+@pytest.mark.parametrize("change", [False, True], ids=["same-modes", "modes-changed"])
+def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it(change):
+    """The Phantom on a fake clock and an in-process twin: the phantom is at the time
+    the newest input lands (now + up), and each confirmed state that comes down later
+    is checked against what it showed.  Modes changed on the ground at 2 s land at
+    3 s: the robot acts on the old ones until then, and so does the phantom."""
+    ph, _ = _ground(_onboard("sc", change))
     err = ph.error
     assert err is not None and err["checked"] > 100
     # sc: nothing depends on the noise; what is left is reading the shown path (kept
     # every 5 ms) between its points
     assert err["tip_p95_mm"] < 0.02, err
-    assert ph.resyncs >= 40  # re-synced at ~10 Hz (of 30 steps a second)
+    assert ph.resyncs >= 60  # re-synced at ~15 Hz (of 30 steps a second)
 
 
-@pytest.mark.parametrize(("us_per_tick", "jitter"), [(5.6, 0.0), (5.6, 0.16), (10.0, 0.16)])
+@pytest.mark.parametrize(("preset_name", "change"),
+                         [("sc", False), ("sc", True), ("vs-upper", False)])  # fmt: skip
+def test_a_re_sync_to_a_state_the_twin_foretold_keeps_its_rows_and_shows_the_same(
+    preset_name, change
+):
+    """Where the twin had the confirmed state to the last bit (sc: the gauge's noise
+    reaches nothing the arm does), a re-sync would run again what it ran: it keeps its
+    rows.  The phantom shown is the one every re-sync running gives, to the last bit;
+    where the noise is fed back (vs-upper) no state is foretold and every one runs."""
+    onboard = _onboard(preset_name, change)
+    ph, shown = _ground(onboard)
+    ref, ref_shown = _ground(onboard, foretells=False)
+    assert shown == ref_shown
+    assert ph.error == ref.error and ph.resyncs == ref.resyncs >= 60
+    assert ref.confirmed == 0
+    if preset_name == "sc":
+        # (the first ran; the rest were foretold, across the modes' change too)
+        assert ph.confirmed == ph.resyncs - 1, (ph.confirmed, ph.resyncs)
+    else:
+        assert ph.confirmed == 0
+
+
+@pytest.mark.parametrize(("us_per_tick", "jitter"),
+                         [(3.3, 0.0), (5.6, 0.0), (5.6, 0.16), (10.0, 0.16)])  # fmt: skip
 def test_through_an_8_s_round_trip_it_re_syncs_at_10_hz_within_half_a_core(us_per_tick, jitter):
     """The cap on the worker's CPU (SPEC §12: re-sync ≥ 10 Hz, ≤ half a core at 8 s
-    round trip). A fake twin costs `us_per_tick` CPU µs a tick, ± `jitter` from one
-    run to the next: at 5.6 (what a re-sync of 8000 ticks costs here, ~45 ms) 10 Hz
-    fits in half a core and is kept, also when some runs cost 52 ms (the cap is on
-    the share over a second, not on the last run); at 10 it does not fit, and the
-    re-syncs thin out to keep the share."""
+    round trip). A fake twin that foretells nothing costs `us_per_tick` CPU µs a tick,
+    ± `jitter` from one run to the next.  At 3.3 (a re-sync of 8000 ticks, 26 ms) the
+    15 Hz due fit in half a core.  At 5.6 (45 ms) they do not: the cap thins them to
+    ≥ 10 Hz, also when some runs cost 52 ms (the cap is on the share over a second,
+    not on the last run).  At 10 even 10 Hz does not fit, and the share is kept."""
     from server.console.predict import Phantom
 
     dt, up, down = 0.001, 4.0, 4.0
@@ -173,6 +218,8 @@ def test_through_an_8_s_round_trip_it_re_syncs_at_10_hz_within_half_a_core(us_pe
     now = [0.0]
 
     def ask(kind, *args):
+        if kind == "confirms":  # (a twin that foretells nothing: every re-sync runs)
+            return False
         if kind == "sync":
             state["k"] = round(args[0][C["t"]] / dt)
             return state["k"]
@@ -202,10 +249,12 @@ def test_through_an_8_s_round_trip_it_re_syncs_at_10_hz_within_half_a_core(us_pe
     report(f"phantom_cap_{us_per_tick:g}_{jitter:g}", {"resyncs_per_s": rate, "cpu_share": share})
     assert share <= 0.5 + 0.02, share  # (the carry-on cycles: ~0.2 ms each)
     assert ph.held["no_newer_state"] == 0  # (a newer state every cycle here)
-    # and said why: at 10 µs most due cycles wait for the cap
-    assert (ph.held["cpu_share"] > 30) == (us_per_tick > 6.0), ph.held
-    if us_per_tick * 8000e-6 <= 0.05:
-        assert rate >= 9.9, rate
+    # and said why: where 15 Hz does not fit, due cycles wait for the cap
+    assert (ph.held["cpu_share"] > 30) == (us_per_tick * 8000e-6 * 15 > 0.5), ph.held
+    if us_per_tick * 8000e-6 * 15 <= 0.5:
+        assert rate >= 14.5, rate
+    elif us_per_tick * 8000e-6 * 10 <= 0.5:
+        assert 10.0 <= rate < 14.5 and share > 0.4, (rate, share)
     else:
         assert 4.0 <= rate < 9.0 and share > 0.35, (rate, share)  # (whole cycles of 33 ms)
 
