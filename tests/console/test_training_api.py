@@ -161,13 +161,18 @@ def test_while_an_attempt_runs_a_second_and_a_mode_change_are_refused(live):
     assert client.put("/api/modes", json={"preset": "sc"}).status_code == 200
 
 
-def _start_linked(client, operator: str) -> float:
-    """reach-through-the-link started, once the arm is at rest (the link changes only
-    then); the monotonic time it was started at."""
+def _wait_at_rest(client) -> None:
+    """Until the arm is at rest (the link changes only then)."""
     t_end = time.monotonic() + 20.0
     while any(client.get("/api/state").json()[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
         assert time.monotonic() < t_end, "the arm did not come to rest"
         time.sleep(0.05)
+
+
+def _start_linked(client, operator: str) -> float:
+    """reach-through-the-link started, once the arm is at rest (the link changes only
+    then); the monotonic time it was started at."""
+    _wait_at_rest(client)
     r = client.post("/api/training/attempts",
                     json={"task": "reach-through-the-link", "operator": operator})  # fmt: skip
     assert r.status_code == 201, r.text
@@ -206,6 +211,9 @@ def test_a_task_through_the_link_sets_it_for_the_attempt_and_gives_it_back(live)
     gone = client.delete("/api/training/attempts/current")
     assert gone.status_code == 200 and gone.json()["state"] == "failed"
     _link_back_direct(client)
+    # (the attempt's reset home may still be on its way: the link is the console's own
+    # again once the arm is at rest)
+    _wait_at_rest(client)
     assert client.put("/api/link", json=direct).status_code == 200
 
 
