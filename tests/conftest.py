@@ -11,6 +11,7 @@ import pytest
 from server.tools.analysis import Log
 from server.tools.inputs import Segment, track_from_segments
 from server.tools.replay import make_config, run_replay
+from tests.machine_lock import MACHINE
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 
@@ -47,10 +48,26 @@ def pytest_sessionstart(session):
     gc.freeze()
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_setup(item):
+    """Each attempt holds the machine (tests/machine_lock.py): a rerun alone."""
+    MACHINE.take(exclusive=getattr(item, "execution_count", 1) > 1)
+    yield
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    try:
+        yield
+    finally:
+        MACHINE.release()
+
+
 def pytest_collection_modifyitems(config, items):
     """A test whose assertion depends on wall-clock timing on a shared VM (a deadline,
     a link's timeout, a browser's frame rate) says so with its reason:
-    `@pytest.mark.wallclock("why")`; only those may rerun (twice, pytest-rerunfailures).
+    `@pytest.mark.wallclock("why")`; only those may rerun (twice, pytest-rerunfailures;
+    a rerun runs with the machine to itself).
     Every other test passes first time."""
     for item in items:
         for mark in item.iter_markers("wallclock"):

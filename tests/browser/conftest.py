@@ -16,6 +16,7 @@ from playwright.sync_api import Browser, Page, Playwright, sync_playwright
 from playwright.sync_api import Error as PlaywrightError
 
 from tests.conftest import ARTIFACTS
+from tests.machine_lock import MACHINE
 from tests.serve_util import ServerProcess
 
 log = logging.getLogger(__name__)
@@ -76,7 +77,8 @@ def _one_browser_module_at_a_time():
     out after 30 s in test after test).  (xdist's `--dist loadgroup` does nothing under
     pytest 9, and `loadscope` loses the fuzz suite's tests, whose ids repeat.)"""
     with open(Path(tempfile.gettempdir()) / "trep-tests-browser.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+        with MACHINE.let_go():
+            fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             yield
         finally:

@@ -188,7 +188,7 @@ def test_a_dead_box_stops_the_arms_within_the_watchdog_and_needs_a_reset(rig):
         seq = drive(ws.send, 1, 0.3)
         t_end = time.monotonic() + 3.0  # (a loaded machine may take a while to arm)
         while abs(srv.get("/api/state")["dq_cmd_u2"]) <= 0.1:
-            assert time.monotonic() < t_end, "the arm never moved"
+            assert time.monotonic() < t_end, ("the arm never moved", srv.get("/api/state"))
             seq = drive(ws.send, seq, 0.1, PUSH, deadman=True)
         os.killpg(emu.proc.pid, signal.SIGSTOP)  # the box goes silent
         t0 = time.monotonic()

@@ -26,7 +26,9 @@ def test_short_soak_holds_memory_records_everything_and_serves_every_page():
     checks = r["checks"]
     for name, ok in checks.items():
         if name not in ("overruns", "server_answered"):
-            assert ok, (name, {k: v for k, v in r.items() if k != "samples"})
+            # (the figures that say why first: pytest cuts a long message short)
+            why = {k: r[k] for k in ("recording", "control", "telemetry_hz_min", "page_errors")}
+            assert ok, repr((name, why, {k: v for k, v in r.items() if k != "samples"}))
     assert r["overrun_ratio"] <= 0.25
     assert r["answer_s_max"] <= 5.0, r["answer_s_max"]
     assert len(r["samples"]) >= 4 and len(r["telemetry_hz_viewers"]) == 5
