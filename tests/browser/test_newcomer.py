@@ -347,6 +347,10 @@ def test_a_mark_from_the_page_is_in_the_event_log_and_the_strip(browser, server)
 
 def test_a_compare_on_a_chosen_subset_and_the_list_shows_each_recordings_preset(browser, server):
     reset_home(server)
+    # a session of its own, a few seconds long: the one the module's tests made so far
+    # is minutes long, and comparing it took over 60 s on a slow host
+    server.post("/api/control/restart")
+    time.sleep(2.0)
     rec = server.get("/api/health")["recording"]["recording"]
     b0 = server.get("/api/modes")["config"]["sc"]["b0"]
     server.send("PUT", "/api/modes", {"preset": "sc", "set": {"sc.b0": b0 / 2}})
