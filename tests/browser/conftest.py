@@ -253,6 +253,9 @@ def reset_home(server: ServerProcess, timeout: float = 20.0) -> None:
 
 @pytest.fixture
 def console(browser, server):
+    # (a replay an earlier attempt left running would keep this test's pad from driving)
+    if (server.get("/api/replay") or {}).get("state") in ("playing", "paused"):
+        server.post("/api/replay/stop")
     reset_home(server)
     server.get("/api/health")
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})

@@ -32,6 +32,16 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     console, server, tmp_path
 ):
     c = console.open()
+    # a session of its own from here: the push comes a fixed time into its recording
+    # (from the server's start, the page's load put it 10-20 s in on a slow host, past
+    # what the replay below waits for)
+    before = server.get("/api/health")["recording"]["recording"]
+    server.post("/api/control/restart")
+    t_end = time.monotonic() + 20
+    while server.get("/api/health")["recording"]["recording"] in (before, None):
+        assert time.monotonic() < t_end, server.get("/api/health")
+        time.sleep(0.1)
+    c.page.wait_for_function("window.trep.last && window.trep.last.state", timeout=20_000)
     c.pad((0, 0, 0, 0), [])
     time.sleep(0.2)
     c.pad(PULL, [DEADMAN])
