@@ -32,16 +32,6 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     console, server, tmp_path
 ):
     c = console.open()
-    # a session of its own from here: the push comes a fixed time into its recording
-    # (from the server's start, the page's load put it 10-20 s in on a slow host, past
-    # what the replay below waits for)
-    before = server.get("/api/health")["recording"]["recording"]
-    server.post("/api/control/restart")
-    t_end = time.monotonic() + 20
-    while server.get("/api/health")["recording"]["recording"] in (before, None):
-        assert time.monotonic() < t_end, server.get("/api/health")
-        time.sleep(0.1)
-    c.page.wait_for_function("window.trep.last && window.trep.last.state", timeout=20_000)
     c.pad((0, 0, 0, 0), [])
     time.sleep(0.2)
     c.pad(PULL, [DEADMAN])
@@ -96,6 +86,9 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
         assert seqs == sorted(seqs)
     frame = pl.read_csv(io.BytesIO(csv_path.read_bytes()))
     assert frame.height == ticks and frame["deadman"].max() == 1
+    # when the push came in the recording: the session began with the server, so the
+    # page's load put it 10-20 s in on a slow host (the replay below runs in real time)
+    push_s = float(frame.filter(pl.col("deadman") == 1)["t"][0])
     report(
         "browser-recording",
         {"ticks": ticks, "input_messages": len(inputs), "mcap_bytes": mcap_path.stat().st_size},
@@ -118,7 +111,7 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     row.locator('button[data-act="replay"]').click()
     c.page.locator("#replay-bar").wait_for(state="visible", timeout=5_000)
     assert "pull test, run 1" in c.page.locator("#replay-name").inner_text()
-    c.wait_state(moving, timeout=10.0)  # the recorded push, with the pad idle
+    c.wait_state(moving, timeout=push_s + 10.0)  # the recorded push, with the pad idle
     c.page.click("#replay-pause")
     progress = float(c.page.locator("#replay-progress").get_attribute("value") or 0)
     assert 0 < progress < 1
