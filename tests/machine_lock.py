@@ -24,13 +24,14 @@ class MachineLock:
         self.mode: int | None = None  # fcntl.LOCK_SH or LOCK_EX while held
 
     def take(self, exclusive: bool) -> None:
+        mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
         fcntl.flock(self._gate, fcntl.LOCK_EX)
         try:
-            fcntl.flock(self._main, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+            fcntl.flock(self._main, mode)
         finally:
             if not exclusive:  # (a rerun keeps the gate: no new test starts meanwhile)
                 fcntl.flock(self._gate, fcntl.LOCK_UN)
-        self.mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
+        self.mode = mode
 
     def release(self) -> None:
         fcntl.flock(self._main, fcntl.LOCK_UN)

@@ -11,7 +11,7 @@ import time
 from tests.machine_lock import MachineLock
 
 HOLD = """
-import sys, time
+import sys
 from pathlib import Path
 from tests.machine_lock import MachineLock
 m = MachineLock(Path(sys.argv[1]))

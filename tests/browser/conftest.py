@@ -242,7 +242,11 @@ def open_page(browser, server: ServerProcess) -> Console:
 
 
 def reset_home(server: ServerProcess, timeout: float = 20.0) -> None:
-    """A reset, and its travel home through the loop, finished."""
+    """A reset, and its travel home through the loop, finished; a replay that an
+    earlier test or attempt left running stopped first (it would keep the pads of the
+    test that follows from driving)."""
+    if (server.get("/api/replay") or {}).get("state") in ("playing", "paused"):
+        server.post("/api/replay/stop")
     server.post("/api/reset")
     time.sleep(0.05)
     t_end = time.monotonic() + timeout
@@ -253,9 +257,6 @@ def reset_home(server: ServerProcess, timeout: float = 20.0) -> None:
 
 @pytest.fixture
 def console(browser, server):
-    # (a replay an earlier attempt left running would keep this test's pad from driving)
-    if (server.get("/api/replay") or {}).get("state") in ("playing", "paused"):
-        server.post("/api/replay/stop")
     reset_home(server)
     server.get("/api/health")
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
