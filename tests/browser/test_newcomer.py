@@ -1,6 +1,7 @@
 """What a newcomer met in the console (issue 24), each in a real headless Chromium with
 the fake pad: the joint-speed plot draws on the 2-link model, every button keeps its
-contrast under the mouse, the operator's name reads, a restarted loop's overrun rate
+contrast under the mouse, the operator's name reads, the live recording's buttons
+stay put while its duration counts, a restarted loop's overrun rate
 is never negative, a reflexive Escape after closing a menu stops nothing, a reset
 names the page's operator, and a shrunk window reflows its plots."""
 
@@ -93,7 +94,7 @@ def test_every_button_keeps_its_contrast_under_the_mouse_and_the_name_reads(brow
             b = buttons.nth(i)
             if b.is_disabled():
                 continue
-            for attempt in range(3):  # (the recordings list redraws its buttons every 2 s)
+            for attempt in range(3):  # (a compare's progress redraws its row's buttons)
                 try:
                     b.hover(timeout=10_000)
                     page.wait_for_timeout(30)
@@ -109,6 +110,33 @@ def test_every_button_keeps_its_contrast_under_the_mouse_and_the_name_reads(brow
         page.locator("#estop").screenshot(path=str(ARTIFACTS / "browser-estop-hover.png"))
         ratio = _pixels_contrast(page.locator("#op-name").screenshot())
         assert ratio >= 4.5, ratio  # (was dark grey on navy)
+    finally:
+        c.page.context.close()
+
+
+def test_the_live_recordings_buttons_stay_put_while_its_duration_counts(browser, server):
+    """The list refreshes every 2 s and the live item's duration and size change each
+    time: its text is redrawn, its buttons are not (one redrawn under the mouse loses
+    the hover, and the keyboard's focus with it)."""
+    c = _open(browser, server)
+    try:
+        page = c.page
+        live = "#rec-list .rec-item.live"
+        page.locator(f"{live} button[data-act=replay]").wait_for(timeout=10_000)
+        page.focus(f"{live} button[data-act=rename]")
+        before = page.evaluate(f"""() => {{
+            const row = document.querySelector('{live}');
+            row.querySelector('button[data-act=replay]').dataset.probe = 'kept';
+            return row.querySelector('.rec-meta').textContent; }}""")
+        page.wait_for_function(
+            f"document.querySelector('{live} .rec-meta').textContent !== {before!r}",
+            timeout=15_000,
+        )
+        kept = page.evaluate(f"""() => {{
+            const row = document.querySelector('{live}');
+            return [row.querySelector('button[data-act=replay]').dataset.probe,
+                    document.activeElement.dataset.act]; }}""")
+        assert kept == ["kept", "rename"], kept
     finally:
         c.page.context.close()
 

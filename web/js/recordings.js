@@ -68,13 +68,15 @@ export class RecordingsPanel {
     this.render();
   }
 
-  itemHtml(r) {
+  // An item's three parts, each rebuilt only when its own content changes: the live
+  // recording's duration and size change every refresh, and rebuilding its buttons
+  // with them would take a button from under the mouse (or the keyboard's focus).
+  itemParts(r) {
     const armed = this.armed === r.id;
-    return `
-        <div class="name" title="${esc(r.id)}">${r.active ? '<span class="rec-dot" title="recording now"></span>' : ""}${esc(r.name)}${r.interrupted ? ' <span class="tag" title="the server stopped without closing it (crash); the data up to then is kept">interrupted</span>' : ""}</div>
-        <div class="rec-meta">
-          <span>${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span>${settingsHtml(r.settings)}</span>
-          <span class="acts">
+    return {
+      name: `${r.active ? '<span class="rec-dot" title="recording now"></span>' : ""}${esc(r.name)}${r.interrupted ? ' <span class="tag" title="the server stopped without closing it (crash); the data up to then is kept">interrupted</span>' : ""}`,
+      "rec-info": `${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span>${settingsHtml(r.settings)}`,
+      acts: `
             <button data-act="replay" title="replay its operator input through the chosen preset${r.active ? " (the live recording: up to now)" : ""}">▶ replay</button>
             ${this.jobHtml(r, "compare")}
             ${this.jobHtml(r, "sweep")}
@@ -83,8 +85,8 @@ export class RecordingsPanel {
             <label class="keep" title="kept: the retention limit (--keep-gb) never deletes it"><input type="checkbox" data-act="keep" ${r.keep ? "checked" : ""}> keep</label>
             <button data-act="rename" title="rename this recording" aria-label="rename ${esc(r.name)}">Rename</button>
             <button data-act="delete" aria-label="delete ${esc(r.name)}" class="${armed ? "danger" : ""}" title="${r.active ? "being recorded: it can be deleted after the session" : "delete (click twice)"}" ${r.active ? "disabled" : ""}>${armed ? "Delete? click again" : "Delete"}</button>
-          </span>
-        </div>`;
+          `,
+    };
   }
 
   jobHtml(r, kind) {
@@ -125,11 +127,17 @@ export class RecordingsPanel {
     const old = new Map([...list.querySelectorAll(".rec-item")].map((el) => [el.dataset.id, el]));
     const els = this.items.map((r) => {
       let el = old.get(r.id);
-      if (!el) { el = document.createElement("div"); el.dataset.id = r.id; }
+      if (!el) {
+        el = document.createElement("div");
+        el.dataset.id = r.id;
+        el.innerHTML = `<div class="name" title="${esc(r.id)}"></div>
+          <div class="rec-meta"><span class="rec-info"></span><span class="acts"></span></div>`;
+      }
       el.className = "rec-item" + (r.active ? " live" : "");
-      if (r.id !== this.editing) {
-        const html = this.itemHtml(r);
-        if (el.dataset.html !== html) { el.innerHTML = html; el.dataset.html = html; }
+      for (const [part, html] of Object.entries(this.itemParts(r))) {
+        if (part === "name" && r.id === this.editing) continue; // the rename box
+        const cell = el.querySelector(`.${part}`);
+        if (cell.dataset.html !== html) { cell.innerHTML = html; cell.dataset.html = html; }
       }
       return el;
     });
@@ -170,7 +178,7 @@ export class RecordingsPanel {
       cell.innerHTML = `<input class="rename" maxlength="120" value="${esc(item ? item.name : "")}" aria-label="new name">`;
       const input = cell.querySelector("input");
       input.focus(); input.select();
-      delete cell.closest(".rec-item").dataset.html; // rebuilt when the edit ends
+      delete cell.dataset.html; // rebuilt when the edit ends
       input.addEventListener("blur", () => { if (this.editing === id) { this.editing = null; this.render(); } });
     } else if (act === "delete") {
       if (this.armed === id) {
