@@ -199,16 +199,20 @@ def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
     assert bad.status_code == 422 and "known presets" in bad.json()["detail"]
     missing = client.post("/api/replay", json={"recording": "20991231-235959-0000", "preset": "sc"})
     assert missing.status_code == 404
+    # Where the push came into the recording: 0.3 s after the page's first frame, which
+    # a slow host sends a second or more after the session (and its recording) began.
+    frame = pl.read_csv(io.BytesIO(client.get(f"/api/recordings/{rec_id}.csv").content))
+    t_push = frame.filter(pl.col("dq_cmd_u2").abs() > 0.05)["t"][0] - frame["t"][0]
     st = client.post("/api/replay", json={"recording": rec_id, "preset": "sc"}).json()
-    assert st["state"] == "playing" and st["duration_s"] > 2.5
-    # Until the recorded push has been replayed (it starts 0.3 s in): read by the replay's
-    # own position, not by a wall-clock window, which a loaded machine can overrun.
+    assert st["state"] == "playing" and st["duration_s"] > t_push + 1.0
+    # Until the recorded push has been replayed: read by the replay's own position, not
+    # by a wall-clock window, which a loaded machine can overrun.
     peak, t_end = 0.0, time.monotonic() + 30.0
     with client.websocket_connect("/ws") as ws:  # a page cannot drive during a replay
         json.loads(ws.receive_text())
         while peak <= 0.05 and time.monotonic() < t_end:
             pos = client.get("/api/replay").json()["position_s"]
-            assert pos < 1.5, f"push not replayed by {pos} s"
+            assert pos < t_push + 1.2, f"the push (at {t_push:.3f} s) not replayed by {pos} s"
             ws.send_text(pad_frame(10_000, (0.0, 0.0, 0.0, 0.0), deadman=False))
             peak = max(peak, abs(client.get("/api/state").json()["dq_cmd_u2"]))
             time.sleep(0.02)
