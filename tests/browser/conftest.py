@@ -37,6 +37,9 @@ FAKE_PAD = (Path(__file__).with_name("fake_pad.js")).read_text()
 VIEW_OFF = "if (window === window.top) localStorage.setItem('trep.view', 'off');"
 VIEW_ON = ("if (window === window.top) { localStorage.setItem('trep.view', 'on'); "
            "localStorage.setItem('trep.viewkind', '3d'); }")  # fmt: skip
+# How long the 3D view's first frame may take: software WebGL (no GPU here) loading
+# viser's scene, seconds on an idle host, most of a minute on a slow, loaded one.
+CANVAS_MS = 90_000
 # The light 2D top view (the default where WebGL is drawn in software, as here)
 VIEW_2D = ("if (window === window.top) { localStorage.setItem('trep.view', 'on'); "
            "localStorage.setItem('trep.viewkind', '2d'); }")  # fmt: skip

@@ -19,6 +19,7 @@ from pathlib import Path
 from playwright.sync_api import sync_playwright
 
 from tests.browser.conftest import (
+    CANVAS_MS,
     CHROMIUM,
     FAKE_PAD,
     FLAGS,
@@ -44,7 +45,7 @@ def measure(width: int, height: int, kind: str = "3d", seconds: float = 10.0) ->
             page.goto(srv.url)
             page.wait_for_selector("#conn.ok", timeout=30_000)
             if kind == "3d":
-                page.frame_locator("#view").locator("canvas").first.wait_for(timeout=60_000)
+                page.frame_locator("#view").locator("canvas").first.wait_for(timeout=CANVAS_MS)
             time.sleep(2.0)
             page.evaluate("window.__setPad([0, 0, 0, 0], [])")
             time.sleep(0.5)

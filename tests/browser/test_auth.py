@@ -1,5 +1,5 @@
-"""A console started with a token, in Chromium: log in, drive, see the relayed 3D view,
-download without the token in any URL, log out (SPEC §10)."""
+"""A console started with a token, in Chromium: log in, drive, download without the
+token in any URL, see the relayed 3D view, log out (SPEC §10)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import urllib.request
 
 import pytest
 
-from tests.browser.conftest import FAKE_PAD, VIEW_ON, Console, moving
+from tests.browser.conftest import CANVAS_MS, FAKE_PAD, VIEW_OFF, Console, moving
 from tests.conftest import report
 from tests.serve_util import ServerProcess
 
@@ -36,7 +36,10 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
     ctx = browser.new_context(viewport={"width": 1400, "height": 900}, accept_downloads=True)
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
-    page.add_init_script(VIEW_ON)  # (the 3D view: this machine's default would be 2D)
+    # The view off until the drive is done: software WebGL (no GPU here) in a same-origin
+    # frame shares the page's main thread, and on a slow host its loading starved the
+    # page's telemetry and pad loop for over 30 s.
+    page.add_init_script(VIEW_OFF)
     urls: list[str] = []
     page.on("request", lambda r: urls.append(r.url))
     c = Console(page, guarded)
@@ -51,14 +54,6 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
     page.wait_for_function("window.trep && window.trep.last && window.trep.last.state")
     assert page.locator("#logout").is_visible()
 
-    # The 3D view comes through the console's port (viser stays on loopback).
-    assert page.locator("#view").get_attribute("src") == "/viser/"
-    page.frame_locator("#view").locator("canvas").first.wait_for(timeout=30_000)
-    # Software WebGL in a same-origin frame shares the page's main thread; on this
-    # GPU-less machine it starves the pad loop, so the operator can switch it off.
-    page.uncheck("#view-on")
-    assert page.locator("#view").get_attribute("src") == "about:blank"
-
     # The page drives with the cookie alone.
     c.pad((0, 0, 0, 0), [])
     time.sleep(0.15)
@@ -71,6 +66,15 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
         page.locator("#rec-list a[href$='.csv']", has_text="CSV").first.click()
     csv = open(dl.value.path()).read()
     assert csv.startswith("t,x_b,dx_b")
+
+    # The 3D view comes through the console's port (viser stays on loopback), cookie and
+    # all.
+    page.select_option("#view-kind", "3d")
+    page.check("#view-on")
+    assert page.locator("#view").get_attribute("src") == "/viser/"
+    page.frame_locator("#view").locator("canvas").first.wait_for(timeout=CANVAS_MS)
+    page.uncheck("#view-on")  # the operator can switch it off again
+    assert page.locator("#view").get_attribute("src") == "about:blank"
 
     page.click("#logout button")
     page.wait_for_url("**/login")

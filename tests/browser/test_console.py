@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from tests.browser.conftest import VIEW_ON, moving, stopped
+from tests.browser.conftest import CANVAS_MS, VIEW_ON, moving, stopped
 from tests.conftest import report
 
 PULL = (0.0, 0.8, 0.0, 0.0)  # left stick down: upper tip toward the base
@@ -26,7 +26,7 @@ def test_page_loads_without_console_errors_and_shows_the_3d_view(console, server
     console.page.add_init_script(VIEW_ON)
     c = console.open()
     frame = c.page.frame_locator("#view")
-    frame.locator("canvas").first.wait_for(timeout=30_000)
+    frame.locator("canvas").first.wait_for(timeout=CANVAS_MS)
     time.sleep(2.0)
     loop_text = c.page.locator("#loop-text").inner_text()  # "1000 Hz · overruns …"
     hz = float(loop_text.split(" Hz")[0])
@@ -119,12 +119,25 @@ def test_estop_button_and_escape_stop_the_arm_until_reset(console):
     assert stopped(c.state()) and c.state()["estop"] == 1
     c.page.wait_for_selector(".alert.bad:has-text('EMERGENCY STOP')")
     c.shot("estop")
+    # (when each click reached the page: a slow host can hold one back past the window)
+    c.page.evaluate("""() => { window.__resets = [];
+        document.getElementById('reset').addEventListener('click',
+            () => window.__resets.push(performance.now()), true); }""")
     c.page.click("#reset")  # lifting an e-stop asks once more
     assert "Click again" in c.page.locator("#reset").inner_text()
     time.sleep(0.2)
     assert c.state()["estop"] == 1  # one click lifts nothing
     c.page.click("#reset")
-    c.wait_state(lambda s: s["estop"] == 0, timeout=1.0)
+    gap_ms = c.page.evaluate("window.__resets[1] - window.__resets[0]")
+    if gap_ms > 3000:  # past the window: the page asks again and lifts nothing, as it should
+        assert "Click again" in c.page.locator("#reset").inner_text(), gap_ms
+        assert c.state()["estop"] == 1, gap_ms
+        c.page.click("#reset")
+    try:
+        c.wait_state(lambda s: s["estop"] == 0, timeout=1.0)
+    except AssertionError as exc:  # (what the page saw, for the one who reads the failure)
+        seen = c.page.evaluate("[window.__resets, document.getElementById('reset').textContent]")
+        raise AssertionError(f"{exc}\nthe page's clicks and button: {seen}") from None
     c.page.wait_for_selector(".alert.info:has-text('homing')")
     c.wait_state(lambda s: s["homing"] == 0, timeout=15.0)  # home, through the loop
     assert stopped(c.state())  # the held stick does not move it after the reset

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from tests.browser.conftest import (
+    CANVAS_MS,
     FAKE_PAD,
     STALL_PROBE,
     STALL_PROBE_END,
@@ -78,7 +79,7 @@ def test_the_3d_view_is_the_operators_and_keys_in_it_drive_the_arm(browser, serv
     c = _page(browser, server, 1280, 800, view=True)
     try:
         frame = c.page.frame_locator("#view")
-        frame.locator("canvas").first.wait_for(timeout=30_000)
+        frame.locator("canvas").first.wait_for(timeout=CANVAS_MS)
         time.sleep(1.0)
         inner = c.page.frames[1]
         hidden = inner.evaluate("""() => Array.from(document.querySelectorAll(
@@ -122,7 +123,7 @@ def test_a_10_s_drive_with_the_3d_view_on_never_starves_the_input_nor_disarms(br
     _a_core_free(60.0)
     c = _page(browser, server, 1600, 1000, view=True)
     try:
-        c.page.frame_locator("#view").locator("canvas").first.wait_for(timeout=60_000)
+        c.page.frame_locator("#view").locator("canvas").first.wait_for(timeout=CANVAS_MS)
         # let go, seen by the loop (it arms), then held, seen by the page: the probe
         # starts from READY (on a loaded machine telemetry can take a while to say so)
         c.pad((0, 0, 0, 0), [])
@@ -330,7 +331,7 @@ def test_the_layout_reads_at_every_size_with_aa_contrast(browser, server, w, h):
         page.wait_for_function("window.trep && window.trep.last && window.trep.last.state")
         page.keyboard.press("Tab")
         assert page.evaluate("document.activeElement.id") == "estop"  # first stop
-        page.frame_locator("#view").locator("canvas").first.wait_for(timeout=30_000)
+        page.frame_locator("#view").locator("canvas").first.wait_for(timeout=CANVAS_MS)
         c.pad((0, 0, 0, 0), [])  # a short drive, so the plots and the strip show something
         time.sleep(0.2)
         c.pad(PULL, [DEADMAN])
