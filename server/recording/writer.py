@@ -68,7 +68,10 @@ class Recorder:
         self.control_dt = control_dt
         self.loop_alive = loop_alive
         self._lock = threading.Lock()
-        self._events: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        # (recording generation, ring count, event): stamped by any thread, turned into a
+        # tick by the writer's (see event())
+        self._events: queue.SimpleQueue[tuple[int, int, dict[str, Any]]] = queue.SimpleQueue()
+        self._gen = 0  # which recording is open: one more at each begin and split
         self._meta: Meta | None = None
         self._ticks: FrameWriter | None = None
         self._events_fh = None
@@ -104,6 +107,7 @@ class Recorder:
             self._end_locked("a new session began")
             self._read = self._written = self._lost = self._lag = self._max_lag = 0
             self._first = 0
+            self._gen += 1
             self._seen_alive = False
             return self._open_locked(preset, config, version, {})
 
@@ -119,6 +123,7 @@ class Recorder:
             self._drain_locked()
             self._end_locked(reason)
             self._first = self._read
+            self._gen += 1
             self._written = self._lost = 0
             return self._open_locked(preset, config, version, meta)
 
@@ -176,10 +181,19 @@ class Recorder:
     # -- events (any thread) ----------------------------------------------------------
 
     def event(self, kind: str, **data: Any) -> None:
-        """Queue an event; stamped with the wall time and the loop's tick now, counted
-        from the current recording's first row."""
-        tick = self.ex.ring_count() - self._first
-        self._events.put({"type": kind, "t_wall": time.time(), "tick": tick, **data})
+        """Queue an event, stamped with the wall time and the loop's tick now: the ring's
+        count, and the recording it was read in.  The writer thread counts its tick from
+        the first row of the recording it lands in, under the lock: stamped here, a
+        recording begun meanwhile (a restart, a split) would put it out of order there."""
+        gen = self._gen  # (read before the count: a begin or split after it shows)
+        self._events.put(
+            (gen, self.ex.ring_count(), {"type": kind, "t_wall": time.time(), "tick": 0, **data})
+        )
+
+    def _tick_locked(self, gen: int, count: int) -> int:
+        """An event's tick in the open recording; one stamped before it began (it came
+        as the last one ended) is at its first tick."""
+        return max(0, count - self._first) if gen == self._gen else 0
 
     # -- status -----------------------------------------------------------------------
 
@@ -267,9 +281,9 @@ class Recorder:
         lines = []
         while True:
             try:
-                lines.append(
-                    json.dumps(self._events.get_nowait(), allow_nan=False, separators=(",", ":"))
-                )
+                gen, count, ev = self._events.get_nowait()
+                ev["tick"] = self._tick_locked(gen, count)
+                lines.append(json.dumps(ev, allow_nan=False, separators=(",", ":")))
             except queue.Empty:
                 break
             except ValueError:

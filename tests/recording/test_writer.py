@@ -134,6 +134,64 @@ def test_events_with_nan_are_dropped_not_fatal(tmp_path, ex):
     assert any(json.loads(line)["type"] == "reset" for line in lines)
 
 
+class Restarting:
+    """The exchange, but the control process restarts (its recording ended, the ring
+    emptied, the next recording begun) just after the ring's count is read once: an
+    event from the page, stamped as the old session ends, is queued in the new one."""
+
+    def __init__(self, ex: Exchange) -> None:
+        self.ex, self.rec, self.then = ex, None, None
+
+    def __getattr__(self, name: str):
+        return getattr(self.ex, name)
+
+    def ring_count(self) -> int:
+        n = self.ex.ring_count()
+        then, self.then = self.then, None
+        if then is not None:
+            then()
+        return n
+
+
+def _restart(ex: Exchange, rec: Recorder) -> None:
+    rec.end("control process restarted")
+    ex.ring_reset()
+    rec.begin("sc", {})
+
+
+def _split(rec: Recorder) -> None:
+    rec.split("sc", {}, 0, "the trial ended")
+
+
+@pytest.mark.parametrize("boundary", ["restart", "split"])
+def test_an_event_stamped_as_a_recording_ends_lands_in_order_in_the_next(tmp_path, ex, boundary):
+    store = RecordingStore(tmp_path)
+    racing = Restarting(ex)
+    rec = Recorder(store, racing, 0.001, lambda: True)
+    first = rec.begin("sc", {})
+    _push(ex, 0, 5000)
+    rec.event("input", seq=1)
+    if boundary == "restart":
+        racing.then = lambda: _restart(ex, rec)
+    else:  # the loop runs on: it pushes before the split drains
+        racing.then = lambda: (_push(ex, 5000, 300), _split(rec))
+    rec.event("input", seq=2)  # read at the old count, queued after the boundary
+    assert racing.then is None  # (the boundary came inside that event)
+    k0 = 0 if boundary == "restart" else 5300
+    _push(ex, k0, 200)
+    rec.event("input", seq=3)
+    rec.end("test")
+    second = next(r["id"] for r in store.list() if r["id"] != first)
+    old = read_events(store.file(first, "events.jsonl"))
+    new = read_events(store.file(second, "events.jsonl"))
+    assert [e["seq"] for e in old if e["type"] == "input"] == [1]
+    ticks = [(e["tick"], e.get("seq")) for e in new]
+    assert [s for _t, s in ticks if s is not None] == [2, 3]
+    # every event inside its recording, in the order it came: no tick from the old count
+    assert all(0 <= t <= 200 for t, _s in ticks), ticks
+    assert [t for t, _s in ticks] == sorted(t for t, _s in ticks), ticks
+
+
 def test_a_session_begun_before_its_process_runs_is_not_ended_early(tmp_path, ex):
     # The supervisor opens the recording, then spawns the process: for a moment the
     # process is not alive yet, and that must not end the new recording.
