@@ -214,6 +214,16 @@ class Console:
     def pad(self, axes=(0.0, 0.0, 0.0, 0.0), pressed=()) -> None:
         self.page.evaluate("([a, p]) => window.__setPad(a, p)", [list(axes), list(pressed)])
 
+    def let_go(self, timeout: float = 10.0) -> None:
+        """The pad let go, until the loop has had a frame saying so: the deadman must be
+        let go once before it drives (after a start, a reset, or a new holder), and a
+        slow host's page can take more than a few frames' time to send it."""
+        self.pad((0.0, 0.0, 0.0, 0.0), [])
+        first = self.page.evaluate("window.trep.seq") + 1  # (the next frame the page sends)
+        self.wait_state(
+            lambda s: s["status"]["input_seq"] >= first and s["deadman"] == 0, timeout=timeout
+        )
+
     def state(self) -> dict:
         return self.server.get("/api/state")
 

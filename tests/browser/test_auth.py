@@ -36,9 +36,9 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
     ctx = browser.new_context(viewport={"width": 1400, "height": 900}, accept_downloads=True)
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
-    # The view off until the drive is done: software WebGL (no GPU here) in a same-origin
-    # frame shares the page's main thread, and on a slow host its loading starved the
-    # page's telemetry and pad loop for over 30 s.
+    # The view off (see below): software WebGL (no GPU here) in a same-origin frame
+    # shares the page's main thread, and on a slow host it starved the page's telemetry
+    # and pad loop for over 30 s.
     page.add_init_script(VIEW_OFF)
     urls: list[str] = []
     page.on("request", lambda r: urls.append(r.url))
@@ -55,8 +55,7 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
     assert page.locator("#logout").is_visible()
 
     # The page drives with the cookie alone.
-    c.pad((0, 0, 0, 0), [])
-    time.sleep(0.15)
+    c.let_go()
     c.pad((0.0, 0.8, 0.0, 0.0), [DEADMAN])
     c.wait_state(moving, timeout=5.0)
     c.pad((0, 0, 0, 0), [])
@@ -67,14 +66,25 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
     csv = open(dl.value.path()).read()
     assert csv.startswith("t,x_b,dx_b")
 
-    # The 3D view comes through the console's port (viser stays on loopback), cookie and
-    # all.
+    # The 3D view comes through the console's port (viser stays on loopback)...
     page.select_option("#view-kind", "3d")
     page.check("#view-on")
     assert page.locator("#view").get_attribute("src") == "/viser/"
-    page.frame_locator("#view").locator("canvas").first.wait_for(timeout=CANVAS_MS)
     page.uncheck("#view-on")  # the operator can switch it off again
     assert page.locator("#view").get_attribute("src") == "about:blank"
+    # ...and loads there with the cookie alone: its page, its scripts, its scene's socket.
+    # (In a tab of its own: in the console's frame it is same-origin under a token, and
+    # its software WebGL, no GPU here, held the console page's clicks for 30 s and more
+    # on a loaded host.  The view's drawing is test_console's.)
+    view = ctx.new_page()
+    view.on("request", lambda r: urls.append(r.url))
+    view.goto(guarded.url + "/viser/")
+    view.locator("canvas").first.wait_for(state="attached", timeout=CANVAS_MS)
+    t_end = time.monotonic() + 30.0
+    while '"WebSocket /viser" [accepted]' not in guarded.log_path.read_text():
+        assert time.monotonic() < t_end, "the view's socket was not relayed"
+        time.sleep(0.2)
+    view.close()
 
     page.click("#logout button")
     page.wait_for_url("**/login")

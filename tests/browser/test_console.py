@@ -14,8 +14,7 @@ DEADMAN, ESTOP = 4, 1
 
 
 def _drive(c) -> dict:
-    c.pad((0, 0, 0, 0), [])  # deadman let go once (arms the loop after a reset)
-    time.sleep(0.15)
+    c.let_go()  # deadman let go once (arms the loop after a reset)
     c.pad(PULL, [DEADMAN])
     s, _ = c.wait_state(moving)
     return s

@@ -21,8 +21,7 @@ FIGURES: dict[str, float] = {}
 
 
 def _drive(c: Console) -> None:
-    c.pad((0, 0, 0, 0), [])
-    time.sleep(0.15)
+    c.let_go()
     c.pad(PULL, [DEADMAN])
     c.wait_state(moving, timeout=5.0)
 
