@@ -1,5 +1,5 @@
 """The machine, shared between the suite's workers: a test runs beside another, but
-the rerun of a wall-clock test runs alone.
+the rerun of a wall-clock test, and a browser test, runs alone (tests/conftest.py).
 
 A wall-clock test that failed beside the other worker's load fails again beside it
 when rerun at once (on a host 3x slower than usual, every rerun of four tests did).

@@ -12,6 +12,11 @@ import pytest
 from tests.conftest import report
 from tests.serve_util import console_app, pad_frame
 
+# The twin runs one round trip ahead in real time beside the console: beside the other
+# worker's browser tests its predictions fell behind the state (0.65 mm p95, and a
+# mode change foretold 21 mm off), three attempts running.
+pytestmark = pytest.mark.alone("the twin predicts in real time beside the console")
+
 
 @pytest.fixture(scope="module")
 def console(tmp_path_factory):
