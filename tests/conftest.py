@@ -50,10 +50,8 @@ def pytest_sessionstart(session):
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_setup(item):
-    """Each attempt holds the machine (tests/machine_lock.py): a rerun alone, and a
-    test marked `alone` from its first attempt."""
-    rerun = getattr(item, "execution_count", 1) > 1
-    MACHINE.take(exclusive=rerun or item.get_closest_marker("alone") is not None)
+    """Each attempt holds the machine (tests/machine_lock.py): a rerun alone."""
+    MACHINE.take(exclusive=getattr(item, "execution_count", 1) > 1)
     yield
 
 
@@ -72,11 +70,6 @@ def pytest_collection_modifyitems(config, items):
     a rerun runs with the machine to itself).
     Every other test passes first time."""
     for item in items:
-        # Every browser test alone: beside the other worker's tests its page's input
-        # stalled dozens of times a test on a slow host, and in CI three failed all
-        # three attempts (the page shared two cores with that worker's load).
-        if item.nodeid.startswith("tests/browser/"):
-            item.add_marker(pytest.mark.alone("a browser page starves beside other load"))
         for mark in item.iter_markers("wallclock"):
             reason = mark.args[0] if mark.args else mark.kwargs.get("reason", "")
             if not isinstance(reason, str) or len(reason.strip()) < 10:

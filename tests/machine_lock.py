@@ -1,5 +1,5 @@
 """The machine, shared between the suite's workers: a test runs beside another, but
-the rerun of a wall-clock test, and a browser test, runs alone (tests/conftest.py).
+the rerun of a wall-clock test runs alone.
 
 A wall-clock test that failed beside the other worker's load fails again beside it
 when rerun at once (on a host 3x slower than usual, every rerun of four tests did).
@@ -53,3 +53,17 @@ class MachineLock:
 
 
 MACHINE = MachineLock(Path(tempfile.gettempdir()))
+
+
+@contextlib.contextmanager
+def browser_turn() -> Iterator[None]:
+    """The browser modules' turn, one module at a time across the workers (taken by
+    each browser module, and by a module that must not run beside one: its console
+    and busy Chromium cost most of a core even between tests)."""
+    with open(Path(tempfile.gettempdir()) / "trep-tests-browser.lock", "w") as lock:
+        with MACHINE.let_go():
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)

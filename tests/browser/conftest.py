@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import logging
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -16,7 +14,7 @@ from playwright.sync_api import Browser, Page, Playwright, sync_playwright
 from playwright.sync_api import Error as PlaywrightError
 
 from tests.conftest import ARTIFACTS
-from tests.machine_lock import MACHINE
+from tests.machine_lock import browser_turn
 from tests.serve_util import ServerProcess
 
 log = logging.getLogger(__name__)
@@ -79,13 +77,8 @@ def _one_browser_module_at_a_time():
     of each at once on 2 cores starved the pages (load average 30-50, page loads timing
     out after 30 s in test after test).  (xdist's `--dist loadgroup` does nothing under
     pytest 9, and `loadscope` loses the fuzz suite's tests, whose ids repeat.)"""
-    with open(Path(tempfile.gettempdir()) / "trep-tests-browser.lock", "w") as lock:
-        with MACHINE.let_go():
-            fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+    with browser_turn():
+        yield
 
 
 @pytest.fixture(scope="module")

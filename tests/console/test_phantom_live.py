@@ -10,12 +10,17 @@ import time
 import pytest
 
 from tests.conftest import report
+from tests.machine_lock import browser_turn
 from tests.serve_util import console_app, pad_frame
 
-# The twin runs one round trip ahead in real time beside the console: beside the other
-# worker's browser tests its predictions fell behind the state (0.65 mm p95, and a
-# mode change foretold 21 mm off), three attempts running.
-pytestmark = pytest.mark.alone("the twin predicts in real time beside the console")
+
+@pytest.fixture(scope="module", autouse=True)
+def _not_beside_a_browser_module():
+    """The twin predicts in real time beside the console: beside a browser module (its
+    console and Chromium) its predictions fell behind the state, three attempts
+    running (tip p95 0.65 mm; a mode change foretold 21 mm off)."""
+    with browser_turn():
+        yield
 
 
 @pytest.fixture(scope="module")
