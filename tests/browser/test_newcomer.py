@@ -397,7 +397,14 @@ def test_a_compare_on_a_chosen_subset_and_the_list_shows_each_recordings_preset(
         assert f"sc.b0 {b0 / 2:g}" in shown.get_attribute("title")
         c.page.fill("#compare-presets", "sc, dls")
         row.locator('button[data-act="compare"]').click()
-        row.locator("a.cmp", has_text="report").wait_for(timeout=60_000)
+        # by the job's own progress (`trep compare` beside the other worker's load took
+        # over 60 s), then its report linked in the row
+        row.locator(".cmp").first.wait_for(timeout=10_000)
+        t_end = time.monotonic() + 300.0
+        while server.get(f"/api/recordings/{rec}/compare")["state"] == "running":
+            assert time.monotonic() < t_end, "the compare did not finish in 300 s"
+            time.sleep(0.5)
+        row.locator("a.cmp", has_text="report").wait_for(timeout=10_000)
         assert server.get(f"/api/recordings/{rec}/compare")["presets"] == ["sc", "dls"]
     finally:
         c.page.context.close()
