@@ -204,14 +204,11 @@ class PlanDesk:
         """The phantom is told what will really land: the preview's frames never went
         up; a committed plan's land from `lands` on."""
         ph = self.c.phantom.phantom
-        with ph.lock:
-            keep = [s for s in ph.sent if s.lands < self.t0]
-            ph.sent.clear()
-            ph.sent.extend(keep)
+        planned: list[Sent] = []
         if lands is not None and frames is not None:
             icfg = self.c.config.input
             for f in frames:
                 cmd, halt, deadman = command_of(icfg, f[1 : 1 + N_AXES], f[1 + N_AXES :], True)
-                ph.note_sent(Sent(lands + float(f[0]), cmd, halt, deadman, planned=True))
-        ph.forget()  # (what it ran on is rewritten: the next re-sync runs)
+                planned.append(Sent(lands + float(f[0]), cmd, halt, deadman, planned=True))
+        ph.rewrite(self.t0, planned)
         ph.shows_plans(False)

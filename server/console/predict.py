@@ -185,6 +185,19 @@ class Phantom:
             self.sent.append(sent)
             self._noted[0] += 1
 
+    def rewrite(self, before: float, sents: Sequence[Sent]) -> None:
+        """What lands from `before` on is `sents` instead (a preview dropped, a committed
+        plan's frames), in one step the phantom's thread never sees half done; the next
+        step re-syncs (what the twin ran on is rewritten)."""
+        with self.lock:
+            keep = [s for s in self.sent if s.lands < before]
+            self.sent.clear()
+            self.sent.extend(keep)
+            self.sent.extend(sents)
+            self._noted[0] += len(sents)
+            self._synced_k = None
+            self._t_sync = -math.inf
+
     def note_modes(self, lands: float | None, version: int, doc: dict[str, Any]) -> None:
         """A mode set sent up, landing onboard at `lands` as `version`: the twin takes it
         at the tick it lands, not before (the robot acts on the old ones until then)."""

@@ -54,6 +54,39 @@ def test_an_unarmed_loop_ignores_a_held_deadman_until_it_is_let_go_and_a_lost_pa
     assert halts.tolist() == [False, True] and not cmds.any()
 
 
+def test_a_committed_plan_replaces_what_was_to_land_in_one_step_the_phantom_never_sees_half():
+    """The plan desk rewrites the inputs to come (a preview dropped, a commit's frames)
+    while the phantom's thread steps: at every release of the lock (where that thread
+    could copy them) they are the old ones or the new, never a mix."""
+    from server.console.predict import Phantom
+
+    ph = Phantom(lambda *a: None, InputConfig)
+    seen: list[list[float]] = []
+
+    class Watched:  # the phantom's lock, looked through at every release
+        def __init__(self) -> None:
+            self.inner = ph.lock
+
+        def __enter__(self) -> None:
+            self.inner.acquire()
+
+        def __exit__(self, *exc: object) -> None:
+            seen.append([s.lands for s in ph.sent])
+            self.inner.release()
+
+    before = [_sent(t, 0.3) for t in (1.0, 2.0, 3.0, 4.0)]
+    for s in before:
+        ph.note_sent(s)
+    ph.lock = Watched()  # type: ignore[assignment]
+    plan = [_sent(5.0 + 0.01 * i, 0.5) for i in range(50)]
+    ph.rewrite(2.5, plan)
+    old, new = [1.0, 2.0, 3.0, 4.0], [1.0, 2.0] + [s.lands for s in plan]
+    assert seen and all(s in (old, new) for s in seen), seen
+    assert [s.lands for s in ph.sent] == new
+    assert ph._noted[0] == 4 + 50  # what the twin ran with stands no more
+    assert ph._synced_k is None  # and the next step re-syncs
+
+
 def test_where_no_input_lands_for_the_staleness_limit_the_track_halts_until_the_next():
     """The loop's staleness stop (control/loop.py `operator`) in the twin's track: an
     outage of the input (a page that stalls, a lost stretch of the uplink) stops the
