@@ -122,7 +122,7 @@ class PlanDesk:
             block = pack(frames, onboard, self.tolerance_mm * 1e-3, self.version)
             lands = self.c.control.send_plan(block)
             self.state, self.reason = "sent", "on its way up the link"
-            self._show_committed(lands, frames)
+            self._show_committed(lands, frames, float(p[-1, 0]))
         self.c.event("plan", f"plan {self.version} committed: {len(frames)} frames, "
                      f"{p[-1, 0]:.1f} s", action="commit", version=self.version)  # fmt: skip
         return lands
@@ -131,10 +131,12 @@ class PlanDesk:
         with self._lock:
             if self.state == "preview":
                 self.state, self.reason = "idle", f"preview cancelled by {source}"
-                self._show_committed(None, None)
+                self._show_committed(None, None, 0.0)
             elif self.state in ("sent", "running"):
-                self.c.control.send_plan(pack(np.zeros((0, FRAME_W)), np.zeros((0, 6)), 0.0,
-                                              self.version))  # fmt: skip
+                empty = pack(np.zeros((0, FRAME_W)), np.zeros((0, 6)), 0.0, self.version)
+                lands = self.c.control.send_plan(empty)
+                if lands is not None:
+                    self.c.phantom.phantom.end_plan(lands)
                 self.reason = f"cancel sent by {source}"
             else:
                 raise PlanError(f"nothing to cancel (the plan is {self.state})")
@@ -200,14 +202,16 @@ class PlanDesk:
         self._cache[key] = got
         return got
 
-    def _show_committed(self, lands: float | None, frames: np.ndarray | None) -> None:
+    def _show_committed(self, lands: float | None, frames: np.ndarray | None,
+                        end: float) -> None:  # fmt: skip
         """The phantom is told what will really land: the preview's frames never went
-        up; a committed plan's land from `lands` on."""
+        up; a committed plan's land from `lands` on, and it drives until its path ends
+        (`end` s after it lands: the stop it planned is its last frame, held)."""
         ph = self.c.phantom.phantom
         planned: list[Sent] = []
         if lands is not None and frames is not None:
             icfg = self.c.config.input
-            for f in frames:
+            for f in [*frames, [max(end, float(frames[-1][0])), *frames[-1][1:]]]:
                 cmd, halt, deadman = command_of(icfg, f[1 : 1 + N_AXES], f[1 + N_AXES :], True)
                 planned.append(Sent(lands + float(f[0]), cmd, halt, deadman, planned=True))
         ph.rewrite(self.t0, planned)

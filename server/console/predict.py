@@ -41,7 +41,7 @@ import numpy as np
 from server.console.twin import SHOWN, Twin, shown
 from server.control.config import ControlConfig, InputConfig
 from server.control.gamepad import NEUTRAL, map_input
-from server.signals import ROW_COLUMNS
+from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
 log = logging.getLogger(__name__)
 
@@ -96,11 +96,18 @@ def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float, armed
     Unarmed (after a start or a reset) a held deadman is neutral until it is let go
     once, as the loop has it.  `stale_s`: the loop's staleness limit; where no input
     lands for longer, the command is neutral and halted until the next one lands
-    (a committed plan's frames are the loop's own: they never go stale)."""
+    (a committed plan's frames are the loop's own: they never go stale).
+
+    A committed plan drives from its first frame to its last (its end, or where a
+    cancel lands): the page's inputs sent after it, which land meanwhile, are ignored
+    onboard, and once it ends the deadman must be let go again (control/loop.py)."""
+    sent = _as_the_loop_takes(sent)
     landed: list[tuple[float, tuple[float, ...], bool]] = []
     for i, s in enumerate(sent):
         t = t_of(s.lands)
         cmd = s.cmd
+        if i and sent[i - 1].planned and not s.planned:
+            armed = False  # (the plan ended: the loop lets go, control/loop.py `operator`)
         if not armed:
             if s.deadman:
                 cmd = (0.0, 0.0, 0.0, 0.0, 0.0, cmd[5])
@@ -123,6 +130,23 @@ def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float, armed
     cmds = np.array([r[1] for r in rows], dtype=np.float64).reshape(len(rows), 6)
     halts = np.array([r[2] for r in rows], dtype=np.bool_)
     return times, cmds, halts
+
+
+def _as_the_loop_takes(sent: Sequence[Sent]) -> list[Sent]:
+    """The inputs the loop acts on, in landing order: of those noted after a plan's
+    first frame (sent after its commit: the link keeps the order), the page's that
+    land before its last are dropped (the plan drives then)."""
+    ends = [s.lands for s in sent if s.planned]
+    if not ends:
+        return list(sent)
+    end, out, after_plan = max(ends), [], False
+    for s in sent:
+        after_plan = after_plan or s.planned
+        if after_plan and not s.planned and s.lands <= end:
+            continue
+        out.append(s)
+    out.sort(key=lambda s: s.lands)  # (stable: as noted where two land together)
+    return out
 
 
 # -- the phantom ------------------------------------------------------------------------
@@ -198,6 +222,33 @@ class Phantom:
             self._synced_k = None
             self._t_sync = -math.inf
 
+    def end_plan(self, at: float) -> None:
+        """A cancel lands onboard at `at`: a plan still driving then stops there (its
+        frames after it never run; the loop lets go, as at a plan's end)."""
+        with self.lock:
+            if not any(s.planned and s.lands > at for s in self.sent):
+                return
+            keep = [s for s in self.sent if not (s.planned and s.lands > at)]
+            self.sent.clear()
+            self.sent.extend(keep)
+            stop = command_of(self.icfg(), [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
+            self.sent.append(Sent(at, *stop, planned=True))
+            self._noted[0] += 1
+            self._synced_k = None
+            self._t_sync = -math.inf
+
+    def _prune(self, confirmed: float) -> None:
+        """(Under the lock.)  An input followed by one landed by the confirmed state
+        (monotonic) is never in force in a run again: every run starts there or later;
+        nor is one a plan overrode."""
+        taken = _as_the_loop_takes(self.sent)
+        first = 0
+        while first + 1 < len(taken) and taken[first + 1].lands <= confirmed:
+            first += 1
+        if first or len(taken) != len(self.sent):
+            self.sent.clear()
+            self.sent.extend(taken[first:])
+
     def note_modes(self, lands: float | None, version: int, doc: dict[str, Any]) -> None:
         """A mode set sent up, landing onboard at `lands` as `version`: the twin takes it
         at the tick it lands, not before (the robot acts on the old ones until then)."""
@@ -258,10 +309,7 @@ class Phantom:
         k_conf = round(t_k / dt)
         t_k_mono = t_k - self._offset
         with self.lock:
-            # (an input followed by one landed before the confirmed state is never in force
-            # in a run again: every run starts there or later)
-            while len(self.sent) > 1 and self.sent[0].lands <= self.sent[1].lands <= t_k_mono:
-                self.sent.popleft()
+            self._prune(t_k_mono)
             sent, modes = list(self.sent), list(self.modes)
             noted = (self._noted[0], self._noted[1])
         # (every other cycle: half a cycle's slack, or the clock's jitter makes it the third)

@@ -87,6 +87,54 @@ def test_a_committed_plan_replaces_what_was_to_land_in_one_step_the_phantom_neve
     assert ph._synced_k is None  # and the next step re-syncs
 
 
+def _planned(lands: float, x: float, deadman: bool = True) -> Sent:
+    return Sent(lands, *command_of(InputConfig(), *_pad(x, deadman), True), planned=True)
+
+
+def test_a_plan_drives_the_track_alone_until_its_end_then_the_deadman_is_let_go_first():
+    """Onboard a committed plan drives from its first frame to its path's end: the
+    page's inputs landing meanwhile are ignored, and after it the held deadman is not
+    a command until let go (control/loop.py `operator`)."""
+    plan = [_planned(2.0, 0.5), _planned(2.5, 0.7), _planned(3.0, 0.0, deadman=False),
+            _planned(4.0, 0.0, deadman=False)]  # (its end: the stop, held)  # fmt: skip
+    after = [_sent(2.2, 0.9), _sent(3.5, 0.9), _sent(4.5, 0.9),  # (sent after the commit)
+             _sent(5.0, 0.0, deadman=False), _sent(5.5, 0.2)]  # fmt: skip
+    times, cmds, halts = track([_sent(1.0, 0.3), *plan, *after], lambda m: m, 0.5, armed=True)
+    assert times.tolist() == [0.5, 1.0, 2.0, 2.5, 3.0, 4.0, 4.5, 5.0, 5.5]
+    x = [command_of(InputConfig(), *_pad(v, True), True)[0][0] for v in (0.3, 0.5, 0.7, 0.2)]
+    assert cmds[:, 0].tolist() == pytest.approx([0.0, x[0], x[1], x[2], 0, 0, 0, 0, x[3]])
+    assert cmds[6, 4] == 0.0 and cmds[8, 4] == 1.0  # held after the plan: not armed
+    assert not halts.any()
+
+
+def test_a_cancel_that_lands_mid_plan_ends_the_phantoms_plan_there():
+    from server.console.predict import Phantom
+
+    ph = Phantom(lambda *a: None, InputConfig)
+    plan = [_planned(2.0, 0.5), _planned(2.5, 0.7), _planned(3.0, 0.7), _planned(3.5, 0.7),
+            _planned(4.0, 0.0, deadman=False), _planned(5.0, 0.0, deadman=False)]  # fmt: skip
+    ph.rewrite(1.5, plan)
+    for s in (_sent(2.2, 0.9), _sent(3.4, 0.9)):
+        ph.note_sent(s)
+    ph.end_plan(3.6)  # (it lands after what was sent before it: the link keeps the order)
+    for s in (_sent(3.8, 0.9), _sent(4.0, 0.0, deadman=False), _sent(4.5, 0.9)):
+        ph.note_sent(s)
+    assert ph._synced_k is None  # (the twin's rows stand no more)
+    times, cmds, _ = track(list(ph.sent), lambda m: m, 1.5, armed=True)
+    assert times.tolist() == [1.5, 2.0, 2.5, 3.0, 3.5, 3.6, 3.8, 4.0, 4.5]
+    assert cmds[4, 0] != 0.0 and cmds[5:8, 0].tolist() == [0.0, 0.0, 0.0]  # stopped there
+    assert cmds[8, 0] != 0.0  # let go, then held: it drives again
+    ph.end_plan(9.0)  # a cancel landing after the plan's end changes nothing
+    assert [s.lands for s in ph.sent][-1] == 4.5
+    # what a run from a later confirmed state still needs: the input in force, on
+    with ph.lock:
+        ph._prune(3.0)
+    assert [s.lands for s in ph.sent] == [3.0, 3.5, 3.6, 3.8, 4.0, 4.5]
+    with ph.lock:
+        ph._prune(4.2)
+    assert [s.lands for s in ph.sent] == [4.0, 4.5]
+
+
 def test_where_no_input_lands_for_the_staleness_limit_the_track_halts_until_the_next():
     """The loop's staleness stop (control/loop.py `operator`) in the twin's track: an
     outage of the input (a page that stalls, a lost stretch of the uplink) stops the
