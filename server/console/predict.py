@@ -211,31 +211,26 @@ class Phantom:
 
     def rewrite(self, before: float, sents: Sequence[Sent]) -> None:
         """What lands from `before` on is `sents` instead (a preview dropped, a committed
-        plan's frames), in one step the phantom's thread never sees half done; the next
-        step re-syncs (what the twin ran on is rewritten)."""
-        with self.lock:
-            keep = [s for s in self.sent if s.lands < before]
-            self.sent.clear()
-            self.sent.extend(keep)
-            self.sent.extend(sents)
-            self._noted[0] += len(sents)
-            self._synced_k = None
-            self._t_sync = -math.inf
+        plan's frames), in one step the phantom's thread never sees half done."""
+        self._replace(lambda s: s.lands >= before, sents)
 
     def end_plan(self, at: float) -> None:
         """A cancel lands onboard at `at`: a plan still driving then stops there (its
         frames after it never run; the loop lets go, as at a plan's end)."""
+        stop = command_of(self.icfg(), [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
+        self._replace(lambda s: s.planned and s.lands > at, [Sent(at, *stop, planned=True)],
+                      only_if_dropped=True)  # fmt: skip
+
+    def _replace(self, drop: Callable[[Sent], bool], sents: Sequence[Sent],
+                 only_if_dropped: bool = False) -> None:  # fmt: skip
         with self.lock:
-            if not any(s.planned and s.lands > at for s in self.sent):
+            keep = [s for s in self.sent if not drop(s)]
+            if only_if_dropped and len(keep) == len(self.sent):
                 return
-            keep = [s for s in self.sent if not (s.planned and s.lands > at)]
             self.sent.clear()
-            self.sent.extend(keep)
-            stop = command_of(self.icfg(), [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
-            self.sent.append(Sent(at, *stop, planned=True))
-            self._noted[0] += 1
-            self._synced_k = None
-            self._t_sync = -math.inf
+            self.sent.extend([*keep, *sents])
+            self._noted[0] += len(sents)
+            self._synced_k, self._t_sync = None, -math.inf  # (the next step re-syncs)
 
     def _prune(self, confirmed: float) -> None:
         """(Under the lock.)  An input followed by one landed by the confirmed state
