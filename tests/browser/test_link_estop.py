@@ -34,5 +34,8 @@ def test_the_page_counts_down_to_the_travelling_stop_and_then_shows_it(console):
     box.wait_for(state="hidden", timeout=5_000)
     page.wait_for_function("window.trep.last.state && window.trep.last.state.estop === 1",
                            timeout=5_000)  # fmt: skip
+    # (the readouts are written up to 20 times a second, after the message: not at once)
+    page.wait_for_function("document.getElementById('estop').classList.contains('active')",
+                           timeout=5_000)  # fmt: skip
     assert page.locator("#estop").get_attribute("class").split().count("active") == 1
     assert c.errors() == []
