@@ -120,6 +120,16 @@ def replay_of(client, rec_id: str, tmp_path: Path, preset: str = "sc"):
     return recorded, path, pl.read_csv(out).to_numpy()
 
 
+def job_done(get, timeout: float) -> dict:
+    """A console job's state (a compare, a sweep: `get()` fetches it) once it no longer
+    runs; the test fails with its last state after `timeout` s."""
+    t_end = time.monotonic() + timeout
+    while (st := get())["state"] == "running":
+        assert time.monotonic() < t_end, f"still running after {timeout:g} s: {st}"
+        time.sleep(0.3)
+    return st
+
+
 def pad_frame(seq: int, axes=(0.0, 0.0, 0.0, 0.0), deadman: bool = False) -> str:
     """One websocket input message, as a page sends it (LB = button 4 is the deadman)."""
     b = [0.0] * 17

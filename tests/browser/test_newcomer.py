@@ -18,6 +18,7 @@ from playwright.sync_api import Error as PlaywrightError
 
 from tests.browser.conftest import FAKE_PAD, VIEW_OFF, Console, moving, reset_home
 from tests.conftest import ARTIFACTS
+from tests.serve_util import job_done
 
 WALL = "a real browser on a shared VM: a 100 ms stall makes input stale"
 PULL = (0.0, 0.8, 0.0, 0.0)
@@ -400,10 +401,7 @@ def test_a_compare_on_a_chosen_subset_and_the_list_shows_each_recordings_preset(
         # by the job's own progress (`trep compare` beside the other worker's load took
         # over 60 s), then its report linked in the row
         row.locator(".cmp").first.wait_for(timeout=10_000)
-        t_end = time.monotonic() + 300.0
-        while server.get(f"/api/recordings/{rec}/compare")["state"] == "running":
-            assert time.monotonic() < t_end, "the compare did not finish in 300 s"
-            time.sleep(0.5)
+        job_done(lambda: server.get(f"/api/recordings/{rec}/compare"), 300.0)
         row.locator("a.cmp", has_text="report").wait_for(timeout=10_000)
         assert server.get(f"/api/recordings/{rec}/compare")["presets"] == ["sc", "dls"]
     finally:

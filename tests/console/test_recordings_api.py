@@ -19,7 +19,7 @@ from server.console.app import create_app
 from server.console.settings import Settings
 from server.signals import LOG_COLUMNS
 from tests.conftest import report
-from tests.serve_util import drive, free_port, pad_frame, replay_of
+from tests.serve_util import drive, free_port, job_done, pad_frame, replay_of
 
 
 @pytest.fixture(scope="module")
@@ -239,10 +239,7 @@ def test_presets_compared_on_a_recording_from_the_console(session, tmp_path):
     assert r.status_code == 202 and r.json()["state"] == "running", r.text
     again = client.post(f"/api/recordings/{rec_id}/compare", json={"presets": "all"})
     assert again.status_code == 409  # one at a time
-    t0 = time.monotonic()
-    while (st := client.get(f"/api/recordings/{rec_id}/compare").json())["state"] == "running":
-        assert time.monotonic() - t0 < 120, st
-        time.sleep(0.3)
+    st = job_done(lambda: client.get(f"/api/recordings/{rec_id}/compare").json(), 120)
     assert st["state"] == "done", st
     assert st["done"] == st["total"] == 2
     assert {"report.html", "report.md", "summary.json", "sc.csv", "vs-lower.csv"} <= set(
@@ -293,10 +290,7 @@ def test_the_live_recording_is_replayed_and_compared_up_to_now(session):
     assert client.post("/api/replay/stop").status_code == 200
     c = client.post(f"/api/recordings/{live['id']}/compare", json={"presets": ["sc", "dls"]})
     assert c.status_code == 202, c.text
-    t0 = time.monotonic()
-    while (st := client.get(f"/api/recordings/{live['id']}/compare").json())["state"] == "running":
-        assert time.monotonic() - t0 < 120, st
-        time.sleep(0.3)
+    st = job_done(lambda: client.get(f"/api/recordings/{live['id']}/compare").json(), 120)
     assert st["state"] == "done", st
     summary = client.get(f"/api/recordings/{live['id']}/compare/summary.json").json()
     assert [s["preset"] for s in summary] == ["sc", "dls"]
@@ -321,10 +315,7 @@ def test_a_small_grid_swept_on_a_recording_from_the_console(session):
     r = client.post(url, json=body)
     assert r.status_code == 202 and r.json()["state"] == "running", r.text
     assert r.json()["total"] == 8 and r.json()["grid"] == body["grid"]
-    t0 = time.monotonic()
-    while (st := client.get(url).json())["state"] == "running":
-        assert time.monotonic() - t0 < 120, st
-        time.sleep(0.3)
+    st = job_done(lambda: client.get(url).json(), 120)
     assert st["state"] == "done" and st["done"] == 8, st
     assert {"report.html", "results.parquet", "map-base_peak_m-sc.png"} <= set(st["files"])
     html = client.get(st["report"])
