@@ -131,7 +131,7 @@ class PlanDesk:
         with self._lock:
             if self.state == "preview":
                 self.state, self.reason = "idle", f"preview cancelled by {source}"
-                self._show_committed(None, None, 0.0)
+                self._show_committed()
             elif self.state in ("sent", "running"):
                 empty = pack(np.zeros((0, FRAME_W)), np.zeros((0, 6)), 0.0, self.version)
                 lands = self.c.control.send_plan(empty)
@@ -202,11 +202,12 @@ class PlanDesk:
         self._cache[key] = got
         return got
 
-    def _show_committed(self, lands: float | None, frames: np.ndarray | None,
-                        end: float) -> None:  # fmt: skip
+    def _show_committed(self, lands: float | None = None, frames: np.ndarray | None = None,
+                        end: float = 0.0) -> None:  # fmt: skip
         """The phantom is told what will really land: the preview's frames never went
-        up; a committed plan's land from `lands` on, and it drives until its path ends
-        (`end` s after it lands: the stop it planned is its last frame, held)."""
+        up (no arguments); a committed plan's land from `lands` on, and it drives until
+        its path ends (`end` s after it lands: the stop it planned is its last frame,
+        held)."""
         ph = self.c.phantom.phantom
         planned: list[Sent] = []
         if lands is not None and frames is not None:
