@@ -52,6 +52,7 @@ class Broadcasting:
             predicted=self.phantom.phantom.latest,
             predict_err=self.phantom.phantom.error if self.phantom.phantom.latest else None,
             estop_lands_in_s=self.control.estop_lands_in,
+            in_flight=self.control.in_flight(),
             plan=self.plan.status(),
             **self._sessions(),
         )

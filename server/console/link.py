@@ -158,6 +158,7 @@ class LinkedControl:
         self.link = link
         self.estop_delayed = estop_delayed  # training: the stop travels (--link-estop)
         self._estop_due: float | None = None
+        self._flight: list[tuple[str, float, float]] = []  # (what, lands, confirmed)
         self._version = 0  # the last mode version sent up
         self._shown: dict[str, Any] | None = None  # the state the ground shows
         self.on_input: Callable[[float | None, list, list, bool], None] | None = None
@@ -196,11 +197,28 @@ class LinkedControl:
         stop: then it crosses the uplink like a command; the time it lands."""
         if not self.estop_delayed or self.link.cfg.direct:
             self.inner.estop()
+            self._flew("estop", self.link.clock())
             return None
         due = self.link.up(self.inner.estop, droppable=False)
         if self._estop_due is None or (due is not None and due < self._estop_due):
             self._estop_due = due
+        self._flew("estop", due)
         return due
+
+    def _flew(self, what: str, lands: float | None) -> None:
+        """A stop or reset sent: the ground sees it done once the state of its landing
+        has come down (at the longest jitter).  Nothing to tell on a direct link."""
+        cfg = self.link.cfg
+        if cfg.direct or lands is None:
+            return
+        self._flight.append((what, lands, lands + cfg.down_s + cfg.jitter_s))
+
+    def in_flight(self) -> list[dict[str, Any]]:
+        """The stops and resets sent and not yet confirmed, the oldest first."""
+        now = self.link.clock()
+        self._flight = [f for f in self._flight if f[2] > now]
+        return [{"what": w, "lands_in_s": max(0.0, lands - now), "confirmed_in_s": done - now}
+                for w, lands, done in self._flight]  # fmt: skip
 
     @property
     def estop_lands_in(self) -> float | None:
@@ -218,7 +236,7 @@ class LinkedControl:
         return self.link.up(lambda: self.inner.send_plan(block), droppable=False)
 
     def reset(self) -> None:
-        self.link.up(self.inner.reset, droppable=False)
+        self._flew("reset", self.link.up(self.inner.reset, droppable=False))
 
     def disturb(self, dx_b: float) -> None:
         self.link.up(lambda: self.inner.disturb(dx_b), droppable=False)

@@ -153,6 +153,15 @@ class ReplayStatus(_Out):
     progress: float
 
 
+class InFlight(_Out):
+    """A stop or a reset sent from the ground through a delaying link (SPEC §12): when
+    it lands onboard and when the ground will see it done, both from now."""
+
+    what: Literal["estop", "reset"]
+    lands_in_s: float  # 0: it has landed (an e-stop never waits for an emulated link)
+    confirmed_in_s: float  # until the state that shows it comes down
+
+
 class TelemetryMsg(_Out):
     """The loop's latest state by §8.2 name, its status (STATUS_FIELDS of
     control/exchange.py plus running, stopped, process_alive) and the console's."""
@@ -177,6 +186,8 @@ class TelemetryMsg(_Out):
     predict_err: dict[str, float] | None = None
     # a travelling e-stop's countdown, s (`--link-estop delayed`, training); else None
     estop_lands_in_s: float | None = None
+    # the e-stops and resets sent and not yet seen done on the ground (a delaying link)
+    in_flight: list[InFlight] = []
     # preview, then commit (SPEC §12): state idle | preview | sent | running | done |
     # aborted, and its reason
     plan: dict[str, str] | None = None

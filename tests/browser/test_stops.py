@@ -9,7 +9,15 @@ import time
 
 import pytest
 
-from tests.browser.conftest import moving, open_page, reset_home, stopped
+from tests.browser.conftest import (
+    VIEW_OFF,
+    Console,
+    linked_page,
+    moving,
+    open_page,
+    reset_home,
+    stopped,
+)
 from tests.conftest import report
 
 PULL = (0.0, 0.8, 0.0, 0.0)
@@ -152,8 +160,6 @@ def test_the_first_space_press_after_a_load_moves_and_escape_in_a_field_is_no_es
     reset_home(server)
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()
-    from tests.browser.conftest import VIEW_OFF, Console
-
     page.add_init_script(VIEW_OFF)  # no fake pad: the keyboard
     c = Console(page, server).open()
     try:
@@ -178,3 +184,104 @@ def test_the_first_space_press_after_a_load_moves_and_escape_in_a_field_is_no_es
     finally:
         ctx.close()
     reset_home(server)
+
+
+# ---- the console, round 3: the e-stop always seen and never swallowed (#35, 1-3) ------
+
+
+@pytest.mark.wallclock("a stop through a 6 s round trip, watched in real time")
+def test_an_estop_through_a_6_s_link_is_shown_at_once_then_confirmed_and_so_is_a_reset(
+    browser, server, no_link_left
+):
+    c = linked_page(browser, server, 3.0, 3.0)
+    page = c.page
+    try:
+        page.wait_for_function("document.getElementById('arming-state').textContent"
+                               " === 'HOLD DEADMAN'", timeout=10_000)  # fmt: skip
+        t0 = time.monotonic()
+        page.keyboard.press("Escape")
+        page.wait_for_function("document.getElementById('arming-state').textContent"
+                               " === 'E-STOP'", timeout=2_000)  # fmt: skip
+        page.wait_for_selector("#estop.active", timeout=2_000)
+        seen = time.monotonic() - t0
+        text = page.inner_text("#estop-countdown")
+        assert text.startswith("E-STOP sent: landed onboard now, confirmed in "), text
+        confirm = float(text.split("confirmed in ")[1].split(" s")[0])
+        assert 2.0 < confirm <= 3.0, text
+        assert "landed onboard now" in page.inner_text("#arming-why")
+        assert seen < 0.6, f"the page said nothing for {seen:.2f} s"
+        assert c.state()["estop"] == 0  # what the ground sees is still 3 s old
+        c.wait_state(lambda s: s["estop"] == 1, timeout=5.0)  # then it comes down
+        page.locator("#estop-countdown").wait_for(state="hidden", timeout=3_000)
+        assert page.inner_text("#arming-state") == "E-STOP"
+        page.click("#reset")
+        page.click("#reset")  # (lifting a stop asks once more)
+        page.wait_for_function("document.getElementById('estop-countdown').textContent"
+                               ".startsWith('Reset sent')", timeout=2_000)  # fmt: skip
+        text = page.inner_text("#estop-countdown")
+        lands = float(text.split("lands in ")[1].split(" s")[0])
+        confirm = float(text.split("confirmed in ")[1].split(" s")[0])
+        assert 2.0 < lands <= 3.0 and 5.0 < confirm <= 6.0, text
+        c.wait_state(lambda s: s["estop"] == 0, timeout=8.0)
+        page.locator("#estop-countdown").wait_for(state="hidden", timeout=3_000)
+        assert c.errors() == []
+    finally:
+        page.context.close()
+
+
+@pytest.mark.wallclock(WALL)
+def test_escape_stops_a_moving_arm_just_after_a_menu_change_and_from_a_text_field(browser, server):
+    reset_home(server)
+    a = open_page(browser, server)
+    page = a.page
+    try:
+        # nothing can move: Escape just after a menu closes it, and stops nothing
+        page.select_option("#plot-window", "30")
+        page.keyboard.press("Escape")
+        time.sleep(0.3)
+        assert a.state()["estop"] == 0
+        # driving: the same Escape, 0.3 s after a menu change, stops the arm
+        a.let_go()  # (this page's frames reach the loop)
+        _drive(a)
+        page.select_option("#plot-window", "10")
+        page.locator("#tips").click()
+        time.sleep(0.3)
+        page.keyboard.press("Escape")
+        a.wait_state(lambda s: s["estop"] == 1 and stopped(s), timeout=1.0)
+        a.pad((0, 0, 0, 0), [])
+        reset_home(server)
+        # driving, the focus in a text field: Escape stops too
+        _drive(a)
+        page.locator("#mark-note").click()
+        page.keyboard.press("Escape")
+        a.wait_state(lambda s: s["estop"] == 1 and stopped(s), timeout=1.0)
+        a.pad((0, 0, 0, 0), [])
+    finally:
+        page.context.close()
+    reset_home(server)
+
+
+@pytest.mark.parametrize("size", [(1280, 800), (1600, 1000), (1920, 1080)])
+def test_the_estop_and_the_arming_card_stay_in_view_whatever_the_column_scrolls_to(
+    browser, server, size
+):
+    ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
+    page = ctx.new_page()
+    page.add_init_script(VIEW_OFF)
+    try:
+        Console(page, server).open()
+        for card in (".card.recs", ".card.joints", ".card.modes", ".card.events"):
+            page.locator(card).scroll_into_view_if_needed()
+            page.evaluate("document.querySelector('.right').scrollBy(0, 5000)")
+            for sel in ("#estop", "#arming"):
+                box = page.locator(sel).bounding_box()
+                assert box and box["y"] >= 0 and box["y"] + box["height"] <= size[1], (card, sel)
+                hit = page.evaluate(
+                    "([s, x, y]) => document.querySelector(s).contains("
+                    "document.elementFromPoint(x, y))",
+                    [sel, box["x"] + box["width"] / 2, box["y"] + box["height"] / 2],
+                )
+                assert hit, f"{sel} is covered after scrolling to {card} at {size}"
+        assert page.evaluate("document.querySelector('.right').scrollTop") > 100  # it scrolled
+    finally:
+        ctx.close()

@@ -30,28 +30,28 @@ function typing(ev) {
   return t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA");
 }
 
-// An Escape this soon after one of the page's own menus, fields or panels was dismissed
-// is the same reflex (closing it), not a stop: it once e-stopped the arm four times.
+// While nothing can move, an Escape this soon after one of the page's own menus, fields
+// or panels was dismissed is the same reflex (closing it), not a stop: it once e-stopped
+// an arm at rest four times.  While anything can move, Escape always stops.
 const DISMISS_MS = 700;
 let dismissedAt = -Infinity;
 
-export function installKeyboard(onEscape) {
+export function installKeyboard(onEscape, canMove) {
   const dismissed = () => { dismissedAt = performance.now(); };
   window.addEventListener("change", (ev) => { if (ev.target.tagName === "SELECT") dismissed(); }, true);
   window.addEventListener("toggle", (ev) => { if (!ev.target.open) dismissed(); }, true); // <details>
   window.addEventListener("keydown", (ev) => {
-    if (typing(ev)) {
-      // Escape in a field cancels the edit (the E-STOP button and the pad still stop);
-      // pressed again, with no field focused, it is the e-stop.
-      if (ev.key === "Escape") { ev.target.blur(); dismissed(); ev.preventDefault(); }
-      return;
-    }
     if (ev.key === "Escape") {
       ev.preventDefault();
+      if (canMove()) { onEscape(); return; }
+      // nothing can move: Escape in a field cancels the edit; pressed again, with no
+      // field focused (and not just after a menu closed), it is the e-stop
+      if (typing(ev)) { ev.target.blur(); dismissed(); return; }
       if (performance.now() - dismissedAt < DISMISS_MS) return;
       onEscape();
       return;
     }
+    if (typing(ev)) return;
     if (ev.code in KEYMAP || ev.code === "Space") { keys.add(ev.code); ev.preventDefault(); }
   });
   window.addEventListener("keyup", (ev) => { keys.delete(ev.code); });

@@ -361,6 +361,7 @@ function sendInput() {
   haptics.update(inp.pad, last && last.state, !!last && last.driver === state.me,
                  state.hello ? state.hello.det_max : undefined);
   const dead = inp.buttons[mapping.deadman] >= mapping.threshold;
+  if (dead) state.heldAt = performance.now();
   // (the pad's e-stop is the server's to act on, from any page: the button's look
   // comes from telemetry only, never from a press the server may not have seen)
   const seq = ++state.seq;
@@ -498,15 +499,32 @@ function showTelemetry(msg) {
   if (state.recordings) state.recordings.update(msg.recording, msg.replay);
   showArming(msg);
   if (!s) { showAlerts([["bad", "control process is not running: press Restart"]]); return; }
-  $("estop").classList.toggle("active", s.estop === 1);
-  // training with a travelling stop (--link-estop delayed): when it lands onboard
-  const due = msg.estop_lands_in_s;
-  $("estop-countdown").classList.toggle("hidden", due == null);
-  if (due != null) setText($("estop-countdown"), `E-STOP on its way up the link: it lands in ${due.toFixed(1)} s (training: --link-estop delayed)`);
+  $("estop").classList.toggle("active", s.estop === 1 || !!stopLanded(msg));
+  showInFlight(msg);
   setText($("xb-mm"), s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3));
   showSingularity(s);
   showAlerts(alertsFor(s, st, running, msg.recording, msg.replay));
 }
+
+// What the ground has sent and not yet seen done through a delaying link (SPEC §12):
+// the e-stop lands onboard at once (or travels, training with --link-estop delayed), a
+// reset travels the uplink; the state that shows either comes down a downlink later.
+function inFlightText(f) {
+  const name = f.what === "estop" ? "E-STOP" : "Reset";
+  const lands = f.lands_in_s > 0 ? `on its way up the link, it lands in ${f.lands_in_s.toFixed(1)} s`
+    : "landed onboard now";
+  return `${name} sent: ${lands}, confirmed in ${Math.max(0, f.confirmed_in_s).toFixed(1)} s`;
+}
+function showInFlight(msg) {
+  const lines = (msg.in_flight || []).map(inFlightText);
+  const travels = (msg.in_flight || []).some((f) => f.what === "estop" && f.lands_in_s > 0);
+  if (travels && state.hello && state.hello.link_estop === "delayed") lines.push("(training: --link-estop delayed)");
+  $("estop-countdown").classList.toggle("hidden", !lines.length);
+  setText($("estop-countdown"), lines.join(" · "));
+}
+// An e-stop that has landed onboard and is not yet shown by what came down.
+const stopLanded = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s === 0);
+const stopTravels = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s > 0);
 
 function alertsFor(s, st, running, rec, replay) {
   const a = [];
@@ -554,6 +572,9 @@ function armingState(msg, me, inp) {
   const s = msg.state, st = msg.status || {};
   if (!s || !st.running) return ["DOWN", "the control process is not running"];
   if (s.estop) return ["E-STOP", "stopped; Reset to home (twice) lifts it"];
+  const landed = stopLanded(msg), travels = stopTravels(msg);
+  if (landed) return ["E-STOP", `landed onboard now: the arms are stopped; the ground sees it in ${Math.max(0, landed.confirmed_in_s).toFixed(1)} s`];
+  if (travels) return ["E-STOP ON ITS WAY", `it lands onboard in ${travels.lands_in_s.toFixed(1)} s: the arms move until then`];
   if (s.homing) return ["HOMING", "the arms travel home; the pad is ignored until they are there"];
   const replaying = msg.replay && (msg.replay.state === "playing" || msg.replay.state === "paused");
   if (replaying) return ["WATCHING", "a replay drives; your input is ignored (E-STOP still works)"];
@@ -645,7 +666,27 @@ function mark() {
 }
 $("mark").addEventListener("click", mark);
 $("mark-note").addEventListener("keydown", (ev) => { if (ev.key === "Enter") mark(); });
-installKeyboard(estop);
+// Whether anything can move now: the deadman held (or let go less than a round trip of
+// the link ago: what was sent is still landing), an arm moving, homing, a plan or a
+// replay running.  Then Escape stops wherever the focus is (a false stop is cheap, a
+// missed one is not); only while nothing can move may it close a menu or end an edit.
+function canMove() {
+  const inp = state.lastInput;
+  if (inp && inp.buttons[mapping.deadman] >= mapping.threshold) return true;
+  const link = state.last && state.last.link;
+  const trip = link ? 1e3 * (link.up_s + link.down_s + link.jitter_s) : 0;
+  if (state.heldAt !== undefined && performance.now() - state.heldAt < trip) return true;
+  const msg = state.last;
+  if (!msg) return true;  // nothing known of the loop: stop rather than guess
+  const s = msg.state;
+  if (!s || s.estop) return false;
+  if (s.homing) return true;
+  if (msg.replay && msg.replay.state === "playing") return true;
+  if (msg.plan && ["sent", "running"].includes(msg.plan.state)) return true;
+  return joints().some((j) => Math.abs(s[`dq_${j}`] ?? 0) > 0.01 || Math.abs(s[`dq_cmd_${j}`] ?? 0) > 0);
+}
+state.canMove = canMove; // (for the browser tests)
+installKeyboard(estop, canMove);
 
 // ---- modes -----------------------------------------------------------------------
 async function loadPresets() {
