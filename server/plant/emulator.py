@@ -25,7 +25,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.errors import PlantError
 from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, load_calibration
 from server.plant.hardware import parse_hostport
-from server.plant.kernels import library as plant_library
 from server.plant.protocol import (
     CMD_CLEAR_FAULT,
     CMD_ENABLE,
@@ -40,7 +39,7 @@ from server.plant.protocol import (
     decode,
     seq_newer,
 )
-from server.plant.sim import SimConfig, SimPlant
+from server.plant.sim import SimConfig, SimPlant, sim_library
 from server.realtime import lock_memory, realtime_priority
 
 log = logging.getLogger(__name__)
@@ -73,7 +72,7 @@ class IOBoxEmulator:
         self.plant = SimPlant(config.sim)
         self.plant.configure()
         self.plant.activate()
-        plant_library()  # the plant's compiled read and write loaded before the first period
+        sim_library()  # the plant's compiled read and write loaded before the first period
         self.dt = self.plant.control_dt
         self._rng = random.Random(config.seed)
         self.peer: tuple[str, int] | None = None

@@ -6,9 +6,18 @@ from __future__ import annotations
 from pathlib import Path
 
 from server.errors import PlantError
-from server.plant.base import Plant
-from server.plant.hardware import HardwareConfig, HardwarePlant
-from server.plant.sim import SimConfig, SimPlant, model_links
+from server.plant.base import Plant, PlantKernel
+from server.plant.hardware import HardwareConfig, HardwarePlant, hardware_library
+from server.plant.sim import SimConfig, SimPlant, model_links, sim_library
+
+# Every backend's kernel: the control tick compiles one entry point per kernel.
+KERNELS: tuple[PlantKernel, ...] = (SimPlant.kernel, HardwarePlant.kernel)
+
+
+def plant_libraries() -> None:
+    """Every backend's own compiled read and write, loaded (or built) now."""
+    sim_library()
+    hardware_library()
 
 
 def make_plant(kind: str, sim: SimConfig, io: str | None, calibration: Path) -> Plant:

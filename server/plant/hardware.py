@@ -18,6 +18,7 @@ import socket
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import Annotated, Any, NamedTuple
 
 import numpy as np
@@ -40,7 +41,7 @@ from server.plant.base import (
     first_nonfinite,
 )
 from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, HwCal, load_calibration
-from server.plant.kernels import library, read_kernel, write_kernel
+from server.plant.kernels import plant_library, read_kernel, write_kernel
 from server.plant.protocol import (
     ADC_MAX,
     CMD_CLEAR_FAULT,
@@ -143,7 +144,7 @@ class HardwarePlant(Plant):
         sock.setblocking(False)
         self.sock = sock
         self._handshake()
-        library()  # the codec's compiled code loaded now, not where the box's watchdog counts
+        hardware_library()  # its compiled codec loaded now, not where the watchdog counts
 
     def _handshake(self) -> None:
         """HELLO until the box answers with the version both speak (blocking: start-up only)."""
@@ -241,14 +242,14 @@ class HardwarePlant(Plant):
         return self._scratch
 
     def read(self) -> Reading:
-        r = read_kernel(self)
+        r = read_kernel(self, hardware_library())
         slots = (0, 1, 3, 4)
         q, dq = tuple(r.q[i] for i in slots), tuple(r.dq[i] for i in slots)
         t = self._last.t_us / 1e6 if self._last is not None else 0.0
         return Reading(t, q, dq, r.defl, None)  # type: ignore[arg-type]
 
     def write(self, dq_cmd: Sequence[float]) -> None:
-        write_kernel(self, dq_cmd)
+        write_kernel(self, hardware_library(), dq_cmd)
 
     def _send(self, dac: tuple[int, ...]) -> None:
         assert self.sock is not None and self.box is not None
@@ -332,7 +333,7 @@ class HardwarePlant(Plant):
     def _take(self, st: Status) -> None:
         last = self._last
         dt = (st.t_us - last.t_us) / 1e6 if last is not None else 0.0
-        library().take_status(self._cal, self.enc_state, self.held,
+        hardware_library().take_status(self._cal, self.enc_state, self.held,
                               np.array(st.enc, dtype=np.float64), float(st.adc), dt)  # fmt: skip
         self._last = st
         self._t_last_rx = time.monotonic()
@@ -422,3 +423,8 @@ def library_exports() -> Exports:
 
 
 HardwarePlant.kernel = PlantKernel("hardware", hw_kernel, hw_read, hw_write, False, _examples)
+
+
+def hardware_library() -> ModuleType:
+    """The hardware plant's compiled read and write, its codec and speed estimate."""
+    return plant_library(HardwarePlant.kernel, library_exports)

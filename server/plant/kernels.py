@@ -1,17 +1,18 @@
-"""Every backend's compiled read and write, and the plants' own small library.
+"""A backend's compiled read and write for a Python caller, in a small library of its
+own.
 
-`KERNELS` names each backend's `PlantKernel` (plant/base.py): the control tick
-(control/tick.py) compiles one entry point per kernel from it, never asking which
-plant it has.  The same read and write serve a Python caller of `Plant.read` /
-`Plant.write` (the I/O-box emulator, the tests) from `trep_plant`, built ahead of
-time like the tick (server/jit), so no plant process imports numba; the hardware's
-packet codec and joint-speed estimate are in it too (`take_status`).
+Each backend (sim.py, hardware.py) has a `PlantKernel` (plant/base.py), and the control
+tick compiles one entry point per kernel (control/tick.py, from the factory's list),
+never asking which plant it has.  The same read and write serve a Python caller of
+`Plant.read` / `Plant.write` (the I/O-box emulator, the tests) from the backend's
+`trep_plant_NAME`, built ahead of time like the tick (server/jit), so no plant process
+imports numba; the hardware's packet codec and joint-speed estimate are in its own.
+This module knows no backend: each hands it its kernel.
 """
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
@@ -23,18 +24,6 @@ from server.plant.base import KernelReading, PlantKernel
 
 if TYPE_CHECKING:
     from server.plant.base import Plant
-
-LIBRARY = "trep_plant"
-
-
-@functools.cache
-def kernels() -> tuple[PlantKernel, ...]:
-    """Every backend's kernel (imported here, not at the top: the backends use this
-    module's read_kernel and write_kernel)."""
-    from server.plant.hardware import HardwarePlant
-    from server.plant.sim import SimPlant
-
-    return (SimPlant.kernel, HardwarePlant.kernel)
 
 
 def _entries(k: PlantKernel) -> tuple[Any, Any]:
@@ -51,42 +40,43 @@ def _entries(k: PlantKernel) -> tuple[Any, Any]:
     return read_into, write_from
 
 
-def _exports() -> Exports:
-    from server.plant.hardware import library_exports
-
+def _exports(k: PlantKernel, extra: Callable[[], Exports] | None) -> Exports:
     exports: Exports = {}
-    for k in kernels():
-        read_into, write_from = _entries(k)
-        for ka in k.examples():
-            exports.setdefault(f"read_{k.name}", (read_into, []))[1].append(
-                (ka, np.zeros(size(KernelReading)))
-            )
-            exports.setdefault(f"write_{k.name}", (write_from, []))[1].append((ka, np.zeros(5)))
-    return exports | library_exports()
+    read_into, write_from = _entries(k)
+    for ka in k.examples():
+        exports.setdefault(f"read_{k.name}", (read_into, []))[1].append(
+            (ka, np.zeros(size(KernelReading)))
+        )
+        exports.setdefault(f"write_{k.name}", (write_from, []))[1].append((ka, np.zeros(5)))
+    return exports | (extra() if extra is not None else {})
 
 
-_lib: ModuleType | None = None
+_libs: dict[str, ModuleType] = {}
 
 
-def library() -> ModuleType:
-    """The plants' library: loaded, or built now (once per machine and source version)."""
-    global _lib
-    if _lib is None:
-        _lib = build_library(LIBRARY, "the plants' read and write", _exports)
-    return _lib
+def plant_library(k: PlantKernel, extra: Callable[[], Exports] | None = None) -> ModuleType:
+    """A backend's own library (its read and write, and `extra`'s entry points): loaded,
+    or built now (once per machine and source version)."""
+    lib = _libs.get(k.name)
+    if lib is None:
+        lib = _libs[k.name] = build_library(
+            f"trep_plant_{k.name}", f"the {k.name} plant's read and write",
+            lambda: _exports(k, extra),
+        )  # fmt: skip
+    return lib
 
 
-def read_kernel(plant: Plant) -> KernelReading:
+def read_kernel(plant: Plant, lib: ModuleType) -> KernelReading:
     """One compiled read of the plant, for a Python caller."""
     plant.prepare()
     out = np.empty(size(KernelReading))
-    getattr(library(), f"read_{plant.kernel.name}")(plant.kernel_args(), out)
+    getattr(lib, f"read_{plant.kernel.name}")(plant.kernel_args(), out)
     return unflat_py(out, KernelReading)
 
 
-def write_kernel(plant: Plant, dq: Sequence[float]) -> None:
+def write_kernel(plant: Plant, lib: ModuleType, dq: Sequence[float]) -> None:
     """One compiled write of a command in the plant's joint order, for a Python caller."""
     v = np.asarray(dq, dtype=np.float64)
     slots = v if len(v) == 5 else np.array([v[0], v[1], 0.0, v[2], v[3]])
-    getattr(library(), f"write_{plant.kernel.name}")(plant.kernel_args(), slots)
+    getattr(lib, f"write_{plant.kernel.name}")(plant.kernel_args(), slots)
     plant.finish()

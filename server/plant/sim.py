@@ -12,6 +12,7 @@ import ctypes
 import functools
 from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import Annotated, Any, NamedTuple
 
 import mujoco
@@ -31,7 +32,7 @@ from server.plant.base import (
     TrueState,
     first_nonfinite,
 )
-from server.plant.kernels import read_kernel, write_kernel
+from server.plant.kernels import plant_library, read_kernel, write_kernel
 from server.plant.sensors import (
     ENC_STATE,
     VELOCITY_ALPHA,
@@ -255,7 +256,7 @@ class SimPlant(Plant):
         self.data.qvel[0] += dx_b  # MuJoCo's own state: the compiled step reads it
 
     def read(self) -> Reading:
-        r = read_kernel(self)
+        r = read_kernel(self, sim_library())
         truth = TrueState(r.x_b, r.dx_b, self._joints(r.q_log), self._joints(r.dq_log))
         return Reading(self.data.time, self._joints(r.q), self._joints(r.dq), r.defl, truth)
 
@@ -267,7 +268,7 @@ class SimPlant(Plant):
         if not self._active:
             raise PlantError("write() before activate()")
         self._t_before = self.data.time
-        write_kernel(self, dq_cmd)
+        write_kernel(self, sim_library(), dq_cmd)
 
     def check_advanced(self, t_before: float, ticks: int = 1) -> None:
         """The clock moved on by `ticks` control periods: MuJoCo resets the state (time
@@ -402,3 +403,8 @@ def _examples() -> list[tuple[Any, ...]]:
 
 
 SimPlant.kernel = PlantKernel("sim", sim_kernel, sim_read, sim_write, True, _examples)
+
+
+def sim_library() -> ModuleType:
+    """The sim plant's compiled read and write (plant/kernels.py)."""
+    return plant_library(SimPlant.kernel)
