@@ -54,13 +54,15 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 
 def cmd_experiments(args: argparse.Namespace) -> int:
-    from server.tools.experiments import run_experiments
+    from server.tools.experiments import EXPERIMENTS, run_experiments
+    from server.tools.experiments_redundant import REDUNDANT_EXPERIMENTS
 
     out = Path(args.out)
     t0 = time.perf_counter()
     if args.model not in ("trep", "redundant"):
         raise TrepError(f"--model {args.model}: the experiments know 'trep' and 'redundant'")
-    report = run_experiments(out, lambda msg: print(msg, file=sys.stderr, flush=True), args.model)
+    todo = EXPERIMENTS + (REDUNDANT_EXPERIMENTS if args.model == "redundant" else [])
+    report = run_experiments(out, lambda msg: print(msg, file=sys.stderr, flush=True), todo)
     log.info(
         "experiments done in %.0f s: figures and report in %s (open %s)",
         time.perf_counter() - t0,

@@ -358,12 +358,12 @@ EXPERIMENTS: list[tuple[str, Callable[[Path, Progress], Result]]] = [
 ]
 
 
-def run_experiments(out: Path, progress: Progress, model: str = "trep") -> Path:
-    """The paper's experiments; with `model` 'redundant', the 3-link arm's after them."""
-    from server.tools.experiments_redundant import REDUNDANT_EXPERIMENTS
-
+def run_experiments(
+    out: Path, progress: Progress, todo: Sequence[tuple[str, Callable[[Path, Progress], Result]]]
+) -> Path:
+    """The experiments `todo` (the paper's are EXPERIMENTS), each's figure in `out` and
+    one report of them all."""
     out.mkdir(parents=True, exist_ok=True)
-    todo = EXPERIMENTS + (REDUNDANT_EXPERIMENTS if model == "redundant" else [])
     results = []
     for i, (name, fn) in enumerate(todo, start=1):
         progress(f"[{i}/{len(todo)}] {name}")
