@@ -1,6 +1,8 @@
 """The layout of SPEC §11 stays as built: dependencies point one way,
-console → training → recording → control → plant, with tools/ on top and the `trep` command
-above everything.  Every import counts, the lazy ones inside functions too."""
+console → training / ground / identify → recording → control → plant, with tools/ on top
+and the `trep` command above everything, and no circle of imports anywhere, inside a
+room too.  Every import counts, the lazy ones inside functions and the type checker's
+too."""
 
 from __future__ import annotations
 
@@ -14,8 +16,8 @@ SERVER = Path(__file__).resolve().parent.parent / "server"
 # Rank of each room; a module may import its own rank or lower.  The shared
 # vocabulary at the top of server/ (signals, errors, the input file...) is rank 0
 # and imports nothing of the rooms; cli.py is the command, above everything.
-RANK = {"shared": 0, "plant": 1, "control": 2, "recording": 3, "training": 4, "console": 5,
-        "tools": 6, "cli": 7}  # fmt: skip
+RANK = {"shared": 0, "plant": 1, "control": 2, "recording": 3, "training": 4, "ground": 4,
+        "identify": 4, "console": 5, "tools": 6, "cli": 7}  # fmt: skip
 MAX_TOP_LEVEL = 8
 
 
@@ -74,6 +76,70 @@ def violations(root: Path = SERVER) -> list[str]:
 
 def test_dependencies_point_one_way():
     assert violations() == []
+
+
+def circles(root: Path = SERVER) -> list[list[str]]:
+    """Every set of modules that import each other in a loop (Tarjan's strongly
+    connected components of the import graph), each sorted."""
+    modules = {module_name(p, root): p for p in sorted(root.rglob("*.py"))}
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for m, path in modules.items():
+        for _, target in imports_of(path, root):
+            # `from server.x import name` names a module or a name in one: the module
+            t = target if target in modules else target.rsplit(".", 1)[0]
+            if t in modules and t != m and not m.startswith(t + "."):
+                graph[m].add(t)  # (a package's own __init__ is not a circle with it)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_circle_of_imports_anywhere():
+    assert circles() == [], "hand the caller's state in (a protocol, a callback) instead"
+
+
+def test_the_circle_rule_catches_a_loop_inside_a_room(tmp_path):
+    root = tmp_path / "server"
+    (root / "ground").mkdir(parents=True)
+    (root / "ground" / "a.py").write_text("from server.ground.b import x\n")
+    (root / "ground" / "b.py").write_text("def f():\n    from server.ground import a\n")
+    (root / "ground" / "c.py").write_text("from server.ground.a import y\n")
+    assert circles(root) == [["server.ground.a", "server.ground.b"]]
+
+
+def test_the_console_is_the_web_process_and_the_ground_never_imports_it():
+    ground = [v for v in violations() if v.startswith("server/ground")]
+    assert ground == []
+    for name in ("link", "twin", "predict", "phantom", "plan", "training"):
+        assert not (SERVER / "console" / f"{name}.py").exists(), f"console/{name}.py is back"
 
 
 MAX_LINES = 450  # past this a module does too many things to read as one

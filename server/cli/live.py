@@ -50,7 +50,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         settings = Settings(**given)
     except ValidationError as exc:
         raise TrepError(f"bad configuration: {problems(exc)}") from None
-    from server.console.training import open_training
+    from server.training.live import open_training
 
     training = open_training(settings)  # a bad task file, an unreachable --db: exit 2 here
     import uvicorn

@@ -27,9 +27,9 @@ from server.console.routers import training as training_api
 from server.console.routers.contract import WHY
 from server.console.settings import Settings
 from server.console.state import Console
-from server.console.training import TrainingParts
 from server.control.modes import PRESETS, presets_for
 from server.errors import error_list
+from server.training.live import TrainingParts
 
 log = logging.getLogger(__name__)
 

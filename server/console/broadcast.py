@@ -8,14 +8,12 @@ import asyncio
 import logging
 import math
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from server.console.clients import Client
 from server.console.messages import HelloMsg, LeaseStatus, TelemetryMsg
 from server.control.model import det_e_max
 from server.plant.base import fault_text
-
-if TYPE_CHECKING:
-    from server.console.state import Client
 
 log = logging.getLogger(__name__)
 

@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.console.link import LinkConfig
+from server.ground.link import LinkConfig
 from server.signals import N_AXES, N_BUTTONS
 
 Axis = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]

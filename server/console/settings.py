@@ -11,10 +11,10 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from server.console.link import LinkConfig
 from server.control.model import AnalyticModel
 from server.control.modelcheck import analytic_model, check_model
 from server.errors import PlantError
+from server.ground.link import LinkConfig
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
 from server.plant.hardware import parse_hostport
 from server.plant.sim import DEFAULT_MODEL, SHIPPED_MODELS, load_model, model_links

@@ -9,15 +9,14 @@ import itertools
 import json
 import logging
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 from fastapi import WebSocket
 
 from server.console.broadcast import Broadcasting
+from server.console.clients import Client
 from server.console.comparisons import Comparisons
 from server.console.lease import Lease
-from server.console.link import Link, LinkConfig, LinkedControl
 from server.console.messages import (
     CommandMsg,
     InputMsg,
@@ -26,17 +25,17 @@ from server.console.messages import (
     NameMsg,
 )
 from server.console.notices import Level, Notices, StateWatch
-from server.console.phantom import PhantomRunner
-from server.console.plan import PlanDesk
 from server.console.player import Player
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
-from server.console.training import Training, TrainingParts, open_training
 from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
 from server.control.loop import LoopParams
 from server.control.modes import preset, presets_for
 from server.errors import ConfigError
+from server.ground.link import Link, LinkConfig, LinkedControl
+from server.ground.phantom import PhantomRunner
+from server.ground.plan_desk import PlanDesk
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig
@@ -44,23 +43,11 @@ from server.recording.store import RecordingBusyError, RecordingStore
 from server.recording.track import track_from_recording
 from server.recording.writer import Recorder
 from server.signals import N_AXES, N_BUTTONS
+from server.training.live import Training, TrainingParts, open_training
 
 log = logging.getLogger(__name__)
 
 LEASE_IDLE_S = 1.0  # a driving page silent this long loses the lease
-
-
-@dataclass(eq=False)
-class Client:
-    ws: WebSocket
-    id: int
-    latest: str | None = None
-    wake: asyncio.Event = field(default_factory=asyncio.Event)
-    errors: int = 0
-    estop_held: bool = False  # the pad's e-stop button, as last seen (a press is an edge)
-    name: str | None = None  # the operator's, as the page told it
-    window_start: float = 0.0
-    window_count: int = 0
 
 
 class Console(Broadcasting):

@@ -149,7 +149,7 @@ class ControlSupervisor:
     def snapshot(self) -> dict[str, Any] | None:
         """Latest state by §8.2 name, plus loop status; None before the first tick.
         `row` and `pre` (arrays) are for the ground's twin: the whole row, and the
-        controllers' and sensors' state just before its tick (console/predict.py)."""
+        controllers' and sensors' state just before its tick (ground/predict.py)."""
         st = self.ex.state.read()
         if st is None:  # the loop kept the block busy (a write preempted): the last read
             return self._last_snap

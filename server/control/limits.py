@@ -22,6 +22,9 @@ LIMIT_ACCEL = 2
 LIMIT_POSITION = 4
 LIMIT_DIRECTION = 8  # the acceleration limit could not be met by scaling alone
 LIMIT_NONFINITE = 16  # a NaN or ±∞ command: refused, the arms stopped (SPEC §10)
+# each flag in words, as the page and the event log name it
+LIMIT_NAMES = {LIMIT_SPEED: "speed", LIMIT_ACCEL: "acceleration", LIMIT_POSITION: "position",
+               LIMIT_DIRECTION: "direction", LIMIT_NONFINITE: "non-finite command"}  # fmt: skip
 
 Deg = Annotated[float, Field(ge=-360.0, le=360.0, allow_inf_nan=False)]
 

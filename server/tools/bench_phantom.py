@@ -1,5 +1,5 @@
 """The predictive display's figures for `trep bench` (SPEC §9, §12): the phantom's
-error under every preset of both models, headless (tools/phantom.py), and what it
+error under every preset of both models, headless (tools/phantom_errors.py), and what it
 costs live at an 8 s round trip (its worker's share of a core, its re-sync rate, the
 loop's overruns meanwhile)."""
 
@@ -12,7 +12,7 @@ from typing import Any
 
 from server.tools.delay_task import delay_task
 from server.tools.launch import LocalConsole, PageClient
-from server.tools.phantom import phantom_table
+from server.tools.phantom_errors import phantom_table
 
 Progress = Callable[[str], None]
 

@@ -4,7 +4,7 @@ A scripted operator takes the upper tip through a sequence of targets with a
 proportional law on what the page would show him:
 
 - `direct`: no link, the robot as it is (the baseline);
-- `phantom`: through the link, the phantom (console/predict.py, the same Phantom
+- `phantom`: through the link, the phantom (ground/predict.py, the same Phantom
   and twin the console runs), driven as if there were no delay;
 - `wait`: through the link, the confirmed robot only, by move-and-wait: an
   open-loop move sized on the last confirmed error, then a wait until that move
@@ -24,16 +24,16 @@ from typing import Any, Literal
 
 import numpy as np
 
-from server.console.predict import Sent, in_process
 from server.control.config import ControlConfig
 from server.control.controller import Controller
 from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.modes import preset
 from server.control.tick import N_COLUMNS, command_numbers, run_ticks
+from server.ground.predict import Sent, in_process
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
-from server.tools.phantom import START, before_tick
+from server.tools.phantom_errors import START, before_tick
 
 Mode = Literal["direct", "phantom", "wait"]
 PAD_S = 0.02

@@ -12,16 +12,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.console.predict import Sent, in_process
 from server.control.controller import Controller
 from server.control.exchange import EV_DISTURB, RING_FIELDS
 from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.tick import N_COLUMNS, command_numbers, run_ticks
+from server.ground.predict import Sent, in_process
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant
 from server.recording.store import I_EVENTS
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
-from server.tools.phantom import before_tick
+from server.tools.phantom_errors import before_tick
 from server.tools.replay import ReplayConfig
 from server.training.score import EE, X_B, Scorer
 from server.training.tasks import Task

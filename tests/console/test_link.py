@@ -8,7 +8,7 @@ import itertools
 import pytest
 from pydantic import ValidationError
 
-from server.console.link import Link, LinkConfig
+from server.ground.link import Link, LinkConfig
 
 
 class Clock:
@@ -278,7 +278,7 @@ class _Onboard:
 
 
 def test_a_travelling_estop_lands_after_the_uplink_and_counts_down_else_it_is_immediate():
-    from server.console.link import LinkedControl
+    from server.ground.link import LinkedControl
 
     clock = Clock()
     link = Link(LinkConfig(up_s=3.0, down_s=3.0), clock=clock)

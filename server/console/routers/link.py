@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
 
-from server.console.link import LinkConfig
 from server.console.routers.contract import GUARD, errors
 from server.console.routers.deps import ConsoleDep
+from server.ground.link import LinkConfig
 
 router = APIRouter(prefix="/api", tags=["link"], responses=errors(*GUARD))
 

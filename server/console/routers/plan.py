@@ -9,13 +9,13 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.console.phantom import PredictorError
-from server.console.plan import PlanError
 from server.console.routers.contract import GUARD, errors
 from server.console.routers.deps import ConsoleDep
 from server.console.state import Console
 from server.control.modes import presets_for
 from server.errors import ConfigError
+from server.ground.phantom import PredictorError
+from server.ground.plan_desk import PlanError
 from server.merit import followed
 
 router = APIRouter(prefix="/api", tags=["plan"], responses=errors(*GUARD))

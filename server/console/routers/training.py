@@ -15,10 +15,10 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.console.messages import ReplayStatus
 from server.console.routers.contract import GUARD, errors
 from server.console.routers.deps import ConsoleDep
-from server.console.training import TrainingBusyError
 from server.errors import ConfigError, InputFileError
 from server.recording.store import RecordingError, RecordingNotFoundError
 from server.training.db import COLUMNS, DatabaseError
+from server.training.live import TrainingBusyError
 from server.training.tasks import KINDS, NAME_RE
 
 router = APIRouter(prefix="/api/training", tags=["training"], responses=errors(*GUARD))

@@ -10,8 +10,9 @@ import time
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
+from server.console.clients import Client
 from server.console.messages import ClientMsg, CommandMsg, ErrorMsg, InputMsg, PingMsg, PongMsg
-from server.console.state import Client, Console
+from server.console.state import Console
 from server.errors import problems
 
 router = APIRouter()

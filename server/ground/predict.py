@@ -16,7 +16,7 @@ observer, hold), with every input sent up since, each from the tick it lands on.
   only the CPU of a comparison is spent.
 - Every confirmed state that comes down is held against what the phantom showed for
   its onboard time: the error (tip, mm; x_b, mm) and its p95 are shown.
-- The ticks run in a worker process (console/phantom.py): the compiled call holds
+- The ticks run in a worker process (ground/phantom.py): the compiled call holds
   the GIL for milliseconds, and the server must pass the pad on within a few.
 
 The twin is a noiseless sim of the model file, whichever the plant: on hardware the
@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from server.console.twin import SHOWN, Twin, shown
 from server.control.config import ControlConfig, InputConfig
 from server.control.gamepad import NEUTRAL, map_input
+from server.ground.twin import SHOWN, Twin, shown
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
 log = logging.getLogger(__name__)

@@ -2,7 +2,7 @@
 
 The twin's ticks run in a process of their own (`Worker`): the compiled call holds
 the GIL for milliseconds, and the server must pass the pad on within a few.  The
-`PhantomRunner` thread carries the phantom on at 30 Hz (console/predict.py), and
+`PhantomRunner` thread carries the phantom on at 30 Hz (ground/predict.py), and
 starts the worker only the first time the link delays anything.
 """
 
@@ -20,10 +20,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from server.console.predict import CYCLE_S, Phantom
-from server.console.twin import Twin, preview, shown
 from server.control.config import ControlConfig
 from server.errors import TrepError
+from server.ground.predict import CYCLE_S, Phantom
+from server.ground.twin import Twin, preview, shown
 
 log = logging.getLogger(__name__)
 

@@ -17,22 +17,59 @@ import threading
 import time
 from collections import deque
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from server.console.link import LinkConfig
 from server.errors import ConfigError, TrepError
+from server.ground.link import LinkConfig
 from server.plant.sim import load_model
 from server.signals import ROW_COLUMNS
 from server.training.db import PENDING_FILE, DatabaseError, TrainingDB, database_url
 from server.training.score import Scorer, score_recording
 from server.training.tasks import Task, load_tasks, task_from
 
-if TYPE_CHECKING:
-    from server.console.settings import Settings
-    from server.console.state import Console
+
+class TrainingSettings(Protocol):
+    """What training reads of the console's settings."""
+
+    tasks: Path | None
+    db: str | None
+    recordings: Path
+    model: str
+    plant: str
+
+
+class TrainingHost(Protocol):
+    """What an attempt uses of the console that runs it: its session (recorder, store,
+    control, link), its modes and resets, its events and its replays.  Handed in by
+    the console, so training never imports it back."""
+
+    settings: Any
+    control: Any
+    recorder: Any
+    store: Any
+    link: Any
+    player: Any
+    preset: str | None
+    links_u: int
+
+    def event(self, kind: str, text: str, level: Any = "info", **data: Any) -> None: ...
+
+    def change_modes(self, *args: Any, **kwargs: Any) -> Any: ...
+
+    def set_link(self, cfg: Any, source: str) -> Any: ...
+
+    def split(self, source: str, **meta: Any) -> tuple[str, str]: ...
+
+    def reset(self, source: str) -> None: ...
+
+    def disturb(self, dx_b: float, source: str) -> None: ...
+
+    async def start_replay(self, *args: Any, **kwargs: Any) -> dict[str, Any]: ...
+
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +159,7 @@ class LiveAttempt:
         }
 
 
-def open_training(settings: Settings) -> TrainingParts:
+def open_training(settings: TrainingSettings) -> TrainingParts:
     """The tasks and the database, as `trep serve` starts: a bad task file or an
     unreachable --db is a TrepError (exit 2).  The default SQLite file failing (an
     unwritable recordings folder) leaves training off, with the reason, the console
@@ -142,7 +179,7 @@ def open_training(settings: Settings) -> TrainingParts:
 class Training:
     """The console's training: its tasks, its database, the current attempt."""
 
-    def __init__(self, console: Console, tasks: dict[str, Task], db: TrainingDB | None,
+    def __init__(self, console: TrainingHost, tasks: dict[str, Task], db: TrainingDB | None,
                  off: str | None = None) -> None:  # fmt: skip
         self.console, self.tasks, self.db, self.off = console, tasks, db, off
         self.current: LiveAttempt | None = None

@@ -22,7 +22,7 @@ SHOWN = ("q_u1", "q_u2", "q_u3", "q_l1", "q_l2", "ee_u_x", "ee_u_y", "ee_l_x", "
 _SHOWN_IDX = [_C["t"]] + [_C[n] for n in SHOWN]
 EVERY = 5  # the phantom's path is kept every 5 ticks (5 ms): the error is read off it
 # The columns a noiseless twin gives to the last bit where nothing feeds the gauge back
-# (the gauge's noise reaches only these otherwise: tests/console/test_twin.py).
+# (the gauge's noise reaches only these otherwise: tests/ground/test_twin.py).
 NOISY = ("defl_meas", "xb_est", "dxb_est")
 _EXACT = [i for i, name in enumerate(ROW_COLUMNS) if name not in NOISY]
 TRAIL_MAX = 70_000  # rows kept for `confirms`: a round trip of 60 s and some (~27 MB)

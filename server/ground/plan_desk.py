@@ -14,11 +14,10 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from server.console.predict import Sent, command_of
 from server.control.config import ControlConfig
 from server.control.modes import preset
 from server.control.plan import (
@@ -35,10 +34,8 @@ from server.control.plan import (
     pack,
 )
 from server.errors import TrepError
+from server.ground.predict import Sent, command_of
 from server.signals import N_AXES, N_BUTTONS
-
-if TYPE_CHECKING:
-    from server.console.state import Console
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +48,22 @@ class PlanError(TrepError):
     """A plan request refused (the reason says what to do)."""
 
 
+class DeskHost(Protocol):
+    """What the plan desk uses of the console that holds it: the link to onboard, the
+    modes in force, the replay (none may run beside a plan), the phantom, the event
+    log.  Handed in, so the ground never imports the console back."""
+
+    control: Any
+    config: ControlConfig
+    links_u: int
+    player: Any
+    phantom: Any
+
+    def event(self, kind: str, text: str, level: Any = "info", **data: Any) -> None: ...
+
+
 class PlanDesk:
-    def __init__(self, console: Console) -> None:
+    def __init__(self, console: DeskHost) -> None:
         self.c = console
         self.state: PlanState = "idle"
         self.reason = ""

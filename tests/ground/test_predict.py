@@ -7,13 +7,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.console.predict import Sent, command_of, in_process, track
-from server.console.twin import SHOWN
 from server.control.config import ControlConfig, InputConfig
 from server.control.modes import PRESETS_2, PRESETS_3
+from server.ground.predict import Sent, command_of, in_process, track
+from server.ground.twin import SHOWN
 from server.plant.sim import SHIPPED_MODELS
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
-from server.tools.phantom import before_tick, operator_track, phantom_errors
+from server.tools.phantom_errors import before_tick, operator_track, phantom_errors
 from tests.conftest import report
 
 C = {n: i for i, n in enumerate(ROW_COLUMNS)}
@@ -58,7 +58,7 @@ def test_a_committed_plan_replaces_what_was_to_land_in_one_step_the_phantom_neve
     """The plan desk rewrites the inputs to come (a preview dropped, a commit's frames)
     while the phantom's thread steps: at every release of the lock (where that thread
     could copy them) they are the old ones or the new, never a mix."""
-    from server.console.predict import Phantom
+    from server.ground.predict import Phantom
 
     ph = Phantom(lambda *a: None, InputConfig)
     seen: list[list[float]] = []
@@ -108,7 +108,7 @@ def test_a_plan_drives_the_track_alone_until_its_end_then_the_deadman_is_let_go_
 
 
 def test_a_cancel_that_lands_mid_plan_ends_the_phantoms_plan_there():
-    from server.console.predict import Phantom
+    from server.ground.predict import Phantom
 
     ph = Phantom(lambda *a: None, InputConfig)
     plan = [_planned(2.0, 0.5), _planned(2.5, 0.7), _planned(3.0, 0.7), _planned(3.5, 0.7),
@@ -291,7 +291,7 @@ def test_through_an_8_s_round_trip_it_re_syncs_at_10_hz_within_half_a_core(us_pe
     15 Hz due fit in half a core.  At 5.6 (45 ms) they do not: the cap thins them to
     ≥ 10 Hz, also when some runs cost 52 ms (the cap is on the share over a second,
     not on the last run).  At 10 even 10 Hz does not fit, and the share is kept."""
-    from server.console.predict import Phantom
+    from server.ground.predict import Phantom
 
     dt, up, down = 0.001, 4.0, 4.0
     state = {"k": 0}

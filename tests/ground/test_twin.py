@@ -6,15 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.console.twin import Twin, shown
 from server.control.config import ControlConfig
 from server.control.controller import Controller
 from server.control.modelcheck import analytic_model
 from server.control.modes import preset
 from server.control.tick import N_COLUMNS, run_ticks
+from server.ground.twin import Twin, shown
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant
 from server.signals import ROW_COLUMNS
-from server.tools.phantom import before_tick, operator_track
+from server.tools.phantom_errors import before_tick, operator_track
 
 C = {n: i for i, n in enumerate(ROW_COLUMNS)}
 

@@ -3,7 +3,7 @@
 The onboard robot is the sim plant with its SPEC defaults (sensor noise, servo
 bandwidth, limits), driven by a seeded operator who moves both sticks at a human
 rate and lets go now and then.  Every RESYNC of onboard time the ground's twin
-(console/twin.py, noiseless) is set to the state that came down and run ahead
+(ground/twin.py, noiseless) is set to the state that came down and run ahead
 with the same inputs; what it showed as the phantom — the prediction one round
 trip ahead, up to the next re-sync — is held against what the robot then did."""
 
@@ -14,13 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from server.console.twin import Twin
 from server.control.config import N_STATE, ControlConfig
 from server.control.controller import Controller
 from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.modes import preset, presets_for
 from server.control.tick import N_COLUMNS, command_numbers, run_ticks
+from server.ground.twin import Twin
 from server.plant.base import SENSOR_STATE
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant, links_of, load_model
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
