@@ -2,8 +2,9 @@
 // Polled once per animation frame by main.js; a hidden tab stops the frames, so the
 // input goes stale and the control loop stops the arms (SPEC §5).
 
-export const N_AXES = 4;
-export const N_BUTTONS = 17;
+import { N_AXES, N_BUTTONS } from "./protocol.js";
+
+export { N_AXES, N_BUTTONS };
 // Which buttons are the deadman and the e-stop, and the press threshold: the
 // server's input mapping (modes.config.input), so a remapped pad works here too.
 export const mapping = { deadman: 4, estop: 1, threshold: 0.5 }; // LB, B until told

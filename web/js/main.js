@@ -1,6 +1,7 @@
 // The console page: websocket, telemetry, plots, alerts, modes, safety (SPEC §5, §6).
 import { buttonName, drawStick, installKeyboard, mapping, readInput, setMapping } from "./input.js";
 import { reason } from "./api.js";
+import { FAULT_JOINTS, LIMITS, PLANT_FAULTS } from "./protocol.js";
 import { setText } from "./dom.js";
 import { Haptics } from "./haptics.js";
 import { LivePlot, StateStrip, freeze, setFrozen, setWindow, view } from "./plots.js";
@@ -403,8 +404,6 @@ window.addEventListener("gamepadconnected", (e) => console.info("gamepad connect
 window.addEventListener("gamepaddisconnected", () => console.info("gamepad disconnected"));
 
 // ---- telemetry -------------------------------------------------------------------
-const PLANT_FAULTS = { 1: "I/O box silent", 2: "I/O box watchdog tripped", 3: "I/O box reports a fault" };
-const LIMITS = { 1: "speed", 2: "acceleration", 4: "position", 8: "direction" };
 
 // The x_b plot ahead of "now" through a delayed link (SPEC §12): what the phantom
 // foretold for each moment not yet confirmed (the newest foretelling wins), dotted,
@@ -533,7 +532,11 @@ function alertsFor(s, st, running, rec, replay) {
   if (rec && rec.error) a.push(["bad", `NOT RECORDING: ${rec.error}`]);
   else if (rec && rec.lost_ticks) a.push(["warn", `recording lost ${rec.lost_ticks} ticks (the writer fell behind)`]);
   if (!running) a.push(["bad", st.process_alive ? "control loop stopped" : "control process down: press Restart"]);
-  if (st.plant_fault) a.push(["bad", `PLANT FAULT: ${PLANT_FAULTS[st.plant_fault] ?? "fault " + st.plant_fault} (silent ${Math.round(st.io_silent_ms ?? 0)} ms): arms stopped; press Reset once it answers`]);
+  if (st.plant_fault) {
+    const joint = st.fault_joint ? `: joint q_${FAULT_JOINTS[st.fault_joint - 1]}` : "";
+    const silent = st.plant_fault <= 3 ? ` (silent ${Math.round(st.io_silent_ms ?? 0)} ms)` : "";
+    a.push(["bad", `PLANT FAULT: ${PLANT_FAULTS[st.plant_fault] ?? "fault " + st.plant_fault}${joint}${silent}: arms stopped; press Reset once it answers`]);
+  }
   else if (s.estop) a.push(["bad", "EMERGENCY STOP: press Reset to resume"]);
   if (s.homing) a.push(["info", `homing: the arms travel home (${Math.round(100 * Math.max(st.home_progress ?? 0, 0))} %); the pad is ignored; E-STOP stops it`]);
   const staleMs = state.hello ? state.hello.staleness_ms : 100;
