@@ -33,8 +33,7 @@ from server.control.gamepad import NEUTRAL, OperatorCommand
 from server.control.limits import ZERO, Joints
 from server.jit import Exports, build_library, jit, jit_inline
 from server.plant.base import Plant, PlantKernel
-from server.plant.kernels import kernels
-from server.plant.kernels import library as plant_library
+from server.plant.factory import KERNELS, plant_libraries
 from server.signals import ROW_COLUMNS
 
 N_COLUMNS = len(ROW_COLUMNS)  # the row of every model (signals.ROW_COLUMNS)
@@ -261,7 +260,7 @@ def _exports() -> Exports:
     exports: Exports = {}
     ctrl = Controller(ControlConfig(), 0.001)  # (flat arrays: the same types for any model)
     p, s, row, c = ctrl.p, ctrl.s, np.zeros(N_COLUMNS), command_numbers(NEUTRAL)
-    for kern in kernels():
+    for kern in KERNELS:
         tick_flat, run = _entries(kern)
         for ka in kern.examples():
             exports.setdefault(f"tick_{kern.name}", (tick_flat, []))[1].append(
@@ -280,5 +279,5 @@ def warm_up() -> float:
     the seconds it took."""
     t0 = time.perf_counter()
     _library()
-    plant_library()
+    plant_libraries()
     return time.perf_counter() - t0
