@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint install clean chromium postgresql compiler soak bench
+.PHONY: run test check screenshots lint install clean chromium postgresql compiler soak bench
 
 # Browser tests drive Debian's Chromium (Playwright's own browser download does not
 # work offline).  Root in CI; sudo elsewhere when available.
@@ -50,6 +50,18 @@ test: $(STAMP) chromium postgresql compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest -n 2
+
+# The inner loop: lint and every test that needs no browser and no wall clock.
+check: $(STAMP) postgresql compiler
+	$(VENV)/bin/ruff check server tests
+	$(VENV)/bin/ruff format --check server tests
+	$(PY) -m pytest -n 2 -q -m "not wallclock" --ignore=tests/browser
+
+# The docs' screenshots (docs/screenshots/), taken by the browser tests that draw them.
+screenshots: $(STAMP) chromium compiler
+	TREP_SCREENSHOTS=docs/screenshots $(PY) -m pytest -q tests/browser/test_operator_view.py \
+	  tests/browser/test_training.py tests/browser/test_topview.py tests/browser/test_plan.py \
+	  tests/browser/test_link.py tests/browser/test_link_estop.py
 
 # Not part of `make test`: ten minutes of a loaded console, then its checks.
 soak: $(STAMP)

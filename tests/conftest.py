@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -14,6 +15,10 @@ from server.tools.replay import make_config, run_replay
 from tests.machine_lock import MACHINE
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+# The browser tests' screenshots: under test-artifacts/ (untracked) on every run;
+# `make screenshots` writes the docs' own (docs/screenshots/) on purpose.
+SCREENSHOTS = Path(os.environ.get("TREP_SCREENSHOTS") or ARTIFACTS / "screenshots")
+SCREENSHOTS.mkdir(parents=True, exist_ok=True)
 
 
 def replay(segments: Sequence[Segment], preset: str = "sc", overrides: Iterable[str] = ()) -> Log:

@@ -8,6 +8,7 @@ import time
 import pytest
 
 from tests.browser.conftest import linked_page
+from tests.conftest import SCREENSHOTS
 
 pytestmark = pytest.mark.usefixtures("no_link_left")
 
@@ -37,7 +38,7 @@ def test_the_link_panel_changes_the_link_and_refuses_a_bad_value_in_place(consol
         assert page.input_value("#link-loss") == "0"  # the value in force, shown again
         assert c.server.get("/api/link")["loss"] == 0.0
         page.screenshot(
-            path="docs/screenshots/link-panel.png", clip=page.locator("#link").bounding_box()
+            path=str(SCREENSHOTS / "link-panel.png"), clip=page.locator("#link").bounding_box()
         )
     finally:
         c.server.send("PUT", "/api/link", {"up_s": 0.0, "down_s": 0.0})
@@ -87,7 +88,7 @@ def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browse
         n, lead, shown = page.evaluate(AHEAD)
         assert shown and n >= 10, (n, lead, shown)
         assert lead == pytest.approx(1.0, abs=0.15)
-        page.screenshot(path="docs/screenshots/phantom.png")
+        page.screenshot(path=str(SCREENSHOTS / "phantom.png"))
         c.pad((0.0, 0.0, 0.0, 0.0), [])
     finally:
         page.context.close()

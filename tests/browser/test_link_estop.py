@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from tests.conftest import SCREENSHOTS
 from tests.serve_util import ServerProcess
 
 
@@ -28,7 +29,7 @@ def test_the_page_counts_down_to_the_travelling_stop_and_then_shows_it(console):
     text = box.inner_text()
     left = float(text.split("lands in ")[1].split(" s")[0])
     assert 0.5 < left <= 2.0 and "training" in text, text
-    page.screenshot(path="docs/screenshots/estop-countdown.png",
+    page.screenshot(path=str(SCREENSHOTS / "estop-countdown.png"),
                     clip=page.locator("#estop").locator("..").bounding_box())  # fmt: skip
     assert c.state()["estop"] == 0  # on its way: the arms not yet told
     box.wait_for(state="hidden", timeout=5_000)

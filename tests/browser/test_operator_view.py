@@ -3,14 +3,13 @@ would choose): the 3D view is the operator's (viser's panel and keys out), the p
 fill their cards, clear, freeze and mark the strip, the event log tells what the
 recording holds, and the layout reads at 1280x800 to 1920x1080 with WCAG AA
 contrast, E-STOP first in the tab order and labelled buttons.  Screenshots of the
-three sizes go to docs/screenshots/."""
+three sizes go to test-artifacts/screenshots/ (`make screenshots`: docs/screenshots/)."""
 
 from __future__ import annotations
 
 import json
 import math
 import time
-from pathlib import Path
 
 import pytest
 
@@ -30,7 +29,8 @@ from tests.conftest import report
 PULL = (0.0, 0.8, 0.0, 0.0)
 DEADMAN, ESTOP = 4, 1
 WALL = "a real browser on a shared VM: a 100 ms stall makes input stale"
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
+from tests.conftest import SCREENSHOTS as DOCS  # noqa: E402
+
 SIZES = [(1280, 800), (1600, 1000), (1920, 1080)]
 
 CONTRAST = """() => {

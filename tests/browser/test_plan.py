@@ -9,6 +9,7 @@ import time
 import pytest
 
 from tests.browser.conftest import linked_page
+from tests.conftest import SCREENSHOTS
 
 pytestmark = pytest.mark.usefixtures("no_link_left")
 
@@ -59,7 +60,7 @@ def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, se
         assert page.input_value("#plan-preset") == "vs-upper"
         assert "chosen" in page.get_attribute("#plan-table tr[data-preset='vs-upper']", "class")
         page.select_option("#plan-preset", "")
-        page.screenshot(path="docs/screenshots/plan.png")
+        page.screenshot(path=str(SCREENSHOTS / "plan.png"))
         page.click("#plan-commit")
         page.wait_for_function(
             "document.getElementById('plan-state').dataset.state === 'done'", timeout=20_000

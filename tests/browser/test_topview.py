@@ -7,13 +7,12 @@ page's frames late gives way to it by itself."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
 
 from tests.browser.conftest import FAKE_PAD, VIEW_2D, VIEW_ON, Console, reset_home
+from tests.conftest import SCREENSHOTS as DOCS
 
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 # the canvas's non-background pixels of one colour (±tol), counted in the page
 COUNT = """([r, g, b, tol]) => {
   const cv = document.getElementById('top-view');

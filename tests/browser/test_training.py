@@ -5,15 +5,13 @@ plot and the leaderboard, abandons an attempt, and watches one."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
 
 from server.training.tasks import load_tasks
 from tests.browser.conftest import open_page, reset_home
+from tests.conftest import SCREENSHOTS as DOCS
 from tests.training_util import operate
-
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 
 
 @pytest.mark.wallclock("a scripted trainee drives a browser in real time, on the task.s clock")
