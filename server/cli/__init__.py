@@ -8,7 +8,7 @@ import gc
 import logging
 import sys
 
-from server.cli import live, measure, offline
+from server.cli import identify, live, measure, offline
 from server.errors import TrepError
 
 
@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add(sub)
     live.add(sub)
     measure.add(sub)
+    identify.add(sub)
     return p
 
 

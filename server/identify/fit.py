@@ -1,0 +1,338 @@
+"""Identification on MuJoCo's own toolbox (`mujoco.sysid`, SPEC §14): the recorded servo
+commands drive the believed model, its base deflection through the gauge and its joint
+angles are held against what the encoders and gauge recorded, and Levenberg-Marquardt
+(`mujoco.minimize`) moves the named parameters.  Residuals are in units of each
+sensor's noise, so the toolbox's intervals are the fit's statistics."""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from scipy.signal import lfilter
+
+from server.identify.data import Measured
+from server.identify.params import PARAMS, IdentifyError, apply_to_spec
+from server.plant.calibration import Calibration
+from server.plant.sensors import SensorParams
+from server.signals import JOINTS
+
+log = logging.getLogger("trep.identify")
+
+FIT_HZ = 100.0  # the residual's rate: the base rings at ~2 Hz, the servos settle in 10 ms
+SIGNALS = ("defl_meas", *(f"q_{j}" for j in JOINTS))
+UNIDENTIFIABLE = 0.5  # an interval wider than ±50 % of the value (SPEC §14)
+MAX_ITER = 40
+SEGMENT_S = 6.0  # > 2 decay times of the base (2.3 s), short of the servos' drift
+EDGE = 50  # ticks either side for a segment's starting speeds (encoders, gauge)
+
+
+def _rate(t: np.ndarray, q: np.ndarray, k: int, w: int = 10) -> np.ndarray:
+    """The joints' speeds at tick k from the encoders (a line through ±10 ms)."""
+    sl = slice(k - w, k + w + 1)
+    return np.polyfit(t[sl] - t[k], q[sl], 1)[0]
+
+
+def _base_at(rec: Measured, k: int) -> tuple[float, float]:
+    """The gauge's deflection and its rate at tick k (a parabola through ±50 ms: the
+    base's period is 0.56 s, the gauge's noise white at this scale)."""
+    w = round(0.05 / rec.dt)
+    lo, hi = max(k - w, 0), min(k + w + 1, len(rec.t))
+    _curve, slope, icpt = np.polyfit(rec.t[lo:hi] - rec.t[k], rec.defl[lo:hi], 2)
+    return float(icpt), float(slope)
+
+
+@dataclass
+class Fitted:
+    params: dict[str, dict[str, Any]]
+    residual_before: dict[str, float]
+    residual_after: dict[str, float]
+    scale: str  # what fixed the common scale of K_b, H_b and the gauge gain
+    iterations: int
+    seconds: float
+    values: dict[str, float] = field(default_factory=dict)  # what goes into the files
+    # the toolbox's objects, for its report
+    parts: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def as_json(self) -> dict[str, Any]:
+        return {**self.params, "residual_before": self.residual_before,
+                "residual_after": self.residual_after, "scale": self.scale,
+                "iterations": self.iterations, "seconds": round(self.seconds, 2)}  # fmt: skip
+
+
+class Problem:
+    """The believed model (with a gauge and four encoders as sensors), the recordings
+    as the toolbox's sequences, and the residual in noise units."""
+
+    def __init__(self, model_path: Path, cal: Calibration, records: list[Measured]) -> None:
+        from mujoco import sysid
+
+        self.sysid = sysid
+        self.cal = cal
+        try:
+            spec = mujoco.MjSpec.from_file(str(model_path))
+            spec.add_sensor(name="gauge", type=mujoco.mjtSensor.mjSENS_JOINTPOS,
+                            objname="x_b", objtype=mujoco.mjtObj.mjOBJ_JOINT)  # fmt: skip
+            for j in JOINTS:
+                spec.add_sensor(name=f"enc_{j}", type=mujoco.mjtSensor.mjSENS_JOINTPOS,
+                                objname=f"q_{j}", objtype=mujoco.mjtObj.mjOBJ_JOINT)  # fmt: skip
+            model = spec.compile()
+        except (ValueError, RuntimeError, KeyError) as exc:
+            raise IdentifyError(f"model {model_path} does not compile for identification: "
+                                f"{' '.join(str(exc).split())}") from None  # fmt: skip
+        if abs(model.opt.timestep - records[0].dt) > 1e-9:
+            raise IdentifyError(f"{records[0].name} was recorded at {records[0].dt} s a tick; "
+                                f"the model steps at {model.opt.timestep} s")  # fmt: skip
+        self.spec, self.model = spec, model
+        sp = SensorParams.from_model(model)
+        adc_q = 2 * sp.strain_range / 2**sp.strain_adc_bits
+        enc_q = 2 * math.pi / sp.encoder_counts_per_rev
+        self.quantum = enc_q
+        self.alpha = 1.0 - math.exp(-2.0 * math.pi * sp.strain_filter_hz * records[0].dt)
+        filtered = sp.strain_noise_sigma * math.sqrt(self.alpha / (2.0 - self.alpha))
+        self.sigma = np.array([math.hypot(filtered, adc_q / math.sqrt(12)),
+                               *([enc_q / math.sqrt(12)] * 4)])  # fmt: skip
+        self.records = records
+        # Segments, each started from what the sensors said then (multiple shooting): an
+        # open-loop rollout of a whole run would drift with any friction or servo error
+        # until that drift, not the dynamics, is what the fit sees.
+        self.segments: list[tuple[int, np.ndarray, np.ndarray]] = []  # (start, picks, base0)
+        seqs = []
+        for rec in records:
+            every = max(round(1.0 / (FIT_HZ * rec.dt)), 1)
+            n_seg = max(round(SEGMENT_S / rec.dt), 2 * every)
+            # The encoders read the lattice: a sim's log holds the true angle.
+            q = np.round(rec.q / enc_q) * enc_q
+            starts = range(EDGE, len(rec.t) - n_seg // 2, n_seg)
+            inits, controls, sensors = [], [], []
+            for k0 in starts:
+                k1 = min(k0 + n_seg, len(rec.t) - EDGE)
+                pick = np.arange(k0 + every, k1, every)
+                meas = np.column_stack([rec.defl[pick], q[pick]])
+                sensors.append(sysid.TimeSeries.from_names(rec.t[pick], meas, model))
+                qpos = np.array([0.0, *q[k0]])
+                qvel = np.array([0.0, *_rate(rec.t, q, k0)])
+                inits.append(sysid.create_initial_state(model, qpos, qvel, np.zeros(model.na)))
+                controls.append(sysid.TimeSeries(rec.t[k0:k1], rec.cmd[k0:k1]))
+                self.segments.append((k0, pick, _base_at(rec, k0)))
+            seqs.append(sysid.ModelSequences(Path(rec.name).name, spec,
+                                             [f"{rec.t[k]:.0f} s" for k in starts],
+                                             inits, controls, sensors))  # fmt: skip
+        self.by_sensors = {id(tr.sensordata): i for i, tr in enumerate(
+            tr for sq in seqs for tr in sq.measured_rollout)}  # fmt: skip
+        self.by_init = {id(tr.initial_state): i for i, tr in enumerate(
+            tr for sq in seqs for tr in sq.measured_rollout)}  # fmt: skip
+        self.nq = model.nq
+        self.seqs = seqs
+
+    # -- the toolbox's callbacks --------------------------------------------------------
+
+    def build(self, params: Any, spec: mujoco.MjSpec) -> mujoco.MjModel:
+        s = spec.copy()
+        values = {n: float(params[n].value[0]) for n in params.parameters
+                  if not PARAMS[n].sensing}  # fmt: skip
+        apply_to_spec(s, values, self.cal)
+        return s.compile()
+
+    def _gauge(self, params: Any) -> tuple[float, float]:
+        s = self.cal.strain
+        gain = float(params["gauge.gain"].value[0]) if "gauge.gain" in params else s.volts_per_metre
+        zero = float(params["gauge.zero"].value[0]) if "gauge.zero" in params else s.zero_volts
+        return gain, zero
+
+    def predicted(self, params: Any, state: np.ndarray, seg: int) -> np.ndarray:
+        """What the gauge (through the host's calibration) and encoders would read."""
+        s = self.cal.strain
+        gain, zero = self._gauge(params)
+        k0, pick, base0 = self.segments[seg]
+        # The gauge reads x_b at the start of each tick (row i is the state after i + 1
+        # steps) through its amplifier's first-order filter, settled at the start.
+        x_true0 = (base0[0] * s.volts_per_metre + s.zero_volts - zero) / gain
+        x = np.concatenate([[x_true0], state[:, 1]])
+        a = self.alpha
+        y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * x_true0])
+        rows = state[pick - k0 - 1]
+        defl = (zero + gain * y[pick - k0] - s.zero_volts) / s.volts_per_metre
+        return np.column_stack([defl, rows[:, 2:6]])
+
+    def modify_residual(self, params, pred_ts, meas_ts, model, return_pred_all, state=None,
+                        **_: Any):  # fmt: skip
+        pred = self.predicted(params, state, self.by_sensors[id(meas_ts)])
+        res = (meas_ts.data - pred) / self.sigma
+        pred_out = self.sysid.TimeSeries(meas_ts.times, pred, meas_ts.signal_mapping)
+        return res, pred_out, meas_ts
+
+    def rollout(self, *, initial_states, param_dicts, **kw: Any):
+        """The toolbox's rollout, each segment's base started where the gauge put it as
+        these parameters read the gauge (x = (V - zero) / gain)."""
+        s = self.cal.strain
+        states = []
+        for i, st in enumerate(initial_states):  # one segment, a column per parameter set
+            gain, zero = self._gauge(param_dicts[i])
+            x, dx = self.segments[self.by_init[id(st)]][2]
+            st = np.array(st, copy=True)
+            st[1] = (x * s.volts_per_metre + s.zero_volts - zero) / gain
+            st[1 + self.nq] = dx * s.volts_per_metre / gain
+            states.append(st)
+        return self.sysid.sysid_rollout(initial_states=states, **kw)
+
+    def residual_fn(self) -> Callable[..., Any]:
+        return self.sysid.build_residual_fn(
+            models_sequences=self.seqs, build_model=self.build, custom_rollout=self.rollout,
+            modify_residual=self.modify_residual, resample_true=False, n_threads=2,
+        )  # fmt: skip
+
+    def rms(self, params: Any) -> dict[str, float]:
+        """RMS per signal, SI units, over every recording."""
+        res, _, _ = self.residual_fn()(params.as_vector(), params)
+        r = np.concatenate([np.asarray(x).reshape(-1, len(SIGNALS)) for x in res]) * self.sigma
+        return {s: float(np.sqrt(np.mean(r[:, i] ** 2))) for i, s in enumerate(SIGNALS)}
+
+
+def _param_dict(sysid: Any, problem: Problem, names: tuple[str, ...]) -> Any:
+    pd = sysid.ParameterDict()
+    for n in names:
+        d = PARAMS[n]
+        nominal = d.nominal(problem.spec, problem.cal)
+        lo, hi = d.bounds(nominal)
+        pd.add(sysid.Parameter(n, nominal=nominal, min_value=lo, max_value=hi))
+    return pd
+
+
+def _scale(names: tuple[str, ...], ident: dict[str, bool]) -> str:
+    if "base.mass" not in names:
+        return "the weighed base mass (base.mass, an input): it fixes K_b and the gauge gain"
+    if ident.get("base.mass"):
+        return ("the encoders' view of the base through the servos' finite bandwidth fixed "
+                "base.mass (weak on a real testbed: weigh the base)")  # fmt: skip
+    return ("nothing: K_b, H_b and the gauge gain share one scale; only K_b/H_b and the gain "
+            "against H_bm/H_b are determined. Weigh the base and fit without base.mass")  # fmt: skip
+
+
+def identify(records: list[Measured], model_path: Path, cal: Calibration,
+             names: tuple[str, ...], progress: Callable[[str], None] | None = None) -> Fitted:  # fmt: skip
+    """Fit `names` to the recordings; the unidentifiable ones are kept nominal and the
+    rest fitted again without them."""
+    t0 = time.perf_counter()
+    problem = Problem(model_path, cal, records)
+    sysid = problem.sysid
+    initial = _param_dict(sysid, problem, names)
+    before = problem.rms(initial)
+    say = progress or (lambda _m: None)
+    iters = 0
+
+    def run(start: Any, max_iter: int = MAX_ITER) -> tuple[Any, Any]:
+        nonlocal iters
+
+        def tick(trace: list[Any]) -> None:
+            say(f"identify: iteration {len(trace)}, cost {float(trace[-1].objective):.4g}")
+
+        opt, result = sysid.optimize(initial_params=start, residual_fn=problem.residual_fn(),
+                                     optimizer="mujoco", verbose=False, max_iters=max_iter,
+                                     eps=1e-6, iter_callback=tick,
+                                     output=io.StringIO())  # its table: not on stdout  # fmt: skip
+        iters += len(result.extras.get("objective", [])) or MAX_ITER
+        return opt, result
+
+    opt, result = run(initial)
+    if not np.all(np.isfinite(opt.as_vector())):
+        raise IdentifyError("the fit did not converge (a parameter went non-finite)")
+    half = _intervals(problem, opt, result)
+    values = opt.as_vector()
+    ident = {n: bool(np.isfinite(h) and h <= UNIDENTIFIABLE * abs(v))
+             for n, v, h in zip(names, values, half, strict=True)}  # fmt: skip
+    if not all(ident.values()) and any(ident.values()):
+        keep = tuple(n for n in names if ident[n])
+        again = _param_dict(sysid, problem, keep)
+        for n in keep:
+            again[n].value[:] = opt[n].value
+        opt2, result2 = run(again, max_iter=MAX_ITER // 3)
+        half2 = dict(zip(keep, _intervals(problem, opt2, result2), strict=True))
+        fitted = {n: float(opt2[n].value[0]) for n in keep}
+        final, start, result = opt2, again, result2
+    else:
+        half2 = dict(zip(names, half, strict=True))
+        fitted = {n: float(opt[n].value[0]) for n in names if ident[n]}
+        final = opt if any(ident.values()) else initial
+        start = initial
+    after = problem.rms(final)
+    if not all(math.isfinite(v) for v in after.values()):
+        raise IdentifyError("the fit did not converge (the fitted model's rollout diverged)")
+    out: dict[str, dict[str, Any]] = {}
+    for n in names:
+        nominal = float(initial[n].nominal[0])
+        d = PARAMS[n]
+        if ident[n]:
+            v, h = fitted[n], float(half2[n])
+            out[n] = {"value": v, "lo": v - h, "hi": v + h, "nominal": nominal,
+                      "identifiable": True, "unit": d.unit}  # fmt: skip
+        else:
+            h = float(half[names.index(n)])
+            v0 = float(values[names.index(n)])
+            out[n] = {"value": nominal, "lo": v0 - h if math.isfinite(h) else None,
+                      "hi": v0 + h if math.isfinite(h) else None, "nominal": nominal,
+                      "identifiable": False, "unit": d.unit,
+                      "needs": d.excitation}  # fmt: skip
+    parts = {"problem": problem, "initial": start, "opt": final, "result": result}
+    return Fitted(out, before, after, _scale(names, ident), iters, time.perf_counter() - t0,
+                  {n: out[n]["value"] for n in names}, parts)  # fmt: skip
+
+
+def _intervals(problem: Problem, opt: Any, result: Any) -> np.ndarray:
+    """95 % half-widths: the toolbox's (measurement noise alone, independent samples),
+    widened by the residuals' correlation time, or the segments' jackknife where that
+    is wider (each segment starts from noisy sensor readings: an error shared by its
+    samples, which the toolbox's formula cannot see)."""
+    res, _, _ = problem.residual_fn()(opt.as_vector(), opt)
+    flat = [np.asarray(r).ravel() for r in res]
+    jac = np.asarray(result.jac)
+    _cov, half = problem.sysid.calculate_intervals(flat, jac)
+    cols = [np.asarray(r).reshape(-1, len(SIGNALS)) for r in res]
+    tau = max(_correlation_time([c[:, i] for c in cols]) for i in range(len(SIGNALS)))
+    return np.maximum(np.asarray(half, dtype=float) * math.sqrt(tau), _jackknife(flat, jac))
+
+
+def _jackknife(flat: list[np.ndarray], jac: np.ndarray) -> np.ndarray:
+    """Leave one segment out, linearised at the optimum (no rollouts): the fit moves by
+    (H - J_iᵀJ_i)⁻¹ J_iᵀ r_i."""
+    from scipy.stats import t as student
+
+    n = len(flat)
+    if n < 3 or jac.shape[0] != sum(len(r) for r in flat):
+        return np.zeros(jac.shape[1])
+    h = jac.T @ jac
+    moves, row = [], 0
+    for r in flat:
+        ji = jac[row : row + len(r)]
+        row += len(r)
+        try:
+            moves.append(np.linalg.solve(h - ji.T @ ji, ji.T @ r))
+        except np.linalg.LinAlgError:
+            return np.full(jac.shape[1], np.inf)
+    d = np.array(moves)
+    var = (n - 1) / n * np.sum((d - d.mean(axis=0)) ** 2, axis=0)
+    return np.sqrt(var) * float(student.ppf(0.975, n - 1))
+
+
+def _correlation_time(pieces: list[np.ndarray], max_lag: int = 50) -> float:
+    """1 + 2 Σ ρ_k over the segments, summed while ρ_k stays positive."""
+    tau = 1.0
+    var = sum(float(np.sum((p - p.mean()) ** 2)) for p in pieces)
+    if var <= 0:
+        return tau
+    for k in range(1, max_lag):
+        c = sum(float(np.sum((p[k:] - p.mean()) * (p[:-k] - p.mean()))) for p in pieces
+                if len(p) > k)  # fmt: skip
+        rho = c / var
+        if rho <= 0.0:
+            break
+        tau += 2.0 * rho
+    return tau

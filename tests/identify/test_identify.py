@@ -1,0 +1,145 @@
+"""Identification on mujoco.sysid (SPEC §14): known perturbations of a sim truth are
+recovered with intervals that hold them; what the data cannot determine is said so."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import mujoco
+import pytest
+
+from server.cli import main
+from server.identify.data import load
+from server.identify.excitation import PRESET, SETTINGS, excitation
+from server.identify.fit import identify
+from server.identify.params import IdentifyError, parse_fit
+from server.plant.calibration import load_calibration
+from server.plant.sim import DEFAULT_MODEL
+from server.recording.as_csv import write_state_csv
+from server.tools.replay import make_config, run_replay
+
+TRUTH = {"base.stiffness": 320.0, "base.damping": 2.5, "payload.u": 0.115}
+# SPEC §14's targets: K_b and the gauge gain within 2 %, D_b and the payloads 10 %
+TARGET = {"base.stiffness": 0.02, "gauge.gain": 0.02, "base.damping": 0.10, "payload.u": 0.10}
+SECONDS = 30.0  # the upper arm's part of a 60 s run, and its ring-down
+
+
+def _truth(tmp: Path) -> Path:
+    spec = mujoco.MjSpec.from_file(str(DEFAULT_MODEL))
+    spec.joint("x_b").stiffness[0] = TRUTH["base.stiffness"]
+    spec.joint("x_b").damping[0] = TRUTH["base.damping"]
+    spec.body("u_tip_payload").mass = TRUTH["payload.u"]
+    path = tmp / "truth.xml"
+    path.write_text(spec.to_xml())
+    return path
+
+
+def _record(tmp: Path, truth: Path, settings: tuple[str, ...], name: str) -> Path:
+    full = excitation(60.0)
+    keep = full.t < SECONDS
+    track = replace(full, t=full.t[keep], axes=full.axes[keep], buttons=full.buttons[keep])
+    cfg = make_config(PRESET, [*settings, f"sim.plant_model={truth}"])
+    rows = run_replay(track, cfg)
+    out = tmp / name
+    write_state_csv(out, rows)
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, Path]:
+    tmp = tmp_path_factory.mktemp("identify")
+    truth = _truth(tmp)
+    return {"truth": truth, "both": _record(tmp, truth, SETTINGS, "both.csv"),
+            "upper": _record(tmp, truth, ("limits.dq_max=1.5",), "upper.csv")}  # fmt: skip
+
+
+def test_known_perturbations_are_recovered_within_their_intervals(runs):
+    names = ("base.stiffness", "base.damping", "payload.u", "gauge.gain")
+    fit = identify([load(runs["both"])], DEFAULT_MODEL, load_calibration(), names)
+    truth = {**TRUTH, "gauge.gain": 1000.0}
+    for n in names:
+        p = fit.params[n]
+        assert p["identifiable"], (n, p)
+        assert p["lo"] <= truth[n] <= p["hi"], (n, p, truth[n])
+        assert abs(p["value"] - truth[n]) / truth[n] < TARGET[n], (n, p)
+        assert p["nominal"] != pytest.approx(truth[n]) or n == "gauge.gain"
+    for s, before in fit.residual_before.items():
+        assert fit.residual_after[s] <= before, s
+    # the gauge's residual falls to its noise (~6 µm), from the nominal model's misfit
+    assert fit.residual_after["defl_meas"] < 1e-5 < fit.residual_before["defl_meas"]
+    assert "weighed base mass" in fit.scale
+
+
+def test_a_parameter_the_data_cannot_determine_is_said_so_and_kept_nominal(runs):
+    # The lower arm holds still in preset sc: nothing shows its joint's friction.
+    fit = identify([load(runs["upper"])], DEFAULT_MODEL, load_calibration(),
+                   ("base.stiffness", "friction.l1"))  # fmt: skip
+    f = fit.params["friction.l1"]
+    assert f["identifiable"] is False and f["value"] == f["nominal"] == 0.0
+    assert "joint l1" in f["needs"]
+    k = fit.params["base.stiffness"]
+    assert k["identifiable"] and abs(k["value"] - TRUTH["base.stiffness"]) / 320 < 0.02
+
+
+def test_the_cli_prints_the_json_and_writes_the_files(runs, tmp_path, capsys):
+    out = tmp_path / "fit"
+    assert main(["identify", str(runs["both"]), "--out", str(out), "--fit",
+                 "base.stiffness,payload.u", "-q"]) == 0  # fmt: skip
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc["base.stiffness"]) >= {"value", "lo", "hi", "nominal", "identifiable"}
+    assert set(doc["residual_before"]) == {"defl_meas", "q_u1", "q_u2", "q_l1", "q_l2"}
+    model = mujoco.MjModel.from_xml_path(str(out / "model.xml"))
+    assert model.jnt_stiffness[0] == pytest.approx(doc["base.stiffness"]["value"], rel=1e-5)
+    assert model.body("u_tip_payload").mass[0] == pytest.approx(doc["payload.u"]["value"], rel=1e-5)
+    cal = load_calibration(out / "calibration.toml")
+    assert cal.strain.volts_per_metre == 1000.0  # not fitted: as it was
+    page = (out / "report.html").read_text()
+    assert "base.stiffness" in page and 'src="https://' not in page and "googleapis" not in page
+    assert "Plotly" in page  # the plotting library inlined: it works offline
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--fit", "base.stifness"], "unknown parameter base.stifness"),
+        (["--model", "nothing.xml"], "neither a shipped model"),
+    ],
+)
+def test_bad_options_are_named_and_write_nothing(runs, tmp_path, capsys, args, says):
+    out = tmp_path / "out"
+    assert main(["identify", str(runs["both"]), "--out", str(out), "-q", *args]) == 2
+    assert says in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_bad_recordings_are_named_and_write_nothing(runs, tmp_path, capsys):
+    import polars as pl
+
+    frame = pl.read_csv(runs["both"])
+    short = tmp_path / "short.csv"
+    frame.head(3000).write_csv(short)
+    still = tmp_path / "still.csv"
+    frame.with_columns([pl.lit(0.0).alias(f"dq_cmd_{j}") for j in ("u1", "u2", "l1", "l2")]
+                       ).write_csv(still)  # fmt: skip
+    nan = tmp_path / "nan.csv"
+    frame.with_columns(pl.when(pl.col("t") > 5).then(float("nan")).otherwise(pl.col("q_u1"))
+                       .alias("q_u1")).write_csv(nan)  # fmt: skip
+    foreign = tmp_path / "foreign.csv"
+    foreign.write_text("a,b\n1,2\n")
+    for path, says in [(short, "too short"), (still, "no servo commands"),
+                       (nan, "column q_u1 holds a non-finite value"),
+                       (foreign, "no column"), (tmp_path / "none.csv", "no such recording")]:  # fmt: skip
+        out = tmp_path / f"out-{path.stem}"
+        assert main(["identify", str(path), "--out", str(out), "-q"]) == 2, path
+        assert says in capsys.readouterr().err, path
+        assert not out.exists()
+
+
+def test_a_model_that_does_not_compile_is_named(runs, tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body><joint name='x_b' type='slide'/></body>"
+                   "</worldbody></mujoco>")  # fmt: skip
+    with pytest.raises(IdentifyError, match="does not compile"):
+        identify([load(runs["both"])], bad, load_calibration(), parse_fit("base.stiffness"))
