@@ -38,6 +38,12 @@ def sets_of(args: argparse.Namespace) -> list[str]:
         from server.plant.sim import resolve_model
 
         sets.append(f"sim.model_path={resolve_model(args.model)}")
+    if getattr(args, "plant_model", None):
+        from server.plant.sim import check_truth, resolve_model, resolve_plant_model
+
+        truth = resolve_plant_model(args.plant_model)
+        check_truth(resolve_model(args.model or "trep"), truth)
+        sets.append(f"sim.plant_model={truth}")
     return sets
 
 
@@ -80,6 +86,12 @@ def add_input_options(c: argparse.ArgumentParser) -> None:
         help="operator-input CSV (t, ax0..ax3, b0..b16), a recording .mcap or a recording's folder",
     )
     c.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
+    c.add_argument(
+        "--plant-model",
+        metavar="NAME|FILE",
+        help="what the sim plant really runs "
+        "while the controllers believe --model: testbed-like or an MJCF file",
+    )
     c.add_argument(
         "--set",
         action="append",

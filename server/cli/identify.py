@@ -17,8 +17,14 @@ def _say(quiet: bool):
     return None if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
 
 
-def _identify(records: list[Path], out: Path, model: str | None, calibration: str | None,
-              fit: str | None, quiet: bool) -> dict:  # fmt: skip
+def _identify(
+    records: list[Path],
+    out: Path,
+    model: str | None,
+    calibration: str | None,
+    fit: str | None,
+    quiet: bool,
+) -> dict:
     from server.identify.data import load
     from server.identify.fit import identify
     from server.identify.params import parse_fit
@@ -32,15 +38,26 @@ def _identify(records: list[Path], out: Path, model: str | None, calibration: st
     measured = [load(p) for p in records]
     result = identify(measured, model_path, cal, names, progress=_say(quiet))
     write_all(out, result, model_path, cal)
-    log.info("identified %d parameters from %d recordings (%.0f s of data) in %.1f s -> %s",
-             len(names), len(measured), sum(m.duration for m in measured), result.seconds,
-             out)  # fmt: skip
+    log.info(
+        "identified %d parameters from %d recordings (%.0f s of data) in %.1f s -> %s",
+        len(names),
+        len(measured),
+        sum(m.duration for m in measured),
+        result.seconds,
+        out,
+    )
     return result.as_json()
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    doc = _identify([Path(r) for r in args.recordings], Path(args.out), args.model,
-                    args.calibration, args.fit, args.quiet)  # fmt: skip
+    doc = _identify(
+        [Path(r) for r in args.recordings],
+        Path(args.out),
+        args.model,
+        args.calibration,
+        args.fit,
+        args.quiet,
+    )
     print(json.dumps(doc))
     return 0
 
@@ -51,8 +68,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from server.tools.replay import make_config, stream_replay
 
     if args.plant != "sim":
-        raise TrepError("trep calibrate --plant hardware: run it from the console's page "
-                        "(Calibrate), which drives the testbed through its control process")  # fmt: skip
+        raise TrepError(
+            "trep calibrate --plant hardware: run it from the console's page "
+            "(Calibrate), which drives the testbed through its control process"
+        )
     out = Path(args.out)
     try:
         track = excitation(args.duration)
@@ -100,14 +119,23 @@ def add(sub: argparse._SubParsersAction) -> None:
         "the model, its encoders and gauge are held against it; prints one JSON object and "
         "writes DIR/model.xml, DIR/calibration.toml and DIR/report.html.",
     )
-    i.add_argument("recordings", nargs="+", metavar="RECORDING",
-                   help="a recording's folder, its .mcap, or a §8.2 .csv")  # fmt: skip
+    i.add_argument(
+        "recordings",
+        nargs="+",
+        metavar="RECORDING",
+        help="a recording's folder, its .mcap, or a §8.2 .csv",
+    )
     i.add_argument("--out", required=True, metavar="DIR")
     i.add_argument("--model", help="the model believed: trep (default) or an MJCF file")
-    i.add_argument("--calibration", help="the host's calibration the recordings were made "
-                   "with (default: the shipped one)")  # fmt: skip
-    i.add_argument("--fit", metavar="NAME,...", help="the parameters to fit (default: all "
-                   f"but base.mass); known: {', '.join(PARAMS)}")  # fmt: skip
+    i.add_argument(
+        "--calibration",
+        help="the host's calibration the recordings were made with (default: the shipped one)",
+    )
+    i.add_argument(
+        "--fit",
+        metavar="NAME,...",
+        help=f"the parameters to fit (default: all but base.mass); known: {', '.join(PARAMS)}",
+    )
     i.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     i.set_defaults(func=cmd_identify)
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from pathlib import Path
 
 from server.errors import TrepError, problems
 
@@ -26,6 +25,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "io": args.io,
             "calibration": args.calibration,
             "model": args.model,
+            "plant_model": args.plant_model,
             "token": args.token,
             "recordings": args.recordings,
             "viser_port": args.viser_port,
@@ -87,19 +87,25 @@ def cmd_emulator(args: argparse.Namespace) -> int:
 
     from pydantic import ValidationError
 
+    from server.plant.calibration import resolve_calibration
     from server.plant.emulator import EmulatorConfig, IOBoxEmulator
-    from server.plant.sim import SimConfig
+    from server.plant.sim import SimConfig, resolve_plant_model
 
+    model = resolve_plant_model(args.model, "--model") if args.model else None
+    try:
+        sim = SimConfig(seed=args.seed, **({"model_path": model} if model else {}))
+    except ValidationError as exc:
+        raise TrepError(f"bad emulator option: {problems(exc)}") from None
     given = {
         "listen": args.listen,
         "loss": args.loss,
         "delay_ms": args.delay_ms,
         "dead_after_s": args.dead_after,
         "seed": args.seed,
-        "sim": SimConfig(seed=args.seed),
+        "sim": sim,
     }
     if args.calibration:
-        given["calibration"] = Path(args.calibration)
+        given["calibration"] = resolve_calibration(args.calibration)
     try:
         cfg = EmulatorConfig(**given)
     except ValidationError as exc:
@@ -151,6 +157,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--calibration", help="testbed calibration TOML (hardware plant)")
     s.add_argument("--model", help="the sim plant's model: trep (default), redundant (a 3-link "
                    "upper arm, SPEC §2.6) or an MJCF file")  # fmt: skip
+    s.add_argument("--plant-model", help="what the sim plant really runs while the controllers "
+                   "believe --model: testbed-like (SPEC §14) or an MJCF file")  # fmt: skip
     s.add_argument("--token", help="operator token (or TREP_TOKEN)")
     s.add_argument("--recordings", help="recordings folder (default ./recordings)")
     s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")
@@ -216,7 +224,10 @@ def _add_emulator(sub: argparse._SubParsersAction) -> None:
         "--io HOST:PORT` against it.  Faults can be injected.",
     )
     m.add_argument("--listen", required=True, help="HOST:PORT to listen on, e.g. 127.0.0.1:5005")
-    m.add_argument("--calibration", help="calibration TOML (default: the shipped one)")
+    m.add_argument("--model", help="the testbed the box drives (SPEC §14): trep (default), "
+                   "testbed-like, or an MJCF file")  # fmt: skip
+    m.add_argument("--calibration", help="the box's true calibration TOML: the shipped one "
+                   "(default), testbed-like, or a file")  # fmt: skip
     m.add_argument("--loss", type=float, default=0.0, help="packet loss probability, each way")
     m.add_argument("--delay-ms", type=float, default=0.0, help="extra delay on status packets")
     m.add_argument("--dead-after", type=float, help="go silent after this many seconds")

@@ -17,7 +17,14 @@ from server.errors import PlantError
 from server.ground.link import LinkConfig
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
 from server.plant.hardware import parse_hostport
-from server.plant.sim import DEFAULT_MODEL, SHIPPED_MODELS, load_model, model_links
+from server.plant.sim import (
+    DEFAULT_MODEL,
+    PLANT_MODELS,
+    SHIPPED_MODELS,
+    check_truth,
+    load_model,
+    model_links,
+)
 
 Port = Annotated[int, Field(ge=1, le=65535)]
 MIN_TOKEN = 12
@@ -43,6 +50,8 @@ class Settings(BaseSettings):
     recordings: Path = Path("recordings")
     calibration: Path = DEFAULT_CALIBRATION  # the testbed's, for the hardware plant
     model: Path = DEFAULT_MODEL  # MJCF of the sim plant, or a shipped model's name
+    # what the sim plant really runs, when it differs from `model` (SPEC §14)
+    plant_model: Path | None = None
     viser_port: Port = 8081
     viser_host: str = "127.0.0.1"
     preset: str | None = None  # at start; None: the model's default (sc, or SC-e)
@@ -101,6 +110,11 @@ class Settings(BaseSettings):
     @classmethod
     def _shipped(cls, v: object) -> object:
         return SHIPPED_MODELS.get(v, v) if isinstance(v, str) else v
+
+    @field_validator("plant_model", mode="before")
+    @classmethod
+    def _truth(cls, v: object) -> object:
+        return PLANT_MODELS.get(v, v) if isinstance(v, str) else v
 
     @property
     def link(self) -> LinkConfig:
@@ -199,8 +213,15 @@ class Settings(BaseSettings):
             # Checked here, not in the control process, so a bad file is named at start.
             try:
                 check_model(self.model)
+                if self.plant_model is not None:
+                    check_truth(self.model, self.plant_model)
             except PlantError as exc:
                 raise ValueError(str(exc)) from None
+        if self.plant_model is not None and self.plant == "hardware":
+            raise ValueError(
+                "--plant-model is for --plant sim; the emulated I/O box takes "
+                "`trep emulator --model FILE`"
+            )
         if self.viser_port == self.port:
             raise ValueError("viser_port must differ from port")
         return self

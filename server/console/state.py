@@ -58,7 +58,7 @@ class Console(Broadcasting):
         self.config = ControlConfig(links_u=self.links_u, **preset(self.preset, self.links_u))
         params = LoopParams(
             plant=settings.plant,
-            sim=SimConfig(model_path=settings.model),
+            sim=SimConfig(model_path=settings.model, plant_model=settings.plant_model),
             io=settings.io,
             calibration=settings.calibration,
             staleness_ms=settings.staleness_ms,

@@ -41,15 +41,20 @@ def _from_columns(name: str, cols: dict[str, NDArray[np.float64]], dt: float) ->
         if not np.all(np.isfinite(cols[c])):
             raise IdentifyError(f"{name}: column {c} holds a non-finite value")
     cmd = np.column_stack([cols[c] for c in CMD])
-    m = Measured(name, dt, cols["t"], cmd, np.column_stack([cols[c] for c in ENC]),
-                 cols["defl_meas"])  # fmt: skip
+    m = Measured(
+        name, dt, cols["t"], cmd, np.column_stack([cols[c] for c in ENC]), cols["defl_meas"]
+    )
     if not np.any(np.abs(cmd) > 1e-9):
-        raise IdentifyError(f"{name}: no servo commands (dq_cmd_* all zero): nothing drove "
-                            "the arms, so nothing can be identified; record a calibration "
-                            "run (trep calibrate, or Calibrate in the page)")  # fmt: skip
+        raise IdentifyError(
+            f"{name}: no servo commands (dq_cmd_* all zero): nothing drove "
+            "the arms, so nothing can be identified; record a calibration "
+            "run (trep calibrate, or Calibrate in the page)"
+        )
     if m.duration < MIN_SECONDS:
-        raise IdentifyError(f"{name}: {m.duration:.1f} s is too short to determine anything "
-                            f"(at least {MIN_SECONDS:.0f} s; a calibration run is 60-120 s)")  # fmt: skip
+        raise IdentifyError(
+            f"{name}: {m.duration:.1f} s is too short to determine anything "
+            f"(at least {MIN_SECONDS:.0f} s; a calibration run is 60-120 s)"
+        )
     return m
 
 
@@ -62,8 +67,10 @@ def _read_folder(path: Path) -> Measured:
     except RecordingError as exc:
         raise IdentifyError(f"{path}: {exc}") from None
     if meta.links_u != 2:
-        raise IdentifyError(f"{path}: a {meta.links_u}-link upper arm; identification is "
-                            "of the testbed's two 2-link arms")  # fmt: skip
+        raise IdentifyError(
+            f"{path}: a {meta.links_u}-link upper arm; identification is "
+            "of the testbed's two 2-link arms"
+        )
     pieces = [rows for _k, rows in iter_ticks(store.ticks_file(path.name))]
     if not pieces:
         raise IdentifyError(f"{path}: the recording holds no ticks")

@@ -63,9 +63,14 @@ class Fitted:
     parts: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def as_json(self) -> dict[str, Any]:
-        return {**self.params, "residual_before": self.residual_before,
-                "residual_after": self.residual_after, "scale": self.scale,
-                "iterations": self.iterations, "seconds": round(self.seconds, 2)}  # fmt: skip
+        return {
+            **self.params,
+            "residual_before": self.residual_before,
+            "residual_after": self.residual_after,
+            "scale": self.scale,
+            "iterations": self.iterations,
+            "seconds": round(self.seconds, 2),
+        }
 
 
 class Problem:
@@ -79,18 +84,30 @@ class Problem:
         self.cal = cal
         try:
             spec = mujoco.MjSpec.from_file(str(model_path))
-            spec.add_sensor(name="gauge", type=mujoco.mjtSensor.mjSENS_JOINTPOS,
-                            objname="x_b", objtype=mujoco.mjtObj.mjOBJ_JOINT)  # fmt: skip
+            spec.add_sensor(
+                name="gauge",
+                type=mujoco.mjtSensor.mjSENS_JOINTPOS,
+                objname="x_b",
+                objtype=mujoco.mjtObj.mjOBJ_JOINT,
+            )
             for j in JOINTS:
-                spec.add_sensor(name=f"enc_{j}", type=mujoco.mjtSensor.mjSENS_JOINTPOS,
-                                objname=f"q_{j}", objtype=mujoco.mjtObj.mjOBJ_JOINT)  # fmt: skip
+                spec.add_sensor(
+                    name=f"enc_{j}",
+                    type=mujoco.mjtSensor.mjSENS_JOINTPOS,
+                    objname=f"q_{j}",
+                    objtype=mujoco.mjtObj.mjOBJ_JOINT,
+                )
             model = spec.compile()
         except (ValueError, RuntimeError, KeyError) as exc:
-            raise IdentifyError(f"model {model_path} does not compile for identification: "
-                                f"{' '.join(str(exc).split())}") from None  # fmt: skip
+            raise IdentifyError(
+                f"model {model_path} does not compile for identification: "
+                f"{' '.join(str(exc).split())}"
+            ) from None
         if abs(model.opt.timestep - records[0].dt) > 1e-9:
-            raise IdentifyError(f"{records[0].name} was recorded at {records[0].dt} s a tick; "
-                                f"the model steps at {model.opt.timestep} s")  # fmt: skip
+            raise IdentifyError(
+                f"{records[0].name} was recorded at {records[0].dt} s a tick; "
+                f"the model steps at {model.opt.timestep} s"
+            )
         self.spec, self.model = spec, model
         sp = SensorParams.from_model(model)
         adc_q = 2 * sp.strain_range / 2**sp.strain_adc_bits
@@ -98,8 +115,9 @@ class Problem:
         self.quantum = enc_q
         self.alpha = 1.0 - math.exp(-2.0 * math.pi * sp.strain_filter_hz * records[0].dt)
         filtered = sp.strain_noise_sigma * math.sqrt(self.alpha / (2.0 - self.alpha))
-        self.sigma = np.array([math.hypot(filtered, adc_q / math.sqrt(12)),
-                               *([enc_q / math.sqrt(12)] * 4)])  # fmt: skip
+        self.sigma = np.array(
+            [math.hypot(filtered, adc_q / math.sqrt(12)), *([enc_q / math.sqrt(12)] * 4)]
+        )
         self.records = records
         # Segments, each started from what the sensors said then (multiple shooting): an
         # open-loop rollout of a whole run would drift with any friction or servo error
@@ -123,13 +141,24 @@ class Problem:
                 inits.append(sysid.create_initial_state(model, qpos, qvel, np.zeros(model.na)))
                 controls.append(sysid.TimeSeries(rec.t[k0:k1], rec.cmd[k0:k1]))
                 self.segments.append((k0, pick, _base_at(rec, k0)))
-            seqs.append(sysid.ModelSequences(Path(rec.name).name, spec,
-                                             [f"{rec.t[k]:.0f} s" for k in starts],
-                                             inits, controls, sensors))  # fmt: skip
-        self.by_sensors = {id(tr.sensordata): i for i, tr in enumerate(
-            tr for sq in seqs for tr in sq.measured_rollout)}  # fmt: skip
-        self.by_init = {id(tr.initial_state): i for i, tr in enumerate(
-            tr for sq in seqs for tr in sq.measured_rollout)}  # fmt: skip
+            seqs.append(
+                sysid.ModelSequences(
+                    Path(rec.name).name,
+                    spec,
+                    [f"{rec.t[k]:.0f} s" for k in starts],
+                    inits,
+                    controls,
+                    sensors,
+                )
+            )
+        self.by_sensors = {
+            id(tr.sensordata): i
+            for i, tr in enumerate(tr for sq in seqs for tr in sq.measured_rollout)
+        }
+        self.by_init = {
+            id(tr.initial_state): i
+            for i, tr in enumerate(tr for sq in seqs for tr in sq.measured_rollout)
+        }
         self.nq = model.nq
         self.seqs = seqs
 
@@ -137,8 +166,7 @@ class Problem:
 
     def build(self, params: Any, spec: mujoco.MjSpec) -> mujoco.MjModel:
         s = spec.copy()
-        values = {n: float(params[n].value[0]) for n in params.parameters
-                  if not PARAMS[n].sensing}  # fmt: skip
+        values = {n: float(params[n].value[0]) for n in params.parameters if not PARAMS[n].sensing}
         apply_to_spec(s, values, self.cal)
         return s.compile()
 
@@ -163,8 +191,9 @@ class Problem:
         defl = (zero + gain * y[pick - k0] - s.zero_volts) / s.volts_per_metre
         return np.column_stack([defl, rows[:, 2:6]])
 
-    def modify_residual(self, params, pred_ts, meas_ts, model, return_pred_all, state=None,
-                        **_: Any):  # fmt: skip
+    def modify_residual(
+        self, params, pred_ts, meas_ts, model, return_pred_all, state=None, **_: Any
+    ):
         pred = self.predicted(params, state, self.by_sensors[id(meas_ts)])
         res = (meas_ts.data - pred) / self.sigma
         pred_out = self.sysid.TimeSeries(meas_ts.times, pred, meas_ts.signal_mapping)
@@ -186,9 +215,13 @@ class Problem:
 
     def residual_fn(self) -> Callable[..., Any]:
         return self.sysid.build_residual_fn(
-            models_sequences=self.seqs, build_model=self.build, custom_rollout=self.rollout,
-            modify_residual=self.modify_residual, resample_true=False, n_threads=2,
-        )  # fmt: skip
+            models_sequences=self.seqs,
+            build_model=self.build,
+            custom_rollout=self.rollout,
+            modify_residual=self.modify_residual,
+            resample_true=False,
+            n_threads=2,
+        )
 
     def rms(self, params: Any) -> dict[str, float]:
         """RMS per signal, SI units, over every recording."""
@@ -211,14 +244,23 @@ def _scale(names: tuple[str, ...], ident: dict[str, bool]) -> str:
     if "base.mass" not in names:
         return "the weighed base mass (base.mass, an input): it fixes K_b and the gauge gain"
     if ident.get("base.mass"):
-        return ("the encoders' view of the base through the servos' finite bandwidth fixed "
-                "base.mass (weak on a real testbed: weigh the base)")  # fmt: skip
-    return ("nothing: K_b, H_b and the gauge gain share one scale; only K_b/H_b and the gain "
-            "against H_bm/H_b are determined. Weigh the base and fit without base.mass")  # fmt: skip
+        return (
+            "the encoders' view of the base through the servos' finite bandwidth fixed "
+            "base.mass (weak on a real testbed: weigh the base)"
+        )
+    return (
+        "nothing: K_b, H_b and the gauge gain share one scale; only K_b/H_b and the gain "
+        "against H_bm/H_b are determined. Weigh the base and fit without base.mass"
+    )
 
 
-def identify(records: list[Measured], model_path: Path, cal: Calibration,
-             names: tuple[str, ...], progress: Callable[[str], None] | None = None) -> Fitted:  # fmt: skip
+def identify(
+    records: list[Measured],
+    model_path: Path,
+    cal: Calibration,
+    names: tuple[str, ...],
+    progress: Callable[[str], None] | None = None,
+) -> Fitted:
     """Fit `names` to the recordings; the unidentifiable ones are kept nominal and the
     rest fitted again without them."""
     t0 = time.perf_counter()
@@ -235,10 +277,16 @@ def identify(records: list[Measured], model_path: Path, cal: Calibration,
         def tick(trace: list[Any]) -> None:
             say(f"identify: iteration {len(trace)}, cost {float(trace[-1].objective):.4g}")
 
-        opt, result = sysid.optimize(initial_params=start, residual_fn=problem.residual_fn(),
-                                     optimizer="mujoco", verbose=False, max_iters=max_iter,
-                                     eps=1e-6, iter_callback=tick,
-                                     output=io.StringIO())  # its table: not on stdout  # fmt: skip
+        opt, result = sysid.optimize(
+            initial_params=start,
+            residual_fn=problem.residual_fn(),
+            optimizer="mujoco",
+            verbose=False,
+            max_iters=max_iter,
+            eps=1e-6,
+            iter_callback=tick,
+            output=io.StringIO(),
+        )  # its table: not on stdout
         iters += len(result.extras.get("objective", [])) or MAX_ITER
         return opt, result
 
@@ -247,8 +295,10 @@ def identify(records: list[Measured], model_path: Path, cal: Calibration,
         raise IdentifyError("the fit did not converge (a parameter went non-finite)")
     half = _intervals(problem, opt, result)
     values = opt.as_vector()
-    ident = {n: bool(np.isfinite(h) and h <= UNIDENTIFIABLE * abs(v))
-             for n, v, h in zip(names, values, half, strict=True)}  # fmt: skip
+    ident = {
+        n: bool(np.isfinite(h) and h <= UNIDENTIFIABLE * abs(v))
+        for n, v, h in zip(names, values, half, strict=True)
+    }
     if not all(ident.values()) and any(ident.values()):
         keep = tuple(n for n in names if ident[n])
         again = _param_dict(sysid, problem, keep)
@@ -272,18 +322,37 @@ def identify(records: list[Measured], model_path: Path, cal: Calibration,
         d = PARAMS[n]
         if ident[n]:
             v, h = fitted[n], float(half2[n])
-            out[n] = {"value": v, "lo": v - h, "hi": v + h, "nominal": nominal,
-                      "identifiable": True, "unit": d.unit}  # fmt: skip
+            out[n] = {
+                "value": v,
+                "lo": v - h,
+                "hi": v + h,
+                "nominal": nominal,
+                "identifiable": True,
+                "unit": d.unit,
+            }
         else:
             h = float(half[names.index(n)])
             v0 = float(values[names.index(n)])
-            out[n] = {"value": nominal, "lo": v0 - h if math.isfinite(h) else None,
-                      "hi": v0 + h if math.isfinite(h) else None, "nominal": nominal,
-                      "identifiable": False, "unit": d.unit,
-                      "needs": d.excitation}  # fmt: skip
+            out[n] = {
+                "value": nominal,
+                "lo": v0 - h if math.isfinite(h) else None,
+                "hi": v0 + h if math.isfinite(h) else None,
+                "nominal": nominal,
+                "identifiable": False,
+                "unit": d.unit,
+                "needs": d.excitation,
+            }
     parts = {"problem": problem, "initial": start, "opt": final, "result": result}
-    return Fitted(out, before, after, _scale(names, ident), iters, time.perf_counter() - t0,
-                  {n: out[n]["value"] for n in names}, parts)  # fmt: skip
+    return Fitted(
+        out,
+        before,
+        after,
+        _scale(names, ident),
+        iters,
+        time.perf_counter() - t0,
+        {n: out[n]["value"] for n in names},
+        parts,
+    )
 
 
 def _intervals(problem: Problem, opt: Any, result: Any) -> np.ndarray:
@@ -329,8 +398,9 @@ def _correlation_time(pieces: list[np.ndarray], max_lag: int = 50) -> float:
     if var <= 0:
         return tau
     for k in range(1, max_lag):
-        c = sum(float(np.sum((p[k:] - p.mean()) * (p[:-k] - p.mean()))) for p in pieces
-                if len(p) > k)  # fmt: skip
+        c = sum(
+            float(np.sum((p[k:] - p.mean()) * (p[:-k] - p.mean()))) for p in pieces if len(p) > k
+        )
         rho = c / var
         if rho <= 0.0:
             break

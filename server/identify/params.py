@@ -43,32 +43,82 @@ def _servo(j: str) -> str:
 
 def _defs() -> dict[str, ParamDef]:
     d: list[ParamDef] = [
-        ParamDef("base.stiffness", "N/m", lambda s, c: float(s.joint("x_b").stiffness[0]),
-                 _rel(0.5, 2.0), "a base excitation and its free decay (the resonance)"),
-        ParamDef("base.damping", "N s/m", lambda s, c: float(s.joint("x_b").damping[0]),
-                 _rel(0.2, 5.0), "a free decay of the base, several periods long"),
-        ParamDef("base.mass", "kg", lambda s, c: float(s.body("base").mass),
-                 _rel(0.5, 2.0), "a weighing; else both arms moving against the base"),
-        ParamDef("payload.u", "kg", lambda s, c: float(s.body("u_tip_payload").mass),
-                 _rel(0.2, 3.0), "the upper arm's shoulder swept fast (its reaction on the base)"),
-        ParamDef("payload.l", "kg", lambda s, c: float(s.body("l_tip_payload").mass),
-                 _rel(0.2, 3.0), "the lower arm's shoulder swept fast (its reaction on the base)"),
-        ParamDef("gauge.gain", "V/m", lambda s, c: c.strain.volts_per_metre, _rel(0.5, 2.0),
-                 "a base deflection of known size, or a weighed base", sensing=True),
-        ParamDef("gauge.zero", "V", lambda s, c: c.strain.zero_volts,
-                 lambda v: (v - 1.0, v + 1.0), "the base at rest", sensing=True),
-    ]  # fmt: skip
+        ParamDef(
+            "base.stiffness",
+            "N/m",
+            lambda s, c: float(s.joint("x_b").stiffness[0]),
+            _rel(0.5, 2.0),
+            "a base excitation and its free decay (the resonance)",
+        ),
+        ParamDef(
+            "base.damping",
+            "N s/m",
+            lambda s, c: float(s.joint("x_b").damping[0]),
+            _rel(0.2, 5.0),
+            "a free decay of the base, several periods long",
+        ),
+        ParamDef(
+            "base.mass",
+            "kg",
+            lambda s, c: float(s.body("base").mass),
+            _rel(0.5, 2.0),
+            "a weighing; else both arms moving against the base",
+        ),
+        ParamDef(
+            "payload.u",
+            "kg",
+            lambda s, c: float(s.body("u_tip_payload").mass),
+            _rel(0.2, 3.0),
+            "the upper arm's shoulder swept fast (its reaction on the base)",
+        ),
+        ParamDef(
+            "payload.l",
+            "kg",
+            lambda s, c: float(s.body("l_tip_payload").mass),
+            _rel(0.2, 3.0),
+            "the lower arm's shoulder swept fast (its reaction on the base)",
+        ),
+        ParamDef(
+            "gauge.gain",
+            "V/m",
+            lambda s, c: c.strain.volts_per_metre,
+            _rel(0.5, 2.0),
+            "a base deflection of known size, or a weighed base",
+            sensing=True,
+        ),
+        ParamDef(
+            "gauge.zero",
+            "V",
+            lambda s, c: c.strain.zero_volts,
+            lambda v: (v - 1.0, v + 1.0),
+            "the base at rest",
+            sensing=True,
+        ),
+    ]
     for i, j in enumerate(JOINTS):
         d += [
-            ParamDef(f"servo.kv.{j}", "N m s/rad",
-                     lambda s, c, j=j: float(s.actuator(_servo(j)).gainprm[0]), _rel(0.3, 3.0),
-                     f"chirps on joint {j} up to its servo bandwidth (tens of Hz)"),
-            ParamDef(f"friction.{j}", "N m",
-                     lambda s, c, j=j: float(s.joint(f"q_{j}").frictionloss), _friction_bounds,
-                     f"slow sweeps and reversals of joint {j}"),
-            ParamDef(f"dac.gain.{j}", "1", lambda s, c, i=i: c.dac.gain[i], _rel(0.5, 2.0),
-                     f"steady speeds on joint {j} (the encoders against the command)"),
-        ]  # fmt: skip
+            ParamDef(
+                f"servo.kv.{j}",
+                "N m s/rad",
+                lambda s, c, j=j: float(s.actuator(_servo(j)).gainprm[0]),
+                _rel(0.3, 3.0),
+                f"chirps on joint {j} up to its servo bandwidth (tens of Hz)",
+            ),
+            ParamDef(
+                f"friction.{j}",
+                "N m",
+                lambda s, c, j=j: float(s.joint(f"q_{j}").frictionloss),
+                _friction_bounds,
+                f"slow sweeps and reversals of joint {j}",
+            ),
+            ParamDef(
+                f"dac.gain.{j}",
+                "1",
+                lambda s, c, i=i: c.dac.gain[i],
+                _rel(0.5, 2.0),
+                f"steady speeds on joint {j} (the encoders against the command)",
+            ),
+        ]
     return {p.name: p for p in d}
 
 
@@ -84,8 +134,10 @@ def parse_fit(text: str | None) -> tuple[str, ...]:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     bad = [n for n in names if n not in PARAMS]
     if bad or not names:
-        raise IdentifyError(f"--fit: unknown parameter {', '.join(bad) or '(none given)'}; "
-                            f"known: {', '.join(PARAMS)}")  # fmt: skip
+        raise IdentifyError(
+            f"--fit: unknown parameter {', '.join(bad) or '(none given)'}; "
+            f"known: {', '.join(PARAMS)}"
+        )
     if len(set(names)) != len(names):
         raise IdentifyError("--fit: a parameter is named twice")
     return names

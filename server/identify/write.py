@@ -24,8 +24,9 @@ FILES = ("model.xml", "calibration.toml", "report.html", "result.json")
 
 def fitted_model(model_path: Path, cal: Calibration, values: dict[str, float]) -> str:
     spec = mujoco.MjSpec.from_file(str(model_path))
-    model_side = {n: v for n, v in values.items()
-                  if not PARAMS[n].sensing and not n.startswith("dac.")}  # fmt: skip
+    model_side = {
+        n: v for n, v in values.items() if not PARAMS[n].sensing and not n.startswith("dac.")
+    }
     apply_to_spec(spec, model_side, cal)  # (the D/A's gains go to the calibration)
     spec.modelname = f"{spec.modelname}-identified"
     return spec.to_xml()
@@ -52,8 +53,10 @@ def fitted_calibration(cal: Calibration, values: dict[str, float]) -> str:
         gains[i] = values.get(f"dac.gain.{j}", gains[i])
     doc["dac"]["gain"] = tuple(gains)
     Calibration.model_validate(doc)  # what is written loads
-    lines = ["# Identified by `trep identify` (SPEC §14): the fitted values in, the rest as "
-             "the host's calibration had them."]  # fmt: skip
+    lines = [
+        "# Identified by `trep identify` (SPEC §14): the fitted values in, the rest as "
+        "the host's calibration had them."
+    ]
     for section, body in doc.items():
         lines.append(f"\n[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in body.items()]
@@ -66,10 +69,15 @@ def _summary(fit: Fitted) -> str:
         lo = "—" if p["lo"] is None else f"{p['lo']:.5g}"
         hi = "—" if p["hi"] is None else f"{p['hi']:.5g}"
         ok = "yes" if p["identifiable"] else f"no: kept nominal; needs {html.escape(p['needs'])}"
-        rows.append(f"<tr><td>{n}</td><td>{p['value']:.5g}</td><td>{lo} … {hi}</td>"
-                    f"<td>{p['nominal']:.5g}</td><td>{p['unit']}</td><td>{ok}</td></tr>")  # fmt: skip
-    res = "".join(f"<tr><td>{s}</td><td>{fit.residual_before[s]:.3g}</td>"
-                  f"<td>{fit.residual_after[s]:.3g}</td></tr>" for s in fit.residual_before)  # fmt: skip
+        rows.append(
+            f"<tr><td>{n}</td><td>{p['value']:.5g}</td><td>{lo} … {hi}</td>"
+            f"<td>{p['nominal']:.5g}</td><td>{p['unit']}</td><td>{ok}</td></tr>"
+        )
+    res = "".join(
+        f"<tr><td>{s}</td><td>{fit.residual_before[s]:.3g}</td>"
+        f"<td>{fit.residual_after[s]:.3g}</td></tr>"
+        for s in fit.residual_before
+    )
     return (
         "<section style='padding:1em;font-family:sans-serif'><h2>TREP identification</h2>"
         f"<p>What fixed the scale of K_b, H_b and the gauge gain: {html.escape(fit.scale)}.</p>"
@@ -88,15 +96,26 @@ def report_html(fit: Fitted, work: Path) -> str:
     parts = fit.parts
     problem = parts["problem"]
     work.mkdir(parents=True, exist_ok=True)
-    sysid.default_report(problem.seqs, parts["initial"], parts["opt"], problem.residual_fn(),
-                         parts["result"], title="TREP identification", save_path=work,
-                         build_model=problem.build, generate_videos=False)  # fmt: skip
+    sysid.default_report(
+        problem.seqs,
+        parts["initial"],
+        parts["opt"],
+        problem.residual_fn(),
+        parts["result"],
+        title="TREP identification",
+        save_path=work,
+        build_model=problem.build,
+        generate_videos=False,
+    )
     page = (work / "report.html").read_text(encoding="utf-8")
     import plotly
 
     js = (Path(plotly.__file__).parent / "package_data" / "plotly.min.js").read_text()
-    page = re.sub(r'<script[^>]*src="https://cdn\.plot\.ly/[^"]*"[^>]*></script>',
-                  lambda _m: f"<script>{js}</script>", page)  # fmt: skip
+    page = re.sub(
+        r'<script[^>]*src="https://cdn\.plot\.ly/[^"]*"[^>]*></script>',
+        lambda _m: f"<script>{js}</script>",
+        page,
+    )
     page = re.sub(r"@import url\('https://fonts\.googleapis\.com[^)]*\);", "", page)
     return page.replace("<body>", "<body>" + _summary(fit), 1)
 

@@ -17,6 +17,14 @@ from server.plant.base import HOME
 from server.plant.protocol import ADC_MAX, DAC_MAX
 
 DEFAULT_CALIBRATION = Path(__file__).with_name("calibration.toml")
+TESTBED_LIKE_CALIBRATION = Path(__file__).with_name("testbed-like.toml")  # SPEC §14
+SHIPPED_CALIBRATIONS = {"default": DEFAULT_CALIBRATION, "testbed-like": TESTBED_LIKE_CALIBRATION}
+
+
+def resolve_calibration(name: str | Path) -> Path:
+    """A shipped calibration's name, or a file's path (load_calibration names a bad one)."""
+    return SHIPPED_CALIBRATIONS.get(str(name), Path(name))
+
 
 Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -32,16 +40,26 @@ class Encoders(_Section):
     home_counts: tuple[Count, Count, Count, Count]
 
 
+Four = tuple[Pos, Pos, Pos, Pos]
+
+
 class Strain(_Section):
     volts_per_metre: Pos
     zero_volts: Finite
     adc_volts: Pos
+    # The box's side only (the emulated testbed, SPEC §14): the zero's drift.
+    drift_volts_per_min: Finite = 0.0
 
 
 class Dac(_Section):
     volts_per_rad_s: Pos
     full_scale_volts: Pos
     limit_volts: Pos
+    # Per joint (u1 u2 l1 l2), the D/A's volts out per volt asked: on the host, the
+    # measured gain it divides out; on the emulated box, the true one (SPEC §14).
+    gain: Four = (1.0, 1.0, 1.0, 1.0)
+    # The box's side only: the D/A's output at code 0, volts.
+    offset_volts: tuple[Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 0.0)
 
     @model_validator(mode="after")
     def _limit_within_scale(self) -> Dac:
@@ -79,22 +97,29 @@ class Calibration(_Section):
             for x, q0, k, h in zip(q, home, e.counts_per_rad, e.home_counts, strict=True)
         )
 
-    def adc_code(self, defl: float) -> int:
+    def adc_code(self, defl: float, t: float = 0.0) -> int:
+        """The gauge's code for a deflection at box time `t` (s): its zero drifts."""
         s = self.strain
-        code = round((s.zero_volts + s.volts_per_metre * defl) / s.adc_volts * (ADC_MAX + 1))
+        volts = s.zero_volts + s.drift_volts_per_min * t / 60.0 + s.volts_per_metre * defl
+        code = round(volts / s.adc_volts * (ADC_MAX + 1))
         return max(-(ADC_MAX + 1), min(ADC_MAX, code))
 
-    def velocity(self, code: int) -> float:
+    def velocity(self, code: int, joint: int = 0) -> float:
+        """The servo's velocity command for a D/A code on joint `joint` (0..3)."""
         d = self.dac
-        return code / DAC_MAX * d.full_scale_volts / d.volts_per_rad_s
+        volts = code / DAC_MAX * d.full_scale_volts * d.gain[joint] + d.offset_volts[joint]
+        return volts / d.volts_per_rad_s
 
     def flat(self) -> np.ndarray:
         """The hardware's direction (counts, codes → SI) as its compiled code reads it
         (plant/hardware.py HwCal)."""
         e, s, d = self.encoders, self.strain, self.dac
-        return flat(HwCal(tuple(float(h) for h in e.home_counts), e.counts_per_rad,
-                          s.adc_volts, s.zero_volts, s.volts_per_metre, d.limit_volts,
-                          d.volts_per_rad_s, d.full_scale_volts))  # fmt: skip
+        per_joint = tuple(d.volts_per_rad_s / g for g in d.gain)
+        home = tuple(float(h) for h in e.home_counts)
+        return flat(
+            HwCal(home, e.counts_per_rad, s.adc_volts, s.zero_volts, s.volts_per_metre,
+                  d.limit_volts, per_joint, d.full_scale_volts)
+        )  # fmt: skip
 
 
 class HwCal(NamedTuple):
@@ -106,7 +131,7 @@ class HwCal(NamedTuple):
     zero_volts: float
     volts_per_metre: float
     limit_volts: float
-    volts_per_rad_s: float
+    volts_per_rad_s: tuple[float, float, float, float]  # per joint, its D/A gain divided out
     full_scale_volts: float
 
 

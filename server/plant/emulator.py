@@ -165,7 +165,8 @@ class IOBoxEmulator:
             and not self.watchdog
             and not self.dead
         )
-        dq = tuple(cal.velocity(c) for c in self.cmd.dac) if enabled else (0.0,) * 4  # type: ignore[union-attr]
+        dq = (tuple(cal.velocity(c, j) for j, c in enumerate(self.cmd.dac))  # type: ignore[union-attr]
+              if enabled else (0.0,) * 4)  # fmt: skip
         r = self.plant.read()
         assert r.truth is not None
         status = Status(
@@ -173,7 +174,7 @@ class IOBoxEmulator:
             self.cmd.seq if self.cmd is not None else 0,
             round(r.t * 1e6),
             cal.counts(r.truth.q),
-            cal.adc_code(r.defl),
+            cal.adc_code(r.defl, r.t),
             (ST_ENABLED if enabled else 0) | (ST_WATCHDOG if self.watchdog else 0),
         )
         self.seq = (self.seq + 1) & 0xFFFFFFFF

@@ -373,12 +373,12 @@ def hw_read(k: HwKernel) -> KernelReading:
 
 
 @jit
-def dac_code(c: HwCal, dq: float) -> float:
+def dac_code(c: HwCal, dq: float, j: int) -> float:
     """A joint-velocity command as the D/A converter's code (volts limited); never a
     voltage for a non-finite command (max/min would pass a NaN as a limit)."""
     if not math.isfinite(dq):
         return 0.0
-    volts = max(-c.limit_volts, min(c.limit_volts, dq * c.volts_per_rad_s))
+    volts = max(-c.limit_volts, min(c.limit_volts, dq * c.volts_per_rad_s[j]))
     return np.rint(volts / c.full_scale_volts * DAC_MAX) + 0.0
 
 
@@ -391,8 +391,8 @@ def hw_write(k: HwKernel, dq) -> None:
             k.refused[0], k.refused[1] = FAULT_NONFINITE, bad + 1
         return
     c = unflat(k.cal, 0, HwCal)
-    k.dac[0], k.dac[1] = dac_code(c, dq[0]), dac_code(c, dq[1])  # (the slots: no u3)
-    k.dac[2], k.dac[3] = dac_code(c, dq[3]), dac_code(c, dq[4])
+    k.dac[0], k.dac[1] = dac_code(c, dq[0], 0), dac_code(c, dq[1], 1)  # (the slots: no u3)
+    k.dac[2], k.dac[3] = dac_code(c, dq[3], 2), dac_code(c, dq[4], 3)
 
 
 @jit

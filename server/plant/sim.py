@@ -47,23 +47,53 @@ from server.plant.sensors import (
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
 REDUNDANT_MODEL = Path(__file__).with_name("trep-redundant.xml")  # SPEC §2.6
 SHIPPED_MODELS = {"trep": DEFAULT_MODEL, "redundant": REDUNDANT_MODEL}
+# Truths to run as the plant while the controllers believe a shipped model (SPEC §14).
+TESTBED_LIKE = Path(__file__).with_name("testbed-like.xml")
+PLANT_MODELS = {**SHIPPED_MODELS, "testbed-like": TESTBED_LIKE}
 
 
-def resolve_model(name: str) -> Path:
+def resolve_model(
+    name: str, option: str = "--model", shipped: dict[str, Path] = SHIPPED_MODELS
+) -> Path:
     """`--model NAME|FILE`: a shipped model's name, or the path of an MJCF file."""
-    if name in SHIPPED_MODELS:
-        return SHIPPED_MODELS[name]
+    if name in shipped:
+        return shipped[name]
     path = Path(name)
     if path.is_file():
         return path
-    raise PlantError(
-        f"--model {name}: neither a shipped model ({', '.join(SHIPPED_MODELS)}) nor a file"
-    )
+    raise PlantError(f"{option} {name}: neither a shipped model ({', '.join(shipped)}) nor a file")
+
+
+def resolve_plant_model(name: str, option: str = "--plant-model") -> Path:
+    """A truth for the plant: a shipped model, `testbed-like`, or an MJCF file."""
+    return resolve_model(name, option, PLANT_MODELS)
 
 
 JOINT_NAMES = ("x_b", "q_u1", "q_u2", "q_l1", "q_l2")
 JOINT_NAMES_3 = ("x_b", "q_u1", "q_u2", "q_u3", "q_l1", "q_l2")  # a 3-link upper arm
 SITE_NAMES = ("u_tip", "l_tip")
+
+
+def check_truth(belief: Path, truth: Path) -> None:
+    """A plant model run under the controllers' model must be the same robot: the same
+    joints, actuators and tip sites (its numbers may differ: that is the point)."""
+    a, b = load_model(belief), load_model(truth)
+
+    def shape(m: mujoco.MjModel) -> tuple[list[str], list[str], list[str]]:
+        return ([m.joint(i).name for i in range(m.njnt)],
+                [m.actuator(i).name for i in range(m.nu)],
+                [m.site(i).name for i in range(m.nsite)])  # fmt: skip
+
+    if shape(a) != shape(b):
+        raise PlantError(
+            f"plant model {truth.name} is not the robot of {belief.name}: its joints, "
+            f"actuators and sites {shape(b)} differ from {shape(a)}"
+        )
+    if abs(a.opt.timestep - b.opt.timestep) > 1e-12:
+        raise PlantError(
+            f"plant model {truth.name} steps at {b.opt.timestep} s, "
+            f"{belief.name} at {a.opt.timestep} s: give them one timestep"
+        )
 
 
 def links_of(model: mujoco.MjModel) -> int:
@@ -94,6 +124,9 @@ class SimConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     model_path: Path = DEFAULT_MODEL
+    # What the plant really is, when it differs from the controllers' model_path (SPEC
+    # §14: the testbed is not its model); None: the plant is model_path.
+    plant_model: Path | None = None
     seed: int = 0
     control_dt: Annotated[float, Field(gt=0.0, le=0.1, allow_inf_nan=False)] = 0.001
     # the arms' start in the model's joint order (u1 u2 [u3] l1 l2); None: home
@@ -108,12 +141,17 @@ class SimConfig(BaseModel):
             raise ValueError("q0 is 4 angles (u1 u2 l1 l2), or 5 with a 3-link upper arm")
         return v
 
-    @field_validator("model_path")
+    @field_validator("model_path", "plant_model")
     @classmethod
-    def _exists(cls, v: Path) -> Path:
-        if not v.is_file():
+    def _exists(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
             raise ValueError(f"model file {v} does not exist")
         return v
+
+    @property
+    def truth_path(self) -> Path:
+        """The model the plant runs."""
+        return self.plant_model or self.model_path
 
 
 def load_model(path: Path = DEFAULT_MODEL, *, lock_arms: bool = False) -> mujoco.MjModel:
@@ -140,7 +178,7 @@ class SimPlant(Plant):
 
     def __init__(self, config: SimConfig | None = None, model: mujoco.MjModel | None = None):
         self.config = config or SimConfig()
-        self.model = model if model is not None else load_model(self.config.model_path)
+        self.model = model if model is not None else load_model(self.config.truth_path)
         self.data = mujoco.MjData(self.model)
         self._nsub = 0
         self._active = False

@@ -24,7 +24,7 @@ from server.control.tick import N_COLUMNS, command_numbers, run_ticks
 from server.errors import ConfigError
 from server.inputfile import InputTrack
 from server.overrides import apply_overrides
-from server.plant.sim import SimConfig, SimPlant, model_links
+from server.plant.sim import SimConfig, SimPlant, load_model, model_links
 
 if TYPE_CHECKING:
     from server.recording.as_csv import StateCsvWriter
@@ -159,7 +159,9 @@ def _simulate(
     plant.configure()
     plant.activate()
     dt = plant.control_dt
-    ctrl = Controller(cfg, dt, analytic_model(plant.model))
+    # The controllers believe model_path, whatever the plant runs (SPEC §14).
+    belief = plant.model if cfg.sim.plant_model is None else load_model(cfg.sim.model_path)
+    ctrl = Controller(cfg, dt, analytic_model(belief))
     n = ticks(track, dt)
     cmds, halts = commands(track, cfg)
     times = np.ascontiguousarray(track.t, dtype=np.float64)

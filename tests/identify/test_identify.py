@@ -51,8 +51,11 @@ def _record(tmp: Path, truth: Path, settings: tuple[str, ...], name: str) -> Pat
 def runs(tmp_path_factory) -> dict[str, Path]:
     tmp = tmp_path_factory.mktemp("identify")
     truth = _truth(tmp)
-    return {"truth": truth, "both": _record(tmp, truth, SETTINGS, "both.csv"),
-            "upper": _record(tmp, truth, ("limits.dq_max=1.5",), "upper.csv")}  # fmt: skip
+    return {
+        "truth": truth,
+        "both": _record(tmp, truth, SETTINGS, "both.csv"),
+        "upper": _record(tmp, truth, ("limits.dq_max=1.5",), "upper.csv"),
+    }
 
 
 def test_known_perturbations_are_recovered_within_their_intervals(runs):
@@ -74,8 +77,9 @@ def test_known_perturbations_are_recovered_within_their_intervals(runs):
 
 def test_a_parameter_the_data_cannot_determine_is_said_so_and_kept_nominal(runs):
     # The lower arm holds still in preset sc: nothing shows its joint's friction.
-    fit = identify([load(runs["upper"])], DEFAULT_MODEL, load_calibration(),
-                   ("base.stiffness", "friction.l1"))  # fmt: skip
+    fit = identify(
+        [load(runs["upper"])], DEFAULT_MODEL, load_calibration(), ("base.stiffness", "friction.l1")
+    )
     f = fit.params["friction.l1"]
     assert f["identifiable"] is False and f["value"] == f["nominal"] == 0.0
     assert "joint l1" in f["needs"]
@@ -85,8 +89,20 @@ def test_a_parameter_the_data_cannot_determine_is_said_so_and_kept_nominal(runs)
 
 def test_the_cli_prints_the_json_and_writes_the_files(runs, tmp_path, capsys):
     out = tmp_path / "fit"
-    assert main(["identify", str(runs["both"]), "--out", str(out), "--fit",
-                 "base.stiffness,payload.u", "-q"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "identify",
+                str(runs["both"]),
+                "--out",
+                str(out),
+                "--fit",
+                "base.stiffness,payload.u",
+                "-q",
+            ]
+        )
+        == 0
+    )
     doc = json.loads(capsys.readouterr().out)
     assert set(doc["base.stiffness"]) >= {"value", "lo", "hi", "nominal", "identifiable"}
     assert set(doc["residual_before"]) == {"defl_meas", "q_u1", "q_u2", "q_l1", "q_l2"}
@@ -121,16 +137,22 @@ def test_bad_recordings_are_named_and_write_nothing(runs, tmp_path, capsys):
     short = tmp_path / "short.csv"
     frame.head(3000).write_csv(short)
     still = tmp_path / "still.csv"
-    frame.with_columns([pl.lit(0.0).alias(f"dq_cmd_{j}") for j in ("u1", "u2", "l1", "l2")]
-                       ).write_csv(still)  # fmt: skip
+    frame.with_columns(
+        [pl.lit(0.0).alias(f"dq_cmd_{j}") for j in ("u1", "u2", "l1", "l2")]
+    ).write_csv(still)
     nan = tmp_path / "nan.csv"
-    frame.with_columns(pl.when(pl.col("t") > 5).then(float("nan")).otherwise(pl.col("q_u1"))
-                       .alias("q_u1")).write_csv(nan)  # fmt: skip
+    frame.with_columns(
+        pl.when(pl.col("t") > 5).then(float("nan")).otherwise(pl.col("q_u1")).alias("q_u1")
+    ).write_csv(nan)
     foreign = tmp_path / "foreign.csv"
     foreign.write_text("a,b\n1,2\n")
-    for path, says in [(short, "too short"), (still, "no servo commands"),
-                       (nan, "column q_u1 holds a non-finite value"),
-                       (foreign, "no column"), (tmp_path / "none.csv", "no such recording")]:  # fmt: skip
+    for path, says in [
+        (short, "too short"),
+        (still, "no servo commands"),
+        (nan, "column q_u1 holds a non-finite value"),
+        (foreign, "no column"),
+        (tmp_path / "none.csv", "no such recording"),
+    ]:
         out = tmp_path / f"out-{path.stem}"
         assert main(["identify", str(path), "--out", str(out), "-q"]) == 2, path
         assert says in capsys.readouterr().err, path
@@ -139,7 +161,8 @@ def test_bad_recordings_are_named_and_write_nothing(runs, tmp_path, capsys):
 
 def test_a_model_that_does_not_compile_is_named(runs, tmp_path):
     bad = tmp_path / "bad.xml"
-    bad.write_text("<mujoco><worldbody><body><joint name='x_b' type='slide'/></body>"
-                   "</worldbody></mujoco>")  # fmt: skip
+    bad.write_text(
+        "<mujoco><worldbody><body><joint name='x_b' type='slide'/></body></worldbody></mujoco>"
+    )
     with pytest.raises(IdentifyError, match="does not compile"):
         identify([load(runs["both"])], bad, load_calibration(), parse_fit("base.stiffness"))

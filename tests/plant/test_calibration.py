@@ -23,7 +23,7 @@ def _hardware_side(cal, counts, adc: int) -> KernelReading:
 
 
 def _dac(cal, dq: float) -> int:
-    return int(dac_code(unflat_py(cal.flat(), HwCal), dq))
+    return int(dac_code(unflat_py(cal.flat(), HwCal), dq, 0))
 
 
 def test_conversions_round_trip_within_one_count_or_code():
