@@ -17,6 +17,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from scipy.optimize import OptimizeResult
 from scipy.signal import lfilter
 
 from server.identify.data import Measured
@@ -31,6 +32,11 @@ FIT_HZ = 100.0  # the residual's rate: the base rings at ~2 Hz, the servos settl
 SIGNALS = ("defl_meas", *(f"q_{j}" for j in JOINTS))
 UNIDENTIFIABLE = 0.5  # an interval wider than ±50 % of the value (SPEC §14)
 MAX_ITER = 40
+STALL = 1e-4  # a relative fall of the cost below this ends the fit
+
+
+class _Converged(Exception):
+    """Raised from the optimiser's callback to end the fit where it stalls."""
 SEGMENT_S = 6.0  # > 2 decay times of the base (2.3 s), short of the servos' drift
 EDGE = 50  # ticks either side for a segment's starting speeds (encoders, gauge)
 
@@ -237,6 +243,8 @@ def _param_dict(sysid: Any, problem: Problem, names: tuple[str, ...]) -> Any:
         nominal = d.nominal(problem.spec, problem.cal)
         lo, hi = d.bounds(nominal)
         pd.add(sysid.Parameter(n, nominal=nominal, min_value=lo, max_value=hi))
+        if nominal <= lo:  # (friction believed 0): LM stalls in a box's corner
+            pd[n].value[:] = lo + 0.02 * (hi - lo)
     return pd
 
 
@@ -272,23 +280,35 @@ def identify(
     iters = 0
 
     def run(start: Any, max_iter: int = MAX_ITER) -> tuple[Any, Any]:
+        """LM until the cost stops falling (relative change under STALL): past that
+        point mujoco.minimize only raises its regulariser, each try a full set of
+        rollouts, waiting for a step tolerance that mixed units make hard to state."""
         nonlocal iters
+        held: list[Any] = []
 
         def tick(trace: list[Any]) -> None:
-            say(f"identify: iteration {len(trace)}, cost {float(trace[-1].objective):.4g}")
+            held[:] = trace
+            y = float(trace[-1].objective)
+            say(f"identify: iteration {len(trace)}, cost {y:.4g}")
+            if len(trace) >= 3 and trace[-2].objective - y < STALL * y:
+                raise _Converged
 
-        opt, result = sysid.optimize(
-            initial_params=start,
-            residual_fn=problem.residual_fn(),
-            optimizer="mujoco",
-            verbose=False,
-            max_iters=max_iter,
-            eps=1e-6,
-            iter_callback=tick,
-            output=io.StringIO(),
-        )  # its table: not on stdout
-        iters += len(result.extras.get("objective", [])) or MAX_ITER
-        return opt, result
+        try:
+            opt, result = sysid.optimize(
+                initial_params=start, residual_fn=problem.residual_fn(), optimizer="mujoco",
+                verbose=False, max_iters=max_iter, eps=1e-6, iter_callback=tick,
+                output=io.StringIO(),  # its table: not on stdout
+            )  # fmt: skip
+            iters += len(result.extras.get("objective", [])) or max_iter
+            return opt, result
+        except _Converged:
+            last = held[-1]
+            opt = start.copy()
+            opt.update_from_vector(np.asarray(last.candidate).ravel())
+            iters += len(held)
+            extras = {"objective": [e.objective for e in held],
+                      "candidate": [np.asarray(e.candidate).ravel() for e in held]}  # fmt: skip
+            return opt, OptimizeResult(x=last.candidate, jac=last.jacobian, extras=extras)
 
     opt, result = run(initial)
     if not np.all(np.isfinite(opt.as_vector())):
@@ -299,7 +319,10 @@ def identify(
         n: bool(np.isfinite(h) and h <= UNIDENTIFIABLE * abs(v))
         for n, v, h in zip(names, values, half, strict=True)
     }
-    if not all(ident.values()) and any(ident.values()):
+    # The unidentifiable go back to nominal; the rest are fitted again without them,
+    # unless nominal already lies within their interval (the fit would not move).
+    moved = [n for n in names if not ident[n] and not _holds(opt[n], half[names.index(n)])]
+    if moved and any(ident.values()):
         keep = tuple(n for n in names if ident[n])
         again = _param_dict(sysid, problem, keep)
         for n in keep:
@@ -312,6 +335,9 @@ def identify(
         half2 = dict(zip(names, half, strict=True))
         fitted = {n: float(opt[n].value[0]) for n in names if ident[n]}
         final = opt if any(ident.values()) else initial
+        for n in names:
+            if not ident[n]:
+                final[n].value[:] = final[n].nominal
         start = initial
     after = problem.rms(final)
     if not all(math.isfinite(v) for v in after.values()):
@@ -353,6 +379,10 @@ def identify(
         {n: out[n]["value"] for n in names},
         parts,
     )
+
+
+def _holds(p: Any, half: float) -> bool:
+    return bool(np.isfinite(half) and abs(float(p.value[0]) - float(p.nominal[0])) <= half)
 
 
 def _intervals(problem: Problem, opt: Any, result: Any) -> np.ndarray:
