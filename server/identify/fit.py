@@ -35,8 +35,10 @@ MAX_ITER = 40
 STALL = 1e-4  # a relative fall of the cost below this ends the fit
 
 
-class _Converged(Exception):
+class _StalledError(Exception):
     """Raised from the optimiser's callback to end the fit where it stalls."""
+
+
 SEGMENT_S = 6.0  # > 2 decay times of the base (2.3 s), short of the servos' drift
 EDGE = 50  # ticks either side for a segment's starting speeds (encoders, gauge)
 
@@ -291,7 +293,7 @@ def identify(
             y = float(trace[-1].objective)
             say(f"identify: iteration {len(trace)}, cost {y:.4g}")
             if len(trace) >= 3 and trace[-2].objective - y < STALL * y:
-                raise _Converged
+                raise _StalledError
 
         try:
             opt, result = sysid.optimize(
@@ -301,7 +303,7 @@ def identify(
             )  # fmt: skip
             iters += len(result.extras.get("objective", [])) or max_iter
             return opt, result
-        except _Converged:
+        except _StalledError:
             last = held[-1]
             opt = start.copy()
             opt.update_from_vector(np.asarray(last.candidate).ravel())
