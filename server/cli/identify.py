@@ -73,6 +73,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             "(Calibrate), which drives the testbed through its control process"
         )
     out = Path(args.out)
+    from server.identify.excitation import MAX_S, MIN_S
+
+    if not MIN_S <= args.duration <= MAX_S:
+        raise TrepError(f"--duration: a calibration run lasts {MIN_S:.0f} to {MAX_S:.0f} s")
     try:
         track = excitation(args.duration)
     except ValueError as exc:

@@ -21,6 +21,7 @@ from starlette.routing import Match
 
 from server.console.auth import Guard
 from server.console.routers import api, recordings, view, ws
+from server.console.routers import calibration as calibration_api
 from server.console.routers import link as link_api
 from server.console.routers import plan as plan_api
 from server.console.routers import training as training_api
@@ -148,6 +149,7 @@ def create_app(settings: Settings, *, scene: bool = True,
     app.include_router(api.router)
     app.include_router(link_api.router)
     app.include_router(plan_api.router)
+    app.include_router(calibration_api.router)
     app.include_router(recordings.router)
     app.include_router(training_api.router)
     app.include_router(ws.router)

@@ -52,6 +52,8 @@ class Settings(BaseSettings):
     model: Path = DEFAULT_MODEL  # MJCF of the sim plant, or a shipped model's name
     # what the sim plant really runs, when it differs from `model` (SPEC §14)
     plant_model: Path | None = None
+    # the calibration run's length (SPEC §14: 60-120 s; shorter runs only fit less)
+    calibration_s: Annotated[float, Field(ge=20.0, le=120.0, allow_inf_nan=False)] = 90.0
     viser_port: Port = 8081
     viser_host: str = "127.0.0.1"
     preset: str | None = None  # at start; None: the model's default (sc, or SC-e)

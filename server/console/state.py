@@ -14,6 +14,7 @@ from typing import Any
 from fastapi import WebSocket
 
 from server.console.broadcast import Broadcasting
+from server.console.calibration_host import CalibrationHosting
 from server.console.clients import Client
 from server.console.comparisons import Comparisons
 from server.console.lease import Lease
@@ -36,6 +37,7 @@ from server.errors import ConfigError
 from server.ground.link import Link, LinkConfig, LinkedControl
 from server.ground.phantom import PhantomRunner
 from server.ground.plan_desk import PlanDesk
+from server.identify.desk import CalibrationDesk
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig
@@ -50,7 +52,7 @@ log = logging.getLogger(__name__)
 LEASE_IDLE_S = 1.0  # a driving page silent this long loses the lease
 
 
-class Console(Broadcasting):
+class Console(Broadcasting, CalibrationHosting):
     def __init__(self, settings: Settings, training: TrainingParts | None = None) -> None:
         self.settings = settings
         self.links_u = settings.links_u  # the model's upper arm: 2 links, or 3 (SPEC §2.6)
@@ -74,6 +76,7 @@ class Console(Broadcasting):
         self.control.on_input = self.phantom.phantom.note_input
         self.control.on_modes = self.phantom.phantom.note_modes
         self.plan = PlanDesk(self)  # preview, then commit (SPEC §12)
+        self.calibration = CalibrationDesk(self, settings.calibration_s)  # SPEC §14
         self.clients: dict[int, Client] = {}
         self.lease = Lease()
         self._ids = itertools.count(1)

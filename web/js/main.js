@@ -8,6 +8,7 @@ import { LivePlot, StateStrip, freeze, setFrozen, setWindow, view } from "./plot
 import { RecordingsPanel } from "./recordings.js";
 import { TrainingPanel } from "./training.js";
 import { LinkPanel } from "./link.js";
+import { CalibrationPanel } from "./calibration.js";
 import { PlanPanel } from "./plan.js";
 import { TopView, softwareWebGL } from "./topview.js";
 
@@ -798,6 +799,7 @@ state.recordings = new RecordingsPanel(state.presets);
 const modesNow = await (await fetch("/api/modes")).json();
 state.training = new TrainingPanel(modesNow.links_u, () => $("op-name").value.trim());
 state.link = new LinkPanel();
+state.calibration = new CalibrationPanel();
 state.plan = new PlanPanel(topView);
 connect();
 requestAnimationFrame(frame);
