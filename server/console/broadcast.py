@@ -52,6 +52,7 @@ class Broadcasting:
             estop_lands_in_s=self.control.estop_lands_in,
             in_flight=self.control.in_flight(),
             plan=self.plan.status(),
+            fit=self.fit_text,
             **self._sessions(),
         )
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from server.console.player import Player
+from server.identify.watch import FitWatch
 from server.inputfile import InputTrack
 
 
@@ -20,6 +21,10 @@ class CalibrationHosting:
     lease: Any
     store: Any
     phantom: Any
+    fit_watch: Any
+    fit_text: str | None
+    recorder: Any
+    _fit_changed: Any
 
     def calibration_busy(self) -> str | None:
         """Why a calibration cannot start (or its fit be used) now, if it cannot."""
@@ -63,6 +68,11 @@ class CalibrationHosting:
         sim = inner.params.sim.model_copy(update={"model_path": model})
         inner.params = inner.params.model_copy(update={"sim": sim, "calibration": calibration})
         inner.restart()
+        old = self.fit_watch
+        self.fit_watch = FitWatch(model, old.dt, self._fit_changed)
+        self.recorder.listeners[self.recorder.listeners.index(old.feed)] = self.fit_watch.feed
+        inner.on_start[inner.on_start.index(old.reset)] = self.fit_watch.reset
+        self.fit_text = None
         self.phantom.model_path = model
         worker, self.phantom.worker = self.phantom.worker, None
         if worker is not None:

@@ -191,6 +191,9 @@ class TelemetryMsg(_Out):
     # preview, then commit (SPEC §12): state idle | preview | sent | running | done |
     # aborted, and its reason
     plan: dict[str, str] | None = None
+    # the fit watched live (SPEC §14): while the model no longer fits the robot, what
+    # says so ("the model no longer fits the robot: x_b residual 41 µm, …"); else None
+    fit: str | None = None
 
 
 class PongMsg(_Out):

@@ -38,6 +38,7 @@ from server.ground.link import Link, LinkConfig, LinkedControl
 from server.ground.phantom import PhantomRunner
 from server.ground.plan_desk import PlanDesk
 from server.identify.desk import CalibrationDesk
+from server.identify.watch import FitWatch
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig
@@ -102,6 +103,11 @@ class Console(Broadcasting, CalibrationHosting):
             )
         )
         self.control.on_stop.append(self.recorder.end)
+        # The fit watched live (SPEC §14): every tick against the believed model.
+        self.fit_text: str | None = None
+        self.fit_watch = FitWatch(settings.model, params.sim.control_dt, self._fit_changed)
+        self.recorder.listeners.append(self.fit_watch.feed)
+        self.control.on_start.append(self.fit_watch.reset)
         self.training = Training(self, *(training or open_training(settings)))
         try:
             for rec_id in self.store.recover():
@@ -206,6 +212,10 @@ class Console(Broadcasting, CalibrationHosting):
         self.recorder.event(
             "input", client=c.id, seq=seq, t_browser_ms=t, axes=axes, buttons=buttons, source=source
         )
+
+    def _fit_changed(self, raised: bool, text: str) -> None:
+        self.fit_text = text if raised else None
+        self.event("fit", text, "warn" if raised else "info", raised=raised)
 
     # -- replay in the console --------------------------------------------------------
 

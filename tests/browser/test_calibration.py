@@ -76,6 +76,10 @@ def test_calibrate_to_use_in_the_page(server, browser):
         page.wait_for_function("document.getElementById('cal-state').textContent"
                                ".includes('exciting the robot')", timeout=10_000)  # fmt: skip
         assert page.is_disabled("#cal-start") and page.is_disabled("#cal-use")
+        # the controllers believe trep, the plant runs testbed-like: the fit watched live
+        # says so while the run excites it (SPEC §14)
+        page.wait_for_function("document.body.innerText.includes('the model no longer fits "
+                               "the robot')", timeout=30_000)  # fmt: skip
         page.wait_for_function("document.getElementById('cal-state').textContent"
                                ".includes('fitted')", timeout=150_000)  # fmt: skip
         rows = page.eval_on_selector_all(
@@ -95,6 +99,8 @@ def test_calibrate_to_use_in_the_page(server, browser):
         page.wait_for_function("document.getElementById('cal-used').textContent"
                                ".includes('restarted')", timeout=20_000)  # fmt: skip
         assert any("is in use" in t for t in _texts(server))
+        fits = [e["text"] for e in server.get("/api/events?after=0") if e["kind"] == "fit"]
+        assert fits and fits[0].startswith("the model no longer fits the robot")
         folder = server.get("/api/calibration")["folder"]
         assert folder.startswith(str(server.recordings / "models"))
         assert 'model="trep-identified"' in (Path(folder) / "model.xml").read_text()

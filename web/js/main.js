@@ -503,7 +503,7 @@ function showTelemetry(msg) {
   showInFlight(msg);
   setText($("xb-mm"), s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3));
   showSingularity(s);
-  showAlerts(alertsFor(s, st, running, msg.recording, msg.replay));
+  showAlerts(alertsFor(s, st, running, msg.recording, msg.replay, msg.fit));
 }
 
 // What the ground has sent and not yet seen done through a delaying link (SPEC §12):
@@ -526,8 +526,9 @@ function showInFlight(msg) {
 const stopLanded = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s === 0);
 const stopTravels = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s > 0);
 
-function alertsFor(s, st, running, rec, replay) {
+function alertsFor(s, st, running, rec, replay, fit) {
   const a = [];
+  if (fit) a.push(["warn", fit]);
   const n = state.leaseNotice;
   if (n && performance.now() < n.until) a.push(["warn", `${n.by} took control at ${n.at.toLocaleTimeString()}: you are watching now`]);
   if (rec && rec.error) a.push(["bad", `NOT RECORDING: ${rec.error}`]);

@@ -30,11 +30,14 @@ class CalibrationStatus(BaseModel):
     folder: str | None  # the fitted files (model.xml, calibration.toml, report.html)
     # trep identify's JSON once done: per parameter value, lo, hi, nominal, identifiable
     result: dict[str, Any] | None
+    # the fit watched live: raised, windows held, residual per signal over 10 s (m, rad;
+    # null until 5 s are held) and the threshold (3 x each sensor's noise)
+    fit: dict[str, Any]
 
 
 @router.get("/calibration")
 def get_calibration(console: ConsoleDep) -> CalibrationStatus:
-    return CalibrationStatus(**console.calibration.status())
+    return CalibrationStatus(**console.calibration.status(), fit=console.fit_watch.status())
 
 
 @router.post("/calibration", responses=errors(409))
@@ -52,4 +55,4 @@ async def post_calibration(req: CalibrationRequest, console: ConsoleDep) -> Cali
             desk.use()
     except ConfigError as exc:
         raise HTTPException(409, str(exc)) from None
-    return CalibrationStatus(**desk.status())
+    return CalibrationStatus(**desk.status(), fit=console.fit_watch.status())

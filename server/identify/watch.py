@@ -1,0 +1,162 @@
+"""The fit watched live (SPEC §14): every 0.1 s of arriving ticks held against the
+believed model's prediction over the same 0.1 s, driven by the commands that were
+sent.  What the sensors cannot tell at the window's start (the base's deflection and
+speed, the joints' speeds) is taken as the best fit of the model's own free responses,
+so what is left is what the model cannot explain.  A residual per signal over 10 s;
+above a threshold (3 x the sensor's noise) the model no longer fits the robot."""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import lfilter
+
+from server.plant.sensors import SensorParams
+from server.signals import JOINTS, ROW_COLUMNS
+
+WINDOW = 100  # ticks: the 0.1 s prediction
+KEEP_S = 10.0  # the residual's span
+FACTOR = 3.0  # x the sensor's noise (SPEC §14's default)
+CLEAR = 2.0  # ... and the notice ends below this (no flicker at the threshold)
+_I = {c: ROW_COLUMNS.index(c) for c in ("defl_meas", *(f"q_{j}" for j in JOINTS),
+                                        *(f"dq_cmd_{j}" for j in JOINTS))}  # fmt: skip
+SIGNALS = ("x_b", *(f"q_{j}" for j in JOINTS))
+
+
+class FitWatch:
+    """Fed every block of rows (a recorder listener); `status()` from any thread;
+    `on_change(raised, text)` when the verdict turns."""
+
+    def __init__(self, model_path: Path, dt: float,
+                 on_change: Callable[[bool, str], None] | None = None) -> None:  # fmt: skip
+        self.model = mujoco.MjModel.from_xml_path(str(model_path))
+        self.dt = dt
+        self.data = mujoco.MjData(self.model)
+        sp = SensorParams.from_model(self.model)
+        self.alpha = 1.0 - math.exp(-2.0 * math.pi * sp.strain_filter_hz * dt)
+        self.quantum = sp.encoder_quantum
+        # the sensors' noise (SPEC §2.4): the gauge's sigma, one encoder count
+        self.noise = np.array([sp.strain_noise_sigma, *([self.quantum] * 4)])
+        filtered = sp.strain_noise_sigma * math.sqrt(self.alpha / (2 - self.alpha))
+        self._weight = 1.0 / np.array([filtered, *([self.quantum / math.sqrt(12)] * 4)])
+        self.on_change = on_change
+        self._rows: list[NDArray[np.float64]] = []
+        self._held = 0
+        self._sq: deque[NDArray[np.float64]] = deque(maxlen=round(KEEP_S / (WINDOW * dt)))
+        self.raised = False
+        self.windows = 0
+        self._lock = threading.Lock()
+        self._nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+
+    def feed(self, _rec: str, rows: NDArray[np.float64]) -> None:
+        self._rows.append(rows)
+        self._held += len(rows)
+        if self._held < WINDOW + 1:
+            return
+        block = np.concatenate(self._rows)
+        k = 0
+        while len(block) - k >= WINDOW + 1:
+            self._window(block[k : k + WINDOW + 1])
+            k += WINDOW
+        self._rows, self._held = [block[k:]], len(block) - k
+
+    def reset(self) -> None:
+        """A new model or session: what was held no longer applies."""
+        with self._lock:
+            self._rows, self._held = [], 0
+            self._sq.clear()
+
+    # -- one window ---------------------------------------------------------------------
+
+    def _rollouts(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The model over the window from the encoders' angles at rest, then each free
+        response: a unit base deflection, base speed and each joint's speed."""
+        from mujoco import rollout
+
+        m = self.model
+        q0 = np.round(w[0, [_I[f"q_{j}"] for j in JOINTS]] / self.quantum) * self.quantum
+        cmd = w[:WINDOW, [_I[f"dq_cmd_{j}"] for j in JOINTS]]
+        base = np.zeros(self._nstate)
+        base[2 : 2 + 4] = q0  # time, x_b, the four joints
+        states = np.tile(base, (7, 1))
+        states[1, 1] += 1e-3
+        states[2, 1 + m.nq] += 1e-2
+        for j in range(4):
+            states[3 + j, 2 + m.nq + j] += 1e-2
+        ctrl = np.tile(cmd, (7, 1, 1))
+        out, _ = rollout.rollout(m, self.data, states, ctrl)
+        return out  # (7, WINDOW, nstate)
+
+    def _window(self, w: NDArray[np.float64]) -> None:
+        out = self._rollouts(w)
+        defl0 = w[0, _I["defl_meas"]]
+        a = self.alpha
+
+        def seen(states: NDArray[np.float64], y0: float) -> NDArray[np.float64]:
+            x = states[:, 1]
+            y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * y0])
+            return np.column_stack([y, states[:, 2:6]])  # (WINDOW, 5)
+
+        forced = seen(out[0], 0.0)
+        basis = [seen(out[i], 0.0) - forced for i in range(1, 7)]
+        # the gauge's filter starts where it read; its free decay is part of the fit
+        settle = (1.0 - a) ** np.arange(1, WINDOW + 1) * defl0
+        enc = np.round(w[1:, [_I[f"q_{j}"] for j in JOINTS]] / self.quantum) * self.quantum
+        meas = np.column_stack([w[1:, _I["defl_meas"]], enc])  # (a sim logs the true angle)
+        target = (meas - forced) * self._weight
+        target[:, 0] -= settle * self._weight[0]
+        design = np.column_stack([(b * self._weight).ravel() for b in basis])
+        coef, *_ = np.linalg.lstsq(design, target.ravel(), rcond=None)
+        left = (target.ravel() - design @ coef).reshape(WINDOW, 5) / self._weight
+        with self._lock:
+            self._sq.append(np.mean(left**2, axis=0))
+            self.windows += 1
+        self._judge()
+
+    def residual(self) -> NDArray[np.float64] | None:
+        with self._lock:
+            if len(self._sq) < (self._sq.maxlen or 1) // 2:  # half the span first
+                return None
+            return np.sqrt(np.mean(np.array(self._sq), axis=0))
+
+    def _judge(self) -> None:
+        r = self.residual()
+        if r is None:
+            return
+        ratio = r / self.noise
+        worst = int(np.argmax(ratio))
+        if not self.raised and ratio[worst] > FACTOR:
+            self.raised = True
+            if self.on_change:
+                self.on_change(True, self.text(r, worst))
+        elif self.raised and np.all(ratio < CLEAR):
+            self.raised = False
+            if self.on_change:
+                self.on_change(False, "the model fits the robot again")
+
+    def text(self, r: NDArray[np.float64], i: int) -> str:
+        ratio = r[i] / self.noise[i]
+        if i == 0:
+            what = f"x_b residual {r[0] * 1e6:.0f} µm, {ratio:.1f} × the gauge's noise"
+        else:
+            what = f"{SIGNALS[i]} residual {r[i] * 1e6:.0f} µrad, {ratio:.1f} × an encoder count"
+        return f"the model no longer fits the robot: {what} — calibrate"
+
+    def status(self) -> dict[str, Any]:
+        r = self.residual()
+        return {
+            "raised": self.raised,
+            "windows": self.windows,
+            "residual": None
+            if r is None
+            else dict(zip(SIGNALS, (float(x) for x in r), strict=True)),
+            "threshold": dict(zip(SIGNALS, (float(x) for x in FACTOR * self.noise), strict=True)),
+        }

@@ -1,0 +1,59 @@
+"""The fit watched live (SPEC §14): silent on a matched model, raised on the
+testbed-like truth, with the sentence that says which signal and by how much."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from server.identify.excitation import PRESET, SETTINGS, excitation
+from server.identify.watch import FACTOR, FitWatch
+from server.plant.sim import DEFAULT_MODEL, TESTBED_LIKE
+from server.tools.replay import make_config, run_replay
+
+
+@pytest.fixture(scope="module")
+def track():
+    full = excitation(60.0)
+    keep = full.t < 25.0  # the upper arm's sweeps and steps
+    return replace(full, t=full.t[keep], axes=full.axes[keep], buttons=full.buttons[keep])
+
+
+def _watch(track, truth) -> tuple[FitWatch, list[tuple[bool, str]]]:
+    sets = [*SETTINGS, *([f"sim.plant_model={truth}"] if truth else [])]
+    rows = run_replay(track, make_config(PRESET, sets))
+    said: list[tuple[bool, str]] = []
+    w = FitWatch(DEFAULT_MODEL, 0.001, lambda raised, text: said.append((raised, text)))
+    for k in range(0, len(rows), 37):  # in the recorder's uneven blocks
+        w.feed("rec", rows[k : k + 37])
+    return w, said
+
+
+def test_a_matched_model_never_raises_it(track):
+    w, said = _watch(track, None)
+    assert said == [] and not w.raised
+    r = w.status()["residual"]
+    assert w.windows == pytest.approx(len(track.t) / 10, abs=2)
+    # what is left is the sensors' own noise: well under the threshold
+    assert r["x_b"] < 1e-5 and max(r[f"q_{j}"] for j in ("u1", "u2", "l1", "l2")) < 1e-5
+
+
+def test_the_testbed_like_truth_raises_it_with_its_reason(track):
+    w, said = _watch(track, TESTBED_LIKE)
+    assert said and said[0][0] is True
+    text = said[0][1]
+    assert text.startswith("the model no longer fits the robot: ") and text.endswith("calibrate")
+    ratio = float(text.split(", ")[1].split(" ×")[0])
+    assert ratio > FACTOR
+    st = w.status()
+    assert set(st["threshold"]) == {"x_b", "q_u1", "q_u2", "q_l1", "q_l2"}
+    assert st["threshold"]["x_b"] == pytest.approx(3e-5)
+
+
+def test_a_reset_forgets_what_was_held(track):
+    w, _ = _watch(track, TESTBED_LIKE)
+    w.reset()
+    assert w.residual() is None
+    assert np.isfinite(w.windows)
