@@ -26,6 +26,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise TrepError("--replay-runs must be at least 1")
     if not args.phantom_seconds >= 8:  # (1 s to settle, a 6 s round trip, re-syncs)
         raise TrepError("--phantom-seconds must be at least 8 (a 6 s round trip ahead)")
+    if not 20 <= args.calibration_seconds <= 120:
+        raise TrepError("--calibration-seconds must be 20 to 120 (SPEC §14's run is 60-120)")
     result = run_bench(
         args.seconds,
         args.replay_minutes,
@@ -33,6 +35,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.compare_minutes,
         args.replay_runs,
         args.phantom_seconds,
+        args.calibration_seconds,
     )
     print_result(result, args.json, format_table)
     return 0
@@ -72,10 +75,44 @@ def cmd_experiments(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_robustness(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from server.plant.sim import check_truth, resolve_model, resolve_plant_model
+    from server.tools.robustness import robustness, table
+
+    if args.truth_calibration:
+        raise TrepError("--truth-calibration: this table is computed headless on the sim "
+                        "plant, which has no I/O box to mis-calibrate; run `trep emulator "
+                        "--calibration FILE` and calibrate from the page for that")  # fmt: skip
+    truth = resolve_plant_model(args.truth, "--truth")
+    check_truth(resolve_model("trep"), truth)
+    if not 20.0 <= args.calibration_s <= 120.0:
+        raise TrepError("--calibration-s: 20 to 120 s")
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if not args.quiet else (lambda m: None)
+    r = robustness(truth, say, args.calibration_s, args.phantom_seconds)
+    print(json.dumps(r, default=float) if args.json else table(r))
+    return 0
+
+
 def add(sub: argparse._SubParsersAction) -> None:
     _add_bench(sub)
     _add_soak(sub)
     _add_experiments(sub)
+    r = sub.add_parser(
+        "robustness",
+        help="the console's figures when the robot is not its model (SPEC §14)",
+        description="For a truth: the figures with the controllers on the matched model, "
+        "on the nominal model, and on the model fitted from one calibration run.",
+    )
+    r.add_argument("--truth", required=True, help="testbed-like or an MJCF file of the robot")
+    r.add_argument("--truth-calibration", help="(the I/O box's; see the message)")
+    r.add_argument("--calibration-s", type=float, default=90.0, help="the calibration run, s")
+    r.add_argument("--phantom-seconds", type=float, default=20.0, help="the phantom's drive")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.add_argument("-q", "--quiet", action="store_true")
+    r.set_defaults(func=cmd_robustness)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
@@ -92,6 +129,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--compare-minutes", type=float, default=1.0, help="compare input length")
     b.add_argument("--phantom-seconds", type=float, default=20.0,
                    help="the phantom's drive per preset (default 20; at least 8)")  # fmt: skip
+    b.add_argument("--calibration-seconds", type=float, default=90.0,
+                   help="the calibration run identified on the testbed-like truth")  # fmt: skip
     b.set_defaults(func=cmd_bench)
 
 

@@ -33,6 +33,7 @@ from server.control.gamepad import OperatorCommand
 from server.errors import TrepError
 from server.jit import jit
 from server.plant.sim import sim_kernel, sim_read, sim_write
+from server.tools.bench_identify import bench_identify
 from server.tools.bench_offline import bench_compare, bench_replay, bench_sweep
 from server.tools.bench_phantom import bench_phantom, bench_phantom_live
 from server.tools.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
@@ -52,6 +53,8 @@ TARGETS = {
     "sweep_speedup": ("≥", 1.8),
     "predict_tip_err_p95_mm": ("≤", 0.5),
     "delay_task_ratio": ("≤", 1.3),
+    "identify_err_pct_max": ("≤", 2.0),
+    "mismatch_phantom_p95_mm": ("≤", 1.0),
 }
 
 
@@ -259,7 +262,7 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
 
 def run_bench(
     seconds: float, replay_minutes: float, progress: Progress, compare_minutes: float = 1.0,
-    replay_runs: int = 3, phantom_seconds: float = 20.0,
+    replay_runs: int = 3, phantom_seconds: float = 20.0, calibration_seconds: float = 90.0,
 ) -> dict[str, Any]:  # fmt: skip
     from server.control.tick import warm_up
 
@@ -276,6 +279,8 @@ def run_bench(
     result.update(bench_compare(compare_minutes, progress))
     result.update(bench_sweep(compare_minutes, progress))
     result.update(bench_phantom(phantom_seconds, progress))
+    progress("identify: a calibration run on the testbed-like truth, fitted…")
+    result.update(bench_identify(progress, calibration_seconds, phantom_seconds))
     result["offline_cpu_steal_ratio"] = steal_ratio(steal0, cpu_steal())
     result.update(bench_live(seconds, progress))
     result.update(bench_phantom_live(seconds, progress))

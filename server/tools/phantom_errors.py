@@ -10,6 +10,7 @@ trip ahead, up to the next re-sync — is held against what the robot then did."
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -67,18 +68,19 @@ START = {2: (1.2, 0.9, 1.9, -0.9), 3: (1.2, 0.6, 0.5, 1.9, -0.9)}
 
 def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
                    seconds: float = 20.0, resync_s: float = RESYNC_S, seed: int = 1,
-                   onboard: Any = None) -> dict[str, Any]:  # fmt: skip
+                   onboard: Any = None, belief: Path | None = None) -> dict[str, Any]:  # fmt: skip
     """The phantom's tip and x_b errors (mm) on `model` under `preset_name`.
     `onboard`: the robot's own MjModel where it is not the file's (a payload the file
-    does not know, as on hardware); the twin always runs the file."""
-    path = SHIPPED_MODELS[model]
+    does not know, as on hardware); the controllers and the twin always run the file
+    (`belief`: another file of that robot, e.g. a fitted one)."""
+    path = belief or SHIPPED_MODELS[model]
     links = links_of(load_model(path))
     cfg = ControlConfig(links_u=links, **preset(preset_name, links))
     sim = SimConfig(model_path=path, seed=seed, q0=START[links])  # SPEC defaults: noise on
     plant = SimPlant(sim, onboard)
     plant.activate()
     dt = plant.control_dt
-    ctrl = Controller(cfg, dt, analytic_model(plant.model))
+    ctrl = Controller(cfg, dt, analytic_model(load_model(path)))  # what we believe
     times, cmds, halts = operator_track(cfg, seconds, seed)
     n = round(seconds / dt)
     every = round(resync_s / dt)

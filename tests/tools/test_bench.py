@@ -29,6 +29,8 @@ KEYS = (
     "sweep_speedup",
     "predict_tip_err_p95_mm",
     "delay_task_ratio",
+    "identify_err_pct_max",
+    "mismatch_phantom_p95_mm",
 )
 
 
@@ -50,6 +52,8 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
             "0.05",
             "--phantom-seconds",
             "8",
+            "--calibration-seconds",
+            "20",
         ],
         capture_output=True,
         text=True,
@@ -94,6 +98,12 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
     assert result["phantom_error"] is None and result["phantom_resync_hz"] > 1.0
     assert 0.0 < result["phantom_cpu_share_8s"] < 1.0 and result["phantom_live_checked"] > 0
     assert result["sweep_speedup"] > 0 and set(result["sweep_cells_per_s"]) == {"1", "2"}
+    # identification on the testbed-like truth (a short run here: the figures are the
+    # benchmark's own) and the phantom on it, fitted against nominal
+    assert set(result["identify_err_pct"]) >= {"base.stiffness", "gauge.gain"}
+    err = result["identify_err_pct"]
+    assert result["identify_err_pct_max"] == max(err["base.stiffness"], err["gauge.gain"])
+    assert result["mismatch_phantom_nominal_p95_mm"] > 0 and result["identify_fit_s"] > 0
     assert not list(tmp_path.iterdir())  # nothing left behind where it ran
 
 
