@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test check screenshots lint install clean chromium postgresql compiler soak bench
+.PHONY: run test check screenshots lint install clean chromium postgresql gl compiler soak bench
 
 # Browser tests drive Debian's Chromium (Playwright's own browser download does not
 # work offline).  Root in CI; sudo elsewhere when available.
@@ -46,13 +46,19 @@ postgresql:
 	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq postgresql; }
 
-test: $(STAMP) chromium postgresql compiler
+# `trep render` draws with MuJoCo's offscreen renderer on Debian's Mesa: EGL, or OSMesa.
+gl:
+	@{ ldconfig -p | grep -q 'libEGL.so.1' && ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1 \
+	   && ldconfig -p | grep -q 'libOSMesa'; } || { $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq libegl1 libgl1-mesa-dri libosmesa6; }
+
+test: $(STAMP) chromium postgresql gl compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest -n 2
 
 # The inner loop: lint and every test that needs no browser and no wall clock.
-check: $(STAMP) postgresql compiler
+check: $(STAMP) postgresql gl compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest -n 2 -q -m "not wallclock" --ignore=tests/browser

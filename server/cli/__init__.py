@@ -8,7 +8,7 @@ import gc
 import logging
 import sys
 
-from server.cli import identify, live, measure, offline
+from server.cli import identify, live, measure, offline, render
 from server.errors import TrepError
 
 
@@ -20,10 +20,19 @@ def build_parser() -> argparse.ArgumentParser:
     live.add(sub)
     measure.add(sub)
     identify.add(sub)
+    render.add(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    if (sys.argv[1:] if argv is None else argv)[:1] == ["render"]:
+        from server.render.gl import choose_gl
+
+        try:  # before mujoco is imported: it reads MUJOCO_GL once
+            choose_gl()
+        except TrepError as exc:
+            print(f"trep: error: {exc}", file=sys.stderr)
+            return 2
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,

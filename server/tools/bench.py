@@ -36,6 +36,7 @@ from server.plant.sim import sim_kernel, sim_read, sim_write
 from server.tools.bench_identify import bench_identify
 from server.tools.bench_offline import bench_compare, bench_replay, bench_sweep
 from server.tools.bench_phantom import bench_phantom, bench_phantom_live
+from server.tools.bench_render import bench_render
 from server.tools.launch import LocalConsole, PageClient, cpu_steal, steal_ratio
 
 Progress = Callable[[str], None]
@@ -55,6 +56,7 @@ TARGETS = {
     "delay_task_ratio": ("≤", 1.3),
     "identify_err_pct_max": ("≤", 2.0),
     "mismatch_phantom_p95_mm": ("≤", 1.0),
+    "render_rtf": ("≥", 1.0),
 }
 
 
@@ -281,6 +283,7 @@ def run_bench(
     result.update(bench_phantom(phantom_seconds, progress))
     progress("identify: a calibration run on the testbed-like truth, fitted…")
     result.update(bench_identify(progress, calibration_seconds, phantom_seconds))
+    result.update(bench_render(progress))
     result["offline_cpu_steal_ratio"] = steal_ratio(steal0, cpu_steal())
     result.update(bench_live(seconds, progress))
     result.update(bench_phantom_live(seconds, progress))

@@ -31,6 +31,7 @@ KEYS = (
     "delay_task_ratio",
     "identify_err_pct_max",
     "mismatch_phantom_p95_mm",
+    "render_rtf",
 )
 
 
@@ -104,6 +105,7 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
     err = result["identify_err_pct"]
     assert result["identify_err_pct_max"] == max(err["base.stiffness"], err["gauge.gain"])
     assert result["mismatch_phantom_nominal_p95_mm"] > 0 and result["identify_fit_s"] > 0
+    assert set(result["render_frame_ms"]) == {"draw", "strip", "encode", "whole"}
     assert not list(tmp_path.iterdir())  # nothing left behind where it ran
 
 
