@@ -25,6 +25,7 @@ from server.console.routers import calibration as calibration_api
 from server.console.routers import link as link_api
 from server.console.routers import plan as plan_api
 from server.console.routers import training as training_api
+from server.console.routers import video as video_api
 from server.console.routers.contract import WHY
 from server.console.settings import Settings
 from server.console.state import Console
@@ -102,6 +103,7 @@ def _lifespan(settings: Settings, scene: bool, training: TrainingParts | None):
             pump.cancel()
             await console.stop_replay()
             console.comparisons.close()
+            console.videos.close()
             if console.scene is not None:
                 console.scene.close()
             if fox is not None:
@@ -150,6 +152,7 @@ def create_app(settings: Settings, *, scene: bool = True,
     app.include_router(link_api.router)
     app.include_router(plan_api.router)
     app.include_router(calibration_api.router)
+    app.include_router(video_api.router)
     app.include_router(recordings.router)
     app.include_router(training_api.router)
     app.include_router(ws.router)

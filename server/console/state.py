@@ -29,6 +29,7 @@ from server.console.notices import Level, Notices, StateWatch
 from server.console.player import Player
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
+from server.console.videos import Videos
 from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
 from server.control.loop import LoopParams
@@ -93,6 +94,7 @@ class Console(Broadcasting, CalibrationHosting):
         # Every control session is recorded: opened as the loop starts, closed as it stops.
         self.store = RecordingStore(settings.recordings)
         self.comparisons = Comparisons(self.store, settings.model)
+        self.videos = Videos(self.store)
         self.recorder = Recorder(
             self.store, self.control.ex, params.sim.control_dt, self.control.process_alive,
             keep_bytes=settings.keep_gb * 1e9, min_free_bytes=settings.min_free_gb * 1e9,

@@ -37,6 +37,7 @@ export class RecordingsPanel {
     this.armed = null; // the id whose delete button waits for its second click
     this.gen = 0;
     this.jobs = { compare: {}, sweep: {} }; // kind → id → the status of that job on it
+    this.videos = {}; // id → its video's render (SPEC §7)
     // the grid's keys: the numeric settings of the modes form (the controllers' own)
     $("sweep-keys").innerHTML = [...document.querySelectorAll("[data-key][data-type=number]")]
       .map((el) => `<option value="${esc(el.dataset.key)}"></option>`).join("");
@@ -80,6 +81,7 @@ export class RecordingsPanel {
             <button data-act="replay" title="replay its operator input through the chosen preset${r.active ? " (the live recording: up to now)" : ""}">▶ replay</button>
             ${this.jobHtml(r, "compare")}
             ${this.jobHtml(r, "sweep")}
+            ${this.videoHtml(r)}
             <a href="/api/recordings/${esc(r.id)}.mcap" download title="download as MCAP (Foxglove)">MCAP</a>
             <a href="/api/recordings/${esc(r.id)}.csv" download title="download as CSV (SPEC §8.2 columns)">CSV</a>
             <label class="keep" title="kept: the retention limit (--keep-gb) never deletes it"><input type="checkbox" data-act="keep" ${r.keep ? "checked" : ""}> keep</label>
@@ -96,6 +98,21 @@ export class RecordingsPanel {
     const failed = c && c.state === "failed" ? ` (failed: ${esc(c.error || "")})` : "";
     // (the live recording: what it holds up to now, SPEC §7)
     return `<button data-act="${kind}" title="${j.what}${r.active ? ", up to now" : ""}${failed}">${kind}</button>`;
+  }
+
+  videoHtml(r) {
+    const v = this.videos[r.id];
+    if (v && v.state === "running") return `<span class="cmp">rendering ${Math.round(100 * v.progress)} %…</span>`;
+    if (v && v.state === "done") return `<a class="cmp video-link" href="${esc(v.video)}" target="_blank" rel="noopener" title="its video (MP4)">video</a>`;
+    const failed = v && v.state === "failed" ? ` (failed: ${esc(v.error || "")})` : "";
+    return `<button data-act="video" title="render its video (MP4), in the background${r.active ? ", up to now" : ""}${failed}">video</button>`;
+  }
+
+  async pollVideo(id) {
+    try { this.videos[id] = await api("GET", `/api/recordings/${id}/video`); } catch (e) { this.error(e.message); return; }
+    this.render();
+    if (this.videos[id].state === "running") setTimeout(() => this.pollVideo(id), 1000);
+    else if (this.videos[id].state === "failed") this.error(`video: ${this.videos[id].error}`);
   }
 
   sweepBody() {
@@ -168,6 +185,11 @@ export class RecordingsPanel {
           : { presets: presetList($("compare-presets").value.trim() || "all") };
         this.jobs[act][id] = await api("POST", `/api/recordings/${id}/${act}`, body);
         this.poll(act, id);
+      });
+    } else if (act === "video") {
+      this.act(async () => {
+        this.videos[id] = await api("POST", `/api/recordings/${id}/video`);
+        this.pollVideo(id);
       });
     } else if (act === "keep") {
       this.act(() => api("PATCH", `/api/recordings/${id}`, { keep: btn.checked }));
