@@ -48,6 +48,11 @@ def _train(c, server) -> None:
     assert "Completed" in card and f"{end['result']['total']:.1f}" in card
     for label in ("path efficiency", "base peak", "joint-limit hits", "e-stops", "jerk"):
         assert label in card, (label, card)
+    # the card offers the attempt's video (SPEC §7), rendered in the background
+    page.click("#train-result button[data-video]")
+    page.wait_for_selector("#train-result a.video-link", timeout=120_000)
+    href = page.get_attribute("#train-result a.video-link", "href")
+    assert href == f"/api/recordings/{end['recording']}/video.mp4", (href, end)
     page.click("#train-lists summary")
     page.wait_for_selector("#train-history button[data-watch]", timeout=5_000)
     page.wait_for_function("document.querySelector('#train-board').innerText.includes('Ada')")

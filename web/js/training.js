@@ -2,6 +2,7 @@
 // score while it runs, a result card per component, the operator's history with a
 // progress plot, the task's leaderboard, and "watch" (an attempt's recording replayed).
 import { api } from "./api.js";
+import { renderVideo } from "./video.js";
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 const fmtDate = (iso) => new Date(iso).toLocaleString([], { dateStyle: "short", timeStyle: "short" });
@@ -33,6 +34,10 @@ export class TrainingPanel {
     $("train-task").addEventListener("change", () => { this.describe(); this.refreshLists(); });
     $("train-operator").addEventListener("change", () => this.refreshLists());
     $("train-start").addEventListener("click", () => this.start());
+    $("train-result").addEventListener("click", (ev) => {
+      const b = ev.target.closest("button[data-video]");
+      if (b) renderVideo(b.dataset.video, b.parentElement);
+    });
     $("train-abandon").addEventListener("click", () => this.act(() => api("DELETE", "/api/training/attempts/current")));
     $("train-lists").addEventListener("click", (ev) => {
       const b = ev.target.closest("button[data-watch]");
@@ -107,7 +112,7 @@ export class TrainingPanel {
     $("train-task").disabled = $("train-operator").disabled = !!active;
     const el = $("train-status");
     el.dataset.state = a ? a.state : "";
-    if (!a) { el.innerHTML = ""; $("train-result").innerHTML = ""; return; }
+    if (!a) { el.innerHTML = ""; this.result(""); return; }
     const s = a.score || {};
     if (a.state === "countdown") {
       el.innerHTML = `<span class="count">${Math.ceil(a.countdown_s) || "go"}</span> <b>${esc(a.task)}</b> for ${esc(a.operator)}: the arms go home; release the deadman, then hold it when the clock starts`;
@@ -118,7 +123,14 @@ export class TrainingPanel {
     } else {
       el.innerHTML = `<b>${esc(a.task)}</b> by ${esc(a.operator)}: ${a.state === "done" ? "completed" : "not completed"}${a.stored === false ? ' <span class="tag" title="the database is unreachable: the attempt is kept and written when it is back">not yet in the database</span>' : ""}`;
     }
-    $("train-result").innerHTML = a.result ? this.resultHtml(a.result, a) : "";
+    this.result(a.result ? this.resultHtml(a.result, a) : "");
+  }
+
+  // Rewritten only when it changes: a video being rendered from it keeps its progress.
+  result(html) {
+    if (this.resultShown === html) return;
+    this.resultShown = html;
+    $("train-result").innerHTML = html;
   }
 
   resultHtml(r, a) {
@@ -130,7 +142,8 @@ export class TrainingPanel {
     return `<div class="result ${r.completed ? "ok" : "bad"}">
       <div class="total"><b>${num(r.total, 1)}</b><span class="small">/ 100</span></div>
       <div>${r.completed ? "Completed" : `Not completed: ${esc(r.reason || "")}`}<div class="small">${parts}</div></div></div>
-      <table class="result-table">${rows}</table>`;
+      <table class="result-table">${rows}</table>
+      ${a.recording ? `<div class="train-video"><button data-video="${esc(a.recording)}" title="render this attempt's recording as a video (MP4), for the debrief">video of this attempt</button></div>` : ""}`;
   }
 
   async refreshLists() {
