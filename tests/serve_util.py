@@ -50,13 +50,15 @@ class ServerProcess:
             args = (*args, "--recordings", str(self.recordings))
         else:
             self.recordings = Path(args[args.index("--recordings") + 1])
-        self.proc = subprocess.Popen(
-            [trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port), *args],
-            env=env,
-            stdout=log_path.open("w"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+        with log_path.open("w") as log:  # the child holds its own copy of the handle
+            self.proc = subprocess.Popen(
+                [trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port),
+                 *args],
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )  # fmt: skip
 
     def _headers(self) -> dict[str, str]:
         return {"authorization": f"Bearer {self.token}"} if self.token else {}

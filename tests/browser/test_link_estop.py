@@ -25,7 +25,9 @@ def test_the_page_counts_down_to_the_travelling_stop_and_then_shows_it(console):
     assert "travels the uplink" in page.inner_text("#estop-help")  # not "at once"
     page.click("#estop")
     box = page.locator("#estop-countdown")
-    box.wait_for(state="visible", timeout=5_000)
+    # (the fixture's reset may still be on its way up too: the stop's line is first)
+    page.wait_for_function("document.getElementById('estop-countdown').textContent"
+                           ".startsWith('E-STOP sent')", timeout=5_000)  # fmt: skip
     text = box.inner_text()
     left = float(text.split("lands in ")[1].split(" s")[0])
     assert 0.5 < left <= 2.0 and "training" in text, text

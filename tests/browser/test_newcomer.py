@@ -49,7 +49,7 @@ def _pixels_contrast(png: bytes) -> float:
     included): the commonest colour is the background; its text is the most contrasting
     of the colours that cover a few pixels (anti-aliasing aside)."""
     img = Image.open(io.BytesIO(png)).convert("RGB")
-    counts = Counter(img.getdata())
+    counts = Counter(img.get_flattened_data())
     bg = counts.most_common(1)[0][0]
     enough = [c for c, n in counts.items() if n >= 6 and c != bg]
     return max((_contrast(bg, c) for c in enough), default=1.0)
@@ -77,7 +77,7 @@ def test_the_joint_speed_plot_draws_its_series_on_the_2_link_model(browser, serv
         assert [legend.nth(i).is_visible() for i in range(6)][5] is False
         png = c.page.locator("#plot-dq canvas").screenshot()
         img = Image.open(io.BytesIO(png)).convert("RGB")
-        u1 = sum(1 for p in img.getdata() if _contrast(p, (0x25, 0x63, 0xEB)) < 1.15)
+        u1 = sum(1 for p in img.get_flattened_data() if _contrast(p, (0x25, 0x63, 0xEB)) < 1.15)
         assert u1 > 40, u1  # the u1 line's own blue is drawn
     finally:
         c.page.context.close()

@@ -40,12 +40,13 @@ class Emulator:
             self.port = s.getsockname()[1]
         trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
         self.log_path = log_path
-        self.proc = subprocess.Popen(
-            [trep, "emulator", "--listen", f"127.0.0.1:{self.port}", *args],
-            stdout=log_path.open("w"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+        with log_path.open("w") as log:  # the child holds its own copy of the handle
+            self.proc = subprocess.Popen(
+                [trep, "emulator", "--listen", f"127.0.0.1:{self.port}", *args],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         t_end = time.monotonic() + 30
         while "emulator on udp" not in log_path.read_text():
             assert self.proc.poll() is None, log_path.read_text()

@@ -516,7 +516,9 @@ function inFlightText(f) {
   return `${name} sent: ${lands}, confirmed in ${Math.max(0, f.confirmed_in_s).toFixed(1)} s`;
 }
 function showInFlight(msg) {
-  const lines = (msg.in_flight || []).map(inFlightText);
+  // a stop first: it is what the operator must see whatever else is on its way
+  const flying = [...(msg.in_flight || [])].sort((a, b) => (b.what === "estop") - (a.what === "estop"));
+  const lines = flying.map(inFlightText);
   const travels = (msg.in_flight || []).some((f) => f.what === "estop" && f.lands_in_s > 0);
   if (travels && state.hello && state.hello.link_estop === "delayed") lines.push("(training: --link-estop delayed)");
   $("estop-countdown").classList.toggle("hidden", !lines.length);
