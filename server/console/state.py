@@ -51,6 +51,7 @@ from server.training.live import Training, TrainingParts, open_training
 
 log = logging.getLogger(__name__)
 
+PHANTOM_EVERY_S = 0.1  # the phantom into the recording, for its video
 LEASE_IDLE_S = 1.0  # a driving page silent this long loses the lease
 
 
@@ -76,6 +77,8 @@ class Console(Broadcasting, CalibrationHosting):
                                      params.sim.control_dt,
                                      stale_s=settings.staleness_ms / 1e3)  # fmt: skip
         self.control.on_input = self.phantom.phantom.note_input
+        self._phantom_t = 0.0
+        self.phantom.on_phantom = self._record_phantom
         self.control.on_modes = self.phantom.phantom.note_modes
         self.plan = PlanDesk(self)  # preview, then commit (SPEC §12)
         self.calibration = CalibrationDesk(self, settings.calibration_s)  # SPEC §14
@@ -214,6 +217,13 @@ class Console(Broadcasting, CalibrationHosting):
         self.recorder.event(
             "input", client=c.id, seq=seq, t_browser_ms=t, axes=axes, buttons=buttons, source=source
         )
+
+    def _record_phantom(self, latest: dict[str, Any]) -> None:
+        """The phantom as the ground showed it, into the recording (10 Hz at most)."""
+        now = time.monotonic()
+        if now - self._phantom_t >= PHANTOM_EVERY_S:
+            self._phantom_t = now
+            self.recorder.event("phantom", **latest)
 
     def _fit_changed(self, raised: bool, text: str) -> None:
         self.fit_text = text if raised else None

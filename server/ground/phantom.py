@@ -136,6 +136,8 @@ class PhantomRunner:
                  model_path: Path, dt: float, stale_s: float | None = None) -> None:  # fmt: skip
         self.shown, self.up_s, self.config = shown, up_s, config
         self.model_path, self.dt = model_path, dt
+        # each new phantom (the console records it: a video draws what the ground saw)
+        self.on_phantom: Callable[[dict[str, Any]], None] | None = None
         self.phantom = Phantom(self._ask, lambda: self.config().input, stale_s=stale_s)
         # (the modes before any set is sent: the twin's for every version until one lands)
         self.phantom.note_modes(-math.inf, 0, config().model_dump(mode="json"))
@@ -180,6 +182,8 @@ class PhantomRunner:
             return
         self.ensure_worker()
         self.phantom.step(self.shown(), up, self.dt)
+        if self.on_phantom is not None and self.phantom.latest is not None:
+            self.on_phantom(self.phantom.latest)
 
     def ensure_worker(self) -> Worker:
         """The worker, started now if it is not yet (from any thread)."""

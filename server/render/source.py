@@ -22,6 +22,9 @@ class Source:
     links_u: int = 2
     preset: str | None = None
     captions: list[tuple[float, str]] = field(default_factory=list)  # (t, text), by t
+    # the phantom as the ground showed it (a session through a link): rows of t and
+    # PHANTOM's values, by t; None where the session had no link
+    phantom: NDArray[np.float64] | None = None
 
     @property
     def duration(self) -> float:
@@ -31,9 +34,12 @@ class Source:
         return int(min(max(round(t / self.dt), 0), len(self.cols["t"]) - 1))
 
 
+PHANTOM = ("x_b", "q_u1", "q_u2", "q_l1", "q_l2", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y")
+
+
 def _caption(ev: dict[str, Any]) -> str | None:
     kind = ev.get("type")
-    if kind in ("input", "name"):
+    if kind in ("input", "name", "phantom"):
         return None
     text = ev.get("text") or ev.get("note") or kind
     return f"{kind}: {text}" if kind == "mark" else str(text)
@@ -53,13 +59,21 @@ def _folder(path: Path) -> Source:
     rows = np.concatenate(pieces)
     cols = {c: rows[:, i] for i, c in enumerate(ROW_COLUMNS)}
     cols["t"] = np.arange(len(rows)) * meta.control_dt
-    caps = []
+    caps, ghosts = [], []
     for ev in read_events(store.file(path.name, "events.jsonl")):
+        if ev.get("type") == "phantom" and isinstance(ev.get("tick"), (int, float)):
+            try:
+                ghosts.append([float(ev["tick"]) * meta.control_dt,
+                               *(float(ev[c]) for c in PHANTOM)])  # fmt: skip
+            except (KeyError, TypeError, ValueError):
+                pass  # (a torn or foreign entry: the video goes on without it)
+            continue
         text = _caption(ev)
         if text is not None and isinstance(ev.get("tick"), (int, float)):
             caps.append((float(ev["tick"]) * meta.control_dt, text))
     caps.sort(key=lambda c: c[0])
-    return Source(path.name, meta.control_dt, cols, meta.links_u, meta.preset, caps)
+    phantom = np.array(sorted(ghosts)) if ghosts else None
+    return Source(path.name, meta.control_dt, cols, meta.links_u, meta.preset, caps, phantom)
 
 
 def _csv(path: Path) -> Source:

@@ -24,6 +24,8 @@ NEAR = (0.85, 0.10, 0.10)
 NEAR_FRAC = 0.1  # |det J| under this share of l1 l2: near a singularity (as the page)
 TRAIL_S = 3.0
 CAPTION_S = 3.0  # an event's caption stays this long
+PHANTOM_RGBA = (0.2, 0.75, 0.45, 0.35)
+PHANTOM_HOLD_S = 1.0  # a phantom older than this is no longer drawn
 STATES = (("deadman", "deadman"), ("sigma_u", "sigma -1"), ("latch_u", "latch"),
           ("stall_u", "stall"), ("limit_flags", "limit"), ("estop", "e-stop"))  # fmt: skip
 MAX_SIDE = (3840, 2160)
@@ -136,12 +138,30 @@ class Scene:
         )  # the beam, bent by the magnified deflection
         step = max(round(0.1 / self.src.dt), 1)
         k0 = max(k - round(TRAIL_S / self.src.dt), 0)
+        self._phantom(scn, k * self.src.dt, magnify)
         for a, z, col in (("u", 0.05, UPPER), ("l", -0.05, LOWER)):
             for j in range(k0, k + 1, step):
                 age = (k - j) / max(k - k0, 1)
                 p = [c[f"ee_{a}_x"][j] + magnify * c["x_b"][j], c[f"ee_{a}_y"][j], z]
                 self._add(scn, mj.mjtGeom.mjGEOM_SPHERE, 0.003, p, None, [*col, 0.9 - 0.7 * age])
         return r.render()
+
+    def _phantom(self, scn, t: float, magnify: float) -> None:
+        """The phantom the ground showed at t (through a link): translucent arms."""
+        ph = self.src.phantom
+        if ph is None:
+            return
+        i = int(np.searchsorted(ph[:, 0], t, side="right")) - 1
+        if i < 0 or t - ph[i, 0] > PHANTOM_HOLD_S:
+            return
+        x_b, qu1, ql1 = ph[i, 1], ph[i, 2], ph[i, 4]
+        base = np.array([magnify * x_b, 0.0])
+        for z, q1, tip in ((0.05, qu1, ph[i, 6:8]), (-0.05, ql1, ph[i, 8:10])):
+            elbow = base + 0.1 * np.array([math.cos(q1), math.sin(q1)])
+            end = base + tip  # (the tip as predicted: a 3-link arm's too)
+            for a, b in ((base, elbow), (elbow, end)):
+                self._add(scn, self.mj.mjtGeom.mjGEOM_CAPSULE, 0.005, [*a, z + 0.01],
+                          [*b, z + 0.01], PHANTOM_RGBA)  # fmt: skip
 
     def _add(self, scn, kind, size: float, a, b, rgba) -> None:
         mj = self.mj
