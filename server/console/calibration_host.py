@@ -11,6 +11,8 @@ from server.console.player import Player
 from server.identify.watch import FitWatch
 from server.inputfile import InputTrack
 
+AT_REST = 0.02  # rad/s: commands under this move a joint a degree in a second or more
+
 
 class CalibrationHosting:
     # (the Console's own attributes, which these methods use)
@@ -40,7 +42,9 @@ class CalibrationHosting:
         if self.plan.state in ("preview", "sent", "running"):
             return f"a plan is in {self.plan.state}"
         holder = self.lease.holder
-        moving = any(v for k, v in snap["state"].items() if k.startswith("dq_cmd_") and v)
+        # (a creep under AT_REST, e.g. homing against drive friction, is at rest)
+        moving = any(abs(v) > AT_REST for k, v in snap["state"].items()
+                     if k.startswith("dq_cmd_") and v is not None)  # fmt: skip
         if (holder is not None and not self.lease.released.get(holder, True)) or moving:
             who = self._name(holder) if holder is not None else "the arm"
             return f"{who} is driving: let go of the deadman and let the arm stop"
