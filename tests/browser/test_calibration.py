@@ -72,6 +72,9 @@ def test_calibrate_to_use_in_the_page(server, browser):
     try:
         page.goto(server.url)
         page.click("#calibration summary")
+        # the panel wired (the page's modules load after its first answers)
+        page.wait_for_function("document.getElementById('cal-state').textContent.length > 0",
+                               timeout=30_000)  # fmt: skip
         page.click("#cal-start")
         page.wait_for_function("document.getElementById('cal-state').textContent"
                                ".includes('exciting the robot')", timeout=10_000)  # fmt: skip
