@@ -59,7 +59,7 @@ def _from_columns(name: str, cols: dict[str, NDArray[np.float64]], dt: float) ->
 
 
 def _read_folder(path: Path) -> Measured:
-    from server.recording.store import RecordingError, RecordingStore, iter_ticks
+    from server.recording.store import RecordingError, RecordingStore
 
     store = RecordingStore(path.resolve().parent)
     try:
@@ -71,10 +71,9 @@ def _read_folder(path: Path) -> Measured:
             f"{path}: a {meta.links_u}-link upper arm; identification is "
             "of the testbed's two 2-link arms"
         )
-    pieces = [rows for _k, rows in iter_ticks(store.ticks_file(path.name))]
-    if not pieces:
+    rows = store.rows(path.name)
+    if not len(rows):
         raise IdentifyError(f"{path}: the recording holds no ticks")
-    rows = np.concatenate(pieces)
     cols = {c: rows[:, ROW_COLUMNS.index(c)] for c in NEEDED}
     cols["t"] = np.arange(len(rows)) * meta.control_dt
     return _from_columns(str(path), cols, meta.control_dt)

@@ -152,6 +152,12 @@ class RecordingStore:
         legacy = self.file(rec_id, LEGACY_TICKS)
         return legacy if legacy.exists() and not path.exists() else path
 
+    def rows(self, rec_id: str) -> NDArray[np.float64]:
+        """Every tick the recording holds so far, whole (ROW_COLUMNS first; none: 0 rows):
+        for readers that need all of it at once (identification, a video)."""
+        pieces = [rows for _k, rows in iter_ticks(self.ticks_file(rec_id))]
+        return np.concatenate(pieces) if pieces else np.empty((0, len(ROW_COLUMNS)))
+
     def ticks(self, rec_id: str, meta: Meta | None = None) -> int:
         if meta is not None and not meta.active and meta.ticks is not None:
             return meta.ticks

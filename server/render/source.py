@@ -46,17 +46,16 @@ def _caption(ev: dict[str, Any]) -> str | None:
 
 
 def _folder(path: Path) -> Source:
-    from server.recording.store import RecordingError, RecordingStore, iter_ticks, read_events
+    from server.recording.store import RecordingError, RecordingStore, read_events
 
     store = RecordingStore(path.resolve().parent)
     try:
         meta = store.meta(path.name)
     except RecordingError as exc:
         raise RenderError(f"{path}: {exc}") from None
-    pieces = [rows for _k, rows in iter_ticks(store.ticks_file(path.name))]
-    if not pieces:
+    rows = store.rows(path.name)
+    if not len(rows):
         raise RenderError(f"{path}: the recording holds no ticks yet")
-    rows = np.concatenate(pieces)
     cols = {c: rows[:, i] for i, c in enumerate(ROW_COLUMNS)}
     cols["t"] = np.arange(len(rows)) * meta.control_dt
     caps, ghosts = [], []
