@@ -119,16 +119,17 @@ class LocalConsole:
         env = dict(os.environ, TREP_MAX_LIFETIME_S=str(lifetime_s))
         self.started = time.monotonic()
         self.startup_s = float("nan")  # `trep serve` to a healthy /api/health
-        self.proc = subprocess.Popen(
-            [
-                trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port),
-                "--recordings", str(self.folder / "recordings"), *args,
-            ],
-            env=env,
-            stdout=self.log_path.open("w"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )  # fmt: skip
+        with self.log_path.open("w") as log:  # the child holds its own copy of the handle
+            self.proc = subprocess.Popen(
+                [
+                    trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port),
+                    "--recordings", str(self.folder / "recordings"), *args,
+                ],
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )  # fmt: skip
 
     def __enter__(self) -> LocalConsole:
         try:
