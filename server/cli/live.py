@@ -43,6 +43,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "link_jitter": args.link_jitter,
             "link_loss": args.link_loss,
             "link_estop": args.link_estop,
+            "band_members": args.band_members,
         }.items()
         if v is not None
     }
@@ -203,6 +204,12 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
         choices=("immediate", "delayed"),
         help="immediate (default): the e-stop never waits for the link; delayed: "
         "training, the stop travels the uplink and the page counts down (sim only)",
+    )
+    link.add_argument(
+        "--band-members",
+        type=int,
+        metavar="N",
+        help="the phantom's band: twins in its ensemble (default 8, 0-32; 0: no band)",
     )
     s.add_argument("--tls-cert", help="PEM certificate: serve HTTPS and WSS on the same port")
     s.add_argument("--tls-key", help="PEM private key of --tls-cert")

@@ -88,6 +88,8 @@ class Settings(BaseSettings):
     # the e-stop never waits for an emulated link; "delayed" trains with a stop that
     # travels the uplink (the sim plant only: a real stop is immediate)
     link_estop: Literal["immediate", "delayed"] = "immediate"
+    # the phantom's band (SPEC §12): its ensemble's twins; 0: no band
+    band_members: Annotated[int, Field(ge=0, le=32)] = 8
 
     @property
     def foxglove_address(self) -> tuple[str, int]:

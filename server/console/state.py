@@ -75,8 +75,10 @@ class Console(Broadcasting, CalibrationHosting):
         self.phantom = PhantomRunner(lambda: self.control.shown, lambda: self.control.delayed_up,
                                      lambda: self.config, settings.model,
                                      params.sim.control_dt,
-                                     stale_s=settings.staleness_ms / 1e3)  # fmt: skip
+                                     stale_s=settings.staleness_ms / 1e3,
+                                     members=settings.band_members)  # fmt: skip
         self.control.on_input = self.phantom.phantom.note_input
+        self.phantom.phantom.lateness = self.link.late.copy  # (atomic: another thread appends)
         self._phantom_t = 0.0
         self.phantom.on_phantom = self._record_phantom
         self.control.on_modes = self.phantom.phantom.note_modes

@@ -47,6 +47,9 @@ class LinkConfig(BaseModel):
         return self.up_s == self.down_s == self.jitter_s == self.loss == 0.0
 
 
+LATE_KEPT = 300  # uplink deliveries whose lateness is kept (5 s of a 60 Hz pad)
+
+
 class Link:
     """The uplink's queue (pumped by `run`, on the console's event loop) and the
     downlink's history of snapshots."""
@@ -62,6 +65,9 @@ class Link:
         self._last_arrival = 0.0
         self._wake = asyncio.Event()
         self.dropped_up = self.dropped_down = 0
+        # how late the pump delivered each of the last uplink items, s (the phantom takes
+        # an input at the tick after it lands: its lateness is what the ground must guess)
+        self.late: deque[float] = deque(maxlen=LATE_KEPT)
 
     def configure(self, cfg: LinkConfig) -> None:
         self.cfg = cfg
@@ -95,7 +101,8 @@ class Link:
         """Everything due by `now`, sent in order; the next due time (None: empty)."""
         now = self.clock() if now is None else now
         while self._up and self._up[0][0] <= now:
-            _, send = self._up.popleft()
+            due, send = self._up.popleft()
+            self.late.append(now - due)
             try:
                 send()
             except Exception:  # one bad delivery must not end the link

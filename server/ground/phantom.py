@@ -22,21 +22,21 @@ from typing import Any
 
 from server.control.config import ControlConfig
 from server.errors import TrepError
+from server.ground.ensemble import MEMBERS, Predictor
 from server.ground.predict import CYCLE_S, Phantom
-from server.ground.twin import Twin, preview, shown
+from server.ground.twin import Twin, preview
 
 log = logging.getLogger(__name__)
 
 
-def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> None:
-    """The worker: ("sync", row, pre, version, doc) | ("confirms", row) → whether the
-    twin has that row | ("run", times, cmds, halts, n, switches) → (the shown rows, the
-    run's CPU s) | ("preview", config, row, pre,
-    times, cmds, halts, n, every) → a plan's path (a twin of its own per mode document)
-    | None to end."""
+def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any],
+           members: int) -> None:  # fmt: skip
+    """The worker: the twin and its ensemble's messages (ground/ensemble.py `Predictor`)
+    | ("preview", config, row, pre, times, cmds, halts, n, every) → a plan's path (a twin
+    of its own per mode document) | None to end."""
     logging.basicConfig(level=logging.WARNING)
     os.nice(5)  # the server's threads first (the loop is real-time anyway)
-    twin = Twin(Path(model_path), dt, config)
+    predictor = Predictor(Path(model_path), dt, config, members)
     others: dict[str, Twin] = {}  # a plan previewed under other modes
     conn.send("ready")
     while True:
@@ -53,16 +53,8 @@ def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any]) -> Non
                 if key not in others:
                     others[key] = Twin(Path(model_path), dt, doc)
                 conn.send(preview(others[key], *msg[2:]))
-            elif msg[0] == "sync":
-                twin.sync(*msg[1:])
-                conn.send(twin.k)
-            elif msg[0] == "confirms":
-                conn.send(twin.confirms(*msg[1:]))
-            else:  # (with its CPU seconds: the cap is on the core, not on contention)
-                c0 = time.thread_time()
-                k0 = twin.k
-                rows = shown(twin.run(*msg[1:]), k0)
-                conn.send((rows, time.thread_time() - c0))
+            else:
+                conn.send(predictor.ask(*msg))
         except Exception as exc:  # one bad run must not end the phantom
             log.exception("predictor: a run failed")
             conn.send(exc)
@@ -75,10 +67,12 @@ class PredictorError(TrepError):
 class Worker:
     """The twin in its own process, asked over a pipe (one caller at a time)."""
 
-    def __init__(self, model_path: Path, dt: float, config: dict[str, Any]) -> None:
+    def __init__(self, model_path: Path, dt: float, config: dict[str, Any],
+                 members: int = MEMBERS) -> None:  # fmt: skip
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, str(model_path), dt, config),
+        self._proc = ctx.Process(target=_serve,
+                                 args=(child, str(model_path), dt, config, members),
                                  name="trep-predictor", daemon=True)  # fmt: skip
         self._lock = threading.Lock()
         self._proc.start()
@@ -133,12 +127,14 @@ class PhantomRunner:
 
     def __init__(self, shown: Callable[[], dict[str, Any] | None],
                  up_s: Callable[[], float | None], config: Callable[[], ControlConfig],
-                 model_path: Path, dt: float, stale_s: float | None = None) -> None:  # fmt: skip
+                 model_path: Path, dt: float, stale_s: float | None = None,
+                 members: int = MEMBERS) -> None:  # fmt: skip
         self.shown, self.up_s, self.config = shown, up_s, config
-        self.model_path, self.dt = model_path, dt
+        self.model_path, self.dt, self.members = model_path, dt, members
         # each new phantom (the console records it: a video draws what the ground saw)
         self.on_phantom: Callable[[dict[str, Any]], None] | None = None
-        self.phantom = Phantom(self._ask, lambda: self.config().input, stale_s=stale_s)
+        self.phantom = Phantom(self._ask, lambda: self.config().input, stale_s=stale_s,
+                               members=members)  # fmt: skip
         # (the modes before any set is sent: the twin's for every version until one lands)
         self.phantom.note_modes(-math.inf, 0, config().model_dump(mode="json"))
         self.worker: Worker | None = None
@@ -190,7 +186,8 @@ class PhantomRunner:
         with self._start_lock:
             if self.worker is None:
                 conf = self.config()
-                self.worker = Worker(self.model_path, self.dt, conf.model_dump(mode="json"))
+                self.worker = Worker(self.model_path, self.dt, conf.model_dump(mode="json"),
+                                     self.members)  # fmt: skip
                 self._cpu0 = (time.monotonic(), _cpu_s(self.worker.pid()) or 0.0)
                 log.info("phantom: predictor started (pid %s)", self.worker.pid())
             return self.worker
@@ -214,7 +211,14 @@ class PhantomRunner:
             "resync_cpu_ms": round(self.phantom.resync_cpu_s * 1e3, 2),  # the last one's
             "cycle_ms_p50": round(ms[len(ms) // 2], 2) if ms else None,
             "cycle_ms_max": round(ms[-1], 2) if ms else None,
-            "worker_cpu_share": cpu,  # of one core, since it started
+            "worker_cpu_share": cpu,  # of one core, since it started (the band's too)
+            # how late the uplink delivers, as the phantom takes it (median; p5, p95 about it)
+            "uplink_late_ms": round(self.phantom.late_s * 1e3, 2),
+            "uplink_late_spread_ms": [round(v * 1e3, 2) for v in self.phantom.late_spread],
+            "band_members": self.members,
+            "member_resyncs": self.phantom.member_resyncs,
+            # the band's ensemble's CPU seconds over the last second
+            "ensemble_cpu_share": round(self.phantom.ensemble_share(), 3),
             "error": self.error,
         }
 

@@ -40,7 +40,8 @@ import numpy as np
 
 from server.control.config import ControlConfig, InputConfig
 from server.control.gamepad import NEUTRAL, map_input
-from server.ground.twin import SHOWN, Twin, shown
+from server.ground.ensemble import FLOOR_MM, Predictor
+from server.ground.twin import SHOWN
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 
 log = logging.getLogger(__name__)
@@ -48,7 +49,10 @@ log = logging.getLogger(__name__)
 _C = {name: i for i, name in enumerate(ROW_COLUMNS)}
 CYCLE_S = 1.0 / 30.0  # the phantom is carried on at 30 Hz
 RESYNC_S = 1.0 / 15.0  # and re-synced from the newest confirmed state at 15 Hz (≥ 10)
-CPU_SHARE = 0.5  # the worker's CPU seconds per second, at most (SPEC §12: half a core)
+CPU_SHARE = 0.5  # the twin's CPU seconds per second, at most (SPEC §12: half a core)
+ENSEMBLE_SHARE = 0.5  # and its band's ensemble's, beside it (SPEC §12: half a core more)
+LATE_PRIOR = (-0.001, 0.002)  # the uplink's lateness about its median, s, until measured
+MEMBER_RESYNC_S = 0.1  # a band's member re-synced every 0.1 s at most (each of 8: 0.8 s)
 CPU_WINDOW_S = 1.0  # over the last second
 KEPT_INPUTS = 4000  # inputs sent up, kept for the window (over 60 s at 60 Hz)
 KEPT_MODES = 64  # mode sets sent up
@@ -164,8 +168,15 @@ class Phantom:
 
     def __init__(self, ask: Callable[..., Any], icfg: Callable[[], InputConfig],
                  clock: Callable[[], float] = time.monotonic,
-                 stale_s: float | None = None) -> None:  # fmt: skip
+                 stale_s: float | None = None, members: int = 0) -> None:  # fmt: skip
         self.ask = ask
+        self.members = members  # the band's ensemble (ground/ensemble.py); 0: no band
+        # how late the uplink's recent deliveries were, s (ground/link.py `late`): the
+        # phantom takes its inputs that much later, its band's members as late as they were
+        self.lateness: Callable[[], Sequence[float]] | None = None
+        self.late_s = 0.0
+        # (p5, p95) of the lateness about late_s; before it is measured, a tick or two
+        self.late_spread = LATE_PRIOR
         self.icfg = icfg
         self.clock = clock
         self.stale_s = stale_s  # the loop's staleness limit (None: a robot without one)
@@ -182,6 +193,10 @@ class Phantom:
         self._last_tk = -math.inf
         self.resync_cpu_s = 0.0  # the CPU seconds the last re-sync's run took
         self._spent: deque[tuple[float, float]] = deque()  # (when, CPU s) of each run
+        self._ens_spent: deque[tuple[float, float]] = deque()  # … of the ensemble's
+        self.member_cpu_s = 0.0  # the CPU seconds the last member's re-sync took
+        self.member_resyncs = 0
+        self._member_t = -math.inf
         self.resyncs = 0
         self.confirmed = 0  # re-syncs to a state the twin had to the last bit (nothing ran)
         self._noted = [0, 0]  # inputs, mode sets noted so far
@@ -190,7 +205,7 @@ class Phantom:
         # more (carried on, they did not take it), until the next re-sync runs
         self._untrue = False
         # re-syncs due but held back: no newer confirmed state yet, or the CPU cap
-        self.held = {"no_newer_state": 0, "cpu_share": 0}
+        self.held = {"no_newer_state": 0, "cpu_share": 0, "ensemble_cpu_share": 0}
         self.checking = True  # (off while a plan is previewed: the phantom shows a plan)
         self._clear = False
         self.lock = threading.Lock()
@@ -299,12 +314,13 @@ class Phantom:
             self.forget()
         self._last_tk = t_k
         self._offset = t_k - status["heartbeat_ns"] * 1e-9
+        self._read_lateness()
         now = self.clock()
-        target = now + up_s + self._offset
+        target = now + up_s + self._offset + self.late_s
         k_conf = round(t_k / dt)
         t_k_mono = t_k - self._offset
         with self.lock:
-            self._prune(t_k_mono)
+            self._prune(t_k_mono - self.late_s)  # (an input lands late_s before it is taken)
             sent, modes = list(self.sent), list(self.modes)
             noted = (self._noted[0], self._noted[1])
         # (every other cycle: half a cycle's slack, or the clock's jitter makes it the third)
@@ -329,9 +345,11 @@ class Phantom:
             armed = bool(status.get("armed", 1.0))
             times, cmds, halts = track(sent, self._t, t_k, armed, self.stale_s)
             n = max(round((target - t_k) / dt), 1)  # (rows t_k … the tick before target)
-            got, self.resync_cpu_s = self.ask("run", times, cmds, halts, n, switches)
+            got, self.resync_cpu_s, ens = self.ask("run", times, cmds, halts, n, switches,
+                                                   self.late_spread)  # fmt: skip
             self._ran_noted, self._untrue = noted, False
             self._spent.append((now, self.resync_cpu_s))
+            self._ens_spent.append((now, ens))
             self._synced_k, self._t_sync = k_conf, now
             self.resyncs += 1
         else:
@@ -342,9 +360,10 @@ class Phantom:
                 return
             t0 = self._end_t + dt
             times, cmds, halts = track(sent, self._t, t0, True, self.stale_s)
-            got, cpu = self.ask("run", times, cmds, halts, n, switches)
+            got, cpu, ens = self.ask("run", times, cmds, halts, n, switches, self.late_spread)
             self._ran_noted = noted
             self._spent.append((now, cpu))
+            self._ens_spent.append((now, ens))
         end = got[-1]
         self._end_t = float(end[0])
         new = got[got[:, 0] > self._shown_until()]
@@ -352,10 +371,45 @@ class Phantom:
             self._path.append(new)
         while self._path and self._path[0][-1, 0] < t_k - 1.0:
             self._path.popleft()
-        self.latest = {"t_onboard": round(self._end_t, 4)} | {
+        latest: dict[str, Any] = {"t_onboard": round(self._end_t, 4)} | {
             name: float(end[1 + i]) for i, name in enumerate(SHOWN)
         }
+        if self.members:
+            latest["band"] = {
+                name: round(float(v) * 1e3, 4) if math.isfinite(v) else None
+                for name, v in zip(("tip_mm", "x_b_mm"), end[1 + len(SHOWN) :], strict=True)
+            }
+        self.latest = latest  # (whole: telemetry reads it from another thread)
+        if self.members:
+            self._resync_member(snap, version, doc, switches, sent, now)
         self._check(row)
+
+    def ensemble_share(self, now: float | None = None) -> float:
+        """The band's ensemble's CPU seconds per second, over the last second."""
+        now = self.clock() if now is None else now
+        return sum(c for t, c in list(self._ens_spent) if t > now - CPU_WINDOW_S) / CPU_WINDOW_S
+
+    def _resync_member(self, snap: dict[str, Any], version: int, doc: Any,
+                       switches: list[Any], sent: list[Sent], now: float) -> None:  # fmt: skip
+        """The next of the band's members set to the newest confirmed state and run to
+        where the phantom is, within the ensemble's share of a core (measured: the CPU
+        its runs took over the last second, and the last re-sync's like it again)."""
+        if now - self._member_t < MEMBER_RESYNC_S - 0.5 * CYCLE_S:
+            return
+        while self._ens_spent and self._ens_spent[0][0] <= now - CPU_WINDOW_S:
+            self._ens_spent.popleft()
+        spent = self.ensemble_share(now) * CPU_WINDOW_S
+        if spent + self.member_cpu_s > ENSEMBLE_SHARE * CPU_WINDOW_S:
+            self.held["ensemble_cpu_share"] += 1
+            return
+        row, status = snap["row"], snap["status"]
+        armed = bool(status.get("armed", 1.0))
+        times, cmds, halts = track(sent, self._t, float(row[_C["t"]]), armed, self.stale_s)
+        self.member_cpu_s = self.ask("member", row, snap["pre"], version, doc, times, cmds,
+                                     halts, switches, self.late_spread)  # fmt: skip
+        self._ens_spent.append((now, self.member_cpu_s))
+        self._member_t = now
+        self.member_resyncs += 1
 
     def _landed_behind(self, sent: list[Sent], modes: list[ModesSent],
                        noted: tuple[int, int]) -> bool:  # fmt: skip
@@ -387,8 +441,17 @@ class Phantom:
         spent = sum(cpu for _, cpu in self._spent)
         return spent + self.resync_cpu_s <= CPU_SHARE * CPU_WINDOW_S
 
+    def _read_lateness(self) -> None:
+        late = sorted(self.lateness()) if self.lateness is not None else []
+        if len(late) < 10:
+            return
+        n = len(late)
+        self.late_s = late[n // 2]
+        self.late_spread = (late[n // 20] - self.late_s, late[n - 1 - n // 20] - self.late_s)
+
     def _t(self, mono: float) -> float:
-        return mono + self._offset
+        """An uplink time (monotonic) as the session time the loop takes it."""
+        return mono + self._offset + self.late_s
 
     def _shown_until(self) -> float:
         return float(self._path[-1][-1, 0]) if self._path else -math.inf
@@ -411,7 +474,10 @@ class Phantom:
             math.hypot(row[_C["ee_u_x"]] - p[col["ee_u_x"]], row[_C["ee_u_y"]] - p[col["ee_u_y"]]),
             math.hypot(row[_C["ee_l_x"]] - p[col["ee_l_x"]], row[_C["ee_l_y"]] - p[col["ee_l_y"]]),
         )
-        self._errs.append((tip * 1e3, abs(row[_C["x_b"]] - p[col["x_b"]]) * 1e3))
+        # inside the band (NaN: no band there), to what its edge is read to
+        band_mm = p[1 + len(SHOWN)] * 1e3 if len(p) > 1 + len(SHOWN) else math.nan
+        inside = tip * 1e3 <= band_mm + FLOOR_MM if math.isfinite(band_mm) else math.nan
+        self._errs.append((tip * 1e3, abs(row[_C["x_b"]] - p[col["x_b"]]) * 1e3, inside))
 
     @property
     def error(self) -> dict[str, Any] | None:
@@ -424,24 +490,35 @@ class Phantom:
             "tip_p95_mm": round(float(np.percentile(e[:, 0], 95)), 4),
             "x_b_p95_mm": round(float(np.percentile(e[:, 1], 95)), 4),
             "checked": len(e),
-        }
+        } | self._coverage(e[:, 2])
+
+    @staticmethod
+    def _coverage(inside: np.ndarray) -> dict[str, Any]:
+        """The band's: the share of the checked states (with a band) inside it."""
+        banded = inside[np.isfinite(inside)]
+        if not len(banded):
+            return {}
+        return {"band_coverage": round(float(np.mean(banded)), 4), "band_checked": len(banded)}
 
 
-def in_process(model_path: Path, dt: float, config: ControlConfig) -> tuple[Phantom, list[float]]:
-    """A Phantom whose twin runs in this process (made when first asked) on a clock the
-    caller sets, `clock[0]` in session seconds: the ground of the headless tools (the
-    delay task, the scripted operators), where ground and onboard share one clock."""
-    twin: list[Twin] = []
+def in_process(model_path: Path, dt: float, config: ControlConfig,
+               members: int = 0) -> tuple[Phantom, list[float]]:  # fmt: skip
+    """A Phantom whose twin and band run in this process (made when first asked) on a
+    clock the caller sets, `clock[0]` in session seconds: the ground of the headless
+    tools (the delay task, the scripted operators), where ground and onboard share one
+    clock."""
+    made: list[Predictor] = []
     clock = [0.0]
 
     def ask(kind: str, *args: Any) -> Any:
-        if not twin:
-            twin.append(Twin(model_path, dt, config.model_dump(mode="json")))
+        if not made:
+            made.append(Predictor(model_path, dt, config.model_dump(mode="json"), members))
+        got = made[0].ask(kind, *args)
         # (no CPU cap here: a headless tool's re-syncs keep their cadence on its clock,
         # so its figures do not depend on the machine it ran on)
         if kind == "run":
-            k0 = twin[0].k
-            return shown(twin[0].run(*args), k0), 0.0
-        return getattr(twin[0], kind)(*args)  # sync, confirms
+            return got[0], 0.0, 0.0
+        return 0.0 if kind == "member" else got
 
-    return Phantom(ask, lambda: config.input, clock=lambda: clock[0]), clock
+    phantom = Phantom(ask, lambda: config.input, clock=lambda: clock[0], members=members)
+    return phantom, clock

@@ -32,13 +32,21 @@ class Twin:
     """The ground's copy of the robot: a noiseless sim of the model file and the
     controllers, set to a confirmed state and run ahead by the compiled tick."""
 
-    def __init__(self, model_path: Path, dt: float, config: dict[str, Any]) -> None:
+    def __init__(self, model_path: Path, dt: float, config: dict[str, Any],
+                 seed: int | None = None, truth: Any = None) -> None:  # fmt: skip
+        """`seed`: a member of the phantom's ensemble (ground/ensemble.py), whose gauge
+        draws the §2.4 noise from it; `truth`: its MjModel where the robot it plays is
+        not the file (parameters drawn within a fit's intervals).  The controllers
+        always run the file, as the robot's do."""
         from server.control.modelcheck import analytic_model
-        from server.plant.sim import SimConfig, SimPlant
+        from server.plant.sim import SimConfig, SimPlant, load_model
 
-        self.plant = SimPlant(SimConfig(model_path=model_path, control_dt=dt, sensor_noise=False))
+        noisy = seed is not None
+        sim = SimConfig(model_path=model_path, control_dt=dt, sensor_noise=noisy, seed=seed or 0)
+        self.plant = SimPlant(sim, truth)
         self.plant.activate()
-        self.model = analytic_model(self.plant.model)
+        self.model = analytic_model(self.plant.model if truth is None else load_model(model_path))
+        self.keeps_trail = not noisy  # (a member is never asked `confirms`)
         self.dt = dt
         self.k = 0  # the session tick the twin runs next
         self.version = 0  # the mode version in force in the twin (as the loop numbers them)
@@ -53,7 +61,7 @@ class Twin:
         self._trail: deque[tuple[int, np.ndarray]] = deque()
         # the modes it ran under since then let the gauge's noise feed back (an arm
         # suppresses: the observer drives it), so its rows can agree while its state does not
-        self._fed_back = _feeds_back(self.ctrl.cfg)
+        self._fed_back = feeds_back(self.ctrl.cfg)
 
     def _config(self, doc: dict[str, Any]) -> ControlConfig:
         key = json.dumps(doc, sort_keys=True)
@@ -66,7 +74,7 @@ class Twin:
         start afresh, the command does not jump (even for the same document again)."""
         self.ctrl.reconfigure(self._config(doc))
         self._in_force = doc
-        self._fed_back = self._fed_back or _feeds_back(self.ctrl.cfg)
+        self._fed_back = self._fed_back or feeds_back(self.ctrl.cfg)
 
     def sync(self, row: np.ndarray, pre: np.ndarray, version: int = 0,
              doc: dict[str, Any] | None = None) -> None:  # fmt: skip
@@ -107,7 +115,7 @@ class Twin:
         self.version = version
         self.k = round(row[_C["t"]] / self.dt)
         self._trail.clear()
-        self._fed_back = _feeds_back(self.ctrl.cfg)
+        self._fed_back = feeds_back(self.ctrl.cfg)
 
     def confirms(self, row: np.ndarray) -> bool:
         """Whether the twin's own row for the row's tick is the row, to the last bit in
@@ -148,14 +156,14 @@ class Twin:
         if n > done:
             run_ticks(self.plant, self.ctrl, times, cmds, halts, out[done:], k0 + done)
         self.k = k0 + n
-        if n:
+        if n and self.keeps_trail:
             self._trail.append((k0, out))
             while sum(len(r) for _, r in self._trail) > TRAIL_MAX:
                 self._trail.popleft()  # (a twin nobody asks: a preview's, a long carry-on)
         return out
 
 
-def _feeds_back(cfg: ControlConfig) -> bool:
+def feeds_back(cfg: ControlConfig) -> bool:
     """Whether the gauge (its noise, which the twin's has not) reaches the arms' command
     under these modes: through an arm that suppresses the base's vibration."""
     return cfg.upper.suppresses() or cfg.lower.suppresses()

@@ -53,6 +53,9 @@ TARGETS = {
     "replay_rtf_min": ("≥", 150.0),
     "sweep_speedup": ("≥", 1.8),
     "predict_tip_err_p95_mm": ("≤", 0.5),
+    "predict_tip_err_p95_noisy_mm": ("≤", 1.0),
+    "predict_band_coverage": ("≥", 0.90),
+    "predict_band_sc_p95_mm": ("≤", 0.1),
     "delay_task_ratio": ("≤", 1.3),
     "identify_err_pct_max": ("≤", 2.0),
     "mismatch_phantom_p95_mm": ("≤", 1.0),
@@ -346,8 +349,13 @@ def format_table(r: dict[str, Any]) -> str:
         f"{r['recording_lost_ticks']} ticks",
         f"phantom (SPEC §12): worst {r['predict_worst_preset']} (tip p95 "
         f"{r['predict_tip_err_p95_mm']:.3f} mm, x_b p95 {r['predict_x_b_err_p95_mm']:.4f} mm); "
+        f"feeding noise into motion: worst {r['predict_noisy_worst_preset']} "
+        f"({r['predict_tip_err_p95_noisy_mm']:.3f} mm); band coverage worst "
+        f"{r['predict_band_worst_preset']} ({100 * r['predict_band_coverage']:.1f} %), width "
+        f"under sc p95 {r['predict_band_sc_p95_mm']:.3f} mm; "
         f"live at an 8 s round trip: worker {100 * (r['phantom_cpu_share_8s'] or 0):.0f} % of "
-        f"a core, re-synced {r['phantom_resync_hz']:.1f}/s, tip p95 "
+        f"a core (its band's ensemble {100 * (r['phantom_ensemble_cpu_share_8s'] or 0):.0f} %), "
+        f"re-synced {r['phantom_resync_hz']:.1f}/s, tip p95 "
         f"{r['phantom_live_tip_p95_mm']:.3f} mm, loop overruns {r['overrun_ratio_linked_8s']:.5f}",
         f"the reach task at a 6 s round trip: {r['delay_task_ratio']:.2f}x its time at no delay "
         f"with the phantom, {r['delay_task_ratio_move_and_wait']:.2f}x by move-and-wait",

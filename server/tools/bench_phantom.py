@@ -18,16 +18,26 @@ Progress = Callable[[str], None]
 
 
 def bench_phantom(seconds: float, progress: Progress) -> dict[str, Any]:
-    """`predict_tip_err_p95_mm`: the worst preset's p95 at a 6 s round trip;
+    """`predict_tip_err_p95_mm`: the worst p95 at a 6 s round trip of the presets whose
+    law feeds no sensor noise into motion (`…_noisy_mm`: of those that do);
+    `predict_band_coverage`: the band's worst preset;
     `delay_task_ratio`: the scripted reach task through it (tools/delay_task.py)."""
     progress(f"phantom: every preset of both models, 6 s round trip, {seconds:g} s each…")
     table = phantom_table(6.0, seconds, progress)
-    worst = max(table, key=lambda r: r["tip_err_p95_mm"])
+    worst = max((r for r in table if not r["feeds_noise"]), key=lambda r: r["tip_err_p95_mm"])
+    noisy = max((r for r in table if r["feeds_noise"]), key=lambda r: r["tip_err_p95_mm"])
+    thinnest = min(table, key=lambda r: r["band_coverage"])
     progress("phantom: the reach task at a 6 s round trip: phantom, move-and-wait, no delay…")
     return delay_task(6.0) | {
         "predict_tip_err_p95_mm": worst["tip_err_p95_mm"],
         "predict_worst_preset": f"{worst['model']} {worst['preset']}",
         "predict_x_b_err_p95_mm": max(r["x_b_err_p95_mm"] for r in table),
+        "predict_tip_err_p95_noisy_mm": noisy["tip_err_p95_mm"],
+        "predict_noisy_worst_preset": f"{noisy['model']} {noisy['preset']}",
+        # the band (SPEC §12): its worst preset's coverage, and its width under `sc`
+        "predict_band_coverage": thinnest["band_coverage"],
+        "predict_band_worst_preset": f"{thinnest['model']} {thinnest['preset']}",
+        "predict_band_sc_p95_mm": max(r["band_tip_p95_mm"] for r in table if r["preset"] == "sc"),
         "phantom_table": table,
     }
 
@@ -62,6 +72,10 @@ def bench_phantom_live(seconds: float, progress: Progress) -> dict[str, Any]:
         "phantom_cpu_share_8s": ph1["worker_cpu_share"],
         "phantom_resync_hz": (ph1["resyncs"] - ph0["resyncs"]) / span,
         "phantom_cycle_ms_p50": ph1["cycle_ms_p50"],
+        # the band's ensemble beside it (SPEC §12: ≤ half a core more)
+        "phantom_ensemble_cpu_share_8s": ph1["ensemble_cpu_share"],
+        "phantom_member_resync_hz": (ph1["member_resyncs"] - ph0["member_resyncs"]) / span,
+        "phantom_live_band_coverage": errs[-1].get("band_coverage") if errs else None,
         "phantom_live_tip_p95_mm": errs[-1]["tip_p95_mm"] if errs else float("nan"),
         "phantom_live_checked": errs[-1]["checked"] if errs else 0,
         "overrun_ratio_linked_8s": (s1["overruns"] - s0["overruns"]) / ticks,

@@ -21,7 +21,8 @@ from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.modes import preset, presets_for
 from server.control.tick import N_COLUMNS, command_numbers, run_ticks
-from server.ground.twin import Twin
+from server.ground.ensemble import FLOOR_MM, MEMBERS, Ensemble, band
+from server.ground.twin import SHOWN, Twin, feeds_back
 from server.plant.base import SENSOR_STATE
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant, links_of, load_model
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
@@ -31,6 +32,7 @@ RESYNC_S = 0.1  # the SPEC's least re-sync rate (10 Hz): the worst the live phan
 SLEW = 0.06  # per pad frame: full deflection in a third of a second
 DEADMAN = 4
 _C = {name: i for i, name in enumerate(ROW_COLUMNS)}
+_SHOWN_IDX = [_C["t"]] + [_C[n] for n in SHOWN]
 
 
 def before_tick(ctrl: Controller, plant: SimPlant) -> np.ndarray:
@@ -68,8 +70,12 @@ START = {2: (1.2, 0.9, 1.9, -0.9), 3: (1.2, 0.6, 0.5, 1.9, -0.9)}
 
 def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
                    seconds: float = 20.0, resync_s: float = RESYNC_S, seed: int = 1,
-                   onboard: Any = None, belief: Path | None = None) -> dict[str, Any]:  # fmt: skip
-    """The phantom's tip and x_b errors (mm) on `model` under `preset_name`.
+                   onboard: Any = None, belief: Path | None = None,
+                   members: int = MEMBERS, band_every: int = 5) -> dict[str, Any]:  # fmt: skip
+    """The phantom's tip and x_b errors (mm) on `model` under `preset_name`, and its
+    band's: at every `band_every`-th re-sync the ensemble (`members` twins drawing the
+    noise, and a fit's intervals: ground/ensemble.py) is run from the same state, and
+    each tick of the window checked against the band.
     `onboard`: the robot's own MjModel where it is not the file's (a payload the file
     does not know, as on hardware); the controllers and the twin always run the file
     (`belief`: another file of that robot, e.g. a fitted one)."""
@@ -89,12 +95,14 @@ def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
     for k in range(0, n, every):  # onboard, in pieces: what the loop publishes before each
         pres[k] = before_tick(ctrl, plant)
         run_ticks(plant, ctrl, times, cmds, halts, rows[k : k + every], k)
-    twin = Twin(path, dt, cfg.model_dump(mode="json"))
+    doc = cfg.model_dump(mode="json")
+    twin = Twin(path, dt, doc)
+    ens = Ensemble(path, dt, doc, members)
     horizon = round(round_trip_s / dt)
     tip, xb, first = [], [], []
-    for k, pre in pres.items():
-        if k < round(1.0 / dt) or k + horizon + every > n:
-            continue
+    inside, widths, x_inside = [], [], []
+    for r, (k, pre) in enumerate((k, p) for k, p in pres.items()
+                                 if k >= round(1.0 / dt) and k + horizon + every <= n):  # fmt: skip
         twin.sync(rows[k], pre)
         full = twin.run(times, cmds, halts, horizon + every)
         got = full[horizon:]
@@ -104,6 +112,14 @@ def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
             np.hypot(*(got[:, _C[f"ee_l_{a}"]] - real[:, _C[f"ee_l_{a}"]] for a in "xy")),
         )
         tip.append(e * 1e3)
+        if members and r % band_every == 0:
+            track, to_k = (times, cmds, halts), k + horizon + every
+            ran = [ens.resync(rows[k], pre, 0, None, track, to_k) for _ in ens.members]
+            b = band(got[:, _SHOWN_IDX], [m[horizon:][:, _SHOWN_IDX] for m in ran]) * 1e3
+            inside.append(e * 1e3 <= b[:, 0] + FLOOR_MM)
+            x_err = np.abs(got[:, _C["x_b"]] - real[:, _C["x_b"]]) * 1e3
+            x_inside.append(x_err <= b[:, 1] + FLOOR_MM / 10)
+            widths.append(b[:, 0])
         first.append(float(np.max(np.abs(full[0] - rows[k])[[_C["ee_u_x"], _C["ee_u_y"]]])))
         xb.append(np.abs(got[:, _C["x_b"]] - real[:, _C["x_b"]]) * 1e3)
     t, x = np.concatenate(tip), np.concatenate(xb)
@@ -112,6 +128,9 @@ def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
         "model": model,
         "preset": preset_name,
         "round_trip_s": round_trip_s,
+        # whether its onboard law feeds the gauge's noise into motion (SPEC §12: the
+        # 0.5 mm target is for those that do not; 1.0 mm, the band covering, for these)
+        "feeds_noise": feeds_back(cfg),
         "resyncs": len(tip),
         "tip_err_p95_mm": float(np.percentile(t, 95)),
         "tip_err_max_mm": float(t.max()),
@@ -126,6 +145,13 @@ def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
         "x_b_err_p95_mm": float(np.percentile(x, 95)),
         "x_b_rms_mm": float(math.sqrt(np.mean(rows[:, _C["x_b"]] ** 2)) * 1e3),
         "tip_travel_m": travel,
+        # the band (SPEC §12): the share of checked ticks whose tip (x_b) lay inside it,
+        # and its width
+        "band_members": members,
+        "band_coverage": float(np.mean(np.concatenate(inside))) if inside else None,
+        "band_x_b_coverage": float(np.mean(np.concatenate(x_inside))) if inside else None,
+        "band_tip_p50_mm": float(np.median(np.concatenate(widths))) if inside else None,
+        "band_tip_p95_mm": float(np.percentile(np.concatenate(widths), 95)) if inside else None,
     }
 
 

@@ -86,7 +86,7 @@ def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0) -> dict[s
         "sc_dir_p99_deg": float(np.percentile(err, 99)),
         "homing_residual_mrad": float(1e3 * np.max(np.abs(q_end - HOME))),
         "phantom_tip_p95_mm": ph["tip_err_p95_mm"],
-        "phantom_band_coverage": None,  # the ensemble band (SPEC §12) is not built yet
+        "phantom_band_coverage": ph["band_coverage"],
     }
 
 

@@ -79,6 +79,7 @@ def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(con
             elapsed = time.monotonic() - t0
             _release(ws, seq)
         p, err = tel.predicted, tel.predict_err
+        report("phantom_live", {"health": health, "err": err, "predicted": p})
         assert p is not None and set(p) >= {"t_onboard", "q_u1", "ee_u_x", "ee_l_y", "x_b"}
         assert sorted(ahead)[len(ahead) // 2] == pytest.approx(2.0, abs=0.1), ahead  # up + down
         assert health["active"] and health["error"] is None
@@ -86,6 +87,16 @@ def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(con
         assert err is not None and err["checked"] > 100, err
         assert err["tip_p95_mm"] <= 0.5 and err["x_b_p95_mm"] <= 0.05, err
         assert tel.state["ee_u_x"] != pytest.approx(p["ee_u_x"], abs=1e-3)  # it is ahead
+        # the band (SPEC §12): its members re-synced in turn beside the twin; under `sc`
+        # the noise reaches no arm, and all that is uncertain is when each input is taken
+        # onboard (the uplink's lateness spreads ~2.5 ms): narrow, and covering
+        assert health["band_members"] == 8 and health["member_resyncs"] >= 8, health
+        assert 0.0 < health["ensemble_cpu_share"] <= 0.6, health
+        assert health["uplink_late_spread_ms"][1] > 0.0, health
+        band = p["band"]
+        assert band["tip_mm"] is not None and 0.0 <= band["tip_mm"] <= 0.3, band
+        assert band["x_b_mm"] is not None and band["x_b_mm"] >= 0.0, band
+        assert err["band_checked"] > 100 and err["band_coverage"] >= 0.9, err
     finally:  # (once the arm is at rest: the page's release crosses the uplink)
         t_end = time.monotonic() + 10.0
         while client.put("/api/link", json={"up_s": 0.0, "down_s": 0.0}).status_code == 409:
