@@ -44,6 +44,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             "link_loss": args.link_loss,
             "link_estop": args.link_estop,
             "band_members": args.band_members,
+            "band_wide_mm": args.band_wide_mm,
         }.items()
         if v is not None
     }
@@ -210,6 +211,12 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
         type=int,
         metavar="N",
         help="the phantom's band: twins in its ensemble (default 8, 0-32; 0: no band)",
+    )
+    link.add_argument(
+        "--band-wide-mm",
+        type=float,
+        metavar="MM",
+        help="the band is wide past this (default 2): the page says why, a plan marks it",
     )
     s.add_argument("--tls-cert", help="PEM certificate: serve HTTPS and WSS on the same port")
     s.add_argument("--tls-key", help="PEM private key of --tls-cert")

@@ -5,7 +5,8 @@ latest telemetry by its own thread (never from the loop):
 /state   every §8.2 column and the loop's status, JSON, at the telemetry rate
 /tf      foxglove.FrameTransforms: world → base → shoulders → links
 /scene   foxglove.SceneUpdate: the beam, the links (coloured by closeness to a
-         singularity), the tips' trail
+         singularity), the tips' trail; through a delaying link the phantom's tips
+         and their band (SPEC §12)
 /events  the event log (what the recording holds), JSON
 
 The same 3D channels are in every MCAP download (recording/as_mcap.py), and
@@ -109,7 +110,8 @@ class FoxgloveLive:
             self.state.log({**s, "status": msg.status}, log_time=t_ns)
             self.tf.log(robot3d.transforms(s, t_ns), log_time=t_ns)
             drawn = self.targets() if self.targets is not None else None
-            self.scene.log(robot3d.scene(s, t_ns, self.trail.add(s), drawn), log_time=t_ns)
+            scene = robot3d.scene(s, t_ns, self.trail.add(s), drawn, msg.predicted)
+            self.scene.log(scene, log_time=t_ns)
         for n in self.notices.after(self._seen):
             self.events.log(n.model_dump(), log_time=t_ns)
             self._seen = n.seq

@@ -181,8 +181,9 @@ class TelemetryMsg(_Out):
     t_onboard: float | None = None  # the onboard time (§8.2 t) of the state shown, s
     # the phantom (SPEC §12): t_onboard (when the current input lands) and the §8.2
     # q_*, ee_*, x_b predicted then, and `band` (its ensemble's 95 % band there: tip_mm,
-    # x_b_mm; None where it has none yet); None while the link delays nothing
-    predicted: dict[str, float | dict[str, float | None]] | None = None
+    # x_b_mm, None where it has none yet; `why` where it is wide); None while the link
+    # delays nothing
+    predicted: dict[str, float | dict[str, float | str | None]] | None = None
     # the phantom held against what came down: tip_mm, x_b_mm, their p95, checked, and
     # the band's coverage (the share of those inside it) and band_checked
     predict_err: dict[str, float] | None = None

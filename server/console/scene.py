@@ -16,6 +16,7 @@ import math
 import threading
 from collections import deque
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import viser
@@ -119,6 +120,19 @@ class Scene:
             for a in LAYER
             for k in (1, 2, 3)
         }
+        # its band (SPEC §12): a translucent sphere at each phantom tip, its radius the
+        # band's, magnified as the deflection is (a millimetre is not seen at arm scale)
+        self.band_spheres = {
+            a: sc.add_icosphere(
+                f"/phantom/band_{a}",
+                radius=1.0,
+                color=(100, 116, 139),
+                opacity=0.18,
+                visible=False,
+                cast_shadow=False,
+            )
+            for a in LAYER
+        }
         self.arrows = {
             (a, k): sc.add_box(f"/arm_{a}/{k}_velocity", color=c, dimensions=(1.0, 0.004, 0.004))
             for a in LAYER
@@ -150,14 +164,16 @@ class Scene:
             self.draw_phantom(msg.predicted)
             self.frames += 1
 
-    def draw_phantom(self, p: dict[str, float] | None) -> None:
+    def draw_phantom(self, p: dict[str, Any] | None) -> None:
         if p is None:
             if self.phantom_base.visible:
                 with self.server.atomic():
                     self.phantom_base.visible = False
-                    for box in self.phantom_links.values():
+                    for box in [*self.phantom_links.values(), *self.band_spheres.values()]:
                         box.visible = False
             return
+        band = p.get("band")
+        r = band.get("tip_mm") if isinstance(band, dict) else None
         xb = (p.get("x_b") or 0.0) * self.magnification
         with self.server.atomic():
             self.phantom_base.visible = True
@@ -168,6 +184,11 @@ class Scene:
                 pts = chain_points(self._chain(arm, n), q)
                 joints = [np.array([xb, 0.0, z + 0.002]) + np.array([*pt, 0.0]) for pt in pts]
                 _place_links(self.phantom_links, arm, n, joints)
+                sphere = self.band_spheres[arm]
+                sphere.visible = r is not None
+                if r is not None:  # (at least 3 mm: a band of nothing is still seen there)
+                    sphere.position = tuple(joints[-1])
+                    sphere.scale = max(r * 1e-3 * self.magnification, 0.003)
 
     def draw(self, s: dict[str, float]) -> None:
         xb = (s.get("x_b") or 0.0) * self.magnification

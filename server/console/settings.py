@@ -90,6 +90,9 @@ class Settings(BaseSettings):
     link_estop: Literal["immediate", "delayed"] = "immediate"
     # the phantom's band (SPEC §12): its ensemble's twins; 0: no band
     band_members: Annotated[int, Field(ge=0, le=32)] = 8
+    # past this tip radius (mm) the page says why the band is wide, and a plan's preview
+    # marks the stretch (its commit asks once more)
+    band_wide_mm: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)] = 2.0
 
     @property
     def foxglove_address(self) -> tuple[str, int]:

@@ -25,6 +25,7 @@ from server.console.messages import (
     MarkMsg,
     NameMsg,
 )
+from server.console.modes_source import ModesSource
 from server.console.notices import Level, Notices, StateWatch
 from server.console.player import Player
 from server.console.settings import Settings
@@ -42,7 +43,7 @@ from server.identify.desk import CalibrationDesk
 from server.identify.watch import FitWatch
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
-from server.plant.sim import SimConfig
+from server.plant.sim import SHIPPED_BY_LINKS, SimConfig, links_u_name
 from server.recording.store import RecordingBusyError, RecordingStore
 from server.recording.track import track_from_recording
 from server.recording.writer import Recorder
@@ -60,6 +61,7 @@ class Console(Broadcasting, CalibrationHosting):
         self.settings = settings
         self.links_u = settings.links_u  # the model's upper arm: 2 links, or 3 (SPEC §2.6)
         self.preset: str | None = settings.start_preset
+        self.modes_source = ModesSource(self.preset)
         self.config = ControlConfig(links_u=self.links_u, **preset(self.preset, self.links_u))
         params = LoopParams(
             plant=settings.plant,
@@ -76,7 +78,8 @@ class Console(Broadcasting, CalibrationHosting):
                                      lambda: self.config, settings.model,
                                      params.sim.control_dt,
                                      stale_s=settings.staleness_ms / 1e3,
-                                     members=settings.band_members)  # fmt: skip
+                                     members=settings.band_members,
+                                     wide_mm=settings.band_wide_mm)  # fmt: skip
         self.control.on_input = self.phantom.phantom.note_input
         self.phantom.phantom.lateness = self.link.late.copy  # (atomic: another thread appends)
         self._phantom_t = 0.0
@@ -95,7 +98,7 @@ class Console(Broadcasting, CalibrationHosting):
         self.notices = Notices()
         self.watch = StateWatch(self.event)
         self.modes_sent = 0
-        self._before = (self.config, self.preset)
+        self._before = (self.config, self.preset, self.modes_source.copy())
         # Every control session is recorded: opened as the loop starts, closed as it stops.
         self.store = RecordingStore(settings.recordings)
         self.comparisons = Comparisons(self.store, settings.model)
@@ -237,6 +240,14 @@ class Console(Broadcasting, CalibrationHosting):
                            overrides: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
         """`overrides`: settings on top of the preset (a training task's, to watch it)."""
         preset(preset_name, self.links_u)  # unknown, or another model's: refused (ConfigError)
+        made_on = self.store.meta(rec_id).links_u  # (RecordingError: not one of ours)
+        if made_on != self.links_u:  # its mode sets and its input mean another arm here
+            raise ConfigError(
+                f"recording {rec_id} was made on the {links_u_name(made_on)}; this console "
+                f"runs the {links_u_name(self.links_u)}: replay it on a console started with "
+                f"--model {SHIPPED_BY_LINKS[made_on]}, or headless: trep replay --model "
+                f"{SHIPPED_BY_LINKS[made_on]} --out OUT.csv {self.store.folder(rec_id)}"
+            )
         track = track_from_recording(self.store, rec_id)  # RecordingError / InputFileError
         await self.stop_replay()
         self.set_modes(preset_name, overrides or {})
@@ -271,6 +282,7 @@ class Console(Broadcasting, CalibrationHosting):
                           "model's has %d: not applied", cfg.links_u, self.links_u)  # fmt: skip
                 return
             self.config, self.preset = cfg, None
+            self.modes_source.replaced()
             self.modes_sent = self.control.set_config(cfg)
             self.event("modes", "modes changed (replayed from the recording)", preset=None,
                        config=ev.config, version=self.modes_sent, source="replay")  # fmt: skip
@@ -289,6 +301,8 @@ class Console(Broadcasting, CalibrationHosting):
     def modes(self) -> dict[str, Any]:
         return {
             "preset": self.preset,
+            "based_on": self.modes_source.based_on,
+            "modified": self.modes_source.modified,
             "config": self.config.model_dump(mode="json"),
             "presets": list(presets_for(self.links_u)),
             "links_u": self.links_u,
@@ -310,13 +324,15 @@ class Console(Broadcasting, CalibrationHosting):
         cfg = apply_overrides(base, [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
         if cfg.links_u != self.links_u:
             raise ConfigError(f"links_u is the model's ({self.links_u}); it cannot be set")
-        self._before = (self.config, self.preset)
+        self._before = (self.config, self.preset, self.modes_source.copy())
+        text = self.modes_source.take(preset_name, self.config, cfg)
         self.config = cfg
-        self.preset = None if overrides else (preset_name or self.preset)
+        # (every change undone: the preset's own modes again)
+        self.preset = None if self.modes_source.modified else self.modes_source.based_on
         self.modes_sent = self.control.set_config(cfg)
-        what = f"preset {self.preset}" if self.preset else "custom modes"
-        self.event("modes", f"modes: {what}", preset=self.preset,
-                   config=cfg.model_dump(mode="json"), version=self.modes_sent)  # fmt: skip
+        self.event("modes", text, preset=self.preset, based_on=self.modes_source.based_on,
+                   modified=self.modes_source.modified, config=cfg.model_dump(mode="json"),
+                   version=self.modes_sent)  # fmt: skip
         return self.modes()
 
     async def change_modes(self, preset_name: str | None, overrides: dict[str, Any],
@@ -332,7 +348,7 @@ class Console(Broadcasting, CalibrationHosting):
                 applied, why = verdict
                 if applied:
                     return out
-                self.config, self.preset = self._before
+                self.config, self.preset, self.modes_source = self._before
                 self.event("modes_refused", f"the control loop refused the modes: {why}", "bad",
                            version=version, reason=why)  # fmt: skip
                 raise ConfigError(f"the control loop refused these modes: {why}")

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from server.ground.twin import SHOWN, Twin, shown
+from server.signals import ROW_COLUMNS
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ WIDE_MM = 2.0  # past this the page says why the band is wide (SPEC §12)
 SPREAD = ("base.stiffness", "base.damping", "payload.", "friction.", "servo.kv.")
 TICK_TOL_S = 1e-7  # two rows' times within this are one tick (ticks are ≥ 0.1 ms apart)
 _COL = {name: 1 + i for i, name in enumerate(SHOWN)}
+_SHOWN_IDX = [ROW_COLUMNS.index("t")] + [ROW_COLUMNS.index(n) for n in SHOWN]
 _TIPS = [(_COL[f"ee_{a}_x"], _COL[f"ee_{a}_y"]) for a in "ul"]
 
 
@@ -135,6 +137,22 @@ class Ensemble:
 
     def forget(self) -> None:
         self.synced = [False] * len(self.members)
+
+    def preview_band(self, row: np.ndarray, pre: np.ndarray, doc: dict[str, Any],
+                     track: tuple[np.ndarray, ...], n: int) -> Any:  # fmt: skip
+        """For a plan's preview (twin.py `preview`): every member run the plan from the
+        confirmed state under its modes; the band at the ticks asked.  The members are
+        then out of the live band until each is re-synced."""
+        ran = []
+        for m in self.members:
+            m.sync(row, pre, 0, doc)
+            ran.append(m.run(*track, n))
+        self.forget()
+
+        def band_of(pick: np.ndarray, phantom: np.ndarray) -> np.ndarray:
+            return band(phantom, [r[np.ix_(pick, _SHOWN_IDX)] for r in ran])
+
+        return band_of
 
 
 def band(phantom: np.ndarray, members: Sequence[np.ndarray]) -> np.ndarray:

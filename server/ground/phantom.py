@@ -22,7 +22,7 @@ from typing import Any
 
 from server.control.config import ControlConfig
 from server.errors import TrepError
-from server.ground.ensemble import MEMBERS, Predictor
+from server.ground.ensemble import MEMBERS, WIDE_MM, Predictor, spread_of
 from server.ground.predict import CYCLE_S, Phantom
 from server.ground.twin import Twin, preview
 
@@ -47,17 +47,36 @@ def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any],
         if msg is None:
             return
         try:
-            if msg[0] == "preview":
-                doc = msg[1]
+            if msg[0] == "preview":  # (with its band: the members run the plan too)
+                doc, (row, pre, times, cmds, halts, n, every, wide_m) = msg[1], msg[2:]
                 key = json.dumps(doc, sort_keys=True)
                 if key not in others:
                     others[key] = Twin(Path(model_path), dt, doc)
-                conn.send(preview(others[key], *msg[2:]))
+                band_of = predictor.ensemble.preview_band(row, pre, doc, (times, cmds, halts), n)
+                conn.send(preview(others[key], row, pre, times, cmds, halts, n, every,
+                                  band_of, wide_m))  # fmt: skip
             else:
                 conn.send(predictor.ask(*msg))
         except Exception as exc:  # one bad run must not end the phantom
             log.exception("predictor: a run failed")
             conn.send(exc)
+
+
+def why_wide(tip_mm: float, cfg: ControlConfig, spread: bool,
+             late: tuple[float, float]) -> str:  # fmt: skip
+    """The line the page shows where the band is wide (SPEC §12): what makes it so."""
+    by = f"uncertain by ±{tip_mm:.1f} mm"
+    if cfg.links_u == 3 and cfg.upper.suppresses():
+        return ("the posture's self-motion follows the gauge's noise; the tip's reversal at "
+                f"det J_e = 0 is {by}")  # fmt: skip
+    if cfg.upper.suppresses() or cfg.lower.suppresses():
+        return f"the base's suppression feeds the gauge's noise into the arm: the tip is {by}"
+    if spread:
+        return f"the fitted model is known within its intervals: the tip is {by}"
+    return (
+        f"the uplink's inputs land {1e3 * (late[1] - late[0]):.1f} ms apart from when "
+        f"they are due: the tip is {by}"
+    )
 
 
 class PredictorError(TrepError):
@@ -128,9 +147,11 @@ class PhantomRunner:
     def __init__(self, shown: Callable[[], dict[str, Any] | None],
                  up_s: Callable[[], float | None], config: Callable[[], ControlConfig],
                  model_path: Path, dt: float, stale_s: float | None = None,
-                 members: int = MEMBERS) -> None:  # fmt: skip
+                 members: int = MEMBERS, wide_mm: float = WIDE_MM) -> None:  # fmt: skip
         self.shown, self.up_s, self.config = shown, up_s, config
+        self.wide_mm = wide_mm  # the band is wide past this: the page says why
         self.model_path, self.dt, self.members = model_path, dt, members
+        self._spread = bool(spread_of(model_path))  # (a fit's intervals: its members draw them)
         # each new phantom (the console records it: a video draws what the ground saw)
         self.on_phantom: Callable[[dict[str, Any]], None] | None = None
         self.phantom = Phantom(self._ask, lambda: self.config().input, stale_s=stale_s,
@@ -178,6 +199,11 @@ class PhantomRunner:
             return
         self.ensure_worker()
         self.phantom.step(self.shown(), up, self.dt)
+        latest = self.phantom.latest
+        band = latest.get("band") if latest is not None else None
+        if band and (band.get("tip_mm") or 0.0) > self.wide_mm:
+            band["why"] = why_wide(band["tip_mm"], self.config(), self._spread,
+                                   self.phantom.late_spread)  # fmt: skip
         if self.on_phantom is not None and self.phantom.latest is not None:
             self.on_phantom(self.phantom.latest)
 

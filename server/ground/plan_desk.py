@@ -209,7 +209,8 @@ class PlanDesk:
         n = round((frames[-1, 0] + TAIL_S) / dt)
         worker = self.c.phantom.ensure_worker()
         got = worker.ask("preview", cfg.model_dump(mode="json"), row, pre, times, cmds,
-                         np.zeros(len(frames), dtype=np.bool_), n, round(PATH_DT / dt))  # fmt: skip
+                         np.zeros(len(frames), dtype=np.bool_), n, round(PATH_DT / dt),
+                         self.c.phantom.wide_mm * 1e-3)  # fmt: skip
         self._cache[key] = got
         return got
 

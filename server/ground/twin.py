@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -188,16 +188,24 @@ _LIMITS = {1: "speed", 2: "acceleration", 4: "position", 8: "direction", 16: "no
 
 
 def preview(twin: Twin, row: np.ndarray, pre: np.ndarray, times: np.ndarray, cmds: np.ndarray,
-            halts: np.ndarray, n: int, every: int) -> dict[str, Any]:  # fmt: skip
+            halts: np.ndarray, n: int, every: int,
+            band_of: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+            wide_m: float = math.inf) -> dict[str, Any]:  # fmt: skip
     """A plan run on the twin from a confirmed state: its path every `every` ticks
     (t from the plan's start, ee_u_x, ee_u_y, ee_l_x, ee_l_y, the limits that acted
-    since the row before, x_b) and every singularity passed, stall and limit met."""
+    since the row before, x_b, and the band's tip radius, m: NaN without `band_of`)
+    and every singularity passed, stall and limit met, and each stretch where the
+    band is wider than `wide_m` ("uncertain").  `band_of(pick, shown rows)`: the
+    band's (tip, x_b) at those ticks of the plan (ground/ensemble.py)."""
     twin.sync(row, pre)
     t0 = float(row[_C["t"]])
     rows = twin.run(times, cmds, halts, n)
     flags = rows[:, _C["limit_flags"]].astype(np.int64)
     pick = np.arange(0, n, every)
-    path = rows[np.ix_(pick, _PLAN_COLS)]
+    path = np.full((len(pick), len(_PLAN_COLS) + 1), np.nan)
+    path[:, : len(_PLAN_COLS)] = rows[np.ix_(pick, _PLAN_COLS)]
+    if band_of is not None and len(pick):
+        path[:, -1] = band_of(pick, rows[np.ix_(pick, _SHOWN_IDX)])[:, 0]
     path[:, 0] -= t0
     # the limits of the ticks each path row stands for (an OR over them)
     path[:, 5] = [np.bitwise_or.reduce(flags[i : i + every]) for i in pick]
@@ -218,6 +226,12 @@ def preview(twin: Twin, row: np.ndarray, pre: np.ndarray, times: np.ndarray, cmd
     for bit, name in _LIMITS.items():
         for i in runs((flags & bit) > 0):
             events.append({"t": rows[i, 0] - t0, "kind": "limit", "what": name})
+    wide = np.nan_to_num(path[:, -1]) > wide_m
+    for i in runs(wide):
+        j = i + int(np.argmin(wide[i:])) if not wide[i:].all() else len(wide)
+        until, peak = float(path[j - 1, 0]), float(np.max(path[i:j, -1])) * 1e3
+        events.append({"t": path[i, 0], "kind": "uncertain", "until": round(until, 3),
+                       "band_mm": round(peak, 2)})  # fmt: skip
     events.sort(key=lambda e: e["t"])
     x_b = rows[:, _C["x_b"]]
     return {

@@ -18,6 +18,7 @@ from collections.abc import Iterable
 from foxglove.messages import (
     Color,
     CubePrimitive,
+    Duration,
     FrameTransform,
     FrameTransforms,
     LinePrimitive,
@@ -26,6 +27,7 @@ from foxglove.messages import (
     Quaternion,
     SceneEntity,
     SceneUpdate,
+    SpherePrimitive,
     Timestamp,
     Vector3,
 )
@@ -110,10 +112,26 @@ def target_rings(targets: list[dict], now: Iterable[int] = (), reached: int = 0,
                        lines=lines)  # fmt: skip
 
 
+def phantom_band(p: dict, ts: Timestamp) -> SceneEntity:
+    """The phantom's tips through a delaying link (SPEC §12), each a translucent sphere
+    as wide as its band (at least 4 mm across, to be seen), at its own predicted base;
+    gone within 0.2 s of the last (the link set direct)."""
+    band = p.get("band") if isinstance(p.get("band"), dict) else {}
+    d = 2.0 * max((band.get("tip_mm") or 0.0) * 1e-3, 0.002)
+    x_b = p.get("x_b") or 0.0
+    spheres = [SpherePrimitive(
+        pose=Pose(position=Vector3(x=x_b + (p.get(f"ee_{a}_x") or 0.0),
+                                   y=p.get(f"ee_{a}_y") or 0.0, z=LAYER[a]), orientation=_z(0.0)),
+        size=Vector3(x=d, y=d, z=d), color=Color(r=0.39, g=0.45, b=0.55, a=0.3))
+        for a in LAYER]  # fmt: skip
+    return SceneEntity(timestamp=ts, frame_id="world", id="phantom_band", frame_locked=True,
+                       lifetime=Duration(sec=0, nsec=200_000_000), spheres=spheres)  # fmt: skip
+
+
 def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | None = None,
-          targets: dict | None = None) -> SceneUpdate:  # fmt: skip
+          targets: dict | None = None, phantom: dict | None = None) -> SceneUpdate:  # fmt: skip
     """The robot; with a training attempt's `targets` ({"targets", "now", "reached"}),
-    its targets too."""
+    its targets too; through a delaying link, the phantom's tips and their band."""
     ts = _ts(t_ns)
     x_b = s.get("x_b") or 0.0
     beam = SceneEntity(
@@ -146,6 +164,8 @@ def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | 
     if targets is not None:
         entities.append(target_rings(targets["targets"], targets.get("now", ()),
                                      targets.get("reached", 0), ts))  # fmt: skip
+    if phantom is not None:
+        entities.append(phantom_band(phantom, ts))
     return SceneUpdate(entities=entities)
 
 

@@ -7,6 +7,7 @@ import json
 import time
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import pytest
 
@@ -63,7 +64,7 @@ def test_log_in_drive_view_download_and_log_out(browser, guarded):
     # Download the live recording through the link the operator clicks.
     with page.expect_download() as dl:
         page.locator("#rec-list a[href$='.csv']", has_text="CSV").first.click()
-    csv = open(dl.value.path()).read()
+    csv = Path(dl.value.path()).read_text()
     assert csv.startswith("t,x_b,dx_b")
 
     # The 3D view comes through the console's port (viser stays on loopback)...

@@ -58,10 +58,28 @@ AHEAD = """() => {
 }"""
 
 
+# The band's points ahead on the x_b plot where the foretold x_b has one: [high, x,
+# low] lists, whether the band's series are shown, and the y scale shown with them.
+BAND = """() => {
+  const p = window.trep.plots.defl, d = p.chart.data;
+  const at = (label) => p.chart.series.findIndex((s) => s.label === label);
+  const [x, hi, lo] = [at('x_b foretold'), at('band high'), at('band low')];
+  const out = [[], [], [], p.chart.series[hi].show && p.chart.series[lo].show,
+               [p.chart.scales.y.min, p.chart.scales.y.max]];
+  for (let j = 0; j < d[0].length; j++) {
+    if (d[x][j] != null && d[hi][j] != null && d[lo][j] != null && d[1][j] == null) {
+      out[0].push(d[hi][j]); out[1].push(d[x][j]); out[2].push(d[lo][j]);
+    }
+  }
+  return out;
+}"""
+
+
 @pytest.mark.wallclock("a real browser driven through a 1 s round trip in real time")
 def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browser, server):
-    """SPEC §12: through a delayed link the 2D view draws the phantom (dashed) and the
-    link panel says how far ahead it is and how well it foretold what came down."""
+    """SPEC §12: through a delayed link the 2D view draws the phantom (translucent) in
+    its band, the link panel says how far ahead it is, how well it foretold what came
+    down and how wide its band is, and the x_b plot runs ahead inside the band."""
     c = linked_page(browser, server, 0.5, 0.5)
     page = c.page
     try:
@@ -77,7 +95,7 @@ def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browse
         c.wait_state(lambda s: abs(s["dq_cmd_u1"]) > 0.05, timeout=10.0)  # seen moving
         time.sleep(0.3)
         text = page.inner_text("#link-phantom")
-        ahead = float(text.split("phantom (dashed): ")[1].split(" s ahead")[0])
+        ahead = float(text.split("phantom (translucent): ")[1].split(" s ahead")[0])
         assert ahead == pytest.approx(1.0, abs=0.15), text
         # the phantom is where the arm will be: ahead of the confirmed tip while it moves
         last = page.evaluate("window.trep.last")
@@ -88,6 +106,15 @@ def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browse
         n, lead, shown = page.evaluate(AHEAD)
         assert shown and n >= 10, (n, lead, shown)
         assert lead == pytest.approx(1.0, abs=0.15)
+        # the band: ahead of "now" on the x_b plot, around what was foretold; in the 2D
+        # view; told in the panel
+        page.wait_for_function("(window.trep.topView.bandFrames || 0) > 5", timeout=10_000)
+        hi, x, lo, shown_band, (y_min, y_max) = page.evaluate(BAND)
+        assert shown_band and len(x) >= 10, (hi, x, lo)
+        assert all(h >= v >= low for h, v, low in zip(hi, x, lo, strict=True)), (hi, x, lo)
+        # "auto" fits what is foretold and its band too (#35: it stayed at ±0.2 mm)
+        assert y_min <= min(lo) and y_max >= max(hi), (y_min, y_max, min(lo), max(hi))
+        assert "band: tip ±" in page.inner_text("#link-band")
         page.screenshot(path=str(SCREENSHOTS / "phantom.png"))
         c.pad((0.0, 0.0, 0.0, 0.0), [])
     finally:

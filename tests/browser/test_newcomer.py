@@ -308,8 +308,9 @@ def test_garbage_in_every_numeric_mode_field_changes_nothing_and_says_why(browse
         for key in keys:
             field = page.locator(f'[data-key="{key}"]')
             shown = field.input_value()
+            # ("0.5.5": a number field let the browser repair it into 0.55, #35)
             for bad, why in (("1e", "is not a number"), ("--2", "is not a number"),
-                             ("-5", "greater than")):  # fmt: skip
+                             ("0.5.5", "is not a number"), ("-5", "greater than")):  # fmt: skip
                 page.evaluate("document.getElementById('modes-error').textContent = ''")
                 field.focus()  # (a click could land on its spin buttons)
                 field.press("Control+a")
@@ -322,6 +323,41 @@ def test_garbage_in_every_numeric_mode_field_changes_nothing_and_says_why(browse
                                        ".value === v", arg=[key, shown], timeout=5_000)  # fmt: skip
                 assert server.get("/api/modes")["config"] == before, (key, bad)
     finally:
+        c.page.context.close()
+
+
+def test_settings_changed_from_a_preset_say_so_and_the_log_says_what_changed(browser, server):
+    """#35: a modes edit was logged "custom modes" and the page said "custom": now the
+    page says "sc, modified" with what changed, the event log has the key and old →
+    new, and setting it back is the preset again."""
+    server.send("PUT", "/api/modes", {"preset": "sc"})
+    c = _open(browser, server)
+    try:
+        page = c.page
+        page.wait_for_function("document.querySelector('[data-key=\"vs.gain\"]').max !== ''")
+        field = page.locator('[data-key="input.deadzone"]')
+        was = field.input_value()
+        field.focus()
+        field.press("Control+a")
+        field.press_sequentially("0.2")
+        field.press("Tab")
+        help_line = page.locator("#preset-help", has_text="sc, modified: input.deadzone")
+        help_line.wait_for(timeout=10_000)
+        assert f"input.deadzone {was} → 0.2" in page.inner_text("#preset-help")
+        assert page.locator('#preset option[value=""]').inner_text() == "sc, modified"
+        modes = server.get("/api/modes")
+        assert modes["preset"] is None and modes["based_on"] == "sc"
+        assert modes["modified"] == {"input.deadzone": [float(was), 0.2]}
+        texts = [e["text"] for e in server.get("/api/events") if e["kind"] == "modes"]
+        assert texts[-1] == f"modes: sc, modified: input.deadzone {was} → 0.2", texts[-1]
+        field.focus()
+        field.press("Control+a")
+        field.press_sequentially(was)
+        field.press("Tab")
+        page.wait_for_function("document.getElementById('preset').value === 'sc'", timeout=10_000)
+        assert server.get("/api/modes")["preset"] == "sc"  # (back to the preset's own)
+    finally:
+        server.send("PUT", "/api/modes", {"preset": "sc"})
         c.page.context.close()
 
 

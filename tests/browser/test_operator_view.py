@@ -11,6 +11,7 @@ import json
 import math
 import time
 
+import numpy as np
 import pytest
 
 from tests.browser.conftest import (
@@ -409,5 +410,29 @@ def test_the_scene_draws_a_training_attempts_targets_and_redraws_them_as_it_move
         drawn["now"] = None  # the attempt ended: the targets go
         scene.draw(s)
         assert not scene._target_handles
+    finally:
+        scene.close()
+
+
+def test_the_3d_view_draws_the_phantoms_band_at_its_tips_magnified():
+    """SPEC §12: a translucent sphere at each phantom tip as wide as the band (drawn
+    magnified as the deflection is), hidden with the phantom."""
+    from server.console.scene import Scene
+    from server.control.limits import LimitConfig
+    from tests.serve_util import free_port
+
+    scene = Scene("127.0.0.1", free_port(), lambda: None, limits=LimitConfig)
+    try:
+        p = {"x_b": 0.0, "q_u1": 1.2, "q_u2": 0.9, "q_l1": 1.57, "q_l2": 0.0,
+             "band": {"tip_mm": 0.5, "x_b_mm": 0.01}}  # fmt: skip
+        scene.draw_phantom(p)
+        u = scene.band_spheres["u"]
+        assert u.visible and u.scale == pytest.approx(0.5e-3 * scene.magnification)
+        tip = scene.phantom_links[("u", 2)]  # (link 2 ends at the tip)
+        assert math.hypot(*(np.array(u.position[:2]) - np.array(tip.position[:2]))) > 0.01
+        scene.draw_phantom(p | {"band": {"tip_mm": None, "x_b_mm": None}})
+        assert not u.visible  # (no band yet: none drawn)
+        scene.draw_phantom(None)
+        assert not scene.band_spheres["l"].visible and not scene.phantom_base.visible
     finally:
         scene.close()

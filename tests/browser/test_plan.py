@@ -71,3 +71,72 @@ def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, se
     finally:
         page.context.close()
     assert c.errors() == []
+
+
+@pytest.fixture(scope="module")
+def narrow_server(tmp_path_factory):
+    """A console whose band counts as wide past 1 µm: under a suppressing preset (the
+    gauge's noise moves the arm) every plan has an uncertain stretch."""
+    from tests.serve_util import ServerProcess
+
+    srv = ServerProcess(tmp_path_factory.mktemp("narrow") / "serve.log", 600.0,
+                        "--band-wide-mm", "0.001", "--preset", "vs-lower")  # fmt: skip
+    srv.wait_healthy()
+    yield srv
+    srv.stop()
+
+
+@pytest.mark.wallclock("a plan driven through a 1 s round trip in real time")
+def test_a_plan_through_an_uncertain_stretch_is_marked_and_its_commit_asks_again(
+    browser, narrow_server
+):
+    """SPEC §12: where the phantom's band is wide the preview marks the stretch (listed
+    with its width, drawn on the path) and a commit through it asks once more: no,
+    and nothing is sent; yes, and it runs."""
+    server = narrow_server
+    c = linked_page(browser, server, 0.5, 0.5)
+    page = c.page
+    asked: list[str] = []
+    answer = {"accept": False}
+
+    def on_dialog(d):
+        asked.append(d.message)
+        d.accept() if answer["accept"] else d.dismiss()
+
+    page.on("dialog", on_dialog)
+    try:
+        page.click("#link summary")
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+        time.sleep(1.2)
+        page.click("#plan-preview")
+        page.wait_for_function("document.getElementById('plan-state').dataset.state === 'preview'")
+        c.pad((0.6, -0.5, 0.0, 0.0), [4])
+        time.sleep(1.5)
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+        page.wait_for_function(
+            "[...document.querySelectorAll('#plan-events li.uncertain')].length > 0",
+            timeout=15_000,
+        )
+        text = page.inner_text("#plan-events li.uncertain")
+        assert "uncertain (the phantom's band ±" in text, text
+        page.wait_for_function("(window.trep.topView.wideMarks || 0) > 0", timeout=10_000)
+        page.click("#plan-commit")
+        # (the question comes after the plan is fetched once more; Playwright hands a
+        # dialog to its handler only inside one of its own calls)
+        page.wait_for_timeout(1000)
+        assert len(asked) == 1 and "uncertain" in asked[0], asked
+        assert page.get_attribute("#plan-state", "data-state") == "preview"  # not sent
+        answer["accept"] = True
+        page.click("#plan-commit")
+        page.wait_for_function(
+            "['sent', 'running', 'done']"
+            ".includes(document.getElementById('plan-state').dataset.state)",
+            timeout=10_000,
+        )
+        assert len(asked) == 2
+        page.wait_for_function(
+            "document.getElementById('plan-state').dataset.state === 'done'", timeout=20_000
+        )
+    finally:
+        page.context.close()
+    assert c.errors() == []

@@ -67,3 +67,41 @@ def test_a_recording_is_overlaid_on_the_live_plots(browser, server):
         assert not c.errors(), c.errors()
     finally:
         page.context.close()
+
+
+# A plot of the page's own module on a card of its own: 3 s of x_b within ±0.05 mm,
+# then (ahead of "now") a foretold series out to `peak`; its y scale after a redraw.
+AUTO_FITS = """async (peak) => {
+  const { LivePlot } = await import('/static/js/plots.js');
+  const el = document.createElement('div');
+  el.style.width = '400px';
+  document.body.appendChild(el);
+  const p = new LivePlot(el, [{ label: 'x_b', color: '#111' }, { label: 'ahead', color: '#333' },
+                              { label: 'hi', color: '#999' }, { label: 'lo', color: '#999' }],
+                         { span: 0.2, bands: [['hi', 'lo', 'rgba(0,0,0,.1)']] });
+  for (let i = 0; i < 180; i++) p.push(i / 60, [0.05 * Math.sin(i / 9), null, null, null]);
+  p.setAhead('ahead', [[3.5, peak], [4.0, -peak / 2]]);
+  p.setAhead('hi', [[3.5, peak + 0.3], [4.0, 0.1]], null);
+  p.setAhead('lo', [[3.5, peak - 0.3], [4.0, -peak]], null);
+  p.redraw();
+  await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));  // (uPlot commits)
+  const y = p.chart.scales.y;
+  el.remove();
+  return [y.min, y.max];
+}"""
+
+
+def test_auto_scale_fits_the_foretold_part_and_its_band(browser, server):
+    """#35: through the link the x_b plot's "auto" scale stayed at ±0.2 mm through a
+    drive whose base peak was 1.49 mm: auto means every shown series fits, the part
+    ahead of "now" too; where the data are small the least span stays."""
+    c = open_page(browser, server)
+    page = c.page
+    try:
+        lo, hi = page.evaluate(AUTO_FITS, 1.49)
+        assert hi >= 1.49 + 0.3 and lo <= -1.49, (lo, hi)
+        lo, hi = page.evaluate(AUTO_FITS, 0.1)
+        assert (lo, hi) == (-0.2, 0.4), (lo, hi)  # (±span, and the band's 0.4 above)
+        assert not c.errors(), c.errors()
+    finally:
+        page.context.close()

@@ -48,6 +48,8 @@ def test_a_driven_session_is_recorded_downloaded_renamed_replayed_and_deleted(
     _row(c, live_id).wait_for(timeout=5_000)
     assert "live" in _row(c, live_id).get_attribute("class")
     assert _row(c, live_id).locator('button[data-act="delete"]').is_disabled()
+    # each recording says the model it was made on (it replays on that one only, #35)
+    assert _row(c, live_id).locator(".rec-model").inner_text() == "2-link"
     assert c.page.locator("#rec-live").inner_text().startswith("● REC")
 
     # end the session: the recording is complete, and a new one begins

@@ -170,3 +170,25 @@ def test_a_training_attempts_targets_are_in_its_scene_live_and_in_its_mcap(tmp_p
     reader = make_reader(__import__("io").BytesIO(b"".join(mcap_chunks(store, rec_id))))
     scenes = [m.data for _s, _c, m in reader.iter_messages(topics=["/scene"])]
     assert scenes and all(b"targets" in d for d in scenes)
+
+
+def test_the_phantoms_band_is_in_the_scene_as_wide_as_it_is():
+    """SPEC §12: the Foxglove scene draws the phantom's tips with their band, at the
+    phantom's own predicted base, and not without a phantom."""
+    from server.recording import robot3d
+
+    p = {"x_b": 0.001, "ee_u_x": 0.1, "ee_u_y": 0.15, "ee_l_x": 0.0, "ee_l_y": 0.2,
+         "band": {"tip_mm": 3.0, "x_b_mm": 0.01}}  # fmt: skip
+    import struct
+
+    def has(msg, v: float) -> bool:  # (a double of the protobuf message, as encoded)
+        return struct.pack("<d", v) in msg.encode()
+
+    e = robot3d.phantom_band(p, robot3d._ts(0))
+    assert b"phantom_band" in e.encode()
+    assert has(e, 0.006) and not has(e, 0.004)  # (a 3 mm band: 6 mm across)
+    assert has(e, 0.1 + 0.001) and has(e, 0.15)  # the tip at the phantom's own base
+    narrow = robot3d.phantom_band({**p, "band": {"tip_mm": None}}, robot3d._ts(0))
+    assert has(narrow, 0.004) and not has(narrow, 0.006)  # (none yet: the least drawn)
+    assert b"phantom_band" in robot3d.scene({}, 0, phantom=p).encode()
+    assert b"phantom_band" not in robot3d.scene({}, 0).encode()

@@ -362,3 +362,35 @@ def test_a_recordings_series_is_thinned_to_the_rate_asked(session):
     for bad in ({"columns": "x_b,warp"}, {"columns": "t"}, {"hz": 0}, {"hz": 1e6},
                 {"columns": ",".join(["x_b"] * 9)}):  # fmt: skip
         assert client.get(f"/api/recordings/{rec_id}/series", params=bad).status_code == 422, bad
+
+
+def test_a_recording_of_the_other_model_is_refused_with_the_reason(session, tmp_path):
+    """#35: a 2-link recording replayed on the redundant console dropped its own mode
+    changes without a word.  A recording replays on its own model only: the other's is
+    refused, naming both and where it does replay; nothing moves, no modes change; the
+    list says each recording's model."""
+    import shutil
+    from dataclasses import replace
+
+    from server.recording.store import RecordingStore
+
+    client, root, rec_id, _sent = session
+    store = RecordingStore(root)
+    other = "20260101-000000-0001"  # the session's recording, as if the 3-link model's
+    shutil.copytree(root / rec_id, root / other)
+    store.write_meta(replace(store.meta(other), id=other, name="redundant one", links_u=3))
+    try:
+        modes = client.get("/api/modes").json()
+        r = client.post("/api/replay", json={"recording": other, "preset": "sc"})
+        assert r.status_code == 422, r.text
+        why = r.json()["detail"]
+        assert "3-link model (redundant)" in why and "2-link model (trep)" in why, why
+        assert "--model redundant" in why, why
+        assert client.get("/api/replay").json() in (None, {}) or (
+            client.get("/api/replay").json()["recording"] != other
+        )
+        assert client.get("/api/modes").json() == modes  # nothing changed
+        listed = {x["id"]: x["links_u"] for x in client.get("/api/recordings").json()}
+        assert listed[other] == 3 and listed[rec_id] == 2
+    finally:
+        shutil.rmtree(root / other)

@@ -81,3 +81,39 @@ def test_a_mode_set_on_its_way_up_is_taken_at_the_tick_it_lands_to_the_last_bit(
     early = wrong.run(times, cmds, halts, 700)
     tip = np.hypot(*(early[:, C[c]] - rows[1000:1700, C[c]] for c in ("ee_u_x", "ee_u_y")))
     assert tip.max() > 1e-4, tip.max()  # (wrong by this much before they landed)
+
+
+def test_a_plans_preview_carries_its_band_and_marks_where_it_is_wide():
+    """SPEC §12: the preview's path carries the ensemble's band, and each stretch wider
+    than the threshold is an "uncertain" event with its end and its widest; under `sc`
+    (the noise reaches no arm) the real members agree with the twin."""
+    from server.ground.ensemble import Ensemble
+    from server.ground.twin import preview
+
+    cfg = ControlConfig(**preset("vs-upper"))
+    plant, ctrl, (times, cmds, halts), rows = _robot(cfg, 3)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[:1000], 0)
+    pre = before_tick(ctrl, plant)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[1000:1001], 1000)
+    doc = cfg.model_dump(mode="json")
+    twin = Twin(SHIPPED_MODELS["trep"], plant.control_dt, doc)
+
+    def fake(pick, phantom):  # 3 mm from 0.5 s to 1.0 s into the plan, 0 elsewhere
+        t = phantom[:, 0] - phantom[0, 0]
+        return np.column_stack([np.where((t >= 0.5) & (t < 1.0), 3e-3, 0.0), np.zeros(len(t))])
+
+    got = preview(twin, rows[1000], pre, times, cmds, halts, 1500, 10, fake, 2e-3)
+    wide = [e for e in got["events"] if e["kind"] == "uncertain"]
+    assert len(wide) == 1 and wide[0]["band_mm"] == 3.0, wide
+    assert wide[0]["t"] == pytest.approx(0.5) and wide[0]["until"] == pytest.approx(0.99), wide
+    assert got["path"].shape[1] == 8 and np.nanmax(got["path"][:, 7]) == 3e-3
+    # the real ensemble: under vs-lower the noise moves the arm (a band), under sc not
+    for name, some in (("vs-lower", True), ("sc", False)):
+        d = ControlConfig(**preset(name)).model_dump(mode="json")
+        ens = Ensemble(SHIPPED_MODELS["trep"], plant.control_dt, d, 4)
+        band_of = ens.preview_band(rows[1000], pre, d, (times, cmds, halts), 1500)
+        t2 = Twin(SHIPPED_MODELS["trep"], plant.control_dt, d)
+        got = preview(t2, rows[1000], pre, times, cmds, halts, 1500, 10, band_of, 2e-3)
+        width = np.nanmax(got["path"][:, 7])
+        assert (width > 1e-6) == some and width < 2e-3, (name, width)
+        assert not ens.synced[0]  # (out of the live band until re-synced)

@@ -21,8 +21,9 @@ export class LinkPanel {
       const label = document.createElement("label");
       label.textContent = LABELS[key] || key;
       const input = document.createElement("input");
-      input.type = "number";
-      input.step = "any";
+      // (text, read as typed: a number field repairs "0.5.5" into another number unsaid)
+      input.type = "text";
+      input.inputMode = "decimal";
       input.size = 5;
       input.id = `link-${key}`;
       input.setAttribute("aria-label", `link ${LABELS[key] || key}`);
@@ -84,7 +85,38 @@ export class LinkPanel {
     // the phantom: how far ahead it is, and how well it foretold what came down
     const p = msg.predicted, e = msg.predict_err;
     setText($("link-phantom"), !p || msg.t_onboard == null ? ""
-      : `phantom (dashed): ${(p.t_onboard - msg.t_onboard).toFixed(1)} s ahead of the state shown`
+      : `phantom (translucent): ${(p.t_onboard - msg.t_onboard).toFixed(1)} s ahead of the state shown`
         + (e ? `; it foretold the tip within ${e.tip_mm.toFixed(2)} mm (p95 ${e.tip_p95_mm.toFixed(2)} mm), x_b within ${(1e3 * e.x_b_mm).toFixed(1)} µm` : ""));
+    // its band (SPEC §12): what the ground cannot know, and how often it held the robot
+    const b = p && p.band;
+    setText($("link-band"), !b || b.tip_mm == null ? ""
+      : `band: tip ±${b.tip_mm.toFixed(2)} mm, x_b ±${(1e3 * b.x_b_mm).toFixed(1)} µm`
+        + (e && e.band_coverage != null ? `; it held ${(100 * e.band_coverage).toFixed(0)} % of what came down` : ""));
+  }
+
+  // The x_b plot ahead of "now" through a delayed link (SPEC §12): what the phantom
+  // foretold for each moment not yet confirmed (the newest foretelling wins), dotted,
+  // up to where the operator's input lands, inside its band (filled).
+  ahead(plot, p, t) {
+    const a = this.foretold || (this.foretold = { x: [], hi: [], lo: [] });
+    const labels = { x: "x_b foretold", hi: "band high", lo: "band low" };
+    if (!p || p.t_onboard == null) {
+      if (a.x.length) {
+        for (const k in a) { a[k].length = 0; plot.setAhead(labels[k], [], k === "x" ? 0 : null); }
+      }
+      for (const k in labels) plot.showSeries(labels[k], false);
+      return;
+    }
+    const w = p.band && p.band.x_b_mm != null ? p.band.x_b_mm : null;
+    const x = p.x_b * 1e3;
+    const add = { x, hi: w == null ? null : x + w, lo: w == null ? null : x - w };
+    for (const k in a) {
+      const pts = a[k];
+      while (pts.length && pts[pts.length - 1][0] >= p.t_onboard) pts.pop();
+      if (add[k] !== null) pts.push([p.t_onboard, add[k]]);
+      while (pts.length && pts[0][0] <= t) pts.shift();
+      plot.setAhead(labels[k], pts, k === "x" ? 0 : null);
+      plot.showSeries(labels[k], k === "x" || w != null);
+    }
   }
 }

@@ -24,7 +24,10 @@ const haptics = new Haptics($("haptics-on"));
 const plots = {
   defl: new LivePlot($("plot-defl"), [{ label: "x_b [mm]", color: "#111827" }, { label: "gauge [mm]", color: "#6b7280" },
                                       { label: "recorded x_b", color: "#d97706", dash: [6, 4] },
-                                      { label: "x_b foretold", color: "#111827", dash: [2, 3] }], { span: 0.2 }),
+                                      { label: "x_b foretold", color: "#111827", dash: [2, 3] },
+                                      { label: "band high", color: "rgba(100,116,139,.5)" },
+                                      { label: "band low", color: "rgba(100,116,139,.5)" }],
+                     { span: 0.2, bands: [["band high", "band low", "rgba(100,116,139,.18)"]] }),
   // (det J_e and u3: a 3-link upper arm's, SPEC §4.5; empty on a 2-link model)
   det: new LivePlot($("plot-det"), [{ label: "upper", color: "#2563eb" }, { label: "lower", color: "#16a34a" },
                                     { label: "det J_e (norm.)", color: "#7c3aed" },
@@ -342,7 +345,9 @@ function onHello(msg) {
   if (msg.link_estop === "delayed") $("estop-help").textContent = "Training: the stop travels the uplink (--link-estop delayed), and lands after its delay; only Reset resumes.";
   plots.det.showSeries("det J_e (norm.)", msg.links_u === 3);
   plots.defl.showSeries("recorded x_b", !!state.overlay); // (none until one is chosen)
-  plots.defl.showSeries("x_b foretold", false); // (until a link delays anything)
+  for (const label of ["x_b foretold", "band high", "band low"]) {
+    plots.defl.showSeries(label, false); // (until a link delays anything)
+  }
   plots.det.showSeries("recorded upper", !!state.overlay);
   showModes(msg.modes);
   if (state.plan && msg.modes) state.plan.presets(msg.modes.presets || []);
@@ -406,23 +411,6 @@ window.addEventListener("gamepaddisconnected", () => console.info("gamepad disco
 
 // ---- telemetry -------------------------------------------------------------------
 
-// The x_b plot ahead of "now" through a delayed link (SPEC §12): what the phantom
-// foretold for each moment not yet confirmed (the newest foretelling wins), dotted,
-// up to where the operator's input lands.
-function showAhead(p, t) {
-  const a = state.ahead || (state.ahead = []);
-  if (!p || p.t_onboard == null) {
-    if (a.length) { a.length = 0; plots.defl.setAhead("x_b foretold", []); }
-    plots.defl.showSeries("x_b foretold", false);
-    return;
-  }
-  while (a.length && a[a.length - 1][0] >= p.t_onboard) a.pop();
-  a.push([p.t_onboard, p.x_b * 1e3]);
-  while (a.length && a[0][0] <= t) a.shift();
-  plots.defl.setAhead("x_b foretold", a);
-  plots.defl.showSeries("x_b foretold", true);
-}
-
 // Every message feeds the plots and the page's own checks; the readouts, which a person
 // reads, are written at most every SHOW_MS, and only where they changed: at 60 messages
 // a second they kept a software-drawn page repainting (measured with page_cpu.py:
@@ -450,7 +438,7 @@ function onTelemetry(msg) {
     const t = s.t;
     const [recX, recDet] = overlayAt(t, msg.replay);
     plots.defl.push(t, [s.x_b * 1e3, s.defl_meas * 1e3, recX, null]);
-    showAhead(msg.predicted, t);
+    if (state.link) state.link.ahead(plots.defl, msg.predicted, t);
     const three = links3();
     plots.det.push(t, [s.det_j_u * 100, s.det_j_l * 100,
                        three ? s.det_je_u / state.hello.det_e_max : null, recDet]);
@@ -503,7 +491,8 @@ function showTelemetry(msg) {
   showInFlight(msg);
   setText($("xb-mm"), s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3));
   showSingularity(s);
-  showAlerts(alertsFor(s, st, running, msg.recording, msg.replay, msg.fit));
+  const band = msg.predicted && msg.predicted.band;
+  showAlerts(alertsFor(s, st, running, msg.recording, msg.replay, msg.fit, band && band.why));
 }
 
 // What the ground has sent and not yet seen done through a delaying link (SPEC §12):
@@ -528,9 +517,10 @@ function showInFlight(msg) {
 const stopLanded = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s === 0);
 const stopTravels = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s > 0);
 
-function alertsFor(s, st, running, rec, replay, fit) {
+function alertsFor(s, st, running, rec, replay, fit, wideBand) {
   const a = [];
   if (fit) a.push(["warn", fit]);
+  if (wideBand) a.push(["warn", `the phantom is uncertain here: ${wideBand}`]);
   const n = state.leaseNotice;
   if (n && performance.now() < n.until) a.push(["warn", `${n.by} took control at ${n.at.toLocaleTimeString()}: you are watching now`]);
   if (rec && rec.error) a.push(["bad", `NOT RECORDING: ${rec.error}`]);
@@ -709,7 +699,12 @@ function showModes(modes) {
   setMapping(modes.config.input);
   $("deadman").querySelector(".small").textContent = `${buttonName(mapping.deadman)} / hold Space`;
   $("preset").value = modes.preset ?? "";
-  $("preset-help").textContent = modes.preset ? state.presets[modes.preset] ?? "" : "custom settings";
+  // (modified from a preset: which settings, from what, so "custom" never hides it)
+  const changes = Object.entries(modes.modified || {}).map(([k, [a, b]]) => `${k} ${a} → ${b}`);
+  $("preset-help").textContent = modes.preset ? state.presets[modes.preset] ?? ""
+    : modes.based_on ? `${modes.based_on}, modified: ${changes.join(", ")}` : "custom settings";
+  const custom = $("preset").querySelector('option[value=""]');
+  if (custom) custom.textContent = !modes.preset && modes.based_on ? `${modes.based_on}, modified` : "(custom)";
   for (const el of document.querySelectorAll("[data-key]")) {
     const v = get(modes.config, el.dataset.key);
     el.value = v === null ? "" : String(v);  // null: derived from the model ("auto")

@@ -1,6 +1,7 @@
 // Preview, then commit (SPEC §12). In preview the stick drives only the phantom and
 // what it drives is the plan; the planned tip path is drawn in the 2D view, with what
-// the plan meets (singularities, stalls, limits) listed, under the modes in force or
+// the plan meets (singularities, stalls, limits, stretches where the phantom's band is
+// wide) listed and the wide stretches marked on the path, under the modes in force or
 // another preset. Commit sends it up the link: onboard it runs, and aborts itself if
 // the tip leaves its path by more than the tolerance. The tolerance's bounds come from
 // the server's declaration (GET /api/plan/schema).
@@ -70,6 +71,7 @@ export class PlanPanel {
 
   async act(action) {
     $("plan-error").textContent = "";
+    if (action === "commit" && !(await this.sureThroughUncertainty())) return;
     const body = { action };
     if (action === "preview") {
       const v = Number($("plan-tol").value), input = $("plan-tol");
@@ -83,6 +85,18 @@ export class PlanPanel {
     try { data = await api("POST", "/api/plan", body); } catch (err) { $("plan-error").textContent = err.message; return; }
     this.show(data);
     this.refresh();
+  }
+
+  // A plan that passes where the phantom's band is wide (SPEC §12): the commit asks once
+  // more, naming the stretch (under the modes in force: those it will run under).
+  async sureThroughUncertainty() {
+    let p;
+    try { p = await api("GET", "/api/plan"); } catch { return true; } // (the commit says why)
+    const wide = (p.events || []).filter((e) => e.kind === "uncertain");
+    if (!wide.length) return true;
+    const e = wide.reduce((a, b) => (b.band_mm > a.band_mm ? b : a));
+    return window.confirm(`The plan passes where the phantom is uncertain: ±${e.band_mm.toFixed(1)} mm `
+      + `from ${e.t.toFixed(1)} to ${e.until.toFixed(1)} s${wide.length > 1 ? ` (and ${wide.length - 1} more)` : ""}. Commit anyway?`);
   }
 
   show(st) {
@@ -104,12 +118,16 @@ export class PlanPanel {
     if (!r.ok) return;
     const p = await r.json();
     this.topView.plan = p.path.length && this.state !== "idle" ? p.path : null;
+    this.topView.planWide = p.events.filter((e) => e.kind === "uncertain").map((e) => [e.t, e.until]);
     $("plan-summary").textContent = p.frames
       ? `${p.duration_s.toFixed(1)} s, ${p.frames} frames${p.preset ? ` under ${p.preset}` : ""}; base peak ${p.x_b_peak_mm.toFixed(3)} mm; aborts beyond ${p.tolerance_mm} mm`
       : "";
     $("plan-events").replaceChildren(...p.events.slice(0, 12).map((e) => {
       const li = document.createElement("li");
-      li.textContent = `${e.t.toFixed(2)} s: ${e.kind}${e.arm ? ` (${e.arm === "u" ? "upper" : "lower"} arm)` : ""}${e.what ? ` (${e.what})` : ""}`;
+      li.textContent = e.kind === "uncertain"
+        ? `${e.t.toFixed(2)}–${e.until.toFixed(2)} s: uncertain (the phantom's band ±${e.band_mm.toFixed(1)} mm)`
+        : `${e.t.toFixed(2)} s: ${e.kind}${e.arm ? ` (${e.arm === "u" ? "upper" : "lower"} arm)` : ""}${e.what ? ` (${e.what})` : ""}`;
+      li.classList.toggle("uncertain", e.kind === "uncertain");
       return li;
     }));
   }

@@ -45,9 +45,25 @@ class History {
   }
 }
 
+// The least and greatest value of the chart's shown series (0, 0 for none: a series
+// with no values, e.g. u3 on a 2-link model, gives nothing).
+function extent(u) {
+  let lo = Infinity, hi = -Infinity;
+  u.series.forEach((s, i) => {
+    if (i === 0 || !s.show) return;
+    for (const v of u.data[i] || []) {
+      if (v == null || !Number.isFinite(v)) continue;
+      if (v < lo) lo = v;
+      if (v > hi) hi = v;
+    }
+  });
+  return Number.isFinite(lo) ? [lo, hi] : [0, 0];
+}
+
 export class LivePlot {
   // span: the smallest symmetric y range shown (a flat signal stays readable)
-  constructor(el, series, { height = 150, range = null, span = 1 } = {}) {
+  // bands: [upper label, lower label, fill] pairs of series filled between (uPlot's bands)
+  constructor(el, series, { height = 150, range = null, span = 1, bands = [] } = {}) {
     this.el = el;
     this.h = new History(series.length + 1);
     this.height = height;
@@ -56,15 +72,19 @@ export class LivePlot {
       legend: { show: true, live: true },
       cursor: { drag: { x: false, y: false } },
       scales: { x: { time: false },
-                // (a series with no values, e.g. u3 on a 2-link model, gives no lo/hi)
-                y: { range: (u, lo, hi) => {
+                // Auto: every shown series fits, the foretold part ahead of "now" too
+                // (uPlot's own min/max left it out); `range` or ±span is the least shown.
+                y: { range: (u) => {
                   if (view.lockY && this.locked) return this.locked;
-                  const r = range ?? [Math.min(Number.isFinite(lo) ? lo : 0, -span),
-                                      Math.max(Number.isFinite(hi) ? hi : 0, span)];
+                  const [lo, hi] = extent(u);
+                  const [least, most] = range ?? [-span, span];
+                  const r = [Math.min(lo, least), Math.max(hi, most)];
                   this.shownY = r;
                   return r;
                 } } },
       axes: [{ size: 28 }, { size: 48 }],
+      bands: bands.map(([hi, lo, fill]) => ({
+        series: [series.findIndex((x) => x.label === hi) + 1, series.findIndex((x) => x.label === lo) + 1], fill })),
       series: [{ label: "t [s]", value: (u, v) => (v == null ? "–" : v.toFixed(2)) },
                ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5, points: { show: false },
                                        dash: s.dash, value: (u, v) => (v == null ? "–" : v.toPrecision(3)) }))],
@@ -102,8 +122,11 @@ export class LivePlot {
   // Points ahead of the newest sample ([t, value], SPEC §12: what the phantom foretells
   // for moments not yet confirmed), drawn in series `label` alone, from the newest
   // sample of series `from` on; [] for none.
+  // Several series may have points ahead (a prediction and its band): each its own; a
+  // `from` of null starts it at its first point ahead (a band has no value "now").
   setAhead(label, points, from = 0) {
-    this.ahead = { i: this.chart.series.findIndex((s) => s.label === label), points, from };
+    this.aheads = this.aheads || {};
+    this.aheads[label] = { i: this.chart.series.findIndex((s) => s.label === label), points, from };
     this.dirty = true;
   }
 
@@ -112,12 +135,21 @@ export class LivePlot {
     this.dirty = false;
     const start = this.h.window();
     const data = this.h.data.map((a) => Array.from(a.subarray(start, this.h.n)));
-    const a = this.ahead, last = data[0].length - 1;
-    if (a && a.i > 0 && a.points.length && last >= 0) {
-      data[a.i][last] = data[a.from + 1][last]; // (one line from "now" on)
-      for (const [t, v] of a.points) {
-        if (t <= data[0][data[0].length - 1]) continue;
-        data.forEach((col, j) => col.push(j === 0 ? t : j === a.i ? v : null));
+    const last = data[0].length - 1;
+    const ahead = Object.values(this.aheads || {}).filter((a) => a.i > 0 && a.points.length);
+    if (ahead.length && last >= 0) {
+      const rows = new Map(); // t → the value of each series ahead there
+      for (const a of ahead) {
+        if (a.from !== null) data[a.i][last] = data[a.from + 1][last]; // (one line from "now" on)
+        for (const [t, v] of a.points) {
+          if (t <= data[0][last]) continue;
+          if (!rows.has(t)) rows.set(t, {});
+          rows.get(t)[a.i] = v;
+        }
+      }
+      for (const t of [...rows.keys()].sort((x, y) => x - y)) {
+        const r = rows.get(t);
+        data.forEach((col, j) => col.push(j === 0 ? t : (r[j] ?? null)));
       }
     }
     this.chart.setData(data);

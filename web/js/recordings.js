@@ -76,7 +76,7 @@ export class RecordingsPanel {
     const armed = this.armed === r.id;
     return {
       name: `${r.active ? '<span class="rec-dot" title="recording now"></span>' : ""}${esc(r.name)}${r.interrupted ? ' <span class="tag" title="the server stopped without closing it (crash); the data up to then is kept">interrupted</span>' : ""}`,
-      "rec-info": `${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span>${settingsHtml(r.settings)}`,
+      "rec-info": `${fmtDate(r.started)} · ${fmtDur(r.duration_s)} · ${fmtSize(r.size)} · <span class="rec-model" title="the model it was made on: it replays on that model only">${r.links_u === 3 ? "redundant 3-link" : "2-link"}</span> · <span class="rec-preset" title="the modes it started with (its later changes are in its events)">${r.preset ? esc(r.preset) : "custom modes"}</span>${settingsHtml(r.settings)}`,
       acts: `
             <button data-act="replay" title="replay its operator input through the chosen preset${r.active ? " (the live recording: up to now)" : ""}">▶ replay</button>
             ${this.jobHtml(r, "compare")}

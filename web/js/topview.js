@@ -10,6 +10,7 @@ const NEAR = [220, 38, 38];
 const ALGORITHMIC = "rgb(124,58,237)";
 const MIN_MS = 33; // ≤ 30 frames/s
 const TRAIL = 150;
+const BAND_TRAIL = 30; // the band's tube: the phantom tips' last second (30 frames)
 
 function chain(q, lengths) {
   // joint positions from the shoulder, angles cumulative (SPEC §2.1)
@@ -114,24 +115,36 @@ export class TopView {
       this.arrow(g, base, tip, v, "rgb(240,140,20)");
     }
     g.fillStyle = "#111827"; g.font = "12px system-ui";
-    g.fillText(`x_b ${((s.x_b || 0) * 1e3).toFixed(3)} mm (drawn ×${this.magnification})`, 8, 16);
+    // (the value itself is the view row's one readout: two of them, drawn at other
+    // moments, disagreed on screen, #35)
+    g.fillText(`the base's deflection drawn ×${this.magnification}`, 8, 16);
     return true;
   }
 
   drawPlan(g, base) {
-    // the planned tip path (rows [t, ee_u_x, ee_u_y, x_b]), in the base's frame
+    // the planned tip path (rows [t, ee_u_x, ee_u_y, x_b, band mm]), in the base's
+    // frame; the stretches where the phantom's band is wide (planWide: [from, until] s,
+    // the server's "uncertain" events), marked (SPEC §12)
     g.save();
     g.strokeStyle = "rgb(124,58,237)"; g.lineWidth = 2; g.setLineDash([2, 3]);
     g.beginPath();
     this.plan.forEach((r, i) => (i ? g.lineTo(...base(r[1], r[2])) : g.moveTo(...base(r[1], r[2]))));
     g.stroke();
+    g.setLineDash([]); g.strokeStyle = "rgba(234,88,12,.55)"; g.lineWidth = 8; g.lineCap = "round";
+    for (let i = 1; i < this.plan.length; i++) {
+      const r = this.plan[i], q = this.plan[i - 1];
+      if (!(this.planWide || []).some(([a, b]) => r[0] >= a && q[0] <= b)) continue;
+      g.beginPath(); g.moveTo(...base(q[1], q[2])); g.lineTo(...base(r[1], r[2])); g.stroke();
+      this.wideMarks = (this.wideMarks || 0) + 1;
+    }
     g.restore();
     this.planFrames = (this.planFrames || 0) + 1;
   }
 
   drawPhantom(g, P, k, p, linksU) {
     // the robot when the current input lands onboard (SPEC §12), translucent and
-    // dashed under the confirmed one, its base at its own predicted deflection
+    // dashed under the confirmed one, its base at its own predicted deflection, its tips
+    // in their band
     const xb = (p.x_b || 0) * this.magnification;
     const base = (x, y) => P(x + xb, y);
     g.save();
@@ -140,16 +153,46 @@ export class TopView {
     const [bx, by] = P(xb, 0);
     g.strokeStyle = "rgb(71,85,105)"; g.lineWidth = 1.5;
     g.strokeRect(bx - 0.02 * k, by - 0.02 * k, 0.04 * k, 0.04 * k);
+    const tips = {};
     for (const arm of ["l", "u"]) {
       const n = arm === "u" && linksU === 3 ? 3 : 2;
       const q = [];
       for (let i = 1; i <= n; i++) q.push(p[`q_${arm}${i}`] || 0);
       const pts = chain(q, this.lengths[arm]);
+      tips[arm] = base(...pts[pts.length - 1]);
       g.strokeStyle = `rgb(${COLOUR[arm].join(",")})`; g.lineWidth = Math.max(4, 0.018 * k);
       g.beginPath(); pts.forEach((pt, i) => (i ? g.lineTo(...base(...pt)) : g.moveTo(...base(...pt)))); g.stroke();
     }
     g.restore();
+    this.drawBand(g, k, tips, p.band);
     this.phantomFrames = (this.phantomFrames || 0) + 1;
+  }
+
+  // The phantom's band (SPEC §12): a translucent tube along the phantom tips' recent
+  // path, as wide as the band, magnified as the deflection is (a millimetre at arm
+  // scale is under a pixel), and its width written out.
+  drawBand(g, k, tips, band) {
+    const r = band && band.tip_mm != null ? band.tip_mm : null;
+    const tube = this.tube || (this.tube = { u: [], l: [] });
+    if (r === null) { tube.u.length = tube.l.length = 0; return; }
+    const px = Math.max(2, r * 1e-3 * this.magnification * k);
+    g.save();
+    g.lineCap = g.lineJoin = "round";
+    g.strokeStyle = "rgba(100,116,139,.22)"; g.fillStyle = "rgba(100,116,139,.22)";
+    for (const arm of ["u", "l"]) {
+      const path = tube[arm];
+      path.push([...tips[arm], px]);
+      if (path.length > BAND_TRAIL) path.shift();
+      for (let i = 1; i < path.length; i++) {
+        g.lineWidth = 2 * path[i][2];
+        g.beginPath(); g.moveTo(path[i - 1][0], path[i - 1][1]); g.lineTo(path[i][0], path[i][1]); g.stroke();
+      }
+      g.beginPath(); g.arc(tips[arm][0], tips[arm][1], px, 0, 2 * Math.PI); g.fill();
+    }
+    g.restore();
+    g.fillStyle = "#475569"; g.font = "12px system-ui";
+    g.fillText(`phantom band ±${r.toFixed(2)} mm (drawn ×${this.magnification})`, 8, 32);
+    this.bandFrames = (this.bandFrames || 0) + 1;
   }
 
   arrow(g, base, tip, v, colour) {

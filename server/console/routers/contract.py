@@ -68,6 +68,10 @@ class Status(BaseModel):
 
 class ModesOut(BaseModel):
     preset: PresetName | None  # None: custom settings
+    based_on: PresetName | None = Field(None, description="the preset last set")
+    modified: dict[str, list[Any]] = Field(
+        default_factory=dict, description="settings changed since: key → [the preset's, now]"
+    )
     config: ControlConfig
     presets: list[PresetName]  # the model's
     links_u: Literal[2, 3] = Field(2, description="the model's upper arm: 3 links for `redundant`")

@@ -36,8 +36,12 @@ class PlanStatus(BaseModel):
 
 
 class PlanOut(PlanStatus):
-    path: list[list[float]]  # [t, ee_u_x, ee_u_y, x_b] from the plan's start (s, m)
-    events: list[dict[str, Any]]  # singularities passed, stalls and limits met, by t
+    # [t, ee_u_x, ee_u_y, x_b, band] from the plan's start (s, m; the band's tip
+    # radius in mm, None without one)
+    path: list[list[float | None]]
+    # singularities passed, stalls and limits met, stretches where the band is wider
+    # than 2 mm ("uncertain": until, band_mm), by t
+    events: list[dict[str, Any]]
     x_b_peak_mm: float | None
     duration_s: float
     frames: int
@@ -78,8 +82,10 @@ async def get_plan(
     if desk.frames:
         got = await _path_under(console, preset)
         p = got["path"]
+        # (the band's tip radius last, mm; None where the plan had no band)
+        rows = np.column_stack([p[:, [0, 1, 2, 6]].round(6), (p[:, 7] * 1e3).round(4)])
         out = {
-            "path": p[:, [0, 1, 2, 6]].round(6).tolist(),
+            "path": [[*r[:4], None if np.isnan(r[4]) else r[4]] for r in rows.tolist()],
             "events": got["events"],
             "x_b_peak_mm": got["x_b_peak_mm"],
             "duration_s": _duration(p),
@@ -118,7 +124,7 @@ async def compare_plan(
     for name in dict.fromkeys(names):
         got = await _path_under(console, name)
         p = got["path"]
-        counts = {k: 0 for k in ("singularity", "stall", "limit")}
+        counts = {k: 0 for k in ("singularity", "stall", "limit", "uncertain")}
         for e in got["events"]:
             counts[e["kind"]] += 1
         travel = float(sum(np.hypot(*np.diff(p[:, c : c + 2], axis=0).T).sum() for c in (1, 3)))
