@@ -151,6 +151,21 @@ def test_no_module_is_over_450_lines():
     assert long == {}, f"split these by what they do: {long}"
 
 
+def test_the_pages_modules_are_one_per_panel_and_none_over_450_lines():
+    """SPEC §11: the page's JavaScript is one module per panel, none over 450 lines, and
+    main.js only wires them (it defines no panel: each panel's module has its class or
+    its functions, and main.js imports them)."""
+    web = SERVER.parent / "web" / "js"
+    lines = {p.name: len(p.read_text().splitlines()) for p in web.glob("*.js")}
+    long = {name: n for name, n in lines.items() if n > MAX_LINES}
+    assert long == {}, f"split these by panel: {long}"
+    main = (web / "main.js").read_text()
+    for panel in ("modes", "alerts", "charts", "status", "view", "link", "plan", "recordings",
+                  "training", "calibration"):  # fmt: skip
+        assert f'from "./{panel}.js"' in main, panel
+    assert "function showModes" not in main and "function alertsFor" not in main
+
+
 def test_few_modules_at_the_top_level():
     top = sorted(p.name for p in SERVER.glob("*.py"))
     assert len(top) <= MAX_TOP_LEVEL, top

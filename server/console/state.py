@@ -43,7 +43,7 @@ from server.identify.desk import CalibrationDesk
 from server.identify.watch import FitWatch
 from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
-from server.plant.sim import SHIPPED_BY_LINKS, SimConfig, links_u_name
+from server.plant.sim import SimConfig
 from server.recording.store import RecordingBusyError, RecordingStore
 from server.recording.track import track_from_recording
 from server.recording.writer import Recorder
@@ -240,15 +240,8 @@ class Console(Broadcasting, CalibrationHosting):
                            overrides: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
         """`overrides`: settings on top of the preset (a training task's, to watch it)."""
         preset(preset_name, self.links_u)  # unknown, or another model's: refused (ConfigError)
-        made_on = self.store.meta(rec_id).links_u  # (RecordingError: not one of ours)
-        if made_on != self.links_u:  # its mode sets and its input mean another arm here
-            raise ConfigError(
-                f"recording {rec_id} was made on the {links_u_name(made_on)}; this console "
-                f"runs the {links_u_name(self.links_u)}: replay it on a console started with "
-                f"--model {SHIPPED_BY_LINKS[made_on]}, or headless: trep replay --model "
-                f"{SHIPPED_BY_LINKS[made_on]} --out OUT.csv {self.store.folder(rec_id)}"
-            )
-        track = track_from_recording(self.store, rec_id)  # RecordingError / InputFileError
+        # (RecordingError / InputFileError: not one of ours, empty, or the other model's)
+        track = track_from_recording(self.store, rec_id, self.links_u)
         await self.stop_replay()
         self.set_modes(preset_name, overrides or {})
         self.reset("replay")  # the recording started at home: so does its replay

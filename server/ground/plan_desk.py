@@ -34,7 +34,7 @@ from server.control.plan import (
     pack,
 )
 from server.errors import TrepError
-from server.ground.predict import Sent, command_of
+from server.ground.uplink import Sent, command_of
 from server.signals import N_AXES, N_BUTTONS
 
 log = logging.getLogger(__name__)

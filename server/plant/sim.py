@@ -47,12 +47,6 @@ from server.plant.sensors import (
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
 REDUNDANT_MODEL = Path(__file__).with_name("trep-redundant.xml")  # SPEC §2.6
 SHIPPED_MODELS = {"trep": DEFAULT_MODEL, "redundant": REDUNDANT_MODEL}
-SHIPPED_BY_LINKS = {2: "trep", 3: "redundant"}  # the shipped model of each upper arm
-
-
-def links_u_name(links_u: int) -> str:
-    """'2-link model (trep)': how a message names the model of an upper arm."""
-    return f"{links_u}-link model ({SHIPPED_BY_LINKS.get(links_u, 'an MJCF file')})"
 
 
 # Truths to run as the plant while the controllers believe a shipped model (SPEC §14).

@@ -124,10 +124,29 @@ def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) 
     )
 
 
-def track_from_recording(store: RecordingStore, rec_id: str) -> InputTrack:
+def _model_named(links_u: int) -> str:
+    """'the 2-link model (trep)': the shipped model of an upper arm, for a message."""
+    from server.plant.sim import SHIPPED_MODELS, links_of, load_model
+
+    names = [n for n, p in SHIPPED_MODELS.items() if links_of(load_model(p)) == links_u]
+    return f"the {links_u}-link model ({names[0] if names else 'an MJCF file'})"
+
+
+def track_from_recording(store: RecordingStore, rec_id: str,
+                         links_u: int | None = None) -> InputTrack:  # fmt: skip
     """A recording's applied input and session events; the live one's up to now (what
-    the recorder has written: at most DRAIN_S behind), SPEC §7."""
+    the recorder has written: at most DRAIN_S behind), SPEC §7.  `links_u`: the model
+    it is to replay on; a recording of the other model is refused (its input and its
+    mode sets mean another arm there)."""
     meta = store.meta(rec_id)
+    if links_u is not None and meta.links_u != links_u:
+        made, here = _model_named(meta.links_u), _model_named(links_u)
+        flag = made.split("(")[1].rstrip(")")
+        raise InputFileError(
+            f"recording {rec_id} was made on {made}; this console runs {here}: replay it on "
+            f"a console started with --model {flag}, or headless: trep replay --model {flag} "
+            f"--out OUT.csv {store.folder(rec_id)}"
+        )
     parts, bits, versions = [], [], []
     for _, rows in iter_ticks(store.ticks_file(rec_id)):
         parts.append(applied_input(rows))

@@ -30,7 +30,8 @@ from server.control.gamepad import map_input
 from server.control.modelcheck import analytic_model
 from server.control.modes import preset
 from server.control.tick import N_COLUMNS, command_numbers, run_ticks
-from server.ground.predict import Sent, in_process
+from server.ground.predict import in_process
+from server.ground.uplink import Sent
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 from server.tools.phantom_errors import START, before_tick

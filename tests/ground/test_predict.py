@@ -9,8 +9,9 @@ import pytest
 
 from server.control.config import ControlConfig, InputConfig
 from server.control.modes import PRESETS_2, PRESETS_3, preset
-from server.ground.predict import Sent, command_of, in_process, track
+from server.ground.predict import in_process
 from server.ground.twin import SHOWN
+from server.ground.uplink import Sent, command_of, track
 from server.plant.sim import SHIPPED_MODELS
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 from server.tools.phantom_errors import before_tick, operator_track, phantom_errors

@@ -31,6 +31,13 @@ def store(tmp_path):
     return s
 
 
+def _write(path, rows) -> None:
+    """One frame of rows into a ticks file, closed (as the recorder leaves it)."""
+    w = FrameWriter(path).start()
+    w.add(rows)
+    w.finish()
+
+
 def _finish(store: RecordingStore, rec_id: str) -> None:
     meta = store.meta(rec_id)
     meta.active = False
@@ -39,7 +46,7 @@ def _finish(store: RecordingStore, rec_id: str) -> None:
 
 def test_create_lists_with_the_spec_fields(store):
     a = store.create("sc", 0.001)
-    FrameWriter(store.root / a.id / TICKS).start().add(np.zeros((1500, RING_ROW)))
+    _write(store.root / a.id / TICKS, np.zeros((1500, RING_ROW)))
     b = store.create("dls", 0.001)
     items = store.list()
     assert {i["id"] for i in items} == {a.id, b.id}
@@ -75,7 +82,7 @@ def test_frames_are_lossless_bit_for_bit_including_nan_and_signed_zero(store, tm
     rows = np.random.default_rng(2).normal(size=(300, RING_ROW)) * 1e-3
     rows[5, 3], rows[6, 3], rows[7, 3], rows[8, 3] = np.nan, -0.0, np.inf, 5e-324
     path = tmp_path / TICKS
-    FrameWriter(path).start().add(rows)
+    _write(path, rows)
     got = next(iter_ticks(path))[1]
     assert got.tobytes() == rows.tobytes()
 
@@ -99,7 +106,7 @@ def test_a_recording_from_before_the_redundant_arm_reads_in_todays_layout(store)
     m = store.create("sc", 0.001)
     nl, extra = len(LOG_COLUMNS), len(REDUNDANT_COLUMNS)
     prev = np.random.default_rng(3).normal(size=(50, RING_ROW - extra))
-    FrameWriter(store.root / m.id / TICKS).start().add(prev)
+    _write(store.root / m.id / TICKS, prev)
     rows = next(iter_ticks(store.ticks_file(m.id)))[1]
     assert rows.shape == (50, RING_ROW) and np.all(rows[:, nl : nl + extra] == 0)
     np.testing.assert_array_equal(rows[:, :nl], prev[:, :nl])

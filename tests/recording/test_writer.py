@@ -21,6 +21,15 @@ def ex():
     e.close()
 
 
+def _write(path, rows) -> None:
+    """One frame of rows into a ticks file, closed (as the recorder leaves it)."""
+    from server.recording.frames import FrameWriter
+
+    w = FrameWriter(path).start()
+    w.add(rows)
+    w.finish()
+
+
 def _rows(k0: int, n: int) -> np.ndarray:
     return (k0 + np.arange(n, dtype=float))[:, None] * np.ones(RING_ROW) + np.arange(RING_ROW)
 
@@ -211,12 +220,11 @@ def test_a_session_begun_before_its_process_runs_is_not_ended_early(tmp_path, ex
 
 def _finished(store: RecordingStore, rec_id: str, rows: int, keep: bool = False,
               active: bool = False) -> None:  # fmt: skip
-    from server.recording.frames import FrameWriter
     from server.recording.store import Meta
 
     (store.root / rec_id).mkdir(parents=True)
     noise = np.random.default_rng(len(rec_id) + rows).normal(size=(rows, RING_ROW))
-    FrameWriter(store.root / rec_id / TICKS).start().add(noise)
+    _write(store.root / rec_id / TICKS, noise)
     store.write_meta(Meta(id=rec_id, name=rec_id, started="2026-01-01T00:00:00",
                           active=active, keep=keep, server_pid=1))  # fmt: skip
 
