@@ -51,7 +51,10 @@ RESYNC_S = 1.0 / 15.0  # and re-synced from the newest confirmed state at 15 Hz 
 CPU_SHARE = 0.5  # the twin's CPU seconds per second, at most (SPEC §12: half a core)
 ENSEMBLE_SHARE = 0.5  # and its band's ensemble's, beside it (SPEC §12: half a core more)
 LATE_PRIOR = (-0.001, 0.002)  # the uplink's lateness about its median, s, until measured
-MEMBER_RESYNC_S = 0.1  # a band's member re-synced every 0.1 s at most (each of 8: 0.8 s)
+# a band's member re-synced every 0.25 s at most (each of 8 every 2 s): one costs a
+# round trip of ticks (40 ms at 8 s), and every 0.1 s they held the phantom's cycle
+# past its 33 ms (p50 39 ms against 2.9 without the band)
+MEMBER_RESYNC_S = 0.25
 CPU_WINDOW_S = 1.0  # over the last second
 KEPT_INPUTS = 4000  # inputs sent up, kept for the window (over 60 s at 60 Hz)
 KEPT_MODES = 64  # mode sets sent up

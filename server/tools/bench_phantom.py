@@ -43,8 +43,23 @@ def bench_phantom(seconds: float, progress: Progress) -> dict[str, Any]:
 
 
 def bench_phantom_live(seconds: float, progress: Progress) -> dict[str, Any]:
-    """A console through an 8 s round trip, driven at 60 Hz for 8 s + `seconds`."""
-    progress(f"phantom: live through an 8 s round trip, {8 + seconds:g} s…")
+    """The phantom live at an 8 s round trip with its band, and beside it without (what
+    the ensemble costs, side by side in one run)."""
+    out = _phantom_live(seconds, progress, 8)
+    bare = _phantom_live(seconds, progress, 0)
+    return out | {
+        "phantom_cpu_share_8s_no_band": bare["phantom_cpu_share_8s"],
+        "phantom_resync_hz_no_band": bare["phantom_resync_hz"],
+        "phantom_cycle_ms_p50_no_band": bare["phantom_cycle_ms_p50"],
+        "phantom_live_tip_p95_mm_no_band": bare["phantom_live_tip_p95_mm"],
+    }
+
+
+def _phantom_live(seconds: float, progress: Progress, members: int) -> dict[str, Any]:
+    """A console through an 8 s round trip, driven at 60 Hz for 8 s + `seconds`, its
+    band's ensemble `members` twins."""
+    progress(f"phantom: live through an 8 s round trip, {members} band members, "
+             f"{8 + seconds:g} s…")  # fmt: skip
     errs: list[dict[str, float]] = []
 
     def on_telemetry(msg: dict[str, Any]) -> None:
@@ -52,7 +67,8 @@ def bench_phantom_live(seconds: float, progress: Progress) -> dict[str, Any]:
             errs.append(msg["predict_err"])
 
     stop = threading.Event()
-    with LocalConsole(seconds + 120, "--link-delay", "8") as console:
+    args = ("--link-delay", "8", "--band-members", str(members))
+    with LocalConsole(seconds + 120, *args) as console:
         driver = PageClient(console.ws_url, True, stop, on_telemetry)
         driver.start()
         driver.ready.wait(15)

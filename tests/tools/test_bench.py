@@ -95,12 +95,23 @@ def test_bench_json_has_every_spec_key_and_the_side_by_side_controllers(tmp_path
         *(("trep", p) for p in PRESETS_2),
         *(("redundant", p) for p in PRESETS_3),
     }
+    # (SPEC §12: 0.5 mm for the laws that feed no sensor noise into motion, 1.0 for those
+    # that do; the band's coverage the worst preset's)
+    table = result["phantom_table"]
     assert result["predict_tip_err_p95_mm"] == max(
-        r["tip_err_p95_mm"] for r in result["phantom_table"]
+        r["tip_err_p95_mm"] for r in table if not r["feeds_noise"]
     )
+    assert result["predict_tip_err_p95_noisy_mm"] == max(
+        r["tip_err_p95_mm"] for r in table if r["feeds_noise"]
+    )
+    assert result["predict_band_coverage"] == min(r["band_coverage"] for r in table)
+    assert {"redundant-vs", "redundant-dual"} <= {r["preset"] for r in table if r["feeds_noise"]}
     # (the rate itself is the bench's figure: under the suite's load only a collapse)
     assert result["phantom_error"] is None and result["phantom_resync_hz"] > 1.0
     assert 0.0 < result["phantom_cpu_share_8s"] < 1.0 and result["phantom_live_checked"] > 0
+    # the band's ensemble, and the phantom without it beside it
+    assert 0.0 < result["phantom_ensemble_cpu_share_8s"] < result["phantom_cpu_share_8s"]
+    assert 0.0 < result["phantom_cpu_share_8s_no_band"] < 1.0
     assert result["sweep_speedup"] > 0 and set(result["sweep_cells_per_s"]) == {"1", "2"}
     # identification on the testbed-like truth (a short run here: the figures are the
     # benchmark's own) and the phantom on it, fitted against nominal
