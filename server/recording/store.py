@@ -118,7 +118,8 @@ class RecordingStore:
         (self.root / rec_id).mkdir(parents=True)
         meta = Meta(
             id=rec_id,
-            name=f"session {now:%Y-%m-%d %H:%M:%S} UTC",
+            # (a training attempt's is named after its task and operator)
+            name=extra.pop("name", None) or f"session {now:%Y-%m-%d %H:%M:%S} UTC",
             started=now.isoformat(timespec="milliseconds"),
             preset=preset,
             control_dt=control_dt,

@@ -295,8 +295,12 @@ class Training:
                     break
             if a.state != "countdown":
                 return
+            # (its recording named after the task and the operator, #35)
             _, rec = c.split(
-                f"training ({a.operator})", task=a.task.model_dump(mode="json"), operator=a.operator
+                f"training ({a.operator})",
+                task=a.task.model_dump(mode="json"),
+                operator=a.operator,
+                name=f"{a.task.name} · {a.operator} · {time.strftime('%H:%M:%S')}",
             )
             a.recording, a.state, a.t_running = rec, "running", time.monotonic()
             if kick:

@@ -83,7 +83,9 @@ def test_a_previewed_plan_runs_onboard_within_a_millimetre_of_its_preview(linked
         plan = client.get("/api/plan").json()
         assert plan["state"] == "preview" and plan["frames"] > 20
         assert plan["duration_s"] > 1.5 and len(plan["path"]) > 150
-        assert all(len(r) == 4 for r in plan["path"])  # [t, ee_u_x, ee_u_y, x_b]
+        assert all(len(r) == 5 for r in plan["path"])  # [t, ee_u_x, ee_u_y, x_b, band mm]
+        # (sc feeds no noise into motion: its band is as narrow as the input timing, 0)
+        assert all(r[4] is not None and 0.0 <= r[4] < 0.1 for r in plan["path"][1:])
         xs = [r[1] for r in plan["path"]]
         assert max(xs) - min(xs) > 0.01  # the planned tip goes somewhere
         assert any(e["kind"] == "limit" for e in plan["events"])  # (its starts are limited)

@@ -63,6 +63,7 @@ def test_a_live_attempt_is_scored_as_trep_score_scores_its_recording(live):
     assert res["completed"] and res["targets_reached"] == 3 and 0 < res["total"] <= 100
     rec = client.get(f"/api/recordings/{end['recording']}").json()
     assert not rec["active"] and rec["operator"] == "Ada" and rec["task"]["name"] == "reach-basics"
+    assert rec["name"].startswith("reach-basics · Ada · "), rec["name"]  # (#35: not "session …")
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         assert main(["score", str(root / end["recording"])]) == 0
