@@ -120,6 +120,11 @@ def test_a_plan_through_an_uncertain_stretch_is_marked_and_its_commit_asks_again
         text = page.inner_text("#plan-events li.uncertain")
         assert "uncertain (the phantom's band ±" in text, text
         page.wait_for_function("(window.trep.topView.wideMarks || 0) > 0", timeout=10_000)
+        # and the live phantom's band past the threshold: an alert says why, in a line
+        page.locator("#alerts .alert", has_text="the phantom is uncertain here").wait_for(
+            timeout=10_000
+        )
+        assert "the base's suppression feeds the gauge's noise" in page.inner_text("#alerts")
         page.click("#plan-commit")
         # (the question comes after the plan is fetched once more; Playwright hands a
         # dialog to its handler only inside one of its own calls)
