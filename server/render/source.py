@@ -3,6 +3,7 @@ what happened), its events and marks, its preset and model."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,8 @@ class Source:
     preset: str | None = None
     captions: list[tuple[float, str]] = field(default_factory=list)  # (t, text), by t
     # the phantom as the ground showed it (a session through a link): rows of t and
-    # PHANTOM's values, by t; None where the session had no link
+    # PHANTOM's values and the band's tip radius (mm, NaN: none), by t; None where the
+    # session had no link
     phantom: NDArray[np.float64] | None = None
 
     @property
@@ -62,8 +64,11 @@ def _folder(path: Path) -> Source:
     for ev in read_events(store.file(path.name, "events.jsonl")):
         if ev.get("type") == "phantom" and isinstance(ev.get("tick"), (int, float)):
             try:
+                band = ev.get("band") if isinstance(ev.get("band"), dict) else {}
+                tip = band.get("tip_mm")  # (its band, mm; NaN where it had none)
+                tip_mm = float(tip) if isinstance(tip, (int, float)) else math.nan
                 ghosts.append([float(ev["tick"]) * meta.control_dt,
-                               *(float(ev[c]) for c in PHANTOM)])  # fmt: skip
+                               *(float(ev[c]) for c in PHANTOM), tip_mm])  # fmt: skip
             except (KeyError, TypeError, ValueError):
                 pass  # (a torn or foreign entry: the video goes on without it)
             continue

@@ -25,6 +25,7 @@ NEAR_FRAC = 0.1  # |det J| under this share of l1 l2: near a singularity (as the
 TRAIL_S = 3.0
 CAPTION_S = 3.0  # an event's caption stays this long
 PHANTOM_RGBA = (0.2, 0.75, 0.45, 0.35)
+BAND_RGBA = (0.39, 0.45, 0.55, 0.25)  # the phantom's band (SPEC §12)
 PHANTOM_HOLD_S = 1.0  # a phantom older than this is no longer drawn
 STATES = (("deadman", "deadman"), ("sigma_u", "sigma -1"), ("latch_u", "latch"),
           ("stall_u", "stall"), ("limit_flags", "limit"), ("estop", "e-stop"))  # fmt: skip
@@ -147,7 +148,9 @@ class Scene:
         return r.render()
 
     def _phantom(self, scn, t: float, magnify: float) -> None:
-        """The phantom the ground showed at t (through a link): translucent arms."""
+        """The phantom the ground showed at t (through a link): translucent arms, and a
+        translucent sphere at each tip as wide as its band (SPEC §12), magnified as the
+        deflection is (at least 3 mm: seen where the band is nothing)."""
         ph = self.src.phantom
         if ph is None:
             return
@@ -162,6 +165,10 @@ class Scene:
             for a, b in ((base, elbow), (elbow, end)):
                 self._add(scn, self.mj.mjtGeom.mjGEOM_CAPSULE, 0.005, [*a, z + 0.01],
                           [*b, z + 0.01], PHANTOM_RGBA)  # fmt: skip
+            band_mm = ph[i, 10] if ph.shape[1] > 10 else math.nan
+            if math.isfinite(band_mm):
+                r = max(band_mm * 1e-3 * magnify, 0.003)
+                self._add(scn, self.mj.mjtGeom.mjGEOM_SPHERE, r, [*end, z + 0.01], None, BAND_RGBA)
 
     def _add(self, scn, kind, size: float, a, b, rgba) -> None:
         mj = self.mj

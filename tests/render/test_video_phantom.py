@@ -35,6 +35,9 @@ def test_a_linked_session_records_its_phantom_and_the_video_draws_it(tmp_path):
         assert src.phantom is not None and len(src.phantom) > 20
         # foretold, so ahead of the state: the phantom's tip leads the recorded one
         assert np.ptp(src.phantom[:, 6]) + np.ptp(src.phantom[:, 7]) > 0.01
+        # and its band (SPEC §12), as the ground showed it: drawn at the tips
+        band = src.phantom[:, 10]
+        assert np.isfinite(band).sum() > 10 and np.nanmax(band) >= 0.0, band
         srv.post(f"/api/recordings/{rec}/video")
         t_end = time.monotonic() + 120
         while (job := srv.get(f"/api/recordings/{rec}/video"))["state"] == "running":
