@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -212,8 +213,6 @@ class Predictor:
         return np.maximum.accumulate(out)
 
     def ask(self, kind: str, *args: Any) -> Any:
-        import time
-
         if kind == "sync":
             self.twin.sync(*args)
             return self.twin.k

@@ -202,8 +202,10 @@ class PhantomRunner:
         latest = self.phantom.latest
         band = latest.get("band") if latest is not None else None
         if band and (band.get("tip_mm") or 0.0) > self.wide_mm:
-            band["why"] = why_wide(band["tip_mm"], self.config(), self._spread,
-                                   self.phantom.late_spread)  # fmt: skip
+            why = why_wide(band["tip_mm"], self.config(), self._spread,
+                           self.phantom.late_spread)  # fmt: skip
+            # (replaced whole, not changed in place: telemetry reads it from another thread)
+            self.phantom.latest = {**latest, "band": {**band, "why": why}}
         if self.on_phantom is not None and self.phantom.latest is not None:
             self.on_phantom(self.phantom.latest)
 

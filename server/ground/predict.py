@@ -304,10 +304,7 @@ class Phantom:
         its runs took over the last second, and the last re-sync's like it again)."""
         if now - self._member_t < MEMBER_RESYNC_S - 0.5 * CYCLE_S:
             return
-        while self._ens_spent and self._ens_spent[0][0] <= now - CPU_WINDOW_S:
-            self._ens_spent.popleft()
-        spent = self.ensemble_share(now) * CPU_WINDOW_S
-        if spent + self.member_cpu_s > ENSEMBLE_SHARE * CPU_WINDOW_S:
+        if not _fits(self._ens_spent, self.member_cpu_s, ENSEMBLE_SHARE, now):
             self.held["ensemble_cpu_share"] += 1
             return
         row, status = snap["row"], snap["status"]
@@ -344,10 +341,7 @@ class Phantom:
         """Whether a re-sync like the last one keeps the worker within its share of a
         core over the last second (a long link's re-sync runs the whole round trip).
         CPU seconds, not wall: on a loaded machine wall time would grow with the load."""
-        while self._spent and self._spent[0][0] <= now - CPU_WINDOW_S:
-            self._spent.popleft()
-        spent = sum(cpu for _, cpu in self._spent)
-        return spent + self.resync_cpu_s <= CPU_SHARE * CPU_WINDOW_S
+        return _fits(self._spent, self.resync_cpu_s, CPU_SHARE, now)
 
     def _read_lateness(self) -> None:
         late = sorted(self.lateness()) if self.lateness is not None else []
@@ -407,6 +401,14 @@ class Phantom:
         if not len(banded):
             return {}
         return {"band_coverage": round(float(np.mean(banded)), 4), "band_checked": len(banded)}
+
+
+def _fits(spent: deque[tuple[float, float]], cost: float, share: float, now: float) -> bool:
+    """Whether a run of `cost` CPU s keeps the runs `spent` ((when, CPU s), oldest first:
+    those older than the window are let go) within `share` of a core over the window."""
+    while spent and spent[0][0] <= now - CPU_WINDOW_S:
+        spent.popleft()
+    return sum(cpu for _, cpu in spent) + cost <= share * CPU_WINDOW_S
 
 
 def in_process(model_path: Path, dt: float, config: ControlConfig,

@@ -124,12 +124,12 @@ def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) 
     )
 
 
-def _model_named(links_u: int) -> str:
-    """'the 2-link model (trep)': the shipped model of an upper arm, for a message."""
+def _shipped(links_u: int) -> str:
+    """The shipped model of an upper arm of `links_u` links (its --model name)."""
     from server.plant.sim import SHIPPED_MODELS, links_of, load_model
 
     names = [n for n, p in SHIPPED_MODELS.items() if links_of(load_model(p)) == links_u]
-    return f"the {links_u}-link model ({names[0] if names else 'an MJCF file'})"
+    return names[0] if names else "FILE"
 
 
 def track_from_recording(store: RecordingStore, rec_id: str,
@@ -140,12 +140,12 @@ def track_from_recording(store: RecordingStore, rec_id: str,
     mode sets mean another arm there)."""
     meta = store.meta(rec_id)
     if links_u is not None and meta.links_u != links_u:
-        made, here = _model_named(meta.links_u), _model_named(links_u)
-        flag = made.split("(")[1].rstrip(")")
+        made, here = _shipped(meta.links_u), _shipped(links_u)
         raise InputFileError(
-            f"recording {rec_id} was made on {made}; this console runs {here}: replay it on "
-            f"a console started with --model {flag}, or headless: trep replay --model {flag} "
-            f"--out OUT.csv {store.folder(rec_id)}"
+            f"recording {rec_id} was made on the {meta.links_u}-link model ({made}); this "
+            f"console runs the {links_u}-link model ({here}): replay it on a console started "
+            f"with --model {made}, or headless: trep replay --model {made} --out OUT.csv "
+            f"{store.folder(rec_id)}"
         )
     parts, bits, versions = [], [], []
     for _, rows in iter_ticks(store.ticks_file(rec_id)):
