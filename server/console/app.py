@@ -101,7 +101,7 @@ def _lifespan(settings: Settings, scene: bool, training: TrainingParts | None):
         finally:
             task.cancel()
             pump.cancel()
-            await console.stop_replay()
+            await console.stop_replay("the console stopping")
             console.comparisons.close()
             console.videos.close()
             if console.scene is not None:

@@ -22,6 +22,10 @@ from server.signals import N_AXES, N_BUTTONS
 Axis = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
 Button = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 
+# The header a console page sends with each of its requests: its page number (the
+# hello's `you`), so the event log names its operator, not "api".
+PAGE_HEADER = "x-trep-page"
+
 # -- page → server -------------------------------------------------------------------
 
 

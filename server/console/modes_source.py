@@ -49,6 +49,13 @@ class ModesSource:
         head = f"modes: {preset_name or self.based_on or 'custom'}"
         return f"{head}, modified: {what}" if what else f"{head} (nothing changed)"
 
+    @property
+    def name(self) -> str:
+        """As the page says it: "sc", "sc, modified", or "custom"."""
+        if self.based_on is None:
+            return "custom"
+        return f"{self.based_on}, modified" if self.modified else self.based_on
+
     def replaced(self) -> None:
         """Modes from elsewhere (a recording's own mode set)."""
         self.based_on, self.modified = None, {}

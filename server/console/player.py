@@ -36,6 +36,7 @@ class Player:
         preset: str,
         on_event: Callable[[SessionEvent], None] | None = None,
         dt: float = 0.001,
+        on_end: Callable[[Player], None] | None = None,
     ) -> None:
         self.control = control
         self.track = track
@@ -44,6 +45,8 @@ class Player:
         # the recording's own e-stops, resets and mode sets, at their times
         self.on_event = on_event
         self._events = [(e.tick * dt, e) for e in track.events] if on_event else []
+        self.on_end = on_end  # once, as it ends (done, stopped, an e-stop)
+        self.why = ""  # what stopped it
         self.state: State = "playing"
         self.position = 0.0
         self._seq = SEQ_BASE
@@ -52,6 +55,11 @@ class Player:
     @property
     def duration(self) -> float:
         return self.track.duration
+
+    @property
+    def ended(self) -> bool:
+        """Its task is over (its end told)."""
+        return self._task is None or self._task.done()
 
     @property
     def active(self) -> bool:
@@ -78,15 +86,15 @@ class Player:
         if self.state == "paused":
             self.state = "playing"
 
-    def halt(self) -> None:
+    def halt(self, why: str) -> None:
         """Stop at once, from synchronous code (an e-stop): the task sees it and ends,
         releasing the input."""
         if self.active:
-            self.state = "stopped"
+            self.state, self.why = "stopped", why
 
-    async def stop(self, state: State = "stopped") -> None:
+    async def stop(self, state: State = "stopped", why: str = "a stop") -> None:
         if self.active:
-            self.state = state
+            self.state, self.why = state, why
         if self._task is not None and self._task is not asyncio.current_task():
             self._task.cancel()
             try:
@@ -134,3 +142,9 @@ class Player:
             if not self.active:
                 self.control.release_input()
             log.info("replay of %s %s at %.1f s", self.recording, self.state, self.position)
+            end, self.on_end = self.on_end, None
+            if end is not None:
+                try:
+                    end(self)
+                except Exception:  # (the input is released; the end's log must not undo it)
+                    log.exception("replay of %s: its end failed", self.recording)

@@ -144,7 +144,7 @@ class Console(Broadcasting, CalibrationHosting):
                                "(let go of the deadman and let the arm stop)")  # fmt: skip
         self.link.configure(cfg)
         self.event("link", f"link: up {cfg.up_s:g} s, down {cfg.down_s:g} s, jitter "
-                   f"{cfg.jitter_s:g} s, loss {cfg.loss:.0%} (by {self._who(source)})",
+                   f"{cfg.jitter_s:g} s, loss {cfg.loss:.0%} (by {self.who(source)})",
                    source=source, **cfg.model_dump())  # fmt: skip
 
     # -- safety requests (recorded as events) -----------------------------------------
@@ -159,7 +159,7 @@ class Console(Broadcasting, CalibrationHosting):
         c = self.clients.get(client) if client is not None else None
         return c.name if c is not None and c.name else f"page {client}"
 
-    def _who(self, source: str) -> str:
+    def who(self, source: str) -> str:
         """A source ('page 3', 'pad of page 3', 'api') with the operator's name."""
         head, sep, num = source.rpartition("page ")
         return f"{head}{self._name(int(num))}" if sep and num.isdigit() else source
@@ -171,7 +171,7 @@ class Console(Broadcasting, CalibrationHosting):
         if rec is None:
             raise RecordingBusyError("nothing is being recorded now (the control process is "
                                      "not running, or the recording failed): no mark")  # fmt: skip
-        self.event("mark", f"mark by {self._who(source)}: {note}", note=note, source=source)
+        self.event("mark", f"mark by {self.who(source)}: {note}", note=note, source=source)
         return rec
 
     def split(self, source: str, **meta: Any) -> tuple[str, str]:
@@ -183,11 +183,11 @@ class Console(Broadcasting, CalibrationHosting):
         if old is not None:
             new = self.recorder.split(self.preset, self.config.model_dump(mode="json"),
                                       self.control.ex.modes_version(),
-                                      f"split by {self._who(source)}", **meta)  # fmt: skip
+                                      f"split by {self.who(source)}", **meta)  # fmt: skip
         if old is None or new is None:
             why = "nothing is being recorded now (the control process is not running)"
             raise RecordingBusyError(self.recorder.error or f"{why}: nothing to split")
-        self.notices.add("split", f"recording {old} ended; {new} began ({self._who(source)})")
+        self.notices.add("split", f"recording {old} ended; {new} began ({self.who(source)})")
         return old, new
 
     def estop(self, source: str) -> None:
@@ -198,17 +198,15 @@ class Console(Broadcasting, CalibrationHosting):
             if due is None
             else (f" (training: it travels the uplink, lands in {due - self.link.clock():.1f} s)")
         )
-        self.event("estop", f"E-STOP from {self._who(source)}{travels}", "bad", source=source,
+        self.event("estop", f"E-STOP from {self.who(source)}{travels}", "bad", source=source,
                    delayed=due is not None)  # fmt: skip
         if self.player is not None and self.player.active:
-            self.player.halt()
-            self.event("replay", "the replay ended: e-stop", recording=self.player.recording,
-                       action="stop", reason="e-stop")  # fmt: skip
+            self.player.halt("the e-stop")  # (its end is logged as it ends)
 
     def reset(self, source: str) -> None:
         self.control.reset()
         self.lease.disarm()
-        self.event("reset", f"reset by {self._who(source)}: the arms travel home", source=source)
+        self.event("reset", f"reset by {self.who(source)}: the arms travel home", source=source)
 
     def disturb(self, dx_b: float, source: str) -> None:
         """A kick of the (simulated) base: its velocity steps by dx_b m/s (SPEC §13)."""
@@ -242,13 +240,15 @@ class Console(Broadcasting, CalibrationHosting):
         preset(preset_name, self.links_u)  # unknown, or another model's: refused (ConfigError)
         # (RecordingError / InputFileError: not one of ours, empty, or the other model's)
         track = track_from_recording(self.store, rec_id, self.links_u)
-        await self.stop_replay()
-        self.set_modes(preset_name, overrides or {})
+        await self.stop_replay("another replay")
+        live = (self.config, self.preset, self.modes_source.copy())
+        self.set_modes(preset_name, overrides or {}, "replay")
         self.reset("replay")  # the recording started at home: so does its replay
         self.lease.holder = None
         self.player = Player(self.control, track, rec_id, preset_name,
                              self._replayed_event if events else None,
-                             self.control.params.sim.control_dt)  # fmt: skip
+                             self.control.params.sim.control_dt,
+                             lambda p: self._replay_ended(p, live))  # fmt: skip
         self.event("replay", f"replay of {rec_id} through {preset_name}", recording=rec_id,
                    preset=preset_name, action="start")  # fmt: skip
         self.player.start()
@@ -280,11 +280,26 @@ class Console(Broadcasting, CalibrationHosting):
             self.event("modes", "modes changed (replayed from the recording)", preset=None,
                        config=ev.config, version=self.modes_sent, source="replay")  # fmt: skip
 
-    async def stop_replay(self) -> None:
-        if self.player is not None and self.player.active:
-            await self.player.stop()
-            self.event("replay", "the replay was stopped", recording=self.player.recording,
-                       action="stop")  # fmt: skip
+    def _replay_ended(self, player: Player, live: tuple[ControlConfig, str | None, Any]) -> None:
+        """A replay's end, however it came (its last frame, a stop, an e-stop): logged,
+        and the live session's modes back in force, as they were before it (a "modes"
+        event too: a replay of this session's recording ends on them as well)."""
+        at = f"{player.position:.1f} of {player.duration:.1f} s"
+        why = "it ran to its end" if player.state == "done" else f"stopped by {player.why}"
+        self.event("replay", f"the replay of {player.recording} ended: {why} ({at})",
+                   recording=player.recording, action="stop", state=player.state,
+                   reason=player.why, position_s=round(player.position, 3))  # fmt: skip
+        self.config, self.preset, self.modes_source = live
+        self.modes_sent = self.control.set_config(self.config)
+        self.event("modes", f"modes: {self.modes_source.name} (the live session's, back after "
+                   "the replay)", preset=self.preset, based_on=self.modes_source.based_on,
+                   modified=self.modes_source.modified, config=self.config.model_dump(mode="json"),
+                   version=self.modes_sent, source="replay")  # fmt: skip
+
+    async def stop_replay(self, why: str = "the console") -> None:
+        # (a halted one too, until it has ended: its end puts the live modes back)
+        if self.player is not None and not self.player.ended:
+            await self.player.stop(why=why)  # (its end is logged as it ends)
 
     def replay_status(self) -> dict[str, Any] | None:
         return self.player.status() if self.player is not None else None
@@ -319,13 +334,15 @@ class Console(Broadcasting, CalibrationHosting):
             raise ConfigError(f"links_u is the model's ({self.links_u}); it cannot be set")
         self._before = (self.config, self.preset, self.modes_source.copy())
         text = self.modes_source.take(preset_name, self.config, cfg)
+        if source and source not in ("training", "replay"):
+            text += f" (by {self.who(source)})"
         self.config = cfg
         # (every change undone: the preset's own modes again)
         self.preset = None if self.modes_source.modified else self.modes_source.based_on
         self.modes_sent = self.control.set_config(cfg)
         self.event("modes", text, preset=self.preset, based_on=self.modes_source.based_on,
                    modified=self.modes_source.modified, config=cfg.model_dump(mode="json"),
-                   version=self.modes_sent)  # fmt: skip
+                   version=self.modes_sent, source=source)  # fmt: skip
         return self.modes()
 
     async def change_modes(self, preset_name: str | None, overrides: dict[str, Any],
@@ -418,7 +435,7 @@ class Console(Broadcasting, CalibrationHosting):
     async def take_control(self, c: Client) -> None:
         """An explicit take-over: the arm is stopped first; the holder is told."""
         if self.player is not None and self.player.active:
-            await self.stop_replay()
+            await self.stop_replay(f"{self._name(c.id)} taking control")
         old = self.lease.take(c.id)
         self.control.release_input()
         frm = f" from {self._name(old)}" if old is not None else ""

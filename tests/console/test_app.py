@@ -292,3 +292,36 @@ def test_a_failed_start_up_leaves_nothing_running(tmp_path, monkeypatch):
         pass  # ...and is gone
     assert not console.control.process_alive()
     assert console.recorder._thread is not None and not console.recorder._thread.is_alive()
+
+
+def test_a_request_from_a_page_is_logged_with_its_operators_name(client):
+    """A page's HTTP requests say which page they are (x-trep-page): the event log names
+    its operator; a number that is no page connected now is "api", as no header is."""
+    from server.console.messages import PAGE_HEADER
+    from server.control.config import ControlConfig
+
+    default = ControlConfig().input.deadzone
+    assert client.put("/api/modes", json={"preset": "sc"}).is_success
+    with client.websocket_connect("/ws") as ws:
+        me = ws.receive_json()["you"]
+        ws.send_text(json.dumps({"type": "name", "name": "Hiro"}))
+        t_end = time.monotonic() + 5.0
+        while client.app.state.console.clients[me].name != "Hiro":
+            assert time.monotonic() < t_end, "the page's name was not taken"
+            time.sleep(0.01)
+        seen = client.get("/api/events").json()
+        after = seen[-1]["seq"] if seen else 0
+        for header, who in ((str(me), "Hiro"), ("9999", "api"), ("x", "api"), (None, "api")):
+            headers = {PAGE_HEADER: header} if header is not None else {}
+            link = {"up_s": 0.0, "down_s": 0.0, "jitter_s": 0.01 if header else 0.0}
+            assert client.put("/api/link", json=link, headers=headers).status_code == 200
+            for dz in (0.07, default):  # (and back: each a change)
+                r = client.put("/api/modes", json={"set": {"input.deadzone": dz}}, headers=headers)
+                assert r.status_code == 200, r.text
+            events = client.get(f"/api/events?after={after}").json()
+            after = events[-1]["seq"]
+            texts = [e["text"] for e in events]
+            assert any(e.startswith("link: up 0 s") and e.endswith(f"(by {who})") for e in texts)
+            assert f"modes: sc, modified: input.deadzone {default} → 0.07 (by {who})" in texts
+            assert f"modes: sc, modified: input.deadzone 0.07 → {default} (by {who})" in texts
+    client.put("/api/link", json={"up_s": 0.0, "down_s": 0.0})

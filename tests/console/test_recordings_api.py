@@ -228,6 +228,48 @@ def test_replay_in_the_console_moves_the_arm_with_pause_and_stop(session):
     assert client.post("/api/replay/rewind").status_code == 422  # an enum in the contract
 
 
+def test_a_replays_end_is_logged_and_puts_the_live_modes_back(session):
+    """#35: the recording's own mode set (reactionless-dual) runs in the replay; when it
+    ends, by its last frame or a stop, the live session's modes are in force again, and
+    the log says both (SPEC §7)."""
+    client, _root, rec_id, _sent = session
+    assert client.put("/api/modes", json={"preset": "dls"}).is_success
+    assert client.put("/api/modes", json={"set": {"input.deadzone": 0.11}}).is_success
+    live = client.get("/api/modes").json()
+    assert live["based_on"] == "dls" and live["modified"]
+    for how in ("end", "stop"):
+        after = client.get("/api/events").json()[-1]["seq"]
+        st = client.post("/api/replay", json={"recording": rec_id, "preset": "sc"}).json()
+        assert st["state"] == "playing"
+        t_end = time.monotonic() + 60.0
+        while client.get("/api/modes").json()["config"]["lower"]["role"] != "compensate":
+            assert time.monotonic() < t_end, "the recording's own mode set was not replayed"
+            time.sleep(0.05)
+        if how == "stop":
+            assert client.post("/api/replay/stop").json()["state"] == "stopped"
+        while client.get("/api/replay").json()["state"] == "playing":
+            assert time.monotonic() < t_end, "the replay did not end"
+            time.sleep(0.05)
+        back = client.get("/api/modes").json()
+        assert (back["based_on"], back["modified"], back["config"]) == (
+            live["based_on"], live["modified"], live["config"])  # fmt: skip
+        texts = [e["text"] for e in client.get(f"/api/events?after={after}").json()]
+        ended = [t for t in texts if t.startswith(f"the replay of {rec_id} ended: ")]
+        why = "it ran to its end" if how == "end" else "stopped by api"
+        assert len(ended) == 1 and why in ended[0], texts
+        assert "modes: dls, modified (the live session's, back after the replay)" in texts
+        assert texts.index(ended[0]) < texts.index(
+            "modes: dls, modified (the live session's, back after the replay)")  # fmt: skip
+    # what the loop runs is what the console says is in force
+    t_end = time.monotonic() + 5.0
+    while client.app.state.console.control.snapshot()["status"].get("modes_version") != (
+        client.app.state.console.modes_sent
+    ):
+        assert time.monotonic() < t_end, "the loop did not take the live modes back"
+        time.sleep(0.02)
+    assert client.put("/api/modes", json={"preset": "sc"}).is_success
+
+
 def test_presets_compared_on_a_recording_from_the_console(session, tmp_path):
     """POST starts `trep compare` on the recording's folder; GET tells its progress;
     the report, summary and plots are served from inside the recording."""

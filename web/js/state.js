@@ -1,3 +1,5 @@
+import { PAGE_HEADER } from "./protocol.js";
+
 // The page's one shared state (window.trep: for the browser tests and curious
 // operators), and the few things every panel reads of it.
 export const $ = (id) => document.getElementById(id);
@@ -5,6 +7,16 @@ export const state = { ws: null, seq: 0, sent: new Map(), rtt: [], ages: [], me:
                 last: null, presets: {}, viserPort: null, driver: null, eventsSeen: 0,
                 overruns: [], modes: null };
 window.trep = state; // for the browser tests and for curious operators
+
+// Every request of this page says which page it is (the hello's `you`): the event log
+// names its operator ("link: … (by Ada)"), not "api".
+const fetchOf = window.fetch.bind(window);
+window.fetch = (input, init = {}) => {
+  if (state.me === null) return fetchOf(input, init);
+  const headers = new Headers(init.headers || {});
+  headers.set(PAGE_HEADER, String(state.me));
+  return fetchOf(input, { ...init, headers });
+};
 
 export const links3 = () => !!state.hello && state.hello.links_u === 3;
 export const joints = () => (links3() ? ["u1", "u2", "u3", "l1", "l2"] : ["u1", "u2", "l1", "l2"]);

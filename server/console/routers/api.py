@@ -21,7 +21,7 @@ from server.console.routers.contract import (
     ViewOut,
     errors,
 )
-from server.console.routers.deps import ConsoleDep
+from server.console.routers.deps import ConsoleDep, SourceDep
 from server.control.config import ControlConfig
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP, PRESETS, presets_for
@@ -149,9 +149,10 @@ def modes_schema() -> dict[str, Any]:
 
 
 @router.put("/modes", response_model=ModesOut, responses=errors(422))
-async def put_modes(update: ModesUpdate, console: ConsoleDep) -> dict[str, Any]:
+async def put_modes(update: ModesUpdate, console: ConsoleDep,
+                    source: SourceDep) -> dict[str, Any]:  # fmt: skip
     try:
-        return await console.change_modes(update.preset, update.set)
+        return await console.change_modes(update.preset, update.set, source=source)
     except ConfigError as exc:
         raise HTTPException(422, str(exc)) from None
 
@@ -171,14 +172,14 @@ def put_view(update: ViewUpdate, console: ConsoleDep) -> ViewOut:
 
 
 @router.post("/estop")
-def estop(console: ConsoleDep) -> Status:
-    console.estop("api")
+def estop(console: ConsoleDep, source: SourceDep) -> Status:
+    console.estop(source)
     return Status(status="emergency stop requested; POST /api/reset to resume")
 
 
 @router.post("/reset")
-def reset(console: ConsoleDep) -> Status:
-    console.reset("api")
+def reset(console: ConsoleDep, source: SourceDep) -> Status:
+    console.reset(source)
     return Status(status="reset: e-stop lifted; the arms travel home (status.home_progress)")
 
 

@@ -6,6 +6,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
+from server.console.messages import PAGE_HEADER
 from server.console.state import Console
 
 
@@ -14,3 +15,12 @@ def get_console(request: Request) -> Console:
 
 
 ConsoleDep = Annotated[Console, Depends(get_console)]
+
+
+def get_source(request: Request, console: ConsoleDep) -> str:
+    """Who asks: a page connected now that says which it is, else "api"."""
+    raw = request.headers.get(PAGE_HEADER, "")
+    return f"page {int(raw)}" if raw.isdigit() and int(raw) in console.clients else "api"
+
+
+SourceDep = Annotated[str, Depends(get_source)]

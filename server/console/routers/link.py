@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException
 
 from server.console.routers.contract import GUARD, errors
-from server.console.routers.deps import ConsoleDep
+from server.console.routers.deps import ConsoleDep, SourceDep
 from server.ground.link import LinkConfig
 
 router = APIRouter(prefix="/api", tags=["link"], responses=errors(*GUARD))
@@ -23,11 +23,11 @@ def link_schema() -> dict:
 
 
 @router.put("/link", responses=errors(409, 422))
-def put_link(cfg: LinkConfig, console: ConsoleDep) -> LinkConfig:
+def put_link(cfg: LinkConfig, console: ConsoleDep, source: SourceDep) -> LinkConfig:
     """A new link, while nobody drives (a delay changing under a moving arm would
     bunch or stretch the commands in flight)."""
     try:
-        console.set_link(cfg, "api")
+        console.set_link(cfg, source)
     except RuntimeError as exc:
         raise HTTPException(409, str(exc)) from None
     return console.link.cfg

@@ -10,7 +10,7 @@ from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.console.routers.contract import GUARD, errors
-from server.console.routers.deps import ConsoleDep
+from server.console.routers.deps import ConsoleDep, SourceDep
 from server.console.state import Console
 from server.control.modes import presets_for
 from server.errors import ConfigError
@@ -137,7 +137,7 @@ async def compare_plan(
 
 
 @router.post("/plan", responses=errors(409, 422))
-async def post_plan(req: PlanRequest, console: ConsoleDep) -> PlanStatus:
+async def post_plan(req: PlanRequest, console: ConsoleDep, source: SourceDep) -> PlanStatus:
     """preview: the stick drives the phantom only, and its frames are the plan (from
     rest); commit: the plan goes up the link and runs onboard, aborting itself if
     the tip leaves its path by more than the tolerance or meets a limit it did not
@@ -149,7 +149,7 @@ async def post_plan(req: PlanRequest, console: ConsoleDep) -> PlanStatus:
         elif req.action == "commit":
             await asyncio.to_thread(desk.commit)
         else:
-            desk.cancel("api")
+            desk.cancel(console.who(source))
     except (PlanError, PredictorError) as exc:
         raise HTTPException(409, str(exc)) from None
     return PlanStatus(**desk.status())

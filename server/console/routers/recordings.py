@@ -24,7 +24,7 @@ from server.console.routers.contract import (
     SweepStatus,
     errors,
 )
-from server.console.routers.deps import ConsoleDep
+from server.console.routers.deps import ConsoleDep, SourceDep
 from server.console.state import Console
 from server.control.config import ControlConfig
 from server.control.modes import PRESETS, preset, presets_for
@@ -291,12 +291,12 @@ class Marked(BaseModel):
 
 
 @router.post("/recordings/mark", response_model=Marked, responses=errors(409, 422))
-def mark(body: MarkIn, console: ConsoleDep) -> dict[str, Any]:
+def mark(body: MarkIn, console: ConsoleDep, source: SourceDep) -> dict[str, Any]:
     """A `mark` event with its note in the live recording (SPEC §7): shown in the plots,
     the event log and Foxglove, and kept with the recording (its MCAP's /events).
     409 while nothing is being recorded."""
     try:
-        rec = console.mark(body.note, "api")
+        rec = console.mark(body.note, source)
     except RecordingError as exc:
         raise _http(exc) from None
     return {"status": "marked", "recording": rec}
@@ -309,11 +309,11 @@ class Split(BaseModel):
 
 
 @router.post("/recordings/split", response_model=Split, responses=errors(409))
-def split(console: ConsoleDep) -> dict[str, Any]:
+def split(console: ConsoleDep, source: SourceDep) -> dict[str, Any]:
     """The live recording ends and the next begins, the session going on (SPEC §7: one
     recording per trial).  409 while nothing is being recorded."""
     try:
-        old, new = console.split("api")
+        old, new = console.split(source)
     except RecordingError as exc:
         raise _http(exc) from None
     return {"status": "split", "ended": old, "recording": new}
@@ -408,7 +408,7 @@ async def replay_start(body: ReplayStart, console: ConsoleDep) -> dict[str, Any]
 
 @router.post("/replay/{action}", response_model=ReplayStatus | None, responses=errors(409, 422))
 async def replay_control(
-    action: Literal["pause", "resume", "stop"], console: ConsoleDep
+    action: Literal["pause", "resume", "stop"], console: ConsoleDep, source: SourceDep
 ) -> dict[str, Any] | None:
     """pause, resume or stop the replay."""
     player = console.player
@@ -419,5 +419,5 @@ async def replay_control(
     elif action == "resume":
         player.resume()
     else:
-        await console.stop_replay()
+        await console.stop_replay(console.who(source))
     return console.replay_status()
