@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.browser.conftest import linked_page
+from tests.browser.conftest import FAKE_PAD, VIEW_2D, Console, linked_page, reset_home
 from tests.conftest import SCREENSHOTS
 
 pytestmark = pytest.mark.usefixtures("no_link_left")
@@ -119,4 +119,57 @@ def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browse
         c.pad((0.0, 0.0, 0.0, 0.0), [])
     finally:
         page.context.close()
+    assert c.errors() == []
+
+
+# What the arming card and the alerts said, sampled every 25 ms from the page's start.
+SAID = """if (window === window.top) {
+  window.__said = [];
+  setInterval(() => {
+    const card = document.getElementById("arming-state"), al = document.getElementById("alerts");
+    if (card && al && window.trep && window.trep.last) {
+      window.__said.push([performance.now(), card.textContent, al.innerText]);
+    }
+  }, 25);
+}"""
+
+
+@pytest.mark.wallclock("a real browser through a 3 s round trip in real time")
+def test_a_fresh_page_through_a_link_says_what_the_ground_knows_not_a_stale_alarm(browser, server):
+    """#35 item 7: a page loaded through a 3 s round trip showed STALE and "stopped: no
+    fresh input" (the state shown predates its input), and READY beside "deadman
+    released" (the alerts read the 3-s-old deadman).  Now the onboard flag is said with
+    its time while the page's input is still on its way, and the deadman and the arming
+    are the ground's own (what it sends now)."""
+    reset_home(server)
+    assert server.send("PUT", "/api/link", {"up_s": 1.5, "down_s": 1.5})["up_s"] == 1.5
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.add_init_script(FAKE_PAD)
+    page.add_init_script(VIEW_2D)
+    page.add_init_script(SAID)
+    c = Console(page, server)
+    try:
+        c.open()
+        page.wait_for_timeout(3500)  # past a round trip: the page's input is in the state
+        early = page.evaluate("window.__said")
+        assert early, "nothing sampled"
+        assert not [s for s in early if s[1] == "STALE"], early[:5]
+        assert not [s for s in early if "stopped: no fresh input" in s[2]], early[:5]
+        assert page.inner_text("#arming-state") == "HOLD DEADMAN"
+        assert "deadman released" in page.inner_text("#alerts")
+        # released once, then held: READY at once (the ground's lease is armed), and no
+        # "deadman released" beside it while the old state comes down
+        n = len(page.evaluate("window.__said"))
+        c.pad((0.0, 0.0, 0.0, 0.0), [4])
+        page.wait_for_function("document.getElementById('arming-state').textContent === 'READY'",
+                               timeout=3_000)  # fmt: skip
+        assert "lands onboard in 1.5 s" in page.inner_text("#arming-why")
+        page.wait_for_timeout(3500)
+        held = page.evaluate("window.__said")[n:]
+        ready = [s for s in held if s[1] == "READY"]
+        assert ready and not [s for s in ready if "deadman released" in s[2]], ready[:3]
+        c.pad((0.0, 0.0, 0.0, 0.0), [])
+    finally:
+        ctx.close()
     assert c.errors() == []

@@ -212,6 +212,13 @@ def test_a_reset_from_the_page_names_its_operator(browser, server):
         item = page.locator("#event-log li", has_text="reset by Ayumi")
         item.wait_for(timeout=10_000)
         assert page.locator("#event-log li", has_text="reset by api").count() == by_api
+        # the page's HTTP requests name it too (#35 item 8: a link change read "(by api)")
+        c.wait_state(lambda s: s["homing"] == 0, timeout=20.0)
+        status = page.evaluate("""async () => (await fetch("/api/link", { method: "PUT",
+          headers: { "content-type": "application/json" },
+          body: JSON.stringify({ up_s: 0, down_s: 0, jitter_s: 0, loss: 0 }) })).status""")
+        assert status == 200
+        page.locator("#event-log li", has_text="loss 0% (by Ayumi)").wait_for(timeout=10_000)
     finally:
         c.page.context.close()
     reset_home(server)

@@ -29,6 +29,9 @@ def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, se
         c.pad((0.5, -0.5, 0.0, 0.0), [4])
         time.sleep(1.5)
         assert abs(c.state()["dq_cmd_u1"]) < 1e-9  # the stick moves nothing onboard
+        # (#35 item 7) the phantom is the plan now: its figure is not a foretelling's
+        said = page.inner_text("#link-phantom")
+        assert "the plan you preview" in said and "foretold" not in said, said
         c.pad((0.0, 0.0, 0.0, 0.0), [])
         page.wait_for_function("(window.trep.topView.planFrames || 0) > 5", timeout=10_000)
         page.wait_for_function(

@@ -27,7 +27,33 @@ export function showInFlight(msg) {
 export const stopLanded = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s === 0);
 const stopTravels = (msg) => (msg.in_flight || []).find((f) => f.what === "estop" && f.lands_in_s > 0);
 
-export function alertsFor(s, st, running, rec, replay, fit, wideBand) {
+// Through a delaying link the state shown is down_s old and reflects input sent a round
+// trip ago: what the ground knows of the operator's own input is what it sends now
+// (the pad, the lease), and an onboard flag is said with its time (#35 item 7).
+const tripOf = (msg) => (msg.link ? msg.link.up_s + msg.link.down_s : 0);
+let linkSeen = null, flowing = 0;
+// Since when this page's input has been flowing through the link in force: a new page,
+// a new link (a training attempt's, then ours again) or a new driver starts it afresh.
+function inputFlowing(msg) {
+  const key = JSON.stringify([msg.link, msg.driver === state.me]);
+  if (key !== linkSeen) { linkSeen = key; flowing = performance.now(); }
+  return (performance.now() - flowing) / 1e3;
+}
+// Whether the shown state's stale flag is from before this page's input could land
+// (the input sent since it began takes the round trip to come back as state).
+export function notYetLanded(msg) {
+  const trip = tripOf(msg);
+  return trip > 0 && msg.driver === state.me && inputFlowing(msg) < trip + 0.5;
+}
+const agoText = (msg) => `onboard ${msg.link.down_s.toFixed(1)} s ago`;
+
+export function alertsFor(msg, running, wideBand) {
+  const s = msg.state, st = msg.status || {}, rec = msg.recording, replay = msg.replay, fit = msg.fit;
+  const linked = tripOf(msg) > 0;
+  const inp = state.lastInput || { buttons: [], pad: null };
+  // (through a link: the deadman and the arming as the ground sends them now)
+  const deadman = linked ? inp.buttons[mapping.deadman] >= mapping.threshold : !!s.deadman;
+  const armed = linked ? !!(msg.lease && msg.lease.armed) && msg.driver === state.me : st.armed;
   const a = [];
   if (fit) a.push(["warn", fit]);
   if (wideBand) a.push(["warn", `the phantom is uncertain here: ${wideBand}`]);
@@ -44,7 +70,11 @@ export function alertsFor(s, st, running, rec, replay, fit, wideBand) {
   else if (s.estop) a.push(["bad", "EMERGENCY STOP: press Reset to resume"]);
   if (s.homing) a.push(["info", `homing: the arms travel home (${Math.round(100 * Math.max(st.home_progress ?? 0, 0))} %); the pad is ignored; E-STOP stops it`]);
   const staleMs = state.hello ? state.hello.staleness_ms : 100;
-  if (st.stale && !s.estop) a.push(["warn", `stopped: no fresh input for ${staleMs} ms (tab hidden, socket dropped or pad unplugged)`]);
+  if (st.stale && !s.estop && linked && notYetLanded(msg)) {
+    a.push(["info", `${agoText(msg)} no input of yours had landed yet: what you send lands in ${msg.link.up_s.toFixed(1)} s`]);
+  } else if (st.stale && !s.estop) {
+    a.push(["warn", `${linked ? agoText(msg) + ": " : ""}stopped: no fresh input for ${staleMs} ms (tab hidden, socket dropped or pad unplugged)`]);
+  }
   for (const arm of ["u", "l"]) {
     const name = arm === "u" ? "upper" : "lower";
     if (s[`stall_${arm}`]) a.push(["warn", `${name} arm stalled at a singularity: push another direction`]);
@@ -60,12 +90,12 @@ export function alertsFor(s, st, running, rec, replay, fit, wideBand) {
   const m = state.modes && state.modes.config;
   for (const [arm, name] of [["upper", "upper"], ["lower", "lower"]]) {
     if (m && m[arm].vs === "released" && m[arm].role === "teleop" && !s.estop && !s[`vs_${arm[0]}`]) {
-      a.push(["info", `${name} arm damps the base only while the deadman is held with its stick released (vs "released"): ${s.deadman ? "let go of the stick" : `hold ${buttonName(mapping.deadman)} with the stick centred`} to let it suppress`]);
+      a.push(["info", `${name} arm damps the base only while the deadman is held with its stick released (vs "released"): ${deadman ? "let go of the stick" : `hold ${buttonName(mapping.deadman)} with the stick centred`} to let it suppress`]);
     }
   }
   if (replay && (replay.state === "playing" || replay.state === "paused")) a.push(["info", `replaying a recording (${replay.state}): the pad is ignored until it ends or is stopped`]);
-  else if (s.deadman && !st.armed && !s.estop) a.push(["warn", `let go of the deadman (${buttonName(mapping.deadman)} or Space) once to arm: nothing moves until then`]);
-  else if (!s.deadman && !s.estop && !st.stale) a.push(["info", `deadman released: hold ${buttonName(mapping.deadman)} (or Space) to move; ${buttonName(mapping.estop)} stops`]);
+  else if (deadman && !armed && !s.estop) a.push(["warn", `let go of the deadman (${buttonName(mapping.deadman)} or Space) once to arm: nothing moves until then`]);
+  else if (!deadman && !s.estop && (linked || !st.stale)) a.push(["info", `deadman released: hold ${buttonName(mapping.deadman)} (or Space) to move; ${buttonName(mapping.estop)} stops`]);
   return a;
 }
 
@@ -91,12 +121,17 @@ function armingState(msg, me, inp) {
     return ["WATCHING", `${who} drives; your input is ignored (E-STOP still works; Take control to drive)`];
   }
   if (!inp.pad && typingInField()) return ["KEYS GO TO A FIELD", "the keyboard types into a field: click the page (Escape) to drive"];
-  if (st.stale && msg.driver === me) return ["STALE", `no fresh input for ${state.hello ? state.hello.staleness_ms : 100} ms`];
+  const staleMs = state.hello ? state.hello.staleness_ms : 100;
+  const linked = tripOf(msg) > 0;
+  if (st.stale && msg.driver === me && !notYetLanded(msg)) {
+    return ["STALE", `${linked ? agoText(msg) + ": " : ""}no fresh input for ${staleMs} ms`];
+  }
   const held = inp.buttons[mapping.deadman] >= mapping.threshold;
   const dm = `${buttonName(mapping.deadman)} or Space`;
-  if (held && (msg.driver !== me || !lease.armed || !st.armed)) return ["RELEASE ONCE TO ARM", `let go of the deadman (${dm}) once: nothing moves until then`];
+  // (through a link the onboard arming is a round trip old: the lease's is the ground's)
+  if (held && (msg.driver !== me || !lease.armed || (!linked && !st.armed))) return ["RELEASE ONCE TO ARM", `let go of the deadman (${dm}) once: nothing moves until then`];
   if (!held) return ["HOLD DEADMAN", `hold ${dm} to move`];
-  return ["READY", "the arm follows the stick"];
+  return ["READY", linked ? `the arm follows the stick: what you send lands onboard in ${msg.link.up_s.toFixed(1)} s (the phantom shows it now)` : "the arm follows the stick"];
 }
 
 export function showArming(msg) {

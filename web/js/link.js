@@ -84,9 +84,14 @@ export class LinkPanel {
     setText($("link-age"), msg.t_onboard == null ? "" : age ? `the state shown is ${age.toFixed(1)} s old (onboard t ${msg.t_onboard.toFixed(1)} s)` : "");
     // the phantom: how far ahead it is, and how well it foretold what came down
     const p = msg.predicted, e = msg.predict_err;
+    // (in a plan's preview the phantom is the plan, which nothing onboard follows: its
+    // foretelling is not held against what comes down meanwhile, so say the figure's time)
+    const previewing = msg.plan && msg.plan.state === "preview";
+    const held = !e ? "" : previewing
+      ? `; not held against what comes down while you preview (before it: tip p95 ${e.tip_p95_mm.toFixed(2)} mm)`
+      : `; it foretold the tip within ${e.tip_mm.toFixed(2)} mm (p95 ${e.tip_p95_mm.toFixed(2)} mm), x_b within ${(1e3 * e.x_b_mm).toFixed(1)} µm`;
     setText($("link-phantom"), !p || msg.t_onboard == null ? ""
-      : `phantom (translucent): ${(p.t_onboard - msg.t_onboard).toFixed(1)} s ahead of the state shown`
-        + (e ? `; it foretold the tip within ${e.tip_mm.toFixed(2)} mm (p95 ${e.tip_p95_mm.toFixed(2)} mm), x_b within ${(1e3 * e.x_b_mm).toFixed(1)} µm` : ""));
+      : `phantom (translucent): ${previewing ? "the plan you preview, " : ""}${(p.t_onboard - msg.t_onboard).toFixed(1)} s ahead of the state shown` + held);
     // its band (SPEC §12): what the ground cannot know, and how often it held the robot
     const b = p && p.band;
     setText($("link-band"), !b || b.tip_mm == null ? ""

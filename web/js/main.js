@@ -243,7 +243,7 @@ function showTelemetry(msg) {
   setText($("xb-mm"), s.x_b === null || s.x_b === undefined ? "–" : (s.x_b * 1e3).toFixed(3));
   showSingularity(s);
   const band = msg.predicted && msg.predicted.band;
-  showAlerts(alertsFor(s, st, running, msg.recording, msg.replay, msg.fit, band && band.why));
+  showAlerts(alertsFor(msg, running, band && band.why));
 }
 
 // ---- safety ----------------------------------------------------------------------
