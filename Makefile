@@ -55,13 +55,13 @@ gl:
 test: $(STAMP) chromium postgresql gl compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
-	$(PY) -m pytest -n 2
+	$(PY) -m pytest -n 2 --dist loadgroup
 
 # The inner loop: lint and every test that needs no browser and no wall clock.
 check: $(STAMP) postgresql gl compiler
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
-	$(PY) -m pytest -n 2 -q -m "not wallclock" --ignore=tests/browser
+	$(PY) -m pytest -n 2 --dist loadgroup -q -m "not wallclock" --ignore=tests/browser
 
 # The docs' screenshots (docs/screenshots/), taken by the browser tests that draw them.
 screenshots: $(STAMP) chromium compiler

@@ -68,12 +68,41 @@ def pytest_runtest_teardown(item, nextitem):
         MACHINE.release()
 
 
+def _group_for_xdist(config, items) -> None:
+    """The node ids xdist's loadgroup schedules by: the browser group's end in
+    "@browser", and every id is unique.  (xdist 3.8 writes its group suffix into
+    `item._nodeid`, which pytest 9 no longer reads: its ids are `item._id`.)"""
+    from _pytest.nodeid import NodeId
+
+    if not config.getvalue("loadgroup"):
+        return
+    root = Path(config.rootpath)
+    for item in items:
+        nodeid = item.nodeid
+        # (schemathesis's cases share one id, their names apart: loadgroup keys its work
+        # by id and would run one of them)
+        if not nodeid.endswith(item.name):
+            nodeid = f"{nodeid.rpartition('::')[0]}::{item.name}"
+        if Path(item.path).relative_to(root).as_posix().startswith(BROWSER_TURN):
+            nodeid += "@browser"
+        if nodeid != item.nodeid:
+            item._id = NodeId.parse(nodeid)
+
+
+# The modules that take the browser turn (tests/machine_lock.py), all on one of the
+# suite's workers (`--dist loadgroup`): spread over both, a worker waiting for the
+# other's browser module sat idle for much of the run.
+BROWSER_TURN = ("tests/browser/", "tests/console/test_phantom_live.py")
+
+
+@pytest.hookimpl(tryfirst=True)  # (before xdist's own hook reads the groups)
 def pytest_collection_modifyitems(config, items):
     """A test whose assertion depends on wall-clock timing on a shared VM (a deadline,
     a link's timeout, a browser's frame rate) says so with its reason:
     `@pytest.mark.wallclock("why")`; only those may rerun (twice, pytest-rerunfailures;
     a rerun runs with the machine to itself).
     Every other test passes first time."""
+    _group_for_xdist(config, items)
     for item in items:
         for mark in item.iter_markers("wallclock"):
             reason = mark.args[0] if mark.args else mark.kwargs.get("reason", "")
