@@ -22,14 +22,16 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class SessionEvent:
     """What a recorded session's loop applied before tick `tick` (SPEC §7): an e-stop,
-    an operator reset (the travel home), the mode set `config` taking effect, and/or a
-    kick of the base (`disturb`, its velocity step in m/s: a training task's, §13)."""
+    an operator reset (the travel home, or to the ready posture: `ready`), the mode set
+    `config` taking effect, and/or a kick of the base (`disturb`, its velocity step in
+    m/s: a training task's, §13)."""
 
     tick: int
     estop: bool = False
     reset: bool = False
     config: dict[str, Any] | None = None
     disturb: float = 0.0
+    ready: bool = False
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,7 @@ def _group_for_xdist(config, items) -> None:
     `item._nodeid`, which pytest 9 no longer reads: its ids are `item._id`.)"""
     from _pytest.nodeid import NodeId
 
-    if not config.getvalue("loadgroup"):
+    if not getattr(config.option, "loadgroup", False):
         return
     root = Path(config.rootpath)
     for item in items:

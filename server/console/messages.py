@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.control.config import Posture
 from server.ground.link import LinkConfig
 from server.signals import N_AXES, N_BUTTONS
 
@@ -48,6 +49,8 @@ class CommandMsg(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     type: Literal["estop", "reset", "take"]  # take: take control from the holder
+    # a reset's: where the arms travel (home, or the bent "ready"; control/config.py)
+    posture: Posture | None = None
 
 
 class NameMsg(BaseModel):

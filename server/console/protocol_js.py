@@ -1,5 +1,5 @@
 """The page's copy of the protocol's constants, generated from their one declaration
-(plant/base.py, control/limits.py, signals.py, console/messages.py), as viser
+(plant/base.py, control/limits.py, control/config.py, signals.py, console/messages.py), as viser
 generates its client's:
 `python -m server.console.protocol_js` writes web/js/protocol.js, and a test holds
 the file to what this module generates, so the two cannot drift."""
@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from server.console.messages import PAGE_HEADER
+from server.control.config import POSTURES
 from server.control.limits import LIMIT_NAMES
 from server.plant.base import FAULT_NAMES, SLOT_NAMES
 from server.signals import N_AXES, N_BUTTONS
@@ -26,6 +27,7 @@ def generate() -> str:
         "N_AXES": N_AXES,
         "N_BUTTONS": N_BUTTONS,
         "PAGE_HEADER": PAGE_HEADER,
+        "POSTURES": list(POSTURES),
     }
     body = "".join(f"export const {k} = {json.dumps(v, ensure_ascii=False)};\n"
                    for k, v in consts.items())  # fmt: skip

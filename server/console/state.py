@@ -28,9 +28,11 @@ from server.console.messages import (
 from server.console.modes_source import ModesSource
 from server.console.notices import Level, Notices, StateWatch
 from server.console.player import Player
+from server.console.replaying import Replaying
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
 from server.console.videos import Videos
+from server.control.config import Posture
 from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
 from server.control.loop import LoopParams
@@ -41,11 +43,9 @@ from server.ground.phantom import PhantomRunner
 from server.ground.plan_desk import PlanDesk
 from server.identify.desk import CalibrationDesk
 from server.identify.watch import FitWatch
-from server.inputfile import SessionEvent
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig
 from server.recording.store import RecordingBusyError, RecordingStore
-from server.recording.track import track_from_recording
 from server.recording.writer import Recorder
 from server.signals import N_AXES, N_BUTTONS
 from server.training.live import Training, TrainingParts, open_training
@@ -56,7 +56,7 @@ PHANTOM_EVERY_S = 0.1  # the phantom into the recording, for its video
 LEASE_IDLE_S = 1.0  # a driving page silent this long loses the lease
 
 
-class Console(Broadcasting, CalibrationHosting):
+class Console(Broadcasting, CalibrationHosting, Replaying):
     def __init__(self, settings: Settings, training: TrainingParts | None = None) -> None:
         self.settings = settings
         self.links_u = settings.links_u  # the model's upper arm: 2 links, or 3 (SPEC §2.6)
@@ -203,10 +203,12 @@ class Console(Broadcasting, CalibrationHosting):
         if self.player is not None and self.player.active:
             self.player.halt("the e-stop")  # (its end is logged as it ends)
 
-    def reset(self, source: str) -> None:
-        self.control.reset()
+    def reset(self, source: str, posture: Posture = "home") -> None:
+        self.control.reset(posture)
         self.lease.disarm()
-        self.event("reset", f"reset by {self.who(source)}: the arms travel home", source=source)
+        to = "home" if posture == "home" else "to the bent ready posture"
+        self.event("reset", f"reset by {self.who(source)}: the arms travel {to}", source=source,
+                   posture=posture)  # fmt: skip
 
     def disturb(self, dx_b: float, source: str) -> None:
         """A kick of the (simulated) base: its velocity steps by dx_b m/s (SPEC §13)."""
@@ -231,78 +233,6 @@ class Console(Broadcasting, CalibrationHosting):
     def _fit_changed(self, raised: bool, text: str) -> None:
         self.fit_text = text if raised else None
         self.event("fit", text, "warn" if raised else "info", raised=raised)
-
-    # -- replay in the console --------------------------------------------------------
-
-    async def start_replay(self, rec_id: str, preset_name: str, events: bool = True,
-                           overrides: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
-        """`overrides`: settings on top of the preset (a training task's, to watch it)."""
-        preset(preset_name, self.links_u)  # unknown, or another model's: refused (ConfigError)
-        # (RecordingError / InputFileError: not one of ours, empty, or the other model's)
-        track = track_from_recording(self.store, rec_id, self.links_u)
-        await self.stop_replay("another replay")
-        live = (self.config, self.preset, self.modes_source.copy())
-        self.set_modes(preset_name, overrides or {}, "replay")
-        self.reset("replay")  # the recording started at home: so does its replay
-        self.lease.holder = None
-        self.player = Player(self.control, track, rec_id, preset_name,
-                             self._replayed_event if events else None,
-                             self.control.params.sim.control_dt,
-                             lambda p: self._replay_ended(p, live))  # fmt: skip
-        self.event("replay", f"replay of {rec_id} through {preset_name}", recording=rec_id,
-                   preset=preset_name, action="start")  # fmt: skip
-        self.player.start()
-        return self.player.status()
-
-    def _replayed_event(self, ev: SessionEvent) -> None:
-        """A recording's own e-stop, reset or mode set, replayed at its time (SPEC §7)."""
-        if ev.estop:
-            self.control.estop()
-            self.event("estop", "E-STOP (replayed from the recording)", "bad", source="replay")
-        if ev.reset:
-            self.control.reset()
-            self.event("reset", "reset (replayed from the recording)", source="replay")
-        if ev.disturb:
-            self.disturb(ev.disturb, "replay")
-        if ev.config is not None:
-            try:
-                cfg = ControlConfig.model_validate(ev.config)
-            except ValueError as exc:
-                log.error("replay: the recording's mode set is not valid here: %s", exc)
-                return
-            if cfg.links_u != self.links_u:  # a recording of the other model
-                log.error("replay: the recording's mode set is for a %d-link upper arm; this "
-                          "model's has %d: not applied", cfg.links_u, self.links_u)  # fmt: skip
-                return
-            self.config, self.preset = cfg, None
-            self.modes_source.replaced()
-            self.modes_sent = self.control.set_config(cfg)
-            self.event("modes", "modes changed (replayed from the recording)", preset=None,
-                       config=ev.config, version=self.modes_sent, source="replay")  # fmt: skip
-
-    def _replay_ended(self, player: Player, live: tuple[ControlConfig, str | None, Any]) -> None:
-        """A replay's end, however it came (its last frame, a stop, an e-stop): logged,
-        and the live session's modes back in force, as they were before it (a "modes"
-        event too: a replay of this session's recording ends on them as well)."""
-        at = f"{player.position:.1f} of {player.duration:.1f} s"
-        why = "it ran to its end" if player.state == "done" else f"stopped by {player.why}"
-        self.event("replay", f"the replay of {player.recording} ended: {why} ({at})",
-                   recording=player.recording, action="stop", state=player.state,
-                   reason=player.why, position_s=round(player.position, 3))  # fmt: skip
-        self.config, self.preset, self.modes_source = live
-        self.modes_sent = self.control.set_config(self.config)
-        self.event("modes", f"modes: {self.modes_source.name} (the live session's, back after "
-                   "the replay)", preset=self.preset, based_on=self.modes_source.based_on,
-                   modified=self.modes_source.modified, config=self.config.model_dump(mode="json"),
-                   version=self.modes_sent, source="replay")  # fmt: skip
-
-    async def stop_replay(self, why: str = "the console") -> None:
-        # (a halted one too, until it has ended: its end puts the live modes back)
-        if self.player is not None and not self.player.ended:
-            await self.player.stop(why=why)  # (its end is logged as it ends)
-
-    def replay_status(self) -> dict[str, Any] | None:
-        return self.player.status() if self.player is not None else None
 
     # -- modes ------------------------------------------------------------------------
 
@@ -430,7 +360,7 @@ class Console(Broadcasting, CalibrationHosting):
         elif msg.type == "take":
             await self.take_control(c)
         else:
-            self.reset(f"page {c.id}")
+            self.reset(f"page {c.id}", msg.posture or "home")
 
     async def take_control(self, c: Client) -> None:
         """An explicit take-over: the arm is stopped first; the holder is told."""

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from server.control.config import POSTURES, Posture
 from server.control.controller import ControlConfig
 from server.control.exchange import (
     CT_ESTOP,
-    CT_RESET,
     CT_SHUTDOWN,
     IN_AXES,
     IN_BUTTONS,
@@ -205,8 +205,8 @@ class ControlSupervisor:
     def estop(self) -> None:
         self.ex.request(CT_ESTOP)
 
-    def reset(self) -> None:
-        self.ex.request(CT_RESET)
+    def reset(self, posture: Posture = "home") -> None:
+        self.ex.request_reset(POSTURES.index(posture))
 
     def disturb(self, dx_b: float) -> None:
         """A kick of the base (sim plant): its velocity steps by dx_b m/s."""

@@ -11,7 +11,7 @@ no index is numbered by hand.
 from __future__ import annotations
 
 import math
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -108,6 +108,7 @@ class Params(NamedTuple):
     dt: float
     homing: HomingParams
     home: Joints  # the joint slots, rad
+    ready: Joints  # the reset's bent posture (READY_SLOTS), the joint slots, rad
     links_u: int  # 2 or 3
     geometry_u: tuple[float, float, float, float, float, float]  # a 3-link arm's Chain
     redundant: RedundantParams
@@ -129,6 +130,7 @@ class State(NamedTuple):
     home_e0: float  # its largest joint error when it began (progress = 1 − left / e0)
     home_left: float  # the largest joint error now, rad
     home_quiet: float  # how long the base has been quiet near home, s (homing ends at quiet_s)
+    home_ready: bool  # the travel is to the bent "ready" posture, not home
 
 
 def flatten(cfg: ControlConfig, dt: float, model: AnalyticModel) -> Params:
@@ -153,7 +155,7 @@ def flatten(cfg: ControlConfig, dt: float, model: AnalyticModel) -> Params:
         cfg.jinv.params(), cfg.rns.params(), vs,
         observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
         (lower if three else upper).geometry, lower.geometry, float(plant.H_b), float(dt),
-        cfg.homing.params(), HOME_SLOTS, links,
+        cfg.homing.params(), HOME_SLOTS, READY_SLOTS[links], links,
         upper.geometry if three else (0.0,) * 6, red,
         sizes_of(upper, nu_max), sizes_of(lower, nu_max),
     )  # fmt: skip
@@ -172,9 +174,19 @@ def sizes_of(ch: Chain, nu_max: float) -> Sizes:
 
 ALG_REL = 0.01  # an algorithmic singularity: |det J_e| under 1 % of its largest
 HOME_SLOTS = (HOME[0], HOME[1], 0.0, HOME[0], HOME[1])  # both arms stretched along +y
+# A reset's second posture (#35): home is exactly singular (the paper starts there), so
+# a first drive from it stalls or folds an elbow; "ready" bends both elbows, the tips on
+# the +y axis as at home, far from every singularity (2 links: det J 72 % of its
+# largest; 3 links: det J_e 35 %, J's conditioning 0.34), inside every joint limit.
+READY_SLOTS = {
+    2: (HOME[0] - 0.4, 0.8, 0.0, HOME[0] + 0.4, -0.8),
+    3: (1.0, 0.3, 1.4, HOME[0] + 0.4, -0.8),
+}
+Posture = Literal["home", "ready"]  # what a reset travels to
+POSTURES = get_args(Posture)  # (a posture's index is what crosses the exchange)
 INITIAL = State(
     SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), False, (0.0, 0.0), ZERO,
-    False, False, 0.0, 0.0, 0.0,
+    False, False, 0.0, 0.0, 0.0, False,
 )  # fmt: skip
 
 # -- the flat forms: what crosses from Python into compiled code every tick --------------
@@ -184,7 +196,7 @@ N_PARAMS, N_STATE = size(Params), size(State)
 S_PREV = offset(State, "prev")  # where the previous command starts in flat(State)
 S_ESTOP, S_HOMING = offset(State, "estop"), offset(State, "homing")
 S_HOME_E0, S_HOME_LEFT = offset(State, "home_e0"), offset(State, "home_left")
-S_HOME_QUIET = offset(State, "home_quiet")
+S_HOME_QUIET, S_HOME_READY = offset(State, "home_quiet"), offset(State, "home_ready")
 
 
 @jit

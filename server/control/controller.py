@@ -26,6 +26,7 @@ from server.control.config import (
     S_HOME_E0,
     S_HOME_LEFT,
     S_HOME_QUIET,
+    S_HOME_READY,
     S_HOMING,
     S_PREV,
     SUPPRESS,
@@ -250,7 +251,7 @@ def control_step(
     if estop:
         shaped = stop()
     elif homing:
-        des, left = home_command(p.homing, p.home, q)
+        des, left = home_command(p.homing, p.ready if s.home_ready else p.home, q)
         if p.homing.quiet > 0.0:  # the lower arm damps the base all the way home
             s1, s2, _, vss_l = _suppress(p, s.vs_l, kin_l, x, xd)
             des = (des[0], des[1], des[2], des[3] + s1, des[4] + s2)
@@ -279,7 +280,7 @@ def control_step(
             return out, INITIAL  # the controllers start afresh
     e0 = (s.home_e0 if s.home_e0 > 0.0 else left) if homing else 0.0
     return out, State(sc_u, sc_l, vss_u, vss_l, obs, held, hold, shaped.dq, estop, homing, e0,
-                      left, quiet)  # fmt: skip
+                      left, quiet, s.home_ready and homing)  # fmt: skip
 
 
 @jit
@@ -317,11 +318,13 @@ class Controller:
         already are home: a replay's start, the tests)."""
         self.s[:] = flat(INITIAL)
 
-    def request_home(self) -> None:
-        """The operator's reset: the e-stop is lifted and the arms travel home through
-        the ticks that follow (control_step); the controllers start afresh there."""
+    def request_home(self, ready: bool = False) -> None:
+        """The operator's reset: the e-stop is lifted and the arms travel home (or to
+        the bent ready posture) through the ticks that follow (control_step); the
+        controllers start afresh there."""
         self.s[S_ESTOP] = 0.0
         self.s[S_HOMING] = 1.0
+        self.s[S_HOME_READY] = float(ready)
         self.s[S_HOME_E0] = 0.0
         self.s[S_HOME_QUIET] = 0.0
 

@@ -37,7 +37,8 @@ IN_SIZE = IN_BUTTONS + N_BUTTONS
 
 # control block layout
 CT_ESTOP, CT_RESET, CT_HEARTBEAT, CT_SHUTDOWN, CT_DISTURB, CT_DISTURB_V = 0, 1, 2, 3, 4, 5
-CT_SIZE = 6
+CT_POSTURE = 6  # where a reset travels: its index in control/config.py POSTURES
+CT_SIZE = 7
 
 # loop status fields after the log row
 STATUS_FIELDS = (
@@ -91,6 +92,7 @@ RING_FIELDS = (
     "events", "modes_version",
 )  # fmt: skip
 EV_ESTOP, EV_RESET, EV_DISTURB = 1, 2, 4  # EV_DISTURB: a training task's base kick (§13)
+EV_READY = 8  # with EV_RESET: that reset travels to the ready posture
 RING_ROW = len(ROW_COLUMNS) + len(RING_FIELDS)
 RING_SLOTS = 16384
 
@@ -287,6 +289,11 @@ class Exchange:
     def request(self, slot: int) -> None:
         cur = self.control.read()
         self.control.write_at(slot, (cur[slot] if cur is not None else 0.0) + 1.0)
+
+    def request_reset(self, posture: int) -> None:
+        """A reset, travelling to POSTURES[posture] (control/config.py)."""
+        self.control.write_at(CT_POSTURE, float(posture))
+        self.request(CT_RESET)
 
     def request_disturb(self, dx_b: float) -> None:
         """A step of the base's velocity (m/s), applied by the loop before its next tick."""

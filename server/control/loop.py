@@ -27,17 +27,19 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from server.control.config import N_STATE
+from server.control.config import N_STATE, POSTURES
 from server.control.controller import ControlConfig, Controller
 from server.control.exchange import (
     CT_DISTURB,
     CT_DISTURB_V,
     CT_ESTOP,
     CT_HEARTBEAT,
+    CT_POSTURE,
     CT_RESET,
     CT_SHUTDOWN,
     EV_DISTURB,
     EV_ESTOP,
+    EV_READY,
     EV_RESET,
     HIST_BINS,
     HIST_LATE,
@@ -206,10 +208,11 @@ class _Loop:
             if ctl[CT_RESET] != self.reset_seen:
                 self.reset_seen = ctl[CT_RESET]
                 self.plant.clear_faults()
-                self.ctrl.request_home()  # through the ticks, at limited speed (§10)
+                ready = ctl[CT_POSTURE] == POSTURES.index("ready")
+                self.ctrl.request_home(ready)  # through the ticks, at limited speed (§10)
                 self.plan.cancel()
                 self.armed = False
-                self.event |= EV_RESET
+                self.event |= EV_RESET | (EV_READY if ready else 0)
             if ctl[CT_DISTURB] != self.disturb_seen:
                 self.disturb_seen = ctl[CT_DISTURB]
                 try:

@@ -82,7 +82,7 @@ def control_tick(
     if (halt and not s.homing) or fault:  # (a travel home needs no operator)
         s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, s.held, s.hold,
                   ZERO if halt else s.prev, s.estop or fault, s.homing, s.home_e0,
-                  s.home_left, s.home_quiet)  # fmt: skip
+                  s.home_left, s.home_quiet, s.home_ready)  # fmt: skip
     out, s = control_step(p, s, q, dq, defl, cmd)
     _fill_row(row, t, x_b, dx_b, defl, q_log, dq_log, out, cmd)
     return s

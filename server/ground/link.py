@@ -25,6 +25,8 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.control.config import Posture
+
 log = logging.getLogger(__name__)
 
 DOWN_KEPT = 20_000  # snapshots in flight: 30 s at a few hundred a second
@@ -242,8 +244,8 @@ class LinkedControl:
         """A committed plan goes up like a command; the time it lands."""
         return self.link.up(lambda: self.inner.send_plan(block), droppable=False)
 
-    def reset(self) -> None:
-        self._flew("reset", self.link.up(self.inner.reset, droppable=False))
+    def reset(self, posture: Posture = "home") -> None:
+        self._flew("reset", self.link.up(lambda: self.inner.reset(posture), droppable=False))
 
     def disturb(self, dx_b: float) -> None:
         self.link.up(lambda: self.inner.disturb(dx_b), droppable=False)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.control.exchange import EV_DISTURB, EV_ESTOP, EV_RESET
+from server.control.exchange import EV_DISTURB, EV_ESTOP, EV_READY, EV_RESET
 from server.errors import InputFileError
 from server.inputfile import InputTrack, SessionEvent
 from server.recording.as_mcap import TOPIC_EVENTS, TOPIC_MODES, TOPIC_STATE
@@ -89,7 +89,7 @@ def session_events(
                 )
             disturb = kicks.pop(0)
         out.append(SessionEvent(k, bool(b[k] & EV_ESTOP), bool(b[k] & EV_RESET), config,
-                                disturb))  # fmt: skip
+                                disturb, bool(b[k] & EV_READY)))  # fmt: skip
     return configs.get(int(v[0])), tuple(out)
 
 

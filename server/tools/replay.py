@@ -175,7 +175,7 @@ def _simulate(
             if ev.estop:
                 ctrl.request_estop()
             if ev.reset:
-                ctrl.request_home()
+                ctrl.request_home(ev.ready)
             if ev.disturb:
                 plant.disturb(ev.disturb)
             if ev.config is not None:

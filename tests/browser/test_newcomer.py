@@ -450,3 +450,40 @@ def test_a_compare_on_a_chosen_subset_and_the_list_shows_each_recordings_preset(
     finally:
         c.page.context.close()
         server.send("PUT", "/api/modes", {"set": {"sc.b0": b0}})
+
+
+@pytest.mark.wallclock(WALL)
+def test_the_first_minute_at_the_singular_home_is_told_and_ready_is_a_reset_away(browser, server):
+    """#35 item 6: home is exactly singular (the paper starts there, so it stays): the
+    arming card says so before the first push, and Reset may take the arms to a bent
+    "ready" posture instead, chosen in the page and kept by the browser."""
+    reset_home(server)
+    c = _open(browser, server)
+    page = c.page
+    try:
+        why = page.inner_text("#arming-why")
+        assert "stretched" in why and "pull the stick back, toward the base" in why, why
+        assert page.inner_text("#reset") == "Reset to home"
+        page.select_option("#reset-posture", "ready")
+        assert page.inner_text("#reset") == "Reset to ready"
+        page.reload()  # kept by the browser
+        page.wait_for_function("window.trep && window.trep.last && window.trep.last.state")
+        assert page.input_value("#reset-posture") == "ready"
+        page.click("#reset")
+        c.wait_state(lambda s: abs(s["q_u2"] - 0.8) < 2e-3 and not s["homing"], timeout=20.0)
+        page.locator("#event-log li", has_text="travel to the bent ready posture").wait_for(
+            timeout=10_000
+        )
+        page.wait_for_function(
+            "!document.getElementById('arming-why').textContent.includes('stretched')"
+        )
+        page.select_option("#reset-posture", "home")
+        page.click("#reset")
+        c.wait_state(lambda s: abs(s["q_u2"]) < 2e-3 and not s["homing"], timeout=20.0)
+        page.wait_for_function(
+            "document.getElementById('arming-why').textContent.includes('stretched')"
+        )
+    finally:
+        page.evaluate("localStorage.removeItem('trep.posture')")
+        page.context.close()
+    assert c.errors() == []

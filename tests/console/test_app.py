@@ -4,9 +4,11 @@ through FastAPI's TestClient (the 3D view is covered by the browser tests)."""
 from __future__ import annotations
 
 import json
+import math
 import re
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
@@ -325,3 +327,50 @@ def test_a_request_from_a_page_is_logged_with_its_operators_name(client):
             assert f"modes: sc, modified: input.deadzone {default} → 0.07 (by {who})" in texts
             assert f"modes: sc, modified: input.deadzone 0.07 → {default} (by {who})" in texts
     client.put("/api/link", json={"up_s": 0.0, "down_s": 0.0})
+
+
+def test_a_reset_to_ready_travels_to_the_bent_posture_and_is_recorded_so(client):
+    """#35 item 6: a reset from the page may travel to the bent "ready" posture instead
+    of the singular home; the event log says which, the recording holds it (a replay
+    resets the same way), and a posture that is none is refused, moving nothing."""
+    from server.control.config import READY_SLOTS
+    from server.recording.track import track_from_recording
+
+    ready = np.array(READY_SLOTS[2])[[0, 1, 3, 4]]
+
+    def q() -> np.ndarray:
+        s = _state(client)
+        return np.array([s[f"q_{j}"] for j in ("u1", "u2", "l1", "l2")])
+
+    def travelled(to: np.ndarray) -> None:
+        t_end = time.monotonic() + 20.0
+        time.sleep(0.05)
+        while _state(client)["homing"] or np.abs(q() - to).max() > 2e-3:
+            assert time.monotonic() < t_end, (q(), to)
+            time.sleep(0.05)
+
+    assert client.post("/api/reset?posture=sideways").status_code == 422
+    with client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        before = q()
+        ws.send_text(json.dumps({"type": "reset", "posture": "bent"}))
+        for _ in range(200):  # (telemetry meanwhile)
+            if (m := ws.receive_json())["type"] == "error":
+                break
+        assert m["type"] == "error" and "posture" in m["message"], m
+        time.sleep(0.1)
+        assert not _state(client)["homing"] and np.abs(q() - before).max() < 1e-6
+        ws.send_text(json.dumps({"type": "reset", "posture": "ready"}))
+        travelled(ready)
+    events = client.get("/api/events").json()
+    assert any(e["text"].endswith("the arms travel to the bent ready posture") for e in events)
+    console = client.app.state.console
+    rec = client.get("/api/recordings/status").json()["recording"]
+    time.sleep(0.3)  # (the writer's next flush)
+    resets = [e for e in track_from_recording(console.store, rec, 2).events if e.reset]
+    assert resets and resets[-1].ready
+    assert client.post("/api/reset").is_success  # home again: stretched along +y
+    travelled(np.array([math.pi / 2, 0.0, math.pi / 2, 0.0]))
+    time.sleep(0.3)
+    resets = [e for e in track_from_recording(console.store, rec, 2).events if e.reset]
+    assert not resets[-1].ready  # (home: the bit is the reset's own)

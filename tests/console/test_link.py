@@ -321,3 +321,22 @@ def test_a_travelling_estop_is_for_the_sim_only(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--link-estop", "later"],
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert bad.returncode == 2 and "invalid choice" in bad.stderr
+
+
+@pytest.mark.wallclock("the link's delays measured in wall-clock seconds")
+def test_a_reset_to_ready_travels_the_uplink_with_its_posture(linked):
+    import time
+
+    from server.control.config import READY_SLOTS
+
+    client, console = linked
+    assert client.post("/api/reset?posture=ready").is_success
+    time.sleep(0.3)
+    assert not _onboard(console)["homing"]  # still on its way up (0.6 s)
+    t_end = time.monotonic() + 20.0
+    time.sleep(0.5)
+    while _onboard(console)["homing"] or abs(_onboard(console)["q_u2"] - READY_SLOTS[2][1]) > 2e-3:
+        assert time.monotonic() < t_end, _onboard(console)
+        time.sleep(0.05)
+    _home(client, console)
+    assert abs(_onboard(console)["q_u2"]) < 2e-3

@@ -14,7 +14,7 @@ from server.control.homing import HomingConfig, home_command
 from server.control.model import HOME
 from server.control.tick import N_COLUMNS, tick
 from server.plant.sim import SimConfig, SimPlant
-from server.signals import LOG_COLUMNS
+from server.signals import LOG_COLUMNS, ROW_COLUMNS
 from tests.conftest import report
 
 C = {n: i for i, n in enumerate(LOG_COLUMNS)}
@@ -148,3 +148,67 @@ def test_a_homing_leaves_the_base_quiet_from_any_start(model):
         assert max(after) <= 2e-5, (q0, max(after))
         home = (*HOME, *(0.0,) * (n - 2), *HOME)
         np.testing.assert_allclose(plant.data.qpos[1:], home, atol=2e-3)
+
+
+@pytest.mark.parametrize("model", ["trep", "redundant"])
+def test_a_reset_to_ready_bends_both_elbows_away_from_every_singularity(model):
+    """#35 item 6: home is exactly singular (det J = 0: a first sideways push stalls);
+    a reset to "ready" travels from home the same guarded way (speed limit, the base
+    damped and quiet at the end) to the bent posture, and a drive from there follows
+    the stick at once.  The posture is a physical one: J well away from rank loss, and
+    on the 3-link arm det J_e too (its algorithmic singularity)."""
+    from server.control.config import READY_SLOTS, ControlConfig
+    from server.control.model import chain_jacobian, det_e_max, extended_jacobian
+    from server.control.modelcheck import analytic_model
+    from server.control.modes import DEFAULT_PRESET, preset
+    from server.plant.sim import SimConfig, SimPlant, resolve_model
+
+    n = 3 if model == "redundant" else 2
+    plant = SimPlant(SimConfig(model_path=resolve_model(model)))
+    plant.configure()
+    plant.activate()
+    model_ = analytic_model(plant.model)
+    cfg = ControlConfig(links_u=n, **preset(DEFAULT_PRESET[n], n))
+    ctrl = Controller(cfg, plant.control_dt, model_)
+    ready = np.array(READY_SLOTS[n])
+    slots = [0, 1, 2, 3, 4] if n == 3 else [0, 1, 3, 4]
+    R = {c: i for i, c in enumerate(ROW_COLUMNS)}
+    row, xb, k = np.zeros(N_COLUMNS), R["x_b"], 0
+    ctrl.request_home(ready=True)
+    assert ctrl.homing and ctrl.state.home_ready
+    peak, peak_l = 0.0, 0.0
+    while ctrl.homing:
+        tick(plant, ctrl, PUSH, k * 0.001, False, row)  # the stick pushed: ignored
+        peak = max(peak, np.abs(row[[R[f"dq_cmd_{j}"] for j in _joints(n)[:n]]]).max())
+        peak_l = max(peak_l, np.abs(row[[R["dq_cmd_l1"], R["dq_cmd_l2"]]]).max())
+        k += 1
+        assert k < 20_000, "not at ready within 20 s"
+    assert not ctrl.state.home_ready  # (a later reset goes home unless asked again)
+    assert peak <= HomingConfig().speed + 1e-12
+    assert peak_l <= 1.01 * HomingConfig().speed  # (the lower arm damps the base on its way)
+    q = plant.data.qpos[1:]
+    np.testing.assert_allclose(q, ready[slots], atol=2e-3)
+    assert abs(row[xb]) <= HomingConfig().quiet
+    ch = model_.upper
+    q_u = q[:n]
+    J = chain_jacobian(ch, q_u)
+    if n == 2:  # |det J| against its largest (l1 l2): the 2-link arm's singularity measure
+        assert abs(np.linalg.det(J)) > 0.5 * ch.lengths[0] * ch.lengths[1]
+    else:  # far from rank loss (J), and from the algorithmic singularity (det J_e)
+        sv = np.linalg.svd(J)[1]
+        assert sv[1] / sv[0] > 0.3, sv
+        assert abs(np.linalg.det(extended_jacobian(ch, q_u))) > 0.3 * det_e_max(ch)
+    # a sideways push from ready moves the tip sideways at once (at home it stalls)
+    ctrl.request_estop()
+    ctrl.reset()
+    x0 = row[R["ee_u_x"]]
+    side = OperatorCommand((0.05, 0.0), (0.0, 0.0), True, False)
+    for _ in range(400):
+        tick(plant, ctrl, side, k * 0.001, False, row)
+        k += 1
+    assert row[R["ee_u_x"]] - x0 > 5e-3, (x0, row[R["ee_u_x"]])
+    assert row[R["stall_u"]] == 0
+
+
+def _joints(n: int) -> list[str]:
+    return ["u1", "u2", "u3", "l1", "l2"] if n == 3 else ["u1", "u2", "l1", "l2"]

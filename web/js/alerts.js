@@ -3,7 +3,7 @@
 import { buttonName, mapping } from "./input.js";
 import { FAULT_JOINTS, LIMITS, PLANT_FAULTS } from "./protocol.js";
 import { setText } from "./dom.js";
-import { $, joints, state } from "./state.js";
+import { $, joints, links3, state } from "./state.js";
 
 // What the ground has sent and not yet seen done through a delaying link (SPEC §12):
 // the e-stop lands onboard at once (or travels, training with --link-estop delayed), a
@@ -100,6 +100,11 @@ export function alertsFor(msg, running, wideBand) {
 }
 
 // ---- arming: one answer to "will the arm move if I push the stick?" ----------------
+// Home is exactly singular (both arms stretched: the paper starts there): a sideways
+// push stalls and an outward one folds the elbow.  Said before the first push (#35).
+const STRETCHED_RAD = 0.1;
+const stretched = (s) => Math.abs(s.q_u2 ?? 1) < STRETCHED_RAD && (!links3() || Math.abs(s.q_u3 ?? 1) < STRETCHED_RAD);
+const STRETCHED = "the upper arm is stretched (singular, as at home): pull the stick back, toward the base, first; or Reset to ready (bent)";
 function typingInField() {
   const el = document.activeElement;
   return !!el && ["INPUT", "SELECT", "TEXTAREA"].includes(el.tagName);
@@ -130,8 +135,10 @@ function armingState(msg, me, inp) {
   const dm = `${buttonName(mapping.deadman)} or Space`;
   // (through a link the onboard arming is a round trip old: the lease's is the ground's)
   if (held && (msg.driver !== me || !lease.armed || (!linked && !st.armed))) return ["RELEASE ONCE TO ARM", `let go of the deadman (${dm}) once: nothing moves until then`];
-  if (!held) return ["HOLD DEADMAN", `hold ${dm} to move`];
-  return ["READY", linked ? `the arm follows the stick: what you send lands onboard in ${msg.link.up_s.toFixed(1)} s (the phantom shows it now)` : "the arm follows the stick"];
+  const hint = stretched(s) ? `; ${STRETCHED}` : "";
+  if (!held) return ["HOLD DEADMAN", `hold ${dm} to move${hint}`];
+  const lands = linked ? `: what you send lands onboard in ${msg.link.up_s.toFixed(1)} s (the phantom shows it now)` : "";
+  return ["READY", `the arm follows the stick${lands}${hint}`];
 }
 
 export function showArming(msg) {

@@ -15,6 +15,7 @@ import { fetchEvents, onPong, overrunRate, setConn, showJoints } from "./status.
 import { showView, topView, watchFrames, watchInput } from "./view.js";
 import { alertsFor, showAlerts, showArming, showInFlight, stopLanded } from "./alerts.js";
 import { loadPresets, showModes } from "./modes.js";
+import { POSTURES } from "./protocol.js";
 
 const haptics = new Haptics($("haptics-on"));
 
@@ -253,23 +254,34 @@ function estop() {
 }
 $("estop").addEventListener("click", estop);
 $("take").addEventListener("click", () => send({ type: "take" }));
-// Reset drives the arms home through the loop.  One that also lifts an e-stop asks
-// once more (a second click within 3 s): lifting a stop is a deliberate act.
+// Reset drives the arms home, or to the bent "ready" posture (chosen here, kept by the
+// browser), through the loop.  One that also lifts an e-stop asks once more (a second
+// click within 3 s): lifting a stop is a deliberate act.
+const POSTURE_TEXT = { home: "home (stretched)", ready: "ready (bent)" };
+const posture = () => $("reset-posture").value;
+const resetText = () => `Reset to ${posture()}`;
+for (const p of POSTURES) $("reset-posture").add(new Option(POSTURE_TEXT[p] || p, p));
+$("reset-posture").value = POSTURES.includes(localStorage.getItem("trep.posture")) ? localStorage.getItem("trep.posture") : POSTURES[0];
+$("reset").textContent = resetText();
+$("reset-posture").addEventListener("change", () => {
+  localStorage.setItem("trep.posture", posture());
+  $("reset").textContent = resetText();
+});
 let resetArmed = 0;
 $("reset").addEventListener("click", () => {
   const stopped = state.last && state.last.state && state.last.state.estop === 1;
   if (stopped && performance.now() > resetArmed) {
     resetArmed = performance.now() + 3000;
-    $("reset").textContent = "Lift E-STOP and home? Click again";
+    $("reset").textContent = `Lift E-STOP, go to ${posture()}? Click again`;
     $("reset").classList.add("confirm");
-    setTimeout(() => { $("reset").textContent = "Reset to home"; $("reset").classList.remove("confirm"); }, 3000);
+    setTimeout(() => { $("reset").textContent = resetText(); $("reset").classList.remove("confirm"); }, 3000);
     return;
   }
   resetArmed = 0;
-  $("reset").textContent = "Reset to home";
+  $("reset").textContent = resetText();
   $("reset").classList.remove("confirm");
   // over the page's socket, so the event log names its operator (as an e-stop does)
-  if (!send({ type: "reset" })) fetch("/api/reset", { method: "POST" });
+  if (!send({ type: "reset", posture: posture() })) fetch(`/api/reset?posture=${posture()}`, { method: "POST" });
 });
 $("restart").addEventListener("click", () => fetch("/api/control/restart", { method: "POST" }));
 // A mark (SPEC §7): over the page's socket, so the event log names its operator.

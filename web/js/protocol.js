@@ -7,3 +7,4 @@ export const LIMITS = {"1": "speed", "2": "acceleration", "4": "position", "8": 
 export const N_AXES = 4;
 export const N_BUTTONS = 17;
 export const PAGE_HEADER = "x-trep-page";
+export const POSTURES = ["home", "ready"];

@@ -22,7 +22,7 @@ from server.console.routers.contract import (
     errors,
 )
 from server.console.routers.deps import ConsoleDep, SourceDep
-from server.control.config import ControlConfig
+from server.control.config import ControlConfig, Posture
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP, PRESETS, presets_for
 from server.errors import ConfigError
@@ -178,9 +178,12 @@ def estop(console: ConsoleDep, source: SourceDep) -> Status:
 
 
 @router.post("/reset")
-def reset(console: ConsoleDep, source: SourceDep) -> Status:
-    console.reset(source)
-    return Status(status="reset: e-stop lifted; the arms travel home (status.home_progress)")
+def reset(console: ConsoleDep, source: SourceDep, posture: Posture = "home") -> Status:
+    """The e-stop lifted; the arms travel home (stretched: the paper's start, exactly
+    singular) or to the bent "ready" posture (`?posture=ready`)."""
+    console.reset(source, posture)
+    return Status(status=f"reset: e-stop lifted; the arms travel to {posture} "
+                  "(status.home_progress)")  # fmt: skip
 
 
 @router.post("/control/restart", response_model=Restarted, responses=errors(500))
