@@ -359,7 +359,9 @@ def test_a_reset_to_ready_travels_to_the_bent_posture_and_is_recorded_so(client)
                 break
         assert m["type"] == "error" and "posture" in m["message"], m
         time.sleep(0.1)
-        assert not _state(client)["homing"] and np.abs(q() - before).max() < 1e-6
+        s = _state(client)  # nothing commanded (the joints settle where they were)
+        assert not s["homing"] and not any(s[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2"))
+        assert np.abs(q() - before).max() < 1e-3
         ws.send_text(json.dumps({"type": "reset", "posture": "ready"}))
         travelled(ready)
     events = client.get("/api/events").json()
