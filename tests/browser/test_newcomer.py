@@ -356,7 +356,8 @@ def test_settings_changed_from_a_preset_say_so_and_the_log_says_what_changed(bro
         assert modes["preset"] is None and modes["based_on"] == "sc"
         assert modes["modified"] == {"input.deadzone": [float(was), 0.2]}
         texts = [e["text"] for e in server.get("/api/events") if e["kind"] == "modes"]
-        assert texts[-1] == f"modes: sc, modified: input.deadzone {was} → 0.2", texts[-1]
+        me = page.evaluate("window.trep.me")  # (the page's edit, by the page: #35 item 8)
+        assert texts[-1] == f"modes: sc, modified: input.deadzone {was} → 0.2 (by page {me})"
         field.focus()
         field.press("Control+a")
         field.press_sequentially(was)
