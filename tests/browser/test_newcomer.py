@@ -488,3 +488,62 @@ def test_the_first_minute_at_the_singular_home_is_told_and_ready_is_a_reset_away
         page.evaluate("localStorage.removeItem('trep.posture')")
         page.context.close()
     assert c.errors() == []
+
+
+# Pixels of the 2D view near the lower arm's colour (top view COLOUR.l), and its size.
+GREEN = """() => {
+  const c = document.getElementById("top-view"), g = c.getContext("2d");
+  const d = g.getImageData(0, 0, c.width, c.height).data;
+  let n = 0;
+  for (let i = 0; i < d.length; i += 4) {
+    const near = (v, w) => Math.abs(v - w) < 30;
+    if (near(d[i], 22) && near(d[i + 1], 163) && near(d[i + 2], 74)) n++;
+  }
+  return n;
+}"""
+
+
+def _box(page, sel: str) -> dict:
+    box = page.locator(sel).bounding_box()
+    assert box is not None, sel
+    return box
+
+
+@pytest.mark.wallclock(WALL)
+def test_the_layout_fills_the_column_shows_both_arms_and_reads_at_600_px(browser, server):
+    """#35 item 10: with the view off the plots take the column (~40 % of it was blank);
+    the 2D view at home shows the lower arm beside the upper (it hid beneath) and a
+    legend; the plan's Cancel sits inside its card; at 600 px the alerts and the plot
+    controls do not overlap, each plot has the width, and the stop stays in view."""
+    reset_home(server)
+    c = _open(browser, server)  # (the view off)
+    page = c.page
+    try:
+        left, plots = _box(page, "section.left"), _box(page, ".plots")
+        assert left["y"] + left["height"] - (plots["y"] + plots["height"]) < 40, (left, plots)
+        heights = page.evaluate("Object.values(window.trep.plots).filter((p) => p.chart)"
+                                ".map((p) => p.chart.height)")  # fmt: skip
+        assert heights and min(heights) > 200, heights  # (150 with the view on)
+        page.click("#link summary")
+        cancel, card = _box(page, "#plan-cancel"), _box(page, "#link")
+        assert cancel["x"] + cancel["width"] <= card["x"] + card["width"], (cancel, card)
+        page.select_option("#view-kind", "2d")
+        page.check("#view-on")
+        page.wait_for_function("(window.trep.topView.frames || 0) > 3")
+        assert page.evaluate(GREEN) > 400  # the lower arm, stretched under the upper
+        page.uncheck("#view-on")
+        page.set_viewport_size({"width": 600, "height": 900})
+        page.wait_for_timeout(500)
+        alerts, controls = _box(page, "#alerts"), _box(page, ".plot-controls")
+        assert alerts["y"] + alerts["height"] <= controls["y"] + 1, (alerts, controls)
+        for fig in page.locator(".plots figure").all():
+            assert fig.bounding_box()["width"] >= 500
+        page.evaluate("window.scrollTo(0, document.body.scrollHeight)")
+        page.wait_for_timeout(300)
+        assert page.evaluate("window.scrollY") > 500  # (the page scrolled)
+        stop = _box(page, "#estop")
+        assert 0 <= stop["y"] and stop["y"] + stop["height"] <= 900, stop
+    finally:
+        page.evaluate("localStorage.setItem('trep.view', 'off')")
+        page.context.close()
+    assert c.errors() == []

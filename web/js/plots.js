@@ -91,7 +91,8 @@ export class LivePlot {
     };
     this.chart = new uPlot(opts, [[], ...series.map(() => [])], el);
     this.dirty = false;
-    new ResizeObserver(() => this.fit()).observe(el);
+    // (its figure: with the view off the plots share the column's height, #35)
+    new ResizeObserver(() => this.fit()).observe(el.closest("figure") || el);
     el.addEventListener("click", () => setFrozen(!freeze.on));
     el.title = "click: freeze / follow (the values under the cursor are in the legend)";
   }
@@ -109,9 +110,17 @@ export class LivePlot {
   // The y scale locked at the range shown now (view.lockY), or free again.
   lock(on) { this.locked = on ? this.shownY : null; this.dirty = true; }
 
+  // Its width, and its height: its own where the plots take their room (the view on);
+  // what its figure leaves beside its caption and legend where they fill the column.
   fit() {
     const w = Math.floor(this.el.clientWidth);
-    if (w > 0 && w !== this.chart.width) this.chart.setSize({ width: w, height: this.height });
+    const fig = this.el.closest("figure");
+    let h = this.height;
+    if (fig && fig.closest(".plots.fill")) {
+      const cap = fig.querySelector("figcaption"), legend = this.chart.root.querySelector(".u-legend");
+      h = Math.max(this.height, Math.floor(fig.clientHeight - (cap ? cap.offsetHeight : 0) - (legend ? legend.offsetHeight : 0) - 12));
+    }
+    if (w > 0 && (w !== this.chart.width || h !== this.chart.height)) this.chart.setSize({ width: w, height: h });
   }
 
   push(t, values) {

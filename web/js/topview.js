@@ -106,7 +106,8 @@ export class TopView {
         trail.forEach((p, i) => (i ? g.lineTo(...base(...p)) : g.moveTo(...base(...p))));
         g.stroke();
       }
-      g.strokeStyle = this.colour(arm, s, n); g.lineWidth = Math.max(4, 0.018 * k);
+      // (the lower arm drawn wider, beneath: where the two overlap, at home, both show)
+      g.strokeStyle = this.colour(arm, s, n); g.lineWidth = armWidth(arm, k);
       g.beginPath(); pts.forEach((p, i) => (i ? g.lineTo(...base(...p)) : g.moveTo(...base(...p)))); g.stroke();
       g.fillStyle = "#111827";
       for (const p of pts.slice(1, -1)) { const [x, y] = base(...p); g.beginPath(); g.arc(x, y, 3, 0, 2 * Math.PI); g.fill(); }
@@ -118,7 +119,25 @@ export class TopView {
     // (the value itself is the view row's one readout: two of them, drawn at other
     // moments, disagreed on screen, #35)
     g.fillText(`the base's deflection drawn ×${this.magnification}`, 8, 16);
+    this.legend(g, w, !!phantom);
     return true;
+  }
+
+  // What each colour is, top right (#35: the view had no legend).
+  legend(g, w, phantom) {
+    const rows = [[`rgb(${COLOUR.u.join(",")})`, "upper arm (red near a singularity)"],
+                  [`rgb(${COLOUR.l.join(",")})`, "lower arm"], ["rgb(161,98,7)", "beam, bent (grey: straight)"],
+                  ["rgb(40,90,230)", "→ tip velocity commanded", 2], ["rgb(240,140,20)", "→ tip velocity actual", 2]];
+    if (phantom) rows.push(["rgba(71,85,105,.5)", "phantom (translucent) and its band"]);
+    g.font = "11px system-ui";
+    const tw = Math.max(...rows.map(([, t]) => g.measureText(t).width));
+    const x = w - tw - 26;
+    g.fillStyle = "rgba(255,255,255,.85)"; g.fillRect(x - 6, 4, tw + 30, rows.length * 15 + 6);
+    rows.forEach(([c, t, thin], i) => {
+      const y = 16 + i * 15, hh = thin || 6; // (an arrow's swatch a thin line, an arm's a bar)
+      g.fillStyle = c; g.fillRect(x, y - 4 - hh / 2, 14, hh);
+      g.fillStyle = "#111827"; g.fillText(t, x + 18, y);
+    });
   }
 
   drawPlan(g, base) {
@@ -160,7 +179,7 @@ export class TopView {
       for (let i = 1; i <= n; i++) q.push(p[`q_${arm}${i}`] || 0);
       const pts = chain(q, this.lengths[arm]);
       tips[arm] = base(...pts[pts.length - 1]);
-      g.strokeStyle = `rgb(${COLOUR[arm].join(",")})`; g.lineWidth = Math.max(4, 0.018 * k);
+      g.strokeStyle = `rgb(${COLOUR[arm].join(",")})`; g.lineWidth = armWidth(arm, k);
       g.beginPath(); pts.forEach((pt, i) => (i ? g.lineTo(...base(...pt)) : g.moveTo(...base(...pt)))); g.stroke();
     }
     g.restore();
@@ -231,6 +250,8 @@ export class TopView {
     });
   }
 }
+
+const armWidth = (arm, k) => (arm === "l" ? 2.2 : 1) * Math.max(4, 0.018 * k);
 
 // Is WebGL drawn in software here (no GPU: SwiftShader, llvmpipe)? Then the 2D view
 // is the default: a software 3D view costs the pad loop its frames.

@@ -30,8 +30,9 @@ export function showView() {
   if ($("view").getAttribute("src") !== want) $("view").src = want;
   $("view").classList.toggle("hidden", !three);
   $("top-view").classList.toggle("hidden", !(on && kind === "2d"));
-  // off: no blank block, the plots take the room
+  // off: no blank block, the plots share the column's height (#35: ~40 % of it was blank)
   document.querySelector(".view-wrap").classList.toggle("off", !on);
+  document.querySelector(".plots").classList.toggle("fill", !on);
 }
 $("view-on").checked = localStorage.getItem("trep.view") !== "off";
 // 3D where the machine draws WebGL on a GPU; the light 2D view where it draws it in
