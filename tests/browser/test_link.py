@@ -128,7 +128,8 @@ SAID = """if (window === window.top) {
   setInterval(() => {
     const card = document.getElementById("arming-state"), al = document.getElementById("alerts");
     if (card && al && window.trep && window.trep.last) {
-      window.__said.push([performance.now(), card.textContent, al.innerText]);
+      const st = window.trep.last.status || {};
+      window.__said.push([performance.now(), card.textContent, al.innerText, st.stale === 1]);
     }
   }, 25);
 }"""
@@ -154,6 +155,7 @@ def test_a_fresh_page_through_a_link_says_what_the_ground_knows_not_a_stale_alar
         page.wait_for_timeout(3500)  # past a round trip: the page's input is in the state
         early = page.evaluate("window.__said")
         assert early, "nothing sampled"
+        assert any(s[3] for s in early), "the state shown was never stale: nothing tested"
         assert not [s for s in early if s[1] == "STALE"], early[:5]
         assert not [s for s in early if "stopped: no fresh input" in s[2]], early[:5]
         assert page.inner_text("#arming-state") == "HOLD DEADMAN"
