@@ -304,6 +304,10 @@ def test_a_request_from_a_page_is_logged_with_its_operators_name(client):
 
     default = ControlConfig().input.deadzone
     assert client.put("/api/modes", json={"preset": "sc"}).is_success
+    t_end = time.monotonic() + 20.0  # (the link changes only with the arm at rest)
+    while _state(client)["homing"] or any(_state(client)[f"dq_cmd_{j}"] for j in ("u1", "u2")):
+        assert time.monotonic() < t_end, "the arm did not come to rest"
+        time.sleep(0.05)
     with client.websocket_connect("/ws") as ws:
         me = ws.receive_json()["you"]
         ws.send_text(json.dumps({"type": "name", "name": "Hiro"}))

@@ -45,7 +45,7 @@ def test_the_flat_state_round_trips_exactly():
     s = State(SCState(-1, True), SCState(1, False), VSState(0.25, 0.1, -0.2),
               VSState(-1.0, 0.0, 0.0), ObserverState(1e-4, -3e-3, 2e-2, False), True,
               (0.03, 0.21), (0.5, -0.25, 2.5, 1e-17, -3.0), True, True, 0.75, 0.125,
-              0.25)  # fmt: skip
+              0.25, True)  # fmt: skip
     a = flat(s)
     assert a.shape == (N_STATE,) and state_from(a) == s
     b = np.zeros(N_STATE)
