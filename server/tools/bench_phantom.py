@@ -45,8 +45,8 @@ def bench_phantom(seconds: float, progress: Progress) -> dict[str, Any]:
 def bench_phantom_live(seconds: float, progress: Progress) -> dict[str, Any]:
     """The phantom live at an 8 s round trip with its band, and beside it without (what
     the ensemble costs, side by side in one run)."""
-    out = _phantom_live(seconds, progress, 8)
-    bare = _phantom_live(seconds, progress, 0)
+    out = phantom_live(seconds, progress, 8)
+    bare = phantom_live(seconds, progress, 0)
     return out | {
         "phantom_cpu_share_8s_no_band": bare["phantom_cpu_share_8s"],
         "phantom_resync_hz_no_band": bare["phantom_resync_hz"],
@@ -55,7 +55,7 @@ def bench_phantom_live(seconds: float, progress: Progress) -> dict[str, Any]:
     }
 
 
-def _phantom_live(seconds: float, progress: Progress, members: int) -> dict[str, Any]:
+def phantom_live(seconds: float, progress: Progress, members: int) -> dict[str, Any]:
     """A console through an 8 s round trip, driven at 60 Hz for 8 s + `seconds`, its
     band's ensemble `members` twins."""
     progress(f"phantom: live through an 8 s round trip, {members} band members, "
