@@ -28,6 +28,33 @@ def known_keys(model: type[BaseModel] | BaseModel, prefix: str = "") -> list[str
     return keys
 
 
+def leaf_schemas(model: type[BaseModel], skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The JSON schema of each dotted leaf key of a (nested) pydantic model (its type and
+    bounds, as the model validates them; references inlined), `skip` left out."""
+    doc = model.model_json_schema()
+    defs = doc.get("$defs", {})
+
+    def inline(node: Any) -> Any:
+        if isinstance(node, dict):
+            if "$ref" in node:
+                return inline(defs[node["$ref"].rsplit("/", 1)[1]])
+            return {k: inline(v) for k, v in node.items() if k not in ("title", "default")}
+        return [inline(v) for v in node] if isinstance(node, list) else node
+
+    out: dict[str, Any] = {}
+
+    def walk(props: dict[str, Any], prefix: str) -> None:
+        for name, sub in props.items():
+            sub = inline(sub)
+            if sub.get("type") == "object" and "properties" in sub:
+                walk(sub["properties"], f"{prefix}{name}.")
+            elif f"{prefix}{name}" not in skip:
+                out[f"{prefix}{name}"] = sub
+
+    walk(doc["properties"], "")
+    return out
+
+
 def _parse_value(text: str) -> Any:
     # JSON first so numbers, booleans and lists come through typed; else a string.
     try:

@@ -194,3 +194,41 @@ def test_a_patch_body_is_strict_and_the_document_says_what_it_needs(api):
         guard_of(client.app)._changes.clear()
         r = client.patch(f"/api/recordings/{rec_id}", json=body)
         assert r.status_code == 422, (body, r.status_code, r.text)
+
+
+def test_what_the_document_allows_of_modes_grids_and_series_the_server_takes(api):
+    """#36 item 7: a peer's fuzzing found requests the document allowed and the server
+    refused: a modes `set` of any key and value, a sweep grid of any key, any series
+    columns.  Now each is derived from what the server validates: every settable key with
+    its type and bounds (links_u, the model's, is none of them), the grid's keys, the
+    log columns."""
+    import re as re_
+
+    from server.control.config import ControlConfig
+    from server.overrides import known_keys
+    from server.recording.series import MAX_COLUMNS
+
+    client, doc = api
+    s = doc["components"]["schemas"]
+    sets = s["ModesUpdate"]["properties"]["set"]
+    keys = set(known_keys(ControlConfig)) - {"links_u"}
+    assert set(sets["propertyNames"]["enum"]) == keys == set(sets["properties"])
+    assert sets["additionalProperties"] is False
+    dz = sets["properties"]["input.deadzone"]
+    assert dz["type"] == "number" and "maximum" in dz  # its bounds, as declared
+    assert client.put("/api/modes", json={"set": {"links_u": 3}}).status_code == 422
+    bound = dz["maximum"]  # the document's bound is the server's
+    assert (
+        client.put("/api/modes", json={"set": {"input.deadzone": bound + 0.01}}).status_code == 422
+    )
+    assert client.put("/api/modes", json={"set": {"input.deadzone": bound}}).status_code == 200
+    assert client.put("/api/modes", json={"preset": "sc", "set": {}}).status_code == 200
+    client.put("/api/modes", json={"set": {"input.deadzone": ControlConfig().input.deadzone}})
+    grid = _resolve(doc, s["SweepStart"])["properties"]["grid"]
+    assert set(grid["propertyNames"]["enum"]) == keys
+    series = next(p for p in doc["paths"]["/api/recordings/{rec_id}/series"]["get"]["parameters"]
+                  if p["name"] == "columns")  # fmt: skip
+    pattern = re_.compile(series["schema"]["pattern"])
+    assert pattern.match("x_b") and pattern.match("x_b,det_j_u,q_u3")
+    for bad in ("t", "nope", "x_b,", ",x_b", "x_b,t", ",".join(["x_b"] * (MAX_COLUMNS + 1))):
+        assert not pattern.match(bad), bad

@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.console.notices import Notice
 from server.console.routers.contract import (
     GUARD,
+    SETTABLE,
     Health,
     ModesOut,
     PresetName,
@@ -26,7 +27,6 @@ from server.control.config import ControlConfig, Posture
 from server.control.exchange import HIST_LATE, HIST_TICK, HIST_WORK
 from server.control.modes import PRESET_HELP, PRESETS, presets_for
 from server.errors import ConfigError
-from server.overrides import known_keys
 from server.plant.base import DIAG_FIELDS, fault_text
 from server.signals import STATE_COLUMNS
 
@@ -40,10 +40,12 @@ class ModesUpdate(BaseModel):
 
     # one of the presets (checked by the server, which names them on a refusal)
     preset: Annotated[str, Field(json_schema_extra={"enum": list(PRESETS)})] | None = None
-    # settings by their dotted keys (the document names every one; their values and
-    # combinations are the controllers' to judge: a refusal is a 422 with the reason)
+    # settings by their dotted keys: the document gives each one's type and bounds, as
+    # ControlConfig declares them (links_u is the model's: not settable); combinations
+    # are the controllers' to judge (a refusal is a 422 with the reason)
     set: Annotated[dict[str, Any], Field(max_length=64, json_schema_extra={
-        "propertyNames": {"enum": known_keys(ControlConfig)}})] = {}  # fmt: skip
+        "propertyNames": {"enum": list(SETTABLE)}, "properties": SETTABLE,
+        "additionalProperties": False})] = {}  # fmt: skip
 
 
 @router.get("/health", response_model=Health)

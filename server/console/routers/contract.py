@@ -10,9 +10,15 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from server.control.controller import ControlConfig
 from server.control.modes import PRESETS
-from server.signals import STATE_COLUMNS
+from server.overrides import leaf_schemas
+from server.signals import ROW_COLUMNS, STATE_COLUMNS
 
 PresetName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
+# Each settable modes key (dotted) → its value's JSON schema, as ControlConfig declares
+# it (links_u is the model's, not settable): a modes set's and a sweep grid's keys.
+SETTABLE = leaf_schemas(ControlConfig, skip=("links_u",))
+# The log columns a recording of either model may hold (t aside: every series has it)
+SERIES_COLUMNS = tuple(c for c in ROW_COLUMNS if c != "t")
 
 
 class Problem(BaseModel):

@@ -17,6 +17,8 @@ from server.console.comparisons import WHAT, Kind
 from server.console.messages import Note, RecordingStatus, ReplayStatus
 from server.console.routers.contract import (
     GUARD,
+    SERIES_COLUMNS,
+    SETTABLE,
     Comparison,
     PresetName,
     Recording,
@@ -32,7 +34,7 @@ from server.errors import ConfigError, InputFileError
 from server.overrides import apply_overrides, parse_grid
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
-from server.recording.series import series
+from server.recording.series import MAX_COLUMNS, series
 from server.recording.store import (
     ID_RE,
     NAME_MAX,
@@ -40,6 +42,11 @@ from server.recording.store import (
     RecordingError,
     RecordingNotFoundError,
 )
+
+# 1 to MAX_COLUMNS log columns, comma-separated (a recording of the other model refuses
+# the columns it does not hold: 422)
+_ONE = "(?:" + "|".join(SERIES_COLUMNS) + ")"
+COLUMNS_PATTERN = f"^{_ONE}(?:,{_ONE}){{0,{MAX_COLUMNS - 1}}}$"
 
 router = APIRouter(prefix="/api", tags=["recordings"], responses=errors(*GUARD))
 
@@ -163,7 +170,7 @@ def get_recording(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
 
 @router.get("/recordings/{rec_id:recid}/series", responses=errors(400, 404, 422))
 def get_series(rec_id: RecId, console: ConsoleDep,
-               columns: Annotated[str, Query(max_length=200, pattern=r"^[a-z0-9_,]+$")] = "x_b",
+               columns: Annotated[str, Query(max_length=200, pattern=COLUMNS_PATTERN)] = "x_b",
                hz: Annotated[float, Query(ge=1.0, le=200.0)] = 50.0) -> dict[str, Any]:  # fmt: skip
     """Named §8.2 columns thinned to `hz` (session time `t`): to overlay a recording on
     the live plots.  The live recording: up to now."""
@@ -319,7 +326,8 @@ def split(console: ConsoleDep, source: SourceDep) -> dict[str, Any]:
     return {"status": "split", "ended": old, "recording": new}
 
 
-GridKey = Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)+$", max_length=60)]
+# (the keys a modes set takes; their values parsed as on the command line)
+GridKey = Annotated[str, Field(max_length=60, json_schema_extra={"enum": list(SETTABLE)})]
 GridValue = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+-]{1,32}$")]
 SWEEP_MAX_CELLS = 120  # a console sweep runs on one worker beside the loop: a small study
 
