@@ -316,21 +316,16 @@ def test_the_event_log_tells_what_the_recording_holds(browser, server):
 
 
 @pytest.mark.wallclock(WALL)
-@pytest.mark.parametrize(("w", "h"), SIZES)
-def test_the_layout_reads_at_every_size_with_aa_contrast(browser, server, w, h):
+def test_the_layout_reads_at_every_size_with_aa_contrast(browser, server):
+    """At each supported size: nothing wider than the window, the recordings card in
+    view, AA contrast, every button named; the view switched off leaves no blank block.
+    One page resized to each size (its 3D view's first frame, drawn in software, waited
+    for once: three pages waited for three)."""
     reset_home(server)
-    c = _page(browser, server, w, h, view=True)
+    c = _page(browser, server, *SIZES[0], view=True)
     try:
         page = c.page
-        assert page.evaluate("document.documentElement.scrollWidth <= innerWidth")
-        rec_top = page.evaluate("document.querySelector('.card.recs').getBoundingClientRect().top")
-        assert rec_top < h - 120  # the recordings card is in view
-        low = [x for x in page.evaluate(CONTRAST) if x[2] < 4.5]
-        assert low == [], low
-        # (before the screenshot: the tab order from a fresh load)
-        page.reload()
-        page.wait_for_function("window.trep && window.trep.last && window.trep.last.state")
-        page.keyboard.press("Tab")
+        page.keyboard.press("Tab")  # the tab order from a fresh load
         assert page.evaluate("document.activeElement.id") == "estop"  # first stop
         page.frame_locator("#view").locator("canvas").first.wait_for(timeout=CANVAS_MS)
         c.pad((0, 0, 0, 0), [])  # a short drive, so the plots and the strip show something
@@ -340,17 +335,29 @@ def test_the_layout_reads_at_every_size_with_aa_contrast(browser, server, w, h):
         time.sleep(1.0)
         c.pad((0, 0, 0, 0), [])
         time.sleep(1.5)
-        for b in page.locator("button").all():
-            if b.is_visible():
-                assert b.inner_text().strip() or b.get_attribute("aria-label"), b
-        DOCS.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(DOCS / f"console-{w}x{h}.png"))
-        # the view switched off leaves no blank block: the plots move up
-        top_on = page.evaluate("document.querySelector('.plots').getBoundingClientRect().top")
-        page.uncheck("#view-on")
-        top_off = page.evaluate("document.querySelector('.plots').getBoundingClientRect().top")
-        assert top_off < top_on - 150
-        page.check("#view-on")
+        for w, h in SIZES:
+            page.set_viewport_size({"width": w, "height": h})
+            page.wait_for_timeout(300)  # (the layout, and the charts after it, follow)
+            assert page.evaluate("document.documentElement.scrollWidth <= innerWidth"), w
+            top = page.evaluate("document.querySelector('.card.recs').getBoundingClientRect().top")
+            assert top < h - 120, (w, h)  # the recordings card is in view
+            low = [x for x in page.evaluate(CONTRAST) if x[2] < 4.5]
+            assert low == [], (w, h, low)
+            for b in page.locator("button").all():
+                if b.is_visible():
+                    assert b.inner_text().strip() or b.get_attribute("aria-label"), b
+            DOCS.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(DOCS / f"console-{w}x{h}.png"))
+        # the view switched off leaves no blank block: the plots move up (at each size;
+        # the view is not drawn again between, only laid out)
+        for w, h in SIZES:
+            page.set_viewport_size({"width": w, "height": h})
+            page.wait_for_timeout(200)
+            top_on = page.evaluate("document.querySelector('.plots').getBoundingClientRect().top")
+            page.uncheck("#view-on")
+            top_off = page.evaluate("document.querySelector('.plots').getBoundingClientRect().top")
+            assert top_off < top_on - 150, (w, h, top_on, top_off)
+            page.check("#view-on")
     finally:
         c.page.context.close()
     reset_home(server)
