@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from server.ground.twin import SHOWN, Twin, shown
+from server.plant.model_values import set_physical
 from server.signals import ROW_COLUMNS
 
 log = logging.getLogger(__name__)
@@ -75,15 +76,9 @@ def drawn_model(model_path: Path, spread: dict[str, tuple[float, float, float]],
     spec = mujoco.MjSpec.from_file(str(model_path))
     for name, (value, lo, hi) in spread.items():
         v = float(np.clip(rng.normal(value, (hi - lo) / 3.92), lo, hi))
-        if name == "base.stiffness":
-            spec.joint("x_b").stiffness[0] = v
-        elif name == "base.damping":
-            spec.joint("x_b").damping[0] = v
-        elif name.startswith("payload."):
-            spec.body(f"{name[-1]}_tip_payload").mass = v
-        elif name.startswith("friction."):
-            spec.joint(f"q_{name.split('.')[1]}").frictionloss = v
-        elif name.startswith("servo.kv.") and value > 0:
+        if set_physical(spec, name, v):
+            continue
+        if name.startswith("servo.kv.") and value > 0:
             act = spec.actuator(f"servo_{name.rsplit('.', 1)[1]}")
             act.gainprm[0] *= v / value  # (the D/A gain the file folded in stays)
             act.biasprm[2] *= v / value

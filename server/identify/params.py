@@ -11,6 +11,7 @@ import mujoco
 
 from server.errors import TrepError
 from server.plant.calibration import Calibration
+from server.plant.model_values import set_physical
 from server.signals import JOINTS
 
 
@@ -148,16 +149,7 @@ def apply_to_spec(spec: mujoco.MjSpec, values: dict[str, float], cal: Calibratio
     A D/A gain g against the host's belief g_host makes the servo drive g/g_host of the
     commanded speed: the velocity actuator's gain, its damping term unchanged."""
     for name, v in values.items():
-        if name == "base.stiffness":
-            spec.joint("x_b").stiffness[0] = v
-        elif name == "base.damping":
-            spec.joint("x_b").damping[0] = v
-        elif name == "base.mass":
-            spec.body("base").mass = v
-        elif name.startswith("payload."):
-            spec.body(f"{name[-1]}_tip_payload").mass = v
-        elif name.startswith("friction."):
-            spec.joint(f"q_{name.split('.')[1]}").frictionloss = v
+        set_physical(spec, name, v)
     for i, j in enumerate(JOINTS):
         act = spec.actuator(_servo(j))
         kv = values.get(f"servo.kv.{j}", float(act.gainprm[0]))
