@@ -176,10 +176,13 @@ def browser(_chromium, request):
     b = _chromium.healthy()
     done = threading.Event()
 
+    # (a module whose test waits on the server that long says so: its WEDGED_S)
+    limit = getattr(request.module, "WEDGED_S", WEDGED_S)
+
     def watch() -> None:
-        if not done.wait(WEDGED_S):
+        if not done.wait(limit):
             log.error("%s: still running after %s s: Chromium is killed so that it ends",
-                      request.node.nodeid, WEDGED_S)  # fmt: skip
+                      request.node.nodeid, limit)  # fmt: skip
             _chromium.kill()
 
     threading.Thread(target=watch, name="chromium-watchdog", daemon=True).start()

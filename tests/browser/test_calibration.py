@@ -15,6 +15,9 @@ from tests.browser.conftest import reset_home
 from tests.serve_util import ServerProcess
 
 RUN_S = 24.0  # a short run (SPEC's is 60-120 s): the flow, not the figures, is tested
+# The page waits while the server fits (80 s alone, past 150 s beside the suite's heaviest
+# tests on the other worker): not a wedged Chromium, so the watchdog waits longer here.
+WEDGED_S = 300.0
 
 
 @pytest.fixture(scope="module")

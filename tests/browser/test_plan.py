@@ -4,7 +4,9 @@ under another preset), commits it up the link and follows it to done."""
 
 from __future__ import annotations
 
+import contextlib
 import time
+import urllib.error
 
 import pytest
 
@@ -30,8 +32,9 @@ def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, se
         time.sleep(1.5)
         assert abs(c.state()["dq_cmd_u1"]) < 1e-9  # the stick moves nothing onboard
         # (#35 item 7) the phantom is the plan now: its figure is not a foretelling's
-        said = page.inner_text("#link-phantom")
-        assert "the plan you preview" in said and "foretold" not in said, said
+        page.wait_for_function("document.getElementById('link-phantom').textContent"
+                               ".includes('the plan you preview')", timeout=10_000)  # fmt: skip
+        assert "foretold" not in page.inner_text("#link-phantom")
         c.pad((0.0, 0.0, 0.0, 0.0), [])
         page.wait_for_function("(window.trep.topView.planFrames || 0) > 5", timeout=10_000)
         page.wait_for_function(
@@ -73,6 +76,8 @@ def test_the_plan_panel_previews_compares_commits_and_follows_a_plan(browser, se
         assert page.locator("#plan-cancel").is_disabled()
     finally:
         page.context.close()
+        with contextlib.suppress(urllib.error.HTTPError):  # (a rerun starts with no plan)
+            server.send("POST", "/api/plan", {"action": "cancel"})
     assert c.errors() == []
 
 
