@@ -86,8 +86,10 @@ def test_calibrate_to_use_in_the_page(server, browser):
         # says so while the run excites it (SPEC §14)
         page.wait_for_function("document.body.innerText.includes('the model no longer fits "
                                "the robot')", timeout=30_000)  # fmt: skip
+        # (the fit's time is the benchmark's; here only that it ends: beside the suite's
+        # heaviest tests it took past 150 s in two full runs)
         page.wait_for_function("document.getElementById('cal-state').textContent"
-                               ".includes('fitted')", timeout=150_000)  # fmt: skip
+                               ".includes('fitted')", timeout=270_000)  # fmt: skip
         rows = page.eval_on_selector_all(
             "#cal-table tbody tr", "rs => rs.map(r => [r.dataset.param, "
             "...[...r.cells].map(c => c.textContent)])")  # fmt: skip
