@@ -33,7 +33,7 @@ from server.control.exchange import (
 )
 from server.control.loop import LoopParams, run_loop
 from server.plant.sim import model_links
-from server.signals import log_columns
+from server.signals import N_AXES, N_BUTTONS, log_columns
 
 log = logging.getLogger(__name__)
 
@@ -173,7 +173,7 @@ class ControlSupervisor:
         v[IN_T_RECV] = time.monotonic_ns()
         v[IN_T_BROWSER] = t_browser
         v[IN_CONNECTED] = 1.0 if connected else 0.0
-        v[IN_AXES : IN_AXES + 4] = axes
+        v[IN_AXES : IN_AXES + N_AXES] = axes
         v[IN_BUTTONS : IN_BUTTONS + len(buttons)] = buttons
         self.ex.input.write(v)
 
@@ -184,7 +184,7 @@ class ControlSupervisor:
     def release_input(self) -> None:
         """The driving page went away: neutral input, at once (not after staleness)."""
         self._seq += 1
-        self.send_input(-int(self._seq), 0.0, [0.0] * 4, [0.0] * 17, connected=False)
+        self.send_input(-int(self._seq), 0.0, [0.0] * N_AXES, [0.0] * N_BUTTONS, connected=False)
 
     def set_config(self, config: ControlConfig) -> int:
         self.config = config

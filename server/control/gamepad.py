@@ -70,3 +70,41 @@ def map_input(cfg: InputConfig, axes: Sequence[float], buttons: Sequence[float])
     return OperatorCommand(
         stick(cfg, axes[ua[0]], axes[ua[1]]), stick(cfg, axes[la[0]], axes[la[1]]), True, False
     )
+
+
+class Arbiter:
+    """Whether the controllers act on the operator's command this tick (SPEC §10): the
+    loop's rule (control/loop.py `operator`), and the ground's when it foretells the
+    loop (ground/uplink.py `track`) — one rule, so the twin cannot drift from it.
+
+    After a start, a reset, a server stall or a committed plan's end the deadman must be
+    seen let go once; a plan's frames drive; a stale input is never acted on."""
+
+    def __init__(self, armed: bool = False) -> None:
+        self.armed = armed
+        self.plan_drove = False  # the plan gave the last tick's input
+
+    def plan_frame(self) -> None:
+        """A committed plan's frame drives (the recording says armed, for a replay)."""
+        self.armed = self.plan_drove = True
+
+    def operator_frame(self) -> bool:
+        """A tick the operator drives: True where a plan has just ended (its command is
+        let go of, and the deadman must be let go again)."""
+        ended = self.plan_drove
+        if ended:
+            self.plan_drove = self.armed = False
+        return ended
+
+    def landed(self, deadman: bool) -> None:
+        """A fresh input: the deadman seen let go arms (a page with no pad counts)."""
+        if not deadman:
+            self.armed = True
+
+    def disarm(self) -> None:
+        """A reset or a stall: the deadman is let go before any motion."""
+        self.armed = False
+
+    def acts(self, stale: bool) -> bool:
+        """The operator's command is acted on (else neutral, its e-stop kept)."""
+        return self.armed and not stale

@@ -64,7 +64,7 @@ from server.control.exchange import (
     Exchange,
     ExchangeNames,
 )
-from server.control.gamepad import NEUTRAL, OperatorCommand, map_input
+from server.control.gamepad import NEUTRAL, Arbiter, OperatorCommand, map_input
 from server.control.modelcheck import analytic_model
 from server.control.plan import OnboardPlan
 from server.control.tick import N_COLUMNS, tick, warm_tick, warm_up
@@ -168,7 +168,8 @@ class _Loop:
         self.event = 0  # the requests this tick applied (EV_* bits), for the recording
         self.reset_seen: float | None = None
         self.disturb_seen: float | None = None
-        self.armed = self.connected = False
+        self.arb = Arbiter()  # whether the operator's command is acted on
+        self.connected = False
         self.server_stalled = False  # no heartbeat for server_timeout_s: arms held stopped
         self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
         # Preallocated: the tick fills the row; the state block and the ring get copies.
@@ -188,7 +189,6 @@ class _Loop:
         self.scratch_row = np.zeros(N_COLUMNS)
         self.plan = OnboardPlan()
         self.plan_seen = ex.plan.version
-        self.plan_drove = False  # the plan gave the last tick's input
 
     # -- one period's concerns -----------------------------------------------------------
 
@@ -211,7 +211,7 @@ class _Loop:
                 ready = ctl[CT_POSTURE] == POSTURES.index("ready")
                 self.ctrl.request_home(ready)  # through the ticks, at limited speed (§10)
                 self.plan.cancel()
-                self.armed = False
+                self.arb.disarm()
                 self.event |= EV_RESET | (EV_READY if ready else 0)
             if ctl[CT_DISTURB] != self.disturb_seen:
                 self.disturb_seen = ctl[CT_DISTURB]
@@ -273,11 +273,10 @@ class _Loop:
             if inp is not None:
                 self.last_input_seq, self.t_recv = inp[IN_SEQ], now  # (fresh after it)
             self.raw_axes, self.raw_buttons = planned
-            self.connected = self.armed = True  # (as the recording must say, for a replay)
-            self.plan_drove = True
+            self.connected = True  # (as the recording must say, for a replay)
+            self.arb.plan_frame()
             return map_input(self.icfg, *planned), False, False
-        if self.plan_drove:  # it ended (done, aborted): let go of the deadman to drive again
-            self.plan_drove = self.armed = False
+        if self.arb.operator_frame():  # a plan ended (done, aborted): its command let go
             self.cmd = NEUTRAL
             # (the recording holds what is applied from here: the stick let go)
             self.raw_axes, self.raw_buttons = [0.0] * N_AXES, [0.0] * N_BUTTONS
@@ -290,15 +289,14 @@ class _Loop:
             self.raw_buttons = inp[IN_BUTTONS : IN_BUTTONS + N_BUTTONS].tolist()
             pad = map_input(self.icfg, self.raw_axes, self.raw_buttons)
             self.cmd = pad if self.connected else NEUTRAL
-            if not pad.deadman:
-                self.armed = True  # the deadman seen let go (a page with no pad counts)
+            self.arb.landed(pad.deadman)
             self.status[S["input_age_ms"]] = (now - self.t_recv) / 1e6
         stale = now - self.t_recv > self.stale_ns
         # After a start or a reset the deadman must be let go once: a held stick
         # never makes the arm lurch the moment the stop is lifted.
         if self.server_stalled:
-            self.armed = False  # once it is back, the deadman is let go before any motion
-        use = NEUTRAL._replace(estop=self.cmd.estop) if stale or not self.armed else self.cmd
+            self.arb.disarm()
+        use = self.cmd if self.arb.acts(stale) else NEUTRAL._replace(estop=self.cmd.estop)
         return use, stale, stale or not self.connected or self.server_stalled
 
     def before_tick(self) -> None:
@@ -330,7 +328,7 @@ class _Loop:
         st[S["tick_p99_us"]], st[S["jitter_p99_us"]] = self.p99
         st[S["input_seq"]], st[S["stale"]] = self.last_input_seq, stale
         st[S["modes_version"]], st[S["heartbeat_ns"]] = self.modes_version, t_end
-        st[S["armed"]] = self.armed
+        st[S["armed"]] = self.arb.armed
         st[S["home_progress"]] = self.ctrl.home_progress() if self.ctrl.homing else -1.0
         self.plan.check(row)
         p = self.plan
@@ -342,7 +340,7 @@ class _Loop:
         out[:N_COLUMNS], out[ST_STATUS:ST_PRE] = row, st  # (out[ST_PRE:]: before the tick)
         self.ex.state.write(out)
         ring[:N_COLUMNS] = row
-        ring[N_COLUMNS:] = (self.last_input_seq, stale, self.armed, self.connected,
+        ring[N_COLUMNS:] = (self.last_input_seq, stale, self.arb.armed, self.connected,
                             *self.raw_axes, *self.raw_buttons, self.event,
                             self.modes_version)  # fmt: skip
         self.ex.ring_push(self.ticks - 1, ring)

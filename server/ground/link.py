@@ -26,6 +26,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.config import Posture
+from server.signals import N_AXES, N_BUTTONS
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +191,7 @@ class LinkedControl:
     def release_input(self) -> None:
         lands = self.link.up(self.inner.release_input, droppable=False)
         if self.on_input is not None:
-            self.on_input(lands, [], [], False)
+            self.on_input(lands, [0.0] * N_AXES, [0.0] * N_BUTTONS, False)  # (as sent)
 
     def set_config(self, config: Any) -> int:
         """The mode version it will have onboard (the loop's verdict comes back later)."""

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from server.control.config import InputConfig
-from server.control.gamepad import NEUTRAL, map_input
+from server.control.gamepad import NEUTRAL, Arbiter, map_input
 
 
 @dataclass(frozen=True)
@@ -40,13 +40,11 @@ class ModesSent:
 def command_of(icfg: InputConfig, axes: Sequence[float], buttons: Sequence[float],
                connected: bool) -> tuple[tuple[float, ...], bool, bool]:  # fmt: skip
     """An input as the loop maps it (control/loop.py `operator`): its six numbers, its
-    halt, and whether the deadman is held."""
+    halt, and whether the pad's deadman is held (a page gone is neutral and halted)."""
     from server.control.tick import command_numbers
 
-    if not connected:
-        return command_numbers(NEUTRAL), True, False
     pad = map_input(icfg, list(axes), list(buttons))
-    return command_numbers(pad), False, bool(pad.deadman)
+    return command_numbers(pad if connected else NEUTRAL), not connected, bool(pad.deadman)
 
 
 def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float, armed: bool,
@@ -62,17 +60,16 @@ def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float, armed
     cancel lands): the page's inputs sent after it, which land meanwhile, are ignored
     onboard, and once it ends the deadman must be let go again (control/loop.py)."""
     sent = as_the_loop_takes(sent)
+    arb = Arbiter(armed)  # (the loop's own rule)
     landed: list[tuple[float, tuple[float, ...], bool]] = []
     for i, s in enumerate(sent):
         t = t_of(s.lands)
-        cmd = s.cmd
-        if i and sent[i - 1].planned and not s.planned:
-            armed = False  # (the plan ended: the loop lets go, control/loop.py `operator`)
-        if not armed:
-            if s.deadman:
-                cmd = (0.0, 0.0, 0.0, 0.0, 0.0, cmd[5])
-            else:
-                armed = True
+        if s.planned:
+            arb.plan_frame()
+        else:
+            arb.operator_frame()
+            arb.landed(s.deadman)
+        cmd = s.cmd if arb.acts(False) else (0.0, 0.0, 0.0, 0.0, 0.0, s.cmd[5])
         landed.append((t, cmd, s.halt))
         nxt = t_of(sent[i + 1].lands) if i + 1 < len(sent) else math.inf
         if stale_s is not None and not s.planned and nxt - t > stale_s:

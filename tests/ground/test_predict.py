@@ -108,6 +108,38 @@ def test_a_plan_drives_the_track_alone_until_its_end_then_the_deadman_is_let_go_
     assert not halts.any()
 
 
+def test_the_track_takes_the_loops_own_arbiter_a_plan_drives_unarmed_a_lost_pad_does_not_arm():
+    """The twin's track and the loop decide by one rule (control/gamepad.py `Arbiter`),
+    where they had differed: a plan's frame drives though the loop was not armed (the
+    loop's `operator` drives every frame), and a lost page's input with the deadman
+    held does not arm (the loop reads the pad's deadman whether or not it is connected)."""
+    plan = [_planned(1.0, 0.5), _planned(2.0, 0.5)]
+    _, cmds, _ = track(plan, lambda m: m, 0.0, armed=False)
+    x = command_of(InputConfig(), *_pad(0.5, True), True)[0][0]
+    assert cmds[1:, 0].tolist() == pytest.approx([x, x])  # (zeroed before: the old track)
+    lost = [_sent(1.0, 0.5, connected=False), _sent(2.0, 0.5)]
+    _, cmds, halts = track(lost, lambda m: m, 0.0, armed=False)
+    assert halts.tolist() == [False, True, False]
+    assert not cmds.any()  # held throughout, never seen let go: the loop does not act
+
+
+def test_the_arbiter_arms_on_a_let_go_and_disarms_at_a_plans_end_a_reset_or_a_stall():
+    from server.control.gamepad import Arbiter
+
+    a = Arbiter()
+    a.landed(deadman=True)
+    assert not a.acts(stale=False)
+    a.landed(deadman=False)
+    assert a.acts(stale=False) and not a.acts(stale=True)
+    a.plan_frame()
+    assert a.acts(stale=False)  # (a plan drives)
+    assert a.operator_frame() and not a.acts(stale=False)  # it ended: let go again
+    assert not a.operator_frame()  # (it ends once)
+    a.landed(deadman=False)
+    a.disarm()
+    assert not a.armed
+
+
 def test_a_cancel_that_lands_mid_plan_ends_the_phantoms_plan_there():
     from server.ground.predict import Phantom
 
