@@ -83,31 +83,15 @@ class Twin:
         they were before it (`pre`, as the loop publishes it: N_STATE floats, then the
         plant's SENSOR_STATE, NaN where it has no such filter), under the modes in
         force there (`version`, its document; None: those the twin was made with)."""
-        import mujoco
-
         from server.control.config import N_STATE
         from server.plant.sensors import ENC_STATE
 
-        p, d = self.plant, self.plant.data
         slots = ("u1", "u2", "u3", "l1", "l2")
-        q = [row[_C[f"q_{j}"]] for j in slots]
-        dq = [row[_C[f"dq_{j}"]] for j in slots]
-        joints = [0, 1, 2, 3, 4] if p.links_u == 3 else [0, 1, 3, 4]
-        d.qpos[0], d.qvel[0] = row[_C["x_b"]], row[_C["dx_b"]]
-        d.qpos[1:] = [q[i] for i in joints]
-        d.qvel[1:] = [dq[i] for i in joints]
-        d.ctrl[:] = 0.0
-        mujoco.mj_forward(p.model, d)
-        sens = pre[N_STATE:]
-        if np.isfinite(sens[:ENC_STATE]).all():
-            p.enc_state[:] = sens[:ENC_STATE]
-        else:  # (settled on the row's speeds)
-            p.enc_state[0:5] = [a - v * self.dt for a, v in zip(q, dq, strict=True)]
-            p.enc_state[5:10] = dq
-            p.enc_state[10] = 1.0
-        gauge = sens[ENC_STATE]
-        p.gauge.reset(float(gauge if math.isfinite(gauge) else row[_C["defl_meas"]]))
-        p.fault[:] = 0.0
+        sens, gauge = pre[N_STATE:], pre[N_STATE + ENC_STATE]
+        q, dq = [row[_C[f"q_{j}"]] for j in slots], [row[_C[f"dq_{j}"]] for j in slots]
+        enc = sens[:ENC_STATE] if np.isfinite(sens[:ENC_STATE]).all() else None
+        gauge = float(gauge if math.isfinite(gauge) else row[_C["defl_meas"]])
+        self.plant.set_state(row[_C["x_b"]], row[_C["dx_b"]], q, dq, enc, gauge)
         doc = self._base if doc is None else doc
         if doc != self._in_force:  # (its state is set below)
             self._reconfigure(doc)

@@ -8,41 +8,32 @@ replay (as fast as it goes) and the real-time loop (which sleeps between ticks).
 
 from __future__ import annotations
 
-import ctypes
 import functools
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
-from typing import Annotated, Any, NamedTuple
+from typing import Annotated, Any
 
 import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from server.errors import PlantError
-from server.jit import jit, on_numba
 from server.plant.base import (
     DIAG_FIELDS,
-    FAULT_NONFINITE,
     HOME,
-    KernelReading,
     Plant,
     PlantKernel,
     Reading,
     TrueState,
-    first_nonfinite,
 )
 from server.plant.kernels import plant_library, read_kernel, write_kernel
 from server.plant.sensors import (
     ENC_STATE,
-    VELOCITY_ALPHA,
-    GaugeParams,
     SensorParams,
     StrainGauge,
-    encode,
-    encoder_velocity,
-    gauge_read,
 )
+from server.plant.sim_kernel import MJ_STEP, sim_kernel, sim_read, sim_write
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
 REDUNDANT_MODEL = Path(__file__).with_name("trep-redundant.xml")  # SPEC §2.6
@@ -284,6 +275,36 @@ class SimPlant(Plant):
         out[:ENC_STATE] = self.enc_state
         out[ENC_STATE] = self.gauge.state[0]
 
+    def set_state(
+        self,
+        x_b: float,
+        dx_b: float,
+        q: Sequence[float],
+        dq: Sequence[float],
+        enc_state: np.ndarray | None = None,
+        gauge: float | None = None,
+    ) -> None:
+        """The plant put at a state (a twin's re-sync, SPEC §12; dm_control's
+        `set_state`): the base and the joints (joint slots u1 u2 u3 l1 l2), the
+        joint-speed estimate's state (None: settled on dq), the gauge's filter (None:
+        at rest at x_b); the servos stopped and a latched fault cleared."""
+        if not self._active:
+            raise PlantError("set_state() before activate()")
+        d = self.data
+        d.qpos[0], d.qvel[0] = x_b, dx_b
+        d.qpos[1:], d.qvel[1:] = self._joints(tuple(q)), self._joints(tuple(dq))
+        d.ctrl[:] = 0.0
+        mujoco.mj_forward(self.model, d)
+        if enc_state is not None:
+            self.enc_state[:] = enc_state
+        else:
+            dt = self.config.control_dt
+            self.enc_state[0:5] = [a - v * dt for a, v in zip(q, dq, strict=True)]
+            self.enc_state[5:10] = dq
+            self.enc_state[10] = 1.0
+        self.gauge.reset(x_b if gauge is None else gauge)
+        self.fault[:] = 0.0
+
     def diagnostics(self) -> tuple[float, ...]:
         d = [0.0] * len(DIAG_FIELDS)
         d[0], d[-1] = float(self.fault[0]), float(self.fault[1])
@@ -324,111 +345,7 @@ class SimPlant(Plant):
         self._active = False
 
 
-# -- compiled read and write -----------------------------------------------------------
-
-
-def _libmujoco() -> ctypes.CDLL:
-    found = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))
-    if not found:
-        raise PlantError(f"no libmujoco shared library beside {mujoco.__file__}")
-    return ctypes.CDLL(str(found[0]))
-
-
-# void mj_step(const mjModel* m, mjData* d): its address, passed into compiled code as a
-# number at every call (an address baked into the code would not survive the compile
-# cache: the library loads elsewhere in the next process).
-_LIBMUJOCO = _libmujoco()
-MJ_STEP = ctypes.cast(_LIBMUJOCO.mj_step, ctypes.c_void_p).value
-
-
-_call_void_pp: Any = None  # compiled code only: the intrinsic below, once numba is imported
-
-
-@on_numba
-def _intrinsics(numba: Any) -> None:
-    global _call_void_pp
-    import llvmlite.ir
-    from numba.extending import intrinsic
-
-    @intrinsic
-    def _call_void_pp(typingctx, fn, a, b):
-        """fn(a, b) for the C function `void fn(void*, void*)` at address fn (all
-        integers).  A plain number crosses from Python in well under a microsecond;
-        numba's own first-class function argument costs ~20 µs to type at every call."""
-        if not all(isinstance(x, numba.types.Integer) for x in (fn, a, b)):
-            return None
-
-        def codegen(context, builder, sig, args):
-            word = context.get_value_type(numba.types.intp)
-            fnty = llvmlite.ir.FunctionType(llvmlite.ir.VoidType(), [word, word])
-            builder.call(builder.inttoptr(args[0], fnty.as_pointer()), [args[1], args[2]])
-            return context.get_dummy_value()
-
-        return numba.types.void(fn, a, b), codegen
-
-
-class SimKernel(NamedTuple):
-    step: int  # MJ_STEP
-    model: int  # mjModel*
-    data: int  # mjData*
-    nsub: int  # physics steps per control tick
-    qpos: np.ndarray
-    qvel: np.ndarray
-    ctrl: np.ndarray
-    quantum: float  # encoder count, rad
-    gauge: GaugeParams
-    gauge_state: np.ndarray
-    enc_state: np.ndarray  # the joint-speed estimate's (sensors.encoder_velocity)
-    dt: float  # control period, s
-    fault: np.ndarray  # FAULT_NONFINITE and the joint slot + 1, once a command is refused
-    noise: np.ndarray  # the gauge's noise samples (gauge_state[1] is the next one's index)
-
-
-@jit
-def sim_kernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, g, gauge_state, enc_state,
-               dt, fault, noise) -> SimKernel:  # fmt: skip
-    """The kernel, built in compiled code from SimPlant.kernel_args()."""
-    gauge = GaugeParams(g[0], g[1], g[2], g[3])
-    return SimKernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, gauge, gauge_state,
-                     enc_state, dt, fault, noise)  # fmt: skip
-
-
-@jit
-def sim_read(k: SimKernel) -> KernelReading:
-    """The sensors at the start of a tick (encoder angles, joint velocities from the
-    encoders, the gauge), and the truth for the log; in joint slots (u1 u2 u3 l1 l2;
-    u3 is 0 on a 2-link upper arm)."""
-    qp, qv = k.qpos, k.qvel
-    if qp.shape[0] == 6:
-        q_true = (qp[1], qp[2], qp[3], qp[4], qp[5])
-        dq_true = (qv[1], qv[2], qv[3], qv[4], qv[5])
-    else:
-        q_true = (qp[1], qp[2], 0.0, qp[3], qp[4])
-        dq_true = (qv[1], qv[2], 0.0, qv[3], qv[4])
-    c = k.quantum
-    q = (encode(q_true[0], c), encode(q_true[1], c), encode(q_true[2], c),
-         encode(q_true[3], c), encode(q_true[4], c))  # fmt: skip
-    dq = encoder_velocity(k.enc_state, q, k.dt, VELOCITY_ALPHA)  # as the hardware plant does
-    defl = gauge_read(k.gauge, k.gauge_state, k.noise, qp[0])
-    return KernelReading(q, dq, defl, k.fault[0] != 0.0, qp[0], qv[0], q_true, dq_true)
-
-
-@jit
-def sim_write(k: SimKernel, dq) -> None:
-    """The tick's joint-velocity command (joint slots) to the servos, then one control
-    period of physics.  A non-finite command zeroes every servo and latches the fault."""
-    c = k.ctrl
-    bad = first_nonfinite(dq)
-    if bad >= 0 and k.fault[0] == 0.0:
-        k.fault[0], k.fault[1] = FAULT_NONFINITE, bad + 1
-    if k.fault[0] != 0.0:  # latched until clear_faults (an operator's reset)
-        c[:] = 0.0
-    elif c.shape[0] == 5:
-        c[0], c[1], c[2], c[3], c[4] = dq
-    else:
-        c[0], c[1], c[2], c[3] = dq[0], dq[1], dq[3], dq[4]
-    for _ in range(k.nsub):
-        _call_void_pp(k.step, k.model, k.data)
+# -- the compiled kernel's parts (plant/sim_kernel.py) ----------------------------------
 
 
 def _examples() -> list[tuple[Any, ...]]:

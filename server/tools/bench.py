@@ -32,7 +32,7 @@ from server.control.exchange import hist_percentile
 from server.control.gamepad import OperatorCommand
 from server.errors import TrepError
 from server.jit import jit
-from server.plant.sim import sim_kernel, sim_read, sim_write
+from server.plant.sim_kernel import sim_kernel, sim_read, sim_write
 from server.tools.bench_identify import bench_identify
 from server.tools.bench_offline import bench_compare, bench_replay, bench_sweep
 from server.tools.bench_phantom import bench_phantom, bench_phantom_live

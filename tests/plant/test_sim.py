@@ -110,3 +110,34 @@ def test_a_non_finite_command_zeroes_every_servo_and_latches_a_fault_naming_the_
         assert plant.diagnostics()[d["plant_fault"]] == 0
         plant.write((0.1, 0.0, 0.0, 0.0))
         assert plant.data.ctrl.tolist() == [0.1, 0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("model", ["trep", "redundant"])
+def test_set_state_puts_the_plant_where_asked_and_it_reads_and_steps_on_from_there(model):
+    """The twin's re-sync (ground/twin.py) through the plant's own method: a state set
+    reads back (truth, encoders, the gauge at rest there), a fault is cleared, and two
+    plants set alike step alike; one never activated refuses."""
+    from server.plant.sim import SHIPPED_MODELS
+
+    cfg = SimConfig(model_path=SHIPPED_MODELS[model], sensor_noise=False)
+    q, dq = (0.3, 1.2, 0.4, -0.5, -1.1), (0.01, -0.02, 0.03, 0.0, 0.02)
+    with pytest.raises(PlantError, match="activate"):
+        SimPlant(cfg).set_state(0.0, 0.0, q, dq)
+    plants = []
+    for _ in range(2):
+        p = SimPlant(cfg)
+        p.activate()
+        p.write((float("nan"),) + (0.0,) * (p.model.nu - 1))  # a latched fault
+        p.set_state(0.004, -0.01, q, dq)
+        plants.append(p)
+    r = plants[0].read()
+    slots = q if plants[0].links_u == 3 else (q[0], q[1], q[3], q[4])
+    assert r.truth.x_b == 0.004 and r.truth.dx_b == -0.01
+    assert r.truth.q == pytest.approx(slots) and r.q == pytest.approx(slots, abs=1e-3)
+    assert r.defl == pytest.approx(0.004, abs=1e-6)  # (the gauge at rest at x_b)
+    assert plants[0].diagnostics()[0] == 0.0
+    for p in plants:
+        for _ in range(50):
+            p.write((0.05,) * p.model.nu)
+    a, b = plants[0].read(), plants[1].read()
+    assert a.truth == b.truth and a.truth.q != pytest.approx(slots, abs=1e-3)
