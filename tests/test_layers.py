@@ -17,7 +17,7 @@ SERVER = Path(__file__).resolve().parent.parent / "server"
 # vocabulary at the top of server/ (signals, errors, the input file...) is rank 0
 # and imports nothing of the rooms; cli.py is the command, above everything.
 RANK = {"shared": 0, "plant": 1, "control": 2, "recording": 3, "training": 4, "ground": 4,
-        "identify": 4, "render": 4, "console": 5, "tools": 6, "cli": 7}  # fmt: skip
+        "identify": 4, "render": 4, "jobs": 4, "console": 5, "tools": 6, "cli": 7}  # fmt: skip
 MAX_TOP_LEVEL = 8
 
 

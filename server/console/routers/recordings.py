@@ -13,7 +13,6 @@ from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from starlette.convertors import Convertor, register_url_convertor
 
-from server.console.comparisons import WHAT, Kind
 from server.console.messages import Note, RecordingStatus, ReplayStatus
 from server.console.routers.contract import (
     GUARD,
@@ -31,6 +30,7 @@ from server.console.state import Console
 from server.control.config import ControlConfig
 from server.control.modes import PRESETS, preset, presets_for
 from server.errors import ConfigError, InputFileError
+from server.jobs.comparisons import WHAT, Kind
 from server.overrides import apply_overrides, parse_grid
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
