@@ -31,6 +31,7 @@ class Replaying:
     event: Any
     reset: Any
     set_modes: Any
+    send_modes: Any
     disturb: Any
 
     async def start_replay(self, rec_id: str, preset_name: str, events: bool = True,
@@ -77,9 +78,7 @@ class Replaying:
                 return
             self.config, self.preset = cfg, None
             self.modes_source.replaced()
-            self.modes_sent = self.control.set_config(cfg)
-            self.event("modes", "modes changed (replayed from the recording)", preset=None,
-                       config=ev.config, version=self.modes_sent, source="replay")  # fmt: skip
+            self.send_modes("modes changed (replayed from the recording)", "replay")
 
     def _replay_ended(self, player: Player, live: tuple[ControlConfig, str | None, Any]) -> None:
         """A replay's end, however it came (its last frame, a stop, an e-stop): logged,
@@ -91,11 +90,8 @@ class Replaying:
                    recording=player.recording, action="stop", state=player.state,
                    reason=player.why, position_s=round(player.position, 3))  # fmt: skip
         self.config, self.preset, self.modes_source = live
-        self.modes_sent = self.control.set_config(self.config)
-        self.event("modes", f"modes: {self.modes_source.name} (the live session's, back after "
-                   "the replay)", preset=self.preset, based_on=self.modes_source.based_on,
-                   modified=self.modes_source.modified, config=self.config.model_dump(mode="json"),
-                   version=self.modes_sent, source="replay")  # fmt: skip
+        name = self.modes_source.name
+        self.send_modes(f"modes: {name} (the live session's, back after the replay)", "replay")
 
     async def stop_replay(self, why: str = "the console") -> None:
         # (a halted one too, until it has ended: its end puts the live modes back)

@@ -16,7 +16,6 @@ from fastapi import WebSocket
 from server.console.broadcast import Broadcasting
 from server.console.calibration_host import CalibrationHosting
 from server.console.clients import Client
-from server.console.comparisons import Comparisons
 from server.console.lease import Lease
 from server.console.messages import (
     CommandMsg,
@@ -31,7 +30,6 @@ from server.console.player import Player
 from server.console.replaying import Replaying
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
-from server.console.videos import Videos
 from server.control.config import Posture
 from server.control.controller import ControlConfig
 from server.control.gamepad import map_input
@@ -43,6 +41,8 @@ from server.ground.phantom import PhantomRunner
 from server.ground.plan_desk import PlanDesk
 from server.identify.desk import CalibrationDesk
 from server.identify.watch import FitWatch
+from server.jobs.comparisons import Comparisons
+from server.jobs.videos import Videos
 from server.overrides import apply_overrides
 from server.plant.sim import SimConfig
 from server.recording.store import RecordingBusyError, RecordingStore
@@ -269,11 +269,16 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         self.config = cfg
         # (every change undone: the preset's own modes again)
         self.preset = None if self.modes_source.modified else self.modes_source.based_on
-        self.modes_sent = self.control.set_config(cfg)
-        self.event("modes", text, preset=self.preset, based_on=self.modes_source.based_on,
-                   modified=self.modes_source.modified, config=cfg.model_dump(mode="json"),
-                   version=self.modes_sent, source=source)  # fmt: skip
+        self.send_modes(text, source)
         return self.modes()
+
+    def send_modes(self, text: str, source: str) -> None:
+        """The console's modes to the loop, and the "modes" event that records them (a
+        replay of the recording takes them from it)."""
+        self.modes_sent = self.control.set_config(self.config)
+        self.event("modes", text, preset=self.preset, based_on=self.modes_source.based_on,
+                   modified=self.modes_source.modified, config=self.config.model_dump(mode="json"),
+                   version=self.modes_sent, source=source)  # fmt: skip
 
     async def change_modes(self, preset_name: str | None, overrides: dict[str, Any],
                            wait_s: float = 1.0, source: str = "") -> dict[str, Any]:  # fmt: skip
