@@ -3,7 +3,7 @@
 import { buttonName, mapping } from "./input.js";
 import { FAULT_JOINTS, LIMITS, PLANT_FAULTS } from "./protocol.js";
 import { setText } from "./dom.js";
-import { $, joints, links3, state } from "./state.js";
+import { $, inputFlowing, joints, links3, roundTrip, state } from "./state.js";
 
 // What the ground has sent and not yet seen done through a delaying link (SPEC §12):
 // the e-stop lands onboard at once (or travels, training with --link-estop delayed), a
@@ -30,26 +30,21 @@ const stopTravels = (msg) => (msg.in_flight || []).find((f) => f.what === "estop
 // Through a delaying link the state shown is down_s old and reflects input sent a round
 // trip ago: what the ground knows of the operator's own input is what it sends now
 // (the pad, the lease), and an onboard flag is said with its time (#35 item 7).
-const tripOf = (msg) => (msg.link ? msg.link.up_s + msg.link.down_s : 0);
-let linkSeen = null, flowing = 0;
-// Since when this page's input has been flowing through the link in force: a new page,
-// a new link (a training attempt's, then ours again) or a new driver starts it afresh.
-function inputFlowing(msg) {
-  const key = JSON.stringify([msg.link, msg.driver === state.me]);
-  if (key !== linkSeen) { linkSeen = key; flowing = performance.now(); }
-  return (performance.now() - flowing) / 1e3;
-}
+
 // Whether the shown state's stale flag is from before this page's input could land
 // (the input sent since it began takes the round trip to come back as state).
+// A page whose input is on its way before the lease it takes has come back in the
+// telemetry (no driver yet) counts as this page's too.
 export function notYetLanded(msg) {
-  const trip = tripOf(msg);
-  return trip > 0 && msg.driver === state.me && inputFlowing(msg) < trip + 0.5;
+  const trip = roundTrip(msg);
+  const mine = msg.driver === state.me || (msg.driver == null && !!state.lastInput);
+  return trip > 0 && mine && inputFlowing(msg) < trip + 0.5;
 }
 const agoText = (msg) => `onboard ${msg.link.down_s.toFixed(1)} s ago`;
 
 export function alertsFor(msg, running, wideBand) {
   const s = msg.state, st = msg.status || {}, rec = msg.recording, replay = msg.replay, fit = msg.fit;
-  const linked = tripOf(msg) > 0;
+  const linked = roundTrip(msg) > 0;
   const inp = state.lastInput || { buttons: [], pad: null };
   // (through a link: the deadman and the arming as the ground sends them now)
   const deadman = linked ? inp.buttons[mapping.deadman] >= mapping.threshold : !!s.deadman;
@@ -127,7 +122,7 @@ function armingState(msg, me, inp) {
   }
   if (!inp.pad && typingInField()) return ["KEYS GO TO A FIELD", "the keyboard types into a field: click the page (Escape) to drive"];
   const staleMs = state.hello ? state.hello.staleness_ms : 100;
-  const linked = tripOf(msg) > 0;
+  const linked = roundTrip(msg) > 0;
   if (st.stale && msg.driver === me && !notYetLanded(msg)) {
     return ["STALE", `${linked ? agoText(msg) + ": " : ""}no fresh input for ${staleMs} ms`];
   }

@@ -9,7 +9,7 @@ import { TrainingPanel } from "./training.js";
 import { LinkPanel } from "./link.js";
 import { CalibrationPanel } from "./calibration.js";
 import { PlanPanel } from "./plan.js";
-import { $, joints, links3, pct, pushWindow, send, state } from "./state.js";
+import { $, joints, links3, pct, pushWindow, roundTrip, send, state } from "./state.js";
 import { overlayAt, plots, strip } from "./charts.js";
 import { fetchEvents, onPong, overrunRate, setConn, showJoints } from "./status.js";
 import { showView, topView, watchFrames, watchInput } from "./view.js";
@@ -307,8 +307,7 @@ $("mark-note").addEventListener("keydown", (ev) => { if (ev.key === "Enter") mar
 function canMove() {
   const inp = state.lastInput;
   if (inp && inp.buttons[mapping.deadman] >= mapping.threshold) return true;
-  const link = state.last && state.last.link;
-  const trip = link ? 1e3 * (link.up_s + link.down_s + link.jitter_s) : 0;
+  const trip = 1e3 * roundTrip(state.last, true);
   if (state.heldAt !== undefined && performance.now() - state.heldAt < trip) return true;
   const msg = state.last;
   if (!msg) return true;  // nothing known of the loop: stop rather than guess
