@@ -114,6 +114,7 @@ class Params(NamedTuple):
     redundant: RedundantParams
     sizes_u: Sizes  # the upper arm's scales for SC (of J_e for a 3-link arm)
     sizes_l: Sizes
+    breakaway: Joints  # each drive's friction over its kv, rad/s (the homing's feed-forward)
 
 
 class State(NamedTuple):
@@ -157,7 +158,7 @@ def flatten(cfg: ControlConfig, dt: float, model: AnalyticModel) -> Params:
         (lower if three else upper).geometry, lower.geometry, float(plant.H_b), float(dt),
         cfg.homing.params(), HOME_SLOTS, READY_SLOTS[links], links,
         upper.geometry if three else (0.0,) * 6, red,
-        sizes_of(upper, nu_max), sizes_of(lower, nu_max),
+        sizes_of(upper, nu_max), sizes_of(lower, nu_max), model.breakaway,
     )  # fmt: skip
 
 

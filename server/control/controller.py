@@ -251,7 +251,7 @@ def control_step(
     if estop:
         shaped = stop()
     elif homing:
-        des, left = home_command(p.homing, p.ready if s.home_ready else p.home, q)
+        des, left = home_command(p.homing, p.ready if s.home_ready else p.home, q, p.breakaway)
         if p.homing.quiet > 0.0:  # the lower arm damps the base all the way home
             s1, s2, _, vss_l = _suppress(p, s.vs_l, kin_l, x, xd)
             des = (des[0], des[1], des[2], des[3] + s1, des[4] + s2)

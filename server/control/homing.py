@@ -12,6 +12,7 @@ k, well below the 25 Hz servos) near home, so it settles without overshoot.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated
 
 from pydantic import Field
@@ -36,9 +37,14 @@ HomingParams = params_type(HomingConfig)
 
 
 @jit
-def home_command(p: HomingParams, home: Joints, q: Joints) -> tuple[Joints, float]:
+def home_command(
+    p: HomingParams, home: Joints, q: Joints, breakaway: Joints
+) -> tuple[Joints, float]:
     """(the joint-velocity command toward home, the largest joint error max|home − q|);
-    zero command once every joint is within the tolerance."""
+    zero command once every joint is within the tolerance.  A joint not yet within it
+    is given, on top, the command its drive needs to break its friction (`breakaway`,
+    the model's frictionloss / kv): without it the first-order approach ends where
+    gain·e falls below that, short of home, and the homing never ends."""
     e = (home[0] - q[0], home[1] - q[1], home[2] - q[2], home[3] - q[3], home[4] - q[4])
     e_max = 0.0
     for v in e:
@@ -46,4 +52,14 @@ def home_command(p: HomingParams, home: Joints, q: Joints) -> tuple[Joints, floa
     if e_max < p.tolerance:
         return ZERO, e_max
     k = min(p.gain, p.speed / e_max)
-    return (k * e[0], k * e[1], k * e[2], k * e[3], k * e[4]), e_max
+    return (_push(k, e[0], breakaway[0], p), _push(k, e[1], breakaway[1], p),
+            _push(k, e[2], breakaway[2], p), _push(k, e[3], breakaway[3], p),
+            _push(k, e[4], breakaway[4], p)), e_max  # fmt: skip
+
+
+@jit
+def _push(k: float, e: float, breakaway: float, p: HomingParams) -> float:
+    if abs(e) < p.tolerance or breakaway == 0.0:
+        return k * e
+    v = k * e + math.copysign(breakaway, e)
+    return max(-p.speed, min(p.speed, v))  # (the speed limit holds)

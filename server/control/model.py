@@ -107,6 +107,9 @@ class AnalyticModel:
     plant: PlantParams = field(default_factory=PlantParams)
     upper: Chain = field(default_factory=lambda: ArmParams().chain)
     lower: Chain = field(default_factory=lambda: ArmParams().chain)
+    # The command each drive needs to break its Coulomb friction (frictionloss / kv, the
+    # joint slots u1 u2 u3 l1 l2, rad/s): the homing's feed-forward; 0 where none.
+    breakaway: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     @property
     def links_u(self) -> int:

@@ -65,8 +65,26 @@ def analytic_model(model: mujoco.MjModel) -> AnalyticModel:
     """The controllers' model of a model file: the base and both arms, read from the
     file for any number of links (SPEC §2.6); check_model holds it against MuJoCo."""
     return AnalyticModel(
-        plant_params_from_model(model), chain_from_model(model, "u"), chain_from_model(model, "l")
+        plant_params_from_model(model),
+        chain_from_model(model, "u"),
+        chain_from_model(model, "l"),
+        breakaway_from_model(model),
     )
+
+
+def breakaway_from_model(model: mujoco.MjModel) -> tuple[float, float, float, float, float]:
+    """Each drive's frictionloss over its velocity servo's gain kv, in the joint slots
+    (u1 u2 u3 l1 l2; u3 0 on a 2-link upper arm): below that command it holds still."""
+    out = [0.0] * 5
+    slots = ("u1", "u2", "u3", "l1", "l2")
+    for i in range(model.nu):
+        jid = int(model.actuator_trnid[i, 0])
+        name = model.joint(jid).name
+        kv = float(model.actuator_gainprm[i, 0])
+        friction = float(model.dof_frictionloss[model.jnt_dofadr[jid]])
+        if name.startswith("q_") and name[2:] in slots and kv > 0.0:
+            out[slots.index(name[2:])] = friction / kv
+    return (out[0], out[1], out[2], out[3], out[4])
 
 
 # Poses at which a model file must agree with the controllers' analytic model (a

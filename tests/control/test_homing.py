@@ -31,16 +31,66 @@ AWAY = (2.4, -1.1, 0.9, 0.6)  # every joint off home, by 0.35 to 1.1 rad
 def test_the_command_is_one_scale_along_the_straight_line_and_zero_at_home():
     p = HomingConfig().params()
     q = (HOME_SLOTS + np.array([0.8, -0.4, 0.3, 0.2, 0.0])).tolist()
-    dq, e = home_command(p, tuple(HOME_SLOTS), tuple(q))
+    dq, e = home_command(p, tuple(HOME_SLOTS), tuple(q), (0.0,) * 5)
     assert e == pytest.approx(0.8)
     assert max(abs(v) for v in dq) == pytest.approx(p.speed)  # the speed limit, far away
     ratio = np.array(dq[:4]) / (HOME_SLOTS - np.array(q))[:4]
     assert np.allclose(ratio, ratio[0]) and dq[4] == 0.0  # one factor for all joints
     near = (HOME_SLOTS + 1e-2).tolist()
-    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple(near))
+    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple(near), (0.0,) * 5)
     assert dq[0] == pytest.approx(-p.gain * 1e-2)  # first order near home
-    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple((HOME_SLOTS + 5e-4).tolist()))
+    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple((HOME_SLOTS + 5e-4).tolist()), (0.0,) * 5)
     assert dq == (0.0,) * 5
+
+
+def test_a_joint_not_yet_home_is_given_what_its_drive_needs_to_break_its_friction():
+    """The feed-forward (control/homing.py): gain·e plus the drive's frictionloss / kv
+    toward home, inside the speed limit; a joint within the tolerance gets gain·e alone;
+    the model file's friction and servo gains give it (0 on a frictionless file)."""
+    from server.control.modelcheck import analytic_model
+    from server.plant.sim import DEFAULT_MODEL, TESTBED_LIKE, load_model
+
+    p = HomingConfig().params()
+    brk = (0.01, 0.02, 0.0, 0.03, 0.04)
+    off = np.array([3e-3, -3e-3, 0.0, 5e-4, 2e-3])  # l1 within the tolerance
+    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple((HOME_SLOTS + off).tolist()), brk)
+    assert dq == pytest.approx((-p.gain * 3e-3 - 0.01, p.gain * 3e-3 + 0.02, 0.0,
+                                -p.gain * 5e-4, -p.gain * 2e-3 - 0.04))  # fmt: skip
+    far = (HOME_SLOTS + np.array([0.8, 0.0, 0.0, 0.0, 0.0])).tolist()
+    dq, _ = home_command(p, tuple(HOME_SLOTS), tuple(far), (0.3, 0.0, 0.0, 0.0, 0.0))
+    assert dq[0] == -p.speed  # (the speed limit holds)
+    tb = load_model(TESTBED_LIKE)
+    brk = analytic_model(tb).breakaway
+    for slot, joint in ((0, "q_u1"), (1, "q_u2"), (3, "q_l1"), (4, "q_l2")):
+        act = next(i for i in range(tb.nu) if tb.actuator_trnid[i, 0] == tb.joint(joint).id)
+        f = tb.dof_frictionloss[tb.jnt_dofadr[tb.joint(joint).id]]
+        assert brk[slot] == pytest.approx(f / tb.actuator_gainprm[act, 0]) and brk[slot] > 0
+    assert analytic_model(load_model(DEFAULT_MODEL)).breakaway == (0.0,) * 5
+
+
+def test_on_a_robot_with_friction_its_model_takes_the_homing_home_as_fast_as_without():
+    """The testbed-like truth (0.03 N m at the shoulders against kv ≈ 3.3): believing a
+    frictionless model the last mrad are crawled through (gain·e under f / kv, past 10 s
+    from AWAY); believing the truth (a fitted model has its friction.* and servo.kv.*)
+    the feed-forward takes it home as a frictionless robot goes, and within tolerance."""
+    from server.control.modelcheck import analytic_model
+    from server.plant.sim import DEFAULT_MODEL, TESTBED_LIKE, load_model
+
+    def home_s(truth, belief):
+        plant = SimPlant(SimConfig(model_path=truth, q0=AWAY))
+        plant.activate()
+        ctrl = Controller(ControlConfig(), plant.control_dt, analytic_model(load_model(belief)))
+        ctrl.request_home()
+        rows, _ = _run(plant, ctrl, 30_000, cmd=NEUTRAL)
+        return len(rows) * ctrl.dt, np.abs(rows[-1, Q] - HOME4).max(), ctrl.homing
+
+    free, _, _ = home_s(DEFAULT_MODEL, DEFAULT_MODEL)
+    crawl, _, _ = home_s(TESTBED_LIKE, DEFAULT_MODEL)
+    fed, err, still = home_s(TESTBED_LIKE, TESTBED_LIKE)
+    assert not still and err < 2e-3
+    assert fed < 1.1 * free and crawl > 1.5 * free, (free, crawl, fed)
+    report("homing_friction", {"frictionless_s": free, "friction_nominal_belief_s": crawl,
+                               "friction_matched_belief_s": fed})  # fmt: skip
 
 
 def _run(plant, ctrl, ticks, cmd=PUSH, estop_at=None, halt=True):
