@@ -79,19 +79,21 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     import json
     import sys
 
+    from server.plant.calibration import load_calibration, resolve_calibration
     from server.plant.sim import check_truth, resolve_model, resolve_plant_model
     from server.tools.robustness import robustness, table
 
-    if args.truth_calibration:
-        raise TrepError("--truth-calibration: this table is computed headless on the sim "
-                        "plant, which has no I/O box to mis-calibrate; run `trep emulator "
-                        "--calibration FILE` and calibrate from the page for that")  # fmt: skip
     truth = resolve_plant_model(args.truth, "--truth")
+    truth_cal = None
+    if args.truth_calibration:
+        truth_cal = resolve_calibration(args.truth_calibration)
+        load_calibration(truth_cal)  # (PlantError naming what is wrong, before any run)
     check_truth(resolve_model("trep"), truth)
     if not 20.0 <= args.calibration_s <= 120.0:
         raise TrepError("--calibration-s: 20 to 120 s")
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if not args.quiet else (lambda m: None)
-    r = robustness(truth, say, args.calibration_s, args.phantom_seconds)
+    r = robustness(truth, say, args.calibration_s, args.phantom_seconds,
+                   truth_calibration=truth_cal)  # fmt: skip
     print(json.dumps(r, default=float) if args.json else table(r))
     return 0
 
@@ -107,7 +109,9 @@ def add(sub: argparse._SubParsersAction) -> None:
         "on the nominal model, and on the model fitted from one calibration run.",
     )
     r.add_argument("--truth", required=True, help="testbed-like or an MJCF file of the robot")
-    r.add_argument("--truth-calibration", help="(the I/O box's; see the message)")
+    r.add_argument("--truth-calibration",
+                   help="testbed-like or a calibration.toml: the robot's I/O box as it "
+                   "really is (the sim's sensors and drives err so)")  # fmt: skip
     r.add_argument("--calibration-s", type=float, default=90.0, help="the calibration run, s")
     r.add_argument("--phantom-seconds", type=float, default=20.0, help="the phantom's drive")
     r.add_argument("--json", action="store_true", help="print one JSON object")

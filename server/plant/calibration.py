@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, NamedTuple
 
@@ -15,6 +16,7 @@ from server.errors import PlantError, problems
 from server.jit.codec import flat
 from server.plant.base import HOME
 from server.plant.protocol import ADC_MAX, DAC_MAX
+from server.plant.sensors import Sensing
 
 DEFAULT_CALIBRATION = Path(__file__).with_name("calibration.toml")
 TESTBED_LIKE_CALIBRATION = Path(__file__).with_name("testbed-like.toml")  # SPEC §14
@@ -133,6 +135,29 @@ class HwCal(NamedTuple):
     limit_volts: float
     volts_per_rad_s: tuple[float, float, float, float]  # per joint, its D/A gain divided out
     full_scale_volts: float
+
+
+def sensing_between(truth: Calibration, belief: Calibration) -> Sensing:
+    """What a host believing `belief` reads and commands through a box that really is
+    `truth` (plant/emulator.py's direction against plant/hardware.py's), in SI: the
+    sim's mis-calibrated sensors and drives (SPEC §14)."""
+    te, be, ts, bs, td, bd = (truth.encoders, belief.encoders, truth.strain, belief.strain,
+                              truth.dac, belief.dac)  # fmt: skip
+    slots = (0, 1, None, 2, 3)  # (u3: none on the box's arms)
+
+    def per(f: Callable[[int], float], neutral: float) -> tuple[float, ...]:
+        return tuple(neutral if i is None else f(i) for i in slots)
+
+    return Sensing(
+        per(lambda i: te.counts_per_rad[i] / be.counts_per_rad[i], 1.0),
+        per(lambda i: (te.home_counts[i] - be.home_counts[i]) / be.counts_per_rad[i], 0.0),
+        ts.volts_per_metre / bs.volts_per_metre,
+        (ts.zero_volts - bs.zero_volts) / bs.volts_per_metre,
+        ts.drift_volts_per_min / 60.0 / bs.volts_per_metre,
+        per(lambda i: bd.volts_per_rad_s / bd.gain[i] / bd.full_scale_volts
+            * td.full_scale_volts * td.gain[i] / td.volts_per_rad_s, 1.0),
+        per(lambda i: td.offset_volts[i] / td.volts_per_rad_s, 0.0),
+    )  # fmt: skip
 
 
 def load_calibration(path: Path = DEFAULT_CALIBRATION) -> Calibration:

@@ -113,6 +113,27 @@ def encoder_velocity(state: np.ndarray, q, dt: float, alpha: float):
     return (state[5], state[6], state[7], state[8], state[9])
 
 
+Slots = tuple[float, float, float, float, float]  # the joint slots u1 u2 u3 l1 l2
+
+
+class Sensing(NamedTuple):
+    """How a robot's sensors and drives differ from what the host believes of them (SPEC
+    §14: the I/O box's true calibration against the host's), as the sim plays them, in
+    SI: encoders read home + offset + (q − home)·scale; the gauge reads gain·x_b + zero
+    + drift·t; a joint's servo runs at gain·command + offset."""
+
+    enc_scale: Slots
+    enc_offset: Slots  # rad
+    gauge_gain: float
+    gauge_zero: float  # m
+    gauge_drift: float  # m/s
+    dac_gain: Slots
+    dac_offset: Slots  # rad/s
+
+
+EXACT = Sensing((1.0,) * 5, (0.0,) * 5, 1.0, 0.0, 0.0, (1.0,) * 5, (0.0,) * 5)
+
+
 class GaugeParams(NamedTuple):
     alpha: float  # the amplifier filter's step, 1 - exp(-2π f dt)
     lsb: float  # ADC step, m

@@ -27,12 +27,9 @@ from server.plant.base import (
     Reading,
     TrueState,
 )
+from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration, sensing_between
 from server.plant.kernels import plant_library, read_kernel, write_kernel
-from server.plant.sensors import (
-    ENC_STATE,
-    SensorParams,
-    StrainGauge,
-)
+from server.plant.sensors import ENC_STATE, EXACT, Sensing, SensorParams, StrainGauge
 from server.plant.sim_kernel import MJ_STEP, sim_kernel, sim_read, sim_write
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
@@ -126,6 +123,10 @@ class SimConfig(BaseModel):
     q0: tuple[Finite, ...] | None = None
     x_b0: Annotated[float, Field(ge=-0.05, le=0.05, allow_inf_nan=False)] = 0.0
     sensor_noise: bool = True
+    # The I/O box's true calibration, against the `calibration` the host believes (SPEC
+    # §14): the sim's sensors and drives err as such a box would; None: they are exact.
+    truth_calibration: Path | None = None
+    calibration: Path = DEFAULT_CALIBRATION
 
     @field_validator("q0")
     @classmethod
@@ -134,12 +135,19 @@ class SimConfig(BaseModel):
             raise ValueError("q0 is 4 angles (u1 u2 l1 l2), or 5 with a 3-link upper arm")
         return v
 
-    @field_validator("model_path", "plant_model")
+    @field_validator("model_path", "plant_model", "truth_calibration", "calibration")
     @classmethod
     def _exists(cls, v: Path | None) -> Path | None:
         if v is not None and not v.is_file():
-            raise ValueError(f"model file {v} does not exist")
+            raise ValueError(f"file {v} does not exist")
         return v
+
+    def sensing(self) -> Sensing:
+        """The sensors' and drives' errors (EXACT without a truth calibration)."""
+        if self.truth_calibration is None:
+            return EXACT
+        truth = load_calibration(self.truth_calibration)
+        return sensing_between(truth, load_calibration(self.calibration))
 
     @property
     def truth_path(self) -> Path:
@@ -226,7 +234,9 @@ class SimPlant(Plant):
         mujoco.mj_forward(m, d)
         rng = np.random.default_rng(self.config.seed)
         self.gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
-        self.gauge.reset(self.config.x_b0)
+        self._sense = self.config.sensing()
+        self.clock = np.zeros(1)  # (the gauge zero's drift runs on it)
+        self.gauge.reset(self._seen_x(self.config.x_b0))
         self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate starts afresh
         self.fault = np.zeros(2)  # a refused command's FAULT_NONFINITE and joint slot + 1
         self._quantum = self.sensors.encoder_quantum
@@ -265,7 +275,7 @@ class SimPlant(Plant):
         return (
             MJ_STEP, self.model._address, d._address, self._nsub, d.qpos, d.qvel, d.ctrl,
             self._quantum, self._g4, self.gauge.state, self.enc_state, self.config.control_dt,
-            self.fault,
+            self.fault, self._sense, self.clock,
         )  # fmt: skip
 
     # Python callers (the emulator, tests): the same compiled read and write, from the
@@ -302,8 +312,13 @@ class SimPlant(Plant):
             self.enc_state[0:5] = [a - v * dt for a, v in zip(q, dq, strict=True)]
             self.enc_state[5:10] = dq
             self.enc_state[10] = 1.0
-        self.gauge.reset(x_b if gauge is None else gauge)
+        self.gauge.reset(self._seen_x(x_b) if gauge is None else gauge)
         self.fault[:] = 0.0
+
+    def _seen_x(self, x_b: float) -> float:
+        """The base deflection as the gauge, at rest, reads it (sim_kernel.sim_read)."""
+        s = self._sense
+        return s.gauge_gain * x_b + s.gauge_zero + s.gauge_drift * float(self.clock[0])
 
     def diagnostics(self) -> tuple[float, ...]:
         d = [0.0] * len(DIAG_FIELDS)

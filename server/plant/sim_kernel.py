@@ -5,6 +5,7 @@ with a control period of physics, called through mj_step's address."""
 from __future__ import annotations
 
 import ctypes
+import math
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -14,7 +15,14 @@ import numpy as np
 from server.errors import PlantError
 from server.jit import jit, on_numba
 from server.plant.base import FAULT_NONFINITE, KernelReading, first_nonfinite
-from server.plant.sensors import VELOCITY_ALPHA, GaugeParams, encode, encoder_velocity, gauge_read
+from server.plant.sensors import (
+    VELOCITY_ALPHA,
+    GaugeParams,
+    Sensing,
+    encode,
+    encoder_velocity,
+    gauge_read,
+)
 
 
 def _libmujoco() -> ctypes.CDLL:
@@ -71,16 +79,28 @@ class SimKernel(NamedTuple):
     enc_state: np.ndarray  # the joint-speed estimate's (sensors.encoder_velocity)
     dt: float  # control period, s
     fault: np.ndarray  # FAULT_NONFINITE and the joint slot + 1, once a command is refused
+    sense: Sensing  # the sensors' and drives' errors against the host's belief (§14)
+    clock: np.ndarray  # [s since activate]: the gauge zero's drift
     noise: np.ndarray  # the gauge's noise samples (gauge_state[1] is the next one's index)
 
 
 @jit
 def sim_kernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, g, gauge_state, enc_state,
-               dt, fault, noise) -> SimKernel:  # fmt: skip
+               dt, fault, s, clock, noise) -> SimKernel:  # fmt: skip
     """The kernel, built in compiled code from SimPlant.kernel_args()."""
     gauge = GaugeParams(g[0], g[1], g[2], g[3])
+    sense = Sensing(s[0], s[1], s[2], s[3], s[4], s[5], s[6])
     return SimKernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, gauge, gauge_state,
-                     enc_state, dt, fault, noise)  # fmt: skip
+                     enc_state, dt, fault, sense, clock, noise)  # fmt: skip
+
+
+_HOME_U1 = math.pi / 2  # home's shoulder angle (θ2 = 0): the encoders' scale acts about it
+
+
+@jit
+def _seen(q: float, home: float, s: Sensing, i: int) -> float:
+    """A joint's angle as its encoder, zeroed and scaled as the host believes, says it."""
+    return home + s.enc_offset[i] + (q - home) * s.enc_scale[i]
 
 
 @jit
@@ -95,11 +115,13 @@ def sim_read(k: SimKernel) -> KernelReading:
     else:
         q_true = (qp[1], qp[2], 0.0, qp[3], qp[4])
         dq_true = (qv[1], qv[2], 0.0, qv[3], qv[4])
-    c = k.quantum
-    q = (encode(q_true[0], c), encode(q_true[1], c), encode(q_true[2], c),
-         encode(q_true[3], c), encode(q_true[4], c))  # fmt: skip
+    c, s = k.quantum, k.sense
+    q = (encode(_seen(q_true[0], _HOME_U1, s, 0), c), encode(_seen(q_true[1], 0.0, s, 1), c),
+         encode(_seen(q_true[2], 0.0, s, 2), c), encode(_seen(q_true[3], _HOME_U1, s, 3), c),
+         encode(_seen(q_true[4], 0.0, s, 4), c))  # fmt: skip
     dq = encoder_velocity(k.enc_state, q, k.dt, VELOCITY_ALPHA)  # as the hardware plant does
-    defl = gauge_read(k.gauge, k.gauge_state, k.noise, qp[0])
+    x_seen = s.gauge_gain * qp[0] + s.gauge_zero + s.gauge_drift * k.clock[0]
+    defl = gauge_read(k.gauge, k.gauge_state, k.noise, x_seen)
     return KernelReading(q, dq, defl, k.fault[0] != 0.0, qp[0], qv[0], q_true, dq_true)
 
 
@@ -113,9 +135,14 @@ def sim_write(k: SimKernel, dq) -> None:
         k.fault[0], k.fault[1] = FAULT_NONFINITE, bad + 1
     if k.fault[0] != 0.0:  # latched until clear_faults (an operator's reset)
         c[:] = 0.0
-    elif c.shape[0] == 5:
-        c[0], c[1], c[2], c[3], c[4] = dq
     else:
-        c[0], c[1], c[2], c[3] = dq[0], dq[1], dq[3], dq[4]
+        g, o = k.sense.dac_gain, k.sense.dac_offset
+        if c.shape[0] == 5:
+            for i in range(5):
+                c[i] = g[i] * dq[i] + o[i]
+        else:
+            for j, i in enumerate((0, 1, 3, 4)):
+                c[j] = g[i] * dq[i] + o[i]
+    k.clock[0] += k.dt
     for _ in range(k.nsub):
         _call_void_pp(k.step, k.model, k.data)

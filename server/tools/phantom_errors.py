@@ -71,18 +71,20 @@ START = {2: (1.2, 0.9, 1.9, -0.9), 3: (1.2, 0.6, 0.5, 1.9, -0.9)}
 def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
                    seconds: float = 20.0, resync_s: float = RESYNC_S, seed: int = 1,
                    onboard: Any = None, belief: Path | None = None,
-                   members: int = MEMBERS, band_every: int = 5) -> dict[str, Any]:  # fmt: skip
+                   members: int = MEMBERS, band_every: int = 5,
+                   sensing: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
     """The phantom's tip and x_b errors (mm) on `model` under `preset_name`, and its
     band's: at every `band_every`-th re-sync the ensemble (`members` twins drawing the
     noise, and a fit's intervals: ground/ensemble.py) is run from the same state, and
     each tick of the window checked against the band.
     `onboard`: the robot's own MjModel where it is not the file's (a payload the file
     does not know, as on hardware); the controllers and the twin always run the file
-    (`belief`: another file of that robot, e.g. a fitted one)."""
+    (`belief`: another file of that robot, e.g. a fitted one).  `sensing`: the onboard
+    sim's `truth_calibration` and the `calibration` believed (SimConfig's fields)."""
     path = belief or SHIPPED_MODELS[model]
     links = links_of(load_model(path))
     cfg = ControlConfig(links_u=links, **preset(preset_name, links))
-    sim = SimConfig(model_path=path, seed=seed, q0=START[links])  # SPEC defaults: noise on
+    sim = SimConfig(model_path=path, seed=seed, q0=START[links], **(sensing or {}))  # noise on
     plant = SimPlant(sim, onboard)
     plant.activate()
     dt = plant.control_dt

@@ -40,8 +40,10 @@ FIGURES = {  # key: (what, unit, better)
 Progress = Callable[[str], None]
 
 
-def _sets(belief: Path, truth: Path | None) -> list[str]:
-    return [f"sim.model_path={belief}", *([f"sim.plant_model={truth}"] if truth else [])]
+def _sets(belief: Path, truth: Path | None, sensing: dict[str, Path]) -> list[str]:
+    """`sensing`: the sim's truth_calibration and the calibration believed, if any."""
+    return [f"sim.model_path={belief}", *([f"sim.plant_model={truth}"] if truth else []),
+            *(f"sim.{k}={v}" for k, v in sensing.items())]  # fmt: skip
 
 
 def _replay(track: InputTrack, preset: str, sets: list[str]) -> Log:
@@ -60,11 +62,15 @@ def _homing_track() -> InputTrack:
     return InputTrack(t=t, axes=axes, buttons=buttons, events=(SessionEvent(3000, reset=True),))
 
 
-def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0) -> dict[str, Any]:
-    """The figures with the controllers on `belief` and the plant on `truth`."""
+def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0,
+            sensing: dict[str, Path] | None = None) -> dict[str, Any]:  # fmt: skip
+    """The figures with the controllers on `belief` and the plant on `truth` (its
+    sensors and drives erring as `sensing` says: SimConfig's truth_calibration against
+    the calibration believed)."""
     from server.tools.phantom_errors import phantom_errors
 
-    sets = _sets(belief, truth)
+    sensing = sensing or {}
+    sets = _sets(belief, truth, sensing)
     paper = read_input_csv(PAPER_INPUT)
     sc, rl = _replay(paper, "sc", sets), _replay(paper, "reactionless-single", sets)
     vs = _replay(paper, "vs-upper", sets)
@@ -77,7 +83,8 @@ def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0) -> dict[s
     home = _replay(_homing_track(), "sc", sets)
     q_end = np.array([home[f"q_{j}"][-1] for j in ("u1", "u2", "l1", "l2")])
     onboard = load_model(truth) if truth else None
-    ph = phantom_errors("trep", "sc", 6.0, phantom_s, onboard=onboard, belief=belief)
+    ph = phantom_errors("trep", "sc", 6.0, phantom_s, onboard=onboard, belief=belief,
+                        sensing=dict(sensing))  # fmt: skip
     return {
         "reactionless_peak_pct": 100
         * peak_deflection(rl, 0, LOCUS_RELEASE_S)
@@ -90,8 +97,11 @@ def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0) -> dict[s
     }
 
 
-def fitted_model(truth: Path, out: Path, seconds: float, progress: Progress) -> tuple[Path, dict]:
-    """One calibration run on the truth (sim), identified: the fitted model file."""
+def fitted_model(truth: Path, out: Path, seconds: float, progress: Progress,
+                 truth_calibration: Path | None = None) -> tuple[Path, dict]:  # fmt: skip
+    """One calibration run on the truth (sim; its box calibrated as `truth_calibration`
+    says, the shipped calibration believed), identified: the fitted model file (its
+    calibration.toml beside it)."""
     from server.identify.data import load
     from server.identify.excitation import PRESET, SETTINGS, excitation
     from server.identify.fit import identify
@@ -101,7 +111,9 @@ def fitted_model(truth: Path, out: Path, seconds: float, progress: Progress) -> 
     from server.recording.as_csv import write_state_csv
 
     track = excitation(seconds)
-    rows = run_replay(track, make_config(PRESET, [*SETTINGS, f"sim.plant_model={truth}"]))
+    sensing = {"truth_calibration": truth_calibration} if truth_calibration else {}
+    rows = run_replay(track, make_config(PRESET, [*SETTINGS, *_sets(DEFAULT_MODEL, truth,
+                                                                      sensing)]))  # fmt: skip
     run = out / "calibration-run.csv"
     write_state_csv(run, rows)
     progress(f"robustness: a {seconds:.0f} s calibration run on {truth.name}, identified…")
@@ -112,20 +124,27 @@ def fitted_model(truth: Path, out: Path, seconds: float, progress: Progress) -> 
 
 
 def robustness(truth: Path, progress: Progress, calibration_s: float = 90.0,
-               phantom_s: float = 20.0, keep: Path | None = None) -> dict[str, Any]:  # fmt: skip
-    """{"rows": {"matched", "nominal", "fitted"} -> figures, "fit": the identification}."""
+               phantom_s: float = 20.0, keep: Path | None = None,
+               truth_calibration: Path | None = None) -> dict[str, Any]:  # fmt: skip
+    """{"rows": {"matched", "nominal", "fitted"} -> figures, "fit": the identification}.
+    `truth_calibration`: the robot's I/O box as it really is (the sim's sensors and
+    drives err so against the calibration believed: the shipped one, or the fitted)."""
+    tc = truth_calibration
+    own = {"truth_calibration": tc, "calibration": tc} if tc else {}
     with tempfile.TemporaryDirectory(prefix="trep-robust-") as tmp:
         out = keep or Path(tmp)
         # matched: the controllers know the truth itself (the best this robot allows)
         progress("robustness: the matched model (the controllers believe the truth)…")
-        matched = figures(truth, None, phantom_s)
+        matched = figures(truth, None, phantom_s, own)
         progress(f"robustness: the nominal model on {truth.name}…")
-        nominal = figures(DEFAULT_MODEL, truth, phantom_s)
-        model, fit = fitted_model(truth, out, calibration_s, progress)
+        nominal = figures(DEFAULT_MODEL, truth, phantom_s, {"truth_calibration": tc} if tc else {})
+        model, fit = fitted_model(truth, out, calibration_s, progress, tc)
         progress("robustness: the fitted model on the truth…")
-        fitted = figures(model, truth, phantom_s)
-    return {"truth": str(truth), "rows": {"matched": matched, "nominal": nominal,
-                                         "fitted": fitted}, "fit": fit}  # fmt: skip
+        fitted_cal = {"truth_calibration": tc, "calibration": model.with_name("calibration.toml")}
+        fitted = figures(model, truth, phantom_s, fitted_cal if tc else {})
+    return {"truth": str(truth), "truth_calibration": str(tc) if tc else None,
+            "rows": {"matched": matched, "nominal": nominal, "fitted": fitted},
+            "fit": fit}  # fmt: skip
 
 
 def table(r: dict[str, Any]) -> str:

@@ -15,7 +15,8 @@ from server.identify.data import load
 from server.identify.excitation import PRESET, SETTINGS, excitation
 from server.identify.fit import identify
 from server.identify.params import IdentifyError, parse_fit
-from server.plant.calibration import load_calibration
+from server.inputfile import InputTrack
+from server.plant.calibration import load_calibration, resolve_calibration
 from server.plant.sim import DEFAULT_MODEL
 from server.recording.as_csv import write_state_csv
 from server.tools.replay import make_config, run_replay
@@ -24,6 +25,7 @@ TRUTH = {"base.stiffness": 320.0, "base.damping": 2.5, "payload.u": 0.115}
 # SPEC §14's targets: K_b and the gauge gain within 2 %, D_b and the payloads 10 %
 TARGET = {"base.stiffness": 0.02, "gauge.gain": 0.02, "base.damping": 0.10, "payload.u": 0.10}
 SECONDS = 30.0  # the upper arm's part of a 60 s run, and its ring-down
+BOX = resolve_calibration("testbed-like")
 
 
 def _truth(tmp: Path) -> Path:
@@ -36,10 +38,13 @@ def _truth(tmp: Path) -> Path:
     return path
 
 
-def _record(tmp: Path, truth: Path, settings: tuple[str, ...], name: str) -> Path:
-    full = excitation(60.0)
-    keep = full.t < SECONDS
-    track = replace(full, t=full.t[keep], axes=full.axes[keep], buttons=full.buttons[keep])
+def _record(tmp: Path, truth: Path, settings: tuple[str, ...], name: str,
+            track: InputTrack | None = None) -> Path:  # fmt: skip
+    """`track`: the excitation's first SECONDS of a 60 s run (the upper arm's part)."""
+    if track is None:
+        full = excitation(60.0)
+        keep = full.t < SECONDS
+        track = replace(full, t=full.t[keep], axes=full.axes[keep], buttons=full.buttons[keep])
     cfg = make_config(PRESET, [*settings, f"sim.plant_model={truth}"])
     rows = run_replay(track, cfg)
     out = tmp / name
@@ -55,7 +60,30 @@ def runs(tmp_path_factory) -> dict[str, Path]:
         "truth": truth,
         "both": _record(tmp, truth, SETTINGS, "both.csv"),
         "upper": _record(tmp, truth, ("limits.dq_max=1.5",), "upper.csv"),
+        # the same robot through the testbed-like I/O box, the shipped calibration believed:
+        # a whole 30 s calibration run (both arms: each D/A's gain needs its joint moved)
+        "box": _record(
+            tmp, truth, (*SETTINGS, f"sim.truth_calibration={BOX}"), "box.csv", excitation(SECONDS)
+        ),
     }
+
+
+def test_the_boxs_errors_on_the_sim_are_recovered_within_their_intervals(runs):
+    """SPEC §14's sensing side on the sim plant (SimConfig.truth_calibration): the
+    gauge's gain and zero and each D/A's gain, with the robot's own, from one run."""
+    box = load_calibration(BOX)
+    truth = {**TRUTH, "gauge.gain": box.strain.volts_per_metre, "gauge.zero": box.strain.zero_volts,
+             **{f"dac.gain.{j}": g for j, g in zip(("u1", "u2", "l1", "l2"), box.dac.gain,
+                                                   strict=True)}}  # fmt: skip
+    fit = identify([load(runs["box"])], DEFAULT_MODEL, load_calibration(), tuple(truth))
+    for n, v in truth.items():
+        p = fit.params[n]
+        assert p["identifiable"] and p["lo"] <= v <= p["hi"], (n, p, v)
+        assert p["value"] != pytest.approx(p["nominal"], rel=1e-3), (n, p)  # (it erred)
+    assert abs(fit.params["gauge.gain"]["value"] / box.strain.volts_per_metre - 1) < 0.02
+    for j in ("u1", "u2", "l1", "l2"):
+        assert fit.params[f"dac.gain.{j}"]["value"] == pytest.approx(truth[f"dac.gain.{j}"],
+                                                                     rel=0.005)  # fmt: skip
 
 
 def test_known_perturbations_are_recovered_within_their_intervals(runs):

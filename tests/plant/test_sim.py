@@ -141,3 +141,62 @@ def test_set_state_puts_the_plant_where_asked_and_it_reads_and_steps_on_from_the
             p.write((0.05,) * p.model.nu)
     a, b = plants[0].read(), plants[1].read()
     assert a.truth == b.truth and a.truth.q != pytest.approx(slots, abs=1e-3)
+
+
+def test_a_truth_calibration_makes_the_sims_sensors_and_drives_err_as_that_box_would():
+    """SPEC §14 on the sim: with the testbed-like box's calibration as the truth and the
+    shipped one believed, the encoders, the gauge and the servos err as the emulated box
+    read through the host's calibration does (plant/calibration.py both directions)."""
+    import numpy as np
+
+    from server.plant.base import HOME
+    from server.plant.calibration import (
+        DEFAULT_CALIBRATION,
+        load_calibration,
+        resolve_calibration,
+        sensing_between,
+    )
+    from server.plant.protocol import ADC_MAX, DAC_MAX
+
+    true_cal = resolve_calibration("testbed-like")
+    truth, belief = load_calibration(true_cal), load_calibration(DEFAULT_CALIBRATION)
+    q = (HOME[0] + 0.3, -0.2, HOME[0] - 0.1, 0.4)
+    plant = SimPlant(SimConfig(sensor_noise=False, truth_calibration=true_cal, q0=q, x_b0=0.002))
+    plant.activate()
+    exact = SimPlant(SimConfig(sensor_noise=False, q0=q, x_b0=0.002))
+    exact.activate()
+    r, r0 = plant.read(), exact.read()
+    # the box's counts read back through the host's calibration
+    counts = truth.counts(q)
+    host_q = [h0 + (c - hb) / k for c, h0, hb, k in
+              zip(counts, (*HOME, *HOME), belief.encoders.home_counts,
+                  belief.encoders.counts_per_rad, strict=True)]  # fmt: skip
+    assert r.q == pytest.approx(host_q, abs=2 * plant.sensors.encoder_quantum)
+    assert np.abs(np.subtract(r.q, r0.q)).max() > 1e-4  # (a few counts off: it errs)
+    s = belief.strain
+    volts = truth.adc_code(0.002) / (ADC_MAX + 1) * s.adc_volts
+    host_defl = (volts - s.zero_volts) / s.volts_per_metre
+    assert r.defl == pytest.approx(host_defl, abs=2 * plant.sensors.adc_lsb)
+    assert r.defl > r0.defl + 5e-5  # (3 % more, 20 µm of zero)
+    # the servos: what the host asks is what the box's D/A does with the host's code
+    d = belief.dac
+    ask = (0.1, -0.2, 0.15, 0.05)
+    code = [round(v * d.volts_per_rad_s / g / d.full_scale_volts * DAC_MAX)
+            for v, g in zip(ask, d.gain, strict=True)]  # fmt: skip
+    plant.write(ask)
+    box = [truth.velocity(c, j) for j, c in enumerate(code)]
+    lsb = d.full_scale_volts / DAC_MAX / d.volts_per_rad_s  # (the host's code: quantized)
+    assert plant.data.ctrl.tolist() == pytest.approx(box, abs=2 * lsb)
+    assert plant.data.ctrl[0] == pytest.approx(1.03 * ask[0])  # (its gain, 3 % high)
+    # the gauge's zero drifts with the box's time (3 mV a minute: 48.5 nm a second)
+    for _ in range(999):
+        plant.write((0.0,) * 4)
+    sense = sensing_between(truth, belief)
+    assert sense.gauge_drift == pytest.approx(0.003 / 60 / belief.strain.volts_per_metre)
+    assert plant.clock[0] == pytest.approx(1.0)
+    # a host believing the box's own calibration sees it exact, but for the zero's
+    # drift (the host's calibration has none: a static one cannot remove it)
+    own, none = sensing_between(truth, truth), sensing_between(belief, belief)
+    flat = lambda v: np.hstack([np.atleast_1d(f) for f in v])  # noqa: E731
+    assert flat(own._replace(gauge_drift=0.0)) == pytest.approx(flat(none))
+    assert own.gauge_drift > 0

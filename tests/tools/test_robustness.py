@@ -49,6 +49,45 @@ def test_bad_truths_are_named(capsys, tmp_path):
     assert "--truth nowhere.xml: neither a shipped model" in capsys.readouterr().err
     assert main(["robustness", "--truth", "redundant"]) == 2
     assert "is not the robot of" in capsys.readouterr().err
-    assert main(["robustness", "--truth", "testbed-like", "--truth-calibration", "x"]) == 2
-    assert "no I/O box" in capsys.readouterr().err
+    assert main(["robustness", "--truth", "testbed-like", "--truth-calibration", "x.toml"]) == 2
+    assert "cannot read calibration file x.toml" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[strain]\nvolts_per_metre = -1\n")
+    assert main(["robustness", "--truth", "testbed-like", "--truth-calibration", str(bad)]) == 2
+    assert "bad.toml" in capsys.readouterr().err
     json.dumps(FIGURES)
+
+
+def test_a_truth_calibration_reaches_every_row_as_each_believes_it(monkeypatch, tmp_path):
+    """`--truth-calibration`: the sim's box errs so in every row; the matched row
+    believes the box's own calibration, the nominal the shipped one, the fitted row the
+    fit's calibration.toml; the calibration run is made through that box too."""
+    import server.tools.robustness as rb
+    from server.plant.calibration import resolve_calibration
+    from server.tools.replay import make_config
+
+    box = resolve_calibration("testbed-like")
+    seen: dict[str, dict] = {}
+
+    def figures(belief, truth, phantom_s=20.0, sensing=None):
+        row = "matched" if truth is None else "nominal" if belief == DEFAULT_MODEL else "fitted"
+        seen[row] = sensing
+        return dict.fromkeys(FIGURES, 1.0)
+
+    def fitted_model(truth, out, seconds, progress, truth_calibration=None):
+        seen["run"] = {"truth_calibration": truth_calibration}
+        return tmp_path / "fit" / "model.xml", {}
+
+    monkeypatch.setattr(rb, "figures", figures)
+    monkeypatch.setattr(rb, "fitted_model", fitted_model)
+    r = rb.robustness(DEFAULT_MODEL, lambda _m: None, truth_calibration=box)
+    assert r["truth_calibration"] == str(box)
+    assert seen["matched"] == {"truth_calibration": box, "calibration": box}
+    assert seen["nominal"] == {"truth_calibration": box}
+    assert seen["fitted"] == {"truth_calibration": box,
+                              "calibration": tmp_path / "fit" / "calibration.toml"}  # fmt: skip
+    assert seen["run"] == {"truth_calibration": box}
+    (tmp_path / "fit").mkdir()
+    (tmp_path / "fit" / "calibration.toml").write_text(box.read_text())
+    cfg = make_config("sc", rb._sets(DEFAULT_MODEL, None, seen["fitted"]))
+    assert cfg.sim.truth_calibration == box  # (what the sim plays: tests/plant/test_sim.py)
