@@ -38,19 +38,22 @@ SEED0 = 1000  # the members' noise seeds: SEED0, SEED0 + 1, …
 FLOOR_MM = 0.01  # what the band's edge is read to (a tip "inside" within this of it)
 RMS_K = 3.0  # (2.5 covered vs-lower 92 % on one seed of four; 3.0 ≥ 96 % on every preset tried)
 WIDE_MM = 2.0  # past this the page says why the band is wide (SPEC §12)
-# the model-side parameters a fit's intervals can spread (the sensing side acts on the
-# signals, not on the robot the twin plays)
+# the model-side parameters a fit's intervals can spread, and the sensing side's (the
+# gauge's and the D/A's: how the robot's signals err against the calibration believed)
 SPREAD = ("base.stiffness", "base.damping", "payload.", "friction.", "servo.kv.")
+SENSING = ("gauge.gain", "gauge.zero", "dac.gain.")
 TICK_TOL_S = 1e-7  # two rows' times within this are one tick (ticks are ≥ 0.1 ms apart)
 _COL = {name: 1 + i for i, name in enumerate(SHOWN)}
 _SHOWN_IDX = [ROW_COLUMNS.index("t")] + [ROW_COLUMNS.index(n) for n in SHOWN]
 _TIPS = [(_COL[f"ee_{a}_x"], _COL[f"ee_{a}_y"]) for a in "ul"]
 
 
-def spread_of(model_path: Path) -> dict[str, tuple[float, float, float]]:
-    """The fitted model-side parameters (value, lo, hi) from the fit's `result.json`
-    beside the model file (SPEC §14), those the data determined; {} for a file no fit
-    wrote (the shipped models: known exactly to the sim)."""
+def spread_of(
+    model_path: Path, names: tuple[str, ...] = SPREAD
+) -> dict[str, tuple[float, float, float]]:
+    """The fitted parameters (value, lo, hi) of `names` (model-side by default) from the
+    fit's `result.json` beside the model file (SPEC §14), those the data determined; {}
+    for a file no fit wrote (the shipped models: known exactly to the sim)."""
     path = Path(model_path).with_name("result.json")
     if not path.is_file():
         return {}
@@ -59,7 +62,7 @@ def spread_of(model_path: Path) -> dict[str, tuple[float, float, float]]:
         out = {
             name: (float(p["value"]), float(p["lo"]), float(p["hi"]))
             for name, p in doc.items()
-            if isinstance(p, dict) and p.get("identifiable") and name.startswith(SPREAD)
+            if isinstance(p, dict) and p.get("identifiable") and name.startswith(names)
         }
     except (OSError, ValueError, KeyError, TypeError) as exc:
         log.warning("ensemble: %s is not a fit's result (%s): no parameter spread", path, exc)
@@ -85,6 +88,36 @@ def drawn_model(model_path: Path, spread: dict[str, tuple[float, float, float]],
     return spec.compile()
 
 
+def drawn_sensing(spread: dict[str, tuple[float, float, float]], rng: np.random.Generator) -> Any:
+    """A robot's sensing drawn within the fit's intervals as the sim plays it against
+    the fit's own values (plant/sensors.py Sensing): the gauge's gain and zero, each
+    D/A's gain.  None where the fit gave no sensing interval."""
+    from server.plant.sensors import EXACT
+
+    if not spread:
+        return None
+
+    def draw(name: str) -> float | None:
+        if name not in spread:
+            return None
+        value, lo, hi = spread[name]
+        return float(np.clip(rng.normal(value, (hi - lo) / 3.92), lo, hi))
+
+    s = EXACT
+    vpm = spread.get("gauge.gain", (1000.0, 0.0, 0.0))[0]  # V/m believed (the fit's)
+    gain, zero = draw("gauge.gain"), draw("gauge.zero")
+    if gain is not None and vpm > 0:
+        s = s._replace(gauge_gain=gain / vpm)
+    if zero is not None and vpm > 0:
+        s = s._replace(gauge_zero=(zero - spread["gauge.zero"][0]) / vpm)
+    dac = list(s.dac_gain)
+    for slot, j in ((0, "u1"), (1, "u2"), (3, "l1"), (4, "l2")):
+        g = draw(f"dac.gain.{j}")
+        if g is not None and spread[f"dac.gain.{j}"][0] > 0:
+            dac[slot] = g / spread[f"dac.gain.{j}"][0]
+    return s._replace(dac_gain=tuple(dac))
+
+
 class Ensemble:
     """The members, run beside the phantom's twin in its worker: each re-synced in turn
     from a confirmed state (`resync`), all carried on with the twin (`carry`)."""
@@ -92,10 +125,13 @@ class Ensemble:
     def __init__(self, model_path: Path, dt: float, config: dict[str, Any],
                  members: int = MEMBERS) -> None:  # fmt: skip
         self.spread = spread_of(model_path)
+        self.sensing = spread_of(model_path, SENSING)
         rng = np.random.default_rng(SEED0)
+        sense = np.random.default_rng(SEED0 + 1)  # (the model-side draws as they were)
         self.members = [
             Twin(model_path, dt, config, seed=SEED0 + i,
-                 truth=drawn_model(model_path, self.spread, rng) if self.spread else None)
+                 truth=drawn_model(model_path, self.spread, rng) if self.spread else None,
+                 sensing=drawn_sensing(self.sensing, sense))
             for i in range(members)
         ]  # fmt: skip
         self.synced = [False] * members

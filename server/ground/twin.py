@@ -32,18 +32,26 @@ class Twin:
     """The ground's copy of the robot: a noiseless sim of the model file and the
     controllers, set to a confirmed state and run ahead by the compiled tick."""
 
-    def __init__(self, model_path: Path, dt: float, config: dict[str, Any],
-                 seed: int | None = None, truth: Any = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model_path: Path,
+        dt: float,
+        config: dict[str, Any],
+        seed: int | None = None,
+        truth: Any = None,
+        sensing: Any = None,
+    ) -> None:
         """`seed`: a member of the phantom's ensemble (ground/ensemble.py), whose gauge
         draws the §2.4 noise from it; `truth`: its MjModel where the robot it plays is
-        not the file (parameters drawn within a fit's intervals).  The controllers
-        always run the file, as the robot's do."""
+        not the file (parameters drawn within a fit's intervals), `sensing` its gauge's
+        and D/A's errors so drawn (plant/sensors.py Sensing).  The controllers always
+        run the file, as the robot's do."""
         from server.control.modelcheck import analytic_model
         from server.plant.sim import SimConfig, SimPlant, load_model
 
         noisy = seed is not None
         sim = SimConfig(model_path=model_path, control_dt=dt, sensor_noise=noisy, seed=seed or 0)
-        self.plant = SimPlant(sim, truth)
+        self.plant = SimPlant(sim, truth, sensing)
         self.plant.activate()
         self.model = analytic_model(self.plant.model if truth is None else load_model(model_path))
         self.keeps_trail = not noisy  # (a member is never asked `confirms`)

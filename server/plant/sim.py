@@ -177,8 +177,16 @@ def load_model(path: Path = DEFAULT_MODEL, *, lock_arms: bool = False) -> mujoco
 class SimPlant(Plant):
     """MuJoCo-backed TREP plant."""
 
-    def __init__(self, config: SimConfig | None = None, model: mujoco.MjModel | None = None):
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        model: mujoco.MjModel | None = None,
+        sensing: Sensing | None = None,
+    ):
+        """`sensing`: the sensors' and drives' errors where not the config's (a band
+        member's, drawn within a fit's intervals: ground/ensemble.py)."""
         self.config = config or SimConfig()
+        self._sensing = sensing
         self.model = model if model is not None else load_model(self.config.truth_path)
         self.data = mujoco.MjData(self.model)
         self._nsub = 0
@@ -234,7 +242,7 @@ class SimPlant(Plant):
         mujoco.mj_forward(m, d)
         rng = np.random.default_rng(self.config.seed)
         self.gauge = StrainGauge(self.sensors, self.config.control_dt, rng)
-        self._sense = self.config.sensing()
+        self._sense = self._sensing or self.config.sensing()
         self.clock = np.zeros(1)  # (the gauge zero's drift runs on it)
         self.gauge.reset(self._seen_x(self.config.x_b0))
         self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate starts afresh
@@ -262,8 +270,8 @@ class SimPlant(Plant):
     def scratch_args(self) -> tuple[Any, ...]:
         s = self._scratch
         if s is None:  # a noiseless twin on the same model
-            s = self._scratch = SimPlant(self.config.model_copy(update={"sensor_noise": False}),
-                                         self.model)  # fmt: skip
+            quiet = self.config.model_copy(update={"sensor_noise": False})
+            s = self._scratch = SimPlant(quiet, self.model, self._sensing)
             s.activate()
         elif not abs(s.data.time - s._t_before - self.control_dt) < 0.5 * self.control_dt:
             s.activate()  # it ran itself into trouble (MuJoCo reset it): start afresh

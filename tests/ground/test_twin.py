@@ -117,3 +117,50 @@ def test_a_plans_preview_carries_its_band_and_marks_where_it_is_wide():
         width = np.nanmax(got["path"][:, 7])
         assert (width > 1e-6) == some and width < 2e-3, (name, width)
         assert not ens.synced[0]  # (out of the live band until re-synced)
+
+
+def test_a_fits_intervals_spread_the_members_model_and_sensing_and_widen_the_band(tmp_path):
+    """SPEC §12 on a fitted model (§14): each member plays a robot drawn within the
+    fit's intervals, its model (K_b, the payload) and its sensing (the gauge's gain and
+    zero, each D/A's gain, as plant/sensors.py Sensing), so under `sc`, where the noise
+    reaches no arm and the shipped model's band is 0, the band has a width."""
+    import json
+    import shutil
+
+    from server.ground.ensemble import Ensemble
+
+    model = tmp_path / "model.xml"
+    shutil.copy(SHIPPED_MODELS["trep"], model)
+    fit = {"base.stiffness": (293.0, 285.0, 301.0), "payload.u": (0.095, 0.085, 0.105),
+           "gauge.gain": (1000.0, 980.0, 1020.0), "gauge.zero": (0.0, -0.002, 0.002),
+           "dac.gain.u1": (1.0, 0.99, 1.01), "servo.kv.u2": (0.641, 0.6, 0.7),
+           "base.damping": (2.12, 1.0, 3.0)}  # fmt: skip
+    doc = {k: {"value": v, "lo": lo, "hi": hi, "identifiable": True}
+           for k, (v, lo, hi) in fit.items()}  # fmt: skip
+    doc["base.damping"]["identifiable"] = False  # (not determined: not spread)
+    (tmp_path / "result.json").write_text(json.dumps(doc))
+    d = ControlConfig(**preset("sc")).model_dump(mode="json")
+    ens = Ensemble(model, 0.001, d, 4)
+    k_b = [m.plant.model.jnt_stiffness[0] for m in ens.members]
+    gains = [m.plant._sense.gauge_gain for m in ens.members]
+    dac = [m.plant._sense.dac_gain[0] for m in ens.members]
+    zero = [m.plant._sense.gauge_zero for m in ens.members]
+    assert all(285.0 <= k <= 301.0 for k in k_b) and len(set(k_b)) == 4
+    assert all(0.98 <= g <= 1.02 for g in gains) and len(set(gains)) == 4
+    assert all(0.99 <= g <= 1.01 for g in dac) and len(set(dac)) == 4
+    assert all(-2e-6 <= z <= 2e-6 for z in zero) and len(set(zero)) == 4  # (V → m)
+    assert {m.plant.model.dof_damping[0] for m in ens.members} == {2.12}
+    cfg = ControlConfig(**preset("sc"))
+    plant, ctrl, (times, cmds, halts), rows = _robot(cfg, 3)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[:1000], 0)
+    pre = before_tick(ctrl, plant)
+    run_ticks(plant, ctrl, times, cmds, halts, rows[1000:1001], 1000)
+    from server.ground.twin import preview
+
+    band_of = ens.preview_band(rows[1000], pre, d, (times, cmds, halts), 1500)
+    got = preview(Twin(model, 0.001, d), rows[1000], pre, times, cmds, halts, 1500, 10,
+                  band_of, 2e-3)  # fmt: skip
+    assert np.nanmax(got["path"][:, 7]) > 1e-6  # (0 on the shipped model: the test above)
+    # a model no fit wrote: exact
+    plain = Ensemble(SHIPPED_MODELS["trep"], 0.001, d, 2)
+    assert plain.sensing == {} and plain.members[0].plant._sense.gauge_gain == 1.0
