@@ -70,8 +70,9 @@ def pytest_runtest_teardown(item, nextitem):
 
 def _group_for_xdist(config, items) -> None:
     """The node ids xdist's loadgroup schedules by: the browser group's end in
-    "@browser", and every id is unique.  (xdist 3.8 writes its group suffix into
-    `item._nodeid`, which pytest 9 no longer reads: its ids are `item._id`.)"""
+    "@browser", an `xdist_group`'s in its name, and every id is unique.  (xdist 3.8
+    writes its group suffix into `item._nodeid`, which pytest 9 no longer reads: its ids
+    are `item._id`.)"""
     from _pytest.nodeid import NodeId
 
     if not getattr(config.option, "loadgroup", False):
@@ -83,10 +84,23 @@ def _group_for_xdist(config, items) -> None:
         # by id and would run one of them)
         if not nodeid.endswith(item.name):
             nodeid = f"{nodeid.rpartition('::')[0]}::{item.name}"
-        if Path(item.path).relative_to(root).as_posix().startswith(BROWSER_TURN):
+        where = Path(item.path).relative_to(root).as_posix()
+        if where.startswith(BROWSER_TURN):
             nodeid += "@browser"
+        elif (group := item.get_closest_marker("xdist_group")) is not None:
+            nodeid += f"@{group.args[0]}"
+        elif _module_scoped(item):  # (its module's fixture made once, on one worker)
+            nodeid += f"@{where}"
         if nodeid != item.nodeid:
             item._id = NodeId.parse(nodeid)
+
+
+def _module_scoped(item) -> bool:
+    """Whether the test uses a module-scoped fixture (a server, a recording, a fit):
+    its module's tests then run on one worker, which makes it once, not once each."""
+    info = getattr(item, "_fixtureinfo", None)
+    defs = info.name2fixturedefs.values() if info is not None else ()
+    return any(d and d[-1].scope == "module" for d in defs)
 
 
 # The modules that take the browser turn (tests/machine_lock.py), all on one of the
