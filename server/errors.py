@@ -34,8 +34,9 @@ def error_list(exc: ValidationError, most: int | None = None) -> list[dict[str, 
     ]
 
 
-def problems(exc: ValidationError, *, drop: int = 0, most: int | None = None,
-             whole: str | None = "settings") -> str:  # fmt: skip
+def problems(
+    exc: ValidationError, *, drop: int = 0, most: int | None = None, whole: str | None = "settings"
+) -> str:
     """'field: what is wrong; ...' for a message to a person.  `drop` leaves out the
     leading parts of each location (a wrapper's field); `whole` names an error of the
     object as a whole (a validator across fields); None says the message alone."""

@@ -108,8 +108,9 @@ class Grid:
 
     def points(self) -> list[tuple[tuple[str, str], ...]]:
         """Every combination, as (key, value) pairs (one empty point with no grid)."""
-        return [tuple(zip(self.keys, combo, strict=True))
-                for combo in itertools.product(*self.values)]  # fmt: skip
+        return [
+            tuple(zip(self.keys, combo, strict=True)) for combo in itertools.product(*self.values)
+        ]
 
 
 def parse_grid(

@@ -44,9 +44,17 @@ STATE_COLUMNS: tuple[str, ...] = (
 #  xb_est, dxb_est  the controller's base-state observer (from the strain gauge)
 #  homing       1 while a reset drives the arms home (control/homing.py)
 EXTRA_COLUMNS: tuple[str, ...] = (
-    "stall_u", "stall_l", "limit_scale", "limit_flags",
-    "vs_u", "vs_l", "rns_singular", "xb_est", "dxb_est", "homing",
-)  # fmt: skip
+    "stall_u",
+    "stall_l",
+    "limit_scale",
+    "limit_flags",
+    "vs_u",
+    "vs_l",
+    "rns_singular",
+    "xb_est",
+    "dxb_est",
+    "homing",
+)
 
 LOG_COLUMNS: tuple[str, ...] = STATE_COLUMNS + EXTRA_COLUMNS
 
@@ -77,10 +85,26 @@ def joints(links_u: int) -> tuple[str, ...]:
 
 
 # Columns that hold whole numbers (flags, signs): written as integers in CSV.
-INT_COLUMNS = frozenset({
-    "sigma_u", "sigma_l", "latch_u", "latch_l", "mismatch_u", "mismatch_l", "deadman", "estop",
-    "stall_u", "stall_l", "limit_flags", "vs_u", "vs_l", "rns_singular", "homing", "sing_u",
-})  # fmt: skip
+INT_COLUMNS = frozenset(
+    {
+        "sigma_u",
+        "sigma_l",
+        "latch_u",
+        "latch_l",
+        "mismatch_u",
+        "mismatch_l",
+        "deadman",
+        "estop",
+        "stall_u",
+        "stall_l",
+        "limit_flags",
+        "vs_u",
+        "vs_l",
+        "rns_singular",
+        "homing",
+        "sing_u",
+    }
+)
 
 N_AXES = 4
 N_BUTTONS = 17

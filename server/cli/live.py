@@ -65,9 +65,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     url = f"{settings.scheme}://{settings.host}:{settings.port}/"
     print(f"TREP console: open {url} in a browser (Ctrl-C to stop)", file=sys.stderr, flush=True)
     if settings.insecure:
-        log.warning("serving %s over plain HTTP (--insecure-http): the token and cookie "
-                    "cross the network in clear, and browsers give the Gamepad API only to "
-                    "secure pages", settings.host)  # fmt: skip
+        log.warning(
+            "serving %s over plain HTTP (--insecure-http): the token and cookie "
+            "cross the network in clear, and browsers give the Gamepad API only to "
+            "secure pages",
+            settings.host,
+        )
     tls = {}
     if settings.tls:
         tls = {"ssl_certfile": str(settings.tls_cert), "ssl_keyfile": str(settings.tls_key)}
@@ -157,15 +160,23 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--plant", help="sim (default) or hardware")
     s.add_argument("--io", help="HOST:PORT of the I/O box (hardware plant)")
     s.add_argument("--calibration", help="testbed calibration TOML (hardware plant)")
-    s.add_argument("--model", help="the sim plant's model: trep (default), redundant (a 3-link "
-                   "upper arm, SPEC §2.6) or an MJCF file")  # fmt: skip
-    s.add_argument("--plant-model", help="what the sim plant really runs while the controllers "
-                   "believe --model: testbed-like (SPEC §14) or an MJCF file")  # fmt: skip
+    s.add_argument(
+        "--model",
+        help="the sim plant's model: trep (default), redundant (a 3-link "
+        "upper arm, SPEC §2.6) or an MJCF file",
+    )
+    s.add_argument(
+        "--plant-model",
+        help="what the sim plant really runs while the controllers "
+        "believe --model: testbed-like (SPEC §14) or an MJCF file",
+    )
     s.add_argument("--token", help="operator token (or TREP_TOKEN)")
     s.add_argument("--recordings", help="recordings folder (default ./recordings)")
     s.add_argument("--viser-port", type=int, help="3D view port on 127.0.0.1 (default 8081)")
-    s.add_argument("--preset", help="preset at start (default sc; redundant-reactionless "
-                   "on the redundant model)")  # fmt: skip
+    s.add_argument(
+        "--preset",
+        help="preset at start (default sc; redundant-reactionless on the redundant model)",
+    )
     s.add_argument(
         "--keep-gb",
         type=float,
@@ -178,10 +189,16 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
         help="also serve the live session to the Foxglove app (foxglove-sdk WebSocket server, "
         "loopback by default): /state, /tf, /scene, /events",
     )
-    s.add_argument("--tasks", help="an instructor's folder of training task files (*.toml), "
-                   "beside the shipped ones (SPEC §13)")  # fmt: skip
-    s.add_argument("--db", help="the training database: postgresql://USER@HOST[:PORT]/NAME for a "
-                   "training centre (default: a SQLite file in the recordings folder)")  # fmt: skip
+    s.add_argument(
+        "--tasks",
+        help="an instructor's folder of training task files (*.toml), "
+        "beside the shipped ones (SPEC §13)",
+    )
+    s.add_argument(
+        "--db",
+        help="the training database: postgresql://USER@HOST[:PORT]/NAME for a "
+        "training centre (default: a SQLite file in the recordings folder)",
+    )
     link = s.add_argument_group("the space link, emulated (SPEC §12; also GET/PUT /api/link)")
     link.add_argument(
         "--link-delay",
@@ -238,10 +255,14 @@ def _add_emulator(sub: argparse._SubParsersAction) -> None:
         "--io HOST:PORT` against it.  Faults can be injected.",
     )
     m.add_argument("--listen", required=True, help="HOST:PORT to listen on, e.g. 127.0.0.1:5005")
-    m.add_argument("--model", help="the testbed the box drives (SPEC §14): trep (default), "
-                   "testbed-like, or an MJCF file")  # fmt: skip
-    m.add_argument("--calibration", help="the box's true calibration TOML: the shipped one "
-                   "(default), testbed-like, or a file")  # fmt: skip
+    m.add_argument(
+        "--model",
+        help="the testbed the box drives (SPEC §14): trep (default), testbed-like, or an MJCF file",
+    )
+    m.add_argument(
+        "--calibration",
+        help="the box's true calibration TOML: the shipped one (default), testbed-like, or a file",
+    )
     m.add_argument("--loss", type=float, default=0.0, help="packet loss probability, each way")
     m.add_argument("--delay-ms", type=float, default=0.0, help="extra delay on status packets")
     m.add_argument("--dead-after", type=float, help="go silent after this many seconds")

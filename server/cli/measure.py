@@ -92,8 +92,9 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     if not 20.0 <= args.calibration_s <= 120.0:
         raise TrepError("--calibration-s: 20 to 120 s")
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if not args.quiet else (lambda m: None)
-    r = robustness(truth, say, args.calibration_s, args.phantom_seconds,
-                   truth_calibration=truth_cal)  # fmt: skip
+    r = robustness(
+        truth, say, args.calibration_s, args.phantom_seconds, truth_calibration=truth_cal
+    )
     print(json.dumps(r, default=float) if args.json else table(r))
     return 0
 
@@ -109,9 +110,11 @@ def add(sub: argparse._SubParsersAction) -> None:
         "on the nominal model, and on the model fitted from one calibration run.",
     )
     r.add_argument("--truth", required=True, help="testbed-like or an MJCF file of the robot")
-    r.add_argument("--truth-calibration",
-                   help="testbed-like or a calibration.toml: the robot's I/O box as it "
-                   "really is (the sim's sensors and drives err so)")  # fmt: skip
+    r.add_argument(
+        "--truth-calibration",
+        help="testbed-like or a calibration.toml: the robot's I/O box as it "
+        "really is (the sim's sensors and drives err so)",
+    )
     r.add_argument("--calibration-s", type=float, default=90.0, help="the calibration run, s")
     r.add_argument("--phantom-seconds", type=float, default=20.0, help="the phantom's drive")
     r.add_argument("--json", action="store_true", help="print one JSON object")
@@ -131,10 +134,18 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--replay-minutes", type=float, default=5.0, help="replay input length")
     b.add_argument("--replay-runs", type=int, default=3, help="whole replays timed (median)")
     b.add_argument("--compare-minutes", type=float, default=1.0, help="compare input length")
-    b.add_argument("--phantom-seconds", type=float, default=20.0,
-                   help="the phantom's drive per preset (default 20; at least 8)")  # fmt: skip
-    b.add_argument("--calibration-seconds", type=float, default=90.0,
-                   help="the calibration run identified on the testbed-like truth")  # fmt: skip
+    b.add_argument(
+        "--phantom-seconds",
+        type=float,
+        default=20.0,
+        help="the phantom's drive per preset (default 20; at least 8)",
+    )
+    b.add_argument(
+        "--calibration-seconds",
+        type=float,
+        default=90.0,
+        help="the calibration run identified on the testbed-like truth",
+    )
     b.set_defaults(func=cmd_bench)
 
 
@@ -162,6 +173,10 @@ def _add_experiments(sub: argparse._SubParsersAction) -> None:
         "plant; write PNG figures and a Markdown report.",
     )
     e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
-    e.add_argument("--model", default="trep", metavar="NAME",
-                   help="'redundant' adds the 3-link arm's experiments (SPEC §4.5)")  # fmt: skip
+    e.add_argument(
+        "--model",
+        default="trep",
+        metavar="NAME",
+        help="'redundant' adds the 3-link arm's experiments (SPEC §4.5)",
+    )
     e.set_defaults(func=cmd_experiments)

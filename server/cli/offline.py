@@ -31,9 +31,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if track.start_config is not None and (apply or args.preset is None):
         cfg = make_config(args.preset, sets, start=track.start_config)  # its own, then --preset
     if apply and track.start_config is not None:
-        log.info("replaying the recording's session: its modes from the start, and %d "
-                 "mode changes, e-stops and resets at their ticks (--events ignore: input "
-                 "alone)", len(track.events))  # fmt: skip
+        log.info(
+            "replaying the recording's session: its modes from the start, and %d "
+            "mode changes, e-stops and resets at their ticks (--events ignore: input "
+            "alone)",
+            len(track.events),
+        )
     out = Path(args.out)
     if not out.parent.is_dir():
         raise TrepError(f"output folder {out.parent} does not exist")
@@ -41,9 +44,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     writer = StateCsvWriter(out, cfg.links_u).start()
     try:
         rows = stream_replay(
-            track, cfg, writer, None if args.quiet else progress_printer("replay"),
-            events=apply, overrides=sets,
-        )  # fmt: skip
+            track,
+            cfg,
+            writer,
+            None if args.quiet else progress_printer("replay"),
+            events=apply,
+            overrides=sets,
+        )
         t_sim = time.perf_counter() - t0
         writer.finish()
     except BaseException:
@@ -81,8 +88,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     run_compare(track, presets, out, sets, args.jobs, say)
     log.info(
         "compared %d presets in %.1f s: %s (open %s)",
-        len(presets), time.perf_counter() - t0, out / "summary.json", out / "report.md",
-    )  # fmt: skip
+        len(presets),
+        time.perf_counter() - t0,
+        out / "summary.json",
+        out / "report.md",
+    )
     return 0
 
 
@@ -105,10 +115,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     say = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     held = [s for s in sets if not s.startswith("sim.model_path=")]  # the model: by name
-    rows = run_sweep(tracks, presets, grid, Path(args.out), args.model or "trep", held,
-                     args.jobs, args.dask, say)  # fmt: skip
-    log.info("swept %d cells in %.1f s: %s (open %s)", len(rows), time.perf_counter() - t0,
-             Path(args.out) / "results.parquet", Path(args.out) / "report.html")  # fmt: skip
+    rows = run_sweep(
+        tracks, presets, grid, Path(args.out), args.model or "trep", held, args.jobs, args.dask, say
+    )
+    log.info(
+        "swept %d cells in %.1f s: %s (open %s)",
+        len(rows),
+        time.perf_counter() - t0,
+        Path(args.out) / "results.parquet",
+        Path(args.out) / "report.html",
+    )
     return 0
 
 
@@ -126,8 +142,10 @@ def cmd_score(args: argparse.Namespace) -> int:
     elif ID_RE.fullmatch(args.recording):  # an id, in --recordings
         store, rec_id = RecordingStore(Path(args.recordings)), args.recording
     else:
-        raise TrepError(f"{args.recording}: neither a recording's folder (RECORDINGS/ID) nor "
-                        "a recording id (with --recordings DIR)")  # fmt: skip
+        raise TrepError(
+            f"{args.recording}: neither a recording's folder (RECORDINGS/ID) nor "
+            "a recording id (with --recordings DIR)"
+        )
     task = None
     if args.task is not None:
         path = Path(args.task)
@@ -136,9 +154,11 @@ def cmd_score(args: argparse.Namespace) -> int:
         else:
             tasks = load_tasks(Path(args.tasks) if args.tasks else None)
             if args.task not in tasks:
-                raise TrepError(f"--task {args.task}: no such task in {SHIPPED}"
-                                f"{' or ' + args.tasks if args.tasks else ''}; tasks: "
-                                f"{', '.join(tasks)}")  # fmt: skip
+                raise TrepError(
+                    f"--task {args.task}: no such task in {SHIPPED}"
+                    f"{' or ' + args.tasks if args.tasks else ''}; tasks: "
+                    f"{', '.join(tasks)}"
+                )
             task = tasks[args.task]
     print(json.dumps(score_recording(store, rec_id, task), indent=1))
     return 0
@@ -169,17 +189,28 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=V1,V2,...",
         help="a --set key and its values, e.g. vs.gain=10,20,30 (repeatable)",
     )
-    s.add_argument("--out", required=True, metavar="DIR",
-                   help="output folder (new, empty, or this sweep's own to resume it)")  # fmt: skip
+    s.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output folder (new, empty, or this sweep's own to resume it)",
+    )
     where = s.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, metavar="N",
-                       help="local worker processes (default: CPUs)")  # fmt: skip
-    where.add_argument("--dask", metavar="ADDRESS",
-                       help="a Dask scheduler, e.g. tcp://10.0.0.5:8786 (workers need "
-                       "trep-console installed)")  # fmt: skip
+    where.add_argument(
+        "--jobs", type=int, metavar="N", help="local worker processes (default: CPUs)"
+    )
+    where.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        help="a Dask scheduler, e.g. tcp://10.0.0.5:8786 (workers need trep-console installed)",
+    )
     s.add_argument("--model", metavar="NAME|FILE", help="shipped model name or an MJCF file")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="a setting held in every cell (repeatable)")  # fmt: skip
+    s.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="a setting held in every cell (repeatable)",
+    )
     s.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     s.set_defaults(func=cmd_sweep)
 
@@ -236,11 +267,19 @@ def _add_score(sub: argparse._SubParsersAction) -> None:
         description="Score a recorded training attempt from its recording alone: the same "
         "result the console gave live (total, completed, one key per component).",
     )
-    c.add_argument("recording", metavar="RECORDING",
-                   help="the recording's folder (RECORDINGS/ID), or its id")  # fmt: skip
-    c.add_argument("--recordings", default="recordings", metavar="DIR",
-                   help="the recordings folder of an id (default ./recordings)")  # fmt: skip
-    c.add_argument("--task", metavar="FILE|NAME",
-                   help="score against this task (default: the one the attempt ran)")  # fmt: skip
+    c.add_argument(
+        "recording", metavar="RECORDING", help="the recording's folder (RECORDINGS/ID), or its id"
+    )
+    c.add_argument(
+        "--recordings",
+        default="recordings",
+        metavar="DIR",
+        help="the recordings folder of an id (default ./recordings)",
+    )
+    c.add_argument(
+        "--task",
+        metavar="FILE|NAME",
+        help="score against this task (default: the one the attempt ran)",
+    )
     c.add_argument("--tasks", metavar="DIR", help="an instructor's task folder, for --task NAME")
     c.set_defaults(func=cmd_score)

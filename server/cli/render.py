@@ -28,9 +28,17 @@ def cmd_render(args: argparse.Namespace) -> int:
     got = render(src, Path(args.out), opts, None if args.quiet else show)
     n = got["frames"]
     per = {k: 1e3 * got[k] / n for k in ("draw_s", "strip_s", "encode_s")}
-    log.info("rendered %.1f s of %s into %d frames -> %s (per frame: draw %.1f ms, strip and "
-             "captions %.1f ms, encode %.1f ms)", got["seconds"], src.name, n, args.out,
-             per["draw_s"], per["strip_s"], per["encode_s"])  # fmt: skip
+    log.info(
+        "rendered %.1f s of %s into %d frames -> %s (per frame: draw %.1f ms, strip and "
+        "captions %.1f ms, encode %.1f ms)",
+        got["seconds"],
+        src.name,
+        n,
+        args.out,
+        per["draw_s"],
+        per["strip_s"],
+        per["encode_s"],
+    )
     return 0
 
 

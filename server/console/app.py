@@ -53,10 +53,14 @@ def _lifespan(settings: Settings, scene: bool, training: TrainingParts | None):
                 from server.console.scene import Scene
 
                 arms = settings.arms
-                console.scene = Scene(settings.viser_host, settings.viser_port, console.telemetry,
-                                      limits=lambda: console.config.limits,
-                                      targets=console.training.drawn,
-                                      chains={"u": arms.upper, "l": arms.lower})  # fmt: skip
+                console.scene = Scene(
+                    settings.viser_host,
+                    settings.viser_port,
+                    console.telemetry,
+                    limits=lambda: console.config.limits,
+                    targets=console.training.drawn,
+                    chains={"u": arms.upper, "l": arms.lower},
+                )
             if not await asyncio.to_thread(console.control.wait_running):
                 raise RuntimeError("the control process did not start; see the log above")
         except BaseException:  # the view or the control process failed: nothing left running
@@ -116,8 +120,9 @@ def _lifespan(settings: Settings, scene: bool, training: TrainingParts | None):
     return lifespan
 
 
-def create_app(settings: Settings, *, scene: bool = True,
-               training: TrainingParts | None = None) -> FastAPI:  # fmt: skip
+def create_app(
+    settings: Settings, *, scene: bool = True, training: TrainingParts | None = None
+) -> FastAPI:
     """The console's app; `training` (tasks and database, opened by `trep serve` before
     it starts, so a bad one exits there) or opened at start-up."""
     app = FastAPI(

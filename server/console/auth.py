@@ -258,8 +258,12 @@ def _with_security_headers(send: Send) -> Send:
         if message["type"] == "http.response.start":
             own = {k for k, _ in message.get("headers", [])}
             # (a response that sets its own framing policy keeps it: the 3D view's)
-            extra = [h for h in SECURITY_HEADERS if h[0] not in own and not (
-                h[0] == b"x-frame-options" and b"content-security-policy" in own)]  # fmt: skip
+            extra = [
+                h
+                for h in SECURITY_HEADERS
+                if h[0] not in own
+                and not (h[0] == b"x-frame-options" and b"content-security-policy" in own)
+            ]
             message = {**message, "headers": [*message.get("headers", []), *extra]}
         await send(message)
 

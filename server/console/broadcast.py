@@ -59,8 +59,9 @@ class Broadcasting:
     def _lease_status(self) -> LeaseStatus:
         names = {i: c.name for i, c in self.clients.items() if c.name}
         holder = self.lease.holder
-        return LeaseStatus(**self.lease.status(), holder_name=names.get(holder) if holder else None,
-                           names=names)  # fmt: skip
+        return LeaseStatus(
+            **self.lease.status(), holder_name=names.get(holder) if holder else None, names=names
+        )
 
     def hello(self, c: Client) -> HelloMsg:
         s = self.settings
@@ -110,16 +111,23 @@ class Broadcasting:
         if snap is None:
             return
         try:  # (the event log must never cost the telemetry)
-            self.watch.see(snap["state"], snap["status"], self.lease.holder is not None,
-                           self.config.limits)  # fmt: skip
+            self.watch.see(
+                snap["state"], snap["status"], self.lease.holder is not None, self.config.limits
+            )
         except Exception:
             log.exception("event log: reading the loop's state failed; continuing")
         code = int(snap["status"].get("plant_fault") or 0)
         if code != self._plant_fault:
             self._plant_fault = code
             name = fault_text(code, int(snap["status"].get("fault_joint") or 0))
-            self.event("fault", f"plant fault: {name}" if code else "plant fault cleared",
-                       "bad" if code else "info", what="plant", code=code, name=name)  # fmt: skip
+            self.event(
+                "fault",
+                f"plant fault: {name}" if code else "plant fault cleared",
+                "bad" if code else "info",
+                what="plant",
+                code=code,
+                name=name,
+            )
             log.warning("plant fault: %s", name)
 
     def _publish(self, snap: dict[str, Any] | None) -> None:

@@ -43,20 +43,30 @@ class CalibrationHosting:
             return f"a plan is in {self.plan.state}"
         holder = self.lease.holder
         # (a creep under AT_REST, e.g. homing against drive friction, is at rest)
-        moving = any(abs(v) > AT_REST for k, v in snap["state"].items()
-                     if k.startswith("dq_cmd_") and v is not None)  # fmt: skip
+        moving = any(
+            abs(v) > AT_REST
+            for k, v in snap["state"].items()
+            if k.startswith("dq_cmd_") and v is not None
+        )
         if (holder is not None and not self.lease.released.get(holder, True)) or moving:
             who = self._name(holder) if holder is not None else "the arm"
             return f"{who} is driving: let go of the deadman and let the arm stop"
         return None
 
-    def run_excitation(self, track: InputTrack, preset_name: str,
-                       overrides: dict[str, Any]) -> Player:  # fmt: skip
+    def run_excitation(
+        self, track: InputTrack, preset_name: str, overrides: dict[str, Any]
+    ) -> Player:
         self.set_modes(preset_name, overrides, "calibration")
         self.reset("calibration")  # from home, like every scripted run
         self.lease.holder = None
-        self.player = Player(self.control, track, "calibration", preset_name, None,
-                             self.control.params.sim.control_dt)  # fmt: skip
+        self.player = Player(
+            self.control,
+            track,
+            "calibration",
+            preset_name,
+            None,
+            self.control.params.sim.control_dt,
+        )
         self.player.start()
         return self.player
 

@@ -87,12 +87,18 @@ class FoxgloveLive:
         self.tf = FrameTransformsChannel(robot3d.TOPIC_TF, context=self.ctx)
         self.scene = SceneUpdateChannel(robot3d.TOPIC_SCENE, context=self.ctx)
         self._thread = threading.Thread(
-            target=every, args=(self.period, self.publish, self._stop, "Foxglove publishing"),
-            name="trep-foxglove", daemon=True,
-        )  # fmt: skip
+            target=every,
+            args=(self.period, self.publish, self._stop, "Foxglove publishing"),
+            name="trep-foxglove",
+            daemon=True,
+        )
         self._thread.start()
-        log.info("Foxglove: open ws://%s:%d in the Foxglove app (layout: "
-                 "docs/foxglove/trep-layout.json)", self.host, self.port)  # fmt: skip
+        log.info(
+            "Foxglove: open ws://%s:%d in the Foxglove app (layout: "
+            "docs/foxglove/trep-layout.json)",
+            self.host,
+            self.port,
+        )
         return self
 
     def close(self) -> None:

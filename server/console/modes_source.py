@@ -42,8 +42,11 @@ class ModesSource:
                 self.modified.pop(key, None)
             else:
                 self.modified[key] = [first, b]
-        what = ", ".join(f"{k} {a} → {b}" for k, (a, b) in diff.items()
-                         if not (preset_name and k.startswith(("upper.", "lower."))))  # fmt: skip
+        what = ", ".join(
+            f"{k} {a} → {b}"
+            for k, (a, b) in diff.items()
+            if not (preset_name and k.startswith(("upper.", "lower.")))
+        )
         if preset_name and not what:
             return f"modes: preset {preset_name}"
         head = f"modes: {preset_name or self.based_on or 'custom'}"

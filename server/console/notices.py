@@ -50,8 +50,17 @@ class Notices:
 
 
 Emit = Callable[..., None]  # (kind, text, level, **data)
-WATCHED = ("sigma_u", "sigma_l", "stall_u", "stall_l", "limit_flags", "mismatch_u", "mismatch_l",
-           "latch_u", "latch_l")  # fmt: skip
+WATCHED = (
+    "sigma_u",
+    "sigma_l",
+    "stall_u",
+    "stall_l",
+    "limit_flags",
+    "mismatch_u",
+    "mismatch_l",
+    "latch_u",
+    "latch_l",
+)
 
 
 class StateWatch:
@@ -61,8 +70,9 @@ class StateWatch:
         self.emit = emit
         self.prev: dict[str, Any] | None = None
 
-    def see(self, state: dict[str, Any], status: dict[str, Any], driving: bool,
-            limits: LimitConfig) -> None:  # fmt: skip
+    def see(
+        self, state: dict[str, Any], status: dict[str, Any], driving: bool, limits: LimitConfig
+    ) -> None:
         p, s = self.prev, state
         self.prev = {k: s.get(k) for k in WATCHED}
         self.prev["stale"] = status.get("stale")
@@ -77,22 +87,38 @@ class StateWatch:
                 and p[f"sigma_{arm}"] is not None
                 and s.get(f"sigma_{arm}") != p[f"sigma_{arm}"]
             ):
-                self.emit("retake", f"{name} arm: sign taken again (σ = {s[f'sigma_{arm}']:+.0f})",
-                          "info", arm=arm, sigma=s[f"sigma_{arm}"])  # fmt: skip
+                self.emit(
+                    "retake",
+                    f"{name} arm: sign taken again (σ = {s[f'sigma_{arm}']:+.0f})",
+                    "info",
+                    arm=arm,
+                    sigma=s[f"sigma_{arm}"],
+                )
             if s.get(f"stall_{arm}") and not p[f"stall_{arm}"]:
-                self.emit("stall", f"{name} arm stalled at a singularity: push another way",
-                          "warn", arm=arm)  # fmt: skip
+                self.emit(
+                    "stall",
+                    f"{name} arm stalled at a singularity: push another way",
+                    "warn",
+                    arm=arm,
+                )
             if s.get(f"mismatch_{arm}") and not p[f"mismatch_{arm}"]:
-                self.emit("mismatch", f"{name} arm: the latched sign is against sgn det J (the "
-                          "tip moves against the stick; let go to take it again)", "warn",
-                          arm=arm)  # fmt: skip
+                self.emit(
+                    "mismatch",
+                    f"{name} arm: the latched sign is against sgn det J (the "
+                    "tip moves against the stick; let go to take it again)",
+                    "warn",
+                    arm=arm,
+                )
         flags, before = int(s.get("limit_flags") or 0), int(p["limit_flags"] or 0)
         new = flags & ~before & (LIMIT_POSITION | LIMIT_SPEED)  # (acceleration: every start)
         if new:
             self.emit("limit", limit_text(new, s, limits), "warn", flags=flags)
         if driving and status.get("stale") and not p["stale"]:
-            self.emit("input_stall", "input stalled: no fresh input from the driving page; "
-                      "the arms stopped", "warn")  # fmt: skip
+            self.emit(
+                "input_stall",
+                "input stalled: no fresh input from the driving page; the arms stopped",
+                "warn",
+            )
 
 
 def limit_text(flags: int, s: dict[str, Any], limits: LimitConfig) -> str:
@@ -109,8 +135,9 @@ def limit_text(flags: int, s: dict[str, Any], limits: LimitConfig) -> str:
             if d < gap:
                 near, gap, side = j, d, ("lower" if q - lo < hi - q else "upper")
         if near:
-            parts.append(f"joint {near} at its {side} position limit "
-                         f"({math.degrees(s[f'q_{near}']):.1f}°)")  # fmt: skip
+            parts.append(
+                f"joint {near} at its {side} position limit ({math.degrees(s[f'q_{near}']):.1f}°)"
+            )
     fast = max(JOINT_SLOTS, key=lambda j: abs(s.get(f"dq_cmd_{j}") or 0.0))
     if flags & LIMIT_SPEED:
         parts.append(f"speed limit {limits.dq_max:g} rad/s (fastest joint {fast})")

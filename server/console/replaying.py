@@ -34,8 +34,13 @@ class Replaying:
     send_modes: Any
     disturb: Any
 
-    async def start_replay(self, rec_id: str, preset_name: str, events: bool = True,
-                           overrides: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+    async def start_replay(
+        self,
+        rec_id: str,
+        preset_name: str,
+        events: bool = True,
+        overrides: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
         """`overrides`: settings on top of the preset (a training task's, to watch it)."""
         preset(preset_name, self.links_u)  # unknown, or another model's: refused (ConfigError)
         # (RecordingError / InputFileError: not one of ours, empty, or the other model's)
@@ -45,12 +50,22 @@ class Replaying:
         self.set_modes(preset_name, overrides or {}, "replay")
         self.reset("replay")  # the recording started at home: so does its replay
         self.lease.holder = None
-        self.player = Player(self.control, track, rec_id, preset_name,
-                             self._replayed_event if events else None,
-                             self.control.params.sim.control_dt,
-                             lambda p: self._replay_ended(p, live))  # fmt: skip
-        self.event("replay", f"replay of {rec_id} through {preset_name}", recording=rec_id,
-                   preset=preset_name, action="start")  # fmt: skip
+        self.player = Player(
+            self.control,
+            track,
+            rec_id,
+            preset_name,
+            self._replayed_event if events else None,
+            self.control.params.sim.control_dt,
+            lambda p: self._replay_ended(p, live),
+        )
+        self.event(
+            "replay",
+            f"replay of {rec_id} through {preset_name}",
+            recording=rec_id,
+            preset=preset_name,
+            action="start",
+        )
         self.player.start()
         return self.player.status()
 
@@ -62,8 +77,12 @@ class Replaying:
         if ev.reset:
             posture: Posture = "ready" if ev.ready else "home"
             self.control.reset(posture)
-            self.event("reset", f"reset (replayed from the recording: {posture})", source="replay",
-                       posture=posture)  # fmt: skip
+            self.event(
+                "reset",
+                f"reset (replayed from the recording: {posture})",
+                source="replay",
+                posture=posture,
+            )
         if ev.disturb:
             self.disturb(ev.disturb, "replay")
         if ev.config is not None:
@@ -73,8 +92,12 @@ class Replaying:
                 log.error("replay: the recording's mode set is not valid here: %s", exc)
                 return
             if cfg.links_u != self.links_u:  # a recording of the other model
-                log.error("replay: the recording's mode set is for a %d-link upper arm; this "
-                          "model's has %d: not applied", cfg.links_u, self.links_u)  # fmt: skip
+                log.error(
+                    "replay: the recording's mode set is for a %d-link upper arm; this "
+                    "model's has %d: not applied",
+                    cfg.links_u,
+                    self.links_u,
+                )
                 return
             self.config, self.preset = cfg, None
             self.modes_source.replaced()
@@ -86,9 +109,15 @@ class Replaying:
         event too: a replay of this session's recording ends on them as well)."""
         at = f"{player.position:.1f} of {player.duration:.1f} s"
         why = "it ran to its end" if player.state == "done" else f"stopped by {player.why}"
-        self.event("replay", f"the replay of {player.recording} ended: {why} ({at})",
-                   recording=player.recording, action="stop", state=player.state,
-                   reason=player.why, position_s=round(player.position, 3))  # fmt: skip
+        self.event(
+            "replay",
+            f"the replay of {player.recording} ended: {why} ({at})",
+            recording=player.recording,
+            action="stop",
+            state=player.state,
+            reason=player.why,
+            position_s=round(player.position, 3),
+        )
         self.config, self.preset, self.modes_source = live
         name = self.modes_source.name
         self.send_modes(f"modes: {name} (the live session's, back after the replay)", "replay")

@@ -106,9 +106,13 @@ class Scene:
         # The phantom (SPEC §12): the robot when the current input lands onboard,
         # translucent, its base at its predicted deflection; hidden while the link
         # delays nothing.
-        self.phantom_base = sc.add_box("/phantom/base", color=(71, 85, 105),
-                                       dimensions=(0.04, 0.04, 0.13), opacity=0.3,
-                                       visible=False)  # fmt: skip
+        self.phantom_base = sc.add_box(
+            "/phantom/base",
+            color=(71, 85, 105),
+            dimensions=(0.04, 0.04, 0.13),
+            opacity=0.3,
+            visible=False,
+        )
         self.phantom_links = {
             (a, k): sc.add_box(
                 f"/phantom/arm_{a}/link{k}",
@@ -147,9 +151,11 @@ class Scene:
 
         self._stop = threading.Event()
         self._thread = threading.Thread(
-            target=every, args=(self.period, self._frame, self._stop, "3D view update"),
-            name="trep-scene", daemon=True,
-        )  # fmt: skip
+            target=every,
+            args=(self.period, self._frame, self._stop, "3D view update"),
+            name="trep-scene",
+            daemon=True,
+        )
         self._thread.start()
 
     def close(self) -> None:
@@ -246,12 +252,14 @@ class Scene:
                 self.server.scene.add_line_segments(
                     f"/shoulder_{arm}/reach",
                     _arc(sum(self._chain(arm, n).lengths), 0.0, 2 * math.pi),
-                    (203, 213, 225), thickness=0.0015)  # fmt: skip
+                    (203, 213, 225),
+                    thickness=0.0015,
+                )
             if lim is not None and lim != self._drawn_limits:
                 lo, hi = lim.ranges()[0]
                 self.server.scene.add_line_segments(
-                    f"/shoulder_{arm}/q1_range", _arc(0.035, lo, hi), (180, 83, 9),
-                    thickness=0.003)  # fmt: skip
+                    f"/shoulder_{arm}/q1_range", _arc(0.035, lo, hi), (180, 83, 9), thickness=0.003
+                )
         self._drawn_limits = lim
 
     def _targets(self) -> None:
@@ -259,9 +267,15 @@ class Scene:
         reach now orange and thick, those reached green, the rest grey; redrawn as the
         attempt moves on."""
         drawn = self.targets() if self.targets is not None else None
-        key = None if drawn is None else (
-            tuple((t["x"], t["y"], t["r"], t["arm"]) for t in drawn["targets"]),
-            tuple(drawn["now"]), drawn["reached"])  # fmt: skip
+        key = (
+            None
+            if drawn is None
+            else (
+                tuple((t["x"], t["y"], t["r"], t["arm"]) for t in drawn["targets"]),
+                tuple(drawn["now"]),
+                drawn["reached"],
+            )
+        )
         if key == self._drawn_targets:
             return
         self._drawn_targets = key
@@ -273,9 +287,14 @@ class Scene:
         for i, t in enumerate(drawn["targets"]):
             now = i in drawn["now"]
             colour = TARGET_NOW if now else TARGET_DONE if i < drawn["reached"] else TARGET_LATER
-            self._target_handles.append(self.server.scene.add_line_segments(
-                f"/shoulder_{t['arm']}/target_{i}", _ring(t["x"], t["y"], t["r"]), colour,
-                thickness=0.004 if now else 0.002))  # fmt: skip
+            self._target_handles.append(
+                self.server.scene.add_line_segments(
+                    f"/shoulder_{t['arm']}/target_{i}",
+                    _ring(t["x"], t["y"], t["r"]),
+                    colour,
+                    thickness=0.004 if now else 0.002,
+                )
+            )
 
 
 def _ring(x: float, y: float, r: float) -> np.ndarray:
@@ -294,8 +313,12 @@ def _colour(arm: str, s: dict[str, float], links: int, det_max: float) -> tuple[
     |j1 × j2| of a 3-link arm, both m²); purple at a 3-link arm's algorithmic one.  The
     lower arm while nobody drives it (no tip or joint command: idle at home, stretched)
     keeps its own colour: its singularity matters only once it moves."""
-    idle = arm == "l" and s["cmd_l_x"] == 0.0 and s["cmd_l_y"] == 0.0 and (
-        s["dq_cmd_l1"] == 0.0 and s["dq_cmd_l2"] == 0.0)  # fmt: skip
+    idle = (
+        arm == "l"
+        and s["cmd_l_x"] == 0.0
+        and s["cmd_l_y"] == 0.0
+        and (s["dq_cmd_l1"] == 0.0 and s["dq_cmd_l2"] == 0.0)
+    )
     if idle:
         return tuple(int(c) for c in ARM_COLOUR[arm])  # type: ignore[return-value]
     if links == 3 and s.get("sing_u") == 2:

@@ -240,8 +240,10 @@ def _check_tls(cert: Path | None, key: Path | None) -> None:
         raise ValueError("tls: --tls-cert and --tls-key go together: give both")
     if cert is None or key is None:
         return
-    for what, path, marker in (("tls_cert", cert, b"CERTIFICATE-----"),
-                               ("tls_key", key, b"PRIVATE KEY-----")):  # fmt: skip
+    for what, path, marker in (
+        ("tls_cert", cert, b"CERTIFICATE-----"),
+        ("tls_key", key, b"PRIVATE KEY-----"),
+    ):
         if path.is_dir():
             raise ValueError(f"{what}: {path} is a folder, not a PEM file")
         try:

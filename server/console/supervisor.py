@@ -161,8 +161,12 @@ class ControlSupervisor:
         status = dict(zip(STATUS_FIELDS, st[ST_STATUS:ST_PRE].tolist(), strict=True))
         status["running"] = self.running()
         status["stopped"] = STOP_NAMES.get(int(status["stopped_reason"]), "?")
-        self._last_snap = {"state": state, "status": status, "row": st[:ST_STATUS],
-                           "pre": st[ST_PRE:]}  # fmt: skip
+        self._last_snap = {
+            "state": state,
+            "status": status,
+            "row": st[:ST_STATUS],
+            "pre": st[ST_PRE:],
+        }
         return self._last_snap
 
     # -- commands to the loop ---------------------------------------------------------

@@ -82,10 +82,12 @@ class ControlConfig(BaseModel):
 
 
 # Codes of the mode names (their index among the Literals of control/modes.py).
-TELEOP, HOLD, MIRROR, COMPENSATE, SUPPRESS = (ROLES.index(r) for r in
-    ("teleop", "hold", "mirror", "compensate", "suppress"))  # fmt: skip
-IK_SC, IK_DLS, IK_JINV, IK_SC_E, IK_PINV = (IKS.index(k) for k in
-    ("sc", "dls", "jinv", "sc-e", "pinv"))  # fmt: skip
+TELEOP, HOLD, MIRROR, COMPENSATE, SUPPRESS = (
+    ROLES.index(r) for r in ("teleop", "hold", "mirror", "compensate", "suppress")
+)
+IK_SC, IK_DLS, IK_JINV, IK_SC_E, IK_PINV = (
+    IKS.index(k) for k in ("sc", "dls", "jinv", "sc-e", "pinv")
+)
 VS_OFF, VS_RELEASED, VS_ALWAYS = (VS_LAYERS.index(v) for v in ("off", "released", "always"))
 
 
@@ -152,14 +154,29 @@ def flatten(cfg: ControlConfig, dt: float, model: AnalyticModel) -> Params:
     if math.isnan(red.alg_eps):
         red = red._replace(alg_eps=ALG_REL * det_e_max(upper) if three else 0.0)
     return Params(
-        cfg.upper.params(), cfg.lower.params(), cfg.sc.params(), cfg.dls.params(),
-        cfg.jinv.params(), cfg.rns.params(), vs,
-        observer_params(cfg.observer, plant, dt), limit_params(cfg.limits, dt),
-        (lower if three else upper).geometry, lower.geometry, float(plant.H_b), float(dt),
-        cfg.homing.params(), HOME_SLOTS, READY_SLOTS[links], links,
-        upper.geometry if three else (0.0,) * 6, red,
-        sizes_of(upper, nu_max), sizes_of(lower, nu_max), model.breakaway,
-    )  # fmt: skip
+        cfg.upper.params(),
+        cfg.lower.params(),
+        cfg.sc.params(),
+        cfg.dls.params(),
+        cfg.jinv.params(),
+        cfg.rns.params(),
+        vs,
+        observer_params(cfg.observer, plant, dt),
+        limit_params(cfg.limits, dt),
+        (lower if three else upper).geometry,
+        lower.geometry,
+        float(plant.H_b),
+        float(dt),
+        cfg.homing.params(),
+        HOME_SLOTS,
+        READY_SLOTS[links],
+        links,
+        upper.geometry if three else (0.0,) * 6,
+        red,
+        sizes_of(upper, nu_max),
+        sizes_of(lower, nu_max),
+        model.breakaway,
+    )
 
 
 def sizes_of(ch: Chain, nu_max: float) -> Sizes:
@@ -186,9 +203,21 @@ READY_SLOTS = {
 Posture = Literal["home", "ready"]  # what a reset travels to
 POSTURES = get_args(Posture)  # (a posture's index is what crosses the exchange)
 INITIAL = State(
-    SCState(1, False), SCState(1, False), OFF, OFF, ObserverState(), False, (0.0, 0.0), ZERO,
-    False, False, 0.0, 0.0, 0.0, False,
-)  # fmt: skip
+    SCState(1, False),
+    SCState(1, False),
+    OFF,
+    OFF,
+    ObserverState(),
+    False,
+    (0.0, 0.0),
+    ZERO,
+    False,
+    False,
+    0.0,
+    0.0,
+    0.0,
+    False,
+)
 
 # -- the flat forms: what crosses from Python into compiled code every tick --------------
 # (numba types a namedtuple argument in Python on every call, ~10 µs; an array in C)

@@ -89,8 +89,7 @@ class TickOutput(NamedTuple):
 # -- the compiled tick -----------------------------------------------------------------
 
 _ZERO2 = (0.0, 0.0)
-_NO_KIN3 = Arm3Kin(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                   0.0, 0.0)  # fmt: skip
+_NO_KIN3 = Arm3Kin(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @jit
@@ -150,8 +149,7 @@ def _upper(p: Params, s: State, kin: ArmKin, v, live: bool, x: float, xd: float)
     and a 3-link arm's tip hold, not held)."""
     mode = p.upper
     if mode.role == TELEOP:
-        out, sup, sing, sc, vs = _teleop(p, p.sizes_u, mode, s.sc_u, s.vs_u, kin, v, live, x,
-                                         xd)  # fmt: skip
+        out, sup, sing, sc, vs = _teleop(p, p.sizes_u, mode, s.sc_u, s.vs_u, kin, v, live, x, xd)
         return out, 0.0, sup, sing, sc, vs, False, s.hold
     out, sc = sc_step(p.sc, p.sizes_u, mode.latch, s.sc_u, kin, 0.0, 0.0)
     if mode.role == SUPPRESS and live:
@@ -183,8 +181,13 @@ def _upper3(p: Params, s: State, k: Arm3Kin, v, live: bool, x: float, dq):
             c1, c2, c3 = tip_hold(p.redundant, k, hold, dq)
             out, d3 = _with_dq(out, out.dq1 + c1, out.dq2 + c2), d3 + c3
             # the tip held still: the self-motion only as fast as the limits let it go
-            f = feasible_share(p.limits.dq_max, p.limits.dv, (s.prev[0], s.prev[1], s.prev[2]),
-                               (out.dq1, out.dq2, d3), m)  # fmt: skip
+            f = feasible_share(
+                p.limits.dq_max,
+                p.limits.dv,
+                (s.prev[0], s.prev[1], s.prev[2]),
+                (out.dq1, out.dq2, d3),
+                m,
+            )
             m = (f * m[0], f * m[1], f * m[2])
         out, d3 = _with_dq(out, out.dq1 + m[0], out.dq2 + m[1]), d3 + m[2]
     sing = suppress and abs(k.det_e) < p.redundant.alg_eps
@@ -231,8 +234,9 @@ def control_step(
         coupling_u = k3.h1 * dq[0] + k3.h2 * dq[1] + k3.h3 * dq[2]
     else:
         coupling_u = kin_u.hbm1 * dq[0] + kin_u.hbm2 * dq[1]
-    obs = observer_update(p.observer, s.observer, defl,
-                          coupling_u + kin_l.hbm1 * dq[3] + kin_l.hbm2 * dq[4])  # fmt: skip
+    obs = observer_update(
+        p.observer, s.observer, defl, coupling_u + kin_l.hbm1 * dq[3] + kin_l.hbm2 * dq[4]
+    )
     x, xd = obs.x, obs.v
     live = cmd.deadman and not estop and not homing
     v_u = cmd.u if live and p.upper.role == TELEOP else _ZERO2
@@ -268,10 +272,25 @@ def control_step(
         shaped = Shaped(_nan_at(bad), 0.0, shaped.flags | LIMIT_NONFINITE)
         estop = True
     out = TickOutput(
-        shaped.dq, out_u, out_l, v_u, v_l, (ee_u[0], ee_u[1], kin_l.x, kin_l.y), det_u,
-        k3.det_e, kind, shaped.scale, shaped.flags, estop, homing, vs_u, vs_l, sing_u or sing_l,
-        x, xd,
-    )  # fmt: skip
+        shaped.dq,
+        out_u,
+        out_l,
+        v_u,
+        v_l,
+        (ee_u[0], ee_u[1], kin_l.x, kin_l.y),
+        det_u,
+        k3.det_e,
+        kind,
+        shaped.scale,
+        shaped.flags,
+        estop,
+        homing,
+        vs_u,
+        vs_l,
+        sing_u or sing_l,
+        x,
+        xd,
+    )
     quiet = 0.0
     if homing:  # quiet near home for quiet_s (the arms within tolerance, the base within quiet)
         near = left < p.homing.tolerance and abs(x) < p.homing.quiet
@@ -279,15 +298,34 @@ def control_step(
         if shaped.dq == ZERO and quiet >= p.homing.quiet_s:  # home, still, the base quiet:
             return out, INITIAL  # the controllers start afresh
     e0 = (s.home_e0 if s.home_e0 > 0.0 else left) if homing else 0.0
-    return out, State(sc_u, sc_l, vss_u, vss_l, obs, held, hold, shaped.dq, estop, homing, e0,
-                      left, quiet, s.home_ready and homing)  # fmt: skip
+    return out, State(
+        sc_u,
+        sc_l,
+        vss_u,
+        vss_l,
+        obs,
+        held,
+        hold,
+        shaped.dq,
+        estop,
+        homing,
+        e0,
+        left,
+        quiet,
+        s.home_ready and homing,
+    )
 
 
 @jit
 def _nan_at(slot: int) -> Joints:
     n = math.nan
-    return (n if slot == 0 else 0.0, n if slot == 1 else 0.0, n if slot == 2 else 0.0,
-            n if slot == 3 else 0.0, n if slot == 4 else 0.0)  # fmt: skip
+    return (
+        n if slot == 0 else 0.0,
+        n if slot == 1 else 0.0,
+        n if slot == 2 else 0.0,
+        n if slot == 3 else 0.0,
+        n if slot == 4 else 0.0,
+    )
 
 
 # -- for Python callers ---------------------------------------------------------------

@@ -30,9 +30,15 @@ DLSParams = params_type(DLSConfig)
 
 @jit
 def damped_solve(
-    w: float, w0: float, lambda_max: float, jj11: float, jj12: float, jj22: float,
-    vx: float, vy: float,
-) -> tuple[float, float, bool]:  # fmt: skip
+    w: float,
+    w0: float,
+    lambda_max: float,
+    jj11: float,
+    jj12: float,
+    jj22: float,
+    vx: float,
+    vy: float,
+) -> tuple[float, float, bool]:
     """y = (J Jᵀ + λ² I)⁻¹ v for a 2-row J of any width (J Jᵀ given: jj11 jj12 jj22),
     with the variable damping λ² = λ_max² (1 − (w/w0)²) below the manipulability w0;
     then θ̇ = Jᵀ y.  (y1, y2, solvable)."""
@@ -50,10 +56,16 @@ def dls_step(p: DLSParams, kin: ArmKin, vx: float, vy: float) -> ArmOutput:
     sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, False)
-    y1, y2, ok = damped_solve(abs(kin.det), p.w0, p.lambda_max,
-                              kin.j11 * kin.j11 + kin.j12 * kin.j12,
-                              kin.j11 * kin.j21 + kin.j12 * kin.j22,
-                              kin.j21 * kin.j21 + kin.j22 * kin.j22, vx, vy)  # fmt: skip
+    y1, y2, ok = damped_solve(
+        abs(kin.det),
+        p.w0,
+        p.lambda_max,
+        kin.j11 * kin.j11 + kin.j12 * kin.j12,
+        kin.j11 * kin.j21 + kin.j12 * kin.j22,
+        kin.j21 * kin.j21 + kin.j22 * kin.j22,
+        vx,
+        vy,
+    )
     if not ok:
         return ArmOutput(0.0, 0.0, kin.det, sigma, False, False, True)
     dq1 = kin.j11 * y1 + kin.j21 * y2

@@ -87,10 +87,15 @@ REPLY_BYTES = 1024  # the loop's reason for refusing a mode set, after the docum
 # `events` holds the server's requests the loop applied before this tick (EV_* bits),
 # `modes_version` the mode set in force: a replay applies them at the same ticks.
 RING_FIELDS = (
-    "input_seq", "stale", "armed", "connected",
-    *(f"ax{i}" for i in range(N_AXES)), *(f"b{i}" for i in range(N_BUTTONS)),
-    "events", "modes_version",
-)  # fmt: skip
+    "input_seq",
+    "stale",
+    "armed",
+    "connected",
+    *(f"ax{i}" for i in range(N_AXES)),
+    *(f"b{i}" for i in range(N_BUTTONS)),
+    "events",
+    "modes_version",
+)
 EV_ESTOP, EV_RESET, EV_DISTURB = 1, 2, 4  # EV_DISTURB: a training task's base kick (§13)
 EV_READY = 8  # with EV_RESET: that reset travels to the ready posture
 RING_ROW = len(ROW_COLUMNS) + len(RING_FIELDS)

@@ -52,9 +52,13 @@ def home_command(
     if e_max < p.tolerance:
         return ZERO, e_max
     k = min(p.gain, p.speed / e_max)
-    return (_push(k, e[0], breakaway[0], p), _push(k, e[1], breakaway[1], p),
-            _push(k, e[2], breakaway[2], p), _push(k, e[3], breakaway[3], p),
-            _push(k, e[4], breakaway[4], p)), e_max  # fmt: skip
+    return (
+        _push(k, e[0], breakaway[0], p),
+        _push(k, e[1], breakaway[1], p),
+        _push(k, e[2], breakaway[2], p),
+        _push(k, e[3], breakaway[3], p),
+        _push(k, e[4], breakaway[4], p),
+    ), e_max
 
 
 @jit

@@ -23,8 +23,13 @@ LIMIT_POSITION = 4
 LIMIT_DIRECTION = 8  # the acceleration limit could not be met by scaling alone
 LIMIT_NONFINITE = 16  # a NaN or ±∞ command: refused, the arms stopped (SPEC §10)
 # each flag in words, as the page and the event log name it
-LIMIT_NAMES = {LIMIT_SPEED: "speed", LIMIT_ACCEL: "acceleration", LIMIT_POSITION: "position",
-               LIMIT_DIRECTION: "direction", LIMIT_NONFINITE: "non-finite command"}  # fmt: skip
+LIMIT_NAMES = {
+    LIMIT_SPEED: "speed",
+    LIMIT_ACCEL: "acceleration",
+    LIMIT_POSITION: "position",
+    LIMIT_DIRECTION: "direction",
+    LIMIT_NONFINITE: "non-finite command",
+}
 
 Deg = Annotated[float, Field(ge=-360.0, le=360.0, allow_inf_nan=False)]
 
@@ -93,9 +98,13 @@ class LimitParams(NamedTuple):
 def limit_params(cfg: LimitConfig, dt: float) -> LimitParams:
     r = cfg.ranges()
     return LimitParams(
-        float(cfg.dq_max), float(cfg.ddq_max), float(cfg.ddq_max * dt), float(dt),
-        tuple(lo for lo, _ in r), tuple(hi for _, hi in r),
-    )  # fmt: skip
+        float(cfg.dq_max),
+        float(cfg.ddq_max),
+        float(cfg.ddq_max * dt),
+        float(dt),
+        tuple(lo for lo, _ in r),
+        tuple(hi for _, hi in r),
+    )
 
 
 class Shaped(NamedTuple):

@@ -137,8 +137,9 @@ def det_e_max(ch: Chain) -> float:
     q = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
     d = np.abs(np.linalg.det(extended_jacobian(ch, q)))
     best = q[np.argmax(d)]
-    fine = best + np.stack(np.meshgrid(*[np.linspace(-0.26, 0.26, 13)] * 3, indexing="ij"),
-                           axis=-1).reshape(-1, 3)  # fmt: skip
+    fine = best + np.stack(
+        np.meshgrid(*[np.linspace(-0.26, 0.26, 13)] * 3, indexing="ij"), axis=-1
+    ).reshape(-1, 3)
     return float(np.abs(np.linalg.det(extended_jacobian(ch, fine))).max())
 
 
@@ -299,14 +300,21 @@ class Arm3Kin(NamedTuple):
 
 
 @jit
-def arm3_kin(g: tuple[float, float, float, float, float, float], q1: float, q2: float,
-             q3: float) -> Arm3Kin:  # fmt: skip
+def arm3_kin(
+    g: tuple[float, float, float, float, float, float], q1: float, q2: float, q3: float
+) -> Arm3Kin:
     """Arm3Kin at (q1, q2, q3); `g` is Chain.geometry (l1 l2 l3 c1 c2 c3)."""
     l1, l2, l3, k1, k2, k3 = g
     a1, a2 = q1, q1 + q2
     a3 = a2 + q3
-    s1, c1, s2, c2, s3, c3 = math.sin(a1), math.cos(a1), math.sin(a2), math.cos(a2), \
-        math.sin(a3), math.cos(a3)  # fmt: skip
+    s1, c1, s2, c2, s3, c3 = (
+        math.sin(a1),
+        math.cos(a1),
+        math.sin(a2),
+        math.cos(a2),
+        math.sin(a3),
+        math.cos(a3),
+    )
     j13, j23 = -l3 * s3, l3 * c3
     j12, j22 = j13 - l2 * s2, j23 + l2 * c2
     j11, j21 = j12 - l1 * s1, j22 + l1 * c1
@@ -316,8 +324,24 @@ def arm3_kin(g: tuple[float, float, float, float, float, float], q1: float, q2: 
     n1 = j12 * j23 - j13 * j22
     n2 = j13 * j21 - j11 * j23
     n3 = j11 * j22 - j12 * j21
-    return Arm3Kin(j21, -j11, j11, j12, j13, j21, j22, j23, h1, h2, h3, n1, n2, n3,
-                   h1 * n1 + h2 * n2 + h3 * n3, math.sqrt(n1 * n1 + n2 * n2 + n3 * n3))  # fmt: skip
+    return Arm3Kin(
+        j21,
+        -j11,
+        j11,
+        j12,
+        j13,
+        j21,
+        j22,
+        j23,
+        h1,
+        h2,
+        h3,
+        n1,
+        n2,
+        n3,
+        h1 * n1 + h2 * n2 + h3 * n3,
+        math.sqrt(n1 * n1 + n2 * n2 + n3 * n3),
+    )
 
 
 @jit

@@ -43,12 +43,19 @@ def chain_from_model(model: mujoco.MjModel, arm: str) -> Chain:
     for i, b in enumerate(links):
         x0 = data.xpos[b][0]
         outer = links[i + 1] if i + 1 < len(links) else -1
-        own = [c for c in range(model.nbody) if _within(model, c, b) and
-               (outer < 0 or not _within(model, c, outer))]  # fmt: skip
+        own = [
+            c
+            for c in range(model.nbody)
+            if _within(model, c, b) and (outer < 0 or not _within(model, c, outer))
+        ]
         beyond = model.body_subtreemass[outer] if outer >= 0 else 0.0
         lengths.append(float(ends[i] - x0))
-        moments.append(float(sum(model.body_mass[c] * (data.xipos[c][0] - x0) for c in own)
-                             + beyond * (ends[i] - x0)))  # fmt: skip
+        moments.append(
+            float(
+                sum(model.body_mass[c] * (data.xipos[c][0] - x0) for c in own)
+                + beyond * (ends[i] - x0)
+            )
+        )
     return Chain(tuple(lengths), tuple(moments))
 
 
@@ -119,14 +126,18 @@ def check_model(path: Path) -> None:
     am = analytic_model(model)
     chains = {"u": am.upper, "l": am.lower}
     if am.lower.links != 2:
-        raise PlantError(f"model file {path}: the lower arm has {am.lower.links} links, "
-                         "the controllers drive a 2-link lower arm (SPEC §2.6)")  # fmt: skip
+        raise PlantError(
+            f"model file {path}: the lower arm has {am.lower.links} links, "
+            "the controllers drive a 2-link lower arm (SPEC §2.6)"
+        )
     for tag, ch in chains.items():
         if not all(v > 0 for v in ch.lengths):
             lengths = ", ".join(f"l{i + 1}={v:g}" for i, v in enumerate(ch.lengths))
-            raise PlantError(f"model file {path}: the {'upper' if tag == 'u' else 'lower'} "
-                             f"arm's link lengths must be > 0 along +x at zero angles, "
-                             f"got {lengths} m")  # fmt: skip
+            raise PlantError(
+                f"model file {path}: the {'upper' if tag == 'u' else 'lower'} "
+                f"arm's link lengths must be > 0 along +x at zero angles, "
+                f"got {lengths} m"
+            )
     data = mujoco.MjData(model)
     mass = np.zeros((model.nv, model.nv))
     base = model.body("base").id

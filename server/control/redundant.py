@@ -85,8 +85,9 @@ def sc_e_step(
         out, state = sc_released(k.det_e, sz, state)
         return Arm3Output(out, 0.0), state
     a1, a2, a3 = adj_e_mul(k, vx / nu, vy / nu)
-    g, sigma, mismatch, stalled, state = sc_factor(p, sz, latch, state, k.det_e, nu,
-                                                   max(abs(a1), abs(a2), abs(a3)))  # fmt: skip
+    g, sigma, mismatch, stalled, state = sc_factor(
+        p, sz, latch, state, k.det_e, nu, max(abs(a1), abs(a2), abs(a3))
+    )
     out = ArmOutput(g * a1, g * a2, k.det_e, sigma, latch, mismatch, stalled)
     return Arm3Output(out, g * a3), state
 
@@ -98,10 +99,16 @@ def pinv_step(p: RedundantParams, k: Arm3Kin, vx: float, vy: float) -> Arm3Outpu
     sigma = s if s != 0 else 1
     if vx == 0.0 and vy == 0.0:
         return Arm3Output(ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, False), 0.0)
-    y1, y2, ok = damped_solve(k.manip, p.pinv_w0, p.pinv_lambda_max,
-                              k.j11 * k.j11 + k.j12 * k.j12 + k.j13 * k.j13,
-                              k.j11 * k.j21 + k.j12 * k.j22 + k.j13 * k.j23,
-                              k.j21 * k.j21 + k.j22 * k.j22 + k.j23 * k.j23, vx, vy)  # fmt: skip
+    y1, y2, ok = damped_solve(
+        k.manip,
+        p.pinv_w0,
+        p.pinv_lambda_max,
+        k.j11 * k.j11 + k.j12 * k.j12 + k.j13 * k.j13,
+        k.j11 * k.j21 + k.j12 * k.j22 + k.j13 * k.j23,
+        k.j21 * k.j21 + k.j22 * k.j22 + k.j23 * k.j23,
+        vx,
+        vy,
+    )
     if not ok:
         return Arm3Output(ArmOutput(0.0, 0.0, k.det_e, sigma, False, False, True), 0.0)
     d1, d2, d3 = k.j11 * y1 + k.j21 * y2, k.j12 * y1 + k.j22 * y2, k.j13 * y1 + k.j23 * y2

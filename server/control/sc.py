@@ -70,8 +70,16 @@ def sc_sign(latch: bool, state: SCState, s_det: int) -> int:
 
 
 @jit
-def sc_gain(tracking: bool, b0: float, dq_cap: float, nu: float, nu_max: float, det: float,
-            amax: float, stalled: bool) -> float:  # fmt: skip
+def sc_gain(
+    tracking: bool,
+    b0: float,
+    dq_cap: float,
+    nu: float,
+    nu_max: float,
+    det: float,
+    amax: float,
+    stalled: bool,
+) -> float:
     """b: b0 ν (constant), or ν/|det| so the tip speed is the command, capped so that no
     joint exceeds dq_cap·ν/ν_max (tracking: a 1 % push at a singularity gives at most 1 %
     of dq_cap).  One scalar: the direction is never altered."""
@@ -121,6 +129,7 @@ def sc_step(
     if nu == 0.0:  # interrupted
         return sc_released(kin.det, sz, state)
     a1, a2 = adj_mul(kin, vx / nu, vy / nu)
-    k, sigma, mismatch, stalled, state = sc_factor(p, sz, latch, state, kin.det, nu,
-                                                   max(abs(a1), abs(a2)))  # fmt: skip
+    k, sigma, mismatch, stalled, state = sc_factor(
+        p, sz, latch, state, kin.det, nu, max(abs(a1), abs(a2))
+    )
     return ArmOutput(k * a1, k * a2, kin.det, sigma, latch, mismatch, stalled), state

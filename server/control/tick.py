@@ -80,9 +80,22 @@ def control_tick(
     (x_b, ẋ_b NaN) the observer's estimate of the base and the measured joints
     (docs/columns.md)."""
     if (halt and not s.homing) or fault:  # (a travel home needs no operator)
-        s = State(s.sc_u, s.sc_l, s.vs_u, s.vs_l, s.observer, s.held, s.hold,
-                  ZERO if halt else s.prev, s.estop or fault, s.homing, s.home_e0,
-                  s.home_left, s.home_quiet, s.home_ready)  # fmt: skip
+        s = State(
+            s.sc_u,
+            s.sc_l,
+            s.vs_u,
+            s.vs_l,
+            s.observer,
+            s.held,
+            s.hold,
+            ZERO if halt else s.prev,
+            s.estop or fault,
+            s.homing,
+            s.home_e0,
+            s.home_left,
+            s.home_quiet,
+            s.home_ready,
+        )
     out, s = control_step(p, s, q, dq, defl, cmd)
     _fill_row(row, t, x_b, dx_b, defl, q_log, dq_log, out, cmd)
     return s
@@ -161,8 +174,9 @@ def _entries(kern: PlantKernel) -> tuple[Any, Any]:
     @jit_inline  # (a call here cost 0.1 µs a tick: 3 % of a replay)
     def one(p: Params, s: State, k, t: float, cmd: OperatorCommand, halt: bool, row) -> State:
         r = read(k)
-        s = control_tick(p, s, t, r.q, r.dq, r.defl, r.fault, r.x_b, r.dx_b, r.q_log,
-                         r.dq_log, cmd, halt, row)  # fmt: skip
+        s = control_tick(
+            p, s, t, r.q, r.dq, r.defl, r.fault, r.x_b, r.dx_b, r.q_log, r.dq_log, cmd, halt, row
+        )
         write(k, s.prev)
         return s
 
@@ -225,14 +239,21 @@ def run_ticks(
 def _check_arrays(times, cmds, halts, out) -> None:
     """The library trusts its arrays' layout (compiled code indexes them by shape):
     anything else is refused here."""
-    for name, a, dtype, shape in (("times", times, np.float64, (len(times),)),
-                                  ("cmds", cmds, np.float64, (len(times), 6)),
-                                  ("halts", halts, np.bool_, (len(times),)),
-                                  ("out", out, np.float64, (len(out), N_COLUMNS))):  # fmt: skip
-        if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.shape == shape
-                and a.flags.c_contiguous):  # fmt: skip
-            raise TypeError(f"run_ticks: {name} must be a C-contiguous {np.dtype(dtype)} "
-                            f"array of shape {shape}")  # fmt: skip
+    for name, a, dtype, shape in (
+        ("times", times, np.float64, (len(times),)),
+        ("cmds", cmds, np.float64, (len(times), 6)),
+        ("halts", halts, np.bool_, (len(times),)),
+        ("out", out, np.float64, (len(out), N_COLUMNS)),
+    ):
+        if not (
+            isinstance(a, np.ndarray)
+            and a.dtype == dtype
+            and a.shape == shape
+            and a.flags.c_contiguous
+        ):
+            raise TypeError(
+                f"run_ticks: {name} must be a C-contiguous {np.dtype(dtype)} array of shape {shape}"
+            )
 
 
 LIBRARY = "trep_tick"

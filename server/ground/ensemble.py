@@ -70,8 +70,9 @@ def spread_of(
     return {k: v for k, v in out.items() if all(map(math.isfinite, v)) and v[1] <= v[2]}
 
 
-def drawn_model(model_path: Path, spread: dict[str, tuple[float, float, float]],
-                rng: np.random.Generator) -> Any:  # fmt: skip
+def drawn_model(
+    model_path: Path, spread: dict[str, tuple[float, float, float]], rng: np.random.Generator
+) -> Any:
     """The model file with each spread parameter drawn from a normal whose 95 % interval
     is the fit's, kept inside it."""
     import mujoco
@@ -122,24 +123,37 @@ class Ensemble:
     """The members, run beside the phantom's twin in its worker: each re-synced in turn
     from a confirmed state (`resync`), all carried on with the twin (`carry`)."""
 
-    def __init__(self, model_path: Path, dt: float, config: dict[str, Any],
-                 members: int = MEMBERS) -> None:  # fmt: skip
+    def __init__(
+        self, model_path: Path, dt: float, config: dict[str, Any], members: int = MEMBERS
+    ) -> None:
         self.spread = spread_of(model_path)
         self.sensing = spread_of(model_path, SENSING)
         rng = np.random.default_rng(SEED0)
         sense = np.random.default_rng(SEED0 + 1)  # (the model-side draws as they were)
         self.members = [
-            Twin(model_path, dt, config, seed=SEED0 + i,
-                 truth=drawn_model(model_path, self.spread, rng) if self.spread else None,
-                 sensing=drawn_sensing(self.sensing, sense))
+            Twin(
+                model_path,
+                dt,
+                config,
+                seed=SEED0 + i,
+                truth=drawn_model(model_path, self.spread, rng) if self.spread else None,
+                sensing=drawn_sensing(self.sensing, sense),
+            )
             for i in range(members)
-        ]  # fmt: skip
+        ]
         self.synced = [False] * members
         self._next = 0
 
-    def resync(self, row: np.ndarray, pre: np.ndarray, version: int, doc: dict[str, Any] | None,
-               track: tuple[np.ndarray, ...], to_k: int,
-               switches: Sequence[tuple[int, int, dict[str, Any]]] = ()) -> np.ndarray:  # fmt: skip
+    def resync(
+        self,
+        row: np.ndarray,
+        pre: np.ndarray,
+        version: int,
+        doc: dict[str, Any] | None,
+        track: tuple[np.ndarray, ...],
+        to_k: int,
+        switches: Sequence[tuple[int, int, dict[str, Any]]] = (),
+    ) -> np.ndarray:
         """The next member in turn set to a confirmed state and run to `to_k` (where the
         twin is) on the command track from there: its rows."""
         i = self._next
@@ -150,8 +164,13 @@ class Ensemble:
         self.synced[i] = True
         return rows
 
-    def carry(self, track: tuple[np.ndarray, ...], k0: int, to_k: int,
-              switches: Sequence[tuple[int, int, dict[str, Any]]] = ()) -> list[Any]:  # fmt: skip
+    def carry(
+        self,
+        track: tuple[np.ndarray, ...],
+        k0: int,
+        to_k: int,
+        switches: Sequence[tuple[int, int, dict[str, Any]]] = (),
+    ) -> list[Any]:
         """Each synced member carried on to `to_k` on a track that starts at tick `k0`:
         their shown rows.  One behind the track's start is out until re-synced; one
         ahead (the phantom's end moves back a tick as its clock estimate jitters) waits."""
@@ -170,8 +189,14 @@ class Ensemble:
     def forget(self) -> None:
         self.synced = [False] * len(self.members)
 
-    def preview_band(self, row: np.ndarray, pre: np.ndarray, doc: dict[str, Any],
-                     track: tuple[np.ndarray, ...], n: int) -> Any:  # fmt: skip
+    def preview_band(
+        self,
+        row: np.ndarray,
+        pre: np.ndarray,
+        doc: dict[str, Any],
+        track: tuple[np.ndarray, ...],
+        n: int,
+    ) -> Any:
         """For a plan's preview (twin.py `preview`): every member run the plan from the
         confirmed state under its modes; the band at the ticks asked.  The members are
         then out of the live band until each is re-synced."""
@@ -204,8 +229,9 @@ def band(phantom: np.ndarray, members: Sequence[np.ndarray]) -> np.ndarray:
         if not ok.any():
             continue
         r, p = rows[i[ok]], phantom[ok]
-        tip[j, ok] = np.max([np.hypot(r[:, x] - p[:, x], r[:, y] - p[:, y]) for x, y in _TIPS],
-                            axis=0)  # fmt: skip
+        tip[j, ok] = np.max(
+            [np.hypot(r[:, x] - p[:, x], r[:, y] - p[:, y]) for x, y in _TIPS], axis=0
+        )
         xb[j, ok] = r[:, _COL["x_b"]] - p[:, _COL["x_b"]]
     out = np.full((n, 2), np.nan)
     enough = np.sum(np.isfinite(tip), axis=0) >= 2
@@ -225,8 +251,9 @@ class Predictor:
     version, doc, times, cmds, halts, switches) → the CPU s of re-syncing the next
     member to where the twin is."""
 
-    def __init__(self, model_path: Path, dt: float, config: dict[str, Any],
-                 members: int = MEMBERS) -> None:  # fmt: skip
+    def __init__(
+        self, model_path: Path, dt: float, config: dict[str, Any], members: int = MEMBERS
+    ) -> None:
         self.twin = Twin(model_path, dt, config)
         self.ensemble = Ensemble(model_path, dt, config, members)
         self._rng = np.random.default_rng(SEED0)

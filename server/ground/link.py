@@ -57,8 +57,12 @@ class Link:
     """The uplink's queue (pumped by `run`, on the console's event loop) and the
     downlink's history of snapshots."""
 
-    def __init__(self, cfg: LinkConfig | None = None, seed: int = 0,
-                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cfg: LinkConfig | None = None,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.cfg = cfg or LinkConfig()
         self.clock = clock
         self._rng = random.Random(seed)
@@ -177,14 +181,22 @@ class LinkedControl:
     def __getattr__(self, name: str) -> Any:  # start, stop, restart, running, pid, …
         return getattr(self.inner, name)
 
-    def send_input(self, seq: int, t_browser: float, axes, buttons, connected: bool,
-                   shown: tuple[list, list] | None = None) -> None:  # fmt: skip
+    def send_input(
+        self,
+        seq: int,
+        t_browser: float,
+        axes,
+        buttons,
+        connected: bool,
+        shown: tuple[list, list] | None = None,
+    ) -> None:
         """`shown`: what the phantom is to take instead (a plan's preview: the stick
         drives the phantom only, while the loop is sent it let go)."""
         # (stamped with its arrival onboard when it lands: the loop's staleness counts that)
         axes, buttons = list(axes), list(buttons)
-        lands = self.link.up(lambda: self.inner.send_input(seq, t_browser, axes, buttons,
-                                                           connected))  # fmt: skip
+        lands = self.link.up(
+            lambda: self.inner.send_input(seq, t_browser, axes, buttons, connected)
+        )
         if self.on_input is not None:  # (the phantom: what lands onboard, and when)
             self.on_input(lands, *(shown or (axes, buttons)), connected)
 
@@ -227,8 +239,10 @@ class LinkedControl:
         """The stops and resets sent and not yet confirmed, the oldest first."""
         now = self.link.clock()
         self._flight = [f for f in self._flight if f[2] > now]
-        return [{"what": w, "lands_in_s": max(0.0, lands - now), "confirmed_in_s": done - now}
-                for w, lands, done in self._flight]  # fmt: skip
+        return [
+            {"what": w, "lands_in_s": max(0.0, lands - now), "confirmed_in_s": done - now}
+            for w, lands, done in self._flight
+        ]
 
     @property
     def estop_lands_in(self) -> float | None:

@@ -29,8 +29,7 @@ from server.ground.twin import Twin, preview
 log = logging.getLogger(__name__)
 
 
-def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any],
-           members: int) -> None:  # fmt: skip
+def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any], members: int) -> None:
     """The worker: the twin and its ensemble's messages (ground/ensemble.py `Predictor`)
     | ("preview", config, row, pre, times, cmds, halts, n, every) → a plan's path (a twin
     of its own per mode document) | None to end."""
@@ -53,8 +52,9 @@ def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any],
                 if key not in others:
                     others[key] = Twin(Path(model_path), dt, doc)
                 band_of = predictor.ensemble.preview_band(row, pre, doc, (times, cmds, halts), n)
-                conn.send(preview(others[key], row, pre, times, cmds, halts, n, every,
-                                  band_of, wide_m))  # fmt: skip
+                conn.send(
+                    preview(others[key], row, pre, times, cmds, halts, n, every, band_of, wide_m)
+                )
             else:
                 conn.send(predictor.ask(*msg))
         except Exception as exc:  # one bad run must not end the phantom
@@ -62,13 +62,14 @@ def _serve(conn: Any, model_path: str, dt: float, config: dict[str, Any],
             conn.send(exc)
 
 
-def why_wide(tip_mm: float, cfg: ControlConfig, spread: bool,
-             late: tuple[float, float]) -> str:  # fmt: skip
+def why_wide(tip_mm: float, cfg: ControlConfig, spread: bool, late: tuple[float, float]) -> str:
     """The line the page shows where the band is wide (SPEC §12): what makes it so."""
     by = f"uncertain by ±{tip_mm:.1f} mm"
     if cfg.links_u == 3 and cfg.upper.suppresses():
-        return ("the posture's self-motion follows the gauge's noise; the tip's reversal at "
-                f"det J_e = 0 is {by}")  # fmt: skip
+        return (
+            "the posture's self-motion follows the gauge's noise; the tip's reversal at "
+            f"det J_e = 0 is {by}"
+        )
     if cfg.upper.suppresses() or cfg.lower.suppresses():
         return f"the base's suppression feeds the gauge's noise into the arm: the tip is {by}"
     if spread:
@@ -86,13 +87,17 @@ class PredictorError(TrepError):
 class Worker:
     """The twin in its own process, asked over a pipe (one caller at a time)."""
 
-    def __init__(self, model_path: Path, dt: float, config: dict[str, Any],
-                 members: int = MEMBERS) -> None:  # fmt: skip
+    def __init__(
+        self, model_path: Path, dt: float, config: dict[str, Any], members: int = MEMBERS
+    ) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve,
-                                 args=(child, str(model_path), dt, config, members),
-                                 name="trep-predictor", daemon=True)  # fmt: skip
+        self._proc = ctx.Process(
+            target=_serve,
+            args=(child, str(model_path), dt, config, members),
+            name="trep-predictor",
+            daemon=True,
+        )
         self._lock = threading.Lock()
         self._proc.start()
         child.close()
@@ -144,18 +149,26 @@ class PhantomRunner:
     `shown()` gives the snapshot the ground shows now, `up_s()` the uplink's delay
     (None: the link delays nothing), `config()` the modes in force."""
 
-    def __init__(self, shown: Callable[[], dict[str, Any] | None],
-                 up_s: Callable[[], float | None], config: Callable[[], ControlConfig],
-                 model_path: Path, dt: float, stale_s: float | None = None,
-                 members: int = MEMBERS, wide_mm: float = WIDE_MM) -> None:  # fmt: skip
+    def __init__(
+        self,
+        shown: Callable[[], dict[str, Any] | None],
+        up_s: Callable[[], float | None],
+        config: Callable[[], ControlConfig],
+        model_path: Path,
+        dt: float,
+        stale_s: float | None = None,
+        members: int = MEMBERS,
+        wide_mm: float = WIDE_MM,
+    ) -> None:
         self.shown, self.up_s, self.config = shown, up_s, config
         self.wide_mm = wide_mm  # the band is wide past this: the page says why
         self.model_path, self.dt, self.members = model_path, dt, members
         self._spread = bool(spread_of(model_path))  # (a fit's intervals: its members draw them)
         # each new phantom (the console records it: a video draws what the ground saw)
         self.on_phantom: Callable[[dict[str, Any]], None] | None = None
-        self.phantom = Phantom(self._ask, lambda: self.config().input, stale_s=stale_s,
-                               members=members)  # fmt: skip
+        self.phantom = Phantom(
+            self._ask, lambda: self.config().input, stale_s=stale_s, members=members
+        )
         # (the modes before any set is sent: the twin's for every version until one lands)
         self.phantom.note_modes(-math.inf, 0, config().model_dump(mode="json"))
         self.worker: Worker | None = None
@@ -202,8 +215,7 @@ class PhantomRunner:
         latest = self.phantom.latest
         band = latest.get("band") if latest is not None else None
         if band and (band.get("tip_mm") or 0.0) > self.wide_mm:
-            why = why_wide(band["tip_mm"], self.config(), self._spread,
-                           self.phantom.late_spread)  # fmt: skip
+            why = why_wide(band["tip_mm"], self.config(), self._spread, self.phantom.late_spread)
             # (replaced whole, not changed in place: telemetry reads it from another thread)
             self.phantom.latest = {**latest, "band": {**band, "why": why}}
         if self.on_phantom is not None and self.phantom.latest is not None:
@@ -214,8 +226,9 @@ class PhantomRunner:
         with self._start_lock:
             if self.worker is None:
                 conf = self.config()
-                self.worker = Worker(self.model_path, self.dt, conf.model_dump(mode="json"),
-                                     self.members)  # fmt: skip
+                self.worker = Worker(
+                    self.model_path, self.dt, conf.model_dump(mode="json"), self.members
+                )
                 self._cpu0 = (time.monotonic(), _cpu_s(self.worker.pid()) or 0.0)
                 log.info("phantom: predictor started (pid %s)", self.worker.pid())
             return self.worker

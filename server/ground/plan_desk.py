@@ -99,8 +99,10 @@ class PlanDesk:
                 raise PlanError("a recording is being replayed: stop it first")
             snap = self._confirmed()
             if not self._at_rest(snap):
-                raise PlanError("the arm moves: let go of the deadman and let it stop, "
-                                "then preview (a plan starts from rest)")  # fmt: skip
+                raise PlanError(
+                    "the arm moves: let go of the deadman and let it stop, "
+                    "then preview (a plan starts from rest)"
+                )
             self.state, self.reason = "preview", "the stick drives the phantom only"
             self.frames, self.t0 = [], time.monotonic()
             self.tolerance_mm = tolerance_mm
@@ -134,8 +136,12 @@ class PlanDesk:
             lands = self.c.control.send_plan(block)
             self.state, self.reason = "sent", "on its way up the link"
             self._show_committed(lands, frames, float(p[-1, 0]))
-        self.c.event("plan", f"plan {self.version} committed: {len(frames)} frames, "
-                     f"{p[-1, 0]:.1f} s", action="commit", version=self.version)  # fmt: skip
+        self.c.event(
+            "plan",
+            f"plan {self.version} committed: {len(frames)} frames, {p[-1, 0]:.1f} s",
+            action="commit",
+            version=self.version,
+        )
         return lands
 
     def cancel(self, source: str) -> None:
@@ -167,17 +173,26 @@ class PlanDesk:
             self.c.event("plan", f"plan {self.version} done", action="done")
         elif st == ABORTED:
             self.state, self.reason = "aborted", self._why(why, status)
-            self.c.event("plan", f"plan {self.version} aborted onboard: {self.reason}", "warn",
-                         action="abort", why=why)  # fmt: skip
+            self.c.event(
+                "plan",
+                f"plan {self.version} aborted onboard: {self.reason}",
+                "warn",
+                action="abort",
+                why=why,
+            )
 
     def _why(self, why: int, status: dict[str, Any]) -> str:
         if why == WHY_PATH:
             dev = float(status.get("plan_dev_mm") or 0.0)
-            return (f"aborted onboard: the tip left the planned path by {dev:.2f} mm "
-                    f"(tolerance {self.tolerance_mm:g} mm)")  # fmt: skip
-        return {WHY_LIMIT: "aborted onboard: a limit the plan did not meet acted",
-                WHY_ESTOP: "aborted: the e-stop", WHY_CANCEL: "aborted: cancelled"}.get(
-                    why, "aborted onboard")  # fmt: skip
+            return (
+                f"aborted onboard: the tip left the planned path by {dev:.2f} mm "
+                f"(tolerance {self.tolerance_mm:g} mm)"
+            )
+        return {
+            WHY_LIMIT: "aborted onboard: a limit the plan did not meet acted",
+            WHY_ESTOP: "aborted: the e-stop",
+            WHY_CANCEL: "aborted: cancelled",
+        }.get(why, "aborted onboard")
 
     # -- the path ------------------------------------------------------------------------
 
@@ -192,8 +207,11 @@ class PlanDesk:
         modes in force or `preset_name`'s."""
         if not self.frames:
             raise PlanError("no plan yet: press Preview and drive the phantom")
-        cfg = self.c.config if preset_name is None else ControlConfig(
-            links_u=self.c.links_u, **preset(preset_name, self.c.links_u))  # fmt: skip
+        cfg = (
+            self.c.config
+            if preset_name is None
+            else ControlConfig(links_u=self.c.links_u, **preset(preset_name, self.c.links_u))
+        )
         key = (len(self.frames), preset_name, id(self.c.config))
         if key in self._cache:
             return self._cache[key]
@@ -202,20 +220,31 @@ class PlanDesk:
         frames = self._frames_array()
         t_k = float(row[0])
         icfg = cfg.input
-        cmds = np.array([command_of(icfg, f[1 : 1 + N_AXES], f[1 + N_AXES :], True)[0]
-                         for f in frames])  # fmt: skip
+        cmds = np.array(
+            [command_of(icfg, f[1 : 1 + N_AXES], f[1 + N_AXES :], True)[0] for f in frames]
+        )
         times = t_k + frames[:, 0]
         dt = self.c.phantom.dt
         n = round((frames[-1, 0] + TAIL_S) / dt)
         worker = self.c.phantom.ensure_worker()
-        got = worker.ask("preview", cfg.model_dump(mode="json"), row, pre, times, cmds,
-                         np.zeros(len(frames), dtype=np.bool_), n, round(PATH_DT / dt),
-                         self.c.phantom.wide_mm * 1e-3)  # fmt: skip
+        got = worker.ask(
+            "preview",
+            cfg.model_dump(mode="json"),
+            row,
+            pre,
+            times,
+            cmds,
+            np.zeros(len(frames), dtype=np.bool_),
+            n,
+            round(PATH_DT / dt),
+            self.c.phantom.wide_mm * 1e-3,
+        )
         self._cache[key] = got
         return got
 
-    def _show_committed(self, lands: float | None = None, frames: np.ndarray | None = None,
-                        end: float = 0.0) -> None:  # fmt: skip
+    def _show_committed(
+        self, lands: float | None = None, frames: np.ndarray | None = None, end: float = 0.0
+    ) -> None:
         """The phantom is told what will really land: the preview's frames never went
         up (no arguments); a committed plan's land from `lands` on, and it drives until
         its path ends (`end` s after it lands: the stop it planned is its last frame,

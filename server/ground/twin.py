@@ -84,8 +84,9 @@ class Twin:
         self._in_force = doc
         self._fed_back = self._fed_back or feeds_back(self.ctrl.cfg)
 
-    def sync(self, row: np.ndarray, pre: np.ndarray, version: int = 0,
-             doc: dict[str, Any] | None = None) -> None:  # fmt: skip
+    def sync(
+        self, row: np.ndarray, pre: np.ndarray, version: int = 0, doc: dict[str, Any] | None = None
+    ) -> None:
         """The plant as the row has it (the truth on the sim, the measurement on
         hardware: at the start of its tick); the controllers and the sensor filters as
         they were before it (`pre`, as the loop publishes it: N_STATE floats, then the
@@ -125,8 +126,14 @@ class Twin:
         own = rows[k - k0]
         return bool(np.array_equal(own[_EXACT], row[_EXACT], equal_nan=True))
 
-    def run(self, times: np.ndarray, cmds: np.ndarray, halts: np.ndarray, n: int,
-            switches: Sequence[tuple[int, int, dict[str, Any]]] = ()) -> np.ndarray:  # fmt: skip
+    def run(
+        self,
+        times: np.ndarray,
+        cmds: np.ndarray,
+        halts: np.ndarray,
+        n: int,
+        switches: Sequence[tuple[int, int, dict[str, Any]]] = (),
+    ) -> np.ndarray:
         """n ticks from the twin's tick on; the rows (all §8.2 columns).  `switches`:
         mode sets on their way up, (the tick they land at, version, document): each
         newer than the twin's is taken before its tick, as the loop does."""
@@ -179,10 +186,18 @@ _PLAN_COLS = [_C[n] for n in ("t", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y", "limi
 _LIMITS = {1: "speed", 2: "acceleration", 4: "position", 8: "direction", 16: "non-finite"}
 
 
-def preview(twin: Twin, row: np.ndarray, pre: np.ndarray, times: np.ndarray, cmds: np.ndarray,
-            halts: np.ndarray, n: int, every: int,
-            band_of: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-            wide_m: float = math.inf) -> dict[str, Any]:  # fmt: skip
+def preview(
+    twin: Twin,
+    row: np.ndarray,
+    pre: np.ndarray,
+    times: np.ndarray,
+    cmds: np.ndarray,
+    halts: np.ndarray,
+    n: int,
+    every: int,
+    band_of: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    wide_m: float = math.inf,
+) -> dict[str, Any]:
     """A plan run on the twin from a confirmed state: its path every `every` ticks
     (t from the plan's start, ee_u_x, ee_u_y, ee_l_x, ee_l_y, the limits that acted
     since the row before, x_b, and the band's tip radius, m: NaN without `band_of`)
@@ -222,8 +237,14 @@ def preview(twin: Twin, row: np.ndarray, pre: np.ndarray, times: np.ndarray, cmd
     for i in runs(wide):
         j = i + int(np.argmin(wide[i:])) if not wide[i:].all() else len(wide)
         until, peak = float(path[j - 1, 0]), float(np.max(path[i:j, -1])) * 1e3
-        events.append({"t": path[i, 0], "kind": "uncertain", "until": round(until, 3),
-                       "band_mm": round(peak, 2)})  # fmt: skip
+        events.append(
+            {
+                "t": path[i, 0],
+                "kind": "uncertain",
+                "until": round(until, 3),
+                "band_mm": round(peak, 2),
+            }
+        )
     events.sort(key=lambda e: e["t"])
     x_b = rows[:, _C["x_b"]]
     return {

@@ -37,8 +37,9 @@ class ModesSent:
     doc: dict[str, Any]
 
 
-def command_of(icfg: InputConfig, axes: Sequence[float], buttons: Sequence[float],
-               connected: bool) -> tuple[tuple[float, ...], bool, bool]:  # fmt: skip
+def command_of(
+    icfg: InputConfig, axes: Sequence[float], buttons: Sequence[float], connected: bool
+) -> tuple[tuple[float, ...], bool, bool]:
     """An input as the loop maps it (control/loop.py `operator`): its six numbers, its
     halt, and whether the pad's deadman is held (a page gone is neutral and halted)."""
     from server.control.tick import command_numbers
@@ -47,8 +48,13 @@ def command_of(icfg: InputConfig, axes: Sequence[float], buttons: Sequence[float
     return command_numbers(pad if connected else NEUTRAL), not connected, bool(pad.deadman)
 
 
-def track(sent: Sequence[Sent], t_of: Callable[[float], float], t0: float, armed: bool,
-          stale_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def track(
+    sent: Sequence[Sent],
+    t_of: Callable[[float], float],
+    t0: float,
+    armed: bool,
+    stale_s: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The command track of a run starting at session time t0: the input in force at
     t0, then each one from the tick it lands on (`t_of`: monotonic → session time).
     Unarmed (after a start or a reset) a held deadman is neutral until it is let go

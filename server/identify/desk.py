@@ -68,10 +68,15 @@ class CalibrationDesk:
         self._proc: asyncio.subprocess.Process | None = None
 
     def status(self) -> dict[str, Any]:
-        return {"state": self.state, "progress": round(self.progress, 3), "reason": self.reason,
-                "recording": self.recording, "result": self.result,
-                "folder": str(self.folder) if self.folder else None,
-                "duration_s": self.duration_s}  # fmt: skip
+        return {
+            "state": self.state,
+            "progress": round(self.progress, 3),
+            "reason": self.reason,
+            "recording": self.recording,
+            "result": self.result,
+            "folder": str(self.folder) if self.folder else None,
+            "duration_s": self.duration_s,
+        }
 
     # -- actions ------------------------------------------------------------------------
 
@@ -84,9 +89,13 @@ class CalibrationDesk:
         _old, rec = self.host.split("calibration")
         self.recording, self.result, self.reason = rec, None, ""
         self.state, self.progress = "running", 0.0
-        self.host.event("calibration", f"calibration run: {self.duration_s:.0f} s of excitation "
-                        "through the loop, then identification", action="start",
-                        recording=rec)  # fmt: skip
+        self.host.event(
+            "calibration",
+            f"calibration run: {self.duration_s:.0f} s of excitation "
+            "through the loop, then identification",
+            action="start",
+            recording=rec,
+        )
         self._player = self.host.run_excitation(excitation(self.duration_s), PRESET, _overrides())
         self._task = asyncio.create_task(self._run(), name="calibration")
 
@@ -104,21 +113,28 @@ class CalibrationDesk:
             raise ConfigError("nothing to use: run a calibration to its end first")
         busy = self.host.calibration_busy()
         if busy:
-            raise ConfigError(f"not while {busy.split(': ')[0]}: the control process restarts "
-                              "on the fitted files only at rest")  # fmt: skip
+            raise ConfigError(
+                f"not while {busy.split(': ')[0]}: the control process restarts "
+                "on the fitted files only at rest"
+            )
         model, cal = self.folder / "model.xml", self.folder / "calibration.toml"
         self.host.use_model(model, cal)
-        self.host.event("calibration", f"the fitted model of {self.recording} is in use: the "
-                        "control process restarted on it", action="use",
-                        model=str(model), calibration=str(cal))  # fmt: skip
+        self.host.event(
+            "calibration",
+            f"the fitted model of {self.recording} is in use: the control process restarted on it",
+            action="use",
+            model=str(model),
+            calibration=str(cal),
+        )
         return self.status()
 
     # -- the run --------------------------------------------------------------------------
 
     def _fail(self, why: str) -> None:
         self.state, self.reason = "failed", why
-        self.host.event("calibration", f"calibration failed: {why}", "bad", action="fail",
-                        reason=why)  # fmt: skip
+        self.host.event(
+            "calibration", f"calibration failed: {why}", "bad", action="fail", reason=why
+        )
 
     async def _run(self) -> None:
         p = self._player
@@ -129,12 +145,17 @@ class CalibrationDesk:
             if p.state != "done":
                 if self.state == "running":  # (not aborted: an e-stop, a fault)
                     why = "e-stop" if p.state == "stopped" else p.state
-                    self._fail(f"the run ended early ({why}); its recording "
-                               f"{self.recording} is kept")  # fmt: skip
+                    self._fail(
+                        f"the run ended early ({why}); its recording {self.recording} is kept"
+                    )
                 return
             self.host.split("calibration")  # the run's recording ends with the run
-            self.host.event("calibration", f"calibration run recorded as {self.recording}",
-                            action="recorded", recording=self.recording)  # fmt: skip
+            self.host.event(
+                "calibration",
+                f"calibration run recorded as {self.recording}",
+                action="recorded",
+                recording=self.recording,
+            )
             await self._fit()
         except asyncio.CancelledError:
             raise
@@ -152,11 +173,21 @@ class CalibrationDesk:
         # A process of its own at low priority: the fit's minutes of rollouts must not
         # slow the control loop or the server.
         self._proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "server.cli", "identify", str(root / self.recording),
-            "--out", str(out), "--model", str(model), "--calibration", str(cal),
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+            sys.executable,
+            "-m",
+            "server.cli",
+            "identify",
+            str(root / self.recording),
+            "--out",
+            str(out),
+            "--model",
+            str(model),
+            "--calibration",
+            str(cal),
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
             preexec_fn=lambda: os.nice(10),
-        )  # fmt: skip
+        )
         assert self._proc.stderr is not None and self._proc.stdout is not None
         errors: list[str] = []
         async for raw in self._proc.stderr:
@@ -174,5 +205,9 @@ class CalibrationDesk:
         self.result = json.loads(out_text)
         self.folder = out
         self.state, self.progress = "done", 1.0
-        self.host.event("calibration", f"calibration identified ({len(self.result)} figures): "
-                        f"{out}", action="done", folder=str(out))  # fmt: skip
+        self.host.event(
+            "calibration",
+            f"calibration identified ({len(self.result)} figures): {out}",
+            action="done",
+            folder=str(out),
+        )

@@ -26,8 +26,10 @@ WINDOW = 100  # ticks: the 0.1 s prediction
 KEEP_S = 10.0  # the residual's span
 FACTOR = 3.0  # x the sensor's noise (SPEC §14's default)
 CLEAR = 2.0  # ... and the notice ends below this (no flicker at the threshold)
-_I = {c: ROW_COLUMNS.index(c) for c in ("defl_meas", *(f"q_{j}" for j in JOINTS),
-                                        *(f"dq_cmd_{j}" for j in JOINTS))}  # fmt: skip
+_I = {
+    c: ROW_COLUMNS.index(c)
+    for c in ("defl_meas", *(f"q_{j}" for j in JOINTS), *(f"dq_cmd_{j}" for j in JOINTS))
+}
 SIGNALS = ("x_b", *(f"q_{j}" for j in JOINTS))
 
 
@@ -35,8 +37,9 @@ class FitWatch:
     """Fed every block of rows (a recorder listener); `status()` from any thread;
     `on_change(raised, text)` when the verdict turns."""
 
-    def __init__(self, model_path: Path, dt: float,
-                 on_change: Callable[[bool, str], None] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, model_path: Path, dt: float, on_change: Callable[[bool, str], None] | None = None
+    ) -> None:
         self.model = mujoco.MjModel.from_xml_path(str(model_path))
         self.dt = dt
         self.data = mujoco.MjData(self.model)

@@ -41,9 +41,13 @@ log = logging.getLogger(__name__)
 
 _HERE = Path(__file__).resolve().parent.parent  # server/
 _SOURCES = sorted(
-    [*(_HERE / "jit").glob("*.py"), _HERE / "signals.py", *(_HERE / "plant").glob("*.py"),
-     *(_HERE / "control").glob("*.py")]
-)  # fmt: skip
+    [
+        *(_HERE / "jit").glob("*.py"),
+        _HERE / "signals.py",
+        *(_HERE / "plant").glob("*.py"),
+        *(_HERE / "control").glob("*.py"),
+    ]
+)
 
 
 def _cache_dir() -> Path:
@@ -60,8 +64,10 @@ def _cache_dir() -> Path:
 def _prune(keep: Path, most: int = 4) -> None:
     """Caches of older source versions go (a developer's machine collects them)."""
     try:
-        old = sorted((d for d in keep.parent.iterdir() if d != keep and d.is_dir()),
-                     key=lambda d: d.stat().st_mtime)  # fmt: skip
+        old = sorted(
+            (d for d in keep.parent.iterdir() if d != keep and d.is_dir()),
+            key=lambda d: d.stat().st_mtime,
+        )
         for d in old[: max(len(old) - most, 0)]:
             shutil.rmtree(d, ignore_errors=True)
     except OSError:
@@ -156,8 +162,11 @@ def _build_tag() -> str:
     digest = hashlib.sha1(numpy.__version__.encode())
     try:
         with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
-            digest.update(next((ln for ln in fh if ln.startswith(("flags", "Features"))),
-                               platform.machine()).encode())  # fmt: skip
+            digest.update(
+                next(
+                    (ln for ln in fh if ln.startswith(("flags", "Features"))), platform.machine()
+                ).encode()
+            )
     except OSError:
         digest.update(platform.machine().encode())
     spec = importlib.util.find_spec("numba")  # (its version file: no import of numba)
@@ -213,8 +222,12 @@ def build_library(name: str, what: str, exports: Callable[[], Exports]) -> Modul
         log.info("compiling %s for this machine (once; about a minute)…", what)
         t0 = time.perf_counter()
         _compile(name, exports())
-        log.info("compiled %s in %.1f s (once per machine and source version; cached in %s)",
-                 what, time.perf_counter() - t0, CACHE_DIR)  # fmt: skip
+        log.info(
+            "compiled %s in %.1f s (once per machine and source version; cached in %s)",
+            what,
+            time.perf_counter() - t0,
+            CACHE_DIR,
+        )
     module = load_library(name)
     if module is None:  # (the compiler wrote it elsewhere: a bug here, not the user's)
         raise TrepError(f"built {what} but found no {library_path(name)}")

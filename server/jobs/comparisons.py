@@ -27,8 +27,10 @@ FILE_RE = {
     "sweep": re.compile(r"^(report\.html|results\.parquet|map-[a-z0-9_-]{1,60}\.png)$"),
 }
 Kind = Literal["compare", "sweep"]
-PROGRESS_RE = {"compare": re.compile(r"compare: (\d+)/(\d+) done"),
-               "sweep": re.compile(r"sweep: (\d+)/(\d+) cells")}  # fmt: skip
+PROGRESS_RE = {
+    "compare": re.compile(r"compare: (\d+)/(\d+) done"),
+    "sweep": re.compile(r"sweep: (\d+)/(\d+) cells"),
+}
 WHAT = {"compare": "comparison", "sweep": "sweep"}
 
 
@@ -67,9 +69,12 @@ class Comparisons(Runner):
         self.model = model  # the console's model file: its recordings replay on it
 
     def start(
-        self, rec_id: str, presets: list[str], kind: Kind = "compare",
+        self,
+        rec_id: str,
+        presets: list[str],
+        kind: Kind = "compare",
         grid: dict[str, list[str]] | None = None,
-    ) -> Job:  # fmt: skip
+    ) -> Job:
         """A `trep compare` (or, with `grid`, a `trep sweep` of the grid's product; its
         keys and values checked by the caller) on the recording, in the background."""
         grid = grid or {}
@@ -80,17 +85,27 @@ class Comparisons(Runner):
         running = "a {} is running; wait for it to finish"
         self._claim((rec_id, kind), job, lambda r: running.format(WHAT[r.kind]))
         out = self.store.folder(rec_id) / kind
-        args = [kind, str(self.store.folder(rec_id)), "--presets", ",".join(presets),
-                "--out", str(out), "--model", str(self.model)]  # fmt: skip
+        args = [
+            kind,
+            str(self.store.folder(rec_id)),
+            "--presets",
+            ",".join(presets),
+            "--out",
+            str(out),
+            "--model",
+            str(self.model),
+        ]
         if kind == "compare":
             args.append("--force")
         else:  # a new sweep replaces the last one (its folder would refuse another grid)
             shutil.rmtree(out, ignore_errors=True)
-            args += ["--jobs", "1", *(a for k, vs in grid.items()
-                                      for a in ("--grid", f"{k}={','.join(vs)}"))]  # fmt: skip
+            args += [
+                "--jobs",
+                "1",
+                *(a for k, vs in grid.items() for a in ("--grid", f"{k}={','.join(vs)}")),
+            ]
         self._spawn(job, args, PROGRESS_RE[kind], f"the {WHAT[kind]}")
-        log.info("%s: %d presets, %d cells, on recording %s", kind, len(presets), job.total,
-                 rec_id)  # fmt: skip
+        log.info("%s: %d presets, %d cells, on recording %s", kind, len(presets), job.total, rec_id)
         return job
 
     def get(self, rec_id: str, kind: Kind = "compare") -> Job | None:

@@ -66,8 +66,9 @@ class Runner:
             text=True,
             preexec_fn=lambda: os.nice(self.nice),
         )
-        watch = threading.Thread(target=self._watch, args=(job, args[0], progress, what),
-                                 name=args[0], daemon=True)  # fmt: skip
+        watch = threading.Thread(
+            target=self._watch, args=(job, args[0], progress, what), name=args[0], daemon=True
+        )
         watch.start()
 
     def _done_file(self, key: object, path: Path) -> Path:

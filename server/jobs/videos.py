@@ -18,10 +18,15 @@ NAME = "video.mp4"
 @dataclass
 class VideoJob(Run):
     def status(self) -> dict[str, object]:
-        return {"recording": self.recording, "state": self.state,
-                "progress": round(self.progress, 3), "error": self.error,
-                "video": f"/api/recordings/{self.recording}/video.mp4"
-                if self.state == "done" else None}  # fmt: skip
+        return {
+            "recording": self.recording,
+            "state": self.state,
+            "progress": round(self.progress, 3),
+            "error": self.error,
+            "video": f"/api/recordings/{self.recording}/video.mp4"
+            if self.state == "done"
+            else None,
+        }
 
 
 class Videos(Runner):
@@ -32,8 +37,10 @@ class Videos(Runner):
         def busy(running: Run) -> str:
             if running.recording == rec_id:
                 return f"recording {rec_id}'s video is being rendered ({running.progress:.0%})"
-            return (f"the video of {running.recording} is being rendered: one at a time, "
-                    "beside the loop")  # fmt: skip
+            return (
+                f"the video of {running.recording} is being rendered: one at a time, "
+                "beside the loop"
+            )
 
         job = VideoJob(rec_id)
         self._claim(rec_id, job, busy)

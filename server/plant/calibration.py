@@ -119,9 +119,17 @@ class Calibration(_Section):
         per_joint = tuple(d.volts_per_rad_s / g for g in d.gain)
         home = tuple(float(h) for h in e.home_counts)
         return flat(
-            HwCal(home, e.counts_per_rad, s.adc_volts, s.zero_volts, s.volts_per_metre,
-                  d.limit_volts, per_joint, d.full_scale_volts)
-        )  # fmt: skip
+            HwCal(
+                home,
+                e.counts_per_rad,
+                s.adc_volts,
+                s.zero_volts,
+                s.volts_per_metre,
+                d.limit_volts,
+                per_joint,
+                d.full_scale_volts,
+            )
+        )
 
 
 class HwCal(NamedTuple):
@@ -141,8 +149,14 @@ def sensing_between(truth: Calibration, belief: Calibration) -> Sensing:
     """What a host believing `belief` reads and commands through a box that really is
     `truth` (plant/emulator.py's direction against plant/hardware.py's), in SI: the
     sim's mis-calibrated sensors and drives (SPEC §14)."""
-    te, be, ts, bs, td, bd = (truth.encoders, belief.encoders, truth.strain, belief.strain,
-                              truth.dac, belief.dac)  # fmt: skip
+    te, be, ts, bs, td, bd = (
+        truth.encoders,
+        belief.encoders,
+        truth.strain,
+        belief.strain,
+        truth.dac,
+        belief.dac,
+    )
     slots = (0, 1, None, 2, 3)  # (u3: none on the box's arms)
 
     def per(f: Callable[[int], float], neutral: float) -> tuple[float, ...]:
@@ -154,10 +168,19 @@ def sensing_between(truth: Calibration, belief: Calibration) -> Sensing:
         ts.volts_per_metre / bs.volts_per_metre,
         (ts.zero_volts - bs.zero_volts) / bs.volts_per_metre,
         ts.drift_volts_per_min / 60.0 / bs.volts_per_metre,
-        per(lambda i: bd.volts_per_rad_s / bd.gain[i] / bd.full_scale_volts
-            * td.full_scale_volts * td.gain[i] / td.volts_per_rad_s, 1.0),
+        per(
+            lambda i: (
+                bd.volts_per_rad_s
+                / bd.gain[i]
+                / bd.full_scale_volts
+                * td.full_scale_volts
+                * td.gain[i]
+                / td.volts_per_rad_s
+            ),
+            1.0,
+        ),
         per(lambda i: td.offset_volts[i] / td.volts_per_rad_s, 0.0),
-    )  # fmt: skip
+    )
 
 
 def load_calibration(path: Path = DEFAULT_CALIBRATION) -> Calibration:

@@ -165,8 +165,11 @@ class IOBoxEmulator:
             and not self.watchdog
             and not self.dead
         )
-        dq = (tuple(cal.velocity(c, j) for j, c in enumerate(self.cmd.dac))  # type: ignore[union-attr]
-              if enabled else (0.0,) * 4)  # fmt: skip
+        dq = (
+            tuple(cal.velocity(c, j) for j, c in enumerate(self.cmd.dac))  # type: ignore[union-attr]
+            if enabled
+            else (0.0,) * 4
+        )
         r = self.plant.read()
         assert r.truth is not None
         status = Status(

@@ -60,9 +60,10 @@ def plant_library(k: PlantKernel, extra: Callable[[], Exports] | None = None) ->
     lib = _libs.get(k.name)
     if lib is None:
         lib = _libs[k.name] = build_library(
-            f"trep_plant_{k.name}", f"the {k.name} plant's read and write",
+            f"trep_plant_{k.name}",
+            f"the {k.name} plant's read and write",
             lambda: _exports(k, extra),
-        )  # fmt: skip
+        )
     return lib
 
 

@@ -70,9 +70,11 @@ def check_truth(belief: Path, truth: Path) -> None:
     a, b = load_model(belief), load_model(truth)
 
     def shape(m: mujoco.MjModel) -> tuple[list[str], list[str], list[str]]:
-        return ([m.joint(i).name for i in range(m.njnt)],
-                [m.actuator(i).name for i in range(m.nu)],
-                [m.site(i).name for i in range(m.nsite)])  # fmt: skip
+        return (
+            [m.joint(i).name for i in range(m.njnt)],
+            [m.actuator(i).name for i in range(m.nu)],
+            [m.site(i).name for i in range(m.nsite)],
+        )
 
     if shape(a) != shape(b):
         raise PlantError(
@@ -281,10 +283,22 @@ class SimPlant(Plant):
     def _make_kernel(self) -> tuple[Any, ...]:
         d = self.data
         return (
-            MJ_STEP, self.model._address, d._address, self._nsub, d.qpos, d.qvel, d.ctrl,
-            self._quantum, self._g4, self.gauge.state, self.enc_state, self.config.control_dt,
-            self.fault, self._sense, self.clock,
-        )  # fmt: skip
+            MJ_STEP,
+            self.model._address,
+            d._address,
+            self._nsub,
+            d.qpos,
+            d.qvel,
+            d.ctrl,
+            self._quantum,
+            self._g4,
+            self.gauge.state,
+            self.enc_state,
+            self.config.control_dt,
+            self.fault,
+            self._sense,
+            self.clock,
+        )
 
     # Python callers (the emulator, tests): the same compiled read and write, from the
     # plants' library (plant/kernels.py), with no numba.

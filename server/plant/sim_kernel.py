@@ -85,13 +85,45 @@ class SimKernel(NamedTuple):
 
 
 @jit
-def sim_kernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, g, gauge_state, enc_state,
-               dt, fault, s, clock, noise) -> SimKernel:  # fmt: skip
+def sim_kernel(
+    step,
+    model,
+    data,
+    nsub,
+    qpos,
+    qvel,
+    ctrl,
+    quantum,
+    g,
+    gauge_state,
+    enc_state,
+    dt,
+    fault,
+    s,
+    clock,
+    noise,
+) -> SimKernel:
     """The kernel, built in compiled code from SimPlant.kernel_args()."""
     gauge = GaugeParams(g[0], g[1], g[2], g[3])
     sense = Sensing(s[0], s[1], s[2], s[3], s[4], s[5], s[6])
-    return SimKernel(step, model, data, nsub, qpos, qvel, ctrl, quantum, gauge, gauge_state,
-                     enc_state, dt, fault, sense, clock, noise)  # fmt: skip
+    return SimKernel(
+        step,
+        model,
+        data,
+        nsub,
+        qpos,
+        qvel,
+        ctrl,
+        quantum,
+        gauge,
+        gauge_state,
+        enc_state,
+        dt,
+        fault,
+        sense,
+        clock,
+        noise,
+    )
 
 
 _HOME_U1 = math.pi / 2  # home's shoulder angle (θ2 = 0): the encoders' scale acts about it
@@ -116,9 +148,13 @@ def sim_read(k: SimKernel) -> KernelReading:
         q_true = (qp[1], qp[2], 0.0, qp[3], qp[4])
         dq_true = (qv[1], qv[2], 0.0, qv[3], qv[4])
     c, s = k.quantum, k.sense
-    q = (encode(_seen(q_true[0], _HOME_U1, s, 0), c), encode(_seen(q_true[1], 0.0, s, 1), c),
-         encode(_seen(q_true[2], 0.0, s, 2), c), encode(_seen(q_true[3], _HOME_U1, s, 3), c),
-         encode(_seen(q_true[4], 0.0, s, 4), c))  # fmt: skip
+    q = (
+        encode(_seen(q_true[0], _HOME_U1, s, 0), c),
+        encode(_seen(q_true[1], 0.0, s, 1), c),
+        encode(_seen(q_true[2], 0.0, s, 2), c),
+        encode(_seen(q_true[3], _HOME_U1, s, 3), c),
+        encode(_seen(q_true[4], 0.0, s, 4), c),
+    )
     dq = encoder_velocity(k.enc_state, q, k.dt, VELOCITY_ALPHA)  # as the hardware plant does
     x_seen = s.gauge_gain * qp[0] + s.gauge_zero + s.gauge_drift * k.clock[0]
     defl = gauge_read(k.gauge, k.gauge_state, k.noise, x_seen)

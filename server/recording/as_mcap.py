@@ -62,8 +62,10 @@ def _num(title: str) -> dict[str, Any]:
 
 def state_schema(links_u: int = 2) -> dict[str, Any]:
     """trep.State of a model (a 3-link upper arm adds the columns of SPEC §2.6)."""
-    return {**_STATE_SCHEMA, "properties": {
-        **{c: _num(c) for c in log_columns(links_u)}, **_STATE_SCHEMA["properties"]}}  # fmt: skip
+    return {
+        **_STATE_SCHEMA,
+        "properties": {**{c: _num(c) for c in log_columns(links_u)}, **_STATE_SCHEMA["properties"]},
+    }
 
 
 _STATE_SCHEMA = {
@@ -244,6 +246,8 @@ def _event_message(ev: dict[str, Any]) -> tuple[str, dict[str, Any]]:
         return TOPIC_INPUT, {k: v for k, v in ev.items() if k != "type"}
     if kind in ("modes", "start"):
         return TOPIC_MODES, {
-            "preset": ev.get("preset"), "config": ev.get("config"), "version": ev.get("version")
-        }  # fmt: skip
+            "preset": ev.get("preset"),
+            "config": ev.get("config"),
+            "version": ev.get("version"),
+        }
     return TOPIC_EVENTS, ev

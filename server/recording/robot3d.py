@@ -59,18 +59,36 @@ def _z(angle: float) -> Quaternion:
 def transforms(s: dict, t_ns: int) -> FrameTransforms:
     ts = _ts(t_ns)
     x_b = s.get("x_b") or 0.0
-    out = [FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id="base",
-                          translation=Vector3(x=x_b), rotation=_z(0.0))]  # fmt: skip
+    out = [
+        FrameTransform(
+            timestamp=ts,
+            parent_frame_id="world",
+            child_frame_id="base",
+            translation=Vector3(x=x_b),
+            rotation=_z(0.0),
+        )
+    ]
     for arm, z in LAYER.items():
-        out.append(FrameTransform(timestamp=ts, parent_frame_id="base",
-                                  child_frame_id=f"arm_{arm}", translation=Vector3(z=z),
-                                  rotation=_z(0.0)))  # fmt: skip
+        out.append(
+            FrameTransform(
+                timestamp=ts,
+                parent_frame_id="base",
+                child_frame_id=f"arm_{arm}",
+                translation=Vector3(z=z),
+                rotation=_z(0.0),
+            )
+        )
         parent, offset = f"arm_{arm}", 0.0
         for i, length in enumerate(_links(s, arm), start=1):
-            out.append(FrameTransform(timestamp=ts, parent_frame_id=parent,
-                                      child_frame_id=f"arm_{arm}_link{i}",
-                                      translation=Vector3(x=offset),
-                                      rotation=_z(s.get(f"q_{arm}{i}") or 0.0)))  # fmt: skip
+            out.append(
+                FrameTransform(
+                    timestamp=ts,
+                    parent_frame_id=parent,
+                    child_frame_id=f"arm_{arm}_link{i}",
+                    translation=Vector3(x=offset),
+                    rotation=_z(s.get(f"q_{arm}{i}") or 0.0),
+                )
+            )
             parent, offset = f"arm_{arm}_link{i}", length
     return FrameTransforms(transforms=out)
 
@@ -81,13 +99,16 @@ def _near(s: dict, arm: str) -> float:
 
 
 # a training task's targets (SPEC §13): the one to reach now, those reached, the rest
-TARGET_COLOUR = {"now": Color(r=0.92, g=0.35, b=0.05, a=1.0),
-                 "reached": Color(r=0.09, g=0.64, b=0.29, a=1.0),
-                 "later": Color(r=0.58, g=0.64, b=0.72, a=1.0)}  # fmt: skip
+TARGET_COLOUR = {
+    "now": Color(r=0.92, g=0.35, b=0.05, a=1.0),
+    "reached": Color(r=0.09, g=0.64, b=0.29, a=1.0),
+    "later": Color(r=0.58, g=0.64, b=0.72, a=1.0),
+}
 
 
-def target_lines(targets: list[dict], now: Iterable[int] = (), reached: int = 0
-                 ) -> list[tuple[str, list[tuple[float, float, float]]]]:  # fmt: skip
+def target_lines(
+    targets: list[dict], now: Iterable[int] = (), reached: int = 0
+) -> list[tuple[str, list[tuple[float, float, float]]]]:
     """Each target as (which: now, reached or later; its ring's points in the base frame,
     in its arm's layer)."""
     now = set(now)
@@ -101,15 +122,21 @@ def target_lines(targets: list[dict], now: Iterable[int] = (), reached: int = 0
     return out
 
 
-def target_rings(targets: list[dict], now: Iterable[int] = (), reached: int = 0,
-                 ts: Timestamp | None = None) -> SceneEntity:  # fmt: skip
+def target_rings(
+    targets: list[dict], now: Iterable[int] = (), reached: int = 0, ts: Timestamp | None = None
+) -> SceneEntity:
     """A task's targets as rings in the base frame, each in its arm's layer."""
-    lines = [LinePrimitive(points=[Point3(x=x, y=y, z=z) for x, y, z in pts],
-                           thickness=0.003 if which == "now" else 0.0015,
-                           color=TARGET_COLOUR[which])
-             for which, pts in target_lines(targets, now, reached)]  # fmt: skip
-    return SceneEntity(timestamp=ts or _ts(0), frame_id="base", id="targets", frame_locked=True,
-                       lines=lines)  # fmt: skip
+    lines = [
+        LinePrimitive(
+            points=[Point3(x=x, y=y, z=z) for x, y, z in pts],
+            thickness=0.003 if which == "now" else 0.0015,
+            color=TARGET_COLOUR[which],
+        )
+        for which, pts in target_lines(targets, now, reached)
+    ]
+    return SceneEntity(
+        timestamp=ts or _ts(0), frame_id="base", id="targets", frame_locked=True, lines=lines
+    )
 
 
 def phantom_band(p: dict, ts: Timestamp) -> SceneEntity:
@@ -119,27 +146,53 @@ def phantom_band(p: dict, ts: Timestamp) -> SceneEntity:
     band = p.get("band") if isinstance(p.get("band"), dict) else {}
     d = 2.0 * max((band.get("tip_mm") or 0.0) * 1e-3, 0.002)
     x_b = p.get("x_b") or 0.0
-    spheres = [SpherePrimitive(
-        pose=Pose(position=Vector3(x=x_b + (p.get(f"ee_{a}_x") or 0.0),
-                                   y=p.get(f"ee_{a}_y") or 0.0, z=LAYER[a]), orientation=_z(0.0)),
-        size=Vector3(x=d, y=d, z=d), color=Color(r=0.39, g=0.45, b=0.55, a=0.3))
-        for a in LAYER]  # fmt: skip
-    return SceneEntity(timestamp=ts, frame_id="world", id="phantom_band", frame_locked=True,
-                       lifetime=Duration(sec=0, nsec=200_000_000), spheres=spheres)  # fmt: skip
+    spheres = [
+        SpherePrimitive(
+            pose=Pose(
+                position=Vector3(
+                    x=x_b + (p.get(f"ee_{a}_x") or 0.0), y=p.get(f"ee_{a}_y") or 0.0, z=LAYER[a]
+                ),
+                orientation=_z(0.0),
+            ),
+            size=Vector3(x=d, y=d, z=d),
+            color=Color(r=0.39, g=0.45, b=0.55, a=0.3),
+        )
+        for a in LAYER
+    ]
+    return SceneEntity(
+        timestamp=ts,
+        frame_id="world",
+        id="phantom_band",
+        frame_locked=True,
+        lifetime=Duration(sec=0, nsec=200_000_000),
+        spheres=spheres,
+    )
 
 
-def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | None = None,
-          targets: dict | None = None, phantom: dict | None = None) -> SceneUpdate:  # fmt: skip
+def scene(
+    s: dict,
+    t_ns: int,
+    trail: dict[str, Iterable[tuple[float, float]]] | None = None,
+    targets: dict | None = None,
+    phantom: dict | None = None,
+) -> SceneUpdate:
     """The robot; with a training attempt's `targets` ({"targets", "now", "reached"}),
     its targets too; through a delaying link, the phantom's tips and their band."""
     ts = _ts(t_ns)
     x_b = s.get("x_b") or 0.0
     beam = SceneEntity(
-        timestamp=ts, frame_id="world", id="beam", frame_locked=True,
-        cubes=[CubePrimitive(
-            pose=Pose(position=Vector3(x=x_b / 2, y=-BEAM_L / 2, z=-0.06), orientation=_z(0.0)),
-            size=Vector3(x=0.004, y=BEAM_L, z=0.02), color=Color(r=0.63, g=0.38, b=0.03, a=1.0))],
-    )  # fmt: skip
+        timestamp=ts,
+        frame_id="world",
+        id="beam",
+        frame_locked=True,
+        cubes=[
+            CubePrimitive(
+                pose=Pose(position=Vector3(x=x_b / 2, y=-BEAM_L / 2, z=-0.06), orientation=_z(0.0)),
+                size=Vector3(x=0.004, y=BEAM_L, z=0.02),
+                color=Color(r=0.63, g=0.38, b=0.03, a=1.0),
+            )
+        ],
+    )
     entities = [beam]
     for arm in LAYER:
         k = _near(s, arm)
@@ -149,21 +202,35 @@ def scene(s: dict, t_ns: int, trail: dict[str, Iterable[tuple[float, float]]] | 
         colour = Color(r=c[0], g=c[1], b=c[2], a=1.0)
         for link, length in enumerate(_links(s, arm), start=1):
             pose = Pose(position=Vector3(x=length / 2), orientation=_z(0.0))
-            cube = CubePrimitive(pose=pose, size=Vector3(x=length, y=0.018, z=0.018),
-                                 color=colour)  # fmt: skip
-            entities.append(SceneEntity(timestamp=ts, frame_id=f"arm_{arm}_link{link}",
-                                        id=f"arm_{arm}_link{link}", frame_locked=True,
-                                        cubes=[cube]))  # fmt: skip
+            cube = CubePrimitive(pose=pose, size=Vector3(x=length, y=0.018, z=0.018), color=colour)
+            entities.append(
+                SceneEntity(
+                    timestamp=ts,
+                    frame_id=f"arm_{arm}_link{link}",
+                    id=f"arm_{arm}_link{link}",
+                    frame_locked=True,
+                    cubes=[cube],
+                )
+            )
         pts = list((trail or {}).get(arm, ()))
         if len(pts) > 1:
             grey = Color(r=0.5, g=0.5, b=0.5, a=1.0)
-            line = LinePrimitive(points=[Point3(x=x, y=y, z=LAYER[arm]) for x, y in pts],
-                                 thickness=0.002, color=grey)  # fmt: skip
-            entities.append(SceneEntity(timestamp=ts, frame_id="base", id=f"trail_{arm}",
-                                        frame_locked=True, lines=[line]))  # fmt: skip
+            line = LinePrimitive(
+                points=[Point3(x=x, y=y, z=LAYER[arm]) for x, y in pts], thickness=0.002, color=grey
+            )
+            entities.append(
+                SceneEntity(
+                    timestamp=ts,
+                    frame_id="base",
+                    id=f"trail_{arm}",
+                    frame_locked=True,
+                    lines=[line],
+                )
+            )
     if targets is not None:
-        entities.append(target_rings(targets["targets"], targets.get("now", ()),
-                                     targets.get("reached", 0), ts))  # fmt: skip
+        entities.append(
+            target_rings(targets["targets"], targets.get("now", ()), targets.get("reached", 0), ts)
+        )
     if phantom is not None:
         entities.append(phantom_band(phantom, ts))
     return SceneUpdate(entities=entities)

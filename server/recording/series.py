@@ -21,8 +21,10 @@ def series(store: RecordingStore, rec_id: str, columns: list[str], hz: float) ->
     known = log_columns(meta.links_u)
     bad = [c for c in columns if c not in known or c == "t"]
     if bad or not columns or len(columns) > MAX_COLUMNS:
-        raise ValueError(f"columns: 1 to {MAX_COLUMNS} of this recording's log columns "
-                         f"({', '.join(known[1:])}); not {', '.join(bad) or 'none'}")  # fmt: skip
+        raise ValueError(
+            f"columns: 1 to {MAX_COLUMNS} of this recording's log columns "
+            f"({', '.join(known[1:])}); not {', '.join(bad) or 'none'}"
+        )
     every = max(round(1.0 / (hz * meta.control_dt)), 1)
     idx = [ROW_COLUMNS.index(c) for c in columns]
     out: dict[str, list[np.ndarray]] = {c: [] for c in columns}
@@ -34,8 +36,9 @@ def series(store: RecordingStore, rec_id: str, columns: list[str], hz: float) ->
         for c, i in zip(columns, idx, strict=True):
             out[c].append(pick[:, i])
         if sum(len(t) for t in ticks) > MAX_POINTS:
-            raise RecordingError(f"recording '{rec_id}' is too long for {hz:g} Hz: ask for "
-                                 "a lower rate")  # fmt: skip
+            raise RecordingError(
+                f"recording '{rec_id}' is too long for {hz:g} Hz: ask for a lower rate"
+            )
     t = np.concatenate(ticks) * meta.control_dt if ticks else np.empty(0)
     return {
         "recording": rec_id,

@@ -111,8 +111,7 @@ class RecordingStore:
             raise RecordingError(f"recording '{rec_id}': {name} is a link; refused")
         return path
 
-    def create(self, preset: str | None, control_dt: float, links_u: int = 2,
-               **extra: Any) -> Meta:  # fmt: skip
+    def create(self, preset: str | None, control_dt: float, links_u: int = 2, **extra: Any) -> Meta:
         now = datetime.now(UTC)
         rec_id = f"{now:%Y%m%d-%H%M%S}-{os.urandom(2).hex()}"
         (self.root / rec_id).mkdir(parents=True)
@@ -190,9 +189,10 @@ class RecordingStore:
         if not self.root.is_dir():
             return []
         return sorted(
-            p for p in self.root.iterdir()
+            p
+            for p in self.root.iterdir()
             if ID_RE.fullmatch(p.name) and p.is_dir() and not p.is_symlink()
-        )  # fmt: skip
+        )
 
     def list(self) -> list[dict]:
         out = []

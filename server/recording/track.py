@@ -88,8 +88,16 @@ def session_events(
                     "replay its input alone with --events ignore"
                 )
             disturb = kicks.pop(0)
-        out.append(SessionEvent(k, bool(b[k] & EV_ESTOP), bool(b[k] & EV_RESET), config,
-                                disturb, bool(b[k] & EV_READY)))  # fmt: skip
+        out.append(
+            SessionEvent(
+                k,
+                bool(b[k] & EV_ESTOP),
+                bool(b[k] & EV_RESET),
+                config,
+                disturb,
+                bool(b[k] & EV_READY),
+            )
+        )
     return configs.get(int(v[0])), tuple(out)
 
 
@@ -98,15 +106,21 @@ def mode_configs(events: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
     return {
         int(ev["version"]): ev["config"]
         for ev in events
-        if ev.get("type") in ("start", "modes") and isinstance(ev.get("version"), int)
+        if ev.get("type") in ("start", "modes")
+        and isinstance(ev.get("version"), int)
         and isinstance(ev.get("config"), dict)
-    }  # fmt: skip
+    }
 
 
 def base_kicks(events: list[dict[str, Any]]) -> list[float]:
     """The velocity steps of a recording's base kicks, in order (its `disturb` events)."""
-    return [float(ev["dx_b"]) for ev in events if ev.get("type") == "disturb"
-            and isinstance(ev.get("dx_b"), int | float) and math.isfinite(ev["dx_b"])]  # fmt: skip
+    return [
+        float(ev["dx_b"])
+        for ev in events
+        if ev.get("type") == "disturb"
+        and isinstance(ev.get("dx_b"), int | float)
+        and math.isfinite(ev["dx_b"])
+    ]
 
 
 def track_from_ticks(axes: NDArray, buttons: NDArray, halt: NDArray, dt: float) -> InputTrack:
@@ -132,8 +146,9 @@ def _shipped(links_u: int) -> str:
     return names[0] if names else "FILE"
 
 
-def track_from_recording(store: RecordingStore, rec_id: str,
-                         links_u: int | None = None) -> InputTrack:  # fmt: skip
+def track_from_recording(
+    store: RecordingStore, rec_id: str, links_u: int | None = None
+) -> InputTrack:
     """A recording's applied input and session events; the live one's up to now (what
     the recorder has written: at most DRAIN_S behind), SPEC §7.  `links_u`: the model
     it is to replay on; a recording of the other model is refused (its input and its
@@ -157,8 +172,9 @@ def track_from_recording(store: RecordingStore, rec_id: str,
     axes, buttons, halt = (np.concatenate([p[i] for p in parts]) for i in range(3))
     track = track_from_ticks(axes, buttons, halt, meta.control_dt)
     recorded = read_events(store.file(rec_id, "events.jsonl"))
-    start, events = session_events(np.concatenate(bits), np.concatenate(versions),
-                                   mode_configs(recorded), base_kicks(recorded))  # fmt: skip
+    start, events = session_events(
+        np.concatenate(bits), np.concatenate(versions), mode_configs(recorded), base_kicks(recorded)
+    )
     return replace(track, start_config=start, events=events)
 
 

@@ -111,8 +111,9 @@ class Recorder:
             self._seen_alive = False
             return self._open_locked(preset, config, version, {})
 
-    def split(self, preset: str | None, config: dict[str, Any], version: int,
-              reason: str, **meta: Any) -> str | None:  # fmt: skip
+    def split(
+        self, preset: str | None, config: dict[str, Any], version: int, reason: str, **meta: Any
+    ) -> str | None:
         """The current recording ends at the rows drained now and the next one begins
         with the next tick (SPEC §7: one recording per trial); `meta` (Meta fields:
         a training attempt's task and operator) is the new one's.  None while no
@@ -127,15 +128,20 @@ class Recorder:
             self._written = self._lost = 0
             return self._open_locked(preset, config, version, meta)
 
-    def _open_locked(self, preset: str | None, config: dict[str, Any], version: int,
-                     extra: dict[str, Any]) -> str | None:  # fmt: skip
+    def _open_locked(
+        self, preset: str | None, config: dict[str, Any], version: int, extra: dict[str, Any]
+    ) -> str | None:
         self.error = None
         try:
             self.store.ensure()
             links_u = int(config.get("links_u", 2))
-            meta = self.store.create(preset, self.control_dt, links_u,
-                                     settings=settings_of(config, preset, links_u),
-                                     **extra)  # fmt: skip
+            meta = self.store.create(
+                preset,
+                self.control_dt,
+                links_u,
+                settings=settings_of(config, preset, links_u),
+                **extra,
+            )
             folder = self.store.folder(meta.id)
             self._ticks = FrameWriter(folder / TICKS).start()
             self._events_fh = (folder / "events.jsonl").open("a", encoding="utf-8")
@@ -318,9 +324,13 @@ class Recorder:
                 sizes = self.store.sizes()  # measured once for both
                 used = sum(sizes.values())
                 for rec_id, size in self.store.enforce_retention(self.keep_bytes, live, sizes):
-                    log.warning("retention (--keep-gb %.1f): deleted recording %s (%.2f GB), "
-                                "the oldest not marked keep", self.keep_bytes / GB, rec_id,
-                                size / GB)  # fmt: skip
+                    log.warning(
+                        "retention (--keep-gb %.1f): deleted recording %s (%.2f GB), "
+                        "the oldest not marked keep",
+                        self.keep_bytes / GB,
+                        rec_id,
+                        size / GB,
+                    )
                     self.event("retention", deleted=rec_id, bytes=size)
                     used -= size
                 self.used_bytes = used
@@ -346,8 +356,10 @@ class Recorder:
     def _close_files(self) -> OSError | None:
         """The ticks' writer finished and the events file closed; the first error."""
         err = None
-        for close in (self._ticks.finish if self._ticks is not None else None,
-                      self._events_fh.close if self._events_fh is not None else None):  # fmt: skip
+        for close in (
+            self._ticks.finish if self._ticks is not None else None,
+            self._events_fh.close if self._events_fh is not None else None,
+        ):
             try:
                 if close is not None:
                     close()

@@ -26,8 +26,10 @@ def choose_gl() -> str:
             if name == "egl":
                 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
             return name
-    raise RenderError(f"no headless OpenGL for MuJoCo's renderer: install Debian's {PACKAGES} "
-                      "(make test installs them)")  # fmt: skip
+    raise RenderError(
+        f"no headless OpenGL for MuJoCo's renderer: install Debian's {PACKAGES} "
+        "(make test installs them)"
+    )
 
 
 def ensure_context_class() -> None:
@@ -49,5 +51,7 @@ def ensure_context_class() -> None:
             return
         except (ImportError, OSError, AttributeError) as exc:
             errors.append(f"{name}: {exc}")
-    raise RenderError(f"no headless OpenGL for MuJoCo's renderer ({'; '.join(errors)}): "
-                      f"install Debian's {PACKAGES}")  # fmt: skip
+    raise RenderError(
+        f"no headless OpenGL for MuJoCo's renderer ({'; '.join(errors)}): "
+        f"install Debian's {PACKAGES}"
+    )

@@ -67,8 +67,9 @@ def _folder(path: Path) -> Source:
                 band = ev.get("band") if isinstance(ev.get("band"), dict) else {}
                 tip = band.get("tip_mm")  # (its band, mm; NaN where it had none)
                 tip_mm = float(tip) if isinstance(tip, (int, float)) else math.nan
-                ghosts.append([float(ev["tick"]) * meta.control_dt,
-                               *(float(ev[c]) for c in PHANTOM), tip_mm])  # fmt: skip
+                ghosts.append(
+                    [float(ev["tick"]) * meta.control_dt, *(float(ev[c]) for c in PHANTOM), tip_mm]
+                )
             except (KeyError, TypeError, ValueError):
                 pass  # (a torn or foreign entry: the video goes on without it)
             continue

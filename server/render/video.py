@@ -27,8 +27,14 @@ CAPTION_S = 3.0  # an event's caption stays this long
 PHANTOM_RGBA = (0.2, 0.75, 0.45, 0.35)
 BAND_RGBA = (0.39, 0.45, 0.55, 0.25)  # the phantom's band (SPEC §12)
 PHANTOM_HOLD_S = 1.0  # a phantom older than this is no longer drawn
-STATES = (("deadman", "deadman"), ("sigma_u", "sigma -1"), ("latch_u", "latch"),
-          ("stall_u", "stall"), ("limit_flags", "limit"), ("estop", "e-stop"))  # fmt: skip
+STATES = (
+    ("deadman", "deadman"),
+    ("sigma_u", "sigma -1"),
+    ("latch_u", "latch"),
+    ("stall_u", "stall"),
+    ("limit_flags", "limit"),
+    ("estop", "e-stop"),
+)
 MAX_SIDE = (3840, 2160)
 
 
@@ -81,8 +87,12 @@ class Scene:
         spec.visual.global_.offwidth = max(width, 640)
         spec.visual.global_.offheight = max(height, 480)
         spec.visual.quality.offsamples = 0  # no multisampling: software GL pays it per pixel
-        spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.01],
-                                pos=[0, 0, -0.16], rgba=[0.95, 0.95, 0.93, 1])  # fmt: skip
+        spec.worldbody.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[2, 2, 0.01],
+            pos=[0, 0, -0.16],
+            rgba=[0.95, 0.95, 0.93, 1],
+        )
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -125,8 +135,11 @@ class Scene:
             m.geom_rgba[self.arms[a]] = self._tint(a, k)
         r = self.renderer
         r.update_scene(d, self.cam)
-        for f in (mj.mjtRndFlag.mjRND_SHADOW, mj.mjtRndFlag.mjRND_REFLECTION,
-                  mj.mjtRndFlag.mjRND_SKYBOX):  # fmt: skip
+        for f in (
+            mj.mjtRndFlag.mjRND_SHADOW,
+            mj.mjtRndFlag.mjRND_REFLECTION,
+            mj.mjtRndFlag.mjRND_SKYBOX,
+        ):
             r.scene.flags[f] = 0
         scn = r.scene
         self._add(
@@ -163,8 +176,14 @@ class Scene:
             elbow = base + 0.1 * np.array([math.cos(q1), math.sin(q1)])
             end = base + tip  # (the tip as predicted: a 3-link arm's too)
             for a, b in ((base, elbow), (elbow, end)):
-                self._add(scn, self.mj.mjtGeom.mjGEOM_CAPSULE, 0.005, [*a, z + 0.01],
-                          [*b, z + 0.01], PHANTOM_RGBA)  # fmt: skip
+                self._add(
+                    scn,
+                    self.mj.mjtGeom.mjGEOM_CAPSULE,
+                    0.005,
+                    [*a, z + 0.01],
+                    [*b, z + 0.01],
+                    PHANTOM_RGBA,
+                )
             band_mm = ph[i, 10] if ph.shape[1] > 10 else math.nan
             if math.isfinite(band_mm):
                 r = max(band_mm * 1e-3 * magnify, 0.003)
@@ -176,11 +195,23 @@ class Scene:
             return
         g = scn.geoms[scn.ngeom]
         if b is None:
-            mj.mjv_initGeom(g, kind, np.array([size, size, size]), np.array(a, dtype=float),
-                            np.eye(3).ravel(), np.array(rgba, dtype=np.float32))  # fmt: skip
+            mj.mjv_initGeom(
+                g,
+                kind,
+                np.array([size, size, size]),
+                np.array(a, dtype=float),
+                np.eye(3).ravel(),
+                np.array(rgba, dtype=np.float32),
+            )
         else:
-            mj.mjv_initGeom(g, kind, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
-                            np.array(rgba, dtype=np.float32))  # fmt: skip
+            mj.mjv_initGeom(
+                g,
+                kind,
+                np.zeros(3),
+                np.zeros(3),
+                np.eye(3).ravel(),
+                np.array(rgba, dtype=np.float32),
+            )
             mj.mjv_connector(g, kind, size, np.array(a, dtype=float), np.array(b, dtype=float))
         scn.ngeom += 1
 
@@ -198,10 +229,12 @@ class Strip:
         idx = np.linspace(k0, k1, num=min(width, k1 - k0 + 1)).astype(int)
         rows = max(height // 9, 6)
         self.plot_h = (height - 6 * rows) // 2
-        for n, (series, colours, label) in enumerate((
-            ([c["x_b"][idx] * 1e3], [(40, 40, 40)], "x_b mm"),
-            ([c["det_j_u"][idx], c["det_j_l"][idx]], [(51, 115, 217), (230, 128, 38)], "det J"),
-        )):  # fmt: skip
+        for n, (series, colours, label) in enumerate(
+            (
+                ([c["x_b"][idx] * 1e3], [(40, 40, 40)], "x_b mm"),
+                ([c["det_j_u"][idx], c["det_j_l"][idx]], [(51, 115, 217), (230, 128, 38)], "det J"),
+            )
+        ):
             top = n * self.plot_h
             lo = min(float(np.min(s)) for s in series)
             hi = max(float(np.max(s)) for s in series)
@@ -238,8 +271,9 @@ def captions_at(src: Source, t: float) -> list[str]:
     return [text for tc, text in src.captions if tc <= t < tc + CAPTION_S]
 
 
-def render(src: Source, out: Path, opts: Options,
-           progress: Callable[[int, int], None] | None = None) -> dict[str, float]:  # fmt: skip
+def render(
+    src: Source, out: Path, opts: Options, progress: Callable[[int, int], None] | None = None
+) -> dict[str, float]:
     """Render `src` to `out` (.mp4); returns the frames and where the time went."""
     import imageio_ffmpeg
 
@@ -259,9 +293,16 @@ def render(src: Source, out: Path, opts: Options,
     strip = Strip(src, w, strip_h, t0, t1)
     n = max(math.floor((t1 - t0) / opts.speed * opts.fps + 1e-9), 1)
     tmp = out.with_name(f".{out.stem}.part.mp4")  # (ffmpeg reads the format from it)
-    writer = imageio_ffmpeg.write_frames(str(tmp), (w, h), fps=opts.fps, codec="libx264",
-                                         pix_fmt_out="yuv420p", macro_block_size=2,
-                                         ffmpeg_log_level="error", quality=7)  # fmt: skip
+    writer = imageio_ffmpeg.write_frames(
+        str(tmp),
+        (w, h),
+        fps=opts.fps,
+        codec="libx264",
+        pix_fmt_out="yuv420p",
+        macro_block_size=2,
+        ffmpeg_log_level="error",
+        quality=7,
+    )
     spent = {"draw_s": 0.0, "strip_s": 0.0, "encode_s": 0.0}
     frame = np.empty((h, w, 3), dtype=np.uint8)
     ok = False

@@ -214,8 +214,9 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
 
     with LocalConsole(seconds + 120) as console:
         startup = console.startup_s
-        progress(f"live: console up in {startup:.2f} s; a 60 Hz pad client drives for "
-                 f"{seconds:.0f} s")  # fmt: skip
+        progress(
+            f"live: console up in {startup:.2f} s; a 60 Hz pad client drives for {seconds:.0f} s"
+        )
         stop = threading.Event()
         page = PageClient(console.ws_url, True, stop, on_telemetry)
         page.start()
@@ -266,9 +267,14 @@ def bench_live(seconds: float, progress: Progress) -> dict[str, Any]:
 
 
 def run_bench(
-    seconds: float, replay_minutes: float, progress: Progress, compare_minutes: float = 1.0,
-    replay_runs: int = 3, phantom_seconds: float = 20.0, calibration_seconds: float = 90.0,
-) -> dict[str, Any]:  # fmt: skip
+    seconds: float,
+    replay_minutes: float,
+    progress: Progress,
+    compare_minutes: float = 1.0,
+    replay_runs: int = 3,
+    phantom_seconds: float = 20.0,
+    calibration_seconds: float = 90.0,
+) -> dict[str, Any]:
     from server.control.tick import warm_up
 
     progress("machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()))

@@ -31,8 +31,9 @@ def truth_values() -> dict[str, float]:
     }
 
 
-def bench_identify(progress: Progress, calibration_s: float = 90.0,
-                   phantom_s: float = 20.0) -> dict[str, Any]:  # fmt: skip
+def bench_identify(
+    progress: Progress, calibration_s: float = 90.0, phantom_s: float = 20.0
+) -> dict[str, Any]:
     from server.tools.phantom_errors import phantom_errors
     from server.tools.robustness import fitted_model
 
@@ -44,9 +45,11 @@ def bench_identify(progress: Progress, calibration_s: float = 90.0,
         onboard = load_model(TESTBED_LIKE)
         fitted = phantom_errors("trep", "sc", 6.0, phantom_s, onboard=onboard, belief=model)
         nominal = phantom_errors("trep", "sc", 6.0, phantom_s, onboard=onboard)
-    progress(f"identify: K_b {err['base.stiffness']:.2f} %, gauge {err['gauge.gain']:.2f} %; "
-             f"phantom p95 {fitted['tip_err_p95_mm']:.3f} mm fitted, "
-             f"{nominal['tip_err_p95_mm']:.3f} mm nominal")  # fmt: skip
+    progress(
+        f"identify: K_b {err['base.stiffness']:.2f} %, gauge {err['gauge.gain']:.2f} %; "
+        f"phantom p95 {fitted['tip_err_p95_mm']:.3f} mm fitted, "
+        f"{nominal['tip_err_p95_mm']:.3f} mm nominal"
+    )
     return {
         "identify_err_pct_max": max(err["base.stiffness"], err["gauge.gain"]),
         "identify_err_pct": err,

@@ -102,8 +102,9 @@ def bench_compare(minutes: float, progress: Progress) -> dict[str, Any]:
         singles = {}
         for name in PRESETS:
             progress(f"compare: single replay {len(singles) + 1}/{len(PRESETS)} ({name})")
-            singles[name] = _trep("replay", str(src), "--preset", name, "--out",
-                                  str(Path(tmp) / f"{name}.csv"), "-q")  # fmt: skip
+            singles[name] = _trep(
+                "replay", str(src), "--preset", name, "--out", str(Path(tmp) / f"{name}.csv"), "-q"
+            )
         progress("compare: trep compare --presets all")
         wall = _trep("compare", str(src), "--presets", "all", "--out", str(Path(tmp) / "cmp"), "-q")
     total = sum(singles.values())
@@ -130,8 +131,19 @@ def bench_sweep(minutes: float, progress: Progress) -> dict[str, Any]:
         for jobs in (1, 2):
             progress(f"sweep: all presets × 2 gains on {jobs} local worker(s)")
             out = Path(tmp) / f"jobs{jobs}"
-            wall = _trep("sweep", str(src), "--presets", "all", "--grid", "vs.gain=15,25",
-                         "--out", str(out), "--jobs", str(jobs), "-q")  # fmt: skip
+            wall = _trep(
+                "sweep",
+                str(src),
+                "--presets",
+                "all",
+                "--grid",
+                "vs.gain=15,25",
+                "--out",
+                str(out),
+                "--jobs",
+                str(jobs),
+                "-q",
+            )
             timing = json.loads((out / "timing.json").read_text())
             rates[jobs] = timing["cells"] / timing["cells_s"]
             peak = max(timing["worker_peak_rss_mb"].values())

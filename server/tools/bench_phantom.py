@@ -58,8 +58,7 @@ def bench_phantom_live(seconds: float, progress: Progress) -> dict[str, Any]:
 def phantom_live(seconds: float, progress: Progress, members: int) -> dict[str, Any]:
     """A console through an 8 s round trip, driven at 60 Hz for 8 s + `seconds`, its
     band's ensemble `members` twins."""
-    progress(f"phantom: live through an 8 s round trip, {members} band members, "
-             f"{8 + seconds:g} s…")  # fmt: skip
+    progress(f"phantom: live through an 8 s round trip, {members} band members, {8 + seconds:g} s…")
     errs: list[dict[str, float]] = []
 
     def on_telemetry(msg: dict[str, Any]) -> None:

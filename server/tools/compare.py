@@ -40,8 +40,18 @@ from server.tools.replay import SC_METHODS, make_config, stream_replay
 log = logging.getLogger(__name__)
 
 Progress = Callable[[str], None]
-FIGURES = ("base_peak_m", "base_rms_m", "settle_s", "tip_dir_err_p99_deg", "dq_max",
-           "stall_ticks", "mismatch_ticks", "tip_path_m", "followed", "wall_s")  # fmt: skip
+FIGURES = (
+    "base_peak_m",
+    "base_rms_m",
+    "settle_s",
+    "tip_dir_err_p99_deg",
+    "dq_max",
+    "stall_ticks",
+    "mismatch_ticks",
+    "tip_path_m",
+    "followed",
+    "wall_s",
+)
 PLOT_EVERY = 10  # ticks between plotted samples (100 Hz at 1 kHz)
 
 
@@ -193,9 +203,11 @@ def _cell(v: Any, scale: float = 1.0, fmt: str = ".3g") -> str:
 
 def _followed_note(rows: list[dict[str, Any]]) -> str:
     names = ", ".join(r["preset"] for r in rows if not r["followed"])
-    return (f"**Did not follow the stick: {names}.** Their tips travelled under "
-            f"{FOLLOWED_FRAC:.0%} of the longest tip path of this run (they stalled), so a "
-            "quiet base there means nothing.")  # fmt: skip
+    return (
+        f"**Did not follow the stick: {names}.** Their tips travelled under "
+        f"{FOLLOWED_FRAC:.0%} of the longest tip path of this run (they stalled), so a "
+        "quiet base there means nothing."
+    )
 
 
 def _report(track: InputTrack, rows: list[dict[str, Any]], overrides, wall: float) -> str:
@@ -244,22 +256,44 @@ def _report_html(track: InputTrack, rows: list[dict[str, Any]], overrides, wall:
     """The same report for a browser (the console links to it): no script, no CDN."""
     import html
 
-    head = ("preset", "base peak [mm]", "base RMS [mm]", "settle after last release [s]",
-            "tip direction error p99 [°]", "peak joint speed [rad/s]", "stall ticks",
-            "mismatch ticks", "tip path [mm]", "followed the stick", "wall [s]")  # fmt: skip
+    head = (
+        "preset",
+        "base peak [mm]",
+        "base RMS [mm]",
+        "settle after last release [s]",
+        "tip direction error p99 [°]",
+        "peak joint speed [rad/s]",
+        "stall ticks",
+        "mismatch ticks",
+        "tip path [mm]",
+        "followed the stick",
+        "wall [s]",
+    )
     cells = [
-        (r["preset"], _cell(r["base_peak_m"], 1e3),
-         _cell(r["base_rms_m"], 1e3), _cell(r["settle_s"]), _cell(r["tip_dir_err_p99_deg"]),
-         _cell(r["dq_max"]), r["stall_ticks"], r["mismatch_ticks"],
-         _cell(r["tip_path_m"], 1e3), "yes" if r["followed"] else "NO", f"{r['wall_s']:.2f}")
+        (
+            r["preset"],
+            _cell(r["base_peak_m"], 1e3),
+            _cell(r["base_rms_m"], 1e3),
+            _cell(r["settle_s"]),
+            _cell(r["tip_dir_err_p99_deg"]),
+            _cell(r["dq_max"]),
+            r["stall_ticks"],
+            r["mismatch_ticks"],
+            _cell(r["tip_path_m"], 1e3),
+            "yes" if r["followed"] else "NO",
+            f"{r['wall_s']:.2f}",
+        )
         for r in rows
-    ]  # fmt: skip
+    ]
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in cells
     )
     sets = f", with --set {html.escape(' '.join(overrides))}" if overrides else ""
-    stalled = ("" if all(r["followed"] for r in rows)
-               else f"<p>{html.escape(_followed_note(rows).replace('**', ''))}</p>")  # fmt: skip
+    stalled = (
+        ""
+        if all(r["followed"] for r in rows)
+        else f"<p>{html.escape(_followed_note(rows).replace('**', ''))}</p>"
+    )
     return (
         "<!doctype html><meta charset=utf-8><title>Preset comparison</title>"
         "<style>body{font:14px system-ui,sans-serif;margin:2em;color:#111}"

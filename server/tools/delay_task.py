@@ -53,8 +53,13 @@ def _stick(err: float) -> float:
     return 0.0 if abs(err) < 1e-4 else math.copysign(max(abs(v), 0.12), v)
 
 
-def reach_task(mode: Mode, round_trip_s: float = 6.0, time_limit_s: float = 120.0,
-               preset_name: str = "sc", seed: int = 1) -> dict[str, Any]:  # fmt: skip
+def reach_task(
+    mode: Mode,
+    round_trip_s: float = 6.0,
+    time_limit_s: float = 120.0,
+    preset_name: str = "sc",
+    seed: int = 1,
+) -> dict[str, Any]:
     up = down = 0.0 if mode == "direct" else round_trip_s / 2
     path = SHIPPED_MODELS["trep"]
     cfg = ControlConfig(**preset(preset_name))
@@ -85,8 +90,10 @@ def reach_task(mode: Mode, round_trip_s: float = 6.0, time_limit_s: float = 120.
         # onboard first: the ticks of this frame, with what has landed by then
         pres[f] = before_tick(ctrl, plant)
         run_ticks(plant, ctrl, times[:sent], cmds[:sent], halts[:sent], rows[k : k + per], k)
-        while reached < len(TARGETS) and math.dist(rows[k + per - 1, [EX, EY]],
-                                                   TARGETS[reached]) < RADIUS:  # fmt: skip
+        while (
+            reached < len(TARGETS)
+            and math.dist(rows[k + per - 1, [EX, EY]], TARGETS[reached]) < RADIUS
+        ):
             reached += 1
         if reached == len(TARGETS):
             done_t = (k + per - 1) * dt
@@ -97,8 +104,7 @@ def reach_task(mode: Mode, round_trip_s: float = 6.0, time_limit_s: float = 120.
             tip = rows[0, [EX, EY]]
         elif mode == "phantom":
             status = {"heartbeat_ns": seen_f * PAD_S * 1e9, "armed": 1.0}
-            phantom.step({"row": rows[seen_f * per], "pre": pres[seen_f], "status": status},
-                         up, dt)  # fmt: skip
+            phantom.step({"row": rows[seen_f * per], "pre": pres[seen_f], "status": status}, up, dt)
             p = phantom.latest
             tip = np.array([p["ee_u_x"], p["ee_u_y"]]) if p else rows[seen_f * per, [EX, EY]]
         else:

@@ -80,8 +80,13 @@ def _figure(runs: Sequence[Run], arms: str, title: str, path: Path, extra_row=No
         nrows, len(runs), figsize=(4.2 * len(runs), 2.3 * nrows), sharex="col", squeeze=False
     )
     ymax = max(peak_deflection(r.log) for r in runs) * 1e3 * 1.1 or 1.0
-    colours = {"u1": "tab:blue", "u2": "tab:orange", "u3": "tab:purple", "l1": "tab:green",
-               "l2": "tab:red"}  # fmt: skip
+    colours = {
+        "u1": "tab:blue",
+        "u2": "tab:orange",
+        "u3": "tab:purple",
+        "l1": "tab:green",
+        "l2": "tab:red",
+    }
     for c, run in enumerate(runs):
         lg = run.log
         joints = [a + j for a in arms for j in ("123" if a == "u" and lg.links_u == 3 else "12")]

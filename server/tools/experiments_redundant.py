@@ -50,21 +50,28 @@ def _det_e_row(ax, run: Run) -> None:
     lg = run.log
     ax.plot(lg.t, lg.det_je_u * 1e4, "tab:purple", lw=1, label="det J_e ×10⁴ [kg m³]")
     ax.plot(lg.t, lg.sigma_u, "k", lw=1, label="σ")
-    ax.fill_between(lg.t, -1.2, 1.2, where=lg.mismatch_u > 0, color="tab:red", alpha=0.2,
-                    label="sign mismatch")  # fmt: skip
+    ax.fill_between(
+        lg.t, -1.2, 1.2, where=lg.mismatch_u > 0, color="tab:red", alpha=0.2, label="sign mismatch"
+    )
     ax.set_ylabel("det J_e, σ")
 
 
 def exp_redundant_locus(out: Path, progress: Progress) -> Result:
     track = read_input_csv(PAPER_INPUT)
-    runs = [Run("3-link, tip by pinv (redundant-free)", "redundant-free", track, [REDUNDANT]),
-            Run("3-link, SC-e (redundant-reactionless)", "redundant-reactionless", track,
-                [REDUNDANT])]  # fmt: skip
+    runs = [
+        Run("3-link, tip by pinv (redundant-free)", "redundant-free", track, [REDUNDANT]),
+        Run("3-link, SC-e (redundant-reactionless)", "redundant-reactionless", track, [REDUNDANT]),
+    ]
     for r in runs:
         progress(f"  {r.label}")
         _replay(r)
-    _figure(runs, "u", "The paper's locus by the 3-link arm's tip", out / "fig-redundant-locus.png",
-            extra_row=_det_e_row)  # fmt: skip
+    _figure(
+        runs,
+        "u",
+        "The paper's locus by the 3-link arm's tip",
+        out / "fig-redundant-locus.png",
+        extra_row=_det_e_row,
+    )
     free, rl = (r.log for r in runs)
     p_free = peak_deflection(free, 0, LOCUS_RELEASE_S)
     p_rl = peak_deflection(rl, 0, LOCUS_RELEASE_S)
@@ -92,14 +99,25 @@ def exp_redundant_locus(out: Path, progress: Progress) -> Result:
 
 def exp_redundant_algorithmic(out: Path, progress: Progress) -> Result:
     track = track_from_segments(ALGORITHMIC_CROSSING)
-    runs = [Run(f"SC-e, latch {w}", "redundant-reactionless", track,
-                [REDUNDANT, NEAR_ALGORITHMIC, f"upper.latch={'true' if w == 'on' else 'false'}"])
-            for w in ("on", "off")]  # fmt: skip
+    runs = [
+        Run(
+            f"SC-e, latch {w}",
+            "redundant-reactionless",
+            track,
+            [REDUNDANT, NEAR_ALGORITHMIC, f"upper.latch={'true' if w == 'on' else 'false'}"],
+        )
+        for w in ("on", "off")
+    ]
     for r in runs:
         progress(f"  {r.label}")
         _replay(r)
-    _figure(runs, "u", "An algorithmic singularity (det J_e = 0) crossed with and without "
-            "the latch", out / "fig-redundant-algorithmic.png", extra_row=_det_e_row)  # fmt: skip
+    _figure(
+        runs,
+        "u",
+        "An algorithmic singularity (det J_e = 0) crossed with and without the latch",
+        out / "fig-redundant-algorithmic.png",
+        extra_row=_det_e_row,
+    )
     rows = []
     for r in runs:
         lg = r.log
@@ -108,14 +126,18 @@ def exp_redundant_algorithmic(out: Path, progress: Progress) -> Result:
         crossings = int(np.sum((np.sign(d[1:]) != np.sign(d[:-1])) & on[1:]))
         against = direction_error_series(lg, sc_sign=False)
         flips, at = int(np.sum(np.diff(lg.sigma_u) != 0)), int((lg.sing_u == 2).sum())
-        rows.append((
-            f"{r.label}: det J_e crossings / σ changes / ticks at the algorithmic singularity",
-            f"{crossings} / {flips} / {at}",
-        ))  # fmt: skip
-        rows.append((
-            f"{r.label}: ticks the tip moves against the stick, max joint speed",
-            f"{int(np.sum(np.nan_to_num(against) > 90))}, {max_joint_speed(lg):.2f} rad/s",
-        ))  # fmt: skip
+        rows.append(
+            (
+                f"{r.label}: det J_e crossings / σ changes / ticks at the algorithmic singularity",
+                f"{crossings} / {flips} / {at}",
+            )
+        )
+        rows.append(
+            (
+                f"{r.label}: ticks the tip moves against the stick, max joint speed",
+                f"{int(np.sum(np.nan_to_num(against) > 90))}, {max_joint_speed(lg):.2f} rad/s",
+            )
+        )
     return Result(
         "The redundant arm: an algorithmic singularity crossed (SPEC §4.5)",
         "fig-redundant-algorithmic.png",
@@ -128,8 +150,10 @@ def exp_redundant_algorithmic(out: Path, progress: Progress) -> Result:
 
 def exp_redundant_damping(out: Path, progress: Progress) -> Result:
     track = track_from_segments(HELD_2MM)
-    runs = [Run(f"{name}, base at 2 mm", name, track, [REDUNDANT, BENT_3, "sim.x_b0=0.002"])
-            for name in ("redundant-free", "redundant-vs")]  # fmt: skip
+    runs = [
+        Run(f"{name}, base at 2 mm", name, track, [REDUNDANT, BENT_3, "sim.x_b0=0.002"])
+        for name in ("redundant-free", "redundant-vs")
+    ]
     for r in runs:
         progress(f"  {r.label}")
         _replay(r)
@@ -159,26 +183,40 @@ def exp_redundant_damping(out: Path, progress: Progress) -> Result:
 def exp_redundant_dual(out: Path, progress: Progress) -> Result:
     track = track_from_segments(LOWER_DRIVEN)
     runs = [
-        Run("lower arm SC, 3-link arm holds its tip", "redundant-dual", track,
-            [REDUNDANT, BENT_3, 'upper.vs="off"']),
-        Run("lower arm SC, 3-link arm damps (redundant-dual)", "redundant-dual", track,
-            [REDUNDANT, BENT_3]),
-    ]  # fmt: skip
+        Run(
+            "lower arm SC, 3-link arm holds its tip",
+            "redundant-dual",
+            track,
+            [REDUNDANT, BENT_3, 'upper.vs="off"'],
+        ),
+        Run(
+            "lower arm SC, 3-link arm damps (redundant-dual)",
+            "redundant-dual",
+            track,
+            [REDUNDANT, BENT_3],
+        ),
+    ]
     for r in runs:
         progress(f"  {r.label}")
         _replay(r)
-    _figure(runs, "ul", "The lower arm driven, the 3-link arm damping what it excites",
-            out / "fig-redundant-dual.png")  # fmt: skip
+    _figure(
+        runs,
+        "ul",
+        "The lower arm driven, the 3-link arm damping what it excites",
+        out / "fig-redundant-dual.png",
+    )
     t_rel = release_time(runs[0].log, LOWER_RELEASE_S - 0.5, "l")
     end = float(runs[0].log.t[runs[0].log.deadman == 1][-1])
     rows = []
     for r in runs:
         _, s = settle_time(r.log, t_rel, end)
         tip = np.hypot(r.log.ee_u_x - r.log.ee_u_x[0], r.log.ee_u_y - r.log.ee_u_y[0]).max()
-        rows.append((
-            f"{r.label}: peak deflection, settle to 5 % after the release, upper tip moved",
-            f"{1e3 * peak_deflection(r.log):.3f} mm, {s:.2f} s, {1e3 * tip:.2f} mm",
-        ))  # fmt: skip
+        rows.append(
+            (
+                f"{r.label}: peak deflection, settle to 5 % after the release, upper tip moved",
+                f"{1e3 * peak_deflection(r.log):.3f} mm, {s:.2f} s, {1e3 * tip:.2f} mm",
+            )
+        )
     return Result(
         "The redundant arm damps what the lower arm excites (redundant-dual)",
         "fig-redundant-dual.png",

@@ -78,8 +78,9 @@ class Figures:
         settled = False
         if self.release is not None:
             if self._thr is None:  # the log ended inside the amplitude's window
-                self._close_amplitude(self._pending if self._pending is not None else
-                                      np.empty((0, 2)))  # fmt: skip
+                self._close_amplitude(
+                    self._pending if self._pending is not None else np.empty((0, 2))
+                )
             settle = 0.0 if self._last_above is None else self._last_above - self.release
             # Still above 5 % at the end of the log: it did not settle within the replay.
             settled = bool(self._amp == 0.0 or settle < self._t_end - self.release - 1e-9)
@@ -107,10 +108,12 @@ class Figures:
         self.peak = max(self.peak, float(np.max(ax)))
         self.sq_sum += float(np.sum(x * x))
         self.dq_max = max(self.dq_max, float(np.max(np.abs(b[:, self._dq]))))
-        self.stall += int(np.count_nonzero((b[:, _COL["stall_u"]] != 0) |
-                                           (b[:, _COL["stall_l"]] != 0)))  # fmt: skip
-        self.mismatch += int(np.count_nonzero((b[:, _COL["mismatch_u"]] != 0) |
-                                              (b[:, _COL["mismatch_l"]] != 0)))  # fmt: skip
+        self.stall += int(
+            np.count_nonzero((b[:, _COL["stall_u"]] != 0) | (b[:, _COL["stall_l"]] != 0))
+        )
+        self.mismatch += int(
+            np.count_nonzero((b[:, _COL["mismatch_u"]] != 0) | (b[:, _COL["mismatch_l"]] != 0))
+        )
         ee = b[:, [_COL["ee_u_x"], _COL["ee_u_y"], _COL["ee_l_x"], _COL["ee_l_y"]]]
         path = ee if self._last_ee is None else np.concatenate((self._last_ee[None], ee))
         d = np.diff(path, axis=0)
@@ -122,8 +125,9 @@ class Figures:
     def _direction(self, b: Array) -> None:
         """The angle between the commanded tip velocity J(q)·θ̇_cmd and what was asked,
         over the ticks the upper arm was commanded and moved."""
-        tip = np.einsum("nij,nj->ni", am.chain_jacobian(self.chain, b[:, self._q]),
-                        b[:, self._dq_cmd])  # fmt: skip
+        tip = np.einsum(
+            "nij,nj->ni", am.chain_jacobian(self.chain, b[:, self._q]), b[:, self._dq_cmd]
+        )
         cmd = b[:, [_COL["cmd_u_x"], _COL["cmd_u_y"]]]
         if self.sc_sign:
             det = b[:, self._det]
@@ -137,8 +141,10 @@ class Figures:
     def _settle(self, b: Array, t: Array, ax: Array) -> None:
         """The last release (the first tick with no tip command after one) and how long
         |x_b| then stays above 5 % of the vibration at it."""
-        moving = (np.hypot(b[:, _COL["cmd_u_x"]], b[:, _COL["cmd_u_y"]])
-                  + np.hypot(b[:, _COL["cmd_l_x"]], b[:, _COL["cmd_l_y"]])) > 0  # fmt: skip
+        moving = (
+            np.hypot(b[:, _COL["cmd_u_x"]], b[:, _COL["cmd_u_y"]])
+            + np.hypot(b[:, _COL["cmd_l_x"]], b[:, _COL["cmd_l_y"]])
+        ) > 0
         before = np.concatenate(([self._moving_before], moving[:-1]))
         ends = np.flatnonzero(before & ~moving)
         self._moving_before = bool(moving[-1])

@@ -122,14 +122,21 @@ class LocalConsole:
         with self.log_path.open("w") as log:  # the child holds its own copy of the handle
             self.proc = subprocess.Popen(
                 [
-                    trep, "serve", "--port", str(self.port), "--viser-port", str(self.viser_port),
-                    "--recordings", str(self.folder / "recordings"), *args,
+                    trep,
+                    "serve",
+                    "--port",
+                    str(self.port),
+                    "--viser-port",
+                    str(self.viser_port),
+                    "--recordings",
+                    str(self.folder / "recordings"),
+                    *args,
                 ],
                 env=env,
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
-            )  # fmt: skip
+            )
 
     def __enter__(self) -> LocalConsole:
         try:

@@ -68,11 +68,19 @@ def operator_track(cfg: ControlConfig, seconds: float, seed: int) -> tuple[np.nd
 START = {2: (1.2, 0.9, 1.9, -0.9), 3: (1.2, 0.6, 0.5, 1.9, -0.9)}
 
 
-def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
-                   seconds: float = 20.0, resync_s: float = RESYNC_S, seed: int = 1,
-                   onboard: Any = None, belief: Path | None = None,
-                   members: int = MEMBERS, band_every: int = 5,
-                   sensing: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+def phantom_errors(
+    model: str,
+    preset_name: str,
+    round_trip_s: float = 6.0,
+    seconds: float = 20.0,
+    resync_s: float = RESYNC_S,
+    seed: int = 1,
+    onboard: Any = None,
+    belief: Path | None = None,
+    members: int = MEMBERS,
+    band_every: int = 5,
+    sensing: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The phantom's tip and x_b errors (mm) on `model` under `preset_name`, and its
     band's: at every `band_every`-th re-sync the ensemble (`members` twins drawing the
     noise, and a fit's intervals: ground/ensemble.py) is run from the same state, and
@@ -103,8 +111,9 @@ def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
     horizon = round(round_trip_s / dt)
     tip, xb, first = [], [], []
     inside, widths, x_inside = [], [], []
-    for r, (k, pre) in enumerate((k, p) for k, p in pres.items()
-                                 if k >= round(1.0 / dt) and k + horizon + every <= n):  # fmt: skip
+    for r, (k, pre) in enumerate(
+        (k, p) for k, p in pres.items() if k >= round(1.0 / dt) and k + horizon + every <= n
+    ):
         twin.sync(rows[k], pre)
         full = twin.run(times, cmds, halts, horizon + every)
         got = full[horizon:]
@@ -157,8 +166,9 @@ def phantom_errors(model: str, preset_name: str, round_trip_s: float = 6.0,
     }
 
 
-def phantom_table(round_trip_s: float = 6.0, seconds: float = 20.0,
-                  progress: Any = None) -> list[dict[str, Any]]:  # fmt: skip
+def phantom_table(
+    round_trip_s: float = 6.0, seconds: float = 20.0, progress: Any = None
+) -> list[dict[str, Any]]:
     """Every preset of both shipped models."""
     out = []
     for model in SHIPPED_MODELS:

@@ -129,8 +129,9 @@ def stream_replay(
             tap(rows)
         writer.add(rows)
 
-    return _simulate(track, cfg, lambda k0, k1: writer.buffer(k1 - k0), sink,
-                     progress, events, overrides)  # fmt: skip
+    return _simulate(
+        track, cfg, lambda k0, k1: writer.buffer(k1 - k0), sink, progress, events, overrides
+    )
 
 
 def figures_replay(

@@ -42,8 +42,11 @@ Progress = Callable[[str], None]
 
 def _sets(belief: Path, truth: Path | None, sensing: dict[str, Path]) -> list[str]:
     """`sensing`: the sim's truth_calibration and the calibration believed, if any."""
-    return [f"sim.model_path={belief}", *([f"sim.plant_model={truth}"] if truth else []),
-            *(f"sim.{k}={v}" for k, v in sensing.items())]  # fmt: skip
+    return [
+        f"sim.model_path={belief}",
+        *([f"sim.plant_model={truth}"] if truth else []),
+        *(f"sim.{k}={v}" for k, v in sensing.items()),
+    ]
 
 
 def _replay(track: InputTrack, preset: str, sets: list[str]) -> Log:
@@ -62,8 +65,12 @@ def _homing_track() -> InputTrack:
     return InputTrack(t=t, axes=axes, buttons=buttons, events=(SessionEvent(3000, reset=True),))
 
 
-def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0,
-            sensing: dict[str, Path] | None = None) -> dict[str, Any]:  # fmt: skip
+def figures(
+    belief: Path,
+    truth: Path | None,
+    phantom_s: float = 20.0,
+    sensing: dict[str, Path] | None = None,
+) -> dict[str, Any]:
     """The figures with the controllers on `belief` and the plant on `truth` (its
     sensors and drives erring as `sensing` says: SimConfig's truth_calibration against
     the calibration believed)."""
@@ -83,8 +90,9 @@ def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0,
     home = _replay(_homing_track(), "sc", sets)
     q_end = np.array([home[f"q_{j}"][-1] for j in ("u1", "u2", "l1", "l2")])
     onboard = load_model(truth) if truth else None
-    ph = phantom_errors("trep", "sc", 6.0, phantom_s, onboard=onboard, belief=belief,
-                        sensing=dict(sensing))  # fmt: skip
+    ph = phantom_errors(
+        "trep", "sc", 6.0, phantom_s, onboard=onboard, belief=belief, sensing=dict(sensing)
+    )
     return {
         "reactionless_peak_pct": 100
         * peak_deflection(rl, 0, LOCUS_RELEASE_S)
@@ -97,8 +105,13 @@ def figures(belief: Path, truth: Path | None, phantom_s: float = 20.0,
     }
 
 
-def fitted_model(truth: Path, out: Path, seconds: float, progress: Progress,
-                 truth_calibration: Path | None = None) -> tuple[Path, dict]:  # fmt: skip
+def fitted_model(
+    truth: Path,
+    out: Path,
+    seconds: float,
+    progress: Progress,
+    truth_calibration: Path | None = None,
+) -> tuple[Path, dict]:
     """One calibration run on the truth (sim; its box calibrated as `truth_calibration`
     says, the shipped calibration believed), identified: the fitted model file (its
     calibration.toml beside it)."""
@@ -112,8 +125,9 @@ def fitted_model(truth: Path, out: Path, seconds: float, progress: Progress,
 
     track = excitation(seconds)
     sensing = {"truth_calibration": truth_calibration} if truth_calibration else {}
-    rows = run_replay(track, make_config(PRESET, [*SETTINGS, *_sets(DEFAULT_MODEL, truth,
-                                                                      sensing)]))  # fmt: skip
+    rows = run_replay(
+        track, make_config(PRESET, [*SETTINGS, *_sets(DEFAULT_MODEL, truth, sensing)])
+    )
     run = out / "calibration-run.csv"
     write_state_csv(run, rows)
     progress(f"robustness: a {seconds:.0f} s calibration run on {truth.name}, identified…")
@@ -123,9 +137,14 @@ def fitted_model(truth: Path, out: Path, seconds: float, progress: Progress,
     return out / "fit" / "model.xml", fit.as_json()
 
 
-def robustness(truth: Path, progress: Progress, calibration_s: float = 90.0,
-               phantom_s: float = 20.0, keep: Path | None = None,
-               truth_calibration: Path | None = None) -> dict[str, Any]:  # fmt: skip
+def robustness(
+    truth: Path,
+    progress: Progress,
+    calibration_s: float = 90.0,
+    phantom_s: float = 20.0,
+    keep: Path | None = None,
+    truth_calibration: Path | None = None,
+) -> dict[str, Any]:
     """{"rows": {"matched", "nominal", "fitted"} -> figures, "fit": the identification}.
     `truth_calibration`: the robot's I/O box as it really is (the sim's sensors and
     drives err so against the calibration believed: the shipped one, or the fitted)."""
@@ -142,16 +161,22 @@ def robustness(truth: Path, progress: Progress, calibration_s: float = 90.0,
         progress("robustness: the fitted model on the truth…")
         fitted_cal = {"truth_calibration": tc, "calibration": model.with_name("calibration.toml")}
         fitted = figures(model, truth, phantom_s, fitted_cal if tc else {})
-    return {"truth": str(truth), "truth_calibration": str(tc) if tc else None,
-            "rows": {"matched": matched, "nominal": nominal, "fitted": fitted},
-            "fit": fit}  # fmt: skip
+    return {
+        "truth": str(truth),
+        "truth_calibration": str(tc) if tc else None,
+        "rows": {"matched": matched, "nominal": nominal, "fitted": fitted},
+        "fit": fit,
+    }
 
 
 def table(r: dict[str, Any]) -> str:
     rows = r["rows"]
-    lines = [f"Figures under mismatch: truth {r['truth']}", "",
-             "| figure | matched | nominal on truth | fitted on truth | fitted vs matched |",
-             "|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"Figures under mismatch: truth {r['truth']}",
+        "",
+        "| figure | matched | nominal on truth | fitted on truth | fitted vs matched |",
+        "|---|---|---|---|---|",
+    ]
     for key, (what, unit, _better) in FIGURES.items():
         vals = [rows[c][key] for c in ("matched", "nominal", "fitted")]
         cells = ["—" if v is None else f"{v:.4g} {unit}".strip() for v in vals]

@@ -57,8 +57,13 @@ def code_version() -> str:
 
     here = Path(__file__).resolve().parent.parent
     digest = hashlib.sha1(CACHE_DIR.name.encode())
-    for rel in ("tools/figures.py", "tools/replay.py", "inputfile.py", "overrides.py",
-                "control/modes.py"):  # fmt: skip
+    for rel in (
+        "tools/figures.py",
+        "tools/replay.py",
+        "inputfile.py",
+        "overrides.py",
+        "control/modes.py",
+    ):
         digest.update((here / rel).read_bytes())
     return digest.hexdigest()[:16]
 
@@ -81,8 +86,12 @@ def compact(track: InputTrack) -> InputTrack:
     keep = np.ones(len(pad), dtype=bool)
     keep[1:] = (pad[1:] != pad[:-1]).any(axis=1) | (halt[1:] != halt[:-1])
     keep[-1] = True
-    return InputTrack(track.t[keep], track.axes[keep], track.buttons[keep],
-                      None if track.halt is None else track.halt[keep])  # fmt: skip
+    return InputTrack(
+        track.t[keep],
+        track.axes[keep],
+        track.buttons[keep],
+        None if track.halt is None else track.halt[keep],
+    )
 
 
 @dataclass(frozen=True)
@@ -111,8 +120,10 @@ def prepare_folder(out: Path, definition: dict[str, Any]) -> None:
         except (OSError, ValueError) as exc:
             raise TrepError(f"{marker} is unreadable ({exc}); choose another folder") from None
         if before != definition:
-            raise TrepError(f"--out {out} holds another sweep (its {SWEEP_FILE} differs: other "
-                            "inputs, presets, grid or model); choose another folder")  # fmt: skip
+            raise TrepError(
+                f"--out {out} holds another sweep (its {SWEEP_FILE} differs: other "
+                "inputs, presets, grid or model); choose another folder"
+            )
     try:
         (out / "cells").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -149,10 +160,19 @@ def run_sweep(
     digests = {name: track_digest(t) for name, t in tracks.items()}
     if len(set(digests.values())) < len(digests):
         raise TrepError("two inputs hold the same operator input: give each once")
-    cells = [Cell(name, digests[name], p, point) for name in tracks for p in presets
-             for point in grid.points()]  # fmt: skip
-    definition = {"inputs": digests, "presets": list(presets), "grid": dict(zip(grid.keys,
-                  grid.values, strict=True)), "model": model, "sets": list(sets)}  # fmt: skip
+    cells = [
+        Cell(name, digests[name], p, point)
+        for name in tracks
+        for p in presets
+        for point in grid.points()
+    ]
+    definition = {
+        "inputs": digests,
+        "presets": list(presets),
+        "grid": dict(zip(grid.keys, grid.values, strict=True)),
+        "model": model,
+        "sets": list(sets),
+    }
     prepare_folder(out, json.loads(json.dumps(definition)))  # (as the folder holds it)
     keys = {c: c.key(f"{model_key} {json.dumps(list(sets))}", version) for c in cells}
     done = {c: r for c in cells if (r := _read_cell(out, keys[c])) is not None}
@@ -204,8 +224,13 @@ def _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, d
         dask_config.config.set({"distributed.worker.profile.enabled": False})
         n = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
         say(f"sweep: starting a local Dask cluster of {n} worker process(es)…")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1")  # fmt: skip
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            host="127.0.0.1",
+        )
     try:
         client = Client(cluster if cluster is not None else dask, timeout=CONNECT_TIMEOUT)
     except OSError as exc:
@@ -222,14 +247,24 @@ def _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, d
         # Each input is a task of its own (its compacted rows in the graph once), not
         # scattered data: a result the scheduler loses with its worker is computed again,
         # where scattered data would be gone and fail every cell that needs it.
-        shipped = {name: client.submit(input_track, compact(t), key=f"input-{digests[name]}",
-                                       pure=False) for name, t in tracks.items()}  # fmt: skip
+        shipped = {
+            name: client.submit(input_track, compact(t), key=f"input-{digests[name]}", pure=False)
+            for name, t in tracks.items()
+        }
         futures = {}
         t_start = time.perf_counter()
         for c in todo:
             cell_sets = [*sets, *(f"{k}={v}" for k, v in c.point)]
-            fut = client.submit(run_cell, shipped[c.input], c.preset, cell_sets, model,
-                                key=f"cell-{keys[c]}", pure=False, retries=2)  # fmt: skip
+            fut = client.submit(
+                run_cell,
+                shipped[c.input],
+                c.preset,
+                cell_sets,
+                model,
+                key=f"cell-{keys[c]}",
+                pure=False,
+                retries=2,
+            )
             futures[fut] = c
         n_done = 0
         for fut in as_completed(futures):
@@ -237,20 +272,27 @@ def _run_cells(todo, tracks, digests, keys, out, sets, model, jobs, dask, say, d
             try:
                 result = fut.result()
             except Exception as exc:  # a cell's own error (the cells done so far are kept)
-                raise TrepError(f"the cell {c.input} {c.preset} {_point_text(c.point)} failed "
-                                f"({type(exc).__name__}: {exc}); the {n_done} cells done are "
-                                "kept: run the same sweep again to resume") from None  # fmt: skip
+                raise TrepError(
+                    f"the cell {c.input} {c.preset} {_point_text(c.point)} failed "
+                    f"({type(exc).__name__}: {exc}); the {n_done} cells done are "
+                    "kept: run the same sweep again to resume"
+                ) from None
             _write_atomic(out / "cells" / f"{keys[c]}.json", json.dumps(result) + "\n")
             done[c] = result
             n_done += 1
             elapsed = time.perf_counter() - t_start
             eta = elapsed / n_done * (len(todo) - n_done)
-            say(f"sweep: {n_done}/{len(todo)} cells, {100 * n_done // len(todo)} %, "
-                f"ETA {_clock(eta)} ({c.input} {c.preset} {_point_text(c.point)})")  # fmt: skip
+            say(
+                f"sweep: {n_done}/{len(todo)} cells, {100 * n_done // len(todo)} %, "
+                f"ETA {_clock(eta)} ({c.input} {c.preset} {_point_text(c.point)})"
+            )
         # throughput once the workers are up and warm: what `trep bench` compares
-        timing = {"cells": len(todo), "cells_s": time.perf_counter() - t_start,
-                  "workers": len(client.scheduler_info()["workers"]),
-                  "worker_peak_rss_mb": client.run(peak_rss_mb)}  # fmt: skip
+        timing = {
+            "cells": len(todo),
+            "cells_s": time.perf_counter() - t_start,
+            "workers": len(client.scheduler_info()["workers"]),
+            "worker_peak_rss_mb": client.run(peak_rss_mb),
+        }
         _write_atomic(out / "timing.json", json.dumps(timing) + "\n")
     finally:  # (the cells are written by now: a close that hangs must not keep the sweep)
         _closed("the Dask client", lambda: client.close(timeout=CLOSE_TIMEOUT))
@@ -262,8 +304,13 @@ def _closed(what: str, close: Callable[[], Any]) -> None:
     try:
         close()
     except Exception as exc:  # (a timeout's type differs between distributed's versions)
-        log.warning("sweep: %s did not close within %.0f s (%s: %s); its processes end "
-                    "with this one", what, CLOSE_TIMEOUT, type(exc).__name__, exc)  # fmt: skip
+        log.warning(
+            "sweep: %s did not close within %.0f s (%s: %s); its processes end with this one",
+            what,
+            CLOSE_TIMEOUT,
+            type(exc).__name__,
+            exc,
+        )
 
 
 def _clock(s: float) -> str:

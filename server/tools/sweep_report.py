@@ -35,23 +35,33 @@ def write_report(out: Path, rows: list[dict[str, Any]], grid, presets, inputs) -
         "servo bandwidth, sensor noise and limits). Inputs: "
         + ", ".join(f"<code>{html.escape(Path(i).name)}</code>" for i in inputs)
         + ". Grid: "
-        + (", ".join(f"<code>{html.escape(k)}</code> ∈ {{{html.escape(', '.join(v))}}}"
-                     for k, v in zip(grid.keys, grid.values, strict=True)) or "none")
+        + (
+            ", ".join(
+                f"<code>{html.escape(k)}</code> ∈ {{{html.escape(', '.join(v))}}}"
+                for k, v in zip(grid.keys, grid.values, strict=True)
+            )
+            or "none"
+        )
         + '. All cells: <a href="results.parquet">results.parquet</a>.</p>',
-    ]  # fmt: skip
+    ]
     stalled = [r for r in rows if not r["followed"]]
     if stalled:
-        parts.append(f"<p><b>{len(stalled)} cell(s) did not follow the stick</b> (their tips "
-                     "travelled under 10 % of the input's longest tip path): left out of the "
-                     "rankings below.</p>")  # fmt: skip
+        parts.append(
+            f"<p><b>{len(stalled)} cell(s) did not follow the stick</b> (their tips "
+            "travelled under 10 % of the input's longest tip path): left out of the "
+            "rankings below.</p>"
+        )
     if len(grid.keys) < 2:
-        parts.append(f"<p>No heat map: the grid has {len(grid.keys)} key(s); give two "
-                     "--grid keys to map a figure over them.</p>")  # fmt: skip
+        parts.append(
+            f"<p>No heat map: the grid has {len(grid.keys)} key(s); give two "
+            "--grid keys to map a figure over them.</p>"
+        )
     for title, png in maps:
         parts.append(f'<img src="{png}" alt="{html.escape(title)}">')
     for name, label, scale in RANKED:
-        ranked = sorted((r for r in rows if r["followed"] and r[name] is not None),
-                        key=lambda r: r[name])[:BEST]  # fmt: skip
+        ranked = sorted(
+            (r for r in rows if r["followed"] and r[name] is not None), key=lambda r: r[name]
+        )[:BEST]
         parts.append(f"<h2>Best cells: {html.escape(label)}</h2>")
         if not ranked:
             parts.append("<p>— (no cell has this figure)</p>")
@@ -60,9 +70,11 @@ def write_report(out: Path, rows: list[dict[str, Any]], grid, presets, inputs) -
         parts.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>")
         for r in ranked:
             cells = [Path(r["input"]).name, r["preset"], *(r[k] for k in keys)]
-            parts.append("<tr>" + "".join(f'<td class="l">{html.escape(str(c))}</td>'
-                                          for c in cells)
-                         + f"<td>{r[name] * scale:.4g}</td></tr>")  # fmt: skip
+            parts.append(
+                "<tr>"
+                + "".join(f'<td class="l">{html.escape(str(c))}</td>' for c in cells)
+                + f"<td>{r[name] * scale:.4g}</td></tr>"
+            )
         parts.append("</table>")
     (out / "report.html").write_text("".join(parts) + "\n")
 
@@ -86,8 +98,14 @@ def _heat_maps(out: Path, rows, grid, presets) -> list[tuple[str, str]]:
             z = np.full((len(vy), len(vx)), np.nan)
             for iy, y in enumerate(vy):
                 for ix, x in enumerate(vx):
-                    vals = [r[name] for r in rows if r["preset"] == p and _is(r[kx], x)
-                            and _is(r[ky], y) and r[name] is not None]  # fmt: skip
+                    vals = [
+                        r[name]
+                        for r in rows
+                        if r["preset"] == p
+                        and _is(r[kx], x)
+                        and _is(r[ky], y)
+                        and r[name] is not None
+                    ]
                     if vals:
                         z[iy, ix] = float(np.mean(vals)) * scale
             fig, ax = plt.subplots(figsize=(5.2, 4), dpi=100)

@@ -43,9 +43,17 @@ class ModesUpdate(BaseModel):
     # settings by their dotted keys: the document gives each one's type and bounds, as
     # ControlConfig declares them (links_u is the model's: not settable); combinations
     # are the controllers' to judge (a refusal is a 422 with the reason)
-    set: Annotated[dict[str, Any], Field(max_length=64, json_schema_extra={
-        "propertyNames": {"enum": list(SETTABLE)}, "properties": SETTABLE,
-        "additionalProperties": False})] = {}  # fmt: skip
+    set: Annotated[
+        dict[str, Any],
+        Field(
+            max_length=64,
+            json_schema_extra={
+                "propertyNames": {"enum": list(SETTABLE)},
+                "properties": SETTABLE,
+                "additionalProperties": False,
+            },
+        ),
+    ] = {}
 
 
 @router.get("/health", response_model=Health)
@@ -151,8 +159,7 @@ def modes_schema() -> dict[str, Any]:
 
 
 @router.put("/modes", response_model=ModesOut, responses=errors(422))
-async def put_modes(update: ModesUpdate, console: ConsoleDep,
-                    source: SourceDep) -> dict[str, Any]:  # fmt: skip
+async def put_modes(update: ModesUpdate, console: ConsoleDep, source: SourceDep) -> dict[str, Any]:
     try:
         return await console.change_modes(update.preset, update.set, source=source)
     except ConfigError as exc:
@@ -184,8 +191,9 @@ def reset(console: ConsoleDep, source: SourceDep, posture: Posture = "home") -> 
     """The e-stop lifted; the arms travel home (stretched: the paper's start, exactly
     singular) or to the bent "ready" posture (`?posture=ready`)."""
     console.reset(source, posture)
-    return Status(status=f"reset: e-stop lifted; the arms travel to {posture} "
-                  "(status.home_progress)")  # fmt: skip
+    return Status(
+        status=f"reset: e-stop lifted; the arms travel to {posture} (status.home_progress)"
+    )
 
 
 @router.post("/control/restart", response_model=Restarted, responses=errors(500))

@@ -90,8 +90,13 @@ async def get_plan(
             "x_b_peak_mm": got["x_b_peak_mm"],
             "duration_s": _duration(p),
         }
-    return PlanOut(**desk.status(), **out, frames=len(desk.frames),
-                   tolerance_mm=desk.tolerance_mm, preset=preset)  # fmt: skip
+    return PlanOut(
+        **desk.status(),
+        **out,
+        frames=len(desk.frames),
+        tolerance_mm=desk.tolerance_mm,
+        preset=preset,
+    )
 
 
 PRESET_LIST = r"^[a-z0-9-]+(,[a-z0-9-]+){0,19}$"  # up to 20 preset names, comma-separated
@@ -128,10 +133,16 @@ async def compare_plan(
         for e in got["events"]:
             counts[e["kind"]] += 1
         travel = float(sum(np.hypot(*np.diff(p[:, c : c + 2], axis=0).T).sum() for c in (1, 3)))
-        rows.append(dict(preset=name, x_b_peak_mm=got["x_b_peak_mm"],
-                         duration_s=_duration(p),
-                         tip_end=p[-1, 1:3].round(6).tolist() if len(p) else [],
-                         tip_path_m=round(travel, 6), events=counts))  # fmt: skip
+        rows.append(
+            dict(
+                preset=name,
+                x_b_peak_mm=got["x_b_peak_mm"],
+                duration_s=_duration(p),
+                tip_end=p[-1, 1:3].round(6).tolist() if len(p) else [],
+                tip_path_m=round(travel, 6),
+                events=counts,
+            )
+        )
     went = followed([r["tip_path_m"] for r in rows])
     return [PlanUnder(**r, followed=f) for r, f in zip(rows, went, strict=True)]
 

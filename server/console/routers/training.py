@@ -27,8 +27,18 @@ router = APIRouter(prefix="/api/training", tags=["training"], responses=errors(*
 OPERATOR_RE = r"^[^\x00-\x1f\x7f]*[^\s\x00-\x1f\x7f][^\x00-\x1f\x7f]*$"
 TaskName = Annotated[str, Field(pattern=NAME_RE, max_length=40)]
 Operator = Annotated[str, Field(min_length=1, max_length=60, pattern=OPERATOR_RE)]
-CSV_FIELDS = (*COLUMNS, "reason", "path_efficiency", "base_peak_m", "base_rms_m",
-              "limit_hits", "stalls", "sign_mismatches", "estops", "jerk_rms")  # fmt: skip
+CSV_FIELDS = (
+    *COLUMNS,
+    "reason",
+    "path_efficiency",
+    "base_peak_m",
+    "base_rms_m",
+    "limit_hits",
+    "stalls",
+    "sign_mismatches",
+    "estops",
+    "jerk_rms",
+)
 
 
 class TargetOut(BaseModel):
@@ -138,8 +148,9 @@ def tasks(console: ConsoleDep) -> list[dict[str, Any]]:
     return console.training.task_list()
 
 
-@router.post("/attempts", response_model=AttemptStatus, status_code=201,
-             responses=errors(404, 409, 422, 503))  # fmt: skip
+@router.post(
+    "/attempts", response_model=AttemptStatus, status_code=201, responses=errors(404, 409, 422, 503)
+)
 async def start(body: AttemptStart, console: ConsoleDep) -> dict[str, Any]:
     """Start an attempt: the task's modes, the arms home, a countdown, then the clock.
     409 while another runs, the arms are e-stopped, a replay plays, or the task is for
@@ -166,18 +177,23 @@ async def abandon(console: ConsoleDep) -> dict[str, Any]:
         raise _http(exc) from None
 
 
-@router.post("/attempts/{attempt_id}/watch", response_model=ReplayStatus,
-             responses=errors(404, 409, 422, 503))  # fmt: skip
-async def watch(attempt_id: Annotated[int, FPath(ge=1, le=2**31)], console: ConsoleDep
-                ) -> dict[str, Any]:  # fmt: skip
+@router.post(
+    "/attempts/{attempt_id}/watch",
+    response_model=ReplayStatus,
+    responses=errors(404, 409, 422, 503),
+)
+async def watch(
+    attempt_id: Annotated[int, FPath(ge=1, le=2**31)], console: ConsoleDep
+) -> dict[str, Any]:
     """Watch an attempt: its recording replayed in the console under its task's modes."""
     try:
         return await console.training.watch(attempt_id)
     except (KeyError, TrainingBusyError, DatabaseError) as exc:
         raise _http(exc) from None
     except RecordingError as exc:
-        raise HTTPException(404 if isinstance(exc, RecordingNotFoundError) else 409,
-                            str(exc)) from None  # fmt: skip
+        raise HTTPException(
+            404 if isinstance(exc, RecordingNotFoundError) else 409, str(exc)
+        ) from None
     except (ConfigError, InputFileError) as exc:
         raise HTTPException(422, str(exc)) from None
 
@@ -186,8 +202,9 @@ Filter = Annotated[str | None, Query(max_length=60, pattern=OPERATOR_RE)]
 
 
 @router.get("/attempts", response_model=list[AttemptRow], responses=errors(422, 503))
-def attempts(console: ConsoleDep, task: Filter = None, operator: Filter = None
-             ) -> list[dict[str, Any]]:  # fmt: skip
+def attempts(
+    console: ConsoleDep, task: Filter = None, operator: Filter = None
+) -> list[dict[str, Any]]:
     """Every attempt, newest first (filter by task, operator)."""
     try:
         return console.training.database().attempts(task, operator)
@@ -195,17 +212,26 @@ def attempts(console: ConsoleDep, task: Filter = None, operator: Filter = None
         raise _http(exc) from None
 
 
-@router.get("/attempts.csv", response_class=StreamingResponse, responses={
-    200: {"content": {"text/csv": {}}, "description": "one row per attempt"},
-    **errors(422, 503)})  # fmt: skip
-def attempts_csv(console: ConsoleDep, task: Filter = None, operator: Filter = None
-                 ) -> StreamingResponse:  # fmt: skip
+@router.get(
+    "/attempts.csv",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/csv": {}}, "description": "one row per attempt"},
+        **errors(422, 503),
+    },
+)
+def attempts_csv(
+    console: ConsoleDep, task: Filter = None, operator: Filter = None
+) -> StreamingResponse:
     try:
         rows = console.training.database().attempts(task, operator)
     except DatabaseError as exc:
         raise _http(exc) from None
-    return StreamingResponse(_csv(rows), media_type="text/csv", headers={
-        "Content-Disposition": 'attachment; filename="training-attempts.csv"'})  # fmt: skip
+    return StreamingResponse(
+        _csv(rows),
+        media_type="text/csv",
+        headers={"Content-Disposition": 'attachment; filename="training-attempts.csv"'},
+    )
 
 
 def _csv(rows: list[dict[str, Any]]) -> Iterator[str]:
@@ -219,8 +245,9 @@ def _csv(rows: list[dict[str, Any]]) -> Iterator[str]:
 
 
 @router.get("/leaderboard", response_model=list[LeaderRow], responses=errors(404, 422, 503))
-def leaderboard(console: ConsoleDep, task: Annotated[str, Query(pattern=NAME_RE, max_length=40)]
-                ) -> list[dict[str, Any]]:  # fmt: skip
+def leaderboard(
+    console: ConsoleDep, task: Annotated[str, Query(pattern=NAME_RE, max_length=40)]
+) -> list[dict[str, Any]]:
     """Each operator's best attempt at a task, best first."""
     try:
         console.training.task(task)

@@ -25,8 +25,12 @@ class Video(BaseModel):
     video: str | None  # the file's address once done
 
 
-@router.post("/recordings/{rec_id:recid}/video", status_code=202, response_model=Video,
-             responses=errors(400, 404, 409))  # fmt: skip
+@router.post(
+    "/recordings/{rec_id:recid}/video",
+    status_code=202,
+    response_model=Video,
+    responses=errors(400, 404, 409),
+)
 def video_start(rec_id: RecId, console: ConsoleDep) -> dict[str, object]:
     """Render the recording (the live one up to now) in the background at low priority;
     poll GET for progress.  409 while a render runs (one at a time)."""
@@ -36,8 +40,7 @@ def video_start(rec_id: RecId, console: ConsoleDep) -> dict[str, object]:
         raise _http(exc) from None
 
 
-@router.get("/recordings/{rec_id:recid}/video", response_model=Video,
-            responses=errors(400, 404))  # fmt: skip
+@router.get("/recordings/{rec_id:recid}/video", response_model=Video, responses=errors(400, 404))
 def video_status(rec_id: RecId, console: ConsoleDep) -> dict[str, object]:
     try:
         console.store.meta(rec_id)
@@ -49,8 +52,11 @@ def video_status(rec_id: RecId, console: ConsoleDep) -> dict[str, object]:
     return job.status()
 
 
-@router.get("/recordings/{rec_id:recid}/video.mp4", response_class=FileResponse,
-            responses={200: {"content": {"video/mp4": {}}}, **errors(400, 404)})  # fmt: skip
+@router.get(
+    "/recordings/{rec_id:recid}/video.mp4",
+    response_class=FileResponse,
+    responses={200: {"content": {"video/mp4": {}}}, **errors(400, 404)},
+)
 def video_file(rec_id: RecId, console: ConsoleDep) -> FileResponse:
     try:
         path = console.videos.file(rec_id)

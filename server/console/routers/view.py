@@ -64,14 +64,17 @@ def view_page(request: Request, console: ConsoleDep) -> Response:
     # Framed by the console page on this port under either loopback name (the other
     # name keeps the view's WebGL in its own renderer process), by nothing else.
     port = request.url.port or (443 if request.url.scheme == "https" else 80)
-    own = " ".join(f"{sch}://{h}:{port}" for sch in ("http", "https")
-                   for h in ("127.0.0.1", "localhost"))  # fmt: skip
+    own = " ".join(
+        f"{sch}://{h}:{port}" for sch in ("http", "https") for h in ("127.0.0.1", "localhost")
+    )
     return Response(
         _operator_page(),
         media_type="text/html",
-        headers={"cache-control": "no-cache",
-                 "content-security-policy": f"frame-ancestors 'self' {own}"},
-    )  # fmt: skip
+        headers={
+            "cache-control": "no-cache",
+            "content-security-policy": f"frame-ancestors 'self' {own}",
+        },
+    )
 
 
 @router.websocket("/viser")
