@@ -7,7 +7,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test check screenshots lint install clean chromium postgresql gl compiler soak bench
+.PHONY: run test check screenshots lint install clean chromium postgresql gl compiler libraries soak bench
 
 # Browser tests drive Debian's Chromium (Playwright's own browser download does not
 # work offline).  Root in CI; sudo elsewhere when available.
@@ -32,6 +32,13 @@ compiler: $(STAMP)
 	@test -f "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["include"])')/Python.h" || \
 	  { $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq python3-dev; }
 
+# The compiled tick and the plants' libraries, built once per machine and source version
+# before anything runs: the suite's workers would otherwise build them in its first
+# minutes, beside its real-time tests (a calibration run fed through the loop then).
+libraries: $(STAMP) compiler
+	@$(PY) -c "import logging; logging.basicConfig(level=logging.INFO, format='%(message)s'); \
+	  from server.control.tick import warm_up; warm_up()"
+
 # The console on the simulated plant: open http://127.0.0.1:8000/ (Ctrl-C stops it).
 run: $(STAMP) compiler
 	$(VENV)/bin/trep serve
@@ -52,13 +59,13 @@ gl:
 	   && ldconfig -p | grep -q 'libOSMesa'; } || { $(SUDO) apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq libegl1 libgl1-mesa-dri libosmesa6; }
 
-test: $(STAMP) chromium postgresql gl compiler
+test: $(STAMP) chromium postgresql gl libraries
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest -n 2 --dist loadgroup
 
 # The inner loop: lint and every test that needs no browser and no wall clock.
-check: $(STAMP) postgresql gl compiler
+check: $(STAMP) postgresql gl libraries
 	$(VENV)/bin/ruff check server tests
 	$(VENV)/bin/ruff format --check server tests
 	$(PY) -m pytest -n 2 --dist loadgroup -q -m "not wallclock" --ignore=tests/browser
