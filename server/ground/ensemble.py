@@ -70,6 +70,11 @@ def spread_of(
     return {k: v for k, v in out.items() if all(map(math.isfinite, v)) and v[1] <= v[2]}
 
 
+def _draw(value: float, lo: float, hi: float, rng: np.random.Generator) -> float:
+    """A value from a normal whose 95 % interval is (lo, hi), kept inside it."""
+    return float(np.clip(rng.normal(value, (hi - lo) / 3.92), lo, hi))
+
+
 def drawn_model(
     model_path: Path, spread: dict[str, tuple[float, float, float]], rng: np.random.Generator
 ) -> Any:
@@ -79,7 +84,7 @@ def drawn_model(
 
     spec = mujoco.MjSpec.from_file(str(model_path))
     for name, (value, lo, hi) in spread.items():
-        v = float(np.clip(rng.normal(value, (hi - lo) / 3.92), lo, hi))
+        v = _draw(value, lo, hi, rng)
         if set_physical(spec, name, v):
             continue
         if name.startswith("servo.kv.") and value > 0:
@@ -89,10 +94,13 @@ def drawn_model(
     return spec.compile()
 
 
-def drawn_sensing(spread: dict[str, tuple[float, float, float]], rng: np.random.Generator) -> Any:
+def drawn_sensing(
+    spread: dict[str, tuple[float, float, float]], rng: np.random.Generator, vpm: float
+) -> Any:
     """A robot's sensing drawn within the fit's intervals as the sim plays it against
     the fit's own values (plant/sensors.py Sensing): the gauge's gain and zero, each
-    D/A's gain.  None where the fit gave no sensing interval."""
+    D/A's gain; `vpm`, the gauge's volts per metre believed.  None where the fit gave no
+    sensing interval."""
     from server.plant.sensors import EXACT
 
     if not spread:
@@ -101,11 +109,9 @@ def drawn_sensing(spread: dict[str, tuple[float, float, float]], rng: np.random.
     def draw(name: str) -> float | None:
         if name not in spread:
             return None
-        value, lo, hi = spread[name]
-        return float(np.clip(rng.normal(value, (hi - lo) / 3.92), lo, hi))
+        return _draw(*spread[name], rng)
 
     s = EXACT
-    vpm = spread.get("gauge.gain", (1000.0, 0.0, 0.0))[0]  # V/m believed (the fit's)
     gain, zero = draw("gauge.gain"), draw("gauge.zero")
     if gain is not None and vpm > 0:
         s = s._replace(gauge_gain=gain / vpm)
@@ -119,6 +125,15 @@ def drawn_sensing(spread: dict[str, tuple[float, float, float]], rng: np.random.
     return s._replace(dac_gain=tuple(dac))
 
 
+def believed_calibration(model_path: Path) -> Any:
+    """The I/O box's calibration the host believes with this model file: the fit's
+    calibration.toml beside it, else the shipped one."""
+    from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration
+
+    beside = Path(model_path).with_name("calibration.toml")
+    return load_calibration(beside if beside.is_file() else DEFAULT_CALIBRATION)
+
+
 class Ensemble:
     """The members, run beside the phantom's twin in its worker: each re-synced in turn
     from a confirmed state (`resync`), all carried on with the twin (`carry`)."""
@@ -128,6 +143,7 @@ class Ensemble:
     ) -> None:
         self.spread = spread_of(model_path)
         self.sensing = spread_of(model_path, SENSING)
+        vpm = believed_calibration(model_path).strain.volts_per_metre
         rng = np.random.default_rng(SEED0)
         sense = np.random.default_rng(SEED0 + 1)  # (the model-side draws as they were)
         self.members = [
@@ -137,7 +153,7 @@ class Ensemble:
                 config,
                 seed=SEED0 + i,
                 truth=drawn_model(model_path, self.spread, rng) if self.spread else None,
-                sensing=drawn_sensing(self.sensing, sense),
+                sensing=drawn_sensing(self.sensing, sense, vpm),
             )
             for i in range(members)
         ]

@@ -134,6 +134,13 @@ class Sensing(NamedTuple):
 EXACT = Sensing((1.0,) * 5, (0.0,) * 5, 1.0, 0.0, 0.0, (1.0,) * 5, (0.0,) * 5)
 
 
+@jit
+def gauge_sees(s: Sensing, x_b: float, t: float) -> float:
+    """The base deflection as the gauge, calibrated as the host believes, reads it at
+    time `t` (s since the plant was activated), before its noise, filter and ADC."""
+    return s.gauge_gain * x_b + s.gauge_zero + s.gauge_drift * t
+
+
 class GaugeParams(NamedTuple):
     alpha: float  # the amplifier filter's step, 1 - exp(-2π f dt)
     lsb: float  # ADC step, m

@@ -29,7 +29,14 @@ from server.plant.base import (
 )
 from server.plant.calibration import DEFAULT_CALIBRATION, load_calibration, sensing_between
 from server.plant.kernels import plant_library, read_kernel, write_kernel
-from server.plant.sensors import ENC_STATE, EXACT, Sensing, SensorParams, StrainGauge
+from server.plant.sensors import (
+    ENC_STATE,
+    EXACT,
+    Sensing,
+    SensorParams,
+    StrainGauge,
+    gauge_sees,
+)
 from server.plant.sim_kernel import MJ_STEP, sim_kernel, sim_read, sim_write
 
 DEFAULT_MODEL = Path(__file__).with_name("trep.xml")
@@ -339,8 +346,8 @@ class SimPlant(Plant):
 
     def _seen_x(self, x_b: float) -> float:
         """The base deflection as the gauge, at rest, reads it (sim_kernel.sim_read)."""
-        s = self._sense
-        return s.gauge_gain * x_b + s.gauge_zero + s.gauge_drift * float(self.clock[0])
+        # (its Python body: a replay without numba stays so, tests/control/test_tick.py)
+        return gauge_sees.py_func(self._sense, x_b, float(self.clock[0]))
 
     def diagnostics(self) -> tuple[float, ...]:
         d = [0.0] * len(DIAG_FIELDS)

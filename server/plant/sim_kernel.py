@@ -5,7 +5,6 @@ with a control period of physics, called through mj_step's address."""
 from __future__ import annotations
 
 import ctypes
-import math
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -14,7 +13,7 @@ import numpy as np
 
 from server.errors import PlantError
 from server.jit import jit, on_numba
-from server.plant.base import FAULT_NONFINITE, KernelReading, first_nonfinite
+from server.plant.base import FAULT_NONFINITE, HOME, KernelReading, first_nonfinite
 from server.plant.sensors import (
     VELOCITY_ALPHA,
     GaugeParams,
@@ -22,6 +21,7 @@ from server.plant.sensors import (
     encode,
     encoder_velocity,
     gauge_read,
+    gauge_sees,
 )
 
 
@@ -126,7 +126,7 @@ def sim_kernel(
     )
 
 
-_HOME_U1 = math.pi / 2  # home's shoulder angle (θ2 = 0): the encoders' scale acts about it
+_HOME_U1 = HOME[0]  # the encoders' scale acts about home
 
 
 @jit
@@ -156,8 +156,7 @@ def sim_read(k: SimKernel) -> KernelReading:
         encode(_seen(q_true[4], 0.0, s, 4), c),
     )
     dq = encoder_velocity(k.enc_state, q, k.dt, VELOCITY_ALPHA)  # as the hardware plant does
-    x_seen = s.gauge_gain * qp[0] + s.gauge_zero + s.gauge_drift * k.clock[0]
-    defl = gauge_read(k.gauge, k.gauge_state, k.noise, x_seen)
+    defl = gauge_read(k.gauge, k.gauge_state, k.noise, gauge_sees(s, qp[0], k.clock[0]))
     return KernelReading(q, dq, defl, k.fault[0] != 0.0, qp[0], qv[0], q_true, dq_true)
 
 
