@@ -104,16 +104,21 @@ class _Chromium:
     when a test outlives WEDGED_S: the stuck call then fails at once, and the test
     fails (or reruns, if it is marked wallclock) instead of hanging the suite."""
 
-    def __init__(self, pw: Playwright) -> None:
-        self._pw = pw
+    def __init__(self, driver: _Driver) -> None:
+        self._driver = driver
         self.browser: Browser | None = None
         self.pids: list[int] = []
 
     def _launch(self) -> None:
-        driver = psutil.Process()
-        before = {c.pid for c in driver.children(recursive=True)}
-        self.browser = self._pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-        self.pids = [c.pid for c in driver.children(recursive=True)
+        me = psutil.Process()
+        before = {c.pid for c in me.children(recursive=True)}
+        if self._driver.process() is None:
+            # (Playwright's node driver itself died: an internal assertion of its own,
+            # FrameManager.frameAttached, once took every later browser test with it)
+            log.warning("Playwright's driver is gone: starting it again")
+            self._driver.restart()
+        self.browser = self._driver.pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        self.pids = [c.pid for c in me.children(recursive=True)
                      if c.pid not in before and _is_chromium(c)]  # fmt: skip
 
     def healthy(self) -> Browser:
@@ -154,14 +159,38 @@ def _is_chromium(p: psutil.Process) -> bool:
     return False
 
 
+class _Driver:
+    """This worker's one Playwright (its sync API runs one per thread), started again
+    when its node process has died."""
+
+    def __init__(self) -> None:
+        self.pw: Playwright = sync_playwright().start()
+
+    def process(self) -> psutil.Process | None:
+        """The node process Playwright talks to."""
+        for c in psutil.Process().children():
+            with contextlib.suppress(psutil.Error):
+                if "run-driver" in c.cmdline():
+                    return c
+        return None
+
+    def restart(self) -> None:
+        with contextlib.suppress(Exception):  # (a dead driver's pipe may not close cleanly)
+            self.pw.stop()
+        self.pw = sync_playwright().start()
+
+    def stop(self) -> None:
+        with contextlib.suppress(Exception):
+            self.pw.stop()
+
+
 @pytest.fixture(scope="session")
 def _playwright():
-    """This worker's one Playwright (its sync API runs one per thread)."""
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium package")
-    pw = sync_playwright().start()
-    yield pw
-    pw.stop()
+    driver = _Driver()
+    yield driver
+    driver.stop()
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,6 @@
 """The browser tests' own guard (conftest `_Chromium`): a Playwright call that would wait
 for ever on a wedged Chromium fails at once when the watchdog kills it, and the next
-test gets a Chromium launched again."""
+test gets a Chromium launched again; a Playwright driver that died is started again."""
 
 from __future__ import annotations
 
@@ -29,6 +29,24 @@ def test_a_killed_chromium_ends_a_waiting_call_and_is_launched_again(_playwright
         assert not first.is_connected()
         again = chromium.healthy()
         assert again is not first and again.is_connected()
+        assert again.new_page().evaluate("1 + 1") == 2
+    finally:
+        chromium.close()
+
+
+def test_a_dead_playwright_driver_is_started_again(_playwright):
+    chromium = _Chromium(_playwright)
+    try:
+        first = chromium.healthy()
+        node = _playwright.process()
+        assert node is not None, "no Playwright driver process found to kill"
+        node.kill()
+        node.wait(10)
+        with pytest.raises(PlaywrightError, match="closed"):
+            first.new_page()
+        again = chromium.healthy()
+        assert _playwright.process() is not None
+        assert _playwright.process().pid != node.pid
         assert again.new_page().evaluate("1 + 1") == 2
     finally:
         chromium.close()
