@@ -24,7 +24,10 @@ def _identify(
     calibration: str | None,
     fit: str | None,
     quiet: bool,
+    command_lag: int | None = None,
 ) -> dict:
+    from dataclasses import replace
+
     from server.identify.data import load
     from server.identify.fit import identify
     from server.identify.params import parse_fit
@@ -36,6 +39,10 @@ def _identify(
     model_path = resolve_model(model or "trep")
     cal = load_calibration(resolve_calibration(calibration or "default"))
     measured = [load(p) for p in records]
+    if command_lag is not None:  # (a CSV or MCAP does not say; a recording's folder does)
+        if not 0 <= command_lag <= 10:
+            raise TrepError(f"--command-lag {command_lag}: 0 to 10 ticks")
+        measured = [replace(m, lag=command_lag) for m in measured]
     result = identify(measured, model_path, cal, names, progress=_say(quiet))
     write_all(out, result, model_path, cal)
     log.info(
@@ -57,6 +64,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         args.calibration,
         args.fit,
         args.quiet,
+        args.command_lag,
     )
     print(json.dumps(doc))
     return 0
@@ -67,16 +75,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from server.recording.as_csv import StateCsvWriter
     from server.tools.replay import make_config, stream_replay
 
-    if args.plant != "sim":
-        raise TrepError(
-            "trep calibrate --plant hardware: run it from the console's page "
-            "(Calibrate), which drives the testbed through its control process"
-        )
     out = Path(args.out)
     from server.identify.excitation import MAX_S, MIN_S
 
     if not MIN_S <= args.duration <= MAX_S:
         raise TrepError(f"--duration: a calibration run lasts {MIN_S:.0f} to {MAX_S:.0f} s")
+    if args.plant == "hardware":
+        return _calibrate_through_a_console(args, out)
+    if args.io:
+        raise TrepError("--io: the I/O box is the hardware plant's (--plant hardware)")
     try:
         track = excitation(args.duration)
     except ValueError as exc:
@@ -113,6 +120,72 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate_through_a_console(args: argparse.Namespace, out: Path) -> int:
+    """The testbed's calibration run: a console of this command's own on the hardware
+    plant (its control process, the loop's every guard, the recording) asked for the
+    run and the fit as the page asks (POST /api/calibration), its files kept in --out."""
+    import shutil
+    import time
+    import urllib.error
+
+    from server.tools.launch import LocalConsole
+
+    if not args.io:
+        raise TrepError("--plant hardware needs --io HOST:PORT, the testbed's I/O box")
+    if args.plant_model:
+        raise TrepError("--plant-model: on the hardware plant the robot itself is the truth")
+    if args.fit:
+        raise TrepError(
+            "--fit: the hardware run fits the console's parameters; run "
+            "trep identify on its recording for others"
+        )
+    if not out.resolve().parent.is_dir():
+        raise TrepError(f"--out {out}: its folder does not exist")
+    serve = ["--plant", "hardware", "--io", args.io]
+    serve += ["--calibration", args.calibration] if args.calibration else []
+    serve += ["--model", args.model] if args.model else []
+    say = _say(args.quiet) or (lambda _m: None)
+    env = {"TREP_CALIBRATION_S": str(args.duration)}
+    with LocalConsole(args.duration + 1200, *serve, env=env) as console:
+        say(
+            f"calibrate: {args.duration:.0f} s of excitation through the loop (hardware "
+            f"plant, {args.io}); its console, with its e-stop, is {console.url}/"
+        )
+        try:
+            console.send("POST", "/api/calibration", {"action": "start"})
+        except urllib.error.HTTPError as exc:
+            raise TrepError(f"the calibration did not start: {_reason(exc)}") from None
+        shown = ("", -1)
+        try:
+            while (st := console.get("/api/calibration", 10.0))["state"] in ("running", "fitting"):
+                now = (st["state"], int(st["progress"] * 10))  # (a line each tenth)
+                if now != shown:
+                    say(f"calibrate: {st['state']} {st['progress']:.0%}")
+                    shown = now
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            console.send("POST", "/api/calibration", {"action": "abort"})
+            raise
+        out.mkdir(exist_ok=True)
+        run_csv = out / "calibration-run.csv"
+        if st["recording"]:
+            console.download(f"/api/recordings/{st['recording']}.csv", run_csv)
+        if st["state"] != "done":
+            kept = f"; its recording is kept as {run_csv}" if st["recording"] else ""
+            raise TrepError(f"the calibration {st['state']}: {st['reason']}{kept}")
+        for name in ("model.xml", "calibration.toml", "report.html"):
+            shutil.copyfile(Path(st["folder"]) / name, out / name)
+    print(json.dumps({**st["result"], "recording": str(run_csv)}))
+    return 0
+
+
+def _reason(exc: Exception) -> str:
+    try:
+        return json.loads(exc.read())["detail"]  # type: ignore[attr-defined]
+    except (ValueError, KeyError, AttributeError, OSError):
+        return str(exc)
+
+
 def add(sub: argparse._SubParsersAction) -> None:
     from server.identify.params import PARAMS
 
@@ -140,6 +213,13 @@ def add(sub: argparse._SubParsersAction) -> None:
         metavar="NAME,...",
         help=f"the parameters to fit (default: all but base.mass); known: {', '.join(PARAMS)}",
     )
+    i.add_argument(
+        "--command-lag",
+        type=int,
+        metavar="TICKS",
+        help="ticks from a row's read to the step its command drove, for a .csv or .mcap "
+        "(a recording's folder says: 0 on the sim, 1 through an I/O box)",
+    )
     i.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     i.set_defaults(func=cmd_identify)
 
@@ -150,6 +230,8 @@ def add(sub: argparse._SubParsersAction) -> None:
         "with every guard, record it, identify on it.",
     )
     c.add_argument("--plant", choices=("sim", "hardware"), default="sim")
+    c.add_argument("--io", help="HOST:PORT of the I/O box (hardware plant)")
+    c.add_argument("--calibration", help="the testbed calibration TOML the host believes")
     c.add_argument("--model", help="the model believed (default trep)")
     c.add_argument("--plant-model", help="what the sim plant really runs: testbed-like or a file")
     c.add_argument("--duration", type=float, default=90.0, help="seconds, 60 to 120 (default 90)")

@@ -44,6 +44,7 @@ from server.identify.watch import FitWatch
 from server.jobs.comparisons import Comparisons
 from server.jobs.videos import Videos
 from server.overrides import apply_overrides
+from server.plant.factory import command_lag
 from server.plant.sim import SimConfig
 from server.recording.store import RecordingBusyError, RecordingStore
 from server.recording.writer import Recorder
@@ -106,6 +107,7 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         self.recorder = Recorder(
             self.store, self.control.ex, params.sim.control_dt, self.control.process_alive,
             keep_bytes=settings.keep_gb * 1e9, min_free_bytes=settings.min_free_gb * 1e9,
+            command_lag_ticks=command_lag(settings.plant),
         )  # fmt: skip
         self.control.on_start.append(
             lambda: self.recorder.begin(

@@ -27,13 +27,24 @@ class Measured:
     cmd: NDArray[np.float64]  # (N, 4) the servo commands of each tick, rad/s
     q: NDArray[np.float64]  # (N, 4) the encoders at the start of each tick, rad
     defl: NDArray[np.float64]  # (N,) the strain gauge, m (through the host's calibration)
+    lag: int = 0  # ticks from a row's read to the step its command drove (Meta's)
+
+    @property
+    def applied(self) -> NDArray[np.float64]:
+        """(N, 4) the command each tick's step was driven by: the row's, `lag` rows back
+        (the first rows' own before it: the run starts at rest)."""
+        if not self.lag:
+            return self.cmd
+        return np.vstack([np.repeat(self.cmd[:1], self.lag, axis=0), self.cmd[: -self.lag]])
 
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
 
 
-def _from_columns(name: str, cols: dict[str, NDArray[np.float64]], dt: float) -> Measured:
+def _from_columns(
+    name: str, cols: dict[str, NDArray[np.float64]], dt: float, lag: int = 0
+) -> Measured:
     missing = [c for c in NEEDED if c not in cols]
     if missing:
         raise IdentifyError(f"{name}: not a state log (SPEC §8.2): no column {', '.join(missing)}")
@@ -42,7 +53,7 @@ def _from_columns(name: str, cols: dict[str, NDArray[np.float64]], dt: float) ->
             raise IdentifyError(f"{name}: column {c} holds a non-finite value")
     cmd = np.column_stack([cols[c] for c in CMD])
     m = Measured(
-        name, dt, cols["t"], cmd, np.column_stack([cols[c] for c in ENC]), cols["defl_meas"]
+        name, dt, cols["t"], cmd, np.column_stack([cols[c] for c in ENC]), cols["defl_meas"], lag
     )
     if not np.any(np.abs(cmd) > 1e-9):
         raise IdentifyError(
@@ -76,7 +87,7 @@ def _read_folder(path: Path) -> Measured:
         raise IdentifyError(f"{path}: the recording holds no ticks")
     cols = {c: rows[:, ROW_COLUMNS.index(c)] for c in NEEDED}
     cols["t"] = np.arange(len(rows)) * meta.control_dt
-    return _from_columns(str(path), cols, meta.control_dt)
+    return _from_columns(str(path), cols, meta.control_dt, meta.command_lag_ticks)
 
 
 def _read_csv(path: Path) -> Measured:

@@ -137,6 +137,7 @@ class Problem:
             n_seg = max(round(SEGMENT_S / rec.dt), 2 * every)
             # The encoders read the lattice: a sim's log holds the true angle.
             q = np.round(rec.q / enc_q) * enc_q
+            applied = rec.applied
             starts = range(EDGE, len(rec.t) - n_seg // 2, n_seg)
             inits, controls, sensors = [], [], []
             for k0 in starts:
@@ -147,7 +148,7 @@ class Problem:
                 qpos = np.array([0.0, *q[k0]])
                 qvel = np.array([0.0, *_rate(rec.t, q, k0)])
                 inits.append(sysid.create_initial_state(model, qpos, qvel, np.zeros(model.na)))
-                controls.append(sysid.TimeSeries(rec.t[k0:k1], rec.cmd[k0:k1]))
+                controls.append(sysid.TimeSeries(rec.t[k0:k1], applied[k0:k1]))
                 self.segments.append((k0, pick, _base_at(rec, k0)))
             seqs.append(
                 sysid.ModelSequences(

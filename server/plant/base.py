@@ -112,6 +112,10 @@ class Plant(ABC):
     """configure → activate → (read, write)* → deactivate."""
 
     kernel: ClassVar[PlantKernel]
+    # Ticks from a read to the step that its answering write drives: the I/O box applies
+    # a command at its next tick, after the status it answered (a recording says so, and
+    # identification holds each command against the state it acted on).
+    command_lag_ticks: ClassVar[int] = 0
 
     @property
     @abstractmethod

@@ -10,8 +10,14 @@ from server.plant.base import Plant, PlantKernel
 from server.plant.hardware import HardwareConfig, HardwarePlant, hardware_library
 from server.plant.sim import SimConfig, SimPlant, model_links, sim_library
 
+PLANTS: dict[str, type[Plant]] = {"sim": SimPlant, "hardware": HardwarePlant}
 # Every backend's kernel: the control tick compiles one entry point per kernel.
-KERNELS: tuple[PlantKernel, ...] = (SimPlant.kernel, HardwarePlant.kernel)
+KERNELS: tuple[PlantKernel, ...] = tuple(p.kernel for p in PLANTS.values())
+
+
+def command_lag(kind: str) -> int:
+    """The backend's ticks from a read to the step its answering command drives."""
+    return PLANTS[kind].command_lag_ticks
 
 
 def plant_libraries() -> None:

@@ -90,6 +90,8 @@ class HardwareConfig(BaseModel):
 
 
 class HardwarePlant(Plant):
+    command_lag_ticks = 1
+
     def __init__(self, config: HardwareConfig, calibration: Calibration | None = None) -> None:
         self.config = config
         self.cal = calibration

@@ -78,6 +78,8 @@ class Meta:
     # the modes it started with that differ from its preset's defaults (dotted keys;
     # from the console's defaults when no preset was in force)
     settings: dict[str, Any] | None = None
+    # ticks from a row's read to the plant's step its command drove (the I/O box's: 1)
+    command_lag_ticks: int = 0
 
 
 class RecordingStore:

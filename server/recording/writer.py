@@ -57,6 +57,7 @@ class Recorder:
         loop_alive: Callable[[], bool],
         keep_bytes: float = 20 * GB,
         min_free_bytes: float = 1 * GB,
+        command_lag_ticks: int = 0,
     ) -> None:
         self.store = store
         self.keep_bytes = keep_bytes
@@ -66,6 +67,7 @@ class Recorder:
         self._space_t = 0.0
         self.ex = ex
         self.control_dt = control_dt
+        self.command_lag_ticks = command_lag_ticks
         self.loop_alive = loop_alive
         self._lock = threading.Lock()
         # (recording generation, ring count, event): stamped by any thread, turned into a
@@ -140,6 +142,7 @@ class Recorder:
                 self.control_dt,
                 links_u,
                 settings=settings_of(config, preset, links_u),
+                command_lag_ticks=self.command_lag_ticks,
                 **extra,
             )
             folder = self.store.folder(meta.id)

@@ -109,14 +109,14 @@ class LocalConsole:
     """`with LocalConsole(lifetime_s) as c:` a console on the sim plant, recording into a
     temporary folder that goes with it."""
 
-    def __init__(self, lifetime_s: float, *args: str) -> None:
+    def __init__(self, lifetime_s: float, *args: str, env: dict[str, str] | None = None) -> None:
         self.port, self.viser_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.ws_url = f"ws://127.0.0.1:{self.port}/ws"
         self.folder = Path(tempfile.mkdtemp(prefix="trep-run-"))
         self.log_path = self.folder / "serve.log"
         trep = shutil.which("trep") or str(Path(sys.executable).with_name("trep"))
-        env = dict(os.environ, TREP_MAX_LIFETIME_S=str(lifetime_s))
+        env = dict(os.environ, **(env or {}), TREP_MAX_LIFETIME_S=str(lifetime_s))
         self.started = time.monotonic()
         self.startup_s = float("nan")  # `trep serve` to a healthy /api/health
         with self.log_path.open("w") as log:  # the child holds its own copy of the handle
@@ -157,7 +157,13 @@ class LocalConsole:
             return json.load(r)
 
     def post(self, path: str, timeout: float = 30.0) -> Any:
-        req = urllib.request.Request(self.url + path, method="POST")
+        return self.send("POST", path, None, timeout)
+
+    def send(self, method: str, path: str, body: Any = None, timeout: float = 30.0) -> Any:
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(
+            self.url + path, data, {"Content-Type": "application/json"}, method=method
+        )
         with urllib.request.urlopen(req, timeout=timeout) as r:
             return json.load(r)
 

@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import mujoco
+import numpy as np
 import pytest
 
 from server.cli import main
@@ -194,3 +195,23 @@ def test_a_model_that_does_not_compile_is_named(runs, tmp_path):
     )
     with pytest.raises(IdentifyError, match="does not compile"):
         identify([load(runs["both"])], bad, load_calibration(), parse_fit("base.stiffness"))
+
+
+def test_a_command_is_held_against_the_step_it_drove_through_an_io_box(runs, tmp_path, capsys):
+    """The I/O box applies a command at its next tick, after the status it answered: a
+    recording made through it says so (Meta.command_lag_ticks, from the plant), and
+    identification drives each step with the command of `lag` rows before."""
+    from server.identify.data import Measured
+    from server.plant.factory import command_lag
+
+    assert (command_lag("sim"), command_lag("hardware")) == (0, 1)
+    rec = load(runs["both"])
+    assert rec.lag == 0 and rec.applied is rec.cmd
+    late = replace(rec, lag=2)
+    assert np.array_equal(late.applied[2:], rec.cmd[:-2])
+    assert np.array_equal(late.applied[:2], rec.cmd[:1].repeat(2, axis=0))
+    assert isinstance(late, Measured) and late.applied.shape == rec.cmd.shape
+    out = tmp_path / "out"
+    assert main(["identify", str(runs["both"]), "--out", str(out), "--command-lag", "11"]) == 2
+    assert "--command-lag 11: 0 to 10 ticks" in capsys.readouterr().err
+    assert not out.exists()

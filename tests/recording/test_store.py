@@ -202,3 +202,13 @@ def test_a_damaged_meta_is_skipped_in_the_list_and_named_when_asked(store):
     assert store.list() == []
     with pytest.raises(RecordingError, match=r"meta\.json"):
         store.meta(m.id)
+
+
+def test_a_recording_says_how_many_ticks_its_plant_took_to_apply_a_command(tmp_path):
+    from server.recording.store import RecordingStore
+
+    store = RecordingStore(tmp_path)
+    store.ensure()
+    late = store.create("sc", 0.001, command_lag_ticks=1)
+    assert store.meta(late.id).command_lag_ticks == 1
+    assert store.meta(store.create("sc", 0.001).id).command_lag_ticks == 0

@@ -1,0 +1,72 @@
+"""`trep calibrate --plant hardware` (SPEC §14) through the I/O-box emulator: a robot that
+is not its model behind the UDP protocol, the excitation driven through a console's live
+loop, its recording fitted; the known perturbations recovered within their intervals."""
+
+from __future__ import annotations
+
+import json
+
+import mujoco
+import polars as pl
+import pytest
+
+from server.cli import main
+from tests.conftest import report
+from tests.identify.test_identify import TARGET, TRUTH, _truth
+from tests.plant.test_hardware_e2e import VM_CAL, Emulator
+
+
+@pytest.mark.wallclock("a real-time calibration run through the emulated I/O box over UDP")
+def test_a_calibration_run_through_the_emulator_recovers_the_truth(tmp_path, capsys):
+    truth = _truth(tmp_path)
+    emu = Emulator(tmp_path / "emulator.log", "--calibration", str(VM_CAL), "--model", str(truth))
+    out = tmp_path / "fit"
+    try:
+        rc = main(
+            [
+                "calibrate",
+                "--plant",
+                "hardware",
+                "--io",
+                f"127.0.0.1:{emu.port}",
+                "--calibration",
+                str(VM_CAL),
+                "--duration",
+                "60",
+                "--out",
+                str(out),
+                "-q",
+            ]
+        )
+    finally:
+        emu.stop()
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    doc = json.loads(captured.out)
+    report("calibrate-hardware", {**{n: doc[n] for n in TRUTH}, "fit_s": doc["seconds"]})
+    for n, v in TRUTH.items():
+        p = doc[n]
+        assert p["identifiable"] and p["lo"] <= v <= p["hi"], (n, p, v)
+        assert abs(p["value"] - v) / v < TARGET[n], (n, p)
+    for s, before in doc["residual_before"].items():
+        assert doc["residual_after"][s] <= before, s
+    model = mujoco.MjModel.from_xml_path(str(out / "model.xml"))
+    assert model.jnt_stiffness[0] == pytest.approx(doc["base.stiffness"]["value"], rel=1e-5)
+    assert (out / "calibration.toml").is_file() and (out / "report.html").is_file()
+    run = pl.read_csv(doc["recording"])
+    assert run.height >= 59_000  # the whole minute, recorded at 1 kHz by the host
+    assert run["dq_cmd_u1"].abs().max() > 0.1
+
+
+def test_bad_hardware_calibrations_are_named_and_start_nothing(tmp_path, capsys):
+    out = tmp_path / "out"
+    for args, says in [
+        ([], "needs --io HOST:PORT"),
+        (["--io", "127.0.0.1:5005", "--plant-model", "testbed-like"], "the robot itself"),
+        (["--io", "127.0.0.1:5005", "--duration", "5"], "lasts 60 to 120 s"),
+    ]:
+        assert main(["calibrate", "--plant", "hardware", "--out", str(out), "-q", *args]) == 2
+        assert says in capsys.readouterr().err, args
+    assert main(["calibrate", "--io", "127.0.0.1:5005", "--out", str(out), "-q"]) == 2
+    assert "the hardware plant's" in capsys.readouterr().err
+    assert not out.exists()
