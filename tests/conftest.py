@@ -55,8 +55,10 @@ def pytest_sessionstart(session):
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_setup(item):
-    """Each attempt holds the machine (tests/machine_lock.py): a rerun alone."""
-    MACHINE.take(exclusive=getattr(item, "execution_count", 1) > 1)
+    """Each attempt holds the machine (tests/machine_lock.py): a rerun alone, and a test
+    marked `alone` (its figure needs a share of the CPU it names) on every attempt."""
+    rerun = getattr(item, "execution_count", 1) > 1
+    MACHINE.take(exclusive=rerun or item.get_closest_marker("alone") is not None)
     yield
 
 
@@ -124,5 +126,7 @@ def pytest_collection_modifyitems(config, items):
                 raise pytest.UsageError(f"{item.nodeid}: @pytest.mark.wallclock needs its reason")
             item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
             break
+        if item.get_closest_marker("alone") and not item.get_closest_marker("wallclock"):
+            raise pytest.UsageError(f"{item.nodeid}: `alone` is for a wall-clock test")
         if item.get_closest_marker("flaky") and not item.get_closest_marker("wallclock"):
             raise pytest.UsageError(f"{item.nodeid}: a rerun needs @pytest.mark.wallclock(reason)")
