@@ -83,7 +83,7 @@ class CalibrationHosting:
         inner.params = inner.params.model_copy(update={"sim": sim, "calibration": calibration})
         inner.restart()
         old = self.fit_watch
-        self.fit_watch = FitWatch(model, old.dt, self._fit_changed)
+        self.fit_watch = FitWatch(model, old.dt, self._fit_changed, old.lag)
         self.recorder.listeners[self.recorder.listeners.index(old.feed)] = self.fit_watch.feed
         inner.on_start[inner.on_start.index(old.reset)] = self.fit_watch.reset
         self.fit_text = None

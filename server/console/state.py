@@ -117,7 +117,8 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         self.control.on_stop.append(self.recorder.end)
         # The fit watched live (SPEC §14): every tick against the believed model.
         self.fit_text: str | None = None
-        self.fit_watch = FitWatch(settings.model, params.sim.control_dt, self._fit_changed)
+        self.fit_watch = FitWatch(settings.model, params.sim.control_dt, self._fit_changed,
+                                  command_lag(settings.plant))  # fmt: skip
         self.recorder.listeners.append(self.fit_watch.feed)
         self.control.on_start.append(self.fit_watch.reset)
         self.training = Training(self, *(training or open_training(settings)))

@@ -38,10 +38,15 @@ class FitWatch:
     `on_change(raised, text)` when the verdict turns."""
 
     def __init__(
-        self, model_path: Path, dt: float, on_change: Callable[[bool, str], None] | None = None
+        self,
+        model_path: Path,
+        dt: float,
+        on_change: Callable[[bool, str], None] | None = None,
+        lag: int = 0,
     ) -> None:
         self.model = mujoco.MjModel.from_xml_path(str(model_path))
         self.dt = dt
+        self.lag = lag  # ticks from a row's read to the step its command drives (the plant's)
         self.data = mujoco.MjData(self.model)
         sp = SensorParams.from_model(self.model)
         self.alpha = 1.0 - math.exp(-2.0 * math.pi * sp.strain_filter_hz * dt)
@@ -62,12 +67,13 @@ class FitWatch:
     def feed(self, _rec: str, rows: NDArray[np.float64]) -> None:
         self._rows.append(rows)
         self._held += len(rows)
-        if self._held < WINDOW + 1:
+        need = WINDOW + 1 + self.lag  # (and the commands the window's first steps took)
+        if self._held < need:
             return
         block = np.concatenate(self._rows)
         k = 0
-        while len(block) - k >= WINDOW + 1:
-            self._window(block[k : k + WINDOW + 1])
+        while len(block) - k >= need:
+            self._window(block[k + self.lag : k + need], block[k : k + WINDOW])
             k += WINDOW
         self._rows, self._held = [block[k:]], len(block) - k
 
@@ -79,14 +85,15 @@ class FitWatch:
 
     # -- one window ---------------------------------------------------------------------
 
-    def _rollouts(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _rollouts(self, w: NDArray[np.float64], driven: NDArray[np.float64]) -> NDArray[np.float64]:
         """The model over the window from the encoders' angles at rest, then each free
-        response: a unit base deflection, base speed and each joint's speed."""
+        response: a unit base deflection, base speed and each joint's speed; `driven`,
+        the rows whose commands drove its steps."""
         from mujoco import rollout
 
         m = self.model
         q0 = np.round(w[0, [_I[f"q_{j}"] for j in JOINTS]] / self.quantum) * self.quantum
-        cmd = w[:WINDOW, [_I[f"dq_cmd_{j}"] for j in JOINTS]]
+        cmd = driven[:, [_I[f"dq_cmd_{j}"] for j in JOINTS]]
         base = np.zeros(self._nstate)
         base[2 : 2 + 4] = q0  # time, x_b, the four joints
         states = np.tile(base, (7, 1))
@@ -98,8 +105,8 @@ class FitWatch:
         out, _ = rollout.rollout(m, self.data, states, ctrl)
         return out  # (7, WINDOW, nstate)
 
-    def _window(self, w: NDArray[np.float64]) -> None:
-        out = self._rollouts(w)
+    def _window(self, w: NDArray[np.float64], driven: NDArray[np.float64]) -> None:
+        out = self._rollouts(w, driven)
         defl0 = w[0, _I["defl_meas"]]
         a = self.alpha
 

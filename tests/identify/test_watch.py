@@ -57,3 +57,28 @@ def test_a_reset_forgets_what_was_held(track):
     w.reset()
     assert w.residual() is None
     assert np.isfinite(w.windows)
+
+
+def test_through_an_io_box_each_command_is_held_against_the_step_it_drove(track):
+    """The I/O box applies a command one tick after the state it answered: on rows where
+    each command drove the next row's step, a watch that knows the lag leaves what the
+    sim's own rows leave (the sensors' noise); held as the sim's, the moving joints
+    show the lag (the window's free responses take most of it: it stays silent)."""
+    from server.signals import JOINTS, ROW_COLUMNS
+
+    rows = run_replay(track, make_config(PRESET, list(SETTINGS)))
+    cmd = [ROW_COLUMNS.index(f"dq_cmd_{j}") for j in JOINTS]
+    late = rows.copy()
+    late[:-1, cmd] = rows[1:, cmd]  # (the row's command drove the step after it)
+
+    def residual(data, lag: int) -> dict[str, float]:
+        w = FitWatch(DEFAULT_MODEL, 0.001, lag=lag)
+        for k in range(0, len(data), 37):
+            w.feed("rec", data[k : k + 37])
+        assert not w.raised
+        return w.status()["residual"]
+
+    own, known, unknown = residual(rows, 0), residual(late, 1), residual(late, 0)
+    for s in own:
+        assert known[s] == pytest.approx(own[s], rel=0.02), s
+    assert unknown["q_u2"] > 1.5 * own["q_u2"], (unknown, own)
