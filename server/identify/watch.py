@@ -20,17 +20,14 @@ from numpy.typing import NDArray
 from scipy.signal import lfilter
 
 from server.plant.sensors import SensorParams
-from server.signals import JOINTS, ROW_COLUMNS
+from server.plant.sim import links_of
+from server.signals import ROW_COLUMNS, joints
 
 WINDOW = 100  # ticks: the 0.1 s prediction
 KEEP_S = 10.0  # the residual's span
 FACTOR = 3.0  # x the sensor's noise (SPEC §14's default)
 CLEAR = 2.0  # ... and the notice ends below this (no flicker at the threshold)
-_I = {
-    c: ROW_COLUMNS.index(c)
-    for c in ("defl_meas", *(f"q_{j}" for j in JOINTS), *(f"dq_cmd_{j}" for j in JOINTS))
-}
-SIGNALS = ("x_b", *(f"q_{j}" for j in JOINTS))
+_I = {c: i for i, c in enumerate(ROW_COLUMNS)}
 
 
 class FitWatch:
@@ -48,13 +45,18 @@ class FitWatch:
         self.dt = dt
         self.lag = lag  # ticks from a row's read to the step its command drives (the plant's)
         self.data = mujoco.MjData(self.model)
+        self.joints = joints(links_of(self.model))  # (the model's: u3 on the redundant arm)
+        self.signals = ("x_b", *(f"q_{j}" for j in self.joints))
+        self._enc = [_I[f"q_{j}"] for j in self.joints]
+        self._cmd = [_I[f"dq_cmd_{j}"] for j in self.joints]
+        n = len(self.joints)
         sp = SensorParams.from_model(self.model)
         self.alpha = 1.0 - math.exp(-2.0 * math.pi * sp.strain_filter_hz * dt)
         self.quantum = sp.encoder_quantum
         # the sensors' noise (SPEC §2.4): the gauge's sigma, one encoder count
-        self.noise = np.array([sp.strain_noise_sigma, *([self.quantum] * 4)])
+        self.noise = np.array([sp.strain_noise_sigma, *([self.quantum] * n)])
         filtered = sp.strain_noise_sigma * math.sqrt(self.alpha / (2 - self.alpha))
-        self._weight = 1.0 / np.array([filtered, *([self.quantum / math.sqrt(12)] * 4)])
+        self._weight = 1.0 / np.array([filtered, *([self.quantum / math.sqrt(12)] * n)])
         self.on_change = on_change
         self._rows: list[NDArray[np.float64]] = []
         self._held = 0
@@ -91,19 +93,19 @@ class FitWatch:
         the rows whose commands drove its steps."""
         from mujoco import rollout
 
-        m = self.model
-        q0 = np.round(w[0, [_I[f"q_{j}"] for j in JOINTS]] / self.quantum) * self.quantum
-        cmd = driven[:, [_I[f"dq_cmd_{j}"] for j in JOINTS]]
+        m, n = self.model, len(self.joints)
+        q0 = np.round(w[0, self._enc] / self.quantum) * self.quantum
+        cmd = driven[:, self._cmd]
         base = np.zeros(self._nstate)
-        base[2 : 2 + 4] = q0  # time, x_b, the four joints
-        states = np.tile(base, (7, 1))
+        base[2 : 2 + n] = q0  # time, x_b, the joints
+        states = np.tile(base, (3 + n, 1))
         states[1, 1] += 1e-3
         states[2, 1 + m.nq] += 1e-2
-        for j in range(4):
+        for j in range(n):
             states[3 + j, 2 + m.nq + j] += 1e-2
-        ctrl = np.tile(cmd, (7, 1, 1))
+        ctrl = np.tile(cmd, (3 + n, 1, 1))
         out, _ = rollout.rollout(m, self.data, states, ctrl)
-        return out  # (7, WINDOW, nstate)
+        return out  # (3 + n, WINDOW, nstate)
 
     def _window(self, w: NDArray[np.float64], driven: NDArray[np.float64]) -> None:
         out = self._rollouts(w, driven)
@@ -113,19 +115,20 @@ class FitWatch:
         def seen(states: NDArray[np.float64], y0: float) -> NDArray[np.float64]:
             x = states[:, 1]
             y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * y0])
-            return np.column_stack([y, states[:, 2:6]])  # (WINDOW, 5)
+            return np.column_stack([y, states[:, 2 : 2 + n]])  # (WINDOW, 1 + n)
 
+        n = len(self.joints)
         forced = seen(out[0], 0.0)
-        basis = [seen(out[i], 0.0) - forced for i in range(1, 7)]
+        basis = [seen(out[i], 0.0) - forced for i in range(1, len(out))]
         # the gauge's filter starts where it read; its free decay is part of the fit
         settle = (1.0 - a) ** np.arange(1, WINDOW + 1) * defl0
-        enc = np.round(w[1:, [_I[f"q_{j}"] for j in JOINTS]] / self.quantum) * self.quantum
+        enc = np.round(w[1:, self._enc] / self.quantum) * self.quantum
         meas = np.column_stack([w[1:, _I["defl_meas"]], enc])  # (a sim logs the true angle)
         target = (meas - forced) * self._weight
         target[:, 0] -= settle * self._weight[0]
         design = np.column_stack([(b * self._weight).ravel() for b in basis])
         coef, *_ = np.linalg.lstsq(design, target.ravel(), rcond=None)
-        left = (target.ravel() - design @ coef).reshape(WINDOW, 5) / self._weight
+        left = (target.ravel() - design @ coef).reshape(WINDOW, 1 + n) / self._weight
         with self._lock:
             self._sq.append(np.mean(left**2, axis=0))
             self.windows += 1
@@ -157,7 +160,8 @@ class FitWatch:
         if i == 0:
             what = f"x_b residual {r[0] * 1e6:.0f} µm, {ratio:.1f} × the gauge's noise"
         else:
-            what = f"{SIGNALS[i]} residual {r[i] * 1e6:.0f} µrad, {ratio:.1f} × an encoder count"
+            count = f"{ratio:.1f} × an encoder count"
+            what = f"{self.signals[i]} residual {r[i] * 1e6:.0f} µrad, {count}"
         return f"the model no longer fits the robot: {what} — calibrate"
 
     def status(self) -> dict[str, Any]:
@@ -167,6 +171,8 @@ class FitWatch:
             "windows": self.windows,
             "residual": None
             if r is None
-            else dict(zip(SIGNALS, (float(x) for x in r), strict=True)),
-            "threshold": dict(zip(SIGNALS, (float(x) for x in FACTOR * self.noise), strict=True)),
+            else dict(zip(self.signals, (float(x) for x in r), strict=True)),
+            "threshold": dict(
+                zip(self.signals, (float(x) for x in FACTOR * self.noise), strict=True)
+            ),
         }

@@ -82,3 +82,31 @@ def test_through_an_io_box_each_command_is_held_against_the_step_it_drove(track)
     for s in own:
         assert known[s] == pytest.approx(own[s], rel=0.02), s
     assert unknown["q_u2"] > 1.5 * own["q_u2"], (unknown, own)
+
+
+def test_on_the_redundant_arm_it_watches_u3_too_silent_matched_raised_on_a_truth(track, tmp_path):
+    """The 3-link upper arm (SPEC §2.6): its five joints held, silent on the matched
+    model, raised where the drives have friction the model does not know."""
+    import mujoco
+
+    from server.plant.sim import resolve_model
+
+    model = resolve_model("redundant")
+    spec = mujoco.MjSpec.from_file(str(model))
+    for j in ("u1", "u2", "u3", "l1", "l2"):
+        spec.joint(f"q_{j}").frictionloss = 0.03 if j.endswith("1") else 0.008
+    truth = tmp_path / "friction.xml"
+    truth.write_text(spec.to_xml())
+    said = {}
+    for name, plant in (("matched", None), ("friction", truth)):
+        sets = [f"sim.model_path={model}", "lower.role=teleop"]
+        sets += [f"sim.plant_model={plant}"] if plant else []
+        rows = run_replay(track, make_config("redundant-free", sets))
+        w = FitWatch(model, 0.001)
+        for k in range(0, len(rows), 37):
+            w.feed("rec", rows[k : k + 37])
+        said[name] = w
+    assert said["matched"].joints == ("u1", "u2", "u3", "l1", "l2")
+    r = said["matched"].status()["residual"]
+    assert not said["matched"].raised and max(r.values()) < 1e-5, r
+    assert said["friction"].raised
