@@ -30,19 +30,21 @@ def _identify(
 
     from server.identify.data import load
     from server.identify.fit import identify
-    from server.identify.params import parse_fit
+    from server.identify.params import default_fit, parse_fit
     from server.identify.write import write_all
     from server.plant.calibration import load_calibration, resolve_calibration
     from server.plant.sim import resolve_model
 
-    names = parse_fit(fit)
-    model_path = resolve_model(model or "trep")
+    asked = parse_fit(fit) if fit is not None else None
     cal = load_calibration(resolve_calibration(calibration or "default"))
     measured = [load(p) for p in records]
+    # (the model of the arm recorded, unless named: the redundant one has a joint u3)
+    model_path = resolve_model(model or ("redundant" if "u3" in measured[0].joints else "trep"))
     if command_lag is not None:  # (a CSV or MCAP does not say; a recording's folder does)
         if not 0 <= command_lag <= 10:
             raise TrepError(f"--command-lag {command_lag}: 0 to 10 ticks")
         measured = [replace(m, lag=command_lag) for m in measured]
+    names = asked or default_fit(measured[0].joints)
     result = identify(measured, model_path, cal, names, progress=_say(quiet))
     write_all(out, result, model_path, cal)
     log.info(
@@ -71,13 +73,12 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from server.identify.excitation import PRESET, SETTINGS, excitation
+    from server.identify.excitation import MAX_S, MIN_S, PRESETS, SETTINGS, excitation
+    from server.plant.sim import check_truth, model_links, resolve_model, resolve_plant_model
     from server.recording.as_csv import StateCsvWriter
     from server.tools.replay import make_config, stream_replay
 
     out = Path(args.out)
-    from server.identify.excitation import MAX_S, MIN_S
-
     if not MIN_S <= args.duration <= MAX_S:
         raise TrepError(f"--duration: a calibration run lasts {MIN_S:.0f} to {MAX_S:.0f} s")
     if args.plant == "hardware":
@@ -88,19 +89,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         track = excitation(args.duration)
     except ValueError as exc:
         raise TrepError(f"--duration: {exc}") from None
-    sets = list(SETTINGS)
+    model = resolve_model(args.model or "trep")
+    sets = [*SETTINGS, f"sim.model_path={model}", f"sim.seed={args.seed}"]
     if args.plant_model:
-        from server.plant.sim import check_truth, resolve_model, resolve_plant_model
-
         truth = resolve_plant_model(args.plant_model)
-        check_truth(resolve_model(args.model or "trep"), truth)
+        check_truth(model, truth)
         sets.append(f"sim.plant_model={truth}")
-    if args.model:
-        from server.plant.sim import resolve_model
-
-        sets.append(f"sim.model_path={resolve_model(args.model)}")
-    sets.append(f"sim.seed={args.seed}")
-    cfg = make_config(PRESET, sets)
+    cfg = make_config(PRESETS[model_links(model)], sets)
     if not out.resolve().parent.is_dir():
         raise TrepError(f"--out {out}: its folder does not exist")
     out.mkdir(exist_ok=True)

@@ -11,12 +11,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from server.identify.params import IdentifyError
-from server.signals import JOINTS, ROW_COLUMNS
+from server.signals import JOINTS, ROW_COLUMNS, joints
 
 MIN_SECONDS = 10.0  # less determines nothing of a base that rings at ~1.8 Hz
-CMD = tuple(f"dq_cmd_{j}" for j in JOINTS)
-ENC = tuple(f"q_{j}" for j in JOINTS)
-NEEDED = ("t", "defl_meas", *ENC, *CMD)
+
+
+def needed(joints_: tuple[str, ...]) -> tuple[str, ...]:
+    """The columns identification reads of a log of these joints."""
+    return ("t", "defl_meas", *(f"q_{j}" for j in joints_), *(f"dq_cmd_{j}" for j in joints_))
 
 
 @dataclass(frozen=True)
@@ -24,10 +26,11 @@ class Measured:
     name: str
     dt: float  # the control step, s
     t: NDArray[np.float64]  # (N,) s
-    cmd: NDArray[np.float64]  # (N, 4) the servo commands of each tick, rad/s
-    q: NDArray[np.float64]  # (N, 4) the encoders at the start of each tick, rad
+    cmd: NDArray[np.float64]  # (N, joints) the servo commands of each tick, rad/s
+    q: NDArray[np.float64]  # (N, joints) the encoders at the start of each tick, rad
     defl: NDArray[np.float64]  # (N,) the strain gauge, m (through the host's calibration)
     lag: int = 0  # ticks from a row's read to the step its command drove (Meta's)
+    joints: tuple[str, ...] = JOINTS  # the model's (u3 too on the redundant arm)
 
     @property
     def applied(self) -> NDArray[np.float64]:
@@ -43,18 +46,21 @@ class Measured:
 
 
 def _from_columns(
-    name: str, cols: dict[str, NDArray[np.float64]], dt: float, lag: int = 0
+    name: str,
+    cols: dict[str, NDArray[np.float64]],
+    dt: float,
+    lag: int = 0,
+    joints_: tuple[str, ...] = JOINTS,
 ) -> Measured:
-    missing = [c for c in NEEDED if c not in cols]
+    missing = [c for c in needed(joints_) if c not in cols]
     if missing:
         raise IdentifyError(f"{name}: not a state log (SPEC §8.2): no column {', '.join(missing)}")
-    for c in NEEDED:
+    for c in needed(joints_):
         if not np.all(np.isfinite(cols[c])):
             raise IdentifyError(f"{name}: column {c} holds a non-finite value")
-    cmd = np.column_stack([cols[c] for c in CMD])
-    m = Measured(
-        name, dt, cols["t"], cmd, np.column_stack([cols[c] for c in ENC]), cols["defl_meas"], lag
-    )
+    cmd = np.column_stack([cols[f"dq_cmd_{j}"] for j in joints_])
+    q = np.column_stack([cols[f"q_{j}"] for j in joints_])
+    m = Measured(name, dt, cols["t"], cmd, q, cols["defl_meas"], lag, joints_)
     if not np.any(np.abs(cmd) > 1e-9):
         raise IdentifyError(
             f"{name}: no servo commands (dq_cmd_* all zero): nothing drove "
@@ -77,17 +83,13 @@ def _read_folder(path: Path) -> Measured:
         meta = store.meta(path.name)
     except RecordingError as exc:
         raise IdentifyError(f"{path}: {exc}") from None
-    if meta.links_u != 2:
-        raise IdentifyError(
-            f"{path}: a {meta.links_u}-link upper arm; identification is "
-            "of the testbed's two 2-link arms"
-        )
     rows = store.rows(path.name)
     if not len(rows):
         raise IdentifyError(f"{path}: the recording holds no ticks")
-    cols = {c: rows[:, ROW_COLUMNS.index(c)] for c in NEEDED}
+    joints_ = joints(meta.links_u)
+    cols = {c: rows[:, ROW_COLUMNS.index(c)] for c in needed(joints_)}
     cols["t"] = np.arange(len(rows)) * meta.control_dt
-    return _from_columns(str(path), cols, meta.control_dt, meta.command_lag_ticks)
+    return _from_columns(str(path), cols, meta.control_dt, meta.command_lag_ticks, joints_)
 
 
 def _read_csv(path: Path) -> Measured:
@@ -97,13 +99,16 @@ def _read_csv(path: Path) -> Measured:
         frame = pl.read_csv(path, infer_schema_length=0)
     except (OSError, pl.exceptions.PolarsError) as exc:
         raise IdentifyError(f"{path}: not a readable CSV state log: {exc}") from None
+    joints_ = joints(3 if "q_u3" in frame.columns else 2)
     try:
-        cols = {c: frame[c].cast(pl.Float64).to_numpy() for c in NEEDED if c in frame.columns}
+        cols = {
+            c: frame[c].cast(pl.Float64).to_numpy() for c in needed(joints_) if c in frame.columns
+        }
     except pl.exceptions.PolarsError as exc:
         raise IdentifyError(f"{path}: a value is not a number: {exc}") from None
     t = cols.get("t")
     dt = float(np.median(np.diff(t))) if t is not None and len(t) > 1 else 0.001
-    return _from_columns(str(path), cols, dt)
+    return _from_columns(str(path), cols, dt, joints_=joints_)
 
 
 def _read_mcap(path: Path) -> Measured:
@@ -113,19 +118,21 @@ def _read_mcap(path: Path) -> Measured:
     from server.recording.as_mcap import TOPIC_STATE
 
     rows: list[list[float]] = []
+    columns: tuple[str, ...] = ()
     try:
         with path.open("rb") as fh:
             for _s, _c, msg in make_reader(fh).iter_messages(topics=[TOPIC_STATE]):
                 m = json.loads(msg.data)
-                rows.append([float(m.get(c, np.nan)) for c in NEEDED])
+                columns = columns or needed(joints(3 if "q_u3" in m else 2))
+                rows.append([float(m.get(c, np.nan)) for c in columns])
     except (OSError, McapError, ValueError, TypeError) as exc:
         raise IdentifyError(f"{path}: not a readable recording: {exc}") from None
     if not rows:
         raise IdentifyError(f"{path}: no /state messages")
     a = np.array(rows)
-    cols = {c: a[:, i] for i, c in enumerate(NEEDED)}
+    cols = {c: a[:, i] for i, c in enumerate(columns)}
     dt = float(np.median(np.diff(cols["t"]))) if len(a) > 1 else 0.001
-    return _from_columns(str(path), cols, dt)
+    return _from_columns(str(path), cols, dt, joints_=joints(3 if "q_u3" in columns else 2))
 
 
 def load(path: Path) -> Measured:

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from server.errors import ConfigError
-from server.identify.excitation import DEFAULT_S, PRESET, SETTINGS, excitation
+from server.identify.excitation import DEFAULT_S, PRESETS, SETTINGS, excitation
 from server.inputfile import InputTrack
 
 log = logging.getLogger(__name__)
@@ -29,6 +29,8 @@ class CalibrationHost(Protocol):
     """What the desk uses of the console: why it is busy now, the excitation fed to the
     loop (a player with `state`, `position`, `duration`), the recording's split, the
     recordings folder, the event log, and a restart on other files."""
+
+    links_u: int  # the model's upper arm (the excitation's preset is the arm's)
 
     def calibration_busy(self) -> str | None: ...
 
@@ -96,7 +98,8 @@ class CalibrationDesk:
             action="start",
             recording=rec,
         )
-        self._player = self.host.run_excitation(excitation(self.duration_s), PRESET, _overrides())
+        track, preset = excitation(self.duration_s), PRESETS[self.host.links_u]
+        self._player = self.host.run_excitation(track, preset, _overrides())
         self._task = asyncio.create_task(self._run(), name="calibration")
 
     async def abort(self, why: str = "aborted") -> None:

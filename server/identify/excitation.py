@@ -18,6 +18,9 @@ SHORTEST_S = 20.0  # what still shows the base ring down after each arm (tests)
 # What a calibration run sets on top of preset `sc` (dotted --set keys).
 SETTINGS = ("lower.role=teleop", "limits.dq_max=1.5", "sc.dq_cap=1.5")
 PRESET = "sc"
+# ... by the upper arm's links: the redundant arm's teleoperation without reactionless
+# motion or suppression (the base's own response is what is measured)
+PRESETS = {2: PRESET, 3: "redundant-free"}
 AMPLITUDE = 0.6  # stick: 0.048 m/s at the tip after the deadzone
 
 

@@ -21,15 +21,14 @@ from scipy.optimize import OptimizeResult
 from scipy.signal import lfilter
 
 from server.identify.data import Measured
-from server.identify.params import PARAMS, IdentifyError, apply_to_spec
+from server.identify.intervals import correlation_time, jackknife
+from server.identify.params import PARAMS, IdentifyError, apply_to_spec, joint_of
 from server.plant.calibration import Calibration
 from server.plant.sensors import SensorParams
-from server.signals import JOINTS
 
 log = logging.getLogger("trep.identify")
 
 FIT_HZ = 100.0  # the residual's rate: the base rings at ~2 Hz, the servos settle in 10 ms
-SIGNALS = ("defl_meas", *(f"q_{j}" for j in JOINTS))
 UNIDENTIFIABLE = 0.5  # an interval wider than ±50 % of the value (SPEC §14)
 MAX_ITER = 40
 STALL = 1e-4  # a relative fall of the cost below this ends the fit
@@ -90,6 +89,10 @@ class Problem:
 
         self.sysid = sysid
         self.cal = cal
+        self.joints = records[0].joints
+        if any(r.joints != self.joints for r in records):
+            raise IdentifyError("the recordings are of different arms: identify each model apart")
+        self.signals = ("defl_meas", *(f"q_{j}" for j in self.joints))
         try:
             spec = mujoco.MjSpec.from_file(str(model_path))
             spec.add_sensor(
@@ -98,7 +101,7 @@ class Problem:
                 objname="x_b",
                 objtype=mujoco.mjtObj.mjOBJ_JOINT,
             )
-            for j in JOINTS:
+            for j in self.joints:
                 spec.add_sensor(
                     name=f"enc_{j}",
                     type=mujoco.mjtSensor.mjSENS_JOINTPOS,
@@ -107,10 +110,23 @@ class Problem:
                 )
             model = spec.compile()
         except (ValueError, RuntimeError, KeyError) as exc:
+            missing = [j for j in self.joints if spec.joint(f"q_{j}") is None]
+            if missing:
+                raise IdentifyError(
+                    f"model {model_path} does not compile for identification: it has no "
+                    f"joint {missing[0]} of the arm recorded ({' '.join(self.joints)}): give "
+                    "the model it was recorded on (--model)"
+                ) from None
             raise IdentifyError(
                 f"model {model_path} does not compile for identification: "
                 f"{' '.join(str(exc).split())}"
             ) from None
+        if model.nq != 1 + len(self.joints):
+            raise IdentifyError(
+                f"{records[0].name} is of an arm with joints {' '.join(self.joints)}; the "
+                f"model {model_path.name} has {model.nq - 1}: give the model it was recorded "
+                "on (--model)"
+            )
         if abs(model.opt.timestep - records[0].dt) > 1e-9:
             raise IdentifyError(
                 f"{records[0].name} was recorded at {records[0].dt} s a tick; "
@@ -124,7 +140,10 @@ class Problem:
         self.alpha = 1.0 - math.exp(-2.0 * math.pi * sp.strain_filter_hz * records[0].dt)
         filtered = sp.strain_noise_sigma * math.sqrt(self.alpha / (2.0 - self.alpha))
         self.sigma = np.array(
-            [math.hypot(filtered, adc_q / math.sqrt(12)), *([enc_q / math.sqrt(12)] * 4)]
+            [
+                math.hypot(filtered, adc_q / math.sqrt(12)),
+                *([enc_q / math.sqrt(12)] * len(self.joints)),
+            ]
         )
         self.records = records
         # Segments, each started from what the sensors said then (multiple shooting): an
@@ -198,7 +217,7 @@ class Problem:
         y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * x_true0])
         rows = state[pick - k0 - 1]
         defl = (zero + gain * y[pick - k0] - s.zero_volts) / s.volts_per_metre
-        return np.column_stack([defl, rows[:, 2:6]])
+        return np.column_stack([defl, rows[:, 2 : 2 + len(self.joints)]])
 
     def modify_residual(
         self, params, pred_ts, meas_ts, model, return_pred_all, state=None, **_: Any
@@ -235,8 +254,9 @@ class Problem:
     def rms(self, params: Any) -> dict[str, float]:
         """RMS per signal, SI units, over every recording."""
         res, _, _ = self.residual_fn()(params.as_vector(), params)
-        r = np.concatenate([np.asarray(x).reshape(-1, len(SIGNALS)) for x in res]) * self.sigma
-        return {s: float(np.sqrt(np.mean(r[:, i] ** 2))) for i, s in enumerate(SIGNALS)}
+        r = np.concatenate([np.asarray(x).reshape(-1, len(self.signals)) for x in res])
+        r = r * self.sigma
+        return {s: float(np.sqrt(np.mean(r[:, i] ** 2))) for i, s in enumerate(self.signals)}
 
 
 def _param_dict(sysid: Any, problem: Problem, names: tuple[str, ...]) -> Any:
@@ -276,6 +296,11 @@ def identify(
     rest fitted again without them."""
     t0 = time.perf_counter()
     problem = Problem(model_path, cal, records)
+    foreign = [n for n in names if joint_of(n) not in (None, *problem.joints)]
+    if foreign:
+        raise IdentifyError(
+            f"--fit {', '.join(foreign)}: the arm recorded has joints {' '.join(problem.joints)}"
+        )
     sysid = problem.sysid
     initial = _param_dict(sysid, problem, names)
     before = problem.rms(initial)
@@ -397,45 +422,7 @@ def _intervals(problem: Problem, opt: Any, result: Any) -> np.ndarray:
     flat = [np.asarray(r).ravel() for r in res]
     jac = np.asarray(result.jac)
     _cov, half = problem.sysid.calculate_intervals(flat, jac)
-    cols = [np.asarray(r).reshape(-1, len(SIGNALS)) for r in res]
-    tau = max(_correlation_time([c[:, i] for c in cols]) for i in range(len(SIGNALS)))
-    return np.maximum(np.asarray(half, dtype=float) * math.sqrt(tau), _jackknife(flat, jac))
-
-
-def _jackknife(flat: list[np.ndarray], jac: np.ndarray) -> np.ndarray:
-    """Leave one segment out, linearised at the optimum (no rollouts): the fit moves by
-    (H - J_iᵀJ_i)⁻¹ J_iᵀ r_i."""
-    from scipy.stats import t as student
-
-    n = len(flat)
-    if n < 3 or jac.shape[0] != sum(len(r) for r in flat):
-        return np.zeros(jac.shape[1])
-    h = jac.T @ jac
-    moves, row = [], 0
-    for r in flat:
-        ji = jac[row : row + len(r)]
-        row += len(r)
-        try:
-            moves.append(np.linalg.solve(h - ji.T @ ji, ji.T @ r))
-        except np.linalg.LinAlgError:
-            return np.full(jac.shape[1], np.inf)
-    d = np.array(moves)
-    var = (n - 1) / n * np.sum((d - d.mean(axis=0)) ** 2, axis=0)
-    return np.sqrt(var) * float(student.ppf(0.975, n - 1))
-
-
-def _correlation_time(pieces: list[np.ndarray], max_lag: int = 50) -> float:
-    """1 + 2 Σ ρ_k over the segments, summed while ρ_k stays positive."""
-    tau = 1.0
-    var = sum(float(np.sum((p - p.mean()) ** 2)) for p in pieces)
-    if var <= 0:
-        return tau
-    for k in range(1, max_lag):
-        c = sum(
-            float(np.sum((p[k:] - p.mean()) * (p[:-k] - p.mean()))) for p in pieces if len(p) > k
-        )
-        rho = c / var
-        if rho <= 0.0:
-            break
-        tau += 2.0 * rho
-    return tau
+    n = len(problem.signals)
+    cols = [np.asarray(r).reshape(-1, n) for r in res]
+    tau = max(correlation_time([c[:, i] for c in cols]) for i in range(n))
+    return np.maximum(np.asarray(half, dtype=float) * math.sqrt(tau), jackknife(flat, jac))

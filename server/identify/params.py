@@ -12,7 +12,7 @@ import mujoco
 from server.errors import TrepError
 from server.plant.calibration import Calibration
 from server.plant.model_values import set_physical
-from server.signals import JOINTS
+from server.signals import JOINT_SLOTS, JOINTS
 
 
 class IdentifyError(TrepError):
@@ -96,7 +96,7 @@ def _defs() -> dict[str, ParamDef]:
             sensing=True,
         ),
     ]
-    for i, j in enumerate(JOINTS):
+    for j in JOINT_SLOTS:  # (u3: the redundant arm's, SPEC §2.6)
         d += [
             ParamDef(
                 f"servo.kv.{j}",
@@ -112,20 +112,39 @@ def _defs() -> dict[str, ParamDef]:
                 _friction_bounds,
                 f"slow sweeps and reversals of joint {j}",
             ),
-            ParamDef(
-                f"dac.gain.{j}",
-                "1",
-                lambda s, c, i=i: c.dac.gain[i],
-                _rel(0.5, 2.0),
-                f"steady speeds on joint {j} (the encoders against the command)",
-            ),
         ]
+    # (the I/O box's D/A converters: one per joint of the two 2-link arms)
+    d += [
+        ParamDef(
+            f"dac.gain.{j}",
+            "1",
+            lambda s, c, i=i: c.dac.gain[i],
+            _rel(0.5, 2.0),
+            f"steady speeds on joint {j} (the encoders against the command)",
+        )
+        for i, j in enumerate(JOINTS)
+    ]
     return {p.name: p for p in d}
 
 
 PARAMS: dict[str, ParamDef] = _defs()
-# Weighed parts are inputs, not unknowns: fitted only when asked (SPEC §14).
-DEFAULT_FIT: tuple[str, ...] = tuple(n for n in PARAMS if n != "base.mass")
+
+
+def joint_of(name: str) -> str | None:
+    """The joint a parameter belongs to (servo.kv.u3: u3), None for the base's and others."""
+    head, _, j = name.rpartition(".")
+    return j if head in ("servo.kv", "friction", "dac.gain") else None
+
+
+def default_fit(joints: tuple[str, ...] = JOINTS) -> tuple[str, ...]:
+    """Every parameter of a model with these joints but the weighed base mass (weighed
+    parts are inputs, not unknowns: fitted only when asked, SPEC §14)."""
+    return tuple(
+        n for n in PARAMS if n != "base.mass" and (joint_of(n) is None or joint_of(n) in joints)
+    )
+
+
+DEFAULT_FIT: tuple[str, ...] = default_fit()
 
 
 def parse_fit(text: str | None) -> tuple[str, ...]:
@@ -150,9 +169,14 @@ def apply_to_spec(spec: mujoco.MjSpec, values: dict[str, float], cal: Calibratio
     commanded speed: the velocity actuator's gain, its damping term unchanged."""
     for name, v in values.items():
         set_physical(spec, name, v)
-    for i, j in enumerate(JOINTS):
+    for j in JOINT_SLOTS:
         act = spec.actuator(_servo(j))
+        if act is None:  # (no u3 on a 2-link arm)
+            continue
         kv = values.get(f"servo.kv.{j}", float(act.gainprm[0]))
-        g = values.get(f"dac.gain.{j}", cal.dac.gain[i]) / cal.dac.gain[i]
+        g = 1.0  # (u3 has no D/A of the box's)
+        if j in JOINTS:
+            i = JOINTS.index(j)
+            g = values.get(f"dac.gain.{j}", cal.dac.gain[i]) / cal.dac.gain[i]
         act.gainprm[0] = kv * g
         act.biasprm[2] = -kv

@@ -215,3 +215,52 @@ def test_a_command_is_held_against_the_step_it_drove_through_an_io_box(runs, tmp
     assert main(["identify", str(runs["both"]), "--out", str(out), "--command-lag", "11"]) == 2
     assert "--command-lag 11: 0 to 10 ticks" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_redundant_arm_is_identified_with_its_third_joint(tmp_path, capsys):
+    """SPEC §2.6's 3-link upper arm (JOINT u3 in SPEC §14's names): its calibration
+    excitation (preset redundant-free: teleoperated, nothing reactionless) on a truth with
+    a stiffer beam, a heavier tip and friction in u3; `trep identify` on its CSV picks the
+    redundant model itself and holds u3's encoder too."""
+    from server.identify.excitation import PRESETS
+    from server.plant.sim import resolve_model
+    from server.recording.as_csv import write_state_csv
+
+    model = resolve_model("redundant")
+    spec = mujoco.MjSpec.from_file(str(model))
+    truth_values = {**TRUTH, "friction.u3": 0.01}
+    spec.joint("x_b").stiffness[0] = TRUTH["base.stiffness"]
+    spec.joint("x_b").damping[0] = TRUTH["base.damping"]
+    spec.body("u_tip_payload").mass = TRUTH["payload.u"]
+    spec.joint("q_u3").frictionloss = truth_values["friction.u3"]
+    truth = tmp_path / "truth.xml"
+    truth.write_text(spec.to_xml())
+    sets = [*SETTINGS, f"sim.model_path={model}", f"sim.plant_model={truth}"]
+    rows = run_replay(excitation(SECONDS), make_config(PRESETS[3], sets))
+    run = tmp_path / "redundant.csv"
+    write_state_csv(run, rows, 3)
+    names = (*truth_values, "servo.kv.u3")
+    out = tmp_path / "fit"
+    assert main(["identify", str(run), "--out", str(out), "--fit", ",".join(names), "-q"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for n, v in truth_values.items():
+        p = doc[n]
+        assert p["identifiable"] and p["lo"] <= v <= p["hi"], (n, p, v)
+    k_b = doc["base.stiffness"]["value"]
+    assert abs(k_b / TRUTH["base.stiffness"] - 1) < TARGET["base.stiffness"], k_b
+    assert "q_u3" in doc["residual_after"]
+    assert doc["residual_after"]["q_u3"] < doc["residual_before"]["q_u3"]
+    fitted = mujoco.MjModel.from_xml_path(str(out / "model.xml"))
+    assert fitted.nq == 6
+    assert fitted.joint("q_u3").frictionloss[0] == pytest.approx(doc["friction.u3"]["value"])
+    # a 2-link recording cannot be asked for u3, nor fitted on the 3-link model
+    assert main(["identify", str(run), "--out", str(tmp_path / "x"), "--fit", "servo.kv.u3",
+                 "--model", "trep", "-q"]) == 2  # fmt: skip
+    assert "has no joint u3" in capsys.readouterr().err
+
+
+def test_a_2_link_recording_asked_for_u3_is_refused(runs, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["identify", str(runs["upper"]), "--out", str(out), "--fit", "friction.u3"]) == 2
+    assert "--fit friction.u3: the arm recorded has joints u1 u2 l1 l2" in capsys.readouterr().err
+    assert not out.exists()
