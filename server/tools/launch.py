@@ -141,6 +141,10 @@ class LocalConsole:
     def __enter__(self) -> LocalConsole:
         try:
             self.wait_healthy()
+        except TrepError as exc:
+            why = self.last_words()  # (its log goes with its folder)
+            self.stop()
+            raise TrepError(f"{exc.args[0].split(': see ')[0]}: {why}") from None
         except BaseException:
             self.stop()
             raise
@@ -151,6 +155,15 @@ class LocalConsole:
         self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.stop()
+
+    def last_words(self) -> str:
+        """The server's first error (or its last line): why it stopped or never served."""
+        try:
+            lines = [ln.strip() for ln in self.log_path.read_text().splitlines() if ln.strip()]
+        except OSError:
+            return "(no log)"
+        said = [ln for ln in lines if ln.startswith("ERROR ")] or lines[-1:] or ["(no log)"]
+        return said[0].removeprefix("ERROR ").partition(": ")[2] or said[0]
 
     def get(self, path: str, timeout: float = 5.0) -> Any:
         with urllib.request.urlopen(self.url + path, timeout=timeout) as r:

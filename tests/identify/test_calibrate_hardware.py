@@ -5,6 +5,7 @@ loop, its recording fitted; the known perturbations recovered within their inter
 from __future__ import annotations
 
 import json
+import socket
 
 import mujoco
 import polars as pl
@@ -69,4 +70,16 @@ def test_bad_hardware_calibrations_are_named_and_start_nothing(tmp_path, capsys)
         assert says in capsys.readouterr().err, args
     assert main(["calibrate", "--io", "127.0.0.1:5005", "--out", str(out), "-q"]) == 2
     assert "the hardware plant's" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_no_box_answering_is_named_with_what_to_do_and_writes_nothing(tmp_path, capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # (a port nobody serves)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "out"
+    args = ["calibrate", "--plant", "hardware", "--io", f"127.0.0.1:{port}", "--duration", "60"]
+    assert main([*args, "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "no I/O box answers" in err and "trep emulator" in err, err
     assert not out.exists()
