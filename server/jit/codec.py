@@ -95,17 +95,18 @@ def flat(t: tuple) -> np.ndarray:
 
 def unflat_py(a: np.ndarray, t: type, i: int = 0) -> Any:
     """unflat in Python: T from a[i:i + size(T)]."""
-    values = iter(a[i : i + size(t)].tolist())
+    return _build(t, iter(a[i : i + size(t)].tolist()))
 
-    def build(tp: Any) -> Any:
-        if _is_namedtuple(tp):
-            return tp(*(build(sub) for _, sub in _fields(tp)))
-        if get_origin(tp) is tuple:
-            return tuple(build(sub) for sub in get_args(tp))
-        v = next(values)
-        return bool(v != 0.0) if tp is bool else int(v) if tp is int else v
 
-    return build(t)
+def _build(tp: Any, values: Iterator[float]) -> Any:
+    # (a module function: a nested one that calls itself is a reference cycle per call,
+    # which the I/O-box emulator, running with the cyclic collector off, never freed)
+    if _is_namedtuple(tp):
+        return tp(*[_build(sub, values) for _, sub in _fields(tp)])
+    if get_origin(tp) is tuple:
+        return tuple([_build(sub, values) for sub in get_args(tp)])
+    v = next(values)
+    return bool(v != 0.0) if tp is bool else int(v) if tp is int else v
 
 
 # -- from a pydantic declaration --------------------------------------------------------

@@ -265,3 +265,29 @@ def test_a_nan_from_the_controllers_reaches_no_dac_and_is_a_fault_naming_the_joi
     assert ctrl.estop and max(abs(a - b) for a, b in zip(plant.read().q, q0, strict=True)) < 1e-3
     plant.clear_faults()
     assert plant.diagnostics()[D["plant_fault"]] == 0
+
+
+def test_the_emulators_tick_leaves_no_cyclic_garbage():
+    """`trep emulator` runs with the cyclic collector off (its pauses would silence the
+    box): a tick must free everything by reference counting.  The plant's Python read
+    made a reference cycle a tick (a nested function calling itself), and the emulator
+    grew by 1.3 MB a second."""
+    import gc
+    import time
+
+    from server.plant.emulator import EmulatorConfig, IOBoxEmulator
+
+    box = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0"), VM_CAL)
+    try:
+        for _ in range(50):
+            box.tick(time.monotonic())
+        gc.collect()
+        gc.disable()
+        try:
+            for _ in range(500):
+                box.tick(time.monotonic())
+            assert gc.collect() == 0
+        finally:
+            gc.enable()
+    finally:
+        box.sock.close()
