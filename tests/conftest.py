@@ -109,7 +109,6 @@ def _module_scoped(item) -> bool:
 # suite's workers (`--dist loadgroup`): spread over both, a worker waiting for the
 # other's browser module sat idle for much of the run.
 BROWSER_TURN = ("tests/browser/", "tests/console/test_phantom_live.py",
-                "tests/console/test_phantom_pace.py",
                 "tests/identify/test_calibrate_hardware.py")  # fmt: skip
 
 
