@@ -131,8 +131,8 @@ def _calibrate_through_a_console(args: argparse.Namespace, out: Path) -> int:
         raise TrepError("--plant-model: on the hardware plant the robot itself is the truth")
     if args.fit:
         raise TrepError(
-            "--fit: the hardware run fits the console's parameters; run "
-            "trep identify on its recording for others"
+            "--fit: the testbed's run fits the default parameters; for others run "
+            "trep identify DIR/calibration-run.csv --command-lag 1 --fit ... after it"
         )
     if not out.resolve().parent.is_dir():
         raise TrepError(f"--out {out}: its folder does not exist")
