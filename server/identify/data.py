@@ -34,7 +34,7 @@ class Measured:
 
     @property
     def applied(self) -> NDArray[np.float64]:
-        """(N, 4) the command each tick's step was driven by: the row's, `lag` rows back
+        """(N, joints) the command each tick's step was driven by: the row's, `lag` rows back
         (the first rows' own before it: the run starts at rest)."""
         if not self.lag:
             return self.cmd
