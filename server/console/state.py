@@ -104,10 +104,11 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         self.store = RecordingStore(settings.recordings)
         self.comparisons = Comparisons(self.store, settings.model)
         self.videos = Videos(self.store)
+        lag = command_lag(settings.plant)  # (the recording's and the fit watch's)
         self.recorder = Recorder(
             self.store, self.control.ex, params.sim.control_dt, self.control.process_alive,
             keep_bytes=settings.keep_gb * 1e9, min_free_bytes=settings.min_free_gb * 1e9,
-            command_lag_ticks=command_lag(settings.plant),
+            command_lag_ticks=lag,
         )  # fmt: skip
         self.control.on_start.append(
             lambda: self.recorder.begin(
@@ -117,8 +118,7 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         self.control.on_stop.append(self.recorder.end)
         # The fit watched live (SPEC §14): every tick against the believed model.
         self.fit_text: str | None = None
-        self.fit_watch = FitWatch(settings.model, params.sim.control_dt, self._fit_changed,
-                                  command_lag(settings.plant))  # fmt: skip
+        self.fit_watch = FitWatch(settings.model, params.sim.control_dt, self._fit_changed, lag)
         self.recorder.listeners.append(self.fit_watch.feed)
         self.control.on_start.append(self.fit_watch.reset)
         self.training = Training(self, *(training or open_training(settings)))

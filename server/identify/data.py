@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +44,11 @@ class Measured:
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+
+def _joints_of(columns: Any) -> tuple[str, ...]:
+    """The arm a log's columns are of: the redundant one logs q_u3 (SPEC §2.6)."""
+    return joints(3 if "q_u3" in columns else 2)
 
 
 def _from_columns(
@@ -99,7 +105,7 @@ def _read_csv(path: Path) -> Measured:
         frame = pl.read_csv(path, infer_schema_length=0)
     except (OSError, pl.exceptions.PolarsError) as exc:
         raise IdentifyError(f"{path}: not a readable CSV state log: {exc}") from None
-    joints_ = joints(3 if "q_u3" in frame.columns else 2)
+    joints_ = _joints_of(frame.columns)
     try:
         cols = {
             c: frame[c].cast(pl.Float64).to_numpy() for c in needed(joints_) if c in frame.columns
@@ -118,21 +124,21 @@ def _read_mcap(path: Path) -> Measured:
     from server.recording.as_mcap import TOPIC_STATE
 
     rows: list[list[float]] = []
-    columns: tuple[str, ...] = ()
+    joints_: tuple[str, ...] = ()
     try:
         with path.open("rb") as fh:
             for _s, _c, msg in make_reader(fh).iter_messages(topics=[TOPIC_STATE]):
                 m = json.loads(msg.data)
-                columns = columns or needed(joints(3 if "q_u3" in m else 2))
-                rows.append([float(m.get(c, np.nan)) for c in columns])
+                joints_ = joints_ or _joints_of(m)
+                rows.append([float(m.get(c, np.nan)) for c in needed(joints_)])
     except (OSError, McapError, ValueError, TypeError) as exc:
         raise IdentifyError(f"{path}: not a readable recording: {exc}") from None
     if not rows:
         raise IdentifyError(f"{path}: no /state messages")
     a = np.array(rows)
-    cols = {c: a[:, i] for i, c in enumerate(columns)}
+    cols = {c: a[:, i] for i, c in enumerate(needed(joints_))}
     dt = float(np.median(np.diff(cols["t"]))) if len(a) > 1 else 0.001
-    return _from_columns(str(path), cols, dt, joints_=joints(3 if "q_u3" in columns else 2))
+    return _from_columns(str(path), cols, dt, joints_=joints_)
 
 
 def load(path: Path) -> Measured:

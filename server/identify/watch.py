@@ -110,14 +110,13 @@ class FitWatch:
     def _window(self, w: NDArray[np.float64], driven: NDArray[np.float64]) -> None:
         out = self._rollouts(w, driven)
         defl0 = w[0, _I["defl_meas"]]
-        a = self.alpha
+        a, n = self.alpha, len(self.joints)
 
         def seen(states: NDArray[np.float64], y0: float) -> NDArray[np.float64]:
             x = states[:, 1]
             y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * y0])
             return np.column_stack([y, states[:, 2 : 2 + n]])  # (WINDOW, 1 + n)
 
-        n = len(self.joints)
         forced = seen(out[0], 0.0)
         basis = [seen(out[i], 0.0) - forced for i in range(1, len(out))]
         # the gauge's filter starts where it read; its free decay is part of the fit

@@ -141,10 +141,6 @@ class LocalConsole:
     def __enter__(self) -> LocalConsole:
         try:
             self.wait_healthy()
-        except TrepError as exc:
-            why = self.last_words()  # (its log goes with its folder)
-            self.stop()
-            raise TrepError(f"{exc.args[0].split(': see ')[0]}: {why}") from None
         except BaseException:
             self.stop()
             raise
@@ -189,14 +185,15 @@ class LocalConsole:
         t_end = time.monotonic() + timeout
         while True:
             if self.proc.poll() is not None:
-                raise TrepError(f"trep serve exited: see {self.log_path}")
+                # (its own words: the log goes with its folder)
+                raise TrepError(f"trep serve exited: {self.last_words()}")
             try:
                 if self.get("/api/health", 1.0)["status"] == "ok":
                     return
             except OSError:
                 pass
             if time.monotonic() > t_end:
-                raise TrepError(f"trep serve did not become healthy: see {self.log_path}")
+                raise TrepError(f"trep serve did not become healthy: {self.last_words()}")
             time.sleep(0.05)  # (start-up is a §9 figure: measured to this step)
 
     def stop(self, keep: bool = False) -> None:

@@ -15,7 +15,7 @@ from server.cli import main
 from tests.conftest import report
 from tests.identify.test_identify import TARGET, TRUTH, _truth
 from tests.machine_lock import browser_turn
-from tests.plant.test_hardware_e2e import VM_CAL, Emulator
+from tests.plant.test_hardware_e2e import VM_CAL, Emulator, host_args
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -37,22 +37,7 @@ def test_a_calibration_run_through_the_emulator_recovers_the_truth(tmp_path, cap
     emu = Emulator(tmp_path / "emulator.log", "--calibration", str(VM_CAL), "--model", str(truth))
     out = tmp_path / "fit"
     try:
-        rc = main(
-            [
-                "calibrate",
-                "--plant",
-                "hardware",
-                "--io",
-                f"127.0.0.1:{emu.port}",
-                "--calibration",
-                str(VM_CAL),
-                "--duration",
-                "60",
-                "--out",
-                str(out),
-                "-q",
-            ]
-        )
+        rc = main(["calibrate", *host_args(emu), "--duration", "60", "--out", str(out), "-q"])
     finally:
         emu.stop()
     captured = capsys.readouterr()

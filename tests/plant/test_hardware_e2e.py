@@ -59,20 +59,17 @@ class Emulator:
             self.proc.wait(5)
 
 
+def host_args(emu: Emulator) -> list[str]:
+    """A host's options for the emulated box: the hardware plant at its port, its
+    calibration."""
+    return ["--plant", "hardware", "--io", f"127.0.0.1:{emu.port}", "--calibration", str(VM_CAL)]
+
+
 @contextlib.contextmanager
 def hardware_rig(tmp_path: Path, *emulator_args: str):
     """`trep emulator` and `trep serve --plant hardware` against it, both stopped after."""
     emu = Emulator(tmp_path / "emulator.log", "--calibration", str(VM_CAL), *emulator_args)
-    srv = ServerProcess(
-        tmp_path / "serve.log",
-        180,
-        "--plant",
-        "hardware",
-        "--io",
-        f"127.0.0.1:{emu.port}",
-        "--calibration",
-        str(VM_CAL),
-    )
+    srv = ServerProcess(tmp_path / "serve.log", 180, *host_args(emu))
     try:
         srv.wait_healthy()
         yield emu, srv
