@@ -259,6 +259,8 @@ def test_rapid_replay_clicks_start_one_replay(browser, server):
     try:
         row = c.page.locator(f'#rec-list .rec-item[data-id="{live["recording"]}"]')
         row.wait_for(timeout=10_000)
+        seen = server.get("/api/events")
+        after = seen[-1]["seq"] if seen else 0  # (a rerun's first attempt replayed too)
         # a triple click, in one moment (Playwright's own clicks wait for each other)
         row.locator('button[data-act="replay"]').evaluate(
             "b => { b.click(); b.click(); b.click(); }"
@@ -267,7 +269,7 @@ def test_rapid_replay_clicks_start_one_replay(browser, server):
         time.sleep(1.0)
         row.locator('button[data-act="replay"]').click()  # again, while it plays
         assert "Stop replay first" in c.page.locator("#rec-error").inner_text()
-        events = server.get("/api/events")
+        events = [e for e in server.get("/api/events") if e["seq"] > after]
         starts = [e for e in events if e["kind"] == "replay" and e["text"].startswith("replay of")]
         assert len(starts) == 1, starts
         c.page.click("#replay-stop")

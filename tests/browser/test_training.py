@@ -70,13 +70,18 @@ def _train(c, server) -> None:
                            timeout=10_000)  # fmt: skip
     page.locator("#train-lists").screenshot(path=str(DOCS / "training-leaderboard.png"))
 
-    # watch: the completed attempt's recording replays in the console
+    # watch: Ada's best attempt's recording replays in the console (this one, unless a
+    # rerun of this test on the same console left a better one)
+    best = server.get("/api/training/leaderboard?task=reach-basics")[0]
+    assert best["operator"] == "Ada" and best["best"] >= end["result"]["total"], best
+    if best["attempts"] == 2:  # this attempt and the abandoned one: this run's only score
+        assert best["recording"] == end["recording"], (best, end)
     page.locator("#train-board button[data-watch]").first.click()
     t_end = time.monotonic() + 10.0
     while (server.get("/api/replay") or {}).get("state") != "playing":
         assert time.monotonic() < t_end, page.inner_text("#train-error")
         time.sleep(0.1)
     rep = server.get("/api/replay")
-    assert rep["recording"] == end["recording"]
+    assert rep["recording"] == best["recording"]
     server.post("/api/replay/stop")
     assert not c.errors(), c.errors()

@@ -10,6 +10,7 @@ import pytest
 
 from server.console.supervisor import ControlSupervisor
 from server.control.controller import ControlConfig
+from server.control.exchange import CT_HEARTBEAT
 from server.control.loop import LoopParams
 from server.control.modes import preset
 
@@ -132,12 +133,13 @@ def test_a_server_that_stops_beating_has_the_arms_stopped_and_the_loop_waits_for
     and the deadman is let go once.  (A dead server: tests/console/test_serve.py.)"""
     seq = _drive(loop, 0.4)
     assert abs(_state(loop)[0]["dq_cmd_u2"]) > 0.05
-    # the server stalls: no more heartbeats (the last one within HEARTBEAT_S before
-    # this), input still arrives; timed from here, not from the join, which a loaded
-    # machine may take most of the timeout to return from
-    t0 = time.monotonic()
+    # the server stalls: no more heartbeats, input still arrives; timed from the last
+    # beat written, not from here (a loaded machine may starve the beat thread for most
+    # of the timeout before this point, and take as long again to join it)
     loop._beating.clear()
-    loop._beat_thread.join(1.0)
+    loop._beat_thread.join(2.0)
+    assert not loop._beat_thread.is_alive()
+    t0 = loop.ex.control.read()[CT_HEARTBEAT] / 1e9
     while abs(_state(loop)[0]["dq_cmd_u2"]) > 0.0:
         assert time.monotonic() - t0 < 2.0, "the arms did not stop within 2 s"
         seq += 1
