@@ -95,6 +95,9 @@ RING_FIELDS = (
     *(f"b{i}" for i in range(N_BUTTONS)),
     "events",
     "modes_version",
+    # the box's word on the step from this tick's reading (Plant.io_cmd_lag): the command
+    # of the row io_cmd_lag before drives it; NaN without a box or a fresh status
+    "io_cmd_lag",
 )
 EV_ESTOP, EV_RESET, EV_DISTURB = 1, 2, 4  # EV_DISTURB: a training task's base kick (§13)
 EV_READY = 8  # with EV_RESET: that reset travels to the ready posture

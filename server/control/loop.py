@@ -70,6 +70,7 @@ from server.control.plan import OnboardPlan
 from server.control.tick import N_COLUMNS, tick, warm_tick, warm_up
 from server.errors import TrepError, problems
 from server.plant.base import DIAG_FIELDS
+from server.plant.beat import correction_ns
 from server.plant.calibration import DEFAULT_CALIBRATION
 from server.plant.factory import make_plant
 from server.plant.sim import SimConfig, load_model
@@ -225,9 +226,11 @@ class _Loop:
             hb = ctl[CT_HEARTBEAT]
             stalled = bool(hb) and now - hb > self.timeout_ns
             if stalled and not self.server_stalled:
-                log.warning("no heartbeat from the server for %.1f s: arms stopped until "
-                            "it beats again and the deadman is let go once",
-                            (now - hb) / 1e9)  # fmt: skip
+                log.warning(
+                    "no heartbeat from the server for %.1f s: arms stopped until "
+                    "it beats again and the deadman is let go once",
+                    (now - hb) / 1e9,
+                )
                 self.status[S["server_stalls"]] += 1
             elif self.server_stalled and not stalled:
                 log.info("the server beats again")
@@ -340,9 +343,17 @@ class _Loop:
         out[:N_COLUMNS], out[ST_STATUS:ST_PRE] = row, st  # (out[ST_PRE:]: before the tick)
         self.ex.state.write(out)
         ring[:N_COLUMNS] = row
-        ring[N_COLUMNS:] = (self.last_input_seq, stale, self.arb.armed, self.connected,
-                            *self.raw_axes, *self.raw_buttons, self.event,
-                            self.modes_version)  # fmt: skip
+        ring[N_COLUMNS:] = (
+            self.last_input_seq,
+            stale,
+            self.arb.armed,
+            self.connected,
+            *self.raw_axes,
+            *self.raw_buttons,
+            self.event,
+            self.modes_version,
+            self.plant.io_cmd_lag,
+        )
         self.ex.ring_push(self.ticks - 1, ring)
 
     # -- the loop --------------------------------------------------------------------------
@@ -364,8 +375,12 @@ class _Loop:
         started = time.monotonic_ns()
         self.hz_t0, self.hz_n = started, 0  # the rate is counted from the first timed tick
         self.deadline = started + period
-        log.info("running at %.0f Hz on the %s plant (pid %d)", 1.0 / self.dt,
-                 self.params.plant, os.getpid())  # fmt: skip
+        log.info(
+            "running at %.0f Hz on the %s plant (pid %d)",
+            1.0 / self.dt,
+            self.params.plant,
+            os.getpid(),
+        )
         try:
             while self.stop["reason"] == STOP_NONE:
                 self._sleep_to(self.deadline)
@@ -380,7 +395,8 @@ class _Loop:
                 tick(self.plant, self.ctrl, use, self.ticks * self.dt, halt, self.row)
                 t_end = time.monotonic_ns()
                 self.publish(self.row, stale, t_start, t_tick, t_end)
-                self.deadline += period
+                # (a plant with a clock of its own, the I/O box, sets the phase)
+                self.deadline += period + correction_ns(self.plant.beat_error_ns(t_start))
                 # Late ticks are caught up (the rate stays exact); only when far behind
                 # (a stall) re-anchor rather than burst through the backlog.
                 if t_end > self.deadline + CATCH_UP * period:
@@ -421,5 +437,9 @@ class _Loop:
             final[ST_STATUS:ST_PRE] = self.status
             final[DQ_CMD] = 0.0  # what the plant was told last
             self.ex.state.write(final)
-        log.info("stopped (%s): arms commanded to zero after %d ticks, %d overruns",
-                 STOP_NAMES.get(self.stop["reason"], "?"), self.ticks, self.overruns)  # fmt: skip
+        log.info(
+            "stopped (%s): arms commanded to zero after %d ticks, %d overruns",
+            STOP_NAMES.get(self.stop["reason"], "?"),
+            self.ticks,
+            self.overruns,
+        )

@@ -116,6 +116,11 @@ class Plant(ABC):
     # a command at its next tick, after the status it answered (a recording says so, and
     # identification holds each command against the state it acted on).
     command_lag_ticks: ClassVar[int] = 0
+    # What the box said of the step from this tick's reading: the command sent
+    # io_cmd_lag ticks before drives it (command_lag_ticks when all is on time; more
+    # where the host missed the box's tick, fewer where the box was late).  NaN where no
+    # box says (the sim) or no fresh status came this tick (the reading was held).
+    io_cmd_lag: float = math.nan
 
     @property
     @abstractmethod
@@ -170,6 +175,11 @@ class Plant(ABC):
         """The sensor filters' state (SENSOR_STATE floats; NaN where a backend has no
         such filter) into `out`: with the controllers' state, where a twin starts."""
         out[:] = np.nan
+
+    def beat_error_ns(self, t_start_ns: int) -> int:
+        """How late this tick started against the plant's own clock (plant/beat.py),
+        ns; 0 for a plant that keeps none (a sim is stepped by the loop's)."""
+        return 0
 
     def diagnostics(self) -> tuple[float, ...]:
         """DIAG_FIELDS, cheap enough to call every tick."""

@@ -40,6 +40,7 @@ from server.plant.base import (
     fault_text,
     first_nonfinite,
 )
+from server.plant.beat import beat_error_ns, recv_stamped, stamp_arrivals
 from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, HwCal, load_calibration
 from server.plant.kernels import plant_library, read_kernel, write_kernel
 from server.plant.protocol import (
@@ -62,6 +63,7 @@ from server.plant.sensors import ENC_STATE, VELOCITY_ALPHA, encoder_velocity
 
 log = logging.getLogger(__name__)
 
+MAX_CMD_LAG = 8  # ticks: a status naming an older command is of another session's start
 CLEAR_FOR_S = 0.1  # after a reset, ask the box to clear its latched faults this long
 
 
@@ -110,6 +112,8 @@ class HardwarePlant(Plant):
         self._cal = np.zeros(size(HwCal))
         self._args = (self.held, self._cal, self.dac, self.refused)
         self._scratch: tuple[np.ndarray, ...] | None = None
+        self._stamped = False
+        self._arrival_ns: int | None = None  # the newest status taken this tick arrived
 
     def _reset_counters(self) -> None:
         self.lost = self.late = self.dup = self.ooo = self.bad = 0
@@ -144,6 +148,7 @@ class HardwarePlant(Plant):
         sock = socket.socket(family, socket.SOCK_DGRAM)
         sock.bind((bind_host, 0))
         sock.setblocking(False)
+        self._stamped = stamp_arrivals(sock)
         self.sock = sock
         self._handshake()
         hardware_library()  # its compiled codec loaded now, not where the watchdog counts
@@ -157,7 +162,7 @@ class HardwarePlant(Plant):
             self.sock.sendto(hello, self.box)
             t_try = time.monotonic() + 0.1
             while time.monotonic() < t_try:
-                for pkt in self._recv_all():
+                for pkt, _arrival in self._recv_all():
                     if isinstance(pkt, Hello):
                         if pkt.version == 0:
                             raise PlantError(
@@ -210,7 +215,10 @@ class HardwarePlant(Plant):
     def prepare(self, ticks: int = 1) -> None:
         """Take in what the box sent (each status through the compiled codec and
         joint-speed estimate); count a tick with none, and fault on a long silence."""
+        self._arrival_ns = None
         fresh = self._poll()
+        lag = (self._seq - self._last.cmd_seq) & 0xFFFFFFFF if fresh and self._last else -2
+        self.io_cmd_lag = float(lag + 1) if 0 <= lag < MAX_CMD_LAG else math.nan  # (_seq: sent)
         if not fresh:
             self.late += 1
             silent_ms = (time.monotonic() - self._t_last_rx) * 1e3
@@ -226,6 +234,9 @@ class HardwarePlant(Plant):
 
     def kernel_args(self) -> tuple[Any, ...]:
         return self._args
+
+    def beat_error_ns(self, t_start_ns: int) -> int:
+        return beat_error_ns(t_start_ns, self._arrival_ns)
 
     def finish(self, ticks: int = 1) -> None:
         """Send the command the compiled write left in `dac` (zero while faulted: a
@@ -293,12 +304,16 @@ class HardwarePlant(Plant):
 
     # -- receiving --------------------------------------------------------------------
 
-    def _recv_all(self) -> list[Hello | Command | Status]:
+    def _recv_all(self) -> list[tuple[Hello | Command | Status, int | None]]:
+        """What arrived, each with its arrival (monotonic ns) where the kernel stamps it."""
         out = []
         assert self.sock is not None
         while True:
             try:
-                data, addr = self.sock.recvfrom(256)
+                if self._stamped:
+                    data, addr, arrival = recv_stamped(self.sock, 256)
+                else:
+                    (data, addr), arrival = self.sock.recvfrom(256), None
             except BlockingIOError:
                 return out
             except OSError:  # e.g. ICMP port unreachable surfaced on a later recv
@@ -307,14 +322,14 @@ class HardwarePlant(Plant):
                 self.bad += 1  # foreign sender
                 continue
             try:
-                out.append(decode(data))
+                out.append((decode(data), arrival))
             except ProtocolError:
                 self.bad += 1
 
     def _poll(self) -> bool:
         """Take in what arrived; True if a newer status came."""
         fresh = False
-        for pkt in self._recv_all():
+        for pkt, arrival in self._recv_all():
             if not isinstance(pkt, Status):
                 if not isinstance(pkt, Hello):
                     self.bad += 1
@@ -329,6 +344,7 @@ class HardwarePlant(Plant):
                     continue
                 self.lost += ((pkt.seq - last.seq) & 0xFFFFFFFF) - 1
             self._take(pkt)
+            self._arrival_ns = arrival
             fresh = True
         return fresh
 

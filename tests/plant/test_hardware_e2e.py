@@ -23,6 +23,7 @@ import pytest
 from websockets.sync.client import connect
 
 from server.cli import main
+from server.recording.store import I_CMD_LAG, RecordingStore
 from tests.conftest import report
 from tests.serve_util import ServerProcess, drive, pad_frame
 
@@ -84,8 +85,17 @@ def rig(request, tmp_path):
         yield pair
 
 
+def _box_said(srv: ServerProcess, rec_id: str) -> dict[float, float]:
+    """The recording's io_cmd_lag (which command the box said drove each step): the
+    share of the ticks at each value, NaN (no fresh status: the reading held) as -1."""
+    lag = RecordingStore(srv.recordings).rows(rec_id)[:, I_CMD_LAG]
+    values, counts = np.unique(np.nan_to_num(lag, nan=-1.0), return_counts=True)
+    return {float(v): float(c) / len(lag) for v, c in zip(values, counts, strict=True)}
+
+
 def _session(srv: ServerProcess, tmp_path: Path) -> tuple[pl.DataFrame, np.ndarray, dict]:
-    """Drive a session, end it, and replay its recording on the sim: (recorded, replayed)."""
+    """Drive a session, end it, and replay its recording on the sim: (recorded, replayed,
+    the loop's status with the box's word on each step as `said`)."""
     with connect(f"ws://127.0.0.1:{srv.port}/ws", open_timeout=10) as ws:
         ws.recv()
         seq = drive(ws.send, 1, 0.3)
@@ -101,7 +111,7 @@ def _session(srv: ServerProcess, tmp_path: Path) -> tuple[pl.DataFrame, np.ndarr
         recorded = pl.read_csv(r.read())
     out = tmp_path / "sim.csv"
     assert main(["replay", str(mcap), "--preset", "sc", "--out", str(out), "-q"]) == 0
-    return recorded, pl.read_csv(out).to_numpy(), status
+    return recorded, pl.read_csv(out).to_numpy(), {**status, "said": _box_said(srv, rec_id)}
 
 
 def _worst(recorded: pl.DataFrame, replayed: np.ndarray, col: str, cols: list[str]) -> float:
@@ -140,6 +150,9 @@ def test_the_console_on_the_hardware_backend_moves_the_arm_like_the_sim(rig, tmp
     )
     assert travel > 0.3  # the arm really moved
     assert status["plant_fault"] == 0
+    # the box named the command it applied on the ticks, and (the host locked to its
+    # beat) it was the one sent a tick before on nearly all (2495 of 2495 alone)
+    assert status["said"].get(1.0, 0.0) > 0.9, status["said"]
     # no truth on hardware: the log's base state is the observer's estimate (finite),
     # never the raw gauge and NaN (docs/columns.md)
     np.testing.assert_array_equal(recorded["x_b"].to_numpy(), recorded["xb_est"].to_numpy())
@@ -173,6 +186,11 @@ def test_ten_percent_packet_loss_is_ridden_through(rig, tmp_path):
     )
     assert status["plant_fault"] == 0
     assert status["io_lost"] > 100  # really lost, and counted
+    # a lost status holds the reading, and the recording says that tick's step unknown
+    # (-1 here); a lost command has the box apply the one before (2)
+    said = status.pop("said")
+    assert 0.05 < said.get(-1.0, 0.0) < 0.2 and said.get(1.0, 0.0) > 0.6, said
+    assert said.get(2.0, 0.0) > 0.02, said
     travel = float(np.ptp(recorded["q_u2"].to_numpy()))
     assert travel > 0.3
     assert worst < 0.2 * travel  # 0.005 rad on a calm machine; a collapse guard here
