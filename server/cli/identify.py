@@ -28,7 +28,7 @@ def _identify(
 ) -> dict:
     from dataclasses import replace
 
-    from server.identify.data import load
+    from server.identify.data import MAX_LAG, load
     from server.identify.fit import identify
     from server.identify.params import default_fit, parse_fit
     from server.identify.write import write_all
@@ -40,9 +40,9 @@ def _identify(
     measured = [load(p) for p in records]
     # (the model of the arm recorded, unless named: the redundant one has a joint u3)
     model_path = resolve_model(model or ("redundant" if "u3" in measured[0].joints else "trep"))
-    if command_lag is not None:  # (a CSV or MCAP does not say; a recording's folder does)
-        if not 0 <= command_lag <= 10:
-            raise TrepError(f"--command-lag {command_lag}: 0 to 10 ticks")
+    if command_lag is not None:  # (an MCAP or a replay's CSV does not say; a recording does)
+        if not 0 <= command_lag <= MAX_LAG:
+            raise TrepError(f"--command-lag {command_lag}: 0 to {MAX_LAG} ticks")
         measured = [replace(m, lag=command_lag) for m in measured]
     names = asked or default_fit(measured[0].joints)
     result = identify(measured, model_path, cal, names, progress=_say(quiet))
@@ -132,7 +132,7 @@ def _calibrate_through_a_console(args: argparse.Namespace, out: Path) -> int:
     if args.fit:
         raise TrepError(
             "--fit: the testbed's run fits the default parameters; for others run "
-            "trep identify DIR/calibration-run.csv --command-lag 1 --fit ... after it"
+            "trep identify DIR/calibration-run.csv --fit ... after it"
         )
     if not out.resolve().parent.is_dir():
         raise TrepError(f"--out {out}: its folder does not exist")

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 from server.identify.params import IdentifyError
 from server.signals import JOINTS, ROW_COLUMNS, joints
 
+MAX_LAG = 10  # ticks, as --command-lag takes
 MIN_SECONDS = 10.0  # less determines nothing of a base that rings at ~1.8 Hz
 
 
@@ -32,14 +33,22 @@ class Measured:
     defl: NDArray[np.float64]  # (N,) the strain gauge, m (through the host's calibration)
     lag: int = 0  # ticks from a row's read to the step its command drove (Meta's)
     joints: tuple[str, ...] = JOINTS  # the model's (u3 too on the redundant arm)
+    # (N,) what the I/O box said of each row (io_cmd_lag): the step from row r was
+    # driven by row r - io_lag[r]'s command; NaN where it said nothing (lag holds)
+    io_lag: NDArray[np.float64] | None = None
 
     @property
     def applied(self) -> NDArray[np.float64]:
         """(N, joints) the command each tick's step was driven by: the row's, `lag` rows back
-        (the first rows' own before it: the run starts at rest)."""
-        if not self.lag:
+        or as many as the box said (the first rows' own before it: the run starts at rest)."""
+        if self.io_lag is None and not self.lag:
             return self.cmd
-        return np.vstack([np.repeat(self.cmd[:1], self.lag, axis=0), self.cmd[: -self.lag]])
+        n = len(self.cmd)
+        lags = np.full(n, float(self.lag))
+        if self.io_lag is not None:
+            lags = np.where(np.isfinite(self.io_lag), self.io_lag, lags)
+        src = np.clip(np.arange(n) - lags.astype(np.int64), 0, n - 1)
+        return self.cmd[src]
 
     @property
     def duration(self) -> float:
@@ -66,7 +75,20 @@ def _from_columns(
             raise IdentifyError(f"{name}: column {c} holds a non-finite value")
     cmd = np.column_stack([cols[f"dq_cmd_{j}"] for j in joints_])
     q = np.column_stack([cols[f"q_{j}"] for j in joints_])
-    m = Measured(name, dt, cols["t"], cmd, q, cols["defl_meas"], lag, joints_)
+    defl = cols["defl_meas"]
+    io_lag = cols.get("io_cmd_lag")
+    said = io_lag[np.isfinite(io_lag)] if io_lag is not None else np.zeros(0)
+    bad = said[(said != np.round(said)) | (said < 0) | (said > MAX_LAG)]
+    if len(bad):
+        raise IdentifyError(
+            f"{name}: column io_cmd_lag holds {bad[0]:g}: a count of ticks, 0 to {MAX_LAG}, "
+            "or empty where the I/O box said nothing"
+        )
+    if len(said):
+        q, defl = _unheld(io_lag, q, defl)
+    else:
+        io_lag = None
+    m = Measured(name, dt, cols["t"], cmd, q, defl, lag, joints_, io_lag)
     if not np.any(np.abs(cmd) > 1e-9):
         raise IdentifyError(
             f"{name}: no servo commands (dq_cmd_* all zero): nothing drove "
@@ -81,8 +103,28 @@ def _from_columns(
     return m
 
 
+Arr = NDArray[np.float64]
+
+
+def _unheld(io_lag: Arr, q: Arr, defl: Arr) -> tuple[Arr, Arr]:
+    """The readings of ticks that had no fresh status from the box (io_lag NaN: the host
+    held the last one) drawn between the fresh ones either side, on the ticks' times:
+    held, they would tell the fit the robot had stood still for a tick."""
+    fresh = np.isfinite(io_lag)
+    if fresh.all():
+        return q, defl
+    k, at = np.flatnonzero(fresh), np.flatnonzero(~fresh)
+
+    def drawn(a: Arr) -> Arr:
+        a = a.copy()
+        a[at] = np.interp(at, k, a[k])
+        return a
+
+    return np.column_stack([drawn(c) for c in q.T]), drawn(defl)
+
+
 def _read_folder(path: Path) -> Measured:
-    from server.recording.store import RecordingError, RecordingStore
+    from server.recording.store import I_CMD_LAG, RecordingError, RecordingStore
 
     store = RecordingStore(path.resolve().parent)
     try:
@@ -95,6 +137,8 @@ def _read_folder(path: Path) -> Measured:
     joints_ = joints(meta.links_u)
     cols = {c: rows[:, ROW_COLUMNS.index(c)] for c in needed(joints_)}
     cols["t"] = np.arange(len(rows)) * meta.control_dt
+    if rows.shape[1] > I_CMD_LAG:
+        cols["io_cmd_lag"] = rows[:, I_CMD_LAG]
     return _from_columns(str(path), cols, meta.control_dt, meta.command_lag_ticks, joints_)
 
 
@@ -108,13 +152,18 @@ def _read_csv(path: Path) -> Measured:
     joints_ = _joints_of(frame.columns)
     try:
         cols = {
-            c: frame[c].cast(pl.Float64).to_numpy() for c in needed(joints_) if c in frame.columns
+            c: frame[c].cast(pl.Float64).to_numpy()
+            for c in (*needed(joints_), "io_cmd_lag")
+            if c in frame.columns
         }
     except pl.exceptions.PolarsError as exc:
         raise IdentifyError(f"{path}: a value is not a number: {exc}") from None
     t = cols.get("t")
     dt = float(np.median(np.diff(t))) if t is not None and len(t) > 1 else 0.001
-    return _from_columns(str(path), cols, dt, joints_=joints_)
+    said = cols.get("io_cmd_lag")
+    # (a CSV with the box's word was made through it: where it said nothing, its lag)
+    lag = int(np.nanmedian(said)) if said is not None and np.isfinite(said).any() else 0
+    return _from_columns(str(path), cols, dt, lag, joints_)
 
 
 def _read_mcap(path: Path) -> Measured:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from server.errors import TrepError
-from server.recording.store import RecordingStore, iter_ticks, session_time
+from server.recording.store import I_CMD_LAG, RecordingStore, iter_ticks, session_time
 from server.signals import INT_COLUMNS, LOG_COLUMNS, ROW_COLUMNS, log_columns
 
 if TYPE_CHECKING:
@@ -28,10 +28,11 @@ def state_frame(
     rows: NDArray[np.float64],
     t: NDArray[np.float64] | None = None,
     columns: tuple[str, ...] = LOG_COLUMNS,
+    extra: dict[str, NDArray[np.float64]] | None = None,
 ) -> pl.DataFrame:
     """The log `columns` (a model's, signals.log_columns) of rows laid out as
-    ROW_COLUMNS, `t` replaced where given (polars formats floats losslessly, ~10x faster
-    than Python; imported here, off a replay's start-up)."""
+    ROW_COLUMNS, `t` replaced where given, `extra` columns after them (polars formats
+    floats losslessly, ~10x faster than Python; imported here, off a replay's start-up)."""
     import polars as pl
 
     cols = {}
@@ -40,21 +41,26 @@ def state_frame(
         cols[name] = rows[:, i].astype(np.int64) if name in INT_COLUMNS else rows[:, i]
     if t is not None:
         cols["t"] = t
-    return pl.DataFrame(cols)
+    return pl.DataFrame(cols | (extra or {}))
 
 
 def csv_chunks(store: RecordingStore, rec_id: str) -> Iterator[bytes]:
+    """A recording as CSV: the §8.2 columns, and one made through the I/O box also the
+    box's word on each step (io_cmd_lag, for identification from the file)."""
     meta = store.meta(rec_id)
     columns = log_columns(meta.links_u)
+    boxed = meta.command_lag_ticks > 0
     header = True
     for k0, rows in iter_ticks(store.ticks_file(rec_id)):
-        frame = state_frame(rows, session_time(rows, k0, meta.control_dt), columns)
+        t = session_time(rows, k0, meta.control_dt)
+        said = {"io_cmd_lag": rows[:, I_CMD_LAG]} if boxed else None
+        frame = state_frame(rows, t, columns, said)
         buf = io.BytesIO()
         frame.write_csv(buf, include_header=header)
         header = False
         yield buf.getvalue()
     if header:  # no ticks at all: still a valid CSV with the §8.2 header
-        yield (",".join(columns) + "\n").encode()
+        yield (",".join((*columns, "io_cmd_lag") if boxed else columns) + "\n").encode()
 
 
 class StateCsvWriter:

@@ -31,8 +31,10 @@ ID_RE = re.compile(r"^[0-9]{8}-[0-9]{6}-[0-9a-f]{4}$")
 NAME_MAX = 120
 TICKS = "ticks.trz"
 LEGACY_TICKS = "ticks.f64"  # raw float64 rows, written by versions before ticks.trz
-# A row as versions before the redundant arm stored it: without REDUNDANT_COLUMNS.
-PREV_ROW = RING_ROW - len(REDUNDANT_COLUMNS)
+# A row as versions before `io_cmd_lag` stored it (the last RING_FIELDS), and before
+# the redundant arm: without REDUNDANT_COLUMNS either.
+NO_LAG_ROW = RING_ROW - 1
+PREV_ROW = NO_LAG_ROW - len(REDUNDANT_COLUMNS)
 # A legacy (ticks.f64) row had neither the `homing` column nor the `events` and
 # `modes_version` fields either.
 LEGACY_ROW = PREV_ROW - 3
@@ -45,6 +47,7 @@ I_SEQ, I_STALE, I_ARMED, I_CONN = (
 I_AXES = NL + RING_FIELDS.index("ax0")
 I_EVENTS, I_MODES = NL + RING_FIELDS.index("events"), NL + RING_FIELDS.index("modes_version")
 I_BUTTONS = NL + RING_FIELDS.index("b0")
+I_CMD_LAG = NL + RING_FIELDS.index("io_cmd_lag")
 
 
 class RecordingError(TrepError):
@@ -335,13 +338,15 @@ def _iter_legacy(path: Path, batch: int) -> Iterator[tuple[int, NDArray[np.float
 
 
 def _widened(rows: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rows of an older version (no REDUNDANT_COLUMNS) in today's layout."""
-    if rows.shape[1] != PREV_ROW:
-        return rows
-    nl = len(LOG_COLUMNS)
-    return np.concatenate(
-        (rows[:, :nl], np.zeros((len(rows), len(REDUNDANT_COLUMNS))), rows[:, nl:]), axis=1
-    )
+    """Rows of an older version (no REDUNDANT_COLUMNS, no io_cmd_lag) in today's layout."""
+    if rows.shape[1] == PREV_ROW:
+        nl = len(LOG_COLUMNS)
+        rows = np.concatenate(
+            (rows[:, :nl], np.zeros((len(rows), len(REDUNDANT_COLUMNS))), rows[:, nl:]), axis=1
+        )
+    if rows.shape[1] == NO_LAG_ROW:  # (no box said: as on the sim)
+        rows = np.concatenate((rows, np.full((len(rows), 1), np.nan)), axis=1)
+    return rows
 
 
 def read_events(path: Path) -> list[dict[str, Any]]:

@@ -20,7 +20,7 @@ from server.control.tick import N_COLUMNS, command_numbers, run_ticks
 from server.ground.predict import in_process
 from server.ground.uplink import Sent
 from server.plant.sim import SHIPPED_MODELS, SimConfig, SimPlant
-from server.recording.store import I_EVENTS
+from server.recording.store import I_CMD_LAG, I_EVENTS
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
 from server.tools.phantom_errors import before_tick
 from server.tools.replay import ReplayConfig
@@ -85,8 +85,7 @@ class Drill:
             buttons[DEADMAN] = 1.0 if k else 0.0  # let go at the start: the loop arms
             cmd = np.array([command_numbers(map_input(self.cfg.input, axes, buttons))])
             run_ticks(self.plant, self.ctrl, np.zeros(1), cmd, np.zeros(1, dtype=bool), piece, k)
-            stored = np.zeros((n, len(ROW_COLUMNS) + len(RING_FIELDS)))
-            stored[:, : len(ROW_COLUMNS)] = piece[:, : len(ROW_COLUMNS)]
+            stored = _as_stored(piece)
             if kick:
                 stored[0, I_EVENTS] = EV_DISTURB
                 kick = False
@@ -121,8 +120,7 @@ class Drill:
             pres[f] = before_tick(self.ctrl, self.plant)  # onboard, with what has landed
             out = rows[k : k + per]
             run_ticks(self.plant, self.ctrl, times[:f], cmds[:f], halts[:f], out, k)
-            stored = np.zeros((per, len(ROW_COLUMNS) + len(RING_FIELDS)))
-            stored[:, : len(ROW_COLUMNS)] = out[:, : len(ROW_COLUMNS)]
+            stored = _as_stored(out)
             self.scorer.add(stored)
             if keep_rows:
                 self.rows.append(stored)
@@ -157,6 +155,14 @@ class Drill:
             if self.seen_step < len(steps)
             else []
         )
+
+
+def _as_stored(rows: np.ndarray) -> np.ndarray:
+    """Tick rows laid out as a recording stores them: no input, no box (io_cmd_lag NaN)."""
+    stored = np.zeros((len(rows), len(ROW_COLUMNS) + len(RING_FIELDS)))
+    stored[:, : len(ROW_COLUMNS)] = rows[:, : len(ROW_COLUMNS)]
+    stored[:, I_CMD_LAG] = np.nan
+    return stored
 
 
 def _stick(err: float, gain: float) -> float:

@@ -8,6 +8,7 @@ import json
 import socket
 
 import mujoco
+import numpy as np
 import polars as pl
 import pytest
 
@@ -32,7 +33,7 @@ def _not_beside_a_browser_module():
 
 @pytest.mark.wallclock("a real-time calibration run through the emulated I/O box over UDP")
 @pytest.mark.alone  # (the emulated box's clock needs its core)
-def test_a_calibration_run_through_the_emulator_recovers_the_truth(tmp_path, capsys):
+def test_a_calibration_run_through_the_emulator_recovers_the_truth(tmp_path, capsys, request):
     truth = _truth(tmp_path)
     emu = Emulator(tmp_path / "emulator.log", "--calibration", str(VM_CAL), "--model", str(truth))
     out = tmp_path / "fit"
@@ -43,19 +44,37 @@ def test_a_calibration_run_through_the_emulator_recovers_the_truth(tmp_path, cap
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     doc = json.loads(captured.out)
-    report("calibrate-hardware", {**{n: doc[n] for n in TRUTH}, "fit_s": doc["seconds"]})
+    run = pl.read_csv(doc["recording"])
+    said = _box_said(run["io_cmd_lag"].to_numpy())
+    report(
+        f"calibrate-hardware-{getattr(request.node, 'execution_count', 1)}",  # (each kept)
+        {**{n: doc[n] for n in TRUTH}, "fit_s": doc["seconds"], "box_said": said},
+    )
     for n, v in TRUTH.items():
         p = doc[n]
-        assert p["identifiable"] and p["lo"] <= v <= p["hi"], (n, p, v)
-        assert abs(p["value"] - v) / v < TARGET[n], (n, p)
+        assert p["identifiable"] and p["lo"] <= v <= p["hi"], (n, p, v, said)
+        assert abs(p["value"] - v) / v < TARGET[n], (n, p, said)
     for s, before in doc["residual_before"].items():
         assert doc["residual_after"][s] <= before, s
     model = mujoco.MjModel.from_xml_path(str(out / "model.xml"))
     assert model.jnt_stiffness[0] == pytest.approx(doc["base.stiffness"]["value"], rel=1e-5)
     assert (out / "calibration.toml").is_file() and (out / "report.html").is_file()
-    run = pl.read_csv(doc["recording"])
     assert run.height >= 59_000  # the whole minute, recorded at 1 kHz by the host
     assert run["dq_cmd_u1"].abs().max() > 0.1
+
+
+def _box_said(lag: np.ndarray) -> dict[str, float]:
+    """What the run's CSV says of the box (io_cmd_lag): the ticks at each lag, the held
+    readings (NaN) and their longest run, which a stall of the box or the host shows."""
+    held = np.isnan(lag)
+    edges = np.diff(np.concatenate([[0], held.astype(int), [0]]))
+    runs = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+    values, counts = np.unique(lag[~held], return_counts=True)
+    return {
+        **{f"lag_{v:g}": int(c) for v, c in zip(values, counts, strict=True)},
+        "held": int(held.sum()),
+        "held_longest": int(runs.max()) if len(runs) else 0,
+    }
 
 
 def test_bad_hardware_calibrations_are_named_and_start_nothing(tmp_path, capsys):

@@ -15,7 +15,7 @@ from server.cli import main
 from server.identify.data import load
 from server.identify.excitation import PRESET, SETTINGS, excitation
 from server.identify.fit import identify
-from server.identify.params import IdentifyError, parse_fit
+from server.identify.params import DEFAULT_FIT, IdentifyError, parse_fit
 from server.inputfile import InputTrack
 from server.plant.calibration import load_calibration, resolve_calibration
 from server.plant.sim import DEFAULT_MODEL
@@ -188,12 +188,27 @@ def test_bad_recordings_are_named_and_write_nothing(runs, tmp_path, capsys):
         assert not out.exists()
 
 
-def test_a_model_that_does_not_compile_is_named(runs, tmp_path):
+TREP_XML = (Path(__file__).parents[2] / "server" / "plant" / "trep.xml").read_text()
+
+
+@pytest.mark.parametrize(
+    ("xml", "says"),
+    [
+        (
+            "<mujoco><worldbody><body><joint name='x_b' type='slide'/></body></worldbody></mujoco>",
+            "has no joint u1",
+        ),
+        ("<mujoco><worldbody>", "does not compile"),  # not even XML
+        (
+            TREP_XML.replace("<worldbody>", "<worldbody><geom type='mesh' mesh='none'/>", 1),
+            "does not compile",
+        ),
+    ],
+)
+def test_a_model_that_does_not_compile_is_named(runs, tmp_path, xml, says):
     bad = tmp_path / "bad.xml"
-    bad.write_text(
-        "<mujoco><worldbody><body><joint name='x_b' type='slide'/></body></worldbody></mujoco>"
-    )
-    with pytest.raises(IdentifyError, match="does not compile"):
+    bad.write_text(xml)
+    with pytest.raises(IdentifyError, match=says):
         identify([load(runs["both"])], bad, load_calibration(), parse_fit("base.stiffness"))
 
 
@@ -264,3 +279,34 @@ def test_a_2_link_recording_asked_for_u3_is_refused(runs, tmp_path, capsys):
     assert main(["identify", str(runs["upper"]), "--out", str(out), "--fit", "friction.u3"]) == 2
     assert "--fit friction.u3: the arm recorded has joints u1 u2 l1 l2" in capsys.readouterr().err
     assert not out.exists()
+    # nor fitted on the 3-link model
+    assert main(["identify", str(runs["upper"]), "--out", str(out), "--model", "redundant"]) == 2
+    assert "the model trep-redundant.xml has a joint u3 it lacks" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_fit_at_its_noise_floor_stops_trying_steps_that_lower_nothing(runs, monkeypatch):
+    """mujoco.minimize raises its regulariser 1.26-fold a rejected try, up to 1e8: at a
+    fit's noise floor that was ~150 full rollouts for nothing. The fit ends after
+    MAX_TRIALS in a row, where the optimiser stands."""
+    import server.identify.fit as fit_module
+
+    made = fit_module.Problem.residual_fn
+    streaks = [0]
+
+    def residual_fn(self):
+        fn = made(self)
+
+        def counted(x, params, **kw):
+            if np.ndim(x) == 2 and np.shape(x)[1] > 1:
+                streaks.append(0)  # a Jacobian: the next step's tries begin
+            elif np.ndim(x) == 2:  # a try (the optimiser's points are columns)
+                streaks[-1] += 1
+            return fn(x, params, **kw)
+
+        return counted
+
+    monkeypatch.setattr(fit_module.Problem, "residual_fn", residual_fn)
+    fit = identify([load(runs["box"])], DEFAULT_MODEL, load_calibration(), DEFAULT_FIT)
+    assert max(streaks) <= fit_module.MAX_TRIALS + 1, streaks
+    assert fit.residual_after["defl_meas"] < fit.residual_before["defl_meas"]

@@ -175,3 +175,27 @@ def test_a_hardware_tick_without_truth_is_valid_json_with_nulls():
     msg = json.loads(_state_json(row))
     assert msg["dx_b"] is None and msg["xb_est"] is None
     assert msg["x_b"] == 0.25 and len(msg["input"]["axes"]) == N_AXES
+
+
+def test_a_recording_through_the_box_carries_its_word_on_each_step_in_the_csv(tmp_path):
+    """Made through the I/O box (command_lag_ticks 1), the CSV has io_cmd_lag after the
+    §8.2 columns (NaN where no fresh status came), for a fit from the file; a sim's
+    CSV keeps the §8.2 columns only (test_csv_has_every_tick_and_the_spec_columns)."""
+    rows = np.zeros((300, RING_ROW))
+    rows[:, 0] = np.arange(300) * 0.001
+    lag = np.where(np.arange(300) % 7 == 3, np.nan, 1.0)
+    lag[50] = 2.0
+    rows[:, _fields("io_cmd_lag")] = lag
+    store = RecordingStore(tmp_path)
+    ex = Exchange.create()
+    try:
+        rec = Recorder(store, ex, 0.001, lambda: True, command_lag_ticks=1)
+        rec_id = rec.begin("sc", {}, version=1)
+        for k in range(300):
+            ex.ring_push(k, rows[k])
+        rec.end("test")
+    finally:
+        ex.close()
+    frame = pl.read_csv(io.BytesIO(b"".join(csv_chunks(store, rec_id))))
+    assert frame.columns == [*LOG_COLUMNS, "io_cmd_lag"] and frame.height == 300
+    np.testing.assert_array_equal(frame["io_cmd_lag"].to_numpy(), lag)

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from server.control.exchange import RING_ROW
+from server.control.exchange import RING_FIELDS, RING_ROW
 from server.recording.frames import FrameWriter
 from server.recording.store import (
     LEGACY_ROW,
@@ -96,21 +96,35 @@ def test_a_recording_made_by_an_older_version_reads_with_its_columns_in_place(st
     homing, nl = LOG_COLUMNS.index("homing"), len(LOG_COLUMNS)
     assert rows.shape == (4, RING_ROW)
     np.testing.assert_array_equal(rows[:, :homing], legacy[:, :homing])
-    assert np.all(rows[:, homing] == 0) and np.all(rows[:, -2:] == 0)
+    assert np.all(rows[:, homing] == 0) and np.all(rows[:, -3:-1] == 0)
+    assert np.all(np.isnan(rows[:, -1]))  # io_cmd_lag: no box said
     np.testing.assert_array_equal(rows[:, homing + 1 : nl], legacy[:, homing : nl - 1])
     assert np.all(rows[:, nl : nl + len(REDUNDANT_COLUMNS)] == 0)  # a 2-link model's
-    np.testing.assert_array_equal(rows[:, nl + len(REDUNDANT_COLUMNS) : -2], legacy[:, nl - 1 :])
+    np.testing.assert_array_equal(rows[:, nl + len(REDUNDANT_COLUMNS) : -3], legacy[:, nl - 1 :])
 
 
 def test_a_recording_from_before_the_redundant_arm_reads_in_todays_layout(store):
     m = store.create("sc", 0.001)
     nl, extra = len(LOG_COLUMNS), len(REDUNDANT_COLUMNS)
-    prev = np.random.default_rng(3).normal(size=(50, RING_ROW - extra))
+    prev = np.random.default_rng(3).normal(size=(50, RING_ROW - extra - 1))
     _write(store.root / m.id / TICKS, prev)
     rows = next(iter_ticks(store.ticks_file(m.id)))[1]
     assert rows.shape == (50, RING_ROW) and np.all(rows[:, nl : nl + extra] == 0)
     np.testing.assert_array_equal(rows[:, :nl], prev[:, :nl])
-    np.testing.assert_array_equal(rows[:, nl + extra :], prev[:, nl:])
+    np.testing.assert_array_equal(rows[:, nl + extra : -1], prev[:, nl:])
+    assert np.all(np.isnan(rows[:, -1]))
+
+
+def test_a_recording_from_before_the_boxs_command_lag_reads_it_as_unsaid(store):
+    """Recordings before io_cmd_lag (RING_FIELDS' last) read with it NaN: no box said
+    which command it applied, and identification takes the plant's nominal lag."""
+    m = store.create("sc", 0.001)
+    before = np.random.default_rng(4).normal(size=(30, RING_ROW - 1))
+    _write(store.root / m.id / TICKS, before)
+    rows = next(iter_ticks(store.ticks_file(m.id)))[1]
+    assert rows.shape == (30, RING_ROW) and RING_FIELDS[-1] == "io_cmd_lag"
+    np.testing.assert_array_equal(rows[:, :-1], before)
+    assert np.all(np.isnan(rows[:, -1]))
 
 
 @pytest.mark.parametrize(
