@@ -21,7 +21,7 @@ from scipy.optimize import OptimizeResult
 from scipy.signal import lfilter
 
 from server.identify.data import Measured
-from server.identify.intervals import correlation_time, jackknife
+from server.identify.intervals import half_widths, holds
 from server.identify.params import PARAMS, IdentifyError, apply_to_spec, joint_of
 from server.plant.calibration import Calibration
 from server.plant.sensors import SensorParams
@@ -32,6 +32,10 @@ FIT_HZ = 100.0  # the residual's rate: the base rings at ~2 Hz, the servos settl
 UNIDENTIFIABLE = 0.5  # an interval wider than ±50 % of the value (SPEC §14)
 MAX_ITER = 40
 STALL = 1e-4  # a relative fall of the cost below this ends the fit
+# Trial steps in a row that lower nothing (each a full rollout): mujoco.minimize raises
+# its regulariser 1.26-fold a try up to 1e8, so at the fit's noise floor it tried ~150
+# (52 of a 78 s fit on a 60 s run); 20 is a hundredfold, where no step is left to take.
+MAX_TRIALS = 20
 
 
 class _StalledError(Exception):
@@ -93,40 +97,43 @@ class Problem:
         if any(r.joints != self.joints for r in records):
             raise IdentifyError("the recordings are of different arms: identify each model apart")
         self.signals = ("defl_meas", *(f"q_{j}" for j in self.joints))
+
+        def refuse(why: str) -> IdentifyError:
+            return IdentifyError(f"model {model_path} does not compile for identification: {why}")
+
         try:
             spec = mujoco.MjSpec.from_file(str(model_path))
-            spec.add_sensor(
-                name="gauge",
-                type=mujoco.mjtSensor.mjSENS_JOINTPOS,
-                objname="x_b",
-                objtype=mujoco.mjtObj.mjOBJ_JOINT,
-            )
-            for j in self.joints:
-                spec.add_sensor(
-                    name=f"enc_{j}",
-                    type=mujoco.mjtSensor.mjSENS_JOINTPOS,
-                    objname=f"q_{j}",
-                    objtype=mujoco.mjtObj.mjOBJ_JOINT,
-                )
-            model = spec.compile()
-        except (ValueError, RuntimeError, KeyError) as exc:
-            missing = [j for j in self.joints if spec.joint(f"q_{j}") is None]
-            if missing:
-                raise IdentifyError(
-                    f"model {model_path} does not compile for identification: it has no "
-                    f"joint {missing[0]} of the arm recorded ({' '.join(self.joints)}): give "
-                    "the model it was recorded on (--model)"
-                ) from None
-            raise IdentifyError(
-                f"model {model_path} does not compile for identification: "
-                f"{' '.join(str(exc).split())}"
-            ) from None
-        if model.nq != 1 + len(self.joints):
+        except ValueError as exc:
+            raise refuse(" ".join(str(exc).split())) from None
+        # One check of the arm: the base and each joint recorded in the model, no other.
+        want = ["x_b", *(f"q_{j}" for j in self.joints)]
+        have = [j.name for j in spec.joints]
+        missing = [n.removeprefix("q_") for n in want if n not in have]
+        extra = [n.removeprefix("q_") for n in have if n not in want]
+        if missing or extra:
+            what = f"no joint {missing[0]}" if missing else f"a joint {extra[0]} it lacks"
             raise IdentifyError(
                 f"{records[0].name} is of an arm with joints {' '.join(self.joints)}; the "
-                f"model {model_path.name} has {model.nq - 1}: give the model it was recorded "
-                "on (--model)"
+                f"model {model_path.name} has {what}: give the model it was recorded on "
+                "(--model)"
             )
+        spec.add_sensor(
+            name="gauge",
+            type=mujoco.mjtSensor.mjSENS_JOINTPOS,
+            objname="x_b",
+            objtype=mujoco.mjtObj.mjOBJ_JOINT,
+        )
+        for j in self.joints:
+            spec.add_sensor(
+                name=f"enc_{j}",
+                type=mujoco.mjtSensor.mjSENS_JOINTPOS,
+                objname=f"q_{j}",
+                objtype=mujoco.mjtObj.mjOBJ_JOINT,
+            )
+        try:
+            model = spec.compile()
+        except (ValueError, RuntimeError, KeyError) as exc:
+            raise refuse(" ".join(str(exc).split())) from None
         if abs(model.opt.timestep - records[0].dt) > 1e-9:
             raise IdentifyError(
                 f"{records[0].name} was recorded at {records[0].dt} s a tick; "
@@ -313,6 +320,22 @@ def identify(
         rollouts, waiting for a step tolerance that mixed units make hard to state."""
         nonlocal iters
         held: list[Any] = []
+        residual = problem.residual_fn()
+        best: list[Any] = [math.inf, None]  # the lowest cost evaluated, and where
+        trials = [0]
+
+        def counted(x: Any, params: Any, **kw: Any) -> Any:
+            out = residual(x, params, **kw)
+            if np.ndim(x) == 2 and np.shape(x)[1] > 1:  # a Jacobian's columns: a new step
+                trials[0] = 0
+                return out
+            cost = float(np.sum(np.concatenate([np.ravel(r) for r in out[0]]) ** 2))
+            if cost < best[0]:
+                best[:] = [cost, np.array(x, dtype=float).ravel()]
+            trials[0] += 1
+            if trials[0] > MAX_TRIALS and held:
+                raise _StalledError
+            return out
 
         def tick(trace: list[Any]) -> None:
             held[:] = trace
@@ -323,25 +346,32 @@ def identify(
 
         try:
             opt, result = sysid.optimize(
-                initial_params=start, residual_fn=problem.residual_fn(), optimizer="mujoco",
-                verbose=False, max_iters=max_iter, eps=1e-6, iter_callback=tick,
+                initial_params=start,
+                residual_fn=counted,
+                optimizer="mujoco",
+                verbose=False,
+                max_iters=max_iter,
+                eps=1e-6,
+                iter_callback=tick,
                 output=io.StringIO(),  # its table: not on stdout
-            )  # fmt: skip
+            )
             iters += len(result.extras.get("objective", [])) or max_iter
             return opt, result
         except _StalledError:
             last = held[-1]
-            opt = start.copy()
-            opt.update_from_vector(np.asarray(last.candidate).ravel())
+            opt = start.copy()  # (where the optimiser stands: its last accepted step)
+            opt.update_from_vector(best[1])
             iters += len(held)
-            extras = {"objective": [e.objective for e in held],
-                      "candidate": [np.asarray(e.candidate).ravel() for e in held]}  # fmt: skip
+            extras = {
+                "objective": [e.objective for e in held],
+                "candidate": [np.asarray(e.candidate).ravel() for e in held],
+            }
             return opt, OptimizeResult(x=last.candidate, jac=last.jacobian, extras=extras)
 
     opt, result = run(initial)
     if not np.all(np.isfinite(opt.as_vector())):
         raise IdentifyError("the fit did not converge (a parameter went non-finite)")
-    half = _intervals(problem, opt, result)
+    half = half_widths(problem, opt, result)
     values = opt.as_vector()
     ident = {
         n: bool(np.isfinite(h) and h <= UNIDENTIFIABLE * abs(v))
@@ -349,14 +379,14 @@ def identify(
     }
     # The unidentifiable go back to nominal; the rest are fitted again without them,
     # unless nominal already lies within their interval (the fit would not move).
-    moved = [n for n in names if not ident[n] and not _holds(opt[n], half[names.index(n)])]
+    moved = [n for n in names if not ident[n] and not holds(opt[n], half[names.index(n)])]
     if moved and any(ident.values()):
         keep = tuple(n for n in names if ident[n])
         again = _param_dict(sysid, problem, keep)
         for n in keep:
             again[n].value[:] = opt[n].value
         opt2, result2 = run(again, max_iter=MAX_ITER // 3)
-        half2 = dict(zip(keep, _intervals(problem, opt2, result2), strict=True))
+        half2 = dict(zip(keep, half_widths(problem, opt2, result2), strict=True))
         fitted = {n: float(opt2[n].value[0]) for n in keep}
         final, start, result = opt2, again, result2
     else:
@@ -407,22 +437,3 @@ def identify(
         {n: out[n]["value"] for n in names},
         parts,
     )
-
-
-def _holds(p: Any, half: float) -> bool:
-    return bool(np.isfinite(half) and abs(float(p.value[0]) - float(p.nominal[0])) <= half)
-
-
-def _intervals(problem: Problem, opt: Any, result: Any) -> np.ndarray:
-    """95 % half-widths: the toolbox's (measurement noise alone, independent samples),
-    widened by the residuals' correlation time, or the segments' jackknife where that
-    is wider (each segment starts from noisy sensor readings: an error shared by its
-    samples, which the toolbox's formula cannot see)."""
-    res, _, _ = problem.residual_fn()(opt.as_vector(), opt)
-    flat = [np.asarray(r).ravel() for r in res]
-    jac = np.asarray(result.jac)
-    _cov, half = problem.sysid.calculate_intervals(flat, jac)
-    n = len(problem.signals)
-    cols = [np.asarray(r).reshape(-1, n) for r in res]
-    tau = max(correlation_time([c[:, i] for c in cols]) for i in range(n))
-    return np.maximum(np.asarray(half, dtype=float) * math.sqrt(tau), jackknife(flat, jac))

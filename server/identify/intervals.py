@@ -1,7 +1,10 @@
-"""What widens the toolbox's intervals (its formula takes independent samples): the
-residuals' correlation time, and the segments' jackknife."""
+"""The fit's 95 % intervals: the toolbox's (its formula takes independent samples),
+widened by the residuals' correlation time or the segments' jackknife."""
 
 from __future__ import annotations
+
+import math
+from typing import Any
 
 import numpy as np
 
@@ -43,3 +46,22 @@ def correlation_time(pieces: list[np.ndarray], max_lag: int = 50) -> float:
             break
         tau += 2.0 * rho
     return tau
+
+
+def holds(p: Any, half: float) -> bool:
+    return bool(np.isfinite(half) and abs(float(p.value[0]) - float(p.nominal[0])) <= half)
+
+
+def half_widths(problem: Any, opt: Any, result: Any) -> np.ndarray:
+    """95 % half-widths: the toolbox's (measurement noise alone, independent samples),
+    widened by the residuals' correlation time, or the segments' jackknife where that
+    is wider (each segment starts from noisy sensor readings: an error shared by its
+    samples, which the toolbox's formula cannot see)."""
+    res, _, _ = problem.residual_fn()(opt.as_vector(), opt)
+    flat = [np.asarray(r).ravel() for r in res]
+    jac = np.asarray(result.jac)
+    _cov, half = problem.sysid.calculate_intervals(flat, jac)
+    n = len(problem.signals)
+    cols = [np.asarray(r).reshape(-1, n) for r in res]
+    tau = max(correlation_time([c[:, i] for c in cols]) for i in range(n))
+    return np.maximum(np.asarray(half, dtype=float) * math.sqrt(tau), jackknife(flat, jac))

@@ -17,7 +17,6 @@ from typing import Any
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 from server.plant.sensors import SensorParams
 from server.plant.sim import links_of
@@ -114,7 +113,7 @@ class FitWatch:
 
         def seen(states: NDArray[np.float64], y0: float) -> NDArray[np.float64]:
             x = states[:, 1]
-            y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * y0])
+            y = _low_pass(x, a, y0)
             return np.column_stack([y, states[:, 2 : 2 + n]])  # (WINDOW, 1 + n)
 
         forced = seen(out[0], 0.0)
@@ -175,3 +174,14 @@ class FitWatch:
                 zip(self.signals, (float(x) for x in FACTOR * self.noise), strict=True)
             ),
         }
+
+
+def _low_pass(x: NDArray[np.float64], a: float, y0: float) -> NDArray[np.float64]:
+    """The gauge's first-order filter, y[k] = a x[k] + (1 - a) y[k-1] from y0 (a window
+    of ticks: scipy.signal's import alone cost the console's start-up seconds)."""
+    y = np.empty_like(x)
+    prev = y0
+    for k, v in enumerate(x.tolist()):
+        prev = a * v + (1.0 - a) * prev
+        y[k] = prev
+    return y

@@ -110,3 +110,25 @@ def test_on_the_redundant_arm_it_watches_u3_too_silent_matched_raised_on_a_truth
     r = said["matched"].status()["residual"]
     assert not said["matched"].raised and max(r.values()) < 1e-5, r
     assert said["friction"].raised
+
+
+def test_the_watchs_gauge_filter_is_the_first_order_filter_scipy_computes():
+    from scipy.signal import lfilter
+
+    from server.identify.watch import _low_pass
+
+    x = np.random.default_rng(3).normal(size=200)
+    for a, y0 in ((0.13, 0.7), (1.0, -2.0), (0.02, 0.0)):
+        want, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * y0])
+        assert _low_pass(x, a, y0) == pytest.approx(want, rel=1e-12, abs=1e-15)
+
+
+def test_the_console_starts_without_scipy():
+    """SPEC §9's start-up: scipy's import alone took seconds on this machine; only the
+    tools that fit or test (identification, the bench) need it."""
+    import subprocess
+    import sys
+
+    code = "import sys, server.console.app; print([m for m in sys.modules if 'scipy' in m])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout[:300]
