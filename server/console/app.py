@@ -20,7 +20,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from server.console.auth import Guard
-from server.console.routers import api, recordings, view, ws
+from server.console.routers import api, recordings, studies, view, ws
 from server.console.routers import calibration as calibration_api
 from server.console.routers import link as link_api
 from server.console.routers import plan as plan_api
@@ -159,6 +159,7 @@ def create_app(
     app.include_router(calibration_api.router)
     app.include_router(video_api.router)
     app.include_router(recordings.router)
+    app.include_router(studies.router)
     app.include_router(training_api.router)
     app.include_router(ws.router)
     app.include_router(view.router)

@@ -165,10 +165,31 @@ class Scene:
 
     def _frame(self) -> None:
         msg = self.source()
-        if msg is not None and msg.state:
-            self.draw(msg.state)
-            self.draw_phantom(msg.predicted)
-            self.frames += 1
+        if msg is None or not msg.state:
+            return
+        if not self.server.get_clients():
+            # Nobody watches: drawing for no one cost an idle console a tenth of a core.
+            # The trail is kept, so whoever opens the view sees the recent path at once.
+            self._follow(msg.state)
+            return
+        self.draw(msg.state)
+        self.draw_phantom(msg.predicted)
+        self.frames += 1
+
+    def _follow(self, s: dict[str, float]) -> None:
+        xb = (s.get("x_b") or 0.0) * self.magnification
+        for arm in LAYER:
+            self.trails[arm].append(self._arm(s, arm, xb)[3][-1])
+
+    def _arm(
+        self, s: dict[str, float], arm: str, xb: float
+    ) -> tuple[int, list[float], Chain, list[np.ndarray]]:
+        """An arm as drawn: its links, joint angles, chain and joint points (base to tip)."""
+        n = 3 if arm == "u" and f"q_{arm}3" in s else 2
+        q = [s[f"q_{arm}{i}"] for i in range(1, n + 1)]
+        ch = self._chain(arm, n)
+        base = np.array([xb, 0.0, LAYER[arm]])
+        return n, q, ch, [base + np.array([*p, 0.0]) for p in chain_points(ch, q)]
 
     def draw_phantom(self, p: dict[str, Any] | None) -> None:
         if p is None:
@@ -206,13 +227,8 @@ class Scene:
             self.label.text = f"x_b {x_mm:+.3f} mm (drawn ×{self.magnification:g})"
             self._guides(s, xb)
             self._targets()
-            for arm, z in LAYER.items():
-                n = 3 if arm == "u" and f"q_{arm}3" in s else 2
-                q = [s[f"q_{arm}{i}"] for i in range(1, n + 1)]
-                ch = self._chain(arm, n)
-                pts = chain_points(ch, q)
-                base = np.array([xb, 0.0, z])
-                joints = [base + np.array([*p, 0.0]) for p in pts]
+            for arm in LAYER:
+                n, q, ch, joints = self._arm(s, arm, xb)
                 tip = joints[-1]
                 colour = _colour(arm, s, n, ch.lengths[0] * ch.lengths[1])
                 _place_links(self.links, arm, n, joints)

@@ -106,3 +106,54 @@ def test_the_3d_view_draws_the_phantoms_band_at_its_tips_magnified():
         assert not scene.band_spheres["l"].visible and not scene.phantom_base.visible
     finally:
         scene.close()
+
+
+def test_the_scene_draws_only_while_someone_watches_and_keeps_the_trail_meanwhile():
+    import time
+    from types import SimpleNamespace
+
+    import msgspec
+    import viser
+    from viser._messages import ViewerCameraMessage
+    from websockets.sync.client import connect
+
+    from server.console.scene import LAYER, Scene
+    from server.control.model import chain_points
+    from server.signals import LOG_COLUMNS
+    from tests.serve_util import free_port
+
+    s = {c: 0.0 for c in LOG_COLUMNS} | {"q_u1": 1.2, "q_u2": 1.5, "q_l1": 1.57}
+    msg = SimpleNamespace(state=s, predicted=None)
+    port = free_port()
+    scene = Scene("127.0.0.1", port, lambda: msg, rate_hz=50.0)
+    try:
+        t_end = time.monotonic() + 10
+        while len(scene.trails["u"]) < 5:  # followed at the scene's rate, not drawn
+            assert time.monotonic() < t_end
+            time.sleep(0.02)
+        assert scene.frames == 0
+        first = scene.trails["u"][-1]  # the upper arm's tip, on its layer
+        tip = chain_points(scene.chains["u"], (1.2, 1.5))[-1]
+        assert np.allclose(first, (tip[0], tip[1], LAYER["u"]))
+        ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"])
+        try:  # (viser counts a viewer from its first camera message, as its page sends)
+            origin, up = (0.0, 0.0, 0.0), (0.0, 1.0, 0.0)
+            camera = ViewerCameraMessage((1, 0, 0, 0), up, 1.0, 0.01, 10.0, 480, 640, origin, up)
+            ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+            while scene.frames < 3:  # someone watches: drawn
+                assert time.monotonic() < t_end
+                time.sleep(0.02)
+            # the trail it kept meanwhile goes on from the tip the drawing puts there
+            assert len(scene.trails["u"]) > 5
+            assert np.allclose(scene.trails["u"][-1], first, atol=1e-12)
+        finally:
+            ws.close()
+        n = scene.frames
+        t_end = time.monotonic() + 10
+        while scene.server.get_clients():
+            assert time.monotonic() < t_end
+            time.sleep(0.02)
+        time.sleep(0.2)
+        assert scene.frames <= n + 1  # gone: no more drawing
+    finally:
+        scene.close()

@@ -1,5 +1,7 @@
 """Recordings (SPEC §6, §7): list, rename, delete, download as MCAP or CSV, replay.
 
+Comparisons and sweeps of a recording: routers/studies.py.
+
 Every id is checked against the recording-id pattern and resolved inside the
 recordings folder before any file is touched: `..`, encoded slashes, absolute
 paths and symlinks all end in a 4xx with the reason."""
@@ -9,7 +11,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query
-from fastapi.responses import FileResponse, StreamingResponse
+from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from starlette.convertors import Convertor, register_url_convertor
 
@@ -17,21 +19,14 @@ from server.console.messages import Note, RecordingStatus, ReplayStatus
 from server.console.routers.contract import (
     GUARD,
     SERIES_COLUMNS,
-    SETTABLE,
-    Comparison,
-    PresetName,
     Recording,
     Status,
-    SweepStatus,
     errors,
 )
 from server.console.routers.deps import ConsoleDep, SourceDep
 from server.console.state import Console
-from server.control.config import ControlConfig
-from server.control.modes import PRESETS, preset, presets_for
+from server.control.modes import PRESETS
 from server.errors import ConfigError, InputFileError
-from server.jobs.comparisons import WHAT, Kind
-from server.overrides import apply_overrides, parse_grid
 from server.recording.as_csv import csv_chunks
 from server.recording.as_mcap import mcap_chunks
 from server.recording.series import MAX_COLUMNS, series
@@ -70,7 +65,7 @@ register_url_convertor("recid", _RecordingId())
 RecId = Annotated[str, Path(pattern=ID_RE.pattern, description="a recording id")]
 
 
-def _http(exc: RecordingError) -> HTTPException:
+def http_error(exc: RecordingError) -> HTTPException:
     if isinstance(exc, RecordingNotFoundError):
         return HTTPException(404, str(exc))
     if isinstance(exc, RecordingBusyError):
@@ -86,8 +81,7 @@ class RecordingUpdate(BaseModel):
     """A new name, the keep mark (retention never deletes a kept one), or both."""
 
     # strict: `{"keep": 0}` is not a yes; the document says one of the two is needed
-    model_config = ConfigDict(extra="forbid", strict=True,
-                              json_schema_extra={"minProperties": 1})  # fmt: skip
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"minProperties": 1})
 
     # (absent, not null: the document and the server agree on what a body may hold)
     name: Annotated[str, Field(min_length=1, max_length=NAME_MAX, pattern=PRINTABLE)] = None  # type: ignore[assignment]
@@ -131,7 +125,7 @@ def _download(console: Console, rec_id: str, kind: str) -> StreamingResponse:
         meta = console.store.meta(rec_id)
         console.store.ticks_file(rec_id)
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     make, media = (mcap_chunks, "application/octet-stream")
     if kind == "csv":
         make, media = csv_chunks, "text/csv"
@@ -143,18 +137,28 @@ def _download(console: Console, rec_id: str, kind: str) -> StreamingResponse:
     )
 
 
-@router.get("/recordings/{rec_id:recid}.mcap", response_class=StreamingResponse, responses={
-    200: {"content": {"application/octet-stream": {}}, "description": "the MCAP file"},
-    **errors(400, 404)})  # fmt: skip
+@router.get(
+    "/recordings/{rec_id:recid}.mcap",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"application/octet-stream": {}}, "description": "the MCAP file"},
+        **errors(400, 404),
+    },
+)
 def download_mcap(rec_id: RecId, console: ConsoleDep) -> StreamingResponse:
     """The recording as MCAP: JSON-schema channels /state (every tick), /input, /modes,
     /events; zstd chunks; opens and plots in Foxglove."""
     return _download(console, rec_id, "mcap")
 
 
-@router.get("/recordings/{rec_id:recid}.csv", response_class=StreamingResponse, responses={
-    200: {"content": {"text/csv": {}}, "description": "the §8.2 columns, a row a tick"},
-    **errors(400, 404)})  # fmt: skip
+@router.get(
+    "/recordings/{rec_id:recid}.csv",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/csv": {}}, "description": "the §8.2 columns, a row a tick"},
+        **errors(400, 404),
+    },
+)
 def download_csv(rec_id: RecId, console: ConsoleDep) -> StreamingResponse:
     """The recording as CSV: the SPEC §8.2 columns, one row per control tick."""
     return _download(console, rec_id, "csv")
@@ -165,19 +169,22 @@ def get_recording(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
     try:
         return console.store.describe(console.store.meta(rec_id))
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
 
 
 @router.get("/recordings/{rec_id:recid}/series", responses=errors(400, 404, 422))
-def get_series(rec_id: RecId, console: ConsoleDep,
-               columns: Annotated[str, Query(max_length=200, pattern=COLUMNS_PATTERN)] = "x_b",
-               hz: Annotated[float, Query(ge=1.0, le=200.0)] = 50.0) -> dict[str, Any]:  # fmt: skip
+def get_series(
+    rec_id: RecId,
+    console: ConsoleDep,
+    columns: Annotated[str, Query(max_length=200, pattern=COLUMNS_PATTERN)] = "x_b",
+    hz: Annotated[float, Query(ge=1.0, le=200.0)] = 50.0,
+) -> dict[str, Any]:
     """Named §8.2 columns thinned to `hz` (session time `t`): to overlay a recording on
     the live plots.  The live recording: up to now."""
     try:
         return series(console.store, rec_id, columns.split(","), hz)
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from None
 
@@ -193,7 +200,7 @@ def update_recording(rec_id: RecId, body: RecordingUpdate, console: ConsoleDep) 
         assert out is not None
         return out
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     except OSError as exc:
         raise HTTPException(507, f"cannot change the recording: {exc.strerror}") from None
 
@@ -203,87 +210,10 @@ def delete_recording(rec_id: RecId, console: ConsoleDep) -> Status:
     try:
         console.store.delete(rec_id)
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     except OSError as exc:
         raise HTTPException(500, f"cannot delete: {exc.strerror}") from None
     return Status(status=f"recording {rec_id} deleted")
-
-
-class CompareStart(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)  # no lax coercion of a body
-
-    presets: Literal["all"] | Annotated[list[PresetName], Field(min_length=1, max_length=32)] = (
-        "all"
-    )
-
-
-@router.post(
-    "/recordings/{rec_id:recid}/compare",
-    status_code=202,
-    response_model=Comparison,
-    responses=errors(400, 404, 409, 422),
-)
-def compare_start(rec_id: RecId, body: CompareStart, console: ConsoleDep) -> dict[str, Any]:
-    """Replay the recording's operator input under several presets, side by side
-    (`trep compare`, in a process of its own); poll GET for progress, then fetch
-    the report.  409 while the recording is being written or another comparison runs."""
-    presets = _presets(body.presets, console)
-    try:
-        return console.comparisons.start(rec_id, presets).status(console.store)
-    except RecordingError as exc:
-        raise _http(exc) from None
-
-
-@router.get(
-    "/recordings/{rec_id:recid}/compare", response_model=Comparison, responses=errors(400, 404)
-)
-def compare_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
-    return _status(rec_id, console, "compare")
-
-
-def _presets(asked: Literal["all"] | list[str], console: Console) -> list[str]:
-    """The presets a compare or sweep asked for, each once: the model's own only."""
-    offered = presets_for(console.links_u)
-    presets = list(offered) if asked == "all" else list(dict.fromkeys(asked))
-    other = [p for p in presets if p not in offered]
-    if other:
-        raise HTTPException(422, f"preset(s) {', '.join(other)} are not this model's; "
-                                 f"its presets: {', '.join(offered)}")  # fmt: skip
-    return presets
-
-
-def _status(rec_id: str, console: Console, kind: Kind) -> dict[str, Any]:
-    try:
-        console.store.meta(rec_id)
-    except RecordingError as exc:
-        raise _http(exc) from None
-    job = console.comparisons.get(rec_id, kind)
-    if job is None:
-        raise HTTPException(404, f"no {WHAT[kind]} of {rec_id} in this session; POST to start one")
-    return job.status(console.store)
-
-
-def _file(rec_id: str, name: str, console: Console, kind: Kind) -> FileResponse:
-    try:
-        path = console.comparisons.file(rec_id, name, kind)
-    except RecordingError as exc:
-        raise _http(exc) from None
-    except FileNotFoundError:
-        raise HTTPException(
-            404, f"no file '{name}' in a finished {WHAT[kind]} of {rec_id}"
-        ) from None
-    return FileResponse(path, media_type="application/octet-stream" if name.endswith(".parquet")
-                        else None)  # fmt: skip
-
-
-@router.get("/recordings/{rec_id:recid}/compare/{name}", response_class=FileResponse,
-            responses={200: {"content": {"text/html": {}, "text/markdown": {},
-                                         "application/json": {}, "image/png": {},
-                                         "text/csv": {}}, "description": "the file"},
-                       **errors(400, 404)})  # fmt: skip
-def compare_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
-    """A finished comparison's report.html, report.md, summary.json, plots and logs."""
-    return _file(rec_id, name, console, "compare")
 
 
 class MarkIn(BaseModel):
@@ -305,7 +235,7 @@ def mark(body: MarkIn, console: ConsoleDep, source: SourceDep) -> dict[str, Any]
     try:
         rec = console.mark(body.note, source)
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     return {"status": "marked", "recording": rec}
 
 
@@ -322,79 +252,8 @@ def split(console: ConsoleDep, source: SourceDep) -> dict[str, Any]:
     try:
         old, new = console.split(source)
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     return {"status": "split", "ended": old, "recording": new}
-
-
-# (the keys a modes set takes; their values parsed as on the command line)
-GridKey = Annotated[str, Field(max_length=60, json_schema_extra={"enum": list(SETTABLE)})]
-GridValue = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+-]{1,32}$")]
-SWEEP_MAX_CELLS = 120  # a console sweep runs on one worker beside the loop: a small study
-
-
-class SweepStart(CompareStart):
-    grid: Annotated[
-        dict[GridKey, Annotated[list[GridValue], Field(min_length=1, max_length=8)]],
-        Field(min_length=1, max_length=3, description="a --set key → its values (≤ 3 keys)"),
-    ]
-
-
-@router.post(
-    "/recordings/{rec_id:recid}/sweep",
-    status_code=202,
-    response_model=SweepStatus,
-    responses=errors(400, 404, 409, 422),
-)
-def sweep_start(rec_id: RecId, body: SweepStart, console: ConsoleDep) -> dict[str, Any]:
-    """Replay the recording's input under each preset at each point of a small grid
-    (`trep sweep`, one local worker, in a process of its own); poll GET for progress,
-    then open the report.  A key or value the controllers refuse: 422 naming it; more
-    than SWEEP_MAX_CELLS cells: 422 (run `trep sweep` for a larger study)."""
-    try:
-        console.store.meta(rec_id)
-    except RecordingError as exc:
-        raise _http(exc) from None
-    presets = _presets(body.presets, console)
-    cells = len(presets)
-    for values in body.grid.values():
-        cells *= len(values)
-    if cells > SWEEP_MAX_CELLS:
-        raise HTTPException(
-            422,
-            f"{cells} cells: a console sweep takes at most {SWEEP_MAX_CELLS}; run "
-            "`trep sweep` for a larger study",
-        )
-    specs = [f"{k}={','.join(vs)}" for k, vs in body.grid.items()]
-
-    def config(name: str, kv: list[str]) -> ControlConfig:
-        arms = preset(name, console.links_u)
-        return apply_overrides(ControlConfig(links_u=console.links_u, **arms), kv)
-
-    try:  # the controllers' settings: what a sweep from the console varies
-        parse_grid(specs, presets, config)
-    except ConfigError as exc:
-        raise HTTPException(422, str(exc)) from None
-    try:
-        job = console.comparisons.start(rec_id, presets, "sweep", dict(body.grid))
-    except RecordingError as exc:
-        raise _http(exc) from None
-    return job.status(console.store)
-
-
-@router.get(
-    "/recordings/{rec_id:recid}/sweep", response_model=SweepStatus, responses=errors(400, 404)
-)
-def sweep_status(rec_id: RecId, console: ConsoleDep) -> dict[str, Any]:
-    return _status(rec_id, console, "sweep")
-
-
-@router.get("/recordings/{rec_id:recid}/sweep/{name}", response_class=FileResponse,
-            responses={200: {"content": {"text/html": {}, "image/png": {}, "application/json": {},
-                                         "application/octet-stream": {}},
-                             "description": "the file"}, **errors(400, 404)})  # fmt: skip
-def sweep_file(rec_id: RecId, name: str, console: ConsoleDep) -> FileResponse:
-    """A finished sweep's report.html, its heat maps and results.parquet."""
-    return _file(rec_id, name, console, "sweep")
 
 
 @router.get("/replay", response_model=ReplayStatus | None)
@@ -409,7 +268,7 @@ async def replay_start(body: ReplayStart, console: ConsoleDep) -> dict[str, Any]
     try:
         return await console.start_replay(body.recording, body.preset, body.events == "apply")
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     except (ConfigError, InputFileError) as exc:
         raise HTTPException(422, str(exc)) from None
 

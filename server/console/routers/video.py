@@ -11,7 +11,7 @@ from pydantic import BaseModel
 
 from server.console.routers.contract import GUARD, errors
 from server.console.routers.deps import ConsoleDep
-from server.console.routers.recordings import RecId, _http
+from server.console.routers.recordings import RecId, http_error
 from server.recording.store import RecordingError
 
 router = APIRouter(prefix="/api", tags=["recordings"], responses=errors(*GUARD))
@@ -37,7 +37,7 @@ def video_start(rec_id: RecId, console: ConsoleDep) -> dict[str, object]:
     try:
         return console.videos.start(rec_id).status()
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
 
 
 @router.get("/recordings/{rec_id:recid}/video", response_model=Video, responses=errors(400, 404))
@@ -45,7 +45,7 @@ def video_status(rec_id: RecId, console: ConsoleDep) -> dict[str, object]:
     try:
         console.store.meta(rec_id)
     except RecordingError as exc:
-        raise _http(exc) from None
+        raise http_error(exc) from None
     job = console.videos.get(rec_id)
     if job is None:
         raise HTTPException(404, f"no video of recording {rec_id} was asked for")
