@@ -19,35 +19,38 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
-from typing import Annotated, Any, NamedTuple
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.errors import PlantError
-from server.jit import Exports, jit
-from server.jit.codec import flat_into, offset, size, unflat
+from server.jit.codec import size
 from server.plant.base import (
     FAULT_BOX,
     FAULT_NONFINITE,
     FAULT_SILENT,
     FAULT_WATCHDOG,
-    HOME,
     KernelReading,
     Plant,
     PlantKernel,
     Reading,
     fault_text,
-    first_nonfinite,
 )
 from server.plant.beat import beat_error_ns, recv_stamped, stamp_arrivals
 from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, HwCal, load_calibration
+from server.plant.hardware_kernel import (
+    R_FAULT,
+    examples,
+    hw_kernel,
+    hw_read,
+    hw_write,
+    library_exports,
+)
 from server.plant.kernels import plant_library, read_kernel, write_kernel
 from server.plant.protocol import (
-    ADC_MAX,
     CMD_CLEAR_FAULT,
     CMD_ENABLE,
-    DAC_MAX,
     ST_FAULT,
     ST_WATCHDOG,
     SUPPORTED,
@@ -59,7 +62,7 @@ from server.plant.protocol import (
     decode,
     seq_newer,
 )
-from server.plant.sensors import ENC_STATE, VELOCITY_ALPHA, encoder_velocity
+from server.plant.sensors import ENC_STATE
 
 log = logging.getLogger(__name__)
 
@@ -243,8 +246,10 @@ class HardwarePlant(Plant):
         non-finite command it refused is a fault)."""
         if self.refused[0] and not self.fault:
             self.fault, self.fault_joint = FAULT_NONFINITE, int(self.refused[1])
-            log.error("plant fault: %s; arms stopped until a reset",
-                      fault_text(self.fault, self.fault_joint))  # fmt: skip
+            log.error(
+                "plant fault: %s; arms stopped until a reset",
+                fault_text(self.fault, self.fault_joint),
+            )
         self._send(tuple(int(c) for c in self.dac) if not self.fault else (0, 0, 0, 0))
 
     def scratch_args(self) -> tuple[Any, ...]:
@@ -299,8 +304,16 @@ class HardwarePlant(Plant):
 
     def diagnostics(self) -> tuple[float, ...]:
         silent_ms = (time.monotonic() - self._t_last_rx) * 1e3
-        return (self.fault, self.lost, self.late, self.dup, self.ooo, self.bad, silent_ms,
-                self.fault_joint)  # fmt: skip
+        return (
+            self.fault,
+            self.lost,
+            self.late,
+            self.dup,
+            self.ooo,
+            self.bad,
+            silent_ms,
+            self.fault_joint,
+        )
 
     # -- receiving --------------------------------------------------------------------
 
@@ -351,8 +364,14 @@ class HardwarePlant(Plant):
     def _take(self, st: Status) -> None:
         last = self._last
         dt = (st.t_us - last.t_us) / 1e6 if last is not None else 0.0
-        hardware_library().take_status(self._cal, self.enc_state, self.held,
-                              np.array(st.enc, dtype=np.float64), float(st.adc), dt)  # fmt: skip
+        hardware_library().take_status(
+            self._cal,
+            self.enc_state,
+            self.held,
+            np.array(st.enc, dtype=np.float64),
+            float(st.adc),
+            dt,
+        )
         self._last = st
         self._t_last_rx = time.monotonic()
         if (
@@ -367,80 +386,9 @@ class HardwarePlant(Plant):
             )
 
 
-# -- compiled: the box's counts and codes <-> SI, the joint-speed estimate -----------------
+# -- the compiled kernel's parts (plant/hardware_kernel.py) -------------------------------
 
-R_FAULT = offset(KernelReading, "fault")
-
-
-class HwKernel(NamedTuple):
-    held: np.ndarray  # the newest reading, a flat KernelReading (take_status writes it)
-    cal: np.ndarray  # a flat HwCal
-    dac: np.ndarray  # the command's D/A codes (hw_write writes them)
-    refused: np.ndarray  # a non-finite command refused: FAULT_NONFINITE, joint slot + 1
-
-
-@jit
-def hw_kernel(held, cal, dac, refused) -> HwKernel:
-    return HwKernel(held, cal, dac, refused)
-
-
-@jit
-def hw_read(k: HwKernel) -> KernelReading:
-    """The newest status, held until the next (a late packet is ridden through)."""
-    return unflat(k.held, 0, KernelReading)
-
-
-@jit
-def dac_code(c: HwCal, dq: float, j: int) -> float:
-    """A joint-velocity command as the D/A converter's code (volts limited); never a
-    voltage for a non-finite command (max/min would pass a NaN as a limit)."""
-    if not math.isfinite(dq):
-        return 0.0
-    volts = max(-c.limit_volts, min(c.limit_volts, dq * c.volts_per_rad_s[j]))
-    return np.rint(volts / c.full_scale_volts * DAC_MAX) + 0.0
-
-
-@jit
-def hw_write(k: HwKernel, dq) -> None:
-    bad = first_nonfinite(dq)
-    if bad >= 0:  # every command zeroed, the fault latched (finish reports it)
-        k.dac[:] = 0.0
-        if k.refused[0] == 0.0:
-            k.refused[0], k.refused[1] = FAULT_NONFINITE, bad + 1
-        return
-    c = unflat(k.cal, 0, HwCal)
-    k.dac[0], k.dac[1] = dac_code(c, dq[0], 0), dac_code(c, dq[1], 1)  # (the slots: no u3)
-    k.dac[2], k.dac[3] = dac_code(c, dq[3], 2), dac_code(c, dq[4], 3)
-
-
-@jit
-def take_status(cal, enc_state, held, counts, adc: float, dt: float) -> None:
-    """One status packet's encoder counts and strain-gauge code into `held`, the joint
-    speeds estimated from the counts as on the sim (sensors.encoder_velocity)."""
-    c = unflat(cal, 0, HwCal)
-    q4 = (HOME[0] + (counts[0] - c.home_counts[0]) / c.counts_per_rad[0],
-          HOME[1] + (counts[1] - c.home_counts[1]) / c.counts_per_rad[1],
-          HOME[0] + (counts[2] - c.home_counts[2]) / c.counts_per_rad[2],
-          HOME[1] + (counts[3] - c.home_counts[3]) / c.counts_per_rad[3])  # fmt: skip
-    q = (q4[0], q4[1], 0.0, q4[2], q4[3])
-    v = encoder_velocity(enc_state, q, dt, VELOCITY_ALPHA)
-    defl = (adc / (ADC_MAX + 1) * c.adc_volts - c.zero_volts) / c.volts_per_metre
-    fault = held[R_FAULT] != 0.0
-    flat_into(KernelReading(q, v, defl, fault, np.nan, np.nan, q, v), held, 0)
-
-
-def _examples() -> list[tuple[Any, ...]]:
-    return [(np.zeros(size(KernelReading)), np.zeros(size(HwCal)), np.zeros(4), np.zeros(2))]
-
-
-def library_exports() -> Exports:
-    """The codec and speed estimate, for the hardware's Python side (plant/kernels.py)."""
-    z = np.zeros
-    return {"take_status": (take_status, [(z(size(HwCal)), z(ENC_STATE),
-                                           z(size(KernelReading)), z(4), 0.0, 0.0)])}  # fmt: skip
-
-
-HardwarePlant.kernel = PlantKernel("hardware", hw_kernel, hw_read, hw_write, False, _examples)
+HardwarePlant.kernel = PlantKernel("hardware", hw_kernel, hw_read, hw_write, False, examples)
 
 
 def hardware_library() -> ModuleType:

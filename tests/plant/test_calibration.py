@@ -11,7 +11,7 @@ from server.errors import PlantError
 from server.jit.codec import size, unflat_py
 from server.plant.base import HOME, KernelReading
 from server.plant.calibration import DEFAULT_CALIBRATION, HwCal, load_calibration
-from server.plant.hardware import dac_code, take_status
+from server.plant.hardware_kernel import dac_code, take_status
 from server.plant.sensors import ENC_STATE
 
 

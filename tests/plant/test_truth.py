@@ -16,7 +16,7 @@ from server.plant.calibration import (
     load_calibration,
     resolve_calibration,
 )
-from server.plant.hardware import dac_code
+from server.plant.hardware_kernel import dac_code
 from server.plant.sim import (
     DEFAULT_MODEL,
     REDUNDANT_MODEL,
