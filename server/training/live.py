@@ -11,11 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
-import os
-import threading
 import time
-from collections import deque
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
@@ -26,9 +22,9 @@ from numpy.typing import NDArray
 from server.errors import ConfigError, TrepError
 from server.ground.link import LinkConfig
 from server.plant.sim import load_model
-from server.signals import ROW_COLUMNS
+from server.training.attempt import COUNTDOWN_S, LiveAttempt
 from server.training.db import PENDING_FILE, DatabaseError, TrainingDB, database_url
-from server.training.score import Scorer, score_recording
+from server.training.score import score_recording
 from server.training.tasks import Task, load_tasks, task_from
 
 
@@ -73,90 +69,12 @@ class TrainingHost(Protocol):
 
 log = logging.getLogger(__name__)
 
-_T = ROW_COLUMNS.index("t")  # (the recorder's rows begin with the §8.2 columns)
-COUNTDOWN_S = 3.0
 TrainingParts = tuple[dict[str, Task], TrainingDB | None, str | None]
 POLL_S = 0.05
 
 
 class TrainingBusyError(TrepError):
     """An attempt cannot start (or be abandoned) now; the message says why."""
-
-
-class LiveAttempt:
-    """An attempt under way.  Its live score is what the ground has seen: through the
-    task's link, each row counts once it has come down (`down_s` after it was
-    recorded onboard), so the panel, the targets drawn and the attempt's end follow
-    the state the trainee sees; the result, from the whole recording, is the same."""
-
-    def __init__(self, task: Task, operator: str, dt: float, down_s: float = 0.0) -> None:
-        self.task, self.operator = task, operator
-        self.down_s = down_s
-        self._arrived: deque[NDArray[np.float64]] = deque()  # recorded, not yet come down
-        self.uid = os.urandom(8).hex()
-        self.state = "countdown"
-        self.t_created = time.monotonic()
-        self.started_at = datetime.now(UTC)
-        self.t_running: float | None = None
-        self.recording: str | None = None
-        self.scorer = Scorer(task, dt)
-        self.lock = threading.Lock()  # the recorder thread adds rows; the server reads
-        self.result: dict[str, Any] | None = None
-        self.stored: bool | None = None
-        self.error: str | None = None
-        self.link_before: LinkConfig | None = None  # the console's link, back at the end
-
-    def on_rows(self, rec_id: str, rows: NDArray[np.float64]) -> None:
-        if rec_id == self.recording and self.state == "running":
-            with self.lock:
-                self._arrived.append(rows)
-                self._come_down(float(rows[-1, _T]) - self.down_s)
-
-    def all_rows(self) -> None:
-        """The attempt is over: every row it recorded counts."""
-        with self.lock:
-            self._come_down(math.inf)
-
-    def _come_down(self, until: float) -> None:
-        """The scorer fed the rows recorded onboard up to `until` (session time)."""
-        while self._arrived:
-            rows = self._arrived[0]
-            n = int(np.searchsorted(rows[:, _T], until, side="right"))
-            if n:
-                self.scorer.add(rows[:n])
-            if n < len(rows):
-                self._arrived[0] = rows[n:]
-                return
-            self._arrived.popleft()
-
-    def status(self) -> dict[str, Any]:
-        task = self.task
-        with self.lock:
-            live = self.scorer.live()
-            step = self.scorer.step
-        steps = self.scorer.steps
-        now = time.monotonic()
-        countdown = (
-            max(0.0, COUNTDOWN_S - (now - self.t_created)) if self.state == "countdown" else 0.0
-        )
-        return {
-            "uid": self.uid,
-            "task": task.name,
-            "kind": task.kind,
-            "operator": self.operator,
-            "state": self.state,
-            "countdown_s": round(countdown, 2),
-            "elapsed_s": round(live["time_s"], 2) if self.state != "countdown" else 0.0,
-            "time_limit_s": task.time_limit_s,
-            "targets": [t.model_dump(exclude={"step"}) for t in task.targets],
-            "target_index": steps[step][0] if step < len(steps) else None,
-            "step_targets": steps[step] if step < len(steps) else [],
-            "score": live if self.result is None else self.result,
-            "result": self.result,
-            "recording": self.recording,
-            "stored": self.stored,
-            "error": self.error,
-        }
 
 
 def open_training(settings: TrainingSettings) -> TrainingParts:
@@ -179,8 +97,13 @@ def open_training(settings: TrainingSettings) -> TrainingParts:
 class Training:
     """The console's training: its tasks, its database, the current attempt."""
 
-    def __init__(self, console: TrainingHost, tasks: dict[str, Task], db: TrainingDB | None,
-                 off: str | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        console: TrainingHost,
+        tasks: dict[str, Task],
+        db: TrainingDB | None,
+        off: str | None = None,
+    ) -> None:
         self.console, self.tasks, self.db, self.off = console, tasks, db, off
         self.current: LiveAttempt | None = None
         self._runner: asyncio.Task | None = None
@@ -208,8 +131,11 @@ class Training:
             return None
         steps, step = a.scorer.steps, a.scorer.step
         now = steps[step] if step < len(steps) else []
-        return {"targets": [t.model_dump(exclude={"step"}) for t in a.task.targets],
-                "now": now, "reached": now[0] if now else len(a.task.targets)}  # fmt: skip
+        return {
+            "targets": [t.model_dump(exclude={"step"}) for t in a.task.targets],
+            "now": now,
+            "reached": now[0] if now else len(a.task.targets),
+        }
 
     def locked(self) -> str | None:
         """Why the modes cannot be changed now (an attempt whose preset is locked)."""
@@ -407,12 +333,16 @@ class Training:
         if row is None:
             raise KeyError(f"no attempt {attempt_id}")
         if row["recording"] is None:
-            raise TrainingBusyError(f"attempt {attempt_id} has no recording (abandoned before "
-                                    "its countdown ended)")  # fmt: skip
+            raise TrainingBusyError(
+                f"attempt {attempt_id} has no recording (abandoned before its countdown ended)"
+            )
         meta = self.console.store.meta(row["recording"])  # (RecordingError: gone)
         # the task as the attempt ran it (its file may have changed since)
-        task = task_from(meta.task, f"recording {row['recording']}'s task") if meta.task \
-            else self.task(row["task"])  # fmt: skip
+        task = (
+            task_from(meta.task, f"recording {row['recording']}'s task")
+            if meta.task
+            else self.task(row["task"])
+        )
         return await self.console.start_replay(
             row["recording"], task.preset, True, task.overrides()
         )
