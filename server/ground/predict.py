@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from server.control.config import ControlConfig, InputConfig
-from server.ground.ensemble import FLOOR_MM, Predictor
+from server.ground.accuracy import Accuracy
+from server.ground.ensemble import Predictor
 from server.ground.twin import SHOWN
 from server.ground.uplink import ModesSent, Sent, as_the_loop_takes, command_of, track
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
@@ -58,7 +59,6 @@ MEMBER_RESYNC_S = 0.25
 CPU_WINDOW_S = 1.0  # over the last second
 KEPT_INPUTS = 4000  # inputs sent up, kept for the window (over 60 s at 60 Hz)
 KEPT_MODES = 64  # mode sets sent up
-ERR_KEPT = 2000  # the error figures of the last 2000 confirmed states (p95 over them)
 
 
 # -- the phantom ------------------------------------------------------------------------
@@ -74,9 +74,14 @@ class Phantom:
     came down.  `ask` is the twin: ("sync", row, pre) and ("run", times, cmds, halts,
     n) → (the shown rows, the CPU seconds the run took)."""
 
-    def __init__(self, ask: Callable[..., Any], icfg: Callable[[], InputConfig],
-                 clock: Callable[[], float] = time.monotonic,
-                 stale_s: float | None = None, members: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        ask: Callable[..., Any],
+        icfg: Callable[[], InputConfig],
+        clock: Callable[[], float] = time.monotonic,
+        stale_s: float | None = None,
+        members: int = 0,
+    ) -> None:
         self.ask = ask
         self.members = members  # the band's ensemble (ground/ensemble.py); 0: no band
         # how late the uplink's recent deliveries were, s (ground/link.py `late`): the
@@ -92,8 +97,7 @@ class Phantom:
         self.modes: deque[ModesSent] = deque(maxlen=KEPT_MODES)
         self.latest: dict[str, Any] | None = None
         self._path: deque[np.ndarray] = deque()  # the phantom as shown: blocks of rows
-        self._errs: deque[tuple[float, float]] = deque(maxlen=ERR_KEPT)
-        self._checked_t = -math.inf
+        self.accuracy = Accuracy()
         self._synced_k: int | None = None  # the confirmed tick of the last re-sync
         self._t_sync = -math.inf
         self._end_t = -math.inf  # the session time the twin has reached
@@ -118,8 +122,9 @@ class Phantom:
         self._clear = False
         self.lock = threading.Lock()
 
-    def note_input(self, lands: float | None, axes: Sequence[float], buttons: Sequence[float],
-                   connected: bool) -> None:  # fmt: skip
+    def note_input(
+        self, lands: float | None, axes: Sequence[float], buttons: Sequence[float], connected: bool
+    ) -> None:
         """An input sent up, landing onboard at `lands` (None: lost on the way)."""
         if lands is None:
             return
@@ -141,11 +146,15 @@ class Phantom:
         """A cancel lands onboard at `at`: a plan still driving then stops there (its
         frames after it never run; the loop lets go, as at a plan's end)."""
         stop = command_of(self.icfg(), [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
-        self._replace(lambda s: s.planned and s.lands > at, [Sent(at, *stop, planned=True)],
-                      only_if_dropped=True)  # fmt: skip
+        self._replace(
+            lambda s: s.planned and s.lands > at,
+            [Sent(at, *stop, planned=True)],
+            only_if_dropped=True,
+        )
 
-    def _replace(self, drop: Callable[[Sent], bool], sents: Sequence[Sent],
-                 only_if_dropped: bool = False) -> None:  # fmt: skip
+    def _replace(
+        self, drop: Callable[[Sent], bool], sents: Sequence[Sent], only_if_dropped: bool = False
+    ) -> None:
         with self.lock:
             keep = [s for s in self.sent if not drop(s)]
             if only_if_dropped and len(keep) == len(self.sent):
@@ -188,8 +197,11 @@ class Phantom:
             if m.version <= v:
                 doc = m.doc
         # (the loop takes a set before the first tick that starts at or after it lands)
-        switches = [(math.ceil(self._t(m.lands) / dt - 1e-6), m.version, m.doc)
-                    for m in modes if m.version > v and m.version != refused]  # fmt: skip
+        switches = [
+            (math.ceil(self._t(m.lands) / dt - 1e-6), m.version, m.doc)
+            for m in modes
+            if m.version > v and m.version != refused
+        ]
         return v, doc, switches
 
     def forget(self) -> None:
@@ -218,7 +230,8 @@ class Phantom:
         t_k = float(row[_C["t"]])
         if t_k < self._last_tk:  # a new session (the loop restarted): start afresh
             self._path.clear()
-            self._checked_t = self._end_t = -math.inf
+            self._end_t = -math.inf
+            self.accuracy.restart()
             self.forget()
         self._last_tk = t_k
         self._offset = t_k - status["heartbeat_ns"] * 1e-9
@@ -253,8 +266,9 @@ class Phantom:
             armed = bool(status.get("armed", 1.0))
             times, cmds, halts = track(sent, self._t, t_k, armed, self.stale_s)
             n = max(round((target - t_k) / dt), 1)  # (rows t_k … the tick before target)
-            got, self.resync_cpu_s, ens = self.ask("run", times, cmds, halts, n, switches,
-                                                   self.late_spread)  # fmt: skip
+            got, self.resync_cpu_s, ens = self.ask(
+                "run", times, cmds, halts, n, switches, self.late_spread
+            )
             self._ran_noted, self._untrue = noted, False
             self._spent.append((now, self.resync_cpu_s))
             self._ens_spent.append((now, ens))
@@ -297,8 +311,15 @@ class Phantom:
         now = self.clock() if now is None else now
         return sum(c for t, c in list(self._ens_spent) if t > now - CPU_WINDOW_S) / CPU_WINDOW_S
 
-    def _resync_member(self, snap: dict[str, Any], version: int, doc: Any,
-                       switches: list[Any], sent: list[Sent], now: float) -> None:  # fmt: skip
+    def _resync_member(
+        self,
+        snap: dict[str, Any],
+        version: int,
+        doc: Any,
+        switches: list[Any],
+        sent: list[Sent],
+        now: float,
+    ) -> None:
         """The next of the band's members set to the newest confirmed state and run to
         where the phantom is, within the ensemble's share of a core (measured: the CPU
         its runs took over the last second, and the last re-sync's like it again)."""
@@ -310,18 +331,22 @@ class Phantom:
         row, status = snap["row"], snap["status"]
         armed = bool(status.get("armed", 1.0))
         times, cmds, halts = track(sent, self._t, float(row[_C["t"]]), armed, self.stale_s)
-        self.member_cpu_s = self.ask("member", row, snap["pre"], version, doc, times, cmds,
-                                     halts, switches, self.late_spread)  # fmt: skip
+        self.member_cpu_s = self.ask(
+            "member", row, snap["pre"], version, doc, times, cmds, halts, switches, self.late_spread
+        )
         self._ens_spent.append((now, self.member_cpu_s))
         self._member_t = now
         self.member_resyncs += 1
 
-    def _landed_behind(self, sent: list[Sent], modes: list[ModesSent],
-                       noted: tuple[int, int]) -> bool:  # fmt: skip
+    def _landed_behind(
+        self, sent: list[Sent], modes: list[ModesSent], noted: tuple[int, int]
+    ) -> bool:
         """Whether an input or a mode set noted since the twin last ran lands where it
         had already run (one sent as a cycle ran, landing on its last tick)."""
-        for items, since in ((sent, noted[0] - self._ran_noted[0]),
-                             (modes, noted[1] - self._ran_noted[1])):  # fmt: skip
+        for items, since in (
+            (sent, noted[0] - self._ran_noted[0]),
+            (modes, noted[1] - self._ran_noted[1]),
+        ):
             # (+1e-9: the compiled run takes an input at a tick it lands within 1e-9 of)
             if since > 0 and any(self._t(m.lands) <= self._end_t + 1e-9 for m in items[-since:]):
                 return True
@@ -360,47 +385,12 @@ class Phantom:
 
     def _check(self, row: np.ndarray) -> None:
         """The confirmed state against the phantom shown for its onboard time."""
-        t = float(row[_C["t"]])
-        if t <= self._checked_t or not self._path or not self.checking:
-            return
-        path = np.concatenate(list(self._path))
-        if not path[0, 0] <= t <= path[-1, 0]:
-            return
-        self._checked_t = t
-        i = int(np.searchsorted(path[:, 0], t))
-        a, b = path[max(i - 1, 0)], path[min(i, len(path) - 1)]
-        w = 0.0 if b[0] == a[0] else (t - a[0]) / (b[0] - a[0])
-        p = a + w * (b - a)
-        col = {name: 1 + i for i, name in enumerate(SHOWN)}
-        tip = max(
-            math.hypot(row[_C["ee_u_x"]] - p[col["ee_u_x"]], row[_C["ee_u_y"]] - p[col["ee_u_y"]]),
-            math.hypot(row[_C["ee_l_x"]] - p[col["ee_l_x"]], row[_C["ee_l_y"]] - p[col["ee_l_y"]]),
-        )
-        # inside the band (NaN: no band there), to what its edge is read to
-        band_mm = p[1 + len(SHOWN)] * 1e3 if len(p) > 1 + len(SHOWN) else math.nan
-        inside = tip * 1e3 <= band_mm + FLOOR_MM if math.isfinite(band_mm) else math.nan
-        self._errs.append((tip * 1e3, abs(row[_C["x_b"]] - p[col["x_b"]]) * 1e3, inside))
+        if self.checking:
+            self.accuracy.check(row, self._path)
 
     @property
     def error(self) -> dict[str, Any] | None:
-        if not self._errs:
-            return None
-        e = np.array(self._errs)
-        return {
-            "tip_mm": round(float(e[-1, 0]), 4),
-            "x_b_mm": round(float(e[-1, 1]), 4),
-            "tip_p95_mm": round(float(np.percentile(e[:, 0], 95)), 4),
-            "x_b_p95_mm": round(float(np.percentile(e[:, 1], 95)), 4),
-            "checked": len(e),
-        } | self._coverage(e[:, 2])
-
-    @staticmethod
-    def _coverage(inside: np.ndarray) -> dict[str, Any]:
-        """The band's: the share of the checked states (with a band) inside it."""
-        banded = inside[np.isfinite(inside)]
-        if not len(banded):
-            return {}
-        return {"band_coverage": round(float(np.mean(banded)), 4), "band_checked": len(banded)}
+        return self.accuracy.figures()
 
 
 def _fits(spent: deque[tuple[float, float]], cost: float, share: float, now: float) -> bool:
@@ -411,8 +401,9 @@ def _fits(spent: deque[tuple[float, float]], cost: float, share: float, now: flo
     return sum(cpu for _, cpu in spent) + cost <= share * CPU_WINDOW_S
 
 
-def in_process(model_path: Path, dt: float, config: ControlConfig,
-               members: int = 0) -> tuple[Phantom, list[float]]:  # fmt: skip
+def in_process(
+    model_path: Path, dt: float, config: ControlConfig, members: int = 0
+) -> tuple[Phantom, list[float]]:
     """A Phantom whose twin and band run in this process (made when first asked) on a
     clock the caller sets, `clock[0]` in session seconds: the ground of the headless
     tools (the delay task, the scripted operators), where ground and onboard share one
