@@ -4,35 +4,25 @@ the connected pages and which of them drives.  Routers get it by dependency."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
 import json
 import logging
 import time
 from typing import Any
 
-from fastapi import WebSocket
-
 from server.console.broadcast import Broadcasting
 from server.console.calibration_host import CalibrationHosting
 from server.console.clients import Client
 from server.console.lease import Lease
-from server.console.messages import (
-    CommandMsg,
-    InputMsg,
-    LeaseMsg,
-    MarkMsg,
-    NameMsg,
-)
 from server.console.modes_source import ModesSource
 from server.console.notices import Level, Notices, StateWatch
+from server.console.pages import Pages
 from server.console.player import Player
 from server.console.replaying import Replaying
 from server.console.settings import Settings
 from server.console.supervisor import ControlSupervisor
 from server.control.config import Posture
 from server.control.controller import ControlConfig
-from server.control.gamepad import map_input
 from server.control.loop import LoopParams
 from server.control.modes import preset, presets_for
 from server.errors import ConfigError
@@ -48,16 +38,14 @@ from server.plant.factory import command_lag
 from server.plant.sim import SimConfig
 from server.recording.store import RecordingBusyError, RecordingStore
 from server.recording.writer import Recorder
-from server.signals import N_AXES, N_BUTTONS
 from server.training.live import Training, TrainingParts, open_training
 
 log = logging.getLogger(__name__)
 
 PHANTOM_EVERY_S = 0.1  # the phantom into the recording, for its video
-LEASE_IDLE_S = 1.0  # a driving page silent this long loses the lease
 
 
-class Console(Broadcasting, CalibrationHosting, Replaying):
+class Console(Broadcasting, CalibrationHosting, Replaying, Pages):
     def __init__(self, settings: Settings, training: TrainingParts | None = None) -> None:
         self.settings = settings
         self.links_u = settings.links_u  # the model's upper arm: 2 links, or 3 (SPEC §2.6)
@@ -72,15 +60,22 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
             staleness_ms=settings.staleness_ms,
         )
         self.link = Link(settings.link)
-        self.control = LinkedControl(ControlSupervisor(params, self.config), self.link,
-                                     estop_delayed=settings.link_estop == "delayed")  # fmt: skip
+        self.control = LinkedControl(
+            ControlSupervisor(params, self.config),
+            self.link,
+            estop_delayed=settings.link_estop == "delayed",
+        )
         # The predictive display (SPEC §12): its thread is started with the server.
-        self.phantom = PhantomRunner(lambda: self.control.shown, lambda: self.control.delayed_up,
-                                     lambda: self.config, settings.model,
-                                     params.sim.control_dt,
-                                     stale_s=settings.staleness_ms / 1e3,
-                                     members=settings.band_members,
-                                     wide_mm=settings.band_wide_mm)  # fmt: skip
+        self.phantom = PhantomRunner(
+            lambda: self.control.shown,
+            lambda: self.control.delayed_up,
+            lambda: self.config,
+            settings.model,
+            params.sim.control_dt,
+            stale_s=settings.staleness_ms / 1e3,
+            members=settings.band_members,
+            wide_mm=settings.band_wide_mm,
+        )
         self.control.on_input = self.phantom.phantom.note_input
         self.phantom.phantom.lateness = self.link.late.copy  # (atomic: another thread appends)
         self._phantom_t = 0.0
@@ -106,10 +101,14 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         self.videos = Videos(self.store)
         lag = command_lag(settings.plant)  # (the recording's and the fit watch's)
         self.recorder = Recorder(
-            self.store, self.control.ex, params.sim.control_dt, self.control.process_alive,
-            keep_bytes=settings.keep_gb * 1e9, min_free_bytes=settings.min_free_gb * 1e9,
+            self.store,
+            self.control.ex,
+            params.sim.control_dt,
+            self.control.process_alive,
+            keep_bytes=settings.keep_gb * 1e9,
+            min_free_bytes=settings.min_free_gb * 1e9,
             command_lag_ticks=lag,
-        )  # fmt: skip
+        )
         self.control.on_start.append(
             lambda: self.recorder.begin(
                 self.preset, self.config.model_dump(mode="json"), self.control.ex.modes_version()
@@ -134,8 +133,10 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         """A new link while nobody drives; an event in the log and the recording."""
         attempt = self.training.running()
         if source != "training" and attempt is not None:
-            raise RuntimeError(f"the training attempt '{attempt.task.name}' runs through its "
-                               "task's link: it changes once the attempt ends")  # fmt: skip
+            raise RuntimeError(
+                f"the training attempt '{attempt.task.name}' runs through its "
+                "task's link: it changes once the attempt ends"
+            )
         holder = self.lease.holder
         snap = self.control.snapshot()
         moving = snap is not None and any(
@@ -143,12 +144,18 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         )
         if (holder is not None and not self.lease.released.get(holder, True)) or moving:
             who = self._name(holder) if holder is not None else "the arm"
-            raise RuntimeError(f"{who} is driving: the link changes only while nobody drives "
-                               "(let go of the deadman and let the arm stop)")  # fmt: skip
+            raise RuntimeError(
+                f"{who} is driving: the link changes only while nobody drives "
+                "(let go of the deadman and let the arm stop)"
+            )
         self.link.configure(cfg)
-        self.event("link", f"link: up {cfg.up_s:g} s, down {cfg.down_s:g} s, jitter "
-                   f"{cfg.jitter_s:g} s, loss {cfg.loss:.0%} (by {self.who(source)})",
-                   source=source, **cfg.model_dump())  # fmt: skip
+        self.event(
+            "link",
+            f"link: up {cfg.up_s:g} s, down {cfg.down_s:g} s, jitter "
+            f"{cfg.jitter_s:g} s, loss {cfg.loss:.0%} (by {self.who(source)})",
+            source=source,
+            **cfg.model_dump(),
+        )
 
     # -- safety requests (recorded as events) -----------------------------------------
 
@@ -172,8 +179,10 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         RecordingBusyError while nothing is being recorded."""
         rec = self.recorder.status()["recording"]
         if rec is None:
-            raise RecordingBusyError("nothing is being recorded now (the control process is "
-                                     "not running, or the recording failed): no mark")  # fmt: skip
+            raise RecordingBusyError(
+                "nothing is being recorded now (the control process is "
+                "not running, or the recording failed): no mark"
+            )
         self.event("mark", f"mark by {self.who(source)}: {note}", note=note, source=source)
         return rec
 
@@ -184,9 +193,13 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         old = self.recorder.status()["recording"]
         new = None
         if old is not None:
-            new = self.recorder.split(self.preset, self.config.model_dump(mode="json"),
-                                      self.control.ex.modes_version(),
-                                      f"split by {self.who(source)}", **meta)  # fmt: skip
+            new = self.recorder.split(
+                self.preset,
+                self.config.model_dump(mode="json"),
+                self.control.ex.modes_version(),
+                f"split by {self.who(source)}",
+                **meta,
+            )
         if old is None or new is None:
             why = "nothing is being recorded now (the control process is not running)"
             raise RecordingBusyError(self.recorder.error or f"{why}: nothing to split")
@@ -201,8 +214,13 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
             if due is None
             else (f" (training: it travels the uplink, lands in {due - self.link.clock():.1f} s)")
         )
-        self.event("estop", f"E-STOP from {self.who(source)}{travels}", "bad", source=source,
-                   delayed=due is not None)  # fmt: skip
+        self.event(
+            "estop",
+            f"E-STOP from {self.who(source)}{travels}",
+            "bad",
+            source=source,
+            delayed=due is not None,
+        )
         if self.player is not None and self.player.active:
             self.player.halt("the e-stop")  # (its end is logged as it ends)
 
@@ -210,16 +228,24 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         self.control.reset(posture)
         self.lease.disarm()
         to = "home" if posture == "home" else "to the bent ready posture"
-        self.event("reset", f"reset by {self.who(source)}: the arms travel {to}", source=source,
-                   posture=posture)  # fmt: skip
+        self.event(
+            "reset",
+            f"reset by {self.who(source)}: the arms travel {to}",
+            source=source,
+            posture=posture,
+        )
 
     def disturb(self, dx_b: float, source: str) -> None:
         """A kick of the (simulated) base: its velocity steps by dx_b m/s (SPEC §13)."""
         if self.settings.plant != "sim":
             raise ConfigError("only the sim plant's base can be kicked (a damp task needs it)")
         self.control.disturb(dx_b)
-        self.event("disturb", f"the base was kicked ({dx_b * 1e3:+.1f} mm/s) by {source}",
-                   dx_b=dx_b, source=source)  # fmt: skip
+        self.event(
+            "disturb",
+            f"the base was kicked ({dx_b * 1e3:+.1f} mm/s) by {source}",
+            dx_b=dx_b,
+            source=source,
+        )
 
     def record_input(self, c: Client, seq: int, t: float, axes, buttons, source: str) -> None:
         self.recorder.event(
@@ -249,8 +275,9 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
             "links_u": self.links_u,
         }
 
-    def set_modes(self, preset_name: str | None, overrides: dict[str, Any],
-                  source: str = "") -> dict[str, Any]:  # fmt: skip
+    def set_modes(
+        self, preset_name: str | None, overrides: dict[str, Any], source: str = ""
+    ) -> dict[str, Any]:
         """A preset (its two arm modes; every other setting kept), then dotted
         overrides on top; validated as a whole.  Any override makes the modes custom."""
         base = self.config
@@ -279,12 +306,24 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
         """The console's modes to the loop, and the "modes" event that records them (a
         replay of the recording takes them from it)."""
         self.modes_sent = self.control.set_config(self.config)
-        self.event("modes", text, preset=self.preset, based_on=self.modes_source.based_on,
-                   modified=self.modes_source.modified, config=self.config.model_dump(mode="json"),
-                   version=self.modes_sent, source=source)  # fmt: skip
+        self.event(
+            "modes",
+            text,
+            preset=self.preset,
+            based_on=self.modes_source.based_on,
+            modified=self.modes_source.modified,
+            config=self.config.model_dump(mode="json"),
+            version=self.modes_sent,
+            source=source,
+        )
 
-    async def change_modes(self, preset_name: str | None, overrides: dict[str, Any],
-                           wait_s: float = 1.0, source: str = "") -> dict[str, Any]:  # fmt: skip
+    async def change_modes(
+        self,
+        preset_name: str | None,
+        overrides: dict[str, Any],
+        wait_s: float = 1.0,
+        source: str = "",
+    ) -> dict[str, Any]:
         """set_modes, then the running loop's verdict: a set it refuses is reported
         (ConfigError with its reason) and the console's modes go back to those in force."""
         out = self.set_modes(preset_name, overrides, source)
@@ -297,100 +336,13 @@ class Console(Broadcasting, CalibrationHosting, Replaying):
                 if applied:
                     return out
                 self.config, self.preset, self.modes_source = self._before
-                self.event("modes_refused", f"the control loop refused the modes: {why}", "bad",
-                           version=version, reason=why)  # fmt: skip
+                self.event(
+                    "modes_refused",
+                    f"the control loop refused the modes: {why}",
+                    "bad",
+                    version=version,
+                    reason=why,
+                )
                 raise ConfigError(f"the control loop refused these modes: {why}")
             await asyncio.sleep(0.005)
         return out
-
-    # -- pages ------------------------------------------------------------------------
-
-    def join(self, ws: WebSocket) -> Client:
-        c = Client(ws, next(self._ids))
-        self.clients[c.id] = c
-        return c
-
-    def leave(self, c: Client) -> None:
-        self.clients.pop(c.id, None)
-        if self.lease.release(c.id):
-            self.control.release_input()
-            log.info("page %d left: lease and input released", c.id)
-
-    @property
-    def driver(self) -> int | None:
-        return self.lease.holder
-
-    def offer_input(self, c: Client, live: bool, deadman: bool) -> str:
-        """What to do with a page's input: 'drive', 'neutral' or 'ignore' (Lease.offer).
-        Nobody drives while a recording is replayed."""
-        if self.player is not None and self.player.active:
-            return "ignore"
-        return self.lease.offer(c.id, live, deadman)
-
-    def page_input(self, c: Client, msg: InputMsg) -> None:
-        """A page's pad: to the loop if this page drives (SPEC §10: one operator).  Its
-        e-stop button stops the arms from any page, driving or not, in every state."""
-        live = msg.source != "none"
-        pad = map_input(self.config.input, msg.axes, msg.buttons)
-        if pad.estop and not c.estop_held:
-            self.estop(f"pad of page {c.id}")
-        c.estop_held = pad.estop
-        verdict = self.offer_input(c, live, pad.deadman)
-        replaying = self.player is not None and self.player.active
-        if verdict == "ignore" and self.lease.holder is None and not live and not replaying:
-            # Nobody drives and this page has nothing held: the loop sees the deadman let
-            # go, so the first press of a page that then takes the lease moves the arm.
-            self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, False)
-        if verdict == "drive":
-            if self.plan.state == "preview":  # the stick drives the phantom only
-                self.plan.take(msg.axes, msg.buttons)
-                self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS,
-                                        live, shown=(msg.axes, msg.buttons))  # fmt: skip
-            elif self.plan.state in ("sent", "running"):  # the plan drives: the stick waits
-                self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, live)
-            else:
-                self.control.send_input(msg.seq, msg.t, msg.axes, msg.buttons, live)
-            self.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)
-        elif verdict == "neutral":  # a new holder with the deadman held: not yet
-            self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
-
-    async def page_command(self, c: Client, msg: CommandMsg | NameMsg | MarkMsg) -> None:
-        if isinstance(msg, NameMsg):
-            c.name = msg.name.strip() or None
-            self.recorder.event("name", client=c.id, name=c.name)
-        elif isinstance(msg, MarkMsg):
-            try:
-                self.mark(msg.note, f"page {c.id}")
-            except RecordingBusyError as exc:  # told in the event log: the page shows it
-                self.notices.add("mark", str(exc), "warn")
-        elif msg.type == "estop":  # any page may stop the arms
-            self.estop(f"page {c.id}")
-        elif msg.type == "take":
-            await self.take_control(c)
-        else:
-            self.reset(f"page {c.id}", msg.posture or "home")
-
-    async def take_control(self, c: Client) -> None:
-        """An explicit take-over: the arm is stopped first; the holder is told."""
-        if self.player is not None and self.player.active:
-            await self.stop_replay(f"{self._name(c.id)} taking control")
-        old = self.lease.take(c.id)
-        self.control.release_input()
-        frm = f" from {self._name(old)}" if old is not None else ""
-        self.event("lease", f"{self._name(c.id)} took control{frm}", holder=c.id, taken_from=old)
-        if old is not None and old in self.clients:
-            msg = LeaseMsg(by=c.id, at=self.lease.since, by_name=c.name)
-            with contextlib.suppress(Exception):
-                await self.clients[old].ws.send_text(msg.model_dump_json())
-        log.info("page %d took control%s", c.id, f" from page {old}" if old else "")
-
-    def _expire_lease(self) -> None:
-        """A holder silent for LEASE_IDLE_S loses the lease.  (Its arm stopped long before,
-        at the staleness limit: this only keeps a watcher's idle pad from taking
-        control during a hiccup of the driver's frames.)"""
-        idle_s = max(self.settings.staleness_ms / 1e3, LEASE_IDLE_S)
-        old = self.lease.expire(idle_s)
-        if old is not None:
-            self.event("lease", f"{self._name(old)} sent no input for {idle_s:.1f} s: the "
-                       "lease is free", "warn", holder=None, expired=old)  # fmt: skip
-            log.info("page %d sent no input for %.1f s: lease freed", old, idle_s)
