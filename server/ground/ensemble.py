@@ -265,7 +265,7 @@ class Predictor:
     row) → bool; ("run", times, cmds, halts, n, switches) → (the shown rows with the
     band's two columns, the twin's CPU s, the ensemble's); ("member", row, pre,
     version, doc, times, cmds, halts, switches) → the CPU s of re-syncing the next
-    member to where the twin is."""
+    member to where the twin is, and how many members are then out of the band."""
 
     def __init__(
         self, model_path: Path, dt: float, config: dict[str, Any], members: int = MEMBERS
@@ -297,7 +297,7 @@ class Predictor:
             row, pre, version, doc, times, cmds, halts, switches, *late = args
             track = (self._late(times, *late), cmds, halts)
             self.ensemble.resync(row, pre, version, doc, track, self.twin.k, switches)
-            return time.thread_time() - c0
+            return time.thread_time() - c0, self.ensemble.synced.count(False)
         if kind != "run":
             raise ValueError(f"the predictor has no {kind!r}")
         times, cmds, halts, n, *rest = args

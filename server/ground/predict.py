@@ -108,6 +108,7 @@ class Phantom:
         self._ens_spent: deque[tuple[float, float]] = deque()  # … of the ensemble's
         self.member_cpu_s = 0.0  # the CPU seconds the last member's re-sync took
         self.member_resyncs = 0
+        self.members_behind = members  # out of the band until re-synced (as the worker said)
         self._member_t = -math.inf
         self.resyncs = 0
         self.confirmed = 0  # re-syncs to a state the twin had to the last bit (nothing ran)
@@ -322,8 +323,11 @@ class Phantom:
     ) -> None:
         """The next of the band's members set to the newest confirmed state and run to
         where the phantom is, within the ensemble's share of a core (measured: the CPU
-        its runs took over the last second, and the last re-sync's like it again)."""
-        if now - self._member_t < MEMBER_RESYNC_S - 0.5 * CYCLE_S:
+        its runs took over the last second, and the last re-sync's like it again).  While
+        members are out of the band (at the start, after a plan's preview ran them on the
+        plan) one is re-synced every cycle the share allows, not every MEMBER_RESYNC_S."""
+        due = self.members_behind > 0 or now - self._member_t >= MEMBER_RESYNC_S - 0.5 * CYCLE_S
+        if not due:
             return
         if not _fits(self._ens_spent, self.member_cpu_s, ENSEMBLE_SHARE, now):
             self.held["ensemble_cpu_share"] += 1
@@ -331,7 +335,7 @@ class Phantom:
         row, status = snap["row"], snap["status"]
         armed = bool(status.get("armed", 1.0))
         times, cmds, halts = track(sent, self._t, float(row[_C["t"]]), armed, self.stale_s)
-        self.member_cpu_s = self.ask(
+        self.member_cpu_s, self.members_behind = self.ask(
             "member", row, snap["pre"], version, doc, times, cmds, halts, switches, self.late_spread
         )
         self._ens_spent.append((now, self.member_cpu_s))
@@ -419,7 +423,7 @@ def in_process(
         # so its figures do not depend on the machine it ran on)
         if kind == "run":
             return got[0], 0.0, 0.0
-        return 0.0 if kind == "member" else got
+        return (0.0, got[1]) if kind == "member" else got
 
     phantom = Phantom(ask, lambda: config.input, clock=lambda: clock[0], members=members)
     return phantom, clock

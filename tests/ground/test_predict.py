@@ -404,3 +404,61 @@ def test_a_payload_the_file_does_not_know_is_reported_and_re_synced_never_drifti
     assert r["resync_tip_err_max_mm"] < 1e-6  # each re-sync starts where the arm was
     first, second = r["tip_err_p95_halves_mm"]
     assert second < 2.0 * first + 0.05, r  # no drift: later re-syncs as good as earlier
+
+
+def test_members_out_of_the_band_are_re_synced_every_cycle_the_share_allows():
+    """The band's members re-synced one each MEMBER_RESYNC_S once the band is whole; while
+    some are out of it (at the start, after a plan's preview ran them all on the plan)
+    one each cycle the ensemble's half core allows: a fake member of 40 ms CPU (an 8 s
+    round trip's re-sync) makes the 8 whole within a second, where one each 0.25 s took 1.6 s."""
+    from server.ground.predict import ENSEMBLE_SHARE, MEMBER_RESYNC_S, Phantom
+
+    dt, up, down, cost = 0.001, 4.0, 4.0, 0.040
+    state = {"k": 0}
+    synced = [False] * 8
+    spent: list[tuple[float, float]] = []
+    now = [0.0]
+
+    def ask(kind, *args):
+        if kind == "confirms":
+            return False
+        if kind == "sync":
+            state["k"] = round(args[0][C["t"]] / dt)
+            return state["k"]
+        if kind == "member":
+            synced[synced.index(False) if False in synced else 0] = True
+            spent.append((now[0], cost))
+            return cost, synced.count(False)
+        n = args[3]
+        rows = np.zeros((n, 1 + len(SHOWN) + 2))
+        rows[:, 0] = (state["k"] + np.arange(1, n + 1)) * dt
+        state["k"] += n
+        return rows, 0.001, 0.0
+
+    ph = Phantom(ask, InputConfig, clock=lambda: now[0], members=8)
+    row = np.zeros(len(ROW_COLUMNS))
+    whole_at: list[float] = []
+    for step in range(1, 30 * 16):  # 30 Hz for 16 s; the first state comes down at 4 s
+        now[0] = step / 30.0
+        if now[0] < down:
+            continue
+        if step == 30 * 10:  # a plan's preview ran every member on the plan
+            synced[:] = [False] * 8
+            ph.members_behind = 8  # (as the worker says at the next member's re-sync)
+        row[C["t"]] = round((now[0] - down) / dt) * dt
+        snap = {
+            "row": row.copy(),
+            "pre": np.zeros(1),
+            "status": {"heartbeat_ns": row[C["t"]] * 1e9},
+        }
+        ph.step(snap, up, dt)
+        if all(synced) and (not whole_at or whole_at[-1] < 10.0 <= now[0]):
+            whole_at.append(now[0])
+    assert whole_at[0] - down <= 1.0, whole_at  # from the start
+    assert whole_at[1] - 10.0 <= 1.0, whole_at  # after the preview
+    # once whole, one each MEMBER_RESYNC_S; and never past the ensemble's share
+    calm = [t for t, _ in spent if 6.0 < t < 10.0]
+    assert len(calm) == pytest.approx(4.0 / MEMBER_RESYNC_S, abs=1.5), len(calm)
+    for t0 in np.arange(4.0, 15.0, 0.5):
+        used = sum(c for t, c in spent if t0 < t <= t0 + 1.0)
+        assert used <= ENSEMBLE_SHARE + 1e-9, (t0, used)
