@@ -89,11 +89,11 @@ def test_a_full_disk_is_reported_and_the_loop_runs_on(tmp_path):
     try:
         srv.wait_healthy()
         rec_id = srv.get("/api/health")["recording"]["recording"]
-        # The disk "fills up" 300 kB (a few s of frames) from now: a file-size limit on the
+        # The disk "fills up" 60 kB (2.5 s of frames) from now: a file-size limit on the
         # running server makes the recording's writes fail as on a full disk (EFBIG;
         # Python ignores SIGXFSZ).
         # Root ignores permission bits, but not this.
-        limit = (srv.recordings / rec_id / TICKS).stat().st_size + 300_000
+        limit = (srv.recordings / rec_id / TICKS).stat().st_size + 60_000
         resource.prlimit(srv.proc.pid, resource.RLIMIT_FSIZE, (limit, limit))
         t0 = time.monotonic()
         while not srv.get("/api/health")["recording"]["error"]:
