@@ -64,6 +64,10 @@ def _drive(tmp: Path, locked: bool, seconds: float = 3.0) -> tuple[list[int], li
 
 
 @pytest.mark.wallclock("a 1 kHz host beat against the emulated box's, over loopback")
+# (the unlocked half needs the box's clock where it started: beside a CPU hog the box
+# re-anchors after a stall, its phase moves, and the unlocked commands lagged one tick on
+# 99.6 % of ticks, as the locked ones did; the locked half held there too, p90 22 µs)
+@pytest.mark.alone
 def test_the_host_locks_onto_the_box_and_its_commands_lag_one_tick_every_tick(tmp_path):
     errors, in_flight = _drive(tmp_path, locked=True)
     settled = slice(500, None)  # (half a second to lock from the worst phase)
