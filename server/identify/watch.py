@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from server.plant.sensors import SensorParams
 from server.plant.sim import links_of
+from server.recording.store import I_CMD_LAG
 from server.signals import ROW_COLUMNS, joints
 
 WINDOW = 100  # ticks: the 0.1 s prediction
@@ -106,7 +107,19 @@ class FitWatch:
         out, _ = rollout.rollout(m, self.data, states, ctrl)
         return out  # (3 + n, WINDOW, nstate)
 
+    def _fresh(self, w: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Which rows read a fresh status: through the I/O box a lost one is ridden through
+        by holding the last reading (io_cmd_lag NaN), which would tell the watch the
+        robot had stood still for a tick.  On the sim every reading is fresh."""
+        if self.lag == 0 or w.shape[1] <= I_CMD_LAG:
+            return np.ones(len(w), dtype=bool)
+        return np.isfinite(w[:, I_CMD_LAG])
+
     def _window(self, w: NDArray[np.float64], driven: NDArray[np.float64]) -> None:
+        fresh = self._fresh(w)
+        if not fresh[0]:  # (its rollout would start from the tick before's reading)
+            return
+        keep = np.repeat(fresh[1:], 1 + len(self.joints))
         out = self._rollouts(w, driven)
         defl0 = w[0, _I["defl_meas"]]
         a, n = self.alpha, len(self.joints)
@@ -125,10 +138,10 @@ class FitWatch:
         target = (meas - forced) * self._weight
         target[:, 0] -= settle * self._weight[0]
         design = np.column_stack([(b * self._weight).ravel() for b in basis])
-        coef, *_ = np.linalg.lstsq(design, target.ravel(), rcond=None)
+        coef, *_ = np.linalg.lstsq(design[keep], target.ravel()[keep], rcond=None)
         left = (target.ravel() - design @ coef).reshape(WINDOW, 1 + n) / self._weight
         with self._lock:
-            self._sq.append(np.mean(left**2, axis=0))
+            self._sq.append(np.mean(left[fresh[1:]] ** 2, axis=0))
             self.windows += 1
         self._judge()
 

@@ -132,3 +132,44 @@ def test_the_console_starts_without_scipy():
     code = "import sys, server.console.app; print([m for m in sys.modules if 'scipy' in m])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout[:300]
+
+
+def test_readings_held_through_a_lossy_link_do_not_raise_it(track):
+    """Through the I/O box a lost status is ridden through by holding the last reading
+    (plant/hardware.py; the row's io_cmd_lag is then NaN).  On a matched model with 10 %
+    of the readings held, a watch that took them as read raised "no longer fits" (q_u2
+    5.7 x an encoder count: a window started from a held reading starts a tick behind);
+    leaving them out it stays at what the fresh readings leave."""
+    from server.recording.store import I_CMD_LAG
+    from server.signals import JOINTS, ROW_COLUMNS
+
+    rows = run_replay(track, make_config(PRESET, list(SETTINGS)))
+    col = {c: i for i, c in enumerate(ROW_COLUMNS)}
+    cmd = [col[f"dq_cmd_{j}"] for j in JOINTS]
+    boxed = np.full((len(rows), I_CMD_LAG + 1), 1.0)  # (a recording's row: 1 in flight)
+    boxed[:, : rows.shape[1]] = rows
+    boxed[:-1, cmd] = rows[1:, cmd]  # (the row's command drove the step after it)
+    sensed = [col["defl_meas"], *(col[f"q_{j}"] for j in ("u1", "u2", "l1", "l2"))]
+    lost = np.flatnonzero(np.random.default_rng(1).random(len(rows)) < 0.10)
+    held = boxed.copy()
+    for k in lost[lost > 0]:
+        held[k, sensed] = held[k - 1, sensed]
+        held[k, I_CMD_LAG] = np.nan
+
+    def watched(data):
+        said: list[tuple[bool, str]] = []
+        w = FitWatch(DEFAULT_MODEL, 0.001, lambda raised, text: said.append((raised, text)), 1)
+        for k in range(0, len(data), 37):
+            w.feed("rec", data[k : k + 37])
+        return said, w.status()["residual"]
+
+    said, r = watched(held)
+    assert said == [], said
+    _, clean = watched(boxed)
+    for s in clean:
+        assert r[s] == pytest.approx(clean[s], rel=0.25), (s, r, clean)
+    # (the same rows with the held ones unmarked: what the watch did before)
+    blind = held.copy()
+    blind[:, I_CMD_LAG] = 1.0
+    said, _ = watched(blind)
+    assert said and said[0][0] is True, said
