@@ -86,11 +86,12 @@ class Runner:
     def _watch(self, job: Run, tool: str, progress: re.Pattern[str], what: str) -> None:
         assert job.proc is not None and job.proc.stderr is not None
         tail: list[str] = []
-        for line in job.proc.stderr:
-            m = progress.search(line)
-            if m:
-                job.progressed(m)
-            tail = [*tail[-4:], line.strip()]
+        with job.proc.stderr:  # (closed at its end: an unclosed pipe per run otherwise)
+            for line in job.proc.stderr:
+                m = progress.search(line)
+                if m:
+                    job.progressed(m)
+                tail = [*tail[-4:], line.strip()]
         code = job.proc.wait()
         if code == 0:
             job.state, job.progress = "done", 1.0
