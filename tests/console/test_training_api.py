@@ -163,10 +163,18 @@ def test_while_an_attempt_runs_a_second_and_a_mode_change_are_refused(live):
 
 
 def _wait_at_rest(client) -> None:
-    """Until the arm is at rest (the link changes only then)."""
+    """Until the arm is at rest (the link changes only then), for half a second: a reset
+    that has just landed from the uplink is acted on at the loop's next tick and shown a
+    frame later, so one still frame can be the one before it moves."""
     t_end = time.monotonic() + 20.0
-    while any(client.get("/api/state").json()[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
+    still_since = None
+    while still_since is None or time.monotonic() - still_since < 0.5:
         assert time.monotonic() < t_end, "the arm did not come to rest"
+        state = client.get("/api/state").json()
+        if any(state[f"dq_cmd_{j}"] for j in ("u1", "u2", "l1", "l2")):
+            still_since = None
+        elif still_since is None:
+            still_since = time.monotonic()
         time.sleep(0.05)
 
 
