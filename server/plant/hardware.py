@@ -1,7 +1,8 @@
 """The hardware backend: the testbed's real-time I/O box over UDP (SPEC §3).
 
-Per control tick the backend drains its socket without blocking, keeps the newest
-status (encoder counters, strain-gauge code), and sends one command (D/A codes).
+Per control tick the backend drains its socket without blocking, takes the status of
+the box tick it is locked to (encoder counters, strain-gauge code; the newest one
+unless the host has fallen behind), and sends one command (D/A codes).
 Isolated losses are ridden through by holding the last reading.  No status for
 `link.fault_after_ms`, or the box reporting its watchdog or a fault, is a *fault*:
 the loop stops the arms and only an operator reset (deactivate → activate) clears
@@ -66,7 +67,8 @@ from server.plant.sensors import ENC_STATE
 
 log = logging.getLogger(__name__)
 
-MAX_CMD_LAG = 8  # ticks: a status naming an older command is of another session's start
+MAX_CMD_LAG = 10  # ticks (identification's MAX_LAG): older is of another session's start
+MAX_BEHIND = 10  # statuses waiting for their ticks: more, and the host re-locks to the newest
 CLEAR_FOR_S = 0.1  # after a reset, ask the box to clear its latched faults this long
 
 
@@ -105,7 +107,10 @@ class HardwarePlant(Plant):
         self.version = 0
         self.box_watchdog_ms = 0
         self._reset_counters()
-        self._last: Status | None = None
+        self._last: Status | None = None  # the status taken (this tick's or the last one's)
+        self._ahead: list[Status] = []  # arrived before their ticks (after a host stall)
+        self._want: int | None = None  # the box tick this host tick is locked to
+        self._t_poll = 0.0  # when the last tick polled (monotonic s): was this one on time?
         self.enc_state = np.zeros(ENC_STATE)  # the joint-speed estimate (sensors.py)
         # The kernel's arrays: the newest reading (held between statuses), the
         # calibration and the command's D/A codes (HwKernel below).
@@ -195,6 +200,7 @@ class HardwarePlant(Plant):
         self.fault = 0
         self._t_last_rx = time.monotonic()
         self._clear_until = time.monotonic() + CLEAR_FOR_S
+        self._want = None  # (re-locked to the newest status at the next tick)
         self._send((0, 0, 0, 0))
         if self._last is None:  # the first reading must be a real one
             t_end = time.monotonic() + self.cal.link.connect_timeout_s  # type: ignore[union-attr]
@@ -220,6 +226,10 @@ class HardwarePlant(Plant):
         joint-speed estimate); count a tick with none, and fault on a long silence."""
         self._arrival_ns = None
         fresh = self._poll()
+        if fresh:
+            self._want = (self._last.seq + 1) & 0xFFFFFFFF  # type: ignore[union-attr]
+        elif self._want is not None:
+            self._want = (self._want + ticks) & 0xFFFFFFFF
         lag = (self._seq - self._last.cmd_seq) & 0xFFFFFFFF if fresh and self._last else -2
         self.io_cmd_lag = float(lag + 1) if 0 <= lag < MAX_CMD_LAG else math.nan  # (_seq: sent)
         if not fresh:
@@ -340,26 +350,68 @@ class HardwarePlant(Plant):
                 self.bad += 1
 
     def _poll(self) -> bool:
-        """Take in what arrived; True if a newer status came."""
-        fresh = False
+        """Take in what arrived; True if this tick's own status came (see `_own`)."""
         for pkt, arrival in self._recv_all():
             if not isinstance(pkt, Status):
                 if not isinstance(pkt, Hello):
                     self.bad += 1
                 continue
-            last = self._last
-            if last is not None:
-                if pkt.seq == last.seq:
+            newest = self._ahead[-1] if self._ahead else self._last
+            if newest is not None:
+                if pkt.seq == newest.seq:
                     self.dup += 1
                     continue
-                if not seq_newer(pkt.seq, last.seq):
+                if not seq_newer(pkt.seq, newest.seq):
                     self.ooo += 1
                     continue
-                self.lost += ((pkt.seq - last.seq) & 0xFFFFFFFF) - 1
-            self._take(pkt)
+                self.lost += ((pkt.seq - newest.seq) & 0xFFFFFFFF) - 1
+            self._arrived(pkt)
+            self._ahead.append(pkt)
             self._arrival_ns = arrival
-            fresh = True
-        return fresh
+        now = time.monotonic()
+        on_time = 0.5 <= (now - self._t_poll) / self.config.control_dt <= 1.5
+        self._t_poll = now
+        st = self._own(on_time)
+        if st is None:
+            return False
+        self._take(st)
+        return True
+
+    def _own(self, on_time: bool) -> Status | None:
+        """The newest status on a tick that came on time; on a late tick and the quick
+        ones that catch up after it, the status of the box tick each is locked to (the
+        one after the last taken), so the statuses that came in a burst are taken one
+        by one, each with the command the box really held, and a recording's rows stay
+        one box tick apart.  Taking the newest there, a calibration run's fit lost K_b
+        and the payload on a loaded machine.  Re-locked to the newest when the statuses
+        run behind the host (nothing to take but passed ones) or far ahead of it."""
+        ahead = self._ahead
+        if not ahead:
+            return None
+        want = self._want
+        if not on_time and want is not None and len(ahead) <= MAX_BEHIND:
+            rest = [st for st in ahead if not seq_newer(want, st.seq)]  # (not yet passed)
+            if rest:
+                self._ahead = rest
+                return rest.pop(0) if rest[0].seq == want else None  # (None: this one lost)
+        st = ahead[-1]
+        ahead.clear()
+        return st
+
+    def _arrived(self, st: Status) -> None:
+        """What a status says at once, whichever tick it is for: the box answers, and its
+        faults stop the arms now."""
+        self._t_last_rx = time.monotonic()
+        if (
+            st.flags & (ST_WATCHDOG | ST_FAULT)
+            and not self.fault
+            and time.monotonic() >= self._clear_until
+        ):
+            self.fault = FAULT_WATCHDOG if st.flags & ST_WATCHDOG else FAULT_BOX
+            log.error(
+                "I/O box reports %s: arms stopped until a reset",
+                "its watchdog tripped" if st.flags & ST_WATCHDOG else "a fault",
+            )
 
     def _take(self, st: Status) -> None:
         last = self._last
@@ -373,17 +425,6 @@ class HardwarePlant(Plant):
             dt,
         )
         self._last = st
-        self._t_last_rx = time.monotonic()
-        if (
-            st.flags & (ST_WATCHDOG | ST_FAULT)
-            and not self.fault
-            and time.monotonic() >= self._clear_until
-        ):
-            self.fault = FAULT_WATCHDOG if st.flags & ST_WATCHDOG else FAULT_BOX
-            log.error(
-                "I/O box reports %s: arms stopped until a reset",
-                "its watchdog tripped" if st.flags & ST_WATCHDOG else "a fault",
-            )
 
 
 # -- the compiled kernel's parts (plant/hardware_kernel.py) -------------------------------
