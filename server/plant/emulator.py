@@ -23,6 +23,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.errors import PlantError
+from server.plant.beat import recv_stamped, stamp_arrivals
 from server.plant.calibration import DEFAULT_CALIBRATION, Calibration, load_calibration
 from server.plant.hardware import parse_hostport
 from server.plant.protocol import (
@@ -68,6 +69,7 @@ class IOBoxEmulator:
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
+        self._stamped = stamp_arrivals(self.sock)
         self.address = self.sock.getsockname()[:2]
         self.plant = SimPlant(config.sim)
         self.plant.configure()
@@ -85,6 +87,7 @@ class IOBoxEmulator:
         self._beating = threading.Event()  # set by the beat thread once it runs
         self.max_gap_ms = 0.0  # longest time between two box ticks (a stalled beat)
         self._delayed: list[tuple[float, int, bytes]] = []
+        self._waiting: list[tuple[float, Command]] = []  # (arrival, command) past its tick
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -126,7 +129,7 @@ class IOBoxEmulator:
                 if not self.dead:
                     log.warning("emulated I/O box goes dead (as asked): silent from now on")
                 self.dead = True
-            self.tick(now)
+            self.tick(now, deadline)
             k += 1
             deadline += period
             if now - deadline > 20 * period:  # far behind (stopped, starved): re-anchor
@@ -149,11 +152,18 @@ class IOBoxEmulator:
 
     # -- one box tick -----------------------------------------------------------------
 
-    def tick(self, now: float) -> None:
+    def tick(self, now: float, due: float | None = None) -> None:
+        """One box tick, due at `due` (monotonic s; `now` if not given).  Run late (the
+        emulator's process was descheduled), it takes only the commands that had
+        arrived by then, as a box ticking on time would have: applying the newest of
+        a stall's backlog to the stalled ticks drove them with commands from their
+        future, which a fit through the emulator took for the robot's dynamics."""
         cal = self.cal
+        due = now if due is None else due
         if not self.dead:
             self._receive(now)
-        if self.peer is not None and now - self.t_cmd > cal.link.watchdog_ms / 1e3:
+        self._apply_arrived(due)
+        if self.peer is not None and due - self.t_cmd > cal.link.watchdog_ms / 1e3:
             if not self.watchdog:
                 log.warning(
                     "I/O box watchdog: no command for %d ms, outputs zeroed", cal.link.watchdog_ms
@@ -189,9 +199,13 @@ class IOBoxEmulator:
     def _receive(self, now: float) -> None:
         while True:
             try:
-                data, addr = self.sock.recvfrom(256)
+                if self._stamped:
+                    data, addr, stamp = recv_stamped(self.sock, 256)
+                else:
+                    (data, addr), stamp = self.sock.recvfrom(256), None
             except (BlockingIOError, OSError):
                 return
+            arrival = now if stamp is None else stamp / 1e9
             try:
                 pkt = decode(data)
             except ProtocolError:
@@ -207,8 +221,9 @@ class IOBoxEmulator:
                 )
                 if version:
                     self.peer = (addr[0], addr[1])
-                    self.t_cmd = now
+                    self.t_cmd = arrival
                     self.cmd = None  # a new host session: its sequence numbers start afresh
+                    self._waiting.clear()
                     log.info("host %s:%d connected (protocol v%d)", addr[0], addr[1], version)
                 continue
             if not isinstance(pkt, Command) or (addr[0], addr[1]) != self.peer:
@@ -218,6 +233,13 @@ class IOBoxEmulator:
                 self.dropped += 1
                 continue
             self.rx += 1
+            self._waiting.append((arrival, pkt))
+
+    def _apply_arrived(self, due: float) -> None:
+        """The commands that had arrived by `due`, in order (the later ones wait)."""
+        waiting = self._waiting
+        while waiting and waiting[0][0] <= due:
+            arrival, pkt = waiting.pop(0)
             if self.cmd is not None and pkt.seq == self.cmd.seq:
                 self.dup += 1
                 continue
@@ -225,7 +247,7 @@ class IOBoxEmulator:
                 self.ooo += 1
                 continue
             self.cmd = pkt
-            self.t_cmd = now
+            self.t_cmd = arrival
             if pkt.flags & CMD_CLEAR_FAULT and self.watchdog:
                 self.watchdog = False
                 log.info("I/O box: host cleared the watchdog fault")

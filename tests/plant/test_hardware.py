@@ -291,3 +291,31 @@ def test_the_emulators_tick_leaves_no_cyclic_garbage():
             gc.enable()
     finally:
         box.sock.close()
+
+
+def test_a_box_that_ticks_late_applies_only_the_commands_that_had_arrived_by_each_tick():
+    """The emulator descheduled for a few ticks (a shared VM): its catch-up ticks each
+    take the commands that had come by the time that tick was due, not the newest of
+    the backlog, which would drive the stalled ticks with commands from their future."""
+    from server.plant.protocol import SUPPORTED, Command
+
+    b = IOBoxEmulator(EmulatorConfig(listen="127.0.0.1:0"), VM_CAL)  # (not started)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as host:
+            host.bind(("127.0.0.1", 0))
+            host.sendto(Hello(1, min(SUPPORTED), max(SUPPORTED)).pack(), b.address)
+            time.sleep(0.01)
+            b.tick(time.monotonic())
+            assert b.peer == host.getsockname()
+            sent = []
+            for seq in (1, 2, 3):
+                sent.append(time.monotonic())
+                host.sendto(Command(seq, 0, (100 * seq, 0, 0, 0)).pack(), b.address)
+                time.sleep(0.004)
+            now = time.monotonic()  # the box wakes only now, three commands behind
+            for due, seq in zip(sent, (1, 2, 3), strict=True):
+                b.tick(now, due + 0.002)
+                assert b.cmd is not None and b.cmd.seq == seq
+            assert b.rx == 3 and not b.watchdog
+    finally:
+        b.sock.close()
