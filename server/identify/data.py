@@ -16,6 +16,7 @@ from server.signals import JOINTS, ROW_COLUMNS, joints
 
 MAX_LAG = 10  # ticks, as --command-lag takes
 MIN_SECONDS = 10.0  # less determines nothing of a base that rings at ~1.8 Hz
+UNSAID = 3  # held readings in a row that end a fit's segment (1 or 2 are drawn between)
 
 
 def needed(joints_: tuple[str, ...]) -> tuple[str, ...]:
@@ -201,3 +202,33 @@ def load(path: Path) -> Measured:
     if path.suffix.lower() == ".csv":
         return _read_csv(path)
     raise IdentifyError(f"{path}: a recording is a folder, an .mcap or a §8.2 .csv")
+
+
+def segment_spans(rec: Measured, n_seg: int, edge: int) -> list[tuple[int, int]]:
+    """A fit's segments [k0, k1): every n_seg ticks, each ending before a stretch the box
+    said nothing of (UNSAID held readings or more in a row: which commands drove those
+    steps is a guess, and one such stretch misfit a whole segment, widening every
+    interval sixfold), the next starting `edge` after it (its speeds are read ±edge);
+    a piece shorter than half a segment is left out."""
+    n = len(rec.t)
+    bad = np.zeros(n + 1, dtype=bool)
+    if rec.io_lag is not None:
+        held = np.concatenate([[0], ~np.isfinite(rec.io_lag), [0]]).astype(np.int8)
+        ups, downs = np.flatnonzero(np.diff(held) == 1), np.flatnonzero(np.diff(held) == -1)
+        for a, b in zip(ups, downs, strict=True):
+            if b - a >= UNSAID:
+                bad[a:b] = True
+    spans, k0 = [], edge
+    while k0 < n - n_seg // 2:
+        k1 = min(k0 + n_seg, n - edge)
+        hit = np.flatnonzero(bad[k0 - edge : k1])
+        if not len(hit):
+            spans.append((k0, k1))
+            k0 += n_seg
+            continue
+        d = k0 - edge + int(hit[0])
+        if d - k0 >= n_seg // 2:
+            spans.append((k0, d))
+        after = np.flatnonzero(~bad[d:])
+        k0 = d + int(after[0]) + edge if len(after) else n
+    return spans

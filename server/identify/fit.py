@@ -20,7 +20,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult
 from scipy.signal import lfilter
 
-from server.identify.data import Measured
+from server.identify.data import Measured, segment_spans
 from server.identify.intervals import half_widths, holds
 from server.identify.params import PARAMS, IdentifyError, apply_to_spec, joint_of
 from server.plant.calibration import Calibration
@@ -164,10 +164,10 @@ class Problem:
             # The encoders read the lattice: a sim's log holds the true angle.
             q = np.round(rec.q / enc_q) * enc_q
             applied = rec.applied
-            starts = range(EDGE, len(rec.t) - n_seg // 2, n_seg)
+            spans = segment_spans(rec, n_seg, EDGE)
+            starts = [k0 for k0, _k1 in spans]
             inits, controls, sensors = [], [], []
-            for k0 in starts:
-                k1 = min(k0 + n_seg, len(rec.t) - EDGE)
+            for k0, k1 in spans:
                 pick = np.arange(k0 + every, k1, every)
                 meas = np.column_stack([rec.defl[pick], q[pick]])
                 sensors.append(sysid.TimeSeries.from_names(rec.t[pick], meas, model))
@@ -185,6 +185,12 @@ class Problem:
                     controls,
                     sensors,
                 )
+            )
+        if not self.segments:
+            raise IdentifyError(
+                "the I/O box said nothing of a stretch of 3 ticks or more in every 3 s of "
+                "the recordings (io_cmd_lag empty): which commands drove the arms there is "
+                "not known; record again on a host that keeps its beat (docs/hardware-protocol.md)"
             )
         self.by_sensors = {
             id(tr.sensordata): i

@@ -113,3 +113,63 @@ def test_a_jittery_box_is_identified_on_its_word_and_misfit_without_it(tmp_path,
     assert worst > 3 * max(said.residual_after[f"q_{j}"] for j in ("u1", "u2")), worst
     k_said, k_nom = said.params["base.stiffness"], nominal.params["base.stiffness"]
     assert k_nom["hi"] - k_nom["lo"] > 3 * (k_said["hi"] - k_said["lo"]), (k_nom, k_said)
+
+
+def _through_a_stalling_host(tmp: Path, seed: int) -> tuple[dict, dict]:
+    """A calibration run through a box on time and a host descheduled now and then (every
+    ~0.3 s, 2 or 3 ticks): through each stall the box applies the last command it got;
+    the late tick and its catch-up ticks then find the stall's statuses waiting.  The
+    columns as the host records them taking each status in its turn (HardwarePlant), and
+    as it would taking the newest (the late row reads the stall's last status, the
+    catch-up rows hold it)."""
+    truth = _truth(tmp)
+    host = pl.read_csv(_record(tmp, truth, SETTINGS, "host.csv"))
+    h = np.column_stack([host[f"dq_cmd_{j}"].to_numpy() for j in J])
+    n = len(h)
+    rng = np.random.default_rng(seed)
+    applied = np.maximum(np.arange(n) - 1, 0)  # the row whose command drove each tick
+    stalls, r = [], 50
+    while (r := r + int(rng.integers(150, 450))) < n - 200:
+        stalls.append((r, int(rng.integers(2, 4))))
+        applied[r : r + stalls[-1][1]] = r - 1
+    plant = SimPlant(SimConfig(model_path=DEFAULT_MODEL, plant_model=truth, seed=seed))
+    plant.configure()
+    plant.activate()
+    q, defl = np.zeros((n, 4)), np.zeros(n)
+    for i in range(n):
+        r_ = plant.read()
+        q[i], defl[i] = r_.q, r_.defl
+        plant.write(h[applied[i]])
+    base = {"t": np.arange(n) * 0.001, **{f"dq_cmd_{j}": h[:, k] for k, j in enumerate(J)}}
+    turn = {
+        **base,
+        "defl_meas": defl,
+        "io_cmd_lag": (np.arange(n) - applied).astype(float),
+        **{f"q_{j}": q[:, k] for k, j in enumerate(J)},
+    }
+    q2, d2, said = q.copy(), defl.copy(), np.ones(n)
+    for r0, length in stalls:
+        q2[r0 : r0 + length], d2[r0 : r0 + length] = q[r0 + length - 1], defl[r0 + length - 1]
+        said[r0 + 1 : r0 + length] = np.nan
+    newest = {
+        **base,
+        "defl_meas": d2,
+        "io_cmd_lag": said,
+        **{f"q_{j}": q2[:, k] for k, j in enumerate(J)},
+    }
+    return turn, newest
+
+
+def test_a_host_that_stalls_is_identified_when_it_takes_each_status_in_its_turn(tmp_path):
+    turn, newest = _through_a_stalling_host(tmp_path, 1)
+    cal = load_calibration()
+    fits = {
+        name: identify([_from_columns(name, cols, 0.001, 1, J)], DEFAULT_MODEL, cal, NAMES)
+        for name, cols in (("turn", turn), ("newest", newest))
+    }
+    for n in NAMES:
+        p = fits["turn"].params[n]
+        assert p["identifiable"] and p["lo"] <= TRUTH[n] <= p["hi"], (n, p)
+        assert abs(p["value"] - TRUTH[n]) / TRUTH[n] < TARGET[n] / 4, (n, p)
+    k_turn, k_new = (fits[f].params["base.stiffness"] for f in ("turn", "newest"))
+    assert k_new["hi"] - k_new["lo"] > 5 * (k_turn["hi"] - k_turn["lo"]), (k_new, k_turn)
