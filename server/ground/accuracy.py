@@ -12,11 +12,10 @@ from typing import Any
 import numpy as np
 
 from server.ground.ensemble import FLOOR_MM
-from server.ground.twin import SHOWN
+from server.ground.twin import SHOWN, SHOWN_COL
 from server.signals import ROW_COLUMNS
 
 _C = {name: i for i, name in enumerate(ROW_COLUMNS)}
-_S = {name: 1 + i for i, name in enumerate(SHOWN)}  # (a shown row: t, then SHOWN, the band)
 ERR_KEPT = 2000  # the error figures of the last 2000 confirmed states (p95 over them)
 
 
@@ -46,13 +45,13 @@ class Accuracy:
         w = 0.0 if b[0] == a[0] else (t - a[0]) / (b[0] - a[0])
         p = a + w * (b - a)
         tip = max(
-            math.hypot(row[_C["ee_u_x"]] - p[_S["ee_u_x"]], row[_C["ee_u_y"]] - p[_S["ee_u_y"]]),
-            math.hypot(row[_C["ee_l_x"]] - p[_S["ee_l_x"]], row[_C["ee_l_y"]] - p[_S["ee_l_y"]]),
+            math.hypot(*(row[_C[f"ee_{a}_{x}"]] - p[SHOWN_COL[f"ee_{a}_{x}"]] for x in "xy"))
+            for a in "ul"
         )
         # inside the band (NaN: no band there), to what its edge is read to
         band_mm = p[1 + len(SHOWN)] * 1e3 if len(p) > 1 + len(SHOWN) else math.nan
         inside = tip * 1e3 <= band_mm + FLOOR_MM if math.isfinite(band_mm) else math.nan
-        self._errs.append((tip * 1e3, abs(row[_C["x_b"]] - p[_S["x_b"]]) * 1e3, inside))
+        self._errs.append((tip * 1e3, abs(row[_C["x_b"]] - p[SHOWN_COL["x_b"]]) * 1e3, inside))
 
     def figures(self) -> dict[str, Any] | None:
         if not self._errs:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from server.ground.twin import SHOWN, Twin, shown
+from server.ground.twin import SHOWN, SHOWN_COL, Twin, shown
 from server.plant.model_values import set_physical
 from server.signals import ROW_COLUMNS
 
@@ -43,9 +43,8 @@ WIDE_MM = 2.0  # past this the page says why the band is wide (SPEC §12)
 SPREAD = ("base.stiffness", "base.damping", "payload.", "friction.", "servo.kv.")
 SENSING = ("gauge.gain", "gauge.zero", "dac.gain.")
 TICK_TOL_S = 1e-7  # two rows' times within this are one tick (ticks are ≥ 0.1 ms apart)
-_COL = {name: 1 + i for i, name in enumerate(SHOWN)}
 _SHOWN_IDX = [ROW_COLUMNS.index("t")] + [ROW_COLUMNS.index(n) for n in SHOWN]
-_TIPS = [(_COL[f"ee_{a}_x"], _COL[f"ee_{a}_y"]) for a in "ul"]
+_TIPS = [(SHOWN_COL[f"ee_{a}_x"], SHOWN_COL[f"ee_{a}_y"]) for a in "ul"]
 
 
 def spread_of(
@@ -248,7 +247,7 @@ def band(phantom: np.ndarray, members: Sequence[np.ndarray]) -> np.ndarray:
         tip[j, ok] = np.max(
             [np.hypot(r[:, x] - p[:, x], r[:, y] - p[:, y]) for x, y in _TIPS], axis=0
         )
-        xb[j, ok] = r[:, _COL["x_b"]] - p[:, _COL["x_b"]]
+        xb[j, ok] = r[:, SHOWN_COL["x_b"]] - p[:, SHOWN_COL["x_b"]]
     out = np.full((n, 2), np.nan)
     enough = np.sum(np.isfinite(tip), axis=0) >= 2
     if enough.any():

@@ -19,6 +19,7 @@ from server.signals import ROW_COLUMNS
 _C = {name: i for i, name in enumerate(ROW_COLUMNS)}
 # What the phantom is (SPEC §12 `predicted`): the joints, the tips and the base.
 SHOWN = ("q_u1", "q_u2", "q_u3", "q_l1", "q_l2", "ee_u_x", "ee_u_y", "ee_l_x", "ee_l_y", "x_b")
+SHOWN_COL = {name: 1 + i for i, name in enumerate(SHOWN)}  # (a shown row: t, then SHOWN)
 _SHOWN_IDX = [_C["t"]] + [_C[n] for n in SHOWN]
 EVERY = 5  # the phantom's path is kept every 5 ticks (5 ms): the error is read off it
 # The columns a noiseless twin gives to the last bit where nothing feeds the gauge back
