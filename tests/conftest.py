@@ -53,6 +53,31 @@ def pytest_sessionstart(session):
     gc.freeze()
 
 
+_RERUNS: list[tuple[str, str]] = []  # (node id, what failed) of each attempt rerun
+
+
+def pytest_runtest_logreport(report):
+    """A failed attempt that is rerun, kept with its failure: pytest-rerunfailures reports
+    only the test's name.  Its text goes to test-artifacts/reruns/, its crash line to
+    the summary (where the attempts' reports arrive: the controller under xdist)."""
+    if report.outcome != "rerun" or os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    crash = getattr(report.longrepr, "reprcrash", None)
+    _RERUNS.append((report.nodeid, crash.message if crash else str(report.longrepr)[-300:]))
+    folder = ARTIFACTS / "reruns"
+    folder.mkdir(parents=True, exist_ok=True)
+    name = "".join(c if c.isalnum() or c in "._-" else "_" for c in report.nodeid)[-150:]
+    with (folder / f"{name}.txt").open("a") as f:
+        f.write(f"--- a failed attempt ({report.when})\n{report.longreprtext}\n")
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _RERUNS:
+        terminalreporter.section("what each rerun attempt failed on")
+        for nodeid, message in _RERUNS:
+            terminalreporter.write_line(f"{nodeid}: {message.splitlines()[0][:400]}")
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_setup(item):
     """Each attempt holds the machine (tests/machine_lock.py): a rerun alone, and a test
