@@ -133,8 +133,12 @@ def _module_scoped(item) -> bool:
 # The modules that take the browser turn (tests/machine_lock.py), all on one of the
 # suite's workers (`--dist loadgroup`): spread over both, a worker waiting for the
 # other's browser module sat idle for much of the run.
-BROWSER_TURN = ("tests/browser/", "tests/console/test_phantom_live.py",
-                "tests/identify/test_calibrate_hardware.py")  # fmt: skip
+BROWSER_TURN = (
+    "tests/browser/",
+    "tests/console/test_phantom_live.py",
+    "tests/identify/test_calibrate_hardware.py",
+    "tests/plant/test_beat.py",
+)
 
 
 @pytest.hookimpl(tryfirst=True)  # (before xdist's own hook reads the groups)

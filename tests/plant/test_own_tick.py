@@ -8,9 +8,11 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
+from server.plant import hardware
 from server.plant.calibration import load_calibration
 from server.plant.hardware import MAX_BEHIND, HardwareConfig, HardwarePlant
 from server.plant.protocol import ST_ENABLED, ST_WATCHDOG, Status
@@ -20,10 +22,14 @@ DT = 0.001
 
 
 class Host:
-    """A HardwarePlant with no socket: each tick is handed what arrived, and when it
-    polls relative to the last tick (on time, late, or catching up)."""
+    """A HardwarePlant with no socket and a clock of its own: each tick is handed what
+    arrived, and when it polls relative to the last tick (on time, late, or catching
+    up), whatever the machine's load."""
 
-    def __init__(self) -> None:
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.now = time.monotonic()
+        clock = SimpleNamespace(monotonic=lambda: self.now, monotonic_ns=time.monotonic_ns)
+        monkeypatch.setattr(hardware, "time", clock)
         self.p = HardwarePlant(HardwareConfig(io="127.0.0.1:5005"), VM_CAL)
         self.p._cal[:] = VM_CAL.flat()
         self.arrived: list[Status] = []
@@ -39,7 +45,7 @@ class Host:
         """One host tick `gap` s after the last, `statuses` arrived since; the command it
         sends is seq + 1 (as _send counts)."""
         self.arrived = list(statuses)
-        self.p._t_poll = time.monotonic() - gap
+        self.now += gap
         before = self.p._last
         self.p.prepare()
         self.taken.append(self.p._last.seq if self.p._last is not before else None)
@@ -58,8 +64,8 @@ def _steady(h: Host, ticks: int, s0: int = 100) -> int:
     return s0 + ticks
 
 
-def test_after_a_stall_of_the_host_each_catch_up_tick_takes_its_own_status():
-    h = Host()
+def test_after_a_stall_of_the_host_each_catch_up_tick_takes_its_own_status(monkeypatch):
+    h = Host(monkeypatch)
     s = _steady(h, 5)
     held = h.p._seq  # the command the box held through the stall
     burst = [_st(s + k, held) for k in range(5)]  # the box's ticks while the host stood
@@ -74,8 +80,8 @@ def test_after_a_stall_of_the_host_each_catch_up_tick_takes_its_own_status():
     assert all(x == 1.0 for x in h.said[1:5])
 
 
-def test_on_time_ticks_take_the_newest_so_no_queue_stands():
-    h = Host()
+def test_on_time_ticks_take_the_newest_so_no_queue_stands(monkeypatch):
+    h = Host(monkeypatch)
     s = _steady(h, 3)
     # two came by an on-time tick (one a little late, one early): the newest is taken
     h.tick(DT, _st(s, h.p._seq - 1), _st(s + 1, h.p._seq))
@@ -84,8 +90,8 @@ def test_on_time_ticks_take_the_newest_so_no_queue_stands():
     assert h.said[3:] == [1.0, 1.0]
 
 
-def test_a_lost_status_is_a_held_tick_and_the_next_takes_its_own():
-    h = Host()
+def test_a_lost_status_is_a_held_tick_and_the_next_takes_its_own(monkeypatch):
+    h = Host(monkeypatch)
     s = _steady(h, 3)
     h.tick(DT)  # status s lost
     h.tick(DT, _st(s + 1, h.p._seq))
@@ -93,8 +99,8 @@ def test_a_lost_status_is_a_held_tick_and_the_next_takes_its_own():
     assert math.isnan(h.said[3]) and h.said[4] == 1.0
 
 
-def test_a_lost_status_in_a_burst_is_held_and_the_rest_wait_for_their_ticks():
-    h = Host()
+def test_a_lost_status_in_a_burst_is_held_and_the_rest_wait_for_their_ticks(monkeypatch):
+    h = Host(monkeypatch)
     s = _steady(h, 3)
     held = h.p._seq
     h.tick(4 * DT, _st(s, held), _st(s + 2, held), _st(s + 3, held))  # s + 1 lost
@@ -104,8 +110,8 @@ def test_a_lost_status_in_a_burst_is_held_and_the_rest_wait_for_their_ticks():
     assert h.said[3] == 1.0 and math.isnan(h.said[4]) and h.said[5:] == [3.0, 4.0]
 
 
-def test_a_watchdog_in_a_status_still_waiting_stops_the_arms_at_once():
-    h = Host()
+def test_a_watchdog_in_a_status_still_waiting_stops_the_arms_at_once(monkeypatch):
+    h = Host(monkeypatch)
     s = _steady(h, 3)
     held = h.p._seq
     h.p._clear_until = 0.0
@@ -114,18 +120,18 @@ def test_a_watchdog_in_a_status_still_waiting_stops_the_arms_at_once():
 
 
 @pytest.mark.parametrize("behind", [MAX_BEHIND + 1, 3 * MAX_BEHIND])
-def test_a_host_far_behind_re_locks_to_the_newest(behind):
-    h = Host()
+def test_a_host_far_behind_re_locks_to_the_newest(monkeypatch, behind):
+    h = Host(monkeypatch)
     s = _steady(h, 3)
     h.tick(behind * DT, *[_st(s + k, h.p._seq) for k in range(behind)])
     h.tick(0.1 * DT)
     assert h.taken[3:] == [s + behind - 1, None] and h.p._ahead == []
 
 
-def test_statuses_running_behind_the_host_re_lock_it():
+def test_statuses_running_behind_the_host_re_lock_it(monkeypatch):
     """Every status comes a tick after the host looked for it (a delay came on the
     link): late, they are still taken, not dropped as passed."""
-    h = Host()
+    h = Host(monkeypatch)
     s = _steady(h, 3)
     h.tick(DT)  # s not yet here
     h.tick(1.6 * DT, _st(s, h.p._seq - 1))  # a late tick: s's own tick has passed
