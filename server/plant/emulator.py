@@ -87,7 +87,7 @@ class IOBoxEmulator:
         self._beating = threading.Event()  # set by the beat thread once it runs
         self.max_gap_ms = 0.0  # longest time between two box ticks (a stalled beat)
         self._delayed: list[tuple[float, int, bytes]] = []
-        self._waiting: list[tuple[float, Command]] = []  # (arrival, command) past its tick
+        self._waiting: list[tuple[float, Command]] = []  # (arrival, command) read, not yet due
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 

@@ -24,8 +24,9 @@ PERIOD = 1_000_000
 def _not_beside_a_browser_module():
     """Not beside a browser module's live console either (a control process at 1 kHz, a
     page): `alone` pauses the other worker's tests, not the servers its module keeps.
-    Beside one, the box re-anchored and the unlocked host's commands landed in time on
-    99.4-100 % of ticks in all three attempts of one suite run, as the locked ones do."""
+    In one suite run the unlocked host's commands landed in time on 99.4-100 % of ticks
+    in all three attempts, as the locked ones do (alone, on 63-79 %): most likely a
+    box that re-anchored beside such a console, which moves the phase the test sets."""
     with browser_turn():
         yield
 
