@@ -23,36 +23,55 @@ J = ("u1", "u2", "l1", "l2")
 NAMES = ("base.stiffness", "base.damping", "payload.u")
 
 
-def _through_a_jittery_box(tmp: Path, seed: int) -> dict[str, np.ndarray]:
-    """A host's commands (a calibration run's) through a box on the truth: 5 % of the
-    steps driven by the command a tick newer, 5 % a tick older, 2.5 % of the readings
-    held (no fresh status: the host does not know that step's command, and the box
-    took the usual one).  The columns the host records, io_cmd_lag with them."""
+def _host_commands(tmp: Path) -> tuple[Path, np.ndarray]:
+    """The truth, and a host's commands (a calibration run's) to drive it with."""
     truth = _truth(tmp)
     host = pl.read_csv(_record(tmp, truth, SETTINGS, "host.csv"))
-    h = np.column_stack([host[f"dq_cmd_{j}"].to_numpy() for j in J])
-    n = len(h)
-    rng = np.random.default_rng(seed)
-    lag = rng.choice([0, 1, 2], size=n, p=[0.05, 0.9, 0.05])
-    held = rng.random(n) < 0.025
-    held[0] = False
+    return truth, np.column_stack([host[f"dq_cmd_{j}"].to_numpy() for j in J])
+
+
+def _drive(truth: Path, h: np.ndarray, applied: np.ndarray, seed: int) -> tuple[np.ndarray, ...]:
+    """The truth's encoders and gauge at each tick, each step driven by row applied[i]'s
+    command (what the box did)."""
     plant = SimPlant(SimConfig(model_path=DEFAULT_MODEL, plant_model=truth, seed=seed))
     plant.configure()
     plant.activate()
-    q, defl, said = np.zeros((n, 4)), np.zeros(n), lag.astype(float)
-    for i in range(n):
+    q, defl = np.zeros((len(h), 4)), np.zeros(len(h))
+    for i, k in enumerate(applied):
         r = plant.read()
         q[i], defl[i] = r.q, r.defl
-        if held[i]:
-            q[i], defl[i], said[i], lag[i] = q[i - 1], defl[i - 1], np.nan, 1
-        plant.write(h[max(i - lag[i], 0)])
+        plant.write(h[k])
+    return q, defl
+
+
+def _columns(h: np.ndarray, q: np.ndarray, defl: np.ndarray, said: np.ndarray) -> dict:
+    """The columns the host records, io_cmd_lag with them."""
     return {
-        "t": np.arange(n) * 0.001,
+        "t": np.arange(len(h)) * 0.001,
         "defl_meas": defl,
         "io_cmd_lag": said,
         **{f"q_{j}": q[:, k] for k, j in enumerate(J)},
         **{f"dq_cmd_{j}": h[:, k] for k, j in enumerate(J)},
     }
+
+
+def _through_a_jittery_box(tmp: Path, seed: int) -> dict[str, np.ndarray]:
+    """A host's commands (a calibration run's) through a box on the truth: 5 % of the
+    steps driven by the command a tick newer, 5 % a tick older, 2.5 % of the readings
+    held (no fresh status: the host does not know that step's command, and the box
+    took the usual one).  The columns the host records, io_cmd_lag with them."""
+    truth, h = _host_commands(tmp)
+    n = len(h)
+    rng = np.random.default_rng(seed)
+    lag = rng.choice([0, 1, 2], size=n, p=[0.05, 0.9, 0.05])
+    held = rng.random(n) < 0.025
+    held[0] = False
+    lag[held] = 1
+    q, defl = _drive(truth, h, np.maximum(np.arange(n) - lag, 0), seed)
+    said = lag.astype(float)
+    for i in np.flatnonzero(held):  # (in order: a run of them holds the first's)
+        q[i], defl[i], said[i] = q[i - 1], defl[i - 1], np.nan
+    return _columns(h, q, defl, said)
 
 
 def test_the_commands_each_step_took_are_the_ones_the_box_named():
@@ -122,9 +141,7 @@ def _through_a_stalling_host(tmp: Path, seed: int) -> tuple[dict, dict]:
     columns as the host records them taking each status in its turn (HardwarePlant), and
     as it would taking the newest (the late row reads the stall's last status, the
     catch-up rows hold it)."""
-    truth = _truth(tmp)
-    host = pl.read_csv(_record(tmp, truth, SETTINGS, "host.csv"))
-    h = np.column_stack([host[f"dq_cmd_{j}"].to_numpy() for j in J])
+    truth, h = _host_commands(tmp)
     n = len(h)
     rng = np.random.default_rng(seed)
     applied = np.maximum(np.arange(n) - 1, 0)  # the row whose command drove each tick
@@ -132,31 +149,13 @@ def _through_a_stalling_host(tmp: Path, seed: int) -> tuple[dict, dict]:
     while (r := r + int(rng.integers(150, 450))) < n - 200:
         stalls.append((r, int(rng.integers(2, 4))))
         applied[r : r + stalls[-1][1]] = r - 1
-    plant = SimPlant(SimConfig(model_path=DEFAULT_MODEL, plant_model=truth, seed=seed))
-    plant.configure()
-    plant.activate()
-    q, defl = np.zeros((n, 4)), np.zeros(n)
-    for i in range(n):
-        r_ = plant.read()
-        q[i], defl[i] = r_.q, r_.defl
-        plant.write(h[applied[i]])
-    base = {"t": np.arange(n) * 0.001, **{f"dq_cmd_{j}": h[:, k] for k, j in enumerate(J)}}
-    turn = {
-        **base,
-        "defl_meas": defl,
-        "io_cmd_lag": (np.arange(n) - applied).astype(float),
-        **{f"q_{j}": q[:, k] for k, j in enumerate(J)},
-    }
+    q, defl = _drive(truth, h, applied, seed)
+    turn = _columns(h, q, defl, (np.arange(n) - applied).astype(float))
     q2, d2, said = q.copy(), defl.copy(), np.ones(n)
     for r0, length in stalls:
         q2[r0 : r0 + length], d2[r0 : r0 + length] = q[r0 + length - 1], defl[r0 + length - 1]
         said[r0 + 1 : r0 + length] = np.nan
-    newest = {
-        **base,
-        "defl_meas": d2,
-        "io_cmd_lag": said,
-        **{f"q_{j}": q2[:, k] for k, j in enumerate(J)},
-    }
+    newest = _columns(h, q2, d2, said)
     return turn, newest
 
 
