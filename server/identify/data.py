@@ -211,7 +211,7 @@ def segment_spans(rec: Measured, n_seg: int, edge: int) -> list[tuple[int, int]]
     interval sixfold), the next starting `edge` after it (its speeds are read ±edge);
     a piece shorter than half a segment is left out."""
     n = len(rec.t)
-    bad = np.zeros(n + 1, dtype=bool)
+    bad = np.zeros(n, dtype=bool)
     if rec.io_lag is not None:
         held = np.concatenate([[0], ~np.isfinite(rec.io_lag), [0]]).astype(np.int8)
         ups, downs = np.flatnonzero(np.diff(held) == 1), np.flatnonzero(np.diff(held) == -1)

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult
 from scipy.signal import lfilter
 
-from server.identify.data import Measured, segment_spans
+from server.identify.data import UNSAID, Measured, segment_spans
 from server.identify.intervals import half_widths, holds
 from server.identify.params import PARAMS, IdentifyError, apply_to_spec, joint_of
 from server.plant.calibration import Calibration
@@ -188,9 +188,10 @@ class Problem:
             )
         if not self.segments:
             raise IdentifyError(
-                "the I/O box said nothing of a stretch of 3 ticks or more in every 3 s of "
-                "the recordings (io_cmd_lag empty): which commands drove the arms there is "
-                "not known; record again on a host that keeps its beat (docs/hardware-protocol.md)"
+                f"the I/O box said nothing of a stretch of {UNSAID} ticks or more in every "
+                f"{SEGMENT_S / 2:g} s of the recordings (io_cmd_lag empty): which commands "
+                "drove the arms there is not known; record again on a host that keeps its "
+                "beat (docs/hardware-protocol.md)"
             )
         self.by_sensors = {
             id(tr.sensordata): i

@@ -55,3 +55,8 @@ def test_a_run_with_no_segment_the_box_reported_on_is_refused_saying_why():
     m = Measured("r", 0.001, t, cmd, np.zeros((N, 4)), z, 1, io_lag=said)
     with pytest.raises(IdentifyError, match="said nothing of a stretch"):
         identify([m], DEFAULT_MODEL, load_calibration(), ("base.stiffness",))
+
+
+def test_a_silent_stretch_to_the_run_s_end_ends_it_there():
+    spans = segment_spans(_rec(_said((N - 2_000, N))), SEG, EDGE)
+    assert spans[-1][1] <= N - 2_000 and all(k1 - k0 >= SEG // 2 for k0, k1 in spans)
