@@ -47,6 +47,7 @@ class Broadcasting:
             t_server=time.time(),
             link=self.link.cfg,
             t_onboard=snap["state"].get("t"),
+            input_from=snap.get("input_from"),
             predicted=self.phantom.phantom.latest,
             predict_err=self.phantom.phantom.error if self.phantom.phantom.latest else None,
             estop_lands_in_s=self.control.estop_lands_in,

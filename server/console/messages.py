@@ -186,6 +186,9 @@ class TelemetryMsg(_Out):
     events_seq: int = 0  # the newest event's number (GET /api/events?after=N for them)
     link: LinkConfig | None = None  # the emulated space link in force (SPEC §12)
     t_onboard: float | None = None  # the onboard time (§8.2 t) of the state shown, s
+    # the page whose input the loop had taken last when the state shown was made (None:
+    # no page's): through a link a page's own input is in it a round trip after it began
+    input_from: int | None = None
     # the phantom (SPEC §12): t_onboard (when the current input lands) and the §8.2
     # q_*, ee_*, x_b predicted then, and `band` (its ensemble's 95 % band there: tip_mm,
     # x_b_mm, None where it has none yet; `why` where it is wide); None while the link

@@ -78,7 +78,9 @@ class Pages:
         if verdict == "ignore" and self.lease.holder is None and not live and not replaying:
             # Nobody drives and this page has nothing held: the loop sees the deadman let
             # go, so the first press of a page that then takes the lease moves the arm.
-            self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, False)
+            self.control.send_input(
+                msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, False, page=c.id
+            )
         if verdict == "drive":
             if self.plan.state == "preview":  # the stick drives the phantom only
                 self.plan.take(msg.axes, msg.buttons)
@@ -89,14 +91,19 @@ class Pages:
                     [0.0] * N_BUTTONS,
                     live,
                     shown=(msg.axes, msg.buttons),
+                    page=c.id,
                 )
             elif self.plan.state in ("sent", "running"):  # the plan drives: the stick waits
-                self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, live)
+                self.control.send_input(
+                    msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, live, page=c.id
+                )
             else:
-                self.control.send_input(msg.seq, msg.t, msg.axes, msg.buttons, live)
+                self.control.send_input(msg.seq, msg.t, msg.axes, msg.buttons, live, page=c.id)
             self.record_input(c, msg.seq, msg.t, msg.axes, msg.buttons, msg.source)
         elif verdict == "neutral":  # a new holder with the deadman held: not yet
-            self.control.send_input(msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, True)
+            self.control.send_input(
+                msg.seq, msg.t, [0.0] * N_AXES, [0.0] * N_BUTTONS, True, page=c.id
+            )
 
     async def page_command(self, c: Client, msg: CommandMsg | NameMsg | MarkMsg) -> None:
         if isinstance(msg, NameMsg):

@@ -51,6 +51,7 @@ class LinkConfig(BaseModel):
 
 
 LATE_KEPT = 300  # uplink deliveries whose lateness is kept (5 s of a 60 Hz pad)
+LANDED_KEPT = 64  # inputs whose page is kept: the loop takes one within a tick of landing
 
 
 class Link:
@@ -175,6 +176,8 @@ class LinkedControl:
         self._flight: list[tuple[str, float, float]] = []  # (what, lands, confirmed)
         self._version = 0  # the last mode version sent up
         self._shown: dict[str, Any] | None = None  # the state the ground shows
+        # (seq, page) of the inputs landed last: the loop's input_seq says whose it took
+        self._landed: deque[tuple[int, int | None]] = deque(maxlen=LANDED_KEPT)
         self.on_input: Callable[[float | None, list, list, bool], None] | None = None
         self.on_modes: Callable[[float | None, int, dict[str, Any]], None] | None = None
 
@@ -189,14 +192,18 @@ class LinkedControl:
         buttons,
         connected: bool,
         shown: tuple[list, list] | None = None,
+        page: int | None = None,
     ) -> None:
         """`shown`: what the phantom is to take instead (a plan's preview: the stick
-        drives the phantom only, while the loop is sent it let go)."""
+        drives the phantom only, while the loop is sent it let go); `page`: whose it is."""
         # (stamped with its arrival onboard when it lands: the loop's staleness counts that)
         axes, buttons = list(axes), list(buttons)
-        lands = self.link.up(
-            lambda: self.inner.send_input(seq, t_browser, axes, buttons, connected)
-        )
+
+        def land() -> None:
+            self.inner.send_input(seq, t_browser, axes, buttons, connected)
+            self._landed.append((seq, page))
+
+        lands = self.link.up(land)
         if self.on_input is not None:  # (the phantom: what lands onboard, and when)
             self.on_input(lands, *(shown or (axes, buttons)), connected)
 
@@ -265,6 +272,14 @@ class LinkedControl:
     def disturb(self, dx_b: float) -> None:
         self.link.up(lambda: self.inner.disturb(dx_b), droppable=False)
 
+    def _input_from(self, seq: float | None) -> int | None:
+        """The page of the landed input the loop has taken (by its input_seq, which may
+        lag the landing by a tick); None for a replay's, a release's or none."""
+        for landed, page in reversed(self._landed):
+            if landed == seq:
+                return page
+        return None
+
     @property
     def shown(self) -> dict[str, Any] | None:
         """The state the ground shows now (as the last snapshot() left it)."""
@@ -278,8 +293,12 @@ class LinkedControl:
     def snapshot(self) -> dict[str, Any] | None:
         """The newest state that has reached the ground; until a newer one arrives, the
         one shown before (a link just lengthened leaves no gap), and None once the loop
-        is down and nothing of it is left in flight."""
+        is down and nothing of it is left in flight.  Each carries `input_from`: the
+        page whose input the loop had taken last when it was made (through a link the
+        state shown predates what a page sent for a round trip: #35 item 7)."""
         snap = self.inner.snapshot()
+        if snap is not None:
+            snap = {**snap, "input_from": self._input_from(snap["status"].get("input_seq"))}
         link = self.link
         if link.cfg.direct and link.drained():
             self._shown = snap

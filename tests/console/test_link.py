@@ -305,6 +305,71 @@ def test_a_travelling_estop_lands_after_the_uplink_and_counts_down_else_it_is_im
     assert training.estop() is None and inner.stops == 4
 
 
+class _Loop:
+    """The Supervisor's input side: the loop takes what landed at its next tick, and
+    its state says which input (by seq) it took last."""
+
+    def __init__(self) -> None:
+        self.seq: float | None = None
+        self.waiting: float | None = None
+
+    def send_input(self, seq, t_browser, axes, buttons, connected) -> None:
+        self.waiting = float(seq)
+
+    def release_input(self) -> None:
+        self.waiting = -1.0
+
+    def tick(self) -> None:
+        if self.waiting is not None:
+            self.seq, self.waiting = self.waiting, None
+
+    def snapshot(self) -> dict:
+        return {"state": {}, "status": {"input_seq": self.seq}}
+
+
+def test_the_state_shown_says_whose_input_it_was_made_with_a_round_trip_after_it_began():
+    """#35 item 7: a page's input is in the state it is shown a round trip after it
+    began; until then the stale flag shown is another's (or nobody's), not its own."""
+    from server.ground.link import LinkedControl
+
+    clock = Clock()
+    link = Link(LinkConfig(up_s=1.5, down_s=1.5), clock=clock)
+    loop = _Loop()
+    control = LinkedControl(loop, link)
+    control.send_input(7, 0.0, [0.0] * 4, [0.0] * 17, True, page=2)
+    assert control.snapshot() is None  # nothing has come down yet
+    step = 0.125  # (exact in binary: a landing and an arrival fall on a step)
+
+    def beat(tick: bool = True) -> dict:
+        clock.t += step
+        link.deliver()
+        if tick:
+            loop.tick()
+        return control.snapshot()
+
+    for _ in range(23):  # up to 1/8 s short of the round trip
+        shown = beat()
+    assert shown["status"]["input_seq"] is None and shown["input_from"] is None
+    shown = beat()  # the state made as it landed (1.5 s up) has come down (1.5 s)
+    assert shown["input_from"] == 2 and shown["status"]["input_seq"] == 7
+    # landed but not yet taken by the loop: the state made then is not the page's yet
+    control.send_input(8, 0.0, [0.0] * 4, [0.0] * 17, True, page=3)
+    for _ in range(11):
+        beat()
+    beat(tick=False)  # page 3's input lands; the loop's state still holds page 2's
+    for _ in range(11):
+        shown = beat()
+    assert shown["input_from"] == 2
+    assert beat()["input_from"] == 2  # the state made before the loop took it
+    shown = beat()
+    assert shown["input_from"] == 3 and shown["status"]["input_seq"] == 8
+    control.release_input()  # the page left: once that lands and comes down, nobody's
+    for _ in range(23):
+        shown = beat()
+    assert shown["input_from"] == 3
+    assert beat()["input_from"] is None
+
+
 def test_a_travelling_estop_is_for_the_sim_only(tmp_path):
     import subprocess
     import sys

@@ -3,7 +3,7 @@
 import { buttonName, mapping } from "./input.js";
 import { FAULT_JOINTS, LIMITS, PLANT_FAULTS } from "./protocol.js";
 import { setText } from "./dom.js";
-import { $, inputFlowing, joints, links3, roundTrip, state } from "./state.js";
+import { $, joints, links3, roundTrip, state } from "./state.js";
 
 // What the ground has sent and not yet seen done through a delaying link (SPEC §12):
 // the e-stop lands onboard at once (or travels, training with --link-estop delayed), a
@@ -31,14 +31,13 @@ const stopTravels = (msg) => (msg.in_flight || []).find((f) => f.what === "estop
 // trip ago: what the ground knows of the operator's own input is what it sends now
 // (the pad, the lease), and an onboard flag is said with its time (#35 item 7).
 
-// Whether the shown state's stale flag is from before this page's input could land
-// (the input sent since it began takes the round trip to come back as state).
-// A page whose input is on its way before the lease it takes has come back in the
-// telemetry (no driver yet) counts as this page's too.
+// Whether the shown state is from before this page's input landed onboard: the ground
+// says whose input the loop had taken when the state was made (`input_from`).  A page
+// whose input is on its way before the lease it takes has come back in the telemetry
+// (no driver yet) counts as this page's too.
 export function notYetLanded(msg) {
-  const trip = roundTrip(msg);
   const mine = msg.driver === state.me || (msg.driver == null && !!state.lastInput);
-  return trip > 0 && mine && inputFlowing(msg) < trip + 0.5;
+  return roundTrip(msg) > 0 && mine && msg.input_from !== state.me;
 }
 const agoText = (msg) => `onboard ${msg.link.down_s.toFixed(1)} s ago`;
 

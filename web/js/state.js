@@ -23,14 +23,6 @@ export const roundTrip = (msg, jitter = false) => {
   const l = msg && msg.link;
   return l ? l.up_s + l.down_s + (jitter ? l.jitter_s : 0) : 0;
 };
-// Since when (s) this page's input has been flowing through the link in force: a new
-// page, a new link (a training attempt's, then ours again) or a new driver starts it afresh.
-export function inputFlowing(msg) {
-  const key = JSON.stringify([msg.link, msg.driver === state.me]);
-  if (key !== state.flowKey) { state.flowKey = key; state.flowSince = performance.now(); }
-  return (performance.now() - state.flowSince) / 1e3;
-}
-
 export const links3 = () => !!state.hello && state.hello.links_u === 3;
 export const joints = () => (links3() ? ["u1", "u2", "u3", "l1", "l2"] : ["u1", "u2", "l1", "l2"]);
 
