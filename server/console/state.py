@@ -149,6 +149,7 @@ class Console(Broadcasting, CalibrationHosting, Replaying, Pages):
                 "(let go of the deadman and let the arm stop)"
             )
         self.link.configure(cfg)
+        self.phantom.new_link()  # (the phantom's figures are the link's)
         self.event(
             "link",
             f"link: up {cfg.up_s:g} s, down {cfg.down_s:g} s, jitter "

@@ -35,6 +35,9 @@ log = logging.getLogger(__name__)
 
 MEMBERS = 8
 SEED0 = 1000  # the members' noise seeds: SEED0, SEED0 + 1, …
+# the lateness's quantiles the band's members draw from (its tail too: a busy ground's
+# pump delivers a few inputs tens of ms late, and those are what the band missed)
+LATE_QS = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99, 1.0)
 FLOOR_MM = 0.01  # what the band's edge is read to (a tip "inside" within this of it)
 RMS_K = 3.0  # (2.5 covered vs-lower 92 % on one seed of four; 3.0 ≥ 96 % on every preset tried)
 WIDE_MM = 2.0  # past this the page says why the band is wide (SPEC §12)
@@ -273,15 +276,14 @@ class Predictor:
         self.ensemble = Ensemble(model_path, dt, config, members)
         self._rng = np.random.default_rng(SEED0)
 
-    def _late(self, times: np.ndarray, spread: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    def _late(self, times: np.ndarray, q: Sequence[float] = ()) -> np.ndarray:
         """The members' track: each input taken as late as the uplink's were, about the
-        phantom's guess (`spread`: its p5 and p95 about it, s); the first row is the
-        run's start and stays."""
-        lo, hi = spread
-        if hi <= lo or len(times) < 2:
+        phantom's guess (`q`: the lateness's quantiles about it at LATE_QS, s, tail
+        included); the first row is the run's start and stays."""
+        if len(q) != len(LATE_QS) or q[-1] <= q[0] or len(times) < 2:
             return times
         out = times.copy()
-        out[1:] += self._rng.uniform(lo, hi, len(times) - 1)
+        out[1:] += np.interp(self._rng.uniform(0.0, 1.0, len(times) - 1), LATE_QS, q)
         out[1:] = np.maximum(out[1:], times[0])
         return np.maximum.accumulate(out)
 

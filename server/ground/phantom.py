@@ -184,6 +184,9 @@ class PhantomRunner:
             raise PredictorError("the predictor is not running")
         return self.worker.ask(*msg)
 
+    def new_link(self) -> None:
+        self.phantom.new_link()
+
     def start(self) -> PhantomRunner:
         self._thread.start()
         return self

@@ -39,7 +39,7 @@ import numpy as np
 
 from server.control.config import ControlConfig, InputConfig
 from server.ground.accuracy import Accuracy
-from server.ground.ensemble import Predictor
+from server.ground.ensemble import LATE_QS, Predictor
 from server.ground.twin import SHOWN
 from server.ground.uplink import ModesSent, Sent, as_the_loop_takes, command_of, track
 from server.signals import N_AXES, N_BUTTONS, ROW_COLUMNS
@@ -88,8 +88,10 @@ class Phantom:
         # phantom takes its inputs that much later, its band's members as late as they were
         self.lateness: Callable[[], Sequence[float]] | None = None
         self.late_s = 0.0
-        # (p5, p95) of the lateness about late_s; before it is measured, a tick or two
+        # (p5, p95) of the lateness about late_s, and its LATE_QS quantiles about it;
+        # before it is measured, a tick or two either way
         self.late_spread = LATE_PRIOR
+        self.late_q = tuple(np.interp(LATE_QS, (0.0, 1.0), LATE_PRIOR))
         self.icfg = icfg
         self.clock = clock
         self.stale_s = stale_s  # the loop's staleness limit (None: a robot without one)
@@ -121,6 +123,7 @@ class Phantom:
         self.held = {"no_newer_state": 0, "cpu_share": 0, "ensemble_cpu_share": 0}
         self.checking = True  # (off while a plan is previewed: the phantom shows a plan)
         self._clear = False
+        self._new_link = False
         self.lock = threading.Lock()
 
     def note_input(
@@ -211,6 +214,11 @@ class Phantom:
             self._synced_k = None
             self._t_sync = -math.inf
 
+    def new_link(self) -> None:
+        """A new link: what the phantom is held against from here is the new link's
+        (its figures start afresh, by the phantom's own thread at its next step)."""
+        self._new_link = True
+
     def shows_plans(self, on: bool) -> None:
         """A plan's preview starts (on) or ends: what the phantom showed meanwhile was
         a plan, not a prediction, and is not held against what comes down."""
@@ -228,6 +236,9 @@ class Phantom:
         if self._clear:
             self._path.clear()
             self._clear = False
+        if self._new_link:
+            self.accuracy = Accuracy()
+            self._new_link = False
         t_k = float(row[_C["t"]])
         if t_k < self._last_tk:  # a new session (the loop restarted): start afresh
             self._path.clear()
@@ -268,7 +279,7 @@ class Phantom:
             times, cmds, halts = track(sent, self._t, t_k, armed, self.stale_s)
             n = max(round((target - t_k) / dt), 1)  # (rows t_k … the tick before target)
             got, self.resync_cpu_s, ens = self.ask(
-                "run", times, cmds, halts, n, switches, self.late_spread
+                "run", times, cmds, halts, n, switches, self.late_q
             )
             self._ran_noted, self._untrue = noted, False
             self._spent.append((now, self.resync_cpu_s))
@@ -283,7 +294,7 @@ class Phantom:
                 return
             t0 = self._end_t + dt
             times, cmds, halts = track(sent, self._t, t0, True, self.stale_s)
-            got, cpu, ens = self.ask("run", times, cmds, halts, n, switches, self.late_spread)
+            got, cpu, ens = self.ask("run", times, cmds, halts, n, switches, self.late_q)
             self._ran_noted = noted
             self._spent.append((now, cpu))
             self._ens_spent.append((now, ens))
@@ -336,7 +347,7 @@ class Phantom:
         armed = bool(status.get("armed", 1.0))
         times, cmds, halts = track(sent, self._t, float(row[_C["t"]]), armed, self.stale_s)
         self.member_cpu_s, self.members_behind = self.ask(
-            "member", row, snap["pre"], version, doc, times, cmds, halts, switches, self.late_spread
+            "member", row, snap["pre"], version, doc, times, cmds, halts, switches, self.late_q
         )
         self._ens_spent.append((now, self.member_cpu_s))
         self._member_t = now
@@ -379,6 +390,7 @@ class Phantom:
         n = len(late)
         self.late_s = late[n // 2]
         self.late_spread = (late[n // 20] - self.late_s, late[n - 1 - n // 20] - self.late_s)
+        self.late_q = tuple(float(v) - self.late_s for v in np.quantile(late, LATE_QS))
 
     def _t(self, mono: float) -> float:
         """An uplink time (monotonic) as the session time the loop takes it."""

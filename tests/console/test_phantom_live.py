@@ -37,6 +37,9 @@ def console(tmp_path_factory):
         yield client, app.state.console
 
 
+DRIVE_S = 7.0
+
+
 def _release(ws, seq: int) -> int:
     """The stick and the deadman let go for 0.3 s (after a reset: the loop arms)."""
     for _ in range(30):
@@ -68,10 +71,12 @@ def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(con
             seq = _release(ws, 1)
             t0 = time.monotonic()
             r0 = client.get("/api/health").json()["phantom"]["resyncs"]
-            seq = _drive(ws, 5.5, seq)
+            # (7 s: the band is checked from its members' first re-syncs on, ~2 s in, and
+            # a loaded machine's phantom steps fewer times: >100 states checked either way)
+            seq = _drive(ws, DRIVE_S, seq)
             ahead = []  # (the phantom's last cycle may be late by one under load: a median)
             for i in range(9):
-                seq = _drive(ws, 0.05, seq, t_from=5.5 + 0.05 * i)
+                seq = _drive(ws, 0.05, seq, t_from=DRIVE_S + 0.05 * i)
                 tel = c.telemetry()
                 if tel.predicted is not None:
                     ahead.append(tel.predicted["t_onboard"] - tel.t_onboard)

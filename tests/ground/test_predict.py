@@ -298,13 +298,26 @@ def test_the_phantom_runs_ahead_of_the_confirmed_state_and_is_held_against_it(ch
     the newest input lands (now + up), and each confirmed state that comes down later
     is checked against what it showed.  Modes changed on the ground at 2 s land at
     3 s: the robot acts on the old ones until then, and so does the phantom."""
-    ph, _ = _ground(_onboard("sc", change))
+    onboard = _onboard("sc", change)
+    ph, _ = _ground(onboard)
     err = ph.error
     assert err is not None and err["checked"] > 100
     # sc: nothing depends on the noise; what is left is reading the shown path (kept
     # every 5 ms) between its points
     assert err["tip_p95_mm"] < 0.02, err
     assert ph.resyncs >= 60  # re-synced at ~15 Hz (of 30 steps a second)
+    # a new link: what is held against what comes down from then on is the new link's
+    ph.new_link()
+    assert ph.error == err  # (the phantom's own thread starts them afresh at its step)
+    dt, rows = onboard["dt"], onboard["rows"]
+    k = int((199 / 30.0 - 1.0) / dt) // 20 * 20 + 20  # the state after the last shown
+    status = {
+        "heartbeat_ns": rows[k, 0] * 1e9,
+        "armed": 1.0,
+        "modes_version": onboard["versions"][k],
+    }
+    ph.step({"row": rows[k], "pre": onboard["ctls"][k], "status": status}, 1.0, dt)
+    assert ph.error is not None and ph.error["checked"] == 1, ph.error
 
 
 @pytest.mark.parametrize(("preset_name", "change"),
