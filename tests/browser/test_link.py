@@ -122,9 +122,24 @@ def test_the_phantom_is_drawn_ahead_of_the_state_shown_and_its_error_told(browse
     assert c.errors() == []
 
 
-# What the arming card and the alerts said, sampled every 25 ms from the page's start.
+# What the arming card and the alerts said, sampled every 25 ms from the page's start,
+# and what each telemetry frame said of the loop's input (stale, whose it took).
 SAID = """if (window === window.top) {
   window.__said = [];
+  window.__tel = [];
+  const Socket = window.WebSocket;
+  window.WebSocket = class extends Socket {
+    constructor(...args) {
+      super(...args);
+      this.addEventListener("message", (ev) => {
+        const m = JSON.parse(ev.data);
+        if (m.type === "telemetry" && m.status) {
+          const st = m.status;
+          window.__tel.push([performance.now(), st.stale === 1, st.input_seq, m.input_from, m.you]);
+        }
+      });
+    }
+  };
   setInterval(() => {
     const card = document.getElementById("arming-state"), al = document.getElementById("alerts");
     if (card && al && window.trep && window.trep.last) {
@@ -133,6 +148,14 @@ SAID = """if (window === window.top) {
     }
   }, 25);
 }"""
+
+
+def own_stale_times(page) -> list[float]:
+    """When a telemetry frame said the loop's input was stale and the input it had
+    taken was this page's own (the ground's `input_from`, and a seq the page sent)."""
+    tel = page.evaluate("window.__tel")
+    sent = set(page.evaluate("[...window.trep.sent.keys()]"))
+    return [t for t, stale, seq, whose, you in tel if stale and whose == you and seq in sent]
 
 
 @pytest.mark.wallclock("a real browser through a 3 s round trip in real time")
@@ -156,8 +179,12 @@ def test_a_fresh_page_through_a_link_says_what_the_ground_knows_not_a_stale_alar
         early = page.evaluate("window.__said")
         assert early, "nothing sampled"
         assert any(s[3] for s in early), "the state shown was never stale: nothing tested"
-        assert not [s for s in early if s[1] == "STALE"], early[:5]
-        assert not [s for s in early if "stopped: no fresh input" in s[2]], early[:5]
+        # STALE only where the loop had taken this page's own input and then went
+        # without one for 100 ms (a busy page or ground, the staleness stop acting):
+        # never from a state that predates the page's input
+        stale_own = own_stale_times(page)
+        told = [s for s in early if s[1] == "STALE" or "stopped: no fresh input" in s[2]]
+        assert not [s for s in told if not any(t <= s[0] for t in stale_own)], early[:5]
         assert page.inner_text("#arming-state") == "HOLD DEADMAN"
         assert "deadman released" in page.inner_text("#alerts")
         # released once, then held: READY at once (the ground's lease is armed), and no
