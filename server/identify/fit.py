@@ -43,7 +43,7 @@ class _StalledError(Exception):
 
 
 SEGMENT_S = 6.0  # > 2 decay times of the base (2.3 s), short of the servos' drift
-EDGE = 50  # ticks either side for a segment's starting speeds (encoders, gauge)
+EDGE = 80  # ticks either side for a segment's starting speeds (encoders, gauge)
 
 
 def _rate(t: np.ndarray, q: np.ndarray, k: int, w: int = 10) -> np.ndarray:
@@ -52,13 +52,14 @@ def _rate(t: np.ndarray, q: np.ndarray, k: int, w: int = 10) -> np.ndarray:
     return np.polyfit(t[sl] - t[k], q[sl], 1)[0]
 
 
-def _base_at(rec: Measured, k: int) -> tuple[float, float]:
-    """The gauge's deflection and its rate at tick k (a parabola through ±50 ms: the
-    base's period is 0.56 s, the gauge's noise white at this scale)."""
-    w = round(0.05 / rec.dt)
+def _base_at(rec: Measured, k: int) -> tuple[float, float, float]:
+    """The gauge's reading at tick k, its rate and its second derivative: a cubic
+    through ±80 ms (the base's period is 0.56 s: a parabola through ±50 ms read the
+    rate up to 3 % of the swing's low, a cubic 0.1 %; the noise's share 0.4 %)."""
+    w = EDGE
     lo, hi = max(k - w, 0), min(k + w + 1, len(rec.t))
-    _curve, slope, icpt = np.polyfit(rec.t[lo:hi] - rec.t[k], rec.defl[lo:hi], 2)
-    return float(icpt), float(slope)
+    _c3, c2, slope, icpt = np.polyfit(rec.t[lo:hi] - rec.t[k], rec.defl[lo:hi], 3)
+    return float(icpt), float(slope), float(2.0 * c2)
 
 
 @dataclass
@@ -145,6 +146,8 @@ class Problem:
         enc_q = 2 * math.pi / sp.encoder_counts_per_rev
         self.quantum = enc_q
         self.alpha = 1.0 - math.exp(-2.0 * math.pi * sp.strain_filter_hz * records[0].dt)
+        # (y[n] = a x[n] + (1 - a) y[n-1] follows a ramp (1 - a) / a ticks behind)
+        self.lag = (1.0 - self.alpha) / self.alpha * records[0].dt
         filtered = sp.strain_noise_sigma * math.sqrt(self.alpha / (2.0 - self.alpha))
         self.sigma = np.array(
             [
@@ -218,17 +221,28 @@ class Problem:
         zero = float(params["gauge.zero"].value[0]) if "gauge.zero" in params else s.zero_volts
         return gain, zero
 
+    def _base0(self, params: Any, seg: int) -> tuple[float, float, float]:
+        """A segment's start as these parameters read the gauge (x = (V - zero) / gain):
+        the amplifier's output then, and the base's deflection and speed, which its
+        first-order filter shows `lag` s late (1.1 ms at 100 Hz)."""
+        s = self.cal.strain
+        gain, zero = self._gauge(params)
+        y, dy, ddy = self.segments[seg][2]
+        y0 = (y * s.volts_per_metre + s.zero_volts - zero) / gain
+        dy0, ddy0 = dy * s.volts_per_metre / gain, ddy * s.volts_per_metre / gain
+        return y0, y0 + self.lag * dy0, dy0 + self.lag * ddy0
+
     def predicted(self, params: Any, state: np.ndarray, seg: int) -> np.ndarray:
         """What the gauge (through the host's calibration) and encoders would read."""
         s = self.cal.strain
         gain, zero = self._gauge(params)
-        k0, pick, base0 = self.segments[seg]
+        k0, pick, _ = self.segments[seg]
         # The gauge reads x_b at the start of each tick (row i is the state after i + 1
-        # steps) through its amplifier's first-order filter, settled at the start.
-        x_true0 = (base0[0] * s.volts_per_metre + s.zero_volts - zero) / gain
-        x = np.concatenate([[x_true0], state[:, 1]])
+        # steps) through its amplifier's first-order filter, which read y0 at the start.
+        y0, x0, _ = self._base0(params, seg)
+        x = np.concatenate([[x0], state[:, 1]])
         a = self.alpha
-        y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * x_true0])
+        y, _ = lfilter([a], [1.0, a - 1.0], x, zi=[y0 - a * x0])
         rows = state[pick - k0 - 1]
         defl = (zero + gain * y[pick - k0] - s.zero_volts) / s.volts_per_metre
         return np.column_stack([defl, rows[:, 2 : 2 + len(self.joints)]])
@@ -244,14 +258,11 @@ class Problem:
     def rollout(self, *, initial_states, param_dicts, **kw: Any):
         """The toolbox's rollout, each segment's base started where the gauge put it as
         these parameters read the gauge (x = (V - zero) / gain)."""
-        s = self.cal.strain
         states = []
         for i, st in enumerate(initial_states):  # one segment, a column per parameter set
-            gain, zero = self._gauge(param_dicts[i])
-            x, dx = self.segments[self.by_init[id(st)]][2]
+            _, x0, dx0 = self._base0(param_dicts[i], self.by_init[id(st)])
             st = np.array(st, copy=True)
-            st[1] = (x * s.volts_per_metre + s.zero_volts - zero) / gain
-            st[1 + self.nq] = dx * s.volts_per_metre / gain
+            st[1], st[1 + self.nq] = x0, dx0
             states.append(st)
         return self.sysid.sysid_rollout(initial_states=states, **kw)
 

@@ -267,7 +267,10 @@ def test_the_redundant_arm_is_identified_with_its_third_joint(tmp_path, capsys):
     assert doc["residual_after"]["q_u3"] < doc["residual_before"]["q_u3"]
     fitted = mujoco.MjModel.from_xml_path(str(out / "model.xml"))
     assert fitted.nq == 6
-    assert fitted.joint("q_u3").frictionloss[0] == pytest.approx(doc["friction.u3"]["value"])
+    # (model.xml holds 6 significant digits, as MuJoCo writes it)
+    assert fitted.joint("q_u3").frictionloss[0] == pytest.approx(
+        doc["friction.u3"]["value"], rel=1e-5
+    )
     # a 2-link recording cannot be asked for u3, nor fitted on the 3-link model
     assert main(["identify", str(run), "--out", str(tmp_path / "x"), "--fit", "servo.kv.u3",
                  "--model", "trep", "-q"]) == 2  # fmt: skip
