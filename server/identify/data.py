@@ -17,6 +17,7 @@ from server.signals import JOINTS, ROW_COLUMNS, joints
 MAX_LAG = 10  # ticks, as --command-lag takes
 MIN_SECONDS = 10.0  # less determines nothing of a base that rings at ~1.8 Hz
 UNSAID = 3  # held readings in a row that end a fit's segment (1 or 2 are drawn between)
+EDGE = 80  # ticks either side for a segment's starting speeds (encoders, gauge)
 
 
 def needed(joints_: tuple[str, ...]) -> tuple[str, ...]:
@@ -232,3 +233,18 @@ def segment_spans(rec: Measured, n_seg: int, edge: int) -> list[tuple[int, int]]
         after = np.flatnonzero(~bad[d:])
         k0 = d + int(after[0]) + edge if len(after) else n
     return spans
+
+
+def rates_at(t: np.ndarray, q: np.ndarray, k: int, w: int = 10) -> np.ndarray:
+    """The joints' speeds at tick k from the encoders (a line through ±10 ms)."""
+    sl = slice(k - w, k + w + 1)
+    return np.polyfit(t[sl] - t[k], q[sl], 1)[0]
+
+
+def base_at(rec: Measured, k: int) -> tuple[float, float, float]:
+    """The gauge's reading at tick k, its rate and its second derivative: a quartic
+    through ±80 ms (the base's period is 0.56 s: a parabola through ±50 ms read the
+    rate up to 3 % of the swing low, this 0.12 %; the noise's share 0.4 %)."""
+    lo, hi = max(k - EDGE, 0), min(k + EDGE + 1, len(rec.t))
+    c = np.polyfit(rec.t[lo:hi] - rec.t[k], rec.defl[lo:hi], 4)
+    return float(c[4]), float(c[3]), float(2.0 * c[2])

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult
 from scipy.signal import lfilter
 
-from server.identify.data import UNSAID, Measured, segment_spans
+from server.identify.data import EDGE, UNSAID, Measured, base_at, rates_at, segment_spans
 from server.identify.intervals import half_widths, holds
 from server.identify.params import PARAMS, IdentifyError, apply_to_spec, joint_of
 from server.plant.calibration import Calibration
@@ -43,23 +43,6 @@ class _StalledError(Exception):
 
 
 SEGMENT_S = 6.0  # > 2 decay times of the base (2.3 s), short of the servos' drift
-EDGE = 80  # ticks either side for a segment's starting speeds (encoders, gauge)
-
-
-def _rate(t: np.ndarray, q: np.ndarray, k: int, w: int = 10) -> np.ndarray:
-    """The joints' speeds at tick k from the encoders (a line through ±10 ms)."""
-    sl = slice(k - w, k + w + 1)
-    return np.polyfit(t[sl] - t[k], q[sl], 1)[0]
-
-
-def _base_at(rec: Measured, k: int) -> tuple[float, float, float]:
-    """The gauge's reading at tick k, its rate and its second derivative: a cubic
-    through ±80 ms (the base's period is 0.56 s: a parabola through ±50 ms read the
-    rate up to 3 % of the swing's low, a cubic 0.1 %; the noise's share 0.4 %)."""
-    w = EDGE
-    lo, hi = max(k - w, 0), min(k + w + 1, len(rec.t))
-    _c3, c2, slope, icpt = np.polyfit(rec.t[lo:hi] - rec.t[k], rec.defl[lo:hi], 3)
-    return float(icpt), float(slope), float(2.0 * c2)
 
 
 @dataclass
@@ -175,10 +158,10 @@ class Problem:
                 meas = np.column_stack([rec.defl[pick], q[pick]])
                 sensors.append(sysid.TimeSeries.from_names(rec.t[pick], meas, model))
                 qpos = np.array([0.0, *q[k0]])
-                qvel = np.array([0.0, *_rate(rec.t, q, k0)])
+                qvel = np.array([0.0, *rates_at(rec.t, q, k0)])
                 inits.append(sysid.create_initial_state(model, qpos, qvel, np.zeros(model.na)))
                 controls.append(sysid.TimeSeries(rec.t[k0:k1], applied[k0:k1]))
-                self.segments.append((k0, pick, _base_at(rec, k0)))
+                self.segments.append((k0, pick, base_at(rec, k0)))
             seqs.append(
                 sysid.ModelSequences(
                     Path(rec.name).name,

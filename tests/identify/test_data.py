@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.identify.data import UNSAID, Measured, segment_spans
+from server.identify.data import UNSAID, Measured, base_at, segment_spans
 from server.identify.fit import identify
 from server.identify.params import IdentifyError
 from server.plant.calibration import load_calibration
@@ -60,3 +60,20 @@ def test_a_run_with_no_segment_the_box_reported_on_is_refused_saying_why():
 def test_a_silent_stretch_to_the_run_s_end_ends_it_there():
     spans = segment_spans(_rec(_said((N - 2_000, N))), SEG, EDGE)
     assert spans[-1][1] <= N - 2_000 and all(k1 - k0 >= SEG // 2 for k0, k1 in spans)
+
+
+@pytest.mark.parametrize("phase", np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False))
+def test_a_segment_starts_where_the_gauge_says_the_base_is_and_how_fast_it_swings(phase):
+    """data.base_at on the base's own swing (1.77 Hz, 1 mm): its reading, rate and
+    curvature at a tick within 0.2 % of the swing's (a parabola through ±50 ms read
+    the rate up to 3 % low: that was D_b ~1 % low through the emulator)."""
+    w = 2.0 * np.pi * 1.77
+    t = np.arange(N) * 0.001
+    x = 1e-3 * np.sin(w * t + phase)
+    z = np.zeros((N, 4))
+    rec = Measured("r", 0.001, t, z, z, x, 1, io_lag=None)
+    k = 5_000
+    y, dy, ddy = base_at(rec, k)
+    assert y == pytest.approx(x[k], abs=2e-3 * 1e-3)
+    assert dy == pytest.approx(1e-3 * w * np.cos(w * t[k] + phase), abs=2e-3 * 1e-3 * w)
+    assert ddy == pytest.approx(-(w**2) * x[k], abs=2e-3 * 1e-3 * w**2)
