@@ -275,7 +275,7 @@ class LinkedControl:
     def _input_from(self, seq: float | None) -> int | None:
         """The page of the landed input the loop has taken (by its input_seq, which may
         lag the landing by a tick); None for a replay's, a release's or none."""
-        for landed, page in reversed(self._landed):
+        for landed, page in reversed(tuple(self._landed)):  # (a copy: the pump appends)
             if landed == seq:
                 return page
         return None
