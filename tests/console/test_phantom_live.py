@@ -61,6 +61,9 @@ def _drive(ws, seconds: float, seq: int, t_from: float = 0.0) -> int:
 
 
 @pytest.mark.wallclock("a link of seconds and a phantom re-synced at 10 Hz, in wall-clock time")
+# (beside the other worker's tests the band covered 0.8947 of 114 states, alone 1.0 of
+# 173, in one suite run: a loaded ground's delays are more than its members draw)
+@pytest.mark.alone
 def test_the_phantom_runs_one_round_trip_ahead_and_foretells_what_comes_down(console):
     client, c = console
     r = client.put("/api/link", json={"up_s": 1.0, "down_s": 1.0})
