@@ -12,7 +12,7 @@ import pytest
 from server.tools.analysis import Log
 from server.tools.inputs import Segment, track_from_segments
 from server.tools.replay import make_config, run_replay
-from tests.machine_lock import MACHINE
+from tests.machine_lock import MACHINE, browser_turn
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 # The browser tests' screenshots: under test-artifacts/ (untracked) on every run;
@@ -130,15 +130,39 @@ def _module_scoped(item) -> bool:
     return any(d and d[-1].scope == "module" for d in defs)
 
 
-# The modules that take the browser turn (tests/machine_lock.py), all on one of the
-# suite's workers (`--dist loadgroup`): spread over both, a worker waiting for the
-# other's browser module sat idle for much of the run.
+# The modules that take the browser turn (tests/machine_lock.py) for their whole life,
+# their servers too, all on one of the suite's workers (`--dist loadgroup`): spread over
+# both, a worker waiting for the other's browser module sat idle for much of the run.
 BROWSER_TURN = (
+    # one console and one busy Chromium page at once beside the other workers' tests:
+    # three of each on 2 cores starved the pages (load average 30-50, page loads timing
+    # out after 30 s in test after test)
     "tests/browser/",
+    # the twin predicts in real time beside its console: beside a browser module its
+    # predictions fell behind, three attempts running (tip p95 0.65 mm; a mode change
+    # foretold 21 mm off)
     "tests/console/test_phantom_live.py",
+    # the emulated box beside a real-time host loop: beside a browser module each
+    # attempt's fit missed K_b (319.2 [319.0, 319.4] of 320) though the box kept its
+    # clock; most likely the host's command reached the box a tick late at times
     "tests/identify/test_calibrate_hardware.py",
+    # `alone` pauses the other worker's tests, not a browser module's live console: in
+    # one suite run the unlocked host's commands landed in time on 99.4-100 % of ticks
+    # in all three attempts (alone, 63-79 %): most likely a box that re-anchored beside
+    # such a console, which moves the phase the test sets
     "tests/plant/test_beat.py",
 )
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _browser_turn(request):
+    """A BROWSER_TURN module's turn, taken before its own fixtures start anything."""
+    where = Path(request.path).relative_to(request.config.rootpath).as_posix()
+    if not where.startswith(BROWSER_TURN):
+        yield
+        return
+    with browser_turn():
+        yield
 
 
 @pytest.hookimpl(tryfirst=True)  # (before xdist's own hook reads the groups)

@@ -14,7 +14,6 @@ from playwright.sync_api import Browser, Page, Playwright, sync_playwright
 from playwright.sync_api import Error as PlaywrightError
 
 from tests.conftest import ARTIFACTS
-from tests.machine_lock import browser_turn
 from tests.serve_util import ServerProcess
 
 log = logging.getLogger(__name__)
@@ -68,17 +67,6 @@ STALL_PROBE = """() => {
 STALL_PROBE_END = (
     "() => { const p = window.__probe; p.run = false; clearInterval(p.timer); return p; }"
 )
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _one_browser_module_at_a_time():
-    """The suite's workers take turns at the browser tests, a module at a time: one
-    console and one busy Chromium page at once beside the other workers' tests.  Three
-    of each at once on 2 cores starved the pages (load average 30-50, page loads timing
-    out after 30 s in test after test).  (xdist's `--dist loadgroup` does nothing under
-    pytest 9, and `loadscope` loses the fuzz suite's tests, whose ids repeat.)"""
-    with browser_turn():
-        yield
 
 
 @pytest.fixture(scope="module")

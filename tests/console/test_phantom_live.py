@@ -10,17 +10,7 @@ import time
 import pytest
 
 from tests.conftest import report
-from tests.machine_lock import browser_turn
 from tests.serve_util import console_app, pad_frame
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _not_beside_a_browser_module():
-    """The twin predicts in real time beside the console: beside a browser module (its
-    console and Chromium) its predictions fell behind the state, three attempts
-    running (tip p95 0.65 mm; a mode change foretold 21 mm off)."""
-    with browser_turn():
-        yield
 
 
 @pytest.fixture(scope="module")

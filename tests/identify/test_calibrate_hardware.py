@@ -15,20 +15,7 @@ import pytest
 from server.cli import main
 from tests.conftest import report
 from tests.identify.test_identify import TARGET, TRUTH, _truth
-from tests.machine_lock import browser_turn
 from tests.plant.test_hardware_e2e import VM_CAL, Emulator, host_args
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _not_beside_a_browser_module():
-    """The emulator plays a real-time box beside a real-time host loop: beside a browser
-    module and the other worker's tests each attempt's fit missed the truth's K_b
-    (319.2, its interval 319.0-319.4, against 320) though the box kept its clock (10 000
-    statuses every 10 s, its longest gap 11 ms); alone it held it.  Most likely the
-    host's command reached the box a tick later at times, which no recorded column
-    shows (the fit takes the protocol's one tick)."""
-    with browser_turn():
-        yield
 
 
 @pytest.mark.wallclock("a real-time calibration run through the emulated I/O box over UDP")

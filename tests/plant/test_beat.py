@@ -12,23 +12,11 @@ import pytest
 
 from server.plant.beat import BEAT_AFTER_NS, MAX_STEP_NS, beat_error_ns, correction_ns
 from server.plant.hardware import HardwareConfig, HardwarePlant
-from tests.machine_lock import browser_turn
 from tests.plant.test_hardware import VM_CAL
 from tests.plant.test_hardware_e2e import VM_CAL as VM_CAL_PATH
 from tests.plant.test_hardware_e2e import Emulator
 
 PERIOD = 1_000_000
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _not_beside_a_browser_module():
-    """Not beside a browser module's live console either (a control process at 1 kHz, a
-    page): `alone` pauses the other worker's tests, not the servers its module keeps.
-    In one suite run the unlocked host's commands landed in time on 99.4-100 % of ticks
-    in all three attempts, as the locked ones do (alone, on 63-79 %): most likely a
-    box that re-anchored beside such a console, which moves the phase the test sets."""
-    with browser_turn():
-        yield
 
 
 def test_the_correction_takes_a_share_of_the_error_out_and_never_more_than_a_step():
