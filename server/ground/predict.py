@@ -88,9 +88,8 @@ class Phantom:
         # phantom takes its inputs that much later, its band's members as late as they were
         self.lateness: Callable[[], Sequence[float]] | None = None
         self.late_s = 0.0
-        # (p5, p95) of the lateness about late_s, and its LATE_QS quantiles about it;
-        # before it is measured, a tick or two either way
-        self.late_spread = LATE_PRIOR
+        # the lateness's LATE_QS quantiles about late_s; before it is measured, a tick or
+        # two either way
         self.late_q = tuple(np.interp(LATE_QS, (0.0, 1.0), LATE_PRIOR))
         self.icfg = icfg
         self.clock = clock
@@ -387,10 +386,13 @@ class Phantom:
         late = sorted(self.lateness()) if self.lateness is not None else []
         if len(late) < 10:
             return
-        n = len(late)
-        self.late_s = late[n // 2]
-        self.late_spread = (late[n // 20] - self.late_s, late[n - 1 - n // 20] - self.late_s)
+        self.late_s = late[len(late) // 2]
         self.late_q = tuple(float(v) - self.late_s for v in np.quantile(late, LATE_QS))
+
+    @property
+    def late_spread(self) -> tuple[float, float]:
+        """(p5, p95) of the lateness about late_s."""
+        return self.late_q[LATE_QS.index(0.05)], self.late_q[LATE_QS.index(0.95)]
 
     def _t(self, mono: float) -> float:
         """An uplink time (monotonic) as the session time the loop takes it."""
