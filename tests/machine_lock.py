@@ -33,6 +33,14 @@ class MachineLock:
                 fcntl.flock(self._gate, fcntl.LOCK_UN)
         self.mode = mode
 
+    def share(self) -> None:
+        """From exclusive to shared, for the part of an `alone` test that no longer needs
+        the CPU to itself (a calibration run's fit after its real-time run)."""
+        if self.mode == fcntl.LOCK_EX:
+            fcntl.flock(self._main, fcntl.LOCK_SH)
+            fcntl.flock(self._gate, fcntl.LOCK_UN)
+            self.mode = fcntl.LOCK_SH
+
     def release(self) -> None:
         fcntl.flock(self._main, fcntl.LOCK_UN)
         fcntl.flock(self._gate, fcntl.LOCK_UN)

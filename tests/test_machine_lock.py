@@ -81,3 +81,14 @@ def test_tests_run_beside_each_other_and_letting_go_frees_a_waiting_rerun(tmp_pa
     finally:
         other.kill()
         other.wait()
+
+
+def test_an_alone_test_shares_the_machine_once_its_timed_part_is_over(tmp_path):
+    alone = MachineLock(tmp_path)
+    alone.take(exclusive=True)
+    waiting = _taken_in_thread(MachineLock(tmp_path), False)  # the other worker's next test
+    assert not waiting.wait(0.3)  # waits while the timed part runs
+    alone.share()
+    assert waiting.wait(5.0)  # and starts beside what is left of it
+    assert alone.mode is not None
+    alone.release()

@@ -15,12 +15,32 @@ import pytest
 from server.cli import main
 from tests.conftest import report
 from tests.identify.test_identify import TARGET, TRUTH, _truth
+from tests.machine_lock import MACHINE
 from tests.plant.test_hardware_e2e import VM_CAL, Emulator, host_args
 
 
 @pytest.mark.wallclock("a real-time calibration run through the emulated I/O box over UDP")
 @pytest.mark.alone  # (the emulated box's clock needs its core)
-def test_a_calibration_run_through_the_emulator_recovers_the_truth(tmp_path, capsys, request):
+def test_a_calibration_run_through_the_emulator_recovers_the_truth(
+    tmp_path, capsys, request, monkeypatch
+):
+    # (the machine is held alone for the real-time run only: the fit after it is not timed)
+    import server.cli.identify as cli
+
+    said = cli._say
+
+    def say(quiet: bool):
+        inner = said(quiet)
+
+        def on(message: str) -> None:
+            if "calibrate: fitting" in message:
+                MACHINE.share()
+            if inner is not None:
+                inner(message)
+
+        return on
+
+    monkeypatch.setattr(cli, "_say", say)
     truth = _truth(tmp_path)
     emu = Emulator(tmp_path / "emulator.log", "--calibration", str(VM_CAL), "--model", str(truth))
     out = tmp_path / "fit"
