@@ -140,7 +140,9 @@ def test_a_server_that_stops_beating_has_the_arms_stopped_and_the_loop_waits_for
     loop._beat_thread.join(2.0)
     assert not loop._beat_thread.is_alive()
     t0 = loop.ex.control.read()[CT_HEARTBEAT] / 1e9
-    while abs(_state(loop)[0]["dq_cmd_u2"]) > 0.0:
+    # (timed by the loop's own word that the server stalled: the input's staleness stop,
+    # a gap of 100 ms in this test's sending on a loaded machine, stops the arms too)
+    while _state(loop)[1]["server_stalls"] == 0:
         assert time.monotonic() - t0 < 2.0, "the arms did not stop within 2 s"
         seq += 1
         loop.send_input(seq, 0.0, [0.0, 0.8, 0.0, 0.0], DEADMAN, True)
