@@ -273,9 +273,15 @@ def reset_home(server: ServerProcess, timeout: float = 20.0) -> None:
     test that follows from driving)."""
     if (server.get("/api/replay") or {}).get("state") in ("playing", "paused"):
         server.post("/api/replay/stop")
+    tick0 = server.get("/api/state")["status"]["loop_tick"]
     server.post("/api/reset")
-    time.sleep(0.05)
     t_end = time.monotonic() + timeout
+    # (the homing seen to start, or half a second of ticks after the reset: the server's
+    # copy of the state can be frames old on a loaded machine, and one from before the
+    # reset said "not homing" while the travel was about to begin)
+    while not (s := server.get("/api/state"))["homing"] and s["status"]["loop_tick"] < tick0 + 500:
+        assert time.monotonic() < t_end, "the loop did not take the reset"
+        time.sleep(0.02)
     while server.get("/api/state")["homing"]:
         assert time.monotonic() < t_end, "the arms did not reach home"
         time.sleep(0.05)
@@ -303,11 +309,26 @@ def stopped(s: dict) -> bool:
     return all(s[f"dq_cmd_{j}"] == 0.0 for j in ("u1", "u2", "l1", "l2"))
 
 
+def put_link(server: ServerProcess, up_s: float, down_s: float, timeout: float = 10.0) -> dict:
+    """The link set once nobody drives: refused (409) while the arm still moves, as it
+    may a moment after a release or a homing (a page's release on its way up)."""
+    import urllib.error
+
+    t_end = time.monotonic() + timeout
+    while True:
+        try:
+            return server.send("PUT", "/api/link", {"up_s": up_s, "down_s": down_s})
+        except urllib.error.HTTPError as exc:
+            if exc.code != 409 or time.monotonic() > t_end:
+                raise
+            time.sleep(0.2)
+
+
 def linked_page(browser, server: ServerProcess, up_s: float, down_s: float) -> Console:
     """A console page in the 2D view with a fake pad, the arms home and a link of
     up_s/down_s in force, opened."""
     reset_home(server)
-    assert server.send("PUT", "/api/link", {"up_s": up_s, "down_s": down_s})["up_s"] == up_s
+    assert put_link(server, up_s, down_s)["up_s"] == up_s
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
@@ -317,17 +338,6 @@ def linked_page(browser, server: ServerProcess, up_s: float, down_s: float) -> C
 
 @pytest.fixture
 def no_link_left(server):
-    """After the test, the link direct again (refused while the arm still moves: the
-    page's release is on its way up)."""
-    import urllib.error
-
+    """After the test, the link direct again."""
     yield
-    t_end = time.monotonic() + 10.0
-    while True:
-        try:
-            server.send("PUT", "/api/link", {"up_s": 0.0, "down_s": 0.0})
-            return
-        except urllib.error.HTTPError as exc:
-            if exc.code != 409 or time.monotonic() > t_end:
-                raise
-            time.sleep(0.2)
+    put_link(server, 0.0, 0.0)

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.browser.conftest import FAKE_PAD, VIEW_2D, Console, linked_page, reset_home
+from tests.browser.conftest import FAKE_PAD, VIEW_2D, Console, linked_page, put_link, reset_home
 from tests.conftest import SCREENSHOTS
 
 pytestmark = pytest.mark.usefixtures("no_link_left")
@@ -166,7 +166,7 @@ def test_a_fresh_page_through_a_link_says_what_the_ground_knows_not_a_stale_alar
     its time while the page's input is still on its way, and the deadman and the arming
     are the ground's own (what it sends now)."""
     reset_home(server)
-    assert server.send("PUT", "/api/link", {"up_s": 1.5, "down_s": 1.5})["up_s"] == 1.5
+    assert put_link(server, 1.5, 1.5)["up_s"] == 1.5
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()
     page.add_init_script(FAKE_PAD)
