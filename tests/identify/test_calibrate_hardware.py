@@ -24,23 +24,15 @@ from tests.plant.test_hardware_e2e import VM_CAL, Emulator, host_args
 def test_a_calibration_run_through_the_emulator_recovers_the_truth(
     tmp_path, capsys, request, monkeypatch
 ):
-    # (the machine is held alone for the real-time run only: the fit after it is not timed)
+    # (the machine is held alone for the real-time run only: the fit after it is not
+    # timed; the run below is quiet, so its progress lines are this hook's alone)
     import server.cli.identify as cli
 
-    said = cli._say
+    def on(message: str) -> None:
+        if "calibrate: fitting" in message:
+            MACHINE.share()
 
-    def say(quiet: bool):
-        inner = said(quiet)
-
-        def on(message: str) -> None:
-            if "calibrate: fitting" in message:
-                MACHINE.share()
-            if inner is not None:
-                inner(message)
-
-        return on
-
-    monkeypatch.setattr(cli, "_say", say)
+    monkeypatch.setattr(cli, "_say", lambda _quiet: on)
     truth = _truth(tmp_path)
     emu = Emulator(tmp_path / "emulator.log", "--calibration", str(VM_CAL), "--model", str(truth))
     out = tmp_path / "fit"
