@@ -6,6 +6,7 @@ import contextlib
 import logging
 import threading
 import time
+import urllib.error
 from pathlib import Path
 
 import psutil
@@ -312,8 +313,6 @@ def stopped(s: dict) -> bool:
 def put_link(server: ServerProcess, up_s: float, down_s: float, timeout: float = 10.0) -> dict:
     """The link set once nobody drives: refused (409) while the arm still moves, as it
     may a moment after a release or a homing (a page's release on its way up)."""
-    import urllib.error
-
     t_end = time.monotonic() + timeout
     while True:
         try:
